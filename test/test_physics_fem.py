@@ -1,0 +1,172 @@
+"""Neo-Hookean elements and the Newton solver: derivatives, analytic cases, failure modes."""
+
+import numpy as np
+import pytest
+
+from mannequin.physics import meshing, newton
+from mannequin.physics import neohookean as nh
+from mannequin.physics import materials as mat
+
+MU = mat.SKIN_MU_PA
+
+
+def _cube(div=2, size=0.01, ratio=20.0):
+    nodes, tets = meshing.box_mesh((size, size, size), (div, div, div))
+    return nh.make_model(nodes, tets, MU, ratio * MU)
+
+
+def _rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def test_forces_are_minus_energy_gradient():
+    m = _cube()
+    rng = np.random.default_rng(0)
+    x = m.rest_m + 4e-4 * rng.standard_normal(m.rest_m.shape)
+    f = nh.forces(m, x)
+    eps = 1e-8
+    g = np.zeros_like(x)
+    for i in range(x.shape[0]):
+        for a in range(3):
+            xp, xm = x.copy(), x.copy()
+            xp[i, a] += eps
+            xm[i, a] -= eps
+            g[i, a] = (nh.energy(m, xp) - nh.energy(m, xm)) / (2 * eps)
+    assert np.abs(g + f).max() < 1e-5 * np.abs(f).max()
+
+
+def test_hessian_matches_finite_difference_of_forces():
+    m = _cube()
+    rng = np.random.default_rng(1)
+    x = m.rest_m + 4e-4 * rng.standard_normal(m.rest_m.shape)
+    h = nh.hessian(m, x).toarray()
+    eps = 1e-8
+    hn = np.zeros_like(h)
+    for i in range(x.shape[0]):
+        for a in range(3):
+            xp, xm = x.copy(), x.copy()
+            xp[i, a] += eps
+            xm[i, a] -= eps
+            hn[:, 3 * i + a] = -((nh.forces(m, xp) - nh.forces(m, xm)) / (2 * eps)).ravel()
+    assert np.abs(h - hn).max() < 1e-5 * np.abs(h).max()
+    assert np.abs(h - h.T).max() < 1e-9 * np.abs(h).max()
+    # projected Hessian is positive semidefinite
+    hp = nh.hessian(m, x, project=True).toarray()
+    assert np.linalg.eigvalsh(hp).min() > -1e-8 * np.abs(hp).max()
+
+
+def test_rigid_motion_gives_zero_force_and_energy():
+    m = _cube()
+    r = _rotation([1, 2, 3], 1.1)
+    x = m.rest_m @ r.T + np.array([0.3, -0.2, 0.1])
+    scale = MU * 0.01**2  # force scale of a unit strain on a 10 mm cube face
+    assert np.abs(nh.forces(m, x)).max() < 1e-9 * scale
+    assert abs(nh.energy(m, x)) < 1e-9 * MU * 0.01**3
+
+
+def test_energy_is_inf_and_piola_refuses_when_inverted():
+    m = _cube(div=1)
+    x = m.rest_m.copy()
+    x[:, 2] *= -1.0  # mirror: every J < 0
+    assert nh.energy(m, x) == np.inf
+    with pytest.raises(ValueError, match="inverted"):
+        nh.forces(m, x)
+
+
+def test_patch_test_affine_field_reproduced_exactly():
+    # Boundary nodes on an affine map, interior free: linear tets reproduce it exactly.
+    nodes, tets = meshing.box_mesh((0.01, 0.01, 0.01), (3, 3, 3))
+    m = nh.make_model(nodes, tets, MU, 20 * MU)
+    a = np.array([[1.2, 0.1, 0.0], [0.05, 0.9, 0.1], [0.0, -0.1, 1.1]])
+    c = np.array([0.001, 0.002, -0.001])
+    exact = nodes @ a.T + c
+    on_boundary = np.any(np.isclose(nodes, 0.0) | np.isclose(nodes, 0.01), axis=1)
+    assert np.sum(~on_boundary) == 8
+    res = newton.solve_static(m, nodes, np.flatnonzero(on_boundary), exact[on_boundary], tol=1e-12)
+    assert res.converged, res.reason
+    assert np.abs(res.x - exact).max() < 1e-10
+
+
+def test_uniaxial_tension_matches_incompressible_formula():
+    # Sliding supports on three faces, stretch l along x, lateral faces free.
+    # lambda/mu = 1000 approaches incompressibility; Cauchy stress must match eq. 2 within 1 %.
+    size = 0.01
+    nodes, tets = meshing.box_mesh((size, size, size), (2, 2, 2))
+    m = nh.make_model(nodes, tets, MU, 1000 * MU)
+    for stretch in (1.2, 1.5, 2.0):
+        x_lo = np.flatnonzero(np.isclose(nodes[:, 0], 0))
+        x_hi = np.flatnonzero(np.isclose(nodes[:, 0], size))
+        y_lo = np.flatnonzero(np.isclose(nodes[:, 1], 0))
+        z_lo = np.flatnonzero(np.isclose(nodes[:, 2], 0))
+        dofs = np.concatenate([3 * x_lo, 3 * x_hi, 3 * y_lo + 1, 3 * z_lo + 2])
+        vals = np.concatenate([0 * x_lo, stretch * size + 0 * x_hi, 0 * y_lo, 0 * z_lo]).astype(float)
+        res = newton.solve_static(m, nodes, fixed_dofs=dofs, fixed_dof_targets_m=vals,
+                                  load_steps=4, tol=1e-11)
+        assert res.converged, res.reason
+        f = nh.forces(m, res.x)
+        nominal = -f[x_hi, 0].sum() / size**2  # applied force / reference area
+        j = float(np.mean(nh.jacobians(m, res.x)))
+        cauchy = nominal * stretch / j
+        expected = mat.uniaxial_cauchy_stress(stretch, MU)
+        assert abs(cauchy - expected) / expected < 0.01
+
+
+def test_line_search_never_accepts_inversion_and_reports_backtracking():
+    # A 9 mm pull of one corner of a 10 mm cube in a single load step: the full Newton step
+    # inverts elements; every accepted iterate must keep J > 0.
+    m = _cube(div=2)
+    corner = int(np.argmin(np.linalg.norm(m.rest_m - 0.01, axis=1)))
+    base = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.0))
+    target = m.rest_m[corner] + np.array([-0.009, -0.009, -0.009])
+    fixed = np.concatenate([base, [corner]])
+    res = newton.solve_static(m, m.rest_m, fixed, np.vstack([m.rest_m[base], target]),
+                              load_steps=1, max_iter=200)
+    assert res.history, "solver took no step"
+    assert min(h["min_j"] for h in res.history) > 0
+    assert any(h["alpha"] < 1.0 for h in res.history)
+    assert np.all(nh.jacobians(m, res.x) > 0)
+    if res.converged:
+        assert np.linalg.norm(res.x[corner] - target) < 1e-12
+
+
+def test_inverted_start_is_recovered_and_reported():
+    nodes, tets = meshing.box_mesh((0.01, 0.01, 0.01), (3, 3, 3))
+    m = nh.make_model(nodes, tets, MU, 20 * MU)
+    on_boundary = np.any(np.isclose(nodes, 0.0) | np.isclose(nodes, 0.01), axis=1)
+    x0 = nodes.copy()
+    inner = np.flatnonzero(~on_boundary)[0]
+    x0[inner] += np.array([0.0, 0.0, 0.008])  # push an interior node through its neighbours
+    assert np.any(nh.jacobians(m, x0) <= 0)
+    res = newton.solve_static(m, x0, np.flatnonzero(on_boundary), tol=1e-10)
+    assert "inverted" in res.reason and "restarted" in res.reason
+    assert res.converged
+    assert np.abs(res.x - nodes).max() < 1e-9  # the boundary is at rest, so is the solution
+
+
+def test_iteration_limit_returns_not_converged_with_reason():
+    m = _cube(div=2)
+    top = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.01))
+    base = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.0))
+    tgt = np.vstack([m.rest_m[base], m.rest_m[top] + [0.0, 0.0, 0.01]])
+    res = newton.solve_static(m, m.rest_m, np.concatenate([base, top]), tgt, max_iter=2)
+    assert not res.converged
+    assert "iteration limit 2" in res.reason
+    assert res.iterations == 2
+    assert np.isfinite(res.residual) and res.residual > 1e-8
+    # the same problem converges with a normal budget (so the limit, not the problem, failed)
+    ok = newton.solve_static(m, m.rest_m, np.concatenate([base, top]), tgt, max_iter=50)
+    assert ok.converged, ok.reason
+
+
+def test_bad_inputs_raise_value_error():
+    m = _cube(div=1)
+    with pytest.raises(ValueError, match="shape"):
+        newton.solve_static(m, m.rest_m[:-1], [0])
+    bad = m.rest_m.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        newton.solve_static(m, bad, [0])
+    with pytest.raises(ValueError, match="degenerate"):
+        nh.make_model(np.zeros((4, 3)), [[0, 1, 2, 3]], MU, MU)
