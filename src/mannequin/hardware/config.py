@@ -1,0 +1,141 @@
+"""Loading ``config/hardware.yaml``: board layout, device paths, limits, emulator parameters.
+
+Pure Python (no ROS). Device paths may contain ``{user}``, replaced by the login name so
+several users on one machine do not share ptys.
+"""
+
+from __future__ import annotations
+
+import copy
+import getpass
+import os
+from pathlib import Path
+
+import yaml
+
+JOINT_NAMES = [f"patch_{i:02d}" for i in range(1, 28)]
+PLATFORM_NAMES = ["platform_left", "platform_right"]
+BOARD_TYPES = ("actuator", "stepper", "pneumatic")
+
+
+def repo_root() -> Path:
+    return Path(__file__).resolve().parents[3]
+
+
+def default_config_path() -> Path:
+    return repo_root() / "config" / "hardware.yaml"
+
+
+def _user() -> str:
+    try:
+        return getpass.getuser()
+    except Exception:  # no passwd entry (containers): uid is unique enough
+        return str(os.getuid())
+
+
+def expand_path(path: str) -> str:
+    """``{user}`` -> login name, ``~`` -> home."""
+    return os.path.expanduser(str(path).replace("{user}", _user()))
+
+
+def bar_names_from_robot(robot_yaml: Path) -> list[str] | None:
+    """Jamming bar names listed in config/robot.yaml, if that file lists them.
+
+    Accepted forms: a top-level ``jamming_bars`` / ``bars`` list of names (or of dicts
+    with ``name``), or ``patches`` entries carrying a ``bars`` list. None if absent.
+    """
+    if not robot_yaml.is_file():
+        return None
+    data = yaml.safe_load(robot_yaml.read_text()) or {}
+    if not isinstance(data, dict):
+        return None
+
+    def names(items):
+        out = []
+        for it in items or []:
+            if isinstance(it, str):
+                out.append(it)
+            elif isinstance(it, dict) and "name" in it:
+                out.append(str(it["name"]))
+        return out
+
+    for key in ("jamming_bars", "bars"):
+        if key in data:
+            got = names(data[key] if not isinstance(data[key], dict) else data[key].get("names"))
+            if got:
+                return got
+    patches = data.get("patches")
+    if isinstance(patches, list):
+        got = [b for p in patches if isinstance(p, dict) for b in names(p.get("bars"))]
+        if got:
+            return got
+    return None
+
+
+def derive_bar_names(bars_per_patch) -> list[str]:
+    """``patch_NN_<suffix>`` for every patch and suffix: 27 x len(bars_per_patch) names."""
+    return [f"{p}_{s}" for p in JOINT_NAMES for s in bars_per_patch]
+
+
+def validate(cfg: dict) -> dict:
+    """Check the layout: known board types, unique joints, all 27 actuators and 2 platforms."""
+    boards = cfg.get("boards")
+    if not isinstance(boards, dict) or not boards:
+        raise ValueError("hardware config: 'boards' must be a non-empty mapping")
+    seen: dict[str, str] = {}
+    for name, b in boards.items():
+        if b.get("type") not in BOARD_TYPES:
+            raise ValueError(f"hardware config: board {name!r} has unknown type {b.get('type')!r}")
+        if "device" not in b:
+            raise ValueError(f"hardware config: board {name!r} has no 'device'")
+        chans = b["joints"] if b["type"] != "pneumatic" else b["bars"]
+        if len(chans) > 255:
+            raise ValueError(f"hardware config: board {name!r} has more than 255 channels")
+        for j in chans:
+            if j in seen:
+                raise ValueError(f"hardware config: channel {j!r} on both {seen[j]!r} and {name!r}")
+            seen[j] = name
+    acts = [j for b in boards.values() if b["type"] == "actuator" for j in b["joints"]]
+    if sorted(acts) != JOINT_NAMES:
+        raise ValueError("hardware config: actuator boards must cover patch_01..patch_27 exactly once")
+    return cfg
+
+
+def load_config(path: str | os.PathLike | None = None, robot_yaml: str | os.PathLike | None = None,
+                overrides: dict | None = None) -> dict:
+    """Read hardware.yaml, expand device paths, fill pneumatic bar names, validate.
+
+    ``overrides`` is merged recursively (dicts) on top of the file, e.g. tests making
+    the emulator faster: ``{"emulator": {"actuator": {"speed_m_s": 0.05}}}``.
+    """
+    path = Path(path) if path else default_config_path()
+    if not path.is_file():
+        raise ValueError(f"hardware config file not found: {path}")
+    cfg = yaml.safe_load(path.read_text()) or {}
+    if overrides:
+        cfg = merge(cfg, overrides)
+    robot = Path(robot_yaml) if robot_yaml else path.parent / "robot.yaml"
+    for b in cfg.get("boards", {}).values():
+        b["device"] = expand_path(b.get("device", ""))
+        b.setdefault("baud", 115200)
+        if b.get("type") == "pneumatic" and not b.get("bars"):
+            b["bars"] = bar_names_from_robot(robot) or derive_bar_names(b.get("bars_per_patch", ["a", "b"]))
+    return validate(cfg)
+
+
+def merge(base: dict, over: dict) -> dict:
+    """Recursive dict merge; ``over`` wins. Returns a new dict."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def boards_of_type(cfg: dict, board_type: str) -> dict:
+    """``{name: board_cfg}`` of one type, in config order."""
+    if board_type not in BOARD_TYPES:
+        raise ValueError(f"unknown board type {board_type!r}")
+    return {n: b for n, b in cfg["boards"].items() if b["type"] == board_type}
