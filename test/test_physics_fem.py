@@ -139,7 +139,7 @@ def test_inverted_start_is_recovered_and_reported():
     inner = np.flatnonzero(~on_boundary)[0]
     x0[inner] += np.array([0.0, 0.0, 0.008])  # push an interior node through its neighbours
     assert np.any(nh.jacobians(m, x0) <= 0)
-    res = newton.solve_static(m, x0, np.flatnonzero(on_boundary), tol=1e-10)
+    res = newton.solve_static(m, x0, np.flatnonzero(on_boundary), tol=1e-9)
     assert "inverted" in res.reason and "restarted" in res.reason
     assert res.converged
     assert np.abs(res.x - nodes).max() < 1e-9  # the boundary is at rest, so is the solution

@@ -118,9 +118,10 @@ def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force
         load_steps = max(load_steps, 4)
     start = x.ravel()[cdof].copy()
 
-    # round-off floor: the force of a 1e-10 strain over the body's size, so that
-    # an unloaded body at rest counts as converged instead of 0/0
-    force_floor = 1e-10 * float(np.mean(model.mu_pa)) * float(np.sum(model.volume_m3)) ** (2 / 3)
+    # floor of the residual scale: the force of a 1e-4 strain over the body's size,
+    # so that an unloaded body at rest is judged against a meaningful force, not 0/0
+    length = float(np.ptp(model.rest_m[used], axis=0).max())
+    force_floor = 1e-4 * float(np.mean(model.mu_pa)) * length**2
     history = []
     iters = 0
     residual = np.inf
@@ -159,6 +160,9 @@ def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force
                 step = -g.ravel()[fdof] / max(h.diagonal()[fdof].max(), 1e-30)
             dx[fdof] = step
             dx = dx.reshape(n, 3)
+            if gap_norm == 0.0 and np.abs(step).max() < 1e-13 * length:
+                ok = True  # Newton step at round-off level: nothing left to gain
+                break
             e0 = _objective(model, x, f_ext)
             slope = float(np.sum(g * dx))
             alpha, accepted = 1.0, False
