@@ -1,0 +1,30 @@
+# Two commands for a fresh machine: `make demo` and `make test`.
+SHELL := /bin/bash
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: setup test demo bench design shell clean
+
+setup:
+	@scripts/setup.sh
+
+test: setup
+	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
+
+demo: setup
+	$(VENV)/bin/mannequin demo --out results/demo
+
+bench: setup
+	$(PY) -m bench --out results/bench
+
+design: setup
+	$(VENV)/bin/mannequin design
+
+# A shell where the node executables and `mannequin` run.
+shell: setup
+	@echo "entering a shell with $(VENV) active (exit to leave)"; \
+	bash --rcfile <(echo '. ~/.bashrc 2>/dev/null; . $(VENV)/bin/activate')
+
+clean:
+	rm -rf build install log results

@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# Prepare this checkout to run: system packages, a Python environment with ROS 2 Jazzy,
+# the interfaces built with colcon, and `mannequin` installed. Idempotent: each step is
+# skipped (silently) when its inputs have not changed since it last ran.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+VENV=$ROOT/.venv
+say() { echo "[setup] $*"; }
+
+# --- a robot PC with ROS 2 Jazzy installed: use it ---------------------------------
+if [ -f /opt/ros/jazzy/setup.bash ]; then
+  stamp=install/.setup-stamp
+  if [ ! -f "$stamp" ] || [ -n "$(find src package.xml setup.py setup.cfg config launch_scripts -newer "$stamp" -print -quit)" ]; then
+    say "ROS 2 Jazzy found in /opt/ros/jazzy: colcon build of mannequin_interfaces and mannequin"
+    set +u; source /opt/ros/jazzy/setup.bash; set -u
+    python3 -m pip install --quiet --user -r requirements.txt -c constraints.txt 2>/dev/null \
+      || python3 -m pip install --quiet --user --break-system-packages -r requirements.txt
+    colcon build --symlink-install --base-paths . src/mannequin_interfaces
+    touch "$stamp"
+  fi
+  exit 0
+fi
+
+# --- no ROS install: system packages --------------------------------------------------
+APT_PACKAGES="libusb-1.0-0 libgl1 libgomp1"
+missing=""
+for p in $APT_PACKAGES; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
+if [ -n "$missing" ]; then
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  say "apt install:$missing"
+  $SUDO apt-get update -qq >/dev/null
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $missing >/dev/null
+fi
+
+# --- Python environment with the ROS 2 Jazzy wheels -----------------------------------
+PY=${PYTHON:-python3}
+if [ ! -x "$VENV/bin/python" ]; then
+  say "creating $VENV"
+  "$PY" -m venv "$VENV"
+fi
+pipstamp=$VENV/.setup-stamp-pip
+if [ ! -f "$pipstamp" ] || [ requirements.txt -nt "$pipstamp" ] || [ requirements-ros.txt -nt "$pipstamp" ] || [ constraints.txt -nt "$pipstamp" ]; then
+  say "pip install (pinned: constraints.txt)"
+  "$VENV/bin/python" -m pip install --quiet --upgrade pip setuptools==75.8.0 wheel==0.48.0
+  "$VENV/bin/python" -m pip install --quiet -r requirements-ros.txt -r requirements.txt -c constraints.txt
+  touch "$pipstamp"
+fi
+
+# --- the wheels' CMake exports name their build machine's Python paths (DESIGN.md §4) ---
+PYINC=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
+SITE=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+want_inc=/opt/python/cp311-cp311/include/python3.11
+want_site=/opt/python/cp311-cp311/lib/python3.11/site-packages
+if [ "$(readlink "$want_inc" 2>/dev/null)" != "$PYINC" ] || [ "$(readlink "$want_site" 2>/dev/null)" != "$SITE" ]; then
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  say "linking $want_inc and $want_site to this Python"
+  $SUDO mkdir -p "$(dirname "$want_inc")" "$(dirname "$want_site")"
+  $SUDO ln -sfn "$PYINC" "$want_inc"
+  $SUDO ln -sfn "$SITE" "$want_site"
+fi
+
+# --- interfaces: colcon build, installed into the venv (the venv is the ROS prefix) ----
+ifstamp=$VENV/.setup-stamp-interfaces
+if [ ! -f "$ifstamp" ] || [ -n "$(find src/mannequin_interfaces -newer "$ifstamp" -print -quit)" ]; then
+  say "colcon build mannequin_interfaces"
+  (
+    export AMENT_PREFIX_PATH=$VENV CMAKE_PREFIX_PATH=$VENV PATH=$VENV/bin:$PATH
+    "$VENV/bin/colcon" --log-base build/log build --merge-install \
+      --base-paths src/mannequin_interfaces --build-base build/interfaces --install-base "$VENV" \
+      --event-handlers console_direct- console_cohesion- summary+ \
+      --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF
+  )
+  touch "$ifstamp"
+fi
+
+# --- mannequin itself, editable, so the node executables are on the venv's PATH --------
+pkgstamp=$VENV/.setup-stamp-mannequin
+if [ ! -f "$pkgstamp" ] || [ setup.py -nt "$pkgstamp" ] || [ setup.cfg -nt "$pkgstamp" ]; then
+  say "pip install -e . (mannequin)"
+  "$VENV/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e .
+  touch "$pkgstamp"
+fi

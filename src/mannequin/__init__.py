@@ -1,0 +1,1 @@
+"""mannequin: control stack of a shape-changing robotic mannequin shoulder."""

@@ -1,0 +1,217 @@
+"""Shared test fixtures: an isolated ROS graph per test session, nodes in-process on an
+executor, and node executables as real processes with clean teardown.
+
+Isolation: every test session gets its own ROS_DOMAIN_ID and localhost-only discovery,
+set here at import time so every subprocess a test starts inherits them.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+
+# Domain ids 0..101 are safe on Linux with default ports; pick one from the pid.
+os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+os.environ.setdefault("PYTHONUNBUFFERED", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+def executable(name: str) -> str:
+    """Path of a console script of this environment (node executables, `mannequin`)."""
+    path = VENV_BIN / name
+    if path.exists():
+        return str(path)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"executable {name!r} not found next to {sys.executable} nor on PATH")
+    return found
+
+
+@pytest.fixture(scope="session")
+def ros_domain_id() -> int:
+    return int(os.environ["ROS_DOMAIN_ID"])
+
+
+@pytest.fixture()
+def rclpy_context():
+    """A fresh rclpy context for one test; shut down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+class InProcessGraph:
+    """Nodes spinning on a MultiThreadedExecutor in a background thread."""
+
+    def __init__(self, context) -> None:
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.context = context
+        self.executor = MultiThreadedExecutor(num_threads=4, context=context)
+        self.nodes: list = []
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._stop = threading.Event()
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down
+                if self._stop.is_set():
+                    return
+                raise
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str):
+        """A plain helper node (clients, subscriptions) spun by the same executor."""
+        import rclpy
+
+        return self.add(rclpy.create_node(name, context=self.context))
+
+    def wait_for(self, future, timeout_s: float = 10.0):
+        """Wait for an rclpy future completed by the background executor."""
+        deadline = time.monotonic() + timeout_s
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"future not done after {timeout_s} s")
+            time.sleep(0.01)
+        return future.result()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown(timeout_sec=2)
+
+
+@pytest.fixture()
+def graph(rclpy_context) -> Iterator[InProcessGraph]:
+    """Run nodes in-process: ``graph.add(MyNode(context=graph.context))``."""
+    g = InProcessGraph(rclpy_context)
+    try:
+        yield g
+    finally:
+        g.close()
+
+
+class NodeProcess:
+    """A node executable started as an OS process, its output captured to a log file."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path, env: dict[str, str]) -> None:
+        self.name = Path(name).stem
+        self.log_path = log_dir / f"{self.name}.log"
+        self._log = open(self.log_path, "wb")
+        # A node executable by name, or a Python script by path (test support processes).
+        argv = [sys.executable, name] if name.endswith(".py") else [executable(name)]
+        self.proc = subprocess.Popen(
+            [*argv, *args],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def check_alive(self) -> None:
+        if not self.alive():
+            pytest.fail(
+                f"node {self.name} exited with code {self.proc.returncode}; its log:\n{self.log()}"
+            )
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGINT (clean shutdown), then SIGTERM, then SIGKILL."""
+        for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if self.proc.poll() is not None:
+                break
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.proc.wait(timeout=wait)
+            except subprocess.TimeoutExpired:
+                continue
+        self._log.close()
+        return self.proc.returncode
+
+
+class ProcessLauncher:
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: list[NodeProcess] = []
+
+    def start(self, name: str, *args: str, env: dict[str, str] | None = None) -> NodeProcess:
+        full_env = dict(os.environ)
+        full_env.update(env or {})
+        p = NodeProcess(name, list(args), self.log_dir, full_env)
+        self.procs.append(p)
+        return p
+
+    def wait_until(self, predicate: Callable[[], bool], timeout_s: float = 20.0,
+                   what: str = "condition", procs: list[NodeProcess] | None = None) -> None:
+        """Poll ``predicate``; fail with the logs of ``procs`` if one dies or time runs out."""
+        watched = procs if procs is not None else self.procs
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for p in watched:
+                p.check_alive()
+            if predicate():
+                return
+            time.sleep(0.1)
+        logs = "\n".join(f"--- {p.name} ---\n{p.log()}" for p in watched)
+        pytest.fail(f"timed out after {timeout_s} s waiting for {what}; node logs:\n{logs}")
+
+    def stop_all(self) -> None:
+        for p in reversed(self.procs):
+            p.stop()
+
+
+@pytest.fixture()
+def launcher(tmp_path) -> Iterator[ProcessLauncher]:
+    """Start node executables as processes: ``p = launcher.start("mock_hardware")``."""
+    pl = ProcessLauncher(tmp_path)
+    try:
+        yield pl
+    finally:
+        pl.stop_all()
+
+
+def wait_for_service(node, srv_type, name: str, timeout_s: float = 20.0):
+    """A client for ``name`` once its server is up (raises TimeoutError otherwise)."""
+    client = node.create_client(srv_type, name)
+    if not client.wait_for_service(timeout_sec=timeout_s):
+        raise TimeoutError(f"service {name} not available after {timeout_s} s")
+    return client
