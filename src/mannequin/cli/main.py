@@ -1,0 +1,436 @@
+"""The operator command ``mannequin``: every subcommand is a client of the running graph.
+
+    mannequin imitate --target body.ply [--record] [--skip-scan]
+    mannequin imitate --measurements shoulder_width=400mm,shoulder_slope=20deg
+    mannequin plan --target body.ply [--method per_patch]
+    mannequin predict [--strokes 0.01,...] [--joint patch_05=12mm ...] [--bar bar_05a=-80kPa ...]
+    mannequin evaluate --scan scan.ply --target body.ply [--heatmap err.png]
+    mannequin status | estop | record start|stop
+    mannequin design ...            (offline: mannequin.design.cli)
+    mannequin demo --out DIR        (starts the mock graph itself, runs a trial, exits)
+    mannequin coverage [--out DIR]  (offline: which population bodies the robot can imitate)
+
+``--json`` prints one JSON document on stdout (progress goes to stderr). Exit codes:
+0 ok, 1 the graph reported a failure, 2 usage / bad input, 3 graph unreachable or timeout.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import re
+import sys
+from typing import Any, Sequence
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
+
+_UNITS = {"": 1.0, "m": 1.0, "cm": 1e-2, "mm": 1e-3, "rad": 1.0, "deg": math.pi / 180.0,
+          "pa": 1.0, "kpa": 1e3, "mpa": 1e6}
+
+
+class UsageError(ValueError):
+    """Bad command-line input (exit code 2)."""
+
+
+def parse_quantity(text: str) -> float:
+    """A number with an optional unit suffix (m, cm, mm, rad, deg, Pa, kPa, MPa) -> SI float."""
+    m = re.fullmatch(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Z]*)\s*", text)
+    if not m:
+        raise UsageError(f"not a number with an optional unit: {text!r}")
+    unit = m.group(2).lower()
+    if unit not in _UNITS:
+        raise UsageError(f"unknown unit {m.group(2)!r} in {text!r}; use one of m, cm, mm, rad, deg, Pa, kPa, MPa")
+    return float(m.group(1)) * _UNITS[unit]
+
+
+def parse_assignments(text: str | Sequence[str] | None) -> dict[str, float]:
+    """``"a=1mm,b=2"`` (or a list of such) -> {"a": 0.001, "b": 2.0}."""
+    if not text:
+        return {}
+    parts = [text] if isinstance(text, str) else list(text)
+    out: dict[str, float] = {}
+    for chunk in parts:
+        for item in filter(None, (s.strip() for s in chunk.split(","))):
+            if "=" not in item:
+                raise UsageError(f"expected name=value, got {item!r}")
+            k, v = item.split("=", 1)
+            out[k.strip()] = parse_quantity(v)
+    return out
+
+
+# ----------------------------------------------------------------------------- output
+
+
+def _jsonable(obj: Any):
+    if dataclasses.is_dataclass(obj):
+        return _jsonable(obj.to_dict() if hasattr(obj, "to_dict") else dataclasses.asdict(obj))
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None  # JSON has no NaN
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return obj
+
+
+def emit_json(obj: Any) -> None:
+    print(json.dumps(_jsonable(obj), indent=2, sort_keys=False))
+
+
+def table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
+    """A plain text table with right-aligned numeric columns."""
+    cells = [[str(h) for h in header]] + [[_fmt(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = []
+    for n, r in enumerate(cells):
+        lines.append("  ".join(c.rjust(w) if n and _numeric(c) else c.ljust(w) for c, w in zip(r, widths)))
+        if n == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _numeric(s: str) -> bool:
+    return bool(re.fullmatch(r"[-+]?[\d.]+(e[-+]?\d+)?|nan|-", s))
+
+
+def _fmt(c: Any) -> str:
+    if isinstance(c, float):
+        return "-" if not math.isfinite(c) else f"{c:.2f}"
+    return str(c)
+
+
+def _mm(v: float) -> float:
+    return v * 1e3 if math.isfinite(v) else math.nan
+
+
+def region_table(regions, title: str) -> str:
+    rows = [(r.region, r.point_count, _mm(r.mean_m), _mm(r.rms_m), _mm(r.p95_m), _mm(r.max_m)) for r in regions]
+    return f"{title}\n" + table(rows, ("region", "points", "mean mm", "rms mm", "p95 mm", "max mm"))
+
+
+def commands_table(joint_names, joint_positions, bar_names, bar_pressure_pa) -> str:
+    rows = [(n, f"{p * 1e3:.2f} mm") for n, p in zip(joint_names, joint_positions)]
+    rows += [(n, f"{p / 1e3:.1f} kPa") for n, p in zip(bar_names, bar_pressure_pa)]
+    return table(rows, ("joint / bar", "command"))
+
+
+def print_plan(r) -> None:
+    print(f"plan: {'ok' if r.success else 'FAILED'}: {r.message}")
+    if not r.success:
+        return
+    print(commands_table(r.joint_names, r.joint_positions, r.bar_names, r.bar_pressure_pa))
+    print(f"predicted error: mean {_mm(r.predicted_mean_m):.2f} mm, p95 {_mm(r.predicted_p95_m):.2f} mm, "
+          f"max {_mm(r.predicted_max_m):.2f} mm  (planning {r.planning_time_s:.2f} s)")
+    if r.predicted_regions:
+        print(region_table(r.predicted_regions, "predicted error per region"))
+
+
+def print_imitation(r) -> None:
+    state = "CANCELED" if r.canceled else ("ok" if r.success else f"FAILED at {r.failed_stage or '?'}")
+    print(f"imitate: {state}: {r.message}")
+    if r.stage_names:
+        print(table(list(zip(r.stage_names, r.stage_times_s)), ("stage", "time s")))
+    if r.joint_names:
+        print(commands_table(r.joint_names, r.joint_positions, r.bar_names, r.bar_pressure_pa))
+    rows = [("planned", _mm(r.planned_mean_m), _mm(r.planned_p95_m), _mm(r.planned_max_m), math.nan),
+            ("achieved", _mm(r.achieved_mean_m), _mm(r.achieved_p95_m), _mm(r.achieved_max_m),
+             _mm(r.achieved_hausdorff_m))]
+    print(table(rows, ("error", "mean mm", "p95 mm", "max mm", "hausdorff mm")))
+    if r.planned_regions:
+        print(region_table(r.planned_regions, "planned error per region"))
+    if r.achieved_regions:
+        print(region_table(r.achieved_regions, "achieved error per region"))
+    if r.bag_path:
+        print(f"bag: {r.bag_path}")
+
+
+# ----------------------------------------------------------------------------- subcommands
+
+
+def _client(args):
+    from mannequin.client import Mannequin
+
+    return Mannequin(node_name="mannequin_cli", timeout_s=args.timeout)
+
+
+def _target_kwargs(args) -> dict:
+    if bool(args.target) == bool(args.measurements):
+        raise UsageError("give exactly one of --target FILE or --measurements name=value,...")
+    if args.target:
+        return {"target": args.target}
+    return {"measurements": parse_assignments(args.measurements)}
+
+
+def cmd_plan(args) -> int:
+    kw = _target_kwargs(args)
+    with _client(args) as robot:
+        r = robot.plan(method=args.method, timeout_s=args.call_timeout, **kw)
+    emit_json(r) if args.json else print_plan(r)
+    return EXIT_OK if r.success else EXIT_FAILED
+
+
+def cmd_imitate(args) -> int:
+    kw = _target_kwargs(args)
+
+    def progress(fb):
+        print(f"[{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}%  {fb.detail}",
+              file=sys.stderr, flush=True)
+
+    with _client(args) as robot:
+        handle = robot.imitate(record=args.record, skip_scan=args.skip_scan,
+                               tolerance_m=args.tolerance_mm * 1e-3, wait=False, feedback_callback=progress, **kw)
+        if not hasattr(handle, "result"):  # rejected goal: an ImitationResult already
+            r = handle
+        else:
+            try:
+                r = handle.result(args.call_timeout)
+            except KeyboardInterrupt:
+                print("interrupted: canceling the trial (the commander stops the drivers)", file=sys.stderr)
+                handle.cancel()
+                r = handle.result(30.0)
+    emit_json(r) if args.json else print_imitation(r)
+    return EXIT_OK if r.success else EXIT_FAILED
+
+
+def cmd_predict(args) -> int:
+    from mannequin.client import JOINT_NAMES
+
+    joints: dict[str, float] = {}
+    if args.strokes:
+        values = [parse_quantity(v) for v in args.strokes.split(",") if v.strip()]
+        if len(values) not in (27, 29):
+            raise UsageError(f"--strokes needs 27 or 29 values, got {len(values)}")
+        joints.update(zip(JOINT_NAMES, values))
+    joints.update(parse_assignments(args.joint))
+    bars = parse_assignments(args.bar)
+    with _client(args) as robot:
+        r = robot.predict(joints or None, bar_pressure_pa=bars, fidelity=args.fidelity,
+                          tolerance_m=args.tolerance_mm * 1e-3, publish_marker=args.marker,
+                          timeout_s=args.call_timeout)
+    if r.success and args.out:
+        import trimesh
+
+        trimesh.Trimesh(r.skin_vertices_m, r.skin_faces, process=False).export(args.out)
+    if args.json:
+        emit_json(r)
+    else:
+        print(f"predict: {'ok' if r.success else 'FAILED'}: {r.message}")
+        if r.success:
+            print(table([("fidelity", r.fidelity_used), ("expected error mm", _mm(r.expected_error_m)),
+                         ("iterations", r.iterations), ("converged", r.converged),
+                         ("max displacement mm", _mm(r.max_displacement_m)),
+                         ("skin vertices", len(r.skin_vertices_m))], ("quantity", "value")))
+            print(table(list(zip(r.stage_names, r.stage_times_s)), ("stage", "time s")))
+            if args.out:
+                print(f"skin written to {args.out}")
+    return EXIT_OK if r.success else EXIT_FAILED
+
+
+def cmd_evaluate(args) -> int:
+    with _client(args) as robot:
+        r = robot.evaluate(args.scan, args.target, skip_global=args.skip_global, heatmap_path=args.heatmap or "",
+                           timeout_s=args.call_timeout)
+    if args.json:
+        emit_json(r)
+    else:
+        print(f"evaluate: {'ok' if r.success else 'FAILED'}: {r.message}")
+        if r.success:
+            print(table([("trusted", r.trusted), ("fitness", r.fitness), ("inlier rmse mm", _mm(r.inlier_rmse_m)),
+                         ("mean mm", _mm(r.mean_m)), ("p95 mm", _mm(r.p95_m)),
+                         ("hausdorff mm", _mm(r.hausdorff_m)), ("time s", r.time_s)], ("quantity", "value")))
+            if r.regions:
+                print(region_table(r.regions, "error per region (scan -> target)"))
+            if r.heatmap_path:
+                print(f"heat map: {r.heatmap_path}")
+    return EXIT_OK if r.success else EXIT_FAILED
+
+
+def cmd_status(args) -> int:
+    from mannequin.client import GraphUnavailable
+
+    with _client(args) as robot:
+        s = robot.status(listen_s=args.listen)
+    if not s.nodes:
+        raise GraphUnavailable("no mannequin node found on the graph (ROS_DOMAIN_ID "
+                               f"{_domain()}): start it with `mannequin_launch --mock`")
+    if args.json:
+        emit_json(s)
+        return EXIT_OK
+    print(f"nodes: {', '.join(s.nodes)}")
+    print(table([(k, "yes" if v else "MISSING") for k, v in s.available.items()], ("entry point", "available")))
+    if s.joint_positions:
+        print(table([(k, f"{v * 1e3:.2f} mm") for k, v in s.joint_positions.items()], ("joint", "position")))
+    if s.jamming:
+        print(table([(k, f"{v['pressure_pa'] / 1e3:.1f}", f"{v['setpoint_pa'] / 1e3:.1f}", v["jammed"], v["settled"])
+                     for k, v in s.jamming.items()], ("bar", "kPa", "setpoint kPa", "jammed", "settled")))
+    if s.diagnostics:
+        levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+        print(table([(d["name"], levels.get(d["level"], d["level"]), d["message"]) for d in s.diagnostics],
+                    ("device", "level", "message")))
+    return EXIT_OK
+
+
+def _domain() -> str:
+    import os
+
+    return os.environ.get("ROS_DOMAIN_ID", "0")
+
+
+def cmd_estop(args) -> int:
+    with _client(args) as robot:
+        r = robot.estop()
+    emit_json(r) if args.json else print(f"estop: {'ok' if r.success else 'FAILED'}: {r.message}")
+    return EXIT_OK if r.success else EXIT_FAILED
+
+
+def cmd_record(args) -> int:
+    with _client(args) as robot:
+        r = robot.record_start(name=args.name or "") if args.action == "start" else robot.record_stop()
+    if args.json:
+        emit_json(r)
+    else:
+        print(f"record {args.action}: {'ok' if r.success else 'FAILED'}: {r.message}")
+        for k, v in r.fields.items():
+            print(f"  {k}: {v}")
+    return EXIT_OK if r.success else EXIT_FAILED
+
+
+def cmd_design(args) -> int:
+    try:
+        from mannequin.design.cli import main as design_main
+    except ImportError as exc:
+        print(f"mannequin design: the design tools are not available ({exc})", file=sys.stderr)
+        return EXIT_FAILED
+    rc = design_main(list(args.design_args))
+    return int(rc or 0)
+
+
+def cmd_demo(args) -> int:
+    from mannequin.cli.demo import run_demo
+
+    return run_demo(args)
+
+
+def cmd_coverage(args) -> int:
+    try:
+        from mannequin.cli.coverage import run_coverage
+    except ImportError as exc:
+        print(f"mannequin coverage: not available yet ({exc})", file=sys.stderr)
+        return EXIT_FAILED
+    return run_coverage(args)
+
+
+# ----------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    # SUPPRESS: the option may come before or after the subcommand without one overriding the other.
+    common.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                        help="print one JSON document on stdout")
+    common.add_argument("--timeout", type=float, default=argparse.SUPPRESS, metavar="S",
+                        help="seconds to wait for the graph's servers (default 10)")
+    p = argparse.ArgumentParser(prog="mannequin", parents=[common],
+                                description="Operate the shape-changing mannequin shoulder.",
+                                epilog="exit codes: 0 ok, 1 failure reported by the graph, 2 usage, "
+                                       "3 graph unreachable / timeout")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    def target_opts(sp):
+        g = sp.add_mutually_exclusive_group(required=True)
+        g.add_argument("--target", metavar="FILE", help="target body mesh (PLY/OBJ/STL, metres, Z up)")
+        g.add_argument("--measurements", metavar="K=V,...",
+                       help="body measurements, SI or with units: shoulder_width=400mm,shoulder_slope=20deg,...")
+        sp.add_argument("--call-timeout", type=float, default=600.0, metavar="S",
+                        help="seconds to wait for the answer (default 600)")
+
+    sp = sub.add_parser("imitate", parents=[common], help="make the robot imitate a body (the whole trial)")
+    target_opts(sp)
+    sp.add_argument("--record", action="store_true", help="record the trial as a rosbag2")
+    sp.add_argument("--skip-scan", action="store_true", help="stop after settle (no scan / evaluation)")
+    sp.add_argument("--tolerance-mm", type=float, default=0.0, help="predictor accuracy [mm]; 0 = default")
+    sp.set_defaults(func=cmd_imitate)
+
+    sp = sub.add_parser("plan", parents=[common], help="plan commands for a body, without moving")
+    target_opts(sp)
+    sp.add_argument("--method", choices=("lsq", "per_patch"), default="lsq")
+    sp.set_defaults(func=cmd_plan)
+
+    sp = sub.add_parser("predict", parents=[common], help="predict the skin for joint positions")
+    sp.add_argument("--strokes", metavar="V,...", help="27 strokes (or 29 joint positions) in canonical order")
+    sp.add_argument("--joint", action="append", metavar="NAME=V", help="one joint position, repeatable")
+    sp.add_argument("--bar", action="append", metavar="NAME=P", help="one bar pressure (e.g. -80kPa), repeatable")
+    sp.add_argument("--fidelity", default="", choices=("", "laplacian", "fem_pass", "coupled", "reference"))
+    sp.add_argument("--tolerance-mm", type=float, default=0.0)
+    sp.add_argument("--marker", action="store_true", help="publish the skin on /deformation/skin")
+    sp.add_argument("--out", metavar="FILE", help="write the predicted skin mesh here")
+    sp.add_argument("--call-timeout", type=float, default=300.0, metavar="S")
+    sp.set_defaults(func=cmd_predict)
+
+    sp = sub.add_parser("evaluate", parents=[common], help="align a scan to a target and measure the error")
+    sp.add_argument("--scan", required=True, metavar="FILE")
+    sp.add_argument("--target", required=True, metavar="FILE")
+    sp.add_argument("--skip-global", action="store_true", help="trust the scan's pose: ICP refinement only")
+    sp.add_argument("--heatmap", metavar="PNG")
+    sp.add_argument("--call-timeout", type=float, default=120.0, metavar="S")
+    sp.set_defaults(func=cmd_evaluate)
+
+    sp = sub.add_parser("status", parents=[common], help="nodes, entry points, joints, jamming, diagnostics")
+    sp.add_argument("--listen", type=float, default=2.0, metavar="S", help="seconds to listen to topics")
+    sp.set_defaults(func=cmd_status)
+
+    sp = sub.add_parser("estop", parents=[common], help="stop every actuator, stepper and valve now")
+    sp.set_defaults(func=cmd_estop)
+
+    sp = sub.add_parser("record", parents=[common], help="start / stop a trial recording")
+    sp.add_argument("action", choices=("start", "stop"))
+    sp.add_argument("--name", help="trial name (start)")
+    sp.set_defaults(func=cmd_record)
+
+    sp = sub.add_parser("design", help="offline design tools (patches, actuator poses)", add_help=False)
+    sp.add_argument("design_args", nargs=argparse.REMAINDER)
+    sp.set_defaults(func=cmd_design)
+
+    sp = sub.add_parser("demo", parents=[common], help="start the mock graph, imitate a population body, "
+                                                       "record, plot, exit")
+    sp.add_argument("--out", default="results/demo", metavar="DIR")
+    sp.add_argument("--seed", type=int, default=7, help="population sample of the demo body")
+    sp.add_argument("--budget", type=float, default=170.0, metavar="S", help="overall time limit [s]")
+    sp.add_argument("--offline", action="store_true", help="do not start a graph: run the pipeline in-process")
+    sp.set_defaults(func=cmd_demo)
+
+    sp = sub.add_parser("coverage", parents=[common], help="which population bodies the robot can imitate")
+    sp.add_argument("--out", default="results/coverage", metavar="DIR")
+    sp.add_argument("--bodies", type=int, default=400, help="bodies per sex")
+    sp.add_argument("--tolerance-mm", type=float, default=5.0, help="imitated when the predicted p95 error <= this")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.set_defaults(func=cmd_coverage)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)  # exits 2 on a usage error
+    args.json = getattr(args, "json", False)
+    args.timeout = getattr(args, "timeout", 10.0)
+    from mannequin.client import GraphUnavailable
+
+    try:
+        return int(args.func(args))
+    except (UsageError, ValueError) as exc:
+        print(f"mannequin {args.command}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (GraphUnavailable, TimeoutError) as exc:
+        print(f"mannequin {args.command}: graph unreachable: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE
+    except KeyboardInterrupt:
+        print(f"mannequin {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
