@@ -55,6 +55,9 @@ class TetModel:
     grad: np.ndarray
     rows: np.ndarray
     cols: np.ndarray
+    csr_indptr: np.ndarray = None
+    csr_indices: np.ndarray = None
+    csr_slot: np.ndarray = None
 
     @property
     def n_dof(self):
@@ -109,7 +112,15 @@ def make_model(rest_m, tets, mu_pa, lam_pa):
     t = tets.shape[0]
     mu = np.broadcast_to(np.asarray(mu_pa, dtype=float), (t,)).copy()
     lam = np.broadcast_to(np.asarray(lam_pa, dtype=float), (t,)).copy()
-    return TetModel(rest_m, tets, mu, lam, dm_inv, det / 6.0, grad, rows, cols)
+    # CSR pattern once: each COO triplet's slot in the CSR data array
+    n = 3 * rest_m.shape[0]
+    key = rows * n + cols
+    uniq, slot = np.unique(key, return_inverse=True)
+    r_u = uniq // n
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(r_u, minlength=n), out=indptr[1:])
+    return TetModel(rest_m, tets, mu, lam, dm_inv, det / 6.0, grad, rows, cols,
+                    indptr, (uniq % n).astype(np.int64), slot.ravel())
 
 
 def with_material(model, mu_pa, lam_pa):
@@ -118,7 +129,8 @@ def with_material(model, mu_pa, lam_pa):
     mu = np.broadcast_to(np.asarray(mu_pa, dtype=float), (t,)).copy()
     lam = np.broadcast_to(np.asarray(lam_pa, dtype=float), (t,)).copy()
     return TetModel(model.rest_m, model.tets, mu, lam, model.dm_inv, model.volume_m3,
-                    model.grad, model.rows, model.cols)
+                    model.grad, model.rows, model.cols, model.csr_indptr, model.csr_indices,
+                    model.csr_slot)
 
 
 def deformation_gradient(model, x):
@@ -215,4 +227,5 @@ def hessian(model, x, project=False):
     """Sparse Hessian d2E/dx2 (3N, 3N) CSR, dof order (node, xyz)."""
     ke = element_hessians(model, x, project=project)
     n = model.n_dof
-    return sp.coo_matrix((ke.ravel(), (model.rows, model.cols)), shape=(n, n)).tocsr()
+    data = np.bincount(model.csr_slot, weights=ke.ravel(), minlength=model.csr_indices.size)
+    return sp.csr_matrix((data, model.csr_indices, model.csr_indptr), shape=(n, n))

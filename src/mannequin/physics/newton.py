@@ -29,8 +29,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse.linalg as spla
+import scipy.sparse as sp
 
+from . import linsolve
 from . import neohookean as nh
 
 
@@ -147,16 +148,21 @@ def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force
             iters += 1
             dx = np.zeros(3 * n)
             dx[cdof] = gap
+            step = None
             for project in (False, True):
-                h = nh.hessian(model, x, project=project).tocsc()
-                rhs = -g.ravel()[fdof] - h[fdof][:, cdof] @ dx[cdof]
+                h = nh.hessian(model, x, project=project)
+                h_ff = h[fdof][:, fdof]
+                rhs = -g.ravel()[fdof] - (h[fdof][:, cdof] @ dx[cdof] if cdof.size else 0.0)
                 try:
-                    step = spla.spsolve(h[fdof][:, fdof], rhs)
-                except RuntimeError:
-                    step = np.full(fdof.size, np.nan)
-                if np.all(np.isfinite(step)) and (gap_norm > 0 or step @ g.ravel()[fdof] < 0):
+                    if project:  # PSD but maybe singular: tiny shift keeps it definite
+                        h_ff = h_ff + sp.identity(fdof.size) * (1e-10 * h_ff.diagonal().max())
+                    cand = linsolve.solve_spd(h_ff, rhs)
+                except linsolve.NotPositiveDefinite:
+                    continue
+                if np.all(np.isfinite(cand)) and (gap_norm > 0 or cand @ g.ravel()[fdof] < 0):
+                    step = cand
                     break
-            else:
+            if step is None:
                 step = -g.ravel()[fdof] / max(h.diagonal()[fdof].max(), 1e-30)
             dx[fdof] = step
             dx = dx.reshape(n, 3)
