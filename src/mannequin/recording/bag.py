@@ -1,0 +1,450 @@
+"""rosbag2 (MCAP) trial bags written with the pure-Python ``rosbags`` library, without ROS.
+
+A bag is a directory ``<bag>/`` holding ``<bag>.mcap`` and ``metadata.yaml``, the layout that
+``ros2 bag info`` / ``ros2 bag play`` read. Messages arrive already CDR-serialised (what an
+rclpy ``raw=True`` subscription delivers, or ``rclpy.serialization.serialize_message``), so
+the writer never needs ROS: it only needs each topic's type name, and the type's message
+definition and RIHS01 hash, which come from rosbags' Jazzy type store plus the installed
+``share/<pkg>/msg/*.msg`` files for custom types (``mannequin_interfaces``).
+
+Crash safety (the bag survives SIGKILL of the recorder, readable up to its last flush)
+-------------------------------------------------------------------------------------
+An MCAP file is only readable by rosbags once it ends in a summary and a footer, which a
+plain writer writes on close. :meth:`TrialBagWriter.flush` therefore *checkpoints* the file::
+
+    file = [magic, header][data: chunk 1 ... chunk k][tail_k: metadata record, summary, footer]
+
+On each flush, the pending chunk (messages since the last flush) and a new tail (summary
+indexing chunks 1..k+1, statistics, footer) are serialised in memory and written with
+**one** ``pwrite`` at the offset where ``tail_k`` began. The new bytes are always longer
+than the old tail (a chunk plus a summary with one more chunk index), so the file goes from
+one complete MCAP file straight to the next one: there is no moment at which a killed
+process leaves a file without a footer, except if the kernel is interrupted inside that one
+write. After the MCAP file, ``metadata.yaml`` is replaced atomically (write a temporary
+file, ``os.replace``). Optional ``fsync`` makes the checkpoint survive power loss too.
+
+Data written after the last flush is lost (at most one flush period, 1 s by default). For the
+remaining corner case (a kill inside the single write, or a bag from another writer with no
+footer), :func:`recover_bag` scans the file record by record, keeps every complete chunk and
+writes a new, complete bag (what ``mcap recover`` / ``ros2 bag reindex`` do for rosbag2).
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import struct
+import sys
+import zlib
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.interfaces import Nodetype
+
+__all__ = [
+    "TrialBagWriter",
+    "typestore_for",
+    "read_bag",
+    "bag_custom_data",
+    "bag_message_counts",
+    "recover_bag",
+]
+
+ROSBAG2_VERSION = 9  # metadata version written by Jazzy's rosbag2
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def _share_dirs() -> list[Path]:
+    """``share/`` directories to search for interface definitions (ament prefixes, then venv)."""
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    return [Path(p) / "share" for p in prefixes]
+
+
+def _find_msg_file(msgtype: str) -> Path | None:
+    pkg, kind, name = msgtype.split("/")
+    for share in _share_dirs():
+        candidate = share / pkg / kind / f"{name}.msg"
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _normalise_type(msgtype: str) -> str:
+    """``pkg/Name`` or ``pkg/msg/Name`` -> ``pkg/msg/Name``; anything else is an error."""
+    parts = msgtype.strip().split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3 or not all(parts) or parts[1] != "msg":
+        raise ValueError(f"message type {msgtype!r} is not of the form 'pkg/msg/Name'")
+    return "/".join(parts)
+
+
+def typestore_for(msgtypes: Iterable[str]):
+    """A rosbags type store knowing ``msgtypes``: ROS 2 Jazzy's standard types plus any custom
+    type (and its custom dependencies) read from an installed ``share/<pkg>/msg/<Name>.msg``.
+
+    Raises ValueError naming the type if it is neither standard nor installed.
+    """
+    store = get_typestore(Stores.ROS2_JAZZY)
+    pending = [_normalise_type(t) for t in msgtypes]
+    found: dict[str, Any] = {}
+    while pending:
+        msgtype = pending.pop()
+        if msgtype in store.fielddefs or msgtype in found:
+            continue
+        path = _find_msg_file(msgtype)
+        if path is None:
+            raise ValueError(
+                f"message type {msgtype!r} is not a ROS 2 Jazzy standard type and no "
+                f"{msgtype.split('/')[-1]}.msg is installed under share/{msgtype.split('/')[0]}/msg"
+            )
+        types = get_types_from_msg(path.read_text(encoding="utf-8"), msgtype)
+        found.update(types)
+        # A custom type may use other custom types (fields, arrays, sequences of them).
+        for _, fields in types.values():
+            for _, (kind, detail) in fields:
+                inner = detail[0] if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE) else (kind, detail)
+                if inner[0] == Nodetype.NAME:
+                    pending.append(inner[1])
+    store.register(found)
+    return store
+
+
+class _TailBuffer(io.BytesIO):
+    """In-memory stand-in for the MCAP file from byte ``base`` on: ``tell()`` reports file
+    offsets, so rosbags' MCAP writer computes the right chunk and summary offsets, and
+    ``close()`` does nothing, so the writer's end-of-file code can run at every flush."""
+
+    def __init__(self, base: int) -> None:
+        super().__init__()
+        self.base = base
+
+    def tell(self) -> int:  # type: ignore[override]
+        return self.base + super().tell()
+
+    def close(self) -> None:  # noqa: D401 - keep the buffer readable
+        pass
+
+
+class TrialBagWriter:
+    """Write one trial into a rosbag2 bag (MCAP storage) that stays readable after a crash.
+
+    ``topics`` maps topic name -> message type (``pkg/msg/Name``). Usage::
+
+        with TrialBagWriter(path, {"/trial/result": "std_msgs/msg/String"}) as bag:
+            bag.write("/trial/result", t_ns, cdr_bytes)
+            bag.flush()                     # checkpoint: readable up to here if killed now
+
+    ``compression="zstd"`` compresses each MCAP chunk (rosbag2's storage compression for MCAP).
+    """
+
+    def __init__(self, path: str | Path, topics: Mapping[str, str], *,
+                 compression: str = "none", fsync: bool = True,
+                 custom_data: Mapping[str, str] | None = None) -> None:
+        self.path = Path(path)
+        if not topics:
+            raise ValueError("a trial bag needs at least one topic")
+        for topic in topics:
+            if not isinstance(topic, str) or not topic.startswith("/"):
+                raise ValueError(f"topic {topic!r} must be an absolute name starting with '/'")
+        if compression not in ("none", "zstd"):
+            raise ValueError(f"compression must be 'none' or 'zstd', got {compression!r}")
+        if self.path.exists():
+            raise ValueError(f"bag path {self.path} exists already; a bag is never overwritten")
+        self.topics = {t: _normalise_type(ty) for t, ty in topics.items()}
+        self.compression = compression
+        self.fsync = fsync
+        self._store = typestore_for(self.topics.values())
+        self._writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
+        if compression == "zstd":
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        for key, value in (custom_data or {}).items():
+            self.set_custom_data(key, value)
+        self._connections: dict[str, Any] = {}
+        self._file = None
+        self._data_end = 0  # file offset where the current tail (summary, footer) starts
+        self._spilled = b""  # chunks rosbags closed by itself (1 MiB), not yet on disk
+        self.counts: dict[str, int] = {t: 0 for t in self.topics}
+        self.flush_count = 0
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def open(self) -> "TrialBagWriter":
+        """Create the bag directory and register every topic; writes a first checkpoint so
+        even an empty bag is a valid one."""
+        parent = self.path.parent
+        if not parent.exists():
+            parent.mkdir(parents=True, exist_ok=True)
+        if not os.access(parent, os.W_OK):
+            raise PermissionError(f"bag directory {parent} is not writable")
+        self._writer.open()
+        for topic, msgtype in self.topics.items():
+            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+        storage = self._writer.storage
+        self._file = storage.bio
+        self._file.flush()
+        self._data_end = self._file.tell()
+        self.flush()
+        return self
+
+    def __enter__(self) -> "TrialBagWriter":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._file is not None
+
+    @property
+    def mcap_path(self) -> Path:
+        return self.path / f"{self.path.name}.mcap"
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Store ``key: value`` (strings) in the bag's ``metadata.yaml`` ``custom_data``
+        (written at the next flush), where ``ros2 bag info``-style tools show it."""
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise ValueError(f"custom data must be str -> str, got {key!r}: {type(value).__name__}")
+        self._writer.set_custom_data(key, value)
+
+    # -- writing -----------------------------------------------------------------------------
+    def write(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
+        """Append one CDR-serialised message received at ``t_ns`` (ns since the epoch)."""
+        if self._file is None:
+            raise ValueError(f"bag {self.path} is not open")
+        conn = self._connections.get(topic)
+        if conn is None:
+            raise ValueError(f"topic {topic!r} is not one of this bag's topics {sorted(self.topics)}")
+        if not isinstance(t_ns, int) or t_ns < 0:
+            raise ValueError(f"timestamp must be a non-negative integer of ns, got {t_ns!r}")
+        storage = self._writer.storage
+        # Keep every chunk in memory until a flush so the file on disk only ever holds
+        # complete checkpoints (rosbags would otherwise write a chunk at 1 MiB by itself).
+        real, storage.bio = storage.bio, _TailBuffer(self._data_end + len(self._spilled))
+        try:
+            self._writer.write(conn, t_ns, bytes(data))
+            spilled = storage.bio.getvalue()
+        finally:
+            storage.bio = real
+        if spilled:  # a chunk overflowed 1 MiB: its bytes go out with the next flush
+            self._spilled += spilled
+        self.counts[topic] += 1
+
+    def write_message(self, topic: str, t_ns: int, msg) -> None:
+        """Serialise an rclpy message with ``rclpy.serialization`` and write it (needs rclpy)."""
+        from rclpy.serialization import serialize_message
+
+        self.write(topic, t_ns, serialize_message(msg))
+
+    def flush(self) -> int:
+        """Checkpoint: make the bag on disk complete up to every message written so far.
+
+        Returns the MCAP file size in bytes after the checkpoint.
+        """
+        if self._file is None:
+            raise ValueError(f"bag {self.path} is not open")
+        writer, storage = self._writer, self._writer.storage
+        spilled, self._spilled = self._spilled, b""
+        buf = _TailBuffer(self._data_end + len(spilled))
+        real, storage.bio = storage.bio, buf
+        final_meta = writer.metapath
+        staged_meta = self.path / ".metadata.checkpoint.yaml"
+        try:
+            if storage.chunk.bio.tell():
+                if not storage.chunk.msgs:  # schemas and channels only (the first flush)
+                    storage.chunk.message_start_time = storage.chunk.message_end_time = 0
+                storage.close_chunk()
+            new_data_end = buf.tell()
+            writer.metapath = staged_meta
+            writer.close()  # writes the tail into buf and the metadata to the staged file
+        finally:
+            writer.storage = storage
+            writer.metapath = final_meta
+            storage.bio = real
+        blob = spilled + buf.getvalue()
+        fd = self._file.fileno()
+        os.pwrite(fd, blob, self._data_end)
+        end = self._data_end + len(blob)
+        os.ftruncate(fd, end)
+        if self.fsync:
+            os.fsync(fd)
+        os.replace(staged_meta, final_meta)
+        self._data_end = new_data_end
+        self.flush_count += 1
+        return end
+
+    def close(self) -> None:
+        """Final checkpoint and close the file. Closing twice is harmless."""
+        if self._file is None:
+            return
+        self.flush()
+        self._file.close()
+        self._file = None
+        self._writer.storage = None
+
+
+# -- reading ----------------------------------------------------------------------------------
+def _reader(path: str | Path) -> AnyReader:
+    path = Path(path)
+    if not (path / "metadata.yaml").is_file():
+        raise ValueError(f"{path} is not a rosbag2 bag (no metadata.yaml); try recover_bag()")
+    return AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY))
+
+
+def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
+    """Every message of the bag: ``{topic: [(t_ns, msg), ...]}`` in time order, deserialised
+    by rosbags' AnyReader from the definitions stored in the bag (an independent reader: no
+    rclpy). Topics without messages map to an empty list."""
+    out: dict[str, list[tuple[int, Any]]] = {}
+    with _reader(path) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in set(topics)]
+        for c in conns:
+            out.setdefault(c.topic, [])
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            out[conn.topic].append((t_ns, _deserialize(reader, raw, conn.msgtype)))
+    return out
+
+
+def _deserialize(reader: AnyReader, raw: bytes, msgtype: str):
+    """Deserialise CDR, tolerating trailing bytes after the last field.
+
+    Why: Fast-CDR 2 (Jazzy's rmw_fastrtps, also rclpy's ``serialize_message``) sizes the
+    buffer as if every *empty* sequence of 8-byte elements were 8-aligned, but does not
+    align when writing it, so e.g. a JammingState with empty arrays carries up to 8 trailing
+    bytes. rosbags accepts at most 3 bytes of end padding and refuses such messages; every
+    field has been read by then, so decoding without the length check is exact.
+    """
+    try:
+        return reader.deserialize(raw, msgtype)
+    except Exception as exc:  # noqa: BLE001 - rosbags wraps the error in AnyReaderError
+        if "size mismatch" not in str(exc):
+            raise
+    store = reader.typestore
+    msgdef = store.get_msgdef(msgtype)
+    little = raw[1] == 1  # CDR encapsulation: 0x0001 = CDR little endian
+    func = msgdef.deserialize_cdr_le if little else msgdef.deserialize_cdr_be
+    message, _ = func(raw[4:], 0, msgdef.cls, store)
+    return message
+
+
+def bag_custom_data(path: str | Path) -> dict[str, str]:
+    """The bag's ``custom_data`` (trial metadata) from ``metadata.yaml``."""
+    meta = Path(path) / "metadata.yaml"
+    if not meta.is_file():
+        raise ValueError(f"{path} is not a rosbag2 bag (no metadata.yaml)")
+    info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+    return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+
+
+def bag_message_counts(path: str | Path) -> dict[str, int]:
+    """Messages per topic as indexed in the bag (no deserialisation)."""
+    with _reader(path) as reader:
+        return {name: info.msgcount for name, info in reader.topics.items()}
+
+
+# -- recovery ---------------------------------------------------------------------------------
+def _records(bio: io.BytesIO | memoryview, end: int, start: int = 0):
+    """Yield ``(op, body)`` of every complete MCAP record in ``bio[start:end]``; stop at the
+    first incomplete one (the cut of a truncated file)."""
+    pos = start
+    while pos + 9 <= end:
+        op = bio[pos]
+        (length,) = struct.unpack_from("<Q", bio, pos + 1)
+        if pos + 9 + length > end:
+            return
+        yield op, bio[pos + 9:pos + 9 + length]
+        pos += 9 + length
+
+
+def _string(buf, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
+
+
+def _decode_chunk(body) -> memoryview | None:
+    """Records of a chunk, or None when it is damaged (CRC mismatch, unknown compression)."""
+    _, _, size, crc = struct.unpack_from("<QQQI", body, 0)
+    compression, pos = _string(body, 28)
+    (clen,) = struct.unpack_from("<Q", body, pos)
+    data = bytes(body[pos + 8:pos + 8 + clen])
+    if len(data) != clen:
+        return None
+    if compression == "zstd":
+        if sys.version_info >= (3, 14):
+            from compression import zstd
+        else:
+            from backports import zstd
+        data = zstd.decompress(data)
+    elif compression:
+        return None
+    if len(data) != size or (crc and zlib.crc32(data) != crc):
+        return None
+    return memoryview(data)
+
+
+def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
+    """Rebuild a complete bag from a damaged one (MCAP file without footer, or missing
+    ``metadata.yaml``): scan the MCAP file from its start, keep every complete chunk (and
+    unchunked message), and write them into a new bag ``out`` (default ``<path>_recovered``).
+    The custom data of the last good ``metadata.yaml`` is carried over. Returns ``out``.
+    """
+    path = Path(path)
+    files = sorted(path.glob("*.mcap"))
+    if len(files) != 1:
+        raise ValueError(f"{path} must hold exactly one .mcap file to recover, found {len(files)}")
+    raw = memoryview(files[0].read_bytes())
+    if bytes(raw[:8]) != MCAP_MAGIC:
+        raise ValueError(f"{files[0]} is not an MCAP file (bad magic)")
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    messages: list[tuple[int, str, bytes]] = []
+
+    def visit(op: int, body) -> None:
+        if op == 0x03:
+            (sid,) = struct.unpack_from("<H", body, 0)
+            schemas[sid], _ = _string(body, 2)
+        elif op == 0x04:
+            cid, sid = struct.unpack_from("<HH", body, 0)
+            topic, _ = _string(body, 4)
+            channels[cid] = (topic, schemas.get(sid, ""))
+        elif op == 0x05:
+            cid, _, t_ns = struct.unpack_from("<HIQ", body, 0)
+            if cid in channels:
+                messages.append((t_ns, channels[cid][0], bytes(body[22:])))
+
+    for op, body in _records(raw, len(raw), 8):
+        if op == 0x06:
+            inner = _decode_chunk(body)
+            if inner is not None:
+                for iop, ibody in _records(inner, len(inner)):
+                    visit(iop, ibody)
+        elif op in (0x0F, 0x02):  # data end / footer: what follows is the (old) summary
+            break
+        else:
+            visit(op, body)
+    custom: dict[str, str] = {}
+    try:
+        custom = bag_custom_data(path)
+    except Exception:  # noqa: BLE001 - metadata.yaml missing or damaged: nothing to carry over
+        pass
+    out = Path(out) if out is not None else path.with_name(path.name + "_recovered")
+    topics = {topic: msgtype for topic, msgtype in channels.values()}
+    if not topics:
+        raise ValueError(f"{files[0]} holds no complete channel record: nothing to recover")
+    custom["recovered_from"] = str(path)
+    with TrialBagWriter(out, topics, custom_data=custom) as bag:
+        for t_ns, topic, data in sorted(messages, key=lambda m: m[0]):
+            bag.write(topic, t_ns, data)
+    return out
+
+
+def metadata_json(**fields: Any) -> str:
+    """Trial metadata as compact, key-sorted JSON (the form stored in ``custom_data``)."""
+    return json.dumps(fields, sort_keys=True, separators=(",", ":"), default=str)
