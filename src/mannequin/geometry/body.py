@@ -1,0 +1,224 @@
+"""Parametric upper-body model (MakeHuman CC0 targets, numpy only) and a population sampler.
+
+The data file ``mannequin/data/upper_body.npz`` is made by
+``scripts/derive_body_data.py`` from the ``anny`` wheel: the HM08 base mesh
+restricted to the robot's region (neck, shoulders, chest, back, upper arms),
+in metres, REP 103 axes (x forward, y left, z up), and the morph-target deltas
+restricted to the same vertices.
+
+Blending follows anny (``anny.models.phenotype.phenotype_blendshape_weights``):
+every phenotype value ``v`` is turned into piecewise-linear interpolation
+coefficients over its anchors (``gender``: male 0, female 1; ``age``:
+young 2/3, old 1 in anny's scale; ``muscle``/``weight``: min 0, average 0.5,
+max 1; ``height``: min 0, max 1; ``proportions``: ideal 0, uncommon 1;
+race values normalised to sum 1), and a macro target made of components
+``(c_1, ..., c_k)`` gets the weight ``prod_i coeff(c_i)``.  Vertices are
+
+    x = x_base + sum_k w_k(params) D_k + sum_j (max(s_j, 0) D_j^+ + max(-s_j, 0) D_j^-)
+
+with local targets ``s_j`` in [-1, 1] (MakeHuman's ``decr|incr`` modifiers).
+Only adult ages are derived (anny age in [2/3, 1], i.e. 25 to 90 years on
+MakeHuman's age scale); younger ages raise ``ValueError``.
+
+The output frame is ``mannequin_base``: the centroid of the torso's lower cut
+loop is the origin, so bodies of different stature stand on the same base.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import pathlib
+from typing import Mapping
+
+import numpy as np
+import trimesh
+
+DATA_PATH = pathlib.Path(__file__).resolve().parent.parent / "data" / "upper_body.npz"
+
+MACRO_PARAMS = ("gender", "age", "muscle", "weight", "height", "proportions")
+RACE_PARAMS = ("african", "asian", "caucasian")
+LOCAL_PARAMS = (
+    "shoulder_dist", "neck_circ", "upperarm_circ", "bust_circ", "frontchest_dist",
+    "torso_depth", "torso_vshape", "pectoral", "dorsi", "deltoid", "neck_height",
+)
+ALL_PARAMS = MACRO_PARAMS + RACE_PARAMS + LOCAL_PARAMS
+DEFAULTS = {**{k: 0.5 for k in MACRO_PARAMS}, "age": 2.0 / 3.0,
+            **{k: 1.0 / 3.0 for k in RACE_PARAMS}, **{k: 0.0 for k in LOCAL_PARAMS}}
+
+_ANCHORS = {
+    "gender": (("male", "female"), (0.0, 1.0)),
+    "age": (("young", "old"), (2.0 / 3.0, 1.0)),
+    "muscle": (("minmuscle", "averagemuscle", "maxmuscle"), (0.0, 0.5, 1.0)),
+    "weight": (("minweight", "averageweight", "maxweight"), (0.0, 0.5, 1.0)),
+    "height": (("minheight", "maxheight"), (0.0, 1.0)),
+    "proportions": (("idealproportions", "uncommonproportions"), (0.0, 1.0)),
+}
+
+
+def age_from_years(years) -> np.ndarray:
+    """anny age parameter of an adult age in years (MakeHuman: young = 25 y, old = 90 y).
+
+    Ages below 25 years map to 'young' (the child targets are not derived)."""
+    years = np.asarray(years, dtype=float)
+    return 2.0 / 3.0 + np.clip(years - 25.0, 0.0, 65.0) / 65.0 / 3.0
+
+
+def interpolation_coefficients(value: np.ndarray, anchors) -> np.ndarray:
+    """(B, n) hat-function coefficients of ``value`` (B,) on increasing ``anchors`` (n,), clamped."""
+    a = np.asarray(anchors, dtype=float)
+    v = np.clip(np.asarray(value, dtype=float), a[0], a[-1])
+    idx = np.clip(np.searchsorted(a, v, side="left"), 1, len(a) - 1)
+    alpha = (v - a[idx - 1]) / (a[idx] - a[idx - 1])
+    out = np.zeros((len(v), len(a)))
+    rows = np.arange(len(v))
+    out[rows, idx - 1] = 1.0 - alpha
+    out[rows, idx] = alpha
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class BodyData:
+    """Arrays of the derived upper-body model (see module docstring)."""
+
+    vertices_m: np.ndarray          # (n, 3) base mesh
+    faces: np.ndarray               # (m, 3)
+    macro_labels: tuple             # (K,) "block-comp-comp-..."
+    macro_deltas_m: np.ndarray      # (K, n, 3)
+    local_deltas_m: np.ndarray      # (L, 2, n, 3) decr / incr
+    landmark_vertices_m: np.ndarray  # (2, 3) head top, sole
+    landmark_macro_deltas_m: np.ndarray  # (K, 2, 3)
+    landmark_local_deltas_m: np.ndarray  # (L, 2, 2, 3)
+    dominant_bone: np.ndarray       # (n,) index into bone_names
+    bone_names: tuple
+    bottom_loop: np.ndarray         # vertex indices of the torso's lower cut loop
+    source_index: np.ndarray        # (n,) vertex index in MakeHuman's base.obj
+
+
+@functools.lru_cache(maxsize=4)
+def load_body_data(path: str | None = None) -> BodyData:
+    """Load and de-quantise ``upper_body.npz`` (cached)."""
+    p = pathlib.Path(path) if path else DATA_PATH
+    if not p.exists():
+        raise FileNotFoundError(f"{p} missing: run scripts/derive_body_data.py")
+    d = np.load(p)
+    if tuple(d["local_names"]) != LOCAL_PARAMS:
+        raise ValueError(f"{p}: local targets {tuple(d['local_names'])} != {LOCAL_PARAMS}")
+    faces = d["faces"].astype(np.int64)
+    mesh = trimesh.Trimesh(d["vertices_m"], faces, process=False)
+    loops = [np.asarray(e.points) for e in mesh.outline().entities]
+    bottom = min(loops, key=lambda pts: mesh.vertices[pts, 2].mean())
+    return BodyData(
+        vertices_m=d["vertices_m"],
+        faces=faces,
+        macro_labels=tuple(str(s) for s in d["macro_labels"]),
+        macro_deltas_m=d["macro_deltas_q"] * d["macro_scale_m"][:, None, None],
+        local_deltas_m=d["local_deltas_q"] * d["local_scale_m"][:, :, None, None],
+        landmark_vertices_m=d["landmark_vertices_m"],
+        landmark_macro_deltas_m=d["landmark_macro_deltas_m"],
+        landmark_local_deltas_m=d["landmark_local_deltas_m"],
+        dominant_bone=d["dominant_bone"].astype(np.int64),
+        bone_names=tuple(str(s) for s in d["bone_names"]),
+        bottom_loop=np.unique(bottom),
+        source_index=d["source_index"].astype(np.int64),
+    )
+
+
+def _as_batch(params) -> dict[str, np.ndarray]:
+    """Dict of (B,) arrays with defaults filled in; unknown names / NaN / ranges -> ValueError."""
+    if isinstance(params, Mapping):
+        params = [params]
+    params = list(params)
+    if not params:
+        raise ValueError("no body parameters given")
+    for p in params:
+        unknown = set(p) - set(ALL_PARAMS)
+        if unknown:
+            raise ValueError(f"unknown body parameters {sorted(unknown)}; known: {ALL_PARAMS}")
+    out = {k: np.array([float(p.get(k, DEFAULTS[k])) for p in params]) for k in ALL_PARAMS}
+    for k, v in out.items():
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"body parameter {k!r} is not finite: {v}")
+    for k in MACRO_PARAMS + RACE_PARAMS:
+        if np.any((out[k] < 0.0) | (out[k] > 1.0)):
+            raise ValueError(f"body parameter {k!r} must be in [0, 1], got {out[k]}")
+    if np.any(out["age"] < 2.0 / 3.0 - 1e-12):
+        raise ValueError("age below 2/3 (25 years) is not derived: adult bodies only "
+                         "(use age_from_years)")
+    for k in LOCAL_PARAMS:
+        if np.any(np.abs(out[k]) > 1.0):
+            raise ValueError(f"local target {k!r} must be in [-1, 1], got {out[k]}")
+    return out
+
+
+def macro_weights(params, labels: tuple) -> np.ndarray:
+    """(B, K) macro-target weights ``prod_i coeff(component_i)`` (anny's blending)."""
+    b = _as_batch(params)
+    coeff = {}
+    for name, (variations, anchors) in _ANCHORS.items():
+        c = interpolation_coefficients(b[name], anchors)
+        coeff.update({var: c[:, i] for i, var in enumerate(variations)})
+    race = np.stack([b[r] for r in RACE_PARAMS], axis=1)
+    total = race.sum(axis=1, keepdims=True)
+    race = np.where(total > 0, race / np.where(total > 0, total, 1.0), 1.0 / 3.0)
+    coeff.update({r: race[:, i] for i, r in enumerate(RACE_PARAMS)})
+    n = len(b["gender"])
+    w = np.ones((n, len(labels)))
+    for k, label in enumerate(labels):
+        for comp in label.split("-")[1:]:
+            w[:, k] *= coeff[comp]
+    return w
+
+
+def local_weights(params) -> np.ndarray:
+    """(B, L, 2) weights of the decr / incr local targets: (max(-s, 0), max(s, 0))."""
+    b = _as_batch(params)
+    s = np.stack([b[k] for k in LOCAL_PARAMS], axis=1)
+    return np.stack([np.maximum(-s, 0.0), np.maximum(s, 0.0)], axis=2)
+
+
+class BodyModel:
+    """Upper-body shapes from phenotype parameters, in metres, frame ``mannequin_base``.
+
+    ``params`` is a mapping with any of ``ALL_PARAMS`` (missing ones take
+    ``DEFAULTS``): macro phenotypes in [0, 1] (anny's conventions, see the module
+    docstring) and local targets in [-1, 1].
+    """
+
+    def __init__(self, path: str | None = None):
+        self.data = load_body_data(path)
+        d = self.data
+        self._macro = d.macro_deltas_m.reshape(len(d.macro_labels), -1)
+        self._local = d.local_deltas_m.reshape(len(LOCAL_PARAMS) * 2, -1)
+        self.faces = d.faces
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.data.vertices_m)
+
+    def vertices(self, params) -> np.ndarray:
+        """(B, n, 3) vertices (or (n, 3) for a single mapping), origin at the lower loop centroid."""
+        single = isinstance(params, Mapping)
+        wm = macro_weights(params, self.data.macro_labels)
+        wl = local_weights(params).reshape(len(wm), -1)
+        x = self.data.vertices_m.reshape(1, -1) + wm @ self._macro + wl @ self._local
+        x = x.reshape(len(wm), -1, 3)
+        x -= x[:, self.data.bottom_loop].mean(axis=1, keepdims=True)
+        return x[0] if single else x
+
+    def body(self, params) -> trimesh.Trimesh:
+        """Triangle mesh of one body (metres, REP 103, mannequin_base)."""
+        if not isinstance(params, Mapping):
+            raise ValueError("body() takes one parameter mapping; use vertices() for a batch")
+        return trimesh.Trimesh(self.vertices(params), self.faces, process=False)
+
+    def stature_m(self, params) -> np.ndarray:
+        """Stature (head-top to sole height) in metres, (B,) or scalar, from two landmark vertices."""
+        single = isinstance(params, Mapping)
+        d = self.data
+        wm = macro_weights(params, d.macro_labels)
+        wl = local_weights(params)
+        lm = (d.landmark_vertices_m[None]
+              + np.einsum("bk,kpc->bpc", wm, d.landmark_macro_deltas_m)
+              + np.einsum("bls,lspc->bpc", wl, d.landmark_local_deltas_m))
+        h = lm[:, 0, 2] - lm[:, 1, 2]
+        return float(h[0]) if single else h
