@@ -54,6 +54,8 @@ __all__ = [
     "bag_custom_data",
     "bag_message_counts",
     "recover_bag",
+    "metadata_json",
+    "software_version",
 ]
 
 ROSBAG2_VERSION = 9  # metadata version written by Jazzy's rosbag2
@@ -448,3 +450,23 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
 def metadata_json(**fields: Any) -> str:
     """Trial metadata as compact, key-sorted JSON (the form stored in ``custom_data``)."""
     return json.dumps(fields, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def software_version() -> dict[str, str]:
+    """What produced a bag: the package version and, in a git checkout, ``git describe``."""
+    import importlib.metadata
+    import subprocess
+
+    info = {"package": "mannequin"}
+    try:
+        info["version"] = importlib.metadata.version("mannequin")
+    except importlib.metadata.PackageNotFoundError:
+        info["version"] = "unknown"
+    try:
+        described = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--tags"], cwd=Path(__file__).parent,
+            capture_output=True, text=True, timeout=5, check=True)
+        info["git"] = described.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        info["git"] = "unknown"  # installed package: no repository around it
+    return info
