@@ -131,8 +131,10 @@ class SerialLink:
         with self.lock:
             self._close_port()
             try:
+                # generous write timeout: pyserial raises it after a completed write when the
+                # thread was merely descheduled; a vanished device fails the write at once anyway
                 self.port = serial.Serial(self.device, self.baud, timeout=self.timeout_s,
-                                          write_timeout=self.timeout_s, exclusive=True)
+                                          write_timeout=max(1.0, 10 * self.timeout_s), exclusive=True)
                 self.port.reset_input_buffer()
             except (serial.SerialException, OSError, ValueError) as exc:
                 self._disconnected(f"cannot open {self.device}: {exc}")
@@ -201,6 +203,8 @@ class SerialLink:
                 try:
                     self.port.write(wire)
                     reply = self._await(self.seq)
+                except serial.SerialTimeoutException:
+                    reply = None   # the same seq is retried; the firmware de-duplicates
                 except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                     # TypeError/AttributeError: pyserial internals after the fd vanished
                     self._disconnected(f"lost {self.device}: {exc}")

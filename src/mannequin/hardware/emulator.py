@@ -683,3 +683,6 @@ class EmulatedRobot:
 
     def of_type(self, board_type: str) -> dict[str, PtyDevice]:
         return {n: self.devices[n] for n in boards_of_type(self.cfg, board_type)}
+
+
+MotionFirmwareTypes = (ActuatorFirmware, StepperFirmware)
