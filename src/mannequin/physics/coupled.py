@@ -81,13 +81,17 @@ class CoupledSolver:
     """
 
     def __init__(self, scene, lambda_over_mu=mat.LAMBDA_OVER_MU, laplacian_weight=100.0,
-                 asap_iterations=2, newton_tol=1e-6, newton_max_iter=60, load_steps=2):
+                 asap_iterations=2, newton_tol=1e-6, newton_max_iter=60, load_steps=2,
+                 sub_iterations=3):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
         self.asap_iterations = int(asap_iterations)
         self.newton_tol = float(newton_tol)
         self.newton_max_iter = int(newton_max_iter)
         self.load_steps = int(load_steps)
+        # Newton iterations per patch / skin sub-solve inside the coupling loop: the
+        # sub-problems need not be solved exactly while the interface still moves
+        self.sub_iterations = int(sub_iterations)
         mu, lam = tet_materials(scene, np.zeros(len(scene.bar_names)), self.lambda_over_mu)
         self.full = nh.make_model(scene.nodes_m, scene.tets, mu, lam)
         skin = scene.body == SKIN
@@ -212,12 +216,10 @@ class CoupledSolver:
         # the Laplacian start can leave the skin far from equilibrium: settle it first
         t = time.perf_counter()
         rs = newton.solve_static(skin, x, fixed_skin, x[fixed_skin], load_steps=1,
-                                 max_iter=self.newton_max_iter, tol=self.newton_tol)
+                                 max_iter=self.sub_iterations, tol=self.newton_tol)
         times["skin_fem"] += time.perf_counter() - t
         newton_iters += rs.iterations
         x = rs.x
-        if not rs.converged:
-            reasons.append(f"initial skin solve: {rs.reason}")
         k = 0
         for k in range(1, max_couplings + 1):
             x_old_surface = x[sn].copy()
@@ -225,10 +227,10 @@ class CoupledSolver:
             f_skin = np.zeros_like(x)
             f_skin[self.interface] = nh.forces(skin, x)[self.interface]
             rp = newton.solve_static(patch, x, self.rods, rods_t, external_force_n=f_skin,
-                                     load_steps=1, max_iter=self.newton_max_iter, tol=self.newton_tol)
+                                     load_steps=1, max_iter=self.sub_iterations, tol=self.newton_tol)
             times["patch_fem"] += time.perf_counter() - t
             newton_iters += rp.iterations
-            if not rp.converged:
+            if not rp.converged and not rp.reason.startswith("iteration limit"):
                 reasons.append(f"patch solve {k}: {rp.reason}")
             # Aitken-relaxed update of the patch nodes
             r = (rp.x[pnodes] - x[pnodes]).ravel()
@@ -242,13 +244,26 @@ class CoupledSolver:
             x_try[pnodes] += omega * r.reshape(-1, 3)
             if not np.isfinite(nh.energy(patch, x_try)):
                 x_try[pnodes] = rp.x[pnodes]  # relaxed state inverted: take the solved one
-            x = x_try
+            # skin step from the last admissible skin state: the interface moves as a
+            # Dirichlet gap inside Newton, so the line search keeps every skin J > 0
+            x_start = x.copy()
+            x_start[self.patch_only] = x_try[self.patch_only]
             t = time.perf_counter()
-            rs = newton.solve_static(skin, x, fixed_skin, x[fixed_skin], load_steps=1,
-                                     max_iter=self.newton_max_iter, tol=self.newton_tol)
-            times["skin_fem"] += time.perf_counter() - t
+            rs = newton.solve_static(skin, x_start, fixed_skin, x_try[fixed_skin], load_steps=1,
+                                     max_iter=self.sub_iterations, tol=self.newton_tol)
             newton_iters += rs.iterations
-            if not rs.converged:
+            if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 0:
+                # the skin must reach the patch before the next round: finish this solve
+                rs = newton.solve_static(skin, rs.x, fixed_skin, x_try[fixed_skin], load_steps=1,
+                                         max_iter=self.newton_max_iter, tol=self.newton_tol)
+                newton_iters += rs.iterations
+                if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 0:
+                    reasons.append(f"skin could not follow the patch in round {k}: {rs.reason}")
+                    times["skin_fem"] += time.perf_counter() - t
+                    x = x_start
+                    break
+            times["skin_fem"] += time.perf_counter() - t
+            if not rs.converged and not rs.reason.startswith("iteration limit"):
                 reasons.append(f"skin solve {k}: {rs.reason}")
             x = rs.x
             change = float(np.linalg.norm(x[sn] - x_old_surface, axis=1).max())
@@ -273,6 +288,8 @@ class CoupledSolver:
     def equilibrium_residual(self, x, bar_pressure_pa):
         """Relative force imbalance of the whole body at x (free nodes), dimensionless."""
         full, _, _ = self._materials(bar_pressure_pa)
+        if not np.isfinite(nh.energy(full, x)):
+            return float("nan")
         f = nh.forces(full, x)
         free = np.ones(x.shape[0], bool)
         free[self.scene.fixed_nodes] = False

@@ -1,0 +1,309 @@
+"""Skin shape prediction with fidelity levels, cheapest first.
+
+Levels (``FIDELITIES``):
+
+* ``laplacian``  Laplacian deformation only (§III.A), milliseconds, blind to
+  jamming and to the skin's elasticity;
+* ``fem_pass``   Laplacian start + one patch / skin FEM round (§III.B-C);
+* ``coupled``    the patch / skin iteration until the surface changes by less
+  than ``coupling_tolerance_m`` between rounds;
+* ``reference``  skin, patches and bars solved as one body (the converged
+  limit of the iteration) on the finest mesh with a tight Newton tolerance.
+
+A request names the accuracy it needs (Hausdorff to the reference [m]); the
+predictor uses the cheapest level whose calibrated error (``expected_error_m``,
+measured by ``calibrate`` / the benchmark and kept in config) meets it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import materials as mat
+from . import scene as scenes
+from .coupled import CoupledSolver
+
+FIDELITIES = ("laplacian", "fem_pass", "coupled", "reference")
+
+#: defaults of config/deformation_predictor.yaml (ros__parameters), flat names
+DEFAULTS = {
+    "scene": "shoulder_like",          # square | shoulder_like | skin
+    "resolution_m": 0.012,             # in-plane element size of the standard mesh
+    "reference_resolution_m": 0.006,   # finest mesh, reference level
+    "default_tolerance_m": 0.002,
+    "coupling_tolerance_m": 1.0e-4,    # surface change that ends the coupling iteration
+    "reference_newton_tol": 1.0e-10,
+    "newton_tol": 1.0e-6,
+    "newton_max_iter": 60,
+    "sub_iterations": 3,
+    "max_couplings": 30,
+    "lambda_over_mu": mat.LAMBDA_OVER_MU,
+    "laplacian_weight": 100.0,
+    "asap_iterations": 2,
+    "expected_error_laplacian_m": 0.006,
+    "expected_error_fem_pass_m": 0.002,
+    "expected_error_coupled_m": 0.0006,
+    "stroke_min_m": 0.0,
+    "stroke_max_m": 0.020,
+    "platform_min_m": 0.0,
+    "platform_max_m": 0.070,
+    "pressure_min_pa": mat.MIN_PRESSURE_PA,
+    "pressure_max_pa": 0.0,
+}
+
+
+@dataclass
+class Prediction:
+    """A predicted outer skin surface and how it was obtained (SI units)."""
+
+    skin_vertices: np.ndarray          # (n, 3) [m]
+    faces: np.ndarray                  # (F, 3)
+    fidelity_used: str
+    expected_error_m: float
+    iterations: int
+    residual: float
+    converged: bool
+    reason: str
+    stage_times_s: dict = field(default_factory=dict)
+    max_displacement_m: float = 0.0
+
+
+def build_scene(kind, resolution_m):
+    """Scene of ``kind`` ('square' | 'shoulder_like') at in-plane element size resolution_m."""
+    if kind == "square":
+        return scenes.square_scene(resolution_m)
+    if kind == "shoulder_like":
+        return scenes.shoulder_like_scene(resolution_m)
+    raise ValueError(f"unknown scene {kind!r}: expected 'square' or 'shoulder_like'")
+
+
+class Predictor:
+    """Deformation predictor over a standard scene and a (lazily built) reference scene.
+
+    scene: the standard-resolution Scene; reference_scene: a finer Scene of the
+    same robot, or a zero-argument callable building it (built on first use);
+    params: overrides of DEFAULTS.
+    """
+
+    def __init__(self, scene, reference_scene=None, params=None):
+        self.params = dict(DEFAULTS)
+        if params:
+            unknown = set(params) - set(DEFAULTS)
+            if unknown:
+                raise ValueError(f"unknown predictor parameters: {sorted(unknown)}")
+            self.params.update(params)
+        p = self.params
+        self.scene = scene
+        self._reference_source = reference_scene
+        self._reference = None
+        self.solver = CoupledSolver(scene, p["lambda_over_mu"], p["laplacian_weight"],
+                                    p["asap_iterations"], p["newton_tol"], p["newton_max_iter"],
+                                    sub_iterations=p["sub_iterations"])
+        self.expected_error_m = {"laplacian": float(p["expected_error_laplacian_m"]),
+                                 "fem_pass": float(p["expected_error_fem_pass_m"]),
+                                 "coupled": float(p["expected_error_coupled_m"]),
+                                 "reference": 0.0}
+
+    # -- construction --------------------------------------------------------
+    @classmethod
+    def from_params(cls, params=None):
+        """Predictor for a built-in scene named by params['scene'] (see DEFAULTS)."""
+        p = dict(DEFAULTS)
+        p.update(params or {})
+        kind = p["scene"]
+        scene = build_scene(kind, float(p["resolution_m"]))
+        ref_res = float(p["reference_resolution_m"])
+        return cls(scene, lambda: build_scene(kind, ref_res), p)
+
+    @classmethod
+    def from_skin(cls, skin, robot, params=None, reference_skin=None):
+        """Predictor on the real shoulder skin (geometry.skin.Skin) and robot config dict.
+
+        See ``skin_scene.scene_from_skin`` for how patches, bars and rods are
+        built from the skin's arrays and the actuators' mount points.
+        """
+        from .skin_scene import scene_from_skin
+
+        scene = scene_from_skin(skin, robot)
+        ref = None if reference_skin is None else (lambda: scene_from_skin(reference_skin, robot))
+        return cls(scene, ref, params)
+
+    @property
+    def joint_names(self):
+        return list(self.scene.joint_names)
+
+    @property
+    def bar_names(self):
+        return list(self.scene.bar_names)
+
+    @property
+    def reference_solver(self):
+        """CoupledSolver on the reference scene (built on first use)."""
+        if self._reference is None:
+            src = self._reference_source
+            ref_scene = self.scene if src is None else (src() if callable(src) else src)
+            if ref_scene.joint_names != self.scene.joint_names or ref_scene.bar_names != self.scene.bar_names:
+                raise ValueError("reference scene must have the same joints and bars")
+            p = self.params
+            self._reference = CoupledSolver(ref_scene, p["lambda_over_mu"], p["laplacian_weight"],
+                                            p["asap_iterations"], p["reference_newton_tol"],
+                                            max(2 * p["newton_max_iter"], 100))
+        return self._reference
+
+    # -- validation ------------------------------------------------------------
+    def validate_joints(self, joint_positions_m, joint_names=None):
+        """(J,) joint positions in canonical order; ValueError naming the problem."""
+        q = np.asarray(joint_positions_m, dtype=float).ravel()
+        names = self.joint_names
+        if joint_names:
+            joint_names = list(joint_names)
+            if len(joint_names) != q.size:
+                raise ValueError(f"{len(joint_names)} joint names for {q.size} joint positions")
+            unknown = [n for n in joint_names if n not in names]
+            if unknown:
+                raise ValueError(f"unknown joint names: {unknown}")
+            if len(set(joint_names)) != len(joint_names):
+                raise ValueError("duplicate joint names")
+            if len(joint_names) != len(names):
+                missing = [n for n in names if n not in joint_names]
+                raise ValueError(f"missing joint positions for: {missing}")
+            q = q[[joint_names.index(n) for n in names]]
+        if q.size != len(names):
+            raise ValueError(f"expected {len(names)} joint positions ({names[0]} .. {names[-1]}), got {q.size}")
+        if not np.all(np.isfinite(q)):
+            bad = [names[i] for i in np.flatnonzero(~np.isfinite(q))]
+            raise ValueError(f"joint positions must be finite; NaN/inf at {bad}")
+        p = self.params
+        a = self.scene.n_actuators
+        lo, hi = p["stroke_min_m"], p["stroke_max_m"]
+        bad = [f"{names[i]}={q[i]:.4g}" for i in range(a) if not lo <= q[i] <= hi]
+        if bad:
+            raise ValueError(f"actuator stroke outside [{lo}, {hi}] m: {bad}")
+        lo, hi = p["platform_min_m"], p["platform_max_m"]
+        bad = [f"{names[i]}={q[i]:.4g}" for i in range(a, q.size) if not lo <= q[i] <= hi]
+        if bad:
+            raise ValueError(f"platform position outside [{lo}, {hi}] m: {bad}")
+        return q
+
+    def validate_pressures(self, bar_pressure_pa, bar_names=None):
+        """(B,) bar gauge pressures [Pa] in scene.bar_names order (missing bars: vented, 0 Pa)."""
+        names = self.bar_names
+        out = np.zeros(len(names))
+        if bar_pressure_pa is None:
+            return out
+        if isinstance(bar_pressure_pa, dict):
+            bar_names, values = list(bar_pressure_pa), list(bar_pressure_pa.values())
+        else:
+            values = list(np.asarray(bar_pressure_pa, dtype=float).ravel())
+            if bar_names is None or len(bar_names) == 0:
+                if len(values) not in (0, len(names)):
+                    raise ValueError(f"expected {len(names)} bar pressures (or names with them), got {len(values)}")
+                bar_names = names[:len(values)]
+        if len(bar_names) != len(values):
+            raise ValueError(f"{len(bar_names)} bar names for {len(values)} pressures")
+        p = self.params
+        lo, hi = p["pressure_min_pa"], p["pressure_max_pa"]
+        for n, v in zip(bar_names, values):
+            if n not in names:
+                raise ValueError(f"unknown bar name {n!r}; known: {names[:4]}...")
+            v = float(v)
+            if not np.isfinite(v):
+                raise ValueError(f"bar pressure of {n} must be finite")
+            if not lo <= v <= hi:
+                raise ValueError(f"bar pressure of {n} = {v:.0f} Pa outside [{lo:.0f}, {hi:.0f}] Pa")
+            out[names.index(n)] = v
+        return out
+
+    def choose_fidelity(self, tolerance_m=None, fidelity=None):
+        """The level to use: ``fidelity`` if named, else the cheapest meeting tolerance_m."""
+        if fidelity:
+            if fidelity not in FIDELITIES:
+                raise ValueError(f"unknown fidelity {fidelity!r}: expected one of {FIDELITIES}")
+            return fidelity
+        tol = self.params["default_tolerance_m"] if tolerance_m in (None, 0, 0.0) else float(tolerance_m)
+        if not np.isfinite(tol) or tol < 0:
+            raise ValueError(f"tolerance_m must be a positive number of metres, got {tolerance_m}")
+        for level in FIDELITIES:
+            if self.expected_error_m[level] <= tol:
+                return level
+        return "reference"
+
+    # -- prediction ------------------------------------------------------------
+    def predict(self, joint_positions_m, bar_pressure_pa=None, tolerance_m=None, fidelity=None,
+                joint_names=None, bar_names=None):
+        """Predict the outer skin surface; returns a Prediction.
+
+        joint_positions_m: (J,) strokes [m] in [0, 0.020] then platform positions
+        [m]; bar_pressure_pa: dict name -> Pa, or (B,) array, in [-80000, 0] Pa
+        (None: all vented); tolerance_m: accuracy needed (None: config
+        default); fidelity: force a level.  Bad input raises ValueError.
+        """
+        q = self.validate_joints(joint_positions_m, joint_names)
+        pr = self.validate_pressures(bar_pressure_pa, bar_names)
+        level = self.choose_fidelity(tolerance_m, fidelity)
+        p = self.params
+        t0 = time.perf_counter()
+        if level == "laplacian":
+            solver = self.solver
+            xs = solver.laplacian_surface(q)
+            times = {"laplacian": time.perf_counter() - t0}
+            iters, residual, converged = solver.asap_iterations, float("nan"), True
+            reason = "Laplacian deformation (direct solve; elasticity and jamming not modelled)"
+        elif level in ("fem_pass", "coupled"):
+            solver = self.solver
+            rep = solver.solve_coupled(q, pr, tol_m=p["coupling_tolerance_m"],
+                                       max_couplings=int(p["max_couplings"]),
+                                       one_pass=(level == "fem_pass"))
+            xs = rep.x[solver.scene.surface_nodes]
+            times, iters, residual, converged, reason = (rep.stage_times_s, rep.couplings,
+                                                         rep.residual, rep.converged, rep.reason)
+            reason += f"; {rep.newton_iterations} Newton iterations"
+        else:
+            solver = self.reference_solver
+            rep = solver.solve_monolithic(q, pr)
+            xs = rep.x[solver.scene.surface_nodes]
+            times, iters, residual, converged, reason = (rep.stage_times_s, rep.iterations,
+                                                         rep.residual, rep.converged, rep.reason)
+        sc = solver.scene
+        disp = np.linalg.norm(xs - sc.nodes_m[sc.surface_nodes], axis=1)
+        if not np.all(np.isfinite(xs)):
+            converged, reason = False, reason + "; non-finite positions"
+        return Prediction(xs, sc.surface_faces_local.copy(), level, self.expected_error_m[level],
+                          int(iters), float(residual), bool(converged), reason, times,
+                          float(np.nanmax(disp)))
+
+    def linear_response(self, q0=None):
+        """Standard-mesh skin surface as x = b + A q (see CoupledSolver.linear_response)."""
+        return self.solver.linear_response(None if q0 is None else self.validate_joints(q0))
+
+    def calibrate(self, samples, levels=("laplacian", "fem_pass", "coupled")):
+        """Measured Hausdorff error [m] of each level against the reference, max over samples.
+
+        samples: iterable of (joint_positions_m, bar_pressure_pa).  Updates
+        ``expected_error_m`` and returns {level: error}.
+        """
+        worst = {lv: 0.0 for lv in levels}
+        for q, pr in samples:
+            ref = self.predict(q, pr, fidelity="reference")
+            for lv in levels:
+                pred = self.predict(q, pr, fidelity=lv)
+                worst[lv] = max(worst[lv], surface_hausdorff_m(pred.skin_vertices, pred.faces,
+                                                               ref.skin_vertices, ref.faces))
+        self.expected_error_m.update(worst)
+        return worst
+
+
+def surface_hausdorff_m(verts_a, faces_a, verts_b, faces_b):
+    """Symmetric Hausdorff distance [m] between two triangle surfaces.
+
+    Vertices of each surface against the triangles of the other (closest
+    points by registration.metrics.TargetSurface), max of both directions.
+    """
+    from ..registration.metrics import TargetSurface
+
+    d_ab = TargetSurface(verts_b, faces_b).closest(verts_a)["distance"].max()
+    d_ba = TargetSurface(verts_a, faces_a).closest(verts_b)["distance"].max()
+    return float(max(d_ab, d_ba))

@@ -1,0 +1,137 @@
+"""The coupled predictor on the paper's 100 mm square sample (§II.C, DESIGN.md §5)."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from mannequin.physics import scene as sc
+from mannequin.physics.predictor import FIDELITIES, Predictor
+
+PUSH = np.array([0.020, 0.0, 0.0])  # 20 mm stroke, platforms at 0
+JAM = -40e3
+
+
+@pytest.fixture(scope="module")
+def square():
+    s = sc.square_scene(10e-3)
+    return Predictor(s, reference_scene=s, params={"scene": "square"})
+
+
+@pytest.fixture(scope="module")
+def shapes(square):
+    cases = {"none": None, "bar_x": {"bar_x": JAM}, "bar_y": {"bar_y": JAM}}
+    return {k: square.predict(PUSH, p, fidelity="coupled") for k, p in cases.items()}
+
+
+def _height_at(pred, scene, uv):
+    rest = scene.nodes_m[scene.surface_nodes]
+    i = int(np.argmin(np.linalg.norm(rest[:, :2] - uv, axis=1)))
+    return pred.skin_vertices[i, 2]
+
+
+def _swap_map(scene):
+    rest = scene.nodes_m[scene.surface_nodes]
+    d, j = cKDTree(rest).query(rest[:, [1, 0, 2]])
+    assert d.max() < 1e-12  # the Kuhn mesh is symmetric under x <-> y
+    return j
+
+
+def test_three_distinct_shapes_with_mirror_symmetry(square, shapes):
+    s = square.scene
+    for p in shapes.values():
+        assert p.converged, p.reason
+        assert np.all(np.isfinite(p.skin_vertices))
+        assert p.max_displacement_m == pytest.approx(0.020, abs=2e-3)  # the pushed centre
+    j = _swap_map(s)
+    swap = lambda x: x[:, [1, 0, 2]]
+    # jamming bar_x then bar_y: mirror images of each other across the diagonal x = y
+    assert np.abs(shapes["bar_x"].skin_vertices - swap(shapes["bar_y"].skin_vertices[j])).max() < 2e-4
+    # vented: symmetric under x <-> y by itself
+    assert np.abs(shapes["none"].skin_vertices - swap(shapes["none"].skin_vertices[j])).max() < 2e-4
+    # three distinct shapes: the jammed bar stays straight, holding the skin up along it
+    zx = {k: _height_at(p, s, [0.03, 0.0]) for k, p in shapes.items()}
+    zy = {k: _height_at(p, s, [0.0, 0.03]) for k, p in shapes.items()}
+    assert zx["bar_x"] > zx["none"] + 3e-3
+    assert zx["bar_x"] > zy["bar_x"] + 3e-3
+    assert zy["bar_y"] > zx["bar_y"] + 3e-3
+    for a, b in (("none", "bar_x"), ("none", "bar_y"), ("bar_x", "bar_y")):
+        assert np.abs(shapes[a].skin_vertices - shapes[b].skin_vertices).max() > 3e-3
+    # mirror x -> -x holds up to the mesh's (Kuhn diagonal) asymmetry
+    assert abs(_height_at(shapes["bar_x"], s, [0.03, 0.0]) - _height_at(shapes["bar_x"], s, [-0.03, 0.0])) < 5e-4
+
+
+def test_coupled_iteration_reaches_the_monolithic_solution(square, shapes):
+    ref = square.predict(PUSH, {"bar_x": JAM}, fidelity="reference")
+    assert ref.converged, ref.reason
+    assert ref.residual < 1e-8
+    assert np.abs(ref.skin_vertices - shapes["bar_x"].skin_vertices).max() < 5e-4
+
+
+def test_laplacian_is_blind_to_jamming_and_fem_pass_is_between(square, shapes):
+    lap_none = square.predict(PUSH, None, fidelity="laplacian")
+    lap_x = square.predict(PUSH, {"bar_x": JAM}, fidelity="laplacian")
+    assert np.array_equal(lap_none.skin_vertices, lap_x.skin_vertices)
+    one = square.predict(PUSH, {"bar_x": JAM}, fidelity="fem_pass")
+    assert one.iterations == 1
+    err_lap = np.abs(lap_x.skin_vertices - shapes["bar_x"].skin_vertices).max()
+    err_one = np.abs(one.skin_vertices - shapes["bar_x"].skin_vertices).max()
+    assert err_one < err_lap
+
+
+def test_refinement_converges():
+    # monolithic solve of the jammed-bar_x case on three meshes: successive changes shrink
+    probes = np.array([[0.03, 0.0], [0.0, 0.03], [0.042, 0.0], [0.02, 0.02]])
+    heights = []
+    for h in (10e-3, 5e-3, 10e-3 / 3):
+        s = sc.square_scene(h)
+        p = Predictor(s, reference_scene=s)
+        r = p.predict(PUSH, {"bar_x": JAM}, fidelity="reference")
+        assert r.converged, r.reason
+        heights.append([_height_at(r, s, uv) for uv in probes])
+    heights = np.array(heights)
+    d1 = np.abs(heights[1] - heights[0]).max()
+    d2 = np.abs(heights[2] - heights[1]).max()
+    assert d2 < d1
+
+
+def test_linear_response_reproduces_plain_laplacian(square):
+    a, b = square.linear_response()
+    q = np.array([0.013, 0.0, 0.0])
+    x = square.solver.laplacian_surface(q, rotate=False)
+    assert np.allclose(b + a @ q, x.ravel(), atol=1e-12)
+    assert a.shape == (3 * square.scene.surface_nodes.size, 3)
+
+
+def test_fidelity_choice_cheapest_meeting_tolerance(square):
+    e = square.expected_error_m
+    assert square.choose_fidelity(e["laplacian"]) == "laplacian"
+    assert square.choose_fidelity(0.5 * (e["fem_pass"] + e["coupled"])) == "coupled"
+    assert square.choose_fidelity(1e-9) == "reference"
+    assert square.choose_fidelity(None, "fem_pass") == "fem_pass"
+    p = square.predict(PUSH, None, tolerance_m=1.0)
+    assert p.fidelity_used == "laplacian" and p.converged
+    assert set(FIDELITIES) == set(e)
+
+
+@pytest.mark.parametrize("q, pr, kw, word", [
+    (np.zeros(2), None, {}, "expected 3 joint positions"),
+    ([np.nan, 0, 0], None, {}, "finite"),
+    ([0.021, 0, 0], None, {}, "stroke outside"),
+    ([-0.001, 0, 0], None, {}, "stroke outside"),
+    ([0.01, 0.5, 0], None, {}, "platform position outside"),
+    ([0.01, 0, 0], {"bar_x": -90e3}, {}, "outside"),
+    ([0.01, 0, 0], {"bar_x": 100.0}, {}, "outside"),
+    ([0.01, 0, 0], {"bar_z": -1e3}, {}, "unknown bar"),
+    ([0.01, 0, 0], [-1e3], {}, "expected 2 bar pressures"),
+    ([0.01, 0, 0], None, {"fidelity": "magic"}, "unknown fidelity"),
+    ([0.01, 0, 0], None, {"tolerance_m": -1.0}, "tolerance_m"),
+    ([0.01, 0, 0], None, {"joint_names": ["a", "b", "c"]}, "unknown joint"),
+])
+def test_bad_requests_raise_value_error(square, q, pr, kw, word):
+    with pytest.raises(ValueError, match=word):
+        square.predict(q, pr, **kw)
+
+
+def test_joint_names_reorder(square):
+    q = square.validate_joints([0.0, 0.01, 0.0], ["platform_left", "patch_01", "platform_right"])
+    assert np.allclose(q, [0.01, 0.0, 0.0])
