@@ -1,0 +1,165 @@
+"""trial_recorder node: in-process service behaviour, and as a real process that is killed."""
+import json
+import os
+import signal
+import time
+
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from conftest import wait_for_service
+
+from mannequin.config import config_path
+from mannequin.nodes.trial_recorder import TrialRecorder
+from mannequin.recording.bag import bag_custom_data, read_bag
+
+
+def _call(graph, client):
+    return graph.wait_for(client.call_async(Trigger.Request()), timeout_s=10)
+
+
+def _wait(predicate, timeout_s=10.0, what="condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.02)
+    raise TimeoutError(f"timed out waiting for {what}")
+
+
+@pytest.fixture()
+def recorder(graph, tmp_path):
+    return graph.add(TrialRecorder(context=graph.context, parameter_overrides=[
+        Parameter("bag_root", value=str(tmp_path / "bags")),
+        Parameter("flush_period_s", value=0.1)]))
+
+
+def test_records_exactly_what_is_published_between_start_and_stop(graph, recorder):
+    helper = graph.node("trial_driver")
+    start = wait_for_service(helper, Trigger, "/recorder/start")
+    stop = wait_for_service(helper, Trigger, "/recorder/stop")
+    cmd = helper.create_publisher(Float64MultiArray, "/actuators/commands", 10)
+    meta = helper.create_publisher(String, "/trial/metadata", 10)
+    _wait(lambda: cmd.get_subscription_count() and meta.get_subscription_count(), what="matching")
+    for _ in range(3):  # before start: not recorded
+        cmd.publish(Float64MultiArray(data=[-1.0] * 27))
+    time.sleep(0.2)
+
+    res = _call(graph, start)
+    assert res.success, res.message
+    bag_path = res.message
+    trial = {"target": "population/f_0042.ply", "plan": {"method": "bvls", "strokes_m": [0.01] * 27}}
+    meta.publish(String(data=json.dumps(trial)))
+    for i in range(25):
+        cmd.publish(Float64MultiArray(data=[0.0008 * i] * 27))
+    _wait(lambda: recorder._bag is not None and recorder._bag.counts["/actuators/commands"] == 25
+          and recorder._bag.counts["/trial/metadata"] == 1, what="25 commands recorded")
+    res = _call(graph, stop)
+    assert res.success and res.message == bag_path
+
+    data = read_bag(bag_path)
+    assert len(data["/actuators/commands"]) == 25
+    assert [m.data[0] for _, m in data["/actuators/commands"]] == [0.0008 * i for i in range(25)]
+    times = [t for t, _ in data["/actuators/commands"]]
+    assert times == sorted(times)
+    assert json.loads(data["/trial/metadata"][0][1].data) == trial
+    custom = bag_custom_data(bag_path)
+    assert json.loads(custom["trial"]) == trial
+    rec = json.loads(custom["recorder"])
+    # receive times of the messages lie inside the recorder's start/stop interval
+    assert rec["start_time_ns"] <= times[0] <= times[-1] <= rec["stop_time_ns"]
+    assert rec["topics"]["/jamming/state"] == "mannequin_interfaces/msg/JammingState"
+    assert rec["software"]["package"] == "mannequin"
+
+
+def test_bad_requests_get_success_false_and_the_node_keeps_serving(graph, recorder, tmp_path):
+    helper = graph.node("operator")
+    start = wait_for_service(helper, Trigger, "/recorder/start")
+    stop = wait_for_service(helper, Trigger, "/recorder/stop")
+    res = _call(graph, stop)
+    assert not res.success and "not recording" in res.message
+    first = _call(graph, start)
+    assert first.success
+    again = _call(graph, start)
+    assert not again.success and "already recording" in again.message and first.message in again.message
+    assert _call(graph, stop).success
+    # A bag root below a regular file cannot be created (root may write anywhere else).
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    recorder.set_parameters([Parameter("bag_root", value=str(blocker / "bags"))])
+    res = _call(graph, start)
+    assert not res.success and "cannot start recording" in res.message
+    assert not _call(graph, stop).success
+    recorder.set_parameters([Parameter("bag_root", value=str(tmp_path / "ok"))])
+    res = _call(graph, start)
+    assert res.success and res.message.startswith(str(tmp_path / "ok"))
+    assert _call(graph, stop).success
+
+
+@pytest.mark.parametrize("overrides, match", [
+    ([Parameter("types", value=["std_msgs/msg/String"])], "same length"),
+    ([Parameter("topics", value=["/a"]), Parameter("types", value=["nopkg/msg/X"])], "nopkg/msg/X"),
+    ([Parameter("topics", value=["/a", "/a"]),
+      Parameter("types", value=["std_msgs/msg/String"] * 2)], "twice"),
+    ([Parameter("compression", value="lz4")], "compression"),
+])
+def test_bad_configuration_is_refused_at_start_up(rclpy_context, overrides, match):
+    with pytest.raises(ValueError, match=match):
+        TrialRecorder(context=rclpy_context, parameter_overrides=overrides)
+
+
+def _recorder_process(launcher, bag_root, *extra):
+    return launcher.start("trial_recorder", "--ros-args", "--params-file",
+                          str(config_path("trial_recorder.yaml")),
+                          "-p", f"bag_root:={bag_root}", "-p", "flush_period_s:=0.2", *extra)
+
+
+def _count(path, topic):
+    try:
+        return len(read_bag(path)[topic])
+    except Exception:  # noqa: BLE001 - not there yet
+        return -1
+
+
+def test_bag_survives_sigkill_of_the_recorder_process(launcher, graph, tmp_path):
+    proc = _recorder_process(launcher, tmp_path)
+    helper = graph.node("trial_publisher")
+    start = wait_for_service(helper, Trigger, "/recorder/start")
+    pub = helper.create_publisher(JointState, "/actuators/joint_states", 50)
+    launcher.wait_until(lambda: pub.get_subscription_count() > 0, what="subscription", procs=[proc])
+    res = _call(graph, start)
+    assert res.success, res.message
+    names = [f"patch_{k:02d}" for k in range(1, 28)]
+    for i in range(40):
+        pub.publish(JointState(name=names, position=[1e-4 * i] * 27))
+    # Every message is on disk once a checkpoint after the last one has happened.
+    launcher.wait_until(lambda: _count(res.message, "/actuators/joint_states") == 40,
+                        what="40 messages checkpointed", procs=[proc])
+    os.killpg(proc.proc.pid, signal.SIGKILL)
+    proc.proc.wait(timeout=5)
+    assert proc.proc.returncode == -signal.SIGKILL
+    data = read_bag(res.message)["/actuators/joint_states"]
+    assert [m.position[5] for _, m in data] == [1e-4 * i for i in range(40)]
+    assert list(data[0][1].name) == names
+    # Killed: no stop time was ever written, the start metadata is there.
+    rec = json.loads(bag_custom_data(res.message)["recorder"])
+    assert rec["stop_time_ns"] is None and rec["start_time_ns"] > 0
+
+
+def test_sigint_closes_the_open_bag_cleanly(launcher, graph, tmp_path):
+    proc = _recorder_process(launcher, tmp_path)
+    helper = graph.node("trial_publisher2")
+    start = wait_for_service(helper, Trigger, "/recorder/start")
+    pub = helper.create_publisher(String, "/trial/result", 10)
+    launcher.wait_until(lambda: pub.get_subscription_count() > 0, what="subscription", procs=[proc])
+    res = _call(graph, start)
+    pub.publish(String(data='{"success": true}'))
+    launcher.wait_until(lambda: _count(res.message, "/trial/result") == 1, what="result recorded",
+                        procs=[proc])
+    assert proc.stop() == 0
+    rec = json.loads(bag_custom_data(res.message)["recorder"])
+    assert rec["stop_time_ns"] >= rec["start_time_ns"]
+    assert "stopped" in proc.log_path.read_text()  # log() flushes the file stop() closed
