@@ -80,7 +80,7 @@ def test_laplacian_is_blind_to_jamming_and_fem_pass_is_between(square, shapes):
 
 def test_refinement_converges():
     # monolithic solve of the jammed-bar_x case on three meshes: successive changes shrink
-    probes = np.array([[0.03, 0.0], [0.0, 0.03], [0.042, 0.0], [0.02, 0.02]])
+    probes = np.array([[0.03, 0.0], [0.0, 0.03], [0.04, 0.0], [0.02, 0.02], [0.0, 0.04]])  # nodes of all three grids
     heights = []
     for h in (10e-3, 5e-3, 10e-3 / 3):
         s = sc.square_scene(h)
