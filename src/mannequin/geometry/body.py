@@ -222,3 +222,150 @@ class BodyModel:
               + np.einsum("bls,lspc->bpc", wl, d.landmark_local_deltas_m))
         h = lm[:, 0, 2] - lm[:, 1, 2]
         return float(h[0]) if single else h
+
+
+# --------------------------------------------------------------------------- population
+SEXES = ("male", "female")
+
+# Published anthropometry of Chinese adults, (mean, SD) in metres.
+# Source: GB/T 10000-1988 "Human dimensions of Chinese adults" (men 18-60 y,
+# women 18-55 y), percentile tables: mean = P50, SD = (P95 - P5) / 3.29
+# (normal assumption).  Items: stature (身高), chest girth (胸围), maximum
+# shoulder breadth (最大肩宽: our shoulder_width is the shoulder-line/arm
+# corner breadth, closer to it than to the biacromial 肩宽), chest depth
+# (胸厚: our shoulder_thickness).  Values as transcribed from the standard's
+# tables; check them against the standard before relying on them.
+# Neck girth: GB/T 1335.1/.2-2008 garment sizes, men 170/88A 36.8 cm, women
+# 160/84A 33.4 cm; the SD (1.8 / 1.6 cm) is ASSUMED from the size steps.
+# Upper-arm girth: no Chinese national table at hand; 28 +- 2.5 cm (men) and
+# 26 +- 2.5 cm (women) are ASSUMED values of the same order as ANSUR II
+# relaxed biceps girth scaled to the smaller Chinese body size.
+ANTHROPOMETRY = {
+    "male": {
+        "stature": (1.678, 0.058),
+        "chest_circumference": (0.867, 0.054),
+        "shoulder_width": (0.431, 0.022),
+        "shoulder_thickness": (0.212, 0.018),
+        "neck_circumference": (0.368, 0.018),
+        "arm_circumference": (0.280, 0.025),
+    },
+    "female": {
+        "stature": (1.570, 0.053),
+        "chest_circumference": (0.825, 0.062),
+        "shoulder_width": (0.397, 0.023),
+        "shoulder_thickness": (0.199, 0.021),
+        "neck_circumference": (0.334, 0.016),
+        "arm_circumference": (0.260, 0.025),
+    },
+}
+CALIBRATED = ("stature", "chest_circumference", "shoulder_width", "shoulder_thickness",
+              "neck_circumference", "arm_circumference")
+# ASSUMED correlations between the calibrated items (same order): stature is
+# moderately correlated with breadths, girths strongly with each other.
+CORRELATION = np.array([
+    [1.00, 0.30, 0.45, 0.25, 0.30, 0.20],
+    [0.30, 1.00, 0.55, 0.70, 0.70, 0.70],
+    [0.45, 0.55, 1.00, 0.35, 0.45, 0.45],
+    [0.25, 0.70, 0.35, 1.00, 0.55, 0.55],
+    [0.30, 0.70, 0.45, 0.55, 1.00, 0.60],
+    [0.20, 0.70, 0.45, 0.55, 0.60, 1.00],
+])
+CONTROLS = ("height", "shoulder_dist", "bust_circ", "torso_depth", "neck_circ", "upperarm_circ")
+"""Parameters solved per body; height is linear in stature, the local targets are
+linear on each side of 0 (decr / incr), so each gets two one-sided slopes."""
+NUISANCE = {"muscle": (0.3, 0.7), "weight": (0.35, 0.65), "proportions": (0.3, 0.7)}
+"""Parameters drawn uniformly per body (shape variety beyond the calibrated items)."""
+AGE_RANGE_YEARS = {"male": (18.0, 60.0), "female": (18.0, 55.0)}
+FD_STEP = 0.5
+RIDGE = 0.02
+
+
+def reference_params(sex: str) -> dict:
+    """Reference phenotype of a sex: gender 0 (male) / 1 (female), 35 years, Asian, averages."""
+    if sex not in SEXES:
+        raise ValueError(f"sex must be one of {SEXES}, got {sex!r}")
+    return {"gender": 0.0 if sex == "male" else 1.0, "age": float(age_from_years(35.0)),
+            "african": 0.0, "asian": 1.0, "caucasian": 0.0}
+
+
+@functools.lru_cache(maxsize=2)
+def population_calibration(sex: str) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+    """Piecewise-linear measurement model of a sex around its reference body.
+
+    Returns ``(p0, m0, Jpos, Jneg)``: reference parameters (height solved to the
+    mean stature), calibrated measurements ``m0`` (CALIBRATED order) and the
+    one-sided secant slopes ``dm/dp`` of every control for increasing and
+    decreasing values (step FD_STEP, or to the bound), shape (6, len(CONTROLS)).
+    The nuisance parameters' effects are part of the population spread and are
+    not modelled.
+    """
+    from mannequin.geometry.measure import measure_all
+
+    model = BodyModel()
+    p0 = reference_params(sex)
+    s0, s1 = model.stature_m({**p0, "height": 0.0}), model.stature_m({**p0, "height": 1.0})
+    p0["height"] = float(np.clip((ANTHROPOMETRY[sex]["stature"][0] - s0) / (s1 - s0), 0.05, 0.95))
+
+    def meas(p):
+        r = measure_all(model.body(p))
+        return np.array([model.stature_m(p)] + [r[k] for k in CALIBRATED[1:]])
+
+    m0 = meas(p0)
+    jp = np.zeros((len(CALIBRATED), len(CONTROLS)))
+    jn = np.zeros_like(jp)
+    for j, c in enumerate(CONTROLS):
+        x = p0.get(c, DEFAULTS[c])
+        lo, hi = (0.0, 1.0) if c == "height" else (-1.0, 1.0)
+        b, a = min(hi, x + FD_STEP), max(lo, x - FD_STEP)
+        jp[:, j] = (meas({**p0, c: b}) - m0) / (b - x)
+        jn[:, j] = (m0 - meas({**p0, c: a})) / (x - a)
+    return p0, m0, jp, jn
+
+
+def sample_population(n: int, seed: int = 0, sexes=SEXES) -> list[tuple[str, dict]]:
+    """``n`` adult bodies ``(sex, params)``, alternating the given sexes, reproducible by ``seed``.
+
+    For each body, target values of ``CALIBRATED`` are drawn from a normal
+    distribution with the ``ANTHROPOMETRY`` means/SDs and the ASSUMED
+    ``CORRELATION``; age is uniform in ``AGE_RANGE_YEARS``; the ``NUISANCE``
+    parameters are uniform.  The ``CONTROLS`` are then solved by bounded least
+    squares on the piecewise-linear model of ``population_calibration``
+    (each control split into its increasing and decreasing part, residuals
+    scaled by the SDs, a small ridge ``RIDGE``).  The model is linearised, so
+    the population's measured statistics match the published ones only
+    approximately (the design report prints both).
+    """
+    from scipy.optimize import lsq_linear
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"population size must be a positive integer, got {n!r}")
+    for s_ in sexes:
+        if s_ not in SEXES:
+            raise ValueError(f"sex must be one of {SEXES}, got {s_!r}")
+    rng = np.random.default_rng(seed)
+    chol = np.linalg.cholesky(CORRELATION)
+    nc = len(CONTROLS)
+    out = []
+    for i in range(int(n)):
+        sex = sexes[i % len(sexes)]
+        p0, m0, jp, jn = population_calibration(sex)
+        mean = np.array([ANTHROPOMETRY[sex][k][0] for k in CALIBRATED])
+        sd = np.array([ANTHROPOMETRY[sex][k][1] for k in CALIBRATED])
+        target = mean + sd * (chol @ rng.standard_normal(len(CALIBRATED)))
+        years = rng.uniform(*AGE_RANGE_YEARS[sex])
+        nuisance = {k: float(rng.uniform(*r)) for k, r in NUISANCE.items()}
+        x0 = np.array([p0.get(c, DEFAULTS[c]) for c in CONTROLS])
+        hi_c = np.where(np.array(CONTROLS) == "height", 1.0, 1.0) - x0
+        lo_c = np.where(np.array(CONTROLS) == "height", 0.0, -1.0) - x0
+        A = np.vstack([np.hstack([jp, jn]) / sd[:, None], RIDGE * np.eye(2 * nc)])
+        rhs = np.concatenate([(target - m0) / sd, np.zeros(2 * nc)])
+        lb = np.concatenate([np.zeros(nc), lo_c])
+        ub = np.concatenate([hi_c, np.zeros(nc)])
+        sol = lsq_linear(A, rhs, bounds=(lb, ub)).x
+        dx = sol[:nc] + sol[nc:]
+        params = dict(p0)
+        params.update({c: float(v) for c, v in zip(CONTROLS, np.clip(x0 + dx, x0 + lo_c, x0 + hi_c))})
+        params.update(nuisance)
+        params["age"] = float(age_from_years(years))
+        out.append((sex, params))
+    return out

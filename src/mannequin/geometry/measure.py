@@ -125,6 +125,8 @@ def validate_body_mesh(mesh_or_path, *, require_manifold: bool = True) -> trimes
 
 
 # --------------------------------------------------------------------------- sections
+Z_UP = np.array([0.0, 0.0, 1.0])
+
 @dataclasses.dataclass(frozen=True)
 class Loop:
     """A connected piece of a plane section: points (k, 3) in order, closed or not."""
@@ -163,15 +165,14 @@ def plane_section(vertices: np.ndarray, faces: np.ndarray, origin, normal) -> li
     pts = vertices[a] + t[:, None] * (vertices[b] - vertices[a])
     # adjacency: each node has <= 2 neighbours on a manifold mesh
     m = len(uniq)
+    ends = np.concatenate([inv, inv[:, ::-1]])          # directed (node, neighbour)
+    order = np.argsort(ends[:, 0], kind="stable")
+    ends = ends[order]
+    deg = np.bincount(ends[:, 0], minlength=m)
+    first = np.concatenate([[0], np.cumsum(deg)[:-1]])
     nbr = -np.ones((m, 2), dtype=np.int64)
-    deg = np.zeros(m, dtype=np.int64)
-    for i, j in inv:
-        if deg[i] < 2:
-            nbr[i, deg[i]] = j
-        deg[i] += 1
-        if deg[j] < 2:
-            nbr[j, deg[j]] = i
-        deg[j] += 1
+    nbr[:, 0] = np.where(deg >= 1, ends[np.minimum(first, len(ends) - 1), 1], -1)
+    nbr[:, 1] = np.where(deg >= 2, ends[np.minimum(first + 1, len(ends) - 1), 1], -1)
     seen = np.zeros(m, dtype=bool)
     loops = []
     starts = list(np.flatnonzero(deg == 1)) + list(range(m))
@@ -217,8 +218,11 @@ def tape_length(points: np.ndarray, normal) -> float:
 
 
 def _polygon_area(points: np.ndarray, normal) -> float:
-    u, w = plane_basis(normal)
-    x, y = points @ u, points @ w
+    if normal is Z_UP:
+        x, y = points[:, 0], points[:, 1]
+    else:
+        u, w = plane_basis(normal)
+        x, y = points @ u, points @ w
     return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
@@ -230,7 +234,6 @@ def _contains(points: np.ndarray, normal, q) -> bool:
 
 
 # --------------------------------------------------------------------------- landmarks
-Z_UP = np.array([0.0, 0.0, 1.0])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,6 +248,18 @@ class Landmarks:
     shoulder_slope: np.ndarray    # (2,) rad
     arm_axis_point: np.ndarray    # (2, 3) axis point at the girth level
     arm_axis: np.ndarray          # (2, 3) unit, pointing down the arm
+
+
+@dataclasses.dataclass(frozen=True)
+class _Plain:
+    """Plain-ndarray view of a mesh (trimesh's tracked arrays are slow in tight loops)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+    @staticmethod
+    def of(mesh) -> "_Plain":
+        return _Plain(np.array(mesh.vertices, dtype=float), np.array(mesh.faces, dtype=np.int64))
 
 
 def _horizontal(mesh, z):
@@ -278,9 +293,10 @@ def _arms_apart(loops: list[Loop]) -> bool:
     return left and right
 
 
-def find_axilla_z(mesh: trimesh.Trimesh, step_m: float = 0.005) -> float:
+def find_axilla_z(mesh: trimesh.Trimesh, step_m: float = 0.01) -> float:
     """Armpit level: highest horizontal section whose torso loop is apart from both arms."""
-    z0, z1 = mesh.bounds[0, 2], mesh.bounds[1, 2]
+    mesh = _Plain.of(mesh)
+    z0, z1 = mesh.vertices[:, 2].min(), mesh.vertices[:, 2].max()
     zs = np.arange(z0 + step_m, z1 - step_m, step_m)
     apart = np.array([_arms_apart(_horizontal(mesh, z)) for z in zs])
     hits = np.flatnonzero(apart)
@@ -288,7 +304,7 @@ def find_axilla_z(mesh: trimesh.Trimesh, step_m: float = 0.005) -> float:
         raise ValueError("no armpit found: no horizontal section separates the arms from the torso "
                          "(arms must be held away from the body, A-pose)")
     lo, hi = zs[hits[-1]], zs[hits[-1]] + step_m
-    for _ in range(6):  # bisection to step/64
+    for _ in range(7):  # bisection to step/128
         mid = 0.5 * (lo + hi)
         if _arms_apart(_horizontal(mesh, mid)):
             lo = mid
@@ -303,7 +319,8 @@ def _piecewise_fit(y: np.ndarray, z: np.ndarray, b1: float, b2: float):
     ``z = c + s1 min(y - b1, 0) + s2 (clip(y, b1, b2) - b1) + s3 max(y - b2, 0)``."""
     A = np.stack([np.ones_like(y), np.minimum(y - b1, 0.0), np.clip(y, b1, b2) - b1,
                   np.maximum(y - b2, 0.0)], axis=1)
-    coef, *_ = np.linalg.lstsq(A, z, rcond=None)
+    # normal equations (4 x 4): much cheaper than lstsq for the many hinge candidates
+    coef = np.linalg.solve(A.T @ A + 1e-12 * np.eye(4), A.T @ z)
     r = A @ coef - z
     return float(r @ r), coef
 
@@ -334,15 +351,15 @@ def fit_shoulder_profile(y: np.ndarray, z: np.ndarray) -> tuple[float, float, fl
     def sse(b1, b2):
         return _piecewise_fit(y, z, b1, b2)[0]
 
-    g1 = np.linspace(lo, lo + 0.5 * span, 26)
+    g1 = np.linspace(lo, lo + 0.5 * span, 16)
     best = (np.inf, lo, hi)
     for b1 in g1:
-        for b2 in np.linspace(b1 + 0.1 * span, hi - 0.05 * span, 30):
+        for b2 in np.linspace(b1 + 0.1 * span, hi - 0.05 * span, 18):
             e = sse(b1, b2)
             if e < best[0]:
                 best = (e, b1, b2)
     _, b1, b2 = best
-    step1, step2 = 0.5 * span / 25, 0.05 * span
+    step1, step2 = 0.5 * span / 15, 0.06 * span
 
     def golden(f, a_, c_):
         g = (np.sqrt(5) - 1) / 2
@@ -395,7 +412,7 @@ def _neck_loops(mesh, z_ax):
 
 def find_landmarks(mesh_or_path) -> Landmarks:
     """Axilla level, neck, acromia, side neck points, arm axes (see module docstring)."""
-    mesh = validate_body_mesh(mesh_or_path)
+    mesh = _Plain.of(validate_body_mesh(mesh_or_path))
     v = mesh.vertices
     z_ax = find_axilla_z(mesh)
 
@@ -468,6 +485,7 @@ def measure_all(mesh_or_path, landmarks: Landmarks | None = None) -> dict[str, f
     """All six measurements (metres; shoulder_slope in radians) of an upright upper body."""
     mesh = validate_body_mesh(mesh_or_path)
     lm = landmarks or find_landmarks(mesh)
+    mesh = _Plain.of(mesh)
     out = {
         "shoulder_width": float(np.linalg.norm(lm.acromion[0, :2] - lm.acromion[1, :2])),
         "shoulder_slope": float(lm.shoulder_slope.mean()),
