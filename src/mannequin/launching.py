@@ -1,0 +1,330 @@
+"""``mannequin_launch``: start the node graph of ``config/graph.yaml`` where ``ros2 launch``
+is absent (it stands in for ``ros2 launch mannequin mannequin.launch.py``; both read the
+same config).
+
+Each node executable runs as its own process (own session, so a terminal's Ctrl-C reaches
+the launcher only and the launcher decides the order) with
+``--ros-args -r __node:=<name> --params-file <config>/<file> -p <key>:=<value>``; its output
+is prefixed with ``[<name>]``. The launcher waits until every node is ready (its services
+advertised, lifecycle nodes active), then supervises: a node that exits ends the whole
+graph with exit code 1. SIGINT / SIGTERM shut down cleanly: SIGINT to every node (reverse
+start order), SIGKILL to those still alive after ``--grace`` seconds.
+
+Exit codes: 0 clean shutdown, 1 a node died or the graph was not ready in time,
+2 bad command line or graph file.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from mannequin.config import config_dir, load_yaml
+
+GRAPH_FILE = "graph.yaml"
+_NODE_KEYS = {"name", "executable", "params", "parameters", "mock_only", "ready"}
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph, as declared in ``config/graph.yaml``."""
+
+    name: str
+    executable: str
+    params: tuple[str, ...] = ()
+    parameters: dict[str, Any] = field(default_factory=dict)
+    mock_only: bool = False
+    ready_services: tuple[str, ...] = ()
+    ready_lifecycle: bool = False
+
+
+def parse_graph(data: dict[str, Any]) -> tuple[list[NodeSpec], float]:
+    """Validate a graph mapping (the content of graph.yaml); returns (nodes, ready timeout [s])."""
+    nodes = data.get("nodes")
+    if not isinstance(nodes, list) or not nodes:
+        raise ValueError("graph: 'nodes' must be a non-empty list")
+    specs: list[NodeSpec] = []
+    for i, entry in enumerate(nodes):
+        if not isinstance(entry, dict) or "name" not in entry or "executable" not in entry:
+            raise ValueError(f"graph: node #{i} needs 'name' and 'executable'")
+        unknown = set(entry) - _NODE_KEYS
+        if unknown:
+            raise ValueError(f"graph: node {entry['name']!r} has unknown keys {sorted(unknown)}")
+        ready = entry.get("ready") or {}
+        lifecycle = ready.get("lifecycle")
+        if lifecycle not in (None, "active"):
+            raise ValueError(f"graph: node {entry['name']!r}: ready.lifecycle must be 'active'")
+        services = tuple(ready.get("services") or ())
+        if not services and lifecycle is None:
+            raise ValueError(f"graph: node {entry['name']!r} declares no readiness "
+                             "(ready.services or ready.lifecycle)")
+        params = entry.get("params") or []
+        if isinstance(params, str):
+            raise ValueError(f"graph: node {entry['name']!r}: 'params' must be a list of files")
+        specs.append(NodeSpec(
+            name=str(entry["name"]), executable=str(entry["executable"]),
+            params=tuple(str(p) for p in params),
+            parameters=dict(entry.get("parameters") or {}),
+            mock_only=bool(entry.get("mock_only", False)),
+            ready_services=services, ready_lifecycle=lifecycle == "active"))
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"graph: node names must be unique, got {names}")
+    timeout = float(data.get("ready_timeout_s", 60.0))
+    if not timeout > 0:
+        raise ValueError(f"graph: ready_timeout_s must be > 0, got {timeout}")
+    return specs, timeout
+
+
+def load_graph(name: str = GRAPH_FILE) -> tuple[list[NodeSpec], float]:
+    """``config/graph.yaml`` (or ``name``) parsed and validated."""
+    return parse_graph(load_yaml(name))
+
+
+def select_nodes(specs: Sequence[NodeSpec], *, mock: bool, only: Sequence[str] | None = None) -> list[NodeSpec]:
+    """The nodes to start: all (mock_only ones only with ``mock``), or the subset ``only``."""
+    by_name = {s.name: s for s in specs}
+    if only:
+        unknown = [n for n in only if n not in by_name]
+        if unknown:
+            raise ValueError(f"unknown node(s) {unknown}; the graph has {sorted(by_name)}")
+        mock_needed = [n for n in only if by_name[n].mock_only and not mock]
+        if mock_needed:
+            raise ValueError(f"{mock_needed} are started only with --mock")
+        return [s for s in specs if s.name in set(only)]
+    return [s for s in specs if mock or not s.mock_only]
+
+
+def _ros_value(value: Any) -> str:
+    """A parameter value in ``-p key:=value`` syntax (YAML, as ``ros2 run`` parses it)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_ros_value(v) for v in value) + "]"
+    return str(value)
+
+
+def node_command(spec: NodeSpec, cfg_dir: Path, warn=lambda msg: None) -> list[str]:
+    """argv that starts ``spec``: its executable with remapped name, parameter files, overrides."""
+    exe = Path(sys.executable).parent / spec.executable
+    exe_path = str(exe) if exe.exists() else shutil.which(spec.executable)
+    if exe_path is None:
+        raise FileNotFoundError(f"executable {spec.executable!r} of node {spec.name!r} not found "
+                                f"next to {sys.executable} nor on PATH")
+    argv = [exe_path, "--ros-args", "-r", f"__node:={spec.name}"]
+    for fname in spec.params:
+        path = cfg_dir / fname
+        if path.is_file():
+            argv += ["--params-file", str(path)]
+        else:
+            warn(f"{spec.name}: no parameter file {path}; the node uses its built-in defaults")
+    for key, value in spec.parameters.items():
+        argv += ["-p", f"{key}:={_ros_value(value)}"]
+    return argv
+
+
+class GraphProcesses:
+    """The running node processes, their prefixed output, readiness and shutdown."""
+
+    def __init__(self, specs: Sequence[NodeSpec], cfg_dir: Path, out=sys.stdout) -> None:
+        self.specs = list(specs)
+        self.cfg_dir = cfg_dir
+        self.out = out
+        self._out_lock = threading.Lock()
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._pumps: list[threading.Thread] = []
+
+    def say(self, text: str, name: str = "mannequin_launch") -> None:
+        with self._out_lock:
+            self.out.write(f"[{name}] {text}\n")
+            self.out.flush()
+
+    def _pump(self, name: str, stream) -> None:
+        for raw in iter(stream.readline, b""):
+            self.say(raw.decode(errors="replace").rstrip("\n"), name)
+        stream.close()
+
+    def start(self) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1", MANNEQUIN_CONFIG_DIR=str(self.cfg_dir))
+        commands = {s.name: node_command(s, self.cfg_dir, self.say) for s in self.specs}
+        for spec in self.specs:
+            proc = subprocess.Popen(commands[spec.name], stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, env=env, start_new_session=True)
+            self.procs[spec.name] = proc
+            pump = threading.Thread(target=self._pump, args=(spec.name, proc.stdout), daemon=True)
+            pump.start()
+            self._pumps.append(pump)
+            self.say(f"started {spec.name} (pid {proc.pid}): {' '.join(commands[spec.name])}")
+
+    def dead(self) -> list[tuple[str, int]]:
+        """(name, exit code) of every node that has exited."""
+        return [(n, p.returncode) for n, p in self.procs.items() if p.poll() is not None]
+
+    def wait_ready(self, timeout_s: float, stop: threading.Event) -> bool:
+        """Poll the ROS graph until every node is ready; False if a node died, time ran out
+        or ``stop`` was set (each case is reported)."""
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        ctx = Context()
+        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node("mannequin_launch", context=ctx, start_parameter_services=False)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        pending = {s.name: s for s in self.specs}
+        lifecycle_clients = {}
+        try:
+            from lifecycle_msgs.srv import GetState
+
+            for s in self.specs:
+                if s.ready_lifecycle:
+                    lifecycle_clients[s.name] = node.create_client(GetState, f"/{s.name}/get_state")
+            state_futures: dict[str, Any] = {}
+            deadline = time.monotonic() + timeout_s
+            while pending:
+                if stop.is_set():
+                    return False
+                if self.dead():
+                    for name, code in self.dead():
+                        self.say(f"{name} exited with code {code} before it was ready")
+                    return False
+                if time.monotonic() > deadline:
+                    self.say(f"not ready after {timeout_s:.0f} s: {sorted(pending)}")
+                    return False
+                advertised = {n for n, _ in node.get_service_names_and_types()}
+                for name, spec in list(pending.items()):
+                    ok = all(srv in advertised for srv in spec.ready_services)
+                    if ok and spec.ready_lifecycle:
+                        ok = False
+                        fut = state_futures.get(name)
+                        if fut is None and lifecycle_clients[name].service_is_ready():
+                            state_futures[name] = lifecycle_clients[name].call_async(GetState.Request())
+                        elif fut is not None and fut.done():
+                            state_futures.pop(name)
+                            res = fut.result()
+                            ok = res is not None and res.current_state.label == "active"
+                    if ok:
+                        pending.pop(name)
+                        self.say(f"{name} ready")
+                executor.spin_once(timeout_sec=0.1)
+            return True
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+
+    def shutdown(self, grace_s: float) -> None:
+        """SIGINT every live node (reverse start order), SIGKILL what outlives ``grace_s``."""
+        live = [(n, p) for n, p in reversed(list(self.procs.items())) if p.poll() is None]
+        for name, proc in live:
+            self.say(f"stopping {name} (SIGINT)")
+            try:
+                os.killpg(proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace_s
+        for name, proc in live:
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.say(f"{name} still running after {grace_s:.1f} s: SIGKILL")
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                proc.wait()
+        for pump in self._pumps:
+            pump.join(timeout=2.0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mannequin_launch",
+        description="Start the mannequin node graph (config/graph.yaml) without ros2 launch.")
+    parser.add_argument("--mock", action="store_true",
+                        help="also start mock_hardware (emulated boards and scanner)")
+    parser.add_argument("--only", metavar="NAMES",
+                        help="comma-separated subset of the graph's nodes to start")
+    parser.add_argument("--config-dir", type=Path,
+                        help="config directory (default: the package's config/, or $MANNEQUIN_CONFIG_DIR)")
+    parser.add_argument("--grace", type=float, default=10.0, metavar="S",
+                        help="seconds between SIGINT and SIGKILL at shutdown (default 10)")
+    parser.add_argument("--ready-timeout", type=float, metavar="S",
+                        help="override graph.yaml's ready_timeout_s")
+    parser.add_argument("--list", action="store_true", help="print the node commands and exit")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.config_dir is not None:
+        os.environ["MANNEQUIN_CONFIG_DIR"] = str(args.config_dir.resolve())
+    try:
+        cfg = config_dir()
+        specs, timeout_s = load_graph()
+        only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
+        selected = select_nodes(specs, mock=args.mock, only=only)
+        if args.grace < 0:
+            raise ValueError(f"--grace must be >= 0, got {args.grace}")
+        if args.ready_timeout is not None:
+            if not args.ready_timeout > 0:
+                raise ValueError(f"--ready-timeout must be > 0, got {args.ready_timeout}")
+            timeout_s = args.ready_timeout
+        if args.list:
+            for s in selected:
+                print(" ".join(node_command(s, cfg, lambda m: print(f"# {m}"))))
+            return 0
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"mannequin_launch: error: {exc}", file=sys.stderr)
+        return 2
+
+    stop = threading.Event()
+    received: list[int] = []
+
+    def on_signal(signum, _frame) -> None:
+        received.append(signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    graph = GraphProcesses(selected, cfg)
+    code = 0
+    try:
+        try:
+            graph.start()
+        except OSError as exc:  # an executable missing or not runnable
+            graph.say(f"error: {exc}")
+            return 2  # the finally clause stops what already started
+        if graph.wait_ready(timeout_s, stop):
+            graph.say(f"graph ready: {', '.join(s.name for s in selected)}")
+        elif not stop.is_set():
+            code = 1
+        while code == 0 and not stop.is_set():
+            dead = graph.dead()
+            if dead:
+                for name, rc in dead:
+                    graph.say(f"{name} exited unexpectedly with code {rc}; stopping the graph")
+                code = 1
+                break
+            stop.wait(0.1)
+        if received:
+            graph.say(f"received {signal.Signals(received[0]).name}: shutting down")
+    finally:
+        graph.shutdown(args.grace)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    graph.say("all nodes stopped" + ("" if code == 0 else f"; exit code {code}"))
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
