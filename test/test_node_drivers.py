@@ -306,3 +306,47 @@ def test_full_graph_as_processes(launcher, tmp_path, fast_config):
         rclpy.try_shutdown(context=ctx)
     for p in drivers + [mock]:
         assert p.stop() in (0, -2), p.log()
+
+
+def test_mock_hardware_fault_parameters_and_clear_service(graph, tmp_path, fast_config):
+    from rcl_interfaces.msg import Parameter as ParamMsg
+    from rcl_interfaces.srv import SetParameters
+
+    from mannequin.nodes.mock_hardware import MockHardwareNode
+
+    devdir = tmp_path / "dev"
+    node = graph.add(MockHardwareNode(context=graph.context, parameter_overrides=[
+        Parameter("config_file", value=str(fast_config)), Parameter("device_dir", value=str(devdir)),
+        Parameter("emulator_overrides", value="{emulator: {actuator: {speed_m_s: 0.05}}}")]))
+    r = node.robot
+    assert r.devices["actuators_a"].fw.speed == 0.05                       # override applied
+    assert (devdir / "actuators_a").resolve() == __import__("pathlib").Path(r.devices["actuators_a"].path)
+    results = node.set_parameters([
+        Parameter("actuators_a.garble_prob", value=0.25),
+        Parameter("steppers.delay_s", value=0.01),
+        Parameter("actuators_b.stuck_channels", value=[1, 4]),
+        Parameter("actuators_a.external_load_n", value=[0.0] * 15 + [12.5]),
+        Parameter("pneumatics.leaking_bars", value=["patch_02_b"]),
+        Parameter("pneumatics.unplugged", value=True),
+    ])
+    assert all(res.successful for res in results), [res.reason for res in results]
+    assert r.devices["actuators_a"].garble_prob == 0.25 and r.devices["steppers"].delay_s == 0.01
+    assert r.devices["actuators_b"].fw.stuck.tolist() == [i in (1, 4) for i in range(11)]
+    assert r.devices["actuators_a"].fw.ext_load_n[15] == 12.5
+    bars = node.cfg["boards"]["pneumatics"]["bars"]
+    assert r.devices["pneumatics"].fw.leak_tau[bars.index("patch_02_b")] == pytest.approx(0.3)
+    assert not (devdir / "pneumatics").exists()
+    # invalid values are refused with a reason, and change nothing
+    bad = node.set_parameters([Parameter("actuators_a.drop_prob", value=1.5)])[0]
+    assert not bad.successful and "[0, 1]" in bad.reason
+    bad = node.set_parameters([Parameter("actuators_a.external_load_n", value=[1.0, 2.0])])[0]
+    assert not bad.successful and "16 values" in bad.reason
+    bad = node.set_parameters([Parameter("pneumatics.leaking_bars", value=["nope"])])[0]
+    assert not bad.successful and "unknown bar" in bad.reason
+    helper = graph.node("mock_test_helper")
+    clear = wait_for_service(helper, Trigger, "/mock_hardware/clear_faults")
+    assert graph.wait_for(clear.call_async(Trigger.Request())).success
+    assert (devdir / "pneumatics").exists() and r.devices["actuators_a"].garble_prob == 0.0
+    assert not r.devices["actuators_b"].fw.stuck.any()
+    state = node.robot_state()
+    assert len(state["actuators"]) == 27 and len(state["platforms"]) == 2 and len(state["bars"]) == 54

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -43,6 +44,8 @@ class MotionGroup:
         self.fault_stops = 0
         self.last_stop_reason = ""
         self.lock = threading.RLock()
+        # boards sit on separate ports: reading them concurrently halves a 2-board cycle
+        self._pool = ThreadPoolExecutor(len(self.boards), thread_name_prefix="board") if len(self.boards) > 1 else None
 
     # ---------------------------------------------------------- connection
     def open(self) -> None:
@@ -60,17 +63,22 @@ class MotionGroup:
         for b in self.boards:
             b.close()
 
+    def shutdown(self) -> None:
+        """Close the ports and end the reader threads."""
+        self.close()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
     # ------------------------------------------------------------- state
     def poll(self) -> Health:
         """Reconnect (with backoff) and read every board; stop all on ERROR or watchdog."""
         with self.lock:
-            for b in self.boards:
-                if not b.ensure_open():
-                    continue
-                try:
-                    b.read_state()
-                except DeviceError:
-                    pass  # recorded in the link's health
+            if self._pool is not None:
+                list(self._pool.map(self._read_board, self.boards))   # one port each: overlap the waits
+            else:
+                for b in self.boards:
+                    self._read_board(b)
             h = worst(b.health() for b in self.boards)
             now = self.clock()
             if self.moving and h.level >= ERROR:
@@ -81,6 +89,15 @@ class MotionGroup:
                 self.stop(reason=f"command watchdog: no command for {self.command_timeout_s:g} s")
                 self.watchdog_trips += 1
             return h
+
+    @staticmethod
+    def _read_board(b: MotionBoard) -> None:
+        if not b.ensure_open():
+            return
+        try:
+            b.read_state()
+        except DeviceError:
+            pass  # recorded in the link's health
 
     def reached_all(self, tol_m: float | None = None) -> bool:
         err = self.errors()

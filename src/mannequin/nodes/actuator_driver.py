@@ -160,7 +160,7 @@ class MotionDriverNode(LifecycleNode):
             group.open()
         except DeviceError as exc:
             self.get_logger().error(f"configure failed: {exc}")
-            group.close()
+            group.shutdown()
             self._publish_diag(group, "unconfigured")
             return TransitionCallbackReturn.FAILURE
         self.group = group
@@ -193,7 +193,7 @@ class MotionDriverNode(LifecycleNode):
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         if self.group is not None:
-            self.group.close()
+            self.group.shutdown()
         self.group = None
         self.state_label = "unconfigured"
         return TransitionCallbackReturn.SUCCESS
@@ -205,7 +205,7 @@ class MotionDriverNode(LifecycleNode):
             self.control_timer = None
         if self.group is not None:
             self.group.stop(reason="shutdown")
-            self.group.close()
+            self.group.shutdown()
             self.group = None
         self.state_label = "finalized"
         return TransitionCallbackReturn.SUCCESS
@@ -347,7 +347,7 @@ class MotionDriverNode(LifecycleNode):
         try:
             if self.group is not None:
                 self.group.stop(reason="node destroyed")
-                self.group.close()
+                self.group.shutdown()
         finally:
             self.action.destroy()
             return super().destroy_node()
