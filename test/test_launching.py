@@ -1,0 +1,231 @@
+"""The ros2 launch file against config/graph.yaml, and mannequin_launch as real processes."""
+import ast
+import os
+import re
+import shutil
+import signal
+import stat
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from std_srvs.srv import Trigger
+
+from conftest import REPO, wait_for_service
+
+from mannequin.launching import NodeSpec, load_graph, node_command, parse_graph, select_nodes
+
+LAUNCH_FILE = REPO / "launch_scripts" / "mannequin.launch.py"
+CONFIG = REPO / "config"
+
+
+def _launch_nodes():
+    """(action, keyword arguments) of every Node/LifecycleNode call of the launch file, with
+    the parameter files and overrides of its ``_params(config_dir, *files, **overrides)``."""
+    tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
+    constants = {t.id: ast.literal_eval(a.value) for a in tree.body if isinstance(a, ast.Assign)
+                 for t in a.targets if isinstance(t, ast.Name)}
+
+    def value(node):  # a literal, or a module-level constant such as PACKAGE
+        return constants[node.id] if isinstance(node, ast.Name) else ast.literal_eval(node)
+
+    found = []
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) \
+                and call.func.id in ("Node", "LifecycleNode"):
+            kw = {k.arg: k.value for k in call.keywords}
+            params = kw["parameters"]
+            assert isinstance(params, ast.Call) and params.func.id == "_params"
+            entry = {
+                "action": call.func.id,
+                "name": value(kw["name"]),
+                "executable": value(kw["executable"]),
+                "package": value(kw["package"]),
+                "params": [value(a) for a in params.args[1:]],
+                "parameters": {k.arg: value(k.value) for k in params.keywords},
+                "conditional": "condition" in kw,
+            }
+            found.append(entry)
+    return tree, found
+
+
+def test_launch_file_starts_exactly_the_graph_of_graph_yaml():
+    compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), "exec")  # valid Python
+    tree, nodes = _launch_nodes()
+    specs, _ = load_graph()
+    assert [n["name"] for n in nodes] == [s.name for s in specs]
+    for n, s in zip(nodes, specs):
+        assert n["package"] == "mannequin"
+        assert n["executable"] == s.executable, s.name
+        assert n["params"] == list(s.params), s.name
+        assert n["parameters"] == s.parameters, s.name
+        assert n["conditional"] == s.mock_only, s.name  # only mock_hardware depends on mock:=
+        assert (n["action"] == "LifecycleNode") == s.ready_lifecycle, s.name
+    args = [ast.literal_eval(c.args[0]) for c in ast.walk(tree) if isinstance(c, ast.Call)
+            and isinstance(c.func, ast.Name) and c.func.id == "DeclareLaunchArgument"]
+    assert args == ["mock", "config"]
+
+
+def test_graph_names_every_console_script_node_and_its_parameter_file():
+    """Every node executable that setup.py registers is in the graph, and each node's
+    parameter file carries a section for that node name."""
+    setup = (REPO / "setup.py").read_text()
+    registered = re.findall(r'^\s+"(\w+)",$', setup.split("NODES = [")[1].split("]")[0], re.M)
+    specs, _ = load_graph()
+    assert sorted(s.executable for s in specs) == sorted(registered)
+    for s in specs:
+        for f in s.params:
+            if (CONFIG / f).is_file():
+                assert s.name in yaml.safe_load((CONFIG / f).read_text()), f
+
+
+@pytest.mark.parametrize("graph, match", [
+    ({}, "non-empty list"),
+    ({"nodes": [{"name": "a"}]}, "needs 'name' and 'executable'"),
+    ({"nodes": [{"name": "a", "executable": "a"}]}, "declares no readiness"),
+    ({"nodes": [{"name": "a", "executable": "a", "ready": {"lifecycle": "inactive"}}]}, "must be 'active'"),
+    ({"nodes": [{"name": "a", "executable": "a", "colour": 1, "ready": {"services": ["/x"]}}]}, "unknown keys"),
+    ({"nodes": [{"name": "a", "executable": "a", "params": "a.yaml", "ready": {"services": ["/x"]}}]},
+     "list of files"),
+    ({"nodes": [{"name": "a", "executable": "a", "ready": {"services": ["/x"]}}] * 2}, "unique"),
+    ({"nodes": [{"name": "a", "executable": "a", "ready": {"services": ["/x"]}}],
+      "ready_timeout_s": 0}, "ready_timeout_s"),
+])
+def test_bad_graph_files_are_refused(graph, match):
+    with pytest.raises(ValueError, match=match):
+        parse_graph(graph)
+
+
+def test_node_selection_and_command_lines(tmp_path):
+    specs, _ = load_graph()
+    names = [s.name for s in select_nodes(specs, mock=False)]
+    assert "mock_hardware" not in names and len(names) == len(specs) - 1
+    assert [s.name for s in select_nodes(specs, mock=True)] == [s.name for s in specs]
+    assert [s.name for s in select_nodes(specs, mock=False, only=["trial_recorder", "shape_commander"])] \
+        == ["shape_commander", "trial_recorder"]  # graph order, not command-line order
+    with pytest.raises(ValueError, match="unknown node"):
+        select_nodes(specs, mock=False, only=["trial_recorder", "nosuch"])
+    with pytest.raises(ValueError, match="only with --mock"):
+        select_nodes(specs, mock=False, only=["mock_hardware"])
+
+    (tmp_path / "present.yaml").write_text("x: {ros__parameters: {}}\n")
+    spec = NodeSpec(name="renamed", executable="trial_recorder", params=("present.yaml", "absent.yaml"),
+                    parameters={"autostart": True, "rate_hz": 50.0, "names": ["a", "b"]},
+                    ready_services=("/x",))
+    warnings = []
+    argv = node_command(spec, tmp_path, warnings.append)
+    assert argv[1:] == ["--ros-args", "-r", "__node:=renamed", "--params-file", str(tmp_path / "present.yaml"),
+                        "-p", "autostart:=true", "-p", "rate_hz:=50.0", "-p", "names:=[a,b]"]
+    assert Path(argv[0]).name == "trial_recorder" and os.access(argv[0], os.X_OK)
+    assert len(warnings) == 1 and "absent.yaml" in warnings[0]
+    with pytest.raises(FileNotFoundError, match="no_such_exe"):
+        node_command(NodeSpec(name="n", executable="no_such_exe", ready_services=("/x",)), tmp_path)
+
+
+# -- real processes ---------------------------------------------------------------------------
+def _wait_log(proc, text, launcher, timeout_s=30.0):
+    launcher.wait_until(lambda: text in proc.log_path.read_text(errors="replace"),
+                        timeout_s=timeout_s, what=repr(text), procs=[proc])
+
+
+def _child_pid(proc, name):
+    m = re.search(rf"started {name} \(pid (\d+)\)", proc.log_path.read_text())
+    return int(m.group(1))
+
+
+def _gone(pid, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_launcher_starts_a_subset_serves_it_and_stops_on_sigint(launcher, graph, tmp_path):
+    proc = launcher.start("mannequin_launch", "--only", "trial_recorder")
+    _wait_log(proc, "graph ready: trial_recorder", launcher)
+    child = _child_pid(proc, "trial_recorder")
+    helper = graph.node("launch_test_client")
+    start = wait_for_service(helper, Trigger, "/recorder/start")
+    stop = wait_for_service(helper, Trigger, "/recorder/stop")
+    # the recorder of this graph answers (bags under the config's bag_root: use a stop only)
+    res = graph.wait_for(stop.call_async(Trigger.Request()))
+    assert not res.success and "not recording" in res.message
+    assert start.service_is_ready()
+    os.killpg(proc.proc.pid, signal.SIGINT)
+    assert proc.proc.wait(timeout=20) == 0
+    assert _gone(child)
+    log = proc.log_path.read_text()
+    assert re.search(r"^\[trial_recorder\] .*ready: 11 topics", log, re.M)  # prefixed node output
+    assert "[mannequin_launch] all nodes stopped" in log
+
+
+def test_launcher_exits_nonzero_when_a_node_dies(launcher, tmp_path):
+    proc = launcher.start("mannequin_launch", "--only", "trial_recorder", "--grace", "3")
+    _wait_log(proc, "graph ready", launcher)
+    os.kill(_child_pid(proc, "trial_recorder"), signal.SIGKILL)
+    assert proc.proc.wait(timeout=20) == 1
+    assert "trial_recorder exited unexpectedly with code -9" in proc.log_path.read_text()
+
+
+def _config_copy(tmp_path):
+    cfg = tmp_path / "config"
+    shutil.copytree(CONFIG, cfg)
+    return cfg
+
+
+def test_launcher_reports_a_node_that_fails_before_it_is_ready(launcher, tmp_path):
+    cfg = _config_copy(tmp_path)
+    rec = cfg / "trial_recorder.yaml"
+    rec.write_text(rec.read_text().replace("compression: none", "compression: lz4"))
+    proc = launcher.start("mannequin_launch", "--only", "trial_recorder", "--config-dir", str(cfg))
+    assert proc.proc.wait(timeout=30) == 1
+    log = proc.log_path.read_text()
+    assert "compression" in log and "trial_recorder exited with code 1 before it was ready" in log
+
+
+def test_a_node_ignoring_sigint_is_killed_after_the_grace_period(launcher, tmp_path):
+    """A hung node does not hang the shutdown: SIGINT, then SIGKILL after --grace."""
+    stubborn = tmp_path / "stubborn_node"
+    stubborn.write_text(textwrap.dedent(f"""\
+        #!{sys.executable}
+        import signal, time
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        print("ignoring SIGINT", flush=True)
+        while True:
+            time.sleep(1)
+        """))
+    stubborn.chmod(stubborn.stat().st_mode | stat.S_IEXEC)
+    cfg = _config_copy(tmp_path)
+    graph = yaml.safe_load((cfg / "graph.yaml").read_text())
+    graph["nodes"].append({"name": "stubborn", "executable": str(stubborn),
+                           "ready": {"services": ["/recorder/start"]}})
+    (cfg / "graph.yaml").write_text(yaml.safe_dump(graph))
+    proc = launcher.start("mannequin_launch", "--only", "trial_recorder,stubborn", "--grace", "1",
+                          "--config-dir", str(cfg))
+    _wait_log(proc, "graph ready: trial_recorder, stubborn", launcher)
+    pid = _child_pid(proc, "stubborn")
+    os.killpg(proc.proc.pid, signal.SIGTERM)
+    assert proc.proc.wait(timeout=20) == 0
+    assert _gone(pid)
+    log = proc.log_path.read_text()
+    assert "[stubborn] ignoring SIGINT" in log
+    assert "received SIGTERM" in log and "stubborn still running after 1.0 s: SIGKILL" in log
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--only", "nosuch"], "unknown node"),
+    (["--only", "mock_hardware"], "only with --mock"),
+    (["--grace", "-1"], "--grace"),
+    (["--ready-timeout", "0"], "--ready-timeout"),
+])
+def test_bad_command_lines_exit_2_with_a_message(launcher, args, match):
+    proc = launcher.start("mannequin_launch", *args)
+    assert proc.proc.wait(timeout=20) == 2
+    assert match in proc.log_path.read_text()
