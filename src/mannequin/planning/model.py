@@ -1,0 +1,179 @@
+"""The robot as the planner sees it: skin = f(joints, jamming), its linear response, its limits.
+
+The planner needs, from the physics predictor (``mannequin.physics.predictor.Predictor``):
+
+* the linear response of the outer skin surface, x = b + A q, with A (n, 3, J) [m/m] and
+  b (n, 3) [m] for the J = 29 joints (27 strokes, 2 platform positions);
+* a higher-fidelity prediction x = f(q, p) (FEM), p the bar pressures [Pa];
+* the box limits lower <= q <= upper [m] and the pressure range [Pa];
+* per skin vertex: the patch under it (-1 in a gap) and its body region; per actuator
+  its push direction t_i, its platform and the platforms' directions (for the paper's
+  per-patch method, eq. 11).
+
+:class:`ShapeModel` holds exactly that, so the planner is independent of how the
+predictor is built (stand-in scene, real shoulder skin, a test's synthetic model).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+N_ACTUATORS = 27
+PLATFORMS = ("platform_left", "platform_right")
+
+
+@dataclass
+class ShapeModel:
+    """Skin of the robot as a function of joint positions q (J,) [m] and bar pressures p (B,) [Pa].
+
+    ``A`` (n, 3, J), ``b`` (n, 3): the linear response x = b + A q. ``predict``: (q, p) -> (n, 3)
+    skin vertices at higher fidelity, or None when only the linear model exists.
+    """
+
+    joint_names: tuple
+    bar_names: tuple
+    lower_m: np.ndarray
+    upper_m: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    faces: np.ndarray
+    predict: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    fidelity: str = "linear"
+    pressure_min_pa: float = -80000.0
+    pressure_max_pa: float = 0.0
+    region: np.ndarray | None = None  # (n,) region name per skin vertex
+    patch_of_vertex: np.ndarray | None = None  # (n,) patch index, -1 = gap / rim
+    push_dir: np.ndarray | None = None  # (27, 3) unit push directions
+    platform_of_actuator: np.ndarray | None = None  # (27,) 0 left, 1 right, -1 fixed (neck)
+    platform_dir: np.ndarray | None = None  # (2, 3) unit directions of positive platform motion
+    name: str = "robot"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        J = len(self.joint_names)
+        self.lower_m = np.asarray(self.lower_m, float).reshape(J)
+        self.upper_m = np.asarray(self.upper_m, float).reshape(J)
+        if np.any(self.lower_m > self.upper_m):
+            raise ValueError("joint lower limits above upper limits")
+        self.A = np.asarray(self.A, float)
+        if self.A.ndim == 2:  # (3n, J) rows (vertex, xyz), as the predictor returns it
+            self.A = self.A.reshape(-1, 3, J)
+        self.b = np.asarray(self.b, float).reshape(-1, 3)
+        if self.A.shape != (len(self.b), 3, J):
+            raise ValueError(f"linear response A {self.A.shape} does not match b {self.b.shape} and {J} joints")
+        self.faces = np.asarray(self.faces, np.int64)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.b)
+
+    def linear(self, q) -> np.ndarray:
+        """Skin vertices (n, 3) [m] of the linear model at q (J,)."""
+        return self.b + self.A @ np.asarray(q, float)
+
+    def clip(self, q) -> np.ndarray:
+        return np.clip(np.asarray(q, float), self.lower_m, self.upper_m)
+
+    def check_joints(self, q) -> np.ndarray:
+        """q as (J,) floats inside the limits; ValueError naming the joint otherwise."""
+        q = np.asarray(q, float).reshape(-1)
+        if q.shape != (self.n_joints,):
+            raise ValueError(f"expected {self.n_joints} joint positions, got {q.size}")
+        bad = [f"{n}={v:.4g} m" for n, v, lo, hi in zip(self.joint_names, q, self.lower_m, self.upper_m)
+               if not (np.isfinite(v) and lo - 1e-12 <= v <= hi + 1e-12)]
+        if bad:
+            raise ValueError(f"joint positions outside the limits: {', '.join(bad)}")
+        return q
+
+    def check_pressures(self, p) -> np.ndarray:
+        p = np.asarray(p, float).reshape(-1)
+        if p.shape != (len(self.bar_names),):
+            raise ValueError(f"expected {len(self.bar_names)} bar pressures, got {p.size}")
+        if not np.all(np.isfinite(p)) or np.any(p < self.pressure_min_pa - 1e-9) or np.any(p > self.pressure_max_pa + 1e-9):
+            raise ValueError(f"bar pressures must lie in [{self.pressure_min_pa}, {self.pressure_max_pa}] Pa")
+        return p
+
+
+def _surface_regions(scene) -> np.ndarray | None:
+    """Region name per surface vertex of a physics scene, when the scene carries them."""
+    meta = getattr(scene, "meta", {}) or {}
+    for key in ("surface_region", "region"):
+        lab = meta.get(key)
+        if lab is not None and len(lab) == len(scene.surface_nodes):
+            lab = np.asarray(lab)
+            if np.issubdtype(lab.dtype, np.integer):
+                from mannequin.registration.metrics import REGION_NAMES
+
+                names = np.asarray(list(REGION_NAMES) + ["unlabelled"])
+                return names[np.where(lab < 0, len(REGION_NAMES), lab)]
+            return lab.astype(str)
+    return None
+
+
+def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
+    """ShapeModel of a ``mannequin.physics.predictor.Predictor`` (its standard mesh).
+
+    ``fidelity`` is the level used to refine plans ('laplacian' | 'fem_pass' | 'coupled' |
+    'reference'); the linear response is the predictor's plain-Laplacian one.
+    """
+    sc = predictor.scene
+    J = len(predictor.joint_names)
+    p = predictor.params
+    a = sc.n_actuators
+    lower = np.r_[np.full(a, p["stroke_min_m"]), np.full(J - a, p["platform_min_m"])]
+    upper = np.r_[np.full(a, p["stroke_max_m"]), np.full(J - a, p["platform_max_m"])]
+    A, b = predictor.linear_response()
+
+    def predict(q, pressure):
+        pred = predictor.predict(q, pressure, fidelity=fidelity)
+        if not np.all(np.isfinite(pred.skin_vertices)):
+            raise RuntimeError(f"predictor ({fidelity}) returned non-finite positions: {pred.reason}")
+        return pred.skin_vertices
+
+    return ShapeModel(
+        joint_names=tuple(predictor.joint_names), bar_names=tuple(predictor.bar_names),
+        lower_m=lower, upper_m=upper, A=A, b=b, faces=sc.surface_faces_local, predict=predict,
+        fidelity=fidelity, pressure_min_pa=float(p["pressure_min_pa"]), pressure_max_pa=float(p["pressure_max_pa"]),
+        region=_surface_regions(sc), patch_of_vertex=np.asarray(sc.surface_patch),
+        push_dir=np.asarray(sc.push_dir), platform_of_actuator=np.asarray(sc.platform),
+        platform_dir=np.asarray(sc.platform_dir), name=getattr(sc, "name", "robot"),
+        meta={"predictor": predictor},
+    )
+
+
+def robot_model(params: dict | None = None, fidelity: str = "fem_pass") -> ShapeModel:
+    """The robot's ShapeModel: the real shoulder skin when geometry provides it, else the
+    predictor's configured scene. Raises RuntimeError saying what is missing."""
+    try:
+        from mannequin.physics.predictor import Predictor
+    except ImportError as exc:  # pragma: no cover - depends on the physics package landing
+        raise RuntimeError(f"physics predictor not available: {exc}") from exc
+    from mannequin.config import node_parameters
+
+    cfg = {}
+    try:
+        cfg = node_parameters("deformation_predictor.yaml", "deformation_predictor")
+    except (FileNotFoundError, ValueError):
+        pass
+    merged = {**cfg, **(params or {})}
+    from mannequin.physics import predictor as pm
+
+    known = {k: v for k, v in merged.items() if k in pm.DEFAULTS}
+    if known.get("scene", pm.DEFAULTS["scene"]) == "skin":
+        try:
+            from mannequin.geometry.skin import build_skin
+            from mannequin.config import load_yaml
+
+            skin = build_skin(float(known.get("resolution_m", pm.DEFAULTS["resolution_m"])))
+            pred = Predictor.from_skin(skin, load_yaml("robot.yaml"), known)
+        except ImportError as exc:
+            raise RuntimeError(f"config asks for the real skin scene but it is not available: {exc}") from exc
+    else:
+        pred = Predictor.from_params(known)
+    return from_predictor(pred, fidelity)

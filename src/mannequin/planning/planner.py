@@ -1,0 +1,311 @@
+"""The inverse problem: target surface -> 27 strokes, 2 platform positions, jamming pressures.
+
+Error measure (what the plan is judged by, and what the scan is judged by later): the
+distance of every predicted skin vertex x_i to the target surface S, d_i = dist(x_i, S),
+summarised as mean, 95th percentile, max, and the same per body region.
+
+``lsq`` (the product's method):
+
+1. Linearise. The skin is x = b + e + A q with A, b the predictor's linear response and
+   e a defect term (0 at first). Closest target points c_i with unit normals n_i are the
+   current correspondences; the point-to-plane residual n_i . (x_i - c_i) is linear in q.
+2. Solve the box-bounded, weighted least-squares problem (scipy.optimize.lsq_linear)
+
+       min_q  sum_i w_i [ (n_i . (b_i + e_i + A_i q - c_i))^2 + beta |b_i + e_i + A_i q - c_i|^2 ]
+              + lambda sum_j ((q_j - q_ref_j) / range_j)^2,      lower <= q <= upper
+
+   w_i = skin vertex area x Huber weight of the current residual (outlier regions do not
+   dominate), beta a small point-to-point term that keeps the tangential drift bounded,
+   lambda a small Tikhonov term that picks the least-motion plan among equivalent ones.
+   Re-find correspondences and repeat (ICP-style) until q stops changing.
+3. Refine with the FEM predictor: x_fem = f(q, p), e = x_fem - (b + A q) (defect
+   correction: the linear response supplies the Jacobian, the FEM the residual), and
+   solve again; keep the best plan by its FEM-predicted error. Every bar configuration in
+   ``bar_candidates`` (e.g. all vented, all jammed) is planned this way; the one with the
+   lowest predicted p95 error wins.
+
+``per_patch`` (the paper's method, eq. 11, for comparison): each patch's stroke is
+d_i = (q_bar_i - p_bar_i) . t_i, with p_bar_i the centroid of the skin over patch i at rest
+and q_bar_i the centroid of its closest target points, t_i the actuator's push direction
+(the design's mean direction, eq. 10); each platform moves by the mean lateral offset of
+the skin it carries (the paper does not say how it sets the platforms: our assumption).
+Bars are vented. Clipped to the limits.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from mannequin.registration.metrics import ErrorStats, TargetSurface
+
+from .model import ShapeModel
+from .targets import Target, check_near_robot
+
+REGION_ORDER = ("neck", "shoulder", "chest", "back", "upper_arm")
+
+
+@dataclass
+class PredictedError:
+    """Skin -> target distances [m] of a predicted skin, overall and per region."""
+
+    stats: ErrorStats
+    regions: dict  # region -> ErrorStats
+    distance_m: np.ndarray = field(repr=False)
+
+    @property
+    def mean_m(self) -> float:
+        return self.stats.mean_m
+
+    @property
+    def p95_m(self) -> float:
+        return self.stats.p95_m
+
+    @property
+    def max_m(self) -> float:
+        return self.stats.max_m
+
+    @property
+    def rms_m(self) -> float:
+        return self.stats.rms_m
+
+    def to_dict(self) -> dict:
+        return {"mean_m": self.mean_m, "rms_m": self.rms_m, "p95_m": self.p95_m, "max_m": self.max_m,
+                "regions": {k: vars(v) for k, v in self.regions.items()}}
+
+
+def skin_error(skin_m, surface: TargetSurface, region=None) -> PredictedError:
+    """Distances of skin vertices (n, 3) [m] to the target surface, per region label (n,)."""
+    d = surface.closest(skin_m)["distance"]
+    regions = {}
+    if region is not None:
+        region = np.asarray(region)
+        names = [r for r in REGION_ORDER if np.any(region == r)]
+        names += sorted(set(region.tolist()) - set(names))
+        for r in names:
+            regions[r] = ErrorStats.of(d[region == r])
+    return PredictedError(ErrorStats.of(d), regions, d)
+
+
+@dataclass
+class Plan:
+    """Commands for the robot and the error they are predicted to give."""
+
+    method: str
+    joint_names: list
+    joint_positions_m: np.ndarray
+    bar_names: list
+    bar_pressure_pa: np.ndarray
+    predicted: PredictedError
+    fidelity: str  # level of the prediction ``predicted`` is computed on
+    skin_vertices_m: np.ndarray = field(repr=False)
+    skin_faces: np.ndarray = field(repr=False)
+    linear_predicted: PredictedError | None = None  # error of the linear model at the same q
+    planning_time_s: float = 0.0
+    stage_times_s: dict = field(default_factory=dict)
+    predictions: int = 0  # predictor (FEM) calls
+    message: str = ""
+    candidates: list = field(default_factory=list)  # (label, p95_m) of the bar configurations tried
+
+    def to_dict(self) -> dict:
+        return {
+            "method": self.method, "fidelity": self.fidelity, "message": self.message,
+            "joint_names": list(self.joint_names), "joint_positions_m": self.joint_positions_m.tolist(),
+            "bar_names": list(self.bar_names), "bar_pressure_pa": self.bar_pressure_pa.tolist(),
+            "predicted": self.predicted.to_dict(),
+            "linear_predicted": None if self.linear_predicted is None else self.linear_predicted.to_dict(),
+            "planning_time_s": self.planning_time_s, "stage_times_s": dict(self.stage_times_s),
+            "predictions": self.predictions, "candidates": list(self.candidates),
+        }
+
+
+@dataclass
+class LsqOptions:
+    """Parameters of the lsq planner (config/shape_commander.yaml ``planner.*``)."""
+
+    icp_iterations: int = 6
+    refine_iterations: int = 2
+    point_to_point_weight: float = 0.05  # beta
+    regularisation: float = 1e-9  # lambda, relative to the total (unit) skin weight: a tie-breaker only
+    huber_m: float = 0.005  # residuals above this get weight huber / |r|
+    step_tol_m: float = 1e-6  # stop the ICP loop when max |dq| is below this
+    bar_candidates: tuple = ("vented", "jammed")  # uniform bar configurations tried
+
+
+def _face_normals(v, f) -> np.ndarray:
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def vertex_areas(v, f) -> np.ndarray:
+    """Lumped (1/3 of adjacent triangle area) vertex areas [m^2]."""
+    a = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    out = np.zeros(len(v))
+    np.add.at(out, f.ravel(), np.repeat(a / 3.0, 3))
+    return out
+
+
+class _Correspondences:
+    """Closest points and normals on a target surface (built once per target)."""
+
+    def __init__(self, target: Target):
+        self.surface = TargetSurface(target.vertices, target.faces)
+        self.normals = _face_normals(self.surface.vertices, self.surface.faces)
+
+    def __call__(self, x):
+        c = self.surface.closest(x)
+        return c["points"], self.normals[c["triangle"]], c["distance"]
+
+
+def solve_linear(model: ShapeModel, corr: _Correspondences, *, defect_m=None, q_init=None,
+                 options: LsqOptions | None = None, q_ref=None) -> tuple[np.ndarray, int]:
+    """The ICP-style bounded least-squares loop of step 2; returns (q, iterations)."""
+    o = options or LsqOptions()
+    A, b = model.A, model.b + (0.0 if defect_m is None else np.asarray(defect_m, float))
+    n, J = len(b), model.n_joints
+    lo, hi = model.lower_m, model.upper_m
+    span = np.where(hi > lo, hi - lo, 1.0)
+    q = model.clip(np.zeros(J) if q_init is None else q_init)
+    q_ref = model.clip(np.zeros(J) if q_ref is None else q_ref)
+    area = vertex_areas(model.b, model.faces)
+    area = area / area.sum()
+    it = 0
+    for it in range(1, o.icp_iterations + 1):
+        x = b + A @ q
+        c, nrm, _ = corr(x)
+        r_plane = np.einsum("ij,ij->i", nrm, x - c)
+        w = area * np.minimum(1.0, o.huber_m / np.maximum(np.abs(r_plane), 1e-12))
+        sw = np.sqrt(w)
+        rows_plane = sw[:, None] * np.einsum("ij,ijk->ik", nrm, A)  # (n, J)
+        rhs_plane = sw * np.einsum("ij,ij->i", nrm, c - b)
+        sb = math.sqrt(o.point_to_point_weight)
+        rows_pt = (sb * sw)[:, None, None] * A  # (n, 3, J)
+        rhs_pt = (sb * sw)[:, None] * (c - b)
+        sl = math.sqrt(o.regularisation)
+        M = np.vstack([rows_plane, rows_pt.reshape(3 * n, J), sl * np.diag(1.0 / span)])
+        rhs = np.concatenate([rhs_plane, rhs_pt.ravel(), sl * q_ref / span])
+        q_new = lsq_linear(M, rhs, bounds=(lo, hi), method="bvls").x
+        q_new = model.clip(q_new)  # bvls can leave bounds by rounding
+        step = float(np.max(np.abs(q_new - q)))
+        q = q_new
+        if step < o.step_tol_m:
+            break
+    return q, it
+
+
+def _uniform_bars(model: ShapeModel, label: str) -> np.ndarray:
+    nb = len(model.bar_names)
+    if label == "vented":
+        return np.zeros(nb)
+    if label == "jammed":
+        return np.full(nb, model.pressure_min_pa)
+    raise ValueError(f"unknown bar candidate {label!r}: expected 'vented' or 'jammed'")
+
+
+def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = None,
+             check_frame: bool = True) -> Plan:
+    """Plan by bounded least squares on the linear response, refined with the predictor."""
+    o = options or LsqOptions()
+    t0 = time.perf_counter()
+    if check_frame:
+        check_near_robot(target, model.b)
+    corr = _Correspondences(target)
+    times = {"prepare": time.perf_counter() - t0}
+    t = time.perf_counter()
+    q_lin, iters = solve_linear(model, corr, options=o)
+    times["linear"] = time.perf_counter() - t
+    lin_err = skin_error(model.linear(q_lin), corr.surface, model.region)
+    if model.predict is None:
+        return Plan("lsq", list(model.joint_names), q_lin, list(model.bar_names), np.zeros(len(model.bar_names)),
+                    lin_err, "linear", model.linear(q_lin), model.faces, lin_err, time.perf_counter() - t0, times,
+                    0, f"linear model only ({iters} ICP iterations): no predictor to refine with")
+    best = None
+    predictions = 0
+    candidates = []
+    t = time.perf_counter()
+    for label in o.bar_candidates:
+        p = _uniform_bars(model, label)
+        q = q_lin.copy()
+        cand_best = None
+        for r in range(o.refine_iterations + 1):
+            x = model.predict(q, p)
+            predictions += 1
+            err = skin_error(x, corr.surface, model.region)
+            if cand_best is None or err.p95_m < cand_best[0].p95_m:
+                cand_best = (err, q.copy(), x)
+            if r == o.refine_iterations:
+                break
+            defect = x - model.linear(q)
+            q, _ = solve_linear(model, corr, defect_m=defect, q_init=q, options=o)
+        candidates.append((label, float(cand_best[0].p95_m)))
+        if best is None or cand_best[0].p95_m < best[0].p95_m:
+            best = (*cand_best, p, label)
+    times["refine"] = time.perf_counter() - t
+    err, q, x, p, label = best
+    lin_at_q = skin_error(model.linear(q), corr.surface, model.region)
+    msg = (f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
+           f"({predictions} predictions); bars {label}")
+    return Plan("lsq", list(model.joint_names), q, list(model.bar_names), p, err, model.fidelity, x,
+                model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates)
+
+
+def per_patch_commands(model: ShapeModel, target: Target) -> np.ndarray:
+    """Joint positions (J,) [m] by the paper's per-patch rule (eq. 11) plus mean platform shifts."""
+    if model.patch_of_vertex is None or model.push_dir is None:
+        raise ValueError("per_patch needs the skin's patch labels and the actuators' push directions")
+    corr = _Correspondences(target)
+    x0 = model.linear(np.zeros(model.n_joints))
+    c, _, _ = corr(x0)
+    patch = np.asarray(model.patch_of_vertex)
+    a = len(model.push_dir)
+    q = np.zeros(model.n_joints)
+    plat = np.asarray(model.platform_of_actuator) if model.platform_of_actuator is not None else -np.ones(a, int)
+    shift = np.zeros((a, 3))
+    for k in range(2 if model.platform_dir is not None else 0):
+        on = np.isin(patch, np.flatnonzero(plat == k))
+        if on.any():
+            e = model.platform_dir[k]
+            q[a + k] = float(np.mean((c[on] - x0[on]) @ e))
+    q = model.clip(q)
+    for k in range(2 if model.platform_dir is not None else 0):
+        shift[plat == k] = q[a + k] * model.platform_dir[k]
+    x_shift = x0 + np.where(patch[:, None] >= 0, shift[np.maximum(patch, 0)], 0.0)
+    c, _, _ = corr(x_shift)  # re-pair after the platforms moved
+    for i in range(a):
+        sel = patch == i
+        if not sel.any():
+            continue
+        p_bar = x_shift[sel].mean(axis=0)
+        q_bar = c[sel].mean(axis=0)
+        q[i] = float((q_bar - p_bar) @ model.push_dir[i])  # eq. 11
+    return model.clip(q)
+
+
+def plan_per_patch(model: ShapeModel, target: Target, check_frame: bool = True) -> Plan:
+    """The paper's per-patch plan (eq. 11), predicted with the same predictor as ``lsq``."""
+    t0 = time.perf_counter()
+    if check_frame:
+        check_near_robot(target, model.b)
+    q = per_patch_commands(model, target)
+    p = np.zeros(len(model.bar_names))
+    surface = TargetSurface(target.vertices, target.faces)
+    lin = skin_error(model.linear(q), surface, model.region)
+    if model.predict is None:
+        x, err, fid, n = model.linear(q), lin, "linear", 0
+    else:
+        x = model.predict(q, p)
+        err, fid, n = skin_error(x, surface, model.region), model.fidelity, 1
+    return Plan("per_patch", list(model.joint_names), q, list(model.bar_names), p, err, fid, x, model.faces,
+                lin, time.perf_counter() - t0, {}, n, "per-patch centroid strokes (paper eq. 11), bars vented")
+
+
+def plan(model: ShapeModel, target: Target, method: str = "lsq", options: LsqOptions | None = None) -> Plan:
+    """Plan with ``method`` 'lsq' (default) or 'per_patch'."""
+    if method in ("", "lsq"):
+        return plan_lsq(model, target, options)
+    if method == "per_patch":
+        return plan_per_patch(model, target)
+    raise ValueError(f"unknown planning method {method!r}: expected 'lsq' or 'per_patch'")
