@@ -44,16 +44,17 @@ class RegistrationConfig:
     fine_voxel_m: float = 0.0  # voxel of the final ICP; 0 = voxel_m / 4
     normal_radius_factor: float = 2.5  # normal estimation radius / voxel
     feature_radius_factor: float = 5.0  # FPFH radius / voxel
+    feature_max_nn: int = 100  # neighbours per FPFH histogram (cost ~ linear in it)
     ransac_distance_factor: float = 1.5  # RANSAC inlier distance / voxel
     ransac_max_iterations: int = 100000
     ransac_confidence: float = 0.999
-    global_restarts: int = 3  # independent RANSAC runs; the best after coarse ICP wins
+    global_restarts: int = 2  # independent RANSAC runs; the best after coarse ICP wins
     icp_iterations: int = 30  # per ICP scale
     icp_scales: tuple = (2.0, 1.0, 0.5)  # max correspondence distance / voxel_m, coarse to fine
     robust_kernel: str = "tukey"  # tukey | huber | none
-    max_fine_points: int = 20000  # scan points used by the final ICP (random subset of the fine voxels)
+    max_fine_points: int = 10000  # scan points used by the final ICP (random subset of the fine voxels)
     fitness_distance_m: float = 0.0  # 0 = last ICP scale distance
-    trust_min_fitness: float = 0.6
+    trust_min_fitness: float = 0.9
     trust_max_inlier_rmse_m: float = 0.003
     seed: int = 0
 
@@ -164,7 +165,7 @@ def _vertex_normals(vertices, faces, face_normal, weight):
 
 def _fpfh(cloud: o3d.geometry.PointCloud, voxel: float, config: RegistrationConfig) -> reg.Feature:
     return reg.compute_fpfh_feature(
-        cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=config.feature_radius_factor * voxel, max_nn=100)
+        cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=config.feature_radius_factor * voxel, max_nn=config.feature_max_nn)
     )
 
 
@@ -216,7 +217,7 @@ def _icp(source, target, distance, init, config, iterations):
         distance,
         init,
         est,
-        reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9, max_iteration=iterations),
+        reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=iterations),
     )
 
 
@@ -258,9 +259,7 @@ def register(
             f"scan: only {len(coarse_scan.points)} voxel(s) of {voxel * 1e3:.3g} mm; too small or too sparse to register"
         )
     _orient_outward(coarse_scan, voxel, config)
-    if len(fine_scan.points) > config.max_fine_points:
-        keep = rng.choice(len(fine_scan.points), config.max_fine_points, replace=False)
-        fine_scan = fine_scan.select_by_index(np.sort(keep).tolist())
+    fine_scan = _thin(fine_scan, config.max_fine_points, rng)
     timings["prepare_scan"] = time.perf_counter() - t
 
     candidates = [init]
@@ -331,11 +330,12 @@ def plain_icp(
     target: PreparedTarget | None = None,
     init: np.ndarray | None = None,
     max_correspondence_m: float | None = None,
-    iterations: int = 100,
+    iterations: int = 50,
 ) -> Registration:
     """Plain open3d point-to-plane ICP from ``init`` (identity): the textbook baseline.
 
-    Same fine-voxel clouds and fitness definition as :func:`register`, no global stage,
+    Same fine-voxel clouds (same ``max_fine_points`` subset) and fitness definition as
+    :func:`register`, no global stage,
     no robust kernel, one scale with ``max_correspondence_m`` (default: the coarsest
     ICP scale of ``config``).
     """
@@ -344,7 +344,8 @@ def plain_icp(
     scan = check_points(scan_points, "scan")
     target = target or prepare_target(target_vertices, target_faces, config)
     init = np.eye(4) if init is None else _check_transform(init)
-    fine_scan = _cloud(scan).voxel_down_sample(target.fine_voxel_m)
+    rng = np.random.default_rng(config.seed)
+    fine_scan = _thin(_cloud(scan).voxel_down_sample(target.fine_voxel_m), config.max_fine_points, rng)
     distance = max_correspondence_m or config.icp_scales[0] * target.voxel_m
     r = reg.registration_icp(
         fine_scan,
@@ -367,6 +368,13 @@ def plain_icp(
         method="plain_icp",
         timings={"total": time.perf_counter() - t0},
     )
+
+
+def _thin(cloud: o3d.geometry.PointCloud, n: int, rng: np.random.Generator) -> o3d.geometry.PointCloud:
+    """Random subset of at most ``n`` points (ICP cost is linear in the point count)."""
+    if len(cloud.points) <= n:
+        return cloud
+    return cloud.select_by_index(np.sort(rng.choice(len(cloud.points), n, replace=False)).tolist())
 
 
 def _fitness(points, transform, surface: TargetSurface, distance_m: float) -> tuple[float, float]:

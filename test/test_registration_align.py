@@ -1,0 +1,192 @@
+"""Registration: known rigid misalignments, partial scans, the plain-ICP failure it fixes."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+from mannequin.registration import (
+    RegistrationConfig,
+    evaluate,
+    plain_icp,
+    pose_error,
+    prepare_target,
+    register,
+    rigid_transform,
+    transform_points,
+)
+from mannequin.registration.synthetic import shoulder_like_mesh
+
+DEG = np.pi / 180.0
+# The issue's acceptance bounds: 0.1 deg and 0.1 mm.
+ANGLE_TOL = 0.1 * DEG
+TRANS_TOL_M = 1e-4
+
+
+@pytest.fixture(scope="module")
+def body():
+    v, f, region = shoulder_like_mesh(30)
+    return v, f, region
+
+
+@pytest.fixture(scope="module")
+def target(body):
+    v, f, _ = body
+    return prepare_target(v, f)
+
+
+@pytest.fixture(scope="module")
+def skin_scan(body):
+    """A noisy (0.1 mm), holed, visibility-limited scan in the skin frame (identity pose)."""
+    v, f, _ = body
+    return simulate_scan(v, f, ScannerConfig(spacing_m=0.003, seed=3), random_pose_on=False).points
+
+
+def _misalign(points, axis, angle_rad, translation_m, centre):
+    """Rotate the scan by ``angle_rad`` about ``axis`` through ``centre`` and translate.
+
+    Returns the moved points and the true scan -> target transform (the inverse move).
+    """
+    R = Rotation.from_rotvec(np.asarray(axis, float) / np.linalg.norm(axis) * angle_rad).as_matrix()
+    move = rigid_transform(R, centre - R @ centre + np.asarray(translation_m))
+    return transform_points(move, points), np.linalg.inv(move)
+
+
+LARGE = [((1, 0, 0), 90.0), ((0, 1, 1), 180.0), ((1, -2, 3), 180.0), ((0, 0, 1), 120.0), ((1, 1, 1), 150.0)]
+
+
+@pytest.mark.parametrize("axis, angle_deg", [((0, 0, 1), 30.0), *LARGE])
+def test_recovers_known_misalignment(body, target, skin_scan, axis, angle_deg):
+    v, f, _ = body
+    centre = v.mean(axis=0)
+    moved, truth = _misalign(skin_scan, axis, angle_deg * DEG, (0.05, -0.03, 0.02), centre)
+    ours = register(moved, target=target)
+    angle, trans = pose_error(ours.transform, truth, centre)
+    assert angle < ANGLE_TOL and trans < TRANS_TOL_M, (angle / DEG, trans)
+    assert ours.trusted and ours.fitness > 0.95
+
+
+def test_plain_icp_fails_from_large_rotations(body, target, skin_scan):
+    """Same scans, same target samples: plain point-to-plane ICP from identity lands in a
+    local minimum (e.g. the body turned back to front) for most rotations >= 90 deg,
+    and the trust check flags most of those failures."""
+    v, f, _ = body
+    centre = v.mean(axis=0)
+    errors, flagged = [], []
+    for axis, angle_deg in LARGE:
+        moved, truth = _misalign(skin_scan, axis, angle_deg * DEG, (0.05, -0.03, 0.02), centre)
+        plain = plain_icp(moved, v, f, target=target)
+        errors.append(pose_error(plain.transform, truth, centre)[0])
+        flagged.append(not plain.trusted)
+    failed = np.array(errors) > 5.0 * DEG
+    assert failed.sum() >= 4, np.degrees(errors)
+    assert np.all(np.array(flagged)[failed]), "a plain-ICP local minimum was reported as trusted"
+
+
+def test_plain_icp_succeeds_from_a_small_misalignment(body, target, skin_scan):
+    """The baseline is a fair one: from 3 deg / 5 mm it converges too."""
+    v, f, _ = body
+    centre = v.mean(axis=0)
+    moved, truth = _misalign(skin_scan, (0, 1, 0), 3.0 * DEG, (0.005, 0, 0), centre)
+    plain = plain_icp(moved, v, f, target=target)
+    angle, trans = pose_error(plain.transform, truth, centre)
+    assert angle < 0.2 * DEG and trans < 3e-4
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_half_scans_are_aligned(body, target, skin_scan, seed):
+    """50% partial scans: everything on one side of a random plane through the centroid is cut."""
+    v, f, _ = body
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    s = (skin_scan - skin_scan.mean(axis=0)) @ d
+    half = skin_scan[s <= np.median(s)]
+    moved, truth = _misalign(half, rng.normal(size=3), rng.uniform(60, 180) * DEG, rng.normal(0, 0.1, 3), v.mean(0))
+    res = register(moved, target=target)
+    angle, trans = pose_error(res.transform, truth, v.mean(axis=0))
+    assert angle < ANGLE_TOL and trans < TRANS_TOL_M, (angle / DEG, trans)
+    assert res.trusted
+
+
+def test_random_poses_from_the_simulated_scanner(body, target):
+    """Full pipeline: scanner with random SO(3) pose, evaluate() recovers the inverse pose."""
+    v, f, region = body
+    for seed in (11, 12):
+        scan = simulate_scan(v, f, ScannerConfig(spacing_m=0.002, seed=seed))
+        ev = evaluate(scan.points, target=target, target_region=region)
+        angle, trans = pose_error(ev.transform, np.linalg.inv(scan.pose), v.mean(axis=0))
+        assert angle < ANGLE_TOL and trans < TRANS_TOL_M
+        # Same shape: the remaining error is the 0.1 mm range noise (p95 of |N(0, s)| = 1.96 s).
+        assert ev.metrics.scan_to_target.p95_m == pytest.approx(1.96e-4, rel=0.15)
+        assert set(ev.metrics.regions) >= {"all", "neck", "shoulder", "chest", "back", "upper_arm"}
+
+
+def test_skip_global_refines_only_locally(body, target, skin_scan):
+    v, f, _ = body
+    centre = v.mean(axis=0)
+    near, truth = _misalign(skin_scan, (1, 0, 0), 2.0 * DEG, (0.003, 0, 0), centre)
+    res = register(near, target=target, skip_global=True)
+    angle, trans = pose_error(res.transform, truth, centre)
+    assert angle < ANGLE_TOL and trans < TRANS_TOL_M and res.method == "icp"
+    far, truth = _misalign(skin_scan, (1, 0, 0), 170.0 * DEG, (0, 0, 0), centre)
+    res = register(far, target=target, skip_global=True)
+    assert pose_error(res.transform, truth, centre)[0] > 5.0 * DEG
+    assert not res.trusted
+
+
+def test_a_different_shape_is_not_trusted(target):
+    """A scan of a sphere cannot fit the shoulder: fitness or RMSE must say so."""
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(5000, 3))
+    sphere = 0.15 * u / np.linalg.norm(u, axis=1, keepdims=True)
+    res = register(sphere, target=target)
+    assert not res.trusted
+
+
+def test_trust_thresholds_come_from_config(body, target, skin_scan):
+    v, f, _ = body
+    strict = RegistrationConfig(trust_max_inlier_rmse_m=1e-6)  # tighter than the 0.1 mm noise
+    res = register(skin_scan, target=prepare_target(v, f, strict), config=strict)
+    assert res.fitness > 0.95 and not res.trusted
+
+
+def test_pose_error_of_a_known_rotation():
+    R = Rotation.from_rotvec([0, 0, 0.3]).as_matrix()
+    a, t = pose_error(rigid_transform(R, [0.0, 0.0, 0.0]), np.eye(4), centre_m=[1.0, 0.0, 0.0])
+    assert a == pytest.approx(0.3, abs=1e-12)
+    assert t == pytest.approx(2 * np.sin(0.15), abs=1e-12)  # chord of a unit circle
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"voxel_m": -1.0}, "voxel_m"),
+        ({"trust_min_fitness": 1.5}, "trust_min_fitness"),
+        ({"robust_kernel": "cauchy2"}, "robust_kernel"),
+        ({"icp_scales": ()}, "icp_scales"),
+        ({"global_restarts": 0}, "global_restarts"),
+    ],
+)
+def test_bad_config_is_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        RegistrationConfig(**kwargs)
+
+
+def test_config_from_dict_rejects_unknown_keys():
+    assert RegistrationConfig.from_dict({"voxel_m": 0.01, "icp_scales": [2, 1]}).icp_scales == (2.0, 1.0)
+    with pytest.raises(ValueError, match="unknown registration parameter"):
+        RegistrationConfig.from_dict({"voxel": 0.01})
+
+
+def test_bad_initial_transform_is_refused(target, skin_scan):
+    with pytest.raises(ValueError, match="4x4"):
+        register(skin_scan, target=target, init=np.eye(3))
+    with pytest.raises(ValueError, match="rigid"):
+        register(skin_scan, target=target, init=np.diag([2.0, 1.0, 1.0, 1.0]))
+
+
+def test_too_small_scan_is_refused(target):
+    tiny = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0], [0.0, 1e-3, 0.0]])
+    with pytest.raises(ValueError, match="too small or too sparse"):
+        register(tiny, target=target)
