@@ -133,7 +133,8 @@ class CoupledSolver:
         self._anchored = np.flatnonzero((pn_owner < 0) & ~np.isin(np.arange(n), scene.fixed_nodes))
         t0 = time.perf_counter()
         self.laplacian = lp.LaplacianDeformer(rest[sn], self._surf_edges,
-                                              lp.point_constraints(sn.size, rows), laplacian_weight)
+                                              lp.point_constraints(sn.size, rows), laplacian_weight,
+                                              faces=scene.surface_faces_local)
         self.factorisation_time_s = time.perf_counter() - t0
 
     # -- stages -------------------------------------------------------------
@@ -147,8 +148,14 @@ class CoupledSolver:
         t = self._lap_t0 + self._lap_tq @ np.asarray(q, float)
         return self.laplacian.deform(t, rotate=rotate, iterations=self.asap_iterations)
 
-    def laplacian_positions(self, q, rotate=True):
-        """Laplacian initialisation of every node (N, 3) [m]."""
+    def laplacian_positions(self, q, rotate=True, rotate_offsets=True):
+        """Laplacian initialisation of every node (N, 3) [m].
+
+        Skin nodes below the surface ride on their nearest surface vertex with
+        the rest offset rotated by that vertex's fitted rotation
+        (rotate_offsets=True) or only translated (False; never folds the
+        through-thickness columns, used when the rotated start inverts elements).
+        """
         q = np.asarray(q, float)
         sn = self.scene.surface_nodes
         xs = self.laplacian_surface(q, rotate)
@@ -157,8 +164,10 @@ class CoupledSolver:
         own = self._pn_owner >= 0
         x[own] += (self.jm @ q)[self._pn_owner[own]]
         a = self._anchored
-        r = lp.fit_rotations(rest[sn], xs, self._surf_edges)[self._anchor[a]]
-        x[a] = xs[self._anchor[a]] + np.einsum("nij,nj->ni", r, rest[a] - rest[sn][self._anchor[a]])
+        off = rest[a] - rest[sn][self._anchor[a]]
+        if rotate_offsets:
+            off = np.einsum("nij,nj->ni", self.laplacian.rotations(xs)[self._anchor[a]], off)
+        x[a] = xs[self._anchor[a]] + off
         x[sn] = xs
         return x
 
@@ -203,13 +212,13 @@ class CoupledSolver:
         """The §III.B-C iteration from the Laplacian start; one_pass stops after one round."""
         _, skin, patch = self._materials(bar_pressure_pa)
         times = {"laplacian": 0.0, "patch_fem": 0.0, "skin_fem": 0.0}
+        reasons, notes, newton_iters, converged = [], [], 0, False
         t = time.perf_counter()
-        x = self.laplacian_positions(q) if x0 is None else np.array(x0, float)
+        x = self.admissible_start(q, notes) if x0 is None else np.array(x0, float)
         times["laplacian"] = time.perf_counter() - t
         rods_t = self.rod_targets(q)
         fixed_skin = np.concatenate([self.scene.fixed_nodes, self.interface])
         sn = self.scene.surface_nodes
-        reasons, newton_iters, converged = [], 0, False
         residual, change = np.nan, np.inf
         omega, prev_r = 0.5, None
         pnodes = np.concatenate([self.interface, self.patch_only])
@@ -218,6 +227,8 @@ class CoupledSolver:
         rs = newton.solve_static(skin, x, fixed_skin, x[fixed_skin], load_steps=1,
                                  max_iter=self.sub_iterations, tol=self.newton_tol)
         times["skin_fem"] += time.perf_counter() - t
+        if "restarted" in rs.reason:  # must not happen: admissible_start guarantees J > 0
+            reasons.append(f"initial skin solve: {rs.reason}")
         newton_iters += rs.iterations
         x = rs.x
         k = 0
@@ -254,7 +265,8 @@ class CoupledSolver:
             newton_iters += rs.iterations
             if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 0:
                 # the skin must reach the patch before the next round: finish this solve
-                rs = newton.solve_static(skin, rs.x, fixed_skin, x_try[fixed_skin], load_steps=1,
+                rs = newton.solve_static(skin, rs.x, fixed_skin, x_try[fixed_skin],
+                                         load_steps=self.load_steps,
                                          max_iter=self.newton_max_iter, tol=self.newton_tol)
                 newton_iters += rs.iterations
                 if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 0:
@@ -280,10 +292,30 @@ class CoupledSolver:
             reason = f"coupling converged in {k} iterations (surface change {change * 1e3:.3g} mm)"
         else:
             reason = f"coupling iteration limit {max_couplings} reached (surface change {change * 1e3:.3g} mm)"
+        if notes:
+            reason += "; " + "; ".join(notes)
         if reasons:
             reason += "; " + "; ".join(reasons[-3:])
             converged = False if not one_pass else converged
         return SolveReport(x, converged, k, residual, reason, times, k, newton_iters)
+
+    def admissible_start(self, q, notes=None):
+        """Laplacian start with every J > 0: rotated offsets, else translated, else rest.
+
+        From rest the rods are then moved inside the patch solves (Dirichlet
+        gap with the inversion-safe line search), the skin follows in the skin
+        solves: the coupling iteration itself does the load stepping.
+        """
+        for rotate_offsets in (True, False):
+            x = self.laplacian_positions(q, rotate_offsets=rotate_offsets)
+            if np.isfinite(nh.energy(self.full, x)):
+                if not rotate_offsets and notes is not None:
+                    notes.append("Laplacian start with rotated offsets inverted elements; used translated offsets")
+                return x
+        if notes is not None:
+            n_inv = int(np.sum(nh.jacobians(self.full, x) <= 0))
+            notes.append(f"Laplacian start inverted {n_inv} elements; started from rest")
+        return self.scene.nodes_m.copy()
 
     def equilibrium_residual(self, x, bar_pressure_pa):
         """Relative force imbalance of the whole body at x (free nodes), dimensionless."""

@@ -71,23 +71,84 @@ def barycentric_constraints(n, triangles, weights):
     return sp.csr_matrix((w.ravel(), (rows, tri.ravel())), shape=(tri.shape[0], n))
 
 
-def fit_rotations(rest, current, edges):
-    """Per-vertex rotations (n, 3, 3) best mapping rest one-ring edges to current ones (SVD)."""
+def edge_incidence(n, edges):
+    """Sparse (n, E) matrix with a 1 at both end vertices of every edge."""
+    e = np.asarray(edges, dtype=np.int64)
+    k = np.arange(len(e))
+    return sp.csr_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[k, k])), shape=(n, len(e)))
+
+
+def vertex_normals(x, faces):
+    """Area-weighted unit vertex normals (n, 3) of triangles ``faces`` at positions x."""
+    f = np.asarray(faces)
+    fn = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
+    vn = np.zeros_like(x, dtype=float)
+    for c in range(3):
+        vn += np.stack([np.bincount(f[:, c], weights=fn[:, k], minlength=x.shape[0]) for k in range(3)], 1)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+
+
+def _cofactor(a):
+    """Cofactor matrices (n, 3, 3): cof(A) = det(A) A^-T, row i = row(i+1) x row(i+2)."""
+    r0, r1, r2 = a[:, 0], a[:, 1], a[:, 2]
+    return np.stack([np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)], axis=1)
+
+
+def polar_rotation(m, iterations=12):
+    """Orthogonal polar factor of each (n, 3, 3) matrix with det > 0, by scaled Newton.
+
+    X <- (g X + X^-T / g) / 2, g = |det X|^(-1/3); X^-T = cof(X) / det(X) in
+    closed form, so the whole batch is a few array operations (numpy's batched
+    SVD costs ~15 us per 3x3).  Matrices with det <= 0 or ill-conditioned fall
+    back to the SVD with the sign fix.
+    """
+    x = np.array(m, dtype=float)
+    scale = np.linalg.norm(x, axis=(1, 2))
+    det0 = np.linalg.det(x)
+    good = (scale > 0) & (det0 > 1e-6 * scale**3)
+    x[good] /= scale[good, None, None]
+    xg = x[good]
+    for _ in range(iterations):
+        c = _cofactor(xg)
+        d = np.einsum("nij,nij->n", xg, c) / 3.0  # det X = (1/3) sum X_ij cof_ij
+        g = np.abs(d) ** (-1.0 / 3.0)
+        new = 0.5 * (g[:, None, None] * xg + c / (g * d)[:, None, None])
+        done = new.size == 0 or np.abs(new - xg).max() < 1e-13
+        xg = new
+        if done:
+            break
+    out = np.empty_like(x)
+    out[good] = xg
+    out[scale == 0] = np.eye(3)  # no information (e.g. no edges): identity
+    bad = ~good & (scale > 0)
+    if np.any(bad):
+        u, _, vt = np.linalg.svd(np.asarray(m, float)[bad])
+        r = u @ vt
+        neg = np.linalg.det(r) < 0
+        u[neg, :, 2] *= -1.0
+        out[bad] = u @ vt
+    return out
+
+
+def fit_rotations(rest, current, edges, incidence=None, normals=None):
+    """Per-vertex rotations (n, 3, 3) best mapping rest one-ring edges to current ones.
+
+    S_i = sum over edges at i of e0 e1^T (plus w n0 n1^T with the rest and
+    current vertex normals for a surface, which makes S_i full rank);
+    R_i = argmax tr(R S_i) = orthogonal polar factor of S_i^T (Kabsch).
+    normals: optional pair (n0 (n, 3), n1 (n, 3)).
+    """
     e = np.asarray(edges)
     d0 = rest[e[:, 1]] - rest[e[:, 0]]
     d1 = current[e[:, 1]] - current[e[:, 0]]
-    outer = np.einsum("ei,ej->eij", d0, d1)
-    s = np.zeros((rest.shape[0], 3, 3))
-    np.add.at(s, e[:, 0], outer)
-    np.add.at(s, e[:, 1], outer)
-    u, _, vt = np.linalg.svd(s)
-    r = np.transpose(vt, (0, 2, 1)) @ np.transpose(u, (0, 2, 1))
-    flip = np.linalg.det(r) < 0
-    if np.any(flip):
-        vt = vt.copy()
-        vt[flip, 2, :] *= -1.0
-        r = np.transpose(vt, (0, 2, 1)) @ np.transpose(u, (0, 2, 1))
-    return r
+    outer = (d0[:, :, None] * d1[:, None, :]).reshape(-1, 9)
+    inc = edge_incidence(rest.shape[0], e) if incidence is None else incidence
+    s = (inc @ outer).reshape(-1, 3, 3)
+    if normals is not None:
+        n0, n1 = normals
+        w = (inc @ np.einsum("ei,ei->e", d0, d0)) / np.maximum(np.asarray(inc.sum(axis=1)).ravel(), 1)
+        s = s + w[:, None, None] * n0[:, :, None] * n1[:, None, :]
+    return polar_rotation(np.transpose(s, (0, 2, 1)))
 
 
 class LaplacianDeformer:
@@ -95,10 +156,11 @@ class LaplacianDeformer:
 
     rest_m: (n, 3) rest positions [m]; edges: (E, 2); constraints: sparse (k, n)
     barycentric rows; weight: w, the constraint weight relative to the
-    Laplacian rows (large = nearly hard constraints).
+    Laplacian rows (large = nearly hard constraints); faces: triangles when the
+    graph is a surface (adds the normal term to the rotation fit).
     """
 
-    def __init__(self, rest_m, edges, constraints, weight=100.0):
+    def __init__(self, rest_m, edges, constraints, weight=100.0, faces=None):
         self.rest_m = np.asarray(rest_m, dtype=float)
         n = self.rest_m.shape[0]
         self.edges = np.asarray(edges, dtype=np.int64)
@@ -124,6 +186,10 @@ class LaplacianDeformer:
         is_dom = np.zeros(n, bool)
         is_dom[self._dom] = True
         self._handle_edges = self.edges[is_dom[self.edges[:, 0]] & is_dom[self.edges[:, 1]]]
+        self._inc = edge_incidence(n, self.edges)
+        self.faces = None if faces is None else np.asarray(faces, dtype=np.int64)
+        self._n0 = None if faces is None else vertex_normals(self.rest_m, self.faces)
+        self._handle_inc = edge_incidence(n, self._handle_edges)
 
     def _solve(self, rhs):
         return self._lu.solve(np.ascontiguousarray(rhs))
@@ -158,7 +224,9 @@ class LaplacianDeformer:
         """
         xg = self.rest_m.copy()
         xg[self._dom] = np.asarray(targets_m, float) + self._dom_offset
-        r_handles = fit_rotations(self.rest_m, xg, self._handle_edges)[self._dom]
+        r_handles = fit_rotations(self.rest_m, xg, self._handle_edges, self._handle_inc)[self._dom]
+        if np.abs(r_handles - np.eye(3)).max() < 1e-9:  # handles only translate: R = I
+            return np.broadcast_to(np.eye(3), (self.rest_m.shape[0], 3, 3))
         field = self._solve(self._wct @ r_handles.reshape(-1, 9)).reshape(-1, 3, 3)
         u, _, vt = np.linalg.svd(field)
         r = u @ vt
@@ -171,8 +239,12 @@ class LaplacianDeformer:
 
     def rotated_delta_rhs(self, x):
         """L^T R(x) delta for rotations fitted at positions x (n, 3)."""
-        r = fit_rotations(self.rest_m, x, self.edges)
-        return self._lt @ np.einsum("nij,nj->ni", r, self.delta)
+        return self._lt @ np.einsum("nij,nj->ni", self.rotations(x), self.delta)
+
+    def rotations(self, x):
+        """Fitted per-vertex rotations (n, 3, 3) at positions x."""
+        normals = None if self.faces is None else (self._n0, vertex_normals(x, self.faces))
+        return fit_rotations(self.rest_m, x, self.edges, self._inc, normals)
 
     def linear_response(self, t0_m, t_per_joint, delta_rhs=None, rows=None):
         """Affine map x = b + A q for targets t = t0 + T q.

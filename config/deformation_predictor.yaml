@@ -1,0 +1,30 @@
+# deformation_predictor: Laplacian + neo-Hookean FEM skin shape prediction as a service.
+# Lengths in metres, pressures in pascals. Fidelity levels, cheapest first:
+# laplacian | fem_pass | coupled | reference. A request's tolerance_m picks the cheapest level
+# whose expected_error_*_m (Hausdorff to the reference, measured by `make bench` physics) meets it.
+deformation_predictor:
+  ros__parameters:
+    scene: shoulder_like            # square (paper's 100 mm sample) | shoulder_like (27-patch stand-in)
+    resolution_m: 0.012             # in-plane element size of the standard mesh [m]
+    reference_resolution_m: 0.006   # element size of the reference mesh [m]
+    default_tolerance_m: 0.002      # used when a request says tolerance_m = 0 [m]
+    coupling_tolerance_m: 0.0001    # skin/patch iteration stops below this surface change [m]
+    max_couplings: 30               # skin/patch iteration limit
+    newton_tol: 1.0e-6              # relative force residual of the FEM sub-solves
+    reference_newton_tol: 1.0e-10   # relative force residual of the reference solve
+    newton_max_iter: 60             # Newton iteration limit per solve
+    sub_iterations: 3               # Newton iterations per patch / skin sub-solve in the coupling loop
+    lambda_over_mu: 20.0            # Lame lambda / mu of the silicones (nu = 0.476; moderate, against locking)
+    laplacian_weight: 100.0         # weight of the patch constraints in the Laplacian least squares
+    asap_iterations: 2              # rotation-fit / solve alternations of the Laplacian stage
+    expected_error_laplacian_m: 0.006   # calibrated Hausdorff error of each level [m]
+    expected_error_fem_pass_m: 0.002
+    expected_error_coupled_m: 0.0006
+    stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
+    stroke_max_m: 0.020
+    platform_min_m: 0.0             # platform travel [m] (assumption: 0-70 mm outward each side)
+    platform_max_m: 0.070
+    pressure_min_pa: -80000.0       # jamming gauge pressure range [Pa]
+    pressure_max_pa: 0.0
+    frame_id: mannequin_base        # frame of the predicted skin (mesh and marker)
+    marker_color_rgba: [0.95, 0.75, 0.6, 0.9]
