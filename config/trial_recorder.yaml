@@ -1,6 +1,8 @@
 # trial_recorder: rosbag2 (MCAP) recording of trials, written with the rosbags library.
-# topics[i] is recorded with message type types[i] (ROS parameters have no maps, hence two
-# parallel lists). The recorder subscribes at start-up, so a trial started a moment after a
+# topics[i] is recorded with message type types[i] and subscription reliability
+# reliability[i] (ROS parameters have no maps, hence parallel lists). A reliable subscription
+# does not match a best-effort publisher (the recorder logs a warning naming the topic if one
+# appears): set best_effort for topics whose publishers use sensor-data QoS. The recorder subscribes at start-up, so a trial started a moment after a
 # publisher appears loses nothing to discovery; messages are written only between
 # /recorder/start and /recorder/stop.
 trial_recorder:
@@ -36,3 +38,15 @@ trial_recorder:
       - std_msgs/msg/String
       - std_msgs/msg/String
       - diagnostic_msgs/msg/DiagnosticArray
+    reliability:
+      - reliable
+      - reliable
+      - reliable
+      - reliable
+      - reliable
+      - reliable
+      - reliable
+      - reliable
+      - reliable
+      - reliable
+      - reliable

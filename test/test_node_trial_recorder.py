@@ -99,11 +99,40 @@ def test_bad_requests_get_success_false_and_the_node_keeps_serving(graph, record
     assert _call(graph, stop).success
 
 
+def test_best_effort_publishers_need_best_effort_subscriptions(graph, tmp_path):
+    """A sensor-data (best-effort) publisher is recorded on a best_effort topic and is
+    reported, not silently lost, on a reliable one."""
+    topics = ["/scanner/cloud", "/scan/error_cloud"]
+    rec = graph.add(TrialRecorder(context=graph.context, parameter_overrides=[
+        Parameter("bag_root", value=str(tmp_path)),
+        Parameter("topics", value=topics),
+        Parameter("types", value=["sensor_msgs/msg/PointCloud2"] * 2),
+        Parameter("reliability", value=["best_effort", "reliable"])]))
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+
+    helper = graph.node("scanner_like")
+    pubs = [helper.create_publisher(PointCloud2, t, qos_profile_sensor_data) for t in topics]
+    _wait(lambda: pubs[0].get_subscription_count() == 1, what="best-effort match")
+    _wait(lambda: rec.incompatible_qos.get("/scan/error_cloud", 0) >= 1, what="incompatible QoS event")
+    assert pubs[1].get_subscription_count() == 0 and "/scanner/cloud" not in rec.incompatible_qos
+    ok, path = rec.start_recording()
+    assert ok
+    for p in pubs:
+        p.publish(PointCloud2(width=7))
+    _wait(lambda: rec._bag.counts["/scanner/cloud"] == 1, what="cloud recorded")
+    assert rec.stop_recording() == (True, path)
+    data = read_bag(path)
+    assert [m.width for _, m in data["/scanner/cloud"]] == [7] and data["/scan/error_cloud"] == []
+
+
 @pytest.mark.parametrize("overrides, match", [
     ([Parameter("types", value=["std_msgs/msg/String"])], "same length"),
-    ([Parameter("topics", value=["/a"]), Parameter("types", value=["nopkg/msg/X"])], "nopkg/msg/X"),
-    ([Parameter("topics", value=["/a", "/a"]),
-      Parameter("types", value=["std_msgs/msg/String"] * 2)], "twice"),
+    ([Parameter("reliability", value=["sometimes"] * 11)], "reliable | best_effort"),
+    ([Parameter("topics", value=["/a"]), Parameter("types", value=["nopkg/msg/X"]),
+      Parameter("reliability", value=["reliable"])], "nopkg/msg/X"),
+    ([Parameter("topics", value=["/a", "/a"]), Parameter("types", value=["std_msgs/msg/String"] * 2),
+      Parameter("reliability", value=["reliable"] * 2)], "twice"),
     ([Parameter("compression", value="lz4")], "compression"),
 ])
 def test_bad_configuration_is_refused_at_start_up(rclpy_context, overrides, match):

@@ -211,3 +211,28 @@ def test_bad_input_is_refused_with_a_clear_message(tmp_path):
     (tmp_path / "junk" / "junk.mcap").write_bytes(b"not an mcap file")
     with pytest.raises(ValueError, match="bad magic"):
         recover_bag(tmp_path / "junk")
+
+
+def test_a_checkpoint_reads_with_the_reference_mcap_library(tmp_path):
+    """A second, independent MCAP implementation (the format's reference Python library,
+    CRCs validated) agrees with the checkpointed file mid-recording: summary statistics,
+    chunk index, and every message's bytes and log time."""
+    mcap_reader = pytest.importorskip("mcap.reader")
+    path = tmp_path / "ref"
+    bag = TrialBagWriter(path, TOPICS, compression="zstd").open()
+    sent = []
+    for k in range(3):
+        for i in range(4):
+            raw = serialize_message(_joint_state(10 * k + i))
+            bag.write("/actuators/joint_states", T0 + 10 * k + i, raw)
+            sent.append((T0 + 10 * k + i, raw))
+        bag.flush()
+    with open(bag.mcap_path, "rb") as fh:  # the live file, as a killed recorder leaves it
+        reader = mcap_reader.make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 12 and len(summary.chunk_indexes) == 4
+        assert {c.topic for c in summary.channels.values()} == set(TOPICS)
+        got = [(m.log_time, m.data) for _, _, m in reader.iter_messages(topics=["/actuators/joint_states"])]
+        assert reader.get_header().profile == "ros2"
+    assert got == sent
+    bag.close()

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -52,8 +53,10 @@ _DESCRIPTIONS = {
     "metadata_topic": "std_msgs/String JSON topic whose last message is stored as custom_data 'trial'",
     "topics": "recorded topics (absolute names), parallel to 'types'",
     "types": "message type of each recorded topic (pkg/msg/Name), parallel to 'topics'",
+    "reliability": "subscription reliability of each topic: reliable | best_effort, parallel to 'topics'",
 }
-_READ_ONLY = {"topics", "types", "qos_depth", "metadata_topic"}  # fixed by the subscriptions
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_READ_ONLY = {"topics", "types", "reliability", "qos_depth", "metadata_topic"}  # fixed by the subscriptions
 
 
 def message_class(type_name: str):
@@ -85,9 +88,13 @@ class TrialRecorder(Node):
 
         topics = list(self.get_parameter("topics").value)
         types = list(self.get_parameter("types").value)
-        if len(topics) != len(types):
-            raise ValueError(f"parameters 'topics' ({len(topics)}) and 'types' ({len(types)}) "
-                             "must have the same length")
+        reliability = list(self.get_parameter("reliability").value)
+        if not len(topics) == len(types) == len(reliability):
+            raise ValueError(f"parameters 'topics' ({len(topics)}), 'types' ({len(types)}) and "
+                             f"'reliability' ({len(reliability)}) must have the same length")
+        bad = sorted(set(reliability) - set(_RELIABILITY))
+        if bad:
+            raise ValueError(f"parameter 'reliability' must hold reliable | best_effort, got {bad}")
         if len(set(topics)) != len(topics):
             raise ValueError(f"parameter 'topics' names a topic twice: {topics}")
         self.topic_types = dict(zip(topics, types))
@@ -100,17 +107,28 @@ class TrialRecorder(Node):
         self._trial_json: str | None = None
         self.last_bag_path: str = ""
         self._metadata_topic = self.get_parameter("metadata_topic").value
-        qos = QoSProfile(depth=self.get_parameter("qos_depth").value,
-                         reliability=ReliabilityPolicy.RELIABLE)
-        for topic, type_name in self.topic_types.items():
+        self.incompatible_qos: dict[str, int] = {}  # topic -> incompatible-publisher events
+        depth = self.get_parameter("qos_depth").value
+        for (topic, type_name), rel in zip(self.topic_types.items(), reliability):
+            qos = QoSProfile(depth=depth, reliability=_RELIABILITY[rel])
+            # A publisher whose QoS cannot match would be silently missing from every bag.
+            events = SubscriptionEventCallbacks(
+                incompatible_qos=lambda info, t=topic, r=rel: self._on_incompatible_qos(t, r, info))
             self.create_subscription(message_class(type_name), topic,
-                                     lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+                                     lambda data, t=topic: self._on_message(t, data), qos, raw=True,
+                                     event_callbacks=events)
         self.create_service(Trigger, "/recorder/start", self._start)
         self.create_service(Trigger, "/recorder/stop", self._stop)
         self._flush_timer = self.create_timer(self.get_parameter("flush_period_s").value, self._flush)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"ready: {len(self.topic_types)} topics, bags under "
                                f"{self._bag_root()}")
+
+    def _on_incompatible_qos(self, topic: str, reliability: str, info) -> None:
+        self.incompatible_qos[topic] = self.incompatible_qos.get(topic, 0) + 1
+        self.get_logger().warning(
+            f"{topic}: a publisher's QoS is incompatible with this {reliability} subscription "
+            f"(policy id {info.last_policy_kind}); its messages are NOT recorded")
 
     # -- parameters -------------------------------------------------------------------------
     def _check_settings(self) -> None:
