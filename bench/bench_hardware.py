@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mannequin.hardware import protocol as P
-from mannequin.hardware.config import load_config
+from mannequin.hardware.config import default_config_path, load_config
 from mannequin.hardware.drivers import boards_from_config
 from mannequin.hardware.emulator import EmulatedRobot
 from mannequin.hardware.supervisor import MotionGroup
@@ -140,7 +140,7 @@ def main() -> int:
             for b in acts + [pneu]:
                 b.close()
             cfg_path = Path(tmp) / "hardware.yaml"
-            raw = yaml.safe_load(Path(__file__).resolve().parents[1].joinpath("config/hardware.yaml").read_text())
+            raw = yaml.safe_load(default_config_path().read_text())
             for name in raw["boards"]:
                 raw["boards"][name]["baud"] = baud
             cfg_path.write_text(yaml.safe_dump(raw))

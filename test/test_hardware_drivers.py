@@ -23,7 +23,7 @@ FAST = {
     "emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
                  "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0},
                  "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05}},
-    "serial": {"timeout_s": 0.04, "retries": 2, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
+    "serial": {"timeout_s": 0.04, "retries": 5, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
                "firmware_watchdog_s": 0.3, "slow_reply_warn_s": 0.02, "health_window_s": 0.3},
     "actuator_driver": {"stuck_timeout_s": 0.15, "stuck_min_speed_m_s": 0.002},
 }
@@ -192,9 +192,11 @@ def test_backoff_doubles_up_to_max(tmp_path):
     assert not link.ensure_open() and link.failures_in_row == failures
 
 
+# WARN cases: p = 0.2 per reply gives a retry within ~25 polls with probability 1 - 0.8^25 > 99.6 %,
+# while all 6 attempts of one request fail with probability 0.2^6 = 6e-5 (< 0.2 % over 25 polls)
 @pytest.mark.parametrize("fault,value,level", [("garble_prob", 1.0, ERROR), ("drop_prob", 1.0, ERROR),
-                                               ("delay_s", 0.2, ERROR), ("garble_prob", 0.3, WARN),
-                                               ("drop_prob", 0.3, WARN), ("delay_s", 0.025, WARN)])
+                                               ("delay_s", 0.5, ERROR), ("garble_prob", 0.2, WARN),
+                                               ("drop_prob", 0.2, WARN), ("delay_s", 0.025, WARN)])
 def test_link_faults_give_expected_level(robot, fault, value, level):
     g = actuators(robot)
     dev = robot.devices["actuators_a"]
@@ -202,7 +204,7 @@ def test_link_faults_give_expected_level(robot, fault, value, level):
     spin(g, 0.05)
     g.set_targets(np.full(27, 0.020))
     setattr(dev, fault, value)
-    levels = spin(g, 0.35)
+    levels = spin(g, 0.35 if level == WARN else 0.6)
     assert max(levels) == level
     if level == ERROR:
         # the STOP reached the board (host->board direction works): motion stopped

@@ -18,12 +18,12 @@ PLATFORM_NAMES = ["platform_left", "platform_right"]
 BOARD_TYPES = ("actuator", "stepper", "pneumatic")
 
 
-def repo_root() -> Path:
-    return Path(__file__).resolve().parents[3]
-
-
 def default_config_path() -> Path:
-    return repo_root() / "config" / "hardware.yaml"
+    """``hardware.yaml`` in the package config directory (``$MANNEQUIN_CONFIG_DIR``, the
+    source checkout's config/, or the installed share/mannequin/config)."""
+    from mannequin.config import config_dir
+
+    return config_dir() / "hardware.yaml"
 
 
 def _user() -> str:
