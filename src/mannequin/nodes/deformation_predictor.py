@@ -1,0 +1,204 @@
+"""deformation_predictor: the Laplacian + neo-Hookean FEM skin predictor as a ROS 2 service.
+
+Service ``/deformation/predict`` (mannequin_interfaces/srv/PredictDeformation): joint
+positions (strokes and platform positions, m) and jamming pressures (Pa) in, the predicted
+outer skin (shape_msgs/Mesh, frame ``mannequin_base``) and how it was obtained out.  Bad
+requests (wrong length, NaN, out of range, unknown names or fidelity) get
+``success=false`` with the reason; the node keeps serving.
+
+Topic ``/deformation/skin`` (visualization_msgs/Marker, TRIANGLE_LIST): the last
+prediction, when the request sets ``publish_marker``.
+
+Parameters (config/deformation_predictor.yaml) are those of
+``mannequin.physics.predictor.DEFAULTS`` plus ``frame_id`` and ``marker_color_rgba``;
+tolerances and iteration limits may be changed at run time, the scene and mesh not.
+The algorithms live in ``mannequin.physics``; this module only adapts messages.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Point
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from shape_msgs.msg import Mesh, MeshTriangle
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker
+
+from mannequin.config import node_parameters
+from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
+
+NODE_NAME = "deformation_predictor"
+CONFIG_FILE = "deformation_predictor.yaml"
+
+_DESCRIPTIONS = {
+    "scene": "scene to predict on: square (paper's 100 mm sample) | shoulder_like (27-patch stand-in)",
+    "resolution_m": "in-plane element size of the standard mesh [m]",
+    "reference_resolution_m": "element size of the reference mesh [m]",
+    "default_tolerance_m": "accuracy used when a request gives tolerance_m = 0 [m]",
+    "coupling_tolerance_m": "skin/patch iteration ends below this surface change [m]",
+    "max_couplings": "skin/patch iteration limit",
+    "newton_tol": "relative force residual of the FEM sub-solves",
+    "reference_newton_tol": "relative force residual of the reference solve",
+    "newton_max_iter": "Newton iteration limit per solve",
+    "sub_iterations": "Newton iterations per patch/skin sub-solve inside the coupling loop",
+    "lambda_over_mu": "Lame lambda / mu of the silicones (near-incompressibility)",
+    "laplacian_weight": "weight of the patch constraints in the Laplacian least squares",
+    "asap_iterations": "rotation-fit / solve alternations of the Laplacian stage",
+    "expected_error_laplacian_m": "calibrated Hausdorff error of the laplacian level [m]",
+    "expected_error_fem_pass_m": "calibrated Hausdorff error of the fem_pass level [m]",
+    "expected_error_coupled_m": "calibrated Hausdorff error of the coupled level [m]",
+    "stroke_min_m": "smallest actuator stroke accepted [m]",
+    "stroke_max_m": "largest actuator stroke accepted [m]",
+    "platform_min_m": "smallest platform position accepted [m]",
+    "platform_max_m": "largest platform position accepted [m]",
+    "pressure_min_pa": "lowest jamming gauge pressure accepted [Pa]",
+    "pressure_max_pa": "highest jamming gauge pressure accepted [Pa]",
+    "frame_id": "frame of the predicted skin mesh and marker",
+    "marker_color_rgba": "colour of the /deformation/skin marker (r, g, b, a in [0, 1])",
+}
+#: parameters that may change while running (the mesh and its factorisation may not)
+_RUNTIME = {"default_tolerance_m", "coupling_tolerance_m", "max_couplings", "newton_tol",
+            "newton_max_iter", "sub_iterations", "expected_error_laplacian_m",
+            "expected_error_fem_pass_m", "expected_error_coupled_m", "marker_color_rgba"}
+
+
+def mesh_message(vertices, faces) -> Mesh:
+    """shape_msgs/Mesh of vertices (n, 3) [m] and triangles (F, 3)."""
+    msg = Mesh()
+    msg.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in vertices]
+    msg.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in faces]
+    return msg
+
+
+def marker_message(vertices, faces, frame_id, rgba, stamp) -> Marker:
+    """visualization_msgs/Marker TRIANGLE_LIST of the skin (3 points per triangle)."""
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.header.stamp = stamp
+    m.ns = "deformation"
+    m.id = 0
+    m.type = Marker.TRIANGLE_LIST
+    m.action = Marker.ADD
+    m.pose.orientation.w = 1.0
+    m.scale.x = m.scale.y = m.scale.z = 1.0
+    m.color = ColorRGBA(r=float(rgba[0]), g=float(rgba[1]), b=float(rgba[2]), a=float(rgba[3]))
+    pts = np.asarray(vertices)[np.asarray(faces).ravel()]
+    m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts]
+    return m
+
+
+class DeformationPredictorNode(Node):
+    """rclpy adapter around :class:`mannequin.physics.predictor.Predictor`."""
+
+    def __init__(self, predictor: Predictor | None = None, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        from mannequin_interfaces.srv import PredictDeformation
+
+        defaults = {**DEFAULTS, "frame_id": "mannequin_base",
+                    "marker_color_rgba": [0.95, 0.75, 0.6, 0.9]}
+        defaults.update(node_parameters(CONFIG_FILE, NODE_NAME))
+        for name, description in _DESCRIPTIONS.items():
+            value = defaults[name]
+            if isinstance(value, int) and not isinstance(value, bool) and isinstance(DEFAULTS.get(name), float):
+                value = float(value)
+            self.declare_parameter(name, value, ParameterDescriptor(
+                description=description, read_only=name not in _RUNTIME))
+        params = {k: self.get_parameter(k).value for k in DEFAULTS}
+        t0 = time.perf_counter()
+        self.predictor = predictor if predictor is not None else Predictor.from_params(params)
+        if predictor is not None:
+            self.predictor.params.update({k: params[k] for k in _RUNTIME if k in DEFAULTS})
+        self._sync_expected_errors()
+        self.add_on_set_parameters_callback(self._on_parameters)
+        self.marker_pub = self.create_publisher(Marker, "/deformation/skin", 1)
+        self.srv = self.create_service(PredictDeformation, "/deformation/predict", self._on_predict)
+        self.get_logger().info(
+            f"ready: scene {self.predictor.scene.name}, {self.predictor.scene.tets.shape[0]} tets, "
+            f"{len(self.predictor.joint_names)} joints, {len(self.predictor.bar_names)} bars "
+            f"(built in {time.perf_counter() - t0:.2f} s)")
+
+    def _sync_expected_errors(self):
+        for level in ("laplacian", "fem_pass", "coupled"):
+            self.predictor.expected_error_m[level] = float(self.predictor.params[f"expected_error_{level}_m"])
+
+    def _on_parameters(self, params):
+        for p in params:
+            if p.name in DEFAULTS:
+                v = p.value
+                if isinstance(v, (int, float)) and not isinstance(v, bool) and (not np.isfinite(v) or v < 0):
+                    return SetParametersResult(successful=False, reason=f"{p.name} must be >= 0 and finite")
+        for p in params:
+            if p.name in DEFAULTS:
+                self.predictor.params[p.name] = p.value
+        self._sync_expected_errors()
+        return SetParametersResult(successful=True)
+
+    def _on_predict(self, request, response):
+        fidelity = request.fidelity.strip()
+        try:
+            if fidelity and fidelity not in FIDELITIES:
+                raise ValueError(f"unknown fidelity {fidelity!r}: expected one of {list(FIDELITIES)} or empty")
+            if len(request.bar_names) != len(request.bar_pressure_pa):
+                if len(request.bar_names) or len(request.bar_pressure_pa) != len(self.predictor.bar_names):
+                    raise ValueError(f"{len(request.bar_names)} bar names for {len(request.bar_pressure_pa)} pressures")
+            tol = float(request.tolerance_m)
+            if not np.isfinite(tol) or tol < 0:
+                raise ValueError(f"tolerance_m must be >= 0 (0 = default), got {tol}")
+            pred = self.predictor.predict(
+                np.asarray(request.joint_positions, dtype=float),
+                np.asarray(request.bar_pressure_pa, dtype=float),
+                tolerance_m=tol if tol > 0 else None, fidelity=fidelity or None,
+                joint_names=list(request.joint_names) or None,
+                bar_names=list(request.bar_names) or None)
+        except ValueError as exc:
+            response.success = False
+            response.message = f"bad request: {exc}"
+            return response
+        except Exception as exc:  # noqa: BLE001 - a solver failure must not take the node down
+            self.get_logger().error(f"prediction failed: {exc!r}")
+            response.success = False
+            response.message = f"prediction failed: {exc!r}"
+            return response
+        response.success = True
+        response.message = pred.reason
+        response.fidelity_used = pred.fidelity_used
+        response.expected_error_m = float(pred.expected_error_m)
+        response.iterations = int(pred.iterations)
+        response.residual = float(pred.residual) if np.isfinite(pred.residual) else 0.0
+        response.converged = bool(pred.converged)
+        response.stage_names = list(pred.stage_times_s)
+        response.stage_times_s = [float(v) for v in pred.stage_times_s.values()]
+        response.max_displacement_m = float(pred.max_displacement_m)
+        response.skin = mesh_message(pred.skin_vertices, pred.faces)
+        if request.publish_marker:
+            self.marker_pub.publish(marker_message(
+                pred.skin_vertices, pred.faces, self.get_parameter("frame_id").value,
+                self.get_parameter("marker_color_rgba").value, self.get_clock().now().to_msg()))
+        return response
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    try:
+        node = DeformationPredictorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"[{NODE_NAME}] error: {exc}", file=sys.stderr, flush=True)
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""deformation_predictor node in-process: service answers, marker, bad requests, keeps serving."""
+
+import math
+
+import pytest
+from rclpy.parameter import Parameter
+
+from mannequin_interfaces.srv import PredictDeformation
+from visualization_msgs.msg import Marker
+
+
+SQUARE = [Parameter("scene", value="square"), Parameter("resolution_m", value=0.01),
+          Parameter("reference_resolution_m", value=0.01)]
+
+
+@pytest.fixture()
+def predictor_node(graph):
+    from mannequin.nodes.deformation_predictor import DeformationPredictorNode
+
+    node = graph.add(DeformationPredictorNode(context=graph.context, parameter_overrides=SQUARE))
+    client_node = graph.node("predict_client")
+    client = client_node.create_client(PredictDeformation, "/deformation/predict")
+    assert client.wait_for_service(timeout_sec=10.0)
+    markers = []
+    client_node.create_subscription(Marker, "/deformation/skin", markers.append, 1)
+    return graph, node, client, markers
+
+
+def _call(graph, client, **fields):
+    req = PredictDeformation.Request()
+    for k, v in fields.items():
+        setattr(req, k, v)
+    return graph.wait_for(client.call_async(req), timeout_s=60.0)
+
+
+def test_prediction_with_marker(predictor_node):
+    graph, node, client, markers = predictor_node
+    res = _call(graph, client, joint_positions=[0.02, 0.0, 0.0], bar_names=["bar_x"],
+                bar_pressure_pa=[-40000.0], fidelity="laplacian", publish_marker=True)
+    assert res.success, res.message
+    assert res.fidelity_used == "laplacian"
+    assert math.isclose(res.max_displacement_m, 0.02, abs_tol=2e-3)
+    assert len(res.skin.vertices) == node.predictor.scene.surface_nodes.size
+    assert len(res.skin.triangles) == node.predictor.scene.surface_faces.shape[0]
+    assert len(res.stage_names) == len(res.stage_times_s) >= 1
+    import time
+    deadline = time.monotonic() + 5.0
+    while not markers and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert markers, "no marker on /deformation/skin"
+    m = markers[-1]
+    assert m.type == Marker.TRIANGLE_LIST and m.header.frame_id == "mannequin_base"
+    assert len(m.points) == 3 * len(res.skin.triangles)
+
+
+def test_tolerance_picks_level_and_coupled_reports_iterations(predictor_node):
+    graph, node, client, _ = predictor_node
+    res = _call(graph, client, joint_positions=[0.01, 0.0, 0.0], tolerance_m=1.0)
+    assert res.success and res.fidelity_used == "laplacian"
+    res = _call(graph, client, joint_positions=[0.01, 0.0, 0.0], fidelity="fem_pass")
+    assert res.success, res.message
+    assert res.fidelity_used == "fem_pass" and res.iterations == 1
+    assert "patch_fem" in res.stage_names and "skin_fem" in res.stage_names
+
+
+@pytest.mark.parametrize("fields, word", [
+    ({"joint_positions": [0.01, 0.0]}, "expected 3 joint positions"),
+    ({"joint_positions": [float("nan"), 0.0, 0.0]}, "finite"),
+    ({"joint_positions": [0.03, 0.0, 0.0]}, "stroke outside"),
+    ({"joint_positions": [0.01, 0.0, 0.0], "bar_names": ["bar_x"], "bar_pressure_pa": [-1e5]}, "outside"),
+    ({"joint_positions": [0.01, 0.0, 0.0], "bar_names": ["nope"], "bar_pressure_pa": [-1e3]}, "unknown bar"),
+    ({"joint_positions": [0.01, 0.0, 0.0], "fidelity": "best"}, "unknown fidelity"),
+    ({"joint_positions": [0.01, 0.0, 0.0], "tolerance_m": -1.0}, "tolerance_m"),
+])
+def test_bad_requests_answered_and_node_keeps_serving(predictor_node, fields, word):
+    graph, node, client, _ = predictor_node
+    res = _call(graph, client, **fields)
+    assert not res.success
+    assert word in res.message
+    ok = _call(graph, client, joint_positions=[0.005, 0.0, 0.0], fidelity="laplacian")
+    assert ok.success, ok.message
+
+
+def test_parameters_declared_with_descriptions(predictor_node):
+    _, node, _, _ = predictor_node
+    from mannequin.nodes.deformation_predictor import _DESCRIPTIONS
+
+    for name in _DESCRIPTIONS:
+        assert node.has_parameter(name)
+        d = node.describe_parameter(name)
+        assert d.description
+    assert node.get_parameter("scene").value == "square"
+    # runtime-tunable parameter changes reach the predictor; structural ones are read-only
+    assert node.set_parameters([Parameter("default_tolerance_m", value=0.5)])[0].successful
+    assert node.predictor.params["default_tolerance_m"] == 0.5
+    assert not node.set_parameters([Parameter("resolution_m", value=0.005)])[0].successful
+    assert not node.set_parameters([Parameter("coupling_tolerance_m", value=-1.0)])[0].successful
