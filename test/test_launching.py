@@ -229,3 +229,13 @@ def test_bad_command_lines_exit_2_with_a_message(launcher, args, match):
     proc = launcher.start("mannequin_launch", *args)
     assert proc.proc.wait(timeout=20) == 2
     assert match in proc.log_path.read_text()
+
+
+def test_mock_hardware_is_up_before_the_rest_starts(launcher):
+    """--mock starts the emulated boards first, so the drivers' first configure finds them."""
+    proc = launcher.start("mannequin_launch", "--mock", "--only", "mock_hardware,trial_recorder")
+    _wait_log(proc, "graph ready: mock_hardware, trial_recorder", launcher)
+    log = proc.log_path.read_text()
+    assert log.index("[mannequin_launch] mock_hardware ready") < log.index("started trial_recorder")
+    os.killpg(proc.proc.pid, signal.SIGINT)
+    assert proc.proc.wait(timeout=20) == 0

@@ -152,10 +152,11 @@ class GraphProcesses:
             self.say(raw.decode(errors="replace").rstrip("\n"), name)
         stream.close()
 
-    def start(self) -> None:
+    def start(self, specs: Sequence[NodeSpec]) -> None:
+        """Start ``specs`` (a subset of the graph's nodes, in order)."""
         env = dict(os.environ, PYTHONUNBUFFERED="1", MANNEQUIN_CONFIG_DIR=str(self.cfg_dir))
-        commands = {s.name: node_command(s, self.cfg_dir, self.say) for s in self.specs}
-        for spec in self.specs:
+        commands = {s.name: node_command(s, self.cfg_dir, self.say) for s in specs}
+        for spec in specs:
             proc = subprocess.Popen(commands[spec.name], stdout=subprocess.PIPE,
                                     stderr=subprocess.STDOUT, env=env, start_new_session=True)
             self.procs[spec.name] = proc
@@ -168,9 +169,9 @@ class GraphProcesses:
         """(name, exit code) of every node that has exited."""
         return [(n, p.returncode) for n, p in self.procs.items() if p.poll() is not None]
 
-    def wait_ready(self, timeout_s: float, stop: threading.Event) -> bool:
-        """Poll the ROS graph until every node is ready; False if a node died, time ran out
-        or ``stop`` was set (each case is reported)."""
+    def wait_ready(self, specs: Sequence[NodeSpec], timeout_s: float, stop: threading.Event) -> bool:
+        """Poll the ROS graph until every node of ``specs`` is ready; False if a started node
+        died, time ran out or ``stop`` was set (each case is reported)."""
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -181,12 +182,12 @@ class GraphProcesses:
         node = rclpy.create_node("mannequin_launch", context=ctx, start_parameter_services=False)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
-        pending = {s.name: s for s in self.specs}
+        pending = {s.name: s for s in specs}
         lifecycle_clients = {}
         try:
             from lifecycle_msgs.srv import GetState
 
-            for s in self.specs:
+            for s in specs:
                 if s.ready_lifecycle:
                     lifecycle_clients[s.name] = node.create_client(GetState, f"/{s.name}/get_state")
             state_futures: dict[str, Any] = {}
@@ -299,16 +300,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     graph = GraphProcesses(selected, cfg)
     code = 0
     try:
-        try:
-            graph.start()
-        except OSError as exc:  # an executable missing or not runnable
-            graph.say(f"error: {exc}")
-            return 2  # the finally clause stops what already started
-        if graph.wait_ready(timeout_s, stop):
+        # Emulated hardware first: the drivers' first configure then finds their devices.
+        waves = [w for w in ([s for s in selected if s.mock_only],
+                             [s for s in selected if not s.mock_only]) if w]
+        deadline = time.monotonic() + timeout_s
+        for wave in waves:
+            try:
+                graph.start(wave)
+            except OSError as exc:  # an executable missing or not runnable
+                graph.say(f"error: {exc}")
+                return 2  # the finally clause stops what already started
+            if not graph.wait_ready(wave, max(0.1, deadline - time.monotonic()), stop):
+                code = 0 if stop.is_set() else 1
+                break
+        else:
             graph.say(f"graph ready: {', '.join(s.name for s in selected)}")
-        elif not stop.is_set():
-            code = 1
-        while code == 0 and not stop.is_set():
+        while code == 0 and not stop.is_set() and len(graph.procs) == len(selected):
             dead = graph.dead()
             if dead:
                 for name, rc in dead:
