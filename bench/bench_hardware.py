@@ -89,9 +89,10 @@ def _node_rate(cfg_path: Path, devdir: str, seconds: float = 3.0) -> tuple[float
         t_end = time.perf_counter() + seconds + 1.0
         while time.perf_counter() < t_end:
             ex.spin_once(timeout_sec=0.01)
+        for n in (node, sub_node):
+            ex.remove_node(n)
+            n.destroy_node()
         ex.shutdown()
-        node.destroy_node()
-        sub_node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
     s = np.asarray(stamps)

@@ -175,6 +175,8 @@ class MotionDriverNode(LifecycleNode):
         self.control_timer = self.create_timer(1.0 / self.get_parameter("state_rate_hz").value, self._on_control,
                                                callback_group=self._ctl_group)
         self.state_label = "active"
+        self.get_logger().info(f"active: {len(self.group.joint_names)} joints, state at "
+                               f"{self.get_parameter('state_rate_hz').value:g} Hz")
         return super().on_activate(state)
 
     def prepare_activation(self) -> bool:

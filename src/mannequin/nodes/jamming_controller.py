@@ -107,6 +107,7 @@ class JammingControllerNode(LifecycleNode):
         self.state_timer = self.create_timer(1.0 / self.get_parameter("state_rate_hz").value, self._on_state,
                                              callback_group=self._ctl)
         self.state_label = "active"
+        self.get_logger().info(f"active: pump {self.jam.pump_pa:g} Pa, regulator {self.jam.regulator_pa:g} Pa")
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
