@@ -76,6 +76,7 @@ def evaluate(
             heatmap_path,
             aligned,
             metrics.distance_m,
+            normals=metrics.normal,
             title=f"scan -> target: p95 {metrics.scan_to_target.p95_m * 1e3:.2f} mm,"
             f" max {metrics.scan_to_target.max_m * 1e3:.2f} mm",
         )

@@ -48,8 +48,8 @@ class TargetSurface:
 
         Returns a dict with ``distance`` (N,) [m], ``signed`` (N,) [m] (positive on the
         side the triangle normal points to: outside for an outward-oriented skin),
-        ``points`` (N, 3) closest points, ``triangle`` (N,) and ``vertex`` (N,) the
-        nearest vertex of that triangle.
+        ``points`` (N, 3) closest points, ``normal`` (N, 3) the closest triangle's unit
+        normal, ``triangle`` (N,) and ``vertex`` (N,) the nearest vertex of that triangle.
         """
         p = np.asarray(points, dtype=np.float64) - self.origin
         r = self.scene.compute_closest_points(o3d.core.Tensor(p.astype(np.float32)))
@@ -63,7 +63,14 @@ class TargetSurface:
         # open3d: closest = (1 - u - v) v0 + u v1 + v v2.
         bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
         vertex = self.faces[tri, np.argmax(bary, axis=1)]
-        return {"distance": dist, "signed": dist * sign, "points": q + self.origin, "triangle": tri, "vertex": vertex}
+        return {
+            "distance": dist,
+            "signed": dist * sign,
+            "points": q + self.origin,
+            "normal": normal,
+            "triangle": tri,
+            "vertex": vertex,
+        }
 
 
 @dataclass
@@ -102,6 +109,7 @@ class ErrorMetrics:
     signed_m: np.ndarray = field(repr=False)  # (N,) signed by the target's normals
     target_distance_m: np.ndarray = field(repr=False)  # (V,) target vertex -> nearest scan point
     point_region: np.ndarray | None = field(default=None, repr=False)  # (N,) region label per scan point
+    normal: np.ndarray | None = field(default=None, repr=False)  # (N, 3) target normal at the closest point
 
 
 def region_labels(target_region, n_vertices: int, region_names=REGION_NAMES) -> np.ndarray:
@@ -158,6 +166,7 @@ def surface_errors(
         signed_m=c["signed"],
         target_distance_m=d_target,
         point_region=point_region,
+        normal=c["normal"],
     )
 
 
@@ -185,12 +194,15 @@ def save_heatmap(
     vmax_m: float | None = None,
     title: str = "",
     views: dict = HEATMAP_VIEWS,
+    normals=None,
     max_points: int = 40000,
     seed: int = 0,
 ) -> str:
     """Write an error heat-map PNG: the cloud from a few views, coloured by distance [mm].
 
-    Large clouds are randomly thinned to ``max_points`` for plotting only.
+    With ``normals`` (N, 3) (outward), each view draws only the points facing it, so the
+    far side does not shine through. Large clouds are randomly thinned to ``max_points``
+    for plotting only.
     """
     import matplotlib
 
@@ -203,29 +215,36 @@ def save_heatmap(
     d = np.asarray(distance_m, dtype=float)
     if len(p) != len(d):
         raise ValueError(f"points ({len(p)}) and distances ({len(d)}) differ in length")
+    nrm = None if normals is None else np.asarray(normals, dtype=float)
     if len(p) > max_points:
         idx = np.random.default_rng(seed).choice(len(p), max_points, replace=False)
         p, d = p[idx], d[idx]
+        nrm = None if nrm is None else nrm[idx]
     vmax = vmax_m if vmax_m else max(float(np.percentile(d, 99.0)), 1e-6)
     norm = Normalize(0.0, vmax * 1e3)
-    fig = plt.figure(figsize=(4.0 * len(views) + 1.0, 4.4))
+    fig = plt.figure(figsize=(3.2 * len(views) + 1.2, 3.8))
     centre = 0.5 * (p.max(axis=0) + p.min(axis=0))
     half = 0.5 * float(np.max(p.max(axis=0) - p.min(axis=0)))
     for k, (name, (elev, azim)) in enumerate(views.items()):
         ax = fig.add_subplot(1, len(views), k + 1, projection="3d")
-        ax.scatter(p[:, 0], p[:, 1], p[:, 2], c=d * 1e3, cmap="jet", norm=norm, s=0.5, linewidths=0)
+        show = slice(None)
+        if nrm is not None:
+            e, a = np.radians(elev), np.radians(azim)
+            towards_camera = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+            show = nrm @ towards_camera > 0.0
+        ax.scatter(*p[show].T, c=d[show] * 1e3, cmap="jet", norm=norm, s=0.5, linewidths=0)
         ax.view_init(elev=elev, azim=azim)
         for setlim, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
             setlim(c - half, c + half)
-        ax.set_box_aspect((1, 1, 1))
+        ax.set_box_aspect((1, 1, 1), zoom=1.35)  # 3D axes keep a wide margin otherwise
         ax.set_axis_off()
         ax.set_title(name)
     fig.colorbar(
         plt.cm.ScalarMappable(norm=norm, cmap=colormaps["jet"]),
-        ax=fig.axes,
-        shrink=0.7,
+        cax=fig.add_axes((0.92, 0.15, 0.012, 0.65)),
         label="distance to target [mm]",
     )
+    fig.subplots_adjust(left=0.0, right=0.9, bottom=0.0, top=0.88, wspace=0.0)
     if title:
         fig.suptitle(title)
     path = os.fspath(path)
