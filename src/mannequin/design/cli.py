@@ -1,0 +1,56 @@
+"""``mannequin design``: regenerate the robot description from scratch.
+
+    mannequin design [--population N] [--seed S] [--out config/robot.yaml]
+                     [--patch-data FILE] [--figures DIR | --no-figures]
+
+Prints the run time and the population size.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from mannequin.design.pipeline import DEFAULT_YAML, REPO
+
+    ap = argparse.ArgumentParser(prog="mannequin design", description=__doc__.splitlines()[0])
+    ap.add_argument("--population", type=int, default=200, help="number of bodies (default 200)")
+    ap.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
+    ap.add_argument("--out", type=pathlib.Path, default=DEFAULT_YAML, help="robot description YAML")
+    ap.add_argument("--patch-data", type=pathlib.Path, default=None,
+                    help="companion npz (default: mannequin/data/robot_patches.npz)")
+    ap.add_argument("--figures", type=pathlib.Path, default=REPO / "results" / "design",
+                    help="directory for the PNG figures (default results/design)")
+    ap.add_argument("--no-figures", action="store_true", help="skip the figures")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.population < 2:
+        print("mannequin design: --population must be at least 2", file=sys.stderr)
+        return 2
+    from mannequin.design.pipeline import run_design, write_design
+
+    t0 = time.time()
+    design = run_design(args.population, seed=args.seed)
+    yaml_path, npz_path = write_design(design, args.out, args.patch_data)
+    print(f"wrote {yaml_path} and {npz_path}")
+    if not args.no_figures:
+        from mannequin.design.figures import write_figures
+
+        for p in write_figures(design, args.figures):
+            print(f"wrote {p}")
+    rm = design.rest_measurements
+    print("rest skin: " + ", ".join(f"{k} {v * 1000:.0f} mm" if k != "shoulder_slope"
+                                    else f"{k} {v * 57.29578:.1f} deg" for k, v in rm.items()))
+    print(f"population size {design.population_size} (seed {design.seed}); "
+          f"run time {time.time() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
