@@ -128,7 +128,7 @@ class LsqOptions:
 
     icp_iterations: int = 6
     refine_iterations: int = 2
-    point_to_point_weight: float = 0.05  # beta
+    point_to_point_weight: float = 0.0  # beta (closest points are biased on bumps: off by default)
     regularisation: float = 1e-9  # lambda, relative to the total (unit) skin weight: a tie-breaker only
     huber_m: float = 0.005  # residuals above this get weight huber / |r|
     step_tol_m: float = 1e-6  # stop the ICP loop when max |dq| is below this
@@ -252,13 +252,41 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
                 model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates)
 
 
+def vertex_normals(v, f) -> np.ndarray:
+    """Area-weighted unit vertex normals (n, 3)."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    out = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(out, f[:, k], fn)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+
+def normal_pairs(surface: TargetSurface, x, normals, max_m: float = 0.05) -> np.ndarray:
+    """Paired target points of x (n, 3): the nearest hit of the line x + s n on the target
+    (|s| <= max_m, "normal shooting"), else the closest point. Closest points alone under-
+    estimate a bump's height (the nearest point lies on its flank); the paper's eq. 6-11
+    assume paired points."""
+    import open3d as o3d
+
+    o = (np.asarray(x, float) - surface.origin).astype(np.float32)
+    n = np.asarray(normals, np.float32)
+    rays = np.vstack([np.hstack([o, n]), np.hstack([o, -n])])
+    t = surface.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(2, -1)
+    s = np.where(t[0] <= t[1], t[0], -t[1])
+    hit = np.abs(s) <= max_m
+    out = surface.closest(x)["points"]
+    out[hit] = x[hit] + s[hit, None] * normals[hit]
+    return out
+
+
 def per_patch_commands(model: ShapeModel, target: Target) -> np.ndarray:
     """Joint positions (J,) [m] by the paper's per-patch rule (eq. 11) plus mean platform shifts."""
     if model.patch_of_vertex is None or model.push_dir is None:
         raise ValueError("per_patch needs the skin's patch labels and the actuators' push directions")
-    corr = _Correspondences(target)
+    surface = TargetSurface(target.vertices, target.faces)
     x0 = model.linear(np.zeros(model.n_joints))
-    c, _, _ = corr(x0)
+    nrm = vertex_normals(x0, model.faces)
+    c = normal_pairs(surface, x0, nrm)
     patch = np.asarray(model.patch_of_vertex)
     a = len(model.push_dir)
     q = np.zeros(model.n_joints)
@@ -273,7 +301,7 @@ def per_patch_commands(model: ShapeModel, target: Target) -> np.ndarray:
     for k in range(2 if model.platform_dir is not None else 0):
         shift[plat == k] = q[a + k] * model.platform_dir[k]
     x_shift = x0 + np.where(patch[:, None] >= 0, shift[np.maximum(patch, 0)], 0.0)
-    c, _, _ = corr(x_shift)  # re-pair after the platforms moved
+    c = normal_pairs(surface, x_shift, nrm)  # re-pair after the platforms moved
     for i in range(a):
         sel = patch == i
         if not sel.any():

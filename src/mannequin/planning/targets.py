@@ -189,7 +189,7 @@ def _default_jacobian(step: float = 0.1):
     return base, names, m0, np.stack(cols, axis=1)
 
 
-def body_from_measurements(measurements: Mapping[str, float], *, iterations: int = 3,
+def body_from_measurements(measurements: Mapping[str, float], *, iterations: int = 5,
                            tolerance_rel: float = 0.02, ranges=None) -> Target:
     """Fit the body model to measurements (after checking them against the imitable ranges).
 

@@ -1,0 +1,43 @@
+# shape_commander: orchestrates a trial (/imitate, /plan, /estop). Values here are the node's
+# defaults (the node reads this file itself when started without a parameter file).
+# Units SI: metres, radians, pascals, seconds.
+shape_commander:
+  ros__parameters:
+    # --- planner (mannequin.planning.planner.LsqOptions) --------------------------------
+    planner.method: lsq                 # lsq | per_patch (paper eq. 11)
+    planner.refine_fidelity: laplacian  # predictor level that refines a plan: laplacian | fem_pass | coupled
+                                        # (assumption: laplacian until the FEM levels run in seconds on the robot mesh)
+    planner.icp_iterations: 6
+    planner.refine_iterations: 2
+    planner.point_to_point_weight: 0.0   # closest-point term biases bumps; point-to-plane converges in ~5 iterations
+    planner.regularisation: 1.0e-9
+    planner.huber_m: 0.005
+    planner.bar_candidates: [vented, jammed]
+    planner.max_median_distance_m: 0.08 # refuse targets farther than this from the robot (other frame/units)
+    # --- robot model the planner uses (physics Predictor; 0 / "" = config/deformation_predictor.yaml)
+    model.scene: ""
+    model.resolution_m: 0.0
+    # --- imitable ranges (paper Table I) [m], shoulder_slope [rad] -----------------------
+    imitable_ranges.neck_circumference: [0.310, 0.420]
+    imitable_ranges.chest_circumference: [0.810, 1.040]
+    imitable_ranges.shoulder_width: [0.320, 0.460]
+    imitable_ranges.shoulder_thickness: [0.190, 0.230]
+    imitable_ranges.arm_circumference: [0.285, 0.350]
+    imitable_ranges.shoulder_slope: [0.0, 0.6108652381980153]   # 0..35 deg
+    # --- stage timeouts [s] (assumptions) -------------------------------------------------
+    server_wait_s: 5.0                  # how long to wait for a driver/service to appear
+    platforms_timeout_s: 30.0
+    actuators_timeout_s: 20.0
+    jamming_timeout_s: 10.0
+    settle_s: 0.5                       # extra wait after motion and jamming before scanning
+    scan_timeout_s: 60.0
+    evaluate_timeout_s: 120.0
+    predict_timeout_s: 120.0
+    move_tolerance_m: 0.0               # 0 = the drivers' defaults
+    # --- scan ----------------------------------------------------------------------------
+    scan.spacing_m: 0.002               # coarser than the scanner's 0.5 mm: evaluation speed
+    scan.noise_m: -1.0                  # <0 = scanner default
+    scan.random_pose: true
+    # --- trial files (target, scan, heat map) -----------------------------------------------
+    trial_root: ~/mannequin_trials/commander
+    recorder_flush_wait_s: 0.5          # wait before /recorder/stop so the last messages land in the bag

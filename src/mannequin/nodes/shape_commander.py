@@ -1,0 +1,541 @@
+"""``shape_commander``: orchestrates a trial. No algorithm lives here (see mannequin.planning).
+
+Interfaces:
+
+* action ``/imitate`` (mannequin_interfaces/ImitateBody): stages
+  plan -> predict -> platforms -> actuators -> jamming -> settle -> scan -> evaluate,
+  feedback at each stage; cancel stops motion (``/actuators/stop``, ``/platforms/stop``)
+  and ends the goal CANCELED; a failing stage ends it with ``failed_stage`` and the reason.
+  A bad target is refused in the plan stage, before anything moves.
+* srv ``/plan`` (PlanImitation): the plan and its predicted error, nothing moves.
+* srv ``/estop`` (std_srvs/Trigger): aborts a running trial and calls every driver's stop
+  (actuators, platforms, jamming: pump off, bars vented).
+* pub ``/trial/metadata`` (std_msgs/String JSON: target, plan) at the start of a trial and
+  ``/trial/result`` (std_msgs/String JSON: the result) at its end; the trial_recorder
+  records both. With ``record=true`` the trial is wrapped in /recorder/start and
+  /recorder/stop and the result carries the bag path.
+
+The robot model (physics predictor + linear response) is built in the background at start;
+/plan and /imitate wait for it.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from mannequin_interfaces.action import ImitateBody, MoveActuators
+from mannequin_interfaces.msg import RegionError
+from mannequin_interfaces.srv import CaptureScan, EvaluateScan, PlanImitation, PredictDeformation, SetJamming
+
+STAGES = ("plan", "predict", "platforms", "actuators", "jamming", "settle", "scan", "evaluate")
+NODE_NAME = "shape_commander"
+
+
+class StageFailed(Exception):
+    def __init__(self, stage: str, message: str):
+        super().__init__(message)
+        self.stage = stage
+
+
+class Canceled(Exception):
+    pass
+
+
+def _file_defaults() -> dict:
+    try:
+        from mannequin.config import node_parameters
+
+        return node_parameters("shape_commander.yaml", NODE_NAME)
+    except (FileNotFoundError, ValueError):
+        return {}
+
+
+def region_msgs(predicted) -> list:
+    """RegionError messages ('all' first) of a planning.PredictedError or registration metrics."""
+    out = []
+    items = [("all", predicted.stats)] + list(predicted.regions.items())
+    for name, s in items:
+        out.append(RegionError(region=name, point_count=int(s.count), mean_m=float(s.mean_m), rms_m=float(s.rms_m),
+                               p95_m=float(s.p95_m), max_m=float(s.max_m)))
+    return out
+
+
+class ShapeCommander(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        d = _file_defaults()
+        self.p = {}
+
+        def declare(name, default, description):
+            value = d.get(name, default)
+            if isinstance(default, float):
+                value = float(value)
+            self.declare_parameter(name, value, ParameterDescriptor(description=description))
+            self.p[name] = self.get_parameter(name).value
+
+        declare("planner.method", "lsq", "lsq | per_patch")
+        declare("planner.refine_fidelity", "laplacian", "predictor level refining a plan")
+        declare("planner.icp_iterations", 6, "correspondence updates of the linear solve")
+        declare("planner.refine_iterations", 2, "defect-correction rounds with the predictor")
+        declare("planner.point_to_point_weight", 0.0, "beta of the point-to-point term")
+        declare("planner.regularisation", 1e-9, "lambda of the least-motion term")
+        declare("planner.huber_m", 0.005, "Huber threshold of the residual weights [m]")
+        declare("planner.bar_candidates", ["vented", "jammed"], "uniform bar configurations tried")
+        declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
+        declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)")
+        declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)")
+        for k, (lo, hi) in _table_i().items():
+            declare(f"imitable_ranges.{k}", [lo, hi], f"imitable range of {k} (Table I) [m or rad]")
+        declare("server_wait_s", 5.0, "wait for a server to appear [s]")
+        declare("platforms_timeout_s", 30.0, "platform move timeout [s]")
+        declare("actuators_timeout_s", 20.0, "actuator move timeout [s]")
+        declare("jamming_timeout_s", 10.0, "jamming settle timeout [s]")
+        declare("settle_s", 0.5, "wait after motion before scanning [s]")
+        declare("scan_timeout_s", 60.0, "scan timeout [s]")
+        declare("evaluate_timeout_s", 120.0, "evaluation timeout [s]")
+        declare("predict_timeout_s", 120.0, "prediction service timeout [s]")
+        declare("move_tolerance_m", 0.0, "move tolerance [m] (0 = driver default)")
+        declare("scan.spacing_m", 0.002, "scan spacing [m]")
+        declare("scan.noise_m", -1.0, "scan noise [m] (<0 default)")
+        declare("scan.random_pose", True, "random scanner pose")
+        declare("trial_root", "~/mannequin_trials/commander", "trial files directory")
+        declare("recorder_flush_wait_s", 0.5, "wait before /recorder/stop [s]")
+
+        self._cb = ReentrantCallbackGroup()
+        self._model = None
+        self._model_error = ""
+        self._model_ready = threading.Event()
+        threading.Thread(target=self._build_model, name="shape_commander_model", daemon=True).start()
+
+        self._busy = threading.Lock()
+        self._estop = threading.Event()
+        self._active_move = None  # goal handle of the running driver move
+        self._meta_pub = self.create_publisher(String, "/trial/metadata", 10)
+        self._result_pub = self.create_publisher(String, "/trial/result", 10)
+        self.create_service(PlanImitation, "/plan", self._on_plan, callback_group=self._cb)
+        self.create_service(Trigger, "/estop", self._on_estop, callback_group=self._cb)
+        self._imitate = ActionServer(self, ImitateBody, "/imitate", execute_callback=self._execute,
+                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                     callback_group=self._cb)
+        self._moves = {"platforms": ActionClient(self, MoveActuators, "/platforms/move", callback_group=self._cb),
+                       "actuators": ActionClient(self, MoveActuators, "/actuators/move", callback_group=self._cb)}
+        self._srv = {}
+        for name, t in (("/actuators/stop", Trigger), ("/platforms/stop", Trigger), ("/jamming/stop", Trigger),
+                        ("/jamming/set", SetJamming), ("/scanner/capture", CaptureScan),
+                        ("/scan/evaluate", EvaluateScan), ("/deformation/predict", PredictDeformation),
+                        ("/recorder/start", Trigger), ("/recorder/stop", Trigger)):
+            self._srv[name] = self.create_client(t, name, callback_group=self._cb)
+        self.get_logger().info("shape_commander up: /plan, /imitate, /estop (building the robot model)")
+
+    # ------------------------------------------------------------------ model
+
+    def _build_model(self) -> None:
+        from mannequin.planning import robot_model
+
+        t = time.perf_counter()
+        params = {}
+        if self.p["model.scene"]:
+            params["scene"] = self.p["model.scene"]
+        if self.p["model.resolution_m"] > 0:
+            params["resolution_m"] = self.p["model.resolution_m"]
+        try:
+            self._model = robot_model(params, fidelity=self.p["planner.refine_fidelity"])
+            self.get_logger().info(f"robot model ready ({self._model.n_vertices} skin vertices, "
+                                   f"{time.perf_counter() - t:.1f} s)")
+        except Exception as exc:  # noqa: BLE001 - reported to every request
+            self._model_error = f"robot model unavailable: {type(exc).__name__}: {exc}"
+            self.get_logger().error(self._model_error)
+        finally:
+            self._model_ready.set()
+
+    def model(self, timeout_s: float = 120.0):
+        if not self._model_ready.wait(timeout_s):
+            raise StageFailed("plan", f"robot model not ready after {timeout_s:.0f} s")
+        if self._model is None:
+            raise StageFailed("plan", self._model_error)
+        return self._model
+
+    def _options(self):
+        from mannequin.planning import LsqOptions
+
+        return LsqOptions(icp_iterations=int(self.p["planner.icp_iterations"]),
+                          refine_iterations=int(self.p["planner.refine_iterations"]),
+                          point_to_point_weight=float(self.p["planner.point_to_point_weight"]),
+                          regularisation=float(self.p["planner.regularisation"]),
+                          huber_m=float(self.p["planner.huber_m"]),
+                          bar_candidates=tuple(self.p["planner.bar_candidates"]))
+
+    def _ranges(self) -> dict:
+        return {k: tuple(self.get_parameter(f"imitable_ranges.{k}").value) for k in _table_i()}
+
+    def make_target(self, target_path: str, names, values):
+        """A planning Target from a file or measurements; ValueError naming the problem."""
+        from mannequin.planning import body_from_measurements, load_target
+
+        names, values = list(names), list(values)
+        if target_path:
+            if names:
+                raise ValueError("give a target file or measurements, not both")
+            return load_target(os.path.expanduser(target_path))
+        if not names:
+            raise ValueError("no target: give target_path or measurement_names/measurement_values")
+        if len(names) != len(values):
+            raise ValueError(f"{len(names)} measurement names for {len(values)} values")
+        return body_from_measurements(dict(zip(names, values)), ranges=self._ranges())
+
+    def make_plan(self, target, method: str = ""):
+        from mannequin.planning import check_near_robot, plan
+
+        model = self.model()
+        check_near_robot(target, model.b, float(self.p["planner.max_median_distance_m"]))
+        return plan(model, target, method or self.p["planner.method"], self._options())
+
+    # ------------------------------------------------------------------ /plan
+
+    def _on_plan(self, request, response):
+        t = time.perf_counter()
+        try:
+            target = self.make_target(request.target_path, request.measurement_names, request.measurement_values)
+            pl = self.make_plan(target, request.method)
+        except (ValueError, StageFailed, RuntimeError) as exc:
+            response.success, response.message = False, f"refused: {exc}"
+            response.planning_time_s = time.perf_counter() - t
+            return response
+        response.success, response.message = True, pl.message
+        response.joint_names = list(pl.joint_names)
+        response.joint_positions = [float(v) for v in pl.joint_positions_m]
+        response.bar_names = list(pl.bar_names)
+        response.bar_pressure_pa = [float(v) for v in pl.bar_pressure_pa]
+        response.predicted_mean_m = float(pl.predicted.mean_m)
+        response.predicted_p95_m = float(pl.predicted.p95_m)
+        response.predicted_max_m = float(pl.predicted.max_m)
+        response.predicted_regions = region_msgs(pl.predicted)
+        response.planning_time_s = time.perf_counter() - t
+        return response
+
+    # ------------------------------------------------------------------ /estop
+
+    def stop_all(self, include_jamming: bool) -> tuple[bool, str]:
+        """Call the drivers' stop services (all of them, even when one fails)."""
+        self._estop.set() if include_jamming else None
+        mv = self._active_move
+        if mv is not None:
+            mv.cancel_goal_async()
+        names = ["/actuators/stop", "/platforms/stop"] + (["/jamming/stop"] if include_jamming else [])
+        futures, report, ok = {}, [], True
+        for n in names:
+            c = self._srv[n]
+            if c.service_is_ready() or c.wait_for_service(timeout_sec=1.0):
+                futures[n] = c.call_async(Trigger.Request())
+            else:
+                ok = False
+                report.append(f"{n}: not available")
+        deadline = time.monotonic() + 5.0
+        for n, f in futures.items():
+            while not f.done() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if not f.done():
+                ok = False
+                report.append(f"{n}: no answer")
+            else:
+                r = f.result()
+                ok &= bool(r.success)
+                report.append(f"{n}: {r.message}")
+        return ok, "; ".join(report)
+
+    def _on_estop(self, request, response):
+        ok, msg = self.stop_all(include_jamming=True)
+        self.get_logger().warn(f"ESTOP: {msg}")
+        response.success, response.message = ok, msg
+        return response
+
+    # ------------------------------------------------------------------ /imitate
+
+    def _on_goal(self, goal):
+        if self._busy.locked():
+            self.get_logger().warn("rejecting /imitate goal: a trial is running")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _wait(self, future, timeout_s: float, stage: str, goal_handle):
+        deadline = time.monotonic() + timeout_s
+        while not future.done():
+            if goal_handle is not None and goal_handle.is_cancel_requested:
+                raise Canceled(stage)
+            if self._estop.is_set():
+                raise StageFailed(stage, "emergency stop")
+            if time.monotonic() > deadline:
+                raise StageFailed(stage, f"no answer after {timeout_s:.1f} s")
+            time.sleep(0.01)
+        return future.result()
+
+    def _call(self, name: str, request, timeout_s: float, stage: str, goal_handle):
+        c = self._srv[name]
+        if not c.wait_for_service(timeout_sec=float(self.p["server_wait_s"])):
+            raise StageFailed(stage, f"service {name} is not available")
+        return self._wait(c.call_async(request), timeout_s, stage, goal_handle)
+
+    def _move(self, which: str, names, positions, timeout_s: float, goal_handle):
+        client = self._moves[which]
+        if not client.wait_for_server(timeout_sec=float(self.p["server_wait_s"])):
+            raise StageFailed(which, f"action /{which}/move is not available (is the {which} driver running?)")
+        goal = MoveActuators.Goal(joint_names=list(names), positions=[float(v) for v in positions],
+                                  tolerance_m=float(self.p["move_tolerance_m"]), timeout_s=float(timeout_s))
+        gh = self._wait(client.send_goal_async(goal), 5.0, which, goal_handle)
+        if not gh.accepted:
+            raise StageFailed(which, f"/{which}/move rejected the goal")
+        self._active_move = gh
+        try:
+            wrapped = self._wait(gh.get_result_async(), timeout_s + 5.0, which, goal_handle)
+        finally:
+            self._active_move = None
+        r = wrapped.result
+        if not r.success:
+            raise StageFailed(which, f"/{which}/move: {r.message} (max error {r.max_error_m * 1e3:.2f} mm)")
+        return r
+
+    def _execute(self, goal_handle):
+        with self._busy:
+            self._estop.clear()
+            return self._run_trial(goal_handle)
+
+    def _run_trial(self, goal_handle):
+        g = goal_handle.request
+        res = ImitateBody.Result()
+        stages = [s for s in STAGES if not (g.skip_scan and s in ("scan", "evaluate"))]
+        started: dict[str, float] = {}
+        durations: dict[str, float] = {}
+        stage = "plan"
+        trial_dir = Path(os.path.expanduser(self.p["trial_root"])) / time.strftime("trial_%Y%m%dT%H%M%S")
+        recording = False
+        plan_obj = None
+        target_path = ""
+
+        def feedback(stage_name, detail, frac=0.0):
+            fb = ImitateBody.Feedback()
+            k = stages.index(stage_name)
+            fb.stage, fb.stage_index, fb.stage_count = stage_name, k + 1, len(stages)
+            fb.progress = float((k + frac) / len(stages))
+            fb.detail = detail
+            goal_handle.publish_feedback(fb)
+
+        def begin(stage_name, detail):
+            nonlocal stage
+            stage = stage_name
+            started[stage_name] = time.perf_counter()
+            feedback(stage_name, detail)
+
+        def end(stage_name):
+            durations[stage_name] = time.perf_counter() - started[stage_name]
+
+        try:
+            if g.record:
+                r = self._call("/recorder/start", Trigger.Request(), 10.0, "record", goal_handle)
+                if not r.success:
+                    raise StageFailed("record", f"/recorder/start: {r.message}")
+                recording = True
+                res.bag_path = r.message
+            # -- plan: nothing has moved yet; a bad target ends the trial here
+            begin("plan", "target -> commands")
+            try:
+                target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)
+                plan_obj = self.make_plan(target)
+            except ValueError as exc:
+                raise StageFailed("plan", f"target refused: {exc}") from None
+            trial_dir.mkdir(parents=True, exist_ok=True)
+            target_path = str(trial_dir / "target.ply")
+            import trimesh
+
+            trimesh.Trimesh(target.vertices, target.faces, process=False).export(target_path)
+            res.joint_names = list(plan_obj.joint_names)
+            res.joint_positions = [float(v) for v in plan_obj.joint_positions_m]
+            res.bar_names = list(plan_obj.bar_names)
+            res.bar_pressure_pa = [float(v) for v in plan_obj.bar_pressure_pa]
+            res.planned_mean_m = float(plan_obj.predicted.mean_m)
+            res.planned_p95_m = float(plan_obj.predicted.p95_m)
+            res.planned_max_m = float(plan_obj.predicted.max_m)
+            res.planned_regions = region_msgs(plan_obj.predicted)
+            self._meta_pub.publish(String(data=json.dumps({
+                "target": {"source": target.source, "measurements": target.measurements,
+                           "body_params": target.body_params, "saved": target_path},
+                "plan": plan_obj.to_dict(), "record": bool(g.record)}, default=float)))
+            end("plan")
+            self._check_cancel(goal_handle, "plan")
+            # -- predict: the graph's predictor cross-checks the plan (and shows it in RViz)
+            begin("predict", f"planned p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm")
+            detail = self._predict_stage(plan_obj, goal_handle)
+            feedback("predict", detail, 1.0)
+            end("predict")
+            # -- motion
+            q = plan_obj.joint_positions_m
+            names = list(plan_obj.joint_names)
+            plat = [i for i, n in enumerate(names) if n.startswith("platform_")]
+            act = [i for i, n in enumerate(names) if not n.startswith("platform_")]
+            begin("platforms", ", ".join(f"{names[i]} {q[i] * 1e3:.1f} mm" for i in plat))
+            self._move("platforms", [names[i] for i in plat], q[plat], float(self.p["platforms_timeout_s"]),
+                       goal_handle)
+            end("platforms")
+            begin("actuators", f"27 strokes, max {q[act].max() * 1e3:.1f} mm")
+            self._move("actuators", [names[i] for i in act], q[act], float(self.p["actuators_timeout_s"]),
+                       goal_handle)
+            end("actuators")
+            begin("jamming", f"{int(np.sum(plan_obj.bar_pressure_pa < 0))} bars jammed")
+            r = self._call("/jamming/set", SetJamming.Request(
+                bar_names=list(plan_obj.bar_names), pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
+                wait=True, timeout_s=float(self.p["jamming_timeout_s"])),
+                float(self.p["jamming_timeout_s"]) + 5.0, "jamming", goal_handle)
+            if not r.success:
+                raise StageFailed("jamming", f"/jamming/set: {r.message}")
+            end("jamming")
+            begin("settle", f"{self.p['settle_s']:.1f} s")
+            deadline = time.monotonic() + float(self.p["settle_s"])
+            while time.monotonic() < deadline:
+                self._check_cancel(goal_handle, "settle")
+                time.sleep(0.02)
+            end("settle")
+            if not g.skip_scan:
+                begin("scan", "capturing")
+                scan_path = str(trial_dir / "scan.ply")
+                r = self._call("/scanner/capture", CaptureScan.Request(
+                    spacing_m=float(self.p["scan.spacing_m"]), noise_m=float(self.p["scan.noise_m"]),
+                    random_pose=bool(self.p["scan.random_pose"]), save_path=scan_path),
+                    float(self.p["scan_timeout_s"]), "scan", goal_handle)
+                if not r.success:
+                    raise StageFailed("scan", f"/scanner/capture: {r.message}")
+                end("scan")
+                begin("evaluate", f"{r.cloud.width * r.cloud.height} points")
+                ev = self._call("/scan/evaluate", EvaluateScan.Request(
+                    scan_path=r.path or scan_path, target_path=target_path,
+                    heatmap_path=str(trial_dir / "heatmap.png")),
+                    float(self.p["evaluate_timeout_s"]), "evaluate", goal_handle)
+                if not ev.success:
+                    raise StageFailed("evaluate", f"/scan/evaluate: {ev.message}")
+                res.achieved_mean_m, res.achieved_p95_m = float(ev.mean_m), float(ev.p95_m)
+                res.achieved_max_m, res.achieved_hausdorff_m = float(ev.scan_to_target_max_m), float(ev.hausdorff_m)
+                res.achieved_regions = list(ev.regions)
+                end("evaluate")
+            res.success = True
+            res.message = (f"imitated: planned p95 {res.planned_p95_m * 1e3:.2f} mm"
+                           + ("" if g.skip_scan else f", achieved p95 {res.achieved_p95_m * 1e3:.2f} mm"))
+            status = "succeed"
+        except Canceled as exc:
+            ok, msg = self.stop_all(include_jamming=False)
+            res.success, res.failed_stage = False, str(exc)
+            res.message = f"canceled during {exc}; motion stopped ({msg})"
+            status = "canceled"
+        except StageFailed as exc:
+            moved = stage not in ("plan", "predict", "record")
+            stop_msg = ""
+            if moved:
+                _, stop_msg = self.stop_all(include_jamming=False)
+            res.success, res.failed_stage = False, exc.stage
+            res.message = f"{exc.stage} failed: {exc}" + (f"; motion stopped ({stop_msg})" if moved else
+                                                          "; nothing moved")
+            status = "abort"
+        except Exception as exc:  # noqa: BLE001 - a bug must still stop the robot and answer
+            self.get_logger().error(f"trial crashed in {stage}: {exc!r}")
+            _, stop_msg = self.stop_all(include_jamming=False)
+            res.success, res.failed_stage = False, stage
+            res.message = f"internal error in {stage}: {type(exc).__name__}: {exc}; motion stopped ({stop_msg})"
+            status = "abort"
+        now = time.perf_counter()
+        done = [s for s in stages if s in started]  # the failed / canceled stage counts until now
+        res.stage_names = done
+        res.stage_times_s = [float(durations.get(s, now - started[s])) for s in done]
+        result_json = {k: getattr(res, k) for k in (
+            "success", "message", "failed_stage", "joint_names", "bar_names", "planned_mean_m", "planned_p95_m",
+            "planned_max_m", "achieved_mean_m", "achieved_p95_m", "achieved_max_m", "achieved_hausdorff_m",
+            "bag_path", "stage_names")}
+        result_json.update(joint_positions=list(res.joint_positions), bar_pressure_pa=list(res.bar_pressure_pa),
+                           stage_times_s=list(res.stage_times_s), status=status, trial_dir=str(trial_dir),
+                           planned_regions=[_region_dict(r) for r in res.planned_regions],
+                           achieved_regions=[_region_dict(r) for r in res.achieved_regions])
+        self._result_pub.publish(String(data=json.dumps(result_json, default=_json_default)))
+        if recording:
+            time.sleep(float(self.p["recorder_flush_wait_s"]))  # let /trial/result reach the recorder
+            try:
+                r = self._call("/recorder/stop", Trigger.Request(), 15.0, "record", None)
+                res.bag_path = r.message if r.success else res.bag_path
+                if not r.success:
+                    res.message += f"; recorder stop failed: {r.message}"
+            except StageFailed as exc:
+                res.message += f"; recorder stop failed: {exc}"
+        getattr(goal_handle, status)()
+        self.get_logger().info(f"trial {status}: {res.message}")
+        return res
+
+    def _check_cancel(self, goal_handle, stage: str) -> None:
+        if goal_handle.is_cancel_requested:
+            raise Canceled(stage)
+        if self._estop.is_set():
+            raise StageFailed(stage, "emergency stop")
+
+    def _predict_stage(self, plan_obj, goal_handle) -> str:
+        """Ask /deformation/predict for the planned commands (marker for RViz); a missing
+        service is reported, not fatal: the plan already carries the planner's prediction."""
+        c = self._srv["/deformation/predict"]
+        if not c.wait_for_service(timeout_sec=min(1.0, float(self.p["server_wait_s"]))):
+            return "no /deformation/predict on the graph: using the planner's prediction"
+        req = PredictDeformation.Request(
+            joint_names=list(plan_obj.joint_names), joint_positions=[float(v) for v in plan_obj.joint_positions_m],
+            bar_names=list(plan_obj.bar_names), bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
+            tolerance_m=0.0, fidelity="", publish_marker=True)
+        r = self._wait(c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle)
+        if not r.success:
+            raise StageFailed("predict", f"/deformation/predict refused the plan: {r.message}")
+        return (f"graph predictor ({r.fidelity_used}): max displacement {r.max_displacement_m * 1e3:.1f} mm, "
+                f"converged {r.converged}")
+
+
+def _region_dict(r) -> dict:
+    return {"region": r.region, "point_count": int(r.point_count), "mean_m": r.mean_m, "rms_m": r.rms_m,
+            "p95_m": r.p95_m, "max_m": r.max_m}
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _table_i() -> dict:
+    from mannequin.planning.targets import TABLE_I_RANGES
+
+    return TABLE_I_RANGES
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ShapeCommander()
+        ex = MultiThreadedExecutor(num_threads=6)
+        ex.add_node(node)
+        ex.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

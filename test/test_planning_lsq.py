@@ -1,0 +1,131 @@
+"""Planner numbers on the physics predictor's stand-in scene (27 patches, 29 joints).
+
+Targets are made by the predictor itself from known joint positions, so the exact answer is
+known: a reachable target must be recovered (joint positions and ~0 predicted error), an
+unreachable one must give a plan inside every limit.
+"""
+import numpy as np
+import pytest
+
+from mannequin.physics.predictor import Predictor
+from mannequin.planning import (LsqOptions, ShapeModel, from_predictor, per_patch_commands, plan, plan_lsq,
+                                plan_per_patch, skin_error, target_from_mesh)
+from mannequin.planning.planner import vertex_normals
+from mannequin.registration.metrics import TargetSurface
+
+FAST = LsqOptions(bar_candidates=("vented",))
+
+
+@pytest.fixture(scope="module")
+def model():
+    # Coarse mesh (945 skin vertices) keeps the module fast; 'laplacian' (ASAP-rotated) is the
+    # nonlinear predictor the plan is refined with, the plain Laplacian is the linear response.
+    return from_predictor(Predictor.from_params({"resolution_m": 0.02}), fidelity="laplacian")
+
+
+def _q(model, seed):
+    rng = np.random.default_rng(seed)
+    a = 27
+    return np.r_[rng.uniform(0.002, 0.018, a), rng.uniform(0.005, 0.065, model.n_joints - a)]
+
+
+def _target(model, q):
+    return target_from_mesh(model.predict(q, np.zeros(len(model.bar_names))), model.faces, "synthetic")
+
+
+def test_model_matches_the_predictor_layout(model):
+    assert model.n_joints == 29 and model.joint_names[0] == "patch_01" and model.joint_names[-1] == "platform_right"
+    np.testing.assert_allclose(model.lower_m, [0.0] * 27 + [0.0] * 2)
+    np.testing.assert_allclose(model.upper_m, [0.020] * 27 + [0.070] * 2)
+    # the linear response is exact for the plain Laplacian: b + A q matches a finite difference
+    q = _q(model, 0)
+    pred = model.meta["predictor"]
+    x = pred.solver.laplacian_surface(q, rotate=False)
+    np.testing.assert_allclose(model.linear(q), x, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_reachable_target_is_recovered_with_near_zero_error(model, seed):
+    q_true = _q(model, seed)
+    p = plan_lsq(model, _target(model, q_true), FAST)
+    assert np.max(np.abs(p.joint_positions_m - q_true)) < 2e-4  # < 0.2 mm on 20 mm strokes
+    assert p.predicted.p95_m < 5e-5 and p.predicted.max_m < 2e-4
+    assert p.predicted.mean_m <= p.predicted.p95_m <= p.predicted.max_m
+
+
+def test_refinement_corrects_the_linearisation_error(model):
+    """Without refinement the plan is optimal for the plain Laplacian only; the defect
+    correction against the nonlinear predictor must cut the predicted error a lot."""
+    target = _target(model, _q(model, 3))
+    coarse = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0))
+    fine = plan_lsq(model, target, FAST)
+    assert coarse.predicted.p95_m > 5 * fine.predicted.p95_m
+    assert fine.predictions == 3 and coarse.predictions == 1
+
+
+def test_unreachable_target_gives_a_plan_inside_every_limit(model):
+    q_far = np.r_[np.full(27, 0.035), np.full(2, 0.10)]  # beyond 20 mm strokes and 70 mm platforms
+    target = target_from_mesh(model.linear(q_far), model.faces, "beyond limits")
+    p = plan_lsq(model, target, FAST)
+    q = p.joint_positions_m
+    assert np.all(q >= model.lower_m) and np.all(q <= model.upper_m)
+    model.check_joints(q)
+    # pushing everything outward beyond the range: most strokes saturate at the top
+    assert np.mean(q[:27] > 0.0195) > 0.5
+    assert p.predicted.max_m > 0.005  # and the plan says it cannot get there
+
+
+def test_lsq_predicts_lower_error_than_the_papers_per_patch_method(model):
+    for seed in (4, 5):
+        target = _target(model, _q(model, seed))
+        ours, paper = plan(model, target, "lsq", FAST), plan(model, target, "per_patch")
+        assert ours.predicted.p95_m < paper.predicted.p95_m
+        assert ours.predicted.mean_m < paper.predicted.mean_m
+
+
+def test_per_patch_stroke_is_the_centroid_offset_along_the_push_direction(model):
+    """Eq. 11: one actuator (neck, no platform) pushed 10 mm; the skin over it moves with it,
+    so d = (q_bar - p_bar) . t recovers 10 mm there and ~0 elsewhere."""
+    q = np.zeros(model.n_joints)
+    neck = int(np.flatnonzero(model.platform_of_actuator < 0)[0])
+    q[neck] = 0.010
+    d = per_patch_commands(model, target_from_mesh(model.linear(q), model.faces, "one patch"))
+    assert d[neck] == pytest.approx(0.010, abs=1.5e-3)
+    others = np.delete(d[:27], neck)
+    assert np.max(others) < 2e-3
+
+
+def test_linear_only_model_plans_without_a_predictor(model):
+    lin = ShapeModel(model.joint_names, model.bar_names, model.lower_m, model.upper_m, model.A, model.b,
+                     model.faces, predict=None)
+    q_true = _q(model, 6)
+    p = plan_lsq(lin, target_from_mesh(lin.linear(q_true), lin.faces, "linear"), FAST)
+    assert p.fidelity == "linear" and "no predictor" in p.message
+    assert np.max(np.abs(p.joint_positions_m - q_true)) < 1e-4
+
+
+def test_bar_candidates_choose_the_lower_predicted_error(model):
+    """Every uniform bar configuration is planned; the reported one has the lowest p95."""
+    p = plan_lsq(model, _target(model, _q(model, 7)), LsqOptions(bar_candidates=("vented", "jammed")))
+    labels = dict(p.candidates)
+    assert set(labels) == {"vented", "jammed"}
+    assert p.predicted.p95_m == pytest.approx(min(labels.values()))
+
+
+def test_skin_error_regions_partition_the_vertices(model):
+    x = model.b
+    region = np.where(np.arange(len(x)) % 2 == 0, "chest", "back")
+    # the skin offset 1 mm along its normals: every vertex is ~1 mm from it
+    surface = TargetSurface(model.b + 0.001 * vertex_normals(model.b, model.faces), model.faces)
+    e = skin_error(x, surface, region)
+    assert set(e.regions) == {"chest", "back"}
+    assert e.regions["chest"].count + e.regions["back"].count == len(x)
+    assert e.mean_m == pytest.approx(0.001, rel=0.05)
+
+
+def test_unknown_method_and_bad_joints_are_refused(model):
+    target = _target(model, _q(model, 8))
+    with pytest.raises(ValueError, match="unknown planning method"):
+        plan(model, target, "magic")
+    with pytest.raises(ValueError, match="outside the limits: patch_01"):
+        model.check_joints(np.r_[0.03, np.zeros(28)])
