@@ -17,7 +17,9 @@ Writes results/bench/hardware_latency.csv, hardware_rate.csv, hardware_latency.p
 from __future__ import annotations
 
 import csv
+import os
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -68,12 +70,15 @@ def _node_rate(cfg_path: Path, devdir: str, seconds: float = 3.0) -> tuple[float
     """JointState messages per second from an in-process actuator_driver, and period p99 [s]."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
     from mannequin.nodes.actuator_driver import MotionDriverNode
 
+    # a private graph: no other process on this machine shares the topic
+    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ctx = Context()
     rclpy.init(context=ctx)
     stamps = []
@@ -83,16 +88,19 @@ def _node_rate(cfg_path: Path, devdir: str, seconds: float = 3.0) -> tuple[float
             Parameter("autostart", value=True), Parameter("state_rate_hz", value=100.0)])
         sub_node = rclpy.create_node("bench_js_sub", context=ctx)
         sub_node.create_subscription(JointState, "/actuators/joint_states", lambda m: stamps.append(time.perf_counter()), 100)
+        # as in deployment: the driver on its own multi-threaded executor, the subscriber apart
         ex = MultiThreadedExecutor(num_threads=4, context=ctx)
         ex.add_node(node)
-        ex.add_node(sub_node)
-        t_end = time.perf_counter() + seconds + 1.0
-        while time.perf_counter() < t_end:
-            ex.spin_once(timeout_sec=0.01)
-        for n in (node, sub_node):
-            ex.remove_node(n)
-            n.destroy_node()
+        ex_sub = SingleThreadedExecutor(context=ctx)
+        ex_sub.add_node(sub_node)
+        threads = [threading.Thread(target=e.spin, daemon=True) for e in (ex, ex_sub)]
+        for t in threads:
+            t.start()
+        time.sleep(seconds + 1.0)
+        ex_sub.shutdown()
         ex.shutdown()
+        for n in (node, sub_node):
+            n.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
     s = np.asarray(stamps)
