@@ -192,3 +192,32 @@ def test_sigint_closes_the_open_bag_cleanly(launcher, graph, tmp_path):
     rec = json.loads(bag_custom_data(res.message)["recorder"])
     assert rec["stop_time_ns"] >= rec["start_time_ns"]
     assert "stopped" in proc.log_path.read_text()  # log() flushes the file stop() closed
+
+
+def test_sigkill_at_an_arbitrary_moment_leaves_a_readable_prefix(launcher, graph, tmp_path):
+    """Killed while messages stream in and checkpoints run every 20 ms: the bag reads back
+    (recovery only for a kill inside the checkpoint's single write) and holds a gap-free
+    prefix of what was sent, at least what a reader had seen before the kill."""
+    proc = _recorder_process(launcher, tmp_path, "-p", "flush_period_s:=0.02")
+    helper = graph.node("stream_publisher")
+    start = wait_for_service(helper, Trigger, "/recorder/start")
+    pub = helper.create_publisher(Float64MultiArray, "/actuators/commands", 100)
+    launcher.wait_until(lambda: pub.get_subscription_count() > 0, what="subscription", procs=[proc])
+    path = _call(graph, start).message
+    seen_before_kill = 0
+    for i in range(300):
+        pub.publish(Float64MultiArray(data=[float(i)] * 27))
+        time.sleep(0.002)
+        if i == 150:
+            seen_before_kill = _count(path, "/actuators/commands")
+    os.killpg(proc.proc.pid, signal.SIGKILL)
+    proc.proc.wait(timeout=5)
+    try:
+        data = read_bag(path)
+    except Exception:  # noqa: BLE001 - the kill hit the checkpoint write itself
+        from mannequin.recording.bag import recover_bag
+
+        data = read_bag(recover_bag(path))
+    got = [m.data[0] for _, m in data["/actuators/commands"]]
+    assert got == [float(i) for i in range(len(got))]
+    assert len(got) >= max(seen_before_kill, 1)

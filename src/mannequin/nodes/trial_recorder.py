@@ -30,7 +30,8 @@ from pathlib import Path
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -119,7 +120,10 @@ class TrialRecorder(Node):
                                      event_callbacks=events)
         self.create_service(Trigger, "/recorder/start", self._start)
         self.create_service(Trigger, "/recorder/stop", self._stop)
-        self._flush_timer = self.create_timer(self.get_parameter("flush_period_s").value, self._flush)
+        # Checkpoints run on their own thread (main() spins a 2-thread executor) so that a
+        # slow disk never starves the subscriptions: the DDS queues would overflow and drop.
+        self._flush_timer = self.create_timer(self.get_parameter("flush_period_s").value, self._flush,
+                                              callback_group=MutuallyExclusiveCallbackGroup())
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"ready: {len(self.topic_types)} topics, bags under "
                                f"{self._bag_root()}")
@@ -254,7 +258,9 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     try:
         node = TrialRecorder()
-        rclpy.spin(node)
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, FileNotFoundError) as exc:

@@ -44,6 +44,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.interfaces import Nodetype
 
@@ -252,24 +253,22 @@ class TrialBagWriter:
         """
         if self._file is None:
             raise ValueError(f"bag {self.path} is not open")
-        writer, storage = self._writer, self._writer.storage
+        storage = self._writer.storage
         spilled, self._spilled = self._spilled, b""
         buf = _TailBuffer(self._data_end + len(spilled))
         real, storage.bio = storage.bio, buf
-        final_meta = writer.metapath
-        staged_meta = self.path / ".metadata.checkpoint.yaml"
         try:
             if storage.chunk.bio.tell():
                 if not storage.chunk.msgs:  # schemas and channels only (the first flush)
                     storage.chunk.message_start_time = storage.chunk.message_end_time = 0
                 storage.close_chunk()
             new_data_end = buf.tell()
-            writer.metapath = staged_meta
-            writer.close()  # writes the tail into buf and the metadata to the staged file
+            info = self._bag_information()
+            storage.close(ROSBAG2_VERSION, _yaml(info).strip())  # tail -> buf (close() is a no-op)
         finally:
-            writer.storage = storage
-            writer.metapath = final_meta
             storage.bio = real
+        staged_meta = self.path / ".metadata.checkpoint.yaml"
+        staged_meta.write_text(_yaml({"rosbag2_bagfile_information": info}), encoding="utf-8")
         blob = spilled + buf.getvalue()
         fd = self._file.fileno()
         os.pwrite(fd, blob, self._data_end)
@@ -277,10 +276,40 @@ class TrialBagWriter:
         os.ftruncate(fd, end)
         if self.fsync:
             os.fsync(fd)
-        os.replace(staged_meta, final_meta)
+        os.replace(staged_meta, self.path / "metadata.yaml")
         self._data_end = new_data_end
         self.flush_count += 1
         return end
+
+    def _bag_information(self) -> dict[str, Any]:
+        """``rosbag2_bagfile_information`` of the bag so far (what rosbags' Writer.close
+        writes, built here because its YAML dumper costs ~30 ms per checkpoint)."""
+        w = self._writer
+        count = sum(w.counts.values())
+        start = w.min_timestamp if count else 0
+        duration = max(0, w.max_timestamp - w.min_timestamp) if count else 0
+        name = self.mcap_path.name
+        return {
+            "version": ROSBAG2_VERSION,
+            "storage_identifier": "mcap",
+            "relative_file_paths": [name],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": c.topic, "type": c.msgtype,
+                                    "serialization_format": c.ext.serialization_format,
+                                    "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),
+                                    "type_description_hash": c.digest},
+                 "message_count": w.counts[c.id]}
+                for c in w.connections],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "custom_data": dict(w.custom_data) or None,
+            "ros_distro": "rosbags",
+        }
 
     def close(self) -> None:
         """Final checkpoint and close the file. Closing twice is harmless."""
@@ -445,6 +474,13 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
         for t_ns, topic, data in sorted(messages, key=lambda m: m[0]):
             bag.write(topic, t_ns, data)
     return out
+
+
+def _yaml(data: Any) -> str:
+    """Block-style YAML with libyaml's C emitter when available (fast enough per flush)."""
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+    return yaml.dump(data, Dumper=dumper, default_flow_style=False, sort_keys=False,
+                     allow_unicode=True)
 
 
 def metadata_json(**fields: Any) -> str:
