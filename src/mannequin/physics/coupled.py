@@ -263,13 +263,13 @@ class CoupledSolver:
             rs = newton.solve_static(skin, x_start, fixed_skin, x_try[fixed_skin], load_steps=1,
                                      max_iter=self.sub_iterations, tol=self.newton_tol)
             newton_iters += rs.iterations
-            if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 0:
+            if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 1e-12:
                 # the skin must reach the patch before the next round: finish this solve
                 rs = newton.solve_static(skin, rs.x, fixed_skin, x_try[fixed_skin],
                                          load_steps=self.load_steps,
                                          max_iter=self.newton_max_iter, tol=self.newton_tol)
                 newton_iters += rs.iterations
-                if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 0:
+                if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 1e-12:
                     reasons.append(f"skin could not follow the patch in round {k}: {rs.reason}")
                     times["skin_fem"] += time.perf_counter() - t
                     x = x_start

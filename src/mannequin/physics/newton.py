@@ -15,9 +15,10 @@ Minimises  Pi(x) = E(x) - f_ext . x  over the free nodes, E from a
   (up to ``max_halvings`` times).
 * An inverted start (some J <= 0 in x0) is recovered from by restarting from
   the rest configuration with load stepping; the result says so in ``reason``.
-* A non-descent Newton direction (indefinite stiffness, e.g. compressed thin
-  skin) is replaced by the projected-Newton direction (element blocks clamped
-  to positive semidefinite).
+* An indefinite stiffness (e.g. compressed thin skin) is shifted,
+  K + tau mean(diag K) I with the smallest tau in 1e-4 .. 10 that makes the
+  Cholesky factorisation succeed (Levenberg-Marquardt); ``neohookean.hessian``
+  also offers per-element PSD projection, slower here (batched eigh).
 
 The residual reported is the relative force imbalance
 ||g_free|| / max(||f_elastic|| (incl. reactions), ||f_ext||, round-off floor),
@@ -129,7 +130,7 @@ def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force
     frac, dfrac, halvings, steps_done = 0.0, 1.0 / load_steps, 0, 0
     while frac < 1.0 - 1e-12:
         step_to = min(1.0, frac + dfrac)
-        goal = start + step_to * (targets - start)
+        goal = targets.copy() if step_to >= 1.0 else start + step_to * (targets - start)
         x_saved = x.copy()
         ok, why = False, ""
         while True:
@@ -149,14 +150,16 @@ def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force
             dx = np.zeros(3 * n)
             dx[cdof] = gap
             step = None
-            for project in (False, True):
-                h = nh.hessian(model, x, project=project)
-                h_ff = h[fdof][:, fdof]
-                rhs = -g.ravel()[fdof] - (h[fdof][:, cdof] @ dx[cdof] if cdof.size else 0.0)
+            h = nh.hessian(model, x)
+            h_ff = h[fdof][:, fdof].tocsc()
+            rhs = -g.ravel()[fdof] - (h[fdof][:, cdof] @ dx[cdof] if cdof.size else 0.0)
+            # indefinite stiffness (compressed thin skin): Levenberg-Marquardt shift
+            # K + tau mean(diag K) I with the smallest tau that makes it definite
+            dmean = float(np.mean(h_ff.diagonal())) if fdof.size else 1.0
+            for tau in (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0):
+                a = h_ff if tau == 0.0 else h_ff + sp.identity(fdof.size, format="csc") * (tau * dmean)
                 try:
-                    if project:  # PSD but maybe singular: tiny shift keeps it definite
-                        h_ff = h_ff + sp.identity(fdof.size) * (1e-10 * h_ff.diagonal().max())
-                    cand = linsolve.solve_spd(h_ff, rhs)
+                    cand = linsolve.solve_spd(a, rhs)
                 except linsolve.NotPositiveDefinite:
                     continue
                 if np.all(np.isfinite(cand)) and (gap_norm > 0 or cand @ g.ravel()[fdof] < 0):

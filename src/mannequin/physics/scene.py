@@ -105,9 +105,15 @@ class Scene:
 
 def _grid_levels(lo, hi, h, must=()):
     """Sorted grid coordinates from lo to hi with spacing <= h including ``must`` values."""
-    pts = set(np.round(np.linspace(lo, hi, int(np.ceil((hi - lo) / h - 1e-9)) + 1), 12))
-    pts.update(np.round(list(must), 12))
-    return np.array(sorted(p for p in pts if lo - 1e-12 <= p <= hi + 1e-12))
+    must = np.round(np.asarray(list(must), float), 12)
+    base = np.round(np.linspace(lo, hi, int(np.ceil((hi - lo) / h - 1e-9)) + 1), 12)
+    # drop regular points closer than h/3 to a required line: no sliver cells
+    if must.size:
+        near = np.min(np.abs(base[:, None] - must[None, :]), axis=1) < h / 3
+        near[[0, -1]] = False
+        base = base[~near]
+    pts = np.union1d(base, must)
+    return pts[(pts >= lo - 1e-12) & (pts <= hi + 1e-12)]
 
 
 def sheet_scene(us, vs, patches, bars, rods, skin_thickness_m, patch_thickness_m,
@@ -256,7 +262,8 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
     radius 0.12 m, arc length 0.48 m by 0.24 m, curved like the shoulder cap,
     with one actuator per patch pushing along the outward normal, one jamming
     bar per patch along the arc, patches in columns 0-3 on the left platform,
-    4 on the neck support, 5-8 on the right platform.  Its purpose is sizing
+    4 on the neck support, 5-8 on the right platform; skin held along its
+    lower and upper edges.  Its purpose is sizing
     and benchmarking the solver at the real patch count.
     """
     radius = 0.12
@@ -266,8 +273,9 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
     pu, pv = su / nu_, sv / nv_
     must_u = np.concatenate([[-su / 2 + k * pu + gap / 2, -su / 2 + (k + 1) * pu - gap / 2] for k in range(nu_)])
     must_v = np.concatenate([[-sv / 2 + k * pv + gap / 2, -sv / 2 + (k + 1) * pv - gap / 2] for k in range(nv_)])
+    margin_v = 0.03
     us = _grid_levels(-su / 2 - 0.012, su / 2 + 0.012, h_m, must_u)
-    vs = _grid_levels(-sv / 2 - 0.012, sv / 2 + 0.012, h_m, must_v)
+    vs = _grid_levels(-sv / 2 - margin_v, sv / 2 + margin_v, h_m, must_v)
     patches, bars, rods, platform = [], [], [], []
     for j in range(nv_):
         for i in range(nu_):
@@ -287,5 +295,9 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
         rr = radius + np.asarray(w)
         return (rr * np.sin(phi), np.asarray(v) + 0.0 * phi, rr * np.cos(phi))
 
+    # the skin is held along its lower and upper edges only (30 mm beyond the patches):
+    # the platforms slide the patches sideways, which a skin held all round would shear
+    fixed = lambda u, v: np.isclose(v, vs[0]) | np.isclose(v, vs[-1])
     return sheet_scene(us, vs, patches, bars, rods, 1.5e-3, 1.5e-3, bar_thickness_m, layers,
-                       mapping=mapping, platform=platform, name="shoulder_like", resolution_m=h_m)
+                       mapping=mapping, platform=platform, fixed=fixed, name="shoulder_like",
+                       resolution_m=h_m)
