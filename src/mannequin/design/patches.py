@@ -11,7 +11,8 @@ constrained clustering of the skin's triangles:
 2. the skin's regions (neck, shoulder, chest, back, upper arm) split
    by side give the groups; each group gets a fixed number of patches
    (``PATCH_PLAN``: 3 per region and side = 24 on the two platforms, 3 on the
-   neck), found by seeded k-means (``scipy.cluster.vq.kmeans2``);
+   neck), found by seeded k-means (``scipy.cluster.vq.kmeans2``) on the left
+   side and mirrored to the right (a symmetric population, identical platforms);
 3. every patch is made edge-connected: fragments are merged into the
    neighbouring patch they share most edges with.
 """
@@ -125,14 +126,28 @@ def segment(face_centres: np.ndarray, face_region: np.ndarray, region_names, fac
     side = np.sign(face_centres[:, 1] - face_centres[:, 1].mean())
     labels = -np.ones(len(face_centres), dtype=np.int64)
     offset = 0
+    done = {}
+    y_mid = face_centres[:, 1].mean()
     for (region, s), k in plan.items():
         r = list(region_names).index(region)
         sel = (face_region == r) & ((side == s) | (s == 0))
         idx = np.flatnonzero(sel)
         if len(idx) == 0:
             raise ValueError(f"no faces in region {region!r} side {s}")
-        f = np.hstack([feat[idx], position_weight * pos[idx] * np.sqrt(feat.shape[1] / 3.0)])
-        labels[idx] = offset + cluster_group(f, k, seed=seed + offset)
+        twin = done.get((region, -s))
+        if s != 0 and twin is not None and twin[2] == k:
+            # mirror the twin group's patches (the population is left/right symmetric, and
+            # two identical platforms are what one builds)
+            from scipy.spatial import cKDTree
+
+            t_idx, t_off, _ = twin
+            mirrored = face_centres[idx] * np.array([1.0, -1.0, 1.0]) + np.array([0.0, 2 * y_mid, 0.0])
+            _, j = cKDTree(face_centres[t_idx]).query(mirrored)
+            labels[idx] = labels[t_idx][j] - t_off + offset
+        else:
+            f = np.hstack([feat[idx], position_weight * pos[idx] * np.sqrt(feat.shape[1] / 3.0)])
+            labels[idx] = offset + cluster_group(f, k, seed=seed + offset)
+        done[(region, s)] = (idx, offset, k)
         offset += k
     if np.any(labels < 0):
         # faces on the mid-sagittal line outside the neck: nearest labelled face

@@ -7,7 +7,8 @@ faces and the patch of every face).
 
 Correspondence: the population comes from the body model, so every target has
 the skin's topology and vertex ``i`` of a target corresponds to vertex ``i`` of
-the average.  A user scan has no such correspondence: it must first be
+the average; every target is rigidly aligned to the average (Kabsch over all
+vertices) before the analysis.  A user scan has no such correspondence: it must first be
 registered to the body model (fit the model's parameters to the scan, or
 non-rigidly register the template) before it can enter the design.
 
@@ -139,7 +140,14 @@ def run_design(n: int = 200, seed: int = 0, measure_population: bool = True, log
     model = BodyModel()
     pop = sample_population(n, seed=seed)
     X = model.vertices([p for _, p in pop])                       # (k, n, 3)
+    # align every target rigidly to the average (Kabsch over all vertices, iterated
+    # with the average once): the analysis sees shape differences, not where the
+    # body model happens to anchor them (a scan would be aligned the same way)
     avg = X.mean(axis=0)
+    for _ in range(2):
+        Ra, ta = K.rigid_fit(X, np.broadcast_to(avg, X.shape))
+        X = np.einsum("kij,knj->kni", Ra, X) + ta[:, None, :]
+        avg = X.mean(axis=0)
     faces = model.faces
     log(f"population: {n} bodies ({sum(s == 'male' for s, _ in pop)} men), seed {seed}")
 

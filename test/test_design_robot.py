@@ -1,0 +1,88 @@
+"""The committed robot description validates; corrupted descriptions fail with clear errors;
+the design pipeline runs end to end on a small population."""
+import copy
+import pathlib
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+
+from mannequin.geometry import robot as RB
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return RB.load_robot()
+
+
+def test_committed_description_validates(robot):
+    assert robot.joint_names == RB.JOINT_NAMES and len(robot.joint_names) == 29
+    assert len(robot.actuators) == 27 and len(robot.steppers) == 2 and len(robot.bars) == 54
+    np.testing.assert_array_equal(robot.lower_limits, 0.0)
+    np.testing.assert_allclose(robot.upper_limits[:27], 0.020)
+    np.testing.assert_allclose(robot.upper_limits[27:], 0.069)
+    assert np.all(robot.rest_positions >= robot.lower_limits) and np.all(robot.rest_positions <= robot.upper_limits)
+    for a in robot.actuators:
+        assert np.linalg.norm(a.direction) == pytest.approx(1.0, abs=1e-5)
+        # the housing is behind the rod end along the push direction
+        assert (a.rod_end_m - a.mount_point_m) @ a.direction > 0.039
+    left = [a for a in robot.actuators if a.platform == "platform_left"]
+    assert all(a.rod_end_m[1] > 0 for a in left)
+    np.testing.assert_allclose(robot.steppers[0].axis, [0, 1, 0])
+    np.testing.assert_allclose(robot.steppers[1].axis, [0, -1, 0])
+
+
+def test_mirror_symmetric_layout(robot):
+    # the population is symmetric: each left patch has a right twin at the mirrored place
+    left = np.array([a.rod_end_m for a in robot.actuators if a.platform == "platform_left"])
+    right = np.array([a.rod_end_m for a in robot.actuators if a.platform == "platform_right"])
+    mirrored = right * [1, -1, 1]
+    d = np.linalg.norm(left[:, None] - mirrored[None], axis=2).min(axis=1)
+    assert np.median(d) < 0.03
+
+
+def _write(tmp_path, raw):
+    src = RB.DEFAULT_PATH
+    data = pathlib.Path(RB.__file__).resolve().parent.parent / "data" / raw["skin"]["patch_data"]
+    shutil.copy(data, tmp_path / data.name)
+    p = tmp_path / "robot.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    del src
+    return p
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda r: r["actuators"].pop(), "27 actuators"),
+    (lambda r: r["joints"].pop(), "29 joints"),
+    (lambda r: r["actuators"][3].__setitem__("stroke_max_m", 0.05), "stroke limits"),
+    (lambda r: r["actuators"][3].__setitem__("direction", [1.0, 1.0, 0.0]), "unit vector"),
+    (lambda r: r["actuators"][3].__setitem__("mount_point_m", [0.0, float("nan"), 0.0]), "finite"),
+    (lambda r: r["actuators"][0].__setitem__("platform", "floor"), "platform"),
+    (lambda r: r["steppers"][0].__setitem__("travel_max_m", -0.01), "travel"),
+    (lambda r: r["jamming_bars"].pop(), "two jamming bars"),
+    (lambda r: r.__setitem__("frame", "world"), "mannequin_base"),
+])
+def test_corrupted_descriptions_fail_clearly(robot, tmp_path, mutate, message):
+    raw = copy.deepcopy(robot.raw)
+    mutate(raw)
+    with pytest.raises(ValueError, match=message):
+        RB.load_robot(_write(tmp_path, raw), check_skin=False)
+
+
+def test_missing_description(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        RB.load_robot(tmp_path / "none.yaml")
+
+
+def test_design_pipeline_small_population(tmp_path):
+    from mannequin.design import cli
+
+    out = tmp_path / "robot.yaml"
+    rc = cli.main(["--population", "6", "--seed", "3", "--out", str(out),
+                   "--patch-data", str(tmp_path / "robot_patches.npz"), "--figures", str(tmp_path / "fig")])
+    assert rc == 0
+    desc = RB.load_robot(out, check_skin=False)
+    assert desc.raw["population"]["size"] == 6
+    assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
+        "actuator_directions.png", "measurement_histograms.png", "patch_layout.png"]
