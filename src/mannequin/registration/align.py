@@ -48,11 +48,13 @@ class RegistrationConfig:
     ransac_distance_factor: float = 1.5  # RANSAC inlier distance / voxel
     ransac_max_iterations: int = 100000
     ransac_confidence: float = 0.999
-    global_restarts: int = 2  # independent RANSAC runs; the best after coarse ICP wins
+    global_restarts: int = 3  # at most this many independent RANSAC runs; the best after coarse ICP wins
+    early_accept_fitness: float = 0.97  # a candidate this good (coarse fitness) ends the search; > 1: never
+    accept_good_init: bool = False  # also let a good initial pose skip the global stage
     icp_iterations: int = 30  # per ICP scale
     icp_scales: tuple = (2.0, 1.0, 0.5)  # max correspondence distance / voxel_m, coarse to fine
     robust_kernel: str = "tukey"  # tukey | huber | none
-    max_fine_points: int = 10000  # scan points used by the final ICP (random subset of the fine voxels)
+    max_fine_points: int = 5000  # scan points used by the final ICP (random subset of the fine voxels)
     fitness_distance_m: float = 0.0  # 0 = last ICP scale distance
     trust_min_fitness: float = 0.9
     trust_max_inlier_rmse_m: float = 0.003
@@ -262,12 +264,36 @@ def register(
     fine_scan = _thin(fine_scan, config.max_fine_points, rng)
     timings["prepare_scan"] = time.perf_counter() - t
 
-    candidates = [init]
-    if not skip_global:
+    # Each candidate gets a short robust ICP at the coarse scale, then a score: fitness
+    # to the target's triangles at the final ICP distance (then -RMSE). The initial pose is the first candidate; a
+    # candidate scoring >= early_accept_fitness ends the global search early.
+    coarse_distance = config.icp_scales[0] * voxel
+    score_distance = config.icp_scales[-1] * voxel
+    scored = []
+    select_s = 0.0
+    coarse_points = np.asarray(coarse_scan.points)
+
+    def score(candidate, refine=True):
+        nonlocal select_s
+        ts = time.perf_counter()
+        T = candidate
+        if refine:
+            r = _icp(coarse_scan, target.coarse, coarse_distance, candidate, config, config.icp_iterations)
+            T = np.asarray(r.transformation)
+        fitness, rmse = _fitness(coarse_points, T, target.surface, score_distance)
+        scored.append((fitness, -rmse, T))
+        select_s += time.perf_counter() - ts
+        return fitness >= config.early_accept_fitness
+
+    # An initial pose with few points near the target is not worth an ICP: score it as is.
+    init_near = _fitness(coarse_points, init, target.surface, coarse_distance)[0] >= 0.5
+    accepted = score(init, refine=init_near or skip_global) and not skip_global and config.accept_good_init
+    if not skip_global and not accepted:
         t = time.perf_counter()
         scan_features = _fpfh(coarse_scan, voxel, config)
         timings["features"] = time.perf_counter() - t
         t = time.perf_counter()
+        select_before = select_s
         dist = config.ransac_distance_factor * voxel
         for k in range(config.global_restarts):
             o3d.utility.random.seed(config.seed + k)
@@ -283,20 +309,12 @@ def register(
                 [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
                 reg.RANSACConvergenceCriteria(config.ransac_max_iterations, config.ransac_confidence),
             )
-            candidates.append(np.asarray(result.transformation))
-        timings["global"] = time.perf_counter() - t
-
-    # Score each candidate after a short robust ICP at the coarse scale.
-    t = time.perf_counter()
-    coarse_distance = config.icp_scales[0] * voxel
-    scored = []
-    for c in candidates:
-        r = _icp(coarse_scan, target.coarse, coarse_distance, c, config, config.icp_iterations)
-        ev = reg.evaluate_registration(coarse_scan, target.coarse, voxel, r.transformation)
-        scored.append((ev.fitness, -ev.inlier_rmse, np.asarray(r.transformation)))
+            if score(np.asarray(result.transformation)):
+                break
+        timings["global"] = time.perf_counter() - t - (select_s - select_before)
+    timings["select"] = select_s
     best = max(range(len(scored)), key=lambda i: scored[i][:2])
     transform = scored[best][2]
-    timings["select"] = time.perf_counter() - t
 
     t = time.perf_counter()
     for scale in config.icp_scales[1:]:
@@ -315,7 +333,7 @@ def register(
         trusted=_trusted(fitness, rmse, config),
         voxel_m=voxel,
         fitness_distance_m=fit_dist,
-        method="icp" if skip_global else "fpfh_ransac+robust_icp",
+        method="icp" if skip_global or len(scored) == 1 else "fpfh_ransac+robust_icp",
         candidates=[(float(s[0]), float(-s[1])) for s in scored],
         timings=timings,
     )
