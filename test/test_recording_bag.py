@@ -236,3 +236,33 @@ def test_a_checkpoint_reads_with_the_reference_mcap_library(tmp_path):
         assert reader.get_header().profile == "ros2"
     assert got == sent
     bag.close()
+
+
+def test_command_line_info_and_recover(tmp_path):
+    """``python -m mannequin.recording``: info prints the counts, recover repairs a cut bag,
+    an unreadable bag exits 1 pointing at recover."""
+    import json
+    import subprocess
+    import sys
+
+    path = tmp_path / "cli"
+    with TrialBagWriter(path, TOPICS, custom_data={"trial": '{"body": 3}'}) as bag:
+        for i in range(6):
+            bag.write_message("/trial/result", T0 + i, String(data=str(i)))
+        bag.flush()
+        cut_at = bag._data_end
+    run = lambda *a: subprocess.run([sys.executable, "-m", "mannequin.recording", *map(str, a)],
+                                    capture_output=True, text=True, timeout=60)
+    res = run("info", path, "--json")
+    assert res.returncode == 0, res.stderr
+    info = json.loads(res.stdout)
+    assert info["topics"]["/trial/result"] == {"type": "std_msgs/msg/String", "count": 6}
+    assert info["message_count"] == 6 and info["custom_data"]["trial"] == '{"body": 3}'
+    assert info["duration_s"] == pytest.approx(6e-9)  # last - first + 1 ns, as rosbag2 counts
+    mcap = path / "cli.mcap"
+    mcap.write_bytes(mcap.read_bytes()[:cut_at])
+    res = run("info", path)
+    assert res.returncode == 1 and "recover" in res.stderr
+    res = run("recover", path, "--out", tmp_path / "fixed")
+    assert res.returncode == 0 and "recovered 6 messages" in res.stdout
+    assert "/trial/result" in run("info", tmp_path / "fixed").stdout

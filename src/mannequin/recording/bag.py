@@ -27,6 +27,9 @@ Data written after the last flush is lost (at most one flush period, 1 s by defa
 remaining corner case (a kill inside the single write, or a bag from another writer with no
 footer), :func:`recover_bag` scans the file record by record, keeps every complete chunk and
 writes a new, complete bag (what ``mcap recover`` / ``ros2 bag reindex`` do for rosbag2).
+
+Command line (machines without ``ros2 bag``): ``python -m mannequin.recording info BAG``
+and ``python -m mannequin.recording recover BAG [--out OUT]``.
 """
 from __future__ import annotations
 
@@ -54,6 +57,7 @@ __all__ = [
     "read_bag",
     "bag_custom_data",
     "bag_message_counts",
+    "bag_summary",
     "recover_bag",
     "metadata_json",
     "software_version",
@@ -506,3 +510,57 @@ def software_version() -> dict[str, str]:
     except (OSError, subprocess.SubprocessError):
         info["git"] = "unknown"  # installed package: no repository around it
     return info
+
+
+def bag_summary(path: str | Path) -> dict[str, Any]:
+    """What ``ros2 bag info`` shows: per topic type and count, time span, custom data."""
+    with _reader(path) as reader:
+        topics = {name: {"type": info.msgtype, "count": info.msgcount}
+                  for name, info in reader.topics.items()}
+        count = reader.message_count
+        span = (reader.start_time, reader.end_time) if count else (0, 0)
+    return {"path": str(path), "message_count": count, "start_ns": span[0],
+            "duration_s": (span[1] - span[0]) / 1e9, "topics": topics,
+            "custom_data": bag_custom_data(path)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mannequin.recording info|recover BAG``: inspect or repair a trial bag
+    on a machine without ``ros2 bag``. Exit code 1 with a message for an unreadable bag."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m mannequin.recording",
+                                     description="Inspect or recover a trial bag (rosbag2, MCAP).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    info = sub.add_parser("info", help="topics, counts, time span and trial metadata")
+    info.add_argument("bag", type=Path)
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    rec = sub.add_parser("recover", help="rebuild a complete bag from a damaged one")
+    rec.add_argument("bag", type=Path)
+    rec.add_argument("--out", type=Path, help="output bag (default: <bag>_recovered)")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "recover":
+            out = recover_bag(args.bag, args.out)
+            print(f"recovered {bag_summary(out)['message_count']} messages into {out}")
+            return 0
+        summary = bag_summary(args.bag)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - rosbags' reader errors: say what to do
+        print(f"error: {args.bag} is not readable ({exc}); try the 'recover' command",
+              file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"bag:       {summary['path']}\nmessages:  {summary['message_count']}\n"
+          f"duration:  {summary['duration_s']:.3f} s")
+    width = max((len(t) for t in summary["topics"]), default=0)
+    for topic, t in summary["topics"].items():
+        print(f"  {topic:<{width}}  {t['count']:>7}  {t['type']}")
+    for key, value in summary["custom_data"].items():
+        print(f"custom_data[{key}]: {value}")
+    return 0
+
