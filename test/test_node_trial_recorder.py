@@ -134,10 +134,23 @@ def test_best_effort_publishers_need_best_effort_subscriptions(graph, tmp_path):
     ([Parameter("topics", value=["/a", "/a"]), Parameter("types", value=["std_msgs/msg/String"] * 2),
       Parameter("reliability", value=["reliable"] * 2)], "twice"),
     ([Parameter("compression", value="lz4")], "compression"),
+    ([Parameter("bag_prefix", value="a/b")], "bag_prefix"),
+    ([Parameter("flush_period_s", value=0.0)], "flush_period_s"),
 ])
 def test_bad_configuration_is_refused_at_start_up(rclpy_context, overrides, match):
     with pytest.raises(ValueError, match=match):
         TrialRecorder(context=rclpy_context, parameter_overrides=overrides)
+
+
+def test_runtime_parameter_changes_are_checked(recorder):
+    assert recorder._flush_timer.timer_period_ns == 100_000_000
+    assert recorder.set_parameters([Parameter("flush_period_s", value=0.5)])[0].successful
+    assert recorder._flush_timer.timer_period_ns == 500_000_000  # the checkpoint timer follows
+    for bad in (Parameter("flush_period_s", value=120.0), Parameter("compression", value="gzip"),
+                Parameter("bag_prefix", value="x/y"), Parameter("topics", value=["/only"])):
+        res = recorder.set_parameters([bad])[0]
+        assert not res.successful and res.reason, bad.name
+    assert recorder.get_parameter("compression").value == "none"
 
 
 def _recorder_process(launcher, bag_root, *extra):

@@ -31,6 +31,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -85,7 +86,10 @@ class TrialRecorder(Node):
                 desc.floating_point_range = [FloatingPointRange(from_value=0.01, to_value=60.0)]
             if name == "qos_depth":
                 desc.integer_range = [IntegerRange(from_value=1, to_value=10000)]
-            self.declare_parameter(name, defaults[name], desc)
+            try:
+                self.declare_parameter(name, defaults[name], desc)
+            except InvalidParameterValueException as exc:  # out of its descriptor's range
+                raise ValueError(f"parameter {name!r}: {exc}") from exc
 
         topics = list(self.get_parameter("topics").value)
         types = list(self.get_parameter("types").value)
@@ -139,8 +143,9 @@ class TrialRecorder(Node):
         compression = self.get_parameter("compression").value
         if compression not in ("none", "zstd"):
             raise ValueError(f"parameter 'compression' must be 'none' or 'zstd', got {compression!r}")
-        if not self.get_parameter("bag_prefix").value:
-            raise ValueError("parameter 'bag_prefix' must not be empty")
+        prefix = self.get_parameter("bag_prefix").value
+        if not prefix or "/" in prefix:
+            raise ValueError(f"parameter 'bag_prefix' must be a non-empty file name, got {prefix!r}")
 
     def _on_set_parameters(self, params):
         from rcl_interfaces.msg import SetParametersResult
@@ -148,6 +153,8 @@ class TrialRecorder(Node):
         for p in params:
             if p.name == "compression" and p.value not in ("none", "zstd"):
                 return SetParametersResult(successful=False, reason="compression must be none | zstd")
+            if p.name == "bag_prefix" and (not p.value or "/" in p.value):
+                return SetParametersResult(successful=False, reason="bag_prefix must be a file name")
             if p.name == "flush_period_s":
                 self._flush_timer.timer_period_ns = int(p.value * 1e9)
         return SetParametersResult(successful=True)
