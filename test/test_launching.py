@@ -239,3 +239,12 @@ def test_mock_hardware_is_up_before_the_rest_starts(launcher):
     assert log.index("[mannequin_launch] mock_hardware ready") < log.index("started trial_recorder")
     os.killpg(proc.proc.pid, signal.SIGINT)
     assert proc.proc.wait(timeout=20) == 0
+
+
+def test_a_killed_launcher_leaves_no_orphan_nodes(launcher):
+    proc = launcher.start("mannequin_launch", "--only", "trial_recorder")
+    _wait_log(proc, "graph ready", launcher)
+    child = _child_pid(proc, "trial_recorder")
+    os.killpg(proc.proc.pid, signal.SIGKILL)  # the launcher's group only: nodes have their own
+    proc.proc.wait(timeout=5)
+    assert _gone(child, timeout_s=10.0)

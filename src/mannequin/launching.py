@@ -131,6 +131,16 @@ def node_command(spec: NodeSpec, cfg_dir: Path, warn=lambda msg: None) -> list[s
     return argv
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the launcher dies, even by SIGKILL (Linux),
+    so a killed launcher leaves no orphan nodes (they run in sessions of their own)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 class GraphProcesses:
     """The running node processes, their prefixed output, readiness and shutdown."""
 
@@ -158,7 +168,8 @@ class GraphProcesses:
         commands = {s.name: node_command(s, self.cfg_dir, self.say) for s in specs}
         for spec in specs:
             proc = subprocess.Popen(commands[spec.name], stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                                    stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                    preexec_fn=_die_with_parent)
             self.procs[spec.name] = proc
             pump = threading.Thread(target=self._pump, args=(spec.name, proc.stdout), daemon=True)
             pump.start()
