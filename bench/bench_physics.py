@@ -1,0 +1,318 @@
+"""Deformation prediction benchmark: speed against accuracy, FEM scaling, scikit-fem check.
+
+Writes into results/bench/ (or --out):
+
+* physics_fidelity.csv / physics_fidelity.png: wall time and Hausdorff distance to the
+  reference level for every fidelity level x mesh resolution, on the paper's square sample
+  (three jamming cases) and on the shoulder-like 27-patch scene;
+* physics_fem_scaling.csv / physics_fem_scaling.png: monolithic FEM solve time against the
+  element count (log-log), square sample;
+* physics_skfem.csv: the same neo-Hookean problem (square sample, same mesh, same start,
+  same Dirichlet data, same tolerance) solved by scikit-fem's assembly with Newton, answers
+  compared (relative displacement difference) and the speed ratio printed;
+* physics_laplacian.csv: Laplacian stage time per command after factorisation on the
+  standard shoulder-like mesh.
+
+Benchmark goals (issue 4): Laplacian <= 20 ms per command; coupled <= 2 s; standard
+within 0.5 mm of the reference; scikit-fem agreement within 1 % and >= 3x faster.
+Timing depends on the load of the machine (2 shared cores): numbers are what was measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mannequin.physics import neohookean as nh
+from mannequin.physics import newton
+from mannequin.physics import scene as sc
+from mannequin.physics.coupled import CoupledSolver
+from mannequin.physics.predictor import Predictor, surface_hausdorff_m
+
+JAM = -40e3
+
+
+def _write_csv(path, rows):
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def square_cases():
+    q = np.array([0.020, 0.0, 0.0])
+    return [("square_vented", q, None), ("square_bar_x", q, {"bar_x": JAM}), ("square_bar_y", q, {"bar_y": JAM})]
+
+
+def shoulder_cases():
+    q = np.r_[0.010 + 0.008 * np.sin(np.arange(27) * 0.7), 0.020, 0.030]
+    names = sc.shoulder_like_scene(0.05).bar_names
+    return [("shoulder_mixed", q, {n: (JAM if i % 3 == 0 else 0.0) for i, n in enumerate(names)})]
+
+
+def fidelity_table(kind, resolutions, ref_resolution, cases, levels=("laplacian", "fem_pass", "coupled")):
+    """Rows: scene, case, resolution, fidelity, time, Hausdorff to the reference."""
+    build = sc.square_scene if kind == "square" else sc.shoulder_like_scene
+    ref_pred = Predictor(build(ref_resolution))
+    refs = {}
+    rows = []
+    for name, q, pr in cases:
+        t = time.perf_counter()
+        r = ref_pred.predict(q, pr, fidelity="reference")
+        dt = time.perf_counter() - t
+        refs[name] = r
+        rows.append(dict(scene=kind, case=name, resolution_m=ref_resolution, tets=ref_pred.scene.tets.shape[0],
+                         fidelity="reference", time_s=dt, hausdorff_m=0.0, converged=r.converged,
+                         iterations=r.iterations))
+        print(f"  {name} reference h={ref_resolution * 1e3:.1f} mm: {dt:.2f} s, {r.reason}", flush=True)
+    for h in resolutions:
+        pred = Predictor(build(h))
+        for name, q, pr in cases:
+            for lv in levels:
+                t = time.perf_counter()
+                p = pred.predict(q, pr, fidelity=lv)
+                dt = time.perf_counter() - t
+                err = surface_hausdorff_m(p.skin_vertices, p.faces, refs[name].skin_vertices, refs[name].faces)
+                rows.append(dict(scene=kind, case=name, resolution_m=h, tets=pred.scene.tets.shape[0],
+                                 fidelity=lv, time_s=dt, hausdorff_m=err, converged=p.converged,
+                                 iterations=p.iterations))
+                print(f"  {name} {lv:9s} h={h * 1e3:.1f} mm: {dt:7.3f} s  Hausdorff {err * 1e3:6.3f} mm "
+                      f"converged={p.converged}", flush=True)
+    return rows
+
+
+def fem_scaling(resolutions):
+    rows = []
+    for h in resolutions:
+        s = CoupledSolver(sc.square_scene(h))
+        t = time.perf_counter()
+        r = s.solve_monolithic(np.array([0.02, 0.0, 0.0]), [JAM, 0.0])
+        dt = r.stage_times_s["fem"]
+        rows.append(dict(resolution_m=h, tets=s.scene.tets.shape[0], dof=3 * s.scene.nodes_m.shape[0],
+                         fem_time_s=dt, newton_iterations=r.iterations, converged=r.converged,
+                         time_per_iteration_s=dt / max(r.iterations, 1)))
+        print(f"  FEM h={h * 1e3:.2f} mm {rows[-1]['tets']} tets: {dt:.2f} s, {r.iterations} Newton iterations",
+              flush=True)
+    return rows
+
+
+def skfem_newton(scene, model, x0, fixed_nodes, targets, tol, max_iter=60):
+    """The same problem with scikit-fem assembly: P1 vector tets, Newton + backtracking."""
+    import scipy.sparse as sp
+    from skfem import (Basis, BilinearForm, ElementTetP1, ElementVector, Functional, LinearForm, MeshTet,
+                       asm, condense, solve)
+    from skfem.helpers import ddot, det, grad, identity, inv, mul, trace, transpose
+
+    mesh = MeshTet(scene.nodes_m.T.copy(), model.tets.T.copy())
+    basis = Basis(mesh, ElementVector(ElementTetP1()))
+    nq = basis.X.shape[1]
+    mu = np.repeat(model.mu_pa[:, None], nq, axis=1)
+    lam = np.repeat(model.lam_pa[:, None], nq, axis=1)
+
+    def kin(w):
+        f = grad(w["u"]) + identity(grad(w["u"]))
+        fit = transpose(inv(f))
+        return f, fit, det(f)
+
+    @LinearForm
+    def residual(v, w):
+        f, fit, j = kin(w)
+        p = w["mu"] * (f - fit) + w["lam"] * np.log(j) * fit
+        return ddot(p, grad(v))
+
+    @BilinearForm
+    def stiffness(du, v, w):
+        f, fit, j = kin(w)
+        d = grad(du)
+        dp = (w["mu"] * d + (w["mu"] - w["lam"] * np.log(j)) * mul(fit, mul(transpose(d), fit))
+              + w["lam"] * trace(mul(transpose(fit), d)) * fit)
+        return ddot(dp, grad(v))
+
+    dof = basis.nodal_dofs  # (3, N): dof of component c at node i
+    def to_u(x):
+        u = np.zeros(basis.N)
+        u[dof.T.ravel()] = (x - scene.nodes_m).ravel()
+        return u
+
+    def to_x(u):
+        return scene.nodes_m + u[dof.T].reshape(-1, 3)
+
+    u = to_u(x0)
+    fixed_dofs = dof[:, fixed_nodes].T.ravel()
+    u[fixed_dofs] = (targets - scene.nodes_m[fixed_nodes]).ravel()
+    free = np.setdiff1d(np.arange(basis.N), fixed_dofs)
+    @Functional
+    def energy_density(w):
+        f, _, j = kin(w)
+        logj = np.log(j)
+        return 0.5 * w["mu"] * (ddot(f, f) - 3.0) - w["mu"] * logj + 0.5 * w["lam"] * logj**2
+
+    def energy(uu):
+        if not np.all(nh.jacobians(model, to_x(uu)) > 0):
+            return np.inf
+        return asm(energy_density, basis, u=basis.interpolate(uu), mu=mu, lam=lam)
+
+    it = 0
+    for it in range(1, max_iter + 1):
+        uh = basis.interpolate(u)
+        r = asm(residual, basis, u=uh, mu=mu, lam=lam)
+        scale = np.linalg.norm(r)
+        if np.linalg.norm(r[free]) / max(scale, 1e-30) < tol:
+            break
+        k = asm(stiffness, basis, u=uh, mu=mu, lam=lam)
+        # same globalisation as ours: Levenberg-Marquardt shift until descent, Armijo backtracking
+        dmean = float(np.mean(k.diagonal()[free]))
+        for tau in (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0):
+            ks = k if tau == 0.0 else k + sp.identity(basis.N, format="csr") * (tau * dmean)
+            du = solve(*condense(ks, -r, D=fixed_dofs))
+            if du @ r < 0:
+                break
+        e0, slope, alpha = energy(u), float(du @ r), 1.0
+        while alpha > 1e-8 and not energy(u + alpha * du) <= e0 + 1e-4 * alpha * slope + 1e-13 * abs(e0):
+            alpha *= 0.5
+        u = u + alpha * du
+    return to_x(u), it
+
+
+def skfem_comparison(h):
+    s = CoupledSolver(sc.square_scene(h))
+    q = np.array([0.02, 0.0, 0.0])
+    full, _, _ = s._materials([JAM, 0.0])
+    x0 = s.laplacian_positions(q)
+    fixed = np.concatenate([s.scene.fixed_nodes, s.rods])
+    targets = np.vstack([s.scene.nodes_m[s.scene.fixed_nodes], s.rod_targets(q)])
+    tol = 1e-8
+    t = time.perf_counter()
+    ours = newton.solve_static(full, x0, fixed, targets, tol=tol, max_iter=80)
+    t_ours = time.perf_counter() - t
+    t = time.perf_counter()
+    x_sk, it_sk = skfem_newton(s.scene, full, x0, fixed, targets, tol)
+    t_sk = time.perf_counter() - t
+    u_ours = ours.x - s.scene.nodes_m
+    u_sk = x_sk - s.scene.nodes_m
+    rel = float(np.linalg.norm(u_ours - u_sk) / np.linalg.norm(u_sk))
+    maxdiff = float(np.abs(u_ours - u_sk).max())
+    row = dict(resolution_m=h, tets=s.scene.tets.shape[0], ours_time_s=t_ours, ours_iterations=ours.iterations,
+               skfem_time_s=t_sk, skfem_iterations=it_sk, relative_displacement_difference=rel,
+               max_displacement_difference_m=maxdiff, speed_ratio=t_sk / t_ours,
+               speed_ratio_per_iteration=(t_sk / max(it_sk, 1)) / (t_ours / max(ours.iterations, 1)))
+    print(f"  scikit-fem: ours {t_ours:.2f} s ({ours.iterations} it), scikit-fem {t_sk:.2f} s ({it_sk} it); "
+          f"relative displacement difference {rel:.2e} (max {maxdiff * 1e3:.4f} mm); "
+          f"speed ratio {t_sk / t_ours:.2f}x ({row['speed_ratio_per_iteration']:.2f}x per Newton iteration)",
+          flush=True)
+    return row
+
+
+def laplacian_timing(h, n_commands=30):
+    pred = Predictor(sc.shoulder_like_scene(h))
+    rng = np.random.default_rng(0)
+    rows = []
+    for k in range(n_commands):
+        q = np.r_[rng.uniform(0, 0.02, 27), rng.uniform(0, 0.07, 2)]
+        t = time.perf_counter()
+        pred.solver.laplacian_surface(q)
+        rows.append(dict(command=k, resolution_m=h, surface_vertices=pred.scene.surface_nodes.size,
+                         laplacian_time_s=time.perf_counter() - t,
+                         factorisation_time_s=pred.solver.factorisation_time_s))
+    ts = np.array([r["laplacian_time_s"] for r in rows])
+    print(f"  Laplacian on shoulder-like h={h * 1e3:.0f} mm ({rows[0]['surface_vertices']} surface vertices): "
+          f"median {np.median(ts) * 1e3:.1f} ms, min {ts.min() * 1e3:.1f} ms per command "
+          f"(factorisation {rows[0]['factorisation_time_s'] * 1e3:.1f} ms once)", flush=True)
+    return rows
+
+
+def plot(out, fid_rows, scale_rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    for scene_kind, axis in zip(("square", "shoulder_like"), ax):
+        rows = [r for r in fid_rows if r["scene"] == scene_kind and r["fidelity"] != "reference"]
+        for lv, marker in (("laplacian", "o"), ("fem_pass", "s"), ("coupled", "^")):
+            for h in sorted({r["resolution_m"] for r in rows}):
+                sel = [r for r in rows if r["fidelity"] == lv and r["resolution_m"] == h]
+                if sel:
+                    axis.scatter([r["time_s"] for r in sel], [r["hausdorff_m"] * 1e3 for r in sel],
+                                 marker=marker, label=f"{lv} h={h * 1e3:.0f} mm")
+        axis.axhline(0.5, color="grey", ls="--", lw=0.8)
+        axis.set_xscale("log")
+        axis.set_xlabel("wall time per prediction [s]")
+        axis.set_ylabel("Hausdorff to reference [mm]")
+        axis.set_title(scene_kind)
+        axis.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "physics_fidelity.png", dpi=120)
+    plt.close(fig)
+    fig, axis = plt.subplots(figsize=(5, 4))
+    n = np.array([r["tets"] for r in scale_rows], float)
+    t = np.array([r["fem_time_s"] for r in scale_rows], float)
+    axis.loglog(n, t, "o-", label="total solve")
+    axis.loglog(n, [r["time_per_iteration_s"] for r in scale_rows], "s--", label="per Newton iteration")
+    if len(n) > 1:
+        slope = np.polyfit(np.log(n), np.log(t), 1)[0]
+        axis.set_title(f"FEM time vs elements (slope {slope:.2f})")
+    axis.set_xlabel("tetrahedra")
+    axis.set_ylabel("time [s]")
+    axis.legend()
+    fig.tight_layout()
+    fig.savefig(out / "physics_fem_scaling.png", dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="bench_physics")
+    ap.add_argument("--out", default="results/bench")
+    ap.add_argument("--quick", action="store_true", help="coarse meshes only (smoke run)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    quick = args.quick
+    print("Laplacian stage (standard shoulder-like mesh):", flush=True)
+    lap_rows = laplacian_timing(0.016 if not quick else 0.03, 10 if quick else 30)
+    _write_csv(out / "physics_laplacian.csv", lap_rows)
+    print("scikit-fem comparison (square sample):", flush=True)
+    sk = skfem_comparison(10e-3 if quick else 5e-3)
+    _write_csv(out / "physics_skfem.csv", [sk])
+    print("FEM scaling (square sample):", flush=True)
+    scale_rows = fem_scaling([10e-3, 5e-3] if quick else [10e-3, 5e-3, 10e-3 / 3, 2.5e-3])
+    _write_csv(out / "physics_fem_scaling.csv", scale_rows)
+    print("fidelity x resolution (square sample):", flush=True)
+    fid = fidelity_table("square", [10e-3] if quick else [10e-3, 5e-3], 5e-3 if quick else 2.5e-3,
+                         square_cases())
+    print("fidelity x resolution (shoulder-like):", flush=True)
+    fid += fidelity_table("shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012,
+                          shoulder_cases())
+    _write_csv(out / "physics_fidelity.csv", fid)
+    plot(out, fid, scale_rows)
+    # summary against the goals
+    lap_ms = np.median([r["laplacian_time_s"] for r in lap_rows]) * 1e3
+    std = [r for r in fid if r["scene"] == "shoulder_like" and r["fidelity"] == "coupled"]
+    print("\nsummary:")
+    print(f"  Laplacian per command: {lap_ms:.1f} ms (goal <= 20 ms)")
+    for r in std:
+        print(f"  coupled shoulder-like h={r['resolution_m'] * 1e3:.0f} mm: {r['time_s']:.2f} s (goal <= 2 s), "
+              f"Hausdorff {r['hausdorff_m'] * 1e3:.3f} mm to reference (goal <= 0.5 mm)")
+    for r in (x for x in fid if x["scene"] == "square" and x["fidelity"] == "coupled"):
+        print(f"  coupled square {r['case']} h={r['resolution_m'] * 1e3:.0f} mm: {r['time_s']:.2f} s, "
+              f"Hausdorff {r['hausdorff_m'] * 1e3:.3f} mm")
+    print(f"  scikit-fem: difference {sk['relative_displacement_difference'] * 100:.3g} % (goal <= 1 %), "
+          f"speed ratio {sk['speed_ratio']:.2f}x (goal >= 3x), {sk['speed_ratio_per_iteration']:.2f}x per iteration")
+    print("  expected errors for config (max over cases, per level, finest standard mesh):")
+    for kind in ("square", "shoulder_like"):
+        rows = [r for r in fid if r["scene"] == kind and r["fidelity"] != "reference"]
+        if rows:
+            h = min(r["resolution_m"] for r in rows)
+            for lv in ("laplacian", "fem_pass", "coupled"):
+                e = max(r["hausdorff_m"] for r in rows if r["fidelity"] == lv and r["resolution_m"] == h)
+                print(f"    {kind} h={h * 1e3:.0f} mm expected_error_{lv}_m: {e:.4g}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
