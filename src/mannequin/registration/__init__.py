@@ -16,7 +16,7 @@ from .align import (
     rigid_transform,
     transform_points,
 )
-from .evaluate import Evaluation, evaluate
+from .evaluate import Evaluation, evaluate, write_heatmap
 from .metrics import REGION_NAMES, ErrorMetrics, ErrorStats, TargetSurface, error_colors, save_heatmap, surface_errors
 
 __all__ = [
@@ -38,4 +38,5 @@ __all__ = [
     "save_heatmap",
     "surface_errors",
     "transform_points",
+    "write_heatmap",
 ]

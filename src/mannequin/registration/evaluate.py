@@ -69,23 +69,29 @@ def evaluate(
     )
     timings = {"prepare_target": t_prep, "register": registration.timings["total"]}
     timings["metrics"] = time.perf_counter() - t
-    written = ""
-    if heatmap_path:
-        t = time.perf_counter()
-        written = save_heatmap(
-            heatmap_path,
-            aligned,
-            metrics.distance_m,
-            normals=metrics.normal,
-            title=f"scan -> target: p95 {metrics.scan_to_target.p95_m * 1e3:.2f} mm,"
-            f" max {metrics.scan_to_target.max_m * 1e3:.2f} mm",
-        )
-        timings["heatmap"] = time.perf_counter() - t
-    return Evaluation(
+    evaluation = Evaluation(
         registration=registration,
         metrics=metrics,
         aligned_points=aligned,
-        heatmap_path=written,
-        time_s=time.perf_counter() - t0,
         timings=timings,
     )
+    if heatmap_path:
+        t = time.perf_counter()
+        write_heatmap(evaluation, heatmap_path)
+        timings["heatmap"] = time.perf_counter() - t
+    evaluation.time_s = time.perf_counter() - t0
+    return evaluation
+
+
+def write_heatmap(evaluation: Evaluation, path, vmax_m: float | None = None) -> str:
+    """Fig. 7-like PNG of an evaluation's scan -> target errors; sets ``heatmap_path``."""
+    m = evaluation.metrics
+    evaluation.heatmap_path = save_heatmap(
+        path,
+        evaluation.aligned_points,
+        m.distance_m,
+        normals=m.normal,
+        vmax_m=vmax_m,
+        title=f"scan -> target: p95 {m.scan_to_target.p95_m * 1e3:.2f} mm, max {m.scan_to_target.max_m * 1e3:.2f} mm",
+    )
+    return evaluation.heatmap_path

@@ -104,15 +104,18 @@ def check_mesh(
 def load_mesh(path: str | os.PathLike, *, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle mesh (PLY/OBJ/STL/OFF/glTF) with trimesh; returns ``(V, F)``.
 
-    Duplicate vertices (STL stores three per triangle) are merged; several bodies in one
-    file are concatenated. Units are taken as metres and checked (``check``).
+    Vertex order is kept as in the file (per-vertex data such as region labels stay
+    valid), except for STL, which stores three vertices per triangle: those are merged.
+    Several bodies in one file are concatenated. Units are taken as metres and checked.
     """
     import trimesh
 
     path = os.fspath(path)
     _require_file(path, _MESH_SUFFIXES, "mesh")
     try:
-        mesh = trimesh.load(path, force="mesh", process=True)
+        mesh = trimesh.load(path, force="mesh", process=False)
+        if path.lower().endswith(".stl"):
+            mesh.merge_vertices()
     except Exception as exc:  # trimesh raises many types for malformed files
         raise ValueError(f"{path}: cannot be read as a mesh ({exc})") from None
     v = np.asarray(getattr(mesh, "vertices", np.empty((0, 3))), dtype=np.float64)

@@ -26,9 +26,8 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
+from ..geometry.skin import REGION_NAMES  # the skin's region vocabulary (RegionError.region)
 from .io import check_mesh, check_points
-
-REGION_NAMES = ("neck", "shoulder", "chest", "back", "upper_arm")
 
 
 class TargetSurface:
