@@ -295,12 +295,18 @@ class ShapeCommander(Node):
             raise StageFailed(which, f"action /{which}/move is not available (is the {which} driver running?)")
         goal = MoveActuators.Goal(joint_names=list(names), positions=[float(v) for v in positions],
                                   tolerance_m=float(self.p["move_tolerance_m"]), timeout_s=float(timeout_s))
-        gh = self._wait(client.send_goal_async(goal), 5.0, which, goal_handle)
+        try:
+            gh = self._wait(client.send_goal_async(goal), float(self.p["server_wait_s"]) + 5.0, which, goal_handle)
+        except StageFailed as exc:
+            raise StageFailed(which, f"action /{which}/move did not answer the goal ({exc}): is the driver down?")
         if not gh.accepted:
             raise StageFailed(which, f"/{which}/move rejected the goal")
         self._active_move = gh
         try:
             wrapped = self._wait(gh.get_result_async(), timeout_s + 5.0, which, goal_handle)
+        except (Canceled, StageFailed):
+            gh.cancel_goal_async()  # the driver's goal ends too (the stop services follow)
+            raise
         finally:
             self._active_move = None
         r = wrapped.result

@@ -1,0 +1,204 @@
+"""shape_commander in-process against fake drivers (a test double that records every call):
+/plan numbers, refusals before motion, stage order and feedback, cancel -> stop calls, /estop."""
+import re
+import time
+
+import numpy as np
+import pytest
+import trimesh
+from rclpy.action import ActionClient, ActionServer, CancelResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
+
+from mannequin.nodes.shape_commander import STAGES, ShapeCommander
+from mannequin_interfaces.action import ImitateBody, MoveActuators
+from mannequin_interfaces.srv import PlanImitation, SetJamming
+
+from conftest import wait_for_service
+
+
+class FakeDrivers(Node):
+    """/actuators/move, /platforms/move (take ``move_s`` seconds, cancelable), the drivers'
+    stop services and /jamming/set; records what the commander asked for."""
+
+    def __init__(self, context, move_s=0.2):
+        super().__init__("fake_drivers", context=context)
+        self.move_s = move_s
+        self.calls = []
+        self.positions = {}
+        cb = ReentrantCallbackGroup()
+        for prefix in ("/actuators", "/platforms"):
+            ActionServer(self, MoveActuators, f"{prefix}/move", execute_callback=self._mover(prefix),
+                         cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=cb)
+            self.create_service(Trigger, f"{prefix}/stop", self._stopper(prefix), callback_group=cb)
+        self.create_service(Trigger, "/jamming/stop", self._stopper("/jamming"), callback_group=cb)
+        self.create_service(SetJamming, "/jamming/set", self._jam, callback_group=cb)
+
+    def _mover(self, prefix):
+        def execute(goal_handle):
+            g = goal_handle.request
+            self.calls.append((f"{prefix}/move", list(g.joint_names), list(g.positions)))
+            t_end = time.monotonic() + self.move_s
+            res = MoveActuators.Result(joint_names=list(g.joint_names))
+            while time.monotonic() < t_end:
+                if goal_handle.is_cancel_requested:
+                    self.calls.append((f"{prefix}/move canceled",))
+                    goal_handle.canceled()
+                    res.outcome, res.message = MoveActuators.Result.CANCELED, "canceled"
+                    return res
+                time.sleep(0.01)
+            self.positions.update(zip(g.joint_names, g.positions))
+            goal_handle.succeed()
+            res.success, res.outcome, res.message = True, MoveActuators.Result.REACHED, "reached"
+            res.final_positions = list(g.positions)
+            return res
+        return execute
+
+    def _stopper(self, prefix):
+        def stop(request, response):
+            self.calls.append((f"{prefix}/stop",))
+            response.success, response.message = True, "stopped"
+            return response
+        return stop
+
+    def _jam(self, request, response):
+        self.calls.append(("/jamming/set", list(request.bar_names), list(request.pressure_pa)))
+        response.success, response.message = True, "set"
+        response.bar_names = list(request.bar_names)
+        response.settle_time_s = [0.0] * len(request.bar_names)
+        return response
+
+    def names(self):
+        return [c[0] for c in self.calls]
+
+
+@pytest.fixture()
+def commander(graph, tmp_path):
+    node = ShapeCommander(context=graph.context, parameter_overrides=[
+        Parameter("model.resolution_m", value=0.02),
+        Parameter("planner.bar_candidates", value=["vented"]),
+        Parameter("server_wait_s", value=1.0),
+        Parameter("settle_s", value=0.1),
+        Parameter("trial_root", value=str(tmp_path / "trials")),
+    ])
+    graph.add(node)
+    node.model(timeout_s=60)
+    return node
+
+
+def _target_file(node, tmp_path, q):
+    m = node.model()
+    x = m.predict(q, np.zeros(len(m.bar_names)))
+    path = tmp_path / "target.ply"
+    trimesh.Trimesh(x, m.faces, process=False).export(path)
+    return path
+
+
+Q = np.r_[np.linspace(0.003, 0.017, 27), 0.02, 0.04]
+
+
+def test_plan_service_recovers_a_reachable_target(graph, commander, tmp_path):
+    path = _target_file(commander, tmp_path, Q)
+    client = wait_for_service(graph.node("plan_client"), PlanImitation, "/plan")
+    r = graph.wait_for(client.call_async(PlanImitation.Request(target_path=str(path))), 60)
+    assert r.success, r.message
+    assert list(r.joint_names) == [f"patch_{i:02d}" for i in range(1, 28)] + ["platform_left", "platform_right"]
+    assert np.max(np.abs(np.array(r.joint_positions) - Q)) < 3e-4
+    assert r.predicted_p95_m < 1e-4 and r.predicted_regions[0].region == "all"
+    assert r.predicted_regions[0].point_count == commander.model().n_vertices
+    paper = graph.wait_for(client.call_async(PlanImitation.Request(target_path=str(path), method="per_patch")), 60)
+    assert paper.success and paper.predicted_p95_m > r.predicted_p95_m
+
+
+@pytest.mark.parametrize("kind,match", [("mm", "millimetres"), ("measure", "outside the imitable range"),
+                                        ("none", "no target")])
+def test_plan_refuses_bad_targets(graph, commander, tmp_path, kind, match):
+    req = PlanImitation.Request()
+    if kind == "mm":
+        path = _target_file(commander, tmp_path, Q)
+        m = trimesh.load(path)
+        m.apply_scale(1000.0)
+        m.export(path)
+        req.target_path = str(path)
+    elif kind == "measure":
+        req.measurement_names, req.measurement_values = ["shoulder_width"], [0.6]
+    client = wait_for_service(graph.node("plan_client"), PlanImitation, "/plan")
+    r = graph.wait_for(client.call_async(req), 30)
+    assert not r.success and match in r.message
+
+
+def _imitate(graph, goal, feedback=None):
+    client = ActionClient(graph.node("imitate_client"), ImitateBody, "/imitate")
+    assert client.wait_for_server(timeout_sec=30)
+    gh = graph.wait_for(client.send_goal_async(goal, feedback_callback=feedback), 10)
+    assert gh.accepted
+    return gh
+
+
+def test_imitate_runs_the_stages_in_order_and_moves_to_the_plan(graph, commander, tmp_path):
+    drivers = graph.add(FakeDrivers(graph.context))
+    path = _target_file(commander, tmp_path, Q)
+    fb = []
+    gh = _imitate(graph, ImitateBody.Goal(target_path=str(path), skip_scan=True), lambda m: fb.append(m.feedback))
+    res = graph.wait_for(gh.get_result_async(), 60).result
+    assert res.success, res.message
+    expected = [s for s in STAGES if s not in ("scan", "evaluate")]
+    assert list(res.stage_names) == expected and len(res.stage_times_s) == len(expected)
+    assert [f.stage for f in fb if f.progress == int(f.progress) or True][0] == "plan"
+    assert sorted({f.stage for f in fb}, key=expected.index) == expected
+    assert all(f.stage_count == len(expected) for f in fb)
+    # platforms before actuators before jamming, with the planned values
+    order = [n for n in drivers.names() if n in ("/platforms/move", "/actuators/move", "/jamming/set")]
+    assert order == ["/platforms/move", "/actuators/move", "/jamming/set"]
+    moved = np.array([drivers.positions[n] for n in res.joint_names])
+    np.testing.assert_allclose(moved, res.joint_positions)
+    assert np.max(np.abs(moved - Q)) < 3e-4
+    assert res.planned_p95_m < 1e-4 and "/actuators/stop" not in drivers.names()
+
+
+def test_bad_target_fails_in_plan_and_nothing_moves(graph, commander, tmp_path):
+    drivers = graph.add(FakeDrivers(graph.context))
+    gh = _imitate(graph, ImitateBody.Goal(measurement_names=["neck_circumference"], measurement_values=[0.5]))
+    res = graph.wait_for(gh.get_result_async(), 30).result
+    assert not res.success and res.failed_stage == "plan"
+    assert "outside the imitable range" in res.message and "nothing moved" in res.message
+    assert drivers.calls == []
+
+
+def test_cancel_during_motion_stops_the_drivers(graph, commander, tmp_path):
+    drivers = graph.add(FakeDrivers(graph.context, move_s=5.0))
+    path = _target_file(commander, tmp_path, Q)
+    gh = _imitate(graph, ImitateBody.Goal(target_path=str(path), skip_scan=True))
+    deadline = time.monotonic() + 30
+    while "/platforms/move" not in drivers.names():
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    graph.wait_for(gh.cancel_goal_async(), 10)
+    wrapped = graph.wait_for(gh.get_result_async(), 30)
+    from action_msgs.msg import GoalStatus
+
+    assert wrapped.status == GoalStatus.STATUS_CANCELED
+    res = wrapped.result
+    assert res.failed_stage == "platforms" and "canceled" in res.message
+    names = drivers.names()
+    assert "/actuators/stop" in names and "/platforms/stop" in names
+    assert "/platforms/move canceled" in names and "/actuators/move" not in names
+
+
+def test_missing_driver_fails_that_stage_clearly(graph, commander, tmp_path):
+    path = _target_file(commander, tmp_path, Q)
+    gh = _imitate(graph, ImitateBody.Goal(target_path=str(path), skip_scan=True))
+    res = graph.wait_for(gh.get_result_async(), 60).result
+    assert not res.success and res.failed_stage == "platforms"
+    # absent, or (a stale discovery entry of an earlier test's fake) not answering
+    assert re.search(r"/platforms/move (is not available|did not answer)", res.message), res.message
+
+
+def test_estop_calls_every_driver_stop(graph, commander):
+    drivers = graph.add(FakeDrivers(graph.context))
+    client = wait_for_service(graph.node("estop_client"), Trigger, "/estop")
+    r = graph.wait_for(client.call_async(Trigger.Request()), 20)
+    assert r.success, r.message
+    assert {"/actuators/stop", "/platforms/stop", "/jamming/stop"} <= set(drivers.names())
