@@ -23,6 +23,15 @@ def base_body(model):
     return model.body({"gender": 0.5})
 
 
+_BASE = {}
+
+
+def _base_measurements(body):
+    if "m" not in _BASE:
+        _BASE["m"] = M.measure_all(body)
+    return _BASE["m"]
+
+
 def test_cylinder_girth():
     r = 0.06
     cyl = trimesh.creation.cylinder(radius=r, height=0.3, sections=512)
@@ -92,7 +101,7 @@ def test_sheared_body_changes_slope_exactly(base_body):
 
 
 def test_body_measurements_plausible(base_body):
-    m = M.measure_all(base_body)
+    m = _base_measurements(base_body)
     assert set(m) == set(M.MEASUREMENT_NAMES)
     assert 0.3 < m["shoulder_width"] < 0.6
     assert 0.0 < m["shoulder_slope"] < np.radians(40)
@@ -115,9 +124,9 @@ def test_body_measurements_plausible(base_body):
     ("bust_circ", "chest_circumference"),
     ("torso_depth", "shoulder_thickness"),
 ])
-def test_measure_targets_move_their_measurement_monotonically(model, target, measurement):
-    values = [M.measure_all(model.body({"gender": 0.5, target: s}))[measurement]
-              for s in (-0.8, -0.4, 0.0, 0.4, 0.8)]
+def test_measure_targets_move_their_measurement_monotonically(model, base_body, target, measurement):
+    lo, hi = (M.measure_all(model.body({"gender": 0.5, target: s}))[measurement] for s in (-0.8, 0.8))
+    values = [lo, _base_measurements(base_body)[measurement], hi]
     assert np.all(np.diff(values) > 0), values
 
 

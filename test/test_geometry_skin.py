@@ -23,8 +23,9 @@ def test_prism_split_is_conforming_and_positive():
     _, counts = np.unique(faces, axis=0, return_counts=True)
     assert counts.max() == 2                              # no face shared by 3 tets
     assert (counts == 1).sum() == 2 * len(f)             # boundary = both surfaces only
-    # volume of the shell between the sphere polyhedron and its 1.5 mm offset
-    assert vol.sum() == pytest.approx(sphere.area * 0.0015, rel=0.02)
+    # the tets fill exactly the shell between the polyhedron and its offset copy
+    inner_mesh = trimesh.Trimesh(x[inner], f, process=False)
+    assert vol.sum() == pytest.approx(sphere.volume - inner_mesh.volume, rel=1e-9)
     np.testing.assert_allclose(np.linalg.norm(x[outer] - x[inner], axis=1), 0.0015)
 
 

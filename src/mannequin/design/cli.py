@@ -25,6 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--figures", type=pathlib.Path, default=REPO / "results" / "design",
                     help="directory for the PNG figures (default results/design)")
     ap.add_argument("--no-figures", action="store_true", help="skip the figures")
+    ap.add_argument("--calibration-out", type=pathlib.Path, default=None,
+                    help="where to cache the population calibration "
+                         "(default: mannequin/data/population_calibration.npz)")
     return ap
 
 
@@ -35,8 +38,14 @@ def main(argv=None) -> int:
         return 2
     from mannequin.design.pipeline import run_design, write_design
 
+    from mannequin.geometry.body import save_population_calibration
+
     t0 = time.time()
     design = run_design(args.population, seed=args.seed)
+    try:
+        print(f"wrote {save_population_calibration(*([args.calibration_out] if args.calibration_out else []))}")
+    except OSError as exc:  # read-only install: the calibration is recomputed per process
+        print(f"population calibration not cached: {exc}")
     yaml_path, npz_path = write_design(design, args.out, args.patch_data)
     print(f"wrote {yaml_path} and {npz_path}")
     if not args.no_figures:

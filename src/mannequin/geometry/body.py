@@ -288,6 +288,34 @@ def reference_params(sex: str) -> dict:
             "african": 0.0, "asian": 1.0, "caucasian": 0.0}
 
 
+CALIBRATION_PATH = DATA_PATH.parent / "population_calibration.npz"
+
+
+def calibration_key() -> str:
+    """Hash of what the calibration depends on: the body data, measure.py, the controls."""
+    import hashlib
+
+    from mannequin.geometry import measure
+
+    h = hashlib.sha256()
+    h.update(DATA_PATH.read_bytes())
+    h.update(pathlib.Path(measure.__file__).read_bytes())
+    h.update(repr((CONTROLS, FD_STEP, {k: v["stature"] for k, v in ANTHROPOMETRY.items()})).encode())
+    return h.hexdigest()
+
+
+def save_population_calibration(path=CALIBRATION_PATH) -> pathlib.Path:
+    """Store both sexes' calibration with its key (``mannequin design`` calls this), so other
+    processes skip the ~26 measurements; a stale file (other key) is ignored."""
+    arrays = {"key": np.array(calibration_key())}
+    for sex in SEXES:
+        p0, m0, jp, jn = population_calibration(sex)
+        arrays[f"{sex}_height"] = np.array(p0["height"])
+        arrays[f"{sex}_m0"], arrays[f"{sex}_jpos"], arrays[f"{sex}_jneg"] = m0, jp, jn
+    np.savez(path, **arrays)
+    return pathlib.Path(path)
+
+
 @functools.lru_cache(maxsize=2)
 def population_calibration(sex: str) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """Piecewise-linear measurement model of a sex around its reference body.
@@ -297,12 +325,17 @@ def population_calibration(sex: str) -> tuple[dict, np.ndarray, np.ndarray, np.n
     one-sided secant slopes ``dm/dp`` of every control for increasing and
     decreasing values (step FD_STEP, or to the bound), shape (6, len(CONTROLS)).
     The nuisance parameters' effects are part of the population spread and are
-    not modelled.
+    not modelled.  Read from ``CALIBRATION_PATH`` when its key matches.
     """
     from mannequin.geometry.measure import measure_all
 
-    model = BodyModel()
     p0 = reference_params(sex)
+    if CALIBRATION_PATH.exists():
+        c = np.load(CALIBRATION_PATH)
+        if str(c["key"]) == calibration_key():
+            p0["height"] = float(c[f"{sex}_height"])
+            return p0, c[f"{sex}_m0"], c[f"{sex}_jpos"], c[f"{sex}_jneg"]
+    model = BodyModel()
     s0, s1 = model.stature_m({**p0, "height": 0.0}), model.stature_m({**p0, "height": 1.0})
     p0["height"] = float(np.clip((ANTHROPOMETRY[sex]["stature"][0] - s0) / (s1 - s0), 0.05, 0.95))
 

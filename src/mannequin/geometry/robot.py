@@ -115,7 +115,8 @@ def _resolve_patch_data(path: pathlib.Path, name: str) -> pathlib.Path:
 
 
 def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
-    """Load ``config/robot.yaml`` (or ``path``) and validate it; ``ValueError`` names any problem.
+    """Load ``path`` (default: ``$MANNEQUIN_ROBOT_YAML`` or the repository's ``config/robot.yaml``)
+    and validate it; ``ValueError`` names any problem.
 
     Checks: 27 actuators ``patch_01..patch_27`` and 2 steppers (29 joints, in
     that order), finite mount points, unit directions, limits ``0 <= min <
@@ -126,7 +127,9 @@ def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
     """
     import yaml
 
-    path = pathlib.Path(path) if path else DEFAULT_PATH
+    import os
+
+    path = pathlib.Path(path or os.environ.get("MANNEQUIN_ROBOT_YAML") or DEFAULT_PATH)
     if not path.exists():
         raise ValueError(f"robot description {path} does not exist: run `mannequin design`")
     raw = yaml.safe_load(path.read_text())
