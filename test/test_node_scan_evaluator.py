@@ -171,3 +171,28 @@ def test_parameters_are_declared_validated_and_applied(evaluator):
     node._cache["x"] = None
     ok = node.set_parameters([Parameter("voxel_divisions", value=40.0)])[0]
     assert ok.successful and node.config.voxel_divisions == 40.0 and not node._cache
+
+
+def test_last_skin_marker_is_the_default_target(evaluator, body, scan):
+    """Empty target_path and target: the last /deformation/skin TRIANGLE_LIST is the target."""
+    from geometry_msgs.msg import Point
+    from visualization_msgs.msg import Marker
+
+    graph, node, client, _ = evaluator
+    v, f, _ = body
+    cloud = pointcloud2_from_points(scan.points)
+    res = _call(graph, client, scan=cloud)
+    assert not res.success and "no target" in res.message
+    marker = Marker(type=Marker.TRIANGLE_LIST, action=Marker.ADD)
+    marker.header.frame_id = "mannequin_base"
+    marker.points = [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in v[f.ravel()]]
+    pub = graph.node("skin_publisher").create_publisher(Marker, "/deformation/skin", 1)
+    deadline = time.monotonic() + 5.0
+    while node._skin is None and time.monotonic() < deadline:
+        pub.publish(marker)
+        time.sleep(0.05)
+    assert node._skin is not None and len(node._skin[0]) == len(v)  # shared corners merged back
+    res = _call(graph, client, scan=cloud)
+    assert res.success and res.trusted, res.message
+    angle, trans = pose_error(_matrix(res.scan_to_target), np.linalg.inv(scan.pose), v.mean(axis=0))
+    assert angle < math.radians(0.1) and trans < 1e-4
