@@ -167,12 +167,14 @@ def main() -> int:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     for ax, baud in zip(axes, (1000000, 115200)):
         for (label, b), v in curves.items():
             if b == baud and v.size:
                 ax.plot(np.sort(v) * 1e3, np.linspace(0, 1, v.size), label=label)
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("latency [ms]")
         ax.set_title(f"pty + emulated wire at {baud} baud")
         ax.grid(True, which="both", alpha=0.3)

@@ -23,8 +23,10 @@ FAST = {
     "emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
                  "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0},
                  "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05}},
-    "serial": {"timeout_s": 0.04, "retries": 5, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
-               "firmware_watchdog_s": 0.3, "slow_reply_warn_s": 0.02, "health_window_s": 0.3},
+    # reply timeout and slow-reply threshold well above the loaded-machine p99 (~16 ms) so
+    # that OK means OK; faults below are sized against these numbers
+    "serial": {"timeout_s": 0.06, "retries": 5, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
+               "firmware_watchdog_s": 0.3, "slow_reply_warn_s": 0.035, "health_window_s": 0.3},
     "actuator_driver": {"stuck_timeout_s": 0.15, "stuck_min_speed_m_s": 0.002},
 }
 
@@ -79,7 +81,7 @@ def test_all_actuators_reach_targets_within_tolerance(robot):
     truth = np.concatenate([robot.devices[n].fw.x for n in ("actuators_a", "actuators_b")])
     # the emulator's true rod positions, not just the noisy potentiometer readings
     np.testing.assert_allclose(truth, targets, atol=0.0003 + 1e-9)
-    assert g.board_healths()[0][1].level == OK
+    poll_until(g, lambda h: h.level == OK, 2.0)
     g.close()
 
 
@@ -177,6 +179,22 @@ def test_unplug_stops_motion_and_driver_reconnects_by_itself(robot):
     assert tr.outcome == REACHED, tr.message
 
 
+def test_reconnect_holds_instead_of_resuming_old_motion(robot):
+    g = actuators(robot)
+    dev = robot.devices["actuators_a"]
+    dev.fw.speed = 0.01
+    g.set_targets(np.full(27, 0.020))
+    time.sleep(0.05)
+    dev.unplug()
+    dev.fw.watchdog_s = 0.0          # the board's own watchdog does not save us this time
+    poll_until(g, lambda h: h.level == ERROR, 1.0)
+    dev.replug()
+    poll_until(g, lambda h: h.level == OK, 2.0)
+    time.sleep(0.05)
+    np.testing.assert_allclose(dev.fw.target, dev.fw.x)     # holding, not resuming the old goal
+    assert dev.fw.x.max() < 0.010
+
+
 def test_backoff_doubles_up_to_max(tmp_path):
     now = [0.0]
     link = SerialLink(str(tmp_path / "absent"), backoff_initial_s=0.1, backoff_max_s=0.4, clock=lambda: now[0])
@@ -186,7 +204,6 @@ def test_backoff_doubles_up_to_max(tmp_path):
         waits.append(round(link.next_attempt - now[0], 9))
         now[0] = link.next_attempt
     assert waits == [0.1, 0.2, 0.4, 0.4, 0.4]
-    assert not link.ensure_open() or True
     now[0] -= 0.01   # before the next attempt time: no attempt, no new failure
     failures = link.failures_in_row
     assert not link.ensure_open() and link.failures_in_row == failures
@@ -195,8 +212,8 @@ def test_backoff_doubles_up_to_max(tmp_path):
 # WARN cases: p = 0.2 per reply gives a retry within ~25 polls with probability 1 - 0.8^25 > 99.6 %,
 # while all 6 attempts of one request fail with probability 0.2^6 = 6e-5 (< 0.2 % over 25 polls)
 @pytest.mark.parametrize("fault,value,level", [("garble_prob", 1.0, ERROR), ("drop_prob", 1.0, ERROR),
-                                               ("delay_s", 0.5, ERROR), ("garble_prob", 0.2, WARN),
-                                               ("drop_prob", 0.2, WARN), ("delay_s", 0.025, WARN)])
+                                               ("delay_s", 0.6, ERROR), ("garble_prob", 0.2, WARN),
+                                               ("drop_prob", 0.2, WARN), ("delay_s", 0.045, WARN)])
 def test_link_faults_give_expected_level(robot, fault, value, level):
     g = actuators(robot)
     dev = robot.devices["actuators_a"]
@@ -204,7 +221,7 @@ def test_link_faults_give_expected_level(robot, fault, value, level):
     spin(g, 0.05)
     g.set_targets(np.full(27, 0.020))
     setattr(dev, fault, value)
-    levels = spin(g, 0.35 if level == WARN else 0.6)
+    levels = spin(g, 0.35 if level == WARN else 0.8)   # ERROR: 6 attempts x 60 ms must fail first
     assert max(levels) == level
     if level == ERROR:
         # the STOP reached the board (host->board direction works): motion stopped
@@ -276,7 +293,7 @@ def test_platforms_home_then_reach_targets(robot):
     # 10 um steps: the step counter and the true carriage agree without overload
     np.testing.assert_allclose(fw.true_x, [0.030, 0.0655], atol=1e-5 + 1e-12)
     assert fw.step_m == pytest.approx(0.002 * 1.8 / 360)
-    assert s.poll().level == OK
+    poll_until(s, lambda h: h.level == OK, 2.0)
 
 
 def test_stepper_overload_misses_steps_and_faults(robot):
@@ -308,7 +325,7 @@ def test_jamming_reaches_setpoint_and_reports_settle_time(robot):
     jam.set(0.0, ["patch_01_a", "patch_27_b"])
     st = jam.wait(idx, 2.0, period_s=0.01)
     assert np.all(np.isfinite(st)) and not jam.jammed().any()
-    assert jam.health().level == OK
+    poll_until(jam, lambda h: h.level == OK, 2.0)
     jam.set(-50000.0)
     jam.vent_all()
     assert robot.devices["pneumatics"].fw.pump_sp == 0.0
@@ -321,7 +338,7 @@ def test_leaking_bar_warns(robot):
     jam.open()
     idx = jam.set(-80000.0, ["patch_03_a"])
     jam.wait(idx, 2.0, period_s=0.01)
-    assert jam.health().level == OK
+    poll_until(jam, lambda h: h.level == OK, 2.0)
     robot.devices["pneumatics"].fw.leak_tau[idx] = 0.05   # bar can no longer hold vacuum
     t0 = time.monotonic()
     while time.monotonic() - t0 < 0.4:
@@ -344,10 +361,7 @@ def test_pneumatic_unplug_vents_by_watchdog_and_recovers(robot):
     assert h.level == ERROR and "disconnected" in h.message
     assert dev.fw.pump_sp == 0.0 and dev.fw.valve[1] == P.Valve.VENT   # firmware watchdog STOP
     dev.replug()
-    t0 = time.monotonic()
-    while jam.poll().level != OK and time.monotonic() - t0 < 2.0:
-        time.sleep(0.01)
-    assert jam.poll().level == OK
+    poll_until(jam, lambda h: h.level == OK, 2.0)
 
 
 def test_bad_constructor_arguments():

@@ -2,6 +2,7 @@
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from rclpy.action import ActionClient
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from conftest import wait_for_service
@@ -166,9 +168,7 @@ def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
     assert res.outcome == REACHED, res.message
 
     # topic command (forward-command style), then deactivate stops and cleanup closes
-    pub = helper.create_publisher(__import__("std_msgs.msg", fromlist=["Float64MultiArray"]).Float64MultiArray,
-                                  "/actuators/commands", 10)
-    from std_msgs.msg import Float64MultiArray
+    pub = helper.create_publisher(Float64MultiArray, "/actuators/commands", 10)
     pub.publish(Float64MultiArray(data=[0.015] * 27))
     wait(lambda: abs(robot.devices["actuators_a"].fw.x[0] - 0.015) < 1e-6, what="topic command executed")
     assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
@@ -320,7 +320,7 @@ def test_mock_hardware_fault_parameters_and_clear_service(graph, tmp_path, fast_
         Parameter("emulator_overrides", value="{emulator: {actuator: {speed_m_s: 0.05}}}")]))
     r = node.robot
     assert r.devices["actuators_a"].fw.speed == 0.05                       # override applied
-    assert (devdir / "actuators_a").resolve() == __import__("pathlib").Path(r.devices["actuators_a"].path)
+    assert (devdir / "actuators_a").resolve() == Path(r.devices["actuators_a"].path)
     results = node.set_parameters([
         Parameter("actuators_a.garble_prob", value=0.25),
         Parameter("steppers.delay_s", value=0.01),

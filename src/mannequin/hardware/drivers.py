@@ -320,6 +320,9 @@ class BoardClient:
         if v.protocol != P.PROTOCOL_VERSION:
             raise DeviceError(f"{link.device} speaks protocol {v.protocol}, expected {P.PROTOCOL_VERSION}")
         link.request(P.Cmd.SET_WATCHDOG, P.encode_u32(round(self.watchdog_s * 1000)))
+        # after any (re)connect the host has lost track of what the board was doing (a replug
+        # can come before the firmware watchdog fires): the board holds until commanded again
+        link.request(P.Cmd.STOP)
         self.version = v
 
     def open(self) -> P.Version:
@@ -396,7 +399,7 @@ class MotionBoard(BoardClient):
         self.tolerance_m = float(tolerance_m)
         self.last: MotionReading | None = None
         self.commanded = np.full(self.n, np.nan)   # last target we sent [m]
-        self._progress_ref: np.ndarray | None = None   # (position, time) where progress was last seen
+        self._progress_ref: np.ndarray | None = None   # position where progress was last seen [m]
         self._progress_t = np.zeros(self.n)
         self.stuck = np.zeros(self.n, bool)
         self._sync_commanded = False

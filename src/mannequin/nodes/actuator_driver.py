@@ -108,6 +108,7 @@ class MotionDriverNode(LifecycleNode):
         self.group: MotionGroup | None = None
         self.devices: dict[str, str] = {}
         self.state_label = "unconfigured"
+        self._closing = False
         self._goal_lock = threading.Lock()
         self._goal_serial = 0          # preemption: a running goal ends when this changes
         self._stop_reason = ""
@@ -215,7 +216,7 @@ class MotionDriverNode(LifecycleNode):
     # --------------------------------------------------------------------- loops
     def _on_control(self) -> None:
         g = self.group
-        if g is None or self.state_label != "active":
+        if g is None or self.state_label != "active" or self._closing:
             return
         g.poll()
         pos = g.positions()
@@ -231,6 +232,8 @@ class MotionDriverNode(LifecycleNode):
             self._publish_diag(g, self.state_label)
 
     def _on_diag(self) -> None:
+        if self._closing:
+            return
         g = self.group
         if g is not None and self.state_label == "inactive":
             g.poll()   # keep health truthful (and reconnect) while inactive
@@ -346,6 +349,8 @@ class MotionDriverNode(LifecycleNode):
         return self._result(CANCELED, "canceled: shutting down", tr.names, tr.measured(), tr.max_error())
 
     def destroy_node(self):
+        self._closing = True
+        self._end_goals("node destroyed")
         try:
             if self.group is not None:
                 self.group.stop(reason="node destroyed")

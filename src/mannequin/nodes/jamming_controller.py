@@ -49,6 +49,7 @@ class JammingControllerNode(LifecycleNode):
                                         "a settled bar out of band this long -> leak warning [s]")
         self.jam: JammingSystem | None = None
         self.state_label = "unconfigured"
+        self._closing = False
         self._ctl = MutuallyExclusiveCallbackGroup()
         self._io = ReentrantCallbackGroup()
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -137,7 +138,7 @@ class JammingControllerNode(LifecycleNode):
     # --------------------------------------------------------------------- loops
     def _on_state(self) -> None:
         jam = self.jam
-        if jam is None or self.state_label != "active":
+        if jam is None or self.state_label != "active" or self._closing:
             return
         h = jam.poll()
         r = jam.board.last
@@ -151,17 +152,34 @@ class JammingControllerNode(LifecycleNode):
         msg.settled = [bool(v) for v in jam.settled()]
         msg.settle_time_s = [float(v) for v in jam.settle_times()]
         msg.supply_pressure_pa = float(r.supply_pa) if r is not None else float("nan")
-        self.state_pub.publish(msg)
+        try:
+            self.state_pub.publish(msg)
+        except Exception:  # noqa: BLE001 - only while the node is being destroyed under a running timer
+            if self._closing:
+                return
+            raise
         if h.level != self._last_level:
             self._last_level = h.level
             self._publish_diag()
 
+    def destroy_node(self):
+        self._closing = True
+        if self.jam is not None:
+            self.jam.vent_all()
+            self.jam.close()
+            self.jam = None
+        return super().destroy_node()
+
     def _on_diag(self) -> None:
+        if self._closing:
+            return
         if self.jam is not None and self.state_label == "inactive":
             self.jam.poll()
         self._publish_diag()
 
     def _publish_diag(self) -> None:
+        if self._closing:
+            return
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         if self.jam is None:
