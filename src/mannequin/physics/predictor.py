@@ -31,6 +31,8 @@ FIDELITIES = ("laplacian", "fem_pass", "coupled", "reference")
 #: defaults of config/deformation_predictor.yaml (ros__parameters), flat names
 DEFAULTS = {
     "scene": "shoulder_like",          # square | shoulder_like | skin
+    "skin_resolution": "coarse",       # geometry.skin resolution of the standard mesh (scene: skin)
+    "reference_skin_resolution": "standard",
     "resolution_m": 0.012,             # in-plane element size of the standard mesh
     "reference_resolution_m": 0.006,   # finest mesh, reference level
     "default_tolerance_m": 0.002,
@@ -102,6 +104,8 @@ class Predictor:
         self.solver = CoupledSolver(scene, p["lambda_over_mu"], p["laplacian_weight"],
                                     p["asap_iterations"], p["newton_tol"], p["newton_max_iter"],
                                     sub_iterations=p["sub_iterations"])
+        # joint positions at which the scene's mesh is the rest shape (robot.rest_positions)
+        self.joint_rest = np.asarray(scene.meta.get("joint_rest", np.zeros(scene.n_joints)), float)
         self.expected_error_m = {"laplacian": float(p["expected_error_laplacian_m"]),
                                  "fem_pass": float(p["expected_error_fem_pass_m"]),
                                  "coupled": float(p["expected_error_coupled_m"]),
@@ -114,6 +118,13 @@ class Predictor:
         p = dict(DEFAULTS)
         p.update(params or {})
         kind = p["scene"]
+        if kind == "skin":
+            from mannequin.geometry.robot import load_robot
+            from mannequin.geometry.skin import build_skin
+
+            robot = load_robot()
+            return cls.from_skin(build_skin(p["skin_resolution"]), robot, p,
+                                 reference_skin=build_skin(p["reference_skin_resolution"]))
         scene = build_scene(kind, float(p["resolution_m"]))
         ref_res = float(p["reference_resolution_m"])
         return cls(scene, lambda: build_scene(kind, ref_res), p)
@@ -129,7 +140,9 @@ class Predictor:
 
         scene = scene_from_skin(skin, robot)
         ref = None if reference_skin is None else (lambda: scene_from_skin(reference_skin, robot))
-        return cls(scene, ref, params)
+        p = dict(params or {})
+        p.setdefault("scene", "skin")
+        return cls(scene, ref, p)
 
     @property
     def joint_names(self):
@@ -178,14 +191,17 @@ class Predictor:
             raise ValueError(f"joint positions must be finite; NaN/inf at {bad}")
         p = self.params
         a = self.scene.n_actuators
-        lo, hi = p["stroke_min_m"], p["stroke_max_m"]
-        bad = [f"{names[i]}={q[i]:.4g}" for i in range(a) if not lo <= q[i] <= hi]
+        lo = np.r_[np.full(a, p["stroke_min_m"]), np.full(q.size - a, p["platform_min_m"])]
+        hi = np.r_[np.full(a, p["stroke_max_m"]), np.full(q.size - a, p["platform_max_m"])]
+        if "lower_limits" in self.scene.meta:  # the robot description's own limits
+            lo = np.maximum(lo, self.scene.meta["lower_limits"])
+            hi = np.minimum(hi, self.scene.meta["upper_limits"])
+        bad = [f"{names[i]}={q[i]:.4g}" for i in range(a) if not lo[i] <= q[i] <= hi[i]]
         if bad:
-            raise ValueError(f"actuator stroke outside [{lo}, {hi}] m: {bad}")
-        lo, hi = p["platform_min_m"], p["platform_max_m"]
-        bad = [f"{names[i]}={q[i]:.4g}" for i in range(a, q.size) if not lo <= q[i] <= hi]
+            raise ValueError(f"actuator stroke outside [{lo[:a].min()}, {hi[:a].max()}] m: {bad}")
+        bad = [f"{names[i]}={q[i]:.4g}" for i in range(a, q.size) if not lo[i] <= q[i] <= hi[i]]
         if bad:
-            raise ValueError(f"platform position outside [{lo}, {hi}] m: {bad}")
+            raise ValueError(f"platform position outside [{lo[a:].min()}, {hi[a:].max()}] m: {bad}")
         return q
 
     def validate_pressures(self, bar_pressure_pa, bar_names=None):
@@ -241,7 +257,7 @@ class Predictor:
         (None: all vented); tolerance_m: accuracy needed (None: config
         default); fidelity: force a level.  Bad input raises ValueError.
         """
-        q = self.validate_joints(joint_positions_m, joint_names)
+        q = self.validate_joints(joint_positions_m, joint_names) - self.joint_rest
         pr = self.validate_pressures(bar_pressure_pa, bar_names)
         level = self.choose_fidelity(tolerance_m, fidelity)
         p = self.params
@@ -276,8 +292,14 @@ class Predictor:
                           float(np.nanmax(disp)))
 
     def linear_response(self, q0=None):
-        """Standard-mesh skin surface as x = b + A q (see CoupledSolver.linear_response)."""
-        return self.solver.linear_response(None if q0 is None else self.validate_joints(q0))
+        """Standard-mesh skin surface as x = b + A q, q the (J,) joint positions [m].
+
+        A (3 n, J), b (3 n,), rows (surface vertex, xyz) in Prediction.skin_vertices
+        order; exact for the plain Laplacian, rotations frozen at q0 if given.
+        """
+        q0r = None if q0 is None else self.validate_joints(q0) - self.joint_rest
+        a, b = self.solver.linear_response(q0r)
+        return a, b - a @ self.joint_rest
 
     def calibrate(self, samples, levels=("laplacian", "fem_pass", "coupled")):
         """Measured Hausdorff error [m] of each level against the reference, max over samples.

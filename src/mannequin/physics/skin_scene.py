@@ -1,0 +1,177 @@
+"""Scene of the real shoulder: geometry.skin.Skin + geometry.robot.RobotDescription -> Scene.
+
+Layers are built by offsetting the outer skin surface inward along its vertex
+normals (the construction of ``geometry.skin.tet_layer``), with
+``geometry.skin.prism_tets`` splitting every prism conformingly:
+
+* skin: depth 0 .. 1.5 mm, ``skin_layers`` elements through the thickness (the
+  Skin's own tet layer has one; we use >= 2 against locking, see materials.py);
+* patch p: depth 1.5 .. 3.0 mm under the skin faces whose three vertices carry
+  patch p (gap vertices, -1, separate the patches);
+* jamming bars: depth 3.0 .. 3.0 + bar_thickness_m under the patch faces inside
+  the bar's rectangle (length x width along its direction, centred where the
+  actuator rod meets the patch); two bars crossing share cells.
+
+Load path (DESIGN.md §5): actuator i pushes on the innermost bar nodes within
+``rod_radius_m`` of its rod end, along its direction; its platform's stepper
+slides it along the stepper axis.  The skin's open border (neck top, arm ends,
+waist) is free by default: the skin is a sleeve carried by the patches it is
+glued to (an assumption, the paper does not describe the border; holding it,
+``hold_border=True``, squeezes the thin skin between a fixed rim and patches
+that reach the rim and inverts elements there).
+Joint positions are measured from the robot's rest positions (the rest skin is
+the shape at ``robot.rest_positions``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .scene import BAR, PATCH, SKIN, Scene
+
+
+def _boundary_vertices(faces):
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, cnt = np.unique(e, axis=0, return_counts=True)
+    return np.unique(uniq[cnt == 1])
+
+
+def scene_from_skin(skin, robot, skin_layers=2, patch_layers=1, bar_layers=1,
+                    patch_thickness_m=1.5e-3, bar_thickness_m=2e-3, rod_radius_m=0.012,
+                    hold_border=False):
+    """Scene of the robot's skin, patches and bars; see the module docstring."""
+    from mannequin.geometry.skin import prism_tets, vertex_normals
+
+    v = np.asarray(skin.vertices, float)
+    f = np.asarray(skin.faces, np.int64)
+    n = len(v)
+    patch_v = np.asarray(skin.patch, np.int64)
+    if patch_v.max() < 0:
+        raise ValueError("skin has no patches (run `mannequin design` first)")
+    t_skin = float(robot.skin_thickness_m)
+    normal = vertex_normals(v, f)
+    n_act = len(robot.actuators)
+
+    depths = list(np.linspace(0.0, t_skin, skin_layers + 1))
+    d_patch = list(np.linspace(t_skin, t_skin + patch_thickness_m, patch_layers + 1))[1:]
+    d_bar = list(np.linspace(t_skin + patch_thickness_m, t_skin + patch_thickness_m + bar_thickness_m,
+                             bar_layers + 1))[1:]
+    levels = depths + d_patch + d_bar
+    kind = [SKIN] * skin_layers + [PATCH] * patch_layers + [BAR] * bar_layers  # layer l -> body
+
+    # a face belongs to patch p when its vertices are all p, or two are p and one is a gap
+    # vertex (coarse meshes have a single row of gap vertices between patches)
+    pf = patch_v[f]
+    top = pf.max(axis=1)
+    n_top = (pf == top[:, None]).sum(axis=1)
+    n_gap = (pf < 0).sum(axis=1)
+    face_patch = np.where((top >= 0) & (n_top + n_gap == 3) & (n_top >= 2), top, -1)
+    # bar footprints on the patch faces
+    centroid = v[f].mean(axis=1)
+    bar_names = [b.name for b in robot.bars]
+    patch_index = {a.name: a.patch for a in robot.actuators}
+    act_of_patch = {a.patch: i for i, a in enumerate(robot.actuators)}
+    centre = np.zeros((n_act, 3))
+    for i, a in enumerate(robot.actuators):
+        on = np.flatnonzero(face_patch == a.patch)
+        if on.size == 0:
+            raise ValueError(f"patch {a.patch} of {a.name} has no faces on this skin resolution")
+        centre[i] = centroid[on[np.argmin(np.linalg.norm(centroid[on] - a.rod_end_m, axis=1))]]
+    bar1 = -np.ones(len(f), np.int64)
+    bar2 = -np.ones(len(f), np.int64)
+    for b, bar in enumerate(robot.bars):
+        p = patch_index[bar.patch] if bar.patch in patch_index else int(bar.patch)
+        i = act_of_patch[p]
+        c = centre[i]
+        nrm = normal[f[np.argmin(np.linalg.norm(centroid - c, axis=1))]].mean(axis=0)
+        d = np.asarray(bar.direction, float)
+        d = d - (d @ nrm) * nrm / (nrm @ nrm)
+        d /= np.linalg.norm(d)
+        side = np.cross(nrm / np.linalg.norm(nrm), d)
+        rel = centroid - c
+        inside = ((face_patch == p) & (np.abs(rel @ d) <= 0.5 * bar.length_m)
+                  & (np.abs(rel @ side) <= 0.5 * bar.width_m))
+        bar2[inside & (bar1 >= 0)] = b
+        bar1[inside & (bar1 < 0)] = b
+
+    # nodes per (level, vertex), created where a layer needs them
+    layer_faces = []
+    for l, k in enumerate(kind):
+        if k == SKIN:
+            layer_faces.append(np.arange(len(f)))
+        elif k == PATCH:
+            layer_faces.append(np.flatnonzero(face_patch >= 0))
+        else:
+            layer_faces.append(np.flatnonzero(bar1 >= 0))
+    need = np.zeros((len(levels), n), bool)
+    for l, fl in enumerate(layer_faces):
+        need[l, f[fl].ravel()] = True
+        need[l + 1, f[fl].ravel()] = True
+    idx = -np.ones((len(levels), n), np.int64)
+    idx[need] = np.arange(int(need.sum()))
+    lv, vv = np.nonzero(need)
+    nodes = np.empty((int(need.sum()), 3))
+    nodes[idx[lv, vv]] = v[vv] - np.asarray(levels)[lv, None] * normal[vv]
+
+    tets, body, pid, bid, bid2 = [], [], [], [], []
+    for l, fl in enumerate(layer_faces):
+        if fl.size == 0:
+            continue
+        pt = prism_tets(f[fl], n)  # (3 F, 4): vertex a < n on level l, a >= n on level l + 1
+        rep = np.tile(fl, 3)
+        top = pt < n
+        tets.append(np.where(top, idx[l][np.where(top, pt, 0)], idx[l + 1][np.where(top, 0, pt - n)]))
+        body.append(np.full(len(pt), kind[l]))
+        pid.append(face_patch[rep] if kind[l] != SKIN else np.full(len(pt), -1))
+        bid.append(bar1[rep] if kind[l] == BAR else np.full(len(pt), -1))
+        bid2.append(bar2[rep] if kind[l] == BAR else np.full(len(pt), -1))
+    tets = np.concatenate(tets)
+    body, pid = np.concatenate(body), np.concatenate(pid)
+    bid, bid2 = np.concatenate(bid), np.concatenate(bid2)
+    from .neohookean import orient_tets
+
+    tets = orient_tets(nodes, tets)
+
+    if hold_border:
+        border = _boundary_vertices(f)
+        fixed = idx[: skin_layers + 1][:, border].ravel()
+        fixed = fixed[fixed >= 0]
+    else:
+        fixed = np.array([], np.int64)
+    patch_nodes = [np.unique(tets[(pid == a.patch) & (body != SKIN)]) for a in robot.actuators]
+    deepest = len(levels) - 1
+    rod_nodes = []
+    for i, a in enumerate(robot.actuators):
+        cand = np.array([], np.int64)
+        for l in range(deepest, skin_layers, -1):  # innermost existing level of this patch
+            verts = np.flatnonzero((idx[l] >= 0) & (patch_v == a.patch))
+            if verts.size:
+                dist = np.linalg.norm(v[verts] - centre[i], axis=1)
+                pick = verts[dist <= rod_radius_m]
+                if pick.size < 3:
+                    pick = verts[np.argsort(dist)[:3]]
+                cand = idx[l][pick]
+                break
+        if cand.size == 0:
+            raise ValueError(f"no rod nodes for {a.name}")
+        rod_nodes.append(cand)
+    steppers = {s.name: j for j, s in enumerate(robot.steppers)}
+    platform = np.array([steppers.get(a.platform, -1) for a in robot.actuators], np.int64)
+    platform_dir = np.array([np.asarray(s.axis, float) / np.linalg.norm(s.axis) for s in robot.steppers])
+    push = np.array([np.asarray(a.direction, float) / np.linalg.norm(a.direction) for a in robot.actuators])
+    surface_faces = idx[0][f]
+    surface_patch = np.full(n, -1, np.int64)
+    over = np.unique(f[face_patch >= 0])
+    to_act = np.full(patch_v.max() + 2, -1, np.int64)
+    for p_, i in act_of_patch.items():
+        to_act[p_] = i
+    surface_patch[over] = to_act[patch_v[over]]  # actuator index of the patch under each vertex
+    sp_local = surface_patch[np.argsort(idx[0])]  # surface nodes are idx[0] (sorted ascending)
+    scene = Scene(nodes, tets, body, pid, bid, bid2, surface_faces, fixed, rod_nodes, patch_nodes, push,
+                  platform, platform_dir, list(robot.joint_names), bar_names, name=f"skin_{skin.resolution}",
+                  resolution_m=float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1))),
+                  surface_patch=sp_local,
+                  meta={"skin_thickness_m": t_skin, "joint_rest": np.asarray(robot.rest_positions, float),
+                        "lower_limits": robot.lower_limits, "upper_limits": robot.upper_limits})
+    return scene
