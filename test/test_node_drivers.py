@@ -27,8 +27,8 @@ FAST = {
     "emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
                  "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0, "initial_position_m": 0.004},
                  "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05}},
-    "serial": {"timeout_s": 0.04, "retries": 2, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
-               "firmware_watchdog_s": 0.5, "health_window_s": 0.3},
+    "serial": {"timeout_s": 0.06, "retries": 3, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
+               "firmware_watchdog_s": 0.5, "slow_reply_warn_s": 0.035, "health_window_s": 0.3},
 }
 
 
@@ -169,8 +169,14 @@ def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
 
     # topic command (forward-command style), then deactivate stops and cleanup closes
     pub = helper.create_publisher(Float64MultiArray, "/actuators/commands", 10)
-    pub.publish(Float64MultiArray(data=[0.015] * 27))
-    wait(lambda: abs(robot.devices["actuators_a"].fw.x[0] - 0.015) < 1e-6, what="topic command executed")
+    def commanded():   # re-publish: the first message may go out before discovery matched us
+        pub.publish(Float64MultiArray(data=[0.015] * 27))
+        return abs(robot.devices["actuators_a"].fw.x[0] - 0.015) < 1e-6
+    wait(commanded, what="topic command executed")
+    # a command beyond the stroke is refused whole: the rods stay at 15 mm
+    pub.publish(Float64MultiArray(data=[0.015] * 26 + [0.021]))
+    time.sleep(0.2)
+    assert robot.devices["actuators_b"].fw.target[-1] == pytest.approx(0.015)
     assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
     assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
     assert node.group is None
