@@ -621,11 +621,16 @@ class Mannequin:
                 self._node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)]
         try:
             # Discovery needs a moment; wait until something is seen, then listen a little.
-            deadline = time.monotonic() + listen_s
-            while time.monotonic() < deadline:
-                time.sleep(0.05)
             me = self._node.get_name()
-            nodes = sorted(n for n in self._node.get_node_names() if n != me and not n.startswith("_"))
+            t0 = time.monotonic()
+            nodes: list[str] = []
+            # listen listen_s; while nothing is discovered keep looking up to timeout_s
+            while True:
+                time.sleep(0.1)
+                nodes = sorted(n for n in self._node.get_node_names() if n != me and not n.startswith("_"))
+                elapsed = time.monotonic() - t0
+                if elapsed >= listen_s and (nodes or elapsed >= max(listen_s, self.timeout_s)):
+                    break
             present = self._present()
         finally:
             for s in subs:

@@ -400,9 +400,13 @@ class ShapeCommander(Node):
                        goal_handle)
             end("actuators")
             begin("jamming", f"{int(np.sum(plan_obj.bar_pressure_pa < 0))} bars jammed")
+            bars, pressures = list(plan_obj.bar_names), [float(v) for v in plan_obj.bar_pressure_pa]
+            if pressures and np.ptp(pressures) == 0.0:
+                # one pressure for every bar: say so (empty names = every bar), which holds
+                # whatever bar naming the jamming controller uses
+                bars, pressures = [], [pressures[0]]
             r = self._call("/jamming/set", SetJamming.Request(
-                bar_names=list(plan_obj.bar_names), pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
-                wait=True, timeout_s=float(self.p["jamming_timeout_s"])),
+                bar_names=bars, pressure_pa=pressures, wait=True, timeout_s=float(self.p["jamming_timeout_s"])),
                 float(self.p["jamming_timeout_s"]) + 5.0, "jamming", goal_handle)
             if not r.success:
                 raise StageFailed("jamming", f"/jamming/set: {r.message}")

@@ -1,19 +1,27 @@
-"""Planning the imitation of a target body (ROS-free): see :mod:`mannequin.planning.planner`."""
-from .model import ShapeModel, from_predictor, robot_model
-from .planner import LsqOptions, Plan, PredictedError, per_patch_commands, plan, plan_lsq, plan_per_patch, skin_error
-from .targets import (
-    TABLE_I_RANGES,
-    Target,
-    body_from_measurements,
-    check_measurements,
-    check_near_robot,
-    imitable_ranges,
-    load_target,
-    target_from_mesh,
-)
+"""Planning the imitation of a target body (ROS-free): see :mod:`mannequin.planning.planner`.
 
-__all__ = [
-    "LsqOptions", "Plan", "PredictedError", "ShapeModel", "TABLE_I_RANGES", "Target", "body_from_measurements",
-    "check_measurements", "check_near_robot", "from_predictor", "imitable_ranges", "load_target",
-    "per_patch_commands", "plan", "plan_lsq", "plan_per_patch", "robot_model", "skin_error", "target_from_mesh",
-]
+Names are imported lazily (PEP 562) so a node can read ``TABLE_I_RANGES`` without paying for
+scipy/open3d at start-up.
+"""
+import importlib
+
+_EXPORTS = {
+    "ShapeModel": "model", "from_predictor": "model", "robot_model": "model",
+    "LsqOptions": "planner", "Plan": "planner", "PredictedError": "planner", "per_patch_commands": "planner",
+    "plan": "planner", "plan_lsq": "planner", "plan_per_patch": "planner", "skin_error": "planner",
+    "TABLE_I_RANGES": "targets", "Target": "targets", "body_from_measurements": "targets",
+    "check_measurements": "targets", "check_near_robot": "targets", "imitable_ranges": "targets",
+    "load_target": "targets", "target_from_mesh": "targets",
+    "coverage": "coverage",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name) if mod != name else \
+        importlib.import_module(f"{__name__}.{mod}")
+    globals()[name] = value
+    return value
