@@ -15,6 +15,14 @@ def test_crc_check_value():
     assert P.crc16_ccitt(b"123456789") == 0x29B1
 
 
+def test_worked_examples_in_the_spec():
+    # the bytes printed in the protocol docstring, for firmware writers to test against
+    assert P.encode_frame(P.Frame(1, P.Cmd.GET_VERSION)) == bytes.fromhex("03 01 01 01 03 44 c5 00")
+    wire = P.encode_frame(P.Frame(7, P.Cmd.SET_TARGETS, P.encode_targets([2], [12500], [30000])))
+    assert wire == bytes.fromhex("04 07 02 0a 05 01 02 d4 30 01 03 30 75 01 03 de 98 00")
+    assert P.crc16_ccitt(bytes([1, 1, 0, 0])) == 0xC544
+
+
 def test_crc_detects_every_single_bit_flip():
     body = bytes(range(40))
     ref = P.crc16_ccitt(body)
@@ -66,7 +74,7 @@ def test_corrupted_frame_dropped_then_next_frame_decoded():
     wa[3] ^= 0x10
     parser = P.StreamParser()
     assert parser.feed(bytes(wa) + P.encode_frame(b)) == [b]
-    assert parser.error_count == 1
+    assert parser.error_count == 1 and set(parser.errors) <= {"crc", "cobs", "length", "short"}
 
 
 def test_overlong_garbage_is_bounded_and_recovers():
@@ -91,8 +99,9 @@ def test_length_field_mismatch_is_rejected():
     body = bytes([1, 2, 5, 0]) + b"abc"   # claims 5 payload bytes, carries 3
     import struct
     body += struct.pack("<H", P.crc16_ccitt(body))
-    with pytest.raises(P.ProtocolError, match="length"):
+    with pytest.raises(P.ProtocolError, match="length") as info:
         P.decode_body(P.cobs_encode(body))
+    assert info.value.reason == "length"
 
 
 @given(st.lists(st.tuples(st.integers(0, 255), st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1)),

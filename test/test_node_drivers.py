@@ -315,9 +315,6 @@ def test_full_graph_as_processes(launcher, tmp_path, fast_config):
 
 
 def test_mock_hardware_fault_parameters_and_clear_service(graph, tmp_path, fast_config):
-    from rcl_interfaces.msg import Parameter as ParamMsg
-    from rcl_interfaces.srv import SetParameters
-
     from mannequin.nodes.mock_hardware import MockHardwareNode
 
     devdir = tmp_path / "dev"

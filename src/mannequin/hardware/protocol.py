@@ -95,6 +95,15 @@ Errors (``ErrorCode``)
 (SET_TARGETS on a stepper before HOME), 6 UNSUPPORTED (command not for this board
 type), 7 FAULT (board-level hardware fault).
 
+Worked examples (hex, as on the wire)
+-------------------------------------
+GET_VERSION, seq 1: body ``01 01 00 00`` + crc ``44 c5`` (0xC544 little-endian) ->
+COBS ``03 01 01 01 03 44 c5`` + delimiter ``00``.
+SET_TARGETS, seq 7, channel 2 to 12.5 mm with a 30 N limit: payload
+``01 | 02 d4 30 00 00 30 75 00 00`` ->
+wire ``04 07 02 0a 05 01 02 d4 30 01 03 30 75 01 03 de 98 00``.
+(test_hardware_protocol.py checks these bytes.)
+
 This module is pure: encode/decode functions and a streaming parser, no I/O.
 """
 
@@ -174,7 +183,12 @@ class PFlag(enum.IntFlag):
 
 
 class ProtocolError(ValueError):
-    """A frame or payload that does not follow the specification."""
+    """A frame or payload that does not follow the specification; ``reason`` is a short key
+    (``cobs``, ``short``, ``length``, ``crc``, ``payload``) for counting errors by kind."""
+
+    def __init__(self, message: str, reason: str = "payload"):
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -244,13 +258,13 @@ def cobs_decode(data: bytes) -> bytes:
     while i < n:
         code = data[i]
         if code == 0:
-            raise ProtocolError("COBS: zero byte inside frame")
+            raise ProtocolError("COBS: zero byte inside frame", "cobs")
         end = i + code
         if end > n:
-            raise ProtocolError("COBS: block runs past end of frame")
+            raise ProtocolError("COBS: block runs past end of frame", "cobs")
         block = data[i + 1:end]
         if 0 in block:
-            raise ProtocolError("COBS: zero byte inside block")
+            raise ProtocolError("COBS: zero byte inside block", "cobs")
         out += block
         i = end
         if code != 255 and i < n:
@@ -276,13 +290,13 @@ def decode_body(encoded: bytes) -> Frame:
     """Decode one COBS chunk (without the 0x00 delimiter) into a Frame; ProtocolError if invalid."""
     body = cobs_decode(encoded)
     if len(body) < MIN_BODY:
-        raise ProtocolError(f"frame body of {len(body)} bytes is shorter than {MIN_BODY}")
+        raise ProtocolError(f"frame body of {len(body)} bytes is shorter than {MIN_BODY}", "short")
     seq, cmd, length = _HEADER.unpack_from(body)
     if length != len(body) - MIN_BODY:
-        raise ProtocolError(f"length field {length} != payload size {len(body) - MIN_BODY}")
+        raise ProtocolError(f"length field {length} != payload size {len(body) - MIN_BODY}", "length")
     (crc,) = struct.unpack_from("<H", body, len(body) - 2)
     if crc != crc16_ccitt(body[:-2]):
-        raise ProtocolError("CRC mismatch")
+        raise ProtocolError("CRC mismatch", "crc")
     return Frame(seq, cmd, bytes(body[_HEADER.size:-2]))
 
 
@@ -334,7 +348,7 @@ class StreamParser:
                 frames.append(decode_body(chunk))
                 self.frames_ok += 1
             except ProtocolError as exc:
-                self._error(str(exc).split(":")[0].split(" of ")[0])
+                self._error(exc.reason)
 
     def reset(self) -> None:
         self.buffer.clear()

@@ -24,7 +24,6 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
@@ -37,7 +36,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from mannequin.hardware.config import load_config
-from mannequin.hardware.drivers import ERROR, STALE, DeviceError, Health, LimitError, boards_from_config
+from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import (CANCELED, FAULT, OUTCOME_NAMES, REACHED, REJECTED, MotionGroup,
                                            MoveTracker)
 from mannequin_interfaces.action import MoveActuators
