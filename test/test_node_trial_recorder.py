@@ -211,10 +211,12 @@ def test_sigkill_at_an_arbitrary_moment_leaves_a_readable_prefix(launcher, graph
     """Killed while messages stream in and checkpoints run every 20 ms: the bag reads back
     (recovery only for a kill inside the checkpoint's single write) and holds a gap-free
     prefix of what was sent, at least what a reader had seen before the kill."""
-    proc = _recorder_process(launcher, tmp_path, "-p", "flush_period_s:=0.02")
+    # Queues deep enough for the whole stream: the test is about the file, not about how much
+    # stall a KEEP_LAST queue absorbs on a loaded machine (a queue overflow drops the oldest).
+    proc = _recorder_process(launcher, tmp_path, "-p", "flush_period_s:=0.02", "-p", "qos_depth:=1000")
     helper = graph.node("stream_publisher")
     start = wait_for_service(helper, Trigger, "/recorder/start")
-    pub = helper.create_publisher(Float64MultiArray, "/actuators/commands", 100)
+    pub = helper.create_publisher(Float64MultiArray, "/actuators/commands", 1000)
     launcher.wait_until(lambda: pub.get_subscription_count() > 0, what="subscription", procs=[proc])
     path = _call(graph, start).message
     seen_before_kill = 0
