@@ -1,29 +1,33 @@
-"""``mannequin demo``: the graph on mock hardware imitates a population body, records the trial,
-prints the result table, writes plots into ``--out``, and exits by itself.
+"""``mannequin demo``: the graph on mock hardware imitates a body, records the trial, prints the
+result table, writes plots into ``--out``, and exits by itself.
 
-It runs the largest real end-to-end path that exists and says what it ran:
+It runs the largest real end-to-end path that exists and says what it ran (``demo_steps.json``):
 
-1. graph path: start ``mannequin_launch --mock`` (own ROS domain, localhost only), wait for
-   ``/imitate``, run a recorded trial through :class:`mannequin.client.Mannequin`, capture and
-   evaluate a scan for the heat map, stop the graph;
-2. if the graph cannot run (launcher or a node missing, or it does not come up), the same
-   pipeline in-process on the ROS-free cores (body model -> planner -> predictor -> simulated
-   scan -> registration), each step reported as ran / skipped with the reason.
+1. graph path: ``mannequin_launch --mock`` from a private copy of config/ (own ROS domain,
+   ptys, bags under ``--out``); an optional node that dies at start-up is dropped and named;
+   one recorded ``/imitate`` trial through :class:`mannequin.client.Mannequin`. When the graph
+   has no ``/scanner/capture`` the trial stops after settle and the demo scans itself: the
+   *measured* joint positions (mock hardware) -> the predictor's skin -> the simulated scanner
+   -> ``/scan/evaluate``, and says so;
+2. offline path (``--offline``, or when the graph cannot start): the same pipeline in-process
+   on the ROS-free cores.
 
-Every wait has a deadline inside ``--budget`` seconds, so the demo always exits.
-Exit code 0 when a pipeline ran to its end, 1 when a step failed, 3 when nothing could run.
+The target: a population body (``geometry.body.sample_population``) when it lies on the
+robot's skin; while the predictor runs on its stand-in scene (not the shoulder skin), the
+stand-in skin shaped by strokes drawn from the design's population stroke range
+(robot.yaml ``population_stroke_p05_m .. p95_m``) and platforms from the population body's
+shoulder width, and the demo says that too.
+
+Every wait has a deadline inside ``--budget`` seconds. Exit code 0 when a pipeline ran to its
+end, 1 when a step failed, 3 when the graph could not be reached.
 """
 from __future__ import annotations
 
 import json
 import math
 import os
-import random
-import signal
-import subprocess
 import sys
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,14 +44,17 @@ class Step:
 
 @dataclass
 class DemoLog:
-    steps: list[Step] = field(default_factory=list)
+    steps: list = field(default_factory=list)
 
     def add(self, name: str, status: str, detail: str, time_s: float = 0.0) -> Step:
-        s = Step(name, status, detail, time_s)
+        s = Step(name, status, detail, float(time_s))
         self.steps.append(s)
-        print(f"demo: {name:<14s} {status.upper():<7s} {detail}" + (f" ({time_s:.1f} s)" if time_s else ""),
+        print(f"demo: {name:<12s} {status.upper():<7s} {detail}" + (f" ({time_s:.1f} s)" if time_s else ""),
               file=sys.stderr, flush=True)
         return s
+
+    def say(self, text: str) -> None:
+        print(f"demo: {text}", file=sys.stderr, flush=True)
 
     def summary(self) -> str:
         from mannequin.cli.main import table
@@ -56,128 +63,210 @@ class DemoLog:
                      ("step", "status", "time s", "detail"))
 
 
-def demo_body(seed: int):
-    """A population body (mesh in metres, its parameters): the sampler if it exists, else the model average."""
-    from mannequin.geometry.body import BodyModel
-
-    model = BodyModel()
-    params, how = None, ""
-    try:
-        from mannequin.geometry import population  # the geometry helper's sampler
-
-        sample = population.sample_population(1, seed=seed)
-        params = sample[0] if isinstance(sample, (list, tuple)) else sample
-        how = f"population sample (seed {seed})"
-    except (ImportError, AttributeError) as exc:
-        params = {"gender": 0.5}
-        how = f"average body (population sampler not available: {exc})"
-    return model.body(params), params, how
-
-
-def _fresh_domain() -> str:
-    return str(random.SystemRandom().randint(110, 200))  # away from the tests' 1..101
-
-
 def run_demo(args) -> int:
-    out = Path(args.out)
+    out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     log = DemoLog()
     t0 = time.monotonic()
-    budget = float(args.budget)
     rc = None
     if not args.offline:
-        rc = _graph_demo(out, args, log, t0, budget)
+        rc = _graph_demo(out, args, log, t0)
     if rc is None:
-        rc = _offline_demo(out, args, log, t0, budget)
-    print("\n" + log.summary())
-    (out / "demo_steps.json").write_text(json.dumps([s.__dict__ for s in log.steps], indent=2))
-    print(f"\ndemo: results in {out.resolve()} (exit {rc}, {time.monotonic() - t0:.1f} s)")
+        rc = _offline_demo(out, args, log)
+    print("\nwhat the demo ran:\n" + log.summary())
+    (out / "demo_steps.json").write_text(json.dumps([vars(s) for s in log.steps], indent=2))
+    print(f"\ndemo: results in {out} (exit {rc}, {time.monotonic() - t0:.1f} s)")
     return rc
+
+
+# ----------------------------------------------------------------------------- target
+
+
+STAND_IN_SCENES = ("shoulder_like", "square")  # physics.predictor scenes that are not the shoulder skin
+
+
+def population_body(seed: int):
+    """(sex, params, mesh) of one population body."""
+    from mannequin.geometry.body import BodyModel, sample_population
+
+    sex, params = sample_population(2, seed=seed)[seed % 2]  # both sexes alternate with the seed
+    return sex, params, BodyModel().body(params)
+
+
+def demo_target(model, seed: int, log: DemoLog):
+    """(Target, description): a population body on the robot, else the stand-in target."""
+    from mannequin.planning import check_near_robot, target_from_mesh
+
+    sex, params, mesh = population_body(seed)
+    if model.name not in STAND_IN_SCENES:
+        body = target_from_mesh(mesh.vertices, mesh.faces, f"population body (seed {seed}, {sex})", params)
+        check_near_robot(body, model.b)
+        return body, f"population body (seed {seed}, {sex}), {len(mesh.vertices)} vertices"
+    log.say(f"the predictor runs on its stand-in scene {model.name!r}, not the shoulder skin: "
+            "a population body is not a target of this robot model")
+    from mannequin.config import load_yaml
+    from mannequin.geometry.measure import shoulder_width
+
+    robot = load_yaml("robot.yaml")
+    rng = np.random.default_rng(seed)
+    acts = robot["actuators"]
+    strokes = np.array([rng.uniform(a["population_stroke_p05_m"], a["population_stroke_p95_m"]) for a in acts])
+    rest_sw = float(robot["skin"]["rest_measurements"]["shoulder_width"])
+    sw = shoulder_width(mesh)
+    a = len(strokes)
+    q = np.r_[strokes, np.full(model.n_joints - a, 0.5 * (sw - rest_sw))]
+    q = model.clip(q)
+    x = model.predict(q, np.zeros(len(model.bar_names))) if model.predict else model.linear(q)
+    t = target_from_mesh(x, model.faces, "stand-in target")
+    return t, (f"stand-in target: the predictor's {model.name} skin at strokes drawn from the design's population "
+               f"range and platforms {q[a] * 1e3:.1f} mm from the {sex} body's shoulder width {sw * 1e3:.0f} mm "
+               f"(the predictor has no shoulder-skin scene yet)")
 
 
 # ----------------------------------------------------------------------------- graph path
 
 
-def _graph_demo(out: Path, args, log: DemoLog, t0: float, budget: float) -> int | None:
-    """Run a trial on the mock graph; None when the graph path cannot run (fall back)."""
-    try:
-        import mannequin.launching  # noqa: F401 - the project's launcher
-        import mannequin.nodes.shape_commander  # noqa: F401
-    except ImportError as exc:
-        log.add("graph", "skipped", f"cannot start the graph: {exc}")
+def _graph_demo(out: Path, args, log: DemoLog, t0: float) -> int | None:
+    """A trial on the mock graph; None when the graph cannot run (fall back to offline)."""
+    from mannequin.cli.graph import fresh_domain, start_graph
+
+    budget = float(args.budget)
+    os.environ["ROS_DOMAIN_ID"] = fresh_domain()
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    t = time.monotonic()
+    graph, nodes, why = start_graph(out, log.say, budget * 0.5,
+                                    commander={"planner.bar_candidates": ["vented"]})
+    if graph is None:
+        log.add("graph", "failed", f"{why}; see {out / 'graph.log'}", time.monotonic() - t)
         return None
+    log.add("graph", "ran", f"mannequin_launch --mock: {', '.join(nodes)} (ROS_DOMAIN_ID "
+                            f"{os.environ['ROS_DOMAIN_ID']}, log {out / 'graph.log'})", time.monotonic() - t)
+    os.environ["MANNEQUIN_CONFIG_DIR"] = str(out / "config")  # in-process model = the graph's config
+    try:
+        return _trial(out, args, log, t0, graph, nodes)
+    finally:
+        rc = graph.stop()
+        log.add("graph_down", "ran", f"graph stopped (launcher exit {rc})")
+
+
+def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
     from mannequin.cli.main import print_imitation
     from mannequin.client import GraphUnavailable, Mannequin
+    from mannequin.planning import robot_model
 
-    os.environ["ROS_DOMAIN_ID"] = _fresh_domain()
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    graph_log = open(out / "graph.log", "wb")
-    exe = Path(sys.executable).parent / "mannequin_launch"
-    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "mannequin.launching"]
-    t = time.monotonic()
-    proc = subprocess.Popen([*argv, "--mock"], stdout=graph_log, stderr=subprocess.STDOUT,
-                            env=dict(os.environ), start_new_session=True)
-    log.add("graph", "ran", f"mannequin_launch --mock, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']}, "
-                            f"log {out / 'graph.log'}")
-    try:
-        with Mannequin(node_name="mannequin_demo", timeout_s=20.0) as robot:
-            try:
-                robot.wait_until_ready(("/plan", "/imitate", "/estop"), timeout_s=min(60.0, budget / 3))
-            except GraphUnavailable as exc:
-                log.add("graph_up", "failed", f"{exc}; see {out / 'graph.log'}", time.monotonic() - t)
-                return None
-            log.add("graph_up", "ran", "commander ready", time.monotonic() - t)
-            mesh, params, how = demo_body(args.seed)
-            target = out / "target.ply"
-            mesh.export(target)
-            log.add("body", "ran", f"{how}: {len(mesh.vertices)} vertices -> {target}")
-            t = time.monotonic()
-            remaining = budget - (time.monotonic() - t0) - 15.0
+    budget = float(args.budget)
+    with Mannequin(node_name="mannequin_demo", timeout_s=20.0) as robot:
+        t = time.monotonic()
+        try:
+            robot.wait_until_ready(("/plan", "/imitate", "/estop"), timeout_s=60.0)
+        except GraphUnavailable as exc:
+            log.add("connect", "failed", str(exc), time.monotonic() - t)
+            return 3
+        present = robot.status(listen_s=0.5).available
+        model = robot_model(fidelity="laplacian")
+        target, how = demo_target(model, args.seed, log)
+        target_path = out / "target.ply"
+        import trimesh
 
-            def progress(fb):
-                print(f"  [{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}% {fb.detail}",
-                      file=sys.stderr, flush=True)
+        trimesh.Trimesh(target.vertices, target.faces, process=False).export(target_path)
+        log.add("target", "ran", f"{how} -> {target_path}", time.monotonic() - t)
+        record = "trial_recorder" in nodes
+        scan_on_graph = present.get("/scanner/capture", False)
+        t = time.monotonic()
 
-            handle = robot.imitate(str(target), record=True, wait=False, feedback_callback=progress)
-            try:
-                result = handle.result(max(remaining, 10.0)) if hasattr(handle, "result") else handle
-            except GraphUnavailable:
-                handle.cancel()
-                log.add("imitate", "failed", f"no result within the demo budget; canceled", time.monotonic() - t)
-                return 1
-            log.add("imitate", "ran" if result.success else "failed", result.message, time.monotonic() - t)
+        def progress(fb):
+            print(f"  [{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}% {fb.detail}",
+                  file=sys.stderr, flush=True)
+
+        remaining = max(20.0, budget - (time.monotonic() - t0) - 40.0)
+        handle = robot.imitate(str(target_path), record=record, skip_scan=not scan_on_graph, wait=False,
+                               feedback_callback=progress)
+        if not hasattr(handle, "result"):
+            log.add("imitate", "failed", handle.message, time.monotonic() - t)
+            return 1
+        try:
+            result = handle.result(remaining)
+        except GraphUnavailable:
+            handle.cancel()
+            log.add("imitate", "failed", "no result within the demo budget; canceled", time.monotonic() - t)
+            return 1
+        log.add("imitate", "ran" if result.success else "failed",
+                result.message + ("" if record else " (trial_recorder not running: not recorded)"),
+                time.monotonic() - t)
+        if not result.success:
             print_imitation(result)
-            (out / "result.json").write_text(json.dumps(_jsonable(result), indent=2))
-            _plot_regions(out / "regions.png", result.planned_regions, result.achieved_regions)
-            log.add("plots", "ran", f"{out / 'regions.png'}")
-            if result.success and not result.canceled:
-                t = time.monotonic()
-                try:
-                    cap = robot.capture(str((out / "scan.ply").resolve()), random_pose=True)
-                    ev = robot.evaluate(out / "scan.ply", target, heatmap_path=str(out / "heatmap.png"))
-                    log.add("heatmap", "ran" if ev.success else "failed",
-                            f"{ev.heatmap_path or ev.message}", time.monotonic() - t)
-                except (GraphUnavailable, ValueError) as exc:
-                    log.add("heatmap", "failed", str(exc), time.monotonic() - t)
-            return 0 if result.success else 1
-    finally:
-        _stop_process(proc)
-        graph_log.close()
-        log.add("graph_down", "ran", f"graph stopped (exit {proc.returncode})")
+            return 1
+        if not scan_on_graph:
+            _scan_measured_robot(out, robot, model, target, target_path, result, log, present)
+        print()
+        print_imitation(result)
+        (out / "result.json").write_text(json.dumps(_jsonable(result), indent=2))
+        _plot_regions(out / "regions.png", result.planned_regions, result.achieved_regions)
+        log.add("plots", "ran", f"{out / 'regions.png'}" + (f", {out / 'heatmap.png'}"
+                                                           if (out / "heatmap.png").exists() else ""))
+        if result.bag_path:
+            _bag_report(result.bag_path, log)
+        return 0
 
 
-def _stop_process(proc: subprocess.Popen) -> None:
-    for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-        if proc.poll() is not None:
+def _scan_measured_robot(out, robot, model, target, target_path, result, log: DemoLog, present) -> None:
+    """No scanner on the graph: scan the predicted skin at the *measured* joint positions."""
+    from mannequin.client import RegionErrorResult
+    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+
+    t = time.monotonic()
+    st = robot.status(listen_s=0.5)
+    missing = [n for n in model.joint_names if n not in st.joint_positions]
+    if missing:
+        log.add("scan", "failed", f"no measured position for {missing[:3]}...", time.monotonic() - t)
+        return
+    q = model.clip([st.joint_positions[n] for n in model.joint_names])
+    x = model.predict(q, np.asarray(result.bar_pressure_pa)) if model.predict else model.linear(q)
+    scan = simulate_scan(x, model.faces, ScannerConfig(spacing_m=0.002, seed=0))
+    import trimesh
+
+    scan_path = out / "scan.ply"
+    trimesh.PointCloud(scan.points).export(scan_path)
+    log.add("scan", "ran", f"no /scanner/capture on the graph: simulated scan ({len(scan.points)} points, random "
+                           f"pose) of the predicted skin at the measured joint positions (max |measured - "
+                           f"planned| {np.max(np.abs(q - np.asarray(result.joint_positions))) * 1e3:.2f} mm)",
+            time.monotonic() - t)
+    t = time.monotonic()
+    heat = out / "heatmap.png"
+    if present.get("/scan/evaluate", False):
+        ev = robot.evaluate(scan_path, target_path, heatmap_path=str(heat))
+        if not ev.success:
+            log.add("evaluate", "failed", ev.message, time.monotonic() - t)
             return
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait)
-        except subprocess.TimeoutExpired:
-            continue
+        result.achieved_mean_m, result.achieved_p95_m = ev.mean_m, ev.p95_m
+        result.achieved_max_m, result.achieved_hausdorff_m = ev.scan_to_target_max_m, ev.hausdorff_m
+        result.achieved_regions = ev.regions
+        where = "/scan/evaluate"
+    else:
+        from mannequin.registration import evaluate
+
+        ev = evaluate(scan.points, target.vertices, target.faces, heatmap_path=str(heat))
+        m = ev.metrics
+        result.achieved_mean_m, result.achieved_p95_m = m.scan_to_target.mean_m, m.scan_to_target.p95_m
+        result.achieved_max_m, result.achieved_hausdorff_m = m.scan_to_target.max_m, m.hausdorff_m
+        result.achieved_regions = [RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m)
+                                   for k, s in m.regions.items()]
+        where = "in-process registration (no /scan/evaluate on the graph)"
+    result.stage_names += ["scan(demo)", "evaluate(demo)"]
+    result.stage_times_s += [0.0, time.monotonic() - t]
+    log.add("evaluate", "ran", f"{where}: achieved mean {result.achieved_mean_m * 1e3:.2f} mm, p95 "
+                               f"{result.achieved_p95_m * 1e3:.2f} mm, max {result.achieved_max_m * 1e3:.2f} mm",
+            time.monotonic() - t)
+
+
+def _bag_report(bag_path: str, log: DemoLog) -> None:
+    try:
+        from mannequin.recording.bag import bag_message_counts
+
+        counts = {k: v for k, v in bag_message_counts(bag_path).items() if v}
+        log.add("bag", "ran", f"{bag_path}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    except Exception as exc:  # noqa: BLE001 - a report, not a step of the trial
+        log.add("bag", "failed", f"{bag_path}: cannot read: {exc}")
 
 
 def _jsonable(obj):
@@ -189,59 +278,48 @@ def _jsonable(obj):
 # ----------------------------------------------------------------------------- offline path
 
 
-def _offline_demo(out: Path, args, log: DemoLog, t0: float, budget: float) -> int:
-    """The pipeline in-process on the ROS-free cores, as far as they exist."""
-    t = time.monotonic()
-    mesh, params, how = demo_body(args.seed)
-    target = out / "target.ply"
-    mesh.export(target)
-    log.add("body", "ran", f"{how}: {len(mesh.vertices)} vertices -> {target}", time.monotonic() - t)
+def _offline_demo(out: Path, args, log: DemoLog) -> int:
+    """The pipeline in-process on the ROS-free cores: model -> target -> plan -> scan -> evaluate."""
+    from mannequin.client import RegionErrorResult
+    from mannequin.planning import plan, robot_model
 
-    skin_v, skin_f, what = None, None, ""
     t = time.monotonic()
     try:
-        from mannequin.planning import plan_for_mesh
-
-        plan = plan_for_mesh(mesh.vertices, mesh.faces)
-        log.add("plan", "ran", f"predicted error mean {plan.predicted.mean_m * 1e3:.2f} mm, "
-                               f"p95 {plan.predicted.p95_m * 1e3:.2f} mm, max {plan.predicted.max_m * 1e3:.2f} mm",
-                time.monotonic() - t)
-        skin_v, skin_f, what = plan.skin_vertices_m, plan.skin_faces, "predicted robot skin"
-        (out / "plan.json").write_text(json.dumps(_jsonable(plan.to_dict()), indent=2))
-        _plot_regions(out / "regions.png", plan.predicted.region_list(), [])
-    except Exception as exc:  # noqa: BLE001 - report what is missing, run the rest
-        log.add("plan", "skipped", f"planner not available: {type(exc).__name__}: {exc}", time.monotonic() - t)
-
-    if skin_v is None:
-        # Nothing can shape the robot yet: measure the scan + registration chain on the target itself.
-        skin_v, skin_f, what = mesh.vertices, mesh.faces, "target itself (no robot prediction)"
-    t = time.monotonic()
-    try:
-        from mannequin.hardware.scanner import ScannerConfig, simulate_scan
-
-        scan = simulate_scan(skin_v, skin_f, ScannerConfig(spacing_m=0.002, seed=args.seed))
-        import trimesh
-
-        trimesh.PointCloud(scan.points).export(out / "scan.ply")
-        log.add("scan", "ran", f"simulated scan of the {what}: {len(scan.points)} points, random pose",
-                time.monotonic() - t)
+        model = robot_model(fidelity="laplacian")
     except Exception as exc:  # noqa: BLE001
-        log.add("scan", "failed", f"{type(exc).__name__}: {exc}", time.monotonic() - t)
-        traceback.print_exc()
+        log.add("model", "failed", f"robot model: {type(exc).__name__}: {exc}", time.monotonic() - t)
         return 1
+    log.add("model", "ran", f"{model.name}: {model.n_vertices} skin vertices, {model.n_joints} joints",
+            time.monotonic() - t)
+    t = time.monotonic()
+    target, how = demo_target(model, args.seed, log)
+    log.add("target", "ran", how, time.monotonic() - t)
     t = time.monotonic()
     try:
-        from mannequin.registration import evaluate
-
-        ev = evaluate(scan.points, mesh.vertices, mesh.faces, heatmap_path=str(out / "heatmap.png"))
-        m = ev.metrics.scan_to_target
-        log.add("evaluate", "ran", f"scan -> target mean {m.mean_m * 1e3:.2f} mm, p95 {m.p95_m * 1e3:.2f} mm, "
-                                   f"max {m.max_m * 1e3:.2f} mm; heat map {ev.heatmap_path}", time.monotonic() - t)
-    except Exception as exc:  # noqa: BLE001
-        log.add("evaluate", "failed", f"{type(exc).__name__}: {exc}", time.monotonic() - t)
-        traceback.print_exc()
+        p = plan(model, target, "lsq")
+    except ValueError as exc:
+        log.add("plan", "failed", str(exc), time.monotonic() - t)
         return 1
-    log.add("record", "skipped", "no graph: nothing to record (the trial recorder records a running graph)")
+    log.add("plan", "ran", f"{p.message}: predicted mean {p.predicted.mean_m * 1e3:.2f} mm, p95 "
+                           f"{p.predicted.p95_m * 1e3:.2f} mm, max {p.predicted.max_m * 1e3:.2f} mm",
+            time.monotonic() - t)
+    (out / "plan.json").write_text(json.dumps(_jsonable(p.to_dict()), indent=2))
+    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+    from mannequin.registration import evaluate
+
+    t = time.monotonic()
+    scan = simulate_scan(p.skin_vertices_m, p.skin_faces, ScannerConfig(spacing_m=0.002, seed=args.seed))
+    ev = evaluate(scan.points, target.vertices, target.faces, heatmap_path=str(out / "heatmap.png"))
+    m = ev.metrics.scan_to_target
+    log.add("scan+eval", "ran", f"simulated scan of the predicted skin (no hardware): mean {m.mean_m * 1e3:.2f} mm, "
+                                f"p95 {m.p95_m * 1e3:.2f} mm, max {m.max_m * 1e3:.2f} mm", time.monotonic() - t)
+    planned = [RegionErrorResult("all", s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m)
+               for s in [p.predicted.stats]]
+    planned += [RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m) for k, s in p.predicted.regions.items()]
+    achieved = [RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m)
+                for k, s in ev.metrics.regions.items()]
+    _plot_regions(out / "regions.png", planned, achieved)
+    log.add("record", "skipped", "offline: no graph, nothing recorded")
     return 0
 
 
@@ -252,7 +330,7 @@ def _plot_regions(path: Path, planned, achieved) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [r.region for r in planned] or [r.region for r in achieved]
+    names = list(dict.fromkeys([r.region for r in planned] + [r.region for r in achieved]))
     fig, ax = plt.subplots(figsize=(7, 3.5))
     x = np.arange(len(names))
     width = 0.2
