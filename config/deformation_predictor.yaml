@@ -4,14 +4,16 @@
 # whose expected_error_*_m (Hausdorff to the reference, measured by `make bench` physics) meets it.
 deformation_predictor:
   ros__parameters:
-    scene: shoulder_like            # square (paper's 100 mm sample) | shoulder_like (27-patch stand-in)
+    scene: shoulder_like            # square (paper's 100 mm sample) | shoulder_like (27-patch stand-in) | skin (real skin)
+    skin_resolution: coarse         # scene skin: geometry.skin resolution of the standard mesh
+    reference_skin_resolution: standard
     resolution_m: 0.012             # in-plane element size of the standard mesh [m]
     reference_resolution_m: 0.006   # element size of the reference mesh [m]
     default_tolerance_m: 0.002      # used when a request says tolerance_m = 0 [m]
     coupling_tolerance_m: 0.0001    # skin/patch iteration stops below this surface change [m]
     max_couplings: 30               # skin/patch iteration limit
     newton_tol: 1.0e-6              # relative force residual of the FEM sub-solves
-    reference_newton_tol: 1.0e-10   # relative force residual of the reference solve
+    reference_newton_tol: 1.0e-9    # relative force residual of the reference solve
     newton_max_iter: 60             # Newton iteration limit per solve
     sub_iterations: 3               # Newton iterations per patch / skin sub-solve in the coupling loop
     lambda_over_mu: 20.0            # Lame lambda / mu of the silicones (nu = 0.476; moderate, against locking)

@@ -36,7 +36,10 @@ NODE_NAME = "deformation_predictor"
 CONFIG_FILE = "deformation_predictor.yaml"
 
 _DESCRIPTIONS = {
-    "scene": "scene to predict on: square (paper's 100 mm sample) | shoulder_like (27-patch stand-in)",
+    "scene": "scene to predict on: square (paper's 100 mm sample) | shoulder_like (27-patch stand-in) "
+             "| skin (the robot's skin from geometry.skin and config/robot.yaml)",
+    "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
+    "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "resolution_m": "in-plane element size of the standard mesh [m]",
     "reference_resolution_m": "element size of the reference mesh [m]",
     "default_tolerance_m": "accuracy used when a request gives tolerance_m = 0 [m]",

@@ -194,8 +194,9 @@ class CoupledSolver:
         full, _, _ = self._materials(bar_pressure_pa)
         times = {}
         t = time.perf_counter()
+        notes = []
         if x0 is None:
-            x0 = self.laplacian_positions(q)
+            x0 = self.admissible_start(q, notes)
             times["laplacian"] = time.perf_counter() - t
             t = time.perf_counter()
         fixed = np.concatenate([self.scene.fixed_nodes, self.rods])
@@ -204,7 +205,7 @@ class CoupledSolver:
                                   max_iter=max_iter or self.newton_max_iter,
                                   tol=tol or self.newton_tol)
         times["fem"] = time.perf_counter() - t
-        return SolveReport(res.x, res.converged, res.iterations, res.residual, res.reason,
+        return SolveReport(res.x, res.converged, res.iterations, res.residual, "; ".join(notes + [res.reason]),
                            times, 0, res.iterations)
 
     def solve_coupled(self, q, bar_pressure_pa, tol_m=1e-4, max_couplings=30, one_pass=False,

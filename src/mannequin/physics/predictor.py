@@ -37,7 +37,7 @@ DEFAULTS = {
     "reference_resolution_m": 0.006,   # finest mesh, reference level
     "default_tolerance_m": 0.002,
     "coupling_tolerance_m": 1.0e-4,    # surface change that ends the coupling iteration
-    "reference_newton_tol": 1.0e-10,
+    "reference_newton_tol": 1.0e-9,
     "newton_tol": 1.0e-6,
     "newton_max_iter": 60,
     "sub_iterations": 3,

@@ -60,13 +60,16 @@ def scene_from_skin(skin, robot, skin_layers=2, patch_layers=1, bar_layers=1,
     levels = depths + d_patch + d_bar
     kind = [SKIN] * skin_layers + [PATCH] * patch_layers + [BAR] * bar_layers  # layer l -> body
 
-    # a face belongs to patch p when its vertices are all p, or two are p and one is a gap
-    # vertex (coarse meshes have a single row of gap vertices between patches)
+    # a face belongs to patch p when its three vertices are p (gap vertices, -1, keep the
+    # patches apart); a patch too small for that on a coarse mesh also takes the faces
+    # with two p vertices and one gap vertex
     pf = patch_v[f]
+    face_patch = np.where((pf == pf[:, :1]).all(axis=1), pf[:, 0], -1)
     top = pf.max(axis=1)
-    n_top = (pf == top[:, None]).sum(axis=1)
-    n_gap = (pf < 0).sum(axis=1)
-    face_patch = np.where((top >= 0) & (n_top + n_gap == 3) & (n_top >= 2), top, -1)
+    relaxed = (top >= 0) & ((pf == top[:, None]).sum(axis=1) == 2) & ((pf < 0).sum(axis=1) == 1)
+    for a in robot.actuators:
+        if not np.any(face_patch == a.patch):
+            face_patch[relaxed & (top == a.patch) & (face_patch < 0)] = a.patch
     # bar footprints on the patch faces
     centroid = v[f].mean(axis=1)
     bar_names = [b.name for b in robot.bars]
