@@ -134,7 +134,8 @@ def test_bar_closed_loop_holds_band_and_leak_pulls_it_out():
     params = dict(CFG["emulator"]["pneumatic"])
     fw = PneumaticFirmware(2, params, LIM, now=0.0)
     req(fw, P.Cmd.SET_SUPPLY, P.encode_supply(600000, -80000))
-    req(fw, P.Cmd.SET_PRESSURE, P.encode_channel_values([0, 1], [-40000, -40000], wide=True))
+    fw.step(3.0)     # supply settled first: the closed loop must still start from rest
+    req(fw, P.Cmd.SET_PRESSURE, P.encode_channel_values([0, 1], [-40000, -40000], wide=True), now=3.0)
     fw.step(6.0)
     band = params["band_pa"]
     assert abs(fw.p[0] + 40000) <= band and abs(fw.p[1] + 40000) <= band

@@ -129,6 +129,9 @@ class BoardFirmware:
         dt = now - self.t
         if dt <= 0:
             return
+        if self.at_rest():
+            self.t = now   # nothing evolves: skip the substeps (keeps an idle emulator cheap)
+            return
         nsub = int(np.ceil(dt / _SUBSTEP_S))
         h = dt / nsub
         for _ in range(nsub):
@@ -141,6 +144,10 @@ class BoardFirmware:
         return ch
 
     # subclass API
+    def at_rest(self) -> bool:
+        """True when physics would not change the state (no motion, nothing relaxing)."""
+        return False
+
     def command(self, cmd: int, payload: bytes) -> bytes:  # pragma: no cover - abstract
         raise _Reject(P.ErrorCode.UNSUPPORTED)
 
@@ -201,6 +208,9 @@ class ActuatorFirmware(BoardFirmware):
 
     def load_n(self) -> np.ndarray:
         return self.k_load * self.x + self.ext_load_n
+
+    def at_rest(self) -> bool:
+        return not self.v.any() and bool(np.all(self.target == self.x))
 
     def physics(self, dt: float) -> None:
         x, v = _trapezoid(self.x, self.v, self.target, self.speed, self.accel, dt)
@@ -321,6 +331,9 @@ class StepperFirmware(BoardFirmware):
                 self.v[detect] = 0.0
                 self.missed_run[detect] = 0
 
+    def at_rest(self) -> bool:
+        return not self.v.any() and not self.homing.any() and bool(np.all(self.target == self.cmd_x))
+
     def stop(self) -> None:
         self.target = self.cmd_x.copy()
         self.v[:] = 0.0
@@ -390,8 +403,16 @@ class PneumaticFirmware(BoardFirmware):
     def p_line(self) -> float:
         return max(self.reg_sp, -self.k_ej * self.p_supply)
 
+    def at_rest(self) -> bool:
+        # vented/held bars at atmosphere and the pump at its setpoint: nothing changes
+        return (self.p_supply == self.pump_sp and bool(np.all(self.valve != P.Valve.VACUUM))
+                and bool(np.all(np.abs(self.p) < 0.01))
+                and not np.any(self.auto & (np.abs(self.p - self.setpoint) > self.band)))
+
     def physics(self, dt: float) -> None:
         self.p_supply = min(self.pump_sp + (self.p_supply - self.pump_sp) * np.exp(-dt / self.tau_pump), self.pump_max)
+        if abs(self.p_supply - self.pump_sp) < 0.5:
+            self.p_supply = self.pump_sp   # converged below the sensor resolution
         # closed loop with hysteresis for bars in AUTO
         a = self.auto
         hi = a & (self.p > self.setpoint + self.band)
@@ -467,7 +488,7 @@ class PtyDevice:
     """
 
     def __init__(self, firmware: BoardFirmware, link_path: str | None = None,
-                 reply_delay_s: float = 0.0005, tick_s: float = 0.002, seed: int = 1,
+                 reply_delay_s: float = 0.0005, tick_s: float = 0.02, seed: int = 1,
                  baud: float | None = None):
         self.fw = firmware
         self.baud = float(baud) if baud else None
