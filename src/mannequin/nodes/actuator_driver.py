@@ -108,6 +108,7 @@ class MotionDriverNode(LifecycleNode):
         self.devices: dict[str, str] = {}
         self.state_label = "unconfigured"
         self._closing = False
+        self._cb_lock = threading.Lock()
         self._goal_lock = threading.Lock()
         self._goal_serial = 0          # preemption: a running goal ends when this changes
         self._stop_reason = ""
@@ -214,8 +215,13 @@ class MotionDriverNode(LifecycleNode):
 
     # --------------------------------------------------------------------- loops
     def _on_control(self) -> None:
+        with self._cb_lock:   # destroy_node waits for a running loop instead of pulling handles from under it
+            if not self._closing:
+                self._control_step()
+
+    def _control_step(self) -> None:
         g = self.group
-        if g is None or self.state_label != "active" or self._closing:
+        if g is None or self.state_label != "active":
             return
         g.poll()
         pos = g.positions()
@@ -231,12 +237,13 @@ class MotionDriverNode(LifecycleNode):
             self._publish_diag(g, self.state_label)
 
     def _on_diag(self) -> None:
-        if self._closing:
-            return
-        g = self.group
-        if g is not None and self.state_label == "inactive":
-            g.poll()   # keep health truthful (and reconnect) while inactive
-        self._publish_diag(g, self.state_label)
+        with self._cb_lock:
+            if self._closing:
+                return
+            g = self.group
+            if g is not None and self.state_label == "inactive":
+                g.poll()   # keep health truthful (and reconnect) while inactive
+            self._publish_diag(g, self.state_label)
 
     def _publish_diag(self, group: MotionGroup | None, state: str) -> None:
         arr = DiagnosticArray()
@@ -350,6 +357,7 @@ class MotionDriverNode(LifecycleNode):
     def destroy_node(self):
         self._closing = True
         self._end_goals("node destroyed")
+        self._cb_lock.acquire(timeout=2.0)
         try:
             if self.group is not None:
                 self.group.stop(reason="node destroyed")

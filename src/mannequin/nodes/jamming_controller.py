@@ -14,6 +14,7 @@ deactivate vents every bar and stops the pump; cleanup closes the port.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -50,6 +51,7 @@ class JammingControllerNode(LifecycleNode):
         self.jam: JammingSystem | None = None
         self.state_label = "unconfigured"
         self._closing = False
+        self._cb_lock = threading.Lock()
         self._ctl = MutuallyExclusiveCallbackGroup()
         self._io = ReentrantCallbackGroup()
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -137,8 +139,13 @@ class JammingControllerNode(LifecycleNode):
 
     # --------------------------------------------------------------------- loops
     def _on_state(self) -> None:
+        with self._cb_lock:   # destroy_node waits for a running callback
+            if not self._closing:
+                self._state_step()
+
+    def _state_step(self) -> None:
         jam = self.jam
-        if jam is None or self.state_label != "active" or self._closing:
+        if jam is None or self.state_label != "active":
             return
         h = jam.poll()
         r = jam.board.last
@@ -152,18 +159,14 @@ class JammingControllerNode(LifecycleNode):
         msg.settled = [bool(v) for v in jam.settled()]
         msg.settle_time_s = [float(v) for v in jam.settle_times()]
         msg.supply_pressure_pa = float(r.supply_pa) if r is not None else float("nan")
-        try:
-            self.state_pub.publish(msg)
-        except Exception:  # noqa: BLE001 - only while the node is being destroyed under a running timer
-            if self._closing:
-                return
-            raise
+        self.state_pub.publish(msg)
         if h.level != self._last_level:
             self._last_level = h.level
             self._publish_diag()
 
     def destroy_node(self):
         self._closing = True
+        self._cb_lock.acquire(timeout=2.0)
         if self.jam is not None:
             self.jam.vent_all()
             self.jam.close()
@@ -171,11 +174,12 @@ class JammingControllerNode(LifecycleNode):
         return super().destroy_node()
 
     def _on_diag(self) -> None:
-        if self._closing:
-            return
-        if self.jam is not None and self.state_label == "inactive":
-            self.jam.poll()
-        self._publish_diag()
+        with self._cb_lock:
+            if self._closing:
+                return
+            if self.jam is not None and self.state_label == "inactive":
+                self.jam.poll()
+            self._publish_diag()
 
     def _publish_diag(self) -> None:
         if self._closing:
