@@ -147,6 +147,15 @@ class ImitationResult(_Result):
 
     @classmethod
     def from_msg(cls, r, canceled: bool = False) -> "ImitationResult":
+        out = cls._from_msg(r, canceled)
+        if "evaluate" not in out.stage_names or not out.success:  # not measured: no numbers, not zeros
+            out.achieved_mean_m = out.achieved_p95_m = out.achieved_max_m = out.achieved_hausdorff_m = math.nan
+        if "plan" not in out.stage_names or not out.joint_names:
+            out.planned_mean_m = out.planned_p95_m = out.planned_max_m = math.nan
+        return out
+
+    @classmethod
+    def _from_msg(cls, r, canceled: bool = False) -> "ImitationResult":
         return cls(bool(r.success), r.message, r.failed_stage, list(r.joint_names),
                    [float(v) for v in r.joint_positions], list(r.bar_names),
                    [float(v) for v in r.bar_pressure_pa], float(r.planned_mean_m), float(r.planned_p95_m),
@@ -473,7 +482,14 @@ class Mannequin:
             raise GraphUnavailable(f"not on the graph after {timeout_s:.1f} s: {', '.join(missing)}")
 
     def _present(self) -> dict[str, bool]:
-        services = {n for n, _ in self._node.get_service_names_and_types()}
+        # Servers only: the graph-wide service list also names services that merely have a
+        # client (a client creates the request topic), which is not "available".
+        services = set()
+        for name, ns in self._node.get_node_names_and_namespaces():
+            try:
+                services.update(n for n, _ in self._node.get_service_names_and_types_by_node(name, ns))
+            except Exception:  # noqa: BLE001 - the node left between the two calls
+                continue
         out = {}
         for name, (kind, _) in GRAPH_API.items():
             probe = f"{name}/_action/send_goal" if kind == "action" else name

@@ -158,7 +158,10 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
     with Mannequin(node_name="mannequin_demo", timeout_s=20.0) as robot:
         t = time.monotonic()
         try:
-            robot.wait_until_ready(("/plan", "/imitate", "/estop"), timeout_s=60.0)
+            needed = ["/plan", "/imitate", "/estop"]
+            needed += ["/scan/evaluate"] if "scan_evaluator" in nodes else []
+            needed += ["/recorder/start", "/recorder/stop"] if "trial_recorder" in nodes else []
+            robot.wait_until_ready(needed, timeout_s=60.0)
         except GraphUnavailable as exc:
             log.add("connect", "failed", str(exc), time.monotonic() - t)
             return 3

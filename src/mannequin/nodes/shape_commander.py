@@ -383,7 +383,7 @@ class ShapeCommander(Node):
             self._check_cancel(goal_handle, "plan")
             # -- predict: the graph's predictor cross-checks the plan (and shows it in RViz)
             begin("predict", f"planned p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm")
-            detail = self._predict_stage(plan_obj, goal_handle)
+            detail = self._predict_stage(plan_obj, target, goal_handle)
             feedback("predict", detail, 1.0)
             end("predict")
             # -- motion
@@ -494,7 +494,7 @@ class ShapeCommander(Node):
         if self._estop.is_set():
             raise StageFailed(stage, "emergency stop")
 
-    def _predict_stage(self, plan_obj, goal_handle) -> str:
+    def _predict_stage(self, plan_obj, target, goal_handle) -> str:
         """Ask /deformation/predict for the planned commands (marker for RViz); a missing
         service is reported, not fatal: the plan already carries the planner's prediction."""
         c = self._srv["/deformation/predict"]
@@ -507,8 +507,19 @@ class ShapeCommander(Node):
         r = self._wait(c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle)
         if not r.success:
             raise StageFailed("predict", f"/deformation/predict refused the plan: {r.message}")
-        return (f"graph predictor ({r.fidelity_used}): max displacement {r.max_displacement_m * 1e3:.1f} mm, "
-                f"converged {r.converged}")
+        detail = f"graph predictor ({r.fidelity_used}, converged {r.converged})"
+        if r.skin.vertices and r.skin.triangles:
+            from mannequin.client import mesh_from_msg
+            from mannequin.planning import skin_error
+            from mannequin.registration.metrics import TargetSurface
+
+            v, _ = mesh_from_msg(r.skin)
+            e = skin_error(v, TargetSurface(target.vertices, target.faces))
+            detail += (f": skin -> target mean {e.mean_m * 1e3:.2f} mm, p95 {e.p95_m * 1e3:.2f} mm, "
+                       f"max {e.max_m * 1e3:.2f} mm (planner {plan_obj.fidelity}: p95 "
+                       f"{plan_obj.predicted.p95_m * 1e3:.2f} mm)")
+        self.get_logger().info(f"predict stage: {detail}")
+        return detail
 
 
 def _region_dict(r) -> dict:
