@@ -9,8 +9,8 @@ skin:
   gap_width_m: 0.006
   patch_data: robot_patches.npz
   resolutions: [draft, coarse, standard, fine]
-  rest_measurements: {shoulder_width: 0.408216, shoulder_slope: 0.194757, shoulder_thickness: 0.196785, neck_circumference: 0.345384,
-    arm_circumference: 0.269601, chest_circumference: 0.832207}
+  rest_measurements: {shoulder_width: 0.4093, shoulder_slope: 0.347875, shoulder_thickness: 0.199559, neck_circumference: 0.344887,
+    arm_circumference: 0.262873, chest_circumference: 0.81887}
   paper_robot_measurements: {shoulder_width: 0.322, shoulder_slope: 0.349066, shoulder_thickness: 0.195, neck_circumference: 0.31,
     arm_circumference: 0.291}
 joints: [patch_01, patch_02, patch_03, patch_04, patch_05, patch_06, patch_07, patch_08, patch_09, patch_10, patch_11,
@@ -21,461 +21,461 @@ actuators:
   patch: 0
   region: neck
   platform: neck
-  mount_point_m: [-0.00444, 0.025262, 0.23016]
-  rod_end_m: [-0.029232, 0.048633, 0.265376]
-  direction: [-0.50596, 0.476947, 0.718698]
-  patch_centroid_m: [-0.0307, 0.04994, 0.267643]
-  patch_normal: [-0.489155, 0.435759, 0.75554]
-  mean_rotation_xyzw: [-0.001227, -0.00083, 8.5e-05, 0.999999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.009
-  max_thrust_n: 30.0
-  population_stroke_p05_m: 0.000672
-  population_stroke_p95_m: 0.017556
-  population_within_limits: 0.96
-- name: patch_02
-  patch: 1
-  region: neck
-  platform: neck
-  mount_point_m: [-0.01637, 0.0, 0.259754]
-  rod_end_m: [0.033609, -0.0, 0.25831]
-  direction: [0.999583, -1.0e-06, -0.028862]
-  patch_centroid_m: [0.036608, -0.0, 0.258212]
-  patch_normal: [0.99946, -0.0, -0.032859]
-  mean_rotation_xyzw: [0.0, 0.004453, 0.0, 0.99999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.01
-  max_thrust_n: 30.0
-  population_stroke_p05_m: 0.004472
-  population_stroke_p95_m: 0.016407
-  population_within_limits: 1.0
-- name: patch_03
-  patch: 2
-  region: neck
-  platform: neck
-  mount_point_m: [-0.00444, -0.025263, 0.23016]
-  rod_end_m: [-0.029232, -0.048633, 0.265376]
-  direction: [-0.50596, -0.476944, 0.718699]
-  patch_centroid_m: [-0.0307, -0.04994, 0.267643]
-  patch_normal: [-0.489155, -0.435759, 0.75554]
-  mean_rotation_xyzw: [0.001227, -0.00083, -8.5e-05, 0.999999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.009
-  max_thrust_n: 30.0
-  population_stroke_p05_m: 0.000672
-  population_stroke_p95_m: 0.017556
-  population_within_limits: 0.96
-- name: patch_04
-  patch: 3
-  region: shoulder
-  platform: platform_left
-  mount_point_m: [-0.029968, 0.056727, 0.19664]
-  rod_end_m: [-0.080885, 0.057385, 0.204343]
-  direction: [-0.98867, 0.012768, 0.149559]
-  patch_centroid_m: [-0.083807, 0.057311, 0.205018]
-  patch_normal: [-0.974015, -0.024494, 0.225155]
-  mean_rotation_xyzw: [-4.4e-05, 7.1e-05, -0.000535, 1.0]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0115
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.002684
-  population_stroke_p95_m: 0.031929
-  population_within_limits: 0.68
-- name: patch_05
-  patch: 4
-  region: shoulder
-  platform: platform_left
-  mount_point_m: [-0.001951, 0.045311, 0.200825]
-  rod_end_m: [0.047, 0.043134, 0.200975]
-  direction: [0.999007, -0.044438, 0.003066]
-  patch_centroid_m: [0.049616, 0.043545, 0.202386]
-  patch_normal: [0.87178, 0.136909, 0.470378]
-  mean_rotation_xyzw: [-0.000226, -0.0005, 0.000252, 1.0]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.009
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001815
-  population_stroke_p95_m: 0.021049
-  population_within_limits: 0.865
-- name: patch_06
-  patch: 5
-  region: shoulder
-  platform: platform_left
-  mount_point_m: [-0.018213, 0.150297, 0.164146]
-  rod_end_m: [-0.014599, 0.142401, 0.21237]
-  direction: [0.07374, -0.161159, 0.98417]
-  patch_centroid_m: [-0.014235, 0.143607, 0.215092]
-  patch_normal: [0.121477, 0.402101, 0.907501]
-  mean_rotation_xyzw: [-0.000619, -0.000472, 0.000523, 1.0]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.009
-  max_thrust_n: 30.0
-  population_stroke_p05_m: 0.00109
-  population_stroke_p95_m: 0.018347
-  population_within_limits: 0.975
-- name: patch_07
-  patch: 6
-  region: chest
-  platform: platform_left
-  mount_point_m: [0.045999, 0.064458, 0.072694]
-  rod_end_m: [0.094839, 0.071413, 0.068615]
-  direction: [0.986647, 0.14049, -0.082403]
-  patch_centroid_m: [0.097834, 0.071578, 0.068633]
-  patch_normal: [0.998471, 0.054943, 0.006053]
-  mean_rotation_xyzw: [0.001296, -0.002204, 0.00127, 0.999996]
+  mount_point_m: [-0.007409, 0.025934, 0.223435]
+  rod_end_m: [-0.027349, 0.048428, 0.262763]
+  direction: [-0.402829, 0.454421, 0.7945]
+  patch_centroid_m: [-0.028737, 0.049889, 0.264985]
+  patch_normal: [-0.462487, 0.48709, 0.740844]
+  mean_rotation_xyzw: [-0.001026, -0.000248, -4.6e-05, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.0095
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.006774
-  population_stroke_p95_m: 0.024071
+  population_stroke_p05_m: -1.2e-05
+  population_stroke_p95_m: 0.018452
+  population_within_limits: 0.92
+- name: patch_02
+  patch: 1
+  region: neck
+  platform: neck
+  mount_point_m: [-0.011142, -0.0, 0.23614]
+  rod_end_m: [0.033429, -0.0, 0.258799]
+  direction: [0.891414, 0.0, 0.453189]
+  patch_centroid_m: [0.036428, -0.0, 0.258719]
+  patch_normal: [0.999644, -0.0, -0.026665]
+  mean_rotation_xyzw: [0.0, 0.004437, 0.0, 0.99999]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.01
+  max_thrust_n: 30.0
+  population_stroke_p05_m: 0.000637
+  population_stroke_p95_m: 0.018276
+  population_within_limits: 0.94
+- name: patch_03
+  patch: 2
+  region: neck
+  platform: neck
+  mount_point_m: [-0.007409, -0.025934, 0.223435]
+  rod_end_m: [-0.027349, -0.048428, 0.262763]
+  direction: [-0.402828, -0.45442, 0.794501]
+  patch_centroid_m: [-0.028737, -0.049889, 0.264985]
+  patch_normal: [-0.462487, -0.48709, 0.740844]
+  mean_rotation_xyzw: [0.001026, -0.000248, 4.6e-05, 0.999999]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0095
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -1.2e-05
+  population_stroke_p95_m: 0.018452
+  population_within_limits: 0.92
+- name: patch_04
+  patch: 3
+  region: shoulder
+  platform: platform_left
+  mount_point_m: [-0.033901, 0.052711, 0.181652]
+  rod_end_m: [-0.084303, 0.053366, 0.18474]
+  direction: [-0.998045, 0.012954, 0.061146]
+  patch_centroid_m: [-0.087268, 0.053213, 0.185169]
+  patch_normal: [-0.988447, -0.050825, 0.142791]
+  mean_rotation_xyzw: [-6.7e-05, -0.000508, -0.000721, 1.0]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0105
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.004724
+  population_stroke_p95_m: 0.031386
+  population_within_limits: 0.685
+- name: patch_05
+  patch: 4
+  region: shoulder
+  platform: platform_left
+  mount_point_m: [0.003994, 0.034785, 0.172857]
+  rod_end_m: [0.050667, 0.046178, 0.191408]
+  direction: [0.906267, 0.221216, 0.3602]
+  patch_centroid_m: [0.05326, 0.046693, 0.192824]
+  patch_normal: [0.864541, 0.171915, 0.472244]
+  mean_rotation_xyzw: [-0.000229, -0.001059, 0.000269, 0.999999]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0115
+  max_thrust_n: 30.0
+  population_stroke_p05_m: 0.000972
+  population_stroke_p95_m: 0.019243
+  population_within_limits: 0.945
+- name: patch_06
+  patch: 5
+  region: shoulder
+  platform: platform_left
+  mount_point_m: [-0.008684, 0.100012, 0.149843]
+  rod_end_m: [-0.006887, 0.146579, 0.176122]
+  direction: [0.033594, 0.870402, 0.491195]
+  patch_centroid_m: [-0.006125, 0.148369, 0.178405]
+  patch_normal: [0.253994, 0.596824, 0.76111]
+  mean_rotation_xyzw: [-6.9e-05, -0.000105, 0.000179, 1.0]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0135
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -2.5e-05
+  population_stroke_p95_m: 0.018364
+  population_within_limits: 0.93
+- name: patch_07
+  patch: 6
+  region: chest
+  platform: platform_left
+  mount_point_m: [0.027506, 0.055388, 0.078562]
+  rod_end_m: [0.057083, 0.092204, 0.052375]
+  direction: [0.547724, 0.681788, -0.484937]
+  patch_centroid_m: [0.058997, 0.094499, 0.052115]
+  patch_normal: [0.638049, 0.765098, -0.086712]
+  mean_rotation_xyzw: [-0.003582, 0.00593, 0.002775, 0.999972]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.014
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.002757
+  population_stroke_p95_m: 0.025051
   population_within_limits: 0.715
 - name: patch_08
   patch: 7
   region: chest
   platform: platform_left
-  mount_point_m: [0.040204, 0.057217, 0.097306]
-  rod_end_m: [0.084251, 0.083835, 0.099218]
-  direction: [0.855274, 0.516845, 0.037118]
-  patch_centroid_m: [0.087028, 0.084717, 0.09993]
-  patch_normal: [0.925761, 0.294269, 0.237427]
-  mean_rotation_xyzw: [-0.001511, 0.006497, 0.002162, 0.999975]
+  mount_point_m: [0.052012, 0.053204, 0.072123]
+  rod_end_m: [0.088522, 0.082821, 0.093149]
+  direction: [0.708933, 0.575084, 0.40828]
+  patch_centroid_m: [0.091268, 0.083757, 0.093912]
+  patch_normal: [0.915356, 0.312238, 0.254227]
+  mean_rotation_xyzw: [-0.001505, 0.006165, 0.002689, 0.999976]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.004076
-  population_stroke_p95_m: 0.02246
-  population_within_limits: 0.79
+  population_stroke_p05_m: -0.007227
+  population_stroke_p95_m: 0.023856
+  population_within_limits: 0.695
 - name: patch_09
   patch: 8
   region: chest
   platform: platform_left
-  mount_point_m: [0.008346, 0.089853, 0.101768]
-  rod_end_m: [0.044621, 0.121266, 0.079267]
-  direction: [0.684439, 0.592704, -0.424552]
-  patch_centroid_m: [0.046679, 0.123334, 0.078567]
-  patch_normal: [0.685996, 0.689123, -0.233493]
-  mean_rotation_xyzw: [-0.00235, 0.005046, 0.002581, 0.999981]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.013
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001006
-  population_stroke_p95_m: 0.019314
-  population_within_limits: 0.9
-- name: patch_10
-  patch: 9
-  region: back
-  platform: platform_left
-  mount_point_m: [0.00742, 0.176207, 0.137511]
-  rod_end_m: [-0.0369, 0.169585, 0.115334]
-  direction: [-0.886415, -0.132442, -0.44354]
-  patch_centroid_m: [-0.03873, 0.169765, 0.112964]
-  patch_normal: [-0.609967, 0.05989, -0.79016]
-  mean_rotation_xyzw: [-0.006111, -0.001851, -0.001049, 0.999979]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.01
-  max_thrust_n: 30.0
-  population_stroke_p05_m: 0.000706
-  population_stroke_p95_m: 0.02202
-  population_within_limits: 0.885
-- name: patch_11
-  patch: 10
-  region: back
-  platform: platform_left
-  mount_point_m: [-0.034808, 0.058547, 0.125632]
-  rod_end_m: [-0.084265, 0.059914, 0.124098]
-  direction: [-0.999138, 0.02761, -0.030998]
-  patch_centroid_m: [-0.087252, 0.060076, 0.123871]
-  patch_normal: [-0.995653, 0.054182, -0.075756]
-  mean_rotation_xyzw: [9.1e-05, -0.000586, -0.000984, 0.999999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0095
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.007826
-  population_stroke_p95_m: 0.033556
-  population_within_limits: 0.62
-- name: patch_12
-  patch: 11
-  region: back
-  platform: platform_left
-  mount_point_m: [-0.023674, 0.05826, 0.074805]
-  rod_end_m: [-0.051995, 0.08756, 0.042501]
-  direction: [-0.544618, 0.563448, -0.621223]
-  patch_centroid_m: [-0.054174, 0.089587, 0.042128]
-  patch_normal: [-0.726456, 0.675879, -0.1243]
-  mean_rotation_xyzw: [0.003695, 0.001097, 0.002074, 0.99999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.012
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.008468
-  population_stroke_p95_m: 0.026547
-  population_within_limits: 0.51
-- name: patch_13
-  patch: 12
-  region: upper_arm
-  platform: platform_left
-  mount_point_m: [-0.018279, 0.195015, 0.118778]
-  rod_end_m: [-0.029625, 0.229591, 0.15451]
-  direction: [-0.222458, 0.677962, 0.700628]
-  patch_centroid_m: [-0.03103, 0.231796, 0.155981]
-  patch_normal: [-0.468437, 0.734919, 0.490368]
-  mean_rotation_xyzw: [0.000359, -0.003621, 0.002983, 0.999989]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.011
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.00805
-  population_stroke_p95_m: 0.018269
-  population_within_limits: 0.81
-- name: patch_14
-  patch: 13
-  region: upper_arm
-  platform: platform_left
-  mount_point_m: [0.006607, 0.229952, 0.072927]
-  rod_end_m: [-0.012645, 0.278851, 0.060508]
-  direction: [-0.356511, 0.905545, -0.229974]
-  patch_centroid_m: [-0.014802, 0.280873, 0.061019]
-  patch_normal: [-0.718919, 0.673933, 0.170204]
-  mean_rotation_xyzw: [-0.000205, 0.00166, 0.000918, 0.999998]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.014
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.008093
-  population_stroke_p95_m: 0.02567
-  population_within_limits: 0.73
-- name: patch_15
-  patch: 14
-  region: upper_arm
-  platform: platform_left
-  mount_point_m: [-0.009662, 0.255682, 0.081272]
-  rod_end_m: [0.015225, 0.232279, 0.11499]
-  direction: [0.518498, -0.487568, 0.702451]
-  patch_centroid_m: [0.018155, 0.231912, 0.11446]
-  patch_normal: [0.976642, -0.122184, -0.176753]
-  mean_rotation_xyzw: [-0.000828, -0.001206, 0.001678, 0.999998]
+  mount_point_m: [0.04865, 0.06543, 0.066555]
+  rod_end_m: [0.095989, 0.072211, 0.070674]
+  direction: [0.986241, 0.141287, 0.085825]
+  patch_centroid_m: [0.098984, 0.072339, 0.070806]
+  patch_normal: [0.998129, 0.042597, 0.043857]
+  mean_rotation_xyzw: [0.001338, -0.000201, 0.000846, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.008
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.00383
-  population_stroke_p95_m: 0.020646
-  population_within_limits: 0.81
+  population_stroke_p05_m: -0.007784
+  population_stroke_p95_m: 0.021607
+  population_within_limits: 0.72
+- name: patch_10
+  patch: 9
+  region: back
+  platform: platform_left
+  mount_point_m: [-0.019486, 0.088876, 0.106306]
+  rod_end_m: [-0.03548, 0.126289, 0.077248]
+  direction: [-0.319896, 0.74827, -0.58117]
+  patch_centroid_m: [-0.036745, 0.128881, 0.076423]
+  patch_normal: [-0.421606, 0.864081, -0.274979]
+  mean_rotation_xyzw: [-0.003613, 0.000923, -0.000923, 0.999993]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.01
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.011601
+  population_stroke_p95_m: 0.021119
+  population_within_limits: 0.66
+- name: patch_11
+  patch: 10
+  region: back
+  platform: platform_left
+  mount_point_m: [-0.027374, 0.049024, 0.100404]
+  rod_end_m: [-0.07707, 0.062266, 0.072526]
+  direction: [-0.84951, 0.226352, -0.476547]
+  patch_centroid_m: [-0.079985, 0.062909, 0.072226]
+  patch_normal: [-0.971585, 0.214495, -0.10007]
+  mean_rotation_xyzw: [0.001057, 0.000281, -0.000425, 0.999999]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0185
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.001383
+  population_stroke_p95_m: 0.038571
+  population_within_limits: 0.48
+- name: patch_12
+  patch: 11
+  region: back
+  platform: platform_left
+  mount_point_m: [-0.020544, 0.226336, 0.107406]
+  rod_end_m: [-0.036696, 0.182337, 0.103917]
+  direction: [-0.343667, -0.936152, -0.074241]
+  patch_centroid_m: [-0.038092, 0.180793, 0.101756]
+  patch_normal: [-0.465267, -0.514603, -0.720215]
+  mean_rotation_xyzw: [-0.003569, -0.001579, -0.002226, 0.99999]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.007
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.001718
+  population_stroke_p95_m: 0.024884
+  population_within_limits: 0.735
+- name: patch_13
+  patch: 12
+  region: upper_arm
+  platform: platform_left
+  mount_point_m: [-0.008062, 0.253457, 0.064437]
+  rod_end_m: [0.009416, 0.233541, 0.094401]
+  direction: [0.43695, -0.497904, 0.749111]
+  patch_centroid_m: [0.012393, 0.233438, 0.094046]
+  patch_normal: [0.992353, -0.034125, -0.118619]
+  mean_rotation_xyzw: [-0.000864, -0.001181, 0.001966, 0.999997]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.020675
+  population_stroke_p95_m: 0.021114
+  population_within_limits: 0.51
+- name: patch_14
+  patch: 13
+  region: upper_arm
+  platform: platform_left
+  mount_point_m: [0.001402, 0.233285, 0.024283]
+  rod_end_m: [-0.010377, 0.286461, 0.022312]
+  direction: [-0.216115, 0.975698, -0.036156]
+  patch_centroid_m: [-0.011757, 0.288991, 0.023145]
+  patch_normal: [-0.46005, 0.843359, 0.277669]
+  mean_rotation_xyzw: [-0.000595, 0.001603, 0.000755, 0.999998]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0145
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.010103
+  population_stroke_p95_m: 0.025537
+  population_within_limits: 0.745
+- name: patch_15
+  patch: 14
+  region: upper_arm
+  platform: platform_left
+  mount_point_m: [-0.019242, 0.192893, 0.082953]
+  rod_end_m: [-0.038537, 0.227311, 0.116822]
+  direction: [-0.371071, 0.661877, 0.651326]
+  patch_centroid_m: [-0.040671, 0.229166, 0.117824]
+  patch_normal: [-0.711176, 0.61851, 0.334176]
+  mean_rotation_xyzw: [-0.001131, -0.002602, 0.002962, 0.999992]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.012
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.005318
+  population_stroke_p95_m: 0.021706
+  population_within_limits: 0.735
 - name: patch_16
   patch: 15
   region: shoulder
   platform: platform_right
-  mount_point_m: [-0.029968, -0.056727, 0.19664]
-  rod_end_m: [-0.080885, -0.057385, 0.204343]
-  direction: [-0.98867, -0.012768, 0.14956]
-  patch_centroid_m: [-0.083807, -0.057311, 0.205018]
-  patch_normal: [-0.974015, 0.024494, 0.225155]
-  mean_rotation_xyzw: [4.4e-05, 7.1e-05, 0.000535, 1.0]
+  mount_point_m: [-0.033901, -0.052711, 0.181652]
+  rod_end_m: [-0.084303, -0.053366, 0.18474]
+  direction: [-0.998045, -0.012954, 0.061146]
+  patch_centroid_m: [-0.087268, -0.053213, 0.185169]
+  patch_normal: [-0.988447, 0.050825, 0.142791]
+  mean_rotation_xyzw: [6.7e-05, -0.000508, 0.000721, 1.0]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0115
+  rest_stroke_m: 0.0105
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.002684
-  population_stroke_p95_m: 0.031929
-  population_within_limits: 0.68
+  population_stroke_p05_m: -0.004724
+  population_stroke_p95_m: 0.031386
+  population_within_limits: 0.685
 - name: patch_17
   patch: 16
   region: shoulder
   platform: platform_right
-  mount_point_m: [-0.001952, -0.045311, 0.200826]
-  rod_end_m: [0.047, -0.043134, 0.200975]
-  direction: [0.999008, 0.044427, 0.003035]
-  patch_centroid_m: [0.049615, -0.043545, 0.202386]
-  patch_normal: [0.871782, -0.136909, 0.470375]
-  mean_rotation_xyzw: [0.000226, -0.000501, -0.000252, 1.0]
+  mount_point_m: [0.003993, -0.034785, 0.172858]
+  rod_end_m: [0.050666, -0.046178, 0.191408]
+  direction: [0.906274, -0.221215, 0.360181]
+  patch_centroid_m: [0.05326, -0.046693, 0.192824]
+  patch_normal: [0.864542, -0.171915, 0.472242]
+  mean_rotation_xyzw: [0.000229, -0.001059, -0.000269, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.009
+  rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001815
-  population_stroke_p95_m: 0.021049
-  population_within_limits: 0.865
+  population_stroke_p05_m: 0.000973
+  population_stroke_p95_m: 0.019243
+  population_within_limits: 0.945
 - name: patch_18
   patch: 17
   region: shoulder
   platform: platform_right
-  mount_point_m: [-0.018212, -0.150298, 0.164146]
-  rod_end_m: [-0.014599, -0.1424, 0.21237]
-  direction: [0.073728, 0.161178, 0.984168]
-  patch_centroid_m: [-0.014235, -0.143607, 0.215092]
-  patch_normal: [0.121485, -0.4021, 0.9075]
-  mean_rotation_xyzw: [0.000619, -0.000472, -0.000523, 1.0]
+  mount_point_m: [-0.008697, -0.101244, 0.151751]
+  rod_end_m: [-0.0069, -0.146573, 0.176131]
+  direction: [0.034892, -0.880162, 0.47339]
+  patch_centroid_m: [-0.006125, -0.148369, 0.178405]
+  patch_normal: [0.258615, -0.598744, 0.75804]
+  mean_rotation_xyzw: [6.9e-05, -0.000105, -0.000179, 1.0]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.009
+  rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: 0.00109
-  population_stroke_p95_m: 0.018347
-  population_within_limits: 0.975
+  population_stroke_p05_m: -0.002326
+  population_stroke_p95_m: 0.016473
+  population_within_limits: 0.92
 - name: patch_19
   patch: 18
   region: chest
   platform: platform_right
-  mount_point_m: [0.045999, -0.064458, 0.072694]
-  rod_end_m: [0.094839, -0.071413, 0.068615]
-  direction: [0.986647, -0.140489, -0.082405]
-  patch_centroid_m: [0.097834, -0.071578, 0.068633]
-  patch_normal: [0.998471, -0.054943, 0.006053]
-  mean_rotation_xyzw: [-0.001296, -0.002204, -0.00127, 0.999996]
+  mount_point_m: [0.027506, -0.055387, 0.078562]
+  rod_end_m: [0.057083, -0.092204, 0.052375]
+  direction: [0.547723, -0.681791, -0.484934]
+  patch_centroid_m: [0.058997, -0.094499, 0.052115]
+  patch_normal: [0.638049, -0.765098, -0.086712]
+  mean_rotation_xyzw: [0.003582, 0.00593, -0.002775, 0.999972]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0095
+  rest_stroke_m: 0.014
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.006774
-  population_stroke_p95_m: 0.024071
+  population_stroke_p05_m: -0.002757
+  population_stroke_p95_m: 0.025051
   population_within_limits: 0.715
 - name: patch_20
   patch: 19
   region: chest
   platform: platform_right
-  mount_point_m: [0.040433, -0.056802, 0.096893]
-  rod_end_m: [0.084598, -0.08322, 0.098845]
-  direction: [0.857571, -0.512966, 0.037914]
-  patch_centroid_m: [0.087373, -0.0841, 0.099569]
-  patch_normal: [0.925058, -0.293348, 0.241276]
-  mean_rotation_xyzw: [0.001552, 0.006599, -0.002032, 0.999975]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0115
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.004184
-  population_stroke_p95_m: 0.022672
-  population_within_limits: 0.785
-- name: patch_21
-  patch: 20
-  region: chest
-  platform: platform_right
-  mount_point_m: [0.008339, -0.089859, 0.101767]
-  rod_end_m: [0.044614, -0.121273, 0.079265]
-  direction: [0.684433, -0.592702, -0.424564]
-  patch_centroid_m: [0.046679, -0.123334, 0.078566]
-  patch_normal: [0.688335, -0.687039, -0.23275]
-  mean_rotation_xyzw: [0.00235, 0.005046, -0.002581, 0.999981]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.013
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001006
-  population_stroke_p95_m: 0.019314
-  population_within_limits: 0.9
-- name: patch_22
-  patch: 21
-  region: back
-  platform: platform_right
-  mount_point_m: [0.007722, -0.179041, 0.136587]
-  rod_end_m: [-0.03639, -0.170508, 0.114647]
-  direction: [-0.882225, 0.170673, -0.438804]
-  patch_centroid_m: [-0.038197, -0.170648, 0.112257]
-  patch_normal: [-0.602346, -0.04687, -0.796858]
-  mean_rotation_xyzw: [0.00585, -0.001692, 0.000894, 0.999981]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.01
-  max_thrust_n: 30.0
-  population_stroke_p05_m: 0.000928
-  population_stroke_p95_m: 0.022106
-  population_within_limits: 0.885
-- name: patch_23
-  patch: 22
-  region: back
-  platform: platform_right
-  mount_point_m: [-0.034808, -0.058547, 0.125632]
-  rod_end_m: [-0.084265, -0.059914, 0.124098]
-  direction: [-0.999138, -0.0276, -0.030991]
-  patch_centroid_m: [-0.087252, -0.060076, 0.123871]
-  patch_normal: [-0.995653, -0.054183, -0.075755]
-  mean_rotation_xyzw: [-9.1e-05, -0.000586, 0.000984, 0.999999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0095
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.007826
-  population_stroke_p95_m: 0.033556
-  population_within_limits: 0.62
-- name: patch_24
-  patch: 23
-  region: back
-  platform: platform_right
-  mount_point_m: [-0.023674, -0.05826, 0.074804]
-  rod_end_m: [-0.051995, -0.08756, 0.042501]
-  direction: [-0.544618, -0.563452, -0.621219]
-  patch_centroid_m: [-0.054174, -0.089587, 0.042128]
-  patch_normal: [-0.726456, -0.675879, -0.1243]
-  mean_rotation_xyzw: [-0.003695, 0.001097, -0.002074, 0.99999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.012
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.008468
-  population_stroke_p95_m: 0.026547
-  population_within_limits: 0.51
-- name: patch_25
-  patch: 24
-  region: upper_arm
-  platform: platform_right
-  mount_point_m: [-0.01828, -0.195015, 0.118779]
-  rod_end_m: [-0.029625, -0.229591, 0.15451]
-  direction: [-0.222449, -0.677971, 0.700623]
-  patch_centroid_m: [-0.03103, -0.231796, 0.155981]
-  patch_normal: [-0.468441, -0.73492, 0.490362]
-  mean_rotation_xyzw: [-0.000358, -0.003621, -0.002982, 0.999989]
+  mount_point_m: [0.052545, -0.053238, 0.072024]
+  rod_end_m: [0.088886, -0.082275, 0.092933]
+  direction: [0.712573, -0.569344, 0.409985]
+  patch_centroid_m: [0.091634, -0.083196, 0.093708]
+  patch_normal: [0.915884, -0.307136, 0.258505]
+  mean_rotation_xyzw: [0.001532, 0.006184, -0.002627, 0.999976]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.011
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.00805
-  population_stroke_p95_m: 0.018269
-  population_within_limits: 0.81
-- name: patch_26
-  patch: 25
-  region: upper_arm
+  population_stroke_p05_m: -0.007817
+  population_stroke_p95_m: 0.023446
+  population_within_limits: 0.685
+- name: patch_21
+  patch: 20
+  region: chest
   platform: platform_right
-  mount_point_m: [0.006607, -0.229952, 0.072927]
-  rod_end_m: [-0.012645, -0.278851, 0.060508]
-  direction: [-0.356519, -0.905542, -0.229974]
-  patch_centroid_m: [-0.014801, -0.280873, 0.061019]
-  patch_normal: [-0.718916, -0.673934, 0.170215]
-  mean_rotation_xyzw: [0.000205, 0.00166, -0.000918, 0.999998]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.014
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.008093
-  population_stroke_p95_m: 0.02567
-  population_within_limits: 0.73
-- name: patch_27
-  patch: 26
-  region: upper_arm
-  platform: platform_right
-  mount_point_m: [-0.009849, -0.254118, 0.080358]
-  rod_end_m: [0.015215, -0.23224, 0.114958]
-  direction: [0.522166, 0.455809, 0.72082]
-  patch_centroid_m: [0.018155, -0.231912, 0.11446]
-  patch_normal: [0.980073, 0.10911, -0.165988]
-  mean_rotation_xyzw: [0.000828, -0.001206, -0.001678, 0.999998]
+  mount_point_m: [0.04865, -0.06543, 0.066555]
+  rod_end_m: [0.095989, -0.072211, 0.070674]
+  direction: [0.986242, -0.141286, 0.085824]
+  patch_centroid_m: [0.098984, -0.072339, 0.070806]
+  patch_normal: [0.998129, -0.042597, 0.043857]
+  mean_rotation_xyzw: [-0.001338, -0.000201, -0.000846, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.008
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.00382
-  population_stroke_p95_m: 0.019737
-  population_within_limits: 0.815
+  population_stroke_p05_m: -0.007784
+  population_stroke_p95_m: 0.021607
+  population_within_limits: 0.72
+- name: patch_22
+  patch: 21
+  region: back
+  platform: platform_right
+  mount_point_m: [-0.019485, -0.088876, 0.106307]
+  rod_end_m: [-0.03548, -0.126289, 0.077248]
+  direction: [-0.3199, -0.748264, -0.581175]
+  patch_centroid_m: [-0.036745, -0.128881, 0.076423]
+  patch_normal: [-0.421605, -0.864082, -0.274975]
+  mean_rotation_xyzw: [0.003613, 0.000923, 0.000924, 0.999993]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.01
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.011601
+  population_stroke_p95_m: 0.021119
+  population_within_limits: 0.66
+- name: patch_23
+  patch: 22
+  region: back
+  platform: platform_right
+  mount_point_m: [-0.027374, -0.049024, 0.100404]
+  rod_end_m: [-0.07707, -0.062266, 0.072526]
+  direction: [-0.84951, -0.226353, -0.476546]
+  patch_centroid_m: [-0.079985, -0.062909, 0.072226]
+  patch_normal: [-0.971585, -0.214495, -0.10007]
+  mean_rotation_xyzw: [-0.001057, 0.000281, 0.000425, 0.999999]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0185
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.001383
+  population_stroke_p95_m: 0.038571
+  population_within_limits: 0.48
+- name: patch_24
+  patch: 23
+  region: back
+  platform: platform_right
+  mount_point_m: [-0.020543, -0.226336, 0.107406]
+  rod_end_m: [-0.036696, -0.182337, 0.103917]
+  direction: [-0.343667, 0.936152, -0.074243]
+  patch_centroid_m: [-0.038092, -0.180793, 0.101756]
+  patch_normal: [-0.46528, 0.514596, -0.720212]
+  mean_rotation_xyzw: [0.003569, -0.001579, 0.002226, 0.99999]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.007
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.001718
+  population_stroke_p95_m: 0.024884
+  population_within_limits: 0.735
+- name: patch_25
+  patch: 24
+  region: upper_arm
+  platform: platform_right
+  mount_point_m: [-0.008062, -0.253457, 0.064437]
+  rod_end_m: [0.009416, -0.233541, 0.094401]
+  direction: [0.436945, 0.497906, 0.749112]
+  patch_centroid_m: [0.012393, -0.233439, 0.094046]
+  patch_normal: [0.992353, 0.034123, -0.118619]
+  mean_rotation_xyzw: [0.000864, -0.001181, -0.001966, 0.999997]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.020675
+  population_stroke_p95_m: 0.021114
+  population_within_limits: 0.51
+- name: patch_26
+  patch: 25
+  region: upper_arm
+  platform: platform_right
+  mount_point_m: [0.001403, -0.233286, 0.024282]
+  rod_end_m: [-0.010377, -0.286461, 0.022312]
+  direction: [-0.216131, -0.975695, -0.036147]
+  patch_centroid_m: [-0.011757, -0.288991, 0.023145]
+  patch_normal: [-0.460035, -0.84336, 0.277692]
+  mean_rotation_xyzw: [0.000595, 0.001603, -0.000755, 0.999998]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0145
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.010102
+  population_stroke_p95_m: 0.025537
+  population_within_limits: 0.745
+- name: patch_27
+  patch: 26
+  region: upper_arm
+  platform: platform_right
+  mount_point_m: [-0.019241, -0.192893, 0.082953]
+  rod_end_m: [-0.038537, -0.227311, 0.116822]
+  direction: [-0.371079, -0.661882, 0.651316]
+  patch_centroid_m: [-0.040671, -0.229167, 0.117824]
+  patch_normal: [-0.711179, -0.618512, 0.334167]
+  mean_rotation_xyzw: [0.001131, -0.002602, -0.002962, 0.999992]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.012
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.005318
+  population_stroke_p95_m: 0.021705
+  population_within_limits: 0.735
 steppers:
 - name: platform_left
   axis: [0.0, 1.0, 0.0]
@@ -498,20 +498,20 @@ steppers:
 jamming_bars:
 - name: patch_01_a
   patch: patch_01
-  direction: [0.57136, -0.494409, 0.655063]
+  direction: [-0.459051, 0.583313, -0.670088]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_01_b
   patch: patch_01
-  direction: [0.658996, 0.752113, -0.007132]
+  direction: [-0.758537, -0.649992, -0.046175]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_02_a
   patch: patch_02
-  direction: [-0.032859, 1.0e-06, -0.99946]
-  length_m: 0.038202
+  direction: [-0.026665, 1.0e-06, -0.999644]
+  length_m: 0.038274
   width_m: 0.02
   layers: 15
 - name: patch_02_b
@@ -522,301 +522,301 @@ jamming_bars:
   layers: 15
 - name: patch_03_a
   patch: patch_03
-  direction: [0.57136, 0.494409, 0.655063]
+  direction: [-0.459051, -0.583313, -0.670088]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_03_b
   patch: patch_03
-  direction: [-0.658996, 0.752113, 0.007132]
+  direction: [0.758537, -0.649992, 0.046175]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_04_a
   patch: patch_04
-  direction: [0.18866, 0.462292, 0.866426]
+  direction: [0.012278, 0.912155, 0.409662]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_04_b
   patch: patch_04
-  direction: [-0.12531, 0.88639, -0.445658]
+  direction: [-0.151069, 0.406683, -0.900992]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_05_a
   patch: patch_05
-  direction: [0.175439, -0.983724, -0.038826]
+  direction: [0.309923, -0.922096, -0.231702]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_05_b
   patch: patch_05
-  direction: [0.457407, 0.116371, -0.88161]
+  direction: [0.395621, 0.346675, -0.850471]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_06_a
   patch: patch_06
-  direction: [-0.549443, -0.734185, 0.398855]
+  direction: [-0.43679, -0.631324, 0.640815]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_06_b
   patch: patch_06
-  direction: [0.826654, -0.547072, 0.131745]
+  direction: [0.862961, -0.495208, 0.100334]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_07_a
   patch: patch_07
-  direction: [-0.003764, -0.041678, 0.999124]
+  direction: [0.596767, -0.420195, 0.683598]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_07_b
   patch: patch_07
-  direction: [0.055147, -0.997619, -0.041407]
+  direction: [0.486583, -0.487915, -0.72469]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_08_a
   patch: patch_08
-  direction: [0.222794, -0.931883, 0.286282]
+  direction: [0.335657, -0.940465, -0.053481]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_08_b
   patch: patch_08
-  direction: [0.305498, -0.212131, -0.928262]
+  direction: [0.222393, 0.134287, -0.965665]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_09_a
   patch: patch_09
-  direction: [0.637846, -0.415159, 0.648688]
-  length_m: 0.06
+  direction: [-0.044266, 0.008703, 0.998982]
+  length_m: 0.058419
   width_m: 0.02
   layers: 15
 - name: patch_09_b
   patch: patch_09
-  direction: [0.350089, -0.59393, -0.724352]
+  direction: [0.042172, -0.999054, 0.010572]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_10_a
   patch: patch_10
-  direction: [0.128724, -0.976407, -0.173375]
+  direction: [-0.479315, -0.469783, -0.741324]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_10_b
   patch: patch_10
-  direction: [-0.781902, -0.207465, 0.587867]
+  direction: [-0.769744, -0.180745, 0.61223]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_11_a
   patch: patch_11
-  direction: [0.040499, 0.984312, 0.171726]
+  direction: [0.192149, 0.961659, 0.195682]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_11_b
   patch: patch_11
-  direction: [0.083872, 0.167911, -0.982228]
+  direction: [0.138206, 0.170893, -0.975548]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_12_a
   patch: patch_12
-  direction: [-0.620857, -0.723028, -0.30293]
-  length_m: 0.06
+  direction: [-0.284688, 0.85741, -0.428719]
+  length_m: 0.058944
   width_m: 0.02
   layers: 15
 - name: patch_12_b
   patch: patch_12
-  direction: [-0.294616, -0.142892, 0.944872]
+  direction: [0.83814, 0.005568, -0.545427]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_13_a
   patch: patch_13
-  direction: [-0.751774, -0.039999, -0.658206]
-  length_m: 0.06
+  direction: [-0.074519, -0.93175, -0.35537]
+  length_m: 0.059329
   width_m: 0.02
   layers: 15
 - name: patch_13_b
   patch: patch_13
-  direction: [-0.464114, -0.676974, 0.57123]
+  direction: [-0.098396, 0.361492, -0.927169]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_14_a
   patch: patch_14
-  direction: [-0.027827, -0.272573, 0.961733]
+  direction: [-0.486744, -0.501099, 0.715527]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_14_b
   patch: patch_14
-  direction: [0.694536, 0.686672, 0.214711]
+  direction: [0.742586, 0.194025, 0.641031]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_15_a
   patch: patch_15
-  direction: [-0.195768, -0.845057, -0.497547]
-  length_m: 0.054858
+  direction: [-0.68504, -0.502893, -0.527086]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_15_b
   patch: patch_15
-  direction: [-0.088574, 0.520528, -0.849238]
+  direction: [-0.157953, -0.603775, 0.781349]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_16_a
   patch: patch_16
-  direction: [0.18866, -0.462291, 0.866426]
+  direction: [0.012278, -0.912154, 0.409663]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_16_b
   patch: patch_16
-  direction: [0.125309, 0.88639, 0.445657]
+  direction: [0.151069, 0.406684, 0.900992]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_17_a
   patch: patch_17
-  direction: [0.175423, 0.983728, -0.038796]
+  direction: [0.309902, 0.922115, -0.231657]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_17_b
   patch: patch_17
-  direction: [-0.457409, 0.116336, 0.881614]
+  direction: [-0.395637, 0.346625, 0.850484]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_18_a
   patch: patch_18
-  direction: [-0.549431, 0.734191, 0.39886]
+  direction: [-0.43397, 0.629072, 0.644932]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_18_b
   patch: patch_18
-  direction: [-0.82666, -0.547064, -0.131732]
+  direction: [-0.863011, -0.495756, -0.09715]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_19_a
   patch: patch_19
-  direction: [-0.003764, 0.041679, 0.999124]
+  direction: [0.596766, 0.420194, 0.683599]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_19_b
   patch: patch_19
-  direction: [-0.055147, -0.997619, 0.041408]
+  direction: [-0.486585, -0.487916, 0.724688]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_20_a
   patch: patch_20
-  direction: [0.221217, 0.932476, 0.285571]
+  direction: [0.331535, 0.9418, -0.055654]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_20_b
   patch: patch_20
-  direction: [-0.308756, -0.210795, 0.927489]
+  direction: [-0.226366, 0.136676, 0.964405]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_21_a
   patch: patch_21
-  direction: [0.635887, 0.417099, 0.649366]
-  length_m: 0.06
+  direction: [-0.044266, -0.008702, 0.998982]
+  length_m: 0.058419
   width_m: 0.02
   layers: 15
 - name: patch_21_b
   patch: patch_21
-  direction: [-0.34906, -0.594984, 0.723983]
+  direction: [-0.042172, -0.999054, -0.010571]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_22_a
   patch: patch_22
-  direction: [0.134002, 0.97817, -0.158827]
+  direction: [-0.479272, 0.469769, -0.741361]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_22_b
   patch: patch_22
-  direction: [0.786907, -0.20245, -0.582916]
+  direction: [0.769772, -0.180774, -0.612187]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_23_a
   patch: patch_23
-  direction: [0.040497, -0.984306, 0.171762]
+  direction: [0.192149, -0.961659, 0.195683]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_23_b
   patch: patch_23
-  direction: [-0.083873, 0.167948, 0.982221]
+  direction: [-0.138206, 0.170894, 0.975548]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_24_a
   patch: patch_24
-  direction: [-0.620857, 0.723028, -0.302932]
-  length_m: 0.06
+  direction: [-0.284681, -0.857415, -0.428715]
+  length_m: 0.058944
   width_m: 0.02
   layers: 15
 - name: patch_24_b
   patch: patch_24
-  direction: [0.294618, -0.142894, -0.944871]
+  direction: [-0.838136, 0.005558, 0.545434]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_25_a
   patch: patch_25
-  direction: [-0.751774, 0.040007, -0.658206]
-  length_m: 0.06
+  direction: [-0.074518, 0.931752, -0.355366]
+  length_m: 0.059331
   width_m: 0.02
   layers: 15
 - name: patch_25_b
   patch: patch_25
-  direction: [0.464111, -0.676972, -0.571235]
+  direction: [0.098397, 0.361488, 0.92717]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_26_a
   patch: patch_26
-  direction: [-0.027785, 0.272546, 0.961742]
+  direction: [0.486811, -0.501125, -0.715464]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_26_b
   patch: patch_26
-  direction: [-0.694542, 0.686682, -0.214663]
+  direction: [0.742552, -0.193955, 0.641091]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_27_a
   patch: patch_27
-  direction: [-0.1802, 0.839966, -0.511845]
-  length_m: 0.055319
+  direction: [-0.685038, 0.502904, -0.527077]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_27_b
   patch: patch_27
-  direction: [0.083577, 0.531557, 0.842889]
+  direction: [0.15795, -0.603763, -0.781359]
   length_m: 0.06
   width_m: 0.02
   layers: 15

@@ -21,6 +21,8 @@ What is derived (written to ``src/mannequin/data/upper_body.npz``):
   quantised to int16 in units of ``DELTA_QUANTUM_M`` (20 micrometres);
 * the displacement of two stature landmarks (vertex top, sole) under every
   target, so stature can be computed without the full body;
+* one SYNTHETIC local target, ``shoulder_slope`` (MakeHuman has no target for
+  sloping / square shoulders; see ``shoulder_slope_target``);
 * the dominant skinning bone of each kept vertex (rig ``weights.default.json``),
   used for region labels.
 
@@ -67,6 +69,12 @@ LOCAL_TARGETS = {
     ),
     "neck_height": (["neck/measure-neck-height-decr"], ["neck/measure-neck-height-incr"]),
 }
+
+# Synthetic shoulder-slope target (see shoulder_slope_target)
+SLOPE_TARGET_TAN = 0.4
+SLOPE_NECK_HALF_WIDTH_M = 0.06
+SLOPE_SOFTNESS_M = 0.01
+SLOPE_FADE_M = 0.08
 
 # Region cut, on the base mesh in REP 103 metres (chosen by inspection of HM08):
 Z_BOTTOM_M = 0.30        # torso cut, ~8 cm below the bust points (z ~ 0.38)
@@ -185,6 +193,37 @@ def select_region(verts_m, body_faces, dominant_bone, bone_names, groups_meta):
     return mask
 
 
+def _smoothstep(t):
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def shoulder_slope_target(verts_m, mask, dominant, bone_names, groups_meta) -> np.ndarray:
+    """SYNTHETIC target (MakeHuman has none): steeper shoulders at weight 1, squarer at -1.
+
+    The shoulder girdle lateral of the neck drops by ``SLOPE_TARGET_TAN * softplus(|y| - y0)``
+    (``y0`` the neck's half-width, softened over ``SLOPE_SOFTNESS_M``), i.e. the shoulder
+    line turns by about ``atan(SLOPE_TARGET_TAN)`` about the side neck point, carrying the
+    arms with it.  Torso vertices take it with a weight rising smoothly from 0 at
+    ``SLOPE_FADE_M`` below the shoulder joints to 1 at the shoulder line (chest and back
+    below the armpits stay put); arm vertices (upper-arm bones) take it fully.
+    """
+    bone = np.asarray(bone_names)[dominant]
+    sh = 0.5 * (group_centre(groups_meta, "joint-l-shoulder", verts_m)
+                + group_centre(groups_meta, "joint-r-shoulder", verts_m) * np.array([1, -1, 1]))
+    neck = group_centre(groups_meta, "joint-neck", verts_m)
+    ay = np.abs(verts_m[:, 1] - neck[1])
+    w_s = SLOPE_SOFTNESS_M
+    lateral = w_s * np.logaddexp(0.0, (ay - SLOPE_NECK_HALF_WIDTH_M) / w_s)
+    arm = np.array([b.startswith(ARM_BONES) for b in bone])
+    fade = _smoothstep((verts_m[:, 2] - (sh[2] - SLOPE_FADE_M)) / SLOPE_FADE_M)
+    weight = np.where(arm, 1.0, fade)
+    delta = np.zeros_like(verts_m)
+    delta[:, 2] = -SLOPE_TARGET_TAN * lateral * weight
+    delta[~mask] = 0.0
+    return delta
+
+
 def derive(anny_root: pathlib.Path) -> dict[str, np.ndarray]:
     verts_dm, groups = read_obj(anny_root / "3dobjs" / "base.obj")
     verts_m = to_rep103(verts_dm)
@@ -238,12 +277,14 @@ def derive(anny_root: pathlib.Path) -> dict[str, np.ndarray]:
         return to_rep103(read_target(path, n_all))
 
     macro = np.stack([load(f) for f in macro_files])
-    local_names = list(LOCAL_TARGETS)
+    local_names = list(LOCAL_TARGETS) + ["shoulder_slope"]
     local = np.zeros((len(local_names), 2, n_all, 3))
-    for k, name in enumerate(local_names):
+    for k, name in enumerate(LOCAL_TARGETS):
         for s, files in enumerate(LOCAL_TARGETS[name]):
             for f in files:
                 local[k, s] += load(tdir / f"{f}.target.gz")
+    slope = shoulder_slope_target(verts_m, mask, dominant, bone_names, groups_meta)
+    local[-1, 0], local[-1, 1] = -slope, slope
 
     def quantise(d):
         """int16 codes and per-target scales (metres) of deltas stacked on axis -3."""

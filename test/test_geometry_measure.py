@@ -123,6 +123,7 @@ def test_body_measurements_plausible(base_body):
     ("upperarm_circ", "arm_circumference"),
     ("bust_circ", "chest_circumference"),
     ("torso_depth", "shoulder_thickness"),
+    ("shoulder_slope", "shoulder_slope"),
 ])
 def test_measure_targets_move_their_measurement_monotonically(model, base_body, target, measurement):
     lo, hi = (M.measure_all(model.body({"gender": 0.5, target: s}))[measurement] for s in (-0.8, 0.8))

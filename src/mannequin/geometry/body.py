@@ -16,7 +16,8 @@ race values normalised to sum 1), and a macro target made of components
 
     x = x_base + sum_k w_k(params) D_k + sum_j (max(s_j, 0) D_j^+ + max(-s_j, 0) D_j^-)
 
-with local targets ``s_j`` in [-1, 1] (MakeHuman's ``decr|incr`` modifiers).
+with local targets ``s_j`` in [-1, 1] (MakeHuman's ``decr|incr`` modifiers;
+``shoulder_slope`` is a synthetic one, see ``scripts/derive_body_data.py``).
 Only adult ages are derived (anny age in [2/3, 1], i.e. 25 to 90 years on
 MakeHuman's age scale); younger ages raise ``ValueError``.
 
@@ -40,6 +41,7 @@ RACE_PARAMS = ("african", "asian", "caucasian")
 LOCAL_PARAMS = (
     "shoulder_dist", "neck_circ", "upperarm_circ", "bust_circ", "frontchest_dist",
     "torso_depth", "torso_vshape", "pectoral", "dorsi", "deltoid", "neck_height",
+    "shoulder_slope",
 )
 ALL_PARAMS = MACRO_PARAMS + RACE_PARAMS + LOCAL_PARAMS
 DEFAULTS = {**{k: 0.5 for k in MACRO_PARAMS}, "age": 2.0 / 3.0,
@@ -240,6 +242,10 @@ SEXES = ("male", "female")
 # Upper-arm girth: no Chinese national table at hand; 28 +- 2.5 cm (men) and
 # 26 +- 2.5 cm (women) are ASSUMED values of the same order as ANSUR II
 # relaxed biceps girth scaled to the smaller Chinese body size.
+# Shoulder slope: 20 +- 4.5 deg (men) and 20.5 +- 4.5 deg (women) are ASSUMED
+# (the order of garment-anthropometry studies of Chinese adults, and the
+# paper's average robot: 20 deg); it is driven by the synthetic
+# ``shoulder_slope`` target.
 ANTHROPOMETRY = {
     "male": {
         "stature": (1.678, 0.058),
@@ -248,6 +254,7 @@ ANTHROPOMETRY = {
         "shoulder_thickness": (0.212, 0.018),
         "neck_circumference": (0.368, 0.018),
         "arm_circumference": (0.280, 0.025),
+        "shoulder_slope": (0.349, 0.079),
     },
     "female": {
         "stature": (1.570, 0.053),
@@ -256,21 +263,24 @@ ANTHROPOMETRY = {
         "shoulder_thickness": (0.199, 0.021),
         "neck_circumference": (0.334, 0.016),
         "arm_circumference": (0.260, 0.025),
+        "shoulder_slope": (0.358, 0.079),
     },
 }
 CALIBRATED = ("stature", "chest_circumference", "shoulder_width", "shoulder_thickness",
-              "neck_circumference", "arm_circumference")
+              "neck_circumference", "arm_circumference", "shoulder_slope")
 # ASSUMED correlations between the calibrated items (same order): stature is
 # moderately correlated with breadths, girths strongly with each other.
 CORRELATION = np.array([
-    [1.00, 0.30, 0.45, 0.25, 0.30, 0.20],
-    [0.30, 1.00, 0.55, 0.70, 0.70, 0.70],
-    [0.45, 0.55, 1.00, 0.35, 0.45, 0.45],
-    [0.25, 0.70, 0.35, 1.00, 0.55, 0.55],
-    [0.30, 0.70, 0.45, 0.55, 1.00, 0.60],
-    [0.20, 0.70, 0.45, 0.55, 0.60, 1.00],
+    [1.00, 0.30, 0.45, 0.25, 0.30, 0.20, 0.00],
+    [0.30, 1.00, 0.55, 0.70, 0.70, 0.70, 0.00],
+    [0.45, 0.55, 1.00, 0.35, 0.45, 0.45, -0.10],
+    [0.25, 0.70, 0.35, 1.00, 0.55, 0.55, 0.00],
+    [0.30, 0.70, 0.45, 0.55, 1.00, 0.60, 0.00],
+    [0.20, 0.70, 0.45, 0.55, 0.60, 1.00, 0.00],
+    [0.00, 0.00, -0.10, 0.00, 0.00, 0.00, 1.00],
 ])
-CONTROLS = ("height", "shoulder_dist", "bust_circ", "torso_depth", "neck_circ", "upperarm_circ")
+CONTROLS = ("height", "shoulder_dist", "bust_circ", "torso_depth", "neck_circ", "upperarm_circ",
+            "shoulder_slope")
 """Parameters solved per body; height is linear in stature, the local targets are
 linear on each side of 0 (decr / incr), so each gets two one-sided slopes."""
 NUISANCE = {"muscle": (0.3, 0.7), "weight": (0.35, 0.65), "proportions": (0.3, 0.7)}
@@ -278,6 +288,9 @@ NUISANCE = {"muscle": (0.3, 0.7), "weight": (0.35, 0.65), "proportions": (0.3, 0
 AGE_RANGE_YEARS = {"male": (18.0, 60.0), "female": (18.0, 55.0)}
 FD_STEP = 0.5
 RIDGE = 0.02
+STATURE_WEIGHT = 5.0
+"""Stature is matched more tightly than the other items (it is what the height parameter
+is for; without it the solver trades stature for girths the local targets cannot reach)."""
 
 
 def reference_params(sex: str) -> dict:
@@ -323,7 +336,7 @@ def population_calibration(sex: str) -> tuple[dict, np.ndarray, np.ndarray, np.n
     Returns ``(p0, m0, Jpos, Jneg)``: reference parameters (height solved to the
     mean stature), calibrated measurements ``m0`` (CALIBRATED order) and the
     one-sided secant slopes ``dm/dp`` of every control for increasing and
-    decreasing values (step FD_STEP, or to the bound), shape (6, len(CONTROLS)).
+    decreasing values (step FD_STEP, or to the bound), shape (7, len(CONTROLS)).
     The nuisance parameters' effects are part of the population spread and are
     not modelled.  Read from ``CALIBRATION_PATH`` when its key matches.
     """
@@ -364,7 +377,7 @@ def sample_population(n: int, seed: int = 0, sexes=SEXES) -> list[tuple[str, dic
     parameters are uniform.  The ``CONTROLS`` are then solved by bounded least
     squares on the piecewise-linear model of ``population_calibration``
     (each control split into its increasing and decreasing part, residuals
-    scaled by the SDs, a small ridge ``RIDGE``).  The model is linearised, so
+    scaled by the SDs, stature weighted by ``STATURE_WEIGHT``, a small ridge ``RIDGE``).  The model is linearised, so
     the population's measured statistics match the published ones only
     approximately (the design report prints both).
     """
@@ -390,8 +403,10 @@ def sample_population(n: int, seed: int = 0, sexes=SEXES) -> list[tuple[str, dic
         x0 = np.array([p0.get(c, DEFAULTS[c]) for c in CONTROLS])
         hi_c = np.where(np.array(CONTROLS) == "height", 1.0, 1.0) - x0
         lo_c = np.where(np.array(CONTROLS) == "height", 0.0, -1.0) - x0
-        A = np.vstack([np.hstack([jp, jn]) / sd[:, None], RIDGE * np.eye(2 * nc)])
-        rhs = np.concatenate([(target - m0) / sd, np.zeros(2 * nc)])
+        wgt = np.ones(len(CALIBRATED))
+        wgt[CALIBRATED.index("stature")] = STATURE_WEIGHT
+        A = np.vstack([np.hstack([jp, jn]) * (wgt / sd)[:, None], RIDGE * np.eye(2 * nc)])
+        rhs = np.concatenate([(target - m0) * wgt / sd, np.zeros(2 * nc)])
         lb = np.concatenate([np.zeros(nc), lo_c])
         ub = np.concatenate([hi_c, np.zeros(nc)])
         sol = lsq_linear(A, rhs, bounds=(lb, ub)).x
