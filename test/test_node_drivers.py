@@ -192,6 +192,20 @@ def test_configure_fails_cleanly_without_device(graph, tmp_path, fast_config):
     assert node.group is None and node.state_label == "unconfigured"
 
 
+def test_bad_node_parameters_raise_clear_errors(rclpy_context, fast_config):
+    from mannequin.nodes.actuator_driver import MotionDriverNode
+    from mannequin.nodes.jamming_controller import JammingControllerNode
+
+    with pytest.raises(ValueError, match="state_rate_hz must be > 0"):
+        MotionDriverNode(context=rclpy_context, parameter_overrides=[
+            Parameter("config_file", value=str(fast_config)), Parameter("state_rate_hz", value=0.0)])
+    with pytest.raises(ValueError, match="tolerance_pa must be > 0"):
+        JammingControllerNode(context=rclpy_context, parameter_overrides=[
+            Parameter("config_file", value=str(fast_config)), Parameter("tolerance_pa", value=-5.0)])
+    with pytest.raises(ValueError, match="config file not found"):
+        MotionDriverNode(context=rclpy_context, parameter_overrides=[Parameter("config_file", value="/nonexistent.yaml")])
+
+
 def test_stepper_driver_homes_and_moves(graph, robot, fast_config):
     from mannequin.nodes.stepper_driver import StepperDriverNode
 

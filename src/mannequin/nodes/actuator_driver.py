@@ -62,6 +62,14 @@ def declare(node, name: str, default, description: str, read_only: bool = False)
     return node.get_parameter(name).value
 
 
+def require_positive(params: dict, *names: str) -> None:
+    """ValueError naming the parameter when a rate / time / tolerance is not > 0."""
+    for n in names:
+        v = params[n]
+        if not (isinstance(v, (int, float)) and v > 0):
+            raise ValueError(f"parameter {n} must be > 0, got {v!r}")
+
+
 def declare_common(node, section: str) -> dict:
     """Parameters every hardware node shares; ``section`` defaults come from hardware.yaml."""
     p = {}
@@ -102,6 +110,10 @@ class MotionDriverNode(LifecycleNode):
         self.p["stuck_min_speed_m_s"] = declare(self, "stuck_min_speed_m_s", float(d.get("stuck_min_speed_m_s", 5e-4)),
                                                 "slower than this counts as no progress [m/s]")
         self.extra_parameters(d)
+        require_positive(self.p, "state_rate_hz", "diagnostics_rate_hz", "autostart_retry_s", "default_tolerance_m",
+                         "default_timeout_s")
+        if self.p["command_timeout_s"] < 0 or self.p["stuck_timeout_s"] < 0:
+            raise ValueError("parameters command_timeout_s and stuck_timeout_s must be >= 0 (0 = off)")
         if self.p["state_rate_hz"] < 50.0:
             self.get_logger().warn(f"state_rate_hz={self.p['state_rate_hz']} is below the required 50 Hz")
         self.group: MotionGroup | None = None

@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import JammingSystem
-from mannequin.nodes.actuator_driver import declare, declare_common, diagnostic_status, run
+from mannequin.nodes.actuator_driver import declare, declare_common, diagnostic_status, require_positive, run
 from mannequin_interfaces.msg import JammingState
 from mannequin_interfaces.srv import SetJamming
 
@@ -48,6 +48,8 @@ class JammingControllerNode(LifecycleNode):
                                               "wait timeout when a request gives 0 [s]; also the leak/unreached warning time")
         self.p["leak_warn_s"] = declare(self, "leak_warn_s", float(d.get("leak_warn_s", 0.5)),
                                         "a settled bar out of band this long -> leak warning [s]")
+        require_positive(self.p, "state_rate_hz", "diagnostics_rate_hz", "autostart_retry_s", "tolerance_pa",
+                         "default_timeout_s", "leak_warn_s")
         self.jam: JammingSystem | None = None
         self.state_label = "unconfigured"
         self._closing = False
