@@ -12,6 +12,7 @@ deformation_predictor:
     default_tolerance_m: 0.002      # used when a request says tolerance_m = 0 [m]
     coupling_tolerance_m: 0.0001    # skin/patch iteration stops below this surface change [m]
     max_couplings: 30               # skin/patch iteration limit
+    coupled_method: partitioned     # coupled level: partitioned (paper's III.B-C iteration) | monolithic (one Newton solve, faster)
     newton_tol: 1.0e-6              # relative force residual of the FEM sub-solves
     reference_newton_tol: 1.0e-9    # relative force residual of the reference solve
     newton_max_iter: 60             # Newton iteration limit per solve

@@ -65,6 +65,13 @@ def test_coupled_iteration_reaches_the_monolithic_solution(square, shapes):
     assert ref.converged, ref.reason
     assert ref.residual < 1e-8
     assert np.abs(ref.skin_vertices - shapes["bar_x"].skin_vertices).max() < 5e-4
+    # the monolithic variant of the coupled level is that same solution (same mesh here)
+    mono = Predictor(square.scene, params={"coupled_method": "monolithic"})
+    m = mono.predict(PUSH, {"bar_x": JAM}, fidelity="coupled")
+    assert m.converged and m.fidelity_used == "coupled"
+    assert np.abs(m.skin_vertices - ref.skin_vertices).max() < 1e-5
+    with pytest.raises(ValueError, match="coupled_method"):
+        Predictor(square.scene, params={"coupled_method": "magic"}).predict(PUSH, None, fidelity="coupled")
 
 
 def test_laplacian_is_blind_to_jamming_and_fem_pass_is_between(square, shapes):

@@ -45,6 +45,7 @@ _DESCRIPTIONS = {
     "default_tolerance_m": "accuracy used when a request gives tolerance_m = 0 [m]",
     "coupling_tolerance_m": "skin/patch iteration ends below this surface change [m]",
     "max_couplings": "skin/patch iteration limit",
+    "coupled_method": "coupled level: partitioned (paper's skin/patch iteration) | monolithic (one Newton solve)",
     "newton_tol": "relative force residual of the FEM sub-solves",
     "reference_newton_tol": "relative force residual of the reference solve",
     "newton_max_iter": "Newton iteration limit per solve",
@@ -65,7 +66,7 @@ _DESCRIPTIONS = {
     "marker_color_rgba": "colour of the /deformation/skin marker (r, g, b, a in [0, 1])",
 }
 #: parameters that may change while running (the mesh and its factorisation may not)
-_RUNTIME = {"default_tolerance_m", "coupling_tolerance_m", "max_couplings", "newton_tol",
+_RUNTIME = {"default_tolerance_m", "coupling_tolerance_m", "max_couplings", "coupled_method", "newton_tol",
             "newton_max_iter", "sub_iterations", "expected_error_laplacian_m",
             "expected_error_fem_pass_m", "expected_error_coupled_m", "marker_color_rgba"}
 
@@ -131,6 +132,8 @@ class DeformationPredictorNode(Node):
 
     def _on_parameters(self, params):
         for p in params:
+            if p.name == "coupled_method" and p.value not in ("partitioned", "monolithic"):
+                return SetParametersResult(successful=False, reason="coupled_method: partitioned | monolithic")
             if p.name in DEFAULTS:
                 v = p.value
                 if isinstance(v, (int, float)) and not isinstance(v, bool) and (not np.isfinite(v) or v < 0):

@@ -6,7 +6,10 @@ Levels (``FIDELITIES``):
   jamming and to the skin's elasticity;
 * ``fem_pass``   Laplacian start + one patch / skin FEM round (§III.B-C);
 * ``coupled``    the patch / skin iteration until the surface changes by less
-  than ``coupling_tolerance_m`` between rounds;
+  than ``coupling_tolerance_m`` between rounds (``coupled_method`` =
+  ``partitioned``, the paper's §III.B-C), or the glued layers solved as one
+  body by Newton on the standard mesh (``monolithic``: its converged limit,
+  usually several times faster; see the benchmark);
 * ``reference``  skin, patches and bars solved as one body (the converged
   limit of the iteration) on the finest mesh with a tight Newton tolerance.
 
@@ -42,6 +45,7 @@ DEFAULTS = {
     "newton_max_iter": 60,
     "sub_iterations": 3,
     "max_couplings": 30,
+    "coupled_method": "partitioned",   # partitioned (paper's skin/patch iteration) | monolithic
     "lambda_over_mu": mat.LAMBDA_OVER_MU,
     "laplacian_weight": 100.0,
     "asap_iterations": 2,
@@ -235,6 +239,9 @@ class Predictor:
 
     def choose_fidelity(self, tolerance_m=None, fidelity=None):
         """The level to use: ``fidelity`` if named, else the cheapest meeting tolerance_m."""
+        if self.params["coupled_method"] not in ("partitioned", "monolithic"):
+            raise ValueError(f"coupled_method must be 'partitioned' or 'monolithic', "
+                             f"got {self.params['coupled_method']!r}")
         if fidelity:
             if fidelity not in FIDELITIES:
                 raise ValueError(f"unknown fidelity {fidelity!r}: expected one of {FIDELITIES}")
@@ -268,6 +275,13 @@ class Predictor:
             times = {"laplacian": time.perf_counter() - t0}
             iters, residual, converged = solver.asap_iterations, float("nan"), True
             reason = "Laplacian deformation (direct solve; elasticity and jamming not modelled)"
+        elif level == "coupled" and p["coupled_method"] == "monolithic":
+            solver = self.solver
+            rep = solver.solve_monolithic(q, pr)
+            xs = rep.x[solver.scene.surface_nodes]
+            times, iters, residual, converged, reason = (rep.stage_times_s, rep.iterations,
+                                                         rep.residual, rep.converged, rep.reason)
+            reason = "monolithic (glued layers, one Newton solve): " + reason
         elif level in ("fem_pass", "coupled"):
             solver = self.solver
             rep = solver.solve_coupled(q, pr, tol_m=p["coupling_tolerance_m"],
