@@ -103,12 +103,12 @@ class InProcessGraph:
         return future.result()
 
     def close(self) -> None:
+        # Stop spinning before destroying nodes, so no executor thread touches a dead entity.
         self._stop.set()
         self._thread.join(timeout=5)
-        for n in self.nodes:
-            self.executor.remove_node(n)
-            n.destroy_node()
         self.executor.shutdown(timeout_sec=2)
+        for n in self.nodes:
+            n.destroy_node()
 
 
 @pytest.fixture()
