@@ -640,12 +640,19 @@ class Mannequin:
             me = self._node.get_name()
             t0 = time.monotonic()
             nodes: list[str] = []
-            # listen listen_s; while nothing is discovered keep looking up to timeout_s
+            # listen listen_s, then on until discovery settles (the node set unchanged for 1.5 s);
+            # while nothing is discovered keep looking up to timeout_s
+            changed = t0
             while True:
                 time.sleep(0.1)
-                nodes = sorted(n for n in self._node.get_node_names() if n != me and not n.startswith("_"))
-                elapsed = time.monotonic() - t0
-                if elapsed >= listen_s and (nodes or elapsed >= max(listen_s, self.timeout_s)):
+                now_nodes = sorted(n for n in self._node.get_node_names() if n != me and not n.startswith("_"))
+                now = time.monotonic()
+                if now_nodes != nodes:
+                    nodes, changed = now_nodes, now
+                elapsed = now - t0
+                if elapsed >= max(listen_s, self.timeout_s):
+                    break
+                if elapsed >= listen_s and nodes and now - changed >= 1.5:
                     break
             present = self._present()
         finally:
@@ -687,32 +694,32 @@ class Mannequin:
                 out.append((name, types[0]))
         return sorted(out)
 
-    def _generic(self, name: str, timeout_s: float, **values) -> ServiceCallResult:
+    def _generic(self, service: str, timeout_s: float, **values) -> ServiceCallResult:
         """Call a service whose type is looked up on the graph, filling the request fields it has."""
         deadline = time.monotonic() + self.timeout_s
         type_string = ""
         while time.monotonic() < deadline and not type_string:
             for n, types in self._node.get_service_names_and_types():
-                if n == name and types:
+                if n == service and types:
                     type_string = types[0]
             if not type_string:
                 time.sleep(0.1)
         if not type_string:
-            raise GraphUnavailable(f"service {name} is not available (waited {self.timeout_s:.1f} s)")
+            raise GraphUnavailable(f"service {service} is not available (waited {self.timeout_s:.1f} s)")
         srv_type = _import_type(type_string)
         req = srv_type.Request()
         fields = req.get_fields_and_field_types()
         for k, v in values.items():
             if k in fields and v is not None:
                 setattr(req, k, v)
-        r = self._call(name, srv_type, req, timeout_s)
+        r = self._call(service, srv_type, req, timeout_s)
         extra = {}
         for k in r.get_fields_and_field_types():
             if k in ("success", "message"):
                 continue
             v = getattr(r, k)
             extra[k] = v if isinstance(v, (str, int, float, bool)) else str(v)
-        return ServiceCallResult(bool(getattr(r, "success", True)), getattr(r, "message", ""), name, extra)
+        return ServiceCallResult(bool(getattr(r, "success", True)), getattr(r, "message", ""), service, extra)
 
     def record_start(self, name: str = "", directory: str = "", timeout_s: float = 10.0) -> ServiceCallResult:
         """Start a recording (/recorder/start); ``fields`` carries the bag path when the recorder gives it."""
