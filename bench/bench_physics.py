@@ -54,35 +54,73 @@ def shoulder_cases():
     return [("shoulder_mixed", q, {n: (JAM if i % 3 == 0 else 0.0) for i, n in enumerate(names)})]
 
 
-def fidelity_table(kind, resolutions, ref_resolution, cases, levels=("laplacian", "fem_pass", "coupled")):
-    """Rows: scene, case, resolution, fidelity, time, Hausdorff to the reference."""
+def _builder(kind):
+    """Predictor factory for a scene kind and resolution (m, or a geometry.skin name)."""
+    if kind == "skin":
+        from mannequin.geometry.robot import load_robot
+        from mannequin.geometry.skin import build_skin
+
+        robot = load_robot()
+        return lambda res: Predictor.from_skin(build_skin(res), robot)
     build = sc.square_scene if kind == "square" else sc.shoulder_like_scene
-    ref_pred = Predictor(build(ref_resolution))
+    return lambda res: Predictor(build(res))
+
+
+LEVELS = ("laplacian", "fem_pass", "coupled", "coupled_monolithic")
+
+
+def _predict(pred, q, pr, level):
+    if level == "coupled_monolithic":
+        pred.params["coupled_method"] = "monolithic"
+        try:
+            return pred.predict(q, pr, fidelity="coupled")
+        finally:
+            pred.params["coupled_method"] = "partitioned"
+    return pred.predict(q, pr, fidelity=level)
+
+
+def fidelity_table(kind, resolutions, ref_resolution, cases, levels=LEVELS):
+    """Rows: scene, case, resolution, fidelity, time, Hausdorff to the reference."""
+    make = _builder(kind)
+    ref_pred = make(ref_resolution)
     refs = {}
     rows = []
     for name, q, pr in cases:
+        q = q(ref_pred) if callable(q) else q
         t = time.perf_counter()
         r = ref_pred.predict(q, pr, fidelity="reference")
         dt = time.perf_counter() - t
         refs[name] = r
-        rows.append(dict(scene=kind, case=name, resolution_m=ref_resolution, tets=ref_pred.scene.tets.shape[0],
+        rows.append(dict(scene=kind, case=name, resolution=ref_resolution, tets=ref_pred.scene.tets.shape[0],
                          fidelity="reference", time_s=dt, hausdorff_m=0.0, converged=r.converged,
                          iterations=r.iterations))
-        print(f"  {name} reference h={ref_resolution * 1e3:.1f} mm: {dt:.2f} s, {r.reason}", flush=True)
+        print(f"  {name} reference {ref_resolution}: {ref_pred.scene.tets.shape[0]} tets, {dt:.2f} s, "
+              f"{r.reason}", flush=True)
     for h in resolutions:
-        pred = Predictor(build(h))
+        pred = make(h)
         for name, q, pr in cases:
+            q = q(pred) if callable(q) else q
             for lv in levels:
                 t = time.perf_counter()
-                p = pred.predict(q, pr, fidelity=lv)
+                p = _predict(pred, q, pr, lv)
                 dt = time.perf_counter() - t
                 err = surface_hausdorff_m(p.skin_vertices, p.faces, refs[name].skin_vertices, refs[name].faces)
-                rows.append(dict(scene=kind, case=name, resolution_m=h, tets=pred.scene.tets.shape[0],
+                rows.append(dict(scene=kind, case=name, resolution=h, tets=pred.scene.tets.shape[0],
                                  fidelity=lv, time_s=dt, hausdorff_m=err, converged=p.converged,
                                  iterations=p.iterations))
-                print(f"  {name} {lv:9s} h={h * 1e3:.1f} mm: {dt:7.3f} s  Hausdorff {err * 1e3:6.3f} mm "
-                      f"converged={p.converged}", flush=True)
+                print(f"  {name} {lv:18s} {h}: {pred.scene.tets.shape[0]} tets {dt:7.3f} s  Hausdorff "
+                      f"{err * 1e3:6.3f} mm converged={p.converged}", flush=True)
     return rows
+
+
+def skin_cases():
+    """Real skin: every stroke 5 mm beyond rest, platforms out 20 mm, alternate bars jammed."""
+    def q(pred):
+        rest = pred.joint_rest.copy()
+        rest[:27] = np.clip(rest[:27] + 0.005, 0.0, 0.020)
+        rest[27:] = np.minimum(rest[27:] + 0.020, 0.069)
+        return rest
+    return [("skin_push", q, None)]
 
 
 def fem_scaling(resolutions):
@@ -207,19 +245,19 @@ def skfem_comparison(h):
     return row
 
 
-def laplacian_timing(h, n_commands=30):
-    pred = Predictor(sc.shoulder_like_scene(h))
+def laplacian_timing(h, n_commands=30, kind="shoulder_like"):
+    pred = _builder(kind)(h)
     rng = np.random.default_rng(0)
     rows = []
     for k in range(n_commands):
-        q = np.r_[rng.uniform(0, 0.02, 27), rng.uniform(0, 0.07, 2)]
+        q = np.r_[rng.uniform(0, 0.02, 27), rng.uniform(0, 0.069, 2)]
         t = time.perf_counter()
         pred.solver.laplacian_surface(q)
-        rows.append(dict(command=k, resolution_m=h, surface_vertices=pred.scene.surface_nodes.size,
+        rows.append(dict(command=k, scene=kind, resolution=h, surface_vertices=pred.scene.surface_nodes.size,
                          laplacian_time_s=time.perf_counter() - t,
                          factorisation_time_s=pred.solver.factorisation_time_s))
     ts = np.array([r["laplacian_time_s"] for r in rows])
-    print(f"  Laplacian on shoulder-like h={h * 1e3:.0f} mm ({rows[0]['surface_vertices']} surface vertices): "
+    print(f"  Laplacian on {kind} {h} ({rows[0]['surface_vertices']} surface vertices): "
           f"median {np.median(ts) * 1e3:.1f} ms, min {ts.min() * 1e3:.1f} ms per command "
           f"(factorisation {rows[0]['factorisation_time_s'] * 1e3:.1f} ms once)", flush=True)
     return rows
@@ -231,15 +269,17 @@ def plot(out, fid_rows, scale_rows):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    for scene_kind, axis in zip(("square", "shoulder_like"), ax):
+    kinds = sorted({r["scene"] for r in fid_rows})
+    fig, ax = plt.subplots(1, len(kinds), figsize=(5.5 * len(kinds), 4.2), squeeze=False)
+    ax = ax[0]
+    for scene_kind, axis in zip(kinds, ax):
         rows = [r for r in fid_rows if r["scene"] == scene_kind and r["fidelity"] != "reference"]
-        for lv, marker in (("laplacian", "o"), ("fem_pass", "s"), ("coupled", "^")):
-            for h in sorted({r["resolution_m"] for r in rows}):
-                sel = [r for r in rows if r["fidelity"] == lv and r["resolution_m"] == h]
+        for lv, marker in (("laplacian", "o"), ("fem_pass", "s"), ("coupled", "^"), ("coupled_monolithic", "D")):
+            for h in sorted({str(r["resolution"]) for r in rows}):
+                sel = [r for r in rows if r["fidelity"] == lv and str(r["resolution"]) == h]
                 if sel:
                     axis.scatter([r["time_s"] for r in sel], [r["hausdorff_m"] * 1e3 for r in sel],
-                                 marker=marker, label=f"{lv} h={h * 1e3:.0f} mm")
+                                 marker=marker, label=f"{lv} {h}")
         axis.axhline(0.5, color="grey", ls="--", lw=0.8)
         axis.set_xscale("log")
         axis.set_xlabel("wall time per prediction [s]")
@@ -273,8 +313,19 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     quick = args.quick
-    print("Laplacian stage (standard shoulder-like mesh):", flush=True)
+    try:  # the real skin, when the design data is there
+        from mannequin.geometry.robot import load_robot
+
+        load_robot()
+        have_skin = True
+    except Exception as exc:  # noqa: BLE001 - fall back to the stand-in scene
+        print(f"real skin unavailable ({exc}); shoulder-like stand-in only", flush=True)
+        have_skin = False
+    print("Laplacian stage per command after factorisation:", flush=True)
     lap_rows = laplacian_timing(0.016 if not quick else 0.03, 10 if quick else 30)
+    if have_skin:
+        for res in (("coarse",) if quick else ("coarse", "standard")):
+            lap_rows += laplacian_timing(res, 10 if quick else 30, kind="skin")
     _write_csv(out / "physics_laplacian.csv", lap_rows)
     print("scikit-fem comparison (square sample):", flush=True)
     sk = skfem_comparison(10e-3 if quick else 5e-3)
@@ -288,29 +339,30 @@ def main(argv=None):
     print("fidelity x resolution (shoulder-like):", flush=True)
     fid += fidelity_table("shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012,
                           shoulder_cases())
+    if have_skin:
+        print("fidelity x resolution (real skin):", flush=True)
+        fid += fidelity_table("skin", ["coarse"], "coarse" if quick else "standard", skin_cases())
     _write_csv(out / "physics_fidelity.csv", fid)
     plot(out, fid, scale_rows)
-    # summary against the goals
-    lap_ms = np.median([r["laplacian_time_s"] for r in lap_rows]) * 1e3
-    std = [r for r in fid if r["scene"] == "shoulder_like" and r["fidelity"] == "coupled"]
     print("\nsummary:")
-    print(f"  Laplacian per command: {lap_ms:.1f} ms (goal <= 20 ms)")
-    for r in std:
-        print(f"  coupled shoulder-like h={r['resolution_m'] * 1e3:.0f} mm: {r['time_s']:.2f} s (goal <= 2 s), "
-              f"Hausdorff {r['hausdorff_m'] * 1e3:.3f} mm to reference (goal <= 0.5 mm)")
-    for r in (x for x in fid if x["scene"] == "square" and x["fidelity"] == "coupled"):
-        print(f"  coupled square {r['case']} h={r['resolution_m'] * 1e3:.0f} mm: {r['time_s']:.2f} s, "
-              f"Hausdorff {r['hausdorff_m'] * 1e3:.3f} mm")
+    for kind in sorted({r["scene"] for r in lap_rows}):
+        for res in sorted({str(r["resolution"]) for r in lap_rows if r["scene"] == kind}):
+            ts = [r["laplacian_time_s"] for r in lap_rows if r["scene"] == kind and str(r["resolution"]) == res]
+            print(f"  Laplacian per command {kind} {res}: median {np.median(ts) * 1e3:.1f} ms (goal <= 20 ms)")
+    for r in fid:
+        if r["fidelity"] != "reference":
+            print(f"  {r['scene']:13s} {r['case']:14s} {str(r['resolution']):8s} {r['fidelity']:18s} "
+                  f"{r['time_s']:8.3f} s  Hausdorff {r['hausdorff_m'] * 1e3:7.3f} mm  converged={r['converged']}")
     print(f"  scikit-fem: difference {sk['relative_displacement_difference'] * 100:.3g} % (goal <= 1 %), "
           f"speed ratio {sk['speed_ratio']:.2f}x (goal >= 3x), {sk['speed_ratio_per_iteration']:.2f}x per iteration")
     print("  expected errors for config (max over cases, per level, finest standard mesh):")
-    for kind in ("square", "shoulder_like"):
+    for kind in sorted({r["scene"] for r in fid}):
         rows = [r for r in fid if r["scene"] == kind and r["fidelity"] != "reference"]
-        if rows:
-            h = min(r["resolution_m"] for r in rows)
-            for lv in ("laplacian", "fem_pass", "coupled"):
-                e = max(r["hausdorff_m"] for r in rows if r["fidelity"] == lv and r["resolution_m"] == h)
-                print(f"    {kind} h={h * 1e3:.0f} mm expected_error_{lv}_m: {e:.4g}")
+        res = rows[-1]["resolution"]
+        for lv in LEVELS:
+            e = [r["hausdorff_m"] for r in rows if r["fidelity"] == lv and r["resolution"] == res]
+            if e:
+                print(f"    {kind} {res} expected_error_{lv}_m: {max(e):.4g}")
     return 0
 
 

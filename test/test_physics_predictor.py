@@ -90,8 +90,8 @@ def test_refinement_converges():
     probes = np.array([[0.03, 0.0], [0.0, 0.03], [0.04, 0.0], [0.02, 0.02], [0.0, 0.04]])  # nodes of all three grids
     heights = []
     for h in (10e-3, 5e-3, 10e-3 / 3):
-        s = sc.square_scene(h)
-        p = Predictor(s, reference_scene=s)
+        s = sc.square_scene(h, layers=(1, 1, 1))  # one element per layer keeps the test fast
+        p = Predictor(s, reference_scene=s, params={"reference_newton_tol": 1e-7})
         r = p.predict(PUSH, {"bar_x": JAM}, fidelity="reference")
         assert r.converged, r.reason
         heights.append([_height_at(r, s, uv) for uv in probes])

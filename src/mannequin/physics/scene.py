@@ -271,8 +271,11 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
     nu_, nv_ = 9, 3
     gap = 6e-3
     pu, pv = su / nu_, sv / nv_
-    must_u = np.concatenate([[-su / 2 + k * pu + gap / 2, -su / 2 + (k + 1) * pu - gap / 2] for k in range(nu_)])
-    must_v = np.concatenate([[-sv / 2 + k * pv + gap / 2, -sv / 2 + (k + 1) * pv - gap / 2] for k in range(nv_)])
+    rw = 0.012  # rod mount half-width [m], the same on every mesh (grid lines on its edges)
+    must_u = np.concatenate([[-su / 2 + k * pu + gap / 2, -su / 2 + (k + 1) * pu - gap / 2,
+                              -su / 2 + (k + 0.5) * pu - rw, -su / 2 + (k + 0.5) * pu + rw] for k in range(nu_)])
+    must_v = np.concatenate([[-sv / 2 + k * pv + gap / 2, -sv / 2 + (k + 1) * pv - gap / 2,
+                              -sv / 2 + (k + 0.5) * pv - rw, -sv / 2 + (k + 0.5) * pv + rw] for k in range(nv_)])
     margin_v = 0.03
     us = _grid_levels(-su / 2 - 0.012, su / 2 + 0.012, h_m, must_u)
     vs = _grid_levels(-sv / 2 - margin_v, sv / 2 + margin_v, h_m, must_v)
@@ -286,8 +289,7 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
             bw = 0.5 * (v1 - v0) * 0.5
             bars.append((len(patches) - 1, lambda u, v, a=u0, b=u1, c=vc, w=bw:
                          (u >= a + 0.004) & (u <= b - 0.004) & (np.abs(v - c) <= w + 1e-9)))
-            rw = max(h_m, 0.012) + 1e-9
-            rods.append(lambda u, v, a=uc, c=vc, w=rw: (np.abs(u - a) <= w) & (np.abs(v - c) <= w))
+            rods.append(lambda u, v, a=uc, c=vc, w=rw + 1e-9: (np.abs(u - a) <= w) & (np.abs(v - c) <= w))
             platform.append(0 if i < 4 else (-1 if i == 4 else 1))
 
     def mapping(u, v, w):
