@@ -336,12 +336,17 @@ def main(argv=None):
     print("fidelity x resolution (square sample):", flush=True)
     fid = fidelity_table("square", [10e-3] if quick else [10e-3, 5e-3], 5e-3 if quick else 2.5e-3,
                          square_cases())
+    _write_csv(out / "physics_fidelity.csv", fid)  # written after every section: a crash keeps the rest
     print("fidelity x resolution (shoulder-like):", flush=True)
     fid += fidelity_table("shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012,
                           shoulder_cases())
+    _write_csv(out / "physics_fidelity.csv", fid)
     if have_skin:
         print("fidelity x resolution (real skin):", flush=True)
-        fid += fidelity_table("skin", ["coarse"], "coarse" if quick else "standard", skin_cases())
+        try:
+            fid += fidelity_table("skin", ["coarse"], "coarse" if quick else "standard", skin_cases())
+        except Exception as exc:  # noqa: BLE001 - report, keep the other results
+            print(f"  real skin section failed: {exc!r}", flush=True)
     _write_csv(out / "physics_fidelity.csv", fid)
     plot(out, fid, scale_rows)
     print("\nsummary:")
