@@ -170,6 +170,17 @@ class Predictor:
                                             max(2 * p["newton_max_iter"], 100))
         return self._reference
 
+    def joint_limits(self):
+        """(lower (J,), upper (J,)) joint limits [m]: config ranges, narrowed by the robot's own."""
+        p = self.params
+        a, j = self.scene.n_actuators, self.scene.n_joints
+        lo = np.r_[np.full(a, p["stroke_min_m"]), np.full(j - a, p["platform_min_m"])]
+        hi = np.r_[np.full(a, p["stroke_max_m"]), np.full(j - a, p["platform_max_m"])]
+        if "lower_limits" in self.scene.meta:
+            lo = np.maximum(lo, self.scene.meta["lower_limits"])
+            hi = np.minimum(hi, self.scene.meta["upper_limits"])
+        return lo, hi
+
     # -- validation ------------------------------------------------------------
     def validate_joints(self, joint_positions_m, joint_names=None):
         """(J,) joint positions in canonical order; ValueError naming the problem."""
@@ -193,13 +204,8 @@ class Predictor:
         if not np.all(np.isfinite(q)):
             bad = [names[i] for i in np.flatnonzero(~np.isfinite(q))]
             raise ValueError(f"joint positions must be finite; NaN/inf at {bad}")
-        p = self.params
         a = self.scene.n_actuators
-        lo = np.r_[np.full(a, p["stroke_min_m"]), np.full(q.size - a, p["platform_min_m"])]
-        hi = np.r_[np.full(a, p["stroke_max_m"]), np.full(q.size - a, p["platform_max_m"])]
-        if "lower_limits" in self.scene.meta:  # the robot description's own limits
-            lo = np.maximum(lo, self.scene.meta["lower_limits"])
-            hi = np.minimum(hi, self.scene.meta["upper_limits"])
+        lo, hi = self.joint_limits()
         bad = [f"{names[i]}={q[i]:.4g}" for i in range(a) if not lo[i] <= q[i] <= hi[i]]
         if bad:
             raise ValueError(f"actuator stroke outside [{lo[:a].min()}, {hi[:a].max()}] m: {bad}")

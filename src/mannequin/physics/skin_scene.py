@@ -176,5 +176,6 @@ def scene_from_skin(skin, robot, skin_layers=2, patch_layers=1, bar_layers=1,
                   resolution_m=float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1))),
                   surface_patch=sp_local,
                   meta={"skin_thickness_m": t_skin, "joint_rest": np.asarray(robot.rest_positions, float),
+                        "surface_region": np.asarray(getattr(skin, "region", np.full(n, -1)), np.int64),
                         "lower_limits": robot.lower_limits, "upper_limits": robot.upper_limits})
     return scene
