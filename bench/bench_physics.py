@@ -11,7 +11,10 @@ Writes into results/bench/ (or --out):
   same Dirichlet data, same tolerance) solved by scikit-fem's assembly with Newton, answers
   compared (relative displacement difference) and the speed ratio printed;
 * physics_laplacian.csv: Laplacian stage time per command after factorisation on the
-  standard shoulder-like mesh.
+  standard shoulder-like mesh and on the real skin (coarse, standard);
+* physics_fidelity_skin.csv: fidelity rows of the real skin (coarse against standard),
+  when geometry.skin and config/robot.yaml load.
+``--sections`` runs a subset (e.g. ``--sections skin``).
 
 Benchmark goals (issue 4): Laplacian <= 20 ms per command; coupled <= 2 s; standard
 within 0.5 mm of the reference; scikit-fem agreement within 1 % and >= 3x faster.
@@ -309,7 +312,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="bench_physics")
     ap.add_argument("--out", default="results/bench")
     ap.add_argument("--quick", action="store_true", help="coarse meshes only (smoke run)")
+    ap.add_argument("--sections", default="laplacian,skfem,scaling,square,shoulder,skin",
+                    help="comma list of: laplacian, skfem, scaling, square, shoulder, skin")
     args = ap.parse_args(argv)
+    sections = set(args.sections.split(","))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     quick = args.quick
@@ -321,34 +327,42 @@ def main(argv=None):
     except Exception as exc:  # noqa: BLE001 - fall back to the stand-in scene
         print(f"real skin unavailable ({exc}); shoulder-like stand-in only", flush=True)
         have_skin = False
-    print("Laplacian stage per command after factorisation:", flush=True)
-    lap_rows = laplacian_timing(0.016 if not quick else 0.03, 10 if quick else 30)
-    if have_skin:
-        for res in (("coarse",) if quick else ("coarse", "standard")):
-            lap_rows += laplacian_timing(res, 10 if quick else 30, kind="skin")
-    _write_csv(out / "physics_laplacian.csv", lap_rows)
-    print("scikit-fem comparison (square sample):", flush=True)
-    sk = skfem_comparison(10e-3 if quick else 5e-3)
-    _write_csv(out / "physics_skfem.csv", [sk])
-    print("FEM scaling (square sample):", flush=True)
-    scale_rows = fem_scaling([10e-3, 5e-3] if quick else [10e-3, 5e-3, 10e-3 / 3, 2.5e-3])
-    _write_csv(out / "physics_fem_scaling.csv", scale_rows)
-    print("fidelity x resolution (square sample):", flush=True)
-    fid = fidelity_table("square", [10e-3] if quick else [10e-3, 5e-3], 5e-3 if quick else 2.5e-3,
-                         square_cases())
-    _write_csv(out / "physics_fidelity.csv", fid)  # written after every section: a crash keeps the rest
-    print("fidelity x resolution (shoulder-like):", flush=True)
-    fid += fidelity_table("shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012,
-                          shoulder_cases())
-    _write_csv(out / "physics_fidelity.csv", fid)
-    if have_skin:
+    lap_rows, sk, scale_rows, fid, skin_rows = [], None, [], [], []
+    if "laplacian" in sections:
+        print("Laplacian stage per command after factorisation:", flush=True)
+        lap_rows = laplacian_timing(0.016 if not quick else 0.03, 10 if quick else 30)
+        if have_skin and "skin" in sections:
+            for res in (("coarse",) if quick else ("coarse", "standard")):
+                lap_rows += laplacian_timing(res, 10 if quick else 30, kind="skin")
+        _write_csv(out / "physics_laplacian.csv", lap_rows)
+    if "skfem" in sections:
+        print("scikit-fem comparison (square sample):", flush=True)
+        sk = skfem_comparison(10e-3 if quick else 5e-3)
+        _write_csv(out / "physics_skfem.csv", [sk])
+    if "scaling" in sections:
+        print("FEM scaling (square sample):", flush=True)
+        scale_rows = fem_scaling([10e-3, 5e-3] if quick else [10e-3, 5e-3, 10e-3 / 3, 2.5e-3])
+        _write_csv(out / "physics_fem_scaling.csv", scale_rows)
+    if "square" in sections:
+        print("fidelity x resolution (square sample):", flush=True)
+        fid += fidelity_table("square", [10e-3] if quick else [10e-3, 5e-3], 5e-3 if quick else 2.5e-3,
+                              square_cases())
+    if "shoulder" in sections:
+        print("fidelity x resolution (shoulder-like):", flush=True)
+        fid += fidelity_table("shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012,
+                              shoulder_cases())
+    if fid:
+        _write_csv(out / "physics_fidelity.csv", fid)
+    if have_skin and "skin" in sections:
         print("fidelity x resolution (real skin):", flush=True)
         try:
-            fid += fidelity_table("skin", ["coarse"], "coarse" if quick else "standard", skin_cases())
+            skin_rows = fidelity_table("skin", ["coarse"], "coarse" if quick else "standard", skin_cases())
+            _write_csv(out / "physics_fidelity_skin.csv", skin_rows)
         except Exception as exc:  # noqa: BLE001 - report, keep the other results
             print(f"  real skin section failed: {exc!r}", flush=True)
-    _write_csv(out / "physics_fidelity.csv", fid)
-    plot(out, fid, scale_rows)
+    fid = fid + skin_rows
+    if fid and scale_rows:
+        plot(out, fid, scale_rows)
     print("\nsummary:")
     for kind in sorted({r["scene"] for r in lap_rows}):
         for res in sorted({str(r["resolution"]) for r in lap_rows if r["scene"] == kind}):
@@ -358,8 +372,10 @@ def main(argv=None):
         if r["fidelity"] != "reference":
             print(f"  {r['scene']:13s} {r['case']:14s} {str(r['resolution']):8s} {r['fidelity']:18s} "
                   f"{r['time_s']:8.3f} s  Hausdorff {r['hausdorff_m'] * 1e3:7.3f} mm  converged={r['converged']}")
-    print(f"  scikit-fem: difference {sk['relative_displacement_difference'] * 100:.3g} % (goal <= 1 %), "
-          f"speed ratio {sk['speed_ratio']:.2f}x (goal >= 3x), {sk['speed_ratio_per_iteration']:.2f}x per iteration")
+    if sk:
+        print(f"  scikit-fem: difference {sk['relative_displacement_difference'] * 100:.3g} % (goal <= 1 %), "
+              f"speed ratio {sk['speed_ratio']:.2f}x (goal >= 3x), "
+              f"{sk['speed_ratio_per_iteration']:.2f}x per iteration")
     print("  expected errors for config (max over cases, per level, finest standard mesh):")
     for kind in sorted({r["scene"] for r in fid}):
         rows = [r for r in fid if r["scene"] == kind and r["fidelity"] != "reference"]
