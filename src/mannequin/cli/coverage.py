@@ -1,0 +1,118 @@
+"""``mannequin coverage``: Table-I-like coverage of the population, a chart, and the paper's claims."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+UNITS = {"shoulder_slope": ("deg", 180.0 / math.pi)}
+
+
+def _u(k):
+    return UNITS.get(k, ("mm", 1e3))
+
+
+def coverage_table(cov) -> str:
+    from mannequin.cli.main import table
+    from mannequin.planning.coverage import PAPER_COVERAGE
+
+    rows = []
+    for k, c in cov.covered.items():
+        unit, s = _u(k)
+        if k in cov.measurements:
+            lo, hi = cov.ranges[k]
+            rng = f"{lo * s:.0f}-{hi * s:.0f} {unit}"
+            mm, sm = cov.stats(k, "male")
+            mf, sf = cov.stats(k, "female")
+            men, women = f"{mm * s:.0f} ± {sm * s:.0f}", f"{mf * s:.0f} ± {sf * s:.0f}"
+        elif k == "planned":
+            rng, men, women = f"p95 <= {cov.tolerance_m * 1e3:.1f} mm", "", ""
+        else:
+            rng, men, women = "every dimension", "", ""
+        pm, pw = PAPER_COVERAGE.get(k, (math.nan, math.nan))
+        paper = f"{pm:.0%} / {pw:.0%}" if math.isfinite(pm) else "-"
+        rows.append((k, rng, men, women, f"{cov.fraction(k, 'male'):.0%}", f"{cov.fraction(k, 'female'):.0%}", paper))
+    return table(rows, ("dimension", "imitable range", "men mean ± sd", "women mean ± sd", "men covered",
+                        "women covered", "paper men / women"))
+
+
+def coverage_chart(cov, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mannequin.planning.coverage import PAPER_COVERAGE
+
+    keys = list(cov.covered)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 2]})
+    x = np.arange(len(keys))
+    for j, (sex, color) in enumerate((("male", "tab:blue"), ("female", "tab:red"))):
+        ax.bar(x + (j - 0.5) * 0.38, [100 * cov.fraction(k, sex) for k in keys], 0.38, color=color,
+               label=f"{'men' if sex == 'male' else 'women'} (ours)")
+        px = [i for i, k in enumerate(keys) if k in PAPER_COVERAGE]
+        ax.scatter(np.array(px) + (j - 0.5) * 0.38, [100 * PAPER_COVERAGE[keys[i]][j] for i in px], marker="D",
+                   color="k", zorder=3, label="paper" if j == 0 else None)
+    ax.set_xticks(x, [k.replace("_", "\n") for k in keys], fontsize=8)
+    ax.set_ylabel("population covered [%]")
+    ax.set_ylim(0, 105)
+    ax.set_title(f"coverage of {len(cov.sexes)} population bodies (Table I ranges)")
+    ax.legend(fontsize=8)
+    k = "shoulder_width"
+    lo, hi = cov.ranges[k]
+    for sex, color in (("male", "tab:blue"), ("female", "tab:red")):
+        v = cov.measurements[k][np.asarray(cov.sexes) == sex]
+        ax2.hist(v[np.isfinite(v)] * 1e3, bins=20, alpha=0.5, color=color, label=sex)
+    ax2.axvspan(lo * 1e3, hi * 1e3, color="g", alpha=0.12, label="imitable")
+    ax2.set_xlabel("shoulder width [mm]")
+    ax2.set_ylabel("bodies")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def run_coverage(args) -> int:
+    from mannequin.planning.coverage import coverage
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model, note = None, ""
+    try:
+        from mannequin.cli.demo import STAND_IN_SCENES
+        from mannequin.planning import robot_model
+
+        m = robot_model(fidelity="laplacian")
+        if m.name in STAND_IN_SCENES:
+            note = (f"planned criterion not run: the predictor's scene is the stand-in {m.name!r}, "
+                    "not the shoulder skin (population bodies are not its targets)")
+        else:
+            model = m
+    except Exception as exc:  # noqa: BLE001 - the dimension criterion does not need it
+        note = f"planned criterion not run: robot model unavailable ({type(exc).__name__}: {exc})"
+    if note:
+        print(f"coverage: {note}", file=sys.stderr)
+    print(f"coverage: measuring {2 * args.bodies} population bodies (seed {args.seed}) ...", file=sys.stderr)
+    cov = coverage(args.bodies, args.seed, model=model, tolerance_m=args.tolerance_mm * 1e-3,
+                   log=lambda s: print(f"coverage: {s}", file=sys.stderr))
+    cov.note = note
+    chart = coverage_chart(cov, out / "coverage.png")
+    (out / "coverage.json").write_text(json.dumps(cov.to_dict(), indent=2))
+    if args.json:
+        from mannequin.cli.main import emit_json
+
+        emit_json({**cov.to_dict(), "chart": str(chart)})
+    else:
+        print(coverage_table(cov))
+        sw = "shoulder_width"
+        print(f"\nshoulder width: ours {cov.fraction(sw, 'male'):.0%} men / {cov.fraction(sw, 'female'):.0%} women, "
+              f"paper 50% / 70%")
+        print(f"{cov.failed} of {len(cov.sexes)} bodies could not be measured; {cov.time_s:.1f} s")
+        if note:
+            print(note)
+        print(f"chart: {chart}")
+    return 0
