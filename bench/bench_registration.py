@@ -12,7 +12,8 @@ each size. A trial succeeds when the recovered scan -> target transform is withi
   ("warm", as the node does for a repeated target), and the pose error;
 * success: ``--trials`` random poses (rotation uniform on SO(3), translation +-0.5 m)
   of 200k-point scans, full and 50 % partial (one side of a random plane cut away),
-  for ``plain_icp`` (open3d point-to-plane from identity) and ``register``.
+  for ``plain_icp`` (open3d point-to-plane from identity), the same with the
+  centroids aligned first (so only the rotation is left to ICP), and ``register``.
 
 Writes results/bench/registration_size.csv, registration_success.csv,
 registration.png and registration_heatmap.png. The goal of issue 6: 200k points
@@ -31,9 +32,18 @@ from pathlib import Path
 import numpy as np
 
 from mannequin.hardware.scanner import ScannerConfig, random_pose, simulate_scan
-from mannequin.registration import evaluate, plain_icp, pose_error, prepare_target, register, transform_points
+from mannequin.registration import (
+    evaluate,
+    plain_icp,
+    pose_error,
+    prepare_target,
+    register,
+    rigid_transform,
+    transform_points,
+)
 from mannequin.registration.synthetic import shoulder_like_mesh
 
+METHODS = ("plain_icp", "plain_icp_centred", "ours")
 SIZES = (10_000, 50_000, 100_000, 200_000, 500_000, 1_000_000)
 ANGLE_TOL_RAD = np.radians(0.1)
 TRANS_TOL_M = 1e-4
@@ -68,9 +78,9 @@ def size_sweep(v, f, region, dense, repeats, rng):
             t = time.perf_counter()
             cold = evaluate(pts, v, f, region)
             t_cold = time.perf_counter() - t
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             warm = evaluate(pts, target=target, target_region=region)
-            t_warm = time.perf_counter() - t
+            t_warm, c_warm = time.perf_counter() - t, time.process_time() - c
             a, tr = pose_error(warm.transform, truth, centre)
             rows.append(
                 dict(
@@ -78,6 +88,7 @@ def size_sweep(v, f, region, dense, repeats, rng):
                     repeat=rep,
                     cold_s=t_cold,
                     warm_s=t_warm,
+                    warm_cpu_s=c_warm,
                     prepare_target_s=cold.timings["prepare_target"],
                     register_s=warm.timings["register"],
                     metrics_s=warm.timings["metrics"],
@@ -91,7 +102,7 @@ def size_sweep(v, f, region, dense, repeats, rng):
             )
             r = rows[-1]
             print(
-                f"  {n:>8d} pts  cold {t_cold:.3f} s  warm {t_warm:.3f} s"
+                f"  {n:>8d} pts  cold {t_cold:.3f} s  warm {t_warm:.3f} s (cpu {c_warm:.3f} s)"
                 f" (register {r['register_s']:.3f}, metrics {r['metrics_s']:.3f})"
                 f"  err {r['angle_deg']:.4f} deg {r['translation_mm']:.4f} mm",
                 flush=True,
@@ -110,10 +121,14 @@ def success_trials(v, f, bases, trials, n_points, rng):
             pose = random_pose(rng, 0.5)
             pts = transform_points(pose, pts)
             truth = np.linalg.inv(pose)
-            for method in ("plain_icp", "ours"):
+            for method in METHODS:
                 t = time.perf_counter()
                 if method == "ours":
                     res = register(pts, target=target)
+                elif method == "plain_icp_centred":
+                    # Translation solved by centroids: what is left for ICP is the rotation.
+                    init = rigid_transform(np.eye(3), v.mean(axis=0) - pts.mean(axis=0))
+                    res = plain_icp(pts, v, f, target=target, init=init)
                 else:
                     res = plain_icp(pts, v, f, target=target)
                 dt = time.perf_counter() - t
@@ -175,17 +190,18 @@ def _plot(path, size_rows, succ_rows):
     ax2.legend(fontsize=7)
     labels, rates = [], []
     for partial in (False, True):
-        for method in ("plain_icp", "ours"):
+        for method in METHODS:
             sel = [r["success"] for r in succ_rows if r["partial"] == partial and r["method"] == method]
-            labels.append(f"{method}\n{'50% partial' if partial else 'full'}")
+            labels.append(f"{method.replace('plain_icp_', 'plain ')}\n{'50% partial' if partial else 'full'}")
             rates.append(100.0 * np.mean(sel))
-    bars = ax3.bar(labels, rates, color=["tab:gray", "tab:blue"] * 2)
+    bars = ax3.bar(labels, rates, color=["tab:gray", "tab:olive", "tab:blue"] * 2)
     for b, r in zip(bars, rates):
         ax3.text(b.get_x() + b.get_width() / 2, r + 1, f"{r:.0f}%", ha="center")
     ax3.axhline(99, color="k", ls="--", lw=0.8)
     ax3.set_ylim(0, 110)
     ax3.set_ylabel("success [%] (0.1 deg, 0.1 mm)")
-    ax3.set_title(f"random SO(3) poses, {len(succ_rows) // 4} trials each")
+    ax3.set_title(f"random SO(3) poses, {len(succ_rows) // (2 * len(METHODS))} trials each")
+    ax3.tick_params(axis="x", labelsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -231,17 +247,18 @@ def main(argv=None) -> int:
     for n in sorted({r["points"] for r in size_rows}):
         sel = [r for r in size_rows if r["points"] == n]
         print(
-            f"  {n:>8d} pts: warm median {np.median([r['warm_s'] for r in sel]):.3f} s,"
+            f"  {n:>8d} pts: warm median {np.median([r['warm_s'] for r in sel]):.3f} s"
+            f" (cpu {np.median([r['warm_cpu_s'] for r in sel]):.3f} s),"
             f" cold median {np.median([r['cold_s'] for r in sel]):.3f} s,"
             f" worst err {max(r['angle_deg'] for r in sel):.4f} deg / {max(r['translation_mm'] for r in sel):.4f} mm"
         )
     for partial in (False, True):
-        for method in ("plain_icp", "ours"):
+        for method in METHODS:
             sel = [r for r in succ_rows if r["partial"] == partial and r["method"] == method]
             succ = np.mean([r["success"] for r in sel])
             false_trust = np.mean([r["trusted"] and not r["success"] for r in sel])
             print(
-                f"  {method:9s} {'partial' if partial else 'full   '}: success {100 * succ:5.1f} %"
+                f"  {method:17s} {'partial' if partial else 'full   '}: success {100 * succ:5.1f} %"
                 f"  trusted-but-wrong {100 * false_trust:4.1f} %  median {np.median([r['time_s'] for r in sel]):.3f} s"
             )
     print(f"outputs in {out}/")

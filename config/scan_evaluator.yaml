@@ -5,7 +5,7 @@ scan_evaluator:
   ros__parameters:
     # --- registration (mannequin.registration.align.RegistrationConfig) ---
     voxel_m: 0.0                  # coarse voxel for features/RANSAC; 0 = target bbox diagonal / voxel_divisions
-    voxel_divisions: 60.0         # fidelity knob of the automatic voxel (more = finer, slower)
+    voxel_divisions: 45.0         # fidelity knob of the automatic voxel (more = finer, slower)
     fine_voxel_m: 0.0             # voxel of the final ICP; 0 = voxel_m / 4
     normal_radius_factor: 2.5     # normal estimation radius / voxel
     feature_radius_factor: 5.0    # FPFH radius / voxel

@@ -191,3 +191,14 @@ def test_too_small_scan_is_refused(target):
     tiny = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0], [0.0, 1e-3, 0.0]])
     with pytest.raises(ValueError, match="too small or too sparse"):
         register(tiny, target=target)
+
+
+def test_transform_points_is_the_rigid_motion():
+    rng = np.random.default_rng(5)
+    R = Rotation.random(random_state=rng).as_matrix()
+    t = rng.normal(size=3)
+    p = rng.normal(size=(100, 3))
+    q = transform_points(rigid_transform(R, t), p)
+    assert np.allclose(q, p @ R.T + t, atol=1e-14)
+    # Distances are preserved by a rigid motion.
+    assert np.allclose(np.linalg.norm(q[1:] - q[0], axis=1), np.linalg.norm(p[1:] - p[0], axis=1), atol=1e-12)

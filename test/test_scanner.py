@@ -115,3 +115,14 @@ def test_too_fine_spacing_is_refused(body):
     v, f = body
     with pytest.raises(ValueError, match="too many"):
         simulate_scan(v, f, ScannerConfig(spacing_m=1e-5))
+
+
+def test_capture_request_overrides():
+    base = ScannerConfig()
+    assert base.for_request(0.0, -1.0) == base  # CaptureScan: 0 / <0 = scanner default
+    c = base.for_request(0.001, 0.0, seed=5)
+    assert (c.spacing_m, c.noise_m, c.seed) == (0.001, 0.0, 5)
+    with pytest.raises(ValueError, match="spacing_m"):
+        base.for_request(-0.001, 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        base.for_request(0.001, float("nan"))

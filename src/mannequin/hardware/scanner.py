@@ -58,6 +58,20 @@ class ScannerConfig:
         if self.hole_count < 0 or not 0 <= lo <= hi:
             raise ValueError("hole_count >= 0 and 0 <= hole_radius_m[0] <= hole_radius_m[1] required")
 
+    def for_request(self, spacing_m: float = 0.0, noise_m: float = -1.0, seed=None) -> "ScannerConfig":
+        """This config with a CaptureScan request's overrides: ``spacing_m`` 0 and
+        ``noise_m`` < 0 mean "scanner default" (as in CaptureScan.srv)."""
+        from dataclasses import replace
+
+        if not (np.isfinite(spacing_m) and np.isfinite(noise_m)) or spacing_m < 0:
+            raise ValueError(f"spacing_m must be >= 0 and finite, noise_m finite; got {spacing_m}, {noise_m}")
+        return replace(
+            self,
+            spacing_m=spacing_m if spacing_m > 0 else self.spacing_m,
+            noise_m=noise_m if noise_m >= 0 else self.noise_m,
+            seed=self.seed if seed is None else seed,
+        )
+
 
 @dataclass
 class SimulatedScan:

@@ -40,7 +40,7 @@ class RegistrationConfig:
     """Parameters of :func:`register`; lengths in metres (0 means "automatic")."""
 
     voxel_m: float = 0.0  # coarse voxel for features/RANSAC; 0 = target bbox diagonal / voxel_divisions
-    voxel_divisions: float = 60.0
+    voxel_divisions: float = 45.0
     fine_voxel_m: float = 0.0  # voxel of the final ICP; 0 = voxel_m / 4
     normal_radius_factor: float = 2.5  # normal estimation radius / voxel
     feature_radius_factor: float = 5.0  # FPFH radius / voxel
@@ -232,17 +232,19 @@ def register(
     target: PreparedTarget | None = None,
     init: np.ndarray | None = None,
     skip_global: bool = False,
+    check: bool = True,
 ) -> Registration:
     """Align ``scan_points`` (N, 3) [m] onto the target mesh; returns a :class:`Registration`.
 
     Give either ``target_vertices``/``target_faces`` or a ``target`` from
     :func:`prepare_target`. ``init`` (4x4) is an initial scan -> target guess (identity
-    if None); with ``skip_global`` only the robust ICP from ``init`` runs.
+    if None); with ``skip_global`` only the robust ICP from ``init`` runs. ``check=False``
+    skips the input checks (for callers that already ran :func:`check_points`).
     """
     config = config or RegistrationConfig()
     t0 = time.perf_counter()
     timings = {}
-    scan = check_points(scan_points, "scan")
+    scan = check_points(scan_points, "scan") if check else np.asarray(scan_points, dtype=np.float64)
     if target is None:
         if target_vertices is None or target_faces is None:
             raise ValueError("register needs target_vertices and target_faces, or a prepared target")
@@ -426,9 +428,16 @@ def rigid_transform(rotation, translation_m) -> np.ndarray:
 
 
 def transform_points(T, points) -> np.ndarray:
-    """``R p + t`` for each row of ``points`` (N, 3)."""
+    """``R p + t`` for each row of ``points`` (N, 3).
+
+    Written as three broadcast multiply-adds rather than a BLAS matmul: for (N, 3) x
+    (3, 3) that is as fast single-threaded and does not wake BLAS threads that fight
+    for the two shared cores.
+    """
     T = np.asarray(T, dtype=np.float64)
-    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    p = np.asarray(points, dtype=np.float64)
+    R = T[:3, :3]
+    return p[:, 0:1] * R[:, 0] + p[:, 1:2] * R[:, 1] + p[:, 2:3] * R[:, 2] + T[:3, 3]
 
 
 def pose_error(estimate, truth, centre_m=None) -> tuple[float, float]:

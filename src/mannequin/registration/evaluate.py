@@ -61,11 +61,16 @@ def evaluate(
             raise ValueError("evaluate needs target_vertices and target_faces, or a prepared target")
         target = prepare_target(target_vertices, target_faces, config)
     t_prep = time.perf_counter() - t0
-    registration = register(scan, config=config, target=target, init=init, skip_global=skip_global)
+    registration = register(scan, config=config, target=target, init=init, skip_global=skip_global, check=False)
     t = time.perf_counter()
     aligned = transform_points(registration.transform, scan)
     metrics = surface_errors(
-        aligned, target_region=target_region, surface=target.surface, region_names=region_names, workers=workers
+        aligned,
+        target_region=target_region,
+        surface=target.surface,
+        region_names=region_names,
+        workers=workers,
+        check=False,
     )
     timings = {"prepare_target": t_prep, "register": registration.timings["total"]}
     timings["metrics"] = time.perf_counter() - t

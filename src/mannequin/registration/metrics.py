@@ -107,7 +107,8 @@ class ErrorMetrics:
     distance_m: np.ndarray = field(repr=False)  # (N,) scan point -> surface
     signed_m: np.ndarray = field(repr=False)  # (N,) signed by the target's normals
     target_distance_m: np.ndarray = field(repr=False)  # (V,) target vertex -> nearest scan point
-    point_region: np.ndarray | None = field(default=None, repr=False)  # (N,) region label per scan point
+    point_region: np.ndarray | None = field(default=None, repr=False)  # (N,) index into region_order
+    region_order: tuple = ()  # names of the region codes in point_region
     normal: np.ndarray | None = field(default=None, repr=False)  # (N, 3) target normal at the closest point
 
 
@@ -133,13 +134,15 @@ def surface_errors(
     surface: TargetSurface | None = None,
     region_names=REGION_NAMES,
     workers: int = 2,
+    check: bool = True,
 ) -> ErrorMetrics:
     """Point-to-surface errors of ``points`` (N, 3) [m], already aligned, to the target.
 
     ``target_region``: per target vertex, region names (str) or codes into
     ``region_names`` (-1 = unlabelled). ``surface`` reuses a built :class:`TargetSurface`.
+    ``check=False`` skips the input checks (points already validated).
     """
-    p = check_points(points, "scan", min_points=1)
+    p = check_points(points, "scan", min_points=1) if check else np.asarray(points, dtype=np.float64)
     surface = surface or TargetSurface(vertices, faces)
     c = surface.closest(p)
     d = c["distance"]
@@ -147,13 +150,16 @@ def surface_errors(
     d_target, _ = tree.query(surface.vertices, k=1, workers=workers)
     s2t, t2s = ErrorStats.of(d), ErrorStats.of(d_target)
     regions = {"all": s2t}
-    point_region = None
+    point_region, order = None, ()
     if target_region is not None:
         labels = region_labels(target_region, len(surface.vertices), region_names)
-        point_region = labels[c["vertex"]]
-        order = list(dict.fromkeys(list(region_names) + sorted(set(labels) - set(region_names))))
-        for name in order:
-            mask = point_region == name
+        # Integer codes: comparing 200k strings per region would cost more than the stats.
+        order = tuple(dict.fromkeys(list(region_names) + sorted(set(labels) - set(region_names))))
+        code_of_vertex = np.searchsorted(np.asarray(sorted(order)), labels)
+        to_order = np.asarray([order.index(n) for n in sorted(order)])
+        point_region = to_order[code_of_vertex][c["vertex"]]
+        for k, name in enumerate(order):
+            mask = point_region == k
             if mask.any():
                 regions[name] = ErrorStats.of(d[mask])
     return ErrorMetrics(
@@ -165,6 +171,7 @@ def surface_errors(
         signed_m=c["signed"],
         target_distance_m=d_target,
         point_region=point_region,
+        region_order=order,
         normal=c["normal"],
     )
 
