@@ -9,8 +9,8 @@ skin:
   gap_width_m: 0.006
   patch_data: robot_patches.npz
   resolutions: [draft, coarse, standard, fine]
-  rest_measurements: {shoulder_width: 0.4093, shoulder_slope: 0.347875, shoulder_thickness: 0.199559, neck_circumference: 0.344887,
-    arm_circumference: 0.262873, chest_circumference: 0.81887}
+  rest_measurements: {shoulder_width: 0.409072, shoulder_slope: 0.373754, shoulder_thickness: 0.197753, neck_circumference: 0.343053,
+    arm_circumference: 0.254698, chest_circumference: 0.815282}
   paper_robot_measurements: {shoulder_width: 0.322, shoulder_slope: 0.349066, shoulder_thickness: 0.195, neck_circumference: 0.31,
     arm_circumference: 0.291}
 joints: [patch_01, patch_02, patch_03, patch_04, patch_05, patch_06, patch_07, patch_08, patch_09, patch_10, patch_11,
@@ -21,461 +21,461 @@ actuators:
   patch: 0
   region: neck
   platform: neck
-  mount_point_m: [-0.007409, 0.025934, 0.223435]
-  rod_end_m: [-0.027349, 0.048428, 0.262763]
-  direction: [-0.402829, 0.454421, 0.7945]
-  patch_centroid_m: [-0.028737, 0.049889, 0.264985]
-  patch_normal: [-0.462487, 0.48709, 0.740844]
-  mean_rotation_xyzw: [-0.001026, -0.000248, -4.6e-05, 0.999999]
+  mount_point_m: [-0.004904, 0.024493, 0.222695]
+  rod_end_m: [-0.025976, 0.048462, 0.262475]
+  direction: [-0.413186, 0.469967, 0.780005]
+  patch_centroid_m: [-0.027403, 0.049958, 0.264649]
+  patch_normal: [-0.475614, 0.498654, 0.724662]
+  mean_rotation_xyzw: [-0.000872, -4.1e-05, -0.000134, 1.0]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0095
+  rest_stroke_m: 0.011
   max_thrust_n: 30.0
-  population_stroke_p05_m: -1.2e-05
-  population_stroke_p95_m: 0.018452
-  population_within_limits: 0.92
+  population_stroke_p05_m: 0.000116
+  population_stroke_p95_m: 0.020236
+  population_within_limits: 0.89
 - name: patch_02
   patch: 1
   region: neck
   platform: neck
-  mount_point_m: [-0.011142, -0.0, 0.23614]
-  rod_end_m: [0.033429, -0.0, 0.258799]
-  direction: [0.891414, 0.0, 0.453189]
-  patch_centroid_m: [0.036428, -0.0, 0.258719]
-  patch_normal: [0.999644, -0.0, -0.026665]
-  mean_rotation_xyzw: [0.0, 0.004437, 0.0, 0.99999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.01
-  max_thrust_n: 30.0
-  population_stroke_p05_m: 0.000637
-  population_stroke_p95_m: 0.018276
-  population_within_limits: 0.94
-- name: patch_03
-  patch: 2
-  region: neck
-  platform: neck
-  mount_point_m: [-0.007409, -0.025934, 0.223435]
-  rod_end_m: [-0.027349, -0.048428, 0.262763]
-  direction: [-0.402828, -0.45442, 0.794501]
-  patch_centroid_m: [-0.028737, -0.049889, 0.264985]
-  patch_normal: [-0.462487, -0.48709, 0.740844]
-  mean_rotation_xyzw: [0.001026, -0.000248, 4.6e-05, 0.999999]
+  mount_point_m: [-0.010038, 0.0, 0.234428]
+  rod_end_m: [0.033098, -0.0, 0.258709]
+  direction: [0.871422, -0.0, 0.490535]
+  patch_centroid_m: [0.036096, -0.0, 0.258611]
+  patch_normal: [0.999468, -0.0, -0.032623]
+  mean_rotation_xyzw: [0.0, 0.004648, 0.0, 0.999989]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.0095
   max_thrust_n: 30.0
-  population_stroke_p05_m: -1.2e-05
-  population_stroke_p95_m: 0.018452
-  population_within_limits: 0.92
+  population_stroke_p05_m: 6.0e-05
+  population_stroke_p95_m: 0.017928
+  population_within_limits: 0.925
+- name: patch_03
+  patch: 2
+  region: neck
+  platform: neck
+  mount_point_m: [-0.004904, -0.024493, 0.222695]
+  rod_end_m: [-0.025976, -0.048462, 0.262475]
+  direction: [-0.413186, -0.469966, 0.780006]
+  patch_centroid_m: [-0.027403, -0.049958, 0.264649]
+  patch_normal: [-0.475614, -0.498654, 0.724662]
+  mean_rotation_xyzw: [0.000872, -4.1e-05, 0.000134, 1.0]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.011
+  max_thrust_n: 30.0
+  population_stroke_p05_m: 0.000116
+  population_stroke_p95_m: 0.020236
+  population_within_limits: 0.89
 - name: patch_04
   patch: 3
   region: shoulder
   platform: platform_left
-  mount_point_m: [-0.033901, 0.052711, 0.181652]
-  rod_end_m: [-0.084303, 0.053366, 0.18474]
-  direction: [-0.998045, 0.012954, 0.061146]
-  patch_centroid_m: [-0.087268, 0.053213, 0.185169]
-  patch_normal: [-0.988447, -0.050825, 0.142791]
-  mean_rotation_xyzw: [-6.7e-05, -0.000508, -0.000721, 1.0]
+  mount_point_m: [0.001091, 0.040413, 0.180656]
+  rod_end_m: [0.049255, 0.048645, 0.191262]
+  direction: [0.963277, 0.164641, 0.212109]
+  patch_centroid_m: [0.051835, 0.049185, 0.192694]
+  patch_normal: [0.860017, 0.180017, 0.477456]
+  mean_rotation_xyzw: [-0.000189, -0.001248, 0.000344, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0105
+  rest_stroke_m: 0.01
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.004724
-  population_stroke_p95_m: 0.031386
-  population_within_limits: 0.685
+  population_stroke_p05_m: -0.001505
+  population_stroke_p95_m: 0.019244
+  population_within_limits: 0.895
 - name: patch_05
   patch: 4
   region: shoulder
   platform: platform_left
-  mount_point_m: [0.003994, 0.034785, 0.172857]
-  rod_end_m: [0.050667, 0.046178, 0.191408]
-  direction: [0.906267, 0.221216, 0.3602]
-  patch_centroid_m: [0.05326, 0.046693, 0.192824]
-  patch_normal: [0.864541, 0.171915, 0.472244]
-  mean_rotation_xyzw: [-0.000229, -0.001059, 0.000269, 0.999999]
+  mount_point_m: [-0.01307, 0.117242, 0.129523]
+  rod_end_m: [-0.001818, 0.150459, 0.17124]
+  direction: [0.206454, 0.609478, 0.765449]
+  patch_centroid_m: [-0.000581, 0.15204, 0.173469]
+  patch_normal: [0.412346, 0.527098, 0.74306]
+  mean_rotation_xyzw: [-7.1e-05, -0.000167, 0.000192, 1.0]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0115
+  rest_stroke_m: 0.0145
   max_thrust_n: 30.0
-  population_stroke_p05_m: 0.000972
-  population_stroke_p95_m: 0.019243
+  population_stroke_p05_m: 0.002253
+  population_stroke_p95_m: 0.018694
   population_within_limits: 0.945
 - name: patch_06
   patch: 5
   region: shoulder
   platform: platform_left
-  mount_point_m: [-0.008684, 0.100012, 0.149843]
-  rod_end_m: [-0.006887, 0.146579, 0.176122]
-  direction: [0.033594, 0.870402, 0.491195]
-  patch_centroid_m: [-0.006125, 0.148369, 0.178405]
-  patch_normal: [0.253994, 0.596824, 0.76111]
-  mean_rotation_xyzw: [-6.9e-05, -0.000105, 0.000179, 1.0]
+  mount_point_m: [-0.029369, 0.065518, 0.17478]
+  rod_end_m: [-0.080027, 0.066713, 0.183979]
+  direction: [-0.983644, 0.023202, 0.178625]
+  patch_centroid_m: [-0.082976, 0.066832, 0.184517]
+  patch_normal: [-0.982966, 0.039844, 0.179418]
+  mean_rotation_xyzw: [-0.000294, -0.000162, -0.000625, 1.0]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0135
+  rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -2.5e-05
-  population_stroke_p95_m: 0.018364
-  population_within_limits: 0.93
+  population_stroke_p05_m: -0.004659
+  population_stroke_p95_m: 0.031576
+  population_within_limits: 0.71
 - name: patch_07
   patch: 6
   region: chest
   platform: platform_left
-  mount_point_m: [0.027506, 0.055388, 0.078562]
-  rod_end_m: [0.057083, 0.092204, 0.052375]
-  direction: [0.547724, 0.681788, -0.484937]
-  patch_centroid_m: [0.058997, 0.094499, 0.052115]
-  patch_normal: [0.638049, 0.765098, -0.086712]
-  mean_rotation_xyzw: [-0.003582, 0.00593, 0.002775, 0.999972]
+  mount_point_m: [0.025247, 0.052809, 0.082399]
+  rod_end_m: [0.059089, 0.084335, 0.059749]
+  direction: [0.657133, 0.612168, -0.439803]
+  patch_centroid_m: [0.061236, 0.086418, 0.059515]
+  patch_normal: [0.715487, 0.694244, -0.078127]
+  mean_rotation_xyzw: [-0.001718, 0.003316, 0.001169, 0.999992]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.014
+  rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.002757
-  population_stroke_p95_m: 0.025051
-  population_within_limits: 0.715
+  population_stroke_p05_m: -0.004003
+  population_stroke_p95_m: 0.021837
+  population_within_limits: 0.76
 - name: patch_08
   patch: 7
   region: chest
   platform: platform_left
-  mount_point_m: [0.052012, 0.053204, 0.072123]
-  rod_end_m: [0.088522, 0.082821, 0.093149]
-  direction: [0.708933, 0.575084, 0.40828]
-  patch_centroid_m: [0.091268, 0.083757, 0.093912]
-  patch_normal: [0.915356, 0.312238, 0.254227]
-  mean_rotation_xyzw: [-0.001505, 0.006165, 0.002689, 0.999976]
+  mount_point_m: [0.048266, 0.064701, 0.06265]
+  rod_end_m: [0.097525, 0.0797, 0.063573]
+  direction: [0.956484, 0.291234, 0.01794]
+  patch_centroid_m: [0.10049, 0.079927, 0.063177]
+  patch_normal: [0.988365, 0.075557, -0.132006]
+  mean_rotation_xyzw: [0.003638, -0.013526, 0.004241, 0.999893]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.007227
-  population_stroke_p95_m: 0.023856
-  population_within_limits: 0.695
+  population_stroke_p05_m: -0.007129
+  population_stroke_p95_m: 0.024914
+  population_within_limits: 0.71
 - name: patch_09
   patch: 8
   region: chest
   platform: platform_left
-  mount_point_m: [0.04865, 0.06543, 0.066555]
-  rod_end_m: [0.095989, 0.072211, 0.070674]
-  direction: [0.986241, 0.141287, 0.085825]
-  patch_centroid_m: [0.098984, 0.072339, 0.070806]
-  patch_normal: [0.998129, 0.042597, 0.043857]
-  mean_rotation_xyzw: [0.001338, -0.000201, 0.000846, 0.999999]
+  mount_point_m: [0.051103, 0.05522, 0.074716]
+  rod_end_m: [0.087972, 0.084828, 0.089354]
+  direction: [0.744832, 0.598142, 0.29572]
+  patch_centroid_m: [0.090755, 0.085658, 0.090106]
+  patch_normal: [0.927801, 0.276399, 0.250578]
+  mean_rotation_xyzw: [-0.000155, 0.005337, 0.000737, 0.999985]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.008
+  rest_stroke_m: 0.0095
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.007784
-  population_stroke_p95_m: 0.021607
-  population_within_limits: 0.72
+  population_stroke_p05_m: -0.009211
+  population_stroke_p95_m: 0.021463
+  population_within_limits: 0.675
 - name: patch_10
   patch: 9
   region: back
   platform: platform_left
-  mount_point_m: [-0.019486, 0.088876, 0.106306]
-  rod_end_m: [-0.03548, 0.126289, 0.077248]
-  direction: [-0.319896, 0.74827, -0.58117]
-  patch_centroid_m: [-0.036745, 0.128881, 0.076423]
-  patch_normal: [-0.421606, 0.864081, -0.274979]
-  mean_rotation_xyzw: [-0.003613, 0.000923, -0.000923, 0.999993]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.01
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.011601
-  population_stroke_p95_m: 0.021119
-  population_within_limits: 0.66
-- name: patch_11
-  patch: 10
-  region: back
-  platform: platform_left
-  mount_point_m: [-0.027374, 0.049024, 0.100404]
-  rod_end_m: [-0.07707, 0.062266, 0.072526]
-  direction: [-0.84951, 0.226352, -0.476547]
-  patch_centroid_m: [-0.079985, 0.062909, 0.072226]
-  patch_normal: [-0.971585, 0.214495, -0.10007]
-  mean_rotation_xyzw: [0.001057, 0.000281, -0.000425, 0.999999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0185
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001383
-  population_stroke_p95_m: 0.038571
-  population_within_limits: 0.48
-- name: patch_12
-  patch: 11
-  region: back
-  platform: platform_left
-  mount_point_m: [-0.020544, 0.226336, 0.107406]
-  rod_end_m: [-0.036696, 0.182337, 0.103917]
-  direction: [-0.343667, -0.936152, -0.074241]
-  patch_centroid_m: [-0.038092, 0.180793, 0.101756]
-  patch_normal: [-0.465267, -0.514603, -0.720215]
-  mean_rotation_xyzw: [-0.003569, -0.001579, -0.002226, 0.99999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.007
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001718
-  population_stroke_p95_m: 0.024884
-  population_within_limits: 0.735
-- name: patch_13
-  patch: 12
-  region: upper_arm
-  platform: platform_left
-  mount_point_m: [-0.008062, 0.253457, 0.064437]
-  rod_end_m: [0.009416, 0.233541, 0.094401]
-  direction: [0.43695, -0.497904, 0.749111]
-  patch_centroid_m: [0.012393, 0.233438, 0.094046]
-  patch_normal: [0.992353, -0.034125, -0.118619]
-  mean_rotation_xyzw: [-0.000864, -0.001181, 0.001966, 0.999997]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.020675
-  population_stroke_p95_m: 0.021114
-  population_within_limits: 0.51
-- name: patch_14
-  patch: 13
-  region: upper_arm
-  platform: platform_left
-  mount_point_m: [0.001402, 0.233285, 0.024283]
-  rod_end_m: [-0.010377, 0.286461, 0.022312]
-  direction: [-0.216115, 0.975698, -0.036156]
-  patch_centroid_m: [-0.011757, 0.288991, 0.023145]
-  patch_normal: [-0.46005, 0.843359, 0.277669]
-  mean_rotation_xyzw: [-0.000595, 0.001603, 0.000755, 0.999998]
+  mount_point_m: [-0.032899, 0.050831, 0.116481]
+  rod_end_m: [-0.085758, 0.052866, 0.103366]
+  direction: [-0.969892, 0.037328, -0.240656]
+  patch_centroid_m: [-0.088746, 0.052986, 0.103116]
+  patch_normal: [-0.995732, 0.040145, -0.083101]
+  mean_rotation_xyzw: [0.000216, 0.000327, -0.001793, 0.999998]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.0145
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.010103
-  population_stroke_p95_m: 0.025537
+  population_stroke_p05_m: -0.005392
+  population_stroke_p95_m: 0.038006
+  population_within_limits: 0.535
+- name: patch_11
+  patch: 10
+  region: back
+  platform: platform_left
+  mount_point_m: [-0.028252, 0.076856, 0.076737]
+  rod_end_m: [-0.046499, 0.097992, 0.048097]
+  direction: [-0.456189, 0.528415, -0.716009]
+  patch_centroid_m: [-0.048503, 0.100159, 0.047557]
+  patch_normal: [-0.667958, 0.722133, -0.17988]
+  mean_rotation_xyzw: [0.003588, 0.001914, 0.002341, 0.999989]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.021892
+  population_stroke_p95_m: 0.016394
+  population_within_limits: 0.46
+- name: patch_12
+  patch: 11
+  region: back
+  platform: platform_left
+  mount_point_m: [-0.006151, 0.207958, 0.112739]
+  rod_end_m: [-0.039715, 0.175264, 0.104941]
+  direction: [-0.706598, -0.688304, -0.164185]
+  patch_centroid_m: [-0.041478, 0.174275, 0.102724]
+  patch_normal: [-0.587783, -0.329465, -0.738894]
+  mean_rotation_xyzw: [-0.001806, -0.002272, 0.001101, 0.999995]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0075
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.002648
+  population_stroke_p95_m: 0.026717
   population_within_limits: 0.745
+- name: patch_13
+  patch: 12
+  region: upper_arm
+  platform: platform_left
+  mount_point_m: [-0.032691, 0.244642, 0.046995]
+  rod_end_m: [-0.010507, 0.28217, 0.015127]
+  direction: [0.410817, 0.694953, -0.590144]
+  patch_centroid_m: [-0.007736, 0.282959, 0.01429]
+  patch_normal: [0.923594, 0.263151, -0.278793]
+  mean_rotation_xyzw: [-0.000693, 0.001663, 0.000301, 0.999998]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.014
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.01032
+  population_stroke_p95_m: 0.034539
+  population_within_limits: 0.61
+- name: patch_14
+  patch: 13
+  region: upper_arm
+  platform: platform_left
+  mount_point_m: [-0.006645, 0.196969, 0.070872]
+  rod_end_m: [-0.03602, 0.242037, 0.075552]
+  direction: [-0.543989, 0.834605, 0.086657]
+  patch_centroid_m: [-0.038624, 0.243471, 0.07596]
+  patch_normal: [-0.867834, 0.477882, 0.135986]
+  mean_rotation_xyzw: [-0.003793, -0.001056, 0.002637, 0.999989]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.014
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.005714
+  population_stroke_p95_m: 0.023634
+  population_within_limits: 0.75
 - name: patch_15
   patch: 14
   region: upper_arm
   platform: platform_left
-  mount_point_m: [-0.019242, 0.192893, 0.082953]
-  rod_end_m: [-0.038537, 0.227311, 0.116822]
-  direction: [-0.371071, 0.661877, 0.651326]
-  patch_centroid_m: [-0.040671, 0.229166, 0.117824]
-  patch_normal: [-0.711176, 0.61851, 0.334176]
-  mean_rotation_xyzw: [-0.001131, -0.002602, 0.002962, 0.999992]
+  mount_point_m: [-0.006806, 0.179394, 0.088579]
+  rod_end_m: [-0.001552, 0.224613, 0.114731]
+  direction: [0.100078, 0.861307, 0.498131]
+  patch_centroid_m: [5.3e-05, 0.226864, 0.115894]
+  patch_normal: [0.534931, 0.750615, 0.387848]
+  mean_rotation_xyzw: [-7.7e-05, -0.000961, 0.001095, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.012
+  rest_stroke_m: 0.0125
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.005318
-  population_stroke_p95_m: 0.021706
-  population_within_limits: 0.735
+  population_stroke_p05_m: -0.004335
+  population_stroke_p95_m: 0.019659
+  population_within_limits: 0.81
 - name: patch_16
   patch: 15
   region: shoulder
   platform: platform_right
-  mount_point_m: [-0.033901, -0.052711, 0.181652]
-  rod_end_m: [-0.084303, -0.053366, 0.18474]
-  direction: [-0.998045, -0.012954, 0.061146]
-  patch_centroid_m: [-0.087268, -0.053213, 0.185169]
-  patch_normal: [-0.988447, 0.050825, 0.142791]
-  mean_rotation_xyzw: [6.7e-05, -0.000508, 0.000721, 1.0]
+  mount_point_m: [0.00109, -0.040413, 0.180657]
+  rod_end_m: [0.049254, -0.048645, 0.191262]
+  direction: [0.963282, -0.164641, 0.212089]
+  patch_centroid_m: [0.051835, -0.049185, 0.192694]
+  patch_normal: [0.860018, -0.180017, 0.477455]
+  mean_rotation_xyzw: [0.000189, -0.001248, -0.000345, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0105
+  rest_stroke_m: 0.01
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.004724
-  population_stroke_p95_m: 0.031386
-  population_within_limits: 0.685
+  population_stroke_p05_m: -0.001505
+  population_stroke_p95_m: 0.019244
+  population_within_limits: 0.895
 - name: patch_17
   patch: 16
   region: shoulder
   platform: platform_right
-  mount_point_m: [0.003993, -0.034785, 0.172858]
-  rod_end_m: [0.050666, -0.046178, 0.191408]
-  direction: [0.906274, -0.221215, 0.360181]
-  patch_centroid_m: [0.05326, -0.046693, 0.192824]
-  patch_normal: [0.864542, -0.171915, 0.472242]
-  mean_rotation_xyzw: [0.000229, -0.001059, -0.000269, 0.999999]
+  mount_point_m: [-0.013069, -0.117243, 0.129522]
+  rod_end_m: [-0.001818, -0.150459, 0.17124]
+  direction: [0.206445, -0.609458, 0.765468]
+  patch_centroid_m: [-0.000581, -0.15204, 0.173469]
+  patch_normal: [0.412351, -0.527096, 0.743059]
+  mean_rotation_xyzw: [7.1e-05, -0.000167, -0.000192, 1.0]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.0115
+  rest_stroke_m: 0.0145
   max_thrust_n: 30.0
-  population_stroke_p05_m: 0.000973
-  population_stroke_p95_m: 0.019243
+  population_stroke_p05_m: 0.002253
+  population_stroke_p95_m: 0.018694
   population_within_limits: 0.945
 - name: patch_18
   patch: 17
   region: shoulder
   platform: platform_right
-  mount_point_m: [-0.008697, -0.101244, 0.151751]
-  rod_end_m: [-0.0069, -0.146573, 0.176131]
-  direction: [0.034892, -0.880162, 0.47339]
-  patch_centroid_m: [-0.006125, -0.148369, 0.178405]
-  patch_normal: [0.258615, -0.598744, 0.75804]
-  mean_rotation_xyzw: [6.9e-05, -0.000105, -0.000179, 1.0]
+  mount_point_m: [-0.029369, -0.065518, 0.17478]
+  rod_end_m: [-0.080027, -0.066713, 0.183979]
+  direction: [-0.983644, -0.023199, 0.178626]
+  patch_centroid_m: [-0.082976, -0.066832, 0.184517]
+  patch_normal: [-0.982966, -0.039844, 0.179418]
+  mean_rotation_xyzw: [0.000294, -0.000162, 0.000625, 1.0]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.002326
-  population_stroke_p95_m: 0.016473
-  population_within_limits: 0.92
+  population_stroke_p05_m: -0.004659
+  population_stroke_p95_m: 0.031576
+  population_within_limits: 0.71
 - name: patch_19
   patch: 18
   region: chest
   platform: platform_right
-  mount_point_m: [0.027506, -0.055387, 0.078562]
-  rod_end_m: [0.057083, -0.092204, 0.052375]
-  direction: [0.547723, -0.681791, -0.484934]
-  patch_centroid_m: [0.058997, -0.094499, 0.052115]
-  patch_normal: [0.638049, -0.765098, -0.086712]
-  mean_rotation_xyzw: [0.003582, 0.00593, -0.002775, 0.999972]
+  mount_point_m: [0.023684, -0.058795, 0.077414]
+  rod_end_m: [0.057114, -0.091758, 0.056245]
+  direction: [0.649127, -0.640061, -0.411044]
+  patch_centroid_m: [0.05915, -0.093942, 0.055957]
+  patch_normal: [0.678681, -0.728137, -0.095958]
+  mean_rotation_xyzw: [0.002456, 0.00481, -0.002148, 0.999983]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.014
+  rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.002757
-  population_stroke_p95_m: 0.025051
-  population_within_limits: 0.715
+  population_stroke_p05_m: -0.004394
+  population_stroke_p95_m: 0.021743
+  population_within_limits: 0.755
 - name: patch_20
   patch: 19
   region: chest
   platform: platform_right
-  mount_point_m: [0.052545, -0.053238, 0.072024]
-  rod_end_m: [0.088886, -0.082275, 0.092933]
-  direction: [0.712573, -0.569344, 0.409985]
-  patch_centroid_m: [0.091634, -0.083196, 0.093708]
-  patch_normal: [0.915884, -0.307136, 0.258505]
-  mean_rotation_xyzw: [0.001532, 0.006184, -0.002627, 0.999976]
+  mount_point_m: [0.048266, -0.064701, 0.06265]
+  rod_end_m: [0.097525, -0.0797, 0.063573]
+  direction: [0.956484, -0.291233, 0.017939]
+  patch_centroid_m: [0.10049, -0.079927, 0.063177]
+  patch_normal: [0.988365, -0.075557, -0.132006]
+  mean_rotation_xyzw: [-0.003638, -0.013526, -0.004241, 0.999893]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.011
+  rest_stroke_m: 0.0115
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.007817
-  population_stroke_p95_m: 0.023446
-  population_within_limits: 0.685
+  population_stroke_p05_m: -0.007129
+  population_stroke_p95_m: 0.024914
+  population_within_limits: 0.71
 - name: patch_21
   patch: 20
   region: chest
   platform: platform_right
-  mount_point_m: [0.04865, -0.06543, 0.066555]
-  rod_end_m: [0.095989, -0.072211, 0.070674]
-  direction: [0.986242, -0.141286, 0.085824]
-  patch_centroid_m: [0.098984, -0.072339, 0.070806]
-  patch_normal: [0.998129, -0.042597, 0.043857]
-  mean_rotation_xyzw: [-0.001338, -0.000201, -0.000846, 0.999999]
+  mount_point_m: [0.051103, -0.05522, 0.074716]
+  rod_end_m: [0.087972, -0.084828, 0.089354]
+  direction: [0.744833, -0.598142, 0.29572]
+  patch_centroid_m: [0.090755, -0.085658, 0.090106]
+  patch_normal: [0.9278, -0.276399, 0.25058]
+  mean_rotation_xyzw: [0.000155, 0.005337, -0.000737, 0.999985]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.008
+  rest_stroke_m: 0.0095
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.007784
-  population_stroke_p95_m: 0.021607
-  population_within_limits: 0.72
+  population_stroke_p05_m: -0.009211
+  population_stroke_p95_m: 0.021463
+  population_within_limits: 0.675
 - name: patch_22
   patch: 21
   region: back
   platform: platform_right
-  mount_point_m: [-0.019485, -0.088876, 0.106307]
-  rod_end_m: [-0.03548, -0.126289, 0.077248]
-  direction: [-0.3199, -0.748264, -0.581175]
-  patch_centroid_m: [-0.036745, -0.128881, 0.076423]
-  patch_normal: [-0.421605, -0.864082, -0.274975]
-  mean_rotation_xyzw: [0.003613, 0.000923, 0.000924, 0.999993]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.01
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.011601
-  population_stroke_p95_m: 0.021119
-  population_within_limits: 0.66
-- name: patch_23
-  patch: 22
-  region: back
-  platform: platform_right
-  mount_point_m: [-0.027374, -0.049024, 0.100404]
-  rod_end_m: [-0.07707, -0.062266, 0.072526]
-  direction: [-0.84951, -0.226353, -0.476546]
-  patch_centroid_m: [-0.079985, -0.062909, 0.072226]
-  patch_normal: [-0.971585, -0.214495, -0.10007]
-  mean_rotation_xyzw: [-0.001057, 0.000281, 0.000425, 0.999999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0185
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001383
-  population_stroke_p95_m: 0.038571
-  population_within_limits: 0.48
-- name: patch_24
-  patch: 23
-  region: back
-  platform: platform_right
-  mount_point_m: [-0.020543, -0.226336, 0.107406]
-  rod_end_m: [-0.036696, -0.182337, 0.103917]
-  direction: [-0.343667, 0.936152, -0.074243]
-  patch_centroid_m: [-0.038092, -0.180793, 0.101756]
-  patch_normal: [-0.46528, 0.514596, -0.720212]
-  mean_rotation_xyzw: [0.003569, -0.001579, 0.002226, 0.99999]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.007
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.001718
-  population_stroke_p95_m: 0.024884
-  population_within_limits: 0.735
-- name: patch_25
-  patch: 24
-  region: upper_arm
-  platform: platform_right
-  mount_point_m: [-0.008062, -0.253457, 0.064437]
-  rod_end_m: [0.009416, -0.233541, 0.094401]
-  direction: [0.436945, 0.497906, 0.749112]
-  patch_centroid_m: [0.012393, -0.233439, 0.094046]
-  patch_normal: [0.992353, 0.034123, -0.118619]
-  mean_rotation_xyzw: [0.000864, -0.001181, -0.001966, 0.999997]
-  stroke_min_m: 0.0
-  stroke_max_m: 0.02
-  rest_stroke_m: 0.0
-  max_thrust_n: 30.0
-  population_stroke_p05_m: -0.020675
-  population_stroke_p95_m: 0.021114
-  population_within_limits: 0.51
-- name: patch_26
-  patch: 25
-  region: upper_arm
-  platform: platform_right
-  mount_point_m: [0.001403, -0.233286, 0.024282]
-  rod_end_m: [-0.010377, -0.286461, 0.022312]
-  direction: [-0.216131, -0.975695, -0.036147]
-  patch_centroid_m: [-0.011757, -0.288991, 0.023145]
-  patch_normal: [-0.460035, -0.84336, 0.277692]
-  mean_rotation_xyzw: [0.000595, 0.001603, -0.000755, 0.999998]
+  mount_point_m: [-0.032899, -0.050831, 0.116481]
+  rod_end_m: [-0.085758, -0.052866, 0.103366]
+  direction: [-0.969892, -0.037328, -0.240656]
+  patch_centroid_m: [-0.088746, -0.052986, 0.103116]
+  patch_normal: [-0.995732, -0.040145, -0.083101]
+  mean_rotation_xyzw: [-0.000216, 0.000327, 0.001793, 0.999998]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
   rest_stroke_m: 0.0145
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.010102
-  population_stroke_p95_m: 0.025537
-  population_within_limits: 0.745
+  population_stroke_p05_m: -0.005392
+  population_stroke_p95_m: 0.038006
+  population_within_limits: 0.535
+- name: patch_23
+  patch: 22
+  region: back
+  platform: platform_right
+  mount_point_m: [-0.028252, -0.076856, 0.076737]
+  rod_end_m: [-0.046499, -0.097992, 0.048097]
+  direction: [-0.456189, -0.528418, -0.716007]
+  patch_centroid_m: [-0.048503, -0.100159, 0.047557]
+  patch_normal: [-0.667958, -0.722133, -0.17988]
+  mean_rotation_xyzw: [-0.003588, 0.001914, -0.002341, 0.999989]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.021892
+  population_stroke_p95_m: 0.016394
+  population_within_limits: 0.46
+- name: patch_24
+  patch: 23
+  region: back
+  platform: platform_right
+  mount_point_m: [-0.005657, -0.208714, 0.112617]
+  rod_end_m: [-0.039124, -0.176154, 0.103898]
+  direction: [-0.704577, 0.685477, -0.183553]
+  patch_centroid_m: [-0.040853, -0.17513, 0.10167]
+  patch_normal: [-0.576229, 0.341198, -0.74266]
+  mean_rotation_xyzw: [0.001609, -0.001984, -0.001198, 0.999996]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.0075
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.002386
+  population_stroke_p95_m: 0.026443
+  population_within_limits: 0.755
+- name: patch_25
+  patch: 24
+  region: upper_arm
+  platform: platform_right
+  mount_point_m: [-0.031841, -0.238174, 0.033515]
+  rod_end_m: [-0.010324, -0.282708, 0.014469]
+  direction: [0.405992, -0.840259, -0.359354]
+  patch_centroid_m: [-0.007593, -0.283774, 0.013835]
+  patch_normal: [0.910398, -0.355558, -0.21155]
+  mean_rotation_xyzw: [0.000778, 0.001717, -0.000358, 0.999998]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.013
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.011895
+  population_stroke_p95_m: 0.027522
+  population_within_limits: 0.665
+- name: patch_26
+  patch: 25
+  region: upper_arm
+  platform: platform_right
+  mount_point_m: [-0.006645, -0.196968, 0.070873]
+  rod_end_m: [-0.03602, -0.242038, 0.075552]
+  direction: [-0.543972, -0.834618, 0.086645]
+  patch_centroid_m: [-0.038623, -0.243471, 0.07596]
+  patch_normal: [-0.867835, -0.477883, 0.135976]
+  mean_rotation_xyzw: [0.003793, -0.001055, -0.002638, 0.999989]
+  stroke_min_m: 0.0
+  stroke_max_m: 0.02
+  rest_stroke_m: 0.014
+  max_thrust_n: 30.0
+  population_stroke_p05_m: -0.005714
+  population_stroke_p95_m: 0.023634
+  population_within_limits: 0.75
 - name: patch_27
   patch: 26
   region: upper_arm
   platform: platform_right
-  mount_point_m: [-0.019241, -0.192893, 0.082953]
-  rod_end_m: [-0.038537, -0.227311, 0.116822]
-  direction: [-0.371079, -0.661882, 0.651316]
-  patch_centroid_m: [-0.040671, -0.229167, 0.117824]
-  patch_normal: [-0.711179, -0.618512, 0.334167]
-  mean_rotation_xyzw: [0.001131, -0.002602, -0.002962, 0.999992]
+  mount_point_m: [-0.006806, -0.179394, 0.088579]
+  rod_end_m: [-0.001552, -0.224613, 0.114731]
+  direction: [0.100072, -0.861307, 0.498133]
+  patch_centroid_m: [5.3e-05, -0.226865, 0.115894]
+  patch_normal: [0.534935, -0.750612, 0.387849]
+  mean_rotation_xyzw: [7.7e-05, -0.000961, -0.001095, 0.999999]
   stroke_min_m: 0.0
   stroke_max_m: 0.02
-  rest_stroke_m: 0.012
+  rest_stroke_m: 0.0125
   max_thrust_n: 30.0
-  population_stroke_p05_m: -0.005318
-  population_stroke_p95_m: 0.021705
-  population_within_limits: 0.735
+  population_stroke_p05_m: -0.004335
+  population_stroke_p95_m: 0.019659
+  population_within_limits: 0.81
 steppers:
 - name: platform_left
   axis: [0.0, 1.0, 0.0]
@@ -498,20 +498,20 @@ steppers:
 jamming_bars:
 - name: patch_01_a
   patch: patch_01
-  direction: [-0.459051, 0.583313, -0.670088]
+  direction: [-0.456622, 0.564165, -0.687906]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_01_b
   patch: patch_01
-  direction: [-0.758537, -0.649992, -0.046175]
+  direction: [-0.751856, -0.658075, -0.040628]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_02_a
   patch: patch_02
-  direction: [-0.026665, 1.0e-06, -0.999644]
-  length_m: 0.038274
+  direction: [-0.032623, 1.0e-06, -0.999468]
+  length_m: 0.03819
   width_m: 0.02
   layers: 15
 - name: patch_02_b
@@ -522,301 +522,301 @@ jamming_bars:
   layers: 15
 - name: patch_03_a
   patch: patch_03
-  direction: [-0.459051, -0.583313, -0.670088]
+  direction: [-0.456622, -0.564165, -0.687906]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_03_b
   patch: patch_03
-  direction: [0.758537, -0.649992, 0.046175]
+  direction: [0.751856, -0.658075, 0.040628]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_04_a
   patch: patch_04
-  direction: [0.012278, 0.912155, 0.409662]
+  direction: [0.334496, -0.905504, -0.261105]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_04_b
   patch: patch_04
-  direction: [-0.151069, 0.406683, -0.900992]
+  direction: [0.385335, 0.384262, -0.838963]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_05_a
   patch: patch_05
-  direction: [0.309923, -0.922096, -0.231702]
+  direction: [-0.533584, -0.521362, 0.665936]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_05_b
   patch: patch_05
-  direction: [0.395621, 0.346675, -0.850471]
+  direction: [0.738416, -0.671081, 0.066269]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_06_a
   patch: patch_06
-  direction: [-0.43679, -0.631324, 0.640815]
+  direction: [-0.123241, -0.86711, -0.48263]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_06_b
   patch: patch_06
-  direction: [0.862961, -0.495208, 0.100334]
+  direction: [0.136345, -0.49652, 0.85725]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_07_a
   patch: patch_07
-  direction: [0.596767, -0.420195, 0.683598]
+  direction: [-0.358373, 0.460715, 0.81198]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_07_b
   patch: patch_07
-  direction: [0.486583, -0.487915, -0.72469]
+  direction: [0.599706, -0.552962, 0.578433]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_08_a
   patch: patch_08
-  direction: [0.335657, -0.940465, -0.053481]
-  length_m: 0.06
+  direction: [0.120721, 0.138263, 0.983011]
+  length_m: 0.035555
   width_m: 0.02
   layers: 15
 - name: patch_08_b
   patch: patch_08
-  direction: [0.222393, 0.134287, -0.965665]
+  direction: [0.092525, -0.987509, 0.127533]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_09_a
   patch: patch_09
-  direction: [-0.044266, 0.008703, 0.998982]
-  length_m: 0.058419
+  direction: [0.119567, -0.856521, 0.502071]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_09_b
   patch: patch_09
-  direction: [0.042172, -0.999054, 0.010572]
+  direction: [0.353397, -0.435861, -0.827729]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_10_a
   patch: patch_10
-  direction: [-0.479315, -0.469783, -0.741324]
+  direction: [0.034165, 0.996807, 0.072167]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_10_b
   patch: patch_10
-  direction: [-0.769744, -0.180745, 0.61223]
+  direction: [0.085733, 0.06902, -0.993925]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_11_a
   patch: patch_11
-  direction: [0.192149, 0.961659, 0.195682]
+  direction: [-0.640565, -0.680932, -0.354977]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_11_b
   patch: patch_11
-  direction: [0.138206, 0.170893, -0.975548]
+  direction: [-0.378827, -0.121885, 0.917406]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_12_a
   patch: patch_12
-  direction: [-0.284688, 0.85741, -0.428719]
-  length_m: 0.058944
+  direction: [0.272229, -0.940608, 0.202851]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_12_b
   patch: patch_12
-  direction: [0.83814, 0.005568, -0.545427]
+  direction: [-0.761842, -0.081915, 0.642563]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_13_a
   patch: patch_13
-  direction: [-0.074519, -0.93175, -0.35537]
-  length_m: 0.059329
+  direction: [-0.382384, 0.580157, -0.719167]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_13_b
   patch: patch_13
-  direction: [-0.098396, 0.361492, -0.927169]
-  length_m: 0.06
+  direction: [-0.027506, 0.770824, 0.636454]
+  length_m: 0.048617
   width_m: 0.02
   layers: 15
 - name: patch_14_a
   patch: patch_14
-  direction: [-0.486744, -0.501099, 0.715527]
+  direction: [-0.483356, -0.748662, -0.453731]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_14_b
   patch: patch_14
-  direction: [0.742586, 0.194025, 0.641031]
+  direction: [-0.115022, -0.459494, 0.880702]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_15_a
   patch: patch_15
-  direction: [-0.68504, -0.502893, -0.527086]
+  direction: [-0.76361, 0.625977, -0.158281]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_15_b
   patch: patch_15
-  direction: [-0.157953, -0.603775, 0.781349]
+  direction: [-0.361592, -0.211495, 0.908031]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_16_a
   patch: patch_16
-  direction: [0.012278, -0.912154, 0.409663]
+  direction: [0.334468, 0.905531, -0.261046]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_16_b
   patch: patch_16
-  direction: [0.151069, 0.406684, 0.900992]
+  direction: [-0.385358, 0.384198, 0.838983]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_17_a
   patch: patch_17
-  direction: [0.309902, 0.922115, -0.231657]
+  direction: [-0.533563, 0.521379, 0.665939]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_17_b
   patch: patch_17
-  direction: [-0.395637, 0.346625, 0.850484]
+  direction: [-0.738429, -0.671069, -0.066248]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_18_a
   patch: patch_18
-  direction: [-0.43397, 0.629072, 0.644932]
+  direction: [-0.123239, 0.867118, -0.482617]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_18_b
   patch: patch_18
-  direction: [-0.863011, -0.495756, -0.09715]
+  direction: [-0.136348, -0.496507, -0.857257]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_19_a
   patch: patch_19
-  direction: [0.596766, 0.420194, 0.683599]
+  direction: [-0.376772, -0.457338, 0.805534]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_19_b
   patch: patch_19
-  direction: [-0.486585, -0.487916, 0.724688]
+  direction: [-0.630424, -0.510546, -0.584729]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_20_a
   patch: patch_20
-  direction: [0.331535, 0.9418, -0.055654]
-  length_m: 0.06
+  direction: [0.120721, -0.138263, 0.983011]
+  length_m: 0.035555
   width_m: 0.02
   layers: 15
 - name: patch_20_b
   patch: patch_20
-  direction: [-0.226366, 0.136676, 0.964405]
+  direction: [-0.092525, -0.987509, -0.127533]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_21_a
   patch: patch_21
-  direction: [-0.044266, -0.008702, 0.998982]
-  length_m: 0.058419
+  direction: [0.119566, 0.856522, 0.502069]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_21_b
   patch: patch_21
-  direction: [-0.042172, -0.999054, -0.010571]
+  direction: [-0.353399, -0.435859, 0.82773]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_22_a
   patch: patch_22
-  direction: [-0.479272, 0.469769, -0.741361]
+  direction: [0.034165, -0.996807, 0.072169]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_22_b
   patch: patch_22
-  direction: [0.769772, -0.180774, -0.612187]
+  direction: [-0.085733, 0.069022, 0.993924]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_23_a
   patch: patch_23
-  direction: [0.192149, -0.961659, 0.195683]
+  direction: [-0.640564, 0.680931, -0.35498]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_23_b
   patch: patch_23
-  direction: [-0.138206, 0.170894, 0.975548]
+  direction: [0.378828, -0.121887, -0.917405]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_24_a
   patch: patch_24
-  direction: [-0.284681, -0.857415, -0.428715]
-  length_m: 0.058944
+  direction: [-0.278275, -0.936301, -0.214249]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_24_b
   patch: patch_24
-  direction: [-0.838136, 0.005558, 0.545434]
+  direction: [-0.768455, 0.083207, 0.634471]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_25_a
   patch: patch_25
-  direction: [-0.074518, 0.931752, -0.355366]
-  length_m: 0.059331
+  direction: [0.300214, 0.215882, 0.929121]
+  length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_25_b
   patch: patch_25
-  direction: [0.098397, 0.361488, 0.92717]
+  direction: [-0.284687, -0.909381, 0.303282]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_26_a
   patch: patch_26
-  direction: [0.486811, -0.501125, -0.715464]
+  direction: [-0.483348, 0.748648, -0.453762]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_26_b
   patch: patch_26
-  direction: [0.742552, -0.193955, 0.641091]
+  direction: [0.115047, -0.459515, -0.880687]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_27_a
   patch: patch_27
-  direction: [-0.685038, 0.502904, -0.527077]
+  direction: [-0.763621, -0.625973, -0.158245]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_27_b
   patch: patch_27
-  direction: [0.15795, -0.603763, -0.781359]
+  direction: [0.361563, -0.211519, -0.908037]
   length_m: 0.06
   width_m: 0.02
   layers: 15

@@ -98,18 +98,26 @@ def make_connected(labels: np.ndarray, adjacency: np.ndarray, max_rounds: int = 
     return lab
 
 
-def cluster_group(features: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
-    """Seeded k-means labels (0..k-1) of feature rows; k-means++ init, best of 5 restarts."""
+MIN_PATCH_FRACTION = 0.35
+"""Each patch of a group gets at least this fraction of the group's mean patch size
+(tiny patches vanish in the 6 mm gaps and cannot carry an actuator and two bars)."""
+
+
+def cluster_group(features: np.ndarray, k: int, seed: int = 0, restarts: int = 12) -> np.ndarray:
+    """Seeded k-means labels (0..k-1) of feature rows: k-means++ init, the lowest-cost of
+    ``restarts`` runs whose clusters all hold >= MIN_PATCH_FRACTION of the mean size."""
     if len(features) < k:
         raise ValueError(f"cannot split {len(features)} faces into {k} patches")
     best, best_cost = None, np.inf
-    for r in range(5):
+    min_size = MIN_PATCH_FRACTION * len(features) / k
+    for r in range(restarts):
         centroids, lab = kmeans2(features, k, minit="++", seed=np.random.default_rng(seed + r))
         cost = ((features - centroids[lab]) ** 2).sum()
-        if len(np.unique(lab)) == k and cost < best_cost:
+        sizes = np.bincount(lab, minlength=k)
+        if sizes.min() >= min_size and cost < best_cost:
             best, best_cost = lab, cost
     if best is None:
-        raise ValueError("k-means produced empty patches")
+        raise ValueError(f"k-means found no split into {k} patches of >= {min_size:.0f} faces")
     return best
 
 

@@ -279,7 +279,7 @@ CORRELATION = np.array([
     [0.20, 0.70, 0.45, 0.55, 0.60, 1.00, 0.00],
     [0.00, 0.00, -0.10, 0.00, 0.00, 0.00, 1.00],
 ])
-CONTROLS = ("height", "shoulder_dist", "bust_circ", "torso_depth", "neck_circ", "upperarm_circ",
+CONTROLS = ("height", "shoulder_dist", "bust_circ", "torso_depth", "neck_circ", "upperarm_circ", "deltoid",
             "shoulder_slope")
 """Parameters solved per body; height is linear in stature, the local targets are
 linear on each side of 0 (decr / incr), so each gets two one-sided slopes."""
@@ -288,6 +288,8 @@ NUISANCE = {"muscle": (0.3, 0.7), "weight": (0.35, 0.65), "proportions": (0.3, 0
 AGE_RANGE_YEARS = {"male": (18.0, 60.0), "female": (18.0, 55.0)}
 FD_STEP = 0.5
 RIDGE = 0.02
+PILOT_BODIES = 16
+PILOT_SEED = 20260
 STATURE_WEIGHT = 5.0
 """Stature is matched more tightly than the other items (it is what the height parameter
 is for; without it the solver trades stature for girths the local targets cannot reach)."""
@@ -313,7 +315,8 @@ def calibration_key() -> str:
     h = hashlib.sha256()
     h.update(DATA_PATH.read_bytes())
     h.update(pathlib.Path(measure.__file__).read_bytes())
-    h.update(repr((CONTROLS, FD_STEP, {k: v["stature"] for k, v in ANTHROPOMETRY.items()})).encode())
+    h.update(repr((CONTROLS, CALIBRATED, FD_STEP, RIDGE, STATURE_WEIGHT, PILOT_BODIES, PILOT_SEED, NUISANCE,
+                   AGE_RANGE_YEARS, ANTHROPOMETRY, CORRELATION.tolist())).encode())
     return h.hexdigest()
 
 
@@ -338,7 +341,8 @@ def population_calibration(sex: str) -> tuple[dict, np.ndarray, np.ndarray, np.n
     one-sided secant slopes ``dm/dp`` of every control for increasing and
     decreasing values (step FD_STEP, or to the bound), shape (7, len(CONTROLS)).
     The nuisance parameters' effects are part of the population spread and are
-    not modelled.  Read from ``CALIBRATION_PATH`` when its key matches.
+    not modelled.  ``m0`` is then corrected by the mean linearisation error of
+    ``PILOT_BODIES`` pilot bodies.  Read from ``CALIBRATION_PATH`` when its key matches.
     """
     from mannequin.geometry.measure import measure_all
 
@@ -365,7 +369,49 @@ def population_calibration(sex: str) -> tuple[dict, np.ndarray, np.ndarray, np.n
         b, a = min(hi, x + FD_STEP), max(lo, x - FD_STEP)
         jp[:, j] = (meas({**p0, c: b}) - m0) / (b - x)
         jn[:, j] = (m0 - meas({**p0, c: a})) / (x - a)
+    # pilot bodies: the linearisation's mean error over the population is removed from m0
+    # (a secant correction; without it e.g. women's chest girth came out ~4 cm low)
+    rng = np.random.default_rng(PILOT_SEED)
+    mean = np.array([ANTHROPOMETRY[sex][k][0] for k in CALIBRATED])
+    sd = np.array([ANTHROPOMETRY[sex][k][1] for k in CALIBRATED])
+    chol = np.linalg.cholesky(CORRELATION)
+    resid = []
+    for _ in range(PILOT_BODIES):
+        target = mean + sd * (chol @ rng.standard_normal(len(CALIBRATED)))
+        p = _solve_controls(p0, m0, jp, jn, target, sd)
+        p.update({k: float(rng.uniform(*r)) for k, r in NUISANCE.items()})
+        p["age"] = float(age_from_years(rng.uniform(*AGE_RANGE_YEARS[sex])))
+        x0 = np.array([p0.get(c, DEFAULTS[c]) for c in CONTROLS])
+        dx = np.array([p[c] for c in CONTROLS]) - x0
+        pred = m0 + jp @ np.maximum(dx, 0.0) + jn @ np.minimum(dx, 0.0)
+        try:
+            resid.append(meas(p) - pred)
+        except ValueError:
+            continue
+    if resid:
+        m0 = m0 + np.mean(resid, axis=0)
     return p0, m0, jp, jn
+
+
+def _solve_controls(p0, m0, jp, jn, target, sd) -> dict:
+    """Parameters (p0 with CONTROLS solved) whose linearised measurements match ``target``."""
+    from scipy.optimize import lsq_linear
+
+    nc = len(CONTROLS)
+    x0 = np.array([p0.get(c, DEFAULTS[c]) for c in CONTROLS])
+    hi_c = 1.0 - x0
+    lo_c = np.where(np.array(CONTROLS) == "height", 0.0, -1.0) - x0
+    wgt = np.ones(len(CALIBRATED))
+    wgt[CALIBRATED.index("stature")] = STATURE_WEIGHT
+    A = np.vstack([np.hstack([jp, jn]) * (wgt / sd)[:, None], RIDGE * np.eye(2 * nc)])
+    rhs = np.concatenate([(target - m0) * wgt / sd, np.zeros(2 * nc)])
+    lb = np.concatenate([np.zeros(nc), lo_c])
+    ub = np.concatenate([hi_c, np.zeros(nc)])
+    sol = lsq_linear(A, rhs, bounds=(lb, ub)).x
+    dx = sol[:nc] + sol[nc:]
+    params = dict(p0)
+    params.update({c: float(v) for c, v in zip(CONTROLS, np.clip(x0 + dx, x0 + lo_c, x0 + hi_c))})
+    return params
 
 
 def sample_population(n: int, seed: int = 0, sexes=SEXES) -> list[tuple[str, dict]]:
@@ -400,19 +446,7 @@ def sample_population(n: int, seed: int = 0, sexes=SEXES) -> list[tuple[str, dic
         target = mean + sd * (chol @ rng.standard_normal(len(CALIBRATED)))
         years = rng.uniform(*AGE_RANGE_YEARS[sex])
         nuisance = {k: float(rng.uniform(*r)) for k, r in NUISANCE.items()}
-        x0 = np.array([p0.get(c, DEFAULTS[c]) for c in CONTROLS])
-        hi_c = np.where(np.array(CONTROLS) == "height", 1.0, 1.0) - x0
-        lo_c = np.where(np.array(CONTROLS) == "height", 0.0, -1.0) - x0
-        wgt = np.ones(len(CALIBRATED))
-        wgt[CALIBRATED.index("stature")] = STATURE_WEIGHT
-        A = np.vstack([np.hstack([jp, jn]) * (wgt / sd)[:, None], RIDGE * np.eye(2 * nc)])
-        rhs = np.concatenate([(target - m0) * wgt / sd, np.zeros(2 * nc)])
-        lb = np.concatenate([np.zeros(nc), lo_c])
-        ub = np.concatenate([hi_c, np.zeros(nc)])
-        sol = lsq_linear(A, rhs, bounds=(lb, ub)).x
-        dx = sol[:nc] + sol[nc:]
-        params = dict(p0)
-        params.update({c: float(v) for c, v in zip(CONTROLS, np.clip(x0 + dx, x0 + lo_c, x0 + hi_c))})
+        params = _solve_controls(p0, m0, jp, jn, target, sd)
         params.update(nuisance)
         params["age"] = float(age_from_years(years))
         out.append((sex, params))
