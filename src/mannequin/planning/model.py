@@ -165,15 +165,8 @@ def robot_model(params: dict | None = None, fidelity: str = "fem_pass") -> Shape
     from mannequin.physics import predictor as pm
 
     known = {k: v for k, v in merged.items() if k in pm.DEFAULTS}
-    if known.get("scene", pm.DEFAULTS["scene"]) == "skin":
-        try:
-            from mannequin.geometry.skin import build_skin
-            from mannequin.config import load_yaml
-
-            skin = build_skin(float(known.get("resolution_m", pm.DEFAULTS["resolution_m"])))
-            pred = Predictor.from_skin(skin, load_yaml("robot.yaml"), known)
-        except ImportError as exc:
-            raise RuntimeError(f"config asks for the real skin scene but it is not available: {exc}") from exc
-    else:
-        pred = Predictor.from_params(known)
+    try:
+        pred = Predictor.from_params(known)  # 'skin' = the real shoulder skin (geometry.skin), else a stand-in
+    except (ImportError, ValueError) as exc:
+        raise RuntimeError(f"predictor scene {known.get('scene', pm.DEFAULTS['scene'])!r} not available: {exc}") from exc
     return from_predictor(pred, fidelity)

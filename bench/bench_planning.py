@@ -1,0 +1,158 @@
+"""Planner benchmark: bounded least squares (ours) against the paper's per-patch rule (eq. 11)
+on the same bodies, plus the achieved error of a simulated trial.
+
+Bodies: while the physics predictor runs on its stand-in scene, a "body" is the stand-in skin
+shaped by the predictor at strokes drawn from the design's population stroke range and
+platforms from a population body's shoulder width (``mannequin.cli.demo.demo_target``), in
+three kinds:
+
+* ``reachable``  exactly that shape (the exact answer exists inside the limits);
+* ``detail``     plus smooth bumps along the normals (amplitude 3 mm, 40 mm wavelength):
+                 shape detail no command reproduces exactly;
+* ``beyond``     strokes 1.5x the population p95 (some beyond 20 mm): the limits bind.
+
+Per body and method: predicted mean / p95 / max skin -> target error, planning time; for the
+lsq plan also the achieved error of a simulated trial (joint positions with the emulator's
+20 um potentiometer noise -> predictor skin -> simulated scan, random pose -> registration
+-> scan -> target error). Writes results/bench/planning.csv and planning.png.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _bodies(model, n, seed):
+    from mannequin.cli.demo import DemoLog, demo_target
+    from mannequin.planning import target_from_mesh
+    from mannequin.planning.planner import vertex_normals
+
+    quiet = DemoLog()
+    quiet.say = lambda s: None
+    out = []
+    for i in range(n):
+        kind = ("reachable", "detail", "beyond")[i % 3]
+        t, _ = demo_target(model, seed + i, quiet)
+        if kind == "detail":
+            v = t.vertices
+            nrm = vertex_normals(v, t.faces)
+            k = 2 * np.pi / 0.04
+            bump = 0.003 * np.sin(k * v[:, 0] + i) * np.cos(k * v[:, 1]) * np.sin(k * v[:, 2] + 0.5 * i)
+            t = target_from_mesh(v + bump[:, None] * nrm, t.faces, "detail")
+        elif kind == "beyond":
+            from mannequin.config import load_yaml
+
+            acts = load_yaml("robot.yaml")["actuators"]
+            q = np.r_[[1.5 * a["population_stroke_p95_m"] for a in acts], np.full(model.n_joints - len(acts), 0.03)]
+            x = model.linear(q)  # the predictor refuses joints past the limits: its linear response extrapolates
+            t = target_from_mesh(x, model.faces, "beyond")
+        out.append((kind, t))
+    return out
+
+
+def _achieved(model, plan, target, rng):
+    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+    from mannequin.registration import evaluate
+
+    q = model.clip(plan.joint_positions_m + rng.normal(0.0, 20e-6, model.n_joints))
+    x = model.predict(q, plan.bar_pressure_pa)
+    t0 = time.perf_counter()
+    scan = simulate_scan(x, model.faces, ScannerConfig(spacing_m=0.003, seed=int(rng.integers(1 << 30))))
+    ev = evaluate(scan.points, target.vertices, target.faces)
+    m = ev.metrics.scan_to_target
+    return m.mean_m, m.p95_m, m.max_m, ev.metrics.hausdorff_m, time.perf_counter() - t0
+
+
+def main(argv=None) -> int:
+    from mannequin.planning import LsqOptions, plan_lsq, plan_per_patch, robot_model
+
+    ap = argparse.ArgumentParser(prog="bench_planning")
+    ap.add_argument("--out", default="results/bench")
+    ap.add_argument("--bodies", type=int, default=12)
+    ap.add_argument("--seed", type=int, default=100)
+    ap.add_argument("--no-achieved", action="store_true", help="skip the simulated scan + registration")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    model = robot_model(fidelity="laplacian")
+    print(f"model {model.name}: {model.n_vertices} skin vertices ({time.perf_counter() - t:.1f} s)")
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for i, (kind, target) in enumerate(_bodies(model, args.bodies, args.seed)):
+        for method in ("lsq", "lsq_linear", "per_patch"):
+            t = time.perf_counter()
+            if method == "per_patch":
+                p = plan_per_patch(model, target)
+            else:
+                p = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",),
+                                                       refine_iterations=2 if method == "lsq" else 0))
+            dt = time.perf_counter() - t
+            row = {"body": i, "kind": kind, "method": method, "mean_mm": p.predicted.mean_m * 1e3,
+                   "p95_mm": p.predicted.p95_m * 1e3, "max_mm": p.predicted.max_m * 1e3,
+                   "plan_s": dt, "predictions": p.predictions,
+                   "at_limit": int(np.sum((p.joint_positions_m <= model.lower_m + 1e-9)
+                                          | (p.joint_positions_m >= model.upper_m - 1e-9)))}
+            if method == "lsq" and not args.no_achieved:
+                am, ap95, amax, haus, et = _achieved(model, p, target, rng)
+                row.update(achieved_mean_mm=am * 1e3, achieved_p95_mm=ap95 * 1e3, achieved_max_mm=amax * 1e3,
+                           achieved_hausdorff_mm=haus * 1e3, evaluate_s=et)
+            rows.append(row)
+            print(f"body {i:2d} {kind:9s} {method:10s} mean {row['mean_mm']:6.2f} p95 {row['p95_mm']:6.2f} "
+                  f"max {row['max_mm']:6.2f} mm  {dt:5.1f} s"
+                  + (f"  achieved p95 {row['achieved_p95_mm']:.2f} mm" if "achieved_p95_mm" in row else ""),
+                  flush=True)
+    keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
+    with open(out / "planning.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    by = {(r["body"], r["method"]): r for r in rows}
+    wins = [by[(b, "lsq")]["p95_mm"] < by[(b, "per_patch")]["p95_mm"] for b in range(args.bodies)]
+    print(f"\nlsq predicts a lower p95 than per_patch on {sum(wins)} of {len(wins)} bodies")
+    for kind in ("reachable", "detail", "beyond"):
+        for method in ("lsq", "lsq_linear", "per_patch"):
+            sel = [r for r in rows if r["kind"] == kind and r["method"] == method]
+            if sel:
+                print(f"{kind:9s} {method:10s} median p95 {np.median([r['p95_mm'] for r in sel]):6.2f} mm, "
+                      f"median max {np.median([r['max_mm'] for r in sel]):6.2f} mm, "
+                      f"median time {np.median([r['plan_s'] for r in sel]):5.2f} s")
+    _plot(out / "planning.png", rows, args.bodies)
+    print(f"outputs in {out}/")
+    return 0 if all(wins) else 1
+
+
+def _plot(path, rows, n):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    x = np.arange(n)
+    for k, (method, color) in enumerate((("lsq", "tab:green"), ("lsq_linear", "tab:olive"),
+                                         ("per_patch", "tab:gray"))):
+        v = [next(r["p95_mm"] for r in rows if r["body"] == b and r["method"] == method) for b in range(n)]
+        ax.bar(x + (k - 1) * 0.27, v, 0.27, color=color, label=method)
+    ach = [next((r.get("achieved_p95_mm") for r in rows if r["body"] == b and r["method"] == "lsq"), None)
+           for b in range(n)]
+    if all(a is not None for a in ach):
+        ax.scatter(x - 0.27, ach, marker="x", color="k", zorder=3, label="lsq achieved (simulated scan)")
+    kinds = [next(r["kind"] for r in rows if r["body"] == b) for b in range(n)]
+    ax.set_xticks(x, [f"{b}\n{k}" for b, k in zip(range(n), kinds)], fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("predicted p95 error [mm]")
+    ax.set_title("planner: bounded least squares vs the paper's per-patch rule (eq. 11)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
