@@ -181,19 +181,38 @@ def solve_linear(model: ShapeModel, corr: _Correspondences, *, defect_m=None, q_
         sw = np.sqrt(w)
         rows_plane = sw[:, None] * np.einsum("ij,ijk->ik", nrm, A)  # (n, J)
         rhs_plane = sw * np.einsum("ij,ij->i", nrm, c - b)
-        sb = math.sqrt(o.point_to_point_weight)
-        rows_pt = (sb * sw)[:, None, None] * A  # (n, 3, J)
-        rhs_pt = (sb * sw)[:, None] * (c - b)
+        blocks, rhs_blocks = [rows_plane], [rhs_plane]
+        if o.point_to_point_weight > 0:
+            sb = math.sqrt(o.point_to_point_weight)
+            blocks.append(((sb * sw)[:, None, None] * A).reshape(3 * n, J))
+            rhs_blocks.append(((sb * sw)[:, None] * (c - b)).ravel())
         sl = math.sqrt(o.regularisation)
-        M = np.vstack([rows_plane, rows_pt.reshape(3 * n, J), sl * np.diag(1.0 / span)])
-        rhs = np.concatenate([rhs_plane, rhs_pt.ravel(), sl * q_ref / span])
-        q_new = lsq_linear(M, rhs, bounds=(lo, hi), method="bvls").x
+        M = np.vstack(blocks + [sl * np.diag(1.0 / span)])
+        rhs = np.concatenate(rhs_blocks + [sl * q_ref / span])
+        Rm, y = _reduce(M, rhs)
+        q_new = lsq_linear(Rm, y, bounds=(lo, hi), method="bvls").x
         q_new = model.clip(q_new)  # bvls can leave bounds by rounding
         step = float(np.max(np.abs(q_new - q)))
         q = q_new
         if step < o.step_tol_m:
             break
     return q, it
+
+
+def _reduce(M, rhs):
+    """(R, y) with ||M q - rhs||^2 = ||R q - y||^2 + const, R (J, J) upper triangular.
+
+    R from the Cholesky factor of the Gram matrix M^T M (J = 29: one small GEMM, far cheaper
+    than a QR of the (n + J) x J stack on a busy machine), y = R^-T M^T rhs; the Tikhonov
+    rows keep M^T M positive definite. Falls back to a thin QR if Cholesky fails."""
+    import scipy.linalg as sl
+
+    try:
+        R = sl.cholesky(M.T @ M, lower=False)
+        return R, sl.solve_triangular(R, M.T @ rhs, trans="T", lower=False)
+    except np.linalg.LinAlgError:
+        Q, R = np.linalg.qr(M)
+        return R, Q.T @ rhs
 
 
 def _uniform_bars(model: ShapeModel, label: str) -> np.ndarray:
