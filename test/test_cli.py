@@ -142,3 +142,8 @@ def test_usage_errors_exit_2(cli_graph, args, match):
     root, env = cli_graph
     rc, out, err = run(env, "--timeout", "2", *args)
     assert rc == 2 and match in err
+
+
+def test_design_delegates_to_the_design_tool():
+    p = subprocess.run([executable("mannequin"), "design", "--help"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "usage: mannequin design" in p.stdout and "--population" in p.stdout

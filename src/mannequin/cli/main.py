@@ -414,7 +414,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)  # exits 2 on a usage error
+    args, extra = parser.parse_known_args(argv)  # exits 2 on a usage error
+    if args.command == "design":  # everything after `design` belongs to the design tool
+        args.design_args = list(extra) + list(args.design_args)
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.json = getattr(args, "json", False)
     args.timeout = getattr(args, "timeout", 10.0)
     from mannequin.client import GraphUnavailable
