@@ -11,11 +11,11 @@ higher-index inner vertex), so neighbouring prisms agree on the shared faces
 and the mesh is conforming.  Tets are oriented to positive volume.
 
 Resolutions (the fidelity knob): ``coarse`` is the body model's own mesh
-(edges ~1 cm), ``standard`` one midpoint subdivision (~5 mm, resolves the
-6 mm gaps between patches), ``fine`` two (~2.5 mm), ``draft`` a quadric
-decimation of ``coarse`` to ``DRAFT_FACES`` triangles (open3d), for quick tests.
-Every resolution is then relaxed tangentially (``relax_tangential``) for
-better-shaped triangles, hence better tets.
+(median edge ~17 mm) with vertices closer than ``SHORT_EDGE_M`` merged,
+``standard`` one midpoint subdivision (~8 mm), ``fine`` two (~4 mm), ``draft``
+a quadric decimation of ``coarse`` to ``DRAFT_FACES`` triangles (open3d), for
+quick tests.  Every resolution is then relaxed tangentially
+(``relax_tangential``) for better-shaped triangles, hence better tets.
 
 The patch of each vertex comes from the design (``mannequin design``), stored
 in ``mannequin/data/robot_patches.npz``: a label per face of the design
@@ -41,6 +41,7 @@ GAP_WIDTH_M = 6e-3
 RESOLUTIONS = ("draft", "coarse", "standard", "fine")
 DRAFT_FACES = 1200
 RELAX_ITERATIONS = 8
+SHORT_EDGE_M = 3e-3
 REGION_NAMES = ("neck", "shoulder", "chest", "back", "upper_arm")
 POPULATION_SIZE = 200
 POPULATION_SEED = 0
@@ -115,12 +116,26 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int):
     return np.asarray(s.vertices), np.asarray(s.triangles, dtype=np.int64)
 
 
+def merge_short_edges(vertices: np.ndarray, faces: np.ndarray, eps_m: float = SHORT_EDGE_M):
+    """Merge vertices closer than ``eps_m`` (open3d), dropping degenerate / duplicate faces.
+
+    MakeHuman's nipple fans have ~1 mm edges; in a 1.5 mm layer they make needle tets."""
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces))
+    m = m.merge_close_vertices(eps_m)
+    m.remove_degenerate_triangles()
+    m.remove_duplicated_triangles()
+    m.remove_unreferenced_vertices()
+    return np.asarray(m.vertices), np.asarray(m.triangles, dtype=np.int64)
+
+
 def surface_at(resolution: str) -> trimesh.Trimesh:
     """The average body's region surface at a resolution (see module docstring)."""
     if resolution not in RESOLUTIONS:
         raise ValueError(f"unknown resolution {resolution!r}; choose one of {RESOLUTIONS}")
     base = average_body()
-    v, f = np.asarray(base.vertices), np.asarray(base.faces)
+    v, f = merge_short_edges(np.asarray(base.vertices), np.asarray(base.faces))
     if resolution == "draft":
         v, f = decimate(v, f, DRAFT_FACES)
     elif resolution == "standard":
