@@ -202,3 +202,20 @@ def test_transform_points_is_the_rigid_motion():
     assert np.allclose(q, p @ R.T + t, atol=1e-14)
     # Distances are preserved by a rigid motion.
     assert np.allclose(np.linalg.norm(q[1:] - q[0], axis=1), np.linalg.norm(p[1:] - p[0], axis=1), atol=1e-12)
+
+
+def test_scan_of_a_part_of_a_much_larger_target(body, skin_scan):
+    """A shoulder scan against shoulder + a 0.8 m "lower body": the automatic voxel follows
+    the scan (the target's diagonal / 45 would be 3 cm, coarser than the shoulder's detail)."""
+    import trimesh
+
+    v, f, _ = body
+    lower = trimesh.creation.capsule(height=0.6, radius=0.1, count=[16, 16])
+    V = np.concatenate([v, np.asarray(lower.vertices) + [0.0, 0.0, -0.6]])
+    F = np.concatenate([f, np.asarray(lower.faces) + len(v)])
+    big = prepare_target(V, F)
+    moved, truth = _misalign(skin_scan, (0, 1, 1), 150.0 * DEG, (0.1, 0, 0), v.mean(axis=0))
+    res = register(moved, target=big)
+    angle, trans = pose_error(res.transform, truth, v.mean(axis=0))
+    assert res.voxel_m < 0.6 * big.voxel_m
+    assert angle < ANGLE_TOL and trans < TRANS_TOL_M and res.trusted

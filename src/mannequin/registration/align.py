@@ -24,7 +24,7 @@ distances (point-to-surface, so it does not depend on how densely the target is 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 import open3d as o3d
@@ -39,7 +39,7 @@ reg = o3d.pipelines.registration
 class RegistrationConfig:
     """Parameters of :func:`register`; lengths in metres (0 means "automatic")."""
 
-    voxel_m: float = 0.0  # coarse voxel for features/RANSAC; 0 = target bbox diagonal / voxel_divisions
+    voxel_m: float = 0.0  # coarse voxel for features/RANSAC; 0 = min(target, scan) bbox diagonal / voxel_divisions
     voxel_divisions: float = 45.0
     fine_voxel_m: float = 0.0  # voxel of the final ICP; 0 = voxel_m / 4
     normal_radius_factor: float = 2.5  # normal estimation radius / voxel
@@ -116,6 +116,15 @@ class PreparedTarget:
     fine: o3d.geometry.PointCloud  # fine_voxel_m samples with outward normals
     features: reg.Feature
     surface: TargetSurface  # exact point-to-triangle distances for fitness / RMSE
+    finer: dict = field(default_factory=dict, repr=False)  # voxel step -> PreparedTarget (small scans)
+
+    def at_voxel(self, voxel_m: float, config: "RegistrationConfig") -> "PreparedTarget":
+        """This target prepared at a finer voxel (rounded down to a 2^(1/4) step, cached)."""
+        step = int(np.floor(4.0 * np.log2(voxel_m)))
+        if step not in self.finer:
+            cfg = replace(config, voxel_m=float(2.0 ** (step / 4.0)), fine_voxel_m=0.0)
+            self.finer[step] = prepare_target(self.vertices, self.faces, cfg)
+        return self.finer[step]
 
 
 def _auto_voxels(vertices: np.ndarray, config: RegistrationConfig) -> tuple[float, float]:
@@ -144,6 +153,11 @@ def _surface_samples(vertices, faces, spacing_m: float, rng: np.random.Generator
     area2 = np.linalg.norm(cross, axis=1)
     normal = cross / np.maximum(area2, 1e-300)[:, None]
     expected = 0.5 * area2 / spacing_m**2 * 2.0  # oversample 2x before voxel thinning
+    if expected.sum() > 3e7:
+        raise ValueError(
+            f"target: a {spacing_m * 1e3:.3g} mm sampling of {0.5 * area2.sum():.3g} m^2 would need"
+            f" {expected.sum():.3g} points; use a larger voxel_m"
+        )
     count = np.floor(expected + rng.random(len(faces))).astype(np.int64)
     idx = np.repeat(np.arange(len(faces)), count)
     a, b = rng.random((2, len(idx)))
@@ -249,6 +263,13 @@ def register(
         if target_vertices is None or target_faces is None:
             raise ValueError("register needs target_vertices and target_faces, or a prepared target")
         target = prepare_target(target_vertices, target_faces, config)
+    if config.voxel_m == 0.0:
+        # The automatic voxel follows the smaller of scan and target: a shoulder scan
+        # against a whole-body target needs the shoulder's detail, not the body's.
+        want = float(np.linalg.norm(scan.max(axis=0) - scan.min(axis=0))) / config.voxel_divisions
+        want = max(want, target.voxel_m / 8.0)  # a speck of a scan must not blow up the target sampling
+        if want < 0.7 * target.voxel_m:
+            target = target.at_voxel(want, config)
     timings["prepare_target"] = time.perf_counter() - t0
     init = np.eye(4) if init is None else _check_transform(init)
     voxel, fine = target.voxel_m, target.fine_voxel_m
