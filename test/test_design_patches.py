@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from mannequin.design import kinematics as K
 from mannequin.design import patches as PT
 
 

@@ -43,12 +43,10 @@ def test_mirror_symmetric_layout(robot):
 
 
 def _write(tmp_path, raw):
-    src = RB.DEFAULT_PATH
     data = pathlib.Path(RB.__file__).resolve().parent.parent / "data" / raw["skin"]["patch_data"]
     shutil.copy(data, tmp_path / data.name)
     p = tmp_path / "robot.yaml"
     p.write_text(yaml.safe_dump(raw))
-    del src
     return p
 
 

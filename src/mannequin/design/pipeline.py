@@ -164,14 +164,12 @@ def run_design(n: int = 200, seed: int = 0, measure_population: bool = True, log
     n_p = PT.N_PATCHES
     log(f"segmented {len(faces)} faces into {n_p} patches")
 
-    names = list(PT.PATCH_PLAN)
     plan_region = []
     plan_side = []
     for (reg, s), k in PT.PATCH_PLAN.items():
         plan_region += [reg] * k
         plan_side += [s] * k
     platform = ["neck" if s == 0 else ("platform_left" if s > 0 else "platform_right") for s in plan_side]
-    del names
 
     # per patch: vertices, rigid fits to every target, mean rotation, push direction
     fn = np.cross(avg[faces[:, 1]] - avg[faces[:, 0]], avg[faces[:, 2]] - avg[faces[:, 0]])
@@ -184,7 +182,7 @@ def run_design(n: int = 200, seed: int = 0, measure_population: bool = True, log
     rest_w = measure_all(rest_mesh, lm)["shoulder_width"]
     meas = []
     if measure_population:
-        for k_, x in enumerate(X):
+        for x in X:
             try:
                 meas.append(measure_all(trimesh.Trimesh(x, faces, process=False)))
             except ValueError:
