@@ -268,7 +268,7 @@ def register(
         # against a whole-body target needs the shoulder's detail, not the body's.
         want = float(np.linalg.norm(scan.max(axis=0) - scan.min(axis=0))) / config.voxel_divisions
         want = max(want, target.voxel_m / 8.0)  # a speck of a scan must not blow up the target sampling
-        if want < 0.7 * target.voxel_m:
+        if want < 0.5 * target.voxel_m:
             target = target.at_voxel(want, config)
     timings["prepare_target"] = time.perf_counter() - t0
     init = np.eye(4) if init is None else _check_transform(init)
