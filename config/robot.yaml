@@ -22,7 +22,7 @@ actuators:
   region: neck
   platform: neck
   mount_point_m: [-0.004904, 0.024493, 0.222695]
-  rod_end_m: [-0.025976, 0.048462, 0.262475]
+  rod_end_m: &id001 [-0.025976, 0.048462, 0.262475]
   direction: [-0.413186, 0.469967, 0.780005]
   patch_centroid_m: [-0.027403, 0.049958, 0.264649]
   patch_normal: [-0.475614, 0.498654, 0.724662]
@@ -39,7 +39,7 @@ actuators:
   region: neck
   platform: neck
   mount_point_m: [-0.010038, 0.0, 0.234428]
-  rod_end_m: [0.033098, -0.0, 0.258709]
+  rod_end_m: &id002 [0.033098, -0.0, 0.258709]
   direction: [0.871422, -0.0, 0.490535]
   patch_centroid_m: [0.036096, -0.0, 0.258611]
   patch_normal: [0.999468, -0.0, -0.032623]
@@ -56,7 +56,7 @@ actuators:
   region: neck
   platform: neck
   mount_point_m: [-0.004904, -0.024493, 0.222695]
-  rod_end_m: [-0.025976, -0.048462, 0.262475]
+  rod_end_m: &id003 [-0.025976, -0.048462, 0.262475]
   direction: [-0.413186, -0.469966, 0.780006]
   patch_centroid_m: [-0.027403, -0.049958, 0.264649]
   patch_normal: [-0.475614, -0.498654, 0.724662]
@@ -73,7 +73,7 @@ actuators:
   region: shoulder
   platform: platform_left
   mount_point_m: [0.001091, 0.040413, 0.180656]
-  rod_end_m: [0.049255, 0.048645, 0.191262]
+  rod_end_m: &id004 [0.049255, 0.048645, 0.191262]
   direction: [0.963277, 0.164641, 0.212109]
   patch_centroid_m: [0.051835, 0.049185, 0.192694]
   patch_normal: [0.860017, 0.180017, 0.477456]
@@ -90,7 +90,7 @@ actuators:
   region: shoulder
   platform: platform_left
   mount_point_m: [-0.01307, 0.117242, 0.129523]
-  rod_end_m: [-0.001818, 0.150459, 0.17124]
+  rod_end_m: &id005 [-0.001818, 0.150459, 0.17124]
   direction: [0.206454, 0.609478, 0.765449]
   patch_centroid_m: [-0.000581, 0.15204, 0.173469]
   patch_normal: [0.412346, 0.527098, 0.74306]
@@ -107,7 +107,7 @@ actuators:
   region: shoulder
   platform: platform_left
   mount_point_m: [-0.029369, 0.065518, 0.17478]
-  rod_end_m: [-0.080027, 0.066713, 0.183979]
+  rod_end_m: &id006 [-0.080027, 0.066713, 0.183979]
   direction: [-0.983644, 0.023202, 0.178625]
   patch_centroid_m: [-0.082976, 0.066832, 0.184517]
   patch_normal: [-0.982966, 0.039844, 0.179418]
@@ -124,7 +124,7 @@ actuators:
   region: chest
   platform: platform_left
   mount_point_m: [0.025247, 0.052809, 0.082399]
-  rod_end_m: [0.059089, 0.084335, 0.059749]
+  rod_end_m: &id007 [0.059089, 0.084335, 0.059749]
   direction: [0.657133, 0.612168, -0.439803]
   patch_centroid_m: [0.061236, 0.086418, 0.059515]
   patch_normal: [0.715487, 0.694244, -0.078127]
@@ -141,7 +141,7 @@ actuators:
   region: chest
   platform: platform_left
   mount_point_m: [0.048266, 0.064701, 0.06265]
-  rod_end_m: [0.097525, 0.0797, 0.063573]
+  rod_end_m: &id008 [0.097525, 0.0797, 0.063573]
   direction: [0.956484, 0.291234, 0.01794]
   patch_centroid_m: [0.10049, 0.079927, 0.063177]
   patch_normal: [0.988365, 0.075557, -0.132006]
@@ -158,7 +158,7 @@ actuators:
   region: chest
   platform: platform_left
   mount_point_m: [0.051103, 0.05522, 0.074716]
-  rod_end_m: [0.087972, 0.084828, 0.089354]
+  rod_end_m: &id009 [0.087972, 0.084828, 0.089354]
   direction: [0.744832, 0.598142, 0.29572]
   patch_centroid_m: [0.090755, 0.085658, 0.090106]
   patch_normal: [0.927801, 0.276399, 0.250578]
@@ -175,7 +175,7 @@ actuators:
   region: back
   platform: platform_left
   mount_point_m: [-0.032899, 0.050831, 0.116481]
-  rod_end_m: [-0.085758, 0.052866, 0.103366]
+  rod_end_m: &id010 [-0.085758, 0.052866, 0.103366]
   direction: [-0.969892, 0.037328, -0.240656]
   patch_centroid_m: [-0.088746, 0.052986, 0.103116]
   patch_normal: [-0.995732, 0.040145, -0.083101]
@@ -192,7 +192,7 @@ actuators:
   region: back
   platform: platform_left
   mount_point_m: [-0.028252, 0.076856, 0.076737]
-  rod_end_m: [-0.046499, 0.097992, 0.048097]
+  rod_end_m: &id011 [-0.046499, 0.097992, 0.048097]
   direction: [-0.456189, 0.528415, -0.716009]
   patch_centroid_m: [-0.048503, 0.100159, 0.047557]
   patch_normal: [-0.667958, 0.722133, -0.17988]
@@ -209,7 +209,7 @@ actuators:
   region: back
   platform: platform_left
   mount_point_m: [-0.006151, 0.207958, 0.112739]
-  rod_end_m: [-0.039715, 0.175264, 0.104941]
+  rod_end_m: &id012 [-0.039715, 0.175264, 0.104941]
   direction: [-0.706598, -0.688304, -0.164185]
   patch_centroid_m: [-0.041478, 0.174275, 0.102724]
   patch_normal: [-0.587783, -0.329465, -0.738894]
@@ -226,7 +226,7 @@ actuators:
   region: upper_arm
   platform: platform_left
   mount_point_m: [-0.032691, 0.244642, 0.046995]
-  rod_end_m: [-0.010507, 0.28217, 0.015127]
+  rod_end_m: &id013 [-0.010507, 0.28217, 0.015127]
   direction: [0.410817, 0.694953, -0.590144]
   patch_centroid_m: [-0.007736, 0.282959, 0.01429]
   patch_normal: [0.923594, 0.263151, -0.278793]
@@ -243,7 +243,7 @@ actuators:
   region: upper_arm
   platform: platform_left
   mount_point_m: [-0.006645, 0.196969, 0.070872]
-  rod_end_m: [-0.03602, 0.242037, 0.075552]
+  rod_end_m: &id014 [-0.03602, 0.242037, 0.075552]
   direction: [-0.543989, 0.834605, 0.086657]
   patch_centroid_m: [-0.038624, 0.243471, 0.07596]
   patch_normal: [-0.867834, 0.477882, 0.135986]
@@ -260,7 +260,7 @@ actuators:
   region: upper_arm
   platform: platform_left
   mount_point_m: [-0.006806, 0.179394, 0.088579]
-  rod_end_m: [-0.001552, 0.224613, 0.114731]
+  rod_end_m: &id015 [-0.001552, 0.224613, 0.114731]
   direction: [0.100078, 0.861307, 0.498131]
   patch_centroid_m: [5.3e-05, 0.226864, 0.115894]
   patch_normal: [0.534931, 0.750615, 0.387848]
@@ -277,7 +277,7 @@ actuators:
   region: shoulder
   platform: platform_right
   mount_point_m: [0.00109, -0.040413, 0.180657]
-  rod_end_m: [0.049254, -0.048645, 0.191262]
+  rod_end_m: &id016 [0.049254, -0.048645, 0.191262]
   direction: [0.963282, -0.164641, 0.212089]
   patch_centroid_m: [0.051835, -0.049185, 0.192694]
   patch_normal: [0.860018, -0.180017, 0.477455]
@@ -294,7 +294,7 @@ actuators:
   region: shoulder
   platform: platform_right
   mount_point_m: [-0.013069, -0.117243, 0.129522]
-  rod_end_m: [-0.001818, -0.150459, 0.17124]
+  rod_end_m: &id017 [-0.001818, -0.150459, 0.17124]
   direction: [0.206445, -0.609458, 0.765468]
   patch_centroid_m: [-0.000581, -0.15204, 0.173469]
   patch_normal: [0.412351, -0.527096, 0.743059]
@@ -311,7 +311,7 @@ actuators:
   region: shoulder
   platform: platform_right
   mount_point_m: [-0.029369, -0.065518, 0.17478]
-  rod_end_m: [-0.080027, -0.066713, 0.183979]
+  rod_end_m: &id018 [-0.080027, -0.066713, 0.183979]
   direction: [-0.983644, -0.023199, 0.178626]
   patch_centroid_m: [-0.082976, -0.066832, 0.184517]
   patch_normal: [-0.982966, -0.039844, 0.179418]
@@ -328,7 +328,7 @@ actuators:
   region: chest
   platform: platform_right
   mount_point_m: [0.023684, -0.058795, 0.077414]
-  rod_end_m: [0.057114, -0.091758, 0.056245]
+  rod_end_m: &id019 [0.057114, -0.091758, 0.056245]
   direction: [0.649127, -0.640061, -0.411044]
   patch_centroid_m: [0.05915, -0.093942, 0.055957]
   patch_normal: [0.678681, -0.728137, -0.095958]
@@ -345,7 +345,7 @@ actuators:
   region: chest
   platform: platform_right
   mount_point_m: [0.048266, -0.064701, 0.06265]
-  rod_end_m: [0.097525, -0.0797, 0.063573]
+  rod_end_m: &id020 [0.097525, -0.0797, 0.063573]
   direction: [0.956484, -0.291233, 0.017939]
   patch_centroid_m: [0.10049, -0.079927, 0.063177]
   patch_normal: [0.988365, -0.075557, -0.132006]
@@ -362,7 +362,7 @@ actuators:
   region: chest
   platform: platform_right
   mount_point_m: [0.051103, -0.05522, 0.074716]
-  rod_end_m: [0.087972, -0.084828, 0.089354]
+  rod_end_m: &id021 [0.087972, -0.084828, 0.089354]
   direction: [0.744833, -0.598142, 0.29572]
   patch_centroid_m: [0.090755, -0.085658, 0.090106]
   patch_normal: [0.9278, -0.276399, 0.25058]
@@ -379,7 +379,7 @@ actuators:
   region: back
   platform: platform_right
   mount_point_m: [-0.032899, -0.050831, 0.116481]
-  rod_end_m: [-0.085758, -0.052866, 0.103366]
+  rod_end_m: &id022 [-0.085758, -0.052866, 0.103366]
   direction: [-0.969892, -0.037328, -0.240656]
   patch_centroid_m: [-0.088746, -0.052986, 0.103116]
   patch_normal: [-0.995732, -0.040145, -0.083101]
@@ -396,7 +396,7 @@ actuators:
   region: back
   platform: platform_right
   mount_point_m: [-0.028252, -0.076856, 0.076737]
-  rod_end_m: [-0.046499, -0.097992, 0.048097]
+  rod_end_m: &id023 [-0.046499, -0.097992, 0.048097]
   direction: [-0.456189, -0.528418, -0.716007]
   patch_centroid_m: [-0.048503, -0.100159, 0.047557]
   patch_normal: [-0.667958, -0.722133, -0.17988]
@@ -413,7 +413,7 @@ actuators:
   region: back
   platform: platform_right
   mount_point_m: [-0.005657, -0.208714, 0.112617]
-  rod_end_m: [-0.039124, -0.176154, 0.103898]
+  rod_end_m: &id024 [-0.039124, -0.176154, 0.103898]
   direction: [-0.704577, 0.685477, -0.183553]
   patch_centroid_m: [-0.040853, -0.17513, 0.10167]
   patch_normal: [-0.576229, 0.341198, -0.74266]
@@ -430,7 +430,7 @@ actuators:
   region: upper_arm
   platform: platform_right
   mount_point_m: [-0.031841, -0.238174, 0.033515]
-  rod_end_m: [-0.010324, -0.282708, 0.014469]
+  rod_end_m: &id025 [-0.010324, -0.282708, 0.014469]
   direction: [0.405992, -0.840259, -0.359354]
   patch_centroid_m: [-0.007593, -0.283774, 0.013835]
   patch_normal: [0.910398, -0.355558, -0.21155]
@@ -447,7 +447,7 @@ actuators:
   region: upper_arm
   platform: platform_right
   mount_point_m: [-0.006645, -0.196968, 0.070873]
-  rod_end_m: [-0.03602, -0.242038, 0.075552]
+  rod_end_m: &id026 [-0.03602, -0.242038, 0.075552]
   direction: [-0.543972, -0.834618, 0.086645]
   patch_centroid_m: [-0.038623, -0.243471, 0.07596]
   patch_normal: [-0.867835, -0.477883, 0.135976]
@@ -464,7 +464,7 @@ actuators:
   region: upper_arm
   platform: platform_right
   mount_point_m: [-0.006806, -0.179394, 0.088579]
-  rod_end_m: [-0.001552, -0.224613, 0.114731]
+  rod_end_m: &id027 [-0.001552, -0.224613, 0.114731]
   direction: [0.100072, -0.861307, 0.498133]
   patch_centroid_m: [5.3e-05, -0.226865, 0.115894]
   patch_normal: [0.534935, -0.750612, 0.387849]
@@ -498,325 +498,433 @@ steppers:
 jamming_bars:
 - name: patch_01_a
   patch: patch_01
+  centre_m: *id001
   direction: [-0.456622, 0.564165, -0.687906]
+  normal: [-0.475614, 0.498654, 0.724662]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_01_b
   patch: patch_01
+  centre_m: *id001
   direction: [-0.751856, -0.658075, -0.040628]
+  normal: [-0.475614, 0.498654, 0.724662]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_02_a
   patch: patch_02
+  centre_m: *id002
   direction: [-0.032623, 1.0e-06, -0.999468]
+  normal: [0.999468, -0.0, -0.032623]
   length_m: 0.03819
   width_m: 0.02
   layers: 15
 - name: patch_02_b
   patch: patch_02
+  centre_m: *id002
   direction: [0.0, 1.0, 1.0e-06]
+  normal: [0.999468, -0.0, -0.032623]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_03_a
   patch: patch_03
+  centre_m: *id003
   direction: [-0.456622, -0.564165, -0.687906]
+  normal: [-0.475614, -0.498654, 0.724662]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_03_b
   patch: patch_03
+  centre_m: *id003
   direction: [0.751856, -0.658075, 0.040628]
+  normal: [-0.475614, -0.498654, 0.724662]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_04_a
   patch: patch_04
+  centre_m: *id004
   direction: [0.334496, -0.905504, -0.261105]
+  normal: [0.860017, 0.180017, 0.477456]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_04_b
   patch: patch_04
+  centre_m: *id004
   direction: [0.385335, 0.384262, -0.838963]
+  normal: [0.860017, 0.180017, 0.477456]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_05_a
   patch: patch_05
+  centre_m: *id005
   direction: [-0.533584, -0.521362, 0.665936]
+  normal: [0.412346, 0.527098, 0.74306]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_05_b
   patch: patch_05
+  centre_m: *id005
   direction: [0.738416, -0.671081, 0.066269]
+  normal: [0.412346, 0.527098, 0.74306]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_06_a
   patch: patch_06
+  centre_m: *id006
   direction: [-0.123241, -0.86711, -0.48263]
+  normal: [-0.982966, 0.039844, 0.179418]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_06_b
   patch: patch_06
+  centre_m: *id006
   direction: [0.136345, -0.49652, 0.85725]
+  normal: [-0.982966, 0.039844, 0.179418]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_07_a
   patch: patch_07
+  centre_m: *id007
   direction: [-0.358373, 0.460715, 0.81198]
+  normal: [0.715487, 0.694244, -0.078127]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_07_b
   patch: patch_07
+  centre_m: *id007
   direction: [0.599706, -0.552962, 0.578433]
+  normal: [0.715487, 0.694244, -0.078127]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_08_a
   patch: patch_08
+  centre_m: *id008
   direction: [0.120721, 0.138263, 0.983011]
+  normal: [0.988365, 0.075557, -0.132006]
   length_m: 0.035555
   width_m: 0.02
   layers: 15
 - name: patch_08_b
   patch: patch_08
+  centre_m: *id008
   direction: [0.092525, -0.987509, 0.127533]
+  normal: [0.988365, 0.075557, -0.132006]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_09_a
   patch: patch_09
+  centre_m: *id009
   direction: [0.119567, -0.856521, 0.502071]
+  normal: [0.927801, 0.276399, 0.250578]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_09_b
   patch: patch_09
+  centre_m: *id009
   direction: [0.353397, -0.435861, -0.827729]
+  normal: [0.927801, 0.276399, 0.250578]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_10_a
   patch: patch_10
+  centre_m: *id010
   direction: [0.034165, 0.996807, 0.072167]
+  normal: [-0.995732, 0.040145, -0.083101]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_10_b
   patch: patch_10
+  centre_m: *id010
   direction: [0.085733, 0.06902, -0.993925]
+  normal: [-0.995732, 0.040145, -0.083101]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_11_a
   patch: patch_11
+  centre_m: *id011
   direction: [-0.640565, -0.680932, -0.354977]
+  normal: [-0.667958, 0.722133, -0.17988]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_11_b
   patch: patch_11
+  centre_m: *id011
   direction: [-0.378827, -0.121885, 0.917406]
+  normal: [-0.667958, 0.722133, -0.17988]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_12_a
   patch: patch_12
+  centre_m: *id012
   direction: [0.272229, -0.940608, 0.202851]
+  normal: [-0.587783, -0.329465, -0.738894]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_12_b
   patch: patch_12
+  centre_m: *id012
   direction: [-0.761842, -0.081915, 0.642563]
+  normal: [-0.587783, -0.329465, -0.738894]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_13_a
   patch: patch_13
+  centre_m: *id013
   direction: [-0.382384, 0.580157, -0.719167]
+  normal: [0.923594, 0.263151, -0.278793]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_13_b
   patch: patch_13
+  centre_m: *id013
   direction: [-0.027506, 0.770824, 0.636454]
+  normal: [0.923594, 0.263151, -0.278793]
   length_m: 0.048617
   width_m: 0.02
   layers: 15
 - name: patch_14_a
   patch: patch_14
+  centre_m: *id014
   direction: [-0.483356, -0.748662, -0.453731]
+  normal: [-0.867834, 0.477882, 0.135986]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_14_b
   patch: patch_14
+  centre_m: *id014
   direction: [-0.115022, -0.459494, 0.880702]
+  normal: [-0.867834, 0.477882, 0.135986]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_15_a
   patch: patch_15
+  centre_m: *id015
   direction: [-0.76361, 0.625977, -0.158281]
+  normal: [0.534931, 0.750615, 0.387848]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_15_b
   patch: patch_15
+  centre_m: *id015
   direction: [-0.361592, -0.211495, 0.908031]
+  normal: [0.534931, 0.750615, 0.387848]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_16_a
   patch: patch_16
+  centre_m: *id016
   direction: [0.334468, 0.905531, -0.261046]
+  normal: [0.860018, -0.180017, 0.477455]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_16_b
   patch: patch_16
+  centre_m: *id016
   direction: [-0.385358, 0.384198, 0.838983]
+  normal: [0.860018, -0.180017, 0.477455]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_17_a
   patch: patch_17
+  centre_m: *id017
   direction: [-0.533563, 0.521379, 0.665939]
+  normal: [0.412351, -0.527096, 0.743059]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_17_b
   patch: patch_17
+  centre_m: *id017
   direction: [-0.738429, -0.671069, -0.066248]
+  normal: [0.412351, -0.527096, 0.743059]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_18_a
   patch: patch_18
+  centre_m: *id018
   direction: [-0.123239, 0.867118, -0.482617]
+  normal: [-0.982966, -0.039844, 0.179418]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_18_b
   patch: patch_18
+  centre_m: *id018
   direction: [-0.136348, -0.496507, -0.857257]
+  normal: [-0.982966, -0.039844, 0.179418]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_19_a
   patch: patch_19
+  centre_m: *id019
   direction: [-0.376772, -0.457338, 0.805534]
+  normal: [0.678681, -0.728137, -0.095958]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_19_b
   patch: patch_19
+  centre_m: *id019
   direction: [-0.630424, -0.510546, -0.584729]
+  normal: [0.678681, -0.728137, -0.095958]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_20_a
   patch: patch_20
+  centre_m: *id020
   direction: [0.120721, -0.138263, 0.983011]
+  normal: [0.988365, -0.075557, -0.132006]
   length_m: 0.035555
   width_m: 0.02
   layers: 15
 - name: patch_20_b
   patch: patch_20
+  centre_m: *id020
   direction: [-0.092525, -0.987509, -0.127533]
+  normal: [0.988365, -0.075557, -0.132006]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_21_a
   patch: patch_21
+  centre_m: *id021
   direction: [0.119566, 0.856522, 0.502069]
+  normal: [0.9278, -0.276399, 0.25058]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_21_b
   patch: patch_21
+  centre_m: *id021
   direction: [-0.353399, -0.435859, 0.82773]
+  normal: [0.9278, -0.276399, 0.25058]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_22_a
   patch: patch_22
+  centre_m: *id022
   direction: [0.034165, -0.996807, 0.072169]
+  normal: [-0.995732, -0.040145, -0.083101]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_22_b
   patch: patch_22
+  centre_m: *id022
   direction: [-0.085733, 0.069022, 0.993924]
+  normal: [-0.995732, -0.040145, -0.083101]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_23_a
   patch: patch_23
+  centre_m: *id023
   direction: [-0.640564, 0.680931, -0.35498]
+  normal: [-0.667958, -0.722133, -0.17988]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_23_b
   patch: patch_23
+  centre_m: *id023
   direction: [0.378828, -0.121887, -0.917405]
+  normal: [-0.667958, -0.722133, -0.17988]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_24_a
   patch: patch_24
+  centre_m: *id024
   direction: [-0.278275, -0.936301, -0.214249]
+  normal: [-0.576229, 0.341198, -0.74266]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_24_b
   patch: patch_24
+  centre_m: *id024
   direction: [-0.768455, 0.083207, 0.634471]
+  normal: [-0.576229, 0.341198, -0.74266]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_25_a
   patch: patch_25
+  centre_m: *id025
   direction: [0.300214, 0.215882, 0.929121]
+  normal: [0.910398, -0.355558, -0.21155]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_25_b
   patch: patch_25
+  centre_m: *id025
   direction: [-0.284687, -0.909381, 0.303282]
+  normal: [0.910398, -0.355558, -0.21155]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_26_a
   patch: patch_26
+  centre_m: *id026
   direction: [-0.483348, 0.748648, -0.453762]
+  normal: [-0.867835, -0.477883, 0.135976]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_26_b
   patch: patch_26
+  centre_m: *id026
   direction: [0.115047, -0.459515, -0.880687]
+  normal: [-0.867835, -0.477883, 0.135976]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_27_a
   patch: patch_27
+  centre_m: *id027
   direction: [-0.763621, -0.625973, -0.158245]
+  normal: [0.534935, -0.750612, 0.387849]
   length_m: 0.06
   width_m: 0.02
   layers: 15
 - name: patch_27_b
   patch: patch_27
+  centre_m: *id027
   direction: [0.361563, -0.211519, -0.908037]
+  normal: [0.534935, -0.750612, 0.387849]
   length_m: 0.06
   width_m: 0.02
   layers: 15

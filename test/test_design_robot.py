@@ -29,6 +29,11 @@ def test_committed_description_validates(robot):
         assert (a.rod_end_m - a.mount_point_m) @ a.direction > 0.039
     left = [a for a in robot.actuators if a.platform == "platform_left"]
     assert all(a.rod_end_m[1] > 0 for a in left)
+    for b in robot.bars:
+        # bars lie in the patch's tangent plane, centred at the rod end
+        assert abs(b.direction @ b.normal) < 1e-5
+        a = robot.actuators[int(b.patch[-2:]) - 1]
+        np.testing.assert_allclose(b.centre_m, a.rod_end_m)
     np.testing.assert_allclose(robot.steppers[0].axis, [0, 1, 0])
     np.testing.assert_allclose(robot.steppers[1].axis, [0, -1, 0])
 

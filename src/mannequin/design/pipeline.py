@@ -23,8 +23,9 @@ Conventions written to the description (assumptions are named):
   platform of their side, which slides along +-y; a target's platform shift is
   half its shoulder-width excess over the rest skin, clipped to the travel; the
   patch strokes are computed after removing that shift;
-* jamming bars: two orthogonal bars per patch along the principal directions of
-  the patch's mean stretch (tangent plane), length ``BAR_LENGTH_FRACTION`` of the
+* jamming bars: two orthogonal bars per patch, centred at the actuator's rod end
+  in the patch's tangent plane (``normal``), along the principal directions of
+  the patch's mean stretch, length ``BAR_LENGTH_FRACTION`` of the
   patch's extent (at most ``BAR_MAX_LENGTH_M``), width ``BAR_WIDTH_M`` (at most
   ``BAR_WIDTH_FRACTION`` of the cross extent), ``BAR_LAYERS`` filler layers.
 """
@@ -115,6 +116,7 @@ def patch_bars(vertices, faces, face_patch, S_mean, normal, centroid):
                 "name": f"patch_{p + 1:02d}_{tag}",
                 "patch": f"patch_{p + 1:02d}",
                 "direction": d,
+                "normal": n,
                 "length_m": float(min(BAR_MAX_LENGTH_M, BAR_LENGTH_FRACTION * ext)),
                 "width_m": float(min(BAR_WIDTH_M, BAR_WIDTH_FRACTION * cross)),
                 "layers": BAR_LAYERS,
@@ -275,8 +277,13 @@ def description_dict(design: Design, patch_data_name: str = "robot_patches.npz")
             "holding_torque_nm": 0.45,
             "actuators": [a["name"] for a in actuators if a["platform"] == name],
         })
-    bars = [{**b, "direction": _vec(b["direction"]), "length_m": round(b["length_m"], 6),
-             "width_m": round(b["width_m"], 6)} for b in design.bars]
+    # the bars are glued under the patch and held by the actuator rod (paper Fig. 6b): both
+    # bars of a patch are centred at its rod end, lying in the patch's tangent plane
+    rod_ends = {a["name"]: a["rod_end_m"] for a in actuators}
+    bars = [{"name": b["name"], "patch": b["patch"], "centre_m": rod_ends[b["patch"]],
+             "direction": _vec(b["direction"]), "normal": _vec(b["normal"]),
+             "length_m": round(b["length_m"], 6), "width_m": round(b["width_m"], 6), "layers": b["layers"]}
+            for b in design.bars]
     rm = {k: round(float(v), 6) for k, v in design.rest_measurements.items()}
     return {
         "frame": "mannequin_base",

@@ -49,6 +49,8 @@ class JammingBar:
     length_m: float
     width_m: float
     layers: int
+    centre_m: np.ndarray | None = None   # bar centre (the actuator's rod end), metres
+    normal: np.ndarray | None = None     # patch normal: the bar lies in the plane normal to it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,7 +198,11 @@ def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
             raise _err(path, f"bar {b.get('name')!r}: length, width and layers must be positive")
         bars.append(JammingBar(name=b["name"], patch=b["patch"],
                                direction=_vec3(path, f"bar {b['name']}.direction", b["direction"], unit=True),
-                               length_m=float(b["length_m"]), width_m=float(b["width_m"]), layers=int(b["layers"])))
+                               length_m=float(b["length_m"]), width_m=float(b["width_m"]), layers=int(b["layers"]),
+                               centre_m=_vec3(path, f"bar {b['name']}.centre_m", b["centre_m"])
+                               if "centre_m" in b else None,
+                               normal=_vec3(path, f"bar {b['name']}.normal", b["normal"], unit=True)
+                               if "normal" in b else None))
     per_patch = {p: sum(b.patch == p for b in bars) for p in PATCH_NAMES}
     if any(v != 2 for v in per_patch.values()):
         raise _err(path, "every patch needs exactly two jamming bars")
