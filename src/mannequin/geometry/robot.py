@@ -7,7 +7,6 @@ import pathlib
 import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
-DEFAULT_PATH = REPO / "config" / "robot.yaml"
 N_PATCHES = 27
 N_JOINTS = 29
 PATCH_NAMES = tuple(f"patch_{i:02d}" for i in range(1, N_PATCHES + 1))
@@ -117,7 +116,7 @@ def _resolve_patch_data(path: pathlib.Path, name: str) -> pathlib.Path:
 
 
 def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
-    """Load ``path`` (default: ``$MANNEQUIN_ROBOT_YAML`` or the repository's ``config/robot.yaml``)
+    """Load ``path`` (default: ``$MANNEQUIN_ROBOT_YAML`` or ``robot.yaml`` in ``mannequin.config.config_dir()``)
     and validate it; ``ValueError`` names any problem.
 
     Checks: 27 actuators ``patch_01..patch_27`` and 2 steppers (29 joints, in
@@ -131,7 +130,9 @@ def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
 
     import os
 
-    path = pathlib.Path(path or os.environ.get("MANNEQUIN_ROBOT_YAML") or DEFAULT_PATH)
+    from mannequin.config import config_dir
+
+    path = pathlib.Path(path or os.environ.get("MANNEQUIN_ROBOT_YAML") or config_dir() / "robot.yaml")
     if not path.exists():
         raise ValueError(f"robot description {path} does not exist: run `mannequin design`")
     raw = yaml.safe_load(path.read_text())
