@@ -6,7 +6,6 @@ import pathlib
 
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[3]
 N_PATCHES = 27
 N_JOINTS = 29
 PATCH_NAMES = tuple(f"patch_{i:02d}" for i in range(1, N_PATCHES + 1))
