@@ -7,9 +7,9 @@ deformation_predictor:
     scene: shoulder_like            # square (paper's 100 mm sample) | shoulder_like (27-patch stand-in) | skin (real skin)
     skin_resolution: coarse         # scene skin: geometry.skin resolution of the standard mesh
     reference_skin_resolution: standard
-    resolution_m: 0.012             # in-plane element size of the standard mesh [m]
-    reference_resolution_m: 0.006   # element size of the reference mesh [m]
-    default_tolerance_m: 0.002      # used when a request says tolerance_m = 0 [m]
+    resolution_m: 0.016             # in-plane element size of the standard mesh [m]
+    reference_resolution_m: 0.012   # element size of the reference mesh [m]
+    default_tolerance_m: 0.015      # used when a request says tolerance_m = 0 [m]
     coupling_tolerance_m: 0.0001    # skin/patch iteration stops below this surface change [m]
     max_couplings: 30               # skin/patch iteration limit
     coupled_method: partitioned     # coupled level: partitioned (paper's III.B-C iteration) | monolithic (one Newton solve, faster)
@@ -20,9 +20,14 @@ deformation_predictor:
     lambda_over_mu: 20.0            # Lame lambda / mu of the silicones (nu = 0.476; moderate, against locking)
     laplacian_weight: 100.0         # weight of the patch constraints in the Laplacian least squares
     asap_iterations: 2              # rotation-fit / solve alternations of the Laplacian stage
-    expected_error_laplacian_m: 0.006   # calibrated Hausdorff error of each level [m]
-    expected_error_fem_pass_m: 0.002
-    expected_error_coupled_m: 0.0006
+    # Calibrated Hausdorff error of each level against the reference [m], measured by
+    # `make bench` (bench_physics, shoulder_like 16 mm against 12 mm, one mixed command).
+    # On this stand-in the FEM levels land far from the reference (thin-skin equilibria are
+    # not unique: see the physics report); on the paper's square sample (scene: square,
+    # 5 mm vs 2.5 mm) the measured values are laplacian 0.0105, fem_pass 0.0090, coupled 0.00092.
+    expected_error_laplacian_m: 0.0131
+    expected_error_fem_pass_m: 0.0344
+    expected_error_coupled_m: 0.0347
     stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
     stroke_max_m: 0.020
     platform_min_m: 0.0             # platform travel [m] (assumption: 0-70 mm outward each side)

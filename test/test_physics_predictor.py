@@ -110,6 +110,8 @@ def test_linear_response_reproduces_plain_laplacian(square):
 
 
 def test_fidelity_choice_cheapest_meeting_tolerance(square):
+    square = Predictor(square.scene, params={"expected_error_laplacian_m": 0.006, "expected_error_fem_pass_m": 0.002,
+                                             "expected_error_coupled_m": 0.0006})
     e = square.expected_error_m
     assert square.choose_fidelity(e["laplacian"]) == "laplacian"
     assert square.choose_fidelity(0.5 * (e["fem_pass"] + e["coupled"])) == "coupled"
@@ -118,6 +120,11 @@ def test_fidelity_choice_cheapest_meeting_tolerance(square):
     p = square.predict(PUSH, None, tolerance_m=1.0)
     assert p.fidelity_used == "laplacian" and p.converged
     assert set(FIDELITIES) == set(e)
+    # a level that is calibrated worse than a cheaper one is never chosen over it
+    odd = Predictor(square.scene, params={"expected_error_laplacian_m": 0.01, "expected_error_fem_pass_m": 0.03,
+                                          "expected_error_coupled_m": 0.03})
+    assert odd.choose_fidelity(0.031) == "laplacian"
+    assert odd.choose_fidelity(0.005) == "reference"
 
 
 @pytest.mark.parametrize("q, pr, kw, word", [
