@@ -11,9 +11,12 @@ shape_commander:
     planner.refine_iterations: 2
     planner.point_to_point_weight: 0.0   # closest-point term biases bumps; point-to-plane converges in ~5 iterations
     planner.regularisation: 1.0e-9
-    planner.huber_m: 0.005
+    planner.huber_m: 1.0                # 1 m = plain least squares (lowest p95 on population bodies)
     planner.bar_candidates: [vented, jammed]
+    planner.align_rounds: 3             # rigid target-to-skin alignments (the target's pose is free; 0 = fixed)
+    planner.per_patch_candidate: true   # also predict the paper's per-patch plan and keep the better one
     planner.max_median_distance_m: 0.08 # refuse targets farther than this from the robot (other frame/units)
+    predict.fidelity: ""                # level asked of /deformation/predict in the predict stage ("" = by its tolerance)
     # --- robot model the planner uses (physics Predictor; 0 / "" = config/deformation_predictor.yaml)
     model.scene: ""
     model.resolution_m: 0.0

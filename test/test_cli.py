@@ -68,7 +68,7 @@ def test_plan_json_and_table(cli_graph, target):
     assert rc == 0, err
     p = json.loads(out)
     assert p["success"] and np.max(np.abs(np.array(p["joint_positions"]) - Q)) < 3e-4
-    assert p["predicted_p95_m"] < 1e-4
+    assert p["predicted_p95_m"] < 2e-4
     rc, out, err = run(env, "plan", "--target", str(path), "--method", "per_patch")
     assert rc == 0 and "predicted error" in out and "patch_27" in out
 

@@ -94,7 +94,7 @@ def test_recorded_trial_reaches_the_plan_and_the_bag_holds_it(graph_env, robot, 
     q = np.array(r.joint_positions)
     assert r.joint_names[:2] == ["patch_01", "patch_02"] and len(q) == 29
     assert np.max(np.abs(q - Q)) < 3e-4
-    assert r.planned_p95_m < 1e-4 and r.planned_regions[0].region == "all"
+    assert r.planned_p95_m < 2e-4 and r.planned_regions[0].region == "all"  # ~0 (free pose: ~0.1 mm)
     assert np.all(np.array(r.bar_pressure_pa) == -80000.0)  # planner.bar_candidates: [jammed]
     # the mock hardware went there (driver tolerance 0.3 mm / 0.2 mm)
     measured = _joints(robot)

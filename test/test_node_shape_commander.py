@@ -106,7 +106,7 @@ def test_plan_service_recovers_a_reachable_target(graph, commander, tmp_path):
     assert r.success, r.message
     assert list(r.joint_names) == [f"patch_{i:02d}" for i in range(1, 28)] + ["platform_left", "platform_right"]
     assert np.max(np.abs(np.array(r.joint_positions) - Q)) < 3e-4
-    assert r.predicted_p95_m < 1e-4 and r.predicted_regions[0].region == "all"
+    assert r.predicted_p95_m < 2e-4 and r.predicted_regions[0].region == "all"  # ~0: 0.1 mm from the free pose
     assert r.predicted_regions[0].point_count == commander.model().n_vertices
     paper = graph.wait_for(client.call_async(PlanImitation.Request(target_path=str(path), method="per_patch")), 60)
     assert paper.success and paper.predicted_p95_m > r.predicted_p95_m
@@ -155,7 +155,7 @@ def test_imitate_runs_the_stages_in_order_and_moves_to_the_plan(graph, commander
     moved = np.array([drivers.positions[n] for n in res.joint_names])
     np.testing.assert_allclose(moved, res.joint_positions)
     assert np.max(np.abs(moved - Q)) < 3e-4
-    assert res.planned_p95_m < 1e-4 and "/actuators/stop" not in drivers.names()
+    assert res.planned_p95_m < 2e-4 and "/actuators/stop" not in drivers.names()
 
 
 def test_bad_target_fails_in_plan_and_nothing_moves(graph, commander, tmp_path):

@@ -20,7 +20,7 @@ FAST = LsqOptions(bar_candidates=("vented",))
 def model():
     # Coarse mesh (945 skin vertices) keeps the module fast; 'laplacian' (ASAP-rotated) is the
     # nonlinear predictor the plan is refined with, the plain Laplacian is the linear response.
-    return from_predictor(Predictor.from_params({"resolution_m": 0.02}), fidelity="laplacian")
+    return from_predictor(Predictor.from_params({"scene": "shoulder_like", "resolution_m": 0.02}), fidelity="laplacian")
 
 
 def _q(model, seed):
@@ -47,20 +47,27 @@ def test_model_matches_the_predictor_layout(model):
 @pytest.mark.parametrize("seed", [1, 2])
 def test_reachable_target_is_recovered_with_near_zero_error(model, seed):
     q_true = _q(model, seed)
-    p = plan_lsq(model, _target(model, q_true), FAST)
-    assert np.max(np.abs(p.joint_positions_m - q_true)) < 2e-4  # < 0.2 mm on 20 mm strokes
-    assert p.predicted.p95_m < 5e-5 and p.predicted.max_m < 2e-4
+    target = _target(model, q_true)
+    # target pose fixed: the exact answer is found
+    exact = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0))
+    assert np.max(np.abs(exact.joint_positions_m - q_true)) < 1e-4
+    assert exact.predicted.p95_m < 2e-5
+    # pose free (default): the rigid alignment may trade a few hundredths of a millimetre
+    p = plan_lsq(model, target, FAST)
+    assert np.max(np.abs(p.joint_positions_m - q_true)) < 5e-4  # < 0.5 mm on 20 mm strokes
+    assert p.predicted.p95_m < 1e-4 and p.predicted.max_m < 3e-4
     assert p.predicted.mean_m <= p.predicted.p95_m <= p.predicted.max_m
+    np.testing.assert_allclose(p.target_to_robot[:3, :3], np.eye(3), atol=2e-3)  # barely moved
 
 
 def test_refinement_corrects_the_linearisation_error(model):
     """Without refinement the plan is optimal for the plain Laplacian only; the defect
     correction against the nonlinear predictor must cut the predicted error a lot."""
     target = _target(model, _q(model, 3))
-    coarse = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0))
-    fine = plan_lsq(model, target, FAST)
+    coarse = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0, align_rounds=0))
+    fine = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0))
     assert coarse.predicted.p95_m > 5 * fine.predicted.p95_m
-    assert fine.predictions == 3 and coarse.predictions == 1
+    assert fine.predictions == 3 + 1 and coarse.predictions == 1 + 1  # + the per-patch seed
 
 
 def test_unreachable_target_gives_a_plan_inside_every_limit(model):
@@ -107,9 +114,9 @@ def test_linear_only_model_plans_without_a_predictor(model):
 def test_bar_candidates_choose_the_lower_predicted_error(model):
     """Every uniform bar configuration is planned; the reported one has the lowest p95."""
     p = plan_lsq(model, _target(model, _q(model, 7)), LsqOptions(bar_candidates=("vented", "jammed")))
-    labels = dict(p.candidates)
-    assert set(labels) == {"vented", "jammed"}
-    assert p.predicted.p95_m == pytest.approx(min(labels.values()))
+    labels = {k: v for k, v in p.candidates if "per-patch" not in k}
+    assert set(labels) == {"vented", "jammed"} and len(p.candidates) == 4  # + the per-patch seed of each
+    assert p.predicted.p95_m == pytest.approx(min(v for _, v in p.candidates))
 
 
 def test_skin_error_regions_partition_the_vertices(model):

@@ -93,8 +93,11 @@ class ShapeCommander(Node):
         declare("planner.refine_iterations", 2, "defect-correction rounds with the predictor")
         declare("planner.point_to_point_weight", 0.0, "beta of the point-to-point term")
         declare("planner.regularisation", 1e-9, "lambda of the least-motion term")
-        declare("planner.huber_m", 0.005, "Huber threshold of the residual weights [m]")
+        declare("planner.huber_m", 1.0, "Huber threshold of the residual weights [m]")
         declare("planner.bar_candidates", ["vented", "jammed"], "uniform bar configurations tried")
+        declare("planner.align_rounds", 3, "rigid target-to-skin alignments (0 = target pose fixed)")
+        declare("planner.per_patch_candidate", True, "also try the paper's per-patch plan")
+        declare("predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)")
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
         declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)")
         declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)")
@@ -177,7 +180,9 @@ class ShapeCommander(Node):
                           point_to_point_weight=float(self.p["planner.point_to_point_weight"]),
                           regularisation=float(self.p["planner.regularisation"]),
                           huber_m=float(self.p["planner.huber_m"]),
-                          bar_candidates=tuple(self.p["planner.bar_candidates"]))
+                          bar_candidates=tuple(self.p["planner.bar_candidates"]),
+                          align_rounds=int(self.p["planner.align_rounds"]),
+                          per_patch_candidate=bool(self.p["planner.per_patch_candidate"]))
 
     def _ranges(self) -> dict:
         return {k: tuple(self.get_parameter(f"imitable_ranges.{k}").value) for k in _table_i()}
@@ -503,7 +508,7 @@ class ShapeCommander(Node):
         req = PredictDeformation.Request(
             joint_names=list(plan_obj.joint_names), joint_positions=[float(v) for v in plan_obj.joint_positions_m],
             bar_names=list(plan_obj.bar_names), bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
-            tolerance_m=0.0, fidelity="", publish_marker=True)
+            tolerance_m=0.0, fidelity=str(self.p["predict.fidelity"]), publish_marker=True)
         r = self._wait(c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle)
         if not r.success:
             raise StageFailed("predict", f"/deformation/predict refused the plan: {r.message}")
@@ -514,7 +519,8 @@ class ShapeCommander(Node):
             from mannequin.registration.metrics import TargetSurface
 
             v, _ = mesh_from_msg(r.skin)
-            e = skin_error(v, TargetSurface(target.vertices, target.faces))
+            T = np.asarray(plan_obj.target_to_robot)  # the pose the target was planned in
+            e = skin_error(v, TargetSurface(target.vertices @ T[:3, :3].T + T[:3, 3], target.faces))
             detail += (f": skin -> target mean {e.mean_m * 1e3:.2f} mm, p95 {e.p95_m * 1e3:.2f} mm, "
                        f"max {e.max_m * 1e3:.2f} mm (planner {plan_obj.fidelity}: p95 "
                        f"{plan_obj.predicted.p95_m * 1e3:.2f} mm)")

@@ -126,8 +126,12 @@ def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
     J = len(predictor.joint_names)
     p = predictor.params
     a = sc.n_actuators
-    lower = np.r_[np.full(a, p["stroke_min_m"]), np.full(J - a, p["platform_min_m"])]
-    upper = np.r_[np.full(a, p["stroke_max_m"]), np.full(J - a, p["platform_max_m"])]
+    meta = getattr(sc, "meta", {}) or {}
+    if meta.get("lower_limits") is not None and meta.get("upper_limits") is not None:
+        lower, upper = np.asarray(meta["lower_limits"], float), np.asarray(meta["upper_limits"], float)
+    else:
+        lower = np.r_[np.full(a, p["stroke_min_m"]), np.full(J - a, p["platform_min_m"])]
+        upper = np.r_[np.full(a, p["stroke_max_m"]), np.full(J - a, p["platform_max_m"])]
     A, b = predictor.linear_response()
 
     def predict(q, pressure):

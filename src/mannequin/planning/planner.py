@@ -24,6 +24,11 @@ summarised as mean, 95th percentile, max, and the same per body region.
    ``bar_candidates`` (e.g. all vented, all jammed) is planned this way; the one with the
    lowest predicted p95 error wins.
 
+Target pose: after a first solve the target is moved rigidly onto the planned skin (ICP)
+and the joints are solved again, ``align_rounds`` times: a garment fits a shape, the scan is
+registered to the target anyway, so only the shape difference is the robot's job. The plan
+reports the pose (``target_to_robot``).
+
 ``per_patch`` (the paper's method, eq. 11, for comparison): each patch's stroke is
 d_i = (q_bar_i - p_bar_i) . t_i, with p_bar_i the centroid of the skin over patch i at rest
 and q_bar_i the centroid of its closest target points, t_i the actuator's push direction
@@ -109,6 +114,7 @@ class Plan:
     predictions: int = 0  # predictor (FEM) calls
     message: str = ""
     candidates: list = field(default_factory=list)  # (label, p95_m) of the bar configurations tried
+    target_to_robot: np.ndarray = field(default_factory=lambda: np.eye(4))  # 4x4 pose the target was planned in
 
     def to_dict(self) -> dict:
         return {
@@ -119,6 +125,7 @@ class Plan:
             "linear_predicted": None if self.linear_predicted is None else self.linear_predicted.to_dict(),
             "planning_time_s": self.planning_time_s, "stage_times_s": dict(self.stage_times_s),
             "predictions": self.predictions, "candidates": list(self.candidates),
+            "target_to_robot": np.asarray(self.target_to_robot).tolist(),
         }
 
 
@@ -130,9 +137,13 @@ class LsqOptions:
     refine_iterations: int = 2
     point_to_point_weight: float = 0.0  # beta (closest points are biased on bumps: off by default)
     regularisation: float = 1e-9  # lambda, relative to the total (unit) skin weight: a tie-breaker only
-    huber_m: float = 0.005  # residuals above this get weight huber / |r|
+    huber_m: float = 1.0  # residuals above this get weight huber / |r| (1 m: plain least squares, best p95 here)
     step_tol_m: float = 1e-6  # stop the ICP loop when max |dq| is below this
     bar_candidates: tuple = ("vented", "jammed")  # uniform bar configurations tried
+    per_patch_candidate: bool = True  # also predict the paper's per-patch plan; keep whichever is better
+    power: float = 2.0  # L_p of the residuals by IRLS (2 = least squares)
+    align_rounds: int = 3  # alignments of the target to the planned skin, each followed by a solve (0: pose fixed)
+    align_iterations: int = 10  # ICP iterations of one alignment
 
 
 def _face_normals(v, f) -> np.ndarray:
@@ -160,6 +171,31 @@ class _Correspondences:
         return c["points"], self.normals[c["triangle"]], c["distance"]
 
 
+def align_target(target: Target, skin_m, iterations: int = 10) -> tuple[Target, np.ndarray]:
+    """Rigidly move the target onto the skin (point-to-point ICP, Kabsch per step, eq. 6-7 of
+    ``mannequin.design.kinematics.rigid_fit``); returns (moved target, 4x4 target -> robot).
+
+    The pose of a target is free: a garment fits a shape, and the evaluation registers the
+    scan to the target anyway; only the shape difference is the robot's job."""
+    from mannequin.design.kinematics import rigid_fit
+
+    T = np.eye(4)
+    v = np.asarray(target.vertices, float)
+    skin_m = np.asarray(skin_m, float)
+    for _ in range(int(iterations)):
+        c = TargetSurface(v, target.faces).closest(skin_m)["points"]
+        R, t = rigid_fit(c, skin_m)
+        v = v @ R.T + t
+        step = np.eye(4)
+        step[:3, :3], step[:3, 3] = R, t
+        T = step @ T
+        if np.linalg.norm(t) < 1e-6 and np.abs(R - np.eye(3)).max() < 1e-7:
+            break
+    moved = Target(v, target.faces, target.source, target.measurements, target.body_params,
+                   target.fitted_measurements, target.fit_error_rel)
+    return moved, T
+
+
 def solve_linear(model: ShapeModel, corr: _Correspondences, *, defect_m=None, q_init=None,
                  options: LsqOptions | None = None, q_ref=None) -> tuple[np.ndarray, int]:
     """The ICP-style bounded least-squares loop of step 2; returns (q, iterations)."""
@@ -178,6 +214,9 @@ def solve_linear(model: ShapeModel, corr: _Correspondences, *, defect_m=None, q_
         c, nrm, _ = corr(x)
         r_plane = np.einsum("ij,ij->i", nrm, x - c)
         w = area * np.minimum(1.0, o.huber_m / np.maximum(np.abs(r_plane), 1e-12))
+        if o.power != 2.0:  # IRLS toward an L_p fit: p > 2 leans on the worst vertices (p95, max)
+            ar = np.abs(r_plane) + 1e-4
+            w = w * (ar / np.sqrt(np.average(ar**2, weights=area))) ** (o.power - 2.0)
         sw = np.sqrt(w)
         rows_plane = sw[:, None] * np.einsum("ij,ijk->ik", nrm, A)  # (n, J)
         rhs_plane = sw * np.einsum("ij,ij->i", nrm, c - b)
@@ -231,44 +270,67 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
     t0 = time.perf_counter()
     if check_frame:
         check_near_robot(target, model.b)
-    corr = _Correspondences(target)
-    times = {"prepare": time.perf_counter() - t0}
+    times = {}
+    corr0 = _Correspondences(target)
+    times["prepare"] = time.perf_counter() - t0
     t = time.perf_counter()
-    q_lin, iters = solve_linear(model, corr, options=o)
+    q_lin, iters = solve_linear(model, corr0, options=o)
     times["linear"] = time.perf_counter() - t
-    lin_err = skin_error(model.linear(q_lin), corr.surface, model.region)
     if model.predict is None:
+        # align to the *planned* skin, never the rest skin: a reachable target in place stays
+        # put (aligning to the rest skin would absorb part of the deformation into a rigid motion)
+        tg, corr, T = target, corr0, np.eye(4)
+        for _ in range(max(0, o.align_rounds)):
+            tg, T2 = align_target(tg, model.linear(q_lin), o.align_iterations)
+            T, corr = T2 @ T, _Correspondences(tg)
+            q_lin, it2 = solve_linear(model, corr, q_init=q_lin, options=o)
+            iters += it2
+        lin_err = skin_error(model.linear(q_lin), corr.surface, model.region)
         return Plan("lsq", list(model.joint_names), q_lin, list(model.bar_names), np.zeros(len(model.bar_names)),
                     lin_err, "linear", model.linear(q_lin), model.faces, lin_err, time.perf_counter() - t0, times,
-                    0, f"linear model only ({iters} ICP iterations): no predictor to refine with")
+                    0, f"linear model only ({iters} ICP iterations): no predictor to refine with", [], T)
     best = None
     predictions = 0
     candidates = []
     t = time.perf_counter()
+    rounds = max(o.refine_iterations, o.align_rounds)
     for label in o.bar_candidates:
         p = _uniform_bars(model, label)
-        q = q_lin.copy()
+        q, tg, corr, T = q_lin.copy(), target, corr0, np.eye(4)
         cand_best = None
-        for r in range(o.refine_iterations + 1):
+        for r in range(rounds + 1):
             x = model.predict(q, p)
             predictions += 1
             err = skin_error(x, corr.surface, model.region)
             if cand_best is None or err.p95_m < cand_best[0].p95_m:
-                cand_best = (err, q.copy(), x)
-            if r == o.refine_iterations:
+                cand_best = (err, q.copy(), x, T, corr)
+            if r == rounds:
                 break
-            defect = x - model.linear(q)
+            if r < o.align_rounds:  # the target onto the predicted skin of this plan (pose is free)
+                tg, T2 = align_target(tg, x, o.align_iterations)
+                T, corr = T2 @ T, _Correspondences(tg)
+            defect = x - model.linear(q) if r < o.refine_iterations else None
             q, _ = solve_linear(model, corr, defect_m=defect, q_init=q, options=o)
         candidates.append((label, float(cand_best[0].p95_m)))
         if best is None or cand_best[0].p95_m < best[0].p95_m:
             best = (*cand_best, p, label)
+        if o.per_patch_candidate and model.patch_of_vertex is not None and model.push_dir is not None:
+            tg_pp, T_pp = align_target(target, model.b, o.align_iterations) if o.align_rounds else (target, np.eye(4))
+            q_pp = per_patch_commands(model, tg_pp)
+            x = model.predict(q_pp, p)
+            predictions += 1
+            corr_pp = _Correspondences(tg_pp)
+            err = skin_error(x, corr_pp.surface, model.region)
+            candidates.append((f"{label}, per-patch seed", float(err.p95_m)))
+            if err.p95_m < best[0].p95_m:
+                best = (err, q_pp, x, T_pp, corr_pp, p, f"{label} (the per-patch plan predicted lower: kept)")
     times["refine"] = time.perf_counter() - t
-    err, q, x, p, label = best
+    err, q, x, T, corr, p, label = best
     lin_at_q = skin_error(model.linear(q), corr.surface, model.region)
     msg = (f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
            f"({predictions} predictions); bars {label}")
     return Plan("lsq", list(model.joint_names), q, list(model.bar_names), p, err, model.fidelity, x,
-                model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates)
+                model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates, T)
 
 
 def vertex_normals(v, f) -> np.ndarray:
@@ -331,11 +393,12 @@ def per_patch_commands(model: ShapeModel, target: Target) -> np.ndarray:
     return model.clip(q)
 
 
-def plan_per_patch(model: ShapeModel, target: Target, check_frame: bool = True) -> Plan:
+def plan_per_patch(model: ShapeModel, target: Target, check_frame: bool = True, align: bool = True) -> Plan:
     """The paper's per-patch plan (eq. 11), predicted with the same predictor as ``lsq``."""
     t0 = time.perf_counter()
     if check_frame:
         check_near_robot(target, model.b)
+    target, T = align_target(target, model.b) if align else (target, np.eye(4))
     q = per_patch_commands(model, target)
     p = np.zeros(len(model.bar_names))
     surface = TargetSurface(target.vertices, target.faces)
@@ -346,7 +409,8 @@ def plan_per_patch(model: ShapeModel, target: Target, check_frame: bool = True) 
         x = model.predict(q, p)
         err, fid, n = skin_error(x, surface, model.region), model.fidelity, 1
     return Plan("per_patch", list(model.joint_names), q, list(model.bar_names), p, err, fid, x, model.faces,
-                lin, time.perf_counter() - t0, {}, n, "per-patch centroid strokes (paper eq. 11), bars vented")
+                lin, time.perf_counter() - t0, {}, n, "per-patch centroid strokes (paper eq. 11), bars vented",
+                [], T)
 
 
 def plan(model: ShapeModel, target: Target, method: str = "lsq", options: LsqOptions | None = None) -> Plan:
@@ -354,5 +418,5 @@ def plan(model: ShapeModel, target: Target, method: str = "lsq", options: LsqOpt
     if method in ("", "lsq"):
         return plan_lsq(model, target, options)
     if method == "per_patch":
-        return plan_per_patch(model, target)
+        return plan_per_patch(model, target, align=(options or LsqOptions()).align_rounds > 0)
     raise ValueError(f"unknown planning method {method!r}: expected 'lsq' or 'per_patch'")
