@@ -15,7 +15,9 @@ jamming pressures (Pa), on a ``scene.Scene``:
    positions and the rim fixed (minimum elastic energy, eq. 20).
 4. Steps 2-3 repeat until the largest change of a skin surface vertex
    between two iterations, an upper bound of the Hausdorff distance between
-   the two surfaces, is below the tolerance.  Interface updates are relaxed
+   the two surfaces, is below the tolerance, and so is the largest
+   unrelaxed patch update (a small relaxation factor would otherwise stop
+   the iteration early).  Interface updates are relaxed
    with Aitken's dynamic factor (a plain Dirichlet-Neumann alternation can
    oscillate when the patch is soft against the tensioned skin).
 
@@ -220,7 +222,7 @@ class CoupledSolver:
         rods_t = self.rod_targets(q)
         fixed_skin = np.concatenate([self.scene.fixed_nodes, self.interface])
         sn = self.scene.surface_nodes
-        residual, change = np.nan, np.inf
+        residual, change, patch_step = np.nan, np.inf, np.inf
         omega, prev_r = 0.5, None
         pnodes = np.concatenate([self.interface, self.patch_only])
         # the Laplacian start can leave the skin far from equilibrium: settle it first
@@ -246,6 +248,9 @@ class CoupledSolver:
                 reasons.append(f"patch solve {k}: {rp.reason}")
             # Aitken-relaxed update of the patch nodes
             r = (rp.x[pnodes] - x[pnodes]).ravel()
+            # unrelaxed patch update: with a small relaxation factor the surface change alone
+            # can fall below the tolerance far from the fixed point, so both must be small
+            patch_step = float(np.abs(r).reshape(-1, 3).max()) if r.size else 0.0
             if prev_r is not None:
                 dr = r - prev_r
                 denom = float(dr @ dr)
@@ -283,16 +288,18 @@ class CoupledSolver:
             residual = self.equilibrium_residual(x, bar_pressure_pa)
             if one_pass:
                 break
-            if change < tol_m:
+            if change < tol_m and patch_step < tol_m:
                 converged = True
                 break
         if one_pass:
             reason = f"one coupling pass; last surface change {change * 1e3:.3g} mm"
             converged = not reasons
         elif converged:
-            reason = f"coupling converged in {k} iterations (surface change {change * 1e3:.3g} mm)"
+            reason = (f"coupling converged in {k} iterations (surface change {change * 1e3:.3g} mm, "
+                      f"patch update {patch_step * 1e3:.3g} mm)")
         else:
-            reason = f"coupling iteration limit {max_couplings} reached (surface change {change * 1e3:.3g} mm)"
+            reason = (f"coupling iteration limit {max_couplings} reached (surface change {change * 1e3:.3g} mm, "
+                      f"patch update {patch_step * 1e3:.3g} mm)")
         if notes:
             reason += "; " + "; ".join(notes)
         if reasons:
