@@ -170,3 +170,19 @@ def test_bad_inputs_raise_value_error():
         newton.solve_static(m, bad, [0])
     with pytest.raises(ValueError, match="degenerate"):
         nh.make_model(np.zeros((4, 3)), [[0, 1, 2, 3]], MU, MU)
+
+
+def test_superlu_fallback_without_cholmod(monkeypatch):
+    # cvxopt (CHOLMOD) is optional: the same solve must work with SuperLU alone
+    from mannequin.physics import linsolve
+
+    monkeypatch.setattr(linsolve, "HAVE_CHOLMOD", False)
+    m = _cube(div=2)
+    top = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.01))
+    base = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.0))
+    tgt = np.vstack([m.rest_m[base], m.rest_m[top] + [0.0, 0.0, 0.004]])
+    res = newton.solve_static(m, m.rest_m, np.concatenate([base, top]), tgt)
+    assert res.converged, res.reason
+    monkeypatch.setattr(linsolve, "HAVE_CHOLMOD", True)
+    ref = newton.solve_static(m, m.rest_m, np.concatenate([base, top]), tgt)
+    assert np.abs(res.x - ref.x).max() < 1e-10
