@@ -149,3 +149,13 @@ def test_bad_requests_raise_value_error(square, q, pr, kw, word):
 def test_joint_names_reorder(square):
     q = square.validate_joints([0.0, 0.01, 0.0], ["platform_left", "patch_01", "platform_right"])
     assert np.allclose(q, [0.01, 0.0, 0.0])
+
+
+def test_20mm_push_on_coarse_mesh_no_nan_at_any_level():
+    s = sc.square_scene(10e-3, layers=(1, 1, 1))
+    p = Predictor(s, reference_scene=s)
+    for lv in FIDELITIES:
+        r = p.predict(PUSH, {"bar_x": JAM, "bar_y": JAM}, fidelity=lv)
+        assert np.all(np.isfinite(r.skin_vertices)), lv
+        assert r.converged, (lv, r.reason)
+        assert r.max_displacement_m == pytest.approx(0.020, abs=2e-3)
