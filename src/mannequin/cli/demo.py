@@ -134,8 +134,10 @@ def _graph_demo(out: Path, args, log: DemoLog, t0: float) -> int | None:
     os.environ["ROS_DOMAIN_ID"] = fresh_domain()
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     t = time.monotonic()
-    graph, nodes, why = start_graph(out, log.say, budget * 0.5,
-                                    commander={"planner.bar_candidates": ["vented"]})
+    predictor, commander, how = _scene_choice(log)
+    log.add("scene", "ran", how, time.monotonic() - t)
+    t = time.monotonic()
+    graph, nodes, why = start_graph(out, log.say, budget * 0.5, commander=commander, predictor=predictor)
     if graph is None:
         log.add("graph", "failed", f"{why}; see {out / 'graph.log'}", time.monotonic() - t)
         return None
@@ -147,6 +149,23 @@ def _graph_demo(out: Path, args, log: DemoLog, t0: float) -> int | None:
     finally:
         rc = graph.stop()
         log.add("graph_down", "ran", f"graph stopped (launcher exit {rc})")
+
+
+def _scene_choice(log: DemoLog):
+    """(predictor overrides, commander overrides, description): the shoulder skin when it
+    builds here, else the configured scene."""
+    from mannequin.planning import robot_model
+
+    try:
+        m = robot_model({"scene": "skin"}, fidelity="laplacian")
+    except Exception as exc:  # noqa: BLE001 - fall back to the configured scene, and say so
+        return ({}, {"planner.bar_candidates": ["vented"]},
+                f"shoulder-skin scene unavailable ({type(exc).__name__}: {exc}): using the configured scene")
+    return ({"scene": "skin"},
+            # one bar configuration and two FEM rounds: the plan stays within the demo's time budget
+            {"planner.bar_candidates": ["vented"], "planner.refine_fidelity": "fem_pass",
+             "planner.refine_iterations": 1, "planner.align_rounds": 2, "predict.fidelity": "fem_pass"},
+            f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans refined with fem_pass")
 
 
 def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
@@ -166,7 +185,10 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
             log.add("connect", "failed", str(exc), time.monotonic() - t)
             return 3
         present = robot.status(listen_s=0.5).available
-        model = robot_model(fidelity="laplacian")
+        from mannequin.config import node_parameters
+
+        fid = node_parameters("shape_commander.yaml", "shape_commander").get("planner.refine_fidelity", "laplacian")
+        model = robot_model(fidelity=fid)  # the commander's model (same private config)
         target, how = demo_target(model, args.seed, log)
         target_path = out / "target.ply"
         import trimesh

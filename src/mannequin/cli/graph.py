@@ -23,11 +23,12 @@ OPTIONAL = ("trial_recorder", "scan_evaluator", "deformation_predictor")
 
 
 def prepare_config(root: Path, commander: dict | None = None, recorder: dict | None = None,
-                   hardware: dict | None = None) -> Path:
+                   hardware: dict | None = None, predictor: dict | None = None) -> Path:
     """Copy the package's config/ to ``root/config`` with paths under ``root``; returns that dir.
 
     ``commander`` / ``recorder``: ros__parameters overrides of shape_commander / trial_recorder;
-    ``hardware``: dict merged recursively over hardware.yaml (e.g. faster emulated motion).
+    ``hardware``: dict merged recursively over hardware.yaml (e.g. faster emulated motion);
+    ``predictor``: ros__parameters overrides of deformation_predictor (e.g. its scene).
     """
     from mannequin.config import config_dir
     from mannequin.hardware.config import merge
@@ -48,6 +49,8 @@ def prepare_config(root: Path, commander: dict | None = None, recorder: dict | N
     _patch_params(dst / "shape_commander.yaml", "shape_commander",
                   {"trial_root": str(root / "trials"), **(commander or {})})
     _patch_params(dst / "trial_recorder.yaml", "trial_recorder", {"bag_root": str(root / "bags"), **(recorder or {})})
+    if predictor:
+        _patch_params(dst / "deformation_predictor.yaml", "deformation_predictor", predictor)
     return dst
 
 
