@@ -5,11 +5,13 @@ Plain ICP minimises ``sum_i || R p_i + t - q(i) ||`` over nearest-neighbour pair
 (rotations beyond a few tens of degrees) and drifts on partial scans. This module does
 
 1. **global coarse alignment**: both clouds are voxel-downsampled at ``voxel_m`` (the
-   fidelity knob), FPFH features (Rusu et al. 2009) are matched, and RANSAC over
-   3-point correspondences proposes rigid transforms; ``global_restarts`` independent
-   RANSAC runs (and the initial pose, if given) are candidates,
-2. each candidate is refined by a short point-to-plane ICP at the coarse voxel and the
-   candidate with the largest fitness (then smallest RMSE) wins,
+   fidelity knob; automatic: the smaller of the scan's and the target's bounding-box
+   diagonal / ``voxel_divisions``), FPFH features (Rusu et al. 2009) are matched, and
+   RANSAC over 3-point correspondences proposes rigid transforms; the initial pose and
+   up to ``global_restarts`` independent RANSAC runs are candidates,
+2. each candidate is refined by a short point-to-plane ICP at the coarse voxel and
+   scored by its fitness to the target's triangles (then RMSE); the best wins, and a
+   candidate reaching ``early_accept_fitness`` ends the search (no more restarts),
 3. **robust local refinement**: point-to-plane ICP, coarse to fine, with Tukey's
    biweight kernel ``rho(r) = k^2/6 (1 - (1 - (r/k)^2)^3)`` for ``|r| <= k`` (constant
    beyond), so that scan points without a counterpart on the target (partial scans,
