@@ -224,6 +224,12 @@ class LaplacianDeformer:
         """
         xg = self.rest_m.copy()
         xg[self._dom] = np.asarray(targets_m, float) + self._dom_offset
+        e = self._handle_edges
+        d0 = self.rest_m[e[:, 1]] - self.rest_m[e[:, 0]]
+        d1 = xg[e[:, 1]] - xg[e[:, 0]]
+        if e.size == 0 or np.abs(d1 - d0).max() <= 1e-12 * np.abs(d0).max():
+            # every handle only translates (the actuators' case): R = I, no fit needed
+            return np.broadcast_to(np.eye(3), (self.rest_m.shape[0], 3, 3))
         r_handles = fit_rotations(self.rest_m, xg, self._handle_edges, self._handle_inc)[self._dom]
         if np.abs(r_handles - np.eye(3)).max() < 1e-9:  # handles only translate: R = I
             return np.broadcast_to(np.eye(3), (self.rest_m.shape[0], 3, 3))
