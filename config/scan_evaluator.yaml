@@ -21,6 +21,10 @@ scan_evaluator:
     robust_kernel: tukey          # tukey | huber | none (Tukey: outliers and missing parts stop pulling)
     max_fine_points: 5000         # scan points in the final ICP (random subset of the fine voxels)
     fitness_distance_m: 0.0       # inlier distance of fitness / RMSE; 0 = last ICP scale distance
+    # Trust judges the fit: a scan of the same shape gives fitness 1.0, RMSE ~0.07 mm; a real
+    # shape error lowers both (synthetic shoulder scaled 2 %: p95 5.5 mm, fitness 0.999, RMSE
+    # 2.7 mm, trusted; scaled 3 %: p95 9 mm, fitness 0.85, not trusted). Wrong local minima of
+    # plain ICP scored fitness <= 0.81 here. Loosen both for targets far from the robot's reach.
     trust_min_fitness: 0.9        # trusted only with at least this fraction of scan points as inliers
     trust_max_inlier_rmse_m: 0.003  # ... and an inlier RMS distance to the target below this [m]
     seed: 0                       # RANSAC / subsampling seed (results are reproducible)
