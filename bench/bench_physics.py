@@ -12,8 +12,9 @@ Writes into results/bench/ (or --out):
   compared (relative displacement difference) and the speed ratio printed;
 * physics_laplacian.csv: Laplacian stage time per command after factorisation on the
   standard shoulder-like mesh and on the real skin (coarse, standard);
-* physics_fidelity_skin.csv: fidelity rows of the real skin (coarse against standard),
-  when geometry.skin and config/robot.yaml load.
+* physics_fidelity_<scene>.csv per scene (square, shoulder_like, skin: the real skin,
+  coarse against standard, when geometry.skin and config/robot.yaml load), and their
+  union physics_fidelity.csv.
 ``--sections`` runs a subset (e.g. ``--sections skin``).
 
 Benchmark goals (issue 4): Laplacian <= 20 ms per command; coupled <= 2 s; standard
@@ -351,16 +352,26 @@ def main(argv=None):
         print("fidelity x resolution (shoulder-like):", flush=True)
         fid += fidelity_table("shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012,
                               shoulder_cases())
-    if fid:
-        _write_csv(out / "physics_fidelity.csv", fid)
     if have_skin and "skin" in sections:
         print("fidelity x resolution (real skin):", flush=True)
         try:
             skin_rows = fidelity_table("skin", ["coarse"], "coarse" if quick else "standard", skin_cases())
-            _write_csv(out / "physics_fidelity_skin.csv", skin_rows)
         except Exception as exc:  # noqa: BLE001 - report, keep the other results
             print(f"  real skin section failed: {exc!r}", flush=True)
     fid = fid + skin_rows
+    # one CSV per scene (a run of some sections keeps the others' files), plus the union
+    for kind in sorted({r["scene"] for r in fid}):
+        _write_csv(out / f"physics_fidelity_{kind}.csv", [r for r in fid if r["scene"] == kind])
+    fid = []
+    for path in sorted(out.glob("physics_fidelity_*.csv")):
+        with open(path) as fh:
+            for r in csv.DictReader(fh):
+                for k in ("time_s", "hausdorff_m"):
+                    r[k] = float(r[k])
+                r["converged"] = r["converged"] == "True"
+                fid.append(r)
+    if fid:
+        _write_csv(out / "physics_fidelity.csv", fid)
     if fid and scale_rows:
         plot(out, fid, scale_rows)
     print("\nsummary:")
