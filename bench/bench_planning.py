@@ -1,7 +1,9 @@
 """Planner benchmark: bounded least squares (ours) against the paper's per-patch rule (eq. 11)
 on the same bodies, plus the achieved error of a simulated trial.
 
-Bodies: while the physics predictor runs on its stand-in scene, a "body" is the stand-in skin
+Bodies: population bodies (``geometry.body.sample_population``, alternating sexes) on the
+predictor's shoulder-skin scene, plans refined and judged with ``--fidelity`` (fem_pass).
+Where the shoulder-skin scene cannot be built, a "body" is the stand-in skin
 shaped by the predictor at strokes drawn from the design's population stroke range and
 platforms from a population body's shoulder width (``mannequin.cli.demo.demo_target``), in
 three kinds:
@@ -25,6 +27,18 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+
+def _population(model, n, seed):
+    """n population bodies (alternating sexes) as targets: the real thing, on the shoulder skin."""
+    from mannequin.cli.demo import population_body
+    from mannequin.planning import target_from_mesh
+
+    out = []
+    for i in range(n):
+        sex, params, mesh = population_body(seed + i)
+        out.append((sex, target_from_mesh(mesh.vertices, mesh.faces, f"population {seed + i} {sex}", params)))
+    return out
 
 
 def _bodies(model, n, seed):
@@ -76,24 +90,37 @@ def main(argv=None) -> int:
     ap.add_argument("--bodies", type=int, default=12)
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--no-achieved", action="store_true", help="skip the simulated scan + registration")
+    ap.add_argument("--fidelity", default="fem_pass", help="predictor level refining and judging the plans")
+    ap.add_argument("--bars", default="vented,jammed", help="bar configurations the lsq plan tries")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    model = robot_model(fidelity="laplacian")
-    print(f"model {model.name}: {model.n_vertices} skin vertices ({time.perf_counter() - t:.1f} s)")
+    try:
+        model = robot_model({"scene": "skin"}, fidelity=args.fidelity)
+        bodies = _population(model, args.bodies, args.seed)
+    except RuntimeError as exc:
+        print(f"shoulder-skin scene unavailable ({exc}): stand-in scene and stand-in bodies")
+        model = robot_model(fidelity="laplacian")
+        bodies = _bodies(model, args.bodies, args.seed)
+    print(f"model {model.name}: {model.n_vertices} skin vertices, refine {model.fidelity} "
+          f"({time.perf_counter() - t:.1f} s)")
     rng = np.random.default_rng(args.seed)
     rows = []
-    for i, (kind, target) in enumerate(_bodies(model, args.bodies, args.seed)):
+    for i, (kind, target) in enumerate(bodies):
         for method in ("lsq", "lsq_linear", "per_patch"):
             t = time.perf_counter()
             if method == "per_patch":
                 p = plan_per_patch(model, target)
-            else:
-                p = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",),
-                                                       refine_iterations=2 if method == "lsq" else 0))
+            elif method == "lsq":
+                p = plan_lsq(model, target, LsqOptions(bar_candidates=tuple(args.bars.split(",")),
+                                                       refine_iterations=1, align_rounds=2))
+            else:  # the linear response alone, no predictor refine, no per-patch seed
+                p = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0,
+                                                       align_rounds=0, per_patch_candidate=False))
             dt = time.perf_counter() - t
             row = {"body": i, "kind": kind, "method": method, "mean_mm": p.predicted.mean_m * 1e3,
+                   **{f"{k}_p95_mm": v.p95_m * 1e3 for k, v in p.predicted.regions.items()},
                    "p95_mm": p.predicted.p95_m * 1e3, "max_mm": p.predicted.max_m * 1e3,
                    "plan_s": dt, "predictions": p.predictions,
                    "at_limit": int(np.sum((p.joint_positions_m <= model.lower_m + 1e-9)
@@ -114,8 +141,11 @@ def main(argv=None) -> int:
         w.writerows(rows)
     by = {(r["body"], r["method"]): r for r in rows}
     wins = [by[(b, "lsq")]["p95_mm"] < by[(b, "per_patch")]["p95_mm"] for b in range(args.bodies)]
-    print(f"\nlsq predicts a lower p95 than per_patch on {sum(wins)} of {len(wins)} bodies")
-    for kind in ("reachable", "detail", "beyond"):
+    ties = [by[(b, "lsq")]["p95_mm"] == by[(b, "per_patch")]["p95_mm"] for b in range(args.bodies)]
+    print(f"\nlsq predicts a lower p95 than per_patch on {sum(wins)} of {len(wins)} bodies "
+          f"({sum(ties)} ties: the per-patch seed was kept)")
+    kinds = sorted({r["kind"] for r in rows})
+    for kind in kinds:
         for method in ("lsq", "lsq_linear", "per_patch"):
             sel = [r for r in rows if r["kind"] == kind and r["method"] == method]
             if sel:
@@ -124,7 +154,7 @@ def main(argv=None) -> int:
                       f"median time {np.median([r['plan_s'] for r in sel]):5.2f} s")
     _plot(out / "planning.png", rows, args.bodies)
     print(f"outputs in {out}/")
-    return 0 if all(wins) else 1
+    return 0 if all(w or t for w, t in zip(wins, ties)) else 1
 
 
 def _plot(path, rows, n):
