@@ -196,3 +196,17 @@ def test_mesh_msg_round_trip(mesh):
     v, f = mesh
     v2, f2 = io.mesh_from_msg(io.mesh_to_msg(v, f))
     assert np.array_equal(v2, v) and np.array_equal(f2, f)
+
+
+def test_core_imports_without_ros():
+    """The registration core and the scanner must not pull in ROS (message modules are
+    imported lazily by the converters only)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, mannequin.registration, mannequin.registration.io, mannequin.hardware.scanner\n"
+        "ros = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', 'shape_msgs', 'geometry_msgs')]\n"
+        "assert not ros, ros\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
