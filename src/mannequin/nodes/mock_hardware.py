@@ -18,9 +18,9 @@ node's SetParameters service), per board ``<b>`` in ``actuators_a``, ``actuators
 and by service ``/mock_hardware/clear_faults`` (std_srvs/Trigger). ``emulator_overrides``
 (YAML text, e.g. ``"{emulator: {actuator: {speed_m_s: 0.05}}}"``) is merged over the config.
 
-Scanner hook: ``/scanner/capture`` (CaptureScan) is served here for the simulated robot
-skin; it needs ``mannequin.hardware.scanner`` and the physics predictor, which other parts
-provide. See :meth:`MockHardwareNode.attach_scanner` (not implemented here on purpose).
+Scanner: ``/scanner/capture`` (CaptureScan) scans the simulated robot's skin (the physics
+predictor with perturbed parameters, :mod:`mannequin.hardware.simulated_robot`) as the 3D
+scanner would (:mod:`mannequin.hardware.scanner`); see :meth:`MockHardwareNode.attach_scanner`.
 """
 
 from __future__ import annotations
@@ -159,13 +159,109 @@ class MockHardwareNode(Node):
         return out
 
     def attach_scanner(self) -> None:
-        """HOOK (the lead wires it): serve ``/scanner/capture`` (CaptureScan).
+        """Serve ``/scanner/capture`` (CaptureScan): the simulated robot's skin for the
+        emulator's true joint positions and bar pressures (physics predictor with perturbed
+        parameters, see :mod:`mannequin.hardware.simulated_robot`), scanned by
+        :mod:`mannequin.hardware.scanner`. The model builds in the background at start-up;
+        the cloud is also published on ``/scanner/cloud``."""
+        import threading
 
-        Intended wiring: ``skin = predictor(self.robot_state())`` using the physics
-        predictor, then ``mannequin.hardware.scanner`` samples/perturbs ``skin`` into the
-        response cloud. Left empty here: no physics in the hardware room.
-        """
-        return None
+        from sensor_msgs.msg import PointCloud2
+
+        from mannequin_interfaces.srv import CaptureScan
+
+        d = lambda desc: ParameterDescriptor(description=desc)  # noqa: E731
+        self._scan_enabled = self.declare_parameter(
+            "scanner.enabled", True, d("serve /scanner/capture (needs the physics model)")).value
+        self._scan_seed = int(self.declare_parameter("scanner.seed", 0, d("seed of scan sampling and pose")).value)
+        self._sim_fidelity = self.declare_parameter(
+            "simulated_robot.fidelity", "reference", d("predictor level of the simulated robot")).value
+        self._sim_perturbation = {
+            "push_dir_sigma_rad": self.declare_parameter(
+                "simulated_robot.push_dir_sigma_rad", 0.035, d("std of mount direction tilt [rad]")).value,
+            "backlash_m": self.declare_parameter(
+                "simulated_robot.backlash_m", 2.0e-4, d("max joint backlash offset [m]")).value,
+            "lambda_over_mu_scale": self.declare_parameter(
+                "simulated_robot.lambda_over_mu_scale", 1.3, d("scale of the silicones' lambda/mu")).value,
+            "seed": self.declare_parameter("simulated_robot.seed", 7, d("seed of the perturbations")).value,
+        }
+        build_on_start = self.declare_parameter(
+            "simulated_robot.build_on_start", False,
+            d("build the simulated robot at start-up (else on the first capture)")).value
+        self._sim_skin = None
+        self._sim_error = "simulated robot model not built"
+        self._sim_ready = threading.Event()
+        self._sim_build_lock = threading.Lock()
+        self._scan_count = 0
+        self._cloud_pub = self.create_publisher(PointCloud2, "/scanner/cloud", 2)
+        self.create_service(CaptureScan, "/scanner/capture", self._on_capture)
+        if not self._scan_enabled:
+            self._sim_error = "scanner disabled (parameter scanner.enabled is false)"
+            self._sim_ready.set()
+        elif build_on_start:
+            threading.Thread(target=self._build_simulated_skin, daemon=True).start()
+
+    def _build_simulated_skin(self) -> None:
+        from mannequin.config import node_parameters
+        from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
+
+        with self._sim_build_lock:
+            if self._sim_ready.is_set():
+                return
+            self._build_simulated_skin_locked(node_parameters, Perturbation, SimulatedSkin)
+
+    def _build_simulated_skin_locked(self, node_parameters, Perturbation, SimulatedSkin) -> None:
+        try:
+            params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
+            self._sim_skin = SimulatedSkin(params, Perturbation(**self._sim_perturbation), self._sim_fidelity)
+            self.get_logger().info(
+                f"simulated robot ready ({self._sim_fidelity}, {len(self._sim_skin.joint_names)} joints)")
+        except Exception as exc:  # noqa: BLE001 - reported on every capture request
+            self._sim_error = f"simulated robot model failed to build: {exc}"
+            self.get_logger().error(self._sim_error)
+        finally:
+            self._sim_ready.set()
+
+    def _on_capture(self, request, response):
+        from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+        from mannequin.registration.io import pointcloud2_from_points, save_points_ply
+
+        response.success = False
+        if not self._sim_ready.is_set():
+            self._build_simulated_skin()  # waits for a build already running
+        if self._sim_skin is None:
+            response.message = self._sim_error
+            return response
+        try:
+            config = ScannerConfig(seed=self._scan_seed + self._scan_count).for_request(
+                request.spacing_m, request.noise_m)
+            state = self.robot_state()
+            joints = {**state["actuators"], **state["platforms"]}
+            vertices, faces, _ = self._sim_skin.skin(joints, state["bars"])
+            scan = simulate_scan(vertices, faces, config, random_pose_on=request.random_pose)
+        except ValueError as exc:
+            response.message = f"scan refused: {exc}"
+            return response
+        self._scan_count += 1
+        response.cloud = pointcloud2_from_points(scan.points, frame_id="scanner",
+                                                 stamp=self.get_clock().now().to_msg())
+        if request.save_path:
+            try:
+                response.path = save_points_ply(request.save_path, scan.points)
+            except OSError as exc:
+                response.message = f"scan taken but not saved: {exc}"
+                return response
+        R, t = scan.pose[:3, :3], scan.pose[:3, 3]
+        from scipy.spatial.transform import Rotation
+
+        qx, qy, qz, qw = Rotation.from_matrix(R).as_quat()
+        tf = response.scanner_pose
+        tf.translation.x, tf.translation.y, tf.translation.z = map(float, t)
+        tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = map(float, (qx, qy, qz, qw))
+        self._cloud_pub.publish(response.cloud)
+        response.success = True
+        response.message = f"{len(scan.points)} points ({scan.sampled_count} sampled, visible and outside holes)"
+        return response
 
     def destroy_node(self):
         self.robot.close()
