@@ -362,7 +362,7 @@ class ImitationHandle:
         canceled = wrapped.status == GoalStatus.STATUS_CANCELED
         return ImitationResult.from_msg(wrapped.result, canceled=canceled)
 
-    def cancel(self, timeout_s: float = 10.0) -> bool:
+    def cancel(self, timeout_s: float = 30.0) -> bool:
         """Ask the commander to cancel (it stops the drivers); True if the cancel was accepted."""
         self._cancel_requested = True
         fut = self._goal.cancel_goal_async()
@@ -390,7 +390,7 @@ class Mannequin:
         self._context = Context()
         rclpy.init(context=self._context)
         self._node = rclpy.create_node(f"{node_name}_{os.getpid()}", namespace=namespace, context=self._context)
-        self._executor = MultiThreadedExecutor(num_threads=2, context=self._context)
+        self._executor = MultiThreadedExecutor(num_threads=4, context=self._context)
         self._executor.add_node(self._node)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name="mannequin_client_spin", daemon=True)
@@ -534,7 +534,9 @@ class Mannequin:
                 h._on_feedback(msg)
 
         send = client.send_goal_async(goal, feedback_callback=on_feedback)
-        goal_handle = self._wait(send, self.timeout_s, "/imitate goal")
+        # the acceptance needs the commander's executor: on a busy machine it can lag far behind
+        # the discovery of the server, so it gets at least a minute
+        goal_handle = self._wait(send, max(self.timeout_s, 60.0), "/imitate goal")
         if not goal_handle.accepted:
             return ImitationResult(False, "the commander rejected the goal (is another trial running?)",
                                    failed_stage="accept")
@@ -601,65 +603,76 @@ class Mannequin:
         return ServiceCallResult(bool(r.success), r.message, "/scanner/capture",
                                  {"path": r.path, "point_count": int(r.cloud.width * r.cloud.height)})
 
-    def status(self, listen_s: float = 1.5) -> Status:
-        """Nodes, which API entry points exist, latest joint states, jamming state and diagnostics."""
+    def _ensure_monitor(self) -> None:
+        """Subscriptions to the state topics, created once and kept (destroying subscriptions
+        while the executor thread waits on them is a known source of lost callbacks)."""
+        if getattr(self, "_monitor", None) is not None:
+            return
         from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from sensor_msgs.msg import JointState
-
-        joints: dict[str, float] = {}
-        jamming: dict[str, dict] = {}
-        diags: dict[str, dict] = {}
-        lock = threading.Lock()
-
-        def on_joints(msg):
-            with lock:
-                joints.update({n: float(p) for n, p in zip(msg.name, msg.position)})
-
-        def on_jamming(msg):
-            with lock:
-                for i, b in enumerate(msg.bar_names):
-                    jamming[b] = {"pressure_pa": float(msg.pressure_pa[i]) if i < len(msg.pressure_pa) else math.nan,
-                                  "setpoint_pa": float(msg.setpoint_pa[i]) if i < len(msg.setpoint_pa) else math.nan,
-                                  "jammed": bool(msg.jammed[i]) if i < len(msg.jammed) else False,
-                                  "settled": bool(msg.settled[i]) if i < len(msg.settled) else False}
-
-        def on_diag(msg):
-            with lock:
-                for s in msg.status:
-                    lvl = s.level if isinstance(s.level, int) else int.from_bytes(s.level, "little")
-                    diags[s.name] = {"name": s.name, "level": lvl, "message": s.message}
 
         from mannequin_interfaces.msg import JammingState
 
-        subs = [self._node.create_subscription(JointState, "/actuators/joint_states", on_joints, 10),
-                self._node.create_subscription(JointState, "/platforms/joint_states", on_joints, 10),
-                self._node.create_subscription(JammingState, "/jamming/state", on_jamming, 10),
-                self._node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)]
-        try:
-            # Discovery needs a moment; wait until something is seen, then listen a little.
-            me = self._node.get_name()
-            t0 = time.monotonic()
-            nodes: list[str] = []
-            # listen listen_s, then on until discovery settles (the node set unchanged for 1.5 s);
-            # while nothing is discovered keep looking up to timeout_s
-            changed = t0
-            while True:
-                time.sleep(0.1)
-                now_nodes = sorted(n for n in self._node.get_node_names() if n != me and not n.startswith("_"))
-                now = time.monotonic()
-                if now_nodes != nodes:
-                    nodes, changed = now_nodes, now
-                elapsed = now - t0
-                if elapsed >= max(listen_s, self.timeout_s):
-                    break
-                if elapsed >= listen_s and nodes and now - changed >= 1.5:
-                    break
-            present = self._present()
-        finally:
-            for s in subs:
-                self._node.destroy_subscription(s)
-        with lock:
-            return Status(nodes, present, dict(sorted(joints.items())), dict(jamming), list(diags.values()))
+        self._mon_lock = threading.Lock()
+        self._mon = {"joints": {}, "jamming": {}, "diags": {}}
+
+        def on_joints(msg):
+            with self._mon_lock:
+                self._mon["joints"].update({n: float(p) for n, p in zip(msg.name, msg.position)})
+
+        def on_jamming(msg):
+            def at(seq, i, default):
+                return seq[i] if i < len(seq) else default
+
+            with self._mon_lock:
+                for i, b in enumerate(msg.bar_names):
+                    self._mon["jamming"][b] = {
+                        "pressure_pa": float(at(msg.pressure_pa, i, math.nan)),
+                        "setpoint_pa": float(at(msg.setpoint_pa, i, math.nan)),
+                        "jammed": bool(at(msg.jammed, i, False)), "settled": bool(at(msg.settled, i, False))}
+
+        def on_diag(msg):
+            with self._mon_lock:
+                for st in msg.status:
+                    lvl = st.level if isinstance(st.level, int) else int.from_bytes(st.level, "little")
+                    self._mon["diags"][st.name] = {"name": st.name, "level": lvl, "message": st.message}
+
+        group = MutuallyExclusiveCallbackGroup()  # state callbacks never take every executor thread
+        self._monitor = [
+            self._node.create_subscription(JointState, "/actuators/joint_states", on_joints, 10, callback_group=group),
+            self._node.create_subscription(JointState, "/platforms/joint_states", on_joints, 10, callback_group=group),
+            self._node.create_subscription(JammingState, "/jamming/state", on_jamming, 10, callback_group=group),
+            self._node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50, callback_group=group)]
+
+    def status(self, listen_s: float = 1.5) -> Status:
+        """Nodes, which API entry points exist, and the joint states, jamming state and
+        diagnostics received during the last ``listen_s`` seconds (fresh values only)."""
+        self._ensure_monitor()
+        with self._mon_lock:
+            for v in self._mon.values():
+                v.clear()
+        me = self._node.get_name()
+        t0 = time.monotonic()
+        nodes: list[str] = []
+        # listen listen_s, then on until discovery settles (the node set unchanged for 1.5 s);
+        # while nothing is discovered keep looking up to timeout_s
+        changed = t0
+        while True:
+            time.sleep(0.1)
+            now_nodes = sorted(n for n in self._node.get_node_names() if n != me and not n.startswith("_"))
+            now = time.monotonic()
+            if now_nodes != nodes:
+                nodes, changed = now_nodes, now
+            elapsed = now - t0
+            if elapsed >= max(listen_s, self.timeout_s):
+                break
+            if elapsed >= listen_s and nodes and now - changed >= 1.5:
+                break
+        present = self._present()
+        with self._mon_lock:
+            return Status(nodes, present, dict(sorted(self._mon["joints"].items())), dict(self._mon["jamming"]),
+                          list(self._mon["diags"].values()))
 
     def estop(self, timeout_s: float = 10.0) -> ServiceCallResult:
         """Stop everything: /estop on the commander; if it is absent, every driver's stop service."""
