@@ -137,7 +137,8 @@ def _graph_demo(out: Path, args, log: DemoLog, t0: float) -> int | None:
     predictor, commander, how = _scene_choice(log)
     log.add("scene", "ran", how, time.monotonic() - t)
     t = time.monotonic()
-    graph, nodes, why = start_graph(out, log.say, budget * 0.5, commander=commander, predictor=predictor)
+    mock = {"simulated_robot.fidelity": "fem_pass"} if predictor else None
+    graph, nodes, why = start_graph(out, log.say, budget * 0.5, commander=commander, predictor=predictor, mock=mock)
     if graph is None:
         log.add("graph", "failed", f"{why}; see {out / 'graph.log'}", time.monotonic() - t)
         return None
@@ -162,10 +163,11 @@ def _scene_choice(log: DemoLog):
         return ({}, {"planner.bar_candidates": ["vented"]},
                 f"shoulder-skin scene unavailable ({type(exc).__name__}: {exc}): using the configured scene")
     return ({"scene": "skin"},
-            # one bar configuration and two FEM rounds: the plan stays within the demo's time budget
+            # one bar configuration, one FEM refinement: the plan stays within the demo's budget
             {"planner.bar_candidates": ["vented"], "planner.refine_fidelity": "fem_pass",
-             "planner.refine_iterations": 1, "planner.align_rounds": 2, "predict.fidelity": "fem_pass"},
-            f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans refined with fem_pass")
+             "planner.refine_iterations": 1, "planner.align_rounds": 1, "predict.fidelity": "fem_pass"},
+            f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans refined with fem_pass; "
+            "the mock scanner sees a perturbed robot at fem_pass (reference fidelity is too slow for a demo)")
 
 
 def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
@@ -226,6 +228,11 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
         print()
         print_imitation(result)
         (out / "result.json").write_text(json.dumps(_jsonable(result), indent=2))
+        maps = sorted((out / "trials").glob("*/heatmap.png"), key=lambda p: p.stat().st_mtime)
+        if maps and not (out / "heatmap.png").exists():  # the commander's trial heat map
+            import shutil
+
+            shutil.copy(maps[-1], out / "heatmap.png")
         _plot_regions(out / "regions.png", result.planned_regions, result.achieved_regions)
         log.add("plots", "ran", f"{out / 'regions.png'}" + (f", {out / 'heatmap.png'}"
                                                            if (out / "heatmap.png").exists() else ""))

@@ -23,12 +23,13 @@ OPTIONAL = ("trial_recorder", "scan_evaluator", "deformation_predictor")
 
 
 def prepare_config(root: Path, commander: dict | None = None, recorder: dict | None = None,
-                   hardware: dict | None = None, predictor: dict | None = None) -> Path:
+                   hardware: dict | None = None, predictor: dict | None = None, mock: dict | None = None) -> Path:
     """Copy the package's config/ to ``root/config`` with paths under ``root``; returns that dir.
 
     ``commander`` / ``recorder``: ros__parameters overrides of shape_commander / trial_recorder;
     ``hardware``: dict merged recursively over hardware.yaml (e.g. faster emulated motion);
-    ``predictor``: ros__parameters overrides of deformation_predictor (e.g. its scene).
+    ``predictor``: ros__parameters overrides of deformation_predictor (e.g. its scene);
+    ``mock``: ros__parameters overrides of mock_hardware (e.g. the simulated robot's fidelity).
     """
     from mannequin.config import config_dir
     from mannequin.hardware.config import merge
@@ -43,6 +44,9 @@ def prepare_config(root: Path, commander: dict | None = None, recorder: dict | N
     dev = root / "dev"
     for name, board in hw.get("boards", {}).items():
         board["device"] = str(dev / name)
+    # a busy machine (CI, several test sessions) delays replies: more patience than on the
+    # robot PC, so a slow reply is not taken for a dead board
+    hw = merge(hw, {"serial": {"timeout_s": 0.2, "retries": 3}})
     if hardware:
         hw = merge(hw, hardware)
     hw_path.write_text(yaml.safe_dump(hw, sort_keys=False))
@@ -51,6 +55,8 @@ def prepare_config(root: Path, commander: dict | None = None, recorder: dict | N
     _patch_params(dst / "trial_recorder.yaml", "trial_recorder", {"bag_root": str(root / "bags"), **(recorder or {})})
     if predictor:
         _patch_params(dst / "deformation_predictor.yaml", "deformation_predictor", predictor)
+    if mock:
+        _patch_params(dst / "mock_hardware.yaml", "mock_hardware", mock)
     return dst
 
 
