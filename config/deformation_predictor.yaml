@@ -22,12 +22,12 @@ deformation_predictor:
     asap_iterations: 2              # rotation-fit / solve alternations of the Laplacian stage
     # Calibrated Hausdorff error of each level against the reference [m], measured by
     # `make bench` (bench_physics, shoulder_like 16 mm against 12 mm, one mixed command).
-    # On this stand-in the 16 mm mesh is far from converged (FEM levels 13-35 mm from the
+    # On this stand-in the 16 mm mesh is far from converged (levels 7-34 mm from the
     # 12 mm reference); on the paper's square sample (scene: square, 5 mm vs 2.5 mm) the
     # measured values are laplacian 0.0105, fem_pass 0.0090, coupled 0.00092.
     expected_error_laplacian_m: 0.0131
     expected_error_fem_pass_m: 0.0344
-    expected_error_coupled_m: 0.0347
+    expected_error_coupled_m: 0.0071
     stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
     stroke_max_m: 0.020
     platform_min_m: 0.0             # platform travel [m] (assumption: 0-70 mm outward each side)

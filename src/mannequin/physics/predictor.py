@@ -51,7 +51,7 @@ DEFAULTS = {
     "asap_iterations": 2,
     "expected_error_laplacian_m": 0.0131,   # measured, bench_physics, shoulder_like 16 vs 12 mm
     "expected_error_fem_pass_m": 0.0344,
-    "expected_error_coupled_m": 0.0347,
+    "expected_error_coupled_m": 0.0071,
     "stroke_min_m": 0.0,
     "stroke_max_m": 0.020,
     "platform_min_m": 0.0,
