@@ -82,18 +82,15 @@ def run_coverage(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     model, note = None, ""
-    try:
-        from mannequin.cli.demo import STAND_IN_SCENES
-        from mannequin.planning import robot_model
+    if not args.planned:
+        note = "planned criterion not run (add --planned: one plan per body on the shoulder skin)"
+    else:
+        try:
+            from mannequin.planning import robot_model
 
-        m = robot_model(fidelity="laplacian")
-        if m.name in STAND_IN_SCENES:
-            note = (f"planned criterion not run: the predictor's scene is the stand-in {m.name!r}, "
-                    "not the shoulder skin (population bodies are not its targets)")
-        else:
-            model = m
-    except Exception as exc:  # noqa: BLE001 - the dimension criterion does not need it
-        note = f"planned criterion not run: robot model unavailable ({type(exc).__name__}: {exc})"
+            model = robot_model({"scene": "skin"}, fidelity="laplacian")
+        except Exception as exc:  # noqa: BLE001 - the dimension criterion does not need it
+            note = f"planned criterion not run: shoulder-skin robot model unavailable ({type(exc).__name__}: {exc})"
     if note:
         print(f"coverage: {note}", file=sys.stderr)
     print(f"coverage: measuring {2 * args.bodies} population bodies (seed {args.seed}) ...", file=sys.stderr)

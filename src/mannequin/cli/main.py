@@ -406,7 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("coverage", parents=[common], help="which population bodies the robot can imitate")
     sp.add_argument("--out", default="results/coverage", metavar="DIR")
     sp.add_argument("--bodies", type=int, default=100, help="bodies per sex (~0.2 s each to measure)")
-    sp.add_argument("--tolerance-mm", type=float, default=5.0, help="imitated when the predicted p95 error <= this")
+    sp.add_argument("--tolerance-mm", type=float, default=10.0,
+                    help="--planned: imitated when the predicted p95 error <= this [mm]")
+    sp.add_argument("--planned", action="store_true",
+                    help="also plan every body on the shoulder skin (Laplacian refine, ~1 s a body)")
     sp.add_argument("--seed", type=int, default=0)
     sp.set_defaults(func=cmd_coverage)
     return p
