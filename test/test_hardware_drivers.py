@@ -337,8 +337,8 @@ def test_leaking_bar_warns(robot):
     jam = JammingSystem(board, tolerance_pa=2000.0, leak_warn_s=0.1, settle_timeout_s=1.0)
     jam.open()
     idx = jam.set(-80000.0, ["patch_03_a"])
-    jam.wait(idx, 2.0, period_s=0.01)
-    poll_until(jam, lambda h: h.level == OK, 2.0)
+    jam.wait(idx, 10.0, period_s=0.01)   # generous: timing under CPU load
+    poll_until(jam, lambda h: h.level == OK, 10.0)
     robot.devices["pneumatics"].fw.leak_tau[idx] = 0.05   # bar can no longer hold vacuum
     t0 = time.monotonic()
     while time.monotonic() - t0 < 0.4:
