@@ -427,7 +427,6 @@ def sample_population(n: int, seed: int = 0, sexes=SEXES) -> list[tuple[str, dic
     the population's measured statistics match the published ones only
     approximately (the design report prints both).
     """
-    from scipy.optimize import lsq_linear
 
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"population size must be a positive integer, got {n!r}")
@@ -436,7 +435,6 @@ def sample_population(n: int, seed: int = 0, sexes=SEXES) -> list[tuple[str, dic
             raise ValueError(f"sex must be one of {SEXES}, got {s_!r}")
     rng = np.random.default_rng(seed)
     chol = np.linalg.cholesky(CORRELATION)
-    nc = len(CONTROLS)
     out = []
     for i in range(int(n)):
         sex = sexes[i % len(sexes)]

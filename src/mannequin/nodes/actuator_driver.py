@@ -29,12 +29,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from mannequin.nodes import run_node
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import (CANCELED, FAULT, OUTCOME_NAMES, REACHED, REJECTED, MotionGroup,
@@ -380,21 +380,8 @@ class MotionDriverNode(LifecycleNode):
 
 
 def run(node_cls, args=None) -> int:
-    """Jazzy-style main: init, spin on a multi-threaded executor, destroy, try_shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = node_cls()
-        ex = MultiThreadedExecutor(num_threads=4)
-        ex.add_node(node)
-        ex.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Main of the three lifecycle drivers (4 threads: state timer, actions, services)."""
+    return run_node(node_cls, args, num_threads=4)
 
 
 def main(args=None) -> int:

@@ -20,15 +20,14 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from shape_msgs.msg import Mesh, MeshTriangle
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
+from mannequin.nodes import run_node
 from mannequin.config import node_parameters
 from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
@@ -189,21 +188,7 @@ class DeformationPredictorNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args if args is not None else sys.argv)
-    node = None
-    try:
-        node = DeformationPredictorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"[{NODE_NAME}] error: {exc}", file=sys.stderr, flush=True)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(DeformationPredictorNode, args, num_threads=1)
 
 
 if __name__ == "__main__":

@@ -26,13 +26,12 @@ scanner would (:mod:`mannequin.hardware.scanner`); see :meth:`MockHardwareNode.a
 from __future__ import annotations
 
 import numpy as np
-import rclpy
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
+from mannequin.nodes import run_node
 from mannequin.hardware.config import load_config
 from mannequin.hardware.emulator import EmulatedRobot, MotionFirmwareTypes
 
@@ -269,20 +268,7 @@ class MockHardwareNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MockHardwareNode()
-        ex = MultiThreadedExecutor(num_threads=2)
-        ex.add_node(node)
-        ex.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(MockHardwareNode, args, num_threads=2)
 
 
 if __name__ == "__main__":

@@ -32,16 +32,15 @@ import time
 from collections import OrderedDict
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Transform
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker
 
+from mannequin.nodes import run_node
 from mannequin.config import node_parameters
 from mannequin.registration import (
     REGION_NAMES,
@@ -333,21 +332,7 @@ class ScanEvaluatorNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args if args is not None else sys.argv)
-    node = None
-    try:
-        node = ScanEvaluatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"[{NODE_NAME}] error: {exc}", file=sys.stderr, flush=True)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(ScanEvaluatorNode, args, num_threads=1)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ shape_commander: target, plan, ...). The metadata topic is recorded as a topic t
 from __future__ import annotations
 
 import importlib
-import json
 import os
 import socket
 import sys
@@ -27,18 +26,17 @@ import threading
 from datetime import datetime, timezone
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from mannequin.nodes import run_node
 from mannequin.config import node_parameters
 from mannequin.recording.bag import TrialBagWriter, metadata_json, software_version, typestore_for
 
@@ -260,24 +258,8 @@ class TrialRecorder(Node):
         super().destroy_node()
 
 
-def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    try:
-        node = TrialRecorder()
-        executor = MultiThreadedExecutor(num_threads=2)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"[{NODE_NAME}] error: {exc}", file=sys.stderr, flush=True)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+def main(argv=None) -> int:
+    return run_node(TrialRecorder, argv, num_threads=2)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from . import laplacian as lp
 from . import materials as mat
 from . import neohookean as nh
 from . import newton
-from .scene import BAR, PATCH, SKIN
+from .scene import BAR, SKIN
 
 
 @dataclass

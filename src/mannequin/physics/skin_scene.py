@@ -26,7 +26,6 @@ the shape at ``robot.rest_positions``).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .scene import BAR, PATCH, SKIN, Scene
 

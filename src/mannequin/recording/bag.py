@@ -39,7 +39,6 @@ import os
 import struct
 import sys
 import zlib
-from collections import defaultdict
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
