@@ -131,7 +131,6 @@ def fem_scaling(resolutions):
     rows = []
     for h in resolutions:
         s = CoupledSolver(sc.square_scene(h))
-        t = time.perf_counter()
         r = s.solve_monolithic(np.array([0.02, 0.0, 0.0]), [JAM, 0.0])
         dt = r.stage_times_s["fem"]
         rows.append(dict(resolution_m=h, tets=s.scene.tets.shape[0], dof=3 * s.scene.nodes_m.shape[0],

@@ -1,5 +1,4 @@
 """Coverage fractions: exact on synthetic measurements, consistent on sampled bodies."""
-import math
 
 import numpy as np
 import pytest

@@ -9,7 +9,7 @@ import pytest
 
 from mannequin.physics.predictor import Predictor
 from mannequin.planning import (LsqOptions, ShapeModel, from_predictor, per_patch_commands, plan, plan_lsq,
-                                plan_per_patch, skin_error, target_from_mesh)
+                                skin_error, target_from_mesh)
 from mannequin.planning.planner import vertex_normals
 from mannequin.registration.metrics import TargetSurface
 
