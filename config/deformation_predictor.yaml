@@ -4,15 +4,15 @@
 # whose expected_error_*_m (Hausdorff to the reference, measured by `make bench` physics) meets it.
 deformation_predictor:
   ros__parameters:
-    scene: shoulder_like            # square (paper's 100 mm sample) | shoulder_like (27-patch stand-in) | skin (real skin)
+    scene: skin                     # skin (the robot's shoulder skin) | square (paper's 100 mm sample) | shoulder_like (27-patch stand-in)
     skin_resolution: coarse         # scene skin: geometry.skin resolution of the standard mesh
     reference_skin_resolution: standard
     resolution_m: 0.016             # in-plane element size of the standard mesh [m]
     reference_resolution_m: 0.012   # element size of the reference mesh [m]
-    default_tolerance_m: 0.015      # used when a request says tolerance_m = 0 [m]
+    default_tolerance_m: 0.012      # used when a request says tolerance_m = 0 [m] (picks coupled on the skin)
     coupling_tolerance_m: 0.0001    # skin/patch iteration stops below this surface change [m]
     max_couplings: 30               # skin/patch iteration limit
-    coupled_method: partitioned     # coupled level: partitioned (paper's III.B-C iteration) | monolithic (one Newton solve, faster)
+    coupled_method: monolithic      # coupled level: monolithic (glued layers, one Newton solve: the converged limit of the paper's III.B-C iteration, 20x faster on the skin) | partitioned (the iteration itself; did not converge in 30 rounds on the skin)
     newton_tol: 1.0e-6              # relative force residual of the FEM sub-solves
     reference_newton_tol: 1.0e-9    # relative force residual of the reference solve
     newton_max_iter: 60             # Newton iteration limit per solve
@@ -21,13 +21,13 @@ deformation_predictor:
     laplacian_weight: 100.0         # weight of the patch constraints in the Laplacian least squares
     asap_iterations: 2              # rotation-fit / solve alternations of the Laplacian stage
     # Calibrated Hausdorff error of each level against the reference [m], measured by
-    # `make bench` (bench_physics, shoulder_like 16 mm against 12 mm, one mixed command).
-    # On this stand-in the 16 mm mesh is far from converged (levels 7-34 mm from the
-    # 12 mm reference); on the paper's square sample (scene: square, 5 mm vs 2.5 mm) the
-    # measured values are laplacian 0.0105, fem_pass 0.0090, coupled 0.00092.
-    expected_error_laplacian_m: 0.0131
-    expected_error_fem_pass_m: 0.0344
-    expected_error_coupled_m: 0.0071
+    # `make bench` (bench_physics, skin coarse, 21,873 tets, against the standard skin,
+    # 96,258 tets, one 20 mm push). Most of it is mesh error: the coarse and standard rest
+    # surfaces already differ by 2.8 mm. On the paper's square sample (scene: square, 5 mm
+    # vs 2.5 mm) the measured values are laplacian 0.0105, fem_pass 0.0090, coupled 0.00078.
+    expected_error_laplacian_m: 0.0252
+    expected_error_fem_pass_m: 0.0279
+    expected_error_coupled_m: 0.0097
     stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
     stroke_max_m: 0.020
     platform_min_m: 0.0             # platform travel [m] (assumption: 0-70 mm outward each side)

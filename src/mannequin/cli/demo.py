@@ -137,7 +137,7 @@ def _graph_demo(out: Path, args, log: DemoLog, t0: float) -> int | None:
     predictor, commander, how = _scene_choice(log)
     log.add("scene", "ran", how, time.monotonic() - t)
     t = time.monotonic()
-    mock = {"simulated_robot.fidelity": "fem_pass"} if predictor else None
+    mock = None  # the mock scanner sees the perturbed robot at config/mock_hardware.yaml's fidelity (reference)
     graph, nodes, why = start_graph(out, log.say, budget * 0.5, commander=commander, predictor=predictor, mock=mock)
     if graph is None:
         log.add("graph", "failed", f"{why}; see {out / 'graph.log'}", time.monotonic() - t)
@@ -167,7 +167,7 @@ def _scene_choice(log: DemoLog):
             {"planner.bar_candidates": ["vented"], "planner.refine_fidelity": "fem_pass",
              "planner.refine_iterations": 1, "planner.align_rounds": 1, "predict.fidelity": "fem_pass"},
             f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans refined with fem_pass; "
-            "the mock scanner sees a perturbed robot at fem_pass (reference fidelity is too slow for a demo)")
+            "the mock scanner sees a perturbed robot at reference fidelity")
 
 
 def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
