@@ -229,7 +229,7 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
         print_imitation(result)
         (out / "result.json").write_text(json.dumps(_jsonable(result), indent=2))
         maps = sorted((out / "trials").glob("*/heatmap.png"), key=lambda p: p.stat().st_mtime)
-        if maps and not (out / "heatmap.png").exists():  # the commander's trial heat map
+        if scan_on_graph and maps:  # this trial's heat map (the newest), written by the commander
             import shutil
 
             shutil.copy(maps[-1], out / "heatmap.png")
