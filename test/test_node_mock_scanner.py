@@ -55,12 +55,14 @@ def test_scan_lies_on_the_simulated_skin_and_pose_is_reported(graph, mock, tmp_p
 
 def test_simulated_robot_is_not_the_planner_model(graph, mock):
     """The perturbations (mount tilt, backlash) move the skin away from the unperturbed model."""
+    from mannequin.config import node_parameters
     from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
 
     node, client = mock
     assert _capture(graph, client, spacing_m=0.004).success          # builds the simulated robot
     joints = {j: 0.01 for j in node._sim_skin.joint_names}
-    exact = SimulatedSkin(perturbation=Perturbation(0.0, 0.0, 1.0), fidelity="laplacian")
+    params = node_parameters("deformation_predictor.yaml", "deformation_predictor")  # the node's model
+    exact = SimulatedSkin(params, Perturbation(0.0, 0.0, 1.0), fidelity="laplacian")
     v_sim, _, _ = node._sim_skin.skin(joints, {})
     v_model, _, _ = exact.skin(joints, {})
     gap = np.linalg.norm(v_sim - v_model, axis=1).max()
