@@ -15,8 +15,8 @@ three kinds:
 
 Per body and method: predicted mean / p95 / max skin -> target error, planning time; for the
 lsq plan also the achieved error of a simulated trial (joint positions with the emulator's
-20 um potentiometer noise -> predictor skin -> simulated scan, random pose -> registration
--> scan -> target error). Writes results/bench/planning.csv and planning.png.
+20 um potentiometer noise -> the mock hardware's perturbed simulated robot at reference
+fidelity -> simulated scan, random pose -> registration -> scan -> target error). Writes results/bench/planning.csv and planning.png.
 """
 from __future__ import annotations
 
@@ -69,14 +69,19 @@ def _bodies(model, n, seed):
     return out
 
 
-def _achieved(model, plan, target, rng):
+def _achieved(model, plan, target, rng, robot=None):
+    """Achieved error of a simulated trial. ``robot``: the mock hardware's perturbed simulated
+    robot (hardware.simulated_robot.SimulatedSkin); None = the planner's own model."""
     from mannequin.hardware.scanner import ScannerConfig, simulate_scan
     from mannequin.registration import evaluate
 
     q = model.clip(plan.joint_positions_m + rng.normal(0.0, 20e-6, model.n_joints))
-    x = model.predict(q, plan.bar_pressure_pa)
+    if robot is None:
+        x, faces = model.predict(q, plan.bar_pressure_pa), model.faces
+    else:
+        x, faces, _ = robot.skin(dict(zip(plan.joint_names, q)), dict(zip(plan.bar_names, plan.bar_pressure_pa)))
     t0 = time.perf_counter()
-    scan = simulate_scan(x, model.faces, ScannerConfig(spacing_m=0.003, seed=int(rng.integers(1 << 30))))
+    scan = simulate_scan(x, faces, ScannerConfig(spacing_m=0.003, seed=int(rng.integers(1 << 30))))
     ev = evaluate(scan.points, target.vertices, target.faces)
     m = ev.metrics.scan_to_target
     return m.mean_m, m.p95_m, m.max_m, ev.metrics.hausdorff_m, time.perf_counter() - t0
@@ -96,9 +101,16 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
+    robot = None
     try:
         model = robot_model({"scene": "skin"}, fidelity=args.fidelity)
         bodies = _population(model, args.bodies, args.seed)
+        if not args.no_achieved:  # the robot the mock scanner sees: perturbed, reference fidelity
+            from mannequin.config import node_parameters
+            from mannequin.hardware.simulated_robot import SimulatedSkin
+
+            params = {**node_parameters("deformation_predictor.yaml", "deformation_predictor"), "scene": "skin"}
+            robot = SimulatedSkin(params, fidelity="reference")
     except RuntimeError as exc:
         print(f"shoulder-skin scene unavailable ({exc}): stand-in scene and stand-in bodies")
         model = robot_model(fidelity="laplacian")
@@ -126,7 +138,7 @@ def main(argv=None) -> int:
                    "at_limit": int(np.sum((p.joint_positions_m <= model.lower_m + 1e-9)
                                           | (p.joint_positions_m >= model.upper_m - 1e-9)))}
             if method == "lsq" and not args.no_achieved:
-                am, ap95, amax, haus, et = _achieved(model, p, target, rng)
+                am, ap95, amax, haus, et = _achieved(model, p, target, rng, robot)
                 row.update(achieved_mean_mm=am * 1e3, achieved_p95_mm=ap95 * 1e3, achieved_max_mm=amax * 1e3,
                            achieved_hausdorff_mm=haus * 1e3, evaluate_s=et)
             rows.append(row)
