@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -153,17 +152,9 @@ class NodeProcess:
 
     def stop(self, timeout_s: float = 10.0) -> int:
         """SIGINT (clean shutdown), then SIGTERM, then SIGKILL."""
-        for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            if self.proc.poll() is not None:
-                break
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                self.proc.wait(timeout=wait)
-            except subprocess.TimeoutExpired:
-                continue
+        from mannequin.launching import stop_process_group
+
+        stop_process_group(self.proc, timeout_s)
         self._log.close()
         return self.proc.returncode
 

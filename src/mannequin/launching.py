@@ -131,6 +131,24 @@ def node_command(spec: NodeSpec, cfg_dir: Path, warn=lambda msg: None) -> list[s
     return argv
 
 
+def stop_process_group(proc: subprocess.Popen, sigint_wait_s: float = 10.0,
+                       term_wait_s: float = 3.0, kill_wait_s: float = 3.0) -> int | None:
+    """Stop a process started with ``start_new_session=True`` and its children: SIGINT (a
+    node's clean shutdown), then SIGTERM, then SIGKILL, each given its wait [s]."""
+    for sig, wait in ((signal.SIGINT, sigint_wait_s), (signal.SIGTERM, term_wait_s), (signal.SIGKILL, kill_wait_s)):
+        if proc.poll() is not None:
+            break
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=wait)
+        except subprocess.TimeoutExpired:
+            continue
+    return proc.poll()
+
+
 def _die_with_parent() -> None:
     """In the child before exec: SIGTERM it when the launcher dies, even by SIGKILL (Linux),
     so a killed launcher leaves no orphan nodes (they run in sessions of their own)."""

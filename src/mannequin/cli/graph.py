@@ -10,7 +10,6 @@ import os
 import random
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -130,17 +129,9 @@ class MockGraph:
     def stop(self) -> int | None:
         if self.proc is None:
             return None
-        for sig, wait in ((signal.SIGINT, 20.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-            if self.proc.poll() is not None:
-                break
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                self.proc.wait(timeout=wait)
-            except subprocess.TimeoutExpired:
-                continue
+        from mannequin.launching import stop_process_group
+
+        stop_process_group(self.proc, 20.0, 5.0, 5.0)
         if self._log:
             self._log.close()
             self._log = None
