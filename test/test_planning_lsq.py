@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 
 from mannequin.physics.predictor import Predictor
+from dataclasses import replace
+
 from mannequin.planning import (LsqOptions, ShapeModel, from_predictor, per_patch_commands, plan, plan_lsq,
-                                skin_error, target_from_mesh)
+                                plan_per_patch, polish, skin_error, target_from_mesh)
+from mannequin.planning.planner import _Correspondences
 from mannequin.planning.planner import vertex_normals
 from mannequin.registration.metrics import TargetSurface
 
@@ -67,7 +70,11 @@ def test_refinement_corrects_the_linearisation_error(model):
     coarse = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0, align_rounds=0))
     fine = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0))
     assert coarse.predicted.p95_m > 5 * fine.predicted.p95_m
-    assert fine.predictions == 3 + 1 and coarse.predictions == 1 + 1  # + the per-patch seed
+    # 3 refine predictions + the per-patch seed; the polish adds its trials (none without a refine)
+    assert coarse.predictions == 1 + 1 and "0 polish steps" in coarse.message
+    assert plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0,
+                                              polish_steps=0)).predictions == 3 + 1
+    assert fine.predictions >= 3 + 1
 
 
 def test_unreachable_target_gives_a_plan_inside_every_limit(model):
@@ -116,7 +123,54 @@ def test_bar_candidates_choose_the_lower_predicted_error(model):
     p = plan_lsq(model, _target(model, _q(model, 7)), LsqOptions(bar_candidates=("vented", "jammed")))
     labels = {k: v for k, v in p.candidates if "per-patch" not in k}
     assert set(labels) == {"vented", "jammed"} and len(p.candidates) == 4  # + the per-patch seed of each
-    assert p.predicted.p95_m == pytest.approx(min(v for _, v in p.candidates))
+    # the polish starts from the best candidate and keeps only steps that lower the p95
+    assert p.predicted.p95_m <= min(v for _, v in p.candidates)
+    unpolished = plan_lsq(model, _target(model, _q(model, 7)), LsqOptions(bar_candidates=("vented", "jammed"),
+                                                                         polish_steps=0))
+    assert unpolished.predicted.p95_m == pytest.approx(min(v for _, v in unpolished.candidates))
+
+
+def test_polish_improves_on_the_per_patch_plan_where_it_is_not_optimal(model):
+    """A reachable target made from known joints, pose fixed: the per-patch rule (eq. 11, one
+    centroid per patch, blind to the skin coupling neighbouring patches) misses it by
+    millimetres, so descent steps exist. With the lsq's own solve switched off
+    (icp_iterations=0: its candidate is the rest skin) the per-patch plan is the best
+    candidate and is kept as is without the polish (a tie with plan_per_patch). The polish
+    must predict strictly lower; and as Gauss-Newton on a zero-residual problem converges,
+    it must get close to the known joints."""
+    q_true = _q(model, 10)
+    target = _target(model, q_true)
+    paper = plan_per_patch(model, target, align=False)
+    assert paper.predicted.p95_m > 1e-3  # the per-patch plan is not optimal here
+    o = LsqOptions(bar_candidates=("vented",), icp_iterations=0, align_rounds=0)
+    kept = plan_lsq(model, target, replace(o, polish_steps=0))
+    assert "per-patch plan predicted lower: kept" in kept.message
+    assert kept.predicted.p95_m == paper.predicted.p95_m
+    ours = plan_lsq(model, target, o)
+    assert ours.predicted.p95_m < paper.predicted.p95_m
+    assert ours.predicted.p95_m < 0.01 * paper.predicted.p95_m
+    assert np.max(np.abs(ours.joint_positions_m - q_true)) < 2e-4  # < 0.2 mm on 20 mm strokes
+    model.check_joints(ours.joint_positions_m)
+
+
+def test_polish_never_raises_the_predicted_p95_and_refuses_a_linear_model(model):
+    """Every step is accepted only if the p95 drops: from any start (here the rest skin and
+    the per-patch plan) the polished p95 is at most the start's; a model without a predictor
+    has nothing to polish with."""
+    target = _target(model, _q(model, 11))
+    corr = _Correspondences(target)
+    p = np.zeros(len(model.bar_names))
+    o = LsqOptions(polish_steps=1, polish_coordinate_steps_m=())
+    for q0 in (np.zeros(model.n_joints), per_patch_commands(model, target)):
+        e0 = skin_error(model.predict(q0, p), corr.surface, model.region)
+        q, x, e, n, steps = polish(model, q0, p, corr, o)
+        assert e.p95_m <= e0.p95_m and steps in (0, 1) and n >= 1
+        assert (steps == 1) == (e.p95_m < e0.p95_m)
+        np.testing.assert_allclose(x, model.predict(q, p))  # the returned skin is the plan's prediction
+    lin = ShapeModel(model.joint_names, model.bar_names, model.lower_m, model.upper_m, model.A, model.b,
+                     model.faces, predict=None)
+    with pytest.raises(ValueError, match="needs a predictor"):
+        polish(lin, np.zeros(model.n_joints), p, corr)
 
 
 def test_skin_error_regions_partition_the_vertices(model):

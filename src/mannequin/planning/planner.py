@@ -22,7 +22,20 @@ summarised as mean, 95th percentile, max, and the same per body region.
    correction: the linear response supplies the Jacobian, the FEM the residual), and
    solve again; keep the best plan by its FEM-predicted error. Every bar configuration in
    ``bar_candidates`` (e.g. all vented, all jammed) is planned this way; the one with the
-   lowest predicted p95 error wins.
+   lowest predicted p95 error wins; so does the paper's per-patch plan if it predicts lower
+   (``per_patch_candidate``).
+4. Polish the winner, whichever it is: a few Gauss-Newton steps on the response linearised
+   at its q (defect e = x_fem(q) - (b + A q), correspondences of its predicted skin, its
+   target pose), each an IRLS L_p fit of step 2 for every p in ``polish_powers`` (p > 2
+   leans on the worst vertices, which the p95 counts), tried at ``polish_fractions`` of the
+   step; the trial with the lowest predicted p95 is kept only if it is below the current
+   one. Where no such step helps (the p95 is not smooth, and the linear response is only
+   approximate near the limits), one sweep of single-joint moves +-h (h in
+   ``polish_coordinate_steps_m``, the next h only if the previous found nothing) is tried
+   once; if it helps, Gauss-Newton resumes, else polishing stops. "Lower" means by more
+   than ``polish_min_drop_m`` (rounding noise is no improvement). Least squares minimises
+   the mean square, not the p95: the L_p fits and the acceptance test on the very metric the plan reports make the plan no
+   worse than any candidate and, where a descent step exists, strictly better.
 
 Target pose: after a first solve the target is moved rigidly onto the planned skin (ICP)
 and the joints are solved again, ``align_rounds`` times: a garment fits a shape, the scan is
@@ -144,6 +157,12 @@ class LsqOptions:
     power: float = 2.0  # L_p of the residuals by IRLS (2 = least squares)
     align_rounds: int = 3  # alignments of the target to the planned skin, each followed by a solve (0: pose fixed)
     align_iterations: int = 10  # ICP iterations of one alignment
+    polish_steps: int = 4  # Gauss-Newton steps on the chosen plan (step 4), each kept only if its p95 drops;
+    # none when refine_iterations = 0 (that asks for no predictor refine at all)
+    polish_powers: tuple = (2.0, 4.0, 8.0)  # L_p objectives of one step: 2 the mean, larger lean on the tail
+    polish_fractions: tuple = (1.0, 0.5, 0.25, 0.1)  # fractions of each solved step tried (a cheap line search)
+    polish_coordinate_steps_m: tuple = (1e-3, 3e-4)  # one-joint moves tried once where no Gauss-Newton step helps
+    polish_min_drop_m: float = 1e-8  # a p95 drop smaller than this is rounding, not an improvement
 
 
 def _face_normals(v, f) -> np.ndarray:
@@ -254,6 +273,73 @@ def _reduce(M, rhs):
         return R, Q.T @ rhs
 
 
+def polish(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: LsqOptions | None = None,
+           x=None, err: PredictedError | None = None) -> tuple[np.ndarray, np.ndarray, PredictedError, int, int]:
+    """Step 4: bounded Gauss-Newton steps from joints q (J,) [m] at bar pressures (B,) [Pa]
+    against the target surface of ``corr`` (its pose fixed), kept only while the predicted
+    p95 skin -> target distance drops.
+
+    One step: e = x_fem(q) - (b + A q), then for each p in ``polish_powers`` one IRLS L_p
+    solve of :func:`solve_linear` from q, giving q_p; trials q + t (q_p - q), t in
+    ``polish_fractions`` (inside the box: it is convex), each predicted with x_fem. The trial
+    with the lowest p95 replaces q if it is lower by more than ``polish_min_drop_m``; if none is, one sweep of single-
+    joint moves q +- h e_j (once per call) is tried the same way. ``x``, ``err``: the prediction at
+    q and its error, when already known. Returns (q, x, err, predictions, accepted steps)."""
+    from dataclasses import replace
+
+    o = options or LsqOptions()
+    if model.predict is None:
+        raise ValueError("polish needs a predictor (ShapeModel.predict)")
+    q = model.clip(q)
+    n = 0
+    if x is None:
+        x = model.predict(q, pressure_pa)
+        n += 1
+    if err is None:
+        err = skin_error(x, corr.surface, model.region)
+    accepted = 0
+    swept = False
+    tol = float(o.polish_min_drop_m)
+
+    def better(best):
+        return best is not None and best[2].p95_m < err.p95_m - tol
+
+    def trial(q_t, best):
+        nonlocal n
+        x_t = model.predict(q_t, pressure_pa)
+        n += 1
+        e_t = skin_error(x_t, corr.surface, model.region)
+        return (q_t, x_t, e_t) if best is None or e_t.p95_m < best[2].p95_m else best
+
+    for _ in range(max(0, int(o.polish_steps))):
+        defect = x - model.linear(q)
+        best = None
+        for pw in o.polish_powers:
+            q_p, _ = solve_linear(model, corr, defect_m=defect, q_init=q,
+                                  options=replace(o, icp_iterations=1, power=float(pw)))
+            for t in o.polish_fractions:
+                q_t = model.clip(q + float(t) * (q_p - q))
+                if np.max(np.abs(q_t - q)) >= o.step_tol_m:
+                    best = trial(q_t, best)
+        if not better(best) and not swept:
+            swept = True  # derivative-free fallback on the reported metric itself
+            for h in o.polish_coordinate_steps_m:
+                for j in range(model.n_joints):
+                    for s in (float(h), -float(h)):
+                        q_t = q.copy()
+                        q_t[j] += s
+                        q_t = model.clip(q_t)
+                        if abs(q_t[j] - q[j]) >= o.step_tol_m:
+                            best = trial(q_t, best)
+                if better(best):
+                    break
+        if not better(best):
+            break
+        q, x, err = best
+        accepted += 1
+    return q, x, err, n, accepted
+
+
 def _uniform_bars(model: ShapeModel, label: str) -> np.ndarray:
     nb = len(model.bar_names)
     if label == "vented":
@@ -326,9 +412,15 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
                 best = (err, q_pp, x, T_pp, corr_pp, p, f"{label} (the per-patch plan predicted lower: kept)")
     times["refine"] = time.perf_counter() - t
     err, q, x, T, corr, p, label = best
+    t = time.perf_counter()
+    steps = 0
+    if o.refine_iterations > 0:  # refine_iterations = 0: no predictor refine at all, so no polish either
+        q, x, err, n_pol, steps = polish(model, q, p, corr, o, x=x, err=err)
+        predictions += n_pol
+    times["polish"] = time.perf_counter() - t
     lin_at_q = skin_error(model.linear(q), corr.surface, model.region)
     msg = (f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
-           f"({predictions} predictions); bars {label}")
+           f"({predictions} predictions); bars {label}; {steps} polish steps kept")
     return Plan("lsq", list(model.joint_names), q, list(model.bar_names), p, err, model.fidelity, x,
                 model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates, T)
 
