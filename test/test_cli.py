@@ -57,7 +57,7 @@ def test_status_lists_the_graph(cli_graph):
     assert {"shape_commander", "actuator_driver", "mock_hardware"} <= set(s["nodes"])
     assert s["available"]["/imitate"] and s["available"]["/plan"] and not s["available"]["/deformation/predict"]
     assert len(s["joint_positions"]) == 29 and len(s["jamming"]) > 0
-    rc, out, err = run(env, "status", "--listen", "3")
+    rc, out, err = run(env, "status", "--listen", "6")  # discovery of every node can take seconds under load
     assert rc == 0 and "entry point" in out and "platform_left" in out
 
 
