@@ -15,6 +15,7 @@ shape_commander:
     planner.bar_candidates: [vented, jammed]
     planner.align_rounds: 3             # rigid target-to-skin alignments (the target's pose is free; 0 = fixed)
     planner.per_patch_candidate: true   # also predict the paper's per-patch plan and keep the better one
+    planner.polish_steps: 4             # Gauss-Newton polish of the best plan (~25 predictions a step: cheap at laplacian, ~40 s a step at fem_pass)
     planner.max_median_distance_m: 0.08 # refuse targets farther than this from the robot (other frame/units)
     predict.fidelity: ""                # level asked of /deformation/predict in the predict stage ("" = by its tolerance)
     # --- robot model the planner uses (physics Predictor; 0 / "" = config/deformation_predictor.yaml)

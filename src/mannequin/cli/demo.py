@@ -165,7 +165,8 @@ def _scene_choice(log: DemoLog):
     return ({"scene": "skin"},
             # one bar configuration, one FEM refinement: the plan stays within the demo's budget
             {"planner.bar_candidates": ["vented"], "planner.refine_fidelity": "fem_pass",
-             "planner.refine_iterations": 1, "planner.align_rounds": 1, "predict.fidelity": "fem_pass"},
+             "planner.refine_iterations": 1, "planner.align_rounds": 1, "predict.fidelity": "fem_pass",
+             "planner.polish_steps": 0},  # polishing at fem_pass costs minutes
             f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans refined with fem_pass; "
             "the mock scanner sees a perturbed robot at reference fidelity")
 

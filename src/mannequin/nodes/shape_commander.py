@@ -95,6 +95,7 @@ class ShapeCommander(Node):
         declare("planner.bar_candidates", ["vented", "jammed"], "uniform bar configurations tried")
         declare("planner.align_rounds", 3, "rigid target-to-skin alignments (0 = target pose fixed)")
         declare("planner.per_patch_candidate", True, "also try the paper's per-patch plan")
+        declare("planner.polish_steps", 4, "Gauss-Newton polish steps on the best candidate (each ~25 predictions)")
         declare("predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)")
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
         declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)")
@@ -180,7 +181,8 @@ class ShapeCommander(Node):
                           huber_m=float(self.p["planner.huber_m"]),
                           bar_candidates=tuple(self.p["planner.bar_candidates"]),
                           align_rounds=int(self.p["planner.align_rounds"]),
-                          per_patch_candidate=bool(self.p["planner.per_patch_candidate"]))
+                          per_patch_candidate=bool(self.p["planner.per_patch_candidate"]),
+                          polish_steps=int(self.p["planner.polish_steps"]))
 
     def _ranges(self) -> dict:
         return {k: tuple(self.get_parameter(f"imitable_ranges.{k}").value) for k in _table_i()}
