@@ -161,8 +161,9 @@ class MockHardwareNode(Node):
         """Serve ``/scanner/capture`` (CaptureScan): the simulated robot's skin for the
         emulator's true joint positions and bar pressures (physics predictor with perturbed
         parameters, see :mod:`mannequin.hardware.simulated_robot`), scanned by
-        :mod:`mannequin.hardware.scanner`. The model builds in the background at start-up;
-        the cloud is also published on ``/scanner/cloud``."""
+        :mod:`mannequin.hardware.scanner`. The model builds at start-up in the background
+        (``simulated_robot.build_on_start``) or on the first capture; the cloud is also
+        published on ``/scanner/cloud``."""
         import threading
 
         from sensor_msgs.msg import PointCloud2
@@ -201,27 +202,27 @@ class MockHardwareNode(Node):
             threading.Thread(target=self._build_simulated_skin, daemon=True).start()
 
     def _build_simulated_skin(self) -> None:
+        """Build the simulated robot once; a second caller waits for the first build."""
         from mannequin.config import node_parameters
         from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
 
         with self._sim_build_lock:
             if self._sim_ready.is_set():
                 return
-            self._build_simulated_skin_locked(node_parameters, Perturbation, SimulatedSkin)
-
-    def _build_simulated_skin_locked(self, node_parameters, Perturbation, SimulatedSkin) -> None:
-        try:
-            params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
-            self._sim_skin = SimulatedSkin(params, Perturbation(**self._sim_perturbation), self._sim_fidelity)
-            self.get_logger().info(
-                f"simulated robot ready ({self._sim_fidelity}, {len(self._sim_skin.joint_names)} joints)")
-        except Exception as exc:  # noqa: BLE001 - reported on every capture request
-            self._sim_error = f"simulated robot model failed to build: {exc}"
-            self.get_logger().error(self._sim_error)
-        finally:
-            self._sim_ready.set()
+            try:
+                params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
+                self._sim_skin = SimulatedSkin(params, Perturbation(**self._sim_perturbation), self._sim_fidelity)
+                self.get_logger().info(
+                    f"simulated robot ready ({self._sim_fidelity}, {len(self._sim_skin.joint_names)} joints)")
+            except Exception as exc:  # noqa: BLE001 - reported on every capture request
+                self._sim_error = f"simulated robot model failed to build: {exc}"
+                self.get_logger().error(self._sim_error)
+            finally:
+                self._sim_ready.set()
 
     def _on_capture(self, request, response):
+        from scipy.spatial.transform import Rotation
+
         from mannequin.hardware.scanner import ScannerConfig, simulate_scan
         from mannequin.registration.io import pointcloud2_from_points, save_points_ply
 
@@ -251,8 +252,6 @@ class MockHardwareNode(Node):
                 response.message = f"scan taken but not saved: {exc}"
                 return response
         R, t = scan.pose[:3, :3], scan.pose[:3, 3]
-        from scipy.spatial.transform import Rotation
-
         qx, qy, qz, qw = Rotation.from_matrix(R).as_quat()
         tf = response.scanner_pose
         tf.translation.x, tf.translation.y, tf.translation.z = map(float, t)
