@@ -171,7 +171,7 @@ def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
     pub = helper.create_publisher(Float64MultiArray, "/actuators/commands", 10)
     def commanded():   # re-publish: the first message may go out before discovery matched us
         pub.publish(Float64MultiArray(data=[0.015] * 27))
-        return abs(robot.devices["actuators_a"].fw.x[0] - 0.015) < 1e-6
+        return all(abs(robot.devices[b].fw.x[i] - 0.015) < 1e-6 for b, i in (("actuators_a", 0), ("actuators_b", -1)))
     wait(commanded, what="topic command executed")
     # a command beyond the stroke is refused whole: the rods stay at 15 mm
     pub.publish(Float64MultiArray(data=[0.015] * 26 + [0.021]))
