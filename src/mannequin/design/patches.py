@@ -23,6 +23,8 @@ import scipy.sparse as sp
 from scipy.cluster.vq import kmeans2
 from scipy.sparse.csgraph import connected_components
 
+from mannequin.geometry.skin import interior_edges
+
 POSITION_WEIGHT = 1.0
 PCA_COMPONENTS = 8
 # (region, side) -> number of patches; side +1 left (y > 0), -1 right, 0 both
@@ -36,14 +38,7 @@ N_PATCHES = sum(PATCH_PLAN.values())
 
 def face_adjacency(faces: np.ndarray) -> np.ndarray:
     """(e, 2) pairs of faces sharing an edge."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    fid = np.tile(np.arange(len(faces)), 3)
-    key = np.sort(e, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    key, fid = key[order], fid[order]
-    same = np.all(key[1:] == key[:-1], axis=1)
-    i = np.flatnonzero(same)
-    return np.stack([fid[i], fid[i + 1]], axis=1)
+    return interior_edges(faces)[1]
 
 
 def stretch_features(S: np.ndarray, n_components: int = PCA_COMPONENTS) -> np.ndarray:

@@ -298,17 +298,21 @@ def tet_layer(vertices: np.ndarray, faces: np.ndarray, thickness_m: float = SKIN
 
 
 # --------------------------------------------------------------------------- patches
-def _border_points(vertices, faces, face_patch, step_m=5e-4):
-    """Dense points on the edges separating faces of different patches."""
+def interior_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Edges shared by two faces: ``(edges (e, 2) vertex pairs, face_pairs (e, 2))``."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     fid = np.tile(np.arange(len(faces)), 3)
     key = np.sort(e, axis=1)
     order = np.lexsort((key[:, 1], key[:, 0]))
     key, fid = key[order], fid[order]
-    same = np.all(key[1:] == key[:-1], axis=1)
-    pairs = np.flatnonzero(same)
-    diff = face_patch[fid[pairs]] != face_patch[fid[pairs + 1]]
-    edges = key[pairs[diff]]
+    i = np.flatnonzero(np.all(key[1:] == key[:-1], axis=1))
+    return key[i], np.stack([fid[i], fid[i + 1]], axis=1)
+
+
+def _border_points(vertices, faces, face_patch, step_m=5e-4):
+    """Dense points on the edges separating faces of different patches."""
+    edges, pairs = interior_edges(faces)
+    edges = edges[face_patch[pairs[:, 0]] != face_patch[pairs[:, 1]]]
     if len(edges) == 0:
         return np.zeros((0, 3))
     a, b = vertices[edges[:, 0]], vertices[edges[:, 1]]
