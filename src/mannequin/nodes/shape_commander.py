@@ -62,6 +62,18 @@ def _file_defaults() -> dict:
         return {}
 
 
+def fill_plan(msg, pl, prefix: str) -> None:
+    """Copy a planning.Plan's commands and predicted error into a PlanImitation response
+    (``prefix`` "predicted") or an ImitateBody result ("planned")."""
+    msg.joint_names = list(pl.joint_names)
+    msg.joint_positions = [float(v) for v in pl.joint_positions_m]
+    msg.bar_names = list(pl.bar_names)
+    msg.bar_pressure_pa = [float(v) for v in pl.bar_pressure_pa]
+    for stat in ("mean", "p95", "max"):
+        setattr(msg, f"{prefix}_{stat}_m", float(getattr(pl.predicted, f"{stat}_m")))
+    setattr(msg, f"{prefix}_regions", region_msgs(pl.predicted))
+
+
 def region_msgs(predicted) -> list:
     """RegionError messages ('all' first) of a planning.PredictedError or registration metrics."""
     out = []
@@ -221,14 +233,7 @@ class ShapeCommander(Node):
             response.planning_time_s = time.perf_counter() - t
             return response
         response.success, response.message = True, pl.message
-        response.joint_names = list(pl.joint_names)
-        response.joint_positions = [float(v) for v in pl.joint_positions_m]
-        response.bar_names = list(pl.bar_names)
-        response.bar_pressure_pa = [float(v) for v in pl.bar_pressure_pa]
-        response.predicted_mean_m = float(pl.predicted.mean_m)
-        response.predicted_p95_m = float(pl.predicted.p95_m)
-        response.predicted_max_m = float(pl.predicted.max_m)
-        response.predicted_regions = region_msgs(pl.predicted)
+        fill_plan(response, pl, "predicted")
         response.planning_time_s = time.perf_counter() - t
         return response
 
@@ -372,14 +377,7 @@ class ShapeCommander(Node):
             import trimesh
 
             trimesh.Trimesh(target.vertices, target.faces, process=False).export(target_path)
-            res.joint_names = list(plan_obj.joint_names)
-            res.joint_positions = [float(v) for v in plan_obj.joint_positions_m]
-            res.bar_names = list(plan_obj.bar_names)
-            res.bar_pressure_pa = [float(v) for v in plan_obj.bar_pressure_pa]
-            res.planned_mean_m = float(plan_obj.predicted.mean_m)
-            res.planned_p95_m = float(plan_obj.predicted.p95_m)
-            res.planned_max_m = float(plan_obj.predicted.max_m)
-            res.planned_regions = region_msgs(plan_obj.predicted)
+            fill_plan(res, plan_obj, "planned")
             self._meta_pub.publish(String(data=json.dumps({
                 "target": {"source": target.source, "measurements": target.measurements,
                            "body_params": target.body_params, "saved": target_path},
