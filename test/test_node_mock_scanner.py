@@ -91,3 +91,19 @@ def test_tilt_directions_tilts_by_exactly_the_drawn_angle():
     # tilts |N(0, s)|: mean |angle| = s * sqrt(2/pi) (standard error ~0.0013 for 500 draws)
     assert abs(angle.mean() - 0.05 * np.sqrt(2 / np.pi)) < 0.005
     assert np.allclose(tilt_directions(d, 0.0, rng), d)
+
+
+@pytest.mark.parametrize("override, words", [
+    (Parameter("simulated_robot.fidelity", value="bogus"), ("failed to build", "bogus")),
+    (Parameter("scanner.enabled", value=False), ("disabled",)),
+])
+def test_capture_without_a_simulated_robot_says_why_and_keeps_serving(graph, tmp_path, override, words):
+    from mannequin.nodes.mock_hardware import MockHardwareNode
+    from mannequin_interfaces.srv import CaptureScan
+
+    graph.add(MockHardwareNode(context=graph.context, parameter_overrides=[
+        Parameter("device_dir", value=str(tmp_path / "dev")), override]))
+    client = wait_for_service(graph.node("scan_client"), CaptureScan, "/scanner/capture")
+    for _ in range(2):  # the second request is answered the same way: nothing hangs or crashes
+        r = _capture(graph, client, spacing_m=0.004)
+        assert not r.success and all(w in r.message for w in words), r.message
