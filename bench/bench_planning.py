@@ -44,7 +44,7 @@ def _population(model, n, seed):
 def _bodies(model, n, seed):
     from mannequin.cli.demo import DemoLog, demo_target
     from mannequin.planning import target_from_mesh
-    from mannequin.planning.planner import vertex_normals
+    from mannequin.geometry.skin import vertex_normals
 
     quiet = DemoLog()
     quiet.say = lambda s: None

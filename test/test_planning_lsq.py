@@ -13,7 +13,7 @@ from dataclasses import replace
 from mannequin.planning import (LsqOptions, ShapeModel, from_predictor, per_patch_commands, plan, plan_lsq,
                                 plan_per_patch, polish, skin_error, target_from_mesh)
 from mannequin.planning.planner import _Correspondences
-from mannequin.planning.planner import vertex_normals
+from mannequin.geometry.skin import vertex_normals
 from mannequin.registration.metrics import TargetSurface
 
 FAST = LsqOptions(bar_candidates=("vented",))

@@ -220,12 +220,13 @@ def region_labels(mesh: trimesh.Trimesh, landmarks=None) -> np.ndarray:
 
 # --------------------------------------------------------------------------- tet layer
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals of a triangle mesh."""
-    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    vn = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    return vn / np.linalg.norm(vn, axis=1, keepdims=True)
+    """Area-weighted unit vertex normals (n, 3) of a triangle mesh (zero for unused vertices)."""
+    x, f = np.asarray(vertices, dtype=float), np.asarray(faces)
+    fn = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
+    vn = np.zeros_like(x)
+    for c in range(3):
+        vn += np.stack([np.bincount(f[:, c], weights=fn[:, k], minlength=len(x)) for k in range(3)], 1)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
 
 
 def prism_tets(faces: np.ndarray, n_vertices: int) -> np.ndarray:

@@ -32,6 +32,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from mannequin.geometry.skin import vertex_normals
+
 
 def edges_from_cells(cells):
     """Unique undirected edges (E, 2) of triangles (F, 3) or tetrahedra (T, 4)."""
@@ -76,16 +78,6 @@ def edge_incidence(n, edges):
     e = np.asarray(edges, dtype=np.int64)
     k = np.arange(len(e))
     return sp.csr_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[k, k])), shape=(n, len(e)))
-
-
-def vertex_normals(x, faces):
-    """Area-weighted unit vertex normals (n, 3) of triangles ``faces`` at positions x."""
-    f = np.asarray(faces)
-    fn = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
-    vn = np.zeros_like(x, dtype=float)
-    for c in range(3):
-        vn += np.stack([np.bincount(f[:, c], weights=fn[:, k], minlength=x.shape[0]) for k in range(3)], 1)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
 
 
 def _cofactor(a):

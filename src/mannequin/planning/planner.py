@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import lsq_linear
 
+from mannequin.geometry.skin import vertex_normals
 from mannequin.registration.metrics import ErrorStats, TargetSurface
 
 from .model import ShapeModel
@@ -423,15 +424,6 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
            f"({predictions} predictions); bars {label}; {steps} polish steps kept")
     return Plan("lsq", list(model.joint_names), q, list(model.bar_names), p, err, model.fidelity, x,
                 model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates, T)
-
-
-def vertex_normals(v, f) -> np.ndarray:
-    """Area-weighted unit vertex normals (n, 3)."""
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    out = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(out, f[:, k], fn)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
 
 
 def normal_pairs(surface: TargetSurface, x, normals, max_m: float = 0.05) -> np.ndarray:
