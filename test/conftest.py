@@ -100,6 +100,10 @@ class InProcessGraph:
             time.sleep(0.01)
         return future.result()
 
+    def call(self, client, timeout_s: float = 60.0, **fields):
+        """Call the service of ``client`` with a request built from ``fields``; its response."""
+        return self.wait_for(client.call_async(client.srv_type.Request(**fields)), timeout_s)
+
     def close(self) -> None:
         # Stop spinning before destroying nodes, so no executor thread touches a dead entity.
         self._stop.set()

@@ -26,16 +26,9 @@ def predictor_node(graph):
     return graph, node, client, markers
 
 
-def _call(graph, client, **fields):
-    req = PredictDeformation.Request()
-    for k, v in fields.items():
-        setattr(req, k, v)
-    return graph.wait_for(client.call_async(req), timeout_s=60.0)
-
-
 def test_prediction_with_marker(predictor_node):
     graph, node, client, markers = predictor_node
-    res = _call(graph, client, joint_positions=[0.02, 0.0, 0.0], bar_names=["bar_x"],
+    res = graph.call(client, joint_positions=[0.02, 0.0, 0.0], bar_names=["bar_x"],
                 bar_pressure_pa=[-40000.0], fidelity="laplacian", publish_marker=True)
     assert res.success, res.message
     assert res.fidelity_used == "laplacian"
@@ -55,9 +48,9 @@ def test_prediction_with_marker(predictor_node):
 
 def test_tolerance_picks_level_and_coupled_reports_iterations(predictor_node):
     graph, node, client, _ = predictor_node
-    res = _call(graph, client, joint_positions=[0.01, 0.0, 0.0], tolerance_m=1.0)
+    res = graph.call(client, joint_positions=[0.01, 0.0, 0.0], tolerance_m=1.0)
     assert res.success and res.fidelity_used == "laplacian"
-    res = _call(graph, client, joint_positions=[0.01, 0.0, 0.0], fidelity="fem_pass")
+    res = graph.call(client, joint_positions=[0.01, 0.0, 0.0], fidelity="fem_pass")
     assert res.success, res.message
     assert res.fidelity_used == "fem_pass" and res.iterations == 1
     assert "patch_fem" in res.stage_names and "skin_fem" in res.stage_names
@@ -74,10 +67,10 @@ def test_tolerance_picks_level_and_coupled_reports_iterations(predictor_node):
 ])
 def test_bad_requests_answered_and_node_keeps_serving(predictor_node, fields, word):
     graph, node, client, _ = predictor_node
-    res = _call(graph, client, **fields)
+    res = graph.call(client, **fields)
     assert not res.success
     assert word in res.message
-    ok = _call(graph, client, joint_positions=[0.005, 0.0, 0.0], fidelity="laplacian")
+    ok = graph.call(client, joint_positions=[0.005, 0.0, 0.0], fidelity="laplacian")
     assert ok.success, ok.message
 
 

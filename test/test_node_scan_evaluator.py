@@ -42,13 +42,6 @@ def evaluator(graph):
     return graph, node, client, clouds
 
 
-def _call(graph, client, **fields):
-    req = EvaluateScan.Request()
-    for k, v in fields.items():
-        setattr(req, k, v)
-    return graph.wait_for(client.call_async(req), timeout_s=60.0)
-
-
 def _matrix(tf):
     q = [tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w]
     return rigid_transform(Rotation.from_quat(q).as_matrix(), [tf.translation.x, tf.translation.y, tf.translation.z])
@@ -63,7 +56,7 @@ def test_evaluates_files_with_regions_and_publishes_error_cloud(evaluator, body,
     scan_path = save_points_ply(tmp_path / "scan.ply", scan.points)
     heat = tmp_path / "heat.png"
 
-    res = _call(graph, client, scan_path=scan_path, target_path=target_path, heatmap_path=str(heat))
+    res = graph.call(client, scan_path=scan_path, target_path=target_path, heatmap_path=str(heat))
     assert res.success, res.message
     assert res.trusted and res.fitness > 0.95
     angle, trans = pose_error(_matrix(res.scan_to_target), np.linalg.inv(scan.pose), v.mean(axis=0))
@@ -96,10 +89,10 @@ def test_evaluates_messages_and_caches_the_target(evaluator, body, scan):
     v, f, _ = body
     cloud = pointcloud2_from_points(scan.points)
     mesh = mesh_to_msg(v, f)
-    first = _call(graph, client, scan=cloud, target=mesh)
+    first = graph.call(client, scan=cloud, target=mesh)
     assert first.success, first.message
     assert len(node._cache) == 1
-    again = _call(graph, client, scan=cloud, target=mesh)
+    again = graph.call(client, scan=cloud, target=mesh)
     assert again.success and len(node._cache) == 1
     assert again.p95_m == pytest.approx(first.p95_m, rel=1e-9)  # seeded: same answer
     # No region labels file and no body landmarks on this shape: only "all", said in the message.
@@ -110,7 +103,7 @@ def test_evaluates_messages_and_caches_the_target(evaluator, body, scan):
 def test_skip_global_from_a_far_pose_is_not_trusted(evaluator, body, scan):
     graph, node, client, _ = evaluator
     v, f, _ = body
-    res = _call(graph, client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f), skip_global=True)
+    res = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f), skip_global=True)
     assert res.success and not res.trusted
     assert "NOT trusted" in res.message
 
@@ -141,10 +134,10 @@ def test_bad_requests_answered_and_node_keeps_serving(evaluator, body, scan, tmp
     v, f, _ = body
     mesh = mesh_to_msg(v, f)
     for make, word in BAD_REQUESTS:
-        res = _call(graph, client, **make(tmp_path, mesh))
+        res = graph.call(client, **make(tmp_path, mesh))
         assert not res.success
         assert word in res.message, res.message
-    ok = _call(graph, client, scan=pointcloud2_from_points(scan.points), target=mesh)
+    ok = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh)
     assert ok.success, ok.message
 
 
@@ -153,7 +146,7 @@ def test_unwritable_heatmap_still_answers(evaluator, body, scan, tmp_path):
     v, f, _ = body
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    res = _call(graph, client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f),
+    res = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f),
                 heatmap_path=str(blocker / "heat.png"))
     assert res.success and res.heatmap_path == ""
     assert "heat map not written" in res.message
@@ -181,7 +174,7 @@ def test_last_skin_marker_is_the_default_target(evaluator, body, scan):
     graph, node, client, _ = evaluator
     v, f, _ = body
     cloud = pointcloud2_from_points(scan.points)
-    res = _call(graph, client, scan=cloud)
+    res = graph.call(client, scan=cloud)
     assert not res.success and "no target" in res.message
     marker = Marker(type=Marker.TRIANGLE_LIST, action=Marker.ADD)
     marker.header.frame_id = "mannequin_base"
@@ -192,7 +185,7 @@ def test_last_skin_marker_is_the_default_target(evaluator, body, scan):
         pub.publish(marker)
         time.sleep(0.05)
     assert node._skin is not None and len(node._skin[0]) == len(v)  # shared corners merged back
-    res = _call(graph, client, scan=cloud)
+    res = graph.call(client, scan=cloud)
     assert res.success and res.trusted, res.message
     angle, trans = pose_error(_matrix(res.scan_to_target), np.linalg.inv(scan.pose), v.mean(axis=0))
     assert angle < math.radians(0.1) and trans < 1e-4
