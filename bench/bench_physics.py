@@ -74,15 +74,25 @@ def _builder(kind):
         from mannequin.geometry.robot import load_robot
         from mannequin.geometry.skin import build_skin
 
-        from mannequin.config import node_parameters
-
         robot = load_robot()
-        # the Laplacian knob as the node runs it on the skin (config/deformation_predictor.yaml)
-        asap = {"asap_iterations": node_parameters("deformation_predictor.yaml", "deformation_predictor")
-                .get("asap_iterations", 2)}
-        return lambda res: Predictor.from_skin(build_skin(res), robot, asap)
+        knobs = skin_knobs()
+
+        def make(res):
+            # "coarse" (the config's skin layers) or "coarse-2L" (two skin elements through the thickness)
+            name, _, layers = str(res).partition("-")
+            return Predictor.from_skin(build_skin(name), robot,
+                                       dict(knobs, **({"skin_layers": int(layers[:-1])} if layers else {})))
+        return make
     build = sc.square_scene if kind == "square" else sc.shoulder_like_scene
     return lambda res: Predictor(build(res))
+
+
+def skin_knobs():
+    """The Laplacian and mesh knobs as the node runs them on the skin (config/deformation_predictor.yaml)."""
+    from mannequin.config import node_parameters
+
+    cfg = node_parameters("deformation_predictor.yaml", "deformation_predictor")
+    return {k: cfg[k] for k in ("asap_iterations", "skin_layers") if k in cfg}
 
 
 LEVELS = ("laplacian", "fem_pass", "coupled", "coupled_monolithic")
@@ -360,7 +370,7 @@ def coupled_timing(resolution="coarse", follow_ups=2, step_m=0.001):
     from mannequin.geometry.skin import build_skin
 
     pred = Predictor.from_skin(build_skin(resolution), load_robot(),
-                               {"coupled_method": "monolithic", "warm_start_max_m": 0.002})
+                               dict(skin_knobs(), coupled_method="monolithic", warm_start_max_m=0.002))
     lo, hi = pred.joint_limits()
     rng = np.random.default_rng(7)
     rows = []
@@ -504,7 +514,9 @@ def main(argv=None):
         try:
             # the partitioned coupling does not converge on the skin (30 rounds, minutes): the
             # coupled level there is the monolithic solve (config coupled_method)
-            skin_rows = fidelity_table("skin", ["coarse"], "coarse" if quick else "standard",
+            # the standard mesh with the config's skin layers and with two; the reference
+            # (config reference_skin_layers) has two
+            skin_rows = fidelity_table("skin", ["coarse", "coarse-2L"], "coarse-2L" if quick else "standard-2L",
                                        skin_cases(0 if quick else 2),
                                        levels=("laplacian", "fem_pass", "coupled_monolithic"))
         except Exception as exc:  # noqa: BLE001 - report, keep the other results
@@ -540,19 +552,18 @@ def main(argv=None):
         print(f"  scikit-fem: difference {sk['relative_displacement_difference'] * 100:.3g} % (goal <= 1 %), "
               f"speed ratio {sk['speed_ratio']:.2f}x (goal >= 3x), "
               f"{sk['speed_ratio_per_iteration']:.2f}x per iteration")
-    print("  expected errors for config (max over cases, per level, finest standard mesh):")
+    print("  expected errors and times for config (max error / median time over cases, per level and mesh):")
     for kind in sorted({r["scene"] for r in fid}):
-        rows = [r for r in fid if r["scene"] == kind and r["fidelity"] != "reference"]
-        res = rows[-1]["resolution"]
-        for lv in LEVELS:
-            e = [r["hausdorff_m"] for r in rows if r["fidelity"] == lv and r["resolution"] == res]
-            if e:
-                print(f"    {kind} {res} expected_error_{lv}_m: {max(e):.4g}")
-        for lv in (*LEVELS, "reference"):  # median wall time per prediction, for expected_time_*_s
-            t = [r["time_s"] for r in fid if r["scene"] == kind and r["fidelity"] == lv
-                 and (lv == "reference" or r["resolution"] == res)]
-            if t:
-                print(f"    {kind} expected_time_{lv}_s: {np.median(t):.3g}")
+        rows = [r for r in fid if r["scene"] == kind]
+        for res in dict.fromkeys(r["resolution"] for r in rows if r["fidelity"] != "reference"):
+            for lv in LEVELS:
+                sel = [r for r in rows if r["fidelity"] == lv and r["resolution"] == res]
+                if sel:
+                    print(f"    {kind} {res} expected_error_{lv}_m: {max(r['hausdorff_m'] for r in sel):.4g}"
+                          f"  expected_time_{lv}_s: {np.median([r['time_s'] for r in sel]):.3g}")
+        t = [r["time_s"] for r in rows if r["fidelity"] == "reference"]
+        if t:
+            print(f"    {kind} expected_time_reference_s: {np.median(t):.3g}")
     return 0
 
 

@@ -7,6 +7,9 @@ deformation_predictor:
     scene: skin                     # skin (the robot's shoulder skin) | square (paper's 100 mm sample) | shoulder_like (27-patch stand-in)
     skin_resolution: coarse         # scene skin: geometry.skin resolution of the standard mesh
     reference_skin_resolution: standard
+    skin_layers: 1                  # skin elements through its 1.5 mm thickness, standard mesh: 1 and 2 agree to 0.2 mm
+                                    # (Hausdorff to the reference) and 1 takes 0.6 of the time (make bench physics_fidelity_skin.csv)
+    reference_skin_layers: 2
     resolution_m: 0.016             # in-plane element size of the standard mesh [m]
     reference_resolution_m: 0.012   # element size of the reference mesh [m]
     default_tolerance_m: 0.012      # used when a request says tolerance_m = 0 [m] (picks coupled on the skin)
@@ -30,26 +33,28 @@ deformation_predictor:
                                     # to 1 um (make bench physics_laplacian_asap.csv); the standard skin's strip midpoints differ
     # Calibrated Hausdorff error of each level against the reference [m]: the maximum over the
     # three skin commands of `make bench` physics (every stroke +5 mm with the platforms out
-    # 20 mm; two seeded random commands with alternate bars fully jammed), coarse skin (11,463
-    # skin tets) against the standard skin (one midpoint subdivision of it: same rest surface,
-    # same patches and 6 mm gap strips) solved to convergence. Coupled: 9.7 / 9.9 / 10.6 mm,
-    # while the same vertices differ by 0.64-0.76 mm median and 2.6-3.6 mm p95: the maximum sits
-    # at the free waist border of the back. Laplacian: 32.9 / 20.8 / 29.2 mm. fem_pass (one
-    # partitioned pass) does not converge on this skin (the skin solve between fixed patch rims
-    # overstretches the 6 mm strips): 27.1 / 18.3 / 29.9 mm.
+    # 20 mm; two seeded random commands with alternate bars fully jammed), coarse skin with one
+    # skin layer (22,011 tets) against the standard skin (one midpoint subdivision of it: same
+    # rest surface, same patches and 6 mm gap strips; two skin layers, 133,674 tets) solved to
+    # convergence. Coupled: 9.9 / 10.0 / 10.6 mm (two skin layers on the coarse skin: 9.7 / 9.9 /
+    # 10.6 mm), while the same vertices differ by 0.64-0.76 mm median and 2.6-3.6 mm p95: the
+    # maximum sits at the free waist border of the back. Laplacian: 32.9 / 20.8 / 29.2 mm.
+    # fem_pass (one partitioned pass) does not converge on this skin (the skin solve between
+    # fixed patch rims overstretches the 6 mm strips): 27.1 / 18.3 / 29.9 mm.
     # On the paper's square sample (scene: square, 5 mm vs 2.5 mm): laplacian 0.0105,
     # fem_pass 0.0090, coupled 0.00078.
     expected_error_laplacian_m: 0.0329
     expected_error_fem_pass_m: 0.0299
     expected_error_coupled_m: 0.0106
     # Median wall time per prediction of each level on the same three commands (2-core machine,
-    # quiet; make bench): the choice takes the least time among the levels meeting a tolerance,
-    # so a request for 30 mm gets coupled (2.9 s), not fem_pass (9.7 s, not converging). 0 = unknown.
-    # The coupled time is the monolithic solve's: set it anew (or 0) with coupled_method partitioned.
+    # make bench): the choice takes the least time among the levels meeting a tolerance, so a
+    # request for 30 mm gets coupled (1.3 s), not fem_pass (4.0 s, not converging). 0 = unknown.
+    # The coupled time is the monolithic solve's from cold (a warm start takes 0.3-0.6 s): set it
+    # anew (or 0) with coupled_method partitioned or another skin_layers.
     expected_time_laplacian_s: 0.007
-    expected_time_fem_pass_s: 9.7
-    expected_time_coupled_s: 2.9
-    expected_time_reference_s: 26.0
+    expected_time_fem_pass_s: 4.0
+    expected_time_coupled_s: 1.3
+    expected_time_reference_s: 24.0
     stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
     stroke_max_m: 0.020
     platform_min_m: 0.0             # platform travel [m] (assumption: 0-70 mm outward each side)

@@ -82,3 +82,42 @@ def test_predictor_from_skin_rest_and_push():
     res = p.predict(q, {"patch_02_a": -40e3}, fidelity="reference")
     assert res.converged, res.reason
     assert abs(res.max_displacement_m - 0.010) < 1.5e-3
+
+
+@pytest.mark.parametrize("layers", [1, 2, 3])
+def test_skin_layers_split_the_skin_thickness(layers):
+    s = scene_from_skin(_sheet(), _robot(), skin_layers=layers)
+    n_faces = len(_sheet().faces)
+    assert np.sum(s.body == SKIN) == 3 * n_faces * layers  # three tets per prism, one prism per face and layer
+    # the skin's innermost nodes are at its thickness whatever the layer count (the sheet is flat, normal +z)
+    skin_z = s.nodes_m[np.unique(s.tets[s.body == SKIN]), 2]
+    assert np.isclose(skin_z.min(), -1.5e-3, atol=1e-15) and np.isclose(skin_z.max(), 0.0, atol=1e-15)
+    assert np.unique(np.round(skin_z, 12)).size == layers + 1
+    from mannequin.physics import neohookean as nh
+    assert np.all(nh.make_model(s.nodes_m, s.tets, 1.0, 1.0).volume_m3 > 0)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5])
+def test_skin_layers_must_be_a_positive_integer(bad):
+    with pytest.raises(ValueError, match="skin_layers must be an integer >= 1"):
+        scene_from_skin(_sheet(), _robot(), skin_layers=bad)
+
+
+def test_predictor_takes_its_skin_layers_and_the_reference_its_own():
+    p = Predictor.from_skin(_sheet(), _robot(), {"skin_layers": 1, "reference_skin_layers": 2},
+                            reference_skin=_sheet())
+    n_faces = len(_sheet().faces)
+    assert np.sum(p.scene.body == SKIN) == 3 * n_faces
+    assert np.sum(p.reference_solver.scene.body == SKIN) == 6 * n_faces
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_equal_pushes_translate_the_free_sheet_rigidly_at_any_layer_count(layers):
+    """Both patches pushed 7 mm along +z and the border free: the rigid translation is the
+    unique strain-free equilibrium, so the converged skin is the rest sheet moved 7 mm."""
+    p = Predictor.from_skin(_sheet(), _robot(), {"skin_layers": layers})
+    q = p.joint_rest + np.array([0.007, 0.007, 0.0, 0.0])
+    for fidelity in ("coupled", "reference"):
+        res = p.predict(q, None, fidelity=fidelity)
+        assert res.converged, res.reason
+        assert np.allclose(res.skin_vertices, _sheet().vertices + [0, 0, 0.007], atol=1e-9)

@@ -39,6 +39,8 @@ _DESCRIPTIONS = {
              "| skin (the robot's skin from geometry.skin and config/robot.yaml)",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
+    "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",
+    "reference_skin_layers": "skin elements through the skin's thickness on the reference mesh (scene skin, >= 1)",
     "resolution_m": "in-plane element size of the standard mesh [m]",
     "reference_resolution_m": "element size of the reference mesh [m]",
     "default_tolerance_m": "accuracy used when a request gives tolerance_m = 0 [m]",

@@ -95,7 +95,7 @@ class CoupledSolver:
         self.load_steps = int(load_steps)
         # the monolithic solve: one load step (the line search halves it where J <= 0 would
         # follow) and chord steps near equilibrium; measured on the skin, 3 commands:
-        # 2 load steps, full Newton 12-20 iterations, 2.9-4.7 s; these 11-18, 2.2-3.6 s
+        # (two skin layers) 2 load steps, full Newton 12-20 iterations, 2.9-4.7 s; these 11-18, 2.2-3.6 s
         self.monolithic_load_steps = int(monolithic_load_steps)
         self.chord_below = float(chord_below)
         # Newton iterations per patch / skin sub-solve inside the coupling loop: the

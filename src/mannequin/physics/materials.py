@@ -10,8 +10,12 @@ All moduli in pascals.  Facts from the paper (DESIGN.md §5):
 Near-incompressibility is modelled by the compressible energy of eq. 1 with a
 finite Lamé lambda = ``LAMBDA_OVER_MU * mu``.  Linear tetrahedra lock (the
 discrete volume constraint is over-determined) when lambda/mu grows, so we
-deliberately keep a moderate ratio (Poisson ratio ~0.476) and mesh every layer
-with at least two elements through its thickness; no F-bar / mixed formulation.
+deliberately keep a moderate ratio (Poisson ratio ~0.476); no F-bar / mixed
+formulation.  The sheet scenes mesh each layer with two elements through its
+thickness; on the robot's skin one skin layer gives the same answer as two (to
+0.2 mm in Hausdorff distance to the reference, ``skin_scene``) and is the standard
+there, while lowering lambda/mu from 20 to 1 changes the coarse skin's error by
+0.5 mm: what remains is not volumetric locking.
 The bars are modelled with the same neo-Hookean energy at small strain, which
 is linear elastic with Young's modulus E (mu = E / (2 (1 + nu)), nu = 0.3).
 """

@@ -40,6 +40,8 @@ DEFAULTS = {
     "scene": "shoulder_like",          # square | shoulder_like | skin
     "skin_resolution": "coarse",       # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
+    "skin_layers": 1,                  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
+    "reference_skin_layers": 2,        # the same, reference mesh
     "resolution_m": 0.016,             # in-plane element size of the standard mesh
     "reference_resolution_m": 0.012,   # finest mesh, reference level
     "default_tolerance_m": 0.015,
@@ -156,9 +158,12 @@ class Predictor:
         """
         from .skin_scene import scene_from_skin
 
-        scene = scene_from_skin(skin, robot)
-        ref = None if reference_skin is None else (lambda: scene_from_skin(reference_skin, robot))
         p = dict(params or {})
+        layers = int(p.get("skin_layers", DEFAULTS["skin_layers"]))
+        ref_layers = int(p.get("reference_skin_layers", DEFAULTS["reference_skin_layers"]))
+        scene = scene_from_skin(skin, robot, skin_layers=layers)
+        ref = None if reference_skin is None else (lambda: scene_from_skin(reference_skin, robot,
+                                                                           skin_layers=ref_layers))
         p.setdefault("scene", "skin")
         return cls(scene, ref, p)
 

@@ -4,8 +4,12 @@ Layers are built by offsetting the outer skin surface inward along its vertex
 normals (the construction of ``geometry.skin.tet_layer``), with
 ``geometry.skin.prism_tets`` splitting every prism conformingly:
 
-* skin: depth 0 .. 1.5 mm, ``skin_layers`` elements through the thickness (the
-  Skin's own tet layer has one; we use >= 2 against locking, see materials.py);
+* skin: depth 0 .. 1.5 mm, ``skin_layers`` elements through the thickness.  One
+  is the predictor's standard: on the coarse skin, one and two layers give the same
+  surface to 0.02 mm median and the same Hausdorff distance to the reference (two
+  layers on the standard skin) to 0.2 mm, at 0.66 of the elements and 0.6 of the
+  time per solve (``make bench`` physics_fidelity_skin.csv: the knob is swept there);
+  the reference keeps two;
 * patch p: depth 1.5 .. 3.0 mm under the skin faces labelled p (``skin.face_patch``;
   the 6 mm gap strips, -1, separate the patches);
 * jamming bars: depth 3.0 .. 3.0 + bar_thickness_m under the patch faces inside
@@ -30,12 +34,18 @@ import numpy as np
 from .scene import BAR, PATCH, SKIN, Scene
 
 
-def scene_from_skin(skin, robot, skin_layers=2, patch_layers=1, bar_layers=1,
+def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
                     patch_thickness_m=1.5e-3, bar_thickness_m=2e-3, rod_radius_m=0.012,
                     hold_border=False):
-    """Scene of the robot's skin, patches and bars; see the module docstring."""
+    """Scene of the robot's skin, patches and bars; see the module docstring.
+
+    skin_layers, patch_layers, bar_layers: elements through each layer's thickness (>= 1).
+    """
     from mannequin.geometry.skin import boundary_vertices, prism_tets, vertex_normals
 
+    for name, k in (("skin_layers", skin_layers), ("patch_layers", patch_layers), ("bar_layers", bar_layers)):
+        if int(k) != k or k < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {k!r}")
     v = np.asarray(skin.vertices, float)
     f = np.asarray(skin.faces, np.int64)
     n = len(v)
