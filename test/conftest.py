@@ -118,7 +118,9 @@ class InProcessGraph:
         # Stop spinning before destroying nodes, so no executor thread touches a dead entity.
         self._stop.set()
         self._thread.join(timeout=5)
-        self.executor.shutdown(timeout_sec=2)
+        from mannequin.nodes import stop_executor
+
+        stop_executor(self.executor, timeout_s=2.0)
         for n in self.nodes:
             n.destroy_node()
 

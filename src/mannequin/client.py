@@ -419,10 +419,11 @@ class Mannequin:
 
         self._stop.set()
         self._thread.join(timeout=5)
+        from mannequin.nodes import stop_executor
+
         try:
-            self._executor.remove_node(self._node)
+            stop_executor(self._executor, timeout_s=2.0)
             self._node.destroy_node()
-            self._executor.shutdown(timeout_sec=2)
         finally:
             rclpy.try_shutdown(context=self._context)
 

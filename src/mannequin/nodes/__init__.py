@@ -2,7 +2,32 @@
 from __future__ import annotations
 
 import sys
+import threading
 from typing import Callable
+
+
+def stop_executor(executor, timeout_s: float = 5.0) -> bool:
+    """Shut down an executor that has stopped spinning, once the callbacks it handed out are done.
+
+    rclpy's MultiThreadedExecutor (Jazzy) runs each ready callback's handler on a thread
+    pool, and every handler triggers the executor's guard condition.  ``Executor.shutdown``
+    destroys that guard without waiting for the pool (its wait is skipped: it tests
+    ``_is_shutdown`` just after setting it), so a handler still queued raises "cannot use
+    Destroyable because destruction was requested", which rclpy prints at exit as "The
+    following exception was never retrieved".  Joining the pool first lets every handler
+    finish against live entities; the join is bounded by ``timeout_s`` (a callback that never
+    returns must not keep the process alive).  Destroy the nodes after this.  Returns
+    whether the pool finished in time.
+    """
+    pool = getattr(executor, "_executor", None)  # the MultiThreadedExecutor's ThreadPoolExecutor
+    finished = True
+    if pool is not None:
+        joiner = threading.Thread(target=pool.shutdown, kwargs={"wait": True}, daemon=True)
+        joiner.start()
+        joiner.join(timeout_s)
+        finished = not joiner.is_alive()
+    executor.shutdown(timeout_sec=timeout_s if finished else 0.0)
+    return finished
 
 
 def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2) -> int:
@@ -13,7 +38,7 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
     rclpy.init(args=args if args is not None else sys.argv)
-    node = None
+    node = executor = None
     try:
         node = node_factory()
         executor = MultiThreadedExecutor(num_threads=num_threads)
@@ -26,6 +51,8 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
         print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
         return 1
     finally:
+        if executor is not None:
+            stop_executor(executor)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
