@@ -121,3 +121,42 @@ def test_equal_pushes_translate_the_free_sheet_rigidly_at_any_layer_count(layers
         res = p.predict(q, None, fidelity=fidelity)
         assert res.converged, res.reason
         assert np.allclose(res.skin_vertices, _sheet().vertices + [0, 0, 0.007], atol=1e-9)
+
+
+def test_rectangle_cover_is_the_area_fraction():
+    from mannequin.physics.skin_scene import rectangle_cover
+
+    tri = np.array([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]])
+    x, y = np.array([1.0, 0, 0]), np.array([0.0, 1, 0])
+    assert rectangle_cover(tri, [0, 0, 0], x, y, 10.0, 10.0)[0] == 1.0
+    assert rectangle_cover(tri, [5, 5, 0], x, y, 1.0, 1.0)[0] == 0.0
+    # |x| <= 0.5 keeps all but the corner triangle x > 0.5 (area 1/8 of 1/2): 3/4, exact at k = 8,
+    # whose sub-triangle edges include the line x = 0.5
+    assert rectangle_cover(tri, [0, 0, 0], x, y, 1.0, 10.0)[0] == 0.75
+
+
+@pytest.mark.parametrize("grid", [(20, 10), (27, 13), (40, 20)])
+def test_bar_cells_carry_the_bar_area_at_any_resolution(grid):
+    """The cover-weighted footprint of each 60 x 20 mm bar is its area: to the sampling error
+    (faces the rectangle's border crosses, 1/8 of a face each) on 10 and 7.4 mm cells, and to
+    0.5% on 5 mm cells; a face-centroid rule is off by whole rows of cells."""
+    s = scene_from_skin(_sheet(*grid), _robot())
+    x, t = s.nodes_m, s.tets
+    volume = np.abs(np.linalg.det(np.transpose(x[t[:, :3]] - x[t[:, 3:4]], (0, 2, 1)))) / 6.0
+    for b in range(2):
+        bar = (s.body == BAR) & (s.bar_of_tet == b)
+        area = float(np.sum(volume[bar] * s.bar_cover[bar])) / 2.0e-3  # bars are 2 mm thick
+        assert abs(area / (0.06 * 0.02) - 1.0) <= (0.03 if grid[0] < 40 else 0.005)
+        assert np.all((s.bar_cover[bar] > 0) & (s.bar_cover[bar] <= 1))
+
+
+def test_bar_modulus_scales_with_its_cover(scene):
+    from mannequin.physics import materials as mat
+    from mannequin.physics.coupled import tet_materials
+
+    mu, lam = tet_materials(scene, np.array([-40e3, 0.0]))  # bar 0 jammed, bar 1 vented
+    for b, e_pa in ((0, mat.BAR_E_JAMMED_PA), (1, mat.BAR_E_UNJAMMED_PA)):
+        cells = (scene.body == BAR) & (scene.bar_of_tet == b) & (scene.bar_of_tet2 < 0)
+        mu_expected, lam_expected = mat.lame_from_youngs(e_pa * scene.bar_cover[cells])
+        assert np.allclose(mu[cells], mu_expected, rtol=1e-12) and np.allclose(lam[cells], lam_expected, rtol=1e-12)
+    assert np.any(scene.bar_cover[scene.body == BAR] < 1)  # the sheet's bars do cut cells

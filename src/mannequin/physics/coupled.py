@@ -58,7 +58,10 @@ def tet_materials(scene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_MU):
     """Per-tet (mu, lambda) [Pa]: skin and patch silicones, bars from their jamming pressure.
 
     bar_pressure_pa: (B,) gauge pressures [Pa] in scene.bar_names order.  A
-    cell where two bars cross takes the stiffer of the two.
+    bar cell's Young's modulus is the bar's times the fraction of the cell's
+    footprint the bar covers (``scene.bar_cover``: in-plane, bar material and
+    the void beside it strain together, so the moduli mix by area); a cell
+    where two bars cross takes the stiffer of the two.
     """
     p = np.asarray(bar_pressure_pa, dtype=float)
     if p.shape != (len(scene.bar_names),):
@@ -68,9 +71,9 @@ def tet_materials(scene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_MU):
     is_bar = scene.body == BAR
     if np.any(is_bar) and p.size:
         e_bar = mat.bar_youngs_modulus(p)
-        e1 = e_bar[scene.bar_of_tet[is_bar]]
+        e1 = e_bar[scene.bar_of_tet[is_bar]] * scene.bar_cover[is_bar]
         second = scene.bar_of_tet2[is_bar]
-        e2 = np.where(second >= 0, e_bar[np.maximum(second, 0)], 0.0)
+        e2 = np.where(second >= 0, e_bar[np.maximum(second, 0)] * scene.bar_cover2[is_bar], 0.0)
         mu_b, lam_b = mat.lame_from_youngs(np.maximum(e1, e2))
         mu[is_bar], lam[is_bar] = mu_b, lam_b
     return mu, lam

@@ -41,7 +41,10 @@ class Scene:
     (patch and its bars); push_dir (A, 3) unit push directions; platform (A,)
     0 / 1 for the left / right platform, -1 for none; platform_dir (2, 3)
     unit directions of positive platform motion; joint_names (A + 2);
-    bar_names; surface_patch (n,) patch under each surface node or -1 (gap).
+    bar_names; surface_patch (n,) patch under each surface node or -1 (gap);
+    bar_cover, bar_cover2 (T,): the fraction of a bar cell's footprint that
+    bar_of_tet / bar_of_tet2 covers (None: 1, cells aligned with the bars), so
+    that the cells carry a bar's in-plane stiffness integral whatever the mesh.
     """
 
     nodes_m: np.ndarray
@@ -64,6 +67,8 @@ class Scene:
     meta: dict = field(default_factory=dict)
 
     surface_patch: np.ndarray = None
+    bar_cover: np.ndarray = None
+    bar_cover2: np.ndarray = None
 
     def __post_init__(self):
         self.surface_nodes = np.unique(self.surface_faces)
@@ -79,6 +84,9 @@ class Scene:
             thick = self.meta.get("skin_thickness_m", np.median(d))
             self.surface_patch = np.where(d <= 1.05 * thick, owner[j], -1)
         self.surface_patch = np.asarray(self.surface_patch, dtype=np.int64)
+        t = self.tets.shape[0]
+        self.bar_cover = np.ones(t) if self.bar_cover is None else np.asarray(self.bar_cover, float)
+        self.bar_cover2 = np.ones(t) if self.bar_cover2 is None else np.asarray(self.bar_cover2, float)
 
     @property
     def n_actuators(self):

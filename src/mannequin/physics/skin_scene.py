@@ -12,9 +12,14 @@ normals (the construction of ``geometry.skin.tet_layer``), with
   the reference keeps two;
 * patch p: depth 1.5 .. 3.0 mm under the skin faces labelled p (``skin.face_patch``;
   the 6 mm gap strips, -1, separate the patches);
-* jamming bars: depth 3.0 .. 3.0 + bar_thickness_m under the patch faces inside
+* jamming bars: depth 3.0 .. 3.0 + bar_thickness_m under the patch faces that
   the bar's rectangle (length x width along its direction, centred where the
-  actuator rod meets the patch); two bars crossing share cells.
+  actuator rod meets the patch) overlaps; each cell carries the fraction of its
+  face the rectangle covers (``Scene.bar_cover``, from ``_BAR_SAMPLES``
+  sub-triangles per face), so a bar's stiffness does not jump with the mesh: a
+  face-centroid rule gave 0.54-2.16 of the nominal bar area on the coarse skin and
+  moved a bar's area by up to 40% between coarse and standard.  Two bars crossing
+  share cells.
 
 Load path (DESIGN.md §5): actuator i pushes on the innermost bar nodes within
 ``rod_radius_m`` of its rod end, along its direction; its platform's stepper
@@ -32,6 +37,32 @@ from __future__ import annotations
 import numpy as np
 
 from .scene import BAR, PATCH, SKIN, Scene
+
+
+#: sub-triangles per face edge for the bar cover: k^2 equal-area cells, whose centroids
+#: are tested against the rectangle (error at most 1/k of a face that the border crosses)
+_BAR_SAMPLES = 8
+
+
+def rectangle_cover(triangles_m, centre_m, along, across, length_m, width_m, k=_BAR_SAMPLES):
+    """Fraction (F,) of each triangle (F, 3, 3) [m] inside a rectangle, by k^2 equal sub-triangles.
+
+    The rectangle is length_m x width_m, centred at centre_m, with unit axes
+    ``along`` and ``across``; points are projected on its plane.  A uniform k x k
+    subdivision of a triangle has k^2 sub-triangles of equal area, so the share of
+    their centroids inside is the covered area fraction to within the sub-triangles
+    that the rectangle's border crosses.
+    """
+    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+    up = (i + j) <= k - 1                       # upward sub-triangles: centroid (i + 1/3, j + 1/3) / k
+    down = (i + j) <= k - 2                     # downward ones: (i + 2/3, j + 2/3) / k
+    a = np.r_[i[up] + 1 / 3, i[down] + 2 / 3] / k
+    b = np.r_[j[up] + 1 / 3, j[down] + 2 / 3] / k
+    bary = np.c_[1 - a - b, a, b]               # (k^2, 3)
+    pts = np.einsum("sk,fkd->fsd", bary, np.asarray(triangles_m, float)) - np.asarray(centre_m, float)
+    inside = (np.abs(pts @ np.asarray(along, float)) <= 0.5 * length_m) & (np.abs(pts @ np.asarray(across, float))
+                                                                           <= 0.5 * width_m)
+    return inside.mean(axis=1)
 
 
 def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
@@ -78,6 +109,7 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
         centre[i] = centroid[on[np.argmin(np.linalg.norm(centroid[on] - a.rod_end_m, axis=1))]]
     bar1 = -np.ones(len(f), np.int64)
     bar2 = -np.ones(len(f), np.int64)
+    cover1, cover2 = np.zeros(len(f)), np.zeros(len(f))
     for b, bar in enumerate(robot.bars):
         p = patch_index[bar.patch] if bar.patch in patch_index else int(bar.patch)
         i = act_of_patch[p]
@@ -87,11 +119,14 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
         d = d - (d @ nrm) * nrm / (nrm @ nrm)
         d /= np.linalg.norm(d)
         side = np.cross(nrm / np.linalg.norm(nrm), d)
-        rel = centroid - c
-        inside = ((face_patch == p) & (np.abs(rel @ d) <= 0.5 * bar.length_m)
-                  & (np.abs(rel @ side) <= 0.5 * bar.width_m))
-        bar2[inside & (bar1 >= 0)] = b
-        bar1[inside & (bar1 < 0)] = b
+        on = np.flatnonzero(face_patch == p)
+        cover = np.zeros(len(f))
+        cover[on] = rectangle_cover(v[f[on]], c, d, side, bar.length_m, bar.width_m)
+        inside = cover > 0
+        second = inside & (bar1 >= 0)
+        bar2[second], cover2[second] = b, cover[second]
+        first = inside & (bar1 < 0)
+        bar1[first], cover1[first] = b, cover[first]
 
     # nodes per (level, vertex), created where a layer needs them
     layer_faces = []
@@ -112,7 +147,7 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
     nodes = np.empty((int(need.sum()), 3))
     nodes[idx[lv, vv]] = v[vv] - np.asarray(levels)[lv, None] * normal[vv]
 
-    tets, body, pid, bid, bid2 = [], [], [], [], []
+    tets, body, pid, bid, bid2, cov, cov2 = [], [], [], [], [], [], []
     for l, fl in enumerate(layer_faces):
         if fl.size == 0:
             continue
@@ -124,6 +159,8 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
         pid.append(face_patch[rep] if kind[l] != SKIN else np.full(len(pt), -1))
         bid.append(bar1[rep] if kind[l] == BAR else np.full(len(pt), -1))
         bid2.append(bar2[rep] if kind[l] == BAR else np.full(len(pt), -1))
+        cov.append(cover1[rep] if kind[l] == BAR else np.zeros(len(pt)))
+        cov2.append(cover2[rep] if kind[l] == BAR else np.zeros(len(pt)))
     tets = np.concatenate(tets)
     body, pid = np.concatenate(body), np.concatenate(pid)
     bid, bid2 = np.concatenate(bid), np.concatenate(bid2)
@@ -169,7 +206,7 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
     scene = Scene(nodes, tets, body, pid, bid, bid2, surface_faces, fixed, rod_nodes, patch_nodes, push,
                   platform, platform_dir, list(robot.joint_names), bar_names, name=f"skin_{skin.resolution}",
                   resolution_m=float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1))),
-                  surface_patch=sp_local,
+                  surface_patch=sp_local, bar_cover=np.concatenate(cov), bar_cover2=np.concatenate(cov2),
                   meta={"skin_thickness_m": t_skin, "joint_rest": np.asarray(robot.rest_positions, float),
                         "surface_region": np.asarray(getattr(skin, "region", np.full(n, -1)), np.int64),
                         "lower_limits": robot.lower_limits, "upper_limits": robot.upper_limits})
