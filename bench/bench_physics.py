@@ -78,10 +78,13 @@ def _builder(kind):
         knobs = skin_knobs()
 
         def make(res):
-            # "coarse" (the config's skin layers) or "coarse-2L" (two skin elements through the thickness)
-            name, _, layers = str(res).partition("-")
-            return Predictor.from_skin(build_skin(name), robot,
-                                       dict(knobs, **({"skin_layers": int(layers[:-1])} if layers else {})))
+            # "coarse" (the config's knobs), "coarse-2L" (two skin elements through the thickness),
+            # "coarse-P2" (quadratic tets)
+            name, *tags = str(res).split("-")
+            p = dict(knobs)
+            for tag in tags:
+                p.update({"skin_layers": int(tag[:-1])} if tag.endswith("L") else {"element_order": int(tag[1:])})
+            return Predictor.from_skin(build_skin(name), robot, p)
         return make
     build = sc.square_scene if kind == "square" else sc.shoulder_like_scene
     return lambda res: Predictor(build(res))
@@ -109,7 +112,10 @@ def _predict(pred, q, pr, level):
 
 
 def fidelity_table(kind, resolutions, ref_resolution, cases, levels=LEVELS):
-    """Rows: scene, case, resolution, fidelity, time, Hausdorff to the reference."""
+    """Rows: scene, case, resolution, fidelity, time, Hausdorff to the reference.
+
+    resolutions: mesh names, or (name, levels) to run only those levels on a mesh.
+    """
     make = _builder(kind)
     ref_pred = make(ref_resolution)
     refs = {}
@@ -126,10 +132,11 @@ def fidelity_table(kind, resolutions, ref_resolution, cases, levels=LEVELS):
         print(f"  {name} reference {ref_resolution}: {ref_pred.scene.tets.shape[0]} tets, {dt:.2f} s, "
               f"{r.reason}", flush=True)
     for h in resolutions:
+        h, mesh_levels = h if isinstance(h, tuple) else (h, levels)
         pred = make(h)
         for name, q, pr in cases:
             q = q(pred) if callable(q) else q
-            for lv in levels:
+            for lv in mesh_levels:
                 t = time.perf_counter()
                 p = _predict(pred, q, pr, lv)
                 dt = time.perf_counter() - t
@@ -514,9 +521,10 @@ def main(argv=None):
         try:
             # the partitioned coupling does not converge on the skin (30 rounds, minutes): the
             # coupled level there is the monolithic solve (config coupled_method)
-            # the standard mesh with the config's skin layers and with two; the reference
-            # (config reference_skin_layers) has two
-            skin_rows = fidelity_table("skin", ["coarse", "coarse-2L"], "coarse-2L" if quick else "standard-2L",
+            # the standard mesh with the config's skin layers and with two, and with quadratic tets
+            # (converged level only); the reference (config reference_skin_layers) has two skin layers
+            meshes = ["coarse", "coarse-2L"] + ([] if quick else [("coarse-P2", ("coupled_monolithic",))])
+            skin_rows = fidelity_table("skin", meshes, "coarse-2L" if quick else "standard-2L",
                                        skin_cases(0 if quick else 2),
                                        levels=("laplacian", "fem_pass", "coupled_monolithic"))
         except Exception as exc:  # noqa: BLE001 - report, keep the other results

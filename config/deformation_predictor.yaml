@@ -10,6 +10,9 @@ deformation_predictor:
     skin_layers: 1                  # skin elements through its 1.5 mm thickness, standard mesh: 1 and 2 agree to 0.2 mm
                                     # (Hausdorff to the reference) and 1 takes 0.6 of the time (make bench physics_fidelity_skin.csv)
     reference_skin_layers: 2
+    element_order: 1                # 1 linear tets | 2 quadratic (10-node) tets on the same mesh: bend without shear
+                                    # locking (the patches are 1.5 mm thick under 10-16 mm elements) at ~100x the time
+    reference_element_order: 1
     resolution_m: 0.016             # in-plane element size of the standard mesh [m]
     reference_resolution_m: 0.012   # element size of the reference mesh [m]
     default_tolerance_m: 0.012      # used when a request says tolerance_m = 0 [m] (picks coupled on the skin)

@@ -41,6 +41,9 @@ _DESCRIPTIONS = {
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",
     "reference_skin_layers": "skin elements through the skin's thickness on the reference mesh (scene skin, >= 1)",
+    "element_order": "1: linear tetrahedra, 2: quadratic (10-node) tetrahedra on the standard mesh (bend without "
+                     "shear locking; about 10x the cost on the same mesh)",
+    "reference_element_order": "element order (1 | 2) of the reference mesh",
     "resolution_m": "in-plane element size of the standard mesh [m]",
     "reference_resolution_m": "element size of the reference mesh [m]",
     "default_tolerance_m": "accuracy used when a request gives tolerance_m = 0 [m]",

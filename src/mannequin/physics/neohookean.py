@@ -29,6 +29,18 @@ accepts an inverted configuration (see ``newton.py``).  We do not use the
 
 Locking: linear tets lock as lambda/mu grows; see ``materials.py`` for the
 moderate ratio and the several-elements-through-thickness meshes used.
+
+Quadratic tetrahedra (10 nodes: corners, then the midpoints of edges
+``QUADRATIC_EDGES``; straight-sided) are the remedy for bending: linear tets
+represent a strain that varies through a thin layer only by shearing, so a
+1.5 mm patch meshed with 10 mm elements bends far too stiffly (shear
+locking), while quadratic ones carry a linear bending strain through one
+element.  Their F varies over the element; the energy is integrated with the
+4-point Gauss rule (exact for quadratic integrands: the stiffness at rest).
+Every per-element formula above then holds per quadrature point, with W the
+point's weight and g_k the gradient of node k's shape function there: a
+model's rows (``grad``, ``volume_m3``, ``mu_pa``, ``lam_pa``) are quadrature
+points, ``quad`` per element, and element blocks are their sums.
 """
 
 from __future__ import annotations
@@ -43,12 +55,15 @@ from .linsolve import dot
 
 @dataclass(frozen=True)
 class TetModel:
-    """A set of linear tetrahedra over a global node array, with per-element material.
+    """Linear or quadratic tetrahedra over a global node array, with per-element material.
 
-    rest_m: (N, 3) rest node positions [m]; tets: (T, 4) node indices;
-    mu_pa, lam_pa: (T,) Lamé parameters [Pa]; dm_inv: (T, 3, 3) Dm^-1;
-    volume_m3: (T,) rest volumes W; grad: (T, 4, 3) shape-function gradients
-    (F = sum_k x_k outer grad_k); rows/cols: COO indices of the 12x12 element blocks.
+    rest_m: (N, 3) rest node positions [m]; tets: (T, k) node indices, k = 4
+    (linear) or 10 (quadratic); quad: quadrature points per element (1 for
+    linear); rows of mu_pa, lam_pa (T quad,) Lamé parameters [Pa], volume_m3
+    (T quad,) weights W (for linear tets the rest volumes) and grad (T quad, k, 3)
+    shape-function gradients (F = sum_k x_k outer grad_k) are quadrature points,
+    element by element; dm_inv: (T, 3, 3) Dm^-1 (linear only, else None);
+    rows/cols: COO indices of the 3k x 3k element blocks.
     """
 
     rest_m: np.ndarray
@@ -63,10 +78,16 @@ class TetModel:
     csr_indptr: np.ndarray = None
     csr_indices: np.ndarray = None
     csr_slot: np.ndarray = None
+    quad: int = 1
 
     @property
     def n_dof(self):
         return 3 * self.rest_m.shape[0]
+
+    @property
+    def element_volume_m3(self):
+        """(T,) rest volume of each element [m^3]."""
+        return self.volume_m3.reshape(-1, self.quad).sum(axis=1)
 
     @property
     def nodes(self):
@@ -88,35 +109,73 @@ def orient_tets(rest_m, tets):
     return tets
 
 
-def make_model(rest_m, tets, mu_pa, lam_pa):
-    """Precompute Dm^-1, W and the assembly pattern for ``tets`` (re-oriented to det Dm > 0).
+#: edge (corner pair) of each midpoint node 4..9 of a quadratic tet
+QUADRATIC_EDGES = ((0, 1), (1, 2), (0, 2), (0, 3), (1, 3), (2, 3))
+#: 4-point Gauss rule on the tetrahedron (degree 2): barycentric points, equal weights 1/4
+_GAUSS_A, _GAUSS_B = 0.5854101966249685, 0.1381966011250105
+GAUSS4_BARYCENTRIC = np.full((4, 4), _GAUSS_B) + np.eye(4) * (_GAUSS_A - _GAUSS_B)
 
-    ``mu_pa``/``lam_pa`` are scalars or (T,) arrays [Pa].  Degenerate elements
-    (rest volume below 1e-12 of the mean) raise ValueError.
+
+def quadratic_gradients(grad_linear, barycentric):
+    """Gradients (T, Q, 10, 3) [1/m] of the quadratic shape functions at barycentric points (Q, 4).
+
+    With L_i the linear (barycentric) functions of constant gradient g_i
+    (grad_linear (T, 4, 3)): corners N_i = L_i (2 L_i - 1), so grad N_i =
+    (4 L_i - 1) g_i; midpoints N_ij = 4 L_i L_j, grad N_ij = 4 (L_i g_j + L_j g_i).
+    """
+    lb = np.asarray(barycentric, float)
+    g = np.asarray(grad_linear, float)
+    out = np.empty((g.shape[0], lb.shape[0], 10, 3))
+    out[:, :, :4] = (4.0 * lb - 1.0)[None, :, :, None] * g[:, None, :, :]
+    for m, (i, j) in enumerate(QUADRATIC_EDGES):
+        out[:, :, 4 + m] = 4.0 * (lb[None, :, i, None] * g[:, None, j] + lb[None, :, j, None] * g[:, None, i])
+    return out
+
+
+def make_model(rest_m, tets, mu_pa, lam_pa):
+    """Precompute gradients, weights and the assembly pattern for ``tets``.
+
+    Linear tets (T, 4) are re-oriented to det Dm > 0.  Quadratic tets (T, 10):
+    corners first, then the midpoint nodes of ``QUADRATIC_EDGES``; straight
+    edges assumed (gradients from the corners, the subparametric element), and
+    the corners must be positively oriented.  ``mu_pa``/``lam_pa`` are scalars
+    or (T,) arrays [Pa].  Degenerate elements (rest volume below 1e-12 of the
+    mean) raise ValueError.
     """
     rest_m = np.asarray(rest_m, dtype=float)
     if rest_m.ndim != 2 or rest_m.shape[1] != 3:
         raise ValueError(f"rest_m must be (N, 3), got {rest_m.shape}")
     tets = np.asarray(tets, dtype=np.int64)
-    if tets.ndim != 2 or tets.shape[1] != 4 or tets.shape[0] == 0:
-        raise ValueError(f"tets must be (T, 4) with T > 0, got {tets.shape}")
+    if tets.ndim != 2 or tets.shape[1] not in (4, 10) or tets.shape[0] == 0:
+        raise ValueError(f"tets must be (T, 4) or (T, 10) with T > 0, got {tets.shape}")
     if tets.min() < 0 or tets.max() >= rest_m.shape[0]:
         raise ValueError("tets index outside the node array")
-    tets = orient_tets(rest_m, tets)
-    dm = shape_matrix(rest_m, tets)
+    k = tets.shape[1]
+    if k == 4:
+        tets = orient_tets(rest_m, tets)
+    dm = shape_matrix(rest_m, tets[:, :4])
     det = np.linalg.det(dm)
     if np.any(det <= 1e-12 * np.mean(np.abs(det))):
-        raise ValueError(f"{int(np.sum(det <= 1e-12 * np.mean(np.abs(det))))} degenerate rest tetrahedra")
+        raise ValueError(f"{int(np.sum(det <= 1e-12 * np.mean(np.abs(det))))} degenerate or inverted rest "
+                         "tetrahedra")
     dm_inv = np.linalg.inv(dm)
     grad = np.empty((tets.shape[0], 4, 3))
     grad[:, :3, :] = dm_inv  # row c of Dm^-1 is the gradient of node c's shape function
     grad[:, 3, :] = -dm_inv.sum(axis=1)
-    dof = (3 * tets[:, :, None] + np.arange(3)[None, None, :]).reshape(-1, 12)
-    rows = np.repeat(dof, 12, axis=1).ravel()
-    cols = np.tile(dof, (1, 12)).ravel()
+    quad = 1
+    weight = det / 6.0
+    if k == 10:
+        quad = GAUSS4_BARYCENTRIC.shape[0]
+        grad = quadratic_gradients(grad, GAUSS4_BARYCENTRIC).reshape(-1, 10, 3)
+        weight = np.repeat(det / 6.0 / quad, quad)
+        dm_inv = None
+    nk = 3 * k
+    dof = (3 * tets[:, :, None] + np.arange(3)[None, None, :]).reshape(-1, nk)
+    rows = np.repeat(dof, nk, axis=1).ravel()
+    cols = np.tile(dof, (1, nk)).ravel()
     t = tets.shape[0]
-    mu = np.broadcast_to(np.asarray(mu_pa, dtype=float), (t,)).copy()
-    lam = np.broadcast_to(np.asarray(lam_pa, dtype=float), (t,)).copy()
+    mu = np.repeat(np.broadcast_to(np.asarray(mu_pa, dtype=float), (t,)), quad)
+    lam = np.repeat(np.broadcast_to(np.asarray(lam_pa, dtype=float), (t,)), quad)
     # CSR pattern once: each COO triplet's slot in the CSR data array
     n = 3 * rest_m.shape[0]
     key = rows * n + cols
@@ -124,18 +183,25 @@ def make_model(rest_m, tets, mu_pa, lam_pa):
     r_u = uniq // n
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(r_u, minlength=n), out=indptr[1:])
-    return TetModel(rest_m, tets, mu, lam, dm_inv, det / 6.0, grad, rows, cols,
-                    indptr, (uniq % n).astype(np.int64), slot.ravel())
+    return TetModel(rest_m, tets, mu, lam, dm_inv, weight, grad, rows, cols,
+                    indptr, (uniq % n).astype(np.int64), slot.ravel(), quad)
 
 
 def with_material(model, mu_pa, lam_pa):
     """The same mesh with new per-element Lamé parameters (no recomputation of geometry)."""
     t = model.tets.shape[0]
-    mu = np.broadcast_to(np.asarray(mu_pa, dtype=float), (t,)).copy()
-    lam = np.broadcast_to(np.asarray(lam_pa, dtype=float), (t,)).copy()
+    mu = np.repeat(np.broadcast_to(np.asarray(mu_pa, dtype=float), (t,)), model.quad)
+    lam = np.repeat(np.broadcast_to(np.asarray(lam_pa, dtype=float), (t,)), model.quad)
     return TetModel(model.rest_m, model.tets, mu, lam, model.dm_inv, model.volume_m3,
                     model.grad, model.rows, model.cols, model.csr_indptr, model.csr_indices,
-                    model.csr_slot)
+                    model.csr_slot, model.quad)
+
+
+def _per_element(model, values):
+    """Sum quadrature-point rows (T quad, ...) into elements (T, ...)."""
+    if model.quad == 1:
+        return values
+    return values.reshape((-1, model.quad) + values.shape[1:]).sum(axis=1)
 
 
 # cof(F)_ij = F_(i+1)(j+1) F_(i+2)(j+2) - F_(i+1)(j+2) F_(i+2)(j+1), indices mod 3, as four
@@ -160,12 +226,16 @@ def cofactor_det(f):
 
 
 def deformation_gradient(model, x):
-    """F = Ds Dm^-1 per element, (T, 3, 3)."""
-    return shape_matrix(x, model.tets) @ model.dm_inv
+    """F per quadrature point, (T quad, 3, 3): Ds Dm^-1 for linear tets, sum_k x_k outer grad_k otherwise."""
+    if model.dm_inv is not None:
+        return shape_matrix(x, model.tets) @ model.dm_inv
+    xe = x[model.tets]  # (T, k, 3)
+    g = model.grad.reshape(xe.shape[0], model.quad, -1, 3)
+    return np.einsum("tkd,tqke->tqde", xe, g).reshape(-1, 3, 3)
 
 
 def jacobians(model, x):
-    """J = det F per element, (T,)."""
+    """J = det F per quadrature point (per element for linear tets), (T quad,)."""
     return cofactor_det(deformation_gradient(model, x))[1]
 
 
@@ -226,13 +296,13 @@ def energy_and_min_jacobian(model, x):
 
 
 def element_forces(model, x):
-    """Per-element nodal forces (T, 4, 3) [N]: f_k = -W P grad_k (eq. 16)."""
+    """Per-element nodal forces (T, k, 3) [N]: f_k = -W P grad_k (eq. 16), summed over quadrature points."""
     p = first_piola(deformation_gradient(model, x), model.mu_pa, model.lam_pa)
-    return -model.volume_m3[:, None, None] * (model.grad @ np.transpose(p, (0, 2, 1)))
+    return _per_element(model, -model.volume_m3[:, None, None] * (model.grad @ np.transpose(p, (0, 2, 1))))
 
 
 def accumulate(model, element_values, n_nodes=None):
-    """Sum per-element nodal vectors (T, 4, 3) into nodes (N, 3) (eq. 19), by bincount."""
+    """Sum per-element nodal vectors (T, k, 3) into nodes (N, 3) (eq. 19), by bincount."""
     n = model.rest_m.shape[0] if n_nodes is None else n_nodes
     idx = model.tets.ravel()
     v = element_values.reshape(-1, 3)
@@ -245,7 +315,7 @@ def forces(model, x):
 
 
 def element_hessians(model, x, project=False):
-    """Element stiffness blocks (T, 12, 12) [N/m], row/column 3 k + a (node k, axis a).
+    """Element stiffness blocks (T, 3k, 3k) [N/m], row/column 3 k + a (node k, axis a).
 
     Contracting the tangent dP/dF with the shape-function gradients g_k gives,
     with h_k = F^-T g_k (rows of G F^-1) and W the rest volume, in closed form::
@@ -254,22 +324,38 @@ def element_hessians(model, x, project=False):
 
     (= W B^T (dP/dF) B; symmetric by construction).  project=True clamps
     negative eigenvalues of every block to zero (projected Newton), which
-    makes the assembled matrix positive semidefinite.
+    makes the assembled matrix positive semidefinite.  Quadratic tets: the
+    sum of these blocks over the element's quadrature points.
     """
     f = deformation_gradient(model, x)
     fit, logj = _kinematics(f)
     t = f.shape[0]
+    nn = model.grad.shape[1]  # nodes per element
     w = model.volume_m3
     g = model.grad
-    h = g @ np.transpose(fit, (0, 2, 1))  # (T, 4, 3): h[t, k] = F^-T g_k
-    hf = h.reshape(t, 12)
-    ke = hf[:, :, None] * (w * model.lam_pa)[:, None, None] * hf[:, None, :]
-    k5 = ke.reshape(t, 4, 3, 4, 3)
+    h = g @ np.transpose(fit, (0, 2, 1))  # (T, k, 3): h[t, k] = F^-T g_k
+    hf = h.reshape(t, 3 * nn)
     hs = ((w * (model.mu_pa - model.lam_pa * logj))[:, None] * hf)
-    # second term from the contiguous outer product o[(l,a),(k,c)] = hs_la h_kc, read transposed
-    o = hs[:, :, None] * hf[:, None, :]
-    k5 += o.reshape(t, 4, 3, 4, 3).transpose(0, 3, 2, 1, 4)
-    gg = modulus_blocks(model, model.mu_pa)
+    if model.quad == 1:
+        ke = hf[:, :, None] * (w * model.lam_pa)[:, None, None] * hf[:, None, :]
+        # second term from the contiguous outer product o[(l,a),(k,c)] = hs_la h_kc, read transposed
+        o = hs[:, :, None] * hf[:, None, :]
+        gg = modulus_blocks(model, model.mu_pa)
+    else:
+        # the sums over an element's quadrature points as batched products (T, 3k, Q) @ (T, Q, 3k):
+        # no per-point (3k)^2 blocks (4x the memory and time of the element blocks)
+        te, q = t // model.quad, model.quad
+        h3 = hf.reshape(te, q, 3 * nn)
+        hl = ((w * model.lam_pa)[:, None] * hf).reshape(te, q, 3 * nn)
+        ke = np.matmul(np.transpose(hl, (0, 2, 1)), h3)
+        o = np.matmul(np.transpose(hs.reshape(te, q, 3 * nn), (0, 2, 1)), h3)
+        g4 = np.transpose(g.reshape(te, q, nn, 3), (0, 2, 1, 3)).reshape(te, nn, 3 * q)
+        gw = g4 * np.repeat((w * model.mu_pa).reshape(te, q), 3, axis=1)[:, None, :]
+        gg = np.matmul(gw, np.transpose(g4, (0, 2, 1)))
+        gg = 0.5 * (gg + np.transpose(gg, (0, 2, 1)))
+        t = te
+    k5 = ke.reshape(t, nn, 3, nn, 3)
+    k5 += o.reshape(t, nn, 3, nn, 3).transpose(0, 3, 2, 1, 4)
     for a in range(3):
         k5[:, :, a, :, a] += gg
     if project:
@@ -313,7 +399,8 @@ def definiteness_correction(model, x, margin=1e-3):
     c < 0 (volume stretched beyond e^(mu/lambda)) the bound is mu - |c| / sigma_3^2
     on all modes and the correction is isotropic, W s (g_k . g_l) d_ac.
     s is scaled by 1 + margin against round-off.  Only elements that need a
-    correction are returned.  Used by ``newton`` when K is not definite: far
+    correction are returned (quadratic tets: one block per quadrature point
+    that needs one, with its element's index; an element may appear more than once).  Used by ``newton`` when K is not definite: far
     cheaper than per-element eigen-projection, and unlike a uniform
     Levenberg-Marquardt shift it does not stiffen the rest of the mesh.
     """
@@ -332,21 +419,23 @@ def definiteness_correction(model, x, margin=1e-3):
 
     # the twist term for every corrected element (coefficient 0 for the isotropic ones): one
     # contiguous outer product o[(l,a),(k,c)] = r_la r_kc, copied transposed into the blocks
+    nn = model.grad.shape[1]
     r = model.grad[idx] @ np.transpose(polar_rotation(f[idx]), (0, 2, 1))  # r[e, k] = R g_k
-    rf = r.reshape(-1, 12)
+    rf = r.reshape(-1, 3 * nn)
     o = rf[:, :, None] * (np.where(twist, -0.5 * w, 0.0)[:, None] * rf)[:, None, :]
-    blocks = np.ascontiguousarray(o.reshape(-1, 4, 3, 4, 3).transpose(0, 3, 2, 1, 4))
+    blocks = np.ascontiguousarray(o.reshape(-1, nn, 3, nn, 3).transpose(0, 3, 2, 1, 4))
     gg = modulus_blocks(model, np.where(twist, 0.5, 1.0) * shift[idx], idx)
     for a in range(3):
         blocks[:, :, a, :, a] += gg
-    return idx, blocks.reshape(-1, 12, 12)
+    return idx // model.quad, blocks.reshape(-1, 3 * nn, 3 * nn)
 
 
 def modulus_blocks(model, modulus_pa, elements=None):
-    """Per-element (m, 4, 4) blocks W m (g_k . g_l) [N/m] for a modulus m [Pa] per element.
+    """Per-row (m, k, k) blocks W m (g_k . g_l) [N/m] for a modulus m [Pa] per row.
 
     Times I_3 (node k axis a with node l axis a) they are the stiffness term
-    mu (g_k . g_l) d_ac of ``element_hessians``; elements: subset (default all).
+    mu (g_k . g_l) d_ac of ``element_hessians``; elements: subset of the model's
+    rows (quadrature points; elements for linear tets), default all.
     """
     sel = slice(None) if elements is None else elements
     g = model.grad[sel]

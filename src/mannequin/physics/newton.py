@@ -103,7 +103,7 @@ class FreeSystem:
     """Free-free stiffness K_ff of one mesh for one set of free dofs, in a fixed pattern.
 
     The lower triangle of K_ff is assembled straight from the element blocks
-    (T, 12, 12) into CSC order by one bincount over precomputed slots, and
+    (T, 3k, 3k) into CSC order by one bincount over precomputed slots, and
     the CHOLMOD symbolic analysis of that pattern is done once
     (``linsolve.SpdFactor``): a Newton iteration only refactorises numerically.
     ``coupling`` is K_fc dx_c, the free rows of K times the constrained part of dx,
@@ -133,7 +133,8 @@ class FreeSystem:
         self.pattern = sp.csc_matrix((np.ones(nnz), rows, indptr), shape=(nf, nf))
         self.diag = np.flatnonzero(rows == cols)
         self.factor = linsolve.SpdFactor(self.pattern) if nf else None
-        dof_e = (3 * model.tets[:, :, None] + np.arange(3)).reshape(-1, 12)
+        self._nk = 3 * model.tets.shape[1]  # dofs per element
+        dof_e = (3 * model.tets[:, :, None] + np.arange(3)).reshape(-1, self._nk)
         constrained = pos < 0
         self._dof_e = dof_e
         self._touches = constrained[dof_e].any(axis=1)  # element has a constrained dof
@@ -142,18 +143,18 @@ class FreeSystem:
         self.cholmod = linsolve.HAVE_CHOLMOD  # backend the factor was built with
 
     def assemble(self, element_blocks):
-        """Lower-triangle CSC values (nnz,) of K_ff from element blocks (T, 12, 12)."""
+        """Lower-triangle CSC values (nnz,) of K_ff from element blocks (T, 3k, 3k)."""
         return np.bincount(self.slot, weights=element_blocks.reshape(-1), minlength=self.nnz + 1)[:self.nnz]
 
     def assemble_elements(self, elements, blocks):
-        """Lower-triangle CSC values of the stiffness of ``blocks`` (m, 12, 12) on ``elements`` (m,)."""
-        slots = self.slot.reshape(-1, 144)[elements]
+        """Lower-triangle CSC values of the stiffness of ``blocks`` (m, 3k, 3k) on ``elements`` (m,)."""
+        slots = self.slot.reshape(-1, self._nk**2)[elements]
         return np.bincount(slots.ravel(), weights=blocks.reshape(-1), minlength=self.nnz + 1)[:self.nnz]
 
     def coupling(self, element_blocks, dx, elements=None):
         """(K dx_c)[fdof] (nf,) for the constrained part dx_c of dx (3 N,) (free entries ignored).
 
-        element_blocks: (T, 12, 12) for every element, or (m, 12, 12) for ``elements`` (m,).
+        element_blocks: (T, 3k, 3k) for every element, or (m, 3k, 3k) for ``elements`` (m,).
         """
         if elements is None:
             sel, blocks = self._ctets, element_blocks[self._ctets]

@@ -42,6 +42,8 @@ DEFAULTS = {
     "reference_skin_resolution": "standard",
     "skin_layers": 1,                  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
     "reference_skin_layers": 2,        # the same, reference mesh
+    "element_order": 1,                # 1: linear tets, 2: quadratic (10-node) tets on the same mesh, standard
+    "reference_element_order": 1,      # the same, reference mesh
     "resolution_m": 0.016,             # in-plane element size of the standard mesh
     "reference_resolution_m": 0.012,   # finest mesh, reference level
     "default_tolerance_m": 0.015,
@@ -100,6 +102,17 @@ def build_scene(kind, resolution_m):
     raise ValueError(f"unknown scene {kind!r}: expected 'square' or 'shoulder_like'")
 
 
+def with_element_order(scene, order):
+    """``scene`` with linear (1) or quadratic (2, ``quadratic.quadratic_scene``) tetrahedra."""
+    if order not in (1, 2) or int(order) != order:
+        raise ValueError(f"element order must be 1 or 2, got {order!r}")
+    if int(order) == 1:
+        return scene
+    from .quadratic import quadratic_scene
+
+    return quadratic_scene(scene)
+
+
 class Predictor:
     """Deformation predictor over a standard scene and a (lazily built) reference scene.
 
@@ -145,9 +158,9 @@ class Predictor:
             robot = load_robot()
             return cls.from_skin(build_skin(p["skin_resolution"]), robot, p,
                                  reference_skin=build_skin(p["reference_skin_resolution"]))
-        scene = build_scene(kind, float(p["resolution_m"]))
-        ref_res = float(p["reference_resolution_m"])
-        return cls(scene, lambda: build_scene(kind, ref_res), p)
+        scene = with_element_order(build_scene(kind, float(p["resolution_m"])), p["element_order"])
+        ref_res, ref_order = float(p["reference_resolution_m"]), p["reference_element_order"]
+        return cls(scene, lambda: with_element_order(build_scene(kind, ref_res), ref_order), p)
 
     @classmethod
     def from_skin(cls, skin, robot, params=None, reference_skin=None):
@@ -161,9 +174,11 @@ class Predictor:
         p = dict(params or {})
         layers = int(p.get("skin_layers", DEFAULTS["skin_layers"]))
         ref_layers = int(p.get("reference_skin_layers", DEFAULTS["reference_skin_layers"]))
-        scene = scene_from_skin(skin, robot, skin_layers=layers)
-        ref = None if reference_skin is None else (lambda: scene_from_skin(reference_skin, robot,
-                                                                           skin_layers=ref_layers))
+        order = p.get("element_order", DEFAULTS["element_order"])
+        ref_order = p.get("reference_element_order", DEFAULTS["reference_element_order"])
+        scene = with_element_order(scene_from_skin(skin, robot, skin_layers=layers), order)
+        ref = None if reference_skin is None else (
+            lambda: with_element_order(scene_from_skin(reference_skin, robot, skin_layers=ref_layers), ref_order))
         p.setdefault("scene", "skin")
         return cls(scene, ref, p)
 
