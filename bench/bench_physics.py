@@ -91,11 +91,12 @@ def _builder(kind):
 
 
 def skin_knobs():
-    """The Laplacian and mesh knobs as the node runs them on the skin (config/deformation_predictor.yaml)."""
+    """The Laplacian, mesh and method knobs as the node runs them on the skin (config/deformation_predictor.yaml)."""
     from mannequin.config import node_parameters
 
     cfg = node_parameters("deformation_predictor.yaml", "deformation_predictor")
-    return {k: cfg[k] for k in ("asap_iterations", "skin_layers") if k in cfg}
+    return {k: cfg[k] for k in ("asap_iterations", "skin_layers", "element_order", "coupled_method",
+                                "fem_pass_newton_iterations") if k in cfg}
 
 
 LEVELS = ("laplacian", "fem_pass", "coupled", "coupled_monolithic")
@@ -103,11 +104,11 @@ LEVELS = ("laplacian", "fem_pass", "coupled", "coupled_monolithic")
 
 def _predict(pred, q, pr, level):
     if level == "coupled_monolithic":
-        pred.params["coupled_method"] = "monolithic"
+        method, pred.params["coupled_method"] = pred.params["coupled_method"], "monolithic"
         try:
             return pred.predict(q, pr, fidelity="coupled")
         finally:
-            pred.params["coupled_method"] = "partitioned"
+            pred.params["coupled_method"] = method
     return pred.predict(q, pr, fidelity=level)
 
 

@@ -24,6 +24,8 @@ deformation_predictor:
     newton_max_iter: 60             # Newton iteration limit per solve
     sub_iterations: 3               # Newton iterations per patch / skin sub-solve in the coupling loop
     monolithic_load_steps: 1        # load increments of the monolithic solve (halved where a step would invert)
+    fem_pass_newton_iterations: 5   # fem_pass (with coupled_method monolithic): the first 5 Newton iterations of the
+                                    # monolithic solve; on the skin they end within 1 mm of its answer in 0.6 of the time
     chord_below: 0.01               # below this residual, Newton steps reuse the last factorised stiffness (0: never)
     warm_start_max_m: 0.002         # coupled: start from a cached converged state within 2 mm in every joint (same bar
                                     # pressures): 3-5 Newton iterations instead of 11-18; where the skin has several

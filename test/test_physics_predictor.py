@@ -85,6 +85,27 @@ def test_laplacian_is_blind_to_jamming_and_fem_pass_is_between(square, shapes):
     assert err_one < err_lap
 
 
+def test_monolithic_fem_pass_is_the_solve_cut_at_its_budget(square, shapes):
+    """fem_pass with coupled_method monolithic: its budget of Newton iterations from the same start
+    as the converged solve; a budget the solve does not need gives the converged answer itself."""
+    p = Predictor(square.scene, reference_scene=square.scene,
+                  params={"scene": "square", "coupled_method": "monolithic", "fem_pass_newton_iterations": 2})
+    full = p.predict(PUSH, {"bar_x": JAM}, fidelity="coupled")
+    assert full.converged and full.iterations > 3
+    cut = p.predict(PUSH, {"bar_x": JAM}, fidelity="fem_pass")
+    assert cut.converged and cut.iterations == 2 and "2 Newton iterations" in cut.reason  # the pass completed
+    assert cut.residual > 10 * full.residual
+    lap = p.predict(PUSH, {"bar_x": JAM}, fidelity="laplacian")
+    err_cut = np.abs(cut.skin_vertices - full.skin_vertices).max()
+    assert 0 < err_cut < np.abs(lap.skin_vertices - full.skin_vertices).max()
+    p.params["fem_pass_newton_iterations"] = 200
+    whole = p.predict(PUSH, {"bar_x": JAM}, fidelity="fem_pass")
+    assert whole.iterations == full.iterations and np.array_equal(whole.skin_vertices, full.skin_vertices)
+    p.params["fem_pass_newton_iterations"] = 0
+    with pytest.raises(ValueError, match="fem_pass_newton_iterations must be >= 1"):
+        p.predict(PUSH, None, fidelity="fem_pass")
+
+
 def test_refinement_converges():
     # monolithic solve of the jammed-bar_x case on three meshes: successive changes shrink
     probes = np.array([[0.03, 0.0], [0.0, 0.03], [0.04, 0.0], [0.02, 0.02], [0.0, 0.04]])  # nodes of all three grids

@@ -55,6 +55,7 @@ _DESCRIPTIONS = {
     "newton_max_iter": "Newton iteration limit per solve",
     "sub_iterations": "Newton iterations per patch/skin sub-solve inside the coupling loop",
     "monolithic_load_steps": "load increments of the monolithic solve (halved where a step would invert)",
+    "fem_pass_newton_iterations": "fem_pass with coupled_method monolithic: Newton iterations of the pass",
     "chord_below": "below this relative residual Newton reuses the last factorised stiffness (0: never)",
     "warm_start_max_m": "coupled (monolithic): start Newton from a cached converged state within this distance "
                         "in every joint, same bar pressures [m] (0: always from the Laplacian start or rest)",
@@ -80,6 +81,7 @@ _DESCRIPTIONS = {
 }
 #: parameters that may change while running (the mesh and its factorisation may not)
 _RUNTIME = {"default_tolerance_m", "coupling_tolerance_m", "max_couplings", "coupled_method", "newton_tol",
+            "fem_pass_newton_iterations",
             "newton_max_iter", "sub_iterations", "warm_start_max_m", "warm_start_cache", "expected_error_laplacian_m",
             "expected_error_fem_pass_m", "expected_error_coupled_m", "expected_time_laplacian_s",
             "expected_time_fem_pass_s", "expected_time_coupled_s", "expected_time_reference_s", "marker_color_rgba"}

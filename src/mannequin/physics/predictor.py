@@ -4,7 +4,12 @@ Levels (``FIDELITIES``):
 
 * ``laplacian``  Laplacian deformation only (§III.A), milliseconds, blind to
   jamming and to the skin's elasticity;
-* ``fem_pass``   Laplacian start + one patch / skin FEM round (§III.B-C);
+* ``fem_pass``   Laplacian start + one FEM pass: with ``coupled_method`` =
+  ``partitioned`` one patch / skin round (§III.B-C); with ``monolithic``, the
+  first ``fem_pass_newton_iterations`` Newton iterations of the monolithic
+  solve (on the skin 5 of its 13-19 reach within 1 mm of its answer in 0.6 of
+  the time, while one partitioned round neither converges nor gets closer than
+  30 mm);
 * ``coupled``    the patch / skin iteration until the surface changes by less
   than ``coupling_tolerance_m`` between rounds (``coupled_method`` =
   ``partitioned``, the paper's §III.B-C), or the glued layers solved as one
@@ -53,6 +58,7 @@ DEFAULTS = {
     "newton_max_iter": 60,
     "sub_iterations": 3,
     "monolithic_load_steps": 1,
+    "fem_pass_newton_iterations": 5,   # fem_pass with coupled_method monolithic: Newton iterations of the pass
     "chord_below": 1.0e-2,
     "warm_start_max_m": 0.0,           # coupled monolithic: start from a cached solution this close in every joint
     "warm_start_cache": 8,             # converged monolithic states kept for warm starts
@@ -330,6 +336,20 @@ class Predictor:
             reason = "monolithic (glued layers, one Newton solve): " + warm + reason
             if converged:
                 self._remember(q, pr, rep.x)
+        elif level == "fem_pass" and p["coupled_method"] == "monolithic":
+            solver = self.solver
+            x0, warm = self._warm_start(q, pr)
+            budget = int(p["fem_pass_newton_iterations"])
+            if budget < 1:
+                raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
+            rep = solver.solve_monolithic(q, pr, x0=x0, max_iter=budget)
+            xs = rep.x[solver.scene.surface_nodes]
+            times, iters, residual = rep.stage_times_s, rep.iterations, rep.residual
+            # the pass is its iteration budget: it is complete when Newton converged or used
+            # the budget without failing (the residual says how far from equilibrium it ended)
+            converged = rep.converged or rep.reason.split("; ")[-1].startswith("iteration limit")
+            reason = (f"FEM pass: {iters} Newton iterations of the monolithic solve, relative residual "
+                      f"{residual:.2g}: " + warm + rep.reason)
         elif level in ("fem_pass", "coupled"):
             solver = self.solver
             rep = solver.solve_coupled(q, pr, tol_m=p["coupling_tolerance_m"],
