@@ -402,6 +402,67 @@ def coupled_timing(resolution="coarse", follow_ups=2, step_m=0.001):
     return rows
 
 
+def refinement_study(resolutions=("coarse", "standard", "fine"), cases=None):
+    """The converged coupled level (config knobs) on successive midpoint subdivisions of the skin.
+
+    Each mesh's vertices start with the coarser one's (``geometry.skin``), so besides the
+    Hausdorff distance to the finest mesh the same material points are compared: median,
+    p95 and max of their distance [m].  Rows: resolution, case, vertices, time, Newton
+    iterations, and those errors against the finest mesh.
+    """
+    make = _builder("skin")
+    cases = skin_cases() if cases is None else cases
+    sols = {}
+    for res in resolutions:
+        pred = make(res)
+        for name, q, pr in cases:
+            q = q(pred) if callable(q) else q
+            t = time.perf_counter()
+            p = _predict(pred, q, pr, "coupled_monolithic")
+            sols[res, name] = (p, time.perf_counter() - t)
+            print(f"  refinement {res} {name}: {p.skin_vertices.shape[0]} vertices, {sols[res, name][1]:.1f} s, "
+                  f"{p.iterations} Newton iterations, converged={p.converged}", flush=True)
+        del pred
+    finest = resolutions[-1]
+    rows = []
+    for res in resolutions:
+        for name, _, _ in cases:
+            p, dt = sols[res, name]
+            f = sols[finest, name][0]
+            n = p.skin_vertices.shape[0]
+            d = np.linalg.norm(p.skin_vertices - f.skin_vertices[:n], axis=1)
+            rows.append(dict(resolution=res, case=name, vertices=n, time_s=dt, newton_iterations=p.iterations,
+                             converged=p.converged,
+                             hausdorff_to_finest_m=surface_hausdorff_m(p.skin_vertices, p.faces, f.skin_vertices,
+                                                                       f.faces),
+                             median_to_finest_m=float(np.median(d)), p95_to_finest_m=float(np.percentile(d, 95)),
+                             max_to_finest_m=float(d.max())))
+    return rows
+
+
+def plot_refinement(path, rows):
+    plt = pyplot()
+    fig, (ax, at) = plt.subplots(1, 2, figsize=(10, 4))
+    coarser = [r for r in rows if r["hausdorff_to_finest_m"] > 0]
+    for name in dict.fromkeys(r["case"] for r in coarser):
+        sel = [r for r in coarser if r["case"] == name]
+        n = [r["vertices"] for r in sel]
+        for key, style in (("hausdorff_to_finest_m", "o-"), ("p95_to_finest_m", "s--"), ("median_to_finest_m", "^:")):
+            ax.loglog(n, [r[key] * 1e3 for r in sel], style, label=f"{name} {key.split('_')[0]}")
+    ax.axhline(0.5, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("skin vertices")
+    ax.set_ylabel("distance to the finest mesh [mm]")
+    ax.set_title("coupled level under refinement")
+    ax.legend(fontsize=6)
+    for name in dict.fromkeys(r["case"] for r in rows):
+        sel = [r for r in rows if r["case"] == name]
+        at.loglog([r["vertices"] for r in sel], [r["time_s"] for r in sel], "o-", label=name)
+    at.set_xlabel("skin vertices")
+    at.set_ylabel("wall time per prediction [s]")
+    at.legend(fontsize=7)
+    save(fig, path, dpi=120)
+
+
 def goal_lines(lap_rows, coupled_rows):
     """One line per issue-4 timing goal, for quoting."""
     lines = []
@@ -466,9 +527,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="bench_physics")
     ap.add_argument("--out", default="results/bench")
     ap.add_argument("--quick", action="store_true", help="coarse meshes only (smoke run)")
-    ap.add_argument("--sections", default="laplacian,goals,skfem,scaling,square,shoulder,skin",
-                    help="comma list of: laplacian, goals, skfem, scaling, square, shoulder, skin "
-                         "(goals: the issue-4 timings alone, real skin)")
+    ap.add_argument("--sections", default="laplacian,goals,skfem,scaling,square,shoulder,skin,refinement",
+                    help="comma list of: laplacian, goals, skfem, scaling, square, shoulder, skin, refinement "
+                         "(goals: the issue-4 timings alone, real skin; refinement: the converged level on the "
+                         "coarse, standard and fine skin, about 10 min)")
     args = ap.parse_args(argv)
     sections = set(args.sections.split(","))
     out = Path(args.out)
@@ -530,6 +592,17 @@ def main(argv=None):
                                        levels=("laplacian", "fem_pass", "coupled_monolithic"))
         except Exception as exc:  # noqa: BLE001 - report, keep the other results
             print(f"  real skin section failed: {exc!r}", flush=True)
+    if have_skin and "refinement" in sections:
+        print("refinement (real skin, converged coupled level):", flush=True)
+        ref_rows = refinement_study(("coarse", "standard") if quick else ("coarse", "standard", "fine"),
+                                    skin_cases(0 if quick else 2))
+        _write_csv(out / "physics_refinement_skin.csv", ref_rows)
+        plot_refinement(out / "physics_refinement_skin.png", ref_rows)
+        for r in ref_rows:
+            if r["hausdorff_to_finest_m"] > 0:
+                print(f"  refinement {r['resolution']:8s} {r['case']:14s} to finest: Hausdorff "
+                      f"{r['hausdorff_to_finest_m'] * 1e3:.2f} mm, same points median {r['median_to_finest_m'] * 1e3:.2f} "
+                      f"p95 {r['p95_to_finest_m'] * 1e3:.2f} max {r['max_to_finest_m'] * 1e3:.2f} mm", flush=True)
     fid = fid + skin_rows
     # one CSV per scene (a run of some sections keeps the others' files), plus the union
     for kind in sorted({r["scene"] for r in fid}):

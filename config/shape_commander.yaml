@@ -7,7 +7,8 @@ shape_commander:
     planner.method: lsq                 # lsq | per_patch (paper eq. 11)
     planner.refine_fidelity: laplacian  # predictor level that refines a plan: laplacian | fem_pass | coupled
                                         # (coupled, warm-started, with 2 polish steps: achieved p95 0-3.7 mm lower on 4
-                                        # population bodies, median 19.8 vs 23.2 mm, but ~55 s a plan instead of ~2 s)
+                                        # population bodies, median 19.8 vs 23.2 mm, but ~55 s a plan instead of ~2 s,
+                                        # measured with two skin layers: one halves the solve time)
     planner.icp_iterations: 6
     planner.refine_iterations: 2
     planner.point_to_point_weight: 0.0   # closest-point term biases bumps; point-to-plane converges in ~5 iterations

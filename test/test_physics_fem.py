@@ -10,8 +10,12 @@ from mannequin.physics import materials as mat
 MU = mat.SKIN_MU_PA
 
 
-def _cube(div=2, size=0.01, ratio=20.0):
+def _cube(div=2, size=0.01, ratio=20.0, order=1):
     nodes, tets = meshing.box_mesh((size, size, size), (div, div, div))
+    if order == 2:  # 10-node tets on the same cells
+        from mannequin.physics.quadratic import edge_midpoints
+
+        nodes, tets, _ = edge_midpoints(nodes, nh.orient_tets(nodes, tets))
     return nh.make_model(nodes, tets, MU, ratio * MU)
 
 
@@ -21,10 +25,11 @@ def _rotation(axis, angle):
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
-def test_forces_are_minus_energy_gradient():
-    m = _cube()
+@pytest.mark.parametrize("order", [1, 2])
+def test_forces_are_minus_energy_gradient(order):
+    m = _cube(order=order)
     rng = np.random.default_rng(0)
-    x = m.rest_m + 4e-4 * rng.standard_normal(m.rest_m.shape)
+    x = m.rest_m + 4e-4 / order**2 * rng.standard_normal(m.rest_m.shape)  # midpoint nodes: half the spacing
     f = nh.forces(m, x)
     eps = 1e-8
     g = np.zeros_like(x)
@@ -37,10 +42,11 @@ def test_forces_are_minus_energy_gradient():
     assert np.abs(g + f).max() < 1e-5 * np.abs(f).max()
 
 
-def test_hessian_matches_finite_difference_of_forces():
-    m = _cube()
+@pytest.mark.parametrize("order", [1, 2])
+def test_hessian_matches_finite_difference_of_forces(order):
+    m = _cube(order=order)
     rng = np.random.default_rng(1)
-    x = m.rest_m + 4e-4 * rng.standard_normal(m.rest_m.shape)
+    x = m.rest_m + 4e-4 / order**2 * rng.standard_normal(m.rest_m.shape)  # midpoint nodes: half the spacing
     h = nh.hessian(m, x).toarray()
     eps = 1e-8
     hn = np.zeros_like(h)

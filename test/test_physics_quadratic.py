@@ -1,4 +1,5 @@
-"""Quadratic (10-node) tetrahedra: derivatives, exactness, bending without shear locking, scenes."""
+"""Quadratic (10-node) tetrahedra: shape functions, exactness, bending without shear locking, scenes
+(forces and Hessian against finite differences: test_physics_fem.py, both element orders)."""
 
 import numpy as np
 import pytest
@@ -27,27 +28,6 @@ def test_shape_functions_partition_unity_and_reproduce_linear_fields():
     f = np.einsum("tkd,tke->tde", (m.rest_m @ a.T)[np.repeat(m.tets, 4, axis=0)], g)
     assert np.allclose(f, a, atol=1e-12)  # the gradient of an affine field, at every quadrature point
     assert np.isclose(m.element_volume_m3.sum(), 1e-6, rtol=1e-12)
-
-
-def test_forces_are_minus_energy_gradient_and_hessian_its_derivative():
-    m = _cube10()
-    rng = np.random.default_rng(0)
-    x = m.rest_m + 3e-4 * rng.standard_normal(m.rest_m.shape)
-    f = nh.forces(m, x)
-    h = nh.hessian(m, x).toarray()
-    eps = 1e-8
-    g = np.zeros_like(x)
-    hn = np.zeros_like(h)
-    for i in range(x.shape[0]):
-        for a in range(3):
-            xp, xm = x.copy(), x.copy()
-            xp[i, a] += eps
-            xm[i, a] -= eps
-            g[i, a] = (nh.energy(m, xp) - nh.energy(m, xm)) / (2 * eps)
-            hn[:, 3 * i + a] = -((nh.forces(m, xp) - nh.forces(m, xm)) / (2 * eps)).ravel()
-    assert np.abs(g + f).max() < 1e-5 * np.abs(f).max()
-    assert np.abs(h - hn).max() < 1e-5 * np.abs(h).max()
-    assert np.abs(h - h.T).max() < 1e-9 * np.abs(h).max()
 
 
 def test_definiteness_correction_makes_every_quadrature_block_definite():
