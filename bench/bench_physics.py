@@ -443,7 +443,8 @@ def refinement_study(resolutions=("coarse", "standard", "fine"), cases=None):
 def plot_refinement(path, rows):
     plt = pyplot()
     fig, (ax, at) = plt.subplots(1, 2, figsize=(10, 4))
-    coarser = [r for r in rows if r["hausdorff_to_finest_m"] > 0]
+    finest = rows[-1]["resolution"]
+    coarser = [r for r in rows if r["resolution"] != finest]
     for name in dict.fromkeys(r["case"] for r in coarser):
         sel = [r for r in coarser if r["case"] == name]
         n = [r["vertices"] for r in sel]
@@ -599,7 +600,7 @@ def main(argv=None):
         _write_csv(out / "physics_refinement_skin.csv", ref_rows)
         plot_refinement(out / "physics_refinement_skin.png", ref_rows)
         for r in ref_rows:
-            if r["hausdorff_to_finest_m"] > 0:
+            if r["resolution"] != ref_rows[-1]["resolution"]:
                 print(f"  refinement {r['resolution']:8s} {r['case']:14s} to finest: Hausdorff "
                       f"{r['hausdorff_to_finest_m'] * 1e3:.2f} mm, same points median {r['median_to_finest_m'] * 1e3:.2f} "
                       f"p95 {r['p95_to_finest_m'] * 1e3:.2f} max {r['max_to_finest_m'] * 1e3:.2f} mm", flush=True)
