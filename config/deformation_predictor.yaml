@@ -28,7 +28,8 @@ deformation_predictor:
     sub_iterations: 3               # Newton iterations per patch / skin sub-solve in the coupling loop
     monolithic_load_steps: 1        # load increments of the monolithic solve (halved where a step would invert)
     fem_pass_newton_iterations: 5   # fem_pass (with coupled_method monolithic): the first 5 Newton iterations of the
-                                    # monolithic solve; on the skin they end within 1 mm of its answer in 0.6 of the time
+                                    # monolithic solve; on the skin they end 0.01-0.03 mm median, 2-8 mm at most from its
+                                    # answer, and as far from the reference, in half the time
     chord_below: 0.01               # below this residual, Newton steps reuse the last factorised stiffness (0: never)
     warm_start_max_m: 0.002         # coupled: start from a cached converged state within 2 mm in every joint (same bar
                                     # pressures): 3-5 Newton iterations instead of 11-18; where the skin has several

@@ -7,9 +7,9 @@ Levels (``FIDELITIES``):
 * ``fem_pass``   Laplacian start + one FEM pass: with ``coupled_method`` =
   ``partitioned`` one patch / skin round (§III.B-C); with ``monolithic``, the
   first ``fem_pass_newton_iterations`` Newton iterations of the monolithic
-  solve (on the skin 5 of its 13-19 reach within 1 mm of its answer in 0.6 of
-  the time, while one partitioned round neither converges nor gets closer than
-  30 mm);
+  solve (on the skin 5 of its 13-31 end 0.01-0.03 mm median and 2-8 mm at most
+  from its answer, as far from the reference as it is, in half the time; one
+  partitioned round neither converges nor gets closer than 27 mm);
 * ``coupled``    the patch / skin iteration until the surface changes by less
   than ``coupling_tolerance_m`` between rounds (``coupled_method`` =
   ``partitioned``, the paper's §III.B-C), or the glued layers solved as one

@@ -7,7 +7,7 @@ normals (the construction of ``geometry.skin.tet_layer``), with
 * skin: depth 0 .. 1.5 mm, ``skin_layers`` elements through the thickness.  One
   is the predictor's standard: on the coarse skin, one and two layers give the same
   surface to 0.02 mm median and the same Hausdorff distance to the reference (two
-  layers on the standard skin) to 0.2 mm, at 0.66 of the elements and 0.6 of the
+  layers on the standard skin) to 0.2 mm, at 0.67 of the elements and under half the
   time per solve (``make bench`` physics_fidelity_skin.csv: the knob is swept there);
   the reference keeps two;
 * patch p: depth 1.5 .. 3.0 mm under the skin faces labelled p (``skin.face_patch``;
