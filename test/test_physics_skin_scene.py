@@ -160,3 +160,26 @@ def test_bar_modulus_scales_with_its_cover(scene):
         mu_expected, lam_expected = mat.lame_from_youngs(e_pa * scene.bar_cover[cells])
         assert np.allclose(mu[cells], mu_expected, rtol=1e-12) and np.allclose(lam[cells], lam_expected, rtol=1e-12)
     assert np.any(scene.bar_cover[scene.body == BAR] < 1)  # the sheet's bars do cut cells
+
+
+def test_rectangle_cover_ignores_the_far_side_of_a_wrapped_surface():
+    """A tube of radius 20 mm around the x axis: the 60 x 20 mm rectangle on its top (normal +z)
+    projects the bottom faces into itself too; only the top counts."""
+    from mannequin.physics.skin_scene import rectangle_cover
+
+    angles = np.linspace(0, 2 * np.pi, 25)[:-1]
+    xs = np.linspace(-0.05, 0.05, 11)
+    ring = np.c_[np.zeros_like(angles), 0.02 * np.sin(angles), 0.02 * np.cos(angles)]  # angle 0 on top
+    grid = np.array([[x, y, z] for x in xs for _, y, z in ring]).reshape(len(xs), len(angles), 3)
+    tris = []
+    for i in range(len(xs) - 1):
+        for j in range(len(angles)):
+            a, b = grid[i, j], grid[i, (j + 1) % len(angles)]
+            c, d = grid[i + 1, (j + 1) % len(angles)], grid[i + 1, j]
+            tris += [[a, b, c], [a, c, d]]
+    tris = np.array(tris)
+    cover = rectangle_cover(tris, [0, 0, 0.02], [1.0, 0, 0], [0, 1.0, 0], 0.06, 0.02)
+    c = tris.mean(axis=1)
+    assert cover[c[:, 2] < 0].max() == 0.0  # the bottom half would project into |y| <= 10 mm as well
+    top = (c[:, 2] > 0) & (np.abs(c[:, 0]) < 0.025) & (np.abs(c[:, 1]) < 0.005)
+    assert top.sum() >= 8 and cover[top].min() == 1.0  # the top strip under the rectangle is covered

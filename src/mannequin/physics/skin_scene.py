@@ -47,11 +47,14 @@ _BAR_SAMPLES = 8
 def rectangle_cover(triangles_m, centre_m, along, across, length_m, width_m, k=_BAR_SAMPLES):
     """Fraction (F,) of each triangle (F, 3, 3) [m] inside a rectangle, by k^2 equal sub-triangles.
 
-    The rectangle is length_m x width_m, centred at centre_m, with unit axes
-    ``along`` and ``across``; points are projected on its plane.  A uniform k x k
-    subdivision of a triangle has k^2 sub-triangles of equal area, so the share of
-    their centroids inside is the covered area fraction to within the sub-triangles
-    that the rectangle's border crosses.
+    The rectangle is length_m x width_m, centred at centre_m, with orthonormal axes
+    ``along`` and ``across``; points are projected on its plane, and only points
+    within half its length of that plane count (a patch that wraps around a
+    shoulder would otherwise project its far side into the rectangle: 2x the bar
+    area on patches 13 and 25).  A uniform k x k subdivision of a triangle has k^2
+    sub-triangles of equal area, so the share of their centroids inside is the
+    covered area fraction to within the sub-triangles that the rectangle's border
+    crosses.
     """
     i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
     up = (i + j) <= k - 1                       # upward sub-triangles: centroid (i + 1/3, j + 1/3) / k
@@ -60,8 +63,9 @@ def rectangle_cover(triangles_m, centre_m, along, across, length_m, width_m, k=_
     b = np.r_[j[up] + 1 / 3, j[down] + 2 / 3] / k
     bary = np.c_[1 - a - b, a, b]               # (k^2, 3)
     pts = np.einsum("sk,fkd->fsd", bary, np.asarray(triangles_m, float)) - np.asarray(centre_m, float)
-    inside = (np.abs(pts @ np.asarray(along, float)) <= 0.5 * length_m) & (np.abs(pts @ np.asarray(across, float))
-                                                                           <= 0.5 * width_m)
+    along, across = np.asarray(along, float), np.asarray(across, float)
+    inside = ((np.abs(pts @ along) <= 0.5 * length_m) & (np.abs(pts @ across) <= 0.5 * width_m)
+              & (np.abs(pts @ np.cross(along, across)) <= 0.5 * length_m))
     return inside.mean(axis=1)
 
 
