@@ -12,13 +12,13 @@ deformation_predictor:
     reference_skin_layers: 2
     element_order: 1                # 1 linear tets | 2 quadratic (10-node) tets on the same mesh: they bend without
                                     # shear locking (a 10 mm-cell cantilever: 97% of the beam deflection, linear 2%), but on
-                                    # the skin they take 80-180 s, 2 of 3 bench commands exceed 60 Newton iterations, and
-                                    # the answers (other equilibria: 22 mm apart with 1 or 6 load steps) are 15-22 mm from
-                                    # the reference (make bench physics_fidelity_skin.csv, coarse-P2)
+                                    # the skin none of the 3 bench commands converges in 60 Newton iterations (83-164 s),
+                                    # and the answers (other equilibria: 22 mm apart with 1 or 6 load steps) are 15-22 mm
+                                    # from the reference (make bench physics_fidelity_skin.csv, coarse-P2)
     reference_element_order: 1
     resolution_m: 0.016             # in-plane element size of the standard mesh [m]
     reference_resolution_m: 0.012   # element size of the reference mesh [m]
-    default_tolerance_m: 0.012      # used when a request says tolerance_m = 0 [m] (picks fem_pass on the skin)
+    default_tolerance_m: 0.013      # used when a request says tolerance_m = 0 [m] (picks fem_pass on the skin)
     coupling_tolerance_m: 0.0001    # skin/patch iteration stops below this surface change [m]
     max_couplings: 30               # skin/patch iteration limit
     coupled_method: monolithic      # coupled level: monolithic (glued layers, one Newton solve: the converged limit of the paper's III.B-C iteration, 20x faster on the skin) | partitioned (the iteration itself; did not converge in 30 rounds on the skin)
@@ -43,29 +43,29 @@ deformation_predictor:
     # Calibrated Hausdorff error of each level against the reference [m]: the maximum over the
     # three skin commands of `make bench` physics (every stroke +5 mm with the platforms out
     # 20 mm; two seeded random commands with alternate bars fully jammed), coarse skin with one
-    # skin layer (22,977 tets) against the standard skin (one midpoint subdivision of it: same
-    # rest surface, same patches and 6 mm gap strips; two skin layers, 135,864 tets) solved to
-    # convergence. Coupled: 9.7 / 11.5 / 11.3 mm (two skin layers on the coarse skin: 9.5 / 11.4 /
-    # 11.3 mm), while the same vertices differ by ~0.7 mm median and 2.6-3.9 mm p95: the maximum
+    # skin layer (22,809 tets) against the standard skin (one midpoint subdivision of it: same
+    # rest surface, same patches and 6 mm gap strips; two skin layers, 135,336 tets) solved to
+    # convergence. Coupled: 9.7 / 12.1 / 11.7 mm (two skin layers on the coarse skin: 9.5 / 12.0 /
+    # 11.6 mm), while the same vertices differ by ~0.7 mm median and 2.6-3.9 mm p95: the maximum
     # sits on a few patches (the lowest on the back, far lobes of the large side patches).
-    # fem_pass (5 Newton iterations of the monolithic solve): 10.7 / 11.4 / 11.4 mm, so on this
-    # mesh converging further buys nothing the reference can see. Laplacian: 32.6 / 21.6 / 28.9 mm.
+    # fem_pass (5 Newton iterations of the monolithic solve): 10.7 / 12.0 / 11.7 mm, so on this
+    # mesh converging further buys nothing the reference can see. Laplacian: 32.6 / 21.6 / 29.0 mm.
     # The reference is itself not converged: against the fine skin (two subdivisions, 30,812
-    # vertices, 100-180 s a solve) the standard skin is 6.7-11.4 mm off (make bench
+    # vertices, 100-145 s a solve) the standard skin is 6.9-10.5 mm off (make bench
     # physics_refinement_skin.csv). On the paper's square sample (scene: square, 5 mm vs 2.5 mm):
     # laplacian 0.0105, fem_pass 0.0090 (partitioned), coupled 0.00078.
     expected_error_laplacian_m: 0.0326
-    expected_error_fem_pass_m: 0.0114
-    expected_error_coupled_m: 0.0115
+    expected_error_fem_pass_m: 0.0121
+    expected_error_coupled_m: 0.0121
     # Median wall time per prediction of each level on the same three commands (2-core machine,
     # make bench): the choice takes the least time among the levels meeting a tolerance, so on
-    # the skin a tolerance of 11.4 mm or more gets fem_pass (0.73 s). 0 = unknown.
+    # the skin a tolerance of 12 mm or more gets fem_pass (0.75 s). 0 = unknown.
     # The coupled time is the monolithic solve's from cold (1.2-2.7 s; a warm start takes 0.2-0.4
     # s): set it anew (or 0) with coupled_method partitioned or other skin_layers / element_order.
     expected_time_laplacian_s: 0.007
-    expected_time_fem_pass_s: 0.73
-    expected_time_coupled_s: 1.55
-    expected_time_reference_s: 21.6
+    expected_time_fem_pass_s: 0.75
+    expected_time_coupled_s: 1.49
+    expected_time_reference_s: 21.0
     stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
     stroke_max_m: 0.020
     platform_min_m: 0.0             # platform travel [m] (assumption: 0-70 mm outward each side)
