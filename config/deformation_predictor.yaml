@@ -51,7 +51,7 @@ deformation_predictor:
     # fem_pass (5 Newton iterations of the monolithic solve): 10.7 / 12.0 / 11.7 mm, so on this
     # mesh converging further buys nothing the reference can see. Laplacian: 32.6 / 21.6 / 29.0 mm.
     # The reference is itself not converged: against the fine skin (two subdivisions, 30,812
-    # vertices, 100-145 s a solve) the standard skin is 6.9-10.5 mm off (make bench
+    # vertices, 136-184 s a solve) the standard skin is 6.9-11.6 mm off (make bench
     # physics_refinement_skin.csv). On the paper's square sample (scene: square, 5 mm vs 2.5 mm):
     # laplacian 0.0105, fem_pass 0.0090 (partitioned), coupled 0.00078.
     expected_error_laplacian_m: 0.0326
