@@ -98,8 +98,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--no-achieved", action="store_true", help="skip the simulated scan + registration")
     ap.add_argument("--fidelity", default="laplacian",
-                    help="predictor level refining and judging the plans (fem_pass does not converge on the skin "
-                         "with its 6 mm gap strips and costs ~10 s a prediction)")
+                    help="predictor level refining and judging the plans: laplacian (milliseconds), fem_pass "
+                         "(5 Newton iterations of the monolithic FEM, ~0.75 s a prediction on the skin), coupled")
     ap.add_argument("--bars", default="vented,jammed", help="bar configurations the lsq plan tries")
     args = ap.parse_args(argv)
     out = Path(args.out)

@@ -6,9 +6,9 @@ shape_commander:
     # --- planner (mannequin.planning.planner.LsqOptions) --------------------------------
     planner.method: lsq                 # lsq | per_patch (paper eq. 11)
     planner.refine_fidelity: laplacian  # predictor level that refines a plan: laplacian | fem_pass | coupled
-                                        # (coupled, warm-started, with 2 polish steps: achieved p95 0-3.7 mm lower on 4
-                                        # population bodies, median 19.8 vs 23.2 mm, but ~55 s a plan instead of ~2 s,
-                                        # measured with two skin layers: one halves the solve time)
+                                        # (fem_pass, 5 Newton iterations a prediction: achieved p95 0-5.7 mm lower on 4
+                                        # population bodies, median 19.1 vs 23.6 mm, but 65-105 s a plan instead of ~2 s:
+                                        # `python -m bench.bench_planning --bodies 4 --fidelity fem_pass`)
     planner.icp_iterations: 6
     planner.refine_iterations: 2
     planner.point_to_point_weight: 0.0   # closest-point term biases bumps; point-to-plane converges in ~5 iterations
@@ -17,7 +17,7 @@ shape_commander:
     planner.bar_candidates: [vented, jammed]
     planner.align_rounds: 3             # rigid target-to-skin alignments (the target's pose is free; 0 = fixed)
     planner.per_patch_candidate: true   # also predict the paper's per-patch plan and keep the better one
-    planner.polish_steps: 4             # Gauss-Newton polish of the best plan (~25 predictions a step: cheap at laplacian, ~40 s a step at fem_pass)
+    planner.polish_steps: 4             # Gauss-Newton polish of the best plan (~25 predictions a step: cheap at laplacian, ~20 s a step at fem_pass)
     planner.max_median_distance_m: 0.08 # refuse targets farther than this from the robot (other frame/units)
     predict.fidelity: ""                # level asked of /deformation/predict in the predict stage ("" = by its tolerance)
     # --- robot model the planner uses (physics Predictor; 0 / "" = config/deformation_predictor.yaml)
