@@ -106,6 +106,19 @@ def test_monolithic_fem_pass_is_the_solve_cut_at_its_budget(square, shapes):
         p.predict(PUSH, None, fidelity="fem_pass")
 
 
+def test_fem_pass_that_leaves_the_rods_short_is_not_complete(square):
+    """From rest (what the skin's inverted Laplacian start falls back to), four load steps and a
+    budget of 2 Newton iterations: the pass ends inside the first quarter of the push, with the
+    rods short of their targets, and must not say it completed."""
+    p = Predictor(square.scene, reference_scene=square.scene,
+                  params={"scene": "square", "coupled_method": "monolithic", "fem_pass_newton_iterations": 2,
+                          "monolithic_load_steps": 4})
+    p.solver.admissible_start = lambda q, notes=None: p.scene.nodes_m.copy()
+    cut = p.predict(PUSH, {"bar_x": JAM}, fidelity="fem_pass")
+    assert not cut.converged and "iteration limit" in cut.reason
+    assert cut.max_displacement_m < 0.5 * PUSH[0]
+
+
 def test_refinement_converges():
     # monolithic solve of the jammed-bar_x case on three meshes: successive changes shrink
     probes = np.array([[0.03, 0.0], [0.0, 0.03], [0.04, 0.0], [0.02, 0.02], [0.0, 0.04]])  # nodes of all three grids

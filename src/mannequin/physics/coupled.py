@@ -52,6 +52,9 @@ class SolveReport:
     stage_times_s: dict = field(default_factory=dict)
     couplings: int = 0
     newton_iterations: int = 0
+    #: monolithic solve: stopped by its iteration limit; rods and rim at their targets at the end
+    iteration_limit: bool = False
+    constraints_met: bool = True
 
 
 def tet_materials(scene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_MU):
@@ -226,7 +229,7 @@ class CoupledSolver:
                                   tol=tol or self.newton_tol, chord_below=self.chord_below)
         times["fem"] = time.perf_counter() - t
         return SolveReport(res.x, res.converged, res.iterations, res.residual, "; ".join(notes + [res.reason]),
-                           times, 0, res.iterations)
+                           times, 0, res.iterations, res.iteration_limit, res.constraints_met)
 
     def solve_coupled(self, q, bar_pressure_pa, tol_m=1e-4, max_couplings=30, one_pass=False,
                       x0=None):

@@ -65,6 +65,9 @@ class NewtonResult:
     energy_j: float = float("nan")
     #: per accepted step: relative residual before it, step length alpha, min J after it
     history: list = field(default_factory=list)
+    #: stopped by ``max_iter`` (not by a failure); every Dirichlet target reached at the end
+    iteration_limit: bool = False
+    constraints_met: bool = True
 
 
 def _objective(model, x, f_ext):
@@ -371,7 +374,8 @@ def _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, ma
             continue
         notes.append(f"{why} at load fraction {step_to:.3g}")
         return NewtonResult(x, False, iters, float(residual), "; ".join(notes), steps_done,
-                            _objective(model, x, f_ext), history)
+                            _objective(model, x, f_ext), history, why.startswith("iteration limit"),
+                            bool(np.array_equal(x.ravel()[cdof], targets)))
     notes.append(f"converged in {iters} iterations")
     return NewtonResult(x, True, iters, float(residual), "; ".join(notes), steps_done,
                         _objective(model, x, f_ext), history)

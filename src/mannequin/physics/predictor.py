@@ -326,30 +326,27 @@ class Predictor:
             times = {"laplacian": time.perf_counter() - t0}
             iters, residual, converged = solver.asap_iterations, float("nan"), True
             reason = "Laplacian deformation (direct solve; elasticity and jamming not modelled)"
-        elif level == "coupled" and p["coupled_method"] == "monolithic":
+        elif level in ("fem_pass", "coupled") and p["coupled_method"] == "monolithic":
             solver = self.solver
             x0, warm = self._warm_start(q, pr)
-            rep = solver.solve_monolithic(q, pr, x0=x0)
-            xs = rep.x[solver.scene.surface_nodes]
-            times, iters, residual, converged, reason = (rep.stage_times_s, rep.iterations,
-                                                         rep.residual, rep.converged, rep.reason)
-            reason = "monolithic (glued layers, one Newton solve): " + warm + reason
-            if converged:
-                self._remember(q, pr, rep.x)
-        elif level == "fem_pass" and p["coupled_method"] == "monolithic":
-            solver = self.solver
-            x0, warm = self._warm_start(q, pr)
-            budget = int(p["fem_pass_newton_iterations"])
-            if budget < 1:
-                raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
+            budget = None
+            if level == "fem_pass":
+                budget = int(p["fem_pass_newton_iterations"])
+                if budget < 1:
+                    raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
             rep = solver.solve_monolithic(q, pr, x0=x0, max_iter=budget)
             xs = rep.x[solver.scene.surface_nodes]
-            times, iters, residual = rep.stage_times_s, rep.iterations, rep.residual
-            # the pass is its iteration budget: it is complete when Newton converged or used
-            # the budget without failing (the residual says how far from equilibrium it ended)
-            converged = rep.converged or rep.reason.split("; ")[-1].startswith("iteration limit")
-            reason = (f"FEM pass: {iters} Newton iterations of the monolithic solve, relative residual "
-                      f"{residual:.2g}: " + warm + rep.reason)
+            times, iters, residual, converged = rep.stage_times_s, rep.iterations, rep.residual, rep.converged
+            if level == "coupled":
+                reason = "monolithic (glued layers, one Newton solve): " + warm + rep.reason
+                if converged:
+                    self._remember(q, pr, rep.x)
+            else:
+                # the pass is its iteration budget: complete when Newton converged, or used the
+                # budget with every rod at its target (the residual says how far from equilibrium)
+                converged = converged or (rep.iteration_limit and rep.constraints_met)
+                reason = (f"FEM pass: {iters} Newton iterations of the monolithic solve, relative residual "
+                          f"{residual:.2g}: " + warm + rep.reason)
         elif level in ("fem_pass", "coupled"):
             solver = self.solver
             rep = solver.solve_coupled(q, pr, tol_m=p["coupling_tolerance_m"],
