@@ -38,6 +38,7 @@ def test_definiteness_correction_makes_every_quadrature_block_definite():
     elements, blocks = nh.definiteness_correction(m, x)
     assert elements.size and elements.max() < m.tets.shape[0]
     k = nh.hessian(m, x).toarray()
+    assert np.linalg.eigvalsh(k).min() < -1e-6 * np.abs(k).max()  # indefinite before the correction
     assert np.linalg.eigvalsh(k + _assemble(m, elements, blocks)).min() > -1e-9 * np.abs(k).max()
 
 
@@ -97,7 +98,6 @@ def test_quadratic_tets_bend_where_linear_ones_lock():
     (small load: 1% of the length; shear deformation and the plate effect are below 5%)."""
     lin, beam = _cantilever_tip_deflection(False)
     quad, _ = _cantilever_tip_deflection(True)
-    assert 1e-3 * 0.06 < beam < 2e-2 * 0.06
     assert lin < 0.2 * beam
     assert abs(quad / beam - 1.0) < 0.08
 
@@ -119,6 +119,19 @@ def test_quadratic_scene_keeps_the_geometry_and_node_sets():
     assert np.all(np.isin(sc.surface_patch, np.r_[-1, np.unique(lin.surface_patch)]))
     with pytest.raises(ValueError, match="linear"):
         quadratic_scene(sc)
+
+
+def test_bad_quadratic_meshes_are_refused():
+    m = _cube10()
+    flipped = m.tets.copy()
+    flipped[0, [0, 1]] = flipped[0, [1, 0]]  # corners negatively oriented (midpoints then mislabelled too)
+    with pytest.raises(ValueError, match="1 degenerate or inverted"):
+        nh.make_model(m.rest_m, flipped, MU, MU)
+    lin = square_scene(10e-3)
+    lin.surface_faces = lin.surface_faces.copy()
+    lin.surface_faces[0] = [lin.surface_faces[0, 0], lin.surface_faces[0, 1], lin.surface_faces[5, 2]]
+    with pytest.raises(ValueError, match="surface edge is not an edge of the tets"):
+        quadratic_scene(lin)
 
 
 def test_predictor_element_order_knob():

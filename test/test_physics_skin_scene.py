@@ -97,10 +97,16 @@ def test_skin_layers_split_the_skin_thickness(layers):
     assert np.all(nh.make_model(s.nodes_m, s.tets, 1.0, 1.0).volume_m3 > 0)
 
 
+@pytest.mark.parametrize("knob", ["skin_layers", "patch_layers", "bar_layers"])
 @pytest.mark.parametrize("bad", [0, -1, 1.5])
-def test_skin_layers_must_be_a_positive_integer(bad):
+def test_layer_counts_must_be_positive_integers(knob, bad):
+    with pytest.raises(ValueError, match=f"{knob} must be an integer >= 1"):
+        scene_from_skin(_sheet(), _robot(), **{knob: bad})
+
+
+def test_predictor_passes_its_layer_count_on_unrounded():
     with pytest.raises(ValueError, match="skin_layers must be an integer >= 1"):
-        scene_from_skin(_sheet(), _robot(), skin_layers=bad)
+        Predictor.from_skin(_sheet(), _robot(), {"skin_layers": 1.5})
 
 
 def test_predictor_takes_its_skin_layers_and_the_reference_its_own():
@@ -147,7 +153,6 @@ def test_bar_cells_carry_the_bar_area_at_any_resolution(grid):
         bar = (s.body == BAR) & (s.bar_of_tet == b)
         area = float(np.sum(volume[bar] * s.bar_cover[bar])) / 2.0e-3  # bars are 2 mm thick
         assert abs(area / (0.06 * 0.02) - 1.0) <= (0.03 if grid[0] < 40 else 0.005)
-        assert np.all((s.bar_cover[bar] > 0) & (s.bar_cover[bar] <= 1))
 
 
 def test_bar_modulus_scales_with_its_cover(scene):

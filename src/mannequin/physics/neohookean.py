@@ -385,7 +385,7 @@ def extreme_singular_values(f):
 
 
 def definiteness_correction(model, x, margin=1e-3):
-    """Per-element stiffness corrections that make every element block PSD: (elements (m,), blocks (m, 12, 12)).
+    """Per-element stiffness corrections that make every element block PSD: (elements (m,), blocks (m, 3k, 3k)).
 
     With F = U diag(sigma) V^T and dF = U M V^T the tangent maps M_ij to
     mu M_ij + c M_ji / (sigma_i sigma_j) (+ lambda times a rank-one PSD term on

@@ -110,9 +110,9 @@ def build_scene(kind, resolution_m):
 
 def with_element_order(scene, order):
     """``scene`` with linear (1) or quadratic (2, ``quadratic.quadratic_scene``) tetrahedra."""
-    if order not in (1, 2) or int(order) != order:
+    if isinstance(order, bool) or order not in (1, 2):
         raise ValueError(f"element order must be 1 or 2, got {order!r}")
-    if int(order) == 1:
+    if order == 1:
         return scene
     from .quadratic import quadratic_scene
 
@@ -178,13 +178,11 @@ class Predictor:
         from .skin_scene import scene_from_skin
 
         p = dict(params or {})
-        layers = int(p.get("skin_layers", DEFAULTS["skin_layers"]))
-        ref_layers = int(p.get("reference_skin_layers", DEFAULTS["reference_skin_layers"]))
-        order = p.get("element_order", DEFAULTS["element_order"])
-        ref_order = p.get("reference_element_order", DEFAULTS["reference_element_order"])
-        scene = with_element_order(scene_from_skin(skin, robot, skin_layers=layers), order)
-        ref = None if reference_skin is None else (
-            lambda: with_element_order(scene_from_skin(reference_skin, robot, skin_layers=ref_layers), ref_order))
+        k = {**DEFAULTS, **p}  # scene_from_skin / with_element_order validate the knobs
+        scene = with_element_order(scene_from_skin(skin, robot, skin_layers=k["skin_layers"]), k["element_order"])
+        ref = None if reference_skin is None else (lambda: with_element_order(
+            scene_from_skin(reference_skin, robot, skin_layers=k["reference_skin_layers"]),
+            k["reference_element_order"]))
         p.setdefault("scene", "skin")
         return cls(scene, ref, p)
 

@@ -89,7 +89,7 @@ def quadratic_scene(scene):
         return out
 
     sp = per_new_surface_node(scene.surface_patch)
-    meta = dict(scene.meta, element_order=2)
+    meta = dict(scene.meta)
     if "surface_region" in meta:
         meta["surface_region"] = per_new_surface_node(meta["surface_region"])
     return Scene(nodes, tets10, scene.body, scene.patch_of_tet, scene.bar_of_tet, scene.bar_of_tet2, faces,
