@@ -15,9 +15,10 @@ def stop_executor(executor, timeout_s: float = 5.0) -> bool:
     ``_is_shutdown`` just after setting it), so a handler still queued raises "cannot use
     Destroyable because destruction was requested", which rclpy prints at exit as "The
     following exception was never retrieved".  Joining the pool first lets every handler
-    finish against live entities; the join is bounded by ``timeout_s`` (a callback that never
-    returns must not keep the process alive).  Destroy the nodes after this.  Returns
-    whether the pool finished in time.
+    finish against live entities.  The join is bounded by ``timeout_s`` so that the caller
+    can go on shutting down; a callback that never returns still holds the interpreter at
+    exit (it joins the pool's worker threads), and its handler then meets a destroyed guard.
+    Destroy the nodes after this.  Returns whether the pool finished in time.
     """
     pool = getattr(executor, "_executor", None)  # the MultiThreadedExecutor's ThreadPoolExecutor
     finished = True
@@ -26,7 +27,7 @@ def stop_executor(executor, timeout_s: float = 5.0) -> bool:
         joiner.start()
         joiner.join(timeout_s)
         finished = not joiner.is_alive()
-    executor.shutdown(timeout_sec=timeout_s if finished else 0.0)
+    executor.shutdown(timeout_sec=0.0)  # nothing left to wait for (and rclpy skips its wait anyway)
     return finished
 
 
@@ -51,8 +52,10 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
         print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
         return 1
     finally:
-        if executor is not None:
-            stop_executor(executor)
+        if executor is not None and not stop_executor(executor):
+            name = getattr(node_factory, "__name__", "node")
+            print(f"[{name}] a callback is still running after 5 s; the process exits when it returns",
+                  file=sys.stderr, flush=True)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

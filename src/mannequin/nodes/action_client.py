@@ -20,8 +20,10 @@ class ActionClient(_RclpyActionClient):
     """Drop-in for ``rclpy.action.ActionClient`` (same arguments and methods)."""
 
     def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
+        # before rclpy's __init__: it adds the client to the node, and a spinning executor
+        # may call take_data from then on
         self._request_lock = threading.Lock()
+        super().__init__(*args, **kwargs)
 
     def send_goal_async(self, goal, feedback_callback=None, goal_uuid=None):
         with self._request_lock:
