@@ -211,7 +211,7 @@ def skin_depth(points, vertices, faces, return_rim=False):
 def housing_skin_clearance(rod_end, frame, rest_stroke_m, vertices, faces, t_skin_m, step_m=CHECK_STEP_M):
     """(...,) gap (m) between each housing and the inner patch surface (depth ``t_skin_m``); < 0: it
     pokes through."""
-    c, A, h = actuator_boxes(rod_end, frame, rest_stroke_m)
+    c, A, _ = actuator_boxes(rod_end, frame, rest_stroke_m)
     pts = box_surface_points(c[..., 0, :], A[..., 0, :, :], np.asarray(ACTUATOR_SIZE_M) / 2, step_m)
     return skin_depth(pts, vertices, faces).min(axis=-1) - t_skin_m
 

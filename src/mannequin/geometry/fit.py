@@ -470,10 +470,9 @@ def fit_scan(points, config: FitConfig | None = None, *, model: BodyModel | None
     first = min(screened, key=lambda f: f.cost)
     final = fit_parameters(model, sub, first.start, config, x0=first.x)
     params, pose, keep = final.params, final.pose, final.keep
-    dense = transform_points(T0, dense_s)
     T = pose @ T0
     sub_m = transform_points(pose, sub)
-    dense_m = transform_points(pose, dense)
+    dense_m = transform_points(T, dense_s)
     xp = model.vertices(params)
     d_par = _distances(xp, model.faces, sub_m)
     x = xp
