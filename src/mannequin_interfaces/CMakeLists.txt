@@ -11,6 +11,7 @@ find_package(shape_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RegionError.msg"
   "msg/JammingState.msg"
+  "msg/ImitationRound.msg"
   "srv/SetJamming.srv"
   "srv/CaptureScan.srv"
   "srv/PredictDeformation.srv"
