@@ -31,29 +31,65 @@ def stop_executor(executor, timeout_s: float = 5.0) -> bool:
     return finished
 
 
+def service_qos(gate=None, depth: int = 100):
+    """QoS of a service whose request history holds a burst of callers: ``depth`` requests,
+    or four times the executor threads of ``gate`` (a :class:`mannequin.guards.AdmissionGate`)
+    when that is more. rclpy's default keeps 10: while the callbacks were busy, the 11th
+    waiting request was dropped and its caller never answered."""
+    from rclpy.qos import QoSProfile, qos_profile_services_default as default
+
+    if gate is not None:
+        depth = max(int(depth), 4 * gate.threads_needed)
+    return QoSProfile(history=default.history, depth=int(depth), reliability=default.reliability,
+                      durability=default.durability)
+
+
 def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2) -> int:
     """The Jazzy-style main of every node: init, build, spin on a multi-threaded executor,
-    destroy, ``try_shutdown``. A configuration error (ValueError / FileNotFoundError while
-    building the node) is printed and gives exit code 1; Ctrl-C and external shutdown give 0."""
+    destroy, ``try_shutdown``.
+
+    Only building the node may stop it: a configuration error (ValueError /
+    FileNotFoundError from ``node_factory``) is printed and gives exit code 1. Once spinning,
+    an exception that escapes a callback is a bug in that callback: it is logged with its
+    traceback and the node keeps spinning (the services answer their errors themselves,
+    see :func:`mannequin.guards.answer_errors`). Ctrl-C and external shutdown give 0.
+    A node with an ``executor_threads`` attribute gets at least that many threads (its
+    services' admission gates need them, see :class:`mannequin.guards.AdmissionGate`).
+    """
+    import traceback
+
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
     rclpy.init(args=args if args is not None else sys.argv)
+    name = getattr(node_factory, "__name__", "node")
     node = executor = None
     try:
-        node = node_factory()
-        executor = MultiThreadedExecutor(num_threads=num_threads)
+        try:
+            node = node_factory()
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
+            return 1
+        threads = max(int(num_threads), int(getattr(node, "executor_threads", 0) or 0))
+        executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            try:
+                executor.spin()
+                break
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as exc:  # noqa: BLE001 - a callback's bug must not stop the node
+                text = f"a callback raised {type(exc).__name__}: {exc}; the node keeps running\n" \
+                       f"{traceback.format_exc()}"
+                try:
+                    node.get_logger().error(text)
+                except Exception:  # noqa: BLE001 - the logger itself failed: stderr still works
+                    print(f"[{name}] {text}", file=sys.stderr, flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, FileNotFoundError) as exc:
-        name = getattr(node_factory, "__name__", "node")
-        print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
-        return 1
     finally:
         if executor is not None and not stop_executor(executor):
-            name = getattr(node_factory, "__name__", "node")
             print(f"[{name}] a callback is still running after 5 s; the process exits when it returns",
                   file=sys.stderr, flush=True)
         if node is not None:
