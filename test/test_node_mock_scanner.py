@@ -13,6 +13,7 @@ def mock(graph, tmp_path):
 
     node = graph.add(MockHardwareNode(context=graph.context, parameter_overrides=[
         Parameter("device_dir", value=str(tmp_path / "dev")),
+        Parameter("results_dir", value=str(tmp_path / "results")),
         Parameter("simulated_robot.fidelity", value="laplacian"),   # cheap level: this tests the wiring
     ]))
     from mannequin_interfaces.srv import CaptureScan
@@ -33,8 +34,9 @@ def test_scan_lies_on_the_simulated_skin_and_pose_is_reported(graph, mock, tmp_p
 
     node, client = mock
     r = _capture(graph, client, spacing_m=0.003, noise_m=0.0, random_pose=False,
-                 save_path=str(tmp_path / "scan.ply"))
+                 save_path="scan.ply")
     assert r.success, r.message
+    assert r.path == str((tmp_path / "results" / "scan.ply").resolve())
     pts = points_from_pointcloud2(r.cloud)
     assert len(pts) > 500
     np.testing.assert_allclose(load_points(r.path), pts, atol=1e-6)           # file == message
@@ -102,7 +104,8 @@ def test_capture_without_a_simulated_robot_says_why_and_keeps_serving(graph, tmp
     from mannequin_interfaces.srv import CaptureScan
 
     graph.add(MockHardwareNode(context=graph.context, parameter_overrides=[
-        Parameter("device_dir", value=str(tmp_path / "dev")), override]))
+        Parameter("device_dir", value=str(tmp_path / "dev")),
+        Parameter("results_dir", value=str(tmp_path / "results")), override]))
     client = wait_for_service(graph.node("scan_client"), CaptureScan, "/scanner/capture")
     for _ in range(2):  # the second request is answered the same way: nothing hangs or crashes
         r = _capture(graph, client, spacing_m=0.004)

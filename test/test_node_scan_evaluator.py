@@ -30,10 +30,11 @@ def scan(body):
 
 
 @pytest.fixture()
-def evaluator(graph):
+def evaluator(graph, tmp_path):
     from mannequin.nodes.scan_evaluator import ScanEvaluatorNode
 
-    node = graph.add(ScanEvaluatorNode(context=graph.context))
+    node = graph.add(ScanEvaluatorNode(context=graph.context, parameter_overrides=[
+        Parameter("results_dir", value=str(tmp_path / "results"))]))
     client_node = graph.node("evaluate_client")
     client = client_node.create_client(EvaluateScan, "/scan/evaluate")
     assert client.wait_for_service(timeout_sec=10.0)
@@ -54,9 +55,9 @@ def test_evaluates_files_with_regions_and_publishes_error_cloud(evaluator, body,
     trimesh.Trimesh(v, f, process=False).export(target_path)
     np.save(target_path + ".regions.npy", region)
     scan_path = save_points_ply(tmp_path / "scan.ply", scan.points)
-    heat = tmp_path / "heat.png"
+    heat = (tmp_path / "results" / "maps" / "heat.png").resolve()
 
-    res = graph.call(client, scan_path=scan_path, target_path=target_path, heatmap_path=str(heat))
+    res = graph.call(client, scan_path=scan_path, target_path=target_path, heatmap_path="maps/heat.png")
     assert res.success, res.message
     assert res.trusted and res.fitness > 0.95
     angle, trans = pose_error(_matrix(res.scan_to_target), np.linalg.inv(scan.pose), v.mean(axis=0))
@@ -141,15 +142,19 @@ def test_bad_requests_answered_and_node_keeps_serving(evaluator, body, scan, tmp
     assert ok.success, ok.message
 
 
-def test_unwritable_heatmap_still_answers(evaluator, body, scan, tmp_path):
+def test_uncreatable_heatmap_is_refused_and_node_keeps_serving(evaluator, body, scan, tmp_path):
     graph, node, client, _ = evaluator
     v, f, _ = body
-    blocker = tmp_path / "file"
+    blocker = tmp_path / "results" / "file"
+    blocker.parent.mkdir(parents=True, exist_ok=True)
     blocker.write_text("x")
     res = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f),
-                heatmap_path=str(blocker / "heat.png"))
-    assert res.success and res.heatmap_path == ""
-    assert "heat map not written" in res.message
+                     heatmap_path="file/heat.png")   # a regular file where a directory should be
+    assert not res.success and res.heatmap_path == "" and "heatmap_path" in res.message
+    assert blocker.read_text() == "x"
+    res = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f),
+                     heatmap_path="ok.png")
+    assert res.success and res.heatmap_path.endswith("ok.png"), res.message
 
 
 def test_parameters_are_declared_validated_and_applied(evaluator):

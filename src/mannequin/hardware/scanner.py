@@ -65,12 +65,25 @@ class ScannerConfig:
 
         if not (np.isfinite(spacing_m) and np.isfinite(noise_m)) or spacing_m < 0:
             raise ValueError(f"spacing_m must be >= 0 and finite, noise_m finite; got {spacing_m}, {noise_m}")
+        if spacing_m > 0 and not REQUEST_SPACING_M[0] <= spacing_m <= REQUEST_SPACING_M[1]:
+            raise ValueError(f"spacing_m {spacing_m:g} m outside [{REQUEST_SPACING_M[0]:g}, {REQUEST_SPACING_M[1]:g}] m "
+                             "(0 = scanner default)")
+        if noise_m > REQUEST_NOISE_MAX_M:
+            raise ValueError(f"noise_m {noise_m:g} m above {REQUEST_NOISE_MAX_M:g} m: not a scanner's range noise")
         return replace(
             self,
             spacing_m=spacing_m if spacing_m > 0 else self.spacing_m,
             noise_m=noise_m if noise_m >= 0 else self.noise_m,
             seed=self.seed if seed is None else seed,
         )
+
+
+#: spacing a capture request may ask for [m]: the scanner's resolution (0.5 mm) .. 5 cm
+REQUEST_SPACING_M = (0.0005, 0.05)
+#: largest range noise a capture request may ask for [m] (50x the Artec EVA's 0.1 mm)
+REQUEST_NOISE_MAX_M = 0.005
+#: a scan with fewer points is refused (nothing an evaluation could use)
+MIN_SCAN_POINTS = 100
 
 
 @dataclass

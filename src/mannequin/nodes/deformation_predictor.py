@@ -6,6 +6,11 @@ outer skin (shape_msgs/Mesh, frame ``mannequin_base``) and how it was obtained o
 requests (wrong length, NaN, out of range, unknown names or fidelity) get
 ``success=false`` with the reason; the node keeps serving.
 
+A named request that leaves out the platform joints predicts them at their rest
+positions. Duplicate joint or bar names are refused; ``tolerance_m`` below
+``min_tolerance_m`` is refused. One prediction runs at a time, ``queue_depth`` wait (each at
+most ``queue_timeout_s``), further requests are answered "busy: ..." at once.
+
 Topic ``/deformation/skin`` (visualization_msgs/Marker, TRIANGLE_LIST): the last
 prediction, when the request sets ``publish_marker``.
 
@@ -22,12 +27,14 @@ import time
 import numpy as np
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from shape_msgs.msg import Mesh, MeshTriangle
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
-from mannequin.nodes import run_node
+from mannequin.guards import AdmissionGate, answer_errors, require_unique
+from mannequin.nodes import run_node, service_qos
 from mannequin.config import node_parameters
 from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
@@ -78,6 +85,12 @@ _DESCRIPTIONS = {
     "pressure_max_pa": "highest jamming gauge pressure accepted [Pa]",
     "frame_id": "frame of the predicted skin mesh and marker",
     "marker_color_rgba": "colour of the /deformation/skin marker (r, g, b, a in [0, 1])",
+}
+#: the node's own parameters (not the predictor's): default, description
+_NODE_PARAMS = {
+    "min_tolerance_m": (0.001, "smallest tolerance_m a request may ask for [m]; below it the request is refused"),
+    "queue_depth": (8, "predictions waiting while one runs (read at start); more are refused 'busy' at once"),
+    "queue_timeout_s": (600.0, "longest wait of a queued prediction before it is refused 'busy' [s] (read at start)"),
 }
 #: parameters that may change while running (the mesh and its factorisation may not)
 _RUNTIME = {"default_tolerance_m", "coupling_tolerance_m", "max_couplings", "coupled_method", "newton_tol",
@@ -134,9 +147,20 @@ class DeformationPredictorNode(Node):
         if predictor is not None:
             self.predictor.params.update({k: params[k] for k in _RUNTIME if k in DEFAULTS})
         self._sync_expected_errors()
+        for name, (default, description) in _NODE_PARAMS.items():
+            value = defaults.get(name, default)
+            self.declare_parameter(name, type(default)(value), ParameterDescriptor(
+                description=description, read_only=name in ("queue_depth", "queue_timeout_s")))
+        if not self.get_parameter("min_tolerance_m").value > 0:
+            raise ValueError("min_tolerance_m must be > 0")
+        self._gate = AdmissionGate("/deformation/predict", 1, self.get_parameter("queue_depth").value,
+                                   self.get_parameter("queue_timeout_s").value)
+        self.executor_threads = self._gate.threads_needed + 1   # + the parameter services
         self.add_on_set_parameters_callback(self._on_parameters)
         self.marker_pub = self.create_publisher(Marker, "/deformation/skin", 1)
-        self.srv = self.create_service(PredictDeformation, "/deformation/predict", self._on_predict)
+        self.srv = self.create_service(PredictDeformation, "/deformation/predict",
+                                       answer_errors(self._on_predict, self.get_logger(), "/deformation/predict"),
+                                       qos_profile=service_qos(self._gate), callback_group=ReentrantCallbackGroup())
         self.get_logger().info(
             f"ready: scene {self.predictor.scene.name}, {self.predictor.scene.tets.shape[0]} tets, "
             f"{len(self.predictor.joint_names)} joints, {len(self.predictor.bar_names)} bars "
@@ -148,6 +172,8 @@ class DeformationPredictorNode(Node):
 
     def _on_parameters(self, params):
         for p in params:
+            if p.name == "min_tolerance_m" and not (np.isfinite(p.value) and p.value > 0):
+                return SetParametersResult(successful=False, reason="min_tolerance_m must be > 0")
             if p.name == "coupled_method" and p.value not in ("partitioned", "monolithic"):
                 return SetParametersResult(successful=False, reason="coupled_method: partitioned | monolithic")
             if p.name in DEFAULTS:
@@ -160,6 +186,22 @@ class DeformationPredictorNode(Node):
         self._sync_expected_errors()
         return SetParametersResult(successful=True)
 
+    def _joints(self, request):
+        """(names or None, positions): platforms a named request leaves out are at rest."""
+        names = require_unique(request.joint_names, "joint_names")
+        q = [float(v) for v in request.joint_positions]
+        if not names:
+            return None, q
+        if len(names) != len(q):
+            raise ValueError(f"{len(names)} joint names for {len(q)} joint positions")
+        known = list(self.predictor.joint_names)
+        rest = dict(zip(known, (float(v) for v in self.predictor.joint_rest)))
+        for n in known:
+            if n not in names and n.startswith("platform_"):
+                names.append(n)
+                q.append(rest[n])
+        return names, q
+
     def _on_predict(self, request, response):
         fidelity = request.fidelity.strip()
         try:
@@ -168,14 +210,29 @@ class DeformationPredictorNode(Node):
             if len(request.bar_names) != len(request.bar_pressure_pa):
                 if len(request.bar_names) or len(request.bar_pressure_pa) != len(self.predictor.bar_names):
                     raise ValueError(f"{len(request.bar_names)} bar names for {len(request.bar_pressure_pa)} pressures")
+            require_unique(request.bar_names, "bar_names")
             tol = float(request.tolerance_m)
             if not np.isfinite(tol) or tol < 0:
                 raise ValueError(f"tolerance_m must be >= 0 (0 = default), got {tol}")
+            tol_min = float(self.get_parameter("min_tolerance_m").value)
+            if 0 < tol < tol_min:
+                raise ValueError(f"tolerance_m {tol:g} m is below min_tolerance_m {tol_min:g} m (no level is "
+                                 "calibrated that fine; 0 = default)")
+            joint_names, q = self._joints(request)
+        except ValueError as exc:
+            response.success = False
+            response.message = f"bad request: {exc}"
+            return response
+        with self._gate.slot():
+            return self._predict(request, response, fidelity, tol, joint_names, q)
+
+    def _predict(self, request, response, fidelity, tol, joint_names, q):
+        try:
             pred = self.predictor.predict(
-                np.asarray(request.joint_positions, dtype=float),
+                np.asarray(q, dtype=float),
                 np.asarray(request.bar_pressure_pa, dtype=float),
                 tolerance_m=tol if tol > 0 else None, fidelity=fidelity or None,
-                joint_names=list(request.joint_names) or None,
+                joint_names=joint_names,
                 bar_names=list(request.bar_names) or None)
         except ValueError as exc:
             response.success = False
@@ -205,7 +262,7 @@ class DeformationPredictorNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(DeformationPredictorNode, args, num_threads=1)
+    return run_node(DeformationPredictorNode, args, num_threads=2)
 
 
 if __name__ == "__main__":

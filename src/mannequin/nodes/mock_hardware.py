@@ -21,6 +21,10 @@ and by service ``/mock_hardware/clear_faults`` (std_srvs/Trigger). ``emulator_ov
 Scanner: ``/scanner/capture`` (CaptureScan) scans the simulated robot's skin (the physics
 predictor with perturbed parameters, :mod:`mannequin.hardware.simulated_robot`) as the 3D
 scanner would (:mod:`mannequin.hardware.scanner`); see :meth:`MockHardwareNode.attach_scanner`.
+A request's ``save_path`` is a ``.ply`` name relative to the parameter ``results_dir``
+(absolute paths, ``..``, symlinks out of it, directories are refused:
+:func:`mannequin.guards.output_path`). One capture runs at a time, ``scanner.queue_depth``
+wait, further ones are answered "busy" at once.
 """
 
 from __future__ import annotations
@@ -28,10 +32,12 @@ from __future__ import annotations
 import numpy as np
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from mannequin.nodes import run_node
+from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
+from mannequin.nodes import run_node, service_qos
 from mannequin.hardware.config import load_config
 from mannequin.hardware.emulator import EmulatedRobot, MotionFirmwareTypes
 
@@ -67,7 +73,8 @@ class MockHardwareNode(Node):
         self.declare_parameter("pneumatics.leaking_bars", [""], d("bars with a leak"))
         self.declare_parameter("pneumatics.leak_tau_s", 0.3, d("leak time constant of a leaking bar [s]"))
         self.add_on_set_parameters_callback(self._on_params)
-        self.create_service(Trigger, "/mock_hardware/clear_faults", self._on_clear)
+        self.create_service(Trigger, "/mock_hardware/clear_faults",
+                            answer_errors(self._on_clear, self.get_logger(), "clear_faults"))
         self.attach_scanner()
 
     # -------------------------------------------------------------- faults
@@ -193,8 +200,20 @@ class MockHardwareNode(Node):
         self._sim_ready = threading.Event()
         self._sim_build_lock = threading.Lock()
         self._scan_count = 0
+        self.results_dir = self.declare_parameter(
+            "results_dir", default_results_dir("mock_hardware"),
+            d("directory of the files a capture request names (save_path is relative to it)")).value
+        queue_depth = self.declare_parameter(
+            "scanner.queue_depth", 4, d("captures waiting while one runs; more are refused 'busy'")).value
+        queue_timeout = self.declare_parameter(
+            "scanner.queue_timeout_s", 300.0, d("longest wait of a queued capture [s]")).value
+        self._capture_gate = AdmissionGate("/scanner/capture", 1, int(queue_depth), float(queue_timeout))
+        self.executor_threads = self._capture_gate.threads_needed + 2   # + clear_faults, parameters
         self._cloud_pub = self.create_publisher(PointCloud2, "/scanner/cloud", 2)
-        self.create_service(CaptureScan, "/scanner/capture", self._on_capture)
+        self.create_service(CaptureScan, "/scanner/capture",
+                            answer_errors(self._on_capture, self.get_logger(), "/scanner/capture"),
+                            qos_profile=service_qos(self._capture_gate),
+                            callback_group=ReentrantCallbackGroup())
         if not self._scan_enabled:
             self._sim_error = "scanner disabled (parameter scanner.enabled is false)"
             self._sim_ready.set()
@@ -221,12 +240,22 @@ class MockHardwareNode(Node):
                 self._sim_ready.set()
 
     def _on_capture(self, request, response):
+        response.success = False
+        try:
+            save_to = output_path(self.results_dir, request.save_path, (".ply",), "save_path") \
+                if request.save_path else None
+        except (ValueError, OSError) as exc:
+            response.message = f"scan refused: {exc}"
+            return response
+        with self._capture_gate.slot():
+            return self._capture(request, response, save_to)
+
+    def _capture(self, request, response, save_to):
         from scipy.spatial.transform import Rotation
 
-        from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+        from mannequin.hardware.scanner import MIN_SCAN_POINTS, ScannerConfig, simulate_scan
         from mannequin.registration.io import pointcloud2_from_points, save_points_ply
 
-        response.success = False
         if not self._sim_ready.is_set():
             self._build_simulated_skin()  # waits for a build already running
         if self._sim_skin is None:
@@ -242,13 +271,17 @@ class MockHardwareNode(Node):
         except ValueError as exc:
             response.message = f"scan refused: {exc}"
             return response
+        if len(scan.points) < MIN_SCAN_POINTS:
+            response.message = (f"scan failed: {len(scan.points)} points (fewer than {MIN_SCAN_POINTS}); "
+                                f"spacing_m {config.spacing_m:g} m is too coarse for this surface")
+            return response
         self._scan_count += 1
         response.cloud = pointcloud2_from_points(scan.points, frame_id="scanner",
                                                  stamp=self.get_clock().now().to_msg())
-        if request.save_path:
+        if save_to is not None:
             try:
-                response.path = save_points_ply(request.save_path, scan.points)
-            except OSError as exc:
+                response.path = write_output(save_to, lambda tmp: save_points_ply(tmp, scan.points))
+            except (OSError, ValueError) as exc:
                 response.message = f"scan taken but not saved: {exc}"
                 return response
         R, t = scan.pose[:3, :3], scan.pose[:3, 3]

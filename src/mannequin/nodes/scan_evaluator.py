@@ -8,6 +8,11 @@ errors (symmetric Hausdorff, both one-sided maxima, mean, RMS, p95, per region) 
 Bad requests (empty, one-point, collinear or NaN clouds, millimetre data, unreadable
 files, no target) get ``success=false`` with the reason; the node keeps serving.
 
+``heatmap_path`` is a file name (.png/.pdf/.svg) relative to the parameter ``results_dir``;
+absolute paths, ``..``, symlinks leading out, directories are refused
+(:func:`mannequin.guards.output_path`). One evaluation runs at a time, ``queue_depth`` wait
+(each at most ``queue_timeout_s``), further requests are answered "busy: ..." at once.
+
 Topic ``/scan/error_cloud`` (sensor_msgs/PointCloud2 with an ``rgb`` field, frame
 ``frame_id``, transient local): the aligned scan coloured by its distance to the target
 (blue 0 .. red ``error_color_max_m``), for RViz.
@@ -34,13 +39,15 @@ from collections import OrderedDict
 import numpy as np
 from geometry_msgs.msg import Transform
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker
 
-from mannequin.nodes import run_node
+from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
+from mannequin.nodes import run_node, service_qos
 from mannequin.config import node_parameters
 from mannequin.registration import (
     REGION_NAMES,
@@ -92,7 +99,13 @@ _NODE_DEFAULTS = {
     "target_cache_size": (4, "prepared targets kept for repeated requests"),
     "skin_topic": ("/deformation/skin", "Marker (TRIANGLE_LIST) of the current skin, the target when none is given"),
     "region_source": ("auto", "auto: <target>.regions.npy, else garment landmarks | landmarks | none"),
+    "results_dir": ("", "directory of the heat maps a request names (heatmap_path is relative to it; "
+                        "empty = $MANNEQUIN_RESULTS_DIR/scan_evaluator or ~/mannequin_results/scan_evaluator)"),
+    "queue_depth": (8, "evaluations waiting while one runs (read at start); more are refused 'busy' at once"),
+    "queue_timeout_s": (300.0, "longest wait of a queued evaluation before it is refused 'busy' [s] (read at start)"),
 }
+#: heat map formats matplotlib writes
+_HEATMAP_SUFFIXES = (".png", ".pdf", ".svg")
 _REGION_SOURCES = ("auto", "landmarks", "none")
 
 
@@ -151,7 +164,12 @@ class ScanEvaluatorNode(Node):
         )
         self.cloud_pub = self.create_publisher(PointCloud2, "/scan/error_cloud", cloud_qos)
         self.create_subscription(Marker, self.get_parameter("skin_topic").value, self._on_skin, 1)
-        self.srv = self.create_service(EvaluateScan, "/scan/evaluate", self._on_evaluate)
+        self._gate = AdmissionGate("/scan/evaluate", 1, int(self.get_parameter("queue_depth").value),
+                                   float(self.get_parameter("queue_timeout_s").value))
+        self.executor_threads = self._gate.threads_needed + 1   # + parameter services and the skin topic
+        self.srv = self.create_service(EvaluateScan, "/scan/evaluate",
+                                       answer_errors(self._on_evaluate, self.get_logger(), "/scan/evaluate"),
+                                       qos_profile=service_qos(self._gate), callback_group=ReentrantCallbackGroup())
         self._rng = np.random.default_rng(0)
         self.get_logger().info("ready: /scan/evaluate, publishing /scan/error_cloud")
 
@@ -258,6 +276,17 @@ class ScanEvaluatorNode(Node):
     def _on_evaluate(self, request, response):
         t0 = time.perf_counter()
         try:
+            root = self.get_parameter("results_dir").value or default_results_dir(NODE_NAME)
+            heatmap = output_path(root, request.heatmap_path, _HEATMAP_SUFFIXES, "heatmap_path") \
+                if request.heatmap_path else None
+        except (ValueError, OSError) as exc:
+            response.success, response.message = False, f"bad request: {exc}"
+            return response
+        with self._gate.slot():
+            return self._evaluate(request, response, heatmap, t0)
+
+    def _evaluate(self, request, response, heatmap, t0):
+        try:
             scan = self._scan(request)
             target, region, note = self._target(request)
             ev = evaluate(scan, target=target, target_region=region, config=self.config, skip_global=request.skip_global)
@@ -274,9 +303,9 @@ class ScanEvaluatorNode(Node):
             return response
         vmax = float(self.get_parameter("error_color_max_m").value) or None
         notes = [note] if note else []
-        if request.heatmap_path:
+        if heatmap is not None:
             try:
-                response.heatmap_path = write_heatmap(ev, request.heatmap_path, vmax_m=vmax)
+                response.heatmap_path = write_output(heatmap, lambda tmp: write_heatmap(ev, tmp, vmax_m=vmax))
             except Exception as exc:  # noqa: BLE001 - the numbers are still valid without the picture
                 notes.append(f"heat map not written ({exc})")
         self._publish_cloud(ev.aligned_points, ev.metrics.distance_m, vmax)
@@ -332,7 +361,7 @@ class ScanEvaluatorNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(ScanEvaluatorNode, args, num_threads=1)
+    return run_node(ScanEvaluatorNode, args, num_threads=2)
 
 
 if __name__ == "__main__":
