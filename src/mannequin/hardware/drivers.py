@@ -115,7 +115,11 @@ class SerialLink:
         self.last_ok = None
         self.failures_in_row = 0
         self.reconnects = 0
-        self.events: deque = deque(maxlen=512)   # (time, kind) kind in retry/crc/slow/timeout
+        # (time, kind) kind in retry/crc/slow/timeout/rejected, and reply latencies [s]: appended
+        # by the requesting thread, read by health() from others (diagnostics, goal checks), so
+        # both go through _stats_lock (never the request lock: health must not wait for a reply)
+        self._stats_lock = threading.Lock()
+        self.events: deque = deque(maxlen=512)
         self.latency = deque(maxlen=256)
         self.requests = 0
         self.last_failed = False   # the latest request got no valid reply
@@ -199,7 +203,7 @@ class SerialLink:
             self.requests += 1
             for attempt in range(attempts):
                 if attempt:
-                    self.events.append((self.clock(), "retry"))
+                    self._event("retry")
                 try:
                     self.port.write(wire)
                     reply = self._await(self.seq)
@@ -212,19 +216,20 @@ class SerialLink:
                 if reply is None:
                     continue
                 lat = self.clock() - t_start
-                self.latency.append(lat)
+                with self._stats_lock:
+                    self.latency.append(lat)
                 if lat > self.slow_reply_warn_s:
-                    self.events.append((self.clock(), "slow"))
+                    self._event("slow")
                 self.last_ok = self.clock()
                 self.last_failed = False
                 if reply.is_error:
                     req, code = P.decode_error(reply.payload)
-                    self.events.append((self.clock(), "rejected"))
+                    self._event("rejected")
                     raise DeviceRejected(req, code)
                 if reply.cmd != (int(cmd) | P.REPLY_BIT):
                     raise DeviceError(f"reply code 0x{reply.cmd:02x} does not answer {_cmd_name(cmd)}")
                 return reply
-            self.events.append((self.clock(), "timeout"))
+            self._event("timeout")
             self.last_failed = True
             self.last_error = f"no reply to {_cmd_name(cmd)} from {self.device} after {attempts} attempts"
             raise DeviceTimeout(self.last_error)
@@ -252,7 +257,7 @@ class SerialLink:
             data = self.port.read(n if n > 0 else 1)
             frames = self.parser.feed(data)
             if self.parser.error_count > crc_before:
-                self.events.append((self.clock(), "crc"))
+                self._event("crc")
                 crc_before = self.parser.error_count
             for fr in frames:
                 if fr.seq == seq and fr.is_reply:
@@ -260,16 +265,23 @@ class SerialLink:
                 # stale reply of a timed-out earlier request: ignore
 
     # ---------------------------------------------------------------- health
+    def _event(self, kind: str) -> None:
+        with self._stats_lock:
+            self.events.append((self.clock(), kind))
+
     def recent(self, kind: str) -> int:
         t0 = self.clock() - self.health_window_s
-        return sum(1 for t, k in self.events if t >= t0 and k == kind)
+        with self._stats_lock:
+            events = list(self.events)
+        return sum(1 for t, k in events if t >= t0 and k == kind)
 
     def health(self) -> Health:
         values = {"device": self.device, "requests": self.requests, "reconnects": self.reconnects,
                   "retries_recent": self.recent("retry"), "crc_errors_recent": self.recent("crc"),
                   "slow_recent": self.recent("slow"), "timeouts_recent": self.recent("timeout")}
-        if self.latency:
-            lat = np.asarray(self.latency)
+        with self._stats_lock:
+            lat = np.asarray(self.latency, dtype=float)
+        if lat.size:
             values["latency_p50_ms"] = round(float(np.percentile(lat, 50)) * 1e3, 3)
             values["latency_p99_ms"] = round(float(np.percentile(lat, 99)) * 1e3, 3)
         if self.port is None:

@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from mannequin.guards import answer_errors
 from mannequin.nodes import run_node
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
@@ -131,7 +132,9 @@ class MotionDriverNode(LifecycleNode):
         self.state_pub = self.create_lifecycle_publisher(JointState, f"{self.prefix}/joint_states", 10)
         self.create_subscription(Float64MultiArray, f"{self.prefix}/commands", self._on_command, 10,
                                  callback_group=self._io_group)
-        self.create_service(Trigger, f"{self.prefix}/stop", self._on_stop, callback_group=self._io_group)
+        self.create_service(Trigger, f"{self.prefix}/stop",
+                            answer_errors(self._on_stop, self.get_logger(), f"{self.prefix}/stop"),
+                            callback_group=self._io_group)
         self.action = ActionServer(self, MoveActuators, f"{self.prefix}/move", execute_callback=self._execute,
                                    goal_callback=lambda g: GoalResponse.ACCEPT,
                                    cancel_callback=lambda g: CancelResponse.ACCEPT,
@@ -319,6 +322,31 @@ class MotionDriverNode(LifecycleNode):
         return res
 
     def _execute(self, goal_handle):
+        """Run one goal; an exception is a driver bug: motion stops and the goal aborts FAULT
+        with the reason (rclpy would otherwise abort it with an empty result: outcome 0 =
+        REACHED, no message)."""
+        try:
+            return self._execute_goal(goal_handle)
+        except Exception as exc:  # noqa: BLE001 - the goal must end truthfully, the rods must stop
+            import traceback
+
+            self.get_logger().error(f"goal failed with {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+            stopped = False
+            try:
+                if self.group is not None:
+                    stopped = self.group.stop(reason=f"fault: internal error {type(exc).__name__}")
+            except Exception as stop_exc:  # noqa: BLE001 - report it in the result
+                self.get_logger().error(f"stop after the failed goal failed too: {stop_exc!r}")
+            try:
+                goal_handle.abort()
+            except Exception:  # noqa: BLE001 - already terminal: the result below still goes out
+                pass
+            names = list(goal_handle.request.joint_names)
+            return self._result(FAULT, f"fault: internal error {type(exc).__name__}: {exc}; motion "
+                                f"{'stopped' if stopped else 'stop sent, not acknowledged'}",
+                                names, [], float("nan"))
+
+    def _execute_goal(self, goal_handle):
         goal = goal_handle.request
         g = self.group
         with self._goal_lock:
@@ -336,8 +364,11 @@ class MotionDriverNode(LifecycleNode):
             goal_handle.abort()
             return self._result(REJECTED, f"rejected: {exc}", names, [], float("nan"))
         except DeviceError as exc:
+            # a board that took its targets before another failed would move: stop them all
+            stopped = g.stop(reason=f"fault: {exc}")
             goal_handle.abort()
-            return self._result(FAULT, f"fault: {exc}", names, [], float("nan"))
+            return self._result(FAULT, f"fault: {exc}; motion {'stopped' if stopped else 'stop sent'}",
+                                names, [], float("nan"))
         period = 1.0 / self.get_parameter("state_rate_hz").value
         fb = MoveActuators.Feedback()
         fb.joint_names = list(tr.names)
