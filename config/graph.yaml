@@ -11,6 +11,10 @@
 #   mock_only    started only with --mock / mock:=true
 #   ready        readiness: `services` all advertised, and/or `lifecycle: active` (the node's
 #                /<name>/get_state reports active; lifecycle nodes get autostart: true)
+#   respawn      restart the node when it exits (default false), at most `respawn_max` times
+#                (default 3) after `respawn_delay_s` (default 1.0); a node that is not restarted
+#                is reported and the rest of the graph keeps running. Drivers stop their boards on
+#                (re)connect and move only on a new command.
 ready_timeout_s: 60.0    # the whole graph must be ready within this time
 nodes:
   - name: mock_hardware
@@ -23,29 +27,36 @@ nodes:
     params: [actuator_driver.yaml]
     parameters: {autostart: true}
     ready: {lifecycle: active}
+    respawn: true
   - name: stepper_driver
     executable: stepper_driver
     params: [stepper_driver.yaml]
     parameters: {autostart: true}
     ready: {lifecycle: active}
+    respawn: true
   - name: jamming_controller
     executable: jamming_controller
     params: [jamming_controller.yaml]
     parameters: {autostart: true}
     ready: {lifecycle: active}
+    respawn: true
   - name: deformation_predictor
     executable: deformation_predictor
     params: [deformation_predictor.yaml]
     ready: {services: [/deformation/predict]}
+    respawn: true
   - name: scan_evaluator
     executable: scan_evaluator
     params: [scan_evaluator.yaml]
     ready: {services: [/scan/evaluate]}
+    respawn: true
   - name: shape_commander
     executable: shape_commander
     params: [shape_commander.yaml]
     ready: {services: [/plan, /estop]}
+    respawn: true
   - name: trial_recorder
     executable: trial_recorder
     params: [trial_recorder.yaml]
     ready: {services: [/recorder/start, /recorder/stop]}
+    respawn: true

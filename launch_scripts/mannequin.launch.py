@@ -6,6 +6,7 @@
 Parameter files come from ``share/mannequin/config`` (``config:=DIR`` overrides). The same
 graph is listed in ``config/graph.yaml``, which ``mannequin_launch`` (the project's launcher
 for machines without ``ros2 launch``) reads; test/test_launching.py keeps the two equal.
+Every node but mock_hardware respawns (at most 3 times, 1 s later), as graph.yaml says.
 The lifecycle drivers configure and activate themselves (``autostart: true``, retrying
 until their devices answer), so no lifecycle manager is needed and mock_hardware may come
 up after them.
@@ -36,21 +37,25 @@ def _graph(context, *args, **kwargs):
         Node(package=PACKAGE, executable="mock_hardware", name="mock_hardware", output="screen",
              parameters=_params(config_dir, "mock_hardware.yaml"), condition=mock),
         LifecycleNode(package=PACKAGE, executable="actuator_driver", name="actuator_driver",
-                      namespace="", output="screen",
+                      namespace="", output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
                       parameters=_params(config_dir, "actuator_driver.yaml", autostart=True)),
         LifecycleNode(package=PACKAGE, executable="stepper_driver", name="stepper_driver",
-                      namespace="", output="screen",
+                      namespace="", output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
                       parameters=_params(config_dir, "stepper_driver.yaml", autostart=True)),
         LifecycleNode(package=PACKAGE, executable="jamming_controller", name="jamming_controller",
-                      namespace="", output="screen",
+                      namespace="", output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
                       parameters=_params(config_dir, "jamming_controller.yaml", autostart=True)),
         Node(package=PACKAGE, executable="deformation_predictor", name="deformation_predictor",
-             output="screen", parameters=_params(config_dir, "deformation_predictor.yaml")),
+             output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
+             parameters=_params(config_dir, "deformation_predictor.yaml")),
         Node(package=PACKAGE, executable="scan_evaluator", name="scan_evaluator", output="screen",
+             respawn=True, respawn_delay=1.0, respawn_max_retries=3,
              parameters=_params(config_dir, "scan_evaluator.yaml")),
         Node(package=PACKAGE, executable="shape_commander", name="shape_commander", output="screen",
+             respawn=True, respawn_delay=1.0, respawn_max_retries=3,
              parameters=_params(config_dir, "shape_commander.yaml")),
         Node(package=PACKAGE, executable="trial_recorder", name="trial_recorder", output="screen",
+             respawn=True, respawn_delay=1.0, respawn_max_retries=3,
              parameters=_params(config_dir, "trial_recorder.yaml")),
     ]
 

@@ -47,6 +47,9 @@ def _launch_nodes():
                 "params": [value(a) for a in params.args[1:]],
                 "parameters": {k.arg: value(k.value) for k in params.keywords},
                 "conditional": "condition" in kw,
+                "respawn": value(kw["respawn"]) if "respawn" in kw else False,
+                "respawn_max": value(kw["respawn_max_retries"]) if "respawn_max_retries" in kw else -1,
+                "respawn_delay": value(kw["respawn_delay"]) if "respawn_delay" in kw else 0.0,
             }
             found.append(entry)
     return tree, found
@@ -64,6 +67,9 @@ def test_launch_file_starts_exactly_the_graph_of_graph_yaml():
         assert n["parameters"] == s.parameters, s.name
         assert n["conditional"] == s.mock_only, s.name  # only mock_hardware depends on mock:=
         assert (n["action"] == "LifecycleNode") == s.ready_lifecycle, s.name
+        assert n["respawn"] == s.respawn, s.name
+        if s.respawn:
+            assert (n["respawn_max"], n["respawn_delay"]) == (s.respawn_max, s.respawn_delay_s), s.name
     args = [ast.literal_eval(c.args[0]) for c in ast.walk(tree) if isinstance(c, ast.Call)
             and isinstance(c.func, ast.Name) and c.func.id == "DeclareLaunchArgument"]
     assert args == ["mock", "config"]
@@ -166,12 +172,63 @@ def test_launcher_starts_a_subset_serves_it_and_stops_on_sigint(launcher, graph,
     assert "[mannequin_launch] all nodes stopped" in log
 
 
-def test_launcher_exits_nonzero_when_a_node_dies(launcher, tmp_path):
-    proc = launcher.start("mannequin_launch", "--only", "trial_recorder", "--grace", "3")
+def _graph_copy(tmp_path, **changes):
+    """A config copy whose graph.yaml nodes get ``changes[name]`` merged in."""
+    cfg = _config_copy(tmp_path)
+    graph = yaml.safe_load((cfg / "graph.yaml").read_text())
+    for node in graph["nodes"]:
+        node.update(changes.get(node["name"], {}))
+    (cfg / "graph.yaml").write_text(yaml.safe_dump(graph))
+    return cfg
+
+
+def test_a_dead_node_is_respawned_up_to_its_limit_then_the_launcher_exits_nonzero(launcher, graph, tmp_path):
+    cfg = _graph_copy(tmp_path, trial_recorder={"respawn": True, "respawn_max": 1, "respawn_delay_s": 0.2})
+    proc = launcher.start("mannequin_launch", "--only", "trial_recorder", "--grace", "3", "--config-dir", str(cfg))
+    _wait_log(proc, "graph ready", launcher)
+    first = _child_pid(proc, "trial_recorder")
+    os.kill(first, signal.SIGKILL)
+    _wait_log(proc, "respawned trial_recorder", launcher)
+    assert "trial_recorder exited unexpectedly with code -9; respawning in 0.2 s (1/1)" in proc.log_path.read_text()
+    helper = graph.node("respawn_test_client")
+    stop = wait_for_service(helper, Trigger, "/recorder/stop")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # the old process's discovery entry may answer nothing
+        fut = stop.call_async(Trigger.Request())
+        t0 = time.monotonic()
+        while not fut.done() and time.monotonic() - t0 < 2:
+            time.sleep(0.02)
+        if fut.done():
+            break
+    assert fut.done() and "not recording" in fut.result().message   # the new recorder answers
+    second = [int(m) for m in re.findall(r"respawned trial_recorder \(pid (\d+)\)", proc.log_path.read_text())]
+    assert second and second[0] != first
+    os.kill(second[0], signal.SIGKILL)
+    assert proc.proc.wait(timeout=20) == 1          # limit reached, no node left
+    log = proc.log_path.read_text()
+    assert "trial_recorder exited unexpectedly with code -9 (respawn limit 1 reached)" in log
+    assert "no node left running" in log
+
+
+def test_one_dead_node_does_not_stop_the_rest_of_the_graph(launcher, graph, tmp_path):
+    cfg = _graph_copy(tmp_path, trial_recorder={"respawn": False}, scan_evaluator={"respawn": False})
+    proc = launcher.start("mannequin_launch", "--only", "scan_evaluator,trial_recorder", "--grace", "3",
+                          "--config-dir", str(cfg))
     _wait_log(proc, "graph ready", launcher)
     os.kill(_child_pid(proc, "trial_recorder"), signal.SIGKILL)
-    assert proc.proc.wait(timeout=20) == 1
-    assert "trial_recorder exited unexpectedly with code -9" in proc.log_path.read_text()
+    _wait_log(proc, "trial_recorder exited unexpectedly with code -9 (respawn off); the rest of the graph "
+                    "keeps running", launcher)
+    time.sleep(0.5)
+    assert proc.alive()
+    evaluator = _child_pid(proc, "scan_evaluator")
+    os.kill(evaluator, 0)                            # still running
+    from mannequin_interfaces.srv import EvaluateScan
+
+    client = wait_for_service(graph.node("still_serving"), EvaluateScan, "/scan/evaluate")
+    res = graph.wait_for(client.call_async(EvaluateScan.Request()), timeout_s=30)
+    assert not res.success and "scan" in res.message    # answered: the evaluator still serves
+    os.killpg(proc.proc.pid, signal.SIGINT)
+    assert proc.proc.wait(timeout=30) == 1           # a node was lost during the run
 
 
 def _config_copy(tmp_path):

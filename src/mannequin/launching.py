@@ -6,12 +6,15 @@ Each node executable runs as its own process (own session, so a terminal's Ctrl-
 the launcher only and the launcher decides the order) with
 ``--ros-args -r __node:=<name> --params-file <config>/<file> -p <key>:=<value>``; its output
 is prefixed with ``[<name>]``. The launcher waits until every node is ready (its services
-advertised, lifecycle nodes active), then supervises: a node that exits ends the whole
-graph with exit code 1. SIGINT / SIGTERM shut down cleanly: SIGINT to every node (reverse
-start order), SIGKILL to those still alive after ``--grace`` seconds.
+advertised, lifecycle nodes active), then supervises: a node that exits is restarted when
+its ``respawn`` policy allows (``respawn: true``, at most ``respawn_max`` times, after
+``respawn_delay_s``, as launch_ros's ``respawn`` / ``respawn_max_retries``), else it is
+reported and the rest of the graph keeps running; the launcher ends by itself only when no
+node is left. SIGINT / SIGTERM shut down cleanly: SIGINT to every node (reverse start
+order), SIGKILL to those still alive after ``--grace`` seconds.
 
-Exit codes: 0 clean shutdown, 1 a node died or the graph was not ready in time,
-2 bad command line or graph file.
+Exit codes: 0 clean shutdown with no node lost, 1 a node died (and was not respawned) or the
+graph was not ready in time, 2 bad command line or graph file.
 """
 from __future__ import annotations
 
@@ -30,7 +33,8 @@ from typing import Any, Sequence
 from mannequin.config import config_dir, load_yaml
 
 GRAPH_FILE = "graph.yaml"
-_NODE_KEYS = {"name", "executable", "params", "parameters", "mock_only", "ready"}
+_NODE_KEYS = {"name", "executable", "params", "parameters", "mock_only", "ready", "respawn", "respawn_max",
+              "respawn_delay_s"}
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,9 @@ class NodeSpec:
     mock_only: bool = False
     ready_services: tuple[str, ...] = ()
     ready_lifecycle: bool = False
+    respawn: bool = False
+    respawn_max: int = 3
+    respawn_delay_s: float = 1.0
 
 
 def parse_graph(data: dict[str, Any]) -> tuple[list[NodeSpec], float]:
@@ -69,12 +76,19 @@ def parse_graph(data: dict[str, Any]) -> tuple[list[NodeSpec], float]:
         params = entry.get("params") or []
         if isinstance(params, str):
             raise ValueError(f"graph: node {entry['name']!r}: 'params' must be a list of files")
+        respawn_max, respawn_delay = entry.get("respawn_max", 3), entry.get("respawn_delay_s", 1.0)
+        if not isinstance(respawn_max, int) or isinstance(respawn_max, bool) or respawn_max < 0:
+            raise ValueError(f"graph: node {entry['name']!r}: respawn_max must be an integer >= 0")
+        if not isinstance(respawn_delay, (int, float)) or not respawn_delay >= 0:
+            raise ValueError(f"graph: node {entry['name']!r}: respawn_delay_s must be >= 0")
         specs.append(NodeSpec(
             name=str(entry["name"]), executable=str(entry["executable"]),
             params=tuple(str(p) for p in params),
             parameters=dict(entry.get("parameters") or {}),
             mock_only=bool(entry.get("mock_only", False)),
-            ready_services=services, ready_lifecycle=lifecycle == "active"))
+            ready_services=services, ready_lifecycle=lifecycle == "active",
+            respawn=bool(entry.get("respawn", False)), respawn_max=int(respawn_max),
+            respawn_delay_s=float(respawn_delay)))
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ValueError(f"graph: node names must be unique, got {names}")
@@ -183,6 +197,7 @@ class GraphProcesses:
     def start(self, specs: Sequence[NodeSpec]) -> None:
         """Start ``specs`` (a subset of the graph's nodes, in order)."""
         env = dict(os.environ, PYTHONUNBUFFERED="1", MANNEQUIN_CONFIG_DIR=str(self.cfg_dir))
+        self._env = env
         commands = {s.name: node_command(s, self.cfg_dir, self.say) for s in specs}
         for spec in specs:
             proc = subprocess.Popen(commands[spec.name], stdout=subprocess.PIPE,
@@ -193,6 +208,53 @@ class GraphProcesses:
             pump.start()
             self._pumps.append(pump)
             self.say(f"started {spec.name} (pid {proc.pid}): {' '.join(commands[spec.name])}")
+
+    def restart(self, spec: NodeSpec) -> None:
+        """Start ``spec`` again (its process exited); its output keeps its prefix."""
+        command = node_command(spec, self.cfg_dir, self.say)
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self._env,
+                                start_new_session=True, preexec_fn=_die_with_parent)
+        self.procs[spec.name] = proc
+        pump = threading.Thread(target=self._pump, args=(spec.name, proc.stdout), daemon=True)
+        pump.start()
+        self._pumps.append(pump)
+
+    def supervise(self, stop: threading.Event, poll_s: float = 0.1) -> int:
+        """Until ``stop`` or no node is left: restart dead nodes by their respawn policy,
+        report the others (the rest keeps running). Returns 1 if a node was lost, else 0."""
+        specs = {s.name: s for s in self.specs}
+        restarts = {n: 0 for n in specs}
+        lost: set[str] = set()
+        due: dict[str, float] = {}   # node -> monotonic time of its restart
+        while not stop.is_set():
+            for name, rc in self.dead():
+                if name in lost or name in due:
+                    continue
+                spec = specs[name]
+                if spec.respawn and restarts[name] < spec.respawn_max:
+                    restarts[name] += 1
+                    due[name] = time.monotonic() + spec.respawn_delay_s
+                    self.say(f"{name} exited unexpectedly with code {rc}; respawning in "
+                             f"{spec.respawn_delay_s:g} s ({restarts[name]}/{spec.respawn_max})")
+                else:
+                    lost.add(name)
+                    why = (f"respawn limit {spec.respawn_max} reached" if spec.respawn else "respawn off")
+                    self.say(f"{name} exited unexpectedly with code {rc} ({why}); the rest of the graph keeps "
+                             "running")
+            for name, when in list(due.items()):
+                if time.monotonic() >= when:
+                    due.pop(name)
+                    try:
+                        self.restart(specs[name])
+                        self.say(f"respawned {name} (pid {self.procs[name].pid})")
+                    except OSError as exc:
+                        lost.add(name)
+                        self.say(f"cannot respawn {name}: {exc}")
+            if len(lost) == len(self.procs):
+                self.say("no node left running")
+                break
+            stop.wait(poll_s)
+        return 1 if lost else 0
 
     def dead(self) -> list[tuple[str, int]]:
         """(name, exit code) of every node that has exited."""
@@ -344,14 +406,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 break
         else:
             graph.say(f"graph ready: {', '.join(s.name for s in selected)}")
-        while code == 0 and not stop.is_set() and len(graph.procs) == len(selected):
-            dead = graph.dead()
-            if dead:
-                for name, rc in dead:
-                    graph.say(f"{name} exited unexpectedly with code {rc}; stopping the graph")
-                code = 1
-                break
-            stop.wait(0.1)
+        if code == 0 and not stop.is_set() and len(graph.procs) == len(selected):
+            code = graph.supervise(stop)
         if received:
             graph.say(f"received {signal.Signals(received[0]).name}: shutting down")
     finally:
