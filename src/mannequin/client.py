@@ -581,7 +581,9 @@ class Mannequin:
 
     def evaluate(self, scan, target, *, skip_global: bool = False, heatmap_path: str = "",
                  timeout_s: float = 120.0) -> EvaluationResult:
-        """Align a scan file to a target mesh file (/scan/evaluate) and measure the error."""
+        """Align a scan file to a target mesh file (/scan/evaluate) and measure the error.
+        ``heatmap_path``: a file name relative to the evaluator's results directory (its
+        parameter ``results_dir``); the result's ``heatmap_path`` is where it was written."""
         from mannequin_interfaces.srv import EvaluateScan
 
         scan_p, target_p = Path(scan).expanduser(), Path(target).expanduser()
@@ -590,12 +592,13 @@ class Mannequin:
                 raise ValueError(f"{what} file {p} does not exist")
         req = EvaluateScan.Request(scan_path=str(scan_p.resolve()), target_path=str(target_p.resolve()),
                                    skip_global=bool(skip_global),
-                                   heatmap_path=str(Path(heatmap_path).resolve()) if heatmap_path else "")
+                                   heatmap_path=str(heatmap_path))
         return EvaluationResult.from_msg(self._call("/scan/evaluate", EvaluateScan, req, timeout_s))
 
     def capture(self, save_path: str = "", *, random_pose: bool = False, spacing_m: float = 0.0,
                 noise_m: float = -1.0, timeout_s: float = 60.0) -> ServiceCallResult:
-        """Take a scan with /scanner/capture; ``fields['path']`` is the PLY written (if asked)."""
+        """Take a scan with /scanner/capture; ``save_path`` is relative to the scanner's results
+        directory, ``fields['path']`` is the PLY written (if asked)."""
         from mannequin_interfaces.srv import CaptureScan
 
         req = CaptureScan.Request(spacing_m=float(spacing_m), noise_m=float(noise_m),
@@ -735,10 +738,10 @@ class Mannequin:
             extra[k] = v if isinstance(v, (str, int, float, bool)) else str(v)
         return ServiceCallResult(bool(getattr(r, "success", True)), getattr(r, "message", ""), service, extra)
 
-    def record_start(self, name: str = "", directory: str = "", timeout_s: float = 10.0) -> ServiceCallResult:
-        """Start a recording (/recorder/start); ``fields`` carries the bag path when the recorder gives it."""
-        return self._generic("/recorder/start", timeout_s, name=name or None, trial_name=name or None,
-                             directory=directory or None, output_dir=directory or None)
+    def record_start(self, timeout_s: float = 10.0) -> ServiceCallResult:
+        """Start a recording (/recorder/start, std_srvs/Trigger: the recorder names the bag
+        ``<bag_prefix>_<UTC time>`` under its ``bag_root``); ``message`` is the bag path."""
+        return self._generic("/recorder/start", timeout_s)
 
     def record_stop(self, timeout_s: float = 30.0) -> ServiceCallResult:
         """Stop the recording (/recorder/stop)."""

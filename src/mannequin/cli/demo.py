@@ -270,10 +270,14 @@ def _scan_measured_robot(out, robot, model, target, target_path, result, log: De
     t = time.monotonic()
     heat = out / "heatmap.png"
     if present.get("/scan/evaluate", False):
-        ev = robot.evaluate(scan_path, target_path, heatmap_path=str(heat))
+        ev = robot.evaluate(scan_path, target_path, heatmap_path="demo_heatmap.png")  # in the evaluator's results_dir
         if not ev.success:
             log.add("evaluate", "failed", ev.message, time.monotonic() - t)
             return
+        if ev.heatmap_path:
+            import shutil
+
+            shutil.copy(ev.heatmap_path, heat)
         result.achieved_mean_m, result.achieved_p95_m = ev.mean_m, ev.p95_m
         result.achieved_max_m, result.achieved_hausdorff_m = ev.scan_to_target_max_m, ev.hausdorff_m
         result.achieved_regions = ev.regions

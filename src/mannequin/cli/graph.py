@@ -54,8 +54,9 @@ def prepare_config(root: Path, commander: dict | None = None, recorder: dict | N
     _patch_params(dst / "trial_recorder.yaml", "trial_recorder", {"bag_root": str(root / "bags"), **(recorder or {})})
     if predictor:
         _patch_params(dst / "deformation_predictor.yaml", "deformation_predictor", predictor)
-    if mock:
-        _patch_params(dst / "mock_hardware.yaml", "mock_hardware", mock)
+    # the scan and the heat map a trial asks for land beside the commander's trial files
+    _patch_params(dst / "mock_hardware.yaml", "mock_hardware", {"results_dir": str(root / "trials"), **(mock or {})})
+    _patch_params(dst / "scan_evaluator.yaml", "scan_evaluator", {"results_dir": str(root / "trials")})
     return dst
 
 

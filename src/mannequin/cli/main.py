@@ -201,7 +201,7 @@ def cmd_predict(args) -> int:
 
     joints: dict[str, float] = {}
     if args.strokes:
-        values = [parse_quantity(v) for v in args.strokes.split(",") if v.strip()]
+        values = [parse_quantity(v) for v in ",".join(args.strokes).split(",") if v.strip()]
         if len(values) not in (27, 29):
             raise UsageError(f"--strokes needs 27 or 29 values, got {len(values)}")
         joints.update(zip(JOINT_NAMES, values))
@@ -289,7 +289,7 @@ def cmd_estop(args) -> int:
 
 def cmd_record(args) -> int:
     with _client(args) as robot:
-        r = robot.record_start(name=args.name or "") if args.action == "start" else robot.record_stop()
+        r = robot.record_start() if args.action == "start" else robot.record_stop()
     if args.json:
         emit_json(r)
     else:
@@ -384,7 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_plan)
 
     sp = sub.add_parser("predict", parents=[common], help="predict the skin for joint positions")
-    sp.add_argument("--strokes", metavar="V,...", help="27 strokes (or 29 joint positions) in canonical order")
+    sp.add_argument("--strokes", metavar="V", nargs="+",
+                    help="27 strokes (platforms at rest) or 29 joint positions in canonical order, "
+                         "comma- or space-separated, units allowed (12mm)")
     sp.add_argument("--joint", action="append", metavar="NAME=V", help="one joint position, repeatable")
     sp.add_argument("--bar", action="append", metavar="NAME=P", help="one bar pressure (e.g. -80kPa), repeatable")
     sp.add_argument("--fidelity", default="", choices=("", "laplacian", "fem_pass", "coupled", "reference"))
@@ -398,7 +400,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scan", required=True, metavar="FILE")
     sp.add_argument("--target", required=True, metavar="FILE")
     sp.add_argument("--skip-global", action="store_true", help="trust the scan's pose: ICP refinement only")
-    sp.add_argument("--heatmap", metavar="PNG")
+    sp.add_argument("--heatmap", metavar="PNG", help="heat map file name, relative to the evaluator's results "
+                                                    "directory (printed where it was written)")
     sp.add_argument("--call-timeout", type=float, default=120.0, metavar="S")
     sp.set_defaults(func=cmd_evaluate)
 
@@ -409,9 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("estop", parents=[common], help="stop every actuator, stepper and valve now")
     sp.set_defaults(func=cmd_estop)
 
-    sp = sub.add_parser("record", parents=[common], help="start / stop a trial recording")
+    sp = sub.add_parser("record", parents=[common], help="start / stop a trial recording (the bag is named "
+                                                         "<bag_prefix>_<UTC time>, see trial_recorder)")
     sp.add_argument("action", choices=("start", "stop"))
-    sp.add_argument("--name", help="trial name (start)")
     sp.set_defaults(func=cmd_record)
 
     sp = sub.add_parser("design", help="offline design tools (patches, actuator poses)", add_help=False)

@@ -22,11 +22,16 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
+from mannequin.guards import answer_errors, require_unique
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import JammingSystem
 from mannequin.nodes.actuator_driver import declare, declare_common, diagnostic_status, require_positive, run
 from mannequin_interfaces.msg import JammingState
 from mannequin_interfaces.srv import SetJamming
+
+
+#: longest settle wait a /jamming/set request may ask for [s]
+MAX_WAIT_S = 120.0
 
 
 class JammingControllerNode(LifecycleNode):
@@ -58,8 +63,10 @@ class JammingControllerNode(LifecycleNode):
         self._io = ReentrantCallbackGroup()
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.state_pub = self.create_lifecycle_publisher(JammingState, "/jamming/state", 10)
-        self.create_service(SetJamming, "/jamming/set", self._on_set, callback_group=self._io)
-        self.create_service(Trigger, "/jamming/stop", self._on_stop, callback_group=self._io)
+        self.create_service(SetJamming, "/jamming/set", answer_errors(self._on_set, self.get_logger(), "/jamming/set"),
+                            callback_group=self._io)
+        self.create_service(Trigger, "/jamming/stop", answer_errors(self._on_stop, self.get_logger(), "/jamming/stop"),
+                            callback_group=self._io)
         self.state_timer = None
         self._last_level = None
         self.diag_timer = self.create_timer(1.0 / self.p["diagnostics_rate_hz"], self._on_diag, callback_group=self._ctl)
@@ -213,7 +220,15 @@ class JammingControllerNode(LifecycleNode):
         if jam is None or self.state_label != "active":
             response.success, response.message = False, f"jamming_controller is {self.state_label}, not active"
             return response
-        names = list(request.bar_names) or list(jam.bar_names)
+        try:
+            names = require_unique(request.bar_names, "bar_names") or list(jam.bar_names)
+        except ValueError as exc:
+            response.success, response.message = False, f"refused: {exc}"
+            return response
+        if request.wait and not (0.0 <= request.timeout_s <= MAX_WAIT_S):
+            response.success = False
+            response.message = f"refused: timeout_s {request.timeout_s:g} s outside [0, {MAX_WAIT_S:g}] (0 = default)"
+            return response
         p = list(request.pressure_pa)
         if len(p) not in (1, len(names)):
             response.success = False

@@ -34,7 +34,8 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from mannequin.nodes import run_node
+from mannequin.guards import AdmissionGate, answer_errors, require_unique
+from mannequin.nodes import run_node, service_qos
 from mannequin.nodes.action_client import ActionClient
 from mannequin_interfaces.action import ImitateBody, MoveActuators
 from mannequin_interfaces.msg import RegionError
@@ -129,6 +130,10 @@ class ShapeCommander(Node):
         declare("scan.random_pose", True, "random scanner pose")
         declare("trial_root", "~/mannequin_trials/commander", "trial files directory")
         declare("recorder_flush_wait_s", 0.5, "wait before /recorder/stop [s]")
+        declare("min_tolerance_m", 0.001, "smallest ImitateBody.tolerance_m accepted (0 = default) [m]")
+        declare("plan_queue_depth", 2, "/plan requests waiting while one plans; more are answered busy at once")
+        self._plan_gate = AdmissionGate("/plan", 1, int(self.p["plan_queue_depth"]), 600.0)
+        self.executor_threads = self._plan_gate.threads_needed + 6   # + /imitate, /estop, clients, parameters
 
         self._cb = ReentrantCallbackGroup()
         self._model = None
@@ -141,8 +146,10 @@ class ShapeCommander(Node):
         self._active_move = None  # goal handle of the running driver move
         self._meta_pub = self.create_publisher(String, "/trial/metadata", 10)
         self._result_pub = self.create_publisher(String, "/trial/result", 10)
-        self.create_service(PlanImitation, "/plan", self._on_plan, callback_group=self._cb)
-        self.create_service(Trigger, "/estop", self._on_estop, callback_group=self._cb)
+        self.create_service(PlanImitation, "/plan", answer_errors(self._on_plan, self.get_logger(), "/plan"),
+                            qos_profile=service_qos(self._plan_gate), callback_group=self._cb)
+        self.create_service(Trigger, "/estop", answer_errors(self._on_estop, self.get_logger(), "/estop"),
+                            callback_group=self._cb)
         self._imitate = ActionServer(self, ImitateBody, "/imitate", execute_callback=self._execute,
                                      goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
                                      callback_group=self._cb)
@@ -204,7 +211,7 @@ class ShapeCommander(Node):
         """A planning Target from a file or measurements; ValueError naming the problem."""
         from mannequin.planning import body_from_measurements, load_target
 
-        names, values = list(names), list(values)
+        names, values = require_unique(names, "measurement_names"), list(values)
         if target_path:
             if names:
                 raise ValueError("give a target file or measurements, not both")
@@ -228,7 +235,8 @@ class ShapeCommander(Node):
         t = time.perf_counter()
         try:
             target = self.make_target(request.target_path, request.measurement_names, request.measurement_values)
-            pl = self.make_plan(target, request.method)
+            with self._plan_gate.slot():
+                pl = self.make_plan(target, request.method)
         except (ValueError, StageFailed, RuntimeError) as exc:
             response.success, response.message = False, f"refused: {exc}"
             response.planning_time_s = time.perf_counter() - t
@@ -368,6 +376,10 @@ class ShapeCommander(Node):
                 res.bag_path = r.message
             # -- plan: nothing has moved yet; a bad target ends the trial here
             begin("plan", "target -> commands")
+            tol, tol_min = float(g.tolerance_m), float(self.p["min_tolerance_m"])
+            if not (tol == 0.0 or tol_min <= tol < float("inf")):
+                raise StageFailed("plan", f"tolerance_m {tol:g} m refused: give 0 (default) or a finite value "
+                                          f">= {tol_min:g} m")
             try:
                 target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)
                 plan_obj = self.make_plan(target)
@@ -423,18 +435,19 @@ class ShapeCommander(Node):
             end("settle")
             if not g.skip_scan:
                 begin("scan", "capturing")
-                scan_path = str(trial_dir / "scan.ply")
+                # the scanner and the evaluator write into their own results directories
+                scan_path = f"{trial_dir.name}/scan.ply"
                 r = self._call("/scanner/capture", CaptureScan.Request(
                     spacing_m=float(self.p["scan.spacing_m"]), noise_m=float(self.p["scan.noise_m"]),
                     random_pose=bool(self.p["scan.random_pose"]), save_path=scan_path),
                     float(self.p["scan_timeout_s"]), "scan", goal_handle)
-                if not r.success:
-                    raise StageFailed("scan", f"/scanner/capture: {r.message}")
+                if not r.success or not r.path:
+                    raise StageFailed("scan", f"/scanner/capture: {r.message or 'no scan file written'}")
                 end("scan")
                 begin("evaluate", f"{r.cloud.width * r.cloud.height} points")
                 ev = self._call("/scan/evaluate", EvaluateScan.Request(
-                    scan_path=r.path or scan_path, target_path=target_path,
-                    heatmap_path=str(trial_dir / "heatmap.png")),
+                    scan_path=r.path, target_path=target_path,
+                    heatmap_path=f"{trial_dir.name}/heatmap.png"),
                     float(self.p["evaluate_timeout_s"]), "evaluate", goal_handle)
                 if not ev.success:
                     raise StageFailed("evaluate", f"/scan/evaluate: {ev.message}")
@@ -507,7 +520,8 @@ class ShapeCommander(Node):
         req = PredictDeformation.Request(
             joint_names=list(plan_obj.joint_names), joint_positions=[float(v) for v in plan_obj.joint_positions_m],
             bar_names=list(plan_obj.bar_names), bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
-            tolerance_m=0.0, fidelity=str(self.p["predict.fidelity"]), publish_marker=True)
+            tolerance_m=float(goal_handle.request.tolerance_m), fidelity=str(self.p["predict.fidelity"]),
+            publish_marker=True)
         r = self._wait(c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle)
         if not r.success:
             raise StageFailed("predict", f"/deformation/predict refused the plan: {r.message}")

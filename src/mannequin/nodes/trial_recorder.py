@@ -36,6 +36,7 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from mannequin.guards import answer_errors
 from mannequin.nodes import run_node
 from mannequin.config import node_parameters
 from mannequin.recording.bag import TrialBagWriter, metadata_json, software_version, typestore_for
@@ -120,8 +121,8 @@ class TrialRecorder(Node):
             self.create_subscription(message_class(type_name), topic,
                                      lambda data, t=topic: self._on_message(t, data), qos, raw=True,
                                      event_callbacks=events)
-        self.create_service(Trigger, "/recorder/start", self._start)
-        self.create_service(Trigger, "/recorder/stop", self._stop)
+        self.create_service(Trigger, "/recorder/start", answer_errors(self._start, self.get_logger(), "/recorder/start"))
+        self.create_service(Trigger, "/recorder/stop", answer_errors(self._stop, self.get_logger(), "/recorder/stop"))
         # Checkpoints run on their own thread (main() spins a 2-thread executor) so that a
         # slow disk never starves the subscriptions: the DDS queues would overflow and drop.
         self._flush_timer = self.create_timer(self.get_parameter("flush_period_s").value, self._flush,
