@@ -13,8 +13,8 @@ limits:                       # enforced by the drivers BEFORE anything is sent 
   bar_pressure_min_pa: -80000.0   # paper: jamming at -80 kPa
   bar_pressure_max_pa: 0.0
   pump_max_pa: 800000.0       # paper: pump up to 0.8 MPa
-  platform_min_m: 0.0         # assumption: each platform slides 0..70 mm outward
-  platform_max_m: 0.070       #   (shoulder width 320 -> 460 mm, Table I, split over two sides)
+  platform_min_m: 0.0         # platform travel: robot.yaml's steppers (travel_min_m/travel_max_m) when that
+  platform_max_m: 0.069       #   file lists them, these values only where it does not (same 0..69 mm)
   platform_force_max_n: 400.0 # assumption: axial force limit sent to the stepper board
 
 boards:

@@ -198,3 +198,26 @@ def test_bad_target_is_refused_before_anything_moves(graph_env, robot, model):
     assert max(abs(after[n] - before[n]) for n in before) < 1e-4
     r = robot.imitate(measurements={"shoulder_width": 0.55}, skip_scan=True, timeout_s=60)
     assert not r.success and r.failed_stage == "plan" and "shoulder_width = 550.0 mm" in r.message
+
+
+def test_a_plan_with_both_platforms_at_their_limit_runs_the_whole_trial(graph_env, robot, model):
+    # robot.yaml is the one source of the platform limit: the planner's model, the drivers
+    # (hardware config) and the simulated robot behind the scanner agree on it; the steppers
+    # land within their positioning tolerance of it (a step or the driver's 0.2 mm, over
+    # the limit too), and the scan must take the robot as at its end stop, not refuse it
+    from mannequin.geometry.robot import load_robot
+    from mannequin.hardware.config import load_config
+
+    g, root = graph_env
+    top = load_robot().upper_limits[27:]
+    np.testing.assert_allclose(model.upper_m[27:], top)
+    assert load_config()["limits"]["platform_max_m"] == pytest.approx(top.min())
+    q = np.r_[Q[:27], top]
+    target = _write_target(model, q, root / "wide.ply")
+    if not robot.status(listen_s=0.3).available.get("/scanner/capture", False):
+        pytest.skip("no scanner on the graph")
+    r = robot.imitate(str(target), timeout_s=240)
+    assert r.success, r.message + "\n" + g.log()[-3000:]
+    assert "scan" in r.stage_names and "evaluate" in r.stage_names
+    np.testing.assert_allclose(r.joint_positions[27:], top, atol=3e-4)  # planned at the limit
+    assert 0 < r.achieved_mean_m <= r.achieved_p95_m < np.inf  # scanned and evaluated to the end

@@ -218,7 +218,7 @@ def test_stepper_driver_homes_and_moves(graph, robot, fast_config):
     helper = graph.node("step_test_helper")
     client = ActionClient(helper, MoveActuators, "/platforms/move")
     assert client.wait_for_server(timeout_sec=5.0)
-    res = send_goal(graph, client, ["platform_left", "platform_right"], [0.035, 0.07], tol=0.0002)
+    res = send_goal(graph, client, ["platform_left", "platform_right"], [0.035, 0.069], tol=0.0002)
     assert res.outcome == REACHED, res.message
     res = send_goal(graph, client, [], [0.08, 0.0])
     assert res.outcome == REJECTED

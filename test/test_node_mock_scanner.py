@@ -110,3 +110,31 @@ def test_capture_without_a_simulated_robot_says_why_and_keeps_serving(graph, tmp
     for _ in range(2):  # the second request is answered the same way: nothing hangs or crashes
         r = _capture(graph, client, spacing_m=0.004)
         assert not r.success and all(w in r.message for w in words), r.message
+
+
+def test_a_platform_at_its_limit_is_scanned_and_one_beyond_the_tolerance_is_refused():
+    # robot.yaml's travel is the one platform limit (planner, drivers, simulated robot); a
+    # plan at the limit lands within the stepper's positioning tolerance of it, over it too
+    # (the 0.06901 / 0.06919 m of a real trial), and backlash adds to it: the scan takes
+    # the robot as at its end stop. Farther out is a fault and is refused by name.
+    from mannequin.config import node_parameters
+    from mannequin.geometry.robot import load_robot
+    from mannequin.hardware.config import load_config
+    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin, driver_tolerances
+
+    top = load_robot().upper_limits
+    assert load_config()["limits"]["platform_max_m"] == pytest.approx(top[27:].min())
+    sim = SimulatedSkin(node_parameters("deformation_predictor.yaml", "deformation_predictor"),
+                        Perturbation(backlash_m=2e-4), fidelity="laplacian")
+    np.testing.assert_allclose(sim.upper_m, top)
+    tol = driver_tolerances()[1]
+    assert 1e-5 <= tol < 1e-3  # at least one 10 um step, below a millimetre
+    joints = {j: 0.01 for j in sim.joint_names}
+    joints.update(platform_left=top[27] + 1.9e-4, platform_right=top[28] + 1e-5)
+    q = sim.true_joint_positions(joints)
+    assert np.all(q <= top + 1e-15) and np.all(q[27:] >= top[27:] - 2e-4 - 1e-12)
+    v, f, pred = sim.skin(joints, {})
+    assert len(v) and np.all(np.isfinite(v))
+    joints["platform_right"] = top[28] + tol + 1e-4
+    with pytest.raises(ValueError, match="platform_right"):
+        sim.true_joint_positions(joints)

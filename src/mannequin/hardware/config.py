@@ -72,6 +72,27 @@ def bar_names_from_robot(robot_yaml: Path) -> list[str] | None:
     return None
 
 
+def platform_limits_from_robot(robot_yaml: Path) -> tuple[float, float] | None:
+    """``(min, max)`` platform travel [m] of config/robot.yaml's steppers (the innermost of
+    their ``travel_min_m`` / ``travel_max_m``), or None when the file lists no steppers.
+
+    The robot description is the one source of the platform limit: the planner and the
+    predictor take it from there (``RobotDescription.upper_limits``), so the drivers and
+    the emulator must too."""
+    if not robot_yaml.is_file():
+        return None
+    data = yaml.safe_load(robot_yaml.read_text()) or {}
+    steppers = data.get("steppers") if isinstance(data, dict) else None
+    if not isinstance(steppers, list) or not steppers:
+        return None
+    try:
+        lo = max(float(s["travel_min_m"]) for s in steppers)
+        hi = min(float(s["travel_max_m"]) for s in steppers)
+    except (KeyError, TypeError, ValueError):
+        return None
+    return lo, hi
+
+
 def derive_bar_names(bars_per_patch) -> list[str]:
     """``patch_NN_<suffix>`` for every patch and suffix: 27 x len(bars_per_patch) names."""
     return [f"{p}_{s}" for p in JOINT_NAMES for s in bars_per_patch]
@@ -105,6 +126,10 @@ def load_config(path: str | os.PathLike | None = None, robot_yaml: str | os.Path
                 overrides: dict | None = None) -> dict:
     """Read hardware.yaml, expand device paths, fill pneumatic bar names, validate.
 
+    The platform limits are robot.yaml's stepper travel when that file lists steppers
+    (:func:`platform_limits_from_robot`; hardware.yaml's own values only stand in where it
+    does not), unless ``overrides`` set them.
+
     ``overrides`` is merged recursively (dicts) on top of the file, e.g. tests making
     the emulator faster: ``{"emulator": {"actuator": {"speed_m_s": 0.05}}}``.
     """
@@ -115,6 +140,10 @@ def load_config(path: str | os.PathLike | None = None, robot_yaml: str | os.Path
     if overrides:
         cfg = merge(cfg, overrides)
     robot = Path(robot_yaml) if robot_yaml else path.parent / "robot.yaml"
+    travel = platform_limits_from_robot(robot)
+    if travel is not None and not (overrides or {}).get("limits", {}).keys() & {"platform_min_m", "platform_max_m"}:
+        cfg.setdefault("limits", {})
+        cfg["limits"]["platform_min_m"], cfg["limits"]["platform_max_m"] = travel
     for b in cfg.get("boards", {}).values():
         b["device"] = expand_path(b.get("device", ""))
         b.setdefault("baud", 115200)

@@ -12,6 +12,13 @@ copy of the robot's scene with perturbed, configurable parameters:
 * materials: the Lamé ratio lambda/mu of the silicones scaled by ``lambda_over_mu_scale``.
 
 All perturbations are seeded, so a trial is repeatable.
+
+Joint limits are the predictor's (its config ranges narrowed by the robot description,
+config/robot.yaml: the same limits the planner plans within). A measured position may lie
+a little beyond a limit: a stepper counts whole steps and a move is done within the
+driver's positioning tolerance, so a plan at the limit lands up to that much over it.
+Positions within ``limit_tolerance_m`` of the range are the mechanism at its end stop
+(clipped to the limit); farther out is a fault and refused, naming the joints.
 """
 from __future__ import annotations
 
@@ -52,16 +59,31 @@ def tilt_directions(directions: np.ndarray, sigma_rad: float, rng: np.random.Gen
     return Rotation.from_rotvec(axis * angle[:, None]).apply(d)
 
 
+def driver_tolerances() -> tuple[float, float]:
+    """(actuator, stepper) positioning tolerance [m] of the drivers (hardware.yaml
+    ``actuator_driver`` / ``stepper_driver`` ``default_tolerance_m``), at least one step of
+    the stepper (``emulator.stepper``: lead x step angle / microsteps)."""
+    from mannequin.hardware.config import load_config
+
+    cfg = load_config()
+    st = cfg.get("emulator", {}).get("stepper", {})
+    step = float(st.get("lead_m", 0.0)) * float(st.get("step_angle_deg", 0.0)) / 360.0 / int(st.get("microsteps", 1))
+    return (float(cfg["actuator_driver"]["default_tolerance_m"]),
+            max(float(cfg["stepper_driver"]["default_tolerance_m"]), step))
+
+
 class SimulatedSkin:
     """Skin shape of the simulated robot for given true joint positions and bar pressures.
 
     ``predictor_params``: the deformation predictor's parameters (flat names, as in
     config/deformation_predictor.yaml); the scene is built from them, then perturbed.
     ``fidelity``: predictor level used for the simulated robot.
+    ``limit_tolerance_m``: how far beyond a joint limit a measured position still counts
+    as at the limit (default :func:`driver_tolerances`: the drivers' positioning tolerances).
     """
 
     def __init__(self, predictor_params: dict | None = None, perturbation: Perturbation | None = None,
-                 fidelity: str = "reference") -> None:
+                 fidelity: str = "reference", limit_tolerance_m: tuple[float, float] | None = None) -> None:
         from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
         if fidelity not in FIDELITIES:
@@ -81,6 +103,11 @@ class SimulatedSkin:
         self.predictor = Predictor(scene, None, params)
         n = len(self.predictor.joint_names)
         self.joint_offset_m = rng.uniform(-self.perturbation.backlash_m, self.perturbation.backlash_m, n)
+        self.lower_m, self.upper_m = self.predictor.joint_limits()
+        tol_act, tol_plat = limit_tolerance_m if limit_tolerance_m is not None else driver_tolerances()
+        if not (np.isfinite(tol_act) and np.isfinite(tol_plat) and tol_act >= 0 and tol_plat >= 0):
+            raise ValueError(f"limit_tolerance_m must be finite and >= 0, got {limit_tolerance_m}")
+        self.limit_tolerance_m = np.r_[np.full(n - 2, tol_act), np.full(2, tol_plat)]
         self._lock = threading.Lock()
 
     @property
@@ -88,16 +115,21 @@ class SimulatedSkin:
         return self.predictor.joint_names
 
     def true_joint_positions(self, joint_positions_m: dict[str, float]) -> np.ndarray:
-        """Joint vector in predictor order with backlash offsets, clipped to the limits."""
-        p = self.predictor.params
+        """Joint vector in predictor order with backlash offsets, clipped to the limits.
+
+        ValueError when a measured position is beyond a limit by more than the tolerance."""
         missing = [j for j in self.joint_names if j not in joint_positions_m]
         if missing:
             raise ValueError(f"simulated robot: no position for joints {missing}")
-        q = np.array([joint_positions_m[j] for j in self.joint_names], float) + self.joint_offset_m
-        n_act = len(self.joint_names) - 2
-        q[:n_act] = np.clip(q[:n_act], p["stroke_min_m"], p["stroke_max_m"])
-        q[n_act:] = np.clip(q[n_act:], p["platform_min_m"], p["platform_max_m"])
-        return q
+        measured = np.array([joint_positions_m[j] for j in self.joint_names], float)
+        lo, hi, tol = self.lower_m, self.upper_m, self.limit_tolerance_m
+        bad = [f"{j}={x:.6g}" for j, x, a, b, t in zip(self.joint_names, measured, lo, hi, tol)
+               if not a - t <= x <= b + t]
+        if bad:
+            raise ValueError(f"joint position beyond its limit by more than the positioning tolerance: {bad} "
+                             f"(limits: strokes [{lo[0]:g}, {hi[0]:g}] m, platforms [{lo[-1]:g}, {hi[-1]:g}] m, "
+                             f"tolerance {tol[0] * 1e3:g} / {tol[-1] * 1e3:g} mm)")
+        return np.clip(measured + self.joint_offset_m, lo, hi)
 
     def skin(self, joint_positions_m: dict[str, float], bar_pressure_pa: dict[str, float]):
         """``(vertices [m], faces, prediction)`` of the simulated robot's outer skin."""
