@@ -110,3 +110,21 @@ def fit_shear_modulus(stretch, stress_pa):
     if gg == 0.0:
         raise ValueError("all stretches equal 1: mu is not identifiable")
     return float(g @ s) / gg
+
+
+def bar_stiffness(pressure_pa, thickness_m, n_layers=BAR_LAYERS):
+    """(axial stiffness per width E t [N/m], bending rigidity per width E t^3 / 12 r [N m])
+    of a jamming bar of total thickness ``thickness_m`` at gauge pressure ``pressure_pa``.
+
+    E from ``bar_youngs_modulus``; r, the share of the solid stack's second moment that
+    the bar bends with, is 1 / n^2 vented (n layers slide on each other) and 1 jammed
+    (eq. 4-5), and in between log r is linear in the same jamming fraction
+    s = clip(p / FULL_JAM_PRESSURE_PA, 0, 1) as log E (a monotone rise with vacuum, the
+    trend of the paper's Fig. 7c; an assumption named here).
+    """
+    p = np.asarray(pressure_pa, dtype=float)
+    e = bar_youngs_modulus(p)
+    s = np.clip(p / FULL_JAM_PRESSURE_PA, 0.0, 1.0)
+    r = np.exp(-(1.0 - s) * np.log(jammed_bending_ratio(n_layers)))
+    t = float(thickness_m)
+    return e * t, e * t ** 3 / 12.0 * r

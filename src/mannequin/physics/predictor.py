@@ -37,12 +37,17 @@ import numpy as np
 from . import materials as mat
 from . import scene as scenes
 from .coupled import CoupledSolver
+from .shell import scenes as shell_scenes
+from .shell.solver import ShellSolver
 
 FIDELITIES = ("laplacian", "fem_pass", "coupled", "reference")
 
 #: defaults of config/deformation_predictor.yaml (ros__parameters), flat names
 DEFAULTS = {
-    "scene": "shoulder_like",          # square | shoulder_like | skin
+    "scene": "shoulder_like",          # square | shoulder_like | skin (shell) | square_tet (tets)
+    "model": "shell",                  # skin and square scenes: shell (thin-shell laminate) | tet (tetrahedra)
+    "step_max_m": 0.005,               # shell continuation: largest joint change per load step
+    "jump_tol_m": 0.003,               # shell continuation: a vertex moving this much beyond the rods is a jump
     "skin_resolution": "coarse",       # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
     "skin_layers": 1,                  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
@@ -97,15 +102,29 @@ class Prediction:
     reason: str
     stage_times_s: dict = field(default_factory=dict)
     max_displacement_m: float = 0.0
+    #: shell continuation: (path fraction, jump beyond the rods [m], vertex) of each snap-through
+    jumps: list = field(default_factory=list)
 
 
-def build_scene(kind, resolution_m):
-    """Scene of ``kind`` ('square' | 'shoulder_like') at in-plane element size resolution_m."""
-    if kind == "square":
+def build_scene(kind, resolution_m, model="shell"):
+    """Scene of ``kind`` ('square' | 'shoulder_like' | 'square_tet') at element size resolution_m.
+
+    'square' is the paper's sample as a shell (``model`` 'shell') or tetrahedra ('tet');
+    'square_tet' always tetrahedra; 'shoulder_like' is a tetrahedral stand-in.
+    """
+    if kind == "square" and model == "shell":
+        return shell_scenes.square_scene(resolution_m)
+    if kind in ("square", "square_tet"):
         return scenes.square_scene(resolution_m)
     if kind == "shoulder_like":
         return scenes.shoulder_like_scene(resolution_m)
-    raise ValueError(f"unknown scene {kind!r}: expected 'square' or 'shoulder_like'")
+    raise ValueError(f"unknown scene {kind!r}: expected 'square', 'square_tet', 'shoulder_like' or 'skin'")
+
+
+def _check_model(model):
+    if model not in ("shell", "tet"):
+        raise ValueError(f"model must be 'shell' or 'tet', got {model!r}")
+    return model
 
 
 def with_element_order(scene, order):
@@ -138,10 +157,8 @@ class Predictor:
         self.scene = scene
         self._reference_source = reference_scene
         self._reference = None
-        self.solver = CoupledSolver(scene, p["lambda_over_mu"], p["laplacian_weight"],
-                                    p["asap_iterations"], p["newton_tol"], p["newton_max_iter"],
-                                    sub_iterations=p["sub_iterations"],
-                                    monolithic_load_steps=p["monolithic_load_steps"], chord_below=p["chord_below"])
+        self.shell = isinstance(scene, shell_scenes.ShellScene)
+        self.solver = self._make_solver(scene, p["newton_tol"], p["newton_max_iter"])
         # joint positions at which the scene's mesh is the rest shape (robot.rest_positions)
         self.joint_rest = np.asarray(scene.meta.get("joint_rest", np.zeros(scene.n_joints)), float)
         self._warm = []  # (q (J,) [m], pressures (B,) [Pa], x (N, 3) [m]) of converged monolithic solves
@@ -150,13 +167,22 @@ class Predictor:
                                  "coupled": float(p["expected_error_coupled_m"]),
                                  "reference": 0.0}
 
+    def _make_solver(self, scene, newton_tol, newton_max_iter):
+        p = self.params
+        if isinstance(scene, shell_scenes.ShellScene):
+            return ShellSolver(scene, p["lambda_over_mu"], p["laplacian_weight"], p["asap_iterations"],
+                               newton_tol, newton_max_iter, step_max_m=p["step_max_m"], jump_tol_m=p["jump_tol_m"])
+        return CoupledSolver(scene, p["lambda_over_mu"], p["laplacian_weight"], p["asap_iterations"],
+                             newton_tol, newton_max_iter, sub_iterations=p["sub_iterations"],
+                             monolithic_load_steps=p["monolithic_load_steps"], chord_below=p["chord_below"])
+
     # -- construction --------------------------------------------------------
     @classmethod
     def from_params(cls, params=None):
         """Predictor for a built-in scene named by params['scene'] (see DEFAULTS)."""
         p = dict(DEFAULTS)
         p.update(params or {})
-        kind = p["scene"]
+        kind, model = p["scene"], _check_model(p["model"])
         if kind == "skin":
             from mannequin.geometry.robot import load_robot
             from mannequin.geometry.skin import build_skin
@@ -164,9 +190,12 @@ class Predictor:
             robot = load_robot()
             return cls.from_skin(build_skin(p["skin_resolution"]), robot, p,
                                  reference_skin=build_skin(p["reference_skin_resolution"]))
-        scene = with_element_order(build_scene(kind, float(p["resolution_m"])), p["element_order"])
+        if model == "shell" and kind == "square":
+            ref_res = float(p["reference_resolution_m"])
+            return cls(build_scene(kind, float(p["resolution_m"])), lambda: build_scene(kind, ref_res), p)
+        scene = with_element_order(build_scene(kind, float(p["resolution_m"]), "tet"), p["element_order"])
         ref_res, ref_order = float(p["reference_resolution_m"]), p["reference_element_order"]
-        return cls(scene, lambda: with_element_order(build_scene(kind, ref_res), ref_order), p)
+        return cls(scene, lambda: with_element_order(build_scene(kind, ref_res, "tet"), ref_order), p)
 
     @classmethod
     def from_skin(cls, skin, robot, params=None, reference_skin=None):
@@ -179,10 +208,14 @@ class Predictor:
 
         p = dict(params or {})
         k = {**DEFAULTS, **p}  # scene_from_skin / with_element_order validate the knobs
-        scene = with_element_order(scene_from_skin(skin, robot, skin_layers=k["skin_layers"]), k["element_order"])
-        ref = None if reference_skin is None else (lambda: with_element_order(
-            scene_from_skin(reference_skin, robot, skin_layers=k["reference_skin_layers"]),
-            k["reference_element_order"]))
+        if _check_model(k["model"]) == "shell":
+            scene = shell_scenes.skin_scene(skin, robot)
+            ref = None if reference_skin is None else (lambda: shell_scenes.skin_scene(reference_skin, robot))
+        else:
+            scene = with_element_order(scene_from_skin(skin, robot, skin_layers=k["skin_layers"]), k["element_order"])
+            ref = None if reference_skin is None else (lambda: with_element_order(
+                scene_from_skin(reference_skin, robot, skin_layers=k["reference_skin_layers"]),
+                k["reference_element_order"]))
         p.setdefault("scene", "skin")
         return cls(scene, ref, p)
 
@@ -203,9 +236,8 @@ class Predictor:
             if ref_scene.joint_names != self.scene.joint_names or ref_scene.bar_names != self.scene.bar_names:
                 raise ValueError("reference scene must have the same joints and bars")
             p = self.params
-            self._reference = CoupledSolver(ref_scene, p["lambda_over_mu"], p["laplacian_weight"],
-                                            p["asap_iterations"], p["reference_newton_tol"],
-                                            max(2 * p["newton_max_iter"], 100))
+            self._reference = self._make_solver(ref_scene, p["reference_newton_tol"],
+                                                max(2 * p["newton_max_iter"], 100))
         return self._reference
 
     def joint_limits(self):
@@ -318,12 +350,34 @@ class Predictor:
         self.solver.newton_max_iter = int(p["newton_max_iter"])
         self.solver.sub_iterations = int(p["sub_iterations"])
         t0 = time.perf_counter()
+        jumps = []
         if level == "laplacian":
             solver = self.solver
             xs = solver.laplacian_surface(q)
             times = {"laplacian": time.perf_counter() - t0}
             iters, residual, converged = solver.asap_iterations, float("nan"), True
             reason = "Laplacian deformation (direct solve; elasticity and jamming not modelled)"
+        elif self.shell:
+            solver = self.solver if level != "reference" else self.reference_solver
+            solver.newton_tol = float(p["newton_tol" if level != "reference" else "reference_newton_tol"])
+            if level == "fem_pass":
+                budget = int(p["fem_pass_newton_iterations"])
+                if budget < 1:
+                    raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
+                rep, warm = solver.solve(q, pr, max_iter=budget), ""
+            else:
+                start, warm = self._warm_start(q, pr) if level == "coupled" else (None, "")
+                rep = solver.solve(q, pr, start=start)
+                if level == "coupled" and rep.converged:
+                    self._remember(q, pr, rep.x)
+            xs = rep.x[: solver.scene.n_surface]
+            times, iters, residual, converged = rep.stage_times_s, rep.iterations, rep.residual, rep.converged
+            if level == "fem_pass":
+                converged = converged or rep.iteration_limit
+                reason = f"shell pass: {iters} Newton iterations, relative residual {residual:.2g}: " + rep.reason
+            else:
+                reason = "shell: " + warm + rep.reason
+            jumps = list(rep.jumps)
         elif level in ("fem_pass", "coupled") and p["coupled_method"] == "monolithic":
             solver = self.solver
             x0, warm = self._warm_start(q, pr)
@@ -366,7 +420,7 @@ class Predictor:
             converged, reason = False, reason + "; non-finite positions"
         return Prediction(xs, sc.surface_faces_local.copy(), level, self.expected_error_m[level],
                           int(iters), float(residual), bool(converged), reason, times,
-                          float(np.nanmax(disp)))
+                          float(np.nanmax(disp)), jumps)
 
     def _warm_start(self, q, pressures):
         """(start positions or None, note): the cached converged state nearest to joints q
@@ -382,9 +436,11 @@ class Predictor:
         for q_c, p_c, x_c in self._warm if limit > 0 else ():
             d = float(np.max(np.abs(q_c - q)))
             if d <= limit and d < dist and np.array_equal(p_c, pressures):
-                best, dist = x_c, d
+                best, dist = ((q_c, x_c.copy()) if self.shell else x_c), d
         if best is None:
             return None, ""
+        if self.shell:
+            return best, f"continued from a cached state {dist * 1e3:.3g} mm away; "
         return best.copy(), f"warm start from a cached solution {dist * 1e3:.3g} mm away; "
 
     def forget_warm_starts(self):

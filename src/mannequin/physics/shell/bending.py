@@ -66,7 +66,7 @@ def _contract_normal_hessian(lam, n, ln, proj, dn_dn, jn_u, jn_v):
     h_nn = -(np.einsum("ej,ek->ejk", n, pl) + np.einsum("ej,ek->ejk", pl, n)
              + ln_[:, None, None] * proj) / (ln * ln)[:, None, None]
     jn = np.concatenate([jn_u, jn_v], axis=2)  # (E, 3, 6)
-    out = np.einsum("eja,ejk,ekb->eab", jn, h_nn, jn)
+    out = np.matmul(np.matmul(np.transpose(jn, (0, 2, 1)), h_nn), jn)
     mu = np.einsum("ej,eji->ei", lam, dn_dn)   # weights on N
     # sum_j mu_j d2 N_j / du dv for N = u x v: mu . (u x v) = -u^T [mu]x v
     s = _skew(mu)
@@ -96,8 +96,8 @@ def half_hinge(a, b, c, d, hessian=True):
     d_ng = r / s[:, None] - (p / s3)[:, None] * nf
     d_nf = -(p / s3)[:, None] * ng
     # chain to (u, v, w): n_f(u, v), n_g(w, u), r(v)
-    jnf = np.einsum("eij,ejk->eik", dnf, np.concatenate([jfu, jfv], 2))   # (E, 3, 6): (u, v)
-    jng = np.einsum("eij,ejk->eik", dng, np.concatenate([jgw, jgu], 2))   # (E, 3, 6): (w, u)
+    jnf = np.matmul(dnf, np.concatenate([jfu, jfv], 2))   # (E, 3, 6): (u, v)
+    jng = np.matmul(dng, np.concatenate([jgw, jgu], 2))   # (E, 3, 6): (w, u)
     g_uvw = np.zeros((len(a), 9))
     g_nf = np.einsum("ei,eik->ek", d_nf, jnf)
     g_ng = np.einsum("ei,eik->ek", d_ng, jng)
@@ -135,7 +135,7 @@ def half_hinge(a, b, c, d, hessian=True):
     jy[:, 3:6, 6:9] = jng[:, :, :3]
     jy[:, 3:6, 0:3] = jng[:, :, 3:]
     jy[:, 6:9, 3:6] = -eye
-    h_z = np.einsum("eai,eab,ebj->eij", jy, h_y, jy)
+    h_z = np.matmul(np.matmul(np.transpose(jy, (0, 2, 1)), h_y), jy)
     hf = _contract_normal_hessian(d_nf, nf, lf, pf, dnf, jfu, jfv)   # over (u, v)
     h_z[:, 0:6, 0:6] += hf
     hg = _contract_normal_hessian(d_ng, ng, lg, pg, dng, jgw, jgu)   # over (w, u)
@@ -146,7 +146,7 @@ def half_hinge(a, b, c, d, hessian=True):
     for k, col in ((0, 3), (1, 6), (2, 9)):          # u = b - a, v = c - a, w = d - a
         t[3 * k:3 * k + 3, col:col + 3] = np.eye(3)
         t[3 * k:3 * k + 3, 0:3] = -np.eye(3)
-    h = np.einsum("ia,eij,jb->eab", t, h_z, t)
+    h = np.matmul(np.matmul(t.T, h_z), t)
     return beta, g, h
 
 

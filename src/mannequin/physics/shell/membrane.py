@@ -155,5 +155,10 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
     grad = area[:, None, None] * np.einsum("eaj,eij->eai", dmat, p)
     if not hessian:
         return grad, None
-    hess = area[:, None, None, None, None] * np.einsum("eaj,eijkl,ebl->eaibk", dmat, tan, dmat)
+    # H[(a, i), (b, k)] = area sum_jl D_aj T_ijkl D_bl, as two batched products
+    e = len(f)
+    half = np.matmul(tan.reshape(e, 6, 3, 2), np.transpose(dmat, (0, 2, 1))[:, None])   # (E, ij, k, b)
+    half = np.transpose(half.reshape(e, 3, 2, 3, 3), (0, 1, 3, 4, 2))                  # (E, i, k, b, j)
+    hess = np.matmul(dmat[:, None, None], np.transpose(half, (0, 1, 2, 4, 3)))         # (E, i, k, a, b)
+    hess = area[:, None, None, None, None] * np.transpose(hess, (0, 3, 1, 4, 2))        # (E, a, i, b, k)
     return grad, hess.reshape(-1, 9, 9)

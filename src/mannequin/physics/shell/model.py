@@ -24,12 +24,15 @@ import scipy.sparse as sp
 from . import bending, membrane
 
 
-def face_neighbours(faces):
+def face_neighbours(faces, hinge_faces=None):
     """(F, 3) vertex across edge i (opposite vertex i) of each face, -1 on a boundary edge.
 
-    Raises ValueError if an edge has more than two faces or two faces disagree in orientation.
+    hinge_faces: (G, 3) extra faces that only provide neighbours (the ghost faces of
+    clamped edges).  Raises ValueError if an edge has more than two faces or two faces
+    disagree in orientation.
     """
-    f = np.asarray(faces, np.int64)
+    f0 = np.asarray(faces, np.int64)
+    f = f0 if hinge_faces is None or len(hinge_faces) == 0 else np.vstack([f0, np.asarray(hinge_faces, np.int64)])
     nf = len(f)
     a = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])   # edge i = (p_{i+1}, p_{i+2})
     b = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
@@ -48,7 +51,13 @@ def face_neighbours(faces):
     out[found] = c[order[pos[found]]]
     res = np.empty((nf, 3), np.int64)
     res[slot % nf, slot // nf] = out
-    return res
+    return res[:len(f0)]
+
+
+def psd_part(blocks):
+    """Symmetric blocks (E, n, n) with their negative eigenvalues set to 0."""
+    w, v = np.linalg.eigh(blocks)
+    return np.matmul(v * np.maximum(w, 0.0)[:, None, :], np.transpose(v, (0, 2, 1)))
 
 
 @dataclass
@@ -74,22 +83,30 @@ class Material:
 class ShellModel:
     """Energy, gradient and Hessian of a shell on (x_rest, faces) with a Material.
 
-    ghost: (G, 3) extra rest points that are vertices of the mesh's last G rows of
-    x_rest (clamped edges: a fixed vertex mirrored across the edge); nothing special
-    is done here, the solver holds them fixed.
+    hinge_faces: (G, 3) faces that carry no energy and only mark clamped edges: their
+    third vertex (a ghost, mirrored across the edge and held fixed by the solver) gives
+    the rest normal n_c that the mid-edge normal keeps there, so beta = n_c . (a - c)
+    (linear in the face's own vertices; no averaging with the face normal).
     """
 
-    def __init__(self, x_rest, faces, material: Material):
+    def __init__(self, x_rest, faces, material: Material, hinge_faces=None):
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
         self.n = len(self.x_rest)
         self.dm_inv, self.area, self.frame = membrane.rest_frames(self.x_rest, self.faces)
-        self.opposite = face_neighbours(self.faces)
+        self.opposite = face_neighbours(self.faces, hinge_faces)
         f, opp = self.faces, self.opposite
         # half-hinges: (face, local edge i) with a neighbour
         hf, hi = np.nonzero(opp >= 0)
         self.hinge_face, self.hinge_edge = hf, hi
         self.hinge_verts = np.stack([f[hf, (hi + 1) % 3], f[hf, (hi + 2) % 3], f[hf, hi], opp[hf, hi]], 1)
+        # clamped half-hinges: the neighbour is a ghost vertex (not a vertex of any energy face)
+        in_faces = np.zeros(self.n, bool)
+        in_faces[f.ravel()] = True
+        self.clamped = ~in_faces[self.hinge_verts[:, 3]]
+        hv = self.x_rest[self.hinge_verts[self.clamped]]
+        nc = np.cross(hv[:, 0] - hv[:, 1], hv[:, 3] - hv[:, 1])     # ghost face (b, a, d)
+        self.clamp_normal = nc / np.linalg.norm(nc, axis=1, keepdims=True)
         # the 18 slots of a face: its vertices, then the vertices across its edges (itself if none)
         self.slots = np.concatenate([f, np.where(opp >= 0, opp, f)], axis=1)
         self.hinge_slots = np.stack([(hi + 1) % 3, (hi + 2) % 3, hi, 3 + hi], 1)
@@ -125,7 +142,15 @@ class ShellModel:
         """beta (F, 3) of every face's edges (0 on free edges); with derivatives, also the
         half-hinge gradients (H, 4, 3) and Hessians (H, 12, 12)."""
         v = np.asarray(x, float)[self.hinge_verts]
-        out = bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], hessian=derivatives and hessian)
+        out = list(bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], hessian=derivatives and hessian))
+        cl = self.clamped
+        if np.any(cl):
+            nc = self.clamp_normal
+            out[0][cl] = np.einsum("ei,ei->e", nc, v[cl, 0] - v[cl, 2])
+            out[1][cl] = 0.0
+            out[1][cl, 0], out[1][cl, 2] = nc, -nc
+            if out[2] is not None:
+                out[2][cl] = 0.0
         beta = np.zeros((len(self.faces), 3))
         beta[self.hinge_face, self.hinge_edge] = out[0]
         return (beta, out[1], out[2]) if derivatives else beta
@@ -153,9 +178,15 @@ class ShellModel:
         """dE/dx (N, 3) [N]."""
         return self._assemble(x, hessian=False)[0]
 
-    def gradient_hessian(self, x):
-        """(gradient (N, 3) [N], Hessian (3N, 3N) CSR [N/m])."""
-        return self._assemble(x, hessian=True)
+    def gradient_hessian(self, x, project=False):
+        """(gradient (N, 3) [N], Hessian (3N, 3N) CSR [N/m]).
+
+        project=True: every element's block (membrane 9 x 9, bending Gauss-Newton part,
+        each half-hinge's curvature term 12 x 12) projected onto its positive
+        semidefinite part (eigenvalues clamped at 0): a descent direction's matrix for
+        states far from equilibrium (compressed gap strips), not the exact Hessian.
+        """
+        return self._assemble(x, hessian=True, project=project)
 
     # -- assembly -----------------------------------------------------------
     def _pattern(self):
@@ -176,7 +207,7 @@ class ShellModel:
         hkey = np.repeat(dof_h, 12, axis=1).ravel() * nd + np.tile(dof_h, (1, 12)).ravel()
         self._scatter_hinge = np.searchsorted(uniq, hkey)
 
-    def _assemble(self, x, hessian=True):
+    def _assemble(self, x, hessian=True, project=False):
         m = self.material
         nf = len(self.faces)
         gm, hm = membrane.gradient_hessian(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
@@ -194,11 +225,14 @@ class ShellModel:
              + np.bincount(self._dof_b.ravel(), weights=gb.ravel(), minlength=nd))
         if not hessian:
             return g.reshape(-1, 3), None
-        hb = np.einsum("fia,fij,fjb->fab", gface, self.stiffness, gface)
+        hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)
         # second-derivative terms of the betas: weight dW/dbeta_i of the half-hinge
         wgt = kd[self.hinge_face, self.hinge_edge]
+        hc = wgt[:, None, None] * hh
+        if project:
+            hm, hc = psd_part(hm), psd_part(hc)
         data = (np.bincount(self._scatter, weights=np.concatenate([hm.ravel(), hb.ravel()]), minlength=self._nnz)
-                + np.bincount(self._scatter_hinge, weights=(wgt[:, None, None] * hh).ravel(), minlength=self._nnz))
+                + np.bincount(self._scatter_hinge, weights=hc.ravel(), minlength=self._nnz))
         k = self.pattern.copy()
         k.data = data
         return g.reshape(-1, 3), k

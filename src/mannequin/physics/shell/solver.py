@@ -1,0 +1,310 @@
+"""Static equilibrium of a shell scene: Laplacian start, Newton with line search, continuation.
+
+For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
+
+* Laplacian initialisation (paper §III.A, eq. 12-13): the skin over each patch
+  translates with its actuator, the rest follows by rotation-corrected Laplacian
+  deformation (``laplacian.LaplacianDeformer``); rod vertices are then exactly at
+  their targets.
+* Newton on the free vertices with the rod and clamped vertices held: exact Hessian
+  (``ShellModel``), CHOLMOD (``linsolve.SpdFactor``, pattern analysed once), a
+  Levenberg-Marquardt shift K + tau mean(diag K) I where the Hessian is indefinite
+  (compressed skin), and a backtracking line search on the energy (Armijo) that
+  never accepts a degenerate triangle or a folded hinge (energy +inf).
+* Continuation along the robot's load path (``solve(..., start=...)``): from a
+  converged state at q0 to q in steps of at most ``step_max_m`` in every joint, each
+  step predicted by the Laplacian's change and corrected by Newton.  A step in which
+  some vertex moves more than the rods do plus ``jump_tol_m`` is bisected (up to
+  ``max_bisections`` times); if the excess persists the path has a jump (snap-through,
+  a wrinkle forming) and the report names it: ``jumps`` holds (step fraction, jump
+  [m], vertex).  A cold solve (no start) that fails from the Laplacian start falls back
+  to continuation from rest.
+
+Residual: ||g_free|| / max(||g|| incl. reactions, floor), dimensionless.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .. import laplacian as lp
+from .. import linsolve
+from .. import materials as mat
+from .model import ShellModel
+from .scenes import ShellScene, material
+
+
+@dataclass
+class ShellReport:
+    """Positions x (N, 3) [m] and how they were obtained."""
+
+    x: np.ndarray
+    converged: bool
+    iterations: int
+    residual: float
+    reason: str
+    stage_times_s: dict = field(default_factory=dict)
+    load_steps: int = 1
+    jumps: list = field(default_factory=list)
+    iteration_limit: bool = False
+    constraints_met: bool = True
+
+
+class _FreeSystem:
+    """K_ff of one free-dof set: the lower-triangle pattern, its CHOLMOD analysis, the data map."""
+
+    def __init__(self, pattern, free):
+        probe = pattern.copy()
+        probe.data = np.arange(1, probe.nnz + 1, dtype=float)
+        sub = probe[free][:, free]
+        low = sp.tril(sub).tocsc()
+        low.sort_indices()
+        self.map = (low.data - 1).astype(np.int64)
+        self.diag = np.flatnonzero(low.indices == np.repeat(np.arange(low.shape[1]), np.diff(low.indptr)))
+        low.data = np.ones_like(low.data)
+        self.factor = linsolve.SpdFactor(low)
+        self.free = free
+
+    def solve(self, k_data, rhs, shift):
+        data = k_data[self.map].copy()
+        if shift:
+            data[self.diag] += shift * np.mean(np.abs(data[self.diag]))
+        self.factor.factorize(data)
+        return self.factor.solve(rhs)
+
+
+class ShellSolver:
+    """Shell equilibrium on one ShellScene; the Laplacian is factorised at construction.
+
+    Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
+    asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections.
+    """
+
+    SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
+
+    def __init__(self, scene: ShellScene, lambda_over_mu=mat.LAMBDA_OVER_MU, laplacian_weight=100.0,
+                 asap_iterations=1, newton_tol=1e-6, newton_max_iter=60, step_max_m=0.005, jump_tol_m=0.003,
+                 max_bisections=3):
+        self.scene = scene
+        self.lambda_over_mu = float(lambda_over_mu)
+        self.asap_iterations = int(asap_iterations)
+        self.newton_tol = float(newton_tol)
+        self.newton_max_iter = int(newton_max_iter)
+        self.step_max_m = float(step_max_m)
+        self.jump_tol_m = float(jump_tol_m)
+        self.max_bisections = int(max_bisections)
+        self._materials = {}
+        self.model = ShellModel(scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))),
+                                hinge_faces=scene.hinge_faces)
+        self.rods = np.concatenate(scene.rod_nodes)
+        self._rod_owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(scene.rod_nodes)])
+        self.jm = scene.joint_matrix()
+        held = np.unique(np.concatenate([np.asarray(scene.fixed_nodes, np.int64), self.rods]))
+        self.held = held
+        free_v = np.setdiff1d(np.arange(len(scene.nodes_m)), held)
+        self.free = (3 * free_v[:, None] + np.arange(3)).ravel()
+        self._system = _FreeSystem(self.model.pattern, self.free)
+        self._shift_level = 0
+        # Laplacian on the surface: vertices over patch i move with actuator i, held vertices stay
+        ns = scene.n_surface
+        sp_ = np.asarray(scene.surface_patch)
+        fixed_s = np.zeros(ns, bool)
+        fixed_s[scene.fixed_nodes[scene.fixed_nodes < ns]] = True
+        rows = np.flatnonzero((sp_ >= 0) | fixed_s)
+        self._lap_t0 = scene.nodes_m[rows]
+        tq = np.zeros((rows.size, 3, scene.n_joints))
+        over = sp_[rows] >= 0
+        tq[over] = self.jm[sp_[rows][over]]
+        self._lap_tq = tq
+        self.laplacian = lp.LaplacianDeformer(scene.nodes_m[:ns], lp.edges_from_cells(scene.faces),
+                                              lp.point_constraints(ns, rows), laplacian_weight, faces=scene.faces)
+        self._plain = self.laplacian.linear_response(self._lap_t0, self._lap_tq)
+
+    # -- pieces -------------------------------------------------------------
+    def _material(self, pressures):
+        key = np.asarray(pressures, float).tobytes()
+        if key not in self._materials:
+            if len(self._materials) > 16:
+                self._materials.clear()
+            self._materials[key] = material(self.scene, pressures, self.lambda_over_mu)
+        return self._materials[key]
+
+    def rod_targets(self, q):
+        """Rod vertex positions (R, 3) [m] for joint positions q (J,)."""
+        return self.scene.nodes_m[self.rods] + (self.jm @ np.asarray(q, float))[self._rod_owner]
+
+    def laplacian_surface(self, q, rotate=True):
+        """Laplacian deformation of the skin surface (n, 3) [m] (§III.A)."""
+        q = np.asarray(q, float)
+        a, b = self._plain
+        return self.laplacian.deform(self._lap_t0 + self._lap_tq @ q, rotate=rotate,
+                                     iterations=self.asap_iterations,
+                                     plain_m=(b + np.einsum("ij,j->i", a, q)).reshape(-1, 3))
+
+    def linear_response(self, q0=None):
+        """Surface positions as x = b + A q: A (3 n, J) [m/m], b (3 n,) [m] (plain Laplacian,
+        or rotations frozen at the solution for q0)."""
+        if q0 is None:
+            return self._plain[0].copy(), self._plain[1].copy()
+        rhs = self.laplacian.rotated_delta_rhs(self.laplacian_surface(q0))
+        return self.laplacian.linear_response(self._lap_t0, self._lap_tq, rhs)
+
+    def laplacian_positions(self, q):
+        """Every vertex (N, 3) [m]: the Laplacian surface, ghosts at rest, rods at their targets."""
+        x = self.scene.nodes_m.copy()
+        x[: self.scene.n_surface] = self.laplacian_surface(q)
+        x[self.rods] = self.rod_targets(q)
+        return x
+
+    def reaction_n(self, x, pressures, nodes=None):
+        """Sum (3,) [N] of the elastic forces the held ``nodes`` (default: all rods) exert."""
+        self.model.set_material(self._material(pressures))
+        g = self.model.gradient(x)
+        return g[self.rods if nodes is None else nodes].sum(axis=0)
+
+    # -- Newton -------------------------------------------------------------
+    def newton(self, x, pressures, tol=None, max_iter=None, force_n=None):
+        """Minimise E(x) - force_n . x over the free vertices from x (held vertices stay
+        where x has them); force_n (N, 3) [N] external loads (None: none).
+
+        Returns (x, converged, iterations, residual, note)."""
+        tol = self.newton_tol if tol is None else float(tol)
+        max_iter = self.newton_max_iter if max_iter is None else int(max_iter)
+        model = self.model
+        model.set_material(self._material(pressures))
+        x = np.array(x, float)
+        f_ext = None if force_n is None else np.asarray(force_n, float).reshape(x.shape)
+
+        def total(xx):
+            e = model.energy(xx)
+            return e if f_ext is None or not np.isfinite(e) else e - linsolve.dot(f_ext, xx)
+
+        energy = total(x)
+        if not np.isfinite(energy):
+            return x, False, 0, float("inf"), "start has a degenerate triangle or a folded hinge"
+        free = self.free
+        residual = float("inf")
+        for it in range(max_iter + 1):
+            g, k = model.gradient_hessian(x)
+            scale = linsolve.norm(g) if f_ext is None else max(linsolve.norm(g), linsolve.norm(f_ext))
+            if f_ext is not None:
+                g = g - f_ext
+            gf = g.ravel()[free]
+            residual = linsolve.norm(gf) / max(scale, 1e-12)
+            if residual <= tol:
+                return x, True, it, residual, f"converged in {it} Newton iterations"
+            if it == max_iter:
+                break
+            dx = self._direction(x, k.data, gf)
+            slope = linsolve.dot(gf, dx)
+            alpha, accepted = 1.0, False
+            for _ in range(40):
+                xt = x.copy().ravel()
+                xt[free] += alpha * dx
+                xt = xt.reshape(-1, 3)
+                et = total(xt)
+                band = 1e-12 * max(abs(energy), 1e-30) * len(free)
+                if np.isfinite(et) and (et <= energy + 1e-4 * alpha * slope or abs(et - energy) <= band):
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                return x, False, it, residual, f"line search failed after {it} Newton iterations"
+            x, energy = xt, et
+            if alpha * np.abs(dx).max() < 1e-13:
+                g = model.gradient(x) - (0.0 if f_ext is None else f_ext)
+                residual = linsolve.norm(g.ravel()[free]) / max(scale, 1e-12)
+                return x, residual <= max(tol, 1e-8), it + 1, residual, "step below 1e-13 m"
+        return x, False, max_iter, residual, f"iteration limit {max_iter} (relative residual {residual:.2g})"
+
+    def _direction(self, x, k_data, gf):
+        """Newton direction: the exact Hessian where it is positive definite on the free
+        dofs, else the element-projected one with the smallest working shift."""
+        try:
+            return -self._system.solve(k_data, gf, 0.0)
+        except linsolve.NotPositiveDefinite:
+            pass
+        k_data = self.model.gradient_hessian(x, project=True)[1].data
+        levels = self.SHIFTS
+        start = max(0, self._shift_level - 1)
+        for lvl in range(start, len(levels)):
+            try:
+                dx = -self._system.solve(k_data, gf, levels[lvl])
+            except linsolve.NotPositiveDefinite:
+                continue
+            self._shift_level = lvl
+            return dx
+        raise FloatingPointError("shell stiffness could not be made positive definite")
+
+    # -- solves -------------------------------------------------------------
+    def solve(self, q, pressures, start=None, tol=None, max_iter=None):
+        """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
+
+        start: None (cold: Laplacian start, continuation from rest if that fails) or
+        (q0, x0): a converged state to continue from along the load path.
+        """
+        q = np.asarray(q, float)
+        times, t0 = {}, time.perf_counter()
+        if start is None:
+            x0 = self.laplacian_positions(q)
+            times["laplacian"] = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            x, ok, it, res, note = self.newton(x0, pressures, tol, max_iter)
+            times["shell"] = time.perf_counter() - t1
+            if ok or (max_iter is not None and "iteration limit" in note):
+                return ShellReport(x, ok, it, res, "Laplacian start; " + note, times,
+                                   iteration_limit="iteration limit" in note)
+            rep = self.continuation(np.zeros_like(q), self.scene.nodes_m.copy(), q, pressures, tol, max_iter)
+            rep.reason = f"from the Laplacian start: {note}; continuation from rest: " + rep.reason
+            rep.iterations += it
+            rep.stage_times_s = {**times, "continuation": rep.stage_times_s["continuation"]}
+            return rep
+        q0, x0 = start
+        return self.continuation(np.asarray(q0, float), np.asarray(x0, float), q, pressures, tol, max_iter)
+
+    def continuation(self, q0, x0, q1, pressures, tol=None, max_iter=None):
+        """Follow the equilibrium from (q0, x0) to q1 in steps of at most step_max_m per joint."""
+        t0 = time.perf_counter()
+        span = float(np.max(np.abs(q1 - q0))) if q1.size else 0.0
+        n_steps = max(1, int(np.ceil(span / self.step_max_m - 1e-9)))
+        x, s, total_it, jumps = np.array(x0, float), 0.0, 0, []
+        ds = 1.0 / n_steps
+        steps, note, ok, res = 0, "", True, 0.0
+        ns = self.scene.n_surface
+        while s < 1.0 - 1e-12:
+            ds = min(ds, 1.0 - s)
+            for bis in range(self.max_bisections + 1):
+                qa, qb = q0 + s * (q1 - q0), q0 + (s + ds) * (q1 - q0)
+                pred = x.copy()
+                a, _ = self._plain
+                dplain = np.einsum("ij,j->i", a, qb - qa).reshape(-1, 3)
+                pred[:ns] += dplain
+                pred[self.rods] = self.rod_targets(qb)
+                xn, ok, it, res, note = self.newton(pred, pressures, tol, max_iter)
+                total_it += it
+                rod_move = float(np.linalg.norm((self.jm @ (qb - qa)), axis=1).max()) if qb.size else 0.0
+                move = np.linalg.norm(xn[:ns] - x[:ns], axis=1)
+                excess = float(move.max()) - rod_move
+                if ok and excess <= self.jump_tol_m:
+                    break
+                if bis < self.max_bisections:
+                    ds *= 0.5
+            if not ok:
+                return ShellReport(x, False, total_it, res, f"continuation stopped at {s:.3f} of the path: {note}",
+                                   {"continuation": time.perf_counter() - t0}, steps, jumps,
+                                   constraints_met=False)
+            if excess > self.jump_tol_m:
+                jumps.append((s + ds, excess, int(np.argmax(move))))
+            x, s, steps = xn, s + ds, steps + 1
+            ds = min(2 * ds, 1.0 / n_steps)
+        reason = f"continuation in {steps} steps, {total_it} Newton iterations"
+        if jumps:
+            worst = max(jumps, key=lambda j: j[1])
+            reason += (f"; the skin jumps (snap-through) {len(jumps)} time(s) along the path, the largest "
+                       f"{worst[1] * 1e3:.1f} mm beyond the rods' motion at vertex {worst[2]} "
+                       f"({worst[0]:.2f} of the way)")
+        return ShellReport(x, True, total_it, res, reason, {"continuation": time.perf_counter() - t0}, steps, jumps)
