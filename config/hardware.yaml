@@ -54,6 +54,7 @@ serial:                       # host-side request/response policy (assumptions)
   firmware_watchdog_s: 1.0    # board stops by itself after this long without a request
   slow_reply_warn_s: 0.02     # replies slower than this -> WARN
   health_window_s: 2.0        # retries/CRC errors within this window -> WARN
+  fault_after_misses: 3       # ERROR only after this many consecutive requests without a reply (fewer: WARN)
 
 actuator_driver:
   state_rate_hz: 100.0        # JointState publishing rate (>= 50 Hz required)

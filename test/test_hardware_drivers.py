@@ -25,7 +25,8 @@ FAST = {
                  "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05}},
     # reply timeout and slow-reply threshold well above the loaded-machine p99 (~16 ms) so
     # that OK means OK; faults below are sized against these numbers
-    "serial": {"timeout_s": 0.06, "retries": 5, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
+    # one unanswered request (after its retries) is a fault here: the level tests time one request
+    "serial": {"fault_after_misses": 1, "timeout_s": 0.06, "retries": 5, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
                "firmware_watchdog_s": 0.3, "slow_reply_warn_s": 0.035, "health_window_s": 0.3},
     "actuator_driver": {"stuck_timeout_s": 0.15, "stuck_min_speed_m_s": 0.002},
 }

@@ -10,8 +10,9 @@ with exponential backoff ``b_k = min(b_0 2^k, b_max)``. Board clients on top:
 * :class:`PneumaticBoard`: bar setpoints validated in [-80 kPa, 0], pump <= 0.8 MPa.
 
 Every client reports :class:`Health` (diagnostic level OK/WARN/ERROR/STALE + message +
-key values) for ``/diagnostics``. Levels: ERROR = disconnected, no reply after retries,
-a rejected request, a stalled or stuck channel; WARN = retries / CRC errors / slow replies
+key values) for ``/diagnostics``. Levels: ERROR = disconnected, ``fault_after_misses``
+consecutive requests without a reply after their retries, a rejected request, a stalled or
+stuck channel; WARN = retries / CRC errors / slow replies
 within the health window; OK otherwise.
 """
 
@@ -93,13 +94,18 @@ class SerialLink:
 
     def __init__(self, device: str, baud: int = 115200, timeout_s: float = 0.05, retries: int = 2,
                  backoff_initial_s: float = 0.1, backoff_max_s: float = 2.0,
-                 slow_reply_warn_s: float = 0.02, health_window_s: float = 2.0, clock=time.monotonic):
+                 slow_reply_warn_s: float = 0.02, health_window_s: float = 2.0, fault_after_misses: int = 1,
+                 clock=time.monotonic):
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
         if not 0 < backoff_initial_s <= backoff_max_s:
             raise ValueError("need 0 < backoff_initial_s <= backoff_max_s")
+        if int(fault_after_misses) < 1:
+            raise ValueError(f"fault_after_misses must be >= 1, got {fault_after_misses}")
+        self.fault_after_misses = int(fault_after_misses)
+        self.misses_in_row = 0   # consecutive requests without a valid reply (after their retries)
         self.device, self.baud = device, int(baud)
         self.timeout_s, self.retries = float(timeout_s), int(retries)
         self.backoff_initial_s, self.backoff_max_s = float(backoff_initial_s), float(backoff_max_s)
@@ -222,6 +228,7 @@ class SerialLink:
                     self._event("slow")
                 self.last_ok = self.clock()
                 self.last_failed = False
+                self.misses_in_row = 0
                 if reply.is_error:
                     req, code = P.decode_error(reply.payload)
                     self._event("rejected")
@@ -230,7 +237,8 @@ class SerialLink:
                     raise DeviceError(f"reply code 0x{reply.cmd:02x} does not answer {_cmd_name(cmd)}")
                 return reply
             self._event("timeout")
-            self.last_failed = True
+            self.misses_in_row += 1
+            self.last_failed = self.misses_in_row >= self.fault_after_misses
             self.last_error = f"no reply to {_cmd_name(cmd)} from {self.device} after {attempts} attempts"
             raise DeviceTimeout(self.last_error)
 
@@ -277,6 +285,7 @@ class SerialLink:
 
     def health(self) -> Health:
         values = {"device": self.device, "requests": self.requests, "reconnects": self.reconnects,
+                  "misses_in_row": self.misses_in_row,
                   "retries_recent": self.recent("retry"), "crc_errors_recent": self.recent("crc"),
                   "slow_recent": self.recent("slow"), "timeouts_recent": self.recent("timeout")}
         with self._stats_lock:
@@ -298,7 +307,8 @@ class SerialLink:
 
 def link_from_config(board_cfg: dict, serial_cfg: dict, clock=time.monotonic) -> SerialLink:
     """SerialLink from a ``boards.<name>`` entry and the ``serial`` section of hardware.yaml."""
-    keys = ("timeout_s", "retries", "backoff_initial_s", "backoff_max_s", "slow_reply_warn_s", "health_window_s")
+    keys = ("timeout_s", "retries", "backoff_initial_s", "backoff_max_s", "slow_reply_warn_s", "health_window_s",
+            "fault_after_misses")
     return SerialLink(board_cfg["device"], board_cfg.get("baud", 115200),
                       **{k: serial_cfg[k] for k in keys if k in serial_cfg}, clock=clock)
 
