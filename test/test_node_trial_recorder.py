@@ -14,7 +14,7 @@ from conftest import wait_for_service
 
 from mannequin.config import config_path
 from mannequin.nodes.trial_recorder import TrialRecorder
-from mannequin.recording.bag import bag_custom_data, read_bag
+from mannequin.recording.bag import bag_custom_data, read_bag, recover_bag
 
 
 def _call(graph, client):
@@ -189,6 +189,13 @@ def test_bag_survives_sigkill_of_the_recorder_process(launcher, graph, tmp_path)
     # Killed: no stop time was ever written, the start metadata is there.
     rec = json.loads(bag_custom_data(res.message)["recorder"])
     assert rec["stop_time_ns"] is None and rec["start_time_ns"] > 0
+    # recover completes it: stop time = the last message's receive stamp, and says why
+    fixed = recover_bag(res.message)
+    done = json.loads(bag_custom_data(fixed)["recorder"])
+    last = read_bag(fixed)["/actuators/joint_states"][-1][0]
+    assert done["stop_time_ns"] == last and done["start_time_ns"] == rec["start_time_ns"] <= last
+    assert "recovered" in done["stop_reason"] and done["stop_time_utc"]
+    assert len(read_bag(fixed)["/actuators/joint_states"]) == 40
 
 
 def test_sigint_closes_the_open_bag_cleanly(launcher, graph, tmp_path):

@@ -427,7 +427,9 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     """Rebuild a complete bag from a damaged one (MCAP file without footer, or missing
     ``metadata.yaml``): scan the MCAP file from its start, keep every complete chunk (and
     unchunked message), and write them into a new bag ``out`` (default ``<path>_recovered``).
-    The custom data of the last good ``metadata.yaml`` is carried over. Returns ``out``.
+    The custom data of the last good ``metadata.yaml`` is carried over, and the recorder's
+    entry of a bag whose recorder was killed gets its stop time (the last message's stamp).
+    Returns ``out``.
     """
     path = Path(path)
     files = sorted(path.glob("*.mcap"))
@@ -473,10 +475,37 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     if not topics:
         raise ValueError(f"{files[0]} holds no complete channel record: nothing to recover")
     custom["recovered_from"] = str(path)
+    custom.update(_completed_recorder_metadata(custom.get("recorder"), [m[0] for m in messages]))
     with TrialBagWriter(out, topics, custom_data=custom) as bag:
         for t_ns, topic, data in sorted(messages, key=lambda m: m[0]):
             bag.write(topic, t_ns, data)
     return out
+
+
+def _completed_recorder_metadata(recorder_json: str | None, stamps: list[int]) -> dict[str, str]:
+    """The trial_recorder's ``recorder`` custom data of a bag whose recorder never stopped
+    (killed): ``stop_time_ns`` / ``stop_time_utc`` become the last recorded message's stamp
+    (the start time when there is none) and ``stop_reason`` says so. A complete entry, or
+    none, is left as it is (empty dict: nothing to change)."""
+    if not recorder_json:
+        return {}
+    try:
+        rec = json.loads(recorder_json)
+    except ValueError:
+        return {}
+    if not isinstance(rec, dict) or rec.get("stop_time_ns") is not None:
+        return {}
+    from datetime import datetime, timezone
+
+    start = rec.get("start_time_ns")
+    stop = max(stamps) if stamps else start
+    if stop is None:
+        return {}
+    rec["stop_time_ns"] = int(stop)
+    rec["stop_time_utc"] = datetime.fromtimestamp(int(stop) / 1e9, timezone.utc).isoformat()
+    rec["stop_reason"] = ("recovered: the recorder did not stop the bag (killed?); stop time = the last "
+                          "recorded message" if stamps else "recovered: no message recorded; stop time = start")
+    return {"recorder": metadata_json(**rec)}
 
 
 def _yaml(data: Any) -> str:
