@@ -339,6 +339,20 @@ class GraphProcesses:
             pump.join(timeout=2.0)
 
 
+def with_device_dir(specs: Sequence[NodeSpec], device_dir: str) -> list[NodeSpec]:
+    """``specs`` with ``device_dir`` set on mock_hardware and the drivers (mock_only or
+    lifecycle nodes) that do not set it themselves: one graph's emulated boards and its
+    drivers meet in a directory no other graph uses."""
+    from dataclasses import replace
+
+    out = []
+    for s in specs:
+        if (s.mock_only or s.ready_lifecycle) and "device_dir" not in s.parameters:
+            s = replace(s, parameters={**s.parameters, "device_dir": device_dir})
+        out.append(s)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mannequin_launch",
@@ -353,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="seconds between SIGINT and SIGKILL at shutdown (default 10)")
     parser.add_argument("--ready-timeout", type=float, metavar="S",
                         help="override graph.yaml's ready_timeout_s")
+    parser.add_argument("--device-dir", type=Path, metavar="DIR",
+                        help="with --mock: directory of the emulated boards' device links, passed to mock_hardware "
+                             "and the drivers as device_dir (default: a new directory per graph, removed at exit)")
     parser.add_argument("--list", action="store_true", help="print the node commands and exit")
     return parser
 
@@ -372,6 +389,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not args.ready_timeout > 0:
                 raise ValueError(f"--ready-timeout must be > 0, got {args.ready_timeout}")
             timeout_s = args.ready_timeout
+        if args.device_dir is not None and not args.mock:
+            raise ValueError("--device-dir needs --mock")
+        made_dir = None
+        if args.mock:
+            if args.device_dir is None and not args.list:
+                import getpass
+                import tempfile
+
+                made_dir = tempfile.mkdtemp(prefix=f"mannequin_{getpass.getuser()}_devices_")
+            selected = with_device_dir(selected, str(args.device_dir or made_dir or "<per-graph directory>"))
         if args.list:
             for s in selected:
                 print(" ".join(node_command(s, cfg, lambda m: print(f"# {m}"))))
@@ -414,6 +441,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         graph.shutdown(args.grace)
         for s, handler in previous.items():
             signal.signal(s, handler)
+        if made_dir is not None:
+            shutil.rmtree(made_dir, ignore_errors=True)
     graph.say("all nodes stopped" + ("" if code == 0 else f"; exit code {code}"))
     return code
 

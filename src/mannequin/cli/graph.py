@@ -68,8 +68,18 @@ def _patch_params(path: Path, node: str, values: dict) -> None:
 
 
 def fresh_domain() -> str:
-    """A ROS domain id away from the test sessions' 1..101."""
-    return str(random.SystemRandom().randint(110, 200))
+    """A ROS domain id away from the test sessions' 1..101 and from every domain a process
+    of this machine runs in (several developers' graphs at once)."""
+    used = set()
+    for env in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            for item in env.read_bytes().split(b"\0"):
+                if item.startswith(b"ROS_DOMAIN_ID="):
+                    used.add(item.split(b"=", 1)[1].decode(errors="replace"))
+        except OSError:   # gone, or another user's
+            continue
+    free = [d for d in range(110, 201) if str(d) not in used] or list(range(110, 201))
+    return str(random.SystemRandom().choice(free))
 
 
 class MockGraph:
@@ -88,6 +98,7 @@ class MockGraph:
         exe = Path(sys.executable).parent / "mannequin_launch"
         argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "mannequin.launching"]
         argv += ["--mock", "--only", ",".join(self.nodes), "--config-dir", str(self.config),
+                 "--device-dir", str(self.config.parent / "dev"),   # where prepare_config put the boards
                  "--ready-timeout", f"{self.ready_timeout_s:.0f}", "--grace", "5"]
         self._log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, env=self.env,

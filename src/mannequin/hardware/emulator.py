@@ -552,6 +552,16 @@ class PtyDevice:
             if self.link_path:
                 link = Path(self.link_path)
                 link.parent.mkdir(parents=True, exist_ok=True)
+                if link.is_symlink():
+                    held = os.readlink(link)
+                    if held != self.path and os.path.exists(held):
+                        # a live terminal of someone else (another graph's emulator): not ours to replace
+                        os.close(master)
+                        os.close(slave)
+                        self._master = self._slave = None
+                        raise ValueError(f"{link} already points at {held}, a terminal this emulator did not "
+                                         "open (another mock graph?); give this one a device directory of its "
+                                         "own (parameter device_dir, mannequin_launch --device-dir)")
                 tmp = link.with_name(link.name + ".tmp")
                 if tmp.is_symlink() or tmp.exists():
                     tmp.unlink()
@@ -567,7 +577,9 @@ class PtyDevice:
                     except OSError:
                         pass
             self._master = self._slave = None
-            if self.link_path and os.path.islink(self.link_path):
+            # only our own link: another graph's emulator may have replaced it with its pty
+            if self.link_path and os.path.islink(self.link_path) and self.path \
+                    and os.readlink(self.link_path) == self.path:
                 os.unlink(self.link_path)
 
     # -- faults
