@@ -135,7 +135,9 @@ class DeformationPredictorNode(Node):
         defaults = {**DEFAULTS, "frame_id": "mannequin_base",
                     "marker_color_rgba": [0.95, 0.75, 0.6, 0.9]}
         defaults.update(node_parameters(CONFIG_FILE, NODE_NAME))
-        for name, description in _DESCRIPTIONS.items():
+        undescribed = {k: "predictor parameter (mannequin.physics.predictor.DEFAULTS)" for k in DEFAULTS
+                       if k not in _DESCRIPTIONS}
+        for name, description in {**_DESCRIPTIONS, **undescribed}.items():
             value = defaults[name]
             if isinstance(value, int) and not isinstance(value, bool) and isinstance(DEFAULTS.get(name), float):
                 value = float(value)
