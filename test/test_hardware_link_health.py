@@ -73,7 +73,7 @@ def test_health_reads_while_requests_append_events(robot):
     t = threading.Thread(target=requests)
     t.start()
     try:
-        for _ in range(3000):
+        for _ in range(6000):   # the unlocked log raised within ~2500 reads here
             h = link.health()
             assert h.level in (OK, WARN, ERROR)
     finally:
