@@ -369,7 +369,7 @@ class Predictor:
                 start, warm = self._warm_start(q, pr) if level == "coupled" else (None, "")
                 rep = solver.solve(q, pr, start=start)
                 if level == "coupled" and rep.converged:
-                    self._remember(q, pr, rep.x)
+                    self._remember(q, pr, rep.state)
             xs = rep.x[: solver.scene.n_surface]
             times, iters, residual, converged = rep.stage_times_s, rep.iterations, rep.residual, rep.converged
             if level == "fem_pass":

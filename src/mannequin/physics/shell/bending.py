@@ -1,19 +1,27 @@
 """Bending energy from a discrete second fundamental form (mid-edge normals).
 
-Mid-edge average formulation (libshell's ``MidedgeAverageFormulation``; Grinspun et al.
-2006 "Computing discrete shape operators"): on each edge the normal is the normalised
-mean of its two face normals, and the normal field is linear on a face through its
-three mid-edge values.  For face f with vertices p0, p1, p2 (edge i opposite p_i) its
+Mid-edge normals (libshell's mid-edge formulations; Weischedel 2012; Grinspun et al.
+2006 "Computing discrete shape operators"): on each edge a unit normal perpendicular to
+the edge, and the normal field is linear on a face through its three mid-edge values.  For face f with vertices p0, p1, p2 (edge i opposite p_i) its
 second fundamental form in the basis e1 = p1 - p0, e2 = p2 - p0 is
 
     b = -2 [[beta0 + beta1, beta0], [beta0, beta0 + beta2]],
 
-    beta_i = n_g . (a - c) / |n_f + n_g| = h_i sin(theta_i / 2),
+    beta_i = h_i sin(psi_i),
 
-for edge i = (a, b) with f's opposite vertex c = p_i and the neighbour face g (unit
-normals n_f, n_g, dihedral angle theta_i, height h_i of c over the edge).  A free
-boundary edge has beta = 0 (its mid-edge normal is the face normal); a clamped edge is
-a free edge with a fixed ghost vertex mirrored across it.
+for edge i = (a, b) with f's opposite vertex c = p_i: h_i the height of c over the edge
+and psi_i the angle from n_f to the mid-edge normal (towards the outside of f).  With
+the edge's own unknown xi (``model.py``: one per edge, the Morley-like mid-edge angle
+formulation that Chen et al. 2018 find convergent), psi = theta/2 + sigma xi, theta
+the dihedral angle and sigma = +-1 the edge's orientation in f, so
+
+    beta_i = A cos xi + sigma B sin xi,  A = h sin(theta/2) = n_g . (a - c) / |n_f + n_g|,
+    B = h cos(theta/2) = sqrt(h^2 - A^2)
+
+(``half_hinge`` gives A, ``height_squared`` h^2).  A free boundary edge has A = 0,
+B = h; a clamped edge keeps the rest normal n_c beyond it: beta = n_c . (a - c).
+With xi = 0 on every edge this is the mid-edge average formulation, which misses half
+of the twist and does not converge on a clamped plate.
 
 Per face, with the rest metric A (2 x 2, same basis) and M = A^-1 (b - b_rest), the
 Koiter bending energy of an isotropic plate of rigidity D [N m] and Poisson ratio nu,
@@ -148,6 +156,39 @@ def half_hinge(a, b, c, d, hessian=True):
         t[3 * k:3 * k + 3, 0:3] = -np.eye(3)
     h = np.matmul(np.matmul(t.T, h_z), t)
     return beta, g, h
+
+
+def height_squared(a, b, c, derivatives=True):
+    """H2 = h^2 = |(b - a) x (c - a)|^2 / |b - a|^2 (height of c over the edge a-b, squared)
+    and its gradient (E, 3, 3) and Hessian (E, 9, 9) by (a, b, c)."""
+    u, v = b - a, c - a
+    big_n = np.cross(u, v)
+    p = np.einsum("ei,ei->e", big_n, big_n)
+    q = np.einsum("ei,ei->e", u, u)
+    h2 = p / q
+    if not derivatives:
+        return h2, None, None
+    e = len(a)
+    # p = N . N: gradient and Hessian by z = (u, v)
+    gp = np.concatenate([2.0 * np.cross(v, big_n), 2.0 * np.cross(big_n, u)], 1)
+    jn = np.concatenate([-_skew(v), _skew(u)], 2)                      # dN / d(u, v)
+    hp = 2.0 * np.matmul(np.transpose(jn, (0, 2, 1)), jn)
+    sn = _skew(big_n)
+    hp[:, :3, 3:] -= 2.0 * sn
+    hp[:, 3:, :3] += 2.0 * sn
+    gq = np.concatenate([2.0 * u, np.zeros((e, 3))], 1)
+    hq = np.zeros((e, 6, 6))
+    hq[:, :3, :3] = 2.0 * np.eye(3)
+    g = gp / q[:, None] - (p / q ** 2)[:, None] * gq
+    h = (hp / q[:, None, None]
+         - (np.einsum("ei,ej->eij", gp, gq) + np.einsum("ei,ej->eij", gq, gp)) / (q ** 2)[:, None, None]
+         + (2.0 * p / q ** 3)[:, None, None] * np.einsum("ei,ej->eij", gq, gq)
+         - (p / q ** 2)[:, None, None] * hq)
+    # (u, v) -> (a, b, c)
+    t = np.zeros((6, 9))
+    t[0:3, 3:6] = t[3:6, 6:9] = np.eye(3)
+    t[0:3, 0:3] = t[3:6, 0:3] = -np.eye(3)
+    return h2, np.einsum("ek,kj->ej", g, t).reshape(e, 3, 3), np.matmul(np.matmul(t.T, h), t)
 
 
 def face_stiffness(metric, area, rigidity, poisson, stiffener_dirs=(), stiffener_rigidity=()):

@@ -83,37 +83,64 @@ class Material:
 class ShellModel:
     """Energy, gradient and Hessian of a shell on (x_rest, faces) with a Material.
 
+    The state is y = [x.ravel(), xi]: vertex positions x (N, 3) [m] and one mid-edge
+    angle xi [rad] per edge that has a mid-edge unknown (``bending.py``: interior and
+    free boundary edges; clamped edges have none).  ``n_dofs`` = 3 N + n_edges;
+    ``rest_state`` is y at rest (xi = 0).
+
     hinge_faces: (G, 3) faces that carry no energy and only mark clamped edges: their
     third vertex (a ghost, mirrored across the edge and held fixed by the solver) gives
-    the rest normal n_c that the mid-edge normal keeps there, so beta = n_c . (a - c)
-    (linear in the face's own vertices; no averaging with the face normal).
+    the rest normal n_c that the mid-edge normal keeps there, so beta = n_c . (a - c).
     """
 
     def __init__(self, x_rest, faces, material: Material, hinge_faces=None):
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
         self.n = len(self.x_rest)
+        nf = len(self.faces)
         self.dm_inv, self.area, self.frame = membrane.rest_frames(self.x_rest, self.faces)
         self.opposite = face_neighbours(self.faces, hinge_faces)
         f, opp = self.faces, self.opposite
-        # half-hinges: (face, local edge i) with a neighbour
-        hf, hi = np.nonzero(opp >= 0)
+        # one half-hinge per (face, local edge i): edge (a, b) = (p_{i+1}, p_{i+2}), c = p_i,
+        # d = the vertex across (c itself on a free edge, with no contribution)
+        hf, hi = np.repeat(np.arange(nf), 3), np.tile(np.arange(3), nf)
         self.hinge_face, self.hinge_edge = hf, hi
-        self.hinge_verts = np.stack([f[hf, (hi + 1) % 3], f[hf, (hi + 2) % 3], f[hf, hi], opp[hf, hi]], 1)
-        # clamped half-hinges: the neighbour is a ghost vertex (not a vertex of any energy face)
+        across = opp[hf, hi]
+        self.hinge_verts = np.stack([f[hf, (hi + 1) % 3], f[hf, (hi + 2) % 3], f[hf, hi],
+                                     np.where(across >= 0, across, f[hf, hi])], 1)
         in_faces = np.zeros(self.n, bool)
         in_faces[f.ravel()] = True
-        self.clamped = ~in_faces[self.hinge_verts[:, 3]]
+        has = across >= 0
+        self.clamped = has & ~in_faces[np.maximum(across, 0)]
+        self.interior = has & ~self.clamped
         hv = self.x_rest[self.hinge_verts[self.clamped]]
         nc = np.cross(hv[:, 0] - hv[:, 1], hv[:, 3] - hv[:, 1])     # ghost face (b, a, d)
         self.clamp_normal = nc / np.linalg.norm(nc, axis=1, keepdims=True)
-        # the 18 slots of a face: its vertices, then the vertices across its edges (itself if none)
-        self.slots = np.concatenate([f, np.where(opp >= 0, opp, f)], axis=1)
-        self.hinge_slots = np.stack([(hi + 1) % 3, (hi + 2) % 3, hi, 3 + hi], 1)
+        # mid-edge unknowns: every edge that is not clamped; sign +1 where a < b
+        a, b = self.hinge_verts[:, 0], self.hinge_verts[:, 1]
+        key = np.minimum(a, b) * self.n + np.maximum(a, b)
+        open_ = ~self.clamped
+        uniq, inv = np.unique(key[open_], return_inverse=True)
+        self.n_edges = uniq.size
+        self.hinge_xi = -np.ones(len(hf), np.int64)
+        self.hinge_xi[open_] = inv
+        self.hinge_sign = np.where(a < b, 1.0, -1.0)
+        self.n_dofs = 3 * self.n + self.n_edges
+        self.rest_state = np.r_[self.x_rest.ravel(), np.zeros(self.n_edges)]
+        # the 21 dofs of a face: its 3 vertices, the 3 across its edges (itself if none), its 3 edges
+        slots = np.concatenate([f, np.where(opp >= 0, opp, f)], axis=1)
+        vdof = (3 * slots[:, :, None] + np.arange(3)).reshape(nf, 18)
+        xi_face = self.hinge_xi.reshape(nf, 3)
+        self._face_dofs = np.concatenate([vdof, np.where(xi_face >= 0, 3 * self.n + xi_face, vdof[:, :3])], 1)
+        self._face_has_xi = xi_face >= 0
+        # position of each half-hinge's 13 local dofs (a, b, c, d, xi) among its face's 21
+        loc = np.stack([(hi + 1) % 3, (hi + 2) % 3, hi, 3 + hi], 1)
+        self._hinge_local = np.concatenate([(3 * loc[:, :, None] + np.arange(3)).reshape(-1, 12),
+                                            (18 + hi)[:, None]], 1)
         e = self.x_rest[f[:, 1:]] - self.x_rest[f[:, :1]]          # (F, 2, 3)
         self.metric = np.einsum("fid,fjd->fij", e, e)
         self._edges = e
-        self.beta_rest = self.beta(self.x_rest)
+        self.beta_rest = self.beta(self.rest_state)
         self._pattern()
         self.set_material(material)
 
@@ -122,7 +149,7 @@ class ShellModel:
         """Use ``material`` (per-face laminate) from now on: recomputes the bending stiffness."""
         self.material = material
         m = material
-        dirs2, dirs_frame, ks = [], [], []
+        dirs2, dirs_frame = [], []
         for d in m.fibre_dir:
             # the direction projected on the rest face plane, unit (zero rows stay zero)
             d = np.einsum("fdi,fi->fd", self.frame, np.einsum("fdi,fd->fi", self.frame, np.asarray(d, float)))
@@ -137,102 +164,153 @@ class ShellModel:
                                                 np.asarray(m.poisson, float), dirs2,
                                                 [np.asarray(r, float) for r in m.fibre_rigidity])
 
-    # -- pieces -------------------------------------------------------------
-    def beta(self, x, derivatives=False, hessian=True):
-        """beta (F, 3) of every face's edges (0 on free edges); with derivatives, also the
-        half-hinge gradients (H, 4, 3) and Hessians (H, 12, 12)."""
-        v = np.asarray(x, float)[self.hinge_verts]
-        out = list(bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], hessian=derivatives and hessian))
-        cl = self.clamped
-        if np.any(cl):
-            nc = self.clamp_normal
-            out[0][cl] = np.einsum("ei,ei->e", nc, v[cl, 0] - v[cl, 2])
-            out[1][cl] = 0.0
-            out[1][cl, 0], out[1][cl, 2] = nc, -nc
-            if out[2] is not None:
-                out[2][cl] = 0.0
-        beta = np.zeros((len(self.faces), 3))
-        beta[self.hinge_face, self.hinge_edge] = out[0]
-        return (beta, out[1], out[2]) if derivatives else beta
+    # -- state --------------------------------------------------------------
+    def positions(self, y):
+        """Vertex positions (N, 3) [m] of a state y."""
+        return np.asarray(y, float)[: 3 * self.n].reshape(-1, 3)
 
-    def energy(self, x):
+    def state(self, x, xi=None):
+        """State y from positions (N, 3) [m] and mid-edge angles (n_edges,) [rad] (None: 0)."""
+        return np.r_[np.asarray(x, float).ravel(), np.zeros(self.n_edges) if xi is None else np.asarray(xi, float)]
+
+    # -- pieces -------------------------------------------------------------
+    def beta(self, y, derivatives=False, hessian=True):
+        """beta (F, 3) of every face's edges; with derivatives, also each half-hinge's
+        gradient (3F, 13) and Hessian (3F, 13, 13) by its (a, b, c, d, xi)."""
+        y = np.asarray(y, float)
+        x = y[: 3 * self.n].reshape(-1, 3)
+        v = x[self.hinge_verts]
+        nh = len(v)
+        want_h = derivatives and hessian
+        a_val = np.zeros(nh)
+        a_grad = np.zeros((nh, 4, 3))
+        a_hess = np.zeros((nh, 12, 12)) if want_h else None
+        it = self.interior
+        if np.any(it):
+            av, ag, ah = bending.half_hinge(v[it, 0], v[it, 1], v[it, 2], v[it, 3], hessian=want_h)
+            a_val[it], a_grad[it] = av, ag
+            if want_h:
+                a_hess[it] = ah
+        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=derivatives)
+        b_val = np.sqrt(h2 - a_val * a_val)
+        xi = np.where(self.hinge_xi >= 0, y[3 * self.n + np.maximum(self.hinge_xi, 0)], 0.0)
+        sg = self.hinge_sign
+        cs, sn = np.cos(xi), sg * np.sin(xi)
+        beta_h = a_val * cs + b_val * sn
+        cl = self.clamped
+        nc = self.clamp_normal
+        beta_h[cl] = np.einsum("ei,ei->e", nc, v[cl, 0] - v[cl, 2])
+        beta = beta_h.reshape(-1, 3)
+        if not derivatives:
+            return beta
+        ga = a_grad.reshape(nh, 12)
+        gh2 = np.zeros((nh, 12))
+        gh2[:, :9] = h2g.reshape(nh, 9)
+        gb = (gh2 - 2.0 * a_val[:, None] * ga) / (2.0 * b_val[:, None])
+        grad = np.zeros((nh, 13))
+        grad[:, :12] = cs[:, None] * ga + sn[:, None] * gb
+        grad[:, 12] = -a_val * np.sin(xi) * 1.0 + sg * b_val * np.cos(xi)
+        grad[cl] = 0.0
+        grad[cl, 0:3], grad[cl, 6:9] = nc, -nc
+        grad[self.hinge_xi < 0, 12] = 0.0
+        if not want_h:
+            return beta, grad, None
+        hh2 = np.zeros((nh, 12, 12))
+        hh2[:, :9, :9] = h2h
+        hb = ((hh2 - 2.0 * np.einsum("ei,ej->eij", ga, ga) - 2.0 * a_val[:, None, None] * a_hess)
+              / (2.0 * b_val)[:, None, None] - np.einsum("ei,ej->eij", gb, gb) / b_val[:, None, None])
+        hess = np.zeros((nh, 13, 13))
+        hess[:, :12, :12] = cs[:, None, None] * a_hess + sn[:, None, None] * hb
+        cross = -np.sin(xi)[:, None] * ga + (sg * np.cos(xi))[:, None] * gb
+        hess[:, :12, 12] = hess[:, 12, :12] = cross
+        hess[:, 12, 12] = -beta_h
+        hess[cl] = 0.0
+        hess[self.hinge_xi < 0, 12, :] = 0.0
+        hess[self.hinge_xi < 0, :, 12] = 0.0
+        return beta, grad, hess
+
+    def energy(self, y):
         """Total energy [J]; +inf where a triangle degenerates or a hinge folds flat."""
         m = self.material
+        x = self.positions(y)
         w = membrane.energy(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
                             self._fibre_frame, m.fibre_k)
         if not np.all(np.isfinite(w)):
             return float("inf")
         with np.errstate(invalid="ignore", divide="ignore"):
-            beta = self.beta(x)
+            beta = self.beta(y)
         if not np.all(np.isfinite(beta)):
             return float("inf")
         return float(w.sum() + bending.energy(beta, self.beta_rest, self.stiffness).sum())
 
-    def energy_parts(self, x):
+    def energy_parts(self, y):
         """(membrane [J], bending [J]) of the whole mesh."""
         m = self.material
-        w = membrane.energy(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k)
-        return float(w.sum()), float(bending.energy(self.beta(x), self.beta_rest, self.stiffness).sum())
+        w = membrane.energy(self.positions(y), self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
+                            self._fibre_frame, m.fibre_k)
+        return float(w.sum()), float(bending.energy(self.beta(y), self.beta_rest, self.stiffness).sum())
 
-    def gradient(self, x):
-        """dE/dx (N, 3) [N]."""
-        return self._assemble(x, hessian=False)[0]
+    def gradient(self, y):
+        """dE/dy (n_dofs,): [N] on positions, [N m] on mid-edge angles."""
+        return self._assemble(y, hessian=False)[0]
 
-    def gradient_hessian(self, x, project=False):
-        """(gradient (N, 3) [N], Hessian (3N, 3N) CSR [N/m]).
+    def gradient_hessian(self, y, project=False):
+        """(gradient (n_dofs,), Hessian (n_dofs, n_dofs) CSR).
 
-        project=True: every element's block (membrane 9 x 9, bending Gauss-Newton part,
-        each half-hinge's curvature term 12 x 12) projected onto its positive
-        semidefinite part (eigenvalues clamped at 0): a descent direction's matrix for
-        states far from equilibrium (compressed gap strips), not the exact Hessian.
+        project=True: a positive semidefinite stand-in for states far from equilibrium
+        (compressed gap strips): each membrane block (9 x 9) projected onto its positive
+        semidefinite part (eigenvalues clamped at 0), bending by its Gauss-Newton part
+        G^T K G alone (the half-hinges' curvature terms dropped); not the exact Hessian.
         """
-        return self._assemble(x, hessian=True, project=project)
+        return self._assemble(y, hessian=True, project=project)
 
     # -- assembly -----------------------------------------------------------
     def _pattern(self):
-        f, s = self.faces, self.slots
-        dof_m = (3 * f[:, :, None] + np.arange(3)).reshape(len(f), 9)
-        dof_b = (3 * s[:, :, None] + np.arange(3)).reshape(len(f), 18)
-        rows = np.concatenate([np.repeat(dof_m, 9, axis=1).ravel(), np.repeat(dof_b, 18, axis=1).ravel()])
-        cols = np.concatenate([np.tile(dof_m, (1, 9)).ravel(), np.tile(dof_b, (1, 18)).ravel()])
-        nd = 3 * self.n
+        f = self.faces
+        nf = len(f)
+        dof_m = (3 * f[:, :, None] + np.arange(3)).reshape(nf, 9)
+        dof_b = self._face_dofs
+        nd = self.n_dofs
+        rows = np.concatenate([np.repeat(dof_m, 9, axis=1).ravel(), np.repeat(dof_b, 21, axis=1).ravel()])
+        cols = np.concatenate([np.tile(dof_m, (1, 9)).ravel(), np.tile(dof_b, (1, 21)).ravel()])
         key = rows * nd + cols
         uniq, self._scatter = np.unique(key, return_inverse=True)
         self.pattern = sp.csr_matrix((np.zeros(uniq.size), (uniq // nd, uniq % nd)), shape=(nd, nd))
         self.pattern.sort_indices()
         # csr data order equals sorted unique keys (row-major), so data[k] belongs to uniq[k]
         self._nnz = uniq.size
-        self._dof_m, self._dof_b = dof_m, dof_b
-        dof_h = (3 * self.hinge_verts[:, :, None] + np.arange(3)).reshape(-1, 12)
-        hkey = np.repeat(dof_h, 12, axis=1).ravel() * nd + np.tile(dof_h, (1, 12)).ravel()
+        self._dof_m = dof_m
+        hd = np.take_along_axis(dof_b[self.hinge_face], self._hinge_local, axis=1)    # (3F, 13)
+        self._hinge_dofs = hd
+        hkey = np.repeat(hd, 13, axis=1).ravel() * nd + np.tile(hd, (1, 13)).ravel()
         self._scatter_hinge = np.searchsorted(uniq, hkey)
 
-    def _assemble(self, x, hessian=True, project=False):
+    def _assemble(self, y, hessian=True, project=False):
         m = self.material
         nf = len(self.faces)
+        x = self.positions(y)
         gm, hm = membrane.gradient_hessian(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
                                            self._fibre_frame, m.fibre_k, hessian=hessian)
-        beta, gh, hh = self.beta(x, derivatives=True, hessian=hessian)
+        beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
         delta = beta - self.beta_rest
         kd = np.einsum("fij,fj->fi", self.stiffness, delta)           # dW/dbeta (F, 3)
-        # gradients of each face's betas in its 18 slots
-        gface = np.zeros((nf, 3, 6, 3))
-        gface[self.hinge_face[:, None], self.hinge_edge[:, None], self.hinge_slots] = gh
-        gface = gface.reshape(nf, 3, 18)
+        # gradients of each face's betas in its 21 dofs
+        gface = np.zeros((nf * 3, 21))
+        np.put_along_axis(gface, self._hinge_local, gh, axis=1)
+        gface = gface.reshape(nf, 3, 21)
         gb = np.einsum("fi,fia->fa", kd, gface)
-        nd = 3 * self.n
+        nd = self.n_dofs
         g = (np.bincount(self._dof_m.ravel(), weights=gm.reshape(-1), minlength=nd)
-             + np.bincount(self._dof_b.ravel(), weights=gb.ravel(), minlength=nd))
+             + np.bincount(self._face_dofs.ravel(), weights=gb.ravel(), minlength=nd))
         if not hessian:
-            return g.reshape(-1, 3), None
+            return g, None
         hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)
         # second-derivative terms of the betas: weight dW/dbeta_i of the half-hinge
-        wgt = kd[self.hinge_face, self.hinge_edge]
-        hc = wgt[:, None, None] * hh
-        if project:
-            hm, hc = psd_part(hm), psd_part(hc)
-        data = (np.bincount(self._scatter, weights=np.concatenate([hm.ravel(), hb.ravel()]), minlength=self._nnz)
-                + np.bincount(self._scatter_hinge, weights=hc.ravel(), minlength=self._nnz))
+        data = np.bincount(self._scatter, weights=np.concatenate([(psd_part(hm) if project else hm).ravel(),
+                                                                 hb.ravel()]), minlength=self._nnz)
+        if not project:
+            hc = kd.reshape(-1)[:, None, None] * hh
+            data += np.bincount(self._scatter_hinge, weights=hc.ravel(), minlength=self._nnz)
         k = self.pattern.copy()
         k.data = data
-        return g.reshape(-1, 3), k
+        return g, k

@@ -15,9 +15,10 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   converged state at q0 to q in steps of at most ``step_max_m`` in every joint, each
   step predicted by the Laplacian's change and corrected by Newton.  A step in which
   some vertex moves more than the rods do plus ``jump_tol_m`` is bisected (up to
-  ``max_bisections`` times); if the excess persists the path has a jump (snap-through,
-  a wrinkle forming) and the report names it: ``jumps`` holds (step fraction, jump
-  [m], vertex).  A cold solve (no start) that fails from the Laplacian start falls back
+  ``max_bisections`` times); if halving it does not shrink that excess by
+  ``SMOOTH_RATIO`` the path has a jump (snap-through, or a wrinkle or buckle forming:
+  motion ~ sqrt(load)) and the report names it: ``jumps`` holds (path fraction, excess
+  motion [m], vertex).  A cold solve (no start) that fails from the Laplacian start falls back
   to continuation from rest.
 
 Residual: ||g_free|| / max(||g|| incl. reactions, floor), dimensionless.
@@ -40,9 +41,11 @@ from .scenes import ShellScene, material
 
 @dataclass
 class ShellReport:
-    """Positions x (N, 3) [m] and how they were obtained."""
+    """Positions x (N, 3) [m], the full state (positions and mid-edge angles), and how
+    they were obtained."""
 
     x: np.ndarray
+    state: np.ndarray
     converged: bool
     iterations: int
     residual: float
@@ -85,6 +88,10 @@ class ShellSolver:
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
+    #: a step whose motion beyond the rods exceeds jump_tol_m is halved; if the motion then
+    #: shrinks by less than this factor (smooth paths halve it, a fold or a bifurcation does
+    #: not: a jump of finite size, or motion ~ sqrt(step)), the step is a jump
+    SMOOTH_RATIO = 0.6
 
     def __init__(self, scene: ShellScene, lambda_over_mu=mat.LAMBDA_OVER_MU, laplacian_weight=100.0,
                  asap_iterations=1, newton_tol=1e-6, newton_max_iter=60, step_max_m=0.005, jump_tol_m=0.003,
@@ -106,7 +113,7 @@ class ShellSolver:
         held = np.unique(np.concatenate([np.asarray(scene.fixed_nodes, np.int64), self.rods]))
         self.held = held
         free_v = np.setdiff1d(np.arange(len(scene.nodes_m)), held)
-        self.free = (3 * free_v[:, None] + np.arange(3)).ravel()
+        self.free = np.r_[(3 * free_v[:, None] + np.arange(3)).ravel(), 3 * len(scene.nodes_m) + np.arange(self.model.n_edges)]
         self._system = _FreeSystem(self.model.pattern, self.free)
         self._shift_level = 0
         # Laplacian on the surface: vertices over patch i move with actuator i, held vertices stay
@@ -160,24 +167,27 @@ class ShellSolver:
         x[self.rods] = self.rod_targets(q)
         return x
 
-    def reaction_n(self, x, pressures, nodes=None):
-        """Sum (3,) [N] of the elastic forces the held ``nodes`` (default: all rods) exert."""
+    def reaction_n(self, state, pressures, nodes=None):
+        """Sum (3,) [N] of the elastic forces on the held ``nodes`` (default: all rods) at a state."""
         self.model.set_material(self._material(pressures))
-        g = self.model.gradient(x)
+        g = self.model.positions(self.model.gradient(state))
         return g[self.rods if nodes is None else nodes].sum(axis=0)
 
     # -- Newton -------------------------------------------------------------
     def newton(self, x, pressures, tol=None, max_iter=None, force_n=None):
-        """Minimise E(x) - force_n . x over the free vertices from x (held vertices stay
-        where x has them); force_n (N, 3) [N] external loads (None: none).
+        """Minimise E(y) - force_n . x over the free dofs from the state x (``ShellModel``
+        state, or positions (N, 3) with mid-edge angles 0); held vertices stay where x has
+        them; force_n (N, 3) [N] external loads (None: none).
 
-        Returns (x, converged, iterations, residual, note)."""
+        Returns (state, converged, iterations, residual, note)."""
         tol = self.newton_tol if tol is None else float(tol)
         max_iter = self.newton_max_iter if max_iter is None else int(max_iter)
         model = self.model
         model.set_material(self._material(pressures))
         x = np.array(x, float)
-        f_ext = None if force_n is None else np.asarray(force_n, float).reshape(x.shape)
+        if x.ndim == 2:
+            x = model.state(x)
+        f_ext = None if force_n is None else np.r_[np.asarray(force_n, float).ravel(), np.zeros(model.n_edges)]
 
         def total(xx):
             e = model.energy(xx)
@@ -193,7 +203,7 @@ class ShellSolver:
             scale = linsolve.norm(g) if f_ext is None else max(linsolve.norm(g), linsolve.norm(f_ext))
             if f_ext is not None:
                 g = g - f_ext
-            gf = g.ravel()[free]
+            gf = g[free]
             residual = linsolve.norm(gf) / max(scale, 1e-12)
             if residual <= tol:
                 return x, True, it, residual, f"converged in {it} Newton iterations"
@@ -203,9 +213,8 @@ class ShellSolver:
             slope = linsolve.dot(gf, dx)
             alpha, accepted = 1.0, False
             for _ in range(40):
-                xt = x.copy().ravel()
+                xt = x.copy()
                 xt[free] += alpha * dx
-                xt = xt.reshape(-1, 3)
                 et = total(xt)
                 band = 1e-12 * max(abs(energy), 1e-30) * len(free)
                 if np.isfinite(et) and (et <= energy + 1e-4 * alpha * slope or abs(et - energy) <= band):
@@ -217,7 +226,7 @@ class ShellSolver:
             x, energy = xt, et
             if alpha * np.abs(dx).max() < 1e-13:
                 g = model.gradient(x) - (0.0 if f_ext is None else f_ext)
-                residual = linsolve.norm(g.ravel()[free]) / max(scale, 1e-12)
+                residual = linsolve.norm(g[free]) / max(scale, 1e-12)
                 return x, residual <= max(tol, 1e-8), it + 1, residual, "step below 1e-13 m"
         return x, False, max_iter, residual, f"iteration limit {max_iter} (relative residual {residual:.2g})"
 
@@ -245,7 +254,7 @@ class ShellSolver:
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
         start: None (cold: Laplacian start, continuation from rest if that fails) or
-        (q0, x0): a converged state to continue from along the load path.
+        (q0, y0): a converged state (``ShellReport.state``) to continue from along the load path.
         """
         q = np.asarray(q, float)
         times, t0 = {}, time.perf_counter()
@@ -256,9 +265,9 @@ class ShellSolver:
             x, ok, it, res, note = self.newton(x0, pressures, tol, max_iter)
             times["shell"] = time.perf_counter() - t1
             if ok or (max_iter is not None and "iteration limit" in note):
-                return ShellReport(x, ok, it, res, "Laplacian start; " + note, times,
+                return ShellReport(self.model.positions(x), x, ok, it, res, "Laplacian start; " + note, times,
                                    iteration_limit="iteration limit" in note)
-            rep = self.continuation(np.zeros_like(q), self.scene.nodes_m.copy(), q, pressures, tol, max_iter)
+            rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol, max_iter)
             rep.reason = f"from the Laplacian start: {note}; continuation from rest: " + rep.reason
             rep.iterations += it
             rep.stage_times_s = {**times, "continuation": rep.stage_times_s["continuation"]}
@@ -267,7 +276,7 @@ class ShellSolver:
         return self.continuation(np.asarray(q0, float), np.asarray(x0, float), q, pressures, tol, max_iter)
 
     def continuation(self, q0, x0, q1, pressures, tol=None, max_iter=None):
-        """Follow the equilibrium from (q0, x0) to q1 in steps of at most step_max_m per joint."""
+        """Follow the equilibrium from (q0, state x0) to q1 in steps of at most step_max_m per joint."""
         t0 = time.perf_counter()
         span = float(np.max(np.abs(q1 - q0))) if q1.size else 0.0
         n_steps = max(1, int(np.ceil(span / self.step_max_m - 1e-9)))
@@ -277,34 +286,44 @@ class ShellSolver:
         ns = self.scene.n_surface
         while s < 1.0 - 1e-12:
             ds = min(ds, 1.0 - s)
+            prev_excess, jumped = None, False
             for bis in range(self.max_bisections + 1):
                 qa, qb = q0 + s * (q1 - q0), q0 + (s + ds) * (q1 - q0)
                 pred = x.copy()
+                pos = pred[: 3 * len(self.scene.nodes_m)].reshape(-1, 3)   # a view into pred
                 a, _ = self._plain
-                dplain = np.einsum("ij,j->i", a, qb - qa).reshape(-1, 3)
-                pred[:ns] += dplain
-                pred[self.rods] = self.rod_targets(qb)
+                pos[:ns] += np.einsum("ij,j->i", a, qb - qa).reshape(-1, 3)
+                pos[self.rods] = self.rod_targets(qb)
                 xn, ok, it, res, note = self.newton(pred, pressures, tol, max_iter)
                 total_it += it
                 rod_move = float(np.linalg.norm((self.jm @ (qb - qa)), axis=1).max()) if qb.size else 0.0
-                move = np.linalg.norm(xn[:ns] - x[:ns], axis=1)
+                move = np.linalg.norm(self.model.positions(xn)[:ns] - self.model.positions(x)[:ns], axis=1)
                 excess = float(move.max()) - rod_move
+                if ok and prev_excess is not None and excess > self.SMOOTH_RATIO * prev_excess:
+                    jumped = True      # halving the step did not halve the motion: not a smooth path
+                    break
                 if ok and excess <= self.jump_tol_m:
                     break
-                if bis < self.max_bisections:
-                    ds *= 0.5
+                if ok:
+                    prev_excess = excess
+                if bis == self.max_bisections:
+                    jumped = ok
+                    break
+                ds *= 0.5
             if not ok:
-                return ShellReport(x, False, total_it, res, f"continuation stopped at {s:.3f} of the path: {note}",
+                return ShellReport(self.model.positions(x), x, False, total_it, res,
+                                   f"continuation stopped at {s:.3f} of the path: {note}",
                                    {"continuation": time.perf_counter() - t0}, steps, jumps,
                                    constraints_met=False)
-            if excess > self.jump_tol_m:
+            if jumped:
                 jumps.append((s + ds, excess, int(np.argmax(move))))
             x, s, steps = xn, s + ds, steps + 1
             ds = min(2 * ds, 1.0 / n_steps)
         reason = f"continuation in {steps} steps, {total_it} Newton iterations"
         if jumps:
             worst = max(jumps, key=lambda j: j[1])
-            reason += (f"; the skin jumps (snap-through) {len(jumps)} time(s) along the path, the largest "
+            reason += (f"; the skin jumps (snap-through, a buckle or wrinkle) {len(jumps)} time(s) along the path, the largest "
                        f"{worst[1] * 1e3:.1f} mm beyond the rods' motion at vertex {worst[2]} "
                        f"({worst[0]:.2f} of the way)")
-        return ShellReport(x, True, total_it, res, reason, {"continuation": time.perf_counter() - t0}, steps, jumps)
+        return ShellReport(self.model.positions(x), x, True, total_it, res, reason,
+                           {"continuation": time.perf_counter() - t0}, steps, jumps)
