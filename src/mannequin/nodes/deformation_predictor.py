@@ -100,6 +100,15 @@ _RUNTIME = {"default_tolerance_m", "coupling_tolerance_m", "max_couplings", "cou
             "expected_time_fem_pass_s", "expected_time_coupled_s", "expected_time_reference_s", "marker_color_rgba"}
 
 
+def _element_count(scene) -> str:
+    """``"<n> tets"`` of a tetrahedral scene, ``"<n> shell triangles"`` of a shell scene."""
+    for attr, what in (("tets", "tets"), ("faces", "shell triangles"), ("triangles", "shell triangles")):
+        arr = getattr(scene, attr, None)
+        if arr is not None and hasattr(arr, "shape"):
+            return f"{arr.shape[0]} {what}"
+    return "elements unknown"
+
+
 def mesh_message(vertices, faces) -> Mesh:
     """shape_msgs/Mesh of vertices (n, 3) [m] and triangles (F, 3)."""
     msg = Mesh()
@@ -164,7 +173,7 @@ class DeformationPredictorNode(Node):
                                        answer_errors(self._on_predict, self.get_logger(), "/deformation/predict"),
                                        qos_profile=service_qos(self._gate), callback_group=ReentrantCallbackGroup())
         self.get_logger().info(
-            f"ready: scene {self.predictor.scene.name}, {self.predictor.scene.tets.shape[0]} tets, "
+            f"ready: scene {self.predictor.scene.name}, {_element_count(self.predictor.scene)}, "
             f"{len(self.predictor.joint_names)} joints, {len(self.predictor.bar_names)} bars "
             f"(built in {time.perf_counter() - t0:.2f} s)")
 
