@@ -172,3 +172,29 @@ def test_no_armpit_error():
     cyl.apply_scale((0.8, 1.0, 1.0))
     with pytest.raises(ValueError, match="armpit"):
         M.measure_all(cyl)
+
+
+def _circle(r, z, n=64):
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return M.Loop(points=np.stack([r * np.cos(t), r * np.sin(t), np.full(n, z)], axis=1), closed=True)
+
+
+def test_a_failed_neck_section_is_left_out_and_reported():
+    # a neck narrowing smoothly to the top (girth 2 pi r), and one section that caught only a
+    # piece of the girth (a third of the radius): it is no neck, it is left out and named
+    up = np.array([0.0, 0.0, 1.0])
+    radii = [0.055, 0.0545, 0.054, 0.018, 0.0535, 0.0545, 0.056]
+    loops = [(up, _circle(r, 0.30 - 0.003 * i), 2 * r) for i, r in enumerate(radii)]
+    notes = []
+    g = M.neck_girths(loops, notes)
+    assert len(g) == 6 and min(g) == pytest.approx(2 * np.pi * 0.0535, rel=2e-3)
+    assert len(notes) == 1 and "failed section" in notes[0] and "113" in notes[0]  # 2 pi 18 mm
+
+
+def test_an_implausible_measurement_is_reported_not_returned(base_body):
+    # the body shrunk to 40 % across (neck ~140 mm, the failed neck of a real fit): no
+    # adult measures that, so measure_all says which measurement failed instead of a number
+    v = np.asarray(base_body.vertices) * [0.4, 0.4, 1.0]
+    with pytest.raises(M.MeasurementError, match="neck_circumference .* no adult's"):
+        M.measure_all((v, np.asarray(base_body.faces)))
+    assert M.check_plausible({"neck_circumference": 0.139}) and not M.check_plausible({"neck_circumference": 0.34})

@@ -39,6 +39,15 @@ robot's skin, a user's PLY/OBJ/STL scan) can be measured.  Approximations:
 
 "Tape length" is the perimeter of the 2-D convex hull of the section loop: a
 tape bridges concavities (between the breasts, over the spine) like the hull.
+
+**Failed slices.**  A section can go wrong on a real mesh (a fold, a pinched or
+refined neck, a section that caught a piece of the surface instead of the whole
+girth).  Such a slice is detected, not measured: a neck section whose girth is below
+``NECK_SLICE_MIN_RATIO`` of the median of its tilt's sections is left out (the neck's
+girth changes smoothly, at most ``NECK_WIDENING`` along the sections), and a
+measurement outside the adult ranges of ``PLAUSIBLE_RANGES`` raises
+:class:`MeasurementError` naming it.  ``measure_all(..., notes=[])`` collects what
+was left out.
 """
 from __future__ import annotations
 
@@ -58,6 +67,23 @@ PROFILE_BIN_M = 0.004
 MIN_EXTENT_M, MAX_EXTENT_M = 0.05, 3.0
 MEASUREMENT_NAMES = ("shoulder_width", "shoulder_slope", "shoulder_thickness",
                      "neck_circumference", "arm_circumference", "chest_circumference")
+NECK_SLICE_MIN_RATIO = 0.7
+#: Far outside what adults measure (m; slope rad): a value beyond is a failed measurement,
+#: not a body.  Adult neck girths are ~0.28-0.48 m, upper arms ~0.20-0.45 m, chests
+#: ~0.70-1.40 m, biacromial breadths ~0.30-0.50 m (the robot's rest skin and the
+#: population lie well inside).
+PLAUSIBLE_RANGES = {
+    "shoulder_width": (0.25, 0.60),
+    "shoulder_slope": (np.radians(-10.0), np.radians(50.0)),
+    "shoulder_thickness": (0.12, 0.40),
+    "neck_circumference": (0.22, 0.60),
+    "arm_circumference": (0.15, 0.55),
+    "chest_circumference": (0.55, 1.70),
+}
+
+
+class MeasurementError(ValueError):
+    """A measurement that failed (an implausible value or no usable section), named."""
 
 
 # --------------------------------------------------------------------------- input checks
@@ -481,8 +507,44 @@ def _girth_at(mesh, origin, normal, inside_point) -> float | None:
     return None
 
 
-def measure_all(mesh_or_path, landmarks: Landmarks | None = None) -> dict[str, float]:
-    """All six measurements (metres; shoulder_slope in radians) of an upright upper body."""
+def neck_girths(neck_loops: list, notes: list | None = None) -> list[float]:
+    """Tape lengths of the neck sections, failed slices left out (see the module docstring).
+
+    ``neck_loops``: ``(normal, loop, width)`` as in :attr:`Landmarks.neck_loops`; the
+    sections of one tilt (one normal) are compared with their median."""
+    by_tilt: dict = {}
+    for n, lp, _ in neck_loops:
+        by_tilt.setdefault(tuple(np.round(n, 9)), []).append(tape_length(lp.points, n))
+    out = []
+    for n, girths in by_tilt.items():
+        g = np.asarray(girths)
+        ok = g >= NECK_SLICE_MIN_RATIO * np.median(g)
+        if notes is not None and not ok.all():
+            tilt = np.degrees(np.arctan2(n[0], n[2]))
+            notes.append(f"neck: {int((~ok).sum())} failed section(s) at {tilt:.0f} deg tilt left out (girth "
+                         f"{', '.join(f'{x * 1e3:.0f}' for x in g[~ok])} mm against a median {np.median(g) * 1e3:.0f} mm)")
+        out += list(g[ok])
+    return out
+
+
+def check_plausible(measurements: dict) -> list[str]:
+    """The measurements outside ``PLAUSIBLE_RANGES``, described (empty when all are plausible)."""
+    bad = []
+    for k, v in measurements.items():
+        lo, hi = PLAUSIBLE_RANGES.get(k, (-np.inf, np.inf))
+        if not lo <= v <= hi:
+            unit, s = ("deg", 180.0 / np.pi) if k == "shoulder_slope" else ("mm", 1e3)
+            bad.append(f"{k} {v * s:.0f} {unit} is no adult's (plausible {lo * s:.0f}-{hi * s:.0f} {unit}): "
+                       "a failed section, not a body")
+    return bad
+
+
+def measure_all(mesh_or_path, landmarks: Landmarks | None = None, *, notes: list | None = None) -> dict[str, float]:
+    """All six measurements (metres; shoulder_slope in radians) of an upright upper body.
+
+    Raises :class:`MeasurementError` when a measurement fails (no usable section, or a
+    value no adult has: ``PLAUSIBLE_RANGES``); ``notes``, a list, receives what was
+    left out on the way (failed neck sections)."""
     mesh = validate_body_mesh(mesh_or_path)
     lm = landmarks or find_landmarks(mesh)
     mesh = _Plain.of(mesh)
@@ -506,7 +568,10 @@ def measure_all(mesh_or_path, landmarks: Landmarks | None = None) -> dict[str, f
 
     # neck: the tape sits where the neck is narrowest, perpendicular to it: the smallest
     # closed girth over the tilted neck sections
-    out["neck_circumference"] = float(min(tape_length(lp.points, n) for n, lp, _ in lm.neck_loops))
+    girths = neck_girths(lm.neck_loops, notes)
+    if not girths:
+        raise MeasurementError("neck_circumference: every neck section failed")
+    out["neck_circumference"] = float(min(girths))
 
     arms = []
     for k in range(2):
@@ -515,6 +580,9 @@ def measure_all(mesh_or_path, landmarks: Landmarks | None = None) -> dict[str, f
             raise ValueError("upper-arm section below the armpit is not closed (hole, or arm too short)")
         arms.append(g)
     out["arm_circumference"] = float(np.mean(arms))
+    bad = check_plausible(out)
+    if bad:
+        raise MeasurementError("; ".join(bad))
     return {k: out[k] for k in MEASUREMENT_NAMES}
 
 
