@@ -1,0 +1,420 @@
+"""Thin-shell model: derivatives, rigid motions, patch tests, plate theory, laminate, jumps, scenes."""
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+from scipy.spatial.transform import Rotation
+
+from mannequin.physics import materials as mat
+from mannequin.physics.shell import bending, laminate, membrane
+from mannequin.physics.shell.model import Material, ShellModel
+from mannequin.physics.shell.scenes import ShellScene, clamp, material, rectangle_mesh, square_scene
+from mannequin.physics.shell.solver import ShellSolver
+
+
+def _isotropic(nf, h=1.5e-3, mu=1e6, lam=0.0, layers=1):
+    hh, mm, ll = np.full((nf, layers), h), np.full((nf, layers), mu), np.full((nf, layers), lam)
+    d, nu, _ = laminate.laminate(hh, mm, ll)
+    return Material(hh, mm, ll, d, nu, [], [], [])
+
+
+def _strip_scene(pts, faces, clamped, rod, push, hinge=None, ghosts=()):
+    """A ShellScene of one skin layer on a given mesh, one actuator (joint patch_01)."""
+    n, nf = len(pts), len(faces)
+    nodes = pts
+    if hinge is None:
+        nodes, hinge, ghosts = clamp(pts, faces, clamped)
+    return ShellScene(nodes, faces, hinge, np.full(nf, -1), -np.ones(nf, np.int64), -np.ones(nf, np.int64),
+                      np.zeros(nf), np.zeros(nf), np.zeros((0, 3)), np.r_[np.flatnonzero(clamped), ghosts],
+                      [rod], np.array([push], float), np.array([-1]), np.zeros((2, 3)),
+                      ["patch_01", "platform_left", "platform_right"], [], np.where(np.isin(np.arange(n), rod), 0, -1),
+                      n, skin_thickness_m=1.5e-3, patch_thickness_m=0.0, name="strip")
+
+
+def _solver_on(model, held):
+    """A ShellSolver's Newton on a bare ShellModel with the vertices ``held`` fixed."""
+    s = ShellSolver.__new__(ShellSolver)
+    s.model, s.newton_tol, s.newton_max_iter, s._shift_level = model, 1e-10, 40, 0
+    free_v = np.setdiff1d(np.arange(model.n), held)
+    s.free = np.r_[(3 * free_v[:, None] + np.arange(3)).ravel(), 3 * model.n + np.arange(model.n_edges)]
+    from mannequin.physics.shell.solver import _FreeSystem
+
+    s._system = _FreeSystem(model.pattern, s.free)
+    s._materials = {}
+    s._material = lambda p: model.material
+    return s
+
+
+def _fd_check(f, x, eps=1e-6):
+    """Central differences of f: (n,) -> (value, gradient) at x; returns (numeric gradient, numeric Jacobian)."""
+    gn = np.zeros(x.size)
+    jn = np.zeros((x.size, x.size))
+    for k in range(x.size):
+        xp, xm = x.copy(), x.copy()
+        xp[k] += eps
+        xm[k] -= eps
+        vp, gp = f(xp)
+        vm, gm = f(xm)
+        gn[k] = (vp - vm) / (2 * eps)
+        jn[:, k] = (gp - gm) / (2 * eps)
+    return gn, jn
+
+
+# ----------------------------------------------------------------------------- derivatives
+def test_half_hinge_derivatives_match_finite_differences():
+    rng = np.random.default_rng(1)
+    e = 5
+    base = np.array([[0, 0, 0], [1, 0, 0], [0.4, 1, 0], [0.6, -1, 0.3]], float)
+    x = (base[None] + 0.1 * rng.normal(size=(e, 4, 3))).reshape(e, 12)
+
+    def f(xx):
+        v = xx.reshape(e, 4, 3)
+        return bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3])
+
+    _, g, h = f(x)
+    eps = 1e-6
+    for k in range(12):
+        xp, xm = x.copy(), x.copy()
+        xp[:, k] += eps
+        xm[:, k] -= eps
+        bp, gp, _ = f(xp)
+        bm, gm, _ = f(xm)
+        assert np.allclose((bp - bm) / (2 * eps), g.reshape(e, 12)[:, k], atol=1e-8)
+        assert np.allclose((gp - gm).reshape(e, 12) / (2 * eps), h[:, :, k], atol=1e-7)
+    assert np.allclose(h, np.transpose(h, (0, 2, 1)), atol=1e-12)
+
+
+def test_height_squared_derivatives_and_value():
+    rng = np.random.default_rng(2)
+    a, b, c = (rng.normal(size=(4, 3)) for _ in range(3))
+    h2, g, h = bending.height_squared(a, b, c)
+    # the value: squared distance of c from the line through a and b
+    t = np.einsum("ei,ei->e", c - a, b - a) / np.einsum("ei,ei->e", b - a, b - a)
+    assert np.allclose(h2, np.sum((a + t[:, None] * (b - a) - c) ** 2, axis=1))
+    x = np.stack([a, b, c], 1).reshape(4, 9)
+    eps = 1e-6
+    for k in range(9):
+        xp, xm = x.copy(), x.copy()
+        xp[:, k] += eps
+        xm[:, k] -= eps
+        vp, gp, _ = bending.height_squared(*xp.reshape(4, 3, 3).transpose(1, 0, 2))
+        vm, gm, _ = bending.height_squared(*xm.reshape(4, 3, 3).transpose(1, 0, 2))
+        assert np.allclose((vp - vm) / (2 * eps), g.reshape(4, 9)[:, k], atol=1e-7)
+        assert np.allclose((gp - gm).reshape(4, 9) / (2 * eps), h[:, :, k], atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def curved_model():
+    """A small curved laminate with fibres, a clamped edge and mid-edge unknowns."""
+    pts, faces = rectangle_mesh(0.03, 0.02, 0.01)
+    pts[:, 2] = 3 * (pts[:, 0] ** 2 + 0.5 * pts[:, 1] ** 2)
+    nodes, hinge, _ = clamp(pts, faces, np.isclose(pts[:, 0], 0))
+    nf = len(faces)
+    d = np.tile([1.0, 0.3, 0.1], (nf, 1))
+    m = Material(h=np.full((nf, 2), [1.0, 1.5]), mu=np.full((nf, 2), [0.23, 0.41]), lam=np.full((nf, 2), [2.0, 3.6]),
+                 rigidity=np.full(nf, 0.1), poisson=np.full(nf, 0.45), fibre_dir=[d],
+                 fibre_k=[np.where(np.arange(nf) % 2 == 0, 5.0, 0.0)],
+                 fibre_rigidity=[np.where(np.arange(nf) % 3 == 0, 2.0, 0.0)])
+    return ShellModel(nodes, faces, m, hinge_faces=hinge)
+
+
+def test_shell_gradient_and_hessian_match_finite_differences(curved_model):
+    m = curved_model
+    rng = np.random.default_rng(3)
+    y = m.rest_state + 0.002 * rng.normal(size=m.n_dofs)
+    y[3 * m.n:] = 0.2 * rng.normal(size=m.n_edges)
+    g, k = m.gradient_hessian(y)
+    gn, kn = _fd_check(lambda yy: (m.energy(yy), m.gradient(yy)), y, eps=1e-7)
+    assert np.abs(gn - g).max() <= 1e-7 * np.abs(g).max()
+    kd = k.toarray()
+    assert np.abs(kn - kd).max() <= 1e-7 * np.abs(kd).max()
+    assert np.abs(kd - kd.T).max() <= 1e-12 * np.abs(kd).max()
+
+
+def test_membrane_hessian_matches_finite_differences_with_fibres():
+    rng = np.random.default_rng(4)
+    pts, faces = rectangle_mesh(0.02, 0.02, 0.01)
+    x0 = pts + 0.001 * rng.normal(size=pts.shape)
+    dm, area, _ = membrane.rest_frames(x0, faces)
+    nf = len(faces)
+    h, mu, lam = np.full((nf, 2), 1e-3), np.full((nf, 2), [2e5, 4e5]), np.full((nf, 2), 3e6)
+    d = [np.tile([0.6, 0.8], (nf, 1))]
+    k = [np.full(nf, 50.0)]
+    x = x0 + 0.003 * rng.normal(size=x0.shape)
+    gm, hm = membrane.gradient_hessian(x, faces, dm, area, h, mu, lam, d, k)
+    for e in range(nf):
+        idx = faces[e]
+
+        def f(v, e=e, idx=idx):
+            xx = x.copy()
+            xx[idx] = v.reshape(3, 3)
+            w = membrane.energy(xx, faces[e:e + 1], dm[e:e + 1], area[e:e + 1], h[e:e + 1], mu[e:e + 1],
+                                lam[e:e + 1], [d[0][e:e + 1]], [k[0][e:e + 1]])
+            g, _ = membrane.gradient_hessian(xx, faces[e:e + 1], dm[e:e + 1], area[e:e + 1], h[e:e + 1], mu[e:e + 1],
+                                             lam[e:e + 1], [d[0][e:e + 1]], [k[0][e:e + 1]], hessian=False)
+            return w.sum(), g.ravel()
+
+        gn, jn = _fd_check(f, x[idx].ravel(), eps=1e-8)
+        assert np.allclose(gn, gm[e].ravel(), rtol=1e-6, atol=1e-9)
+        assert np.allclose(jn, hm[e], rtol=1e-5, atol=1e-6)
+
+
+def test_rigid_motions_store_no_energy_and_give_no_force(curved_model):
+    """(Without the clamp: a clamped edge is held by the ground and resists a rotation.)"""
+    c = curved_model
+    m = ShellModel(c.x_rest[: c.faces.max() + 1], c.faces, c.material)
+    r = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    x = m.x_rest @ r.T + np.array([1.0, 2.0, 3.0])
+    y = m.state(x)
+    assert abs(m.energy(y)) < 1e-15
+    assert np.abs(m.gradient(y)).max() < 1e-12 * np.abs(m.gradient_hessian(y)[1].data).max()
+
+
+def test_degenerate_rest_triangle_is_refused():
+    pts = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0]], float)
+    with pytest.raises(ValueError, match="degenerate"):
+        ShellModel(pts, np.array([[0, 1, 2], [0, 1, 3]]), _isotropic(2))
+
+
+def test_a_start_that_folds_a_triangle_is_reported_not_accepted():
+    pts, faces = rectangle_mesh(0.02, 0.02, 0.01)
+    m = ShellModel(pts, faces, _isotropic(len(faces)))
+    s = _solver_on(m, np.flatnonzero(pts[:, 0] < 1e-9))
+    x = pts.copy()
+    x[4] = x[3]                    # a vertex on top of its neighbour: zero-area triangles
+    y, ok, _, _, note = s.newton(x, None)
+    assert not ok and "degenerate" in note
+
+
+# ----------------------------------------------------------------------------- membrane
+def _uniaxial_nominal_stress(stretch, mu, lam):
+    """P11 [Pa] of the compressible neo-Hookean under uniaxial stress (lateral stretches equal)."""
+    def lateral(l2):
+        j = stretch * l2 * l2
+        return mu * (l2 * l2 - 1.0) + lam * np.log(j)
+
+    l2 = brentq(lateral, 0.2, 2.0)
+    j = stretch * l2 * l2
+    return (mu * (stretch * stretch - 1.0) + lam * np.log(j)) / stretch
+
+
+@pytest.mark.parametrize("stretch", [0.8, 1.1, 1.6])
+def test_membrane_uniaxial_matches_plane_stress_neo_hookean(stretch):
+    """A strip stretched by ``stretch`` with free sides: the lateral stretch minimises the
+    energy, and the end force is P11 h w of the 3-D energy under uniaxial stress."""
+    from scipy.optimize import minimize_scalar
+
+    mu, lam, h = 0.23e6, 0.23e6 * 9.0, 1e-3
+    length, width = 0.04, 0.01
+    pts, faces = rectangle_mesh(length, width, 0.005)
+    m = ShellModel(pts, faces, _isotropic(len(faces), h, mu, lam))
+
+    def homogeneous(l2):
+        return m.state(np.c_[pts[:, 0] * stretch, pts[:, 1] * l2, pts[:, 2]])
+
+    l2 = minimize_scalar(lambda l: m.energy(homogeneous(l)), bounds=(0.3, 2.0), method="bounded",
+                         options={"xatol": 1e-12}).x
+    g = m.positions(m.gradient(homogeneous(l2)))
+    force = g[np.isclose(pts[:, 0], length), 0].sum()
+    assert force == pytest.approx(_uniaxial_nominal_stress(stretch, mu, lam) * h * width, rel=1e-6)
+
+
+def test_membrane_patch_test_affine_stretch_is_reproduced():
+    pts, faces = rectangle_mesh(0.05, 0.04, 0.01)
+    rng = np.random.default_rng(5)
+    inner = np.flatnonzero((pts[:, 0] > 1e-9) & (pts[:, 0] < 0.05 - 1e-9) & (pts[:, 1] > 1e-9) & (pts[:, 1] < 0.04 - 1e-9))
+    pts[inner, :2] += 0.002 * rng.normal(size=(inner.size, 2))       # an irregular mesh
+    m = ShellModel(pts, faces, _isotropic(len(faces), 1e-3, 0.23e6, 2e6))
+    border = np.setdiff1d(np.arange(len(pts)), inner)
+    s = _solver_on(m, border)
+    a = np.array([[1.2, 0.1, 0.0], [0.05, 0.9, 0.0], [0.0, 0.0, 1.0]])
+    x = pts @ a.T
+    start = x.copy()
+    start[inner] = pts[inner]          # interior starts at rest, border at the affine map
+    y, ok, _, _, _ = s.newton(start, None)
+    assert ok
+    assert np.abs(m.positions(y) - x).max() < 1e-9
+
+
+# ----------------------------------------------------------------------------- bending
+def test_cantilever_plate_within_3_percent_of_beam_theory_at_10_mm_cells():
+    mu, h = 1e6, 1.5e-3             # lambda = 0: nu = 0, plate and beam agree
+    length, width = 0.1, 0.02
+    pts, faces = rectangle_mesh(length, width, 0.01)
+    root, tip = np.isclose(pts[:, 0], 0), np.flatnonzero(np.isclose(pts[:, 0], length))
+    nodes, hinge, ghosts = clamp(pts, faces, root)
+    m = ShellModel(nodes, faces, _isotropic(len(faces), h, mu, 0.0), hinge_faces=hinge)
+    s = _solver_on(m, np.r_[np.flatnonzero(root), ghosts, tip])
+    x = nodes.copy()
+    w0 = 1e-5
+    x[tip, 2] += w0
+    y, _, _, res, _ = s.newton(x, None)
+    assert res < 1e-6
+    force = m.positions(m.gradient(y))[tip, 2].sum()
+    beam = 3 * (2 * mu) * width * h ** 3 / 12 * w0 / length ** 3
+    assert force == pytest.approx(beam, rel=0.03)
+
+
+def test_clamped_plate_converges_to_plate_theory():
+    """Clamped square plate, uniform pressure: w_c = 0.00126 q a^4 / D (Timoshenko)."""
+    mu, h, a, q = 1e6, 1.5e-3, 0.1, 1.0
+    d = (2 * mu) * h ** 3 / 12
+    ratios = []
+    for cell in (0.01, 0.005):
+        pts, faces = rectangle_mesh(a, a, cell)
+        edge = (np.isclose(pts[:, 0], 0) | np.isclose(pts[:, 0], a) | np.isclose(pts[:, 1], 0)
+                | np.isclose(pts[:, 1], a))
+        nodes, hinge, ghosts = clamp(pts, faces, edge)
+        m = ShellModel(nodes, faces, _isotropic(len(faces), h, mu, 0.0), hinge_faces=hinge)
+        s = _solver_on(m, np.r_[np.flatnonzero(edge), ghosts])
+        f = np.zeros_like(nodes)
+        np.add.at(f[:, 2], faces.ravel(), np.repeat(m.area / 3 * q, 3))
+        y, ok, _, _, _ = s.newton(nodes.copy(), None, force_n=f)
+        assert ok
+        centre = np.argmin(np.linalg.norm(pts[:, :2] - a / 2, axis=1))
+        ratios.append(m.positions(y)[centre, 2] / (0.00126 * q * a ** 4 / d))
+    assert ratios[1] == pytest.approx(1.0, abs=0.03)          # 5 mm cells
+    assert abs(ratios[0] - 1.0) > 2.5 * abs(ratios[1] - 1.0)  # second-order convergence from 10 mm
+    assert ratios[0] == pytest.approx(1.0, abs=0.15)          # 10 mm cells (the goal is 3%: not met)
+
+
+def test_uniform_curvatures_give_the_koiter_energy():
+    """Cylinder, sphere and twist on a flat mesh: D/2 (nu tr^2 M + (1 - nu) tr M^2) on the
+    interior faces once the mid-edge angles have relaxed (within 5%: the free border's
+    faces relax too); with every angle at 0 (the mid-edge average) the twist costs 2.5x."""
+    mu, lam, h, a = 1e6, 1e6 * 0.75, 1.5e-3, 0.06      # nu = lambda / (2 (lambda + mu)) = 0.214
+    pts, faces = rectangle_mesh(a, a, 0.003)
+    mt = _isotropic(len(faces), h, mu, lam)
+    m = ShellModel(pts, faces, mt)
+    d, nu = float(mt.rigidity[0]), float(mt.poisson[0])
+    k = 0.5
+    cases = {"cylinder": (lambda u, v: 0.5 * k * u * u, d / 2 * k * k),
+             "sphere": (lambda u, v: 0.5 * k * (u * u + v * v), d / 2 * (4 * nu + 2 * (1 - nu)) * k * k),
+             "twist": (lambda u, v: k * u * v, d / 2 * 2 * (1 - nu) * k * k)}
+    inner = (m.opposite >= 0).all(axis=1)
+    for name, (w, density) in cases.items():
+        x = pts.copy()
+        x[:, 2] = w(pts[:, 0] - a / 2, pts[:, 1] - a / 2)
+        s = _solver_on(m, np.arange(m.n))            # positions held, the mid-edge angles relax
+        e0 = bending.energy(m.beta(m.state(x)), m.beta_rest, m.stiffness)
+        y, ok, _, _, _ = s.newton(m.state(x), None)
+        assert ok
+        e = bending.energy(m.beta(y), m.beta_rest, m.stiffness)
+        assert e[inner].sum() / m.area[inner].sum() == pytest.approx(density, rel=0.05), name
+        if name == "twist":
+            assert e0[inner].sum() / m.area[inner].sum() > 2.0 * density
+
+
+# ----------------------------------------------------------------------------- laminate and bars
+def test_laminate_of_two_equal_layers_is_one_thick_layer():
+    mu, lam, h = 0.3e6, 1.2e6, 1e-3
+    d2, nu2, zn2 = laminate.laminate(np.array([h, h]), np.array([mu, mu]), np.array([lam, lam]))
+    d1, nu1, zn1 = laminate.laminate(np.array([2 * h]), np.array([mu]), np.array([lam]))
+    e, nu = laminate.youngs_poisson(mu, lam)
+    assert d2 == pytest.approx(d1) and d1 == pytest.approx(e * (2 * h) ** 3 / (12 * (1 - nu ** 2)))
+    assert zn2 == pytest.approx(h) and nu2 == pytest.approx(nu)
+
+
+def test_laminate_neutral_surface_moves_toward_the_stiffer_layer():
+    _, _, zn = laminate.laminate(np.array([1.5e-3, 1.5e-3]), np.array([mat.PATCH_MU_PA, mat.SKIN_MU_PA]),
+                                 np.array([mat.PATCH_MU_PA, mat.SKIN_MU_PA]) * 20)
+    q_p, q_s = mat.PATCH_MU_PA, mat.SKIN_MU_PA         # same nu: Q proportional to mu
+    assert zn == pytest.approx((q_p * 0.75e-3 + q_s * 2.25e-3) / (q_p + q_s))
+    assert zn < 1.5e-3
+
+
+def test_bar_stiffness_vented_to_jammed_follows_the_n_squared_rule():
+    k_v, d_v = mat.bar_stiffness(0.0, 2e-3)
+    k_j, d_j = mat.bar_stiffness(mat.FULL_JAM_PRESSURE_PA, 2e-3)
+    ratio_e = mat.BAR_E_JAMMED_PA / mat.BAR_E_UNJAMMED_PA
+    assert k_j / k_v == pytest.approx(ratio_e)
+    assert d_j / d_v == pytest.approx(ratio_e * mat.BAR_LAYERS ** 2)
+    assert d_j == pytest.approx(mat.BAR_E_JAMMED_PA * (2e-3) ** 3 / 12)
+    p = np.linspace(0, -80e3, 9)
+    assert np.all(np.diff(mat.bar_stiffness(p, 2e-3)[1]) >= 0)
+
+
+# ----------------------------------------------------------------------------- continuation and jumps
+def test_a_compressed_strip_buckling_is_reported_as_a_jump():
+    length, width = 0.1, 0.01
+    pts, faces = rectangle_mesh(length, width, 0.0025)
+    pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)        # a slight imperfection
+    left, right = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
+    sc = _strip_scene(pts, faces, left | right, np.flatnonzero(right), [-1.0, 0, 0])
+    sc.fixed_nodes = sc.fixed_nodes[~np.isin(sc.fixed_nodes, np.flatnonzero(right))]
+    s = ShellSolver(sc, newton_tol=1e-9, step_max_m=5e-4)
+    rep = s.solve(np.array([0.002, 0, 0]), np.zeros(0), start=(np.zeros(3), s.model.rest_state))
+    assert rep.converged and len(rep.jumps) == 1
+    assert "jumps" in rep.reason
+    assert np.abs(rep.x[:, 2]).max() > 5e-3                     # it did buckle
+
+
+def test_a_smoothly_inverting_arch_reports_no_jump():
+    length, width, rise = 0.1, 0.01, 0.006
+    pts, faces = rectangle_mesh(length, width, 0.0025)
+    pts[:, 2] = rise * np.sin(np.pi * pts[:, 0] / length)
+    ends = np.isclose(pts[:, 0], 0) | np.isclose(pts[:, 0], length)
+    rod = np.flatnonzero(np.isclose(pts[:, 0], length / 4))
+    s = ShellSolver(_strip_scene(pts, faces, ends, rod, [0, 0, -1.0]), newton_tol=1e-8, step_max_m=0.002)
+    rep = s.solve(np.array([0.012, 0, 0]), np.zeros(0), start=(np.zeros(3), s.model.rest_state))
+    assert rep.converged and rep.jumps == []
+    far = np.argmin(np.abs(pts[:, 0] - 0.75 * length) + np.abs(pts[:, 1]))
+    assert rep.x[far, 2] < 0 < pts[far, 2]                      # the far half went through
+
+
+# ----------------------------------------------------------------------------- the square sample
+@pytest.fixture(scope="module")
+def square_bars():
+    sc = square_scene(0.005, bars=True, rod_radius_m=0.01)
+    return sc, ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8)
+
+
+def test_square_lift_is_mirror_symmetric():
+    sc = square_scene(0.005)
+    s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-9)
+    rep = s.solve(np.array([0.01, 0, 0]), np.zeros(0))
+    assert rep.converged
+    x = rep.x[: sc.n_surface]
+    rest = sc.nodes_m[: sc.n_surface]
+    from scipy.spatial import cKDTree
+
+    mirror = cKDTree(rest[:, :2]).query(rest[:, :2] * [-1, 1])[1]
+    ok = np.linalg.norm(rest[mirror, :2] - rest[:, :2] * [-1, 1], axis=1) < 1e-9
+    assert ok.mean() > 0.5
+    # Delaunay breaks ties between cocircular points, so the mesh is mirror symmetric only
+    # nearly: 0.02 mm of a 10 mm lift
+    assert np.abs(x[mirror[ok], 2] - x[ok, 2]).max() < 2e-5
+    assert np.abs(x[mirror[ok], 0] + x[ok, 0]).max() < 2e-5
+
+
+def test_fig5d_no_bar_one_bar_orthogonal_bar_give_three_mirror_shapes(square_bars):
+    sc, s = square_bars
+    q = np.array([0.015, 0, 0])
+    shapes = {}
+    for name, p in (("none", [0.0, 0.0]), ("x", [-40e3, 0.0]), ("y", [0.0, -40e3])):
+        rep = s.solve(q, np.array(p))
+        assert rep.converged, rep.reason
+        shapes[name] = rep.x[: sc.n_surface]
+    diff = {k: np.abs(shapes[k] - shapes["none"])[:, 2].max() for k in ("x", "y")}
+    assert diff["x"] > 1e-3 and diff["y"] > 1e-3                     # jamming changes the shape
+    assert np.abs(shapes["x"] - shapes["y"])[:, 2].max() > 1e-3       # and which bar matters
+    # the y-bar shape is the x-bar shape turned by 90 degrees: compare heights at mirrored points
+    from scipy.interpolate import LinearNDInterpolator
+
+    rest = sc.nodes_m[: sc.n_surface, :2]
+    turn = LinearNDInterpolator(rest, shapes["y"][:, 2])(rest[:, ::-1])
+    ok = np.isfinite(turn)
+    # (the bars' cover of the faces differs between the two directions on this mesh)
+    assert np.abs(turn[ok] - shapes["x"][ok, 2]).max() < 0.3 * diff["x"]
+
+
+def test_square_material_has_the_bars_only_on_the_patch():
+    sc = square_scene(0.005, bars=True, rod_radius_m=0.01)
+    m = material(sc, np.array([-40e3, 0.0]))
+    covered = (sc.bar_of_face >= 0)
+    assert np.all(sc.face_patch[covered] >= 0)
+    area = ShellModel(sc.nodes_m, sc.faces, m, sc.hinge_faces).area
+    for b in (0, 1):
+        a = area[sc.bar_of_face == b] @ sc.bar_cover[sc.bar_of_face == b] + area[sc.bar_of_face2 == b] @ \
+            sc.bar_cover2[sc.bar_of_face2 == b]
+        assert a == pytest.approx(0.06 * 0.02, rel=0.1)               # each bar covers its 60 x 20 mm
