@@ -9,7 +9,10 @@ copy of the robot's scene with perturbed, configurable parameters:
   ~ N(0, ``push_dir_sigma_rad``) about a random axis perpendicular to it;
 * backlash: each joint's real position differs from the commanded/measured one by a fixed
   random offset, uniform in ``[-backlash_m, backlash_m]`` (clipped to the joint limits);
-* materials: the Lamé ratio lambda/mu of the silicones scaled by ``lambda_over_mu_scale``.
+* materials: the Lamé ratio lambda/mu of the silicones scaled by ``lambda_over_mu_scale``;
+* mount offsets: each actuator's mount displaced along its push direction by
+  ``mount_offset_m`` (sign random per actuator), so its true stroke is the commanded one
+  plus or minus that much (clipped to the limits).
 
 All perturbations are seeded, so a trial is repeatable.
 
@@ -38,9 +41,10 @@ class Perturbation:
     backlash_m: float = 2.0e-4
     lambda_over_mu_scale: float = 1.3
     seed: int = 7
+    mount_offset_m: float = 0.0
 
     def __post_init__(self):
-        for name in ("push_dir_sigma_rad", "backlash_m"):
+        for name in ("push_dir_sigma_rad", "backlash_m", "mount_offset_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
@@ -103,6 +107,9 @@ class SimulatedSkin:
         self.predictor = Predictor(scene, None, params)
         n = len(self.predictor.joint_names)
         self.joint_offset_m = rng.uniform(-self.perturbation.backlash_m, self.perturbation.backlash_m, n)
+        # mount offsets from their own stream: the other perturbations of a seed stay as they were
+        signs = np.random.default_rng([self.perturbation.seed, 1]).choice([-1.0, 1.0], n - 2)
+        self.joint_offset_m[: n - 2] += self.perturbation.mount_offset_m * signs
         self.lower_m, self.upper_m = self.predictor.joint_limits()
         tol_act, tol_plat = limit_tolerance_m if limit_tolerance_m is not None else driver_tolerances()
         if not (np.isfinite(tol_act) and np.isfinite(tol_plat) and tol_act >= 0 and tol_plat >= 0):
