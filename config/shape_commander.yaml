@@ -44,6 +44,21 @@ shape_commander:
     scan.spacing_m: 0.002               # coarser than the scanner's 0.5 mm: evaluation speed
     scan.noise_m: -1.0                  # <0 = scanner default
     scan.random_pose: true
+    # --- closed loop (mannequin.planning.closed_loop.LoopOptions): after the plan's round, corrections
+    # from the registered scan until the scan agrees. The goal's max_rounds / p95_tolerance_m override
+    # the first two (0 = these).
+    loop.max_rounds: 4                  # scan rounds at most, the plan's (open loop) included; 1 = open loop
+    loop.tolerance_m: 0.004             # stop once an achieved p95 is at or below this [m]
+    loop.min_improvement_m: 0.0003      # a round improves when it lowers the best achieved p95 by this [m]
+    loop.patience: 2                    # stop after this many rounds in a row without improvement
+    loop.max_step_m: 0.005              # trust region per joint and correction [m], halved after a round without improvement
+    loop.jacobian: linear               # linear (the predictor's linear response) | a fidelity level (finite differences
+                                        # at the plan: one prediction per joint, 29 in all)
+    loop.damping: 1.0e-9                # least-motion weight of the correction solve
+    loop.gain: 1.0                      # fraction of the solved correction sent
+    loop.broyden: true                  # rank-one Jacobian update from each round's measured (dq, ds)
+    loop.measure_max_offset_m: 0.02     # skin vertices farther from the scan are not measured [m]
+    loop.measure_max_gap_m: 0.004       # a measured skin point needs a scan point within this [m]
     # --- trial files (target, scan, heat map) -----------------------------------------------
     trial_root: ~/mannequin_trials/commander
     recorder_flush_wait_s: 0.5          # wait before /recorder/stop so the last messages land in the bag

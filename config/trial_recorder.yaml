@@ -24,6 +24,7 @@ trial_recorder:
       - /scanner/cloud
       - /scan/error_cloud
       - /trial/result
+      - /trial/round
       - /trial/metadata
       - /diagnostics
     types:
@@ -37,8 +38,10 @@ trial_recorder:
       - sensor_msgs/msg/PointCloud2
       - std_msgs/msg/String
       - std_msgs/msg/String
+      - std_msgs/msg/String
       - diagnostic_msgs/msg/DiagnosticArray
     reliability:
+      - reliable
       - reliable
       - reliable
       - reliable

@@ -4,7 +4,14 @@ Interfaces:
 
 * action ``/imitate`` (mannequin_interfaces/ImitateBody): stages
   plan -> predict -> platforms -> actuators -> jamming -> settle -> scan -> evaluate,
-  feedback at each stage; cancel stops motion (``/actuators/stop``, ``/platforms/stop``)
+  feedback at each stage. Then the closed loop (``loop.*`` parameters, the goal's
+  ``max_rounds`` / ``p95_tolerance_m``; logic in :mod:`mannequin.planning.closed_loop`):
+  stage ``correct`` turns the registered scan into corrected commands, and the round
+  platforms -> actuators -> (jamming, only if the bar pressures change) -> settle -> scan
+  -> evaluate runs again, until the loop stops; the robot is left at the best round's
+  commands (moved back if a later round was worse). Feedback carries the round and the
+  best achieved p95 so far; the result every round's commands and errors, and each round
+  is published on ``/trial/round`` (std_msgs/String JSON) for the bag. Cancel stops motion (``/actuators/stop``, ``/platforms/stop``)
   and ends the goal CANCELED; a failing stage ends it with ``failed_stage`` and the reason.
   A bad target is refused in the plan stage, before anything moves.
 * srv ``/plan`` (PlanImitation): the plan and its predicted error, nothing moves.
@@ -21,6 +28,7 @@ The robot model (physics predictor + linear response) is built in the background
 from __future__ import annotations
 
 import json
+import math
 import os
 import threading
 import time
@@ -38,10 +46,12 @@ from mannequin.guards import AdmissionGate, answer_errors, require_unique
 from mannequin.nodes import run_node, service_qos
 from mannequin.nodes.action_client import ActionClient
 from mannequin_interfaces.action import ImitateBody, MoveActuators
-from mannequin_interfaces.msg import RegionError
+from mannequin_interfaces.msg import ImitationRound, RegionError
 from mannequin_interfaces.srv import CaptureScan, EvaluateScan, PlanImitation, PredictDeformation, SetJamming
 
 STAGES = ("plan", "predict", "platforms", "actuators", "jamming", "settle", "scan", "evaluate")
+LOOP_STAGE = "correct"  # after evaluate, when the trial has more than one round
+ROUND_STAGES = ("platforms", "actuators", "jamming", "settle", "scan", "evaluate", LOOP_STAGE)
 NODE_NAME = "shape_commander"
 
 
@@ -130,6 +140,10 @@ class ShapeCommander(Node):
         declare("scan.random_pose", True, "random scanner pose")
         declare("trial_root", "~/mannequin_trials/commander", "trial files directory")
         declare("recorder_flush_wait_s", 0.5, "wait before /recorder/stop [s]")
+        from mannequin.planning.closed_loop import OPTION_HELP, LoopOptions
+
+        for name, description in OPTION_HELP.items():
+            declare(f"loop.{name}", getattr(LoopOptions, name), f"closed loop: {description}")
         declare("min_tolerance_m", 0.001, "smallest ImitateBody.tolerance_m accepted (0 = default) [m]")
         declare("plan_queue_depth", 2, "/plan requests waiting while one plans; more are answered busy at once")
         self._plan_gate = AdmissionGate("/plan", 1, int(self.p["plan_queue_depth"]), 600.0)
@@ -146,6 +160,7 @@ class ShapeCommander(Node):
         self._active_move = None  # goal handle of the running driver move
         self._meta_pub = self.create_publisher(String, "/trial/metadata", 10)
         self._result_pub = self.create_publisher(String, "/trial/result", 10)
+        self._round_pub = self.create_publisher(String, "/trial/round", 10)
         self.create_service(PlanImitation, "/plan", answer_errors(self._on_plan, self.get_logger(), "/plan"),
                             qos_profile=service_qos(self._plan_gate), callback_group=self._cb)
         self.create_service(Trigger, "/estop", answer_errors(self._on_estop, self.get_logger(), "/estop"),
@@ -342,8 +357,11 @@ class ShapeCommander(Node):
         g = goal_handle.request
         res = ImitateBody.Result()
         stages = [s for s in STAGES if not (g.skip_scan and s in ("scan", "evaluate"))]
-        started: dict[str, float] = {}
-        durations: dict[str, float] = {}
+        max_rounds = 1 if g.skip_scan else int(g.max_rounds or self.p["loop.max_rounds"])
+        if max_rounds > 1:
+            stages.append(LOOP_STAGE)
+        ran: list = []  # [stage, start, duration or None] in the order run (rounds repeat stages)
+        cur_round, best_p95 = 0, float("nan")
         stage = "plan"
         trial_dir = Path(os.path.expanduser(self.p["trial_root"])) / time.strftime("trial_%Y%m%dT%H%M%S")
         recording = False
@@ -354,18 +372,21 @@ class ShapeCommander(Node):
             fb = ImitateBody.Feedback()
             k = stages.index(stage_name)
             fb.stage, fb.stage_index, fb.stage_count = stage_name, k + 1, len(stages)
-            fb.progress = float((k + frac) / len(stages))
+            # round r of R takes the r-th share of the progress (the plan and predict: round 1's)
+            fb.progress = float((max(cur_round, 1) - 1 + (k + frac) / len(stages)) / max(max_rounds, 1))
             fb.detail = detail
+            fb.round, fb.max_rounds, fb.best_p95_m = int(cur_round), int(max_rounds), float(best_p95)
             goal_handle.publish_feedback(fb)
 
         def begin(stage_name, detail):
             nonlocal stage
             stage = stage_name
-            started[stage_name] = time.perf_counter()
+            ran.append([stage_name, time.perf_counter(), None])
             feedback(stage_name, detail)
 
         def end(stage_name):
-            durations[stage_name] = time.perf_counter() - started[stage_name]
+            entry = next(e for e in reversed(ran) if e[0] == stage_name)
+            entry[2] = time.perf_counter() - entry[1]
 
         try:
             if g.record:
@@ -380,6 +401,7 @@ class ShapeCommander(Node):
             if not (tol == 0.0 or tol_min <= tol < float("inf")):
                 raise StageFailed("plan", f"tolerance_m {tol:g} m refused: give 0 (default) or a finite value "
                                           f">= {tol_min:g} m")
+            loop_opts = self._loop_options(g, max_rounds)
             try:
                 target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)
                 plan_obj = self.make_plan(target)
@@ -402,62 +424,84 @@ class ShapeCommander(Node):
             detail = self._predict_stage(plan_obj, target, goal_handle)
             feedback("predict", detail, 1.0)
             end("predict")
-            # -- motion
-            q = plan_obj.joint_positions_m
+            # -- rounds: move, jam, settle, scan, evaluate; round 1 runs the plan (open loop),
+            # each later round a correction from the scans (planning.closed_loop)
             names = list(plan_obj.joint_names)
-            plat = [i for i, n in enumerate(names) if n.startswith("platform_")]
-            act = [i for i, n in enumerate(names) if not n.startswith("platform_")]
-            begin("platforms", ", ".join(f"{names[i]} {q[i] * 1e3:.1f} mm" for i in plat))
-            self._move("platforms", [names[i] for i in plat], q[plat], float(self.p["platforms_timeout_s"]),
-                       goal_handle)
-            end("platforms")
-            begin("actuators", f"27 strokes, max {q[act].max() * 1e3:.1f} mm")
-            self._move("actuators", [names[i] for i in act], q[act], float(self.p["actuators_timeout_s"]),
-                       goal_handle)
-            end("actuators")
-            begin("jamming", f"{int(np.sum(plan_obj.bar_pressure_pa < 0))} bars jammed")
-            bars, pressures = list(plan_obj.bar_names), [float(v) for v in plan_obj.bar_pressure_pa]
-            if pressures and np.ptp(pressures) == 0.0:
-                # one pressure for every bar: say so (empty names = every bar), which holds
-                # whatever bar naming the jamming controller uses
-                bars, pressures = [], [pressures[0]]
-            r = self._call("/jamming/set", SetJamming.Request(
-                bar_names=bars, pressure_pa=pressures, wait=True, timeout_s=float(self.p["jamming_timeout_s"])),
-                float(self.p["jamming_timeout_s"]) + 5.0, "jamming", goal_handle)
-            if not r.success:
-                raise StageFailed("jamming", f"/jamming/set: {r.message}")
-            end("jamming")
-            begin("settle", f"{self.p['settle_s']:.1f} s")
-            deadline = time.monotonic() + float(self.p["settle_s"])
-            while time.monotonic() < deadline:
-                self._check_cancel(goal_handle, "settle")
-                time.sleep(0.02)
-            end("settle")
-            if not g.skip_scan:
-                begin("scan", "capturing")
+            q, pressure = np.asarray(plan_obj.joint_positions_m, float), np.asarray(plan_obj.bar_pressure_pa, float)
+            loop = None if max_rounds <= 1 else self._closed_loop(plan_obj, target, loop_opts)
+            res.loop_message = "open loop: no scan" if g.skip_scan else "open loop: max_rounds 1"
+            jammed_at = None  # the bar pressures last set
+            while True:
+                cur_round += 1
+                t_round = time.perf_counter()
+                note = "" if cur_round == 1 else f"round {cur_round}: "
+                self._move_joints(q, names, begin, end, goal_handle, note)
+                if jammed_at is None or not np.array_equal(pressure, jammed_at):
+                    begin("jamming", f"{note}{int(np.sum(pressure < 0))} bars jammed")
+                    self._set_jamming(list(plan_obj.bar_names), pressure, goal_handle)
+                    jammed_at = pressure.copy()
+                    end("jamming")
+                begin("settle", f"{note}{self.p['settle_s']:.1f} s")
+                deadline = time.monotonic() + float(self.p["settle_s"])
+                while time.monotonic() < deadline:
+                    self._check_cancel(goal_handle, "settle")
+                    time.sleep(0.02)
+                end("settle")
+                if g.skip_scan:
+                    break
+                suffix = "" if cur_round == 1 else f"_round{cur_round}"
+                begin("scan", f"{note}capturing")
                 # the scanner and the evaluator write into their own results directories
-                scan_path = f"{trial_dir.name}/scan.ply"
                 r = self._call("/scanner/capture", CaptureScan.Request(
                     spacing_m=float(self.p["scan.spacing_m"]), noise_m=float(self.p["scan.noise_m"]),
-                    random_pose=bool(self.p["scan.random_pose"]), save_path=scan_path),
+                    random_pose=bool(self.p["scan.random_pose"]), save_path=f"{trial_dir.name}/scan{suffix}.ply"),
                     float(self.p["scan_timeout_s"]), "scan", goal_handle)
                 if not r.success or not r.path:
                     raise StageFailed("scan", f"/scanner/capture: {r.message or 'no scan file written'}")
                 end("scan")
-                begin("evaluate", f"{r.cloud.width * r.cloud.height} points")
+                begin("evaluate", f"{note}{r.cloud.width * r.cloud.height} points")
                 ev = self._call("/scan/evaluate", EvaluateScan.Request(
                     scan_path=r.path, target_path=target_path,
-                    heatmap_path=f"{trial_dir.name}/heatmap.png"),
+                    heatmap_path=f"{trial_dir.name}/heatmap{suffix}.png"),
                     float(self.p["evaluate_timeout_s"]), "evaluate", goal_handle)
                 if not ev.success:
                     raise StageFailed("evaluate", f"/scan/evaluate: {ev.message}")
-                res.achieved_mean_m, res.achieved_p95_m = float(ev.mean_m), float(ev.p95_m)
-                res.achieved_max_m, res.achieved_hausdorff_m = float(ev.scan_to_target_max_m), float(ev.hausdorff_m)
-                res.achieved_regions = list(ev.regions)
                 end("evaluate")
+                rd = _round_msg(cur_round, q, pressure, ev, r.path)
+                rd.predicted_p95_m = float(plan_obj.predicted.p95_m) if cur_round == 1 else float("nan")
+                res.rounds.append(rd)
+                best_p95 = float(ev.p95_m) if math.isnan(best_p95) else min(best_p95, float(ev.p95_m))
+                proposal = None
+                if loop is not None:
+                    begin(LOOP_STAGE, f"round {cur_round}: achieved p95 {ev.p95_m * 1e3:.2f} mm, best "
+                                      f"{best_p95 * 1e3:.2f} mm")
+                    proposal = self._correct(loop, rd, r.cloud, ev)
+                    self._check_cancel(goal_handle, LOOP_STAGE)
+                    feedback(LOOP_STAGE, proposal.reason, 1.0)
+                    end(LOOP_STAGE)
+                    res.loop_message = proposal.reason
+                rd.time_s = time.perf_counter() - t_round
+                self._round_pub.publish(String(data=json.dumps(_round_dict(rd), default=_json_default)))
+                if proposal is None or proposal.stop:
+                    break
+                q, pressure = proposal.joint_positions_m, proposal.bar_pressure_pa
+            if res.rounds:  # the robot stays at the best round's commands
+                best = min(res.rounds, key=lambda x: x.achieved_p95_m)
+                res.best_round = best.round
+                if best.round != res.rounds[-1].round:
+                    self._move_joints(np.asarray(best.joint_positions), names, begin, end, goal_handle,
+                                      f"back to round {best.round} (the best): ")
+                res.joint_positions = list(best.joint_positions)
+                res.achieved_mean_m, res.achieved_p95_m = best.achieved_mean_m, best.achieved_p95_m
+                res.achieved_max_m, res.achieved_hausdorff_m = best.achieved_max_m, best.achieved_hausdorff_m
+                res.achieved_regions = list(best.achieved_regions)
             res.success = True
             res.message = (f"imitated: planned p95 {res.planned_p95_m * 1e3:.2f} mm"
                            + ("" if g.skip_scan else f", achieved p95 {res.achieved_p95_m * 1e3:.2f} mm"))
+            if len(res.rounds) > 1:
+                res.message += (f"; closed loop: {len(res.rounds)} rounds, achieved p95 "
+                                f"{res.rounds[0].achieved_p95_m * 1e3:.2f} mm open loop -> "
+                                f"{res.achieved_p95_m * 1e3:.2f} mm (round {res.best_round}): {res.loop_message}")
             status = "succeed"
         except Canceled as exc:
             ok, msg = self.stop_all(include_jamming=False)
@@ -480,9 +524,8 @@ class ShapeCommander(Node):
             res.message = f"internal error in {stage}: {type(exc).__name__}: {exc}; motion stopped ({stop_msg})"
             status = "abort"
         now = time.perf_counter()
-        done = [s for s in stages if s in started]  # the failed / canceled stage counts until now
-        res.stage_names = done
-        res.stage_times_s = [float(durations.get(s, now - started[s])) for s in done]
+        res.stage_names = [s for s, _, _ in ran]  # the failed / canceled stage counts until now
+        res.stage_times_s = [float(now - t if d is None else d) for _, t, d in ran]
         result_json = {k: getattr(res, k) for k in (
             "success", "message", "failed_stage", "joint_names", "bar_names", "planned_mean_m", "planned_p95_m",
             "planned_max_m", "achieved_mean_m", "achieved_p95_m", "achieved_max_m", "achieved_hausdorff_m",
@@ -490,7 +533,9 @@ class ShapeCommander(Node):
         result_json.update(joint_positions=list(res.joint_positions), bar_pressure_pa=list(res.bar_pressure_pa),
                            stage_times_s=list(res.stage_times_s), status=status, trial_dir=str(trial_dir),
                            planned_regions=[_region_dict(r) for r in res.planned_regions],
-                           achieved_regions=[_region_dict(r) for r in res.achieved_regions])
+                           achieved_regions=[_region_dict(r) for r in res.achieved_regions],
+                           rounds=[_round_dict(r) for r in res.rounds], best_round=int(res.best_round),
+                           loop_message=res.loop_message)
         self._result_pub.publish(String(data=json.dumps(result_json, default=_json_default)))
         if recording:
             time.sleep(float(self.p["recorder_flush_wait_s"]))  # let /trial/result reach the recorder
@@ -504,6 +549,72 @@ class ShapeCommander(Node):
         getattr(goal_handle, status)()
         self.get_logger().info(f"trial {status}: {res.message}")
         return res
+
+    def _move_joints(self, q, names, begin, end, goal_handle, note: str = "") -> None:
+        """Stages platforms then actuators: the joints ``names`` to ``q`` [m]."""
+        plat = [i for i, n in enumerate(names) if n.startswith("platform_")]
+        act = [i for i, n in enumerate(names) if not n.startswith("platform_")]
+        begin("platforms", note + ", ".join(f"{names[i]} {q[i] * 1e3:.1f} mm" for i in plat))
+        self._move("platforms", [names[i] for i in plat], q[plat], float(self.p["platforms_timeout_s"]), goal_handle)
+        end("platforms")
+        begin("actuators", f"{note}27 strokes, max {q[act].max() * 1e3:.1f} mm")
+        self._move("actuators", [names[i] for i in act], q[act], float(self.p["actuators_timeout_s"]), goal_handle)
+        end("actuators")
+
+    def _set_jamming(self, bar_names, pressure_pa, goal_handle) -> None:
+        bars, pressures = list(bar_names), [float(v) for v in pressure_pa]
+        if pressures and np.ptp(pressures) == 0.0:
+            # one pressure for every bar: say so (empty names = every bar), which holds
+            # whatever bar naming the jamming controller uses
+            bars, pressures = [], [pressures[0]]
+        r = self._call("/jamming/set", SetJamming.Request(
+            bar_names=bars, pressure_pa=pressures, wait=True, timeout_s=float(self.p["jamming_timeout_s"])),
+            float(self.p["jamming_timeout_s"]) + 5.0, "jamming", goal_handle)
+        if not r.success:
+            raise StageFailed("jamming", f"/jamming/set: {r.message}")
+
+    def _loop_options(self, goal, max_rounds: int):
+        """LoopOptions of the config with the goal's max_rounds / p95_tolerance_m; StageFailed
+        ("plan") for a bad tolerance (nothing has moved)."""
+        from mannequin.planning.closed_loop import LoopOptions
+
+        tol = float(goal.p95_tolerance_m)
+        if not (math.isfinite(tol) and tol >= 0.0):
+            raise StageFailed("plan", f"p95_tolerance_m {tol:g} m refused: give 0 (config default) or a finite "
+                                      "value >= 0")
+        params = {k: v for k, v in self.p.items() if k.startswith("loop.")}
+        params["loop.max_rounds"] = max(1, int(max_rounds))
+        if tol > 0:
+            params["loop.tolerance_m"] = tol
+        try:
+            return LoopOptions.from_params(params)
+        except ValueError as exc:
+            raise StageFailed("plan", f"closed-loop parameters refused: {exc}") from None
+
+    def _closed_loop(self, plan_obj, target, options):
+        from mannequin.planning.closed_loop import ClosedLoop
+
+        return ClosedLoop(self.model(), plan_obj, target, options, self._options())
+
+    def _correct(self, loop, rd, cloud, ev):
+        """The loop's observation of a round (scan registered onto the target) and its next
+        proposal; a failure of the loop's own computation ends the loop (the best round so
+        far stays), it does not fail the trial."""
+        from mannequin.planning.closed_loop import Proposal
+        from mannequin.registration.io import points_from_pointcloud2
+
+        try:
+            E = _transform_matrix(ev.scan_to_target)
+            scan = points_from_pointcloud2(cloud)
+            obs = loop.observe(np.asarray(rd.joint_positions), scan @ E[:3, :3].T + E[:3, 3], float(ev.p95_m))
+            rd.measured_fraction = float(obs.measured_fraction)
+            if rd.round > 1:
+                rd.predicted_p95_m = float(obs.predicted_p95_m)
+            return loop.propose()
+        except Exception as exc:  # noqa: BLE001 - the loop is an improvement, never a reason to fail
+            self.get_logger().error(f"closed loop failed in round {rd.round}: {exc!r}")
+            return Proposal(None, loop.pressure, float("nan"),
+                            f"closed loop stopped in round {rd.round}: {type(exc).__name__}: {exc}")
 
     def _check_cancel(self, goal_handle, stage: str) -> None:
         if goal_handle.is_cancel_requested:
@@ -539,6 +650,34 @@ class ShapeCommander(Node):
                        f"{plan_obj.predicted.p95_m * 1e3:.2f} mm)")
         self.get_logger().info(f"predict stage: {detail}")
         return detail
+
+
+def _transform_matrix(tf) -> np.ndarray:
+    """4x4 of a geometry_msgs/Transform."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    q = tf.rotation
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    T[:3, 3] = [tf.translation.x, tf.translation.y, tf.translation.z]
+    return T
+
+
+def _round_msg(index, q, pressure, ev, scan_path) -> ImitationRound:
+    return ImitationRound(round=int(index), joint_positions=[float(v) for v in q],
+                          bar_pressure_pa=[float(v) for v in pressure], predicted_p95_m=float("nan"),
+                          achieved_mean_m=float(ev.mean_m), achieved_p95_m=float(ev.p95_m),
+                          achieved_max_m=float(ev.scan_to_target_max_m), achieved_hausdorff_m=float(ev.hausdorff_m),
+                          achieved_regions=list(ev.regions), scan_path=str(scan_path))
+
+
+def _round_dict(r) -> dict:
+    return {"round": int(r.round), "joint_positions": list(r.joint_positions),
+            "bar_pressure_pa": list(r.bar_pressure_pa), "predicted_p95_m": r.predicted_p95_m,
+            "achieved_mean_m": r.achieved_mean_m, "achieved_p95_m": r.achieved_p95_m,
+            "achieved_max_m": r.achieved_max_m, "achieved_hausdorff_m": r.achieved_hausdorff_m,
+            "achieved_regions": [_region_dict(x) for x in r.achieved_regions],
+            "measured_fraction": r.measured_fraction, "time_s": r.time_s, "scan_path": r.scan_path}
 
 
 def _region_dict(r) -> dict:
