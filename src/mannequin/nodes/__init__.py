@@ -31,6 +31,26 @@ def stop_executor(executor, timeout_s: float = 5.0) -> bool:
     return finished
 
 
+AUTOSTART_QUIET_S = 30.0
+"""How long autostart's failed configure / activate attempts are expected (WARN, retried):
+the boards answer once the emulator or the board has started, and a busy machine delays
+the first replies; failing longer than this is an ERROR."""
+
+
+def log_setup_failure(node, text: str) -> None:
+    """Log a configure / activate failure: WARN while autostart retries it (for
+    ``AUTOSTART_QUIET_S`` after it began: ``node._autostart_since``, a monotonic time),
+    ERROR when nothing retries it or it has failed for longer."""
+    import time
+
+    since = getattr(node, "_autostart_since", None)
+    if getattr(node, "_autostart_timer", None) is not None and since is not None \
+            and time.monotonic() - since < AUTOSTART_QUIET_S:
+        node.get_logger().warn(f"{text} (autostart retries: expected while the boards come up)")
+    else:
+        node.get_logger().error(text)
+
+
 def service_qos(gate=None, depth: int = 100):
     """QoS of a service whose request history holds a burst of callers: ``depth`` requests,
     or four times the executor threads of ``gate`` (a :class:`mannequin.guards.AdmissionGate`)
@@ -55,15 +75,32 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
     see :func:`mannequin.guards.answer_errors`). Ctrl-C and external shutdown give 0.
     A node with an ``executor_threads`` attribute gets at least that many threads (its
     services' admission gates need them, see :class:`mannequin.guards.AdmissionGate`).
+
+    SIGINT / SIGTERM end the spin loop and nothing else: the context stays valid until the
+    callbacks in flight are done and the node is destroyed. (rclpy's own signal handler
+    shuts the context down at once, so a timer callback running at that moment failed to
+    publish, "publisher's context is invalid", on every stop of the graph.)
     """
+    import signal
     import traceback
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args if args is not None else sys.argv)
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     name = getattr(node_factory, "__name__", "node")
     node = executor = None
+    stopping = threading.Event()
+
+    def on_signal(signum, frame):
+        stopping.set()
+        if executor is not None:
+            executor.wake()
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
             node = node_factory()
@@ -73,10 +110,9 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
         threads = max(int(num_threads), int(getattr(node, "executor_threads", 0) or 0))
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stopping.is_set():
             try:
-                executor.spin()
-                break
+                executor.spin_once(timeout_sec=0.25)
             except (KeyboardInterrupt, ExternalShutdownException):
                 raise
             except Exception as exc:  # noqa: BLE001 - a callback's bug must not stop the node
@@ -95,4 +131,6 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0

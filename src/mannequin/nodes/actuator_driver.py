@@ -35,7 +35,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from mannequin.guards import answer_errors
-from mannequin.nodes import run_node
+from mannequin.nodes import log_setup_failure, run_node
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import (CANCELED, FAULT, OUTCOME_NAMES, REACHED, REJECTED, MotionGroup,
@@ -144,6 +144,7 @@ class MotionDriverNode(LifecycleNode):
                                             callback_group=self._ctl_group)
         self._autostart_timer = None
         if self.p["autostart"]:
+            self._autostart_since = time.monotonic()
             self._autostart_timer = self.create_timer(self.p["autostart_retry_s"], self._autostart,
                                                       callback_group=self._ctl_group)
             self._autostart()
@@ -175,7 +176,7 @@ class MotionDriverNode(LifecycleNode):
         try:
             group.open()
         except DeviceError as exc:
-            self.get_logger().error(f"configure failed: {exc}")
+            log_setup_failure(self, f"configure failed: {exc}")
             group.shutdown()
             self._publish_diag(group, "unconfigured")
             return TransitionCallbackReturn.FAILURE

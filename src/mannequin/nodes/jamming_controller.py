@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -25,6 +26,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from mannequin.guards import answer_errors, require_unique
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import JammingSystem
+from mannequin.nodes import log_setup_failure
 from mannequin.nodes.actuator_driver import declare, declare_common, diagnostic_status, require_positive, run
 from mannequin_interfaces.msg import JammingState
 from mannequin_interfaces.srv import SetJamming
@@ -72,6 +74,7 @@ class JammingControllerNode(LifecycleNode):
         self.diag_timer = self.create_timer(1.0 / self.p["diagnostics_rate_hz"], self._on_diag, callback_group=self._ctl)
         self._autostart_timer = None
         if self.p["autostart"]:
+            self._autostart_since = time.monotonic()
             self._autostart_timer = self.create_timer(self.p["autostart_retry_s"], self._autostart, callback_group=self._ctl)
             self._autostart()
 
@@ -102,7 +105,7 @@ class JammingControllerNode(LifecycleNode):
                 raise LimitError(f"pump_pa {gp('pump_pa')} outside [0, {boards[0].pump_max}] Pa")
             jam.open()
         except (DeviceError, LimitError, ValueError) as exc:
-            self.get_logger().error(f"configure failed: {exc}")
+            log_setup_failure(self, f"configure failed: {exc}")
             boards[0].close()
             return TransitionCallbackReturn.FAILURE
         self.jam = jam
@@ -114,7 +117,7 @@ class JammingControllerNode(LifecycleNode):
         try:
             self.jam.start()
         except DeviceError as exc:
-            self.get_logger().error(f"activate failed: {exc}")
+            log_setup_failure(self, f"activate failed: {exc}")
             return TransitionCallbackReturn.FAILURE
         self.state_timer = self.create_timer(1.0 / self.get_parameter("state_rate_hz").value, self._on_state,
                                              callback_group=self._ctl)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from mannequin.hardware.drivers import DeviceError
 from mannequin.hardware.protocol import Flag
+from mannequin.nodes import log_setup_failure
 from mannequin.nodes.actuator_driver import MotionDriverNode, declare, run
 
 
@@ -40,10 +41,10 @@ class StepperDriverNode(MotionDriverNode):
         try:
             ok = g.home(timeout_s=self.get_parameter("home_timeout_s").value)
         except DeviceError as exc:
-            self.get_logger().error(f"homing failed: {exc}")
+            log_setup_failure(self, f"homing failed: {exc}")
             return False
         if not ok:
-            self.get_logger().error("homing did not finish in time")
+            log_setup_failure(self, "homing did not finish in time")
         return ok
 
 
