@@ -210,3 +210,125 @@ def test_cli_bad_input(model, tmp_path, capsys):
     assert "mannequin fit-scan" in err and "millimetres" in err
     assert main(["fit-scan", str(tmp_path / "missing.ply")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- a whole-body mesh, in millimetres
+@pytest.fixture(scope="module")
+def full_body_scan(model, truth, tmp_path_factory):
+    """The truth as a coarse whole-body scan export: head, lower body and forearms closed
+    around it (geometry.fullbody), ~16k vertices, 0.3 mm noise on the vertices, millimetres, Z up."""
+    from mannequin.geometry.fullbody import full_body, to_scan_frame
+
+    _, v = truth
+    fv, ff = full_body(v, model.faces)
+    fv = fv + np.random.default_rng(0).normal(0.0, 0.0003, len(fv))[:, None] * vertex_normals(fv, ff)
+    import trimesh
+
+    path = tmp_path_factory.mktemp("full") / "customer_mm.ply"
+    trimesh.Trimesh(to_scan_frame(fv, units="mm", up="z"), ff, process=False).export(path)
+    return path, len(fv)
+
+
+@pytest.fixture(scope="module")
+def full_body_fits(full_body_scan, tmp_path_factory):
+    """(exit code, JSON, fitted vertices) of `mannequin fit-scan --units mm`, and a second
+    run of the same file through the API."""
+    import contextlib
+    import io
+
+    import trimesh
+
+    path, _ = full_body_scan
+    out = tmp_path_factory.mktemp("full_fit") / "fitted.ply"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["fit-scan", str(path), "--units", "mm", "--out", str(out), "--json"])
+    second = F.fit_scan_file(path, units="mm")
+    return rc, json.loads(buf.getvalue()), np.asarray(trimesh.load(out, process=False).vertices), second
+
+
+def test_a_coarse_full_body_mesh_fits_within_1mm_on_the_imitated_region(model, truth, full_body_scan,
+                                                                         full_body_fits):
+    from mannequin.registration.metrics import TargetSurface
+
+    params, v = truth
+    _, n_vertices = full_body_scan
+    rc, doc, vf, _ = full_body_fits
+    assert 13000 < n_vertices < 18000  # a coarse export: vertices ~1-1.5 cm apart on the body
+    assert rc == 0 and doc["trusted"], doc["message"]
+    # the faces were sampled by area (2.5 mm), and the result says so
+    scan = doc["scan"]
+    assert scan["kind"] == "mesh" and scan["vertices"] == n_vertices and scan["units"] == "mm"
+    assert scan["points"] > 10 * n_vertices and "sampled on the" in doc["message"]
+    # the fitted mesh against the true surface, on the region the robot imitates (the
+    # model's region: the head, legs and forearms of the scan are left out, not fitted)
+    d = TargetSurface(v, model.faces).closest(vf)["distance"]
+    assert np.percentile(d, 95) < 1e-3, np.percentile(d, 95)
+    assert doc["region_residuals"]["p95_m"] < 1e-3 and doc["region_coverage"] > 0.95
+    # sex from the fitted gender (the truth is on the female side of 0.5)
+    assert params["gender"] >= 0.5 and doc["sex"] == "female" and doc["params"]["gender"] >= 0.5
+
+
+def test_two_fit_scan_runs_on_the_same_scan_agree(full_body_fits):
+    _, doc, _, second = full_body_fits
+    for k in F.FIT_PARAMS:
+        assert second.params[k] == pytest.approx(doc["params"][k], abs=1e-6), k
+    np.testing.assert_allclose(second.transform, doc["transform"], atol=1e-6)
+    assert second.trusted == doc["trusted"] and second.sex == doc["sex"] and second.template == doc["template"]
+    assert second.region_residuals.p95_m == pytest.approx(doc["region_residuals"]["p95_m"], abs=1e-6)
+
+
+def test_trust_is_judged_on_the_imitated_region(model, truth, full_body_scan):
+    # the flag against the truth (a good fit) and against fits made wrong on purpose, on
+    # the same whole-body scan: the body moved by 5 mm, another population body; the
+    # head, legs and forearms (beyond the model's boundary) do not count either way
+    from mannequin.registration.io import load_mesh
+
+    _, v = truth
+    path, _ = full_body_scan
+    sv, sf = load_mesh(path, check=False)
+    points = F.sample_mesh_surface(sv * 1e-3, sf, 0.0025)
+    cfg = F.FitConfig()
+    good = F.judge_region(v, model.faces, points, cfg)
+    assert good[2] and good[0].p95_m < 1e-3 and good[1] > 0.99, good[3]
+    assert good[0].count < 0.6 * len(points)  # most of a whole-body scan is not the region
+    moved = F.judge_region(v + [0.005, 0.0, 0.0], model.faces, points, cfg)
+    assert not moved[2] and moved[0].p95_m > 4e-3 and "imitated region" in moved[3]
+    other = model.vertices(B.sample_population(12, seed=5)[1][1])
+    other = other - other.mean(axis=0) + v.mean(axis=0)
+    wrong = F.judge_region(other, model.faces, points, cfg)
+    assert not wrong[2] and wrong[0].p95_m > cfg.trust_max_p95_m
+
+
+def test_sex_follows_the_fitted_gender():
+    assert F.sex_of({"gender": 0.82}) == "female" and F.sex_of({"gender": 0.49}) == "male"
+    assert F.sex_of({"gender": 0.5}) == "female"
+
+
+def test_units_and_up_axis_of_a_scan_file():
+    from mannequin.geometry.fullbody import to_scan_frame
+
+    p = np.random.default_rng(0).normal(size=(10, 3))
+    for units in ("m", "mm"):
+        for up in ("z", "y"):
+            T = F.scan_to_base(units, up)
+            np.testing.assert_allclose(to_scan_frame(p, units=units, up=up) @ T[:3, :3].T, p, atol=1e-12)
+    # Y up: the file's y is the body's z (up), its x the body's y (left), its z the body's x (forward)
+    np.testing.assert_allclose(F.scan_to_base("m", "y")[:3, :3] @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+    assert np.linalg.det(F.scan_to_base("m", "y")[:3, :3]) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="units"):
+        F.scan_to_base("cm", "z")
+    with pytest.raises(ValueError, match="up"):
+        F.scan_to_base("m", "x")
+
+
+def test_cli_bad_units_are_refused_with_the_option_to_use(model, tmp_path, capsys):
+    import trimesh
+
+    v = model.vertices({})
+    trimesh.Trimesh(v * 1000.0, model.faces, process=False).export(tmp_path / "mm.ply")
+    assert main(["fit-scan", str(tmp_path / "mm.ply")]) == 2
+    assert "--units mm" in capsys.readouterr().err
+    trimesh.Trimesh(v, model.faces, process=False).export(tmp_path / "m.ply")
+    assert main(["fit-scan", str(tmp_path / "m.ply"), "--units", "mm"]) == 2
+    assert "--units m" in capsys.readouterr().err

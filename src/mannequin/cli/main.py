@@ -1,6 +1,7 @@
 """The operator command ``mannequin``: every subcommand is a client of the running graph.
 
-    mannequin imitate --target body.ply [--record] [--skip-scan]
+    mannequin imitate --target body.ply [--record] [--skip-scan] [--rounds N] [--tolerance 4mm]
+    mannequin imitate --scan customer.ply [--units mm|m] [--up z|y]   (fit-scan, then the trial)
     mannequin imitate --measurements shoulder_width=400mm,shoulder_slope=20deg
     mannequin plan --target body.ply [--method per_patch]
     mannequin predict [--strokes 0.01,...] [--joint patch_05=12mm ...] [--bar bar_05a=-80kPa ...]
@@ -8,8 +9,10 @@
     mannequin status | estop | record start|stop
     mannequin design ...            (offline: mannequin.design.cli)
     mannequin demo --out DIR        (starts the mock graph itself, runs a trial, exits)
-    mannequin coverage [--out DIR]  (offline: which population bodies the robot can imitate)
-    mannequin fit-scan scan.ply --out fitted.ply [--no-refine]  (offline: a scan in the body model's topology)
+    mannequin coverage [--out DIR] [--derive]  (offline: this robot's imitable ranges beside Table I, and
+                                    which population bodies it can imitate)
+    mannequin fit-scan scan.ply --out fitted.ply [--no-refine] [--units mm|m] [--up z|y]  (offline: a scan in
+                                    the body model's topology)
 
 ``--json`` prints one JSON document on stdout (progress goes to stderr). Exit codes:
 0 ok, 1 the graph reported a failure, 2 usage / bad input, 3 graph unreachable or timeout.
@@ -144,8 +147,22 @@ def print_imitation(r) -> None:
         print(region_table(r.planned_regions, "planned error per region"))
     if r.achieved_regions:
         print(region_table(r.achieved_regions, "achieved error per region"))
+    if r.rounds:
+        print(rounds_table(r))
     if r.bag_path:
         print(f"bag: {r.bag_path}")
+
+
+def rounds_table(r) -> str:
+    """One row per scan round: open loop (the plan) first, then the closed loop's corrections."""
+    rows = []
+    for x in r.rounds:
+        kind = "open loop" if x.round == 1 else "closed loop"
+        mark = " (kept)" if x.round == r.best_round else ""
+        rows.append((x.round, kind + mark, _mm(x.predicted_p95_m), _mm(x.achieved_mean_m), _mm(x.achieved_p95_m),
+                     _mm(x.achieved_max_m), f"{x.measured_fraction * 100:.0f}", x.time_s))
+    head = ("round", "", "predicted p95 mm", "mean mm", "p95 mm", "max mm", "measured %", "time s")
+    return f"rounds ({r.loop_message})\n" + table(rows, head)
 
 
 # ----------------------------------------------------------------------------- subcommands
@@ -173,8 +190,69 @@ def cmd_plan(args) -> int:
     return EXIT_OK if r.success else EXIT_FAILED
 
 
+def _fit_customer_scan(args) -> tuple[str, dict]:
+    """``imitate --scan``: fit-scan the customer's scan (mannequin.geometry.fit); (path of the
+    fitted body, the fit's summary). UsageError for a bad scan, EXIT_FAILED-worthy
+    ValueError when the fit is not trusted (nothing is imitated then)."""
+    import inspect
+    import os
+    import tempfile
+
+    from mannequin.geometry.fit import fit_scan_file
+
+    kwargs = {}
+    accepted = inspect.signature(fit_scan_file).parameters
+    for name, default in (("units", "m"), ("up", "z")):
+        value = getattr(args, name)
+        if name in accepted:
+            kwargs[name] = value
+        elif value != default:
+            raise UsageError(f"--{name} {value}: this fit-scan reads scans in metres, Z up only")
+    print(f"fit-scan {args.scan} ({args.units}, {args.up} up) ...", file=sys.stderr, flush=True)
+    try:
+        fit = fit_scan_file(args.scan, **kwargs)
+    except ValueError as exc:
+        hint = {"millimetres": " (a scan in millimetres: --units mm)",
+                "too small": " (a scan in metres read as millimetres? --units m)"}
+        raise UsageError(f"fit-scan: {exc}" + next((h for k, h in hint.items() if k in str(exc)), "")) from None
+    path = args.fitted or os.path.join(tempfile.mkdtemp(prefix="mannequin_fit_"), "fitted.ply")
+    fit.mesh().export(path)
+    summary = {**fit.to_dict(), "fitted_path": os.path.abspath(path), "scan": os.path.abspath(args.scan)}
+    print(f"fit-scan: {'trusted' if fit.trusted else 'NOT TRUSTED'}: {fit.message}; fitted body -> {path}",
+          file=sys.stderr, flush=True)
+    if not fit.trusted:
+        raise _NotTrusted(summary)
+    return path, summary
+
+
+class _NotTrusted(Exception):
+    def __init__(self, summary: dict):
+        super().__init__(summary["message"])
+        self.summary = summary
+
+
 def cmd_imitate(args) -> int:
-    kw = _target_kwargs(args)
+    if args.scan is None and (args.units != "m" or args.up != "z" or args.fitted):
+        raise UsageError("--units, --up and --fitted go with --scan")
+    if args.rounds is not None and args.rounds < 1:
+        raise UsageError(f"--rounds must be >= 1, got {args.rounds}")
+    tolerance = parse_quantity(args.tolerance) if args.tolerance else 0.0
+    if not tolerance >= 0:
+        raise UsageError(f"--tolerance must be >= 0, got {args.tolerance}")
+    fit = None
+    if args.scan:
+        try:
+            path, fit = _fit_customer_scan(args)
+        except _NotTrusted as exc:
+            if args.json:
+                emit_json({"success": False, "message": f"fit-scan not trusted, nothing imitated: {exc}",
+                           "fit": exc.summary})
+            else:
+                print(f"imitate: FAILED at fit-scan: the fit is not trusted, nothing imitated: {exc}")
+            return EXIT_FAILED
+        kw = {"target": path}
+    else:
+        kw = _target_kwargs(args)
 
     def progress(fb):
         print(f"[{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}%  {fb.detail}",
@@ -182,7 +260,8 @@ def cmd_imitate(args) -> int:
 
     with _client(args) as robot:
         handle = robot.imitate(record=args.record, skip_scan=args.skip_scan,
-                               tolerance_m=args.tolerance_mm * 1e-3, wait=False, feedback_callback=progress, **kw)
+                               tolerance_m=args.tolerance_mm * 1e-3, rounds=args.rounds or 0,
+                               p95_tolerance_m=tolerance, wait=False, feedback_callback=progress, **kw)
         if not hasattr(handle, "result"):  # rejected goal: an ImitationResult already
             r = handle
         else:
@@ -192,7 +271,10 @@ def cmd_imitate(args) -> int:
                 print("interrupted: canceling the trial (the commander stops the drivers)", file=sys.stderr)
                 handle.cancel()
                 r = handle.result(30.0)
-    emit_json(r) if args.json else print_imitation(r)
+    if args.json:
+        emit_json(r if fit is None else {**_jsonable(r), "fit": fit})
+    else:
+        print_imitation(r)
     return EXIT_OK if r.success else EXIT_FAILED
 
 
@@ -329,7 +411,12 @@ def cmd_fit_scan(args) -> int:
     from mannequin.geometry.fit import FitConfig, fit_scan_file
 
     config = FitConfig(refine_iterations=0) if args.no_refine else FitConfig()
-    r = fit_scan_file(args.scan, config)
+    try:
+        r = fit_scan_file(args.scan, config, units=args.units, up=args.up)
+    except ValueError as exc:
+        hint = {"millimetres": " (a scan in millimetres: --units mm)",
+                "too small": " (a scan in metres read as millimetres? --units m)"}
+        raise UsageError(str(exc) + next((h for k, h in hint.items() if k in str(exc)), "")) from None
     if args.out:
         r.mesh().export(args.out)
     if args.json:
@@ -337,8 +424,11 @@ def cmd_fit_scan(args) -> int:
     else:
         print(f"fit-scan: {'ok' if r.trusted else 'NOT TRUSTED'}: {r.message}")
         rows = [(name, _mm(s.mean_m), _mm(s.p95_m), _mm(s.max_m))
-                for name, s in (("fitted mesh", r.residuals), ("body model", r.parametric_residuals))]
+                for name, s in (("imitated region (judged)", r.region_residuals),
+                                ("fitted mesh, inliers", r.residuals), ("body model, inliers", r.parametric_residuals))]
         print(table(rows, ("scan -> surface", "mean mm", "p95 mm", "max mm")))
+        print(f"sex {r.sex} (fitted gender {r.params['gender']:.3f}; template {r.template}), region covered "
+              f"{r.region_coverage:.0%}, scan read as {args.units}, {args.up} up")
         print(table([(k, f"{v:.3f}") for k, v in r.params.items()], ("body parameter", "value")))
         if args.out:
             print(f"fitted mesh ({len(r.vertices_m)} vertices, body-model topology, metres, mannequin_base) "
@@ -370,12 +460,24 @@ def build_parser() -> argparse.ArgumentParser:
                        help="body measurements, SI or with units: shoulder_width=400mm,shoulder_slope=20deg,...")
         sp.add_argument("--call-timeout", type=float, default=600.0, metavar="S",
                         help="seconds to wait for the answer (default 600)")
+        return g
 
     sp = sub.add_parser("imitate", parents=[common], help="make the robot imitate a body (the whole trial)")
-    target_opts(sp)
+    target_opts(sp).add_argument("--scan", metavar="FILE", help="a customer's scan (any pose): fit-scan it, then "
+                                                                "imitate the fitted body")
+    sp.add_argument("--units", choices=("m", "mm"), default="m", help="--scan: length unit of the scan (default m)")
+    sp.add_argument("--up", choices=("z", "y"), default="z", help="--scan: the scan's up axis (default z)")
+    sp.add_argument("--fitted", metavar="FILE", help="--scan: write the fitted body here (default: a temporary file)")
+    sp.add_argument("--rounds", type=int, metavar="N",
+                    help="scan rounds at most, the plan's (open loop) included: 1 = open loop, more = corrections "
+                         "from the scan (default: the commander's loop.max_rounds)")
+    sp.add_argument("--tolerance", metavar="P95",
+                    help="the loop stops once the achieved p95 is at or below this, e.g. 4mm (default: the "
+                         "commander's loop.tolerance_m)")
     sp.add_argument("--record", action="store_true", help="record the trial as a rosbag2")
     sp.add_argument("--skip-scan", action="store_true", help="stop after settle (no scan / evaluation)")
-    sp.add_argument("--tolerance-mm", type=float, default=0.0, help="predictor accuracy [mm]; 0 = default")
+    sp.add_argument("--tolerance-mm", type=float, default=0.0,
+                    help="accuracy asked of the predictor in the predict stage [mm]; 0 = default")
     sp.set_defaults(func=cmd_imitate)
 
     sp = sub.add_parser("plan", parents=[common], help="plan commands for a body, without moving")
@@ -437,14 +539,25 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--planned", action="store_true",
                     help="also plan every body on the shoulder skin (Laplacian refine, ~1 s a body)")
     sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--derive", action="store_true",
+                    help="first derive this robot's imitable ranges from its predicted skin (rest pose, joint limits,"
+                         " region extremes, random corners) and write them (config/imitable_ranges.yaml)")
+    sp.add_argument("--fidelity", default="laplacian", choices=("laplacian", "fem_pass", "coupled"),
+                    help="--derive: predictor level of the skins measured (default laplacian, the planner's)")
+    sp.add_argument("--corners", type=int, default=16, help="--derive: random corners of the joint box")
+    sp.add_argument("--ranges-out", metavar="FILE", help="--derive: write the ranges here instead of config/")
     sp.set_defaults(func=cmd_coverage)
 
     sp = sub.add_parser("fit-scan", parents=[common], help="fit the body model to a scan: a mesh in the body "
                                                           "model's topology (offline)")
-    sp.add_argument("scan", metavar="SCAN", help="scan point cloud or mesh (PLY/PCD/XYZ/OBJ/STL, metres, any pose)")
+    sp.add_argument("scan", metavar="SCAN", help="scan point cloud or mesh (PLY/PCD/XYZ/OBJ/STL, any pose; a mesh "
+                                                 "is sampled on its faces, by area)")
     sp.add_argument("--out", metavar="FILE", help="write the fitted mesh here (PLY/OBJ/STL)")
     sp.add_argument("--no-refine", action="store_true",
                     help="the body model at the fitted parameters only (no non-rigid refinement)")
+    sp.add_argument("--units", choices=("m", "mm"), default="m", help="length unit of the scan file (default m)")
+    sp.add_argument("--up", choices=("z", "y"), default="z",
+                    help="the scan's up axis (default z; y: a Y-up export, x right, z forward)")
     sp.set_defaults(func=cmd_fit_scan)
     return p
 
