@@ -23,13 +23,12 @@ shape_commander:
     # --- robot model the planner uses (physics Predictor; 0 / "" = config/deformation_predictor.yaml)
     model.scene: ""
     model.resolution_m: 0.0
-    # --- imitable ranges (paper Table I) [m], shoulder_slope [rad] -----------------------
-    imitable_ranges.neck_circumference: [0.310, 0.420]
-    imitable_ranges.chest_circumference: [0.810, 1.040]
-    imitable_ranges.shoulder_width: [0.320, 0.460]
-    imitable_ranges.shoulder_thickness: [0.190, 0.230]
-    imitable_ranges.arm_circumference: [0.285, 0.350]
-    imitable_ranges.shoulder_slope: [0.0, 0.6108652381980153]   # 0..35 deg
+    # --- imitable ranges [m], shoulder_slope [rad] ------------------------------------------
+    # The checks (measurement targets, the plan's out-of-range warning) use THIS robot's ranges,
+    # derived from its rest skin, limits and predicted shapes: config/imitable_ranges.yaml
+    # (`mannequin coverage --derive`; the paper's Table I beside them there and in
+    # `mannequin coverage`). One can be overridden here, e.g.
+    # imitable_ranges.shoulder_width: [0.40, 0.55]
     # --- stage timeouts [s] (assumptions) -------------------------------------------------
     server_wait_s: 5.0                  # how long to wait for a driver/service to appear
     platforms_timeout_s: 30.0

@@ -77,13 +77,13 @@ def test_target_away_from_the_robot_is_refused(body_file):
 ])
 def test_bad_measurements_are_refused(name, value, match):
     with pytest.raises(ValueError, match=match):
-        check_measurements({name: value})
+        check_measurements({name: value}, TABLE_I_RANGES)
 
 
 def test_table_i_edges_are_accepted():
     edges = {k: lo for k, (lo, hi) in TABLE_I_RANGES.items()}
-    assert check_measurements(edges) == edges
-    assert check_measurements({k: hi for k, (lo, hi) in TABLE_I_RANGES.items()})
+    assert check_measurements(edges, TABLE_I_RANGES) == edges
+    assert check_measurements({k: hi for k, (lo, hi) in TABLE_I_RANGES.items()}, TABLE_I_RANGES)
 
 
 def test_measurements_become_a_body_that_measures_like_them():
@@ -92,7 +92,7 @@ def test_measurements_become_a_body_that_measures_like_them():
     from mannequin.geometry.measure import measure_all
 
     asked = {"shoulder_width": 0.40, "neck_circumference": 0.36}
-    t = body_from_measurements(asked)
+    t = body_from_measurements(asked, ranges=TABLE_I_RANGES)
     got = measure_all(trimesh.Trimesh(t.vertices, t.faces, process=False))
     for k, v in asked.items():
         lo, hi = TABLE_I_RANGES[k]
@@ -104,3 +104,35 @@ def test_measurements_become_a_body_that_measures_like_them():
 def test_out_of_range_measurements_never_reach_the_body_model():
     with pytest.raises(ValueError, match="outside the imitable range"):
         body_from_measurements({"shoulder_width": 0.30})
+
+
+def test_range_warnings_say_which_measurement_and_by_how_much():
+    from mannequin.planning.targets import out_of_range, range_warnings
+
+    ranges = {"shoulder_width": (0.40, 0.55), "shoulder_slope": (0.2, 0.5), "neck_circumference": (0.30, 0.40)}
+    m = {"shoulder_width": 0.38, "shoulder_slope": 0.6, "neck_circumference": 0.35}
+    d = out_of_range(m, ranges)
+    assert d == pytest.approx({"shoulder_width": -0.02, "shoulder_slope": 0.1})
+    w = range_warnings(m, ranges)
+    assert w[0] == "shoulder_width 380.0 mm is 20.0 mm below the imitable range [400.0, 550.0] mm"
+    assert w[1].startswith("shoulder_slope 34.4 deg is 5.7 deg above") and len(w) == 2
+
+
+def test_the_checks_use_this_robots_derived_ranges_beside_table_i():
+    # config/imitable_ranges.yaml (mannequin coverage --derive) holds this robot's ranges;
+    # its rest skin lies inside them, and they are not the paper's robot's: the rest skin's
+    # arm (255 mm) is below Table I's 285 mm floor
+    import yaml
+
+    from mannequin.config import config_dir
+    from mannequin.planning.targets import TABLE_I_RANGES, derived_ranges, imitable_ranges, ranges_source
+
+    derived = derived_ranges()
+    assert derived is not None and imitable_ranges() == derived and "derived" in ranges_source()
+    doc = yaml.safe_load((config_dir() / "imitable_ranges.yaml").read_text())
+    rest = doc["rest_measurements"]
+    for k, (lo, hi) in derived.items():
+        assert lo <= rest[k] + 1e-9 and rest[k] <= hi + 1e-9 and lo < hi, k
+    assert rest["arm_circumference"] < TABLE_I_RANGES["arm_circumference"][0] and derived != TABLE_I_RANGES
+    for k, v in TABLE_I_RANGES.items():
+        assert doc["table_i"][k] == pytest.approx(list(v), abs=1e-6), k

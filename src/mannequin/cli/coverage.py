@@ -17,6 +17,21 @@ def _u(k):
     return UNITS.get(k, ("mm", 1e3))
 
 
+def ranges_table(ranges: dict, rest: dict | None = None) -> str:
+    """This robot's imitable ranges (the ones the checks use) beside the paper's Table I."""
+    from mannequin.cli.main import table
+    from mannequin.planning.targets import TABLE_I_RANGES
+
+    rows = []
+    for k, (lo, hi) in ranges.items():
+        unit, s = _u(k)
+        plo, phi = TABLE_I_RANGES[k]
+        r = (rest or {}).get(k, math.nan)
+        rows.append((k, f"{lo * s:.0f}-{hi * s:.0f} {unit}", f"{r * s:.0f} {unit}" if math.isfinite(r) else "-",
+                     f"{plo * s:.0f}-{phi * s:.0f} {unit}"))
+    return table(rows, ("dimension", "this robot (used by the checks)", "rest skin", "paper Table I"))
+
+
 def coverage_table(cov) -> str:
     from mannequin.cli.main import table
     from mannequin.planning.coverage import PAPER_COVERAGE
@@ -58,7 +73,7 @@ def coverage_chart(cov, path: Path) -> Path:
     ax.set_xticks(x, [k.replace("_", "\n") for k in keys], fontsize=8)
     ax.set_ylabel("population covered [%]")
     ax.set_ylim(0, 105)
-    ax.set_title(f"coverage of {len(cov.sexes)} population bodies (Table I ranges)")
+    ax.set_title(f"coverage of {len(cov.sexes)} population bodies (this robot's ranges)")
     ax.legend(fontsize=8)
     k = "shoulder_width"
     lo, hi = cov.ranges[k]
@@ -73,11 +88,32 @@ def coverage_chart(cov, path: Path) -> Path:
     return path
 
 
+def derive(args) -> Path:
+    """``--derive``: measure this robot's ranges (planning.coverage.derive_ranges), write them."""
+    from mannequin.config import config_dir
+    from mannequin.planning.coverage import derive_ranges
+    from mannequin.planning.targets import DERIVED_RANGES_FILE
+
+    path = Path(args.ranges_out) if args.ranges_out else config_dir() / DERIVED_RANGES_FILE
+    print(f"coverage: deriving this robot's imitable ranges ({args.fidelity}, {args.corners} random corners) ...",
+          file=sys.stderr)
+    d = derive_ranges(fidelity=args.fidelity, corners=args.corners, seed=args.seed,
+                      log=lambda s: print(f"coverage: {s}", file=sys.stderr))
+    path.write_text(d.to_yaml())
+    print(f"coverage: {d.measured} of {d.samples} predicted skins measured in {d.time_s:.0f} s; ranges written to "
+          f"{path}", file=sys.stderr)
+    return path
+
+
 def run_coverage(args) -> int:
     from mannequin.planning.coverage import coverage
+    from mannequin.planning.targets import derived_ranges, ranges_source
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if getattr(args, "derive", False):
+        derive(args)
+    rest = _rest_measurements()
     model, note = None, ""
     if not args.planned:
         note = "planned criterion not run (add --planned: one plan per body on the shoulder skin)"
@@ -94,13 +130,21 @@ def run_coverage(args) -> int:
     cov = coverage(args.bodies, args.seed, model=model, tolerance_m=args.tolerance_mm * 1e-3,
                    log=lambda s: print(f"coverage: {s}", file=sys.stderr))
     cov.note = note
+    source = ranges_source()
     chart = coverage_chart(cov, out / "coverage.png")
-    (out / "coverage.json").write_text(json.dumps(cov.to_dict(), indent=2))
+    from mannequin.planning.targets import TABLE_I_RANGES
+
+    doc = {**cov.to_dict(), "ranges_used": source, "derived_ranges": derived_ranges(),
+           "table_i_ranges": TABLE_I_RANGES, "rest_measurements": rest}
+    (out / "coverage.json").write_text(json.dumps(doc, indent=2))
     if args.json:
         from mannequin.cli.main import emit_json
 
-        emit_json({**cov.to_dict(), "chart": str(chart)})
+        emit_json({**doc, "chart": str(chart)})
     else:
+        print(f"imitable ranges: the checks use {source}")
+        print(ranges_table(cov.ranges, rest))
+        print()
         print(coverage_table(cov))
         sw = "shoulder_width"
         print(f"\nshoulder width: ours {cov.fraction(sw, 'male'):.0%} men / {cov.fraction(sw, 'female'):.0%} women, "
@@ -110,3 +154,16 @@ def run_coverage(args) -> int:
             print(note)
         print(f"chart: {chart}")
     return 0
+
+
+def _rest_measurements() -> dict:
+    """The rest skin's measurements (config/robot.yaml, written by `mannequin design`)."""
+    import yaml
+
+    from mannequin.config import config_dir
+
+    try:
+        doc = yaml.safe_load((config_dir() / "robot.yaml").read_text()) or {}
+    except (OSError, FileNotFoundError):
+        return {}
+    return {k: float(v) for k, v in ((doc.get("skin") or {}).get("rest_measurements") or {}).items()}

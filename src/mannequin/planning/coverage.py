@@ -11,6 +11,19 @@ Two criteria:
 
 Bodies come from ``mannequin.geometry.body.sample_population`` (seeded, both sexes) and are
 measured with ``mannequin.geometry.measure.measure_all`` (~0.5 s a body).
+
+**Derived ranges** (:func:`derive_ranges`, ``mannequin coverage --derive``): the paper's
+Table I describes the paper's robot; this robot has its own rest skin, joint limits and
+patches, so its ranges are measured on it: the skin predicted by the robot model (the
+planner's, at ``laplacian`` by default: the level the planner refines its plans with, so
+the ranges are what the planner itself can reach) at the rest pose, at every joint's lower and upper
+limit, with each region's actuators (and the platforms) at their upper limit alone, and at
+seeded random corners of the joint box; each predicted skin is carried onto the average
+body's mesh (:func:`skin_on_body`) and measured, and a dimension's range is the smallest to
+the largest value measured. The result is written to ``config/imitable_ranges.yaml``;
+:func:`mannequin.planning.targets.imitable_ranges` (the checks: measurement targets,
+the planner's out-of-range warning, the dimension coverage) reads it, Table I stays beside
+it for comparison.
 """
 from __future__ import annotations
 
@@ -126,3 +139,120 @@ def coverage(n_per_sex: int = 50, seed: int = 0, model=None, tolerance_m: float 
         cov.covered["planned"] = np.isfinite(p95) & (p95 <= tolerance_m)
     cov.time_s = time.perf_counter() - t0
     return cov
+
+
+# ----------------------------------------------------------------------------- derived ranges
+
+
+def skin_on_body(skin_rest: np.ndarray, skin_now: np.ndarray, skin_faces: np.ndarray, body_rest: np.ndarray):
+    """The average body's vertices moved as the skin moved: each body vertex follows the
+    point of the rest skin closest to it (same triangle, same barycentrics on the deformed
+    skin) and keeps its offset from it. Where the skin does not reach (its cuts), the body
+    moves with the nearest skin edge."""
+    import trimesh
+
+    from mannequin.registration.metrics import TargetSurface
+
+    c = TargetSurface(skin_rest, skin_faces).closest(body_rest)
+    tri = skin_faces[c["triangle"]]
+    bary = trimesh.triangles.points_to_barycentric(skin_rest[tri], c["points"])
+    moved = np.einsum("ik,ikc->ic", bary, skin_now[tri])
+    return moved + (body_rest - c["points"])
+
+
+def range_samples(lower: np.ndarray, upper: np.ndarray, groups: dict, rest: np.ndarray, corners: int,
+                  seed: int = 0) -> list[tuple[str, np.ndarray]]:
+    """Named joint vectors of :func:`derive_ranges`: rest, all lower, all upper, each group
+    alone at its upper limit (``groups``: name -> joint indices), ``corners`` random corners."""
+    out = [("rest", np.clip(rest, lower, upper)), ("lower", lower.copy()), ("upper", upper.copy())]
+    for name, idx in groups.items():
+        q = lower.copy()
+        q[idx] = upper[idx]
+        out.append((f"{name} up", q))
+    rng = np.random.default_rng(seed)
+    for k in range(corners):
+        out.append((f"corner {k}", np.where(rng.random(len(lower)) < 0.5, lower, upper)))
+    return out
+
+
+@dataclass
+class DerivedRanges:
+    """Imitable ranges measured on this robot (see the module docstring)."""
+
+    ranges: dict  # dimension -> (lo, hi) [m | rad]
+    rest: dict  # the rest pose's measurements
+    samples: int
+    measured: int
+    fidelity: str
+    notes: list = field(default_factory=list)
+    time_s: float = 0.0
+
+    def to_yaml(self) -> str:
+        import yaml
+
+        from .targets import TABLE_I_RANGES
+
+        head = ("# Imitable ranges of THIS robot, derived by `mannequin coverage --derive`\n"
+                "# (mannequin.planning.coverage.derive_ranges): the skin predicted at the rest pose, at the joint\n"
+                "# limits, with each region's actuators at their upper limit and at random corners of the joint box,\n"
+                "# carried onto the average body and measured; a range is the smallest to the largest value measured.\n"
+                "# The checks (measurement targets, the planner's out-of-range warning, coverage) use these ranges;\n"
+                "# table_i is the paper's Table I (its robot), kept for comparison. Metres; shoulder_slope radians.\n"
+                "# Regenerate after `mannequin design` or a change of the predictor.\n")
+        doc = {"derived_by": "mannequin coverage --derive", "fidelity": self.fidelity,
+               "samples": self.samples, "measured": self.measured,
+               "imitable_ranges": {k: [round(float(lo), 6), round(float(hi), 6)] for k, (lo, hi) in self.ranges.items()},
+               "rest_measurements": {k: round(float(v), 6) for k, v in self.rest.items()},
+               "table_i": {k: [round(float(lo), 6), round(float(hi), 6)] for k, (lo, hi) in TABLE_I_RANGES.items()},
+               "notes": list(self.notes)}
+        return head + yaml.safe_dump(doc, sort_keys=False, width=110, default_flow_style=None)
+
+
+def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16, seed: int = 0,
+                  log=None) -> DerivedRanges:
+    """This robot's imitable ranges (see the module docstring); ``model`` a ShapeModel of
+    the shoulder skin (default: the planner's robot model at ``fidelity``)."""
+    import trimesh
+
+    from mannequin.geometry.measure import measure_all
+    from mannequin.geometry.robot import load_robot
+    from mannequin.geometry.skin import average_body
+
+    from .model import robot_model
+
+    t0 = time.perf_counter()
+    model = model or robot_model({"scene": "skin"}, fidelity=fidelity)
+    robot = load_robot()
+    names = list(model.joint_names)
+    groups: dict = {}
+    for a in robot.actuators:
+        groups.setdefault(a.region or "other", []).append(names.index(a.name))
+    groups["platforms"] = [names.index(s.name) for s in robot.steppers]
+    rest_of = dict(zip([a.name for a in robot.actuators] + [s.name for s in robot.steppers], robot.rest_positions))
+    rest_q = np.array([rest_of[n] for n in names])
+    body = average_body()
+    body_rest, body_faces = np.asarray(body.vertices), np.asarray(body.faces)
+    bars = np.zeros(len(model.bar_names))
+    skin_rest = model.predict(rest_q, bars)
+    values = {k: [] for k in DIMENSIONS}
+    rest, notes, measured = {}, [], 0
+    samples = range_samples(np.asarray(model.lower_m), np.asarray(model.upper_m), groups, rest_q, corners, seed)
+    for name, q in samples:
+        x = skin_on_body(skin_rest, model.predict(q, bars), model.faces, body_rest)
+        try:
+            m = measure_all(trimesh.Trimesh(x, body_faces, process=False))
+        except ValueError as exc:
+            notes.append(f"{name}: not measured ({exc})")
+            continue
+        measured += 1
+        if name == "rest":
+            rest = m
+        for k in DIMENSIONS:
+            values[k].append(m[k])
+        if log:
+            log(f"{name}: " + ", ".join(f"{k} {m[k] * (180 / math.pi if k == 'shoulder_slope' else 1e3):.1f}"
+                                        for k in DIMENSIONS))
+    if not measured:
+        raise ValueError("no predicted skin could be measured: " + "; ".join(notes))
+    ranges = {k: (float(min(v)), float(max(v))) for k, v in values.items()}
+    return DerivedRanges(ranges, rest, len(samples), measured, fidelity, notes, time.perf_counter() - t0)

@@ -3,8 +3,15 @@
 Everything here runs *before* anything moves, and refuses a bad target with a ValueError that
 names the problem: a missing or empty file, NaN vertices, a mesh in millimetres (extent above
 a few metres), a mesh that is not where the robot is (not in mannequin_base), measurements
-with unknown names, non-finite values, or values outside the robot's imitable ranges
-(the paper's Table I, ``imitable_ranges`` in config/shape_commander.yaml).
+with unknown names, non-finite values, or values outside the robot's imitable ranges.
+
+The imitable ranges the checks use are THIS robot's, derived from its rest skin, joint limits
+and predicted shapes (``config/imitable_ranges.yaml``, written by ``mannequin coverage
+--derive``: :func:`mannequin.planning.coverage.derive_ranges`); the paper's Table I
+(``TABLE_I_RANGES``, the paper's robot) is kept beside them for comparison and stands in only
+where no derived file exists. ``imitable_ranges.<name>`` in config/shape_commander.yaml
+overrides one range. A mesh target outside the ranges is planned all the same, with a
+warning that names the measurements and by how much (:func:`range_warnings`).
 
 Measurements become a body through the body model (``mannequin.geometry.body.BodyModel``):
 the phenotype parameters are fitted so that the garment measurements of the model body
@@ -21,7 +28,7 @@ from typing import Mapping
 
 import numpy as np
 
-#: Table I of the paper: imitable ranges [m] (slope [rad]); config overrides.
+#: Table I of the paper: the paper's robot's imitable ranges [m] (slope [rad]), for comparison.
 TABLE_I_RANGES = {
     "neck_circumference": (0.310, 0.420),
     "chest_circumference": (0.810, 1.040),
@@ -51,11 +58,41 @@ class Target:
     body_params: dict = field(default_factory=dict)  # body-model parameters, when known
     fitted_measurements: dict = field(default_factory=dict)  # measurements of the fitted body
     fit_error_rel: float = float("nan")  # worst |m - m*| / range width of the fitted body
+    measured: dict = field(default_factory=dict)  # measurements of a mesh target (measure_target)
+    warnings: list = field(default_factory=list)  # outside the imitable ranges, by how much (measure_target)
+
+
+DERIVED_RANGES_FILE = "imitable_ranges.yaml"
+
+
+def derived_ranges() -> dict[str, tuple[float, float]] | None:
+    """This robot's derived ranges (config/imitable_ranges.yaml), None when the file is absent."""
+    import yaml
+
+    from mannequin.config import config_dir
+
+    path = config_dir() / DERIVED_RANGES_FILE
+    if not path.is_file():
+        return None
+    doc = yaml.safe_load(path.read_text()) or {}
+    got = doc.get("imitable_ranges") or {}
+    missing = [k for k in TABLE_I_RANGES if k not in got]
+    if missing:
+        raise ValueError(f"{path}: imitable_ranges lacks {missing}; regenerate it with `mannequin coverage --derive`")
+    return {k: (float(got[k][0]), float(got[k][1])) for k in TABLE_I_RANGES}
+
+
+def ranges_source() -> str:
+    """Which ranges :func:`imitable_ranges` returns, in words."""
+    return ("this robot's derived ranges (config/imitable_ranges.yaml)" if derived_ranges() is not None
+            else "the paper's Table I (no config/imitable_ranges.yaml: run `mannequin coverage --derive`)")
 
 
 def imitable_ranges() -> dict[str, tuple[float, float]]:
-    """Ranges from config/shape_commander.yaml (``imitable_ranges``), Table I otherwise."""
-    out = dict(TABLE_I_RANGES)
+    """The ranges the checks use: this robot's derived ones (:func:`derived_ranges`), Table I
+    where none were derived, each overridden by ``imitable_ranges.<name>`` in
+    config/shape_commander.yaml when set there."""
+    out = dict(derived_ranges() or TABLE_I_RANGES)
     try:
         from mannequin.config import node_parameters
 
@@ -85,7 +122,7 @@ def check_measurements(measurements: Mapping[str, float], ranges=None) -> dict[s
             raise ValueError(f"measurement {k} is not finite ({v})")
         lo, hi = ranges[k]
         if not lo - 1e-12 <= v <= hi + 1e-12:
-            unit, s = ("deg", 180 / math.pi) if k == "shoulder_slope" else ("mm", 1e3)
+            unit, s = _unit(k)
             problems.append(f"{k} = {v * s:.1f} {unit} outside the imitable range "
                             f"[{lo * s:.1f}, {hi * s:.1f}] {unit}")
         out[k] = v
@@ -94,6 +131,66 @@ def check_measurements(measurements: Mapping[str, float], ranges=None) -> dict[s
             out[k] > 10 for k in out if k != "shoulder_slope") else ""
         raise ValueError("target out of the robot's range: " + "; ".join(problems) + hint)
     return out
+
+
+def _unit(k: str) -> tuple[str, float]:
+    return ("deg", 180 / math.pi) if k == "shoulder_slope" else ("mm", 1e3)
+
+
+def out_of_range(measurements: Mapping[str, float], ranges=None) -> dict[str, float]:
+    """Signed distance [m | rad] outside its range of each measurement that is outside
+    (negative: below the lower end, positive: above the upper end)."""
+    ranges = ranges or imitable_ranges()
+    out = {}
+    for k, v in measurements.items():
+        if k not in ranges or not math.isfinite(v):
+            continue
+        lo, hi = ranges[k]
+        if v < lo:
+            out[k] = v - lo
+        elif v > hi:
+            out[k] = v - hi
+    return out
+
+
+def range_warnings(measurements: Mapping[str, float], ranges=None) -> list[str]:
+    """One sentence per measurement outside the imitable ranges: which, its value, by how much."""
+    ranges = ranges or imitable_ranges()
+    out = []
+    for k, d in out_of_range(measurements, ranges).items():
+        unit, s = _unit(k)
+        lo, hi = ranges[k]
+        out.append(f"{k} {measurements[k] * s:.1f} {unit} is {abs(d) * s:.1f} {unit} "
+                   f"{'below' if d < 0 else 'above'} the imitable range [{lo * s:.1f}, {hi * s:.1f}] {unit}")
+    return out
+
+
+def measure_target(target: "Target", ranges=None, skin_rest_m=None) -> list[str]:
+    """Measure a mesh target and return its out-of-range warnings; sets ``target.measured``
+    and ``target.warnings``. A body mesh (e.g. from ``mannequin fit-scan``) is measured as it
+    is; a mesh in the robot skin's topology (``skin_rest_m``: the rest skin's vertices, same
+    count and order) is carried onto the average body first
+    (:func:`mannequin.planning.coverage.skin_on_body`), as the derived ranges were measured.
+    A mesh that cannot be measured gets a warning saying so (the ranges were not checked)."""
+    from mannequin.geometry.measure import measure_all
+
+    try:
+        if skin_rest_m is not None and len(skin_rest_m) == len(target.vertices):
+            from mannequin.geometry.skin import average_body
+
+            from .coverage import skin_on_body
+
+            body = average_body()
+            v = skin_on_body(np.asarray(skin_rest_m), np.asarray(target.vertices), np.asarray(target.faces),
+                             np.asarray(body.vertices))
+            target.measured = measure_all((v, np.asarray(body.faces)))
+        else:
+            target.measured = measure_all((target.vertices, target.faces))
+    except ValueError as exc:
+        target.warnings = [f"target not measured ({exc}): its imitable ranges were not checked"]
+        return target.warnings
+    target.warnings = range_warnings(target.measured, ranges)
+    return target.warnings
 
 
 def check_target_mesh(vertices, faces, name: str = "target", max_extent_m: float = 3.0):
