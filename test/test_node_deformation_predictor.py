@@ -52,9 +52,9 @@ def test_tolerance_picks_level_and_coupled_reports_iterations(predictor_node):
     assert res.success and res.fidelity_used == "laplacian"
     res = graph.call(client, joint_positions=[0.01, 0.0, 0.0], fidelity="fem_pass")
     assert res.success, res.message
-    # config coupled_method monolithic: the pass is the first 5 Newton iterations of that solve
-    assert res.fidelity_used == "fem_pass" and res.iterations == 5 and "fem" in res.stage_names
-    assert "5 Newton iterations of the monolithic solve" in res.message
+    # the pass is at most fem_pass_newton_iterations (config 5) Newton iterations of the shell solve
+    assert res.fidelity_used == "fem_pass" and 1 <= res.iterations <= 5 and "shell" in res.stage_names
+    assert "shell pass" in res.message
 
 
 @pytest.mark.parametrize("fields, word", [

@@ -109,11 +109,13 @@ class Prediction:
 def build_scene(kind, resolution_m, model="shell"):
     """Scene of ``kind`` ('square' | 'shoulder_like' | 'square_tet') at element size resolution_m.
 
-    'square' is the paper's sample as a shell (``model`` 'shell') or tetrahedra ('tet');
-    'square_tet' always tetrahedra; 'shoulder_like' is a tetrahedral stand-in.
+    'square' is the paper's sample (its Fig. 5d setup: a rod of radius 10 mm under the
+    patch's centre holding two orthogonal bars) as a shell (``model`` 'shell') or
+    tetrahedra ('tet'); 'square_tet' always tetrahedra; 'shoulder_like' is a tetrahedral
+    stand-in.
     """
     if kind == "square" and model == "shell":
-        return shell_scenes.square_scene(resolution_m)
+        return shell_scenes.square_scene(resolution_m, bars=True, rod_radius_m=0.01)
     if kind in ("square", "square_tet"):
         return scenes.square_scene(resolution_m)
     if kind == "shoulder_like":
