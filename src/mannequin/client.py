@@ -93,6 +93,31 @@ def _regions(msgs) -> list[RegionErrorResult]:
 
 
 @dataclass
+class RoundResult:
+    """One scan round of a trial (ImitationRound.msg): round 1 is the plan (open loop)."""
+
+    round: int
+    joint_positions: list[float]  # commanded [m], in the result's joint_names order
+    bar_pressure_pa: list[float]
+    predicted_p95_m: float  # round 1: the plan's; later: the closed loop's (area-weighted skin -> target)
+    achieved_mean_m: float
+    achieved_p95_m: float
+    achieved_max_m: float
+    achieved_hausdorff_m: float
+    achieved_regions: list[RegionErrorResult]
+    measured_fraction: float  # of the skin vertices the scan measured
+    time_s: float  # the round's wall time (motion, settle, scan, evaluation, correction)
+    scan_path: str
+
+    @classmethod
+    def from_msg(cls, m) -> "RoundResult":
+        return cls(int(m.round), [float(v) for v in m.joint_positions], [float(v) for v in m.bar_pressure_pa],
+                   float(m.predicted_p95_m), float(m.achieved_mean_m), float(m.achieved_p95_m),
+                   float(m.achieved_max_m), float(m.achieved_hausdorff_m), _regions(m.achieved_regions),
+                   float(m.measured_fraction), float(m.time_s), m.scan_path)
+
+
+@dataclass
 class _Result:
     success: bool
     message: str
@@ -144,10 +169,15 @@ class ImitationResult(_Result):
     stage_names: list[str] = field(default_factory=list)
     stage_times_s: list[float] = field(default_factory=list)
     canceled: bool = False
+    rounds: list[RoundResult] = field(default_factory=list)  # every scanned round; achieved_* = the best's
+    best_round: int = 0  # the round the robot was left at (1-based; 0 = none scanned)
+    loop_message: str = ""  # why the closed loop stopped
 
     @classmethod
     def from_msg(cls, r, canceled: bool = False) -> "ImitationResult":
         out = cls._from_msg(r, canceled)
+        out.rounds = [RoundResult.from_msg(m) for m in r.rounds]
+        out.best_round, out.loop_message = int(r.best_round), r.loop_message
         if "evaluate" not in out.stage_names or not out.success:  # not measured: no numbers, not zeros
             out.achieved_mean_m = out.achieved_p95_m = out.achieved_max_m = out.achieved_hausdorff_m = math.nan
         if "plan" not in out.stage_names or not out.joint_names:
@@ -254,6 +284,9 @@ class ImitationFeedback:
     progress: float
     detail: str
     stamp_s: float  # time.monotonic() when received
+    round: int = 0  # scan round (1 = the plan, open loop; 0 before motion)
+    max_rounds: int = 0
+    best_p95_m: float = math.nan  # lowest achieved p95 so far [m]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -344,7 +377,7 @@ class ImitationHandle:
     def _on_feedback(self, msg) -> None:
         f = msg.feedback
         fb = ImitationFeedback(f.stage, int(f.stage_index), int(f.stage_count), float(f.progress), f.detail,
-                               time.monotonic())
+                               time.monotonic(), int(f.round), int(f.max_rounds), float(f.best_p95_m))
         self.feedback = fb
         self.feedback_history.append(fb)
         if self._callback is not None:
@@ -512,18 +545,28 @@ class Mannequin:
         return PlanResult.from_msg(self._call("/plan", PlanImitation, req, timeout_s))
 
     def imitate(self, target=None, measurements: Mapping[str, float] | None = None, *, record: bool = False,
-                skip_scan: bool = False, tolerance_m: float = 0.0, wait: bool = True,
-                feedback_callback: Callable[[ImitationFeedback], None] | None = None,
+                skip_scan: bool = False, tolerance_m: float = 0.0, rounds: int = 0, p95_tolerance_m: float = 0.0,
+                wait: bool = True, feedback_callback: Callable[[ImitationFeedback], None] | None = None,
                 timeout_s: float | None = 600.0):
-        """Run /imitate. ``wait=True``: block and return an ImitationResult; else an ImitationHandle."""
+        """Run /imitate. ``wait=True``: block and return an ImitationResult; else an ImitationHandle.
+
+        ``tolerance_m``: accuracy asked of the predictor (0 = its default); ``rounds``: scan
+        rounds at most, the plan's (open loop) included (0 = the commander's ``loop.max_rounds``,
+        1 = open loop); ``p95_tolerance_m``: the closed loop stops once an achieved p95 is at or
+        below this (0 = ``loop.tolerance_m``)."""
         from mannequin_interfaces.action import ImitateBody
 
         path, names, values = _target_args(target, measurements, self._tmpdirs)
         if not (math.isfinite(tolerance_m) and tolerance_m >= 0):
             raise ValueError(f"tolerance_m must be >= 0, got {tolerance_m}")
+        if not (math.isfinite(p95_tolerance_m) and p95_tolerance_m >= 0):
+            raise ValueError(f"p95_tolerance_m must be >= 0, got {p95_tolerance_m}")
+        if int(rounds) != rounds or not 0 <= rounds <= 100:
+            raise ValueError(f"rounds must be an integer in 0..100 (0 = the commander's default), got {rounds}")
         client = self._action("/imitate", ImitateBody)
         goal = ImitateBody.Goal(target_path=path, measurement_names=names, measurement_values=values,
-                                tolerance_m=float(tolerance_m), record=bool(record), skip_scan=bool(skip_scan))
+                                tolerance_m=float(tolerance_m), record=bool(record), skip_scan=bool(skip_scan),
+                                max_rounds=int(rounds), p95_tolerance_m=float(p95_tolerance_m))
         holder: dict[str, ImitationHandle] = {}
         early: list = []
 

@@ -214,7 +214,8 @@ def _fit_customer_scan(args) -> tuple[str, dict]:
     except ValueError as exc:
         hint = {"millimetres": " (a scan in millimetres: --units mm)",
                 "too small": " (a scan in metres read as millimetres? --units m)"}
-        raise UsageError(f"fit-scan: {exc}" + next((h for k, h in hint.items() if k in str(exc)), "")) from None
+        extra = "" if "--units" in str(exc) else next((h for k, h in hint.items() if k in str(exc)), "")
+        raise UsageError(f"fit-scan: {exc}{extra}") from None
     path = args.fitted or os.path.join(tempfile.mkdtemp(prefix="mannequin_fit_"), "fitted.ply")
     fit.mesh().export(path)
     summary = {**fit.to_dict(), "fitted_path": os.path.abspath(path), "scan": os.path.abspath(args.scan)}
