@@ -217,3 +217,24 @@ def test_estop_calls_every_driver_stop(graph, commander):
     r = graph.wait_for(client.call_async(Trigger.Request()), 20)
     assert r.success, r.message
     assert {"/actuators/stop", "/platforms/stop", "/jamming/stop"} <= set(drivers.names())
+
+
+def test_a_body_outside_the_imitable_ranges_is_planned_with_a_warning(graph, commander, tmp_path):
+    # a fitted body (body-model topology, mannequin_base) with arms far bigger than this
+    # robot's range: planned all the same, and the answer names the measurement, by how much,
+    # against the ranges the checks use (this robot's derived ones), and which model
+    # predicted the error
+    from mannequin.geometry.body import BodyModel
+    from mannequin.planning.targets import Target, imitable_ranges, measure_target
+
+    body = BodyModel().body({"upperarm_circ": 1.0, "deltoid": 1.0, "muscle": 0.9})
+    path = tmp_path / "big_arms.ply"
+    body.export(path)
+    t = Target(np.asarray(body.vertices), np.asarray(body.faces), str(path))
+    expected = measure_target(t, imitable_ranges())
+    assert any(w.startswith("arm_circumference") and "above the imitable range" in w for w in expected), expected
+    client = wait_for_service(graph.node("plan_client"), PlanImitation, "/plan")
+    r = graph.wait_for(client.call_async(PlanImitation.Request(target_path=str(path))), 120)
+    assert r.success, r.message
+    assert "WARNING: outside this robot's imitable ranges" in r.message and all(w in r.message for w in expected)
+    assert f"error predicted by the planner's {commander.model().fidelity} model" in r.message

@@ -124,8 +124,9 @@ class ShapeCommander(Node):
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
         declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)")
         declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)")
-        for k, (lo, hi) in _table_i().items():
-            declare(f"imitable_ranges.{k}", [lo, hi], f"imitable range of {k} (Table I) [m or rad]")
+        for k, (lo, hi) in _ranges_default().items():
+            declare(f"imitable_ranges.{k}", [lo, hi], f"imitable range of {k} [m or rad] (default: this robot's, "
+                                                       "config/imitable_ranges.yaml; the paper's Table I without it)")
         declare("server_wait_s", 5.0, "wait for a server to appear [s]")
         declare("platforms_timeout_s", 30.0, "platform move timeout [s]")
         declare("actuators_timeout_s", 20.0, "actuator move timeout [s]")
@@ -230,7 +231,11 @@ class ShapeCommander(Node):
         if target_path:
             if names:
                 raise ValueError("give a target file or measurements, not both")
-            return load_target(os.path.expanduser(target_path))
+            from mannequin.planning.targets import measure_target
+
+            target = load_target(os.path.expanduser(target_path))
+            measure_target(target, self._ranges(), self.model().b)  # out of range: planned, with a warning
+            return target
         if not names:
             raise ValueError("no target: give target_path or measurement_names/measurement_values")
         if len(names) != len(values):
@@ -256,7 +261,9 @@ class ShapeCommander(Node):
             response.success, response.message = False, f"refused: {exc}"
             response.planning_time_s = time.perf_counter() - t
             return response
-        response.success, response.message = True, pl.message
+        response.success = True
+        response.message = (f"{pl.message}; error predicted by the planner's {pl.fidelity} model"
+                            + _range_warning(target))
         fill_plan(response, pl, "predicted")
         response.planning_time_s = time.perf_counter() - t
         return response
@@ -421,7 +428,14 @@ class ShapeCommander(Node):
             self._check_cancel(goal_handle, "plan")
             # -- predict: the graph's predictor cross-checks the plan (and shows it in RViz)
             begin("predict", f"planned p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm")
-            detail = self._predict_stage(plan_obj, target, goal_handle)
+            detail, checked = self._predict_stage(plan_obj, target, goal_handle)
+            if checked is not None:  # the graph's check of the plan is the planned error of the result
+                planned_by = checked[1]
+                for stat in ("mean", "p95", "max"):
+                    setattr(res, f"planned_{stat}_m", float(getattr(checked[0].stats, f"{stat}_m")))
+                res.planned_regions = region_msgs(checked[0])
+            else:
+                planned_by = f"the planner's {plan_obj.fidelity} model"
             feedback("predict", detail, 1.0)
             end("predict")
             # -- rounds: move, jam, settle, scan, evaluate; round 1 runs the plan (open loop),
@@ -496,8 +510,9 @@ class ShapeCommander(Node):
                 res.achieved_max_m, res.achieved_hausdorff_m = best.achieved_max_m, best.achieved_hausdorff_m
                 res.achieved_regions = list(best.achieved_regions)
             res.success = True
-            res.message = (f"imitated: planned p95 {res.planned_p95_m * 1e3:.2f} mm"
-                           + ("" if g.skip_scan else f", achieved p95 {res.achieved_p95_m * 1e3:.2f} mm"))
+            res.message = (f"imitated: planned p95 {res.planned_p95_m * 1e3:.2f} mm ({planned_by})"
+                           + ("" if g.skip_scan else f", achieved p95 {res.achieved_p95_m * 1e3:.2f} mm")
+                           + _range_warning(target))
             if len(res.rounds) > 1:
                 res.message += (f"; closed loop: {len(res.rounds)} rounds, achieved p95 "
                                 f"{res.rounds[0].achieved_p95_m * 1e3:.2f} mm open loop -> "
@@ -622,12 +637,14 @@ class ShapeCommander(Node):
         if self._estop.is_set():
             raise StageFailed(stage, "emergency stop")
 
-    def _predict_stage(self, plan_obj, target, goal_handle) -> str:
+    def _predict_stage(self, plan_obj, target, goal_handle) -> tuple:
         """Ask /deformation/predict for the planned commands (marker for RViz); a missing
-        service is reported, not fatal: the plan already carries the planner's prediction."""
+        service is reported, not fatal: the plan already carries the planner's prediction.
+        Returns ``(detail, checked)``: ``checked`` = (PredictedError of the graph predictor's
+        skin against the target, which model that was) or None."""
         c = self._srv["/deformation/predict"]
         if not c.wait_for_service(timeout_sec=min(1.0, float(self.p["server_wait_s"]))):
-            return "no /deformation/predict on the graph: using the planner's prediction"
+            return "no /deformation/predict on the graph: using the planner's prediction", None
         req = PredictDeformation.Request(
             joint_names=list(plan_obj.joint_names), joint_positions=[float(v) for v in plan_obj.joint_positions_m],
             bar_names=list(plan_obj.bar_names), bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
@@ -637,6 +654,7 @@ class ShapeCommander(Node):
         if not r.success:
             raise StageFailed("predict", f"/deformation/predict refused the plan: {r.message}")
         detail = f"graph predictor ({r.fidelity_used}, converged {r.converged})"
+        checked = None
         if r.skin.vertices and r.skin.triangles:
             from mannequin.client import mesh_from_msg
             from mannequin.planning import skin_error
@@ -644,12 +662,17 @@ class ShapeCommander(Node):
 
             v, _ = mesh_from_msg(r.skin)
             T = np.asarray(plan_obj.target_to_robot)  # the pose the target was planned in
-            e = skin_error(v, TargetSurface(target.vertices @ T[:3, :3].T + T[:3, 3], target.faces))
+            model = self.model()
+            region = model.region if model.region is not None and len(model.region) == len(v) else None
+            e = skin_error(v, TargetSurface(target.vertices @ T[:3, :3].T + T[:3, 3], target.faces), region)
+            checked = (e, f"checked by the graph's predictor at {r.fidelity_used}; the planner's "
+                          f"{plan_obj.fidelity} model predicted p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm")
+            e = e.stats
             detail += (f": skin -> target mean {e.mean_m * 1e3:.2f} mm, p95 {e.p95_m * 1e3:.2f} mm, "
                        f"max {e.max_m * 1e3:.2f} mm (planner {plan_obj.fidelity}: p95 "
                        f"{plan_obj.predicted.p95_m * 1e3:.2f} mm)")
         self.get_logger().info(f"predict stage: {detail}")
-        return detail
+        return detail, checked
 
 
 def _transform_matrix(tf) -> np.ndarray:
@@ -691,6 +714,19 @@ def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     return str(o)
+
+
+def _range_warning(target) -> str:
+    """``; WARNING: ...`` naming the measurements of a target outside the imitable ranges, or ''."""
+    w = getattr(target, "warnings", None)
+    return f"; WARNING: outside this robot's imitable ranges: {'; '.join(w)}" if w else ""
+
+
+def _ranges_default() -> dict:
+    """This robot's derived imitable ranges (config/imitable_ranges.yaml), Table I without them."""
+    from mannequin.planning.targets import TABLE_I_RANGES, derived_ranges
+
+    return derived_ranges() or TABLE_I_RANGES
 
 
 def _table_i() -> dict:
