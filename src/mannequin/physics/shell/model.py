@@ -306,6 +306,7 @@ class ShellModel:
             return g, None
         hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)
         # second-derivative terms of the betas: weight dW/dbeta_i of the half-hinge
+        self._blocks = (hm, hb)
         data = np.bincount(self._scatter, weights=np.concatenate([(psd_part(hm) if project else hm).ravel(),
                                                                  hb.ravel()]), minlength=self._nnz)
         if not project:
@@ -314,3 +315,10 @@ class ShellModel:
         k = self.pattern.copy()
         k.data = data
         return g, k
+
+    def projected_hessian_data(self):
+        """``gradient_hessian(y, project=True)``'s Hessian values (pattern order) at the y of the
+        last Hessian assembly, from its cached element blocks."""
+        hm, hb = self._blocks
+        return np.bincount(self._scatter, weights=np.concatenate([psd_part(hm).ravel(), hb.ravel()]),
+                           minlength=self._nnz)

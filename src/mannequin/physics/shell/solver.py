@@ -237,7 +237,7 @@ class ShellSolver:
             return -self._system.solve(k_data, gf, 0.0)
         except linsolve.NotPositiveDefinite:
             pass
-        k_data = self.model.gradient_hessian(x, project=True)[1].data
+        k_data = self.model.projected_hessian_data()
         levels = self.SHIFTS
         start = max(0, self._shift_level - 1)
         for lvl in range(start, len(levels)):

@@ -1,0 +1,284 @@
+"""Thin-shell predictor benchmark: the paper's square sample against an independent FEM
+reference, the Fig. 5d jamming experiment, the shoulder skin under refinement, speed.
+
+Writes into results/bench/ (or --out):
+
+* physics_validation_square.csv (model,mesh,dofs,d_mm,force_n,time_s) and .png (F-d):
+  the validation scene of issue 12 (nu = 0.45, skin 1 mm, patch 1.5 mm, no bars, the
+  patch's lower face lifted rigidly by d = 5..20 mm, in-plane held) at the shell's
+  fidelity levels (fem_pass: 5 Newton iterations from the Laplacian start; coupled:
+  converged on the default 5 mm mesh along the load path; reference: 1.25 mm, tight
+  tolerance), a refinement sweep of the converged shell (model ``shell``), and the
+  independent library solution (model ``independent``, from bench/data/square_independent.json,
+  written by bench/physics_square_independent.py);
+  physics_validation_profile.csv: the skin mid-surface height along y = 0 at 20 mm;
+* physics_fig5d.csv / .png: rod under the patch's centre, two orthogonal 60 x 20 mm bars:
+  no bar / bar x / bar y jammed, the largest differences between the three shapes and the
+  mirror error (bar-y shape turned by 90 degrees against the bar-x shape);
+* physics_refinement_skin.csv (command,mesh,hausdorff_to_finest_mm,...) and .png:
+  the converged shell on the coarse, standard and fine shoulder skin for the bench's skin
+  commands, and the error against time of every level and mesh (physics_levels_skin.csv/.png).
+
+``--sections validation,fig5d,skin`` runs a subset; ``--meshes coarse,standard`` leaves out
+the fine skin (minutes per command).  Times depend on the machine's load (2 shared cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mannequin.physics.shell.scenes import skin_scene, square_scene
+from mannequin.physics.shell.solver import ShellSolver
+from mannequin.plotting import pyplot, save
+
+NU_VALIDATION = 0.45
+LAMBDA_OVER_MU = 2 * NU_VALIDATION / (1 - 2 * NU_VALIDATION)
+D_MM = (5.0, 10.0, 15.0, 20.0)
+DEFAULT_H_M = 0.005
+REFERENCE_H_M = 0.00125
+SWEEP_H_M = (0.01, 0.005, 0.0025, 0.00125)
+JAM_PA = -40e3
+INDEPENDENT = Path(__file__).parent / "data" / "square_independent.json"
+
+
+def _write_csv(path, rows):
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _profile(scene, x, n=51):
+    """Height [m] of the surface along y = 0 at rest x = 0..50 mm (material points)."""
+    from scipy.interpolate import LinearNDInterpolator
+
+    rest = scene.nodes_m[: scene.n_surface, :2]
+    xs = np.linspace(0.0, 0.05 - 1e-9, n)
+    return xs, LinearNDInterpolator(rest, x[: scene.n_surface, 2])(np.c_[xs, np.zeros(n)])
+
+
+def validation(out):
+    rows, profiles = [], {}
+
+    def run(model, h, tol, budget=None, path=True):
+        sc = square_scene(h)
+        s = ShellSolver(sc, lambda_over_mu=LAMBDA_OVER_MU, newton_tol=tol, newton_max_iter=100)
+        state, q0 = s.model.rest_state, np.zeros(3)
+        for d in D_MM:
+            q = np.array([d * 1e-3, 0.0, 0.0])
+            t = time.perf_counter()
+            if budget is not None:
+                rep = s.solve(q, np.zeros(0), max_iter=budget)
+            else:
+                rep = s.solve(q, np.zeros(0), start=(q0, state) if path else None)
+            dt = time.perf_counter() - t
+            if budget is None:
+                state, q0 = rep.state, q
+            force = s.reaction_n(rep.state, np.zeros(0))[2]
+            rows.append({"model": model, "mesh": f"h{h * 1e3:g}mm", "dofs": len(s.free), "d_mm": d,
+                         "force_n": round(float(force), 5), "time_s": round(dt, 3)})
+            print(f"  {model:10s} h={h * 1e3:5.2f} mm d={d:4.1f} mm F={force:8.3f} N "
+                  f"{dt:6.2f} s {'ok' if rep.converged else 'NOT converged'}", flush=True)
+            if d == D_MM[-1] and budget is None:
+                profiles[(model, h)] = _profile(sc, rep.x)
+
+    run("fem_pass", DEFAULT_H_M, 1e-6, budget=5)
+    run("coupled", DEFAULT_H_M, 1e-6)
+    run("reference", REFERENCE_H_M, 1e-9)
+    for h in SWEEP_H_M:
+        run("shell", h, 1e-9)
+    ind = json.loads(INDEPENDENT.read_text()) if INDEPENDENT.exists() else None
+    if ind:
+        for d, f in zip(ind["d_mm"], ind["force_n"]):
+            rows.append({"model": "independent", "mesh": ind.get("mesh", "finest"), "dofs": ind.get("dofs", ""),
+                         "d_mm": float(d), "force_n": float(f), "time_s": ind.get("time_s", "")})
+    _write_csv(out / "physics_validation_square.csv", rows)
+    prof_rows = []
+    for (model, h), (xs, z) in profiles.items():
+        prof_rows += [{"model": model, "mesh": f"h{h * 1e3:g}mm", "x_mm": round(1e3 * a, 3), "z_mm": round(1e3 * b, 4)}
+                      for a, b in zip(xs, z)]
+    if ind and "profile_x_mm" in ind:
+        prof_rows += [{"model": "independent", "mesh": "finest", "x_mm": a, "z_mm": b}
+                      for a, b in zip(ind["profile_x_mm"], ind["profile_z_mm"])]
+    _write_csv(out / "physics_validation_profile.csv", prof_rows)
+    goals = []
+    if ind:
+        ref = dict(zip(map(float, ind["d_mm"]), map(float, ind["force_n"])))
+        for model, lim in (("coupled", 0.03), ("reference", 0.01)):
+            errs = [abs(r["force_n"] / ref[r["d_mm"]] - 1) for r in rows if r["model"] == model and r["d_mm"] >= 10]
+            goals.append(f"GOAL {model} within {lim:.0%} of independent at d >= 10 mm: max {max(errs):.2%} "
+                         f"-> {'met' if max(errs) <= lim else 'NOT met'}")
+        if "profile_x_mm" in ind:
+            xi, zi = np.asarray(ind["profile_x_mm"]), np.asarray(ind["profile_z_mm"])
+            for (model, h), (xs, z) in profiles.items():
+                if model in ("coupled", "reference"):
+                    dz = np.nanmax(np.abs(np.interp(xs * 1e3, xi, zi) - z * 1e3))
+                    goals.append(f"GOAL {model} centreline profile at 20 mm within 0.3 mm: {dz:.3f} mm "
+                                 f"-> {'met' if dz <= 0.3 else 'NOT met'}")
+    fig, ax = pyplot().subplots(1, 2, figsize=(11, 4.2))
+    for model in dict.fromkeys(r["model"] for r in rows):
+        for mesh in dict.fromkeys(r["mesh"] for r in rows if r["model"] == model):
+            sel = [r for r in rows if r["model"] == model and r["mesh"] == mesh]
+            ax[0].plot([r["d_mm"] for r in sel], [r["force_n"] for r in sel], "o-" if model != "shell" else ".--",
+                       label=f"{model} {mesh}", lw=2 if model == "independent" else 1)
+    ax[0].set(xlabel="lift d [mm]", ylabel="reaction force [N]", title="square sample: force against lift")
+    ax[0].legend(fontsize=7)
+    for (model, h), (xs, z) in profiles.items():
+        ax[1].plot(xs * 1e3, z * 1e3, label=f"{model} h{h * 1e3:g}mm")
+    if ind and "profile_x_mm" in ind:
+        ax[1].plot(ind["profile_x_mm"], ind["profile_z_mm"], "k--", lw=2, label="independent")
+    ax[1].set(xlabel="x [mm] (y = 0)", ylabel="skin height [mm]", title="centreline at d = 20 mm")
+    ax[1].legend(fontsize=7)
+    save(fig, out / "physics_validation_square.png")
+    return goals
+
+
+def fig5d(out, h=0.0025, d_mm=20.0):
+    from scipy.interpolate import LinearNDInterpolator
+
+    sc = square_scene(h, bars=True, rod_radius_m=0.01)
+    s = ShellSolver(sc, lambda_over_mu=LAMBDA_OVER_MU, newton_tol=1e-8)
+    q = np.array([d_mm * 1e-3, 0.0, 0.0])
+    shapes, times = {}, {}
+    for name, p in (("no bar", [0.0, 0.0]), ("bar x jammed", [JAM_PA, 0.0]), ("bar y jammed", [0.0, JAM_PA])):
+        t = time.perf_counter()
+        rep = s.solve(q, np.array(p))
+        times[name] = time.perf_counter() - t
+        shapes[name] = rep.x[: sc.n_surface]
+        print(f"  {name}: {rep.reason} ({times[name]:.1f} s)", flush=True)
+    rest = sc.nodes_m[: sc.n_surface, :2]
+    names = list(shapes)
+    rows = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            rows.append({"case_a": a, "case_b": b, "max_difference_mm":
+                         round(1e3 * float(np.linalg.norm(shapes[a] - shapes[b], axis=1).max()), 3)})
+    turned = LinearNDInterpolator(rest, shapes["bar y jammed"][:, 2])(rest[:, ::-1])
+    ok = np.isfinite(turned)
+    mirror = float(np.abs(turned[ok] - shapes["bar x jammed"][ok, 2]).max())
+    rows.append({"case_a": "bar x jammed", "case_b": "bar y jammed turned 90 deg", "max_difference_mm":
+                 round(1e3 * mirror, 3)})
+    _write_csv(out / "physics_fig5d.csv", rows)
+    fig, ax = pyplot().subplots(1, 3, figsize=(13, 4))
+    for a, name in zip(ax, names):
+        t = a.tricontourf(rest[:, 0] * 1e3, rest[:, 1] * 1e3, sc.faces, shapes[name][:, 2] * 1e3, levels=20)
+        a.set(title=name, xlabel="x [mm]", ylabel="y [mm]", aspect="equal")
+        fig.colorbar(t, ax=a, label="height [mm]")
+    save(fig, out / "physics_fig5d.png")
+    return [f"Fig. 5d: {r['case_a']} vs {r['case_b']}: {r['max_difference_mm']} mm" for r in rows]
+
+
+def _skin_cases(robot, n_random=2):
+    """The physics bench's skin commands: every stroke 5 mm beyond rest with the platforms out
+    20 mm (vented), and seeded random commands with alternate bars fully jammed."""
+    rest = np.asarray(robot.rest_positions, float)
+    lo, hi = np.asarray(robot.lower_limits, float), np.asarray(robot.upper_limits, float)
+    cases = [("skin_push", np.clip(rest + np.r_[np.full(27, 0.005), 0.02, 0.02], lo, hi),
+              np.zeros(len(robot.bars)))]
+    for seed in range(1, n_random + 1):
+        rng = np.random.default_rng(seed)
+        q = np.clip(np.r_[rng.uniform(0, 0.02, 27), rng.uniform(0, 0.04, 2)], lo, hi)
+        pr = np.array([-80e3 if i % 2 == seed % 2 else 0.0 for i in range(len(robot.bars))])
+        cases.append((f"skin_random_{seed}", q, pr))
+    return cases
+
+
+def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=2):
+    from mannequin.geometry.robot import load_robot
+    from mannequin.geometry.skin import build_skin
+    from mannequin.physics.predictor import surface_hausdorff_m
+
+    robot = load_robot()
+    cases = _skin_cases(robot, n_random)
+    results = {}
+    level_rows = []
+    for mesh in meshes:
+        sc = skin_scene(build_skin(mesh), robot)
+        s = ShellSolver(sc, newton_max_iter=150)
+        for name, q, pr in cases:
+            dq = q - np.asarray(robot.rest_positions, float)
+            t = time.perf_counter()
+            lap = s.laplacian_surface(dq)
+            t_lap = time.perf_counter() - t
+            t = time.perf_counter()
+            rep5 = s.solve(dq, pr, max_iter=5)
+            t5 = time.perf_counter() - t
+            t = time.perf_counter()
+            rep = s.solve(dq, pr)
+            dt = time.perf_counter() - t
+            results[(mesh, name)] = (sc, rep.x[: sc.n_surface], dt, rep)
+            for level, x, tt in (("laplacian", lap, t_lap), ("fem_pass", rep5.x[: sc.n_surface], t5),
+                                 ("coupled", rep.x[: sc.n_surface], dt)):
+                level_rows.append({"command": name, "mesh": mesh, "level": level, "x": x, "time_s": tt,
+                                   "scene": sc})
+            print(f"  {mesh:8s} {name:14s} {sc.dofs:6d} dofs: {rep.reason} ({dt:.1f} s)", flush=True)
+    finest = meshes[-1]
+    rows = []
+    for (mesh, name), (sc, x, dt, rep) in results.items():
+        scf, xf, _, _ = results[(finest, name)]
+        hd = surface_hausdorff_m(x, sc.faces, xf, scf.faces)
+        rows.append({"command": name, "mesh": mesh, "hausdorff_to_finest_mm": round(1e3 * hd, 3),
+                     "vertices": sc.n_surface, "dofs": sc.dofs, "time_s": round(dt, 2),
+                     "newton_iterations": rep.iterations, "converged": rep.converged})
+    _write_csv(out / "physics_refinement_skin.csv", rows)
+    lv = []
+    for r in level_rows:
+        scf, xf, _, _ = results[(finest, r["command"])]
+        hd = surface_hausdorff_m(r["x"], r["scene"].faces, xf, scf.faces)
+        lv.append({"command": r["command"], "mesh": r["mesh"], "level": r["level"],
+                   "hausdorff_to_finest_mm": round(1e3 * hd, 3), "time_s": round(r["time_s"], 3)})
+    _write_csv(out / "physics_levels_skin.csv", lv)
+    fig, ax = pyplot().subplots(figsize=(6.5, 4.5))
+    for level, marker in (("laplacian", "s"), ("fem_pass", "^"), ("coupled", "o")):
+        for mesh in meshes:
+            sel = [r for r in lv if r["level"] == level and r["mesh"] == mesh]
+            ax.scatter([r["time_s"] for r in sel], [r["hausdorff_to_finest_mm"] for r in sel], marker=marker,
+                       label=f"{level} {mesh}")
+    ax.set(xscale="log", xlabel="time per prediction [s]", ylabel=f"Hausdorff to converged {finest} [mm]",
+           title="shoulder skin: error against time")
+    ax.legend(fontsize=7)
+    save(fig, out / "physics_refinement_skin.png")
+    goals = []
+    if len(meshes) >= 3:
+        for mesh, lim in ((meshes[0], 2.0), (meshes[1], 1.0)):
+            worst = max(r["hausdorff_to_finest_mm"] for r in rows if r["mesh"] == mesh)
+            goals.append(f"GOAL {mesh} within {lim} mm of {finest}: max {worst:.2f} mm -> "
+                         f"{'met' if worst <= lim else 'NOT met'}")
+    return goals
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m bench.bench_shell")
+    ap.add_argument("--out", default="results/bench")
+    ap.add_argument("--sections", default="validation,fig5d,skin")
+    ap.add_argument("--meshes", default="coarse,standard,fine", help="skin resolutions, coarsest first")
+    ap.add_argument("--random-commands", type=int, default=2)
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sections = set(args.sections.split(","))
+    lines = []
+    if "validation" in sections:
+        print("square validation scene", flush=True)
+        lines += validation(out)
+    if "fig5d" in sections:
+        print("Fig. 5d experiment", flush=True)
+        lines += fig5d(out)
+    if "skin" in sections:
+        print("shoulder skin under refinement", flush=True)
+        lines += skin_refinement(out, tuple(args.meshes.split(",")), args.random_commands)
+    print(f"\nload average {os.getloadavg()[0]:.1f}")
+    for line in lines:
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
