@@ -42,8 +42,12 @@ NODE_NAME = "deformation_predictor"
 CONFIG_FILE = "deformation_predictor.yaml"
 
 _DESCRIPTIONS = {
-    "scene": "scene to predict on: square (paper's 100 mm sample) | shoulder_like (27-patch stand-in) "
-             "| skin (the robot's skin from geometry.skin and config/robot.yaml)",
+    "scene": "scene to predict on: square (paper's 100 mm sample) | shoulder_like (27-patch tet stand-in) "
+             "| skin (the robot's skin from geometry.skin and config/robot.yaml) | square_tet",
+    "model": "skin and square scenes: shell (thin-shell laminate on the skin's surface mesh) | tet (tetrahedra)",
+    "step_max_m": "shell continuation along the load path: largest joint change per load step [m]",
+    "jump_tol_m": "shell continuation: a vertex moving this far beyond the rods in one step is checked for a "
+                  "jump (snap-through, buckle) [m]",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",
@@ -62,7 +66,8 @@ _DESCRIPTIONS = {
     "newton_max_iter": "Newton iteration limit per solve",
     "sub_iterations": "Newton iterations per patch/skin sub-solve inside the coupling loop",
     "monolithic_load_steps": "load increments of the monolithic solve (halved where a step would invert)",
-    "fem_pass_newton_iterations": "fem_pass with coupled_method monolithic: Newton iterations of the pass",
+    "fem_pass_newton_iterations": "fem_pass: Newton iterations of the pass (shell; tet with coupled_method "
+                                  "monolithic)",
     "chord_below": "below this relative residual Newton reuses the last factorised stiffness (0: never)",
     "warm_start_max_m": "coupled (monolithic): start Newton from a cached converged state within this distance "
                         "in every joint, same bar pressures [m] (0: always from the Laplacian start or rest)",

@@ -1,30 +1,26 @@
 """Skin shape prediction with fidelity levels, cheapest first.
 
-Levels (``FIDELITIES``):
+On the shell model (``model: shell``, the skin and square scenes; ``shell/``):
 
 * ``laplacian``  Laplacian deformation only (§III.A), milliseconds, blind to
   jamming and to the skin's elasticity;
-* ``fem_pass``   Laplacian start + one FEM pass: with ``coupled_method`` =
-  ``partitioned`` one patch / skin round (§III.B-C); with ``monolithic``, the
-  first ``fem_pass_newton_iterations`` Newton iterations of the monolithic
-  solve (on the skin 5 of its 13-31 end 0.01-0.03 mm median and 2-8 mm at most
-  from its answer, as far from the reference as it is, in half the time; one
-  partitioned round neither converges nor gets closer than 27 mm);
-* ``coupled``    the patch / skin iteration until the surface changes by less
-  than ``coupling_tolerance_m`` between rounds (``coupled_method`` =
-  ``partitioned``, the paper's §III.B-C), or the glued layers solved as one
-  body by Newton on the standard mesh (``monolithic``: its converged limit,
-  usually several times faster; see the benchmark);
-* ``reference``  skin, patches and bars solved as one body (the converged
-  limit of the iteration) on the finest mesh with a tight Newton tolerance.
+* ``fem_pass``   Laplacian start + the first ``fem_pass_newton_iterations`` Newton
+  iterations of the shell solve;
+* ``coupled``    the shell solve converged on the standard mesh (skin bonded on
+  patches, bars as stiffeners: the glued layers are one laminate, so the paper's
+  skin/patch iteration has nothing left to iterate); from a cached converged state
+  within ``warm_start_max_m`` it continues along the load path from there;
+* ``reference``  the same on the finer reference mesh with a tight Newton tolerance.
+
+On the tetrahedral model (``model: tet``, and the ``shoulder_like`` stand-in) the
+levels mean what ``coupled.py`` says: one patch/skin pass or a few monolithic Newton
+iterations, the partitioned iteration or the monolithic solve, the reference mesh.
 
 A request names the accuracy it needs (Hausdorff to the reference [m]); the
 predictor uses the cheapest level whose calibrated error (``expected_error_m``,
 measured by ``calibrate`` / the benchmark and kept in config) meets it.  Cheapest
 is the least calibrated time (``expected_time_s``) when every such level has one,
-else the first in the order above: on the gap-strip skin one partitioned pass
-costs more than the converged monolithic solve, so the order alone would pay more
-for less.
+else the first in the order above.
 """
 
 from __future__ import annotations
@@ -425,13 +421,13 @@ class Predictor:
                           float(np.nanmax(disp)), jumps)
 
     def _warm_start(self, q, pressures):
-        """(start positions or None, note): the cached converged state nearest to joints q
-        (max |dq|, same bar pressures) if within ``warm_start_max_m``.
+        """(start or None, note): the cached converged state nearest to joints q (max |dq|,
+        same bar pressures) if within ``warm_start_max_m``: on the shell (q0, state) to
+        continue from along the load path, on the tet model the positions to start Newton.
 
-        Newton from a nearby equilibrium takes 3-6 iterations instead of 11-18 from rest
-        (skin, commands 0.5-5 mm apart).  The answer may then depend on the call history
-        where the skin has several equilibria (seen once: 4.5 mm apart after a 5 mm
-        change), which is why it is off by default and limited to small changes.
+        Where the skin has several equilibria the answer follows the robot's history (the
+        path it came along), as the robot does; 0 turns it off (answers independent of
+        the call history).
         """
         limit = float(self.params["warm_start_max_m"])
         best, dist = None, np.inf
