@@ -1,14 +1,15 @@
 # Imitable ranges of THIS robot, derived by `mannequin coverage --derive`
 # (mannequin.planning.coverage.derive_ranges): the skin predicted at the rest pose, at the joint
-# limits, with each region's actuators at their upper limit and at random corners of the joint box,
+# limits, with each region's actuators at their upper limit, at random corners of the joint box and
+# at random points inside it,
 # carried onto the average body and measured; a range is the smallest to the largest value measured.
 # The checks (measurement targets, the planner's out-of-range warning, coverage) use these ranges;
 # table_i is the paper's Table I (its robot), kept for comparison. Metres; shoulder_slope radians.
 # Regenerate after `mannequin design` or a change of the predictor.
 derived_by: mannequin coverage --derive
 fidelity: laplacian
-samples: 25
-measured: 25
+samples: 57
+measured: 57
 imitable_ranges:
   neck_circumference: [0.305819, 0.379735]
   chest_circumference: [0.765494, 1.151605]

@@ -95,9 +95,10 @@ def derive(args) -> Path:
     from mannequin.planning.targets import DERIVED_RANGES_FILE
 
     path = Path(args.ranges_out) if args.ranges_out else config_dir() / DERIVED_RANGES_FILE
-    print(f"coverage: deriving this robot's imitable ranges ({args.fidelity}, {args.corners} random corners) ...",
+    print(f"coverage: deriving this robot's imitable ranges ({args.fidelity}, {args.corners} random corners, "
+          f"{args.inside} points inside) ...",
           file=sys.stderr)
-    d = derive_ranges(fidelity=args.fidelity, corners=args.corners, seed=args.seed,
+    d = derive_ranges(fidelity=args.fidelity, corners=args.corners, inside=args.inside, seed=args.seed,
                       log=lambda s: print(f"coverage: {s}", file=sys.stderr))
     path.write_text(d.to_yaml())
     print(f"coverage: {d.measured} of {d.samples} predicted skins measured in {d.time_s:.0f} s; ranges written to "

@@ -546,6 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--fidelity", default="laplacian", choices=("laplacian", "fem_pass", "coupled"),
                     help="--derive: predictor level of the skins measured (default laplacian, the planner's)")
     sp.add_argument("--corners", type=int, default=16, help="--derive: random corners of the joint box")
+    sp.add_argument("--inside", type=int, default=32, help="--derive: random points inside the joint box")
     sp.add_argument("--ranges-out", metavar="FILE", help="--derive: write the ranges here instead of config/")
     sp.set_defaults(func=cmd_coverage)
 

@@ -231,10 +231,11 @@ class ShapeCommander(Node):
         if target_path:
             if names:
                 raise ValueError("give a target file or measurements, not both")
+            from mannequin.planning.coverage import rest_skin
             from mannequin.planning.targets import measure_target
 
             target = load_target(os.path.expanduser(target_path))
-            measure_target(target, self._ranges(), self.model().b)  # out of range: planned, with a warning
+            measure_target(target, self._ranges(), rest_skin(self.model()))  # out of range: planned, with a warning
             return target
         if not names:
             raise ValueError("no target: give target_path or measurement_names/measurement_values")

@@ -16,9 +16,9 @@ measured with ``mannequin.geometry.measure.measure_all`` (~0.5 s a body).
 Table I describes the paper's robot; this robot has its own rest skin, joint limits and
 patches, so its ranges are measured on it: the skin predicted by the robot model (the
 planner's, at ``laplacian`` by default: the level the planner refines its plans with, so
-the ranges are what the planner itself can reach) at the rest pose, at every joint's lower and upper
-limit, with each region's actuators (and the platforms) at their upper limit alone, and at
-seeded random corners of the joint box; each predicted skin is carried onto the average
+the ranges are what the planner itself can reach) at the rest pose, at every joint's lower
+and upper limit, with each region's actuators (and the platforms) at their upper limit
+alone, at seeded random corners of the joint box and at random points inside it; each predicted skin is carried onto the average
 body's mesh (:func:`skin_on_body`) and measured, and a dimension's range is the smallest to
 the largest value measured. The result is written to ``config/imitable_ranges.yaml``;
 :func:`mannequin.planning.targets.imitable_ranges` (the checks: measurement targets,
@@ -160,10 +160,29 @@ def skin_on_body(skin_rest: np.ndarray, skin_now: np.ndarray, skin_faces: np.nda
     return moved + (body_rest - c["points"])
 
 
+def rest_pose(model) -> np.ndarray:
+    """The robot's rest joint positions (config/robot.yaml) in ``model``'s joint order."""
+    from mannequin.geometry.robot import load_robot
+
+    robot = load_robot()
+    rest_of = dict(zip([a.name for a in robot.actuators] + [s.name for s in robot.steppers], robot.rest_positions))
+    return np.array([rest_of[n] for n in model.joint_names])
+
+
+def rest_skin(model) -> np.ndarray:
+    """The skin ``model`` predicts at the rest pose: the shape that is the average body (its
+    linear response's ``b`` is the skin at zero strokes, not at rest). Cached in ``model.meta``."""
+    if "rest_skin" not in model.meta:
+        model.meta["rest_skin"] = np.asarray(model.predict(rest_pose(model), np.zeros(len(model.bar_names))))
+    return model.meta["rest_skin"]
+
+
 def range_samples(lower: np.ndarray, upper: np.ndarray, groups: dict, rest: np.ndarray, corners: int,
-                  seed: int = 0) -> list[tuple[str, np.ndarray]]:
+                  seed: int = 0, inside: int = 0) -> list[tuple[str, np.ndarray]]:
     """Named joint vectors of :func:`derive_ranges`: rest, all lower, all upper, each group
-    alone at its upper limit (``groups``: name -> joint indices), ``corners`` random corners."""
+    alone at its upper limit (``groups``: name -> joint indices), ``corners`` random corners
+    and ``inside`` uniform random points of the joint box (a measurement is not monotonic in
+    the joints: its landmarks move, so its extremes need not lie at a corner)."""
     out = [("rest", np.clip(rest, lower, upper)), ("lower", lower.copy()), ("upper", upper.copy())]
     for name, idx in groups.items():
         q = lower.copy()
@@ -172,6 +191,8 @@ def range_samples(lower: np.ndarray, upper: np.ndarray, groups: dict, rest: np.n
     rng = np.random.default_rng(seed)
     for k in range(corners):
         out.append((f"corner {k}", np.where(rng.random(len(lower)) < 0.5, lower, upper)))
+    for k in range(inside):
+        out.append((f"inside {k}", lower + rng.random(len(lower)) * (upper - lower)))
     return out
 
 
@@ -194,7 +215,8 @@ class DerivedRanges:
 
         head = ("# Imitable ranges of THIS robot, derived by `mannequin coverage --derive`\n"
                 "# (mannequin.planning.coverage.derive_ranges): the skin predicted at the rest pose, at the joint\n"
-                "# limits, with each region's actuators at their upper limit and at random corners of the joint box,\n"
+                "# limits, with each region's actuators at their upper limit, at random corners of the joint box and\n"
+                "# at random points inside it,\n"
                 "# carried onto the average body and measured; a range is the smallest to the largest value measured.\n"
                 "# The checks (measurement targets, the planner's out-of-range warning, coverage) use these ranges;\n"
                 "# table_i is the paper's Table I (its robot), kept for comparison. Metres; shoulder_slope radians.\n"
@@ -208,7 +230,7 @@ class DerivedRanges:
         return head + yaml.safe_dump(doc, sort_keys=False, width=110, default_flow_style=None)
 
 
-def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16, seed: int = 0,
+def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16, inside: int = 32, seed: int = 0,
                   log=None) -> DerivedRanges:
     """This robot's imitable ranges (see the module docstring); ``model`` a ShapeModel of
     the shoulder skin (default: the planner's robot model at ``fidelity``)."""
@@ -228,15 +250,15 @@ def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16,
     for a in robot.actuators:
         groups.setdefault(a.region or "other", []).append(names.index(a.name))
     groups["platforms"] = [names.index(s.name) for s in robot.steppers]
-    rest_of = dict(zip([a.name for a in robot.actuators] + [s.name for s in robot.steppers], robot.rest_positions))
-    rest_q = np.array([rest_of[n] for n in names])
+    rest_q = rest_pose(model)
     body = average_body()
     body_rest, body_faces = np.asarray(body.vertices), np.asarray(body.faces)
     bars = np.zeros(len(model.bar_names))
-    skin_rest = model.predict(rest_q, bars)
+    skin_rest = rest_skin(model)
     values = {k: [] for k in DIMENSIONS}
     rest, notes, measured = {}, [], 0
-    samples = range_samples(np.asarray(model.lower_m), np.asarray(model.upper_m), groups, rest_q, corners, seed)
+    samples = range_samples(np.asarray(model.lower_m), np.asarray(model.upper_m), groups, rest_q, corners, seed,
+                            inside)
     for name, q in samples:
         x = skin_on_body(skin_rest, model.predict(q, bars), model.faces, body_rest)
         try:

@@ -168,8 +168,9 @@ def range_warnings(measurements: Mapping[str, float], ranges=None) -> list[str]:
 def measure_target(target: "Target", ranges=None, skin_rest_m=None) -> list[str]:
     """Measure a mesh target and return its out-of-range warnings; sets ``target.measured``
     and ``target.warnings``. A body mesh (e.g. from ``mannequin fit-scan``) is measured as it
-    is; a mesh in the robot skin's topology (``skin_rest_m``: the rest skin's vertices, same
-    count and order) is carried onto the average body first
+    is; a mesh in the robot skin's topology (``skin_rest_m``: the skin at the rest pose,
+    :func:`mannequin.planning.coverage.rest_skin`, same vertex count and order) is carried
+    onto the average body first
     (:func:`mannequin.planning.coverage.skin_on_body`), as the derived ranges were measured.
     A mesh that cannot be measured gets a warning saying so (the ranges were not checked)."""
     from mannequin.geometry.measure import measure_all
