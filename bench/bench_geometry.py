@@ -1,4 +1,4 @@
-"""Geometry benchmark: body generation, population sampling, measurements, skin building.
+"""Geometry benchmark: body generation, population sampling, measurements, fit-scan, skin building.
 
 Writes results/bench/geometry.csv (operation, size, seconds) and prints it.
 """
@@ -34,6 +34,22 @@ def main(out_dir: str = "results/bench") -> int:
     for m in meshes:
         measure_all(m)
     rows.append(("measure_all per body", 20, (time.perf_counter() - t) / 20))
+    # fit-scan of a coarse whole-body mesh export (geometry.fullbody around a population
+    # body, ~16k vertices, sampled on its faces at 2.5 mm): the whole of `mannequin fit-scan`
+    import tempfile
+
+    import trimesh
+
+    from mannequin.geometry.fit import fit_scan_file
+    from mannequin.geometry.fullbody import full_body
+
+    fv, ff = full_body(model.vertices(pop[3][1]), model.faces)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scan.ply"
+        trimesh.Trimesh(fv * 1000.0, ff, process=False).export(path)
+        r, t = _timed(fit_scan_file, path, units="mm")
+    rows.append((f"fit_scan_file, whole-body mesh in mm [{len(fv)} vertices, {r.scan['points']} points, region p95 "
+                 f"{r.region_residuals.p95_m * 1e3:.2f} mm]", 1, t))
     for res in SK.RESOLUTIONS:
         SK.build_skin.cache_clear()
         s, t = _timed(SK.build_skin, res)
