@@ -93,6 +93,10 @@ class ShellModel:
     the rest normal n_c that the mid-edge normal keeps there, so beta = n_c . (a - c).
     """
 
+    #: "exact": the full bending Hessian; "gauss_newton": its G^T K G part alone (no second
+    #: derivatives of the betas: about half the assembly, linear instead of quadratic convergence)
+    bending_hessian = "exact"
+
     def __init__(self, x_rest, faces, material: Material, hinge_faces=None):
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
@@ -291,7 +295,8 @@ class ShellModel:
         x = self.positions(y)
         gm, hm = membrane.gradient_hessian(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
                                            self._fibre_frame, m.fibre_k, hessian=hessian)
-        beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
+        exact = self.bending_hessian == "exact"
+        beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and exact and not project)
         delta = beta - self.beta_rest
         kd = np.einsum("fij,fj->fi", self.stiffness, delta)           # dW/dbeta (F, 3)
         # gradients of each face's betas in its 21 dofs
@@ -309,7 +314,7 @@ class ShellModel:
         self._blocks = (hm, hb)
         data = np.bincount(self._scatter, weights=np.concatenate([(psd_part(hm) if project else hm).ravel(),
                                                                  hb.ravel()]), minlength=self._nnz)
-        if not project:
+        if exact and not project:
             hc = kd.reshape(-1)[:, None, None] * hh
             data += np.bincount(self._scatter_hinge, weights=hc.ravel(), minlength=self._nnz)
         k = self.pattern.copy()

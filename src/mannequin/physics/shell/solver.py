@@ -6,11 +6,13 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   translates with its actuator, the rest follows by rotation-corrected Laplacian
   deformation (``laplacian.LaplacianDeformer``); rod vertices are then exactly at
   their targets.
-* Newton on the free vertices with the rod and clamped vertices held: exact Hessian
-  (``ShellModel``), CHOLMOD (``linsolve.SpdFactor``, pattern analysed once), a
-  Levenberg-Marquardt shift K + tau mean(diag K) I where the Hessian is indefinite
-  (compressed skin), and a backtracking line search on the energy (Armijo) that
-  never accepts a degenerate triangle or a folded hinge (energy +inf).
+* Newton on the free dofs (vertices and mid-edge angles) with the rod and clamped
+  vertices held: exact Hessian (``ShellModel``), sparse Cholesky (``linsolve.SpdFactor``,
+  pattern analysed once); where the exact Hessian is indefinite (compressed gap strips
+  far from equilibrium) ``PROJECTED_RUN`` iterations on the element-projected one, with
+  the smallest Levenberg-Marquardt shift K + tau mean(diag K) I that factorises, then
+  the exact one again; a backtracking line search on the energy (Armijo) that never
+  accepts a degenerate triangle or a folded hinge (energy +inf).
 * Continuation along the robot's load path (``solve(..., start=...)``): from a
   converged state at q0 to q in steps of at most ``step_max_m`` in every joint, each
   step predicted by the Laplacian's change and corrected by Newton.  A step in which
@@ -88,6 +90,8 @@ class ShellSolver:
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
+    #: after an indefinite exact Hessian, iterations on the projected one before trying it again
+    PROJECTED_RUN = 4
     #: a step whose motion beyond the rods exceeds jump_tol_m is halved; if the motion then
     #: shrinks by less than this factor (smooth paths halve it, a fold or a bifurcation does
     #: not: a jump of finite size, or motion ~ sqrt(step)), the step is a jump
@@ -198,8 +202,9 @@ class ShellSolver:
             return x, False, 0, float("inf"), "start has a degenerate triangle or a folded hinge"
         free = self.free
         residual = float("inf")
+        projected = 0          # iterations left on the projected Hessian before the exact one is tried again
         for it in range(max_iter + 1):
-            g, k = model.gradient_hessian(x)
+            g, k = model.gradient_hessian(x, project=projected > 0)
             scale = linsolve.norm(g) if f_ext is None else max(linsolve.norm(g), linsolve.norm(f_ext))
             if f_ext is not None:
                 g = g - f_ext
@@ -209,7 +214,14 @@ class ShellSolver:
                 return x, True, it, residual, f"converged in {it} Newton iterations"
             if it == max_iter:
                 break
-            dx = self._direction(x, k.data, gf)
+            if projected > 0:
+                dx = self._shifted(k.data, gf)
+                projected -= 1
+            else:
+                dx = self._direction(x, k.data, gf)
+                if dx is None:
+                    dx = self._shifted(model.projected_hessian_data(), gf)
+                    projected = self.PROJECTED_RUN
             slope = linsolve.dot(gf, dx)
             alpha, accepted = 1.0, False
             for _ in range(40):
@@ -231,13 +243,16 @@ class ShellSolver:
         return x, False, max_iter, residual, f"iteration limit {max_iter} (relative residual {residual:.2g})"
 
     def _direction(self, x, k_data, gf):
-        """Newton direction: the exact Hessian where it is positive definite on the free
-        dofs, else the element-projected one with the smallest working shift."""
+        """Newton direction with the exact Hessian, None where it is not positive definite
+        on the free dofs."""
         try:
             return -self._system.solve(k_data, gf, 0.0)
         except linsolve.NotPositiveDefinite:
-            pass
-        k_data = self.model.projected_hessian_data()
+            return None
+
+    def _shifted(self, k_data, gf):
+        """Direction with a positive semidefinite Hessian (the projected one) and the
+        smallest Levenberg-Marquardt shift that factorises."""
         levels = self.SHIFTS
         start = max(0, self._shift_level - 1)
         for lvl in range(start, len(levels)):
