@@ -43,7 +43,7 @@ LAMBDA_OVER_MU = 2 * NU_VALIDATION / (1 - 2 * NU_VALIDATION)
 D_MM = (5.0, 10.0, 15.0, 20.0)
 DEFAULT_H_M = 0.005
 REFERENCE_H_M = 0.00125
-SWEEP_H_M = (0.01, 0.005, 0.0025, 0.00125)
+SWEEP_H_M = (0.01, 0.005, 0.0025)  # and the reference at REFERENCE_H_M
 JAM_PA = -40e3
 INDEPENDENT = Path(__file__).parent / "data" / "square_independent.json"
 
@@ -94,6 +94,7 @@ def validation(out):
     run("reference", REFERENCE_H_M, 1e-9)
     for h in SWEEP_H_M:
         run("shell", h, 1e-9)
+    rows += [{**r, "model": "shell"} for r in rows if r["model"] == "reference"]
     ind = json.loads(INDEPENDENT.read_text()) if INDEPENDENT.exists() else None
     if ind:
         for d, f in zip(ind["d_mm"], ind["force_n"]):
