@@ -102,6 +102,8 @@ class SimulatedSkin:
         scene.meta = dict(base.scene.meta)
         params = dict(base.params)
         params["lambda_over_mu"] = float(params["lambda_over_mu"]) * self.perturbation.lambda_over_mu_scale
+        # the robot follows its own path: each shape continues from the last one it took
+        params["warm_start_max_m"] = 1.0
         # reference level on the perturbed scene itself (no separate finer mesh: the
         # simulated robot is one fixed body, and its cost must stay within a scan's time)
         self.predictor = Predictor(scene, None, params)

@@ -159,7 +159,7 @@ class Predictor:
         self.solver = self._make_solver(scene, p["newton_tol"], p["newton_max_iter"])
         # joint positions at which the scene's mesh is the rest shape (robot.rest_positions)
         self.joint_rest = np.asarray(scene.meta.get("joint_rest", np.zeros(scene.n_joints)), float)
-        self._warm = []  # (q (J,) [m], pressures (B,) [Pa], x (N, 3) [m]) of converged monolithic solves
+        self._warm = []  # (q (J,) [m], pressures (B,) [Pa], state, level) of converged solves
         self.expected_error_m = {"laplacian": float(p["expected_error_laplacian_m"]),
                                  "fem_pass": float(p["expected_error_fem_pass_m"]),
                                  "coupled": float(p["expected_error_coupled_m"]),
@@ -364,10 +364,10 @@ class Predictor:
                     raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
                 rep, warm = solver.solve(q, pr, max_iter=budget), ""
             else:
-                start, warm = self._warm_start(q, pr) if level == "coupled" else (None, "")
+                start, warm = self._warm_start(q, pr, level)
                 rep = solver.solve(q, pr, start=start)
-                if level == "coupled" and rep.converged:
-                    self._remember(q, pr, rep.state)
+                if rep.converged:
+                    self._remember(q, pr, rep.state, level)
             xs = rep.x[: solver.scene.n_surface]
             times, iters, residual, converged = rep.stage_times_s, rep.iterations, rep.residual, rep.converged
             if level == "fem_pass":
@@ -420,7 +420,7 @@ class Predictor:
                           int(iters), float(residual), bool(converged), reason, times,
                           float(np.nanmax(disp)), jumps)
 
-    def _warm_start(self, q, pressures):
+    def _warm_start(self, q, pressures, level="coupled"):
         """(start or None, note): the cached converged state nearest to joints q (max |dq|,
         same bar pressures) if within ``warm_start_max_m``: on the shell (q0, state) to
         continue from along the load path, on the tet model the positions to start Newton.
@@ -431,7 +431,9 @@ class Predictor:
         """
         limit = float(self.params["warm_start_max_m"])
         best, dist = None, np.inf
-        for q_c, p_c, x_c in self._warm if limit > 0 else ():
+        for q_c, p_c, x_c, lv in self._warm if limit > 0 else ():
+            if lv != level:
+                continue
             d = float(np.max(np.abs(q_c - q)))
             if d <= limit and d < dist and np.array_equal(p_c, pressures):
                 best, dist = ((q_c, x_c.copy()) if self.shell else x_c), d
@@ -445,10 +447,10 @@ class Predictor:
         """Drop the cached converged states: the next coupled prediction starts cold."""
         self._warm = []
 
-    def _remember(self, q, pressures, x):
+    def _remember(self, q, pressures, x, level="coupled"):
         keep = int(self.params["warm_start_cache"])
         if float(self.params["warm_start_max_m"]) > 0 and keep > 0:
-            self._warm = ([(q.copy(), pressures.copy(), x.copy())] + self._warm)[:keep]
+            self._warm = ([(q.copy(), pressures.copy(), x.copy(), level)] + self._warm)[:keep]
 
     def linear_response(self, q0=None):
         """Standard-mesh skin surface as x = b + A q, q the (J,) joint positions [m].
