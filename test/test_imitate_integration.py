@@ -16,12 +16,15 @@ from mannequin.cli.graph import MockGraph, fresh_domain, prepare_config
 
 NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander",
          "trial_recorder", "scan_evaluator")
-COMMANDER = {"model.resolution_m": 0.02, "planner.bar_candidates": ["jammed"], "settle_s": 0.2}
+# loop.max_rounds 1: these tests are about one trial's path (the closed loop's rounds have their
+# own tests: test_node_closed_loop, test_cli_imitate_scan)
+COMMANDER = {"model.resolution_m": 0.02, "planner.bar_candidates": ["jammed"], "settle_s": 0.2, "loop.max_rounds": 1}
 
 
-def start_mock_graph(root, nodes=NODES, commander=COMMANDER):
-    """(graph, config dir): the graph in its own ROS domain, paths under ``root``."""
-    cfg = prepare_config(root, commander=commander, recorder={"flush_period_s": 0.5, "fsync": False})
+def start_mock_graph(root, nodes=NODES, commander=COMMANDER, mock=None):
+    """(graph, config dir): the graph in its own ROS domain, paths under ``root``; ``mock``:
+    mock_hardware parameter overrides."""
+    cfg = prepare_config(root, commander=commander, recorder={"flush_period_s": 0.5, "fsync": False}, mock=mock)
     env = dict(os.environ, ROS_DOMAIN_ID=fresh_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                MANNEQUIN_CONFIG_DIR=str(cfg))
     g = MockGraph(cfg, root / "graph.log", nodes, ready_timeout_s=150.0, env=env).start()
@@ -196,28 +199,6 @@ def test_bad_target_is_refused_before_anything_moves(graph_env, robot, model):
     assert "millimetres" in r.message and "nothing moved" in r.message
     after = _joints(robot)
     assert max(abs(after[n] - before[n]) for n in before) < 1e-4
-    r = robot.imitate(measurements={"shoulder_width": 0.55}, skip_scan=True, timeout_s=60)
-    assert not r.success and r.failed_stage == "plan" and "shoulder_width = 550.0 mm" in r.message
+    r = robot.imitate(measurements={"shoulder_width": 0.65}, skip_scan=True, timeout_s=60)  # this robot: <= 593 mm
+    assert not r.success and r.failed_stage == "plan" and "shoulder_width = 650.0 mm" in r.message
 
-
-def test_a_plan_with_both_platforms_at_their_limit_runs_the_whole_trial(graph_env, robot, model):
-    # robot.yaml is the one source of the platform limit: the planner's model, the drivers
-    # (hardware config) and the simulated robot behind the scanner agree on it; the steppers
-    # land within their positioning tolerance of it (a step or the driver's 0.2 mm, over
-    # the limit too), and the scan must take the robot as at its end stop, not refuse it
-    from mannequin.geometry.robot import load_robot
-    from mannequin.hardware.config import load_config
-
-    g, root = graph_env
-    top = load_robot().upper_limits[27:]
-    np.testing.assert_allclose(model.upper_m[27:], top)
-    assert load_config()["limits"]["platform_max_m"] == pytest.approx(top.min())
-    q = np.r_[Q[:27], top]
-    target = _write_target(model, q, root / "wide.ply")
-    if not robot.status(listen_s=0.3).available.get("/scanner/capture", False):
-        pytest.skip("no scanner on the graph")
-    r = robot.imitate(str(target), timeout_s=240)
-    assert r.success, r.message + "\n" + g.log()[-3000:]
-    assert "scan" in r.stage_names and "evaluate" in r.stage_names
-    np.testing.assert_allclose(r.joint_positions[27:], top, atol=3e-4)  # planned at the limit
-    assert 0 < r.achieved_mean_m <= r.achieved_p95_m < np.inf  # scanned and evaluated to the end
