@@ -10,8 +10,8 @@ import pytest
 from mannequin.physics.predictor import Predictor
 from dataclasses import replace
 
-from mannequin.planning import (LsqOptions, ShapeModel, from_predictor, per_patch_commands, plan, plan_lsq,
-                                plan_per_patch, polish, skin_error, target_from_mesh)
+from mannequin.planning import (LsqOptions, ShapeModel, bar_patches, from_predictor, per_patch_commands, plan,
+                                plan_lsq, plan_per_patch, polish, skin_error, target_from_mesh)
 from mannequin.planning.planner import _Correspondences
 from mannequin.geometry.skin import vertex_normals
 from mannequin.registration.metrics import TargetSurface
@@ -40,6 +40,7 @@ def test_model_matches_the_predictor_layout(model):
     assert model.n_joints == 29 and model.joint_names[0] == "patch_01" and model.joint_names[-1] == "platform_right"
     np.testing.assert_allclose(model.lower_m, [0.0] * 27 + [0.0] * 2)
     np.testing.assert_allclose(model.upper_m, [0.020] * 27 + [0.070] * 2)
+    assert bar_patches(model).tolist() == list(range(27))  # one bar per patch, from the scene's cells
     # the linear response is exact for the plain Laplacian: b + A q matches a finite difference
     q = _q(model, 0)
     pred = model.meta["predictor"]
@@ -70,10 +71,11 @@ def test_refinement_corrects_the_linearisation_error(model):
     coarse = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0, align_rounds=0))
     fine = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0))
     assert coarse.predicted.p95_m > 5 * fine.predicted.p95_m
-    # 3 refine predictions + the per-patch seed; the polish adds its trials (none without a refine)
-    assert coarse.predictions == 1 + 1 and "0 polish steps" in coarse.message
-    assert plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0,
-                                              polish_steps=0)).predictions == 3 + 1
+    # 3 refine predictions + the per-patch seed; the polish and the per-bar search add their
+    # trials (none without a refine)
+    assert coarse.predictions == 1 + 1 and "0 polish steps" in coarse.message and coarse.bar_search == {}
+    assert plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0, polish_steps=0,
+                                              bar_search="uniform")).predictions == 3 + 1
     assert fine.predictions >= 3 + 1
 
 

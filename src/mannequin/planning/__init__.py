@@ -9,6 +9,7 @@ _EXPORTS = {
     "ShapeModel": "model", "from_predictor": "model", "robot_model": "model",
     "LsqOptions": "planner", "Plan": "planner", "PredictedError": "planner", "per_patch_commands": "planner",
     "plan": "planner", "plan_lsq": "planner", "plan_per_patch": "planner", "polish": "planner", "skin_error": "planner",
+    "search_bars": "planner", "bar_patches": "planner",
     "TABLE_I_RANGES": "targets", "Target": "targets", "body_from_measurements": "targets",
     "check_measurements": "targets", "check_near_robot": "targets", "imitable_ranges": "targets",
     "load_target": "targets", "target_from_mesh": "targets",

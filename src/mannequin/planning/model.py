@@ -48,6 +48,7 @@ class ShapeModel:
     push_dir: np.ndarray | None = None  # (27, 3) unit push directions
     platform_of_actuator: np.ndarray | None = None  # (27,) 0 left, 1 right, -1 fixed (neck)
     platform_dir: np.ndarray | None = None  # (2, 3) unit directions of positive platform motion
+    bar_patch: np.ndarray | None = None  # (B,) patch index of each bar, -1 = none (None: from the bar names)
     name: str = "robot"
     meta: dict = field(default_factory=dict)
 
@@ -116,6 +117,29 @@ def _surface_regions(scene) -> np.ndarray | None:
     return None
 
 
+def _bar_patches(scene) -> np.ndarray | None:
+    """Patch index of every bar of a physics scene: the patch of most of the cells (shell faces,
+    or tets) the bar covers, -1 for a bar on none; None when the scene does not say."""
+    pairs = [("bar_of_face", "face_patch"), ("bar_of_face2", "face_patch"),
+             ("bar_of_tet", "patch_of_tet"), ("bar_of_tet2", "patch_of_tet")]
+    nb = len(getattr(scene, "bar_names", ()) or ())
+    votes = np.zeros((nb, int(getattr(scene, "n_actuators", 0)) + 1))
+    found = False
+    for bar_key, patch_key in pairs:
+        bar, patch = getattr(scene, bar_key, None), getattr(scene, patch_key, None)
+        if bar is None or patch is None or len(bar) != len(patch):
+            continue
+        bar, patch = np.asarray(bar, int), np.asarray(patch, int)
+        ok = (bar >= 0) & (patch >= 0) & (patch < votes.shape[1] - 1)
+        np.add.at(votes, (bar[ok], patch[ok]), 1.0)
+        found = True
+    if not found or nb == 0:
+        return None
+    out = np.argmax(votes, axis=1)
+    out[votes.max(axis=1) == 0] = -1
+    return out
+
+
 def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
     """ShapeModel of a ``mannequin.physics.predictor.Predictor`` (its standard mesh).
 
@@ -146,7 +170,7 @@ def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
         fidelity=fidelity, pressure_min_pa=float(p["pressure_min_pa"]), pressure_max_pa=float(p["pressure_max_pa"]),
         region=_surface_regions(sc), patch_of_vertex=np.asarray(sc.surface_patch),
         push_dir=np.asarray(sc.push_dir), platform_of_actuator=np.asarray(sc.platform),
-        platform_dir=np.asarray(sc.platform_dir), name=getattr(sc, "name", "robot"),
+        platform_dir=np.asarray(sc.platform_dir), bar_patch=_bar_patches(sc), name=getattr(sc, "name", "robot"),
         meta={"predictor": predictor},
     )
 

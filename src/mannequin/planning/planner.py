@@ -37,6 +37,23 @@ summarised as mean, 95th percentile, max, and the same per body region.
    the mean square, not the p95: the L_p fits and the acceptance test on the very metric the plan reports make the plan no
    worse than any candidate and, where a descent step exists, strictly better.
 
+Per-bar jamming (``bar_search`` 'greedy', the default; 'uniform' stops at step 4): from the
+polished all-vented plan, :func:`search_bars` jams bars one at a time. Each round ranks the
+patches by their residual (p95 or mean skin -> target distance over the patch's vertices,
+``bar_search_rank``), takes the ``bar_search_patches`` worst ones that still have untried
+bars, and scores each of their bars by the predicted p95 of the plan with that bar jammed
+(at ``bar_search_pressure_pa``), re-solved ``bar_search_resolve`` times by the defect
+correction of step 3 (target pose fixed). The same re-solve without a new bar (the
+"control") is scored too, so a bar is credited only with what jamming adds beyond moving the
+joints again (the control's joints are not adopted: a plan without a kept bar stays the
+polished all-vented one). The best bar is kept if it lowers the predicted p95 below both the current plan
+and the control by more than ``bar_search_min_gain_m``. A bar that did not may be tried
+again in a later round (the p95 is not additive: a bar whose patch is outside the worst 5%
+buys nothing until the worse patches are fixed). Rounds repeat while a bar is kept and ``bar_search_budget`` predictions remain; the
+result is polished again (step 4) when a bar was jammed. A uniform configuration other than
+all vented in ``bar_candidates`` (e.g. all jammed) still replaces the result if it predicts
+lower. The plan lists each kept bar with the p95 before and after it (``bar_steps``).
+
 Target pose: after a first solve the target is moved rigidly onto the planned skin (ICP)
 and the joints are solved again, ``align_rounds`` times: a garment fits a shape, the scan is
 registered to the target anyway, so only the shape difference is the robot's job. The plan
@@ -52,6 +69,7 @@ Bars are vented. Clipped to the limits.
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -130,6 +148,16 @@ class Plan:
     message: str = ""
     candidates: list = field(default_factory=list)  # (label, p95_m) of the bar configurations tried
     target_to_robot: np.ndarray = field(default_factory=lambda: np.eye(4))  # 4x4 pose the target was planned in
+    # per-bar search, one dict per kept bar in the order kept: bar, patch (index), pressure_pa,
+    # p95_before_m (the plan before it), p95_resolved_m (joints re-solved, no new bar),
+    # p95_after_m (with the bar jammed and the joints re-solved), gain_m = min(before, resolved) - after
+    bar_steps: list = field(default_factory=list)
+    bar_search: dict = field(default_factory=dict)  # the search's summary (see search_bars); {} when not run
+
+    @property
+    def bars_jammed(self) -> list:
+        """Names of the bars the plan puts under vacuum (pressure below 0 Pa)."""
+        return [n for n, p in zip(self.bar_names, np.asarray(self.bar_pressure_pa, float)) if p < 0.0]
 
     def to_dict(self) -> dict:
         return {
@@ -141,6 +169,8 @@ class Plan:
             "planning_time_s": self.planning_time_s, "stage_times_s": dict(self.stage_times_s),
             "predictions": self.predictions, "candidates": list(self.candidates),
             "target_to_robot": np.asarray(self.target_to_robot).tolist(),
+            "bars_jammed": self.bars_jammed, "bar_steps": [dict(b) for b in self.bar_steps],
+            "bar_search": dict(self.bar_search),
         }
 
 
@@ -165,6 +195,13 @@ class LsqOptions:
     polish_fractions: tuple = (1.0, 0.5, 0.25, 0.1)  # fractions of each solved step tried (a cheap line search)
     polish_coordinate_steps_m: tuple = (1e-3, 3e-4)  # one-joint moves tried once where no Gauss-Newton step helps
     polish_min_drop_m: float = 1e-8  # a p95 drop smaller than this is rounding, not an improvement
+    bar_search: str = "greedy"  # greedy: per-bar jamming from the all-vented plan | uniform: bar_candidates only
+    bar_search_patches: int = 3  # worst patches (by residual) whose bars are tried in a round
+    bar_search_budget: int = 40  # predictions the per-bar search may use in all (a round: 2 per bar + 1 control)
+    bar_search_min_gain_m: float = 2e-4  # a bar is kept only if it lowers the predicted p95 by more than this [m]
+    bar_search_pressure_pa: float = -80000.0  # gauge pressure of a jammed bar [Pa] (clipped to the model's range)
+    bar_search_resolve: int = 1  # defect-corrected joint re-solves per candidate (0: re-predicted at the same joints)
+    bar_search_rank: str = "p95"  # residual of a patch that ranks it: p95 | mean of its vertices' distances
 
 
 def _face_normals(v, f) -> np.ndarray:
@@ -342,6 +379,179 @@ def polish(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: L
     return q, x, err, n, accepted
 
 
+BAR_SEARCHES = ("greedy", "uniform")
+_BAR_PATCH = re.compile(r"^patch_(\d+)_")
+
+
+def bar_patches(model: ShapeModel) -> np.ndarray:
+    """Patch index (as in ``ShapeModel.patch_of_vertex``) of every bar, -1 when unknown.
+
+    ``ShapeModel.bar_patch`` when the model has it (from the physics scene), else by name: a bar
+    ``patch_NN_x`` belongs to the patch of joint ``patch_NN`` (its index in ``joint_names``:
+    patches and actuators share their numbering), else to patch NN - 1."""
+    if model.bar_patch is not None:
+        return np.asarray(model.bar_patch, int).reshape(len(model.bar_names))
+    joints = {n: i for i, n in enumerate(model.joint_names)}
+    out = np.full(len(model.bar_names), -1, int)
+    for k, name in enumerate(model.bar_names):
+        m = _BAR_PATCH.match(str(name))
+        if m:
+            out[k] = joints.get(f"patch_{m.group(1)}", int(m.group(1)) - 1)
+    return out
+
+
+def patch_residuals(model: ShapeModel, distance_m, rank: str = "p95") -> np.ndarray:
+    """Residual [m] of every patch (p95 or mean of its vertices' skin -> target distances
+    ``distance_m`` (n,)); NaN for a patch without vertices. Length: highest patch index + 1."""
+    if rank not in ("p95", "mean"):
+        raise ValueError(f"unknown bar_search_rank {rank!r}: expected 'p95' or 'mean'")
+    patch = np.asarray(model.patch_of_vertex)
+    d = np.asarray(distance_m, float)
+    out = np.full(int(max(patch.max(initial=-1), bar_patches(model).max(initial=-1))) + 1, np.nan)
+    for k in range(len(out)):
+        sel = patch == k
+        if sel.any():
+            out[k] = float(np.percentile(d[sel], 95) if rank == "p95" else d[sel].mean())
+    return out
+
+
+@dataclass
+class BarSearch:
+    """Result of :func:`search_bars`: the plan it ends at and what it spent."""
+
+    q: np.ndarray  # (J,) [m]
+    pressure_pa: np.ndarray  # (B,) [Pa]
+    skin_m: np.ndarray  # (n, 3) [m] prediction at (q, pressure_pa)
+    error: PredictedError
+    predictions: int
+    steps: list  # Plan.bar_steps
+    summary: dict  # Plan.bar_search
+
+
+def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: LsqOptions | None = None,
+                x=None, err: PredictedError | None = None) -> BarSearch:
+    """Greedy per-bar jamming from joints q (J,) [m] and bar pressures (B,) [Pa] (usually all
+    vented) against the target surface of ``corr`` (its pose fixed); see the module docstring.
+
+    A candidate costs 1 + ``bar_search_resolve`` predictions (the bar jammed at q, then each
+    re-solve), the control of a round ``bar_search_resolve``. ``x``, ``err``: the prediction at
+    (q, pressure_pa) and its error, when known. The summary (``BarSearch.summary``) holds
+    p95_start_m / p95_end_m [m], predictions, rounds, the stop reason and every candidate tried
+    (bar, patch, round, p95_m)."""
+    from dataclasses import replace
+
+    o = options or LsqOptions()
+    if model.predict is None:
+        raise ValueError("search_bars needs a predictor (ShapeModel.predict)")
+    if model.patch_of_vertex is None:
+        raise ValueError("search_bars needs the skin's patch labels (ShapeModel.patch_of_vertex)")
+    q = model.clip(q)
+    p = model.check_pressures(pressure_pa).copy()
+    jam = float(np.clip(o.bar_search_pressure_pa, model.pressure_min_pa, model.pressure_max_pa))
+    if jam >= 0.0:
+        raise ValueError(f"bar_search_pressure_pa {o.bar_search_pressure_pa} Pa jams nothing: give a vacuum (< 0)")
+    n = 0
+    if x is None:
+        x = model.predict(q, p)
+        n += 1
+    if err is None:
+        err = skin_error(x, corr.surface, model.region)
+    budget = max(0, int(o.bar_search_budget))
+    resolve = max(0, int(o.bar_search_resolve))
+    min_gain = float(o.bar_search_min_gain_m)
+    solve_o = replace(o, power=2.0)
+    bar_patch = bar_patches(model)
+    steps, tried = [], []
+    start_p95 = err.p95_m
+    rounds, stop, any_change = 0, "", False
+
+    def score(p_c, q0, x0=None):
+        """(err, q, x) of the lowest p95 for pressures p_c from joints q0: predicted at q0
+        (unless x0, the prediction there, is given; then q0 itself is not a result), then
+        re-solved ``resolve`` times by defect correction. None if nothing was predicted."""
+        nonlocal n, any_change
+        if x0 is None:
+            x0 = model.predict(q0, p_c)
+            n += 1
+            any_change = any_change or not np.array_equal(x0, x)
+            best = (skin_error(x0, corr.surface, model.region), q0, x0)
+        else:
+            best = None
+        q_k, x_k = q0, x0
+        for _ in range(resolve):
+            q_n, _ = solve_linear(model, corr, defect_m=x_k - model.linear(q_k), q_init=q_k, options=solve_o)
+            if np.max(np.abs(q_n - q_k)) < o.step_tol_m:
+                break
+            x_n = model.predict(q_n, p_c)
+            n += 1
+            e_n = skin_error(x_n, corr.surface, model.region)
+            if best is None or e_n.p95_m < best[0].p95_m:
+                best = (e_n, q_n, x_n)
+            q_k, x_k = q_n, x_n
+        return best
+
+    while True:
+        free = [b for b in range(len(p)) if p[b] > jam and bar_patch[b] >= 0]
+        if not free:
+            stop = "every bar jammed" if np.any(bar_patch >= 0) else "no bar belongs to a known patch"
+            break
+        res = patch_residuals(model, err.distance_m, o.bar_search_rank)
+        with_bars = sorted({int(bar_patch[b]) for b in free if np.isfinite(res[bar_patch[b]])},
+                           key=lambda k: -res[k])
+        worst = with_bars[:max(1, int(o.bar_search_patches))]
+        cands = [b for k in worst for b in free if bar_patch[b] == k]
+        cost = 1 + resolve
+        if budget - n < cost:
+            stop = f"prediction budget ({budget}) used"
+            break
+        rounds += 1
+        control = score(p, q, x) if resolve > 0 and budget - n >= resolve + cost else None
+        ref_p95 = err.p95_m if control is None else min(err.p95_m, control[0].p95_m)
+        resolved_p95 = err.p95_m if control is None else control[0].p95_m
+        best = None
+        cut = False
+        for b in cands:
+            if budget - n < cost:
+                cut = True
+                break
+            p_c = p.copy()
+            p_c[b] = jam
+            e_c, q_c, x_c = score(p_c, q)
+            tried.append({"bar": str(model.bar_names[b]), "patch": int(bar_patch[b]), "round": rounds,
+                          "p95_m": float(e_c.p95_m)})
+            if ref_p95 - e_c.p95_m > min_gain and (best is None or e_c.p95_m < best[1].p95_m):
+                best = (b, e_c, q_c, x_c)
+        if best is None and cut:
+            stop = f"prediction budget ({budget}) used"
+            break
+        if best is None:
+            stop = (f"no bar of the {len(worst)} worst patches lowers the p95 by more than {min_gain * 1e3:.2g} mm"
+                    if any_change or not tried else f"jamming does not change the {model.fidelity} prediction")
+            break
+        b, e_c, q_c, x_c = best
+        steps.append({"bar": str(model.bar_names[b]), "patch": int(bar_patch[b]), "pressure_pa": jam,
+                      "p95_before_m": float(err.p95_m),
+                      "p95_resolved_m": float(resolved_p95),
+                      "p95_after_m": float(e_c.p95_m), "gain_m": float(ref_p95 - e_c.p95_m)})
+        p[b] = jam
+        q, x, err = q_c, x_c, e_c
+    summary = {"mode": "greedy", "p95_start_m": float(start_p95), "p95_end_m": float(err.p95_m),
+               "predictions": n, "budget": budget, "rounds": rounds, "stop": stop,
+               "patches_per_round": int(o.bar_search_patches), "min_gain_m": min_gain, "tried": tried}
+    return BarSearch(q, p, x, err, n, steps, summary)
+
+
+def bar_search_note(steps: list, summary: dict) -> str:
+    """One line for a plan's message: the bars kept and what each bought [mm]."""
+    if not summary:
+        return ""
+    kept = ", ".join(f"{s['bar']} (p95 {s['p95_before_m'] * 1e3:.2f} -> {s['p95_after_m'] * 1e3:.2f} mm)"
+                     for s in steps)
+    head = f"per-bar search jammed {len(steps)} bar{'s' if len(steps) != 1 else ''}"
+    return (f"{head}{': ' + kept if kept else ''} ({summary['predictions']} predictions, "
+            f"{summary['rounds']} round{'s' if summary['rounds'] != 1 else ''}; {summary['stop']})")
+
+
 def _uniform_bars(model: ShapeModel, label: str) -> np.ndarray:
     nb = len(model.bar_names)
     if label == "vented":
@@ -377,7 +587,10 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         return Plan("lsq", list(model.joint_names), q_lin, list(model.bar_names), np.zeros(len(model.bar_names)),
                     lin_err, "linear", model.linear(q_lin), model.faces, lin_err, time.perf_counter() - t0, times,
                     0, f"linear model only ({iters} ICP iterations): no predictor to refine with", [], T)
+    if o.bar_search not in BAR_SEARCHES:
+        raise ValueError(f"unknown bar_search {o.bar_search!r}: expected one of {BAR_SEARCHES}")
     best = None
+    by_label = {}  # label -> best state (err, q, x, T, corr, p, description) of that bar configuration
     predictions = 0
     candidates = []
     t = time.perf_counter()
@@ -400,8 +613,7 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
             defect = x - model.linear(q) if r < o.refine_iterations else None
             q, _ = solve_linear(model, corr, defect_m=defect, q_init=q, options=o)
         candidates.append((label, float(cand_best[0].p95_m)))
-        if best is None or cand_best[0].p95_m < best[0].p95_m:
-            best = (*cand_best, p, label)
+        state = (*cand_best, p, label)
         if o.per_patch_candidate and model.patch_of_vertex is not None and model.push_dir is not None:
             tg_pp, T_pp = align_target(target, model.b, o.align_iterations) if o.align_rounds else (target, np.eye(4))
             q_pp = per_patch_commands(model, tg_pp)
@@ -410,21 +622,63 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
             corr_pp = _Correspondences(tg_pp)
             err = skin_error(x, corr_pp.surface, model.region)
             candidates.append((f"{label}, per-patch seed", float(err.p95_m)))
-            if err.p95_m < best[0].p95_m:
-                best = (err, q_pp, x, T_pp, corr_pp, p, f"{label} (the per-patch plan predicted lower: kept)")
+            if err.p95_m < state[0].p95_m:
+                state = (err, q_pp, x, T_pp, corr_pp, p, f"{label} (the per-patch plan predicted lower: kept)")
+        by_label[label] = state
+        if best is None or state[0].p95_m < best[0].p95_m:
+            best = state
     times["refine"] = time.perf_counter() - t
-    err, q, x, T, corr, p, label = best
     t = time.perf_counter()
     steps = 0
-    if o.refine_iterations > 0:  # refine_iterations = 0: no predictor refine at all, so no polish either
-        q, x, err, n_pol, steps = polish(model, q, p, corr, o, x=x, err=err)
+    bar_steps, bar_summary, note = [], {}, ""
+    search = o.bar_search == "greedy" and o.refine_iterations > 0 and "vented" in by_label
+    if o.bar_search == "greedy" and o.refine_iterations > 0 and not search:
+        note = "; per-bar search not run: it starts from all vented, which bar_candidates does not include"
+
+    def polished(state):
+        nonlocal predictions, steps
+        err, q, x, T, corr, p, label = state
+        q, x, err, n_pol, k = polish(model, q, p, corr, o, x=x, err=err)
         predictions += n_pol
-    times["polish"] = time.perf_counter() - t
+        steps += k
+        return (err, q, x, T, corr, p, label)
+
+    if search:
+        # the polished all-vented plan, then bars jammed one at a time, then polished again
+        err, q, x, T, corr, p, label = polished(by_label["vented"])
+        times["polish"] = time.perf_counter() - t
+        t = time.perf_counter()
+        found = search_bars(model, q, p, corr, o, x=x, err=err)
+        times["bar_search"] = time.perf_counter() - t
+        t = time.perf_counter()
+        predictions += found.predictions
+        bar_steps, bar_summary = found.steps, found.summary
+        state = (found.error, found.q, found.skin_m, T, corr, found.pressure_pa,
+                 f"{label}, then per bar" if found.steps else label)
+        if found.steps:
+            state = polished(state)
+            bar_summary["p95_polished_m"] = float(state[0].p95_m)
+        note = "; " + bar_search_note(bar_steps, bar_summary)
+        others = [v for k, v in by_label.items() if k != "vented"]
+        other = min(others, key=lambda v: v[0].p95_m) if others else None
+        if other is not None and other[0].p95_m < state[0].p95_m:
+            other = polished(other)
+            if other[0].p95_m < state[0].p95_m:
+                note += f"; uniform {other[6]} predicted lower than the per-bar plan: kept"
+                state, bar_steps = other, []
+        err, q, x, T, corr, p, label = state
+        times["polish"] = times.get("polish", 0.0) + time.perf_counter() - t
+    else:
+        if o.refine_iterations > 0:  # refine_iterations = 0: no predictor refine at all, so no polish either
+            best = polished(best)
+        err, q, x, T, corr, p, label = best
+        times["polish"] = time.perf_counter() - t
     lin_at_q = skin_error(model.linear(q), corr.surface, model.region)
     msg = (f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
-           f"({predictions} predictions); bars {label}; {steps} polish steps kept")
+           f"({predictions} predictions); bars {label}; {steps} polish steps kept{note}")
     return Plan("lsq", list(model.joint_names), q, list(model.bar_names), p, err, model.fidelity, x,
-                model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates, T)
+                model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates, T,
+                list(bar_steps), dict(bar_summary))
 
 
 def normal_pairs(surface: TargetSurface, x, normals, max_m: float = 0.05) -> np.ndarray:
