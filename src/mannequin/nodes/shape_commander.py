@@ -120,6 +120,14 @@ class ShapeCommander(Node):
         declare("planner.align_rounds", 3, "rigid target-to-skin alignments (0 = target pose fixed)")
         declare("planner.per_patch_candidate", True, "also try the paper's per-patch plan")
         declare("planner.polish_steps", 4, "Gauss-Newton polish steps on the best candidate (each ~25 predictions)")
+        declare("planner.bar_search", "greedy", "greedy: jam bars one at a time from the all-vented plan | "
+                                                "uniform: the bar_candidates only")
+        declare("planner.bar_search_patches", 3, "worst patches (by residual) whose bars a search round tries")
+        declare("planner.bar_search_budget", 40, "predictions the per-bar search may use (a round: ~2 per bar + 1)")
+        declare("planner.bar_search_min_gain_m", 2e-4, "a bar is kept only if it lowers the predicted p95 by more [m]")
+        declare("planner.bar_search_pressure_pa", -80000.0, "gauge pressure of a bar the search jams [Pa]")
+        declare("planner.bar_search_resolve", 1, "joint re-solves per candidate bar (0: same joints)")
+        declare("planner.bar_search_rank", "p95", "patch residual that ranks patches: p95 | mean")
         declare("predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)")
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
         declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)")
@@ -218,7 +226,14 @@ class ShapeCommander(Node):
                           bar_candidates=tuple(self.p["planner.bar_candidates"]),
                           align_rounds=int(self.p["planner.align_rounds"]),
                           per_patch_candidate=bool(self.p["planner.per_patch_candidate"]),
-                          polish_steps=int(self.p["planner.polish_steps"]))
+                          polish_steps=int(self.p["planner.polish_steps"]),
+                          bar_search=str(self.p["planner.bar_search"]),
+                          bar_search_patches=int(self.p["planner.bar_search_patches"]),
+                          bar_search_budget=int(self.p["planner.bar_search_budget"]),
+                          bar_search_min_gain_m=float(self.p["planner.bar_search_min_gain_m"]),
+                          bar_search_pressure_pa=float(self.p["planner.bar_search_pressure_pa"]),
+                          bar_search_resolve=int(self.p["planner.bar_search_resolve"]),
+                          bar_search_rank=str(self.p["planner.bar_search_rank"]))
 
     def _ranges(self) -> dict:
         return {k: tuple(self.get_parameter(f"imitable_ranges.{k}").value) for k in _table_i()}

@@ -1,0 +1,32 @@
+"""shape_commander passes the per-bar search's parameters (planner.bar_search*) to the planner,
+and its config file's defaults are the planner's."""
+import dataclasses
+
+from rclpy.parameter import Parameter
+
+from mannequin.config import node_parameters
+from mannequin.nodes.shape_commander import ShapeCommander
+from mannequin.planning import LsqOptions
+
+BAR_FIELDS = [f.name for f in dataclasses.fields(LsqOptions) if f.name.startswith("bar_search")]
+
+
+def test_config_declares_every_bar_search_option_with_the_planners_default():
+    cfg = node_parameters("shape_commander.yaml", "shape_commander")
+    assert len(BAR_FIELDS) == 7
+    for name in BAR_FIELDS:
+        assert cfg[f"planner.{name}"] == getattr(LsqOptions, name), name
+    assert LsqOptions.bar_search == "greedy"  # the per-bar search is the default
+
+
+def test_bar_search_parameters_reach_the_planner_options(graph):
+    set_to = {"bar_search": "uniform", "bar_search_patches": 5, "bar_search_budget": 7,
+              "bar_search_min_gain_m": 1e-3, "bar_search_pressure_pa": -50000.0, "bar_search_resolve": 0,
+              "bar_search_rank": "mean"}
+    node = ShapeCommander(context=graph.context, parameter_overrides=[
+        Parameter("model.scene", value="shoulder_like"), Parameter("model.resolution_m", value=0.02),
+        *[Parameter(f"planner.{k}", value=v) for k, v in set_to.items()]])
+    graph.add(node)
+    o = node._options()
+    assert {k: getattr(o, k) for k in set_to} == set_to
+    node.model(timeout_s=60)  # let the model thread finish before the graph goes
