@@ -158,9 +158,9 @@ def half_hinge(a, b, c, d, hessian=True):
     return beta, g, h
 
 
-def height_squared(a, b, c, derivatives=True):
+def height_squared(a, b, c, derivatives=True, hessian=True):
     """H2 = h^2 = |(b - a) x (c - a)|^2 / |b - a|^2 (height of c over the edge a-b, squared)
-    and its gradient (E, 3, 3) and Hessian (E, 9, 9) by (a, b, c)."""
+    and its gradient (E, 3, 3) and Hessian (E, 9, 9) (or None) by (a, b, c)."""
     u, v = b - a, c - a
     big_n = np.cross(u, v)
     p = np.einsum("ei,ei->e", big_n, big_n)
@@ -171,24 +171,29 @@ def height_squared(a, b, c, derivatives=True):
     e = len(a)
     # p = N . N: gradient and Hessian by z = (u, v)
     gp = np.concatenate([2.0 * np.cross(v, big_n), 2.0 * np.cross(big_n, u)], 1)
+    gq = np.concatenate([2.0 * u, np.zeros((e, 3))], 1)
+    g = gp / q[:, None] - (p / q ** 2)[:, None] * gq
+    # (u, v) -> (a, b, c)
+    g3 = np.empty((e, 3, 3))
+    g3[:, 1], g3[:, 2] = g[:, :3], g[:, 3:]
+    g3[:, 0] = -(g[:, :3] + g[:, 3:])
+    if not hessian:
+        return h2, g3, None
     jn = np.concatenate([-_skew(v), _skew(u)], 2)                      # dN / d(u, v)
     hp = 2.0 * np.matmul(np.transpose(jn, (0, 2, 1)), jn)
     sn = _skew(big_n)
     hp[:, :3, 3:] -= 2.0 * sn
     hp[:, 3:, :3] += 2.0 * sn
-    gq = np.concatenate([2.0 * u, np.zeros((e, 3))], 1)
     hq = np.zeros((e, 6, 6))
     hq[:, :3, :3] = 2.0 * np.eye(3)
-    g = gp / q[:, None] - (p / q ** 2)[:, None] * gq
     h = (hp / q[:, None, None]
          - (np.einsum("ei,ej->eij", gp, gq) + np.einsum("ei,ej->eij", gq, gp)) / (q ** 2)[:, None, None]
          + (2.0 * p / q ** 3)[:, None, None] * np.einsum("ei,ej->eij", gq, gq)
          - (p / q ** 2)[:, None, None] * hq)
-    # (u, v) -> (a, b, c)
     t = np.zeros((6, 9))
     t[0:3, 3:6] = t[3:6, 6:9] = np.eye(3)
     t[0:3, 0:3] = t[3:6, 0:3] = -np.eye(3)
-    return h2, np.einsum("ek,kj->ej", g, t).reshape(e, 3, 3), np.matmul(np.matmul(t.T, h), t)
+    return h2, g3, np.matmul(np.matmul(t.T, h), t)
 
 
 def face_stiffness(metric, area, rigidity, poisson, stiffener_dirs=(), stiffener_rigidity=()):

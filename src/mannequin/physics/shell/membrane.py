@@ -135,13 +135,17 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
     p = m[:, None, None] * f + gamma[:, None, None] * q
     tan = None
     if hessian:
+        # dP_ij / dF_kl as (E, i, j, k, l), by broadcasting (index order noted per term)
         eye3 = np.eye(3)
-        pi = np.einsum("eij,ekj->eik", q, f)
+        pi = np.matmul(q, np.transpose(f, (0, 2, 1)))
+        cit = np.transpose(ci, (0, 2, 1))                                   # [e, j, l] = Ci_lj
+        qt = np.transpose(q, (0, 2, 1))                                     # [e, j, k] = Q_kj
+        e5 = (None, slice(None), None, slice(None), None)
         tan = (m[:, None, None, None, None] * np.einsum("ik,jl->ijkl", eye3, np.eye(2))[None]
-               + kappa[:, None, None, None, None] * np.einsum("eij,ekl->eijkl", q, q)
-               + gamma[:, None, None, None, None] * (np.einsum("ik,elj->eijkl", eye3, ci)
-                                                     - np.einsum("eil,ekj->eijkl", q, q)
-                                                     - np.einsum("eik,elj->eijkl", pi, ci)))
+               + kappa[:, None, None, None, None] * (q[:, :, :, None, None] * q[:, None, None, :, :])
+               + gamma[:, None, None, None, None] * (eye3[e5] * cit[:, None, :, None, :]
+                                                     - q[:, :, None, None, :] * qt[:, None, :, :, None]
+                                                     - pi[:, :, None, :, None] * cit[:, None, :, None, :]))
     if fibre_dir is not None:
         for d, k in zip(fibre_dir, fibre_k):
             fd = np.einsum("eij,ej->ei", f, d)

@@ -195,7 +195,7 @@ class ShellModel:
             a_val[it], a_grad[it] = av, ag
             if want_h:
                 a_hess[it] = ah
-        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=derivatives)
+        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=derivatives, hessian=want_h)
         b_val = np.sqrt(h2 - a_val * a_val)
         xi = np.where(self.hinge_xi >= 0, y[3 * self.n + np.maximum(self.hinge_xi, 0)], 0.0)
         sg = self.hinge_sign
