@@ -133,7 +133,7 @@ def test_no_graph_exits_3(cli_graph):
 
 
 @pytest.mark.parametrize("args,match", [
-    (("imitate",), "one of the arguments --target --measurements is required"),
+    (("imitate",), "one of the arguments --target --measurements --scan is required"),
     (("plan", "--measurements", "shoulder_width"), "expected name=value"),
     (("plan", "--measurements", "shoulder_width=4furlongs"), "unknown unit"),
     (("predict", "--strokes", "1,2,3"), "27 or 29 values"),

@@ -5,7 +5,9 @@ It runs the largest real end-to-end path that exists and says what it ran (``dem
 
 1. graph path: ``mannequin_launch --mock`` from a private copy of config/ (own ROS domain,
    ptys, bags under ``--out``); an optional node that dies at start-up is dropped and named;
-   one recorded ``/imitate`` trial through :class:`mannequin.client.Mannequin`. When the graph
+   one recorded ``/imitate`` trial through :class:`mannequin.client.Mannequin`, with the closed
+   loop (``DEMO_ROUNDS`` scan rounds at most: the plan's, then corrections from the scan; the
+   table shows each round, open loop and closed loop, and ``rounds.png`` plots them). When the graph
    has no ``/scanner/capture`` the trial stops after settle and the demo scans itself: the
    *measured* joint positions (mock hardware) -> the predictor's skin -> the simulated scanner
    -> ``/scan/evaluate``, and says so;
@@ -84,6 +86,7 @@ def run_demo(args) -> int:
 # ----------------------------------------------------------------------------- target
 
 
+DEMO_ROUNDS = 3  # scan rounds at most (loop.max_rounds): the plan's and two corrections
 STAND_IN_SCENES = ("shoulder_like", "square")  # physics.predictor scenes that are not the shoulder skin
 
 
@@ -162,14 +165,14 @@ def _scene_choice(log: DemoLog):
     try:
         m = robot_model({"scene": "skin"}, fidelity="laplacian")
     except Exception as exc:  # noqa: BLE001 - fall back to the configured scene, and say so
-        return ({}, {"planner.bar_candidates": ["vented"]},
+        return ({}, {"planner.bar_candidates": ["vented"], "loop.max_rounds": DEMO_ROUNDS},
                 f"shoulder-skin scene unavailable ({type(exc).__name__}: {exc}): using the configured scene")
     return ({"scene": "skin"},
             # one bar configuration, planned on the Laplacian response (FEM refinement of a plan
             # costs minutes on the skin with its 6 mm gap strips), predicted by the converged
             # coupled FEM: the trial stays within the demo's budget
             {"planner.bar_candidates": ["vented"], "planner.refine_fidelity": "laplacian",
-             "planner.align_rounds": 1, "predict.fidelity": "coupled"},
+             "planner.align_rounds": 1, "predict.fidelity": "coupled", "loop.max_rounds": DEMO_ROUNDS},
             f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans on the Laplacian "
             "response, predicted by the coupled FEM; the mock scanner sees a perturbed robot at reference fidelity")
 
@@ -238,8 +241,11 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
 
             shutil.copy(maps[-1], out / "heatmap.png")
         _plot_regions(out / "regions.png", result.planned_regions, result.achieved_regions)
+        if result.rounds:
+            _plot_rounds(out / "rounds.png", result)
         log.add("plots", "ran", f"{out / 'regions.png'}" + (f", {out / 'heatmap.png'}"
-                                                           if (out / "heatmap.png").exists() else ""))
+                                                           if (out / "heatmap.png").exists() else "")
+                + (f", {out / 'rounds.png'}" if result.rounds else ""))
         if result.bag_path:
             _bag_report(result.bag_path, log)
         return 0
@@ -361,6 +367,27 @@ def _offline_demo(out: Path, args, log: DemoLog) -> int:
     _plot_regions(out / "regions.png", planned, achieved)
     log.add("record", "skipped", "offline: no graph, nothing recorded")
     return 0
+
+
+def _plot_rounds(path: Path, result) -> None:
+    """Achieved p95 / mean per scan round [mm] (round 1: open loop), the planned p95 and the kept round."""
+    plt = pyplot()
+
+    k = [r.round for r in result.rounds]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot(k, [r.achieved_p95_m * 1e3 for r in result.rounds], "o-", label="achieved p95")
+    ax.plot(k, [r.achieved_mean_m * 1e3 for r in result.rounds], "s--", label="achieved mean")
+    if math.isfinite(result.planned_p95_m):
+        ax.axhline(result.planned_p95_m * 1e3, color="grey", lw=1, ls=":", label="planned p95")
+    best = [r for r in result.rounds if r.round == result.best_round]
+    if best:
+        ax.plot([best[0].round], [best[0].achieved_p95_m * 1e3], "r*", ms=14, label="kept")
+    ax.set_xticks(k, ["1 (open loop)"] + [str(i) for i in k[1:]])
+    ax.set_xlabel("scan round")
+    ax.set_ylabel("error [mm]")
+    ax.set_title("closed loop: scan -> target error per round")
+    ax.legend(fontsize=8)
+    save(fig, path, dpi=120)
 
 
 def _plot_regions(path: Path, planned, achieved) -> None:

@@ -528,7 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "record, plot, exit")
     sp.add_argument("--out", default="results/demo", metavar="DIR")
     sp.add_argument("--seed", type=int, default=7, help="population sample of the demo body")
-    sp.add_argument("--budget", type=float, default=170.0, metavar="S", help="overall time limit [s]")
+    sp.add_argument("--budget", type=float, default=900.0, metavar="S",
+                    help="overall time limit [s] (the closed loop scans up to 3 times)")
     sp.add_argument("--offline", action="store_true", help="do not start a graph: run the pipeline in-process")
     sp.set_defaults(func=cmd_demo)
 

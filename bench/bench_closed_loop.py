@@ -1,0 +1,153 @@
+"""Closed-loop benchmark (issue 13): open loop against the closed loop on the mock robot.
+
+Bodies: the demo body (``mannequin demo``'s seed 7) and ``--bodies`` population bodies
+(``geometry.body.sample_population`` seeds from ``--seed``, alternating sexes). Per body: the
+plan of the commander's planner (config/shape_commander.yaml ``planner.*``, its refine
+fidelity), then the trial ROS-free, as shape_commander runs it: the mock hardware's simulated
+robot (config/mock_hardware.yaml: the predictor at ``simulated_robot.fidelity`` with tilted
+mounts, backlash, other lambda/mu; ``--fidelity`` overrides the level) at the commanded joints
+with the emulator's 20 um potentiometer noise -> the simulated scanner (the commander's
+``scan.spacing_m``, random pose) -> registration onto the target (the scan_evaluator's
+config) -> ``planning.closed_loop`` with the commander's ``loop.*`` options (``--jacobian``,
+``--rounds`` override) until it stops.
+
+Writes results/bench/closed_loop.csv (one row per round) and closed_loop.png; prints per body
+planned / open-loop / closed-loop p95, rounds and time per round, and the medians against the
+issue's goal (closed loop <= planned + 1 mm at the median; never worse than round 1).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mannequin.plotting import pyplot, save
+
+
+def _bodies(n: int, seed: int):
+    from mannequin.cli.demo import population_body
+    from mannequin.planning import target_from_mesh
+
+    out = []
+    for s in [7] + [seed + i for i in range(n)]:
+        sex, params, mesh = population_body(s)
+        label = "demo body" if s == 7 and not out else f"population {s} {sex}"
+        out.append((label, target_from_mesh(mesh.vertices, mesh.faces, label, params)))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_closed_loop")
+    ap.add_argument("--out", default="results/bench")
+    ap.add_argument("--bodies", type=int, default=20, help="population bodies besides the demo body")
+    ap.add_argument("--seed", type=int, default=100)
+    ap.add_argument("--fidelity", default="", help="simulated robot's level (default: config/mock_hardware.yaml)")
+    ap.add_argument("--jacobian", default="", help="loop.jacobian (default: config/shape_commander.yaml)")
+    ap.add_argument("--rounds", type=int, default=0, help="loop.max_rounds (default: config)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    from mannequin.config import node_parameters
+    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
+    from mannequin.planning import LsqOptions, plan, robot_model
+    from mannequin.planning.closed_loop import LoopOptions, Observation, run
+    from mannequin.registration import RegistrationConfig, evaluate, prepare_target
+
+    cmd = node_parameters("shape_commander.yaml", "shape_commander")
+    mock = node_parameters("mock_hardware.yaml", "mock_hardware")
+    pred = node_parameters("deformation_predictor.yaml", "deformation_predictor")
+    try:
+        reg_cfg = RegistrationConfig.from_dict({k: v for k, v in node_parameters(
+            "scan_evaluator.yaml", "scan_evaluator").items() if k in RegistrationConfig().as_dict()})
+    except (FileNotFoundError, ValueError):
+        reg_cfg = RegistrationConfig()
+    model = robot_model(fidelity=cmd.get("planner.refine_fidelity", "laplacian"))
+    lsq = LsqOptions(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in (
+        (k.removeprefix("planner."), v) for k, v in cmd.items() if k.startswith("planner."))
+        if k in LsqOptions.__dataclass_fields__})
+    params = dict(cmd)
+    if args.jacobian:
+        params["loop.jacobian"] = args.jacobian
+    if args.rounds:
+        params["loop.max_rounds"] = args.rounds
+    loop_opts = LoopOptions.from_params(params)
+    fidelity = args.fidelity or mock.get("simulated_robot.fidelity", "reference")
+    pert = Perturbation(**{k: mock[f"simulated_robot.{k}"] for k in
+                           ("push_dir_sigma_rad", "backlash_m", "lambda_over_mu_scale", "seed")
+                           if f"simulated_robot.{k}" in mock})
+    robot = SimulatedSkin(pred, pert, fidelity)
+    spacing = float(cmd.get("scan.spacing_m", 0.002))
+    print(f"closed loop on the mock robot ({fidelity}, {pert}); planner {model.fidelity}; {loop_opts}", flush=True)
+
+    rows, summary = [], []
+    rng = np.random.default_rng(0)
+    for label, target in _bodies(args.bodies, args.seed):
+        t0 = time.perf_counter()
+        try:
+            pl = plan(model, target, cmd.get("planner.method", "lsq"), lsq)
+        except ValueError as exc:
+            print(f"{label}: refused: {exc}", flush=True)
+            continue
+        t_plan = time.perf_counter() - t0
+        prepared = prepare_target(target.vertices, target.faces, reg_cfg)
+        times = []
+
+        def trial(q, p):
+            t = time.perf_counter()
+            qn = model.clip(q + rng.normal(0.0, 20e-6, model.n_joints))
+            v, f, _ = robot.skin(dict(zip(model.joint_names, qn)), dict(zip(model.bar_names, p)))
+            scan = simulate_scan(v, f, ScannerConfig(seed=len(times)).for_request(spacing))
+            ev = evaluate(scan.points, target=prepared, config=reg_cfg)
+            times.append(time.perf_counter() - t)
+            m = ev.metrics.scan_to_target
+            return Observation(ev.aligned_points, m.p95_m, {"mean_m": m.mean_m, "max_m": m.max_m})
+
+        loop, why = run(model, pl, target, trial, loop_opts, lsq)
+        p95 = [r.achieved_p95_m for r in loop.rounds]
+        for r, dt in zip(loop.rounds, times):
+            rows.append({"body": label, "round": r.index, "planned_p95_mm": pl.predicted.p95_m * 1e3,
+                         "predicted_p95_mm": r.predicted_p95_m * 1e3, "achieved_p95_mm": r.achieved_p95_m * 1e3,
+                         "achieved_mean_mm": r.info["mean_m"] * 1e3, "measured_p95_mm": r.measured_p95_m * 1e3,
+                         "measured_fraction": r.measured_fraction, "step_mm": r.step_m * 1e3,
+                         "robot_scan_eval_s": dt, "loop_s": r.time_s, "kept": int(r is loop.best)})
+        per_round = (sum(times) + sum(r.time_s for r in loop.rounds)) / len(loop.rounds)
+        summary.append((label, pl.predicted.p95_m, p95[0], loop.best.achieved_p95_m, len(p95), per_round,
+                        t_plan, loop.jacobian_source))
+        print(f"{label:24s} planned {pl.predicted.p95_m * 1e3:6.2f}  open loop {p95[0] * 1e3:6.2f}  closed loop "
+              f"{loop.best.achieved_p95_m * 1e3:6.2f} mm (round {loop.best.index} of {len(p95)}; "
+              f"{per_round:.1f} s a round, plan {t_plan:.1f} s): {why}", flush=True)
+    if not summary:
+        print("no body planned")
+        return 1
+    with open(out / "closed_loop.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    planned, opened, closed = (np.array([s[i] for s in summary]) * 1e3 for i in (1, 2, 3))
+    print(f"\nmedian over {len(summary)} bodies: planned {np.median(planned):.2f}, open loop {np.median(opened):.2f}, "
+          f"closed loop {np.median(closed):.2f} mm; closed - planned: median {np.median(closed - planned):+.2f} mm "
+          f"(goal <= +1 mm), open - planned {np.median(opened - planned):+.2f} mm; never worse than round 1: "
+          f"{bool(np.all(closed <= opened + 1e-9))}; rounds {np.median([s[4] for s in summary]):.0f} (median), "
+          f"{np.median([s[5] for s in summary]):.1f} s a round (median, robot + scan + evaluation + loop)")
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(summary)), 3.5))
+    x = np.arange(len(summary))
+    for k, (name, vals) in enumerate((("planned", planned), ("open loop", opened), ("closed loop", closed))):
+        ax.bar(x + (k - 1) * 0.27, vals, 0.27, label=name)
+    ax.set_xticks(x, [s[0].replace("population ", "") for s in summary], rotation=60, fontsize=7)
+    ax.set_ylabel("p95 error [mm]")
+    ax.set_title(f"closed loop on the mock robot ({fidelity})")
+    ax.legend(fontsize=8)
+    save(fig, out / "closed_loop.png", dpi=120)
+    print(f"wrote {out / 'closed_loop.csv'} and {out / 'closed_loop.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
