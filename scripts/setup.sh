@@ -11,11 +11,11 @@ say() { echo "[setup] $*"; }
 # --- a robot PC with ROS 2 Jazzy installed: use it ---------------------------------
 if [ -f /opt/ros/jazzy/setup.bash ]; then
   stamp=install/.setup-stamp
-  if [ ! -f "$stamp" ] || [ -n "$(find src package.xml setup.py setup.cfg config launch_scripts -newer "$stamp" -print -quit)" ]; then
+  if [ ! -f "$stamp" ] || [ -n "$(find src package.xml setup.py setup.cfg config launch_scripts requirements-bench.txt -newer "$stamp" -print -quit)" ]; then
     say "ROS 2 Jazzy found in /opt/ros/jazzy: colcon build of mannequin_interfaces and mannequin"
     set +u; source /opt/ros/jazzy/setup.bash; set -u
-    python3 -m pip install --quiet --user -r requirements.txt -c constraints.txt 2>/dev/null \
-      || python3 -m pip install --quiet --user --break-system-packages -r requirements.txt
+    python3 -m pip install --quiet --user -r requirements.txt -r requirements-bench.txt -c constraints.txt 2>/dev/null \
+      || python3 -m pip install --quiet --user --break-system-packages -r requirements.txt -r requirements-bench.txt
     colcon build --symlink-install --base-paths . src/mannequin_interfaces
     touch "$stamp"
   fi
@@ -45,6 +45,13 @@ if [ ! -f "$pipstamp" ] || [ requirements.txt -nt "$pipstamp" ] || [ requirement
   "$VENV/bin/python" -m pip install --quiet --upgrade pip setuptools==75.8.0 wheel==0.48.0
   "$VENV/bin/python" -m pip install --quiet -r requirements-ros.txt -r requirements.txt -c constraints.txt
   touch "$pipstamp"
+fi
+# benchmark-only dependencies (bench/ and its tests; the product does not import them)
+benchstamp=$VENV/.setup-stamp-bench
+if [ ! -f "$benchstamp" ] || [ requirements-bench.txt -nt "$benchstamp" ] || [ constraints.txt -nt "$benchstamp" ]; then
+  say "pip install requirements-bench.txt"
+  "$VENV/bin/python" -m pip install --quiet -r requirements-bench.txt -c constraints.txt
+  touch "$benchstamp"
 fi
 
 # --- the wheels' CMake exports name their build machine's Python paths (DESIGN.md §4) ---

@@ -1,0 +1,92 @@
+"""The independent (NGSolve) reference of the square validation scene: its energy and
+reaction against known answers, and the committed cache against the physics it describes."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from bench import physics_square_independent as ind
+
+
+def _uniaxial_first_piola(stretch: float, mu: float, lam: float) -> float:
+    """P11 [MPa] of psi = mu/2 (I1-3) - mu ln J + lam/2 (ln J)^2 under F = diag(l, s, s) with
+    the lateral stress free: P22 = mu (s - 1/s) + lam ln(J)/s = 0, J = l s²."""
+    def p22(s):
+        return mu * (s - 1 / s) + lam * math.log(stretch * s * s) / s
+    s = brentq(p22, 0.2, 2.0, xtol=1e-15)
+    return mu * (stretch - 1 / stretch) + lam * math.log(stretch * s * s) / stretch
+
+
+def test_uniaxial_bar_reaction_is_the_analytic_neo_hookean_stress():
+    # A unit cube (hexahedra, order 2) on symmetry planes x = 0, y = 0, z = 0, its face x = 1
+    # pulled to stretch 1.6 in load steps: the field is homogeneous, so the reaction on that
+    # face must be the analytic P11 (area 1 mm²) to solver precision, and the lateral
+    # contraction the analytic s.
+    import ngsolve as ngs
+    from ngsolve.meshes import MakeStructured3DMesh
+
+    ngs.SetNumThreads(1)
+    mesh = MakeStructured3DMesh(hexes=True, nx=2)
+    mu, lam = ind.MU_SKIN, ind.lame_lambda(ind.MU_SKIN)
+    fes = ngs.VectorH1(mesh, order=2, dirichletx="back|front", dirichlety="left", dirichletz="bottom")
+    u = fes.TrialFunction()
+    a = ngs.BilinearForm(fes, symmetric=True, condense=True)
+    a += ngs.Variation(ind.neo_hookean_density(ngs.Grad(u), mu, lam) * ngs.dx)
+    gfu = ngs.GridFunction(fes)
+    pull = ngs.GridFunction(fes)
+    pull.Set(ngs.CF((1, 0, 0)), definedon=mesh.Boundaries("front"))
+    solver = ind.StaticSolver(a, gfu)
+    inc = gfu.vec.CreateVector()
+    for _ in range(3):
+        inc.data = 0.2 * pull.vec
+        assert solver.predict(inc) and solver.newton()
+    a.Apply(gfu.vec, solver.r)
+    reaction = sum(solver.r.FV().NumPy() * pull.vec.FV().NumPy())
+    assert reaction == pytest.approx(_uniaxial_first_piola(1.6, mu, lam), rel=1e-8)
+    def p22(s):
+        return mu * (s - 1 / s) + lam * math.log(1.6 * s * s) / s
+    s = brentq(p22, 0.2, 2.0, xtol=1e-15)
+    assert 1 + gfu(mesh(1.0, 1.0, 1.0))[1] == pytest.approx(s, rel=1e-8)
+    # not a tautology: the analytic answer differs from the incompressible one by ~1%
+    incompressible = mu * (1.6 - 1 / 1.6 ** 2)
+    assert abs(reaction - incompressible) / incompressible > 5e-3
+
+
+def test_scene_reaction_is_the_derivative_of_the_minimised_energy():
+    # At equilibrium dPi*/dd = F (the reaction does the work of the lift): a central
+    # difference of the full-scene energy over d must match the reported full-scene force.
+    # A wrong dof set, sign, quarter factor or unconverged Newton breaks the equality.
+    lv = ind.Level("tiny", nt=2, n_in=2, n_out=2, nz_skin=1, nz_patch=1, order=2, growth=1.0)
+    h = 0.05
+    r = ind.solve_level(lv, d_mm=(6.0 - h, 6.0, 6.0 + h), profile_x=np.array([0.0, 50.0]))
+    e = r["energy_nmm"]
+    slope = (e[2] - e[0]) / (2 * h)
+    assert r["force_n"][1] == pytest.approx(slope, rel=1e-4)
+    assert r["force_n"][0] < r["force_n"][1] < r["force_n"][2]
+    # clamped edge of the profile stays at the undeformed mid-surface, the centre is lifted
+    assert r["profile"]["z_mm"][1] == pytest.approx(0.5 * ind.T_SKIN, abs=1e-9)
+    assert 6.0 + h - 0.5 < r["profile"]["z_mm"][0] < 6.0 + h + 0.5 * ind.T_SKIN + 0.1
+
+
+def test_mesh_has_the_scene_geometry():
+    # The O-grid's boundaries and volume are the scene's: lifted face = quarter disc of
+    # r = 35 mm (the circle is a mesh line), symmetry faces 50×1 + 35×1.5 mm², clamp 2×50×1,
+    # to the accuracy of the order-3 geometry interpolation (a staircase or a polygon with
+    # these cells would be off by > 1e-4).
+    import ngsolve as ngs
+
+    mesh, geometry = ind.ngsolve_mesh(ind.Level("g", nt=6, n_in=3, n_out=4, nz_skin=1, nz_patch=1, order=3,
+                                                growth=1.3))
+    mesh.SetDeformation(geometry)
+    area = {b: ngs.Integrate(1, mesh, definedon=mesh.Boundaries(b)) for b in ind.BOUNDARIES}
+    assert area["lift"] == pytest.approx(math.pi * ind.RADIUS ** 2 / 4, rel=1e-5)
+    assert area["symx"] == pytest.approx(ind.HALF * ind.T_SKIN + ind.RADIUS * ind.T_PATCH, rel=1e-5)
+    assert area["symy"] == pytest.approx(area["symx"], rel=1e-5)
+    assert area["clamp"] == pytest.approx(2 * ind.HALF * ind.T_SKIN, rel=1e-5)
+    vol = ngs.Integrate(1, mesh)
+    assert vol == pytest.approx(ind.HALF ** 2 * ind.T_SKIN + math.pi * ind.RADIUS ** 2 / 4 * ind.T_PATCH, rel=1e-5)
+    patch = ngs.Integrate(1, mesh, definedon=mesh.Materials("patch"))
+    assert patch == pytest.approx(math.pi * ind.RADIUS ** 2 / 4 * ind.T_PATCH, rel=1e-5)
