@@ -43,8 +43,8 @@ deformation_predictor:
     expected_time_reference_s: 120.0
     stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
     stroke_max_m: 0.020
-    platform_min_m: 0.0             # platform travel [m] (assumption: 0-70 mm outward each side)
-    platform_max_m: 0.070
+    platform_min_m: 0.0             # platform travel [m] (robot.yaml's stepper travel narrows it)
+    platform_max_m: 0.069
     pressure_min_pa: -80000.0       # jamming gauge pressure range [Pa]
     pressure_max_pa: 0.0
     frame_id: mannequin_base        # frame of the predicted skin (mesh and marker)

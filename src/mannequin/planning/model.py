@@ -162,6 +162,8 @@ def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
         pred = predictor.predict(q, pressure, fidelity=fidelity)
         if not np.all(np.isfinite(pred.skin_vertices)):
             raise RuntimeError(f"predictor ({fidelity}) returned non-finite positions: {pred.reason}")
+        if not pred.converged:
+            raise RuntimeError(f"predictor ({fidelity}) did not reach an equilibrium: {pred.reason}")
         return pred.skin_vertices
 
     return ShapeModel(

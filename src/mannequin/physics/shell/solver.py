@@ -268,8 +268,12 @@ class ShellSolver:
     def solve(self, q, pressures, start=None, tol=None, max_iter=None):
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
-        start: None (cold: Laplacian start, continuation from rest if that fails) or
-        (q0, y0): a converged state (``ShellReport.state``) to continue from along the load path.
+        start: None (cold: Laplacian start, continuation from rest if that fails or the
+        start folds a hinge) or (q0, y0): a converged state (``ShellReport.state``) to
+        continue from along the load path.  max_iter: Newton iterations per solve (a
+        budgeted pass from an admissible Laplacian start returns its last iterate).
+        A continuation that stops part way returns the last equilibrium it reached with
+        ``converged`` False: never a silent answer.
         """
         q = np.asarray(q, float)
         times, t0 = {}, time.perf_counter()
@@ -279,7 +283,9 @@ class ShellSolver:
             t1 = time.perf_counter()
             x, ok, it, res, note = self.newton(x0, pressures, tol, max_iter)
             times["shell"] = time.perf_counter() - t1
-            if ok or (max_iter is not None and "iteration limit" in note):
+            started = "start has" not in note       # the Laplacian start was admissible
+            if ok or (max_iter is not None and started):
+                # a budgeted pass returns its last iterate, converged or not (the flags say which)
                 return ShellReport(self.model.positions(x), x, ok, it, res, "Laplacian start; " + note, times,
                                    iteration_limit="iteration limit" in note)
             rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol, max_iter)
