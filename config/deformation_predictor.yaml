@@ -32,15 +32,15 @@ deformation_predictor:
     lambda_over_mu: 50.0            # Lame lambda / mu of the silicones (nu = 0.49: nearly incompressible, paper)
     laplacian_weight: 100.0         # weight of the patch constraints in the Laplacian least squares
     asap_iterations: 1              # rotation-fit / solve alternations of the Laplacian stage
-    # calibration (make bench: bench_shell physics_levels_skin.csv): Hausdorff to the converged
-    # standard skin [m] and median time per prediction [s] of each level on the coarse skin
-    expected_error_laplacian_m: 0.030
-    expected_error_fem_pass_m: 0.020
-    expected_error_coupled_m: 0.010
+    # calibration on the shell, coarse skin, the bench's push command (every stroke +5 mm, platforms
+    # +20 mm; measured in this session): Hausdorff to the converged coarse solve [m], CPU time [s]
+    expected_error_laplacian_m: 0.053
+    expected_error_fem_pass_m: 0.038
+    expected_error_coupled_m: 0.010    # not measured against the reference mesh yet (bench_shell --sections skin)
     expected_time_laplacian_s: 0.01
     expected_time_fem_pass_s: 3.0
-    expected_time_coupled_s: 20.0
-    expected_time_reference_s: 120.0
+    expected_time_coupled_s: 22.0
+    expected_time_reference_s: 0.0     # 0 = unknown: the level order decides
     stroke_min_m: 0.0               # actuator stroke range [m] (paper: 0-20 mm)
     stroke_max_m: 0.020
     platform_min_m: 0.0             # platform travel [m] (robot.yaml's stepper travel narrows it)
