@@ -102,8 +102,10 @@ LEVELS = (
     Level("L0", nt=6, n_in=4, n_out=6, nz_skin=1, nz_patch=1, order=3, growth=1.6),
     Level("L1", nt=6, n_in=8, n_out=12, nz_skin=1, nz_patch=1, order=3, growth=1.6),
     Level("L2", nt=4, n_in=12, n_out=18, nz_skin=1, nz_patch=1, order=3, growth=1.6),
+    Level("L3", nt=4, n_in=12, n_out=18, nz_skin=2, nz_patch=2, order=3, growth=1.6),
 )
-# a check, not a refinement level: L0 with 4 instead of 6 cells per 45° (angular resolution)
+# a check, not a refinement level: L0 with 4 instead of 6 cells per 45° (angular resolution;
+# the finer levels use 4)
 CHECKS = (Level("N4", nt=4, n_in=4, n_out=6, nz_skin=1, nz_patch=1, order=3, growth=1.6),)
 
 CORE = 0.5 * RADIUS   # half side of the O-grid's core square [mm]
@@ -560,7 +562,8 @@ CHOICE_NOTES = (
     "45.777 N (change < 1e-6); outer radial cells 6->12: 45.690 N (-0.19%); inner radial cells "
     "4->8: 45.594 N (-0.40%); cells through each layer 1->2: 45.732 N (-0.10%). The error sits "
     "at the patch rim r = 35 mm, so the levels refine the radial cells, graded toward the rim "
-    "and the clamp (growth 1.6), at 6 cells per 45 deg and one p3 cell through each layer."
+    "and the clamp (growth 1.6); angular cells 4 vs 6 per 45 deg at r4+6 g1.6 (check level N4 "
+    "vs L0): 45.6432 vs 45.6431 N, so the finer levels use 4."
 )
 
 

@@ -90,3 +90,30 @@ def test_mesh_has_the_scene_geometry():
     assert vol == pytest.approx(ind.HALF ** 2 * ind.T_SKIN + math.pi * ind.RADIUS ** 2 / 4 * ind.T_PATCH, rel=1e-5)
     patch = ngs.Integrate(1, mesh, definedon=mesh.Materials("patch"))
     assert patch == pytest.approx(math.pi * ind.RADIUS ** 2 / 4 * ind.T_PATCH, rel=1e-5)
+
+
+def test_cached_reference_is_converged_and_physical():
+    ref = ind.load_reference()
+    assert ref["library"].startswith("NGSolve ")
+    assert ref["d_mm"] == [5.0, 10.0, 15.0, 20.0]
+    f = np.array(ref["force_n"])
+    assert np.all(np.diff(f) > 0) and f[0] > 0
+    # stiffening: the secant stiffness F/d grows with d (membrane tension builds up)
+    assert np.all(np.diff(f / np.array(ref["d_mm"])) > 0)
+    assert ref["rel_change_force_20mm"] < 2e-3
+    fine = ref["convergence"][-1]
+    assert fine["force_n"] == ref["force_n"] and fine["dofs"] == ref["dofs"]
+    assert abs(ref["convergence"][-2]["force_n"][-1] - f[-1]) / f[-1] == pytest.approx(
+        ref["rel_change_force_20mm"], rel=1e-9)
+    p = ref["profile"]
+    x, z = np.array(p["x_mm"]), np.array(p["z_mm"])
+    assert np.allclose(x, np.arange(0.0, 51.0)) and len(z) == len(x) == len(p["x_deformed_mm"])
+    assert z[-1] == pytest.approx(0.5 * ind.T_SKIN, abs=1e-6)            # clamped
+    assert np.all(np.diff(z) <= 1e-9)                                    # monotone down to the clamp
+    # over the rigidly lifted patch the mid-surface is about d + 0.5 mm (flat, z' = 0 at the
+    # symmetry axis, the patch barely compressed)
+    assert abs(z[0] - (20.0 + 0.5 * ind.T_SKIN)) < 0.3
+    assert abs(z[1] - z[0]) < 0.05
+    # symmetry axis and clamp do not move in x
+    xd = np.array(p["x_deformed_mm"])
+    assert xd[0] == pytest.approx(0.0, abs=1e-9) and xd[-1] == pytest.approx(50.0, abs=1e-6)
