@@ -498,7 +498,7 @@ class ShapeCommander(Node):
                     raise StageFailed("evaluate", f"/scan/evaluate: {ev.message}")
                 end("evaluate")
                 rd = _round_msg(cur_round, q, pressure, ev, r.path)
-                rd.predicted_p95_m = float(plan_obj.predicted.p95_m) if cur_round == 1 else float("nan")
+                rd.predicted_p95_m = float(res.planned_p95_m) if cur_round == 1 else float("nan")  # the planned row
                 res.rounds.append(rd)
                 best_p95 = float(ev.p95_m) if math.isnan(best_p95) else min(best_p95, float(ev.p95_m))
                 proposal = None

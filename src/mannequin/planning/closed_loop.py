@@ -69,6 +69,7 @@ class LoopOptions:
     gain: float = 1.0  # fraction of the solved correction sent
     broyden: bool = True  # correct the Jacobian from each round's measured (dq, ds)
     broyden_min_step_m: float = 2e-4  # shorter steps (max |dq|) leave the Jacobian as it is
+    powers: tuple = (2.0, 4.0, 8.0)  # L_p fits solved for a correction; the lowest predicted p95 is sent
     align_rounds: int = 1  # target-onto-corrected-skin alignments after the first solve
     align_iterations: int = 5
     scan_align_iterations: int = 15  # ICP iterations of the scan onto the belief
@@ -95,6 +96,8 @@ class LoopOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not self.powers or any(not (math.isfinite(p) and p >= 2.0) for p in self.powers):
+            raise ValueError(f"powers must be a non-empty tuple of numbers >= 2, got {self.powers}")
         if self.measure_neighbours < 3 or self.scan_align_points < 3:
             raise ValueError("measure_neighbours and scan_align_points must be >= 3")
         if self.align_rounds < 0 or self.align_iterations < 0 or self.scan_align_iterations < 0:
@@ -109,7 +112,7 @@ class LoopOptions:
             if k.startswith(prefix) and k[len(prefix):] in names:
                 name = k[len(prefix):]
                 default = getattr(cls, name)
-                kw[name] = type(default)(v) if isinstance(default, (bool, int, float)) else v
+                kw[name] = type(default)(v) if isinstance(default, (bool, int, float, tuple)) else v
         return cls(**kw)
 
 
@@ -443,16 +446,20 @@ class ClosedLoop:
         hi = np.minimum(m.upper_m, q0 + self.radius_m)
         local = replace(m, A=self.A, lower_m=lo, upper_m=hi)
         defect = s0 - m.b - self.A @ q0  # local.b + defect + A q = s0 + A (q - q0)
-        lsq = replace(self.lsq, power=2.0, regularisation=float(o.damping))
-        corr = _Correspondences(tg)
-        q, _ = solve_linear(local, corr, defect_m=defect, q_init=q0, options=lsq, q_ref=q0)
-        for _ in range(int(o.align_rounds)):
-            tg, _ = align_target(tg, s0 + self.A @ (q - q0), o.align_iterations)
-            corr = _Correspondences(tg)
-            q, _ = solve_linear(local, corr, defect_m=defect, q_init=q, options=lsq, q_ref=q0)
-        q = m.check_joints(m.clip(q0 + float(o.gain) * (q - q0)))
-        x = s0 + self.A @ (q - q0)
-        return q, x, self._p95(x, tg.vertices)
+        best = None
+        for power in o.powers:  # L_p fits (IRLS, as the planner's polish): p > 2 leans on the tail the p95 counts
+            lsq = replace(self.lsq, power=float(power), regularisation=float(o.damping))
+            t, corr = tg, _Correspondences(tg)
+            q, _ = solve_linear(local, corr, defect_m=defect, q_init=q0, options=lsq, q_ref=q0)
+            for _ in range(int(o.align_rounds)):
+                t, _ = align_target(t, s0 + self.A @ (q - q0), o.align_iterations)
+                q, _ = solve_linear(local, _Correspondences(t), defect_m=defect, q_init=q, options=lsq, q_ref=q0)
+            q = m.check_joints(m.clip(q0 + float(o.gain) * (q - q0)))
+            x = s0 + self.A @ (q - q0)
+            p95 = self._p95(x, t.vertices)
+            if best is None or p95 < best[2]:
+                best = (q, x, p95)
+        return best
 
 
 def weighted_percentile(values, weights, percent: float) -> float:
