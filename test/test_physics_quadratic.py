@@ -144,7 +144,7 @@ def test_predictor_element_order_knob():
 
     asymmetry = {}
     for order in (1, 2):
-        p = Predictor.from_params({"scene": "square", "resolution_m": 0.01, "reference_resolution_m": 0.01,
+        p = Predictor.from_params({"scene": "square_tet", "resolution_m": 0.01, "reference_resolution_m": 0.01,
                                    "element_order": order, "coupled_method": "monolithic"})
         assert p.scene.tets.shape[1] == (4 if order == 1 else 10)
         r = p.predict(np.array([0.010, 0.0, 0.0]), None, fidelity="coupled")
@@ -155,4 +155,4 @@ def test_predictor_element_order_knob():
     assert p.reference_solver.scene.tets.shape[1] == 4  # reference_element_order defaults to 1
     assert asymmetry[2] < 0.25 * asymmetry[1]
     with pytest.raises(ValueError, match="element order must be 1 or 2"):
-        Predictor.from_params({"scene": "square", "resolution_m": 0.01, "element_order": 3})
+        Predictor.from_params({"scene": "square_tet", "resolution_m": 0.01, "element_order": 3})

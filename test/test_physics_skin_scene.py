@@ -67,7 +67,7 @@ def test_layers_patches_bars_rods(scene):
 
 
 def test_predictor_from_skin_rest_and_push():
-    p = Predictor.from_skin(_sheet(), _robot())
+    p = Predictor.from_skin(_sheet(), _robot(), {"model": "tet"})
     rest = p.predict(p.joint_rest, None, fidelity="laplacian")
     assert rest.max_displacement_m < 1e-9  # at the rest joint positions the skin is at rest
     q = p.joint_rest + np.array([0.0, 0.010, 0.0, 0.0])  # patch_02 out by 10 mm
@@ -106,11 +106,11 @@ def test_layer_counts_must_be_positive_integers(knob, bad):
 
 def test_predictor_passes_its_layer_count_on_unrounded():
     with pytest.raises(ValueError, match="skin_layers must be an integer >= 1"):
-        Predictor.from_skin(_sheet(), _robot(), {"skin_layers": 1.5})
+        Predictor.from_skin(_sheet(), _robot(), {"model": "tet", "skin_layers": 1.5})
 
 
 def test_predictor_takes_its_skin_layers_and_the_reference_its_own():
-    p = Predictor.from_skin(_sheet(), _robot(), {"skin_layers": 1, "reference_skin_layers": 2},
+    p = Predictor.from_skin(_sheet(), _robot(), {"model": "tet", "skin_layers": 1, "reference_skin_layers": 2},
                             reference_skin=_sheet())
     n_faces = len(_sheet().faces)
     assert np.sum(p.scene.body == SKIN) == 3 * n_faces
@@ -121,10 +121,22 @@ def test_predictor_takes_its_skin_layers_and_the_reference_its_own():
 def test_equal_pushes_translate_the_free_sheet_rigidly_at_any_layer_count(layers):
     """Both patches pushed 7 mm along +z and the border free: the rigid translation is the
     unique strain-free equilibrium, so the converged skin is the rest sheet moved 7 mm."""
-    p = Predictor.from_skin(_sheet(), _robot(), {"skin_layers": layers})
+    p = Predictor.from_skin(_sheet(), _robot(), {"model": "tet", "skin_layers": layers})
     q = p.joint_rest + np.array([0.007, 0.007, 0.0, 0.0])
     for fidelity in ("coupled", "reference"):
         res = p.predict(q, None, fidelity=fidelity)
+        assert res.converged, res.reason
+        assert np.allclose(res.skin_vertices, _sheet().vertices + [0, 0, 0.007], atol=1e-9)
+
+
+def test_equal_pushes_translate_the_free_sheet_rigidly_on_the_shell():
+    """The same on the shell model (the predictor's default): the rest sheet moved 7 mm, and a
+    jammed bar changes nothing where nothing bends."""
+    p = Predictor.from_skin(_sheet(), _robot())
+    assert p.shell
+    q = p.joint_rest + np.array([0.007, 0.007, 0.0, 0.0])
+    for fidelity, pressures in (("coupled", None), ("reference", {p.bar_names[0]: -40e3})):
+        res = p.predict(q, pressures, fidelity=fidelity)
         assert res.converged, res.reason
         assert np.allclose(res.skin_vertices, _sheet().vertices + [0, 0, 0.007], atol=1e-9)
 

@@ -92,6 +92,9 @@ class ShellSolver:
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
     #: after an indefinite exact Hessian, iterations on the projected one before trying it again
     PROJECTED_RUN = 4
+    #: a force imbalance below this is round-off whatever the load [N] (the relative residual
+    #: is meaningless where every force vanishes, e.g. a rigid motion)
+    FORCE_FLOOR_N = 1e-10
     #: a step whose motion beyond the rods exceeds jump_tol_m is halved; if the motion then
     #: shrinks by less than this factor (smooth paths halve it, a fold or a bifurcation does
     #: not: a jump of finite size, or motion ~ sqrt(step)), the step is a jump
@@ -210,7 +213,7 @@ class ShellSolver:
                 g = g - f_ext
             gf = g[free]
             residual = linsolve.norm(gf) / max(scale, 1e-12)
-            if residual <= tol:
+            if residual <= tol or linsolve.norm(gf) <= self.FORCE_FLOOR_N:
                 return x, True, it, residual, f"converged in {it} Newton iterations"
             if it == max_iter:
                 break
