@@ -96,10 +96,15 @@ def validation(out):
         run("shell", h, 1e-9)
     rows += [{**r, "model": "shell"} for r in rows if r["model"] == "reference"]
     ind = json.loads(INDEPENDENT.read_text()) if INDEPENDENT.exists() else None
+    if ind and "profile" in ind:     # the skin mid-surface at 20 mm, at undeformed x
+        # as a height above the rest mid-surface (z = skin_thickness / 2 there, 0 on the shell)
+        z0 = 0.5 * ind["scene"]["skin_thickness_mm"]
+        ind["profile_x_mm"] = ind["profile"]["x_mm"]
+        ind["profile_z_mm"] = [z - z0 for z in ind["profile"]["z_mm"]]
     if ind:
         for d, f in zip(ind["d_mm"], ind["force_n"]):
             rows.append({"model": "independent", "mesh": ind.get("mesh", "finest"), "dofs": ind.get("dofs", ""),
-                         "d_mm": float(d), "force_n": float(f), "time_s": ind.get("time_s", "")})
+                         "d_mm": float(d), "force_n": float(f), "time_s": ""})
     _write_csv(out / "physics_validation_square.csv", rows)
     prof_rows = []
     for (model, h), (xs, z) in profiles.items():
