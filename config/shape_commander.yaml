@@ -17,12 +17,16 @@ shape_commander:
     planner.bar_candidates: [vented, jammed]  # uniform bar configurations planned (the per-bar search starts from vented)
     planner.bar_search: greedy          # greedy: after the all-vented plan, jam bars one at a time, each kept only if the
                                         # predicted p95 drops by bar_search_min_gain_m | uniform: bar_candidates only
-    planner.bar_search_patches: 3       # a round tries the bars of the worst patches (by their residual), this many
-    planner.bar_search_budget: 40       # predictions the search may use in all (a round: 2 per bar + 1 control)
-    planner.bar_search_min_gain_m: 0.0002  # [m] a bar must lower the predicted p95 by more than this
+    planner.bar_search_patches: 6       # a round tries the bars of the worst patches (by their residual), this many
+    planner.bar_search_budget: 40       # predictions the search may use in all (a candidate 2, a round's control 1)
+    planner.bar_search_min_gain_m: 5.0e-5  # [m] a bar must lower the predicted p95 by more than this (on a population
+                                        # body at fem_pass the kept mirror pairs bought 0.08 and 0.16 mm: jamming costs
+                                        # a valve, so small gains count; below ~1e-8 m is rounding)
     planner.bar_search_pressure_pa: -80000.0  # [Pa] gauge pressure of a bar the search jams
     planner.bar_search_resolve: 1       # defect-corrected joint re-solves per candidate (0: re-predicted at the same joints)
     planner.bar_search_rank: p95        # p95 | mean of a patch's skin -> target distances ranks the patches
+    planner.bar_search_mirror: true     # jam a bar together with its mirror bar (y -> -y): robot and bodies are nearly
+                                        # symmetric, the worst patches come in mirror pairs, one side alone barely moves the p95
     planner.align_rounds: 3             # rigid target-to-skin alignments (the target's pose is free; 0 = fixed)
     planner.per_patch_candidate: true   # also predict the paper's per-patch plan and keep the better one
     planner.polish_steps: 4             # Gauss-Newton polish of the best plan (~25 predictions a step: cheap at laplacian, ~20 s a step at fem_pass)

@@ -13,7 +13,7 @@ BAR_FIELDS = [f.name for f in dataclasses.fields(LsqOptions) if f.name.startswit
 
 def test_config_declares_every_bar_search_option_with_the_planners_default():
     cfg = node_parameters("shape_commander.yaml", "shape_commander")
-    assert len(BAR_FIELDS) == 7
+    assert len(BAR_FIELDS) == 8
     for name in BAR_FIELDS:
         assert cfg[f"planner.{name}"] == getattr(LsqOptions, name), name
     assert LsqOptions.bar_search == "greedy"  # the per-bar search is the default
@@ -22,7 +22,7 @@ def test_config_declares_every_bar_search_option_with_the_planners_default():
 def test_bar_search_parameters_reach_the_planner_options(graph):
     set_to = {"bar_search": "uniform", "bar_search_patches": 5, "bar_search_budget": 7,
               "bar_search_min_gain_m": 1e-3, "bar_search_pressure_pa": -50000.0, "bar_search_resolve": 0,
-              "bar_search_rank": "mean"}
+              "bar_search_rank": "mean", "bar_search_mirror": False}
     node = ShapeCommander(context=graph.context, parameter_overrides=[
         Parameter("model.scene", value="shoulder_like"), Parameter("model.resolution_m", value=0.02),
         *[Parameter(f"planner.{k}", value=v) for k, v in set_to.items()]])

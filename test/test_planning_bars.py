@@ -2,7 +2,7 @@
 known way.
 
 The synthetic skin is a 0.2 m square grid in the xy-plane (z up) cut into 4 patches
-(quadrants), each pushed along z by one actuator (x = b + A q, exactly linear) and carrying two
+(quadrants: patch 1 at low x and y, 2 at high x, 3 at high y, 4 at both high), each pushed along z by one actuator (x = b + A q, exactly linear) and carrying two
 bars, ``patch_0k_a`` and ``patch_0k_b``. A jammed bar (pressure at or below -40 kPa, linear in
 between) adds a fixed shape to its patch's vertices: bar a a cosine ripple along x, bar b one
 along y, each of zero mean over the patch, so no stroke reproduces it. The planner's linear
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mannequin.planning import LsqOptions, ShapeModel, bar_patches, plan_lsq, search_bars, target_from_mesh
-from mannequin.planning.planner import _Correspondences, patch_residuals, skin_error
+from mannequin.planning.planner import _Correspondences, mirror_bars, patch_residuals, skin_error
 
 N = 21  # grid vertices per side
 SIZE = 0.2  # [m]
@@ -27,7 +27,7 @@ OPTS = LsqOptions(bar_candidates=("vented",), align_rounds=0, per_patch_candidat
 class Robot:
     """The synthetic robot: geometry, bar shapes, and a prediction counter."""
 
-    def __init__(self, amplitude=RIPPLE, amplitudes=None):
+    def __init__(self, amplitude=RIPPLE, amplitudes=None, centred=False):
         u = np.linspace(0.0, SIZE, N)
         X, Y = np.meshgrid(u, u, indexing="ij")
         self.rest = np.c_[X.ravel(), Y.ravel(), np.zeros(N * N)]
@@ -50,6 +50,8 @@ class Robot:
                 ripple = np.cos(2 * np.pi * t)
                 amp = (amplitudes or {}).get(self.bar_names[2 * k + j], amplitude)
                 self.shapes[2 * k + j, sel, 2] = amp * (ripple - ripple.mean())
+        if centred:  # the square across the plane y = 0: patches 1 and 3, 2 and 4 are mirror images
+            self.rest[:, 1] -= SIZE / 2
         self.calls = 0
 
     def predict(self, q, pressure):
@@ -71,9 +73,28 @@ class Robot:
 Q = np.array([0.004, 0.010, 0.007, 0.013])  # strokes of the targets [m]
 
 
-def test_bars_map_to_their_patches():
+def test_bars_map_to_their_patches_and_their_mirror_bars():
     robot = Robot()
     assert bar_patches(robot.model()).tolist() == [0, 0, 1, 1, 2, 2, 3, 3]
+    assert mirror_bars(robot.model()).tolist() == [-1] * 8  # all at y > 0: no mirror images
+    # across y = 0: patch_01 <-> patch_03, patch_02 <-> patch_04, bar a <-> a, b <-> b
+    assert mirror_bars(Robot(centred=True).model()).tolist() == [4, 5, 6, 7, 0, 1, 2, 3]
+
+
+def test_a_symmetric_target_gets_a_mirror_pair_of_bars_in_one_step():
+    """Two mirror patches equally off: one side alone barely moves the p95 (see the test
+    below), the pair fixes it; without mirror pairs the search keeps nothing."""
+    robot = Robot(centred=True)
+    model = robot.model()
+    target = robot.target(Q, ["patch_01_a", "patch_03_a"])
+    p = plan_lsq(model, target, OPTS)
+    assert p.bars_jammed == ["patch_01_a", "patch_03_a"] and p.predicted.p95_m < 1e-5
+    (step,) = p.bar_steps
+    assert step["bars"] == ["patch_01_a", "patch_03_a"] and step["patches"] == [0, 2]
+    assert step["bar"] == "patch_01_a + patch_03_a" and step["gain_m"] > 1e-3
+    assert "per-bar search jammed 2 bars: patch_01_a + patch_03_a" in p.message
+    single = plan_lsq(model, target, replace(OPTS, bar_search_mirror=False))
+    assert single.bars_jammed == [] and single.predicted.p95_m > 1e-3
 
 
 def test_a_target_that_needs_one_bar_jammed_gets_exactly_that_bar():
@@ -111,7 +132,7 @@ def test_a_target_no_bar_helps_is_planned_all_vented():
     assert p.bars_jammed == [] and not np.any(p.bar_pressure_pa)
     assert p.bar_steps == [] and p.predicted.p95_m < 1e-5
     s = p.bar_search
-    assert s["rounds"] == 1 and len(s["tried"]) == 2 * OPTS.bar_search_patches  # the worst 3 patches' bars
+    assert s["rounds"] == 1 and len(s["tried"]) == 2 * min(4, OPTS.bar_search_patches)  # the worst patches' bars
     assert all(t["p95_m"] > p.predicted.p95_m + 1e-4 for t in s["tried"])  # every bar made it worse
     assert "lowers the p95 by more than" in s["stop"] and "jammed 0 bars" in p.message
 
@@ -140,12 +161,12 @@ def test_two_patches_equally_off_need_both_bars_and_greedy_p95_sees_neither():
 
 
 def test_a_gain_below_the_threshold_keeps_the_bar_vented():
-    robot = Robot(amplitude=1e-4)  # jamming moves the skin by 0.1 mm at most
+    min_gain = OPTS.bar_search_min_gain_m
+    robot = Robot(amplitude=0.5 * min_gain)  # jamming moves the skin by about half the threshold
     model = robot.model()
     target = robot.target(Q, ["patch_02_a"])
-    kept = plan_lsq(model, target, replace(OPTS, bar_search_min_gain_m=1e-6))
-    assert kept.bars_jammed == ["patch_02_a"] and kept.bar_steps[0]["gain_m"] < 2e-4
-    assert OPTS.bar_search_min_gain_m == 2e-4
+    kept = plan_lsq(model, target, replace(OPTS, bar_search_min_gain_m=1e-9))
+    assert kept.bars_jammed == ["patch_02_a"] and 0 < kept.bar_steps[0]["gain_m"] < min_gain
     refused = plan_lsq(model, target, OPTS)
     assert refused.bars_jammed == [] and refused.bar_search["rounds"] == 1
 
@@ -190,3 +211,45 @@ def test_uniform_mode_is_the_old_planner_and_jamming_blind_models_are_reported()
     blind.predict = lambda q, p: robot.rest + robot.A @ np.asarray(q, float)
     p = plan_lsq(blind, target, OPTS)
     assert p.bars_jammed == [] and "jamming does not change the synthetic prediction" in p.bar_search["stop"]
+
+
+def test_bars_are_measured_against_the_joints_re_solved_without_a_bar():
+    """From joints 1 mm off an all-vented target's answer, re-solving them alone removes the
+    error: no bar is credited with that, and the re-solved joints are the result."""
+    robot = Robot()
+    model = robot.model()
+    corr = _Correspondences(robot.target(Q))
+    found = search_bars(model, Q + 0.001, np.zeros(len(robot.bar_names)), corr, OPTS)
+    assert found.steps == [] and not np.any(found.pressure_pa)
+    s = found.summary
+    assert s["p95_start_m"] > 5e-4 and s["p95_start_resolved_m"] < 1e-5 and s["p95_end_m"] < 1e-5
+    assert "re-solved without a new bar kept" in s["stop"]
+    np.testing.assert_allclose(found.q, Q, atol=1e-6)
+
+
+def test_predictions_without_an_equilibrium_are_skipped_not_planned_on():
+    """ShapeModel.predict raises RuntimeError where the predictor reaches no equilibrium: a bar
+    whose prediction fails is recorded as failed and passed over; a plan none of whose
+    candidates has a prediction is refused with the reason."""
+    robot = Robot()
+    model = robot.model()
+    bad = robot.bar_names.index("patch_03_a")
+
+    def predict(q, p):
+        if p[bad] < 0:
+            raise RuntimeError("predictor (synthetic) did not reach an equilibrium: folded hinge")
+        return robot.predict(q, p)
+
+    model.predict = predict
+    p = plan_lsq(model, robot.target(Q, ["patch_03_b"]), OPTS)
+    assert p.bars_jammed == ["patch_03_b"]
+    (failed,) = [c for c in p.bar_search["tried"] if "failed" in c]
+    assert failed["bar"] == "patch_03_a" and "folded hinge" in failed["failed"]
+    assert json.loads(json.dumps(p.to_dict()))["bar_search"]["tried"]
+
+    def never(q, p):
+        raise RuntimeError("predictor (synthetic) did not reach an equilibrium: start folds a hinge")
+
+    model.predict = never
+    with pytest.raises(RuntimeError, match="no candidate plan reached an equilibrium.*start folds a hinge"):
+        plan_lsq(model, robot.target(Q), OPTS)

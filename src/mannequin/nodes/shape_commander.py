@@ -122,12 +122,13 @@ class ShapeCommander(Node):
         declare("planner.polish_steps", 4, "Gauss-Newton polish steps on the best candidate (each ~25 predictions)")
         declare("planner.bar_search", "greedy", "greedy: jam bars one at a time from the all-vented plan | "
                                                 "uniform: the bar_candidates only")
-        declare("planner.bar_search_patches", 3, "worst patches (by residual) whose bars a search round tries")
-        declare("planner.bar_search_budget", 40, "predictions the per-bar search may use (a round: ~2 per bar + 1)")
-        declare("planner.bar_search_min_gain_m", 2e-4, "a bar is kept only if it lowers the predicted p95 by more [m]")
+        declare("planner.bar_search_patches", 6, "worst patches (by residual) whose bars a search round tries")
+        declare("planner.bar_search_budget", 40, "predictions the per-bar search may use (a candidate 2, a round 1 more)")
+        declare("planner.bar_search_min_gain_m", 5e-5, "a bar is kept only if it lowers the predicted p95 by more [m]")
         declare("planner.bar_search_pressure_pa", -80000.0, "gauge pressure of a bar the search jams [Pa]")
         declare("planner.bar_search_resolve", 1, "joint re-solves per candidate bar (0: same joints)")
         declare("planner.bar_search_rank", "p95", "patch residual that ranks patches: p95 | mean")
+        declare("planner.bar_search_mirror", True, "jam a bar together with its mirror bar (y -> -y)")
         declare("predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)")
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
         declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)")
@@ -233,7 +234,8 @@ class ShapeCommander(Node):
                           bar_search_min_gain_m=float(self.p["planner.bar_search_min_gain_m"]),
                           bar_search_pressure_pa=float(self.p["planner.bar_search_pressure_pa"]),
                           bar_search_resolve=int(self.p["planner.bar_search_resolve"]),
-                          bar_search_rank=str(self.p["planner.bar_search_rank"]))
+                          bar_search_rank=str(self.p["planner.bar_search_rank"]),
+                          bar_search_mirror=bool(self.p["planner.bar_search_mirror"]))
 
     def _ranges(self) -> dict:
         return {k: tuple(self.get_parameter(f"imitable_ranges.{k}").value) for k in _table_i()}

@@ -40,13 +40,14 @@ summarised as mean, 95th percentile, max, and the same per body region.
 Per-bar jamming (``bar_search`` 'greedy', the default; 'uniform' stops at step 4): from the
 polished all-vented plan, :func:`search_bars` jams bars one at a time. Each round ranks the
 patches by their residual (p95 or mean skin -> target distance over the patch's vertices,
-``bar_search_rank``), takes the ``bar_search_patches`` worst ones that still have untried
-bars, and scores each of their bars by the predicted p95 of the plan with that bar jammed
+``bar_search_rank``), takes the ``bar_search_patches`` worst ones that still have vented
+bars, and scores each of their bars (with ``bar_search_mirror``, together with its mirror bar
+on the other side, :func:`mirror_bars`: robot and bodies are nearly symmetric, so the worst
+patches come in mirror pairs and one side alone barely moves the p95) by the predicted p95 of the plan with that bar jammed
 (at ``bar_search_pressure_pa``), re-solved ``bar_search_resolve`` times by the defect
 correction of step 3 (target pose fixed). The same re-solve without a new bar (the
 "control") is scored too, so a bar is credited only with what jamming adds beyond moving the
-joints again (the control's joints are not adopted: a plan without a kept bar stays the
-polished all-vented one). The best bar is kept if it lowers the predicted p95 below both the current plan
+joints again (where no bar is kept and the control predicts lower, the control is the result). The best bar is kept if it lowers the predicted p95 below both the current plan
 and the control by more than ``bar_search_min_gain_m``. A bar that did not may be tried
 again in a later round (the p95 is not additive: a bar whose patch is outside the worst 5%
 buys nothing until the worse patches are fixed). Rounds repeat while a bar is kept and ``bar_search_budget`` predictions remain; the
@@ -146,9 +147,10 @@ class Plan:
     stage_times_s: dict = field(default_factory=dict)
     predictions: int = 0  # predictor (FEM) calls
     message: str = ""
-    candidates: list = field(default_factory=list)  # (label, p95_m) of the bar configurations tried
+    candidates: list = field(default_factory=list)  # (label, p95_m) of the bar configurations tried (NaN: no equilibrium)
     target_to_robot: np.ndarray = field(default_factory=lambda: np.eye(4))  # 4x4 pose the target was planned in
-    # per-bar search, one dict per kept bar in the order kept: bar, patch (index), pressure_pa,
+    # per-bar search, one dict per kept bar (or mirror pair) in the order kept: bar (label), bars
+    # (names), patch / patches (indices), pressure_pa,
     # p95_before_m (the plan before it), p95_resolved_m (joints re-solved, no new bar),
     # p95_after_m (with the bar jammed and the joints re-solved), gain_m = min(before, resolved) - after
     bar_steps: list = field(default_factory=list)
@@ -196,12 +198,13 @@ class LsqOptions:
     polish_coordinate_steps_m: tuple = (1e-3, 3e-4)  # one-joint moves tried once where no Gauss-Newton step helps
     polish_min_drop_m: float = 1e-8  # a p95 drop smaller than this is rounding, not an improvement
     bar_search: str = "greedy"  # greedy: per-bar jamming from the all-vented plan | uniform: bar_candidates only
-    bar_search_patches: int = 3  # worst patches (by residual) whose bars are tried in a round
-    bar_search_budget: int = 40  # predictions the per-bar search may use in all (a round: 2 per bar + 1 control)
-    bar_search_min_gain_m: float = 2e-4  # a bar is kept only if it lowers the predicted p95 by more than this [m]
+    bar_search_patches: int = 6  # worst patches (by residual) whose bars are tried in a round (mirror pairs: ~3 pairs)
+    bar_search_budget: int = 40  # predictions the per-bar search may use in all (a candidate 2, a round's control 1)
+    bar_search_min_gain_m: float = 5e-5  # a bar is kept only if it lowers the predicted p95 by more than this [m]
     bar_search_pressure_pa: float = -80000.0  # gauge pressure of a jammed bar [Pa] (clipped to the model's range)
     bar_search_resolve: int = 1  # defect-corrected joint re-solves per candidate (0: re-predicted at the same joints)
     bar_search_rank: str = "p95"  # residual of a patch that ranks it: p95 | mean of its vertices' distances
+    bar_search_mirror: bool = True  # a candidate jams a bar together with its mirror bar (other side, y -> -y)
 
 
 def _face_normals(v, f) -> np.ndarray:
@@ -312,6 +315,15 @@ def _reduce(M, rhs):
         return R, Q.T @ rhs
 
 
+def _try_predict(model: ShapeModel, q, pressure_pa) -> tuple[np.ndarray | None, str]:
+    """(skin (n, 3) [m], "") of ``model.predict``, or (None, reason) where the predictor reached
+    no equilibrium there (it raises RuntimeError): such a trial is skipped, not planned on."""
+    try:
+        return model.predict(q, pressure_pa), ""
+    except RuntimeError as exc:
+        return None, str(exc)
+
+
 def polish(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: LsqOptions | None = None,
            x=None, err: PredictedError | None = None) -> tuple[np.ndarray, np.ndarray, PredictedError, int, int]:
     """Step 4: bounded Gauss-Newton steps from joints q (J,) [m] at bar pressures (B,) [Pa]
@@ -345,8 +357,10 @@ def polish(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: L
 
     def trial(q_t, best):
         nonlocal n
-        x_t = model.predict(q_t, pressure_pa)
+        x_t, _ = _try_predict(model, q_t, pressure_pa)
         n += 1
+        if x_t is None:  # no equilibrium there: not a trial
+            return best
         e_t = skin_error(x_t, corr.surface, model.region)
         return (q_t, x_t, e_t) if best is None or e_t.p95_m < best[2].p95_m else best
 
@@ -400,6 +414,49 @@ def bar_patches(model: ShapeModel) -> np.ndarray:
     return out
 
 
+MIRROR_TOL_M = 0.01  # a patch's mirrored centroid must lie this close to another patch's centroid [m]
+
+
+def mirror_bars(model: ShapeModel, tol_m: float = MIRROR_TOL_M) -> np.ndarray:
+    """Index of every bar's mirror bar across the robot's sagittal plane y = 0 (mannequin_base:
+    x forward, y left, z up), -1 for none. Patches mirror when the rest-skin centroid of one,
+    y negated, lies within ``tol_m`` [m] of the other's (a patch on the midline mirrors itself:
+    its bars get -1); their bars pair by the name's suffix after ``patch_NN`` (else by order)."""
+    out = np.full(len(model.bar_names), -1, int)
+    if model.patch_of_vertex is None:
+        return out
+    patch = np.asarray(model.patch_of_vertex)
+    bar_patch = bar_patches(model)
+    ids = [k for k in np.unique(bar_patch[bar_patch >= 0]) if np.any(patch == k)]
+    if len(ids) < 2:
+        return out
+    cent = np.array([model.b[patch == k].mean(axis=0) for k in ids])
+    mirrored = cent * np.array([1.0, -1.0, 1.0])
+    dist = np.linalg.norm(mirrored[:, None, :] - cent[None, :, :], axis=2)
+    partner = {}
+    for i, k in enumerate(ids):
+        j = int(np.argmin(dist[i]))
+        if dist[i, j] <= tol_m and j != i and int(np.argmin(dist[j])) == i:
+            partner[int(k)] = int(ids[j])
+
+    def suffix(b):
+        m = _BAR_PATCH.match(str(model.bar_names[b]))
+        return str(model.bar_names[b])[m.end():] if m else None
+
+    for k, j in partner.items():
+        mine, theirs = np.flatnonzero(bar_patch == k), np.flatnonzero(bar_patch == j)
+        if len(mine) != len(theirs):
+            continue
+        by_suffix = {suffix(b): b for b in theirs}
+        if all(suffix(b) is not None for b in mine) and set(by_suffix) == {suffix(b) for b in mine}:
+            pairs = [(b, by_suffix[suffix(b)]) for b in mine]
+        else:
+            pairs = list(zip(mine, theirs))
+        for b, c in pairs:
+            out[b] = c
+    return out
+
+
 def patch_residuals(model: ShapeModel, distance_m, rank: str = "p95") -> np.ndarray:
     """Residual [m] of every patch (p95 or mean of its vertices' skin -> target distances
     ``distance_m`` (n,)); NaN for a patch without vertices. Length: highest patch index + 1."""
@@ -436,8 +493,11 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
     A candidate costs 1 + ``bar_search_resolve`` predictions (the bar jammed at q, then each
     re-solve), the control of a round ``bar_search_resolve``. ``x``, ``err``: the prediction at
     (q, pressure_pa) and its error, when known. The summary (``BarSearch.summary``) holds
-    p95_start_m / p95_end_m [m], predictions, rounds, the stop reason and every candidate tried
-    (bar, patch, round, p95_m)."""
+    p95_start_m (the plan searched from), p95_start_resolved_m (the lower of it and its
+    re-solve without a new bar: what the bars are measured against), p95_end_m [m],
+    predictions, rounds, the stop reason and every candidate tried (bar, bars, patch(es), round,
+    p95_m). Where no bar is kept but the re-solve without one predicts lower, the result is that
+    re-solve (bars unchanged)."""
     from dataclasses import replace
 
     o = options or LsqOptions()
@@ -461,18 +521,27 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
     min_gain = float(o.bar_search_min_gain_m)
     solve_o = replace(o, power=2.0)
     bar_patch = bar_patches(model)
-    steps, tried = [], []
-    start_p95 = err.p95_m
-    rounds, stop, any_change = 0, "", False
+    mirror = mirror_bars(model) if o.bar_search_mirror else np.full(len(p), -1, int)
+    steps, tried, failed = [], [], set()
+    start_p95 = start_resolved_p95 = err.p95_m
+    rounds, stop, any_change, failure = 0, "", False, ""
+
+    def describe(group):
+        names = [str(model.bar_names[b]) for b in group]
+        return {"bar": " + ".join(names), "bars": names, "patch": int(bar_patch[group[0]]),
+                "patches": [int(bar_patch[b]) for b in group]}
 
     def score(p_c, q0, x0=None):
         """(err, q, x) of the lowest p95 for pressures p_c from joints q0: predicted at q0
         (unless x0, the prediction there, is given; then q0 itself is not a result), then
         re-solved ``resolve`` times by defect correction. None if nothing was predicted."""
-        nonlocal n, any_change
+        nonlocal n, any_change, failure
         if x0 is None:
-            x0 = model.predict(q0, p_c)
+            x0, why = _try_predict(model, q0, p_c)
             n += 1
+            if x0 is None:
+                failure = why
+                return None
             any_change = any_change or not np.array_equal(x0, x)
             best = (skin_error(x0, corr.surface, model.region), q0, x0)
         else:
@@ -482,8 +551,11 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
             q_n, _ = solve_linear(model, corr, defect_m=x_k - model.linear(q_k), q_init=q_k, options=solve_o)
             if np.max(np.abs(q_n - q_k)) < o.step_tol_m:
                 break
-            x_n = model.predict(q_n, p_c)
+            x_n, why = _try_predict(model, q_n, p_c)
             n += 1
+            if x_n is None:
+                failure = why
+                break
             e_n = skin_error(x_n, corr.surface, model.region)
             if best is None or e_n.p95_m < best[0].p95_m:
                 best = (e_n, q_n, x_n)
@@ -499,7 +571,11 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
         with_bars = sorted({int(bar_patch[b]) for b in free if np.isfinite(res[bar_patch[b]])},
                            key=lambda k: -res[k])
         worst = with_bars[:max(1, int(o.bar_search_patches))]
-        cands = [b for k in worst for b in free if bar_patch[b] == k]
+        cands = []  # groups of bars jammed together: a bar, with its mirror bar where it has a free one
+        for b in (b for k in worst for b in free if bar_patch[b] == k):
+            group = (b,) if mirror[b] < 0 or mirror[b] not in free else tuple(sorted((b, int(mirror[b]))))
+            if group not in cands and group not in failed:
+                cands.append(group)
         cost = 1 + resolve
         if budget - n < cost:
             stop = f"prediction budget ({budget}) used"
@@ -510,32 +586,46 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
         resolved_p95 = err.p95_m if control is None else control[0].p95_m
         best = None
         cut = False
-        for b in cands:
+        for group in cands:
             if budget - n < cost:
                 cut = True
                 break
             p_c = p.copy()
-            p_c[b] = jam
-            e_c, q_c, x_c = score(p_c, q)
-            tried.append({"bar": str(model.bar_names[b]), "patch": int(bar_patch[b]), "round": rounds,
-                          "p95_m": float(e_c.p95_m)})
+            p_c[list(group)] = jam
+            scored = score(p_c, q)
+            if scored is None:  # no equilibrium with this bar jammed: recorded, not tried again
+                failed.add(group)
+                tried.append({**describe(group), "round": rounds, "p95_m": float("nan"), "failed": failure})
+                continue
+            e_c, q_c, x_c = scored
+            tried.append({**describe(group), "round": rounds, "p95_m": float(e_c.p95_m)})
             if ref_p95 - e_c.p95_m > min_gain and (best is None or e_c.p95_m < best[1].p95_m):
-                best = (b, e_c, q_c, x_c)
-        if best is None and cut:
-            stop = f"prediction budget ({budget}) used"
-            break
+                best = (group, e_c, q_c, x_c)
+        if rounds == 1:
+            start_resolved_p95 = resolved_p95
         if best is None:
-            stop = (f"no bar of the {len(worst)} worst patches lowers the p95 by more than {min_gain * 1e3:.2g} mm"
-                    if any_change or not tried else f"jamming does not change the {model.fidelity} prediction")
+            this_round = [c for c in tried if c["round"] == rounds]
+            if cut:
+                stop = f"prediction budget ({budget}) used"
+            elif this_round and all("failed" in c for c in this_round):
+                stop = f"no prediction with a bar jammed reached an equilibrium: {failure}"
+            elif any_change or not this_round:
+                stop = f"no bar of the {len(worst)} worst patches lowers the p95 by more than {min_gain * 1e3:.2g} mm"
+            else:
+                stop = f"jamming does not change the {model.fidelity} prediction"
+            if control is not None and control[0].p95_m < err.p95_m - o.polish_min_drop_m:
+                err, q, x = control  # the joints re-solved without a new bar predict lower: keep them
+                stop += "; the joints re-solved without a new bar kept"
             break
-        b, e_c, q_c, x_c = best
-        steps.append({"bar": str(model.bar_names[b]), "patch": int(bar_patch[b]), "pressure_pa": jam,
+        group, e_c, q_c, x_c = best
+        steps.append({**describe(group), "pressure_pa": jam,
                       "p95_before_m": float(err.p95_m),
                       "p95_resolved_m": float(resolved_p95),
                       "p95_after_m": float(e_c.p95_m), "gain_m": float(ref_p95 - e_c.p95_m)})
-        p[b] = jam
+        p[list(group)] = jam
         q, x, err = q_c, x_c, e_c
-    summary = {"mode": "greedy", "p95_start_m": float(start_p95), "p95_end_m": float(err.p95_m),
+    summary = {"mode": "greedy", "p95_start_m": float(start_p95),
+               "p95_start_resolved_m": float(min(start_p95, start_resolved_p95)), "p95_end_m": float(err.p95_m),
                "predictions": n, "budget": budget, "rounds": rounds, "stop": stop,
                "patches_per_round": int(o.bar_search_patches), "min_gain_m": min_gain, "tried": tried}
     return BarSearch(q, p, x, err, n, steps, summary)
@@ -547,7 +637,8 @@ def bar_search_note(steps: list, summary: dict) -> str:
         return ""
     kept = ", ".join(f"{s['bar']} (p95 {s['p95_before_m'] * 1e3:.2f} -> {s['p95_after_m'] * 1e3:.2f} mm)"
                      for s in steps)
-    head = f"per-bar search jammed {len(steps)} bar{'s' if len(steps) != 1 else ''}"
+    count = sum(len(st.get("bars", [st["bar"]])) for st in steps)
+    head = f"per-bar search jammed {count} bar{'s' if count != 1 else ''}"
     return (f"{head}{': ' + kept if kept else ''} ({summary['predictions']} predictions, "
             f"{summary['rounds']} round{'s' if summary['rounds'] != 1 else ''}; {summary['stop']})")
 
@@ -590,6 +681,7 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
     if o.bar_search not in BAR_SEARCHES:
         raise ValueError(f"unknown bar_search {o.bar_search!r}: expected one of {BAR_SEARCHES}")
     best = None
+    failures = []  # reasons of the predictions that reached no equilibrium
     by_label = {}  # label -> best state (err, q, x, T, corr, p, description) of that bar configuration
     predictions = 0
     candidates = []
@@ -600,8 +692,11 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         q, tg, corr, T = q_lin.copy(), target, corr0, np.eye(4)
         cand_best = None
         for r in range(rounds + 1):
-            x = model.predict(q, p)
+            x, why = _try_predict(model, q, p)
             predictions += 1
+            if x is None:  # no equilibrium at these joints: the candidate keeps its best so far
+                failures.append(why)
+                break
             err = skin_error(x, corr.surface, model.region)
             if cand_best is None or err.p95_m < cand_best[0].p95_m:
                 cand_best = (err, q.copy(), x, T, corr)
@@ -612,21 +707,34 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
                 T, corr = T2 @ T, _Correspondences(tg)
             defect = x - model.linear(q) if r < o.refine_iterations else None
             q, _ = solve_linear(model, corr, defect_m=defect, q_init=q, options=o)
-        candidates.append((label, float(cand_best[0].p95_m)))
-        state = (*cand_best, p, label)
+        if cand_best is None:
+            candidates.append((f"{label} (no equilibrium)", float("nan")))
+            state = None
+        else:
+            candidates.append((label, float(cand_best[0].p95_m)))
+            state = (*cand_best, p, label)
         if o.per_patch_candidate and model.patch_of_vertex is not None and model.push_dir is not None:
             tg_pp, T_pp = align_target(target, model.b, o.align_iterations) if o.align_rounds else (target, np.eye(4))
             q_pp = per_patch_commands(model, tg_pp)
-            x = model.predict(q_pp, p)
+            x, why = _try_predict(model, q_pp, p)
             predictions += 1
-            corr_pp = _Correspondences(tg_pp)
-            err = skin_error(x, corr_pp.surface, model.region)
-            candidates.append((f"{label}, per-patch seed", float(err.p95_m)))
-            if err.p95_m < state[0].p95_m:
-                state = (err, q_pp, x, T_pp, corr_pp, p, f"{label} (the per-patch plan predicted lower: kept)")
+            if x is None:
+                failures.append(why)
+                candidates.append((f"{label}, per-patch seed (no equilibrium)", float("nan")))
+            else:
+                corr_pp = _Correspondences(tg_pp)
+                err = skin_error(x, corr_pp.surface, model.region)
+                candidates.append((f"{label}, per-patch seed", float(err.p95_m)))
+                if state is None or err.p95_m < state[0].p95_m:
+                    state = (err, q_pp, x, T_pp, corr_pp, p, f"{label} (the per-patch plan predicted lower: kept)")
+        if state is None:
+            continue
         by_label[label] = state
         if best is None or state[0].p95_m < best[0].p95_m:
             best = state
+    if best is None:
+        raise RuntimeError(f"no candidate plan reached an equilibrium of the {model.fidelity} predictor: "
+                           + (failures[-1] if failures else "no bar candidates"))
     times["refine"] = time.perf_counter() - t
     t = time.perf_counter()
     steps = 0
