@@ -1,19 +1,48 @@
-"""Sparse symmetric solves: CHOLMOD when available, SuperLU otherwise.
+"""Sparse symmetric positive definite solves: MKL PARDISO when installed, SuperLU otherwise.
 
-CHOLMOD (shipped inside the ``cvxopt`` wheel) factorises our stiffness
-matrices about 5-7x faster than SuperLU on these 2-core machines and solves
-the factorised Laplacian system about 3x faster.  It needs a positive
-definite matrix and raises ArithmeticError otherwise; the caller
-(``newton.py``) then shifts the matrix (Levenberg-Marquardt) or falls back.
+``SpdFactor`` keeps one sparsity pattern (the lower triangle, CSC): the fill-reducing
+ordering and symbolic analysis are done once, every ``factorize(values)`` is numeric only
+(with PARDISO; SuperLU has no separate symbolic phase), and ``solve`` reuses the factor for
+any number of right-hand sides (Newton iterations on one mesh, the Laplacian's per-command
+solves).  ``factorize`` raises ``NotPositiveDefinite`` for a matrix that is not positive
+definite, with either backend: the shell's Newton solver relies on it to switch to its
+projected Hessian.
 
-``SpdFactor`` keeps one sparsity pattern (the lower triangle, CSC): the
-fill-reducing ordering and symbolic analysis are done once, every
-``factorize(values)`` is numeric only, and ``solve`` reuses the factor for
-any number of right-hand sides (Newton iterations on one mesh, the
-Laplacian's per-command solves).
+Backends (``BACKEND``, chosen at import; ``MANNEQUIN_LINSOLVE=superlu`` forces the fallback):
+
+* ``pardiso``: MKL PARDISO (the ``mkl`` wheel, x86_64; Intel Simplified Software License)
+  called through ctypes, real SPD Cholesky (mtype 2, METIS ordering): a non-positive pivot
+  is PARDISO error -4.  One thread (MKL's sequential layer) unless
+  ``MANNEQUIN_PARDISO_THREADS`` says more.
+* ``superlu``: SciPy's SuperLU in symmetric mode (minimum degree on A^T + A, diagonal
+  pivots), so U = D L^T and the signs of U's diagonal are the inertia.
+
+Why (bench/bench_linsolve.py, results/bench/linsolve.csv; 2-core machine shared with
+other jobs, load average 7-30, CPU seconds by process_time, min of repeats).  Shell K_ff
+(element-projected, free dofs) on the shoulder skin, standard mesh (n 44978, 2.35 M
+lower-triangle entries) / coarse mesh (n 11299):
+
+    backend                           analyse+factor  refactor   solve   indefinite?
+    MKL PARDISO SPD, 1 thread          0.88 / 0.23    0.40 / 0.069  0.028  error -4
+    cvxopt CHOLMOD supernodal          1.36 / 0.20    0.75 / 0.079  0.042  raises
+    scikit-sparse CHOLMOD supernodal   1.72 / 0.27    0.76 / 0.21   0.078  raises
+    cvxopt CHOLMOD simplicial (LDL')   15.7 / 1.0     14.8 / 0.77   0.047  D check
+    SuperLU symmetric mode             6.4 / 0.50     6.7 / 0.55    0.076  U diagonal
+    SuperLU COLAMD (old fallback)      25 / 2.5       27 / 2.4      0.14   cannot tell
+
+The Laplacian system (n 7767 standard, 3 right-hand sides) is small: PARDISO 0.13 s to
+analyse and factor, 0.012 s per solve; SuperLU symmetric 0.20 s and 0.010 s.
+
+CHOLMOD (cvxopt: GPL-3.0+; Debian's libcholmod under scikit-sparse: its Supernodal module
+is GPL-2.0+) is not used: the project is Apache-2.0 (LICENSE) and keeps its runtime
+dependencies permissive; PARDISO is also the fastest measured.
 """
 
 from __future__ import annotations
+
+import ctypes
+import os
+import threading
 
 import numpy as np
 import scipy.sparse as sp
@@ -64,16 +93,6 @@ def norm(a):
     return float(np.sqrt(dot(a, a)))
 
 
-try:  # optional fast path
-    import cvxopt
-    import cvxopt.cholmod as _cholmod
-
-    _cholmod.options["supernodal"] = 2
-    HAVE_CHOLMOD = True
-except ImportError:  # pragma: no cover - depends on the environment
-    HAVE_CHOLMOD = False
-
-
 class NotPositiveDefinite(ArithmeticError):
     """Raised by ``SpdFactor.factorize`` / ``solve_spd`` when the matrix is not positive definite."""
 
@@ -85,14 +104,158 @@ def lower_pattern(a):
     return low
 
 
+# -- MKL PARDISO through ctypes -----------------------------------------------------------
+_PARDISO_SPD = 2  # mtype: real symmetric positive definite
+_PARDISO_NOT_POSDEF = -4  # error: zero or negative pivot (mtype 2: not positive definite)
+_MKL_THREADING_SEQUENTIAL = 1
+
+
+def _find_mkl_rt():
+    """Path of MKL's single dynamic library: the ``mkl`` wheel's file, else the system's."""
+    try:
+        from importlib import metadata
+
+        for f in metadata.files("mkl") or ():
+            if f.name.startswith("libmkl_rt.so"):
+                return str(f.locate())
+    except metadata.PackageNotFoundError:
+        pass
+    import ctypes.util
+
+    return ctypes.util.find_library("mkl_rt")
+
+
+def _load_pardiso():
+    """(pardiso function, threads) or None when MKL is not installed or not wanted."""
+    if os.environ.get("MANNEQUIN_LINSOLVE", "").lower() == "superlu":
+        return None
+    path = _find_mkl_rt()
+    if not path:
+        return None
+    try:
+        lib = ctypes.CDLL(path)  # RTLD_LOCAL: MKL's BLAS symbols do not shadow numpy's OpenBLAS
+        fn = lib.pardiso
+    except (OSError, AttributeError):  # pragma: no cover - broken install
+        return None
+    threads = max(1, int(os.environ.get("MANNEQUIN_PARDISO_THREADS", "1")))
+    if threads == 1:  # before any MKL call: no OpenMP runtime, no spinning worker thread
+        lib.MKL_Set_Threading_Layer(ctypes.c_int(_MKL_THREADING_SEQUENTIAL))
+    else:
+        lib.MKL_Set_Num_Threads(ctypes.c_int(threads))
+    i32 = ctypes.POINTER(ctypes.c_int32)
+    fn.argtypes = [ctypes.POINTER(ctypes.c_int64), i32, i32, i32, i32, i32, ctypes.c_void_p, i32, i32, i32, i32,
+                   i32, i32, ctypes.c_void_p, ctypes.c_void_p, i32]
+    fn.restype = None
+    return fn, threads
+
+
+_PARDISO = _load_pardiso()
+HAVE_PARDISO = _PARDISO is not None
+#: use the fast backend (PARDISO) when it is installed.  The name is historical (the fast
+#: backend used to be CHOLMOD): newton.py keys its cached factors on it, and tests set it
+#: False to run the SuperLU fallback.  Read when an ``SpdFactor`` is made.
+HAVE_CHOLMOD = HAVE_PARDISO
+#: the backend a new ``SpdFactor`` uses: "pardiso" or "superlu"
+BACKEND = "pardiso" if HAVE_PARDISO else "superlu"
+
+
+class _Pardiso:
+    """One PARDISO handle: phase 11 (ordering, symbolic) here, 22 (numeric) per factorize,
+    33 (solve).  The lower triangle in CSC is the upper triangle in CSR, which is what
+    PARDISO takes for symmetric matrices; indices are zero-based (iparm 35)."""
+
+    def __init__(self, indptr, indices, n):
+        self.n = n
+        self._ia = np.ascontiguousarray(indptr, dtype=np.int32)
+        self._ja = np.ascontiguousarray(indices, dtype=np.int32)
+        self._a = np.ones(self._ja.size)
+        self._pt = np.zeros(64, dtype=np.int64)  # PARDISO's internal handle
+        ip = np.zeros(64, dtype=np.int32)
+        ip[0] = 1  # the entries below are set; the others 0
+        ip[1] = 2  # METIS nested dissection ordering
+        ip[34] = 1  # zero-based indexing
+        self._iparm = ip
+        self._perm = np.zeros(1, dtype=np.int32)
+        self._lock = threading.Lock()  # one handle is not safe for concurrent calls
+        self._alive = False
+        err = self._call(11, np.zeros((n, 1)))[1]
+        if err:
+            raise RuntimeError(f"PARDISO analysis failed (error {err})")
+        self._alive = True
+
+    def _call(self, phase, b):
+        fn = _PARDISO[0]
+        x = np.zeros_like(b)
+        err = ctypes.c_int32(0)
+        i32 = ctypes.c_int32
+        with self._lock:
+            fn(self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(1)), ctypes.byref(i32(1)),
+               ctypes.byref(i32(_PARDISO_SPD)), ctypes.byref(i32(phase)), ctypes.byref(i32(self.n)),
+               self._a.ctypes.data, self._ia.ctypes.data_as(ctypes.POINTER(i32)),
+               self._ja.ctypes.data_as(ctypes.POINTER(i32)), self._perm.ctypes.data_as(ctypes.POINTER(i32)),
+               ctypes.byref(i32(b.shape[1])), self._iparm.ctypes.data_as(ctypes.POINTER(i32)),
+               ctypes.byref(i32(0)), b.ctypes.data, x.ctypes.data, ctypes.byref(err))
+        return x, err.value
+
+    def factorize(self, data):
+        self._a[:] = data
+        err = self._call(22, np.zeros((self.n, 1)))[1]
+        if err == _PARDISO_NOT_POSDEF:
+            raise NotPositiveDefinite("PARDISO: the matrix is not positive definite (error -4)")
+        if err:
+            raise RuntimeError(f"PARDISO numeric factorisation failed (error {err})")
+
+    def solve(self, b):
+        x, err = self._call(33, np.asfortranarray(b))  # (n, k), column-major
+        if err:
+            raise RuntimeError(f"PARDISO solve failed (error {err})")
+        return x
+
+    def __del__(self):
+        if getattr(self, "_alive", False) and _PARDISO is not None:  # None at interpreter shutdown
+            self._alive = False
+            self._call(-1, np.zeros((self.n, 1)))  # release the handle's memory
+
+
+class _SuperLU:
+    """SuperLU in symmetric mode on the full matrix: minimum degree on A^T + A, diagonal
+    pivots only (diag_pivot_thresh 0), so P A P^T = L U with U = D L^T when the row and
+    column permutations agree, and A is positive definite iff every entry of D is > 0."""
+
+    def __init__(self, indptr, indices, n):
+        self._low = sp.csc_matrix((np.ones(indices.size), indices, indptr), shape=(n, n))
+        self._lu = None
+
+    def factorize(self, data):
+        self._lu = None
+        self._low.data[:] = data
+        full = sp.csc_matrix(self._low + sp.tril(self._low, k=-1).T)
+        try:
+            lu = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        except RuntimeError as exc:  # exactly singular
+            raise NotPositiveDefinite(f"SuperLU: {exc}") from exc
+        d = lu.U.diagonal()
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            raise NotPositiveDefinite("SuperLU took an off-diagonal pivot (a zero diagonal pivot)")
+        if not (np.all(np.isfinite(d)) and d.min() > 0.0):
+            raise NotPositiveDefinite(f"SuperLU: {int(np.sum(~(d > 0)))} non-positive pivots")
+        self._lu = lu
+
+    def solve(self, b):
+        return self._lu.solve(b)
+
+
 class SpdFactor:
     """Cholesky factor of symmetric positive definite matrices sharing one sparsity pattern.
 
     pattern: the lower triangle (n, n) as CSC with sorted indices (``lower_pattern``);
-    its values are not used.  ``factorize(data)`` takes the lower triangle's
-    values in that CSC order (``data`` of a matrix with this pattern).  With
-    CHOLMOD the symbolic analysis is done once, here; without it SuperLU
-    factorises the full symmetric matrix (and does not test definiteness).
+    its values are not used.  ``factorize(data)`` takes the lower triangle's values in
+    that CSC order (``data`` of a matrix with this pattern) and raises
+    ``NotPositiveDefinite`` for a matrix that is not positive definite (the factor is then
+    invalid until the next successful ``factorize``).  The backend is fixed when the
+    factor is made (``BACKEND`` / ``HAVE_CHOLMOD``); ``self.backend`` names it.
+    ``supernodal`` is accepted for compatibility and has no effect (PARDISO is supernodal;
+    SuperLU has one mode).
     """
 
     def __init__(self, pattern, supernodal=True):
@@ -100,22 +263,18 @@ class SpdFactor:
         if p.shape[0] != p.shape[1]:
             raise ValueError(f"matrix must be square, got {p.shape}")
         self.shape = p.shape
+        n = p.shape[0]
         self.indptr, self.indices = p.indptr.copy(), p.indices.copy()
         self.nnz = self.indices.size
-        self._lu = None
-        self._cholmod = HAVE_CHOLMOD
-        if self._cholmod:
-            col = np.repeat(np.arange(self.shape[1]), np.diff(self.indptr))
-            # column-major triplets: the spmatrix stores them in exactly this order, so
-            # assigning .V later changes the values without touching the pattern
-            self._m = cvxopt.spmatrix(cvxopt.matrix(np.ones(self.nnz)), cvxopt.matrix(self.indices.astype(int)),
-                                      cvxopt.matrix(col.astype(int)), size=self.shape)
-            saved = _cholmod.options.get("supernodal", 2)
-            _cholmod.options["supernodal"] = 2 if supernodal else 0
-            try:
-                self._sym = _cholmod.symbolic(self._m)
-            finally:
-                _cholmod.options["supernodal"] = saved
+        self._valid = False
+        self.backend = "pardiso" if (HAVE_CHOLMOD and HAVE_PARDISO) else "superlu"
+        # a positive definite matrix has every diagonal entry > 0, so a pattern without one
+        # never holds one (and PARDISO needs the diagonal stored)
+        col = np.repeat(np.arange(n), np.diff(self.indptr))
+        self._diagonal_complete = np.unique(self.indices[self.indices == col]).size == n
+        if n == 0 or not self._diagonal_complete:
+            self.backend = "superlu"
+        self._f = (_Pardiso if self.backend == "pardiso" else _SuperLU)(self.indptr, self.indices, n)
 
     @classmethod
     def of(cls, a, supernodal=True):
@@ -130,37 +289,25 @@ class SpdFactor:
         data = np.asarray(data, dtype=float)
         if data.shape != (self.nnz,):
             raise ValueError(f"need {self.nnz} values for the pattern, got shape {data.shape}")
-        if not self._cholmod:
-            low = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
-            full = low + sp.tril(low, k=-1).T
-            self._lu = spla.splu(sp.csc_matrix(full))
-            return self
-        self._m.V = cvxopt.matrix(data)
-        try:
-            _cholmod.numeric(self._m, self._sym)
-        except ArithmeticError as exc:
-            self._lu = None
-            raise NotPositiveDefinite(str(exc)) from exc
-        self._lu = self._sym
+        self._valid = False
+        if not self._diagonal_complete:
+            raise NotPositiveDefinite("the pattern has no entry for some diagonal element")
+        self._f.factorize(data)
+        self._valid = True
         return self
 
     def solve(self, b):
         """x with A x = b, b (n,) or (n, k)."""
-        if self._lu is None:
+        if not self._valid:
             raise RuntimeError("no valid factorisation: call factorize() first")
         b = np.asarray(b, dtype=float)
-        if not self._cholmod:
-            return self._lu.solve(b)
-        rhs = cvxopt.matrix(b.reshape(b.shape[0], -1))
-        _cholmod.solve(self._lu, rhs)
-        return np.array(rhs).reshape(b.shape)
+        return np.asarray(self._f.solve(b.reshape(b.shape[0], -1))).reshape(b.shape)
 
 
 def solve_spd(a, b):
     """x with A x = b for a symmetric positive definite sparse A (n, n), b (n,) or (n, k).
 
-    Raises NotPositiveDefinite when CHOLMOD finds a non-positive pivot.
-    Without cvxopt, uses SuperLU (which does not test definiteness).
+    Raises NotPositiveDefinite when A is not positive definite (either backend).
     """
     return SpdFactor.of(a).solve(b)
 
