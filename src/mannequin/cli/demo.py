@@ -87,6 +87,10 @@ def run_demo(args) -> int:
 
 
 DEMO_ROUNDS = 3  # scan rounds at most (loop.max_rounds): the plan's and two corrections
+# predictor level of the simulated robot behind the mock scanner, and of the predict stage's check:
+# fem_pass (5 Newton iterations, 3-8 s on the shell skin); the coupled and reference solves of the
+# shell skin did not finish in 10 min here, on a loaded 2-core machine
+DEMO_ROBOT_FIDELITY = "fem_pass"
 STAND_IN_SCENES = ("shoulder_like", "square")  # physics.predictor scenes that are not the shoulder skin
 
 
@@ -142,7 +146,9 @@ def _graph_demo(out: Path, args, log: DemoLog, t0: float) -> int | None:
     predictor, commander, how = _scene_choice(log)
     log.add("scene", "ran", how, time.monotonic() - t)
     t = time.monotonic()
-    mock = None  # the mock scanner sees the perturbed robot at config/mock_hardware.yaml's fidelity (reference)
+    # the mock scanner sees the perturbed robot (config/mock_hardware.yaml) at DEMO_ROBOT_FIDELITY: the
+    # closed loop scans up to DEMO_ROUNDS times, and each scan predicts the robot's skin
+    mock = {"simulated_robot.fidelity": DEMO_ROBOT_FIDELITY}
     graph, nodes, why = start_graph(out, log.say, budget * 0.5, commander=commander, predictor=predictor, mock=mock)
     if graph is None:
         log.add("graph", "failed", f"{why}; see {out / 'graph.log'}", time.monotonic() - t)
@@ -169,12 +175,14 @@ def _scene_choice(log: DemoLog):
                 f"shoulder-skin scene unavailable ({type(exc).__name__}: {exc}): using the configured scene")
     return ({"scene": "skin"},
             # one bar configuration, planned on the Laplacian response (FEM refinement of a plan
-            # costs minutes on the skin with its 6 mm gap strips), predicted by the converged
-            # coupled FEM: the trial stays within the demo's budget
+            # costs minutes on the skin with its 6 mm gap strips), checked by the predictor at
+            # DEMO_ROBOT_FIDELITY: the trial stays within the demo's budget
             {"planner.bar_candidates": ["vented"], "planner.refine_fidelity": "laplacian",
-             "planner.align_rounds": 1, "predict.fidelity": "coupled", "loop.max_rounds": DEMO_ROUNDS},
+             "planner.align_rounds": 1, "predict.fidelity": DEMO_ROBOT_FIDELITY, "predict_timeout_s": 600.0,
+             "scan_timeout_s": 600.0, "loop.max_rounds": DEMO_ROUNDS},
             f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans on the Laplacian "
-            "response, predicted by the coupled FEM; the mock scanner sees a perturbed robot at reference fidelity")
+            f"response, checked by the predictor at {DEMO_ROBOT_FIDELITY}; the mock scanner sees a perturbed robot at "
+            f"{DEMO_ROBOT_FIDELITY}")
 
 
 def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:

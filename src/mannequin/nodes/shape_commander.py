@@ -386,7 +386,7 @@ class ShapeCommander(Node):
         if max_rounds > 1:
             stages.append(LOOP_STAGE)
         ran: list = []  # [stage, start, duration or None] in the order run (rounds repeat stages)
-        cur_round, best_p95 = 0, float("nan")
+        cur_round, best_p95, last_progress = 0, float("nan"), 0.0
         stage = "plan"
         trial_dir = Path(os.path.expanduser(self.p["trial_root"])) / time.strftime("trial_%Y%m%dT%H%M%S")
         recording = False
@@ -394,11 +394,14 @@ class ShapeCommander(Node):
         target_path = ""
 
         def feedback(stage_name, detail, frac=0.0):
+            nonlocal last_progress
             fb = ImitateBody.Feedback()
             k = stages.index(stage_name)
             fb.stage, fb.stage_index, fb.stage_count = stage_name, k + 1, len(stages)
             # round r of R takes the r-th share of the progress (the plan and predict: round 1's)
-            fb.progress = float((max(cur_round, 1) - 1 + (k + frac) / len(stages)) / max(max_rounds, 1))
+            # (never back: the move back to the best round after the last one)
+            last_progress = max(last_progress, (max(cur_round, 1) - 1 + (k + frac) / len(stages)) / max(max_rounds, 1))
+            fb.progress = float(last_progress)
             fb.detail = detail
             fb.round, fb.max_rounds, fb.best_p95_m = int(cur_round), int(max_rounds), float(best_p95)
             goal_handle.publish_feedback(fb)
