@@ -97,18 +97,24 @@ class Scene:
         return len(self.joint_names)
 
     def joint_matrix(self):
-        """(A, 3, J): displacement of actuator i's rod per unit joint j [m/m].
+        """(A, 3, J): displacement of actuator i's rod per unit joint j [m/m] (``joint_matrix``)."""
+        return joint_matrix(self.push_dir, self.platform, self.platform_dir, self.n_joints)
 
-        u_i = q_i t_i + q_(A + p_i) e_(p_i): the stroke pushes along t_i and the
-        platform carrying actuator i slides the whole actuator along e_p.
-        """
-        a = self.n_actuators
-        m = np.zeros((a, 3, self.n_joints))
-        m[np.arange(a), :, np.arange(a)] = self.push_dir
-        for i in range(a):
-            if self.platform[i] >= 0:
-                m[i, :, a + self.platform[i]] = self.platform_dir[self.platform[i]]
-        return m
+
+def joint_matrix(push_dir, platform, platform_dir, n_joints):
+    """(A, 3, J): displacement of actuator i's rod per unit joint j [m/m].
+
+    u_i = q_i t_i + q_(A + p_i) e_(p_i): the stroke pushes along t_i (push_dir (A, 3)) and
+    the platform p_i carrying actuator i (platform (A,), -1 for none) slides the whole
+    actuator along e_p (platform_dir (2, 3)).
+    """
+    a = len(push_dir)
+    m = np.zeros((a, 3, n_joints))
+    m[np.arange(a), :, np.arange(a)] = push_dir
+    for i in range(a):
+        if platform[i] >= 0:
+            m[i, :, a + platform[i]] = platform_dir[platform[i]]
+    return m
 
 
 def _grid_levels(lo, hi, h, must=()):

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from .. import materials as mat
+from ..scene import joint_matrix
 from . import laminate
 from .model import Material
 
@@ -87,18 +88,8 @@ class ShellScene:
         return f"{self.n_surface} vertices, {len(self.faces)} shell faces"
 
     def joint_matrix(self):
-        """(A, 3, J): displacement of actuator i's rod per unit joint j [m/m].
-
-        u_i = q_i t_i + q_(A + p_i) e_(p_i): the stroke pushes along t_i and the
-        platform carrying actuator i slides the whole actuator along e_p.
-        """
-        a = self.n_actuators
-        m = np.zeros((a, 3, self.n_joints))
-        m[np.arange(a), :, np.arange(a)] = self.push_dir
-        for i in range(a):
-            if self.platform[i] >= 0:
-                m[i, :, a + self.platform[i]] = self.platform_dir[self.platform[i]]
-        return m
+        """(A, 3, J): displacement of actuator i's rod per unit joint j [m/m] (``scene.joint_matrix``)."""
+        return joint_matrix(self.push_dir, self.platform, self.platform_dir, self.n_joints)
 
 
 def material(scene: ShellScene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_MU) -> Material:
@@ -145,11 +136,13 @@ def _orient_up(points2, tris):
     return tris
 
 
-def square_mesh(h_m, half_width_m=0.05, radius_m=0.035):
+def square_mesh(h_m, half_width_m=0.05, radius_m=0.035, graded=False):
     """Triangulated square [-a, a]^2 (z = 0) with the circle r = radius_m as a mesh line.
 
     Rings of spacing ~h_m inside the circle (a centre point), and between the circle and
-    the square's border the rays of the circle's points, graded to the border; Delaunay
+    the square's border the rays of the circle's points; graded=True spaces the points on
+    each ray like Chebyshev points (fine at the circle and at the border, where the
+    stretched skin's bending boundary layers, sqrt(D / N) ~ 1 mm wide, sit).  Delaunay
     triangles, counter-clockwise (normals +z).  Returns (points (n, 3), faces).
     """
     a, r0 = float(half_width_m), float(radius_m)
@@ -168,8 +161,11 @@ def square_mesh(h_m, half_width_m=0.05, radius_m=0.035):
     c, s = np.cos(phi), np.sin(phi)
     r_edge = a / np.maximum(np.abs(c), np.abs(s))
     n_out = max(1, int(np.ceil((a * np.sqrt(2) - r0) / h_m * 0.75)))
+    if graded:
+        n_out = 2 * n_out
     for k in range(1, n_out + 1):
-        r = r0 + (r_edge - r0) * k / n_out
+        t = 0.5 - 0.5 * np.cos(np.pi * k / n_out) if graded else k / n_out
+        r = r0 + (r_edge - r0) * t
         pts.append(np.c_[r * c, r * s])
     # the square's corners and evenly spaced border points
     n_side = max(2, int(np.ceil(2 * a / h_m)))
@@ -234,7 +230,7 @@ def _ghosts(points, faces, clamped):
 
 
 def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e-3, patch_thickness_m=1.5e-3,
-                 bar_thickness_m=2.0e-3, half_width_m=0.05, radius_m=0.035):
+                 bar_thickness_m=2.0e-3, half_width_m=0.05, radius_m=0.035, graded=False):
     """The paper's validation sample (§II.C) as a shell on the skin's mid-surface.
 
     Square skin 2 half_width_m wide, ``skin_thickness_m`` thick, four edges clamped; a
@@ -245,7 +241,7 @@ def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e
     bars=True, two orthogonal bars 60 x 20 mm (x: ``bar_x``, y: ``bar_y``) lie on the
     patch, the patch bending around them (the Fig. 5d experiment).
     """
-    pts, faces = square_mesh(h_m, half_width_m, radius_m)
+    pts, faces = square_mesh(h_m, half_width_m, radius_m, graded)
     n = len(pts)
     xy = pts[:, :2]
     r = np.linalg.norm(xy, axis=1)
