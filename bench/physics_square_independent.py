@@ -35,7 +35,8 @@ profile along y = 0: for the material points (x, 0, 0) and (x, 0, 1) (the skin's
 top surfaces, undeformed x = 0, 1, ..., 50) the mean of their deformed positions.
 
 ``python -m bench.physics_square_independent`` writes results/bench/physics_square_independent.csv
-(``level,mesh,dofs,d_mm,force_n,time_s``) and ..._profile.csv (``x_mm,z_mm``, finest level);
+(``level,mesh,dofs,d_mm,force_n,time_s``; time_s is the level's wall time from the start of
+its solve up to that d, on a shared machine) and ..._profile.csv (``x_mm,z_mm``, finest level);
 ``--write-cache`` also writes bench/data/square_independent.json, the converged reference that
 other bench code reads with :func:`load_reference` instead of solving again. Each solved
 level is kept in results/bench/physics_square_independent_runs/ and reused (``--fresh``
@@ -49,7 +50,7 @@ import hashlib
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -529,6 +530,7 @@ def write_cache(results: list[dict], path: Path = CACHE, notes: str = "") -> dic
         level=fine["level"], mesh=fine["mesh"], dofs=fine["dofs"],
         d_mm=fine["d_mm"], force_n=fine["force_n"],
         rel_change_force_20mm=relative_change(results, 20.0) if len(results) > 1 else None,
+        converged_within_0p2pct=len(results) > 1 and relative_change(results, 20.0) < 2e-3,
         convergence=[{k: r[k] for k in ("level", "mesh", "dofs", "d_mm", "force_n", "time_s", "cpu_s",
                                         "newton_iterations")} for r in results],
         notes=notes,
@@ -563,7 +565,9 @@ CHOICE_NOTES = (
     "4->8: 45.594 N (-0.40%); cells through each layer 1->2: 45.732 N (-0.10%). The error sits "
     "at the patch rim r = 35 mm, so the levels refine the radial cells, graded toward the rim "
     "and the clamp (growth 1.6); angular cells 4 vs 6 per 45 deg at r4+6 g1.6 (check level N4 "
-    "vs L0): 45.6432 vs 45.6431 N, so the finer levels use 4."
+    "vs L0): 45.6432 vs 45.6431 N, so the finer levels use 4. Radially converged: L1 -> L2 "
+    "changes F(20 mm) by 0.001%. Through the thickness not yet: L2 -> L3 (1 -> 2 cells per "
+    "layer) changes it by -0.235% (-0.21% at 5 mm); the next level is L3 with 3 cells per layer."
 )
 
 
