@@ -168,7 +168,10 @@ def test_launcher_starts_a_subset_serves_it_and_stops_on_sigint(launcher, graph,
     assert proc.proc.wait(timeout=20) == 0
     assert _gone(child)
     log = proc.log_path.read_text()
-    assert re.search(r"^\[trial_recorder\] .*ready: 11 topics", log, re.M)  # prefixed node output
+    from mannequin.config import node_parameters
+
+    n_topics = len(node_parameters("trial_recorder.yaml", "trial_recorder")["topics"])
+    assert re.search(rf"^\[trial_recorder\] .*ready: {n_topics} topics", log, re.M)  # prefixed node output
     assert "[mannequin_launch] all nodes stopped" in log
 
 
