@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import materials as mat
-
 
 def youngs_poisson(mu_pa, lam_pa):
     """(E [Pa], nu) of the small-strain limit of the neo-Hookean energy."""
