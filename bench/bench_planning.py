@@ -17,11 +17,27 @@ Per body and method: predicted mean / p95 / max skin -> target error, planning t
 lsq plan also the achieved error of a simulated trial (joint positions with the emulator's
 20 um potentiometer noise -> the mock hardware's perturbed simulated robot at reference
 fidelity -> simulated scan, random pose -> registration -> scan -> target error). Writes results/bench/planning.csv and planning.png.
+
+Section ``jamming`` (``--section jamming``; ``all``, the default, runs both): per-bar jamming
+against all vented on ``--bodies`` population bodies (20 by default in this section) with the
+predictor at ``--fidelity`` (fem_pass by default in this section: the shell model, where jammed
+bars change the skin). One lsq plan per body with ``bar_search`` greedy: its search starts from
+the (polished, ``--polish-steps``) all-vented plan and jams bars (mirror pairs) while the
+predicted p95 drops by more than ``--min-gain-mm``, within ``--budget`` predictions, over the
+``--patches`` worst patches a round. All vented = the lower of the search's start and that
+plan's joints re-solved once without a bar, so a gain is what the bars bought. Writes
+results/bench/planning_jamming.csv (body, p95_vented_mm, p95_per_bar_mm, bars_jammed, time_s,
+then the bars, each kept step's gain, predictions, the search's stop reason; a body whose plan
+failed has NaNs and the reason) and planning_jamming.png, and prints on how many bodies the
+per-bar plan predicts lower and the median gain. A prediction of the shoulder skin's shell
+costs seconds, so a body costs up to ``--budget`` + 3 of them (~4 min a body on the 2-core
+machine at fem_pass): mind the time at 20 bodies.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import math
 import sys
 import time
 from pathlib import Path
@@ -89,21 +105,50 @@ def _achieved(model, plan, target, rng, robot=None):
     return m.mean_m, m.p95_m, m.max_m, ev.metrics.hausdorff_m, time.perf_counter() - t0
 
 
-def main(argv=None) -> int:
-    from mannequin.planning import LsqOptions, plan_lsq, plan_per_patch, robot_model
+SECTION_DEFAULTS = {"methods": {"bodies": 12, "fidelity": "laplacian"},
+                    "jamming": {"bodies": 20, "fidelity": "fem_pass"}}
 
+
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench_planning")
     ap.add_argument("--out", default="results/bench")
-    ap.add_argument("--bodies", type=int, default=12)
+    ap.add_argument("--section", choices=("all", "methods", "jamming"), default="all",
+                    help="methods: lsq vs per-patch (planning.csv); jamming: per-bar jamming vs all vented "
+                         "(planning_jamming.csv); all: both")
+    ap.add_argument("--bodies", type=int, default=None,
+                    help="population bodies (default: 12 for methods, 20 for jamming)")
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--no-achieved", action="store_true", help="skip the simulated scan + registration")
-    ap.add_argument("--fidelity", default="laplacian",
-                    help="predictor level refining and judging the plans: laplacian (milliseconds), fem_pass "
-                         "(5 Newton iterations of the monolithic FEM, ~0.75 s a prediction on the skin), coupled")
-    ap.add_argument("--bars", default="vented,jammed", help="bar configurations the lsq plan tries")
+    ap.add_argument("--fidelity", default=None,
+                    help="predictor level refining and judging the plans (default: laplacian for methods, "
+                         "fem_pass for jamming): laplacian (milliseconds, blind to jamming), fem_pass, coupled")
+    ap.add_argument("--bars", default="vented,jammed", help="bar configurations the lsq plan tries (methods)")
+    ap.add_argument("--budget", type=int, default=None, help="jamming: predictions the per-bar search may use "
+                                                             "(default LsqOptions.bar_search_budget)")
+    ap.add_argument("--patches", type=int, default=None, help="jamming: worst patches whose bars a round tries "
+                                                              "(default LsqOptions.bar_search_patches)")
+    ap.add_argument("--min-gain-mm", type=float, default=None, help="jamming: p95 drop a kept bar must buy [mm] "
+                                                                    "(default LsqOptions.bar_search_min_gain_m)")
+    ap.add_argument("--polish-steps", type=int, default=0,
+                    help="jamming: polish steps of the all-vented plan and, if bars were jammed, of the result "
+                         "(each ~25 predictions)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    rc = 0
+    for section in (("methods", "jamming") if args.section == "all" else (args.section,)):
+        d = SECTION_DEFAULTS[section]
+        bodies = d["bodies"] if args.bodies is None else args.bodies
+        fidelity = args.fidelity or d["fidelity"]
+        print(f"=== planning: {section} ({bodies} bodies, {fidelity}) ===", flush=True)
+        rc |= (_methods if section == "methods" else _jamming)(args, out, bodies, fidelity)
+    return rc
+
+
+def _methods(args, out: Path, n_bodies: int, fidelity: str) -> int:
+    from mannequin.planning import LsqOptions, plan_lsq, plan_per_patch, robot_model
+
+    args.bodies, args.fidelity = n_bodies, fidelity
     t = time.perf_counter()
     robot = None
     try:
@@ -171,6 +216,102 @@ def main(argv=None) -> int:
     _plot(out / "planning.png", rows, args.bodies)
     print(f"outputs in {out}/")
     return 0 if all(w or t for w, t in zip(wins, ties)) else 1
+
+
+def _jamming(args, out: Path, n_bodies: int, fidelity: str) -> int:
+    """Per-bar jamming against all vented on population bodies; 0 when it ran."""
+    from dataclasses import replace
+
+    from mannequin.planning import LsqOptions, plan_lsq, robot_model
+
+    t = time.perf_counter()
+    try:
+        model = robot_model({"scene": "skin"}, fidelity=fidelity)
+    except RuntimeError as exc:
+        print(f"shoulder-skin scene unavailable ({exc}): no jamming comparison")
+        return 1
+    print(f"model {model.name}: {model.n_vertices} skin vertices, {len(model.bar_names)} bars, {fidelity} "
+          f"({time.perf_counter() - t:.1f} s)", flush=True)
+    o = LsqOptions(bar_candidates=("vented",), bar_search="greedy", refine_iterations=1, align_rounds=1,
+                   polish_steps=args.polish_steps)
+    if args.budget is not None:
+        o = replace(o, bar_search_budget=args.budget)
+    if args.patches is not None:
+        o = replace(o, bar_search_patches=args.patches)
+    if args.min_gain_mm is not None:
+        o = replace(o, bar_search_min_gain_m=args.min_gain_mm * 1e-3)
+    print(f"per-bar search: budget {o.bar_search_budget} predictions, {o.bar_search_patches} patches a round, "
+          f"min gain {o.bar_search_min_gain_m * 1e3:.2f} mm, polish steps {o.polish_steps}", flush=True)
+    rows = []
+    for i, (sex, target) in enumerate(_population(model, n_bodies, args.seed)):
+        t = time.perf_counter()
+        try:
+            p = plan_lsq(model, target, o)
+        except RuntimeError as exc:  # no candidate reached an equilibrium of the predictor
+            rows.append({"body": i, "p95_vented_mm": math.nan, "p95_per_bar_mm": math.nan, "bars_jammed": 0,
+                         "time_s": time.perf_counter() - t, "sex": sex, "seed": args.seed + i, "gain_mm": math.nan,
+                         "stop": f"plan failed: {exc}"})
+            print(f"body {i:2d} {sex:6s} plan failed: {exc}", flush=True)
+            _write_csv(out / "planning_jamming.csv", rows)
+            continue
+        dt = time.perf_counter() - t
+        s = p.bar_search
+        # all vented: the plan the search starts from, or its joints re-solved without a bar if lower
+        vented = min(s.get("p95_start_m", p.predicted.p95_m), s.get("p95_start_resolved_m", np.inf))
+        rows.append({"body": i, "p95_vented_mm": vented * 1e3, "p95_per_bar_mm": p.predicted.p95_m * 1e3,
+                     "bars_jammed": len(p.bars_jammed), "time_s": dt, "sex": sex, "seed": args.seed + i,
+                     "gain_mm": (vented - p.predicted.p95_m) * 1e3, "bars": " ".join(p.bars_jammed),
+                     "bar_gains_mm": " ".join(f"{b['gain_m'] * 1e3:.3f}" for b in p.bar_steps),
+                     "predictions": p.predictions, "search_predictions": s.get("predictions", 0),
+                     "search_rounds": s.get("rounds", 0), "candidates_tried": len(s.get("tried", [])),
+                     "best_candidate_gain_mm": (vented - min((c["p95_m"] for c in s.get("tried", [])),
+                                                             default=vented)) * 1e3,
+                     "stop": s.get("stop", ""),
+                     "mean_per_bar_mm": p.predicted.mean_m * 1e3, "max_per_bar_mm": p.predicted.max_m * 1e3})
+        r = rows[-1]
+        print(f"body {i:2d} {sex:6s} p95 vented {r['p95_vented_mm']:6.2f} -> per-bar {r['p95_per_bar_mm']:6.2f} mm "
+              f"({r['bars_jammed']} bars: {r['bars'] or '-'}; {r['predictions']} predictions, {dt:6.1f} s; "
+              f"{r['stop']})", flush=True)
+        _write_csv(out / "planning_jamming.csv", rows)  # after every body: a long run keeps what it has
+    planned = [r for r in rows if np.isfinite(r["gain_mm"])]
+    if not planned:
+        print("no body was planned")
+        return 1
+    gains = np.array([r["gain_mm"] for r in planned])
+    lower = int(np.sum(gains > 0))
+    print(f"\nper-bar jamming predicts a lower p95 than all vented on {lower} of {len(planned)} bodies planned "
+          f"({len(rows) - len(planned)} plans failed); "
+          f"median gain {np.median(gains):.3f} mm (over the bodies it helped: "
+          f"{np.median(gains[gains > 0]) if lower else 0.0:.3f} mm); bars jammed median "
+          f"{np.median([r['bars_jammed'] for r in planned]):.0f}; median time "
+          f"{np.median([r['time_s'] for r in planned]):.0f} s")
+    _plot_jamming(out / "planning_jamming.png", planned, fidelity)
+    print(f"outputs in {out}/")
+    return 0
+
+
+def _write_csv(path, rows):
+    keys = list(max(rows, key=len))  # a failed body's row has the leading columns only
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys, restval="")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _plot_jamming(path, rows, fidelity):
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r["p95_vented_mm"] for r in rows], 0.4, color="tab:gray", label="all vented")
+    ax.bar(x + 0.2, [r["p95_per_bar_mm"] for r in rows], 0.4, color="tab:blue", label="per-bar jamming")
+    for xi, r in zip(x, rows):
+        ax.annotate(str(r["bars_jammed"]), (xi + 0.2, r["p95_per_bar_mm"]), ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(x, [str(r["body"]) for r in rows], fontsize=7)
+    ax.set_xlabel("population body (number above a bar: bars jammed)")
+    ax.set_ylabel("predicted p95 error [mm]")
+    ax.set_title(f"planner: per-bar jamming vs all vented ({fidelity})")
+    ax.legend(fontsize=8)
+    save(fig, path, dpi=120)
 
 
 def _plot(path, rows, n):
