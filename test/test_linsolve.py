@@ -78,6 +78,12 @@ def test_pattern_without_a_diagonal_entry_is_never_positive_definite(backend):
         f.factorize(low.data)
 
 
+def test_solve_heavy_systems_take_superlu(backend):
+    # supernodal=False (the Laplacian's): the backend with the cheaper solves on small systems
+    a = _grid_laplacian(6)
+    assert linsolve.SpdFactor.of(a, supernodal=False).backend == "superlu"
+
+
 def test_solve_spd_and_of(backend):
     a = _grid_laplacian(6)
     b = np.arange(a.shape[0], dtype=float)

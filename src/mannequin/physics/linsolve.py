@@ -30,8 +30,10 @@ lower-triangle entries) / coarse mesh (n 11299):
     SuperLU symmetric mode             6.4 / 0.50     6.7 / 0.55    0.076  U diagonal
     SuperLU COLAMD (old fallback)      25 / 2.5       27 / 2.4      0.14   cannot tell
 
-The Laplacian system (n 7767 standard, 3 right-hand sides) is small: PARDISO 0.13 s to
-analyse and factor, 0.012 s per solve; SuperLU symmetric 0.20 s and 0.010 s.
+The Laplacian system (n 7767 standard, 3 right-hand sides) is factorised once and solved
+per command: PARDISO 0.13 s to analyse and factor, 0.012 s per solve; SuperLU symmetric
+0.20 s and 0.010 s (CPU), and on the coarse skin SuperLU's solves are the cheaper
+(``SpdFactor(..., supernodal=False)``, what ``laplacian.py`` asks for, takes SuperLU).
 
 CHOLMOD (cvxopt: GPL-3.0+; Debian's libcholmod under scikit-sparse: its Supernodal module
 is GPL-2.0+) is not used: the project is Apache-2.0 (LICENSE) and keeps its runtime
@@ -254,8 +256,10 @@ class SpdFactor:
     ``NotPositiveDefinite`` for a matrix that is not positive definite (the factor is then
     invalid until the next successful ``factorize``).  The backend is fixed when the
     factor is made (``BACKEND`` / ``HAVE_CHOLMOD``); ``self.backend`` names it.
-    ``supernodal`` is accepted for compatibility and has no effect (PARDISO is supernodal;
-    SuperLU has one mode).
+    supernodal=False asks for the cheapest solves rather than the cheapest factorisation
+    (a system factorised once and solved many times, like the Laplacian's): SuperLU, whose
+    solves cost 2.4 ms (median wall) against PARDISO's 10.5 ms on the coarse skin's
+    Laplacian (n 1973, 3 right-hand sides) and tie on the standard one (n 7767: 32 / 28 ms).
     """
 
     def __init__(self, pattern, supernodal=True):
@@ -267,7 +271,7 @@ class SpdFactor:
         self.indptr, self.indices = p.indptr.copy(), p.indices.copy()
         self.nnz = self.indices.size
         self._valid = False
-        self.backend = "pardiso" if (HAVE_CHOLMOD and HAVE_PARDISO) else "superlu"
+        self.backend = "pardiso" if (HAVE_CHOLMOD and HAVE_PARDISO and supernodal) else "superlu"
         # a positive definite matrix has every diagonal entry > 0, so a pattern without one
         # never holds one (and PARDISO needs the diagonal stored)
         col = np.repeat(np.arange(n), np.diff(self.indptr))
