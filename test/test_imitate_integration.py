@@ -24,6 +24,9 @@ COMMANDER = {"model.resolution_m": 0.02, "planner.bar_candidates": ["jammed"], "
 def start_mock_graph(root, nodes=NODES, commander=COMMANDER, mock=None):
     """(graph, config dir): the graph in its own ROS domain, paths under ``root``; ``mock``:
     mock_hardware parameter overrides."""
+    # the simulated robot at the Laplacian level: these tests are about the trial's path (a shell
+    # solve per scan would make a trial outlast its wait on a loaded machine)
+    mock = {"simulated_robot.fidelity": "laplacian", **(mock or {})}
     cfg = prepare_config(root, commander=commander, recorder={"flush_period_s": 0.5, "fsync": False}, mock=mock)
     env = dict(os.environ, ROS_DOMAIN_ID=fresh_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                MANNEQUIN_CONFIG_DIR=str(cfg))
