@@ -38,22 +38,24 @@ summarised as mean, 95th percentile, max, and the same per body region.
    worse than any candidate and, where a descent step exists, strictly better.
 
 Per-bar jamming (``bar_search`` 'greedy', the default; 'uniform' stops at step 4): from the
-polished all-vented plan, :func:`search_bars` jams bars one at a time. Each round ranks the
+polished all-vented plan, :func:`search_bars` jams bars a few at a time. Each round ranks the
 patches by their residual (p95 or mean skin -> target distance over the patch's vertices,
 ``bar_search_rank``), takes the ``bar_search_patches`` worst ones that still have vented
-bars, and scores each of their bars (with ``bar_search_mirror``, together with its mirror bar
-on the other side, :func:`mirror_bars`: robot and bodies are nearly symmetric, so the worst
-patches come in mirror pairs and one side alone barely moves the p95) by the predicted p95 of the plan with that bar jammed
-(at ``bar_search_pressure_pa``), re-solved ``bar_search_resolve`` times by the defect
-correction of step 3 (target pose fixed). The same re-solve without a new bar (the
-"control") is scored too, so a bar is credited only with what jamming adds beyond moving the
-joints again (where no bar is kept and the control predicts lower, the control is the result). The best bar is kept if it lowers the predicted p95 below both the current plan
-and the control by more than ``bar_search_min_gain_m``. A bar that did not may be tried
-again in a later round (the p95 is not additive: a bar whose patch is outside the worst 5%
-buys nothing until the worse patches are fixed). Rounds repeat while a bar is kept and ``bar_search_budget`` predictions remain; the
-result is polished again (step 4) when a bar was jammed. A uniform configuration other than
-all vented in ``bar_candidates`` (e.g. all jammed) still replaces the result if it predicts
-lower. The plan lists each kept bar with the p95 before and after it (``bar_steps``).
+bars, and scores each of their bars by the predicted p95 of the plan with that bar jammed (at
+``bar_search_pressure_pa``), re-solved ``bar_search_resolve`` times by the defect correction
+of step 3 (target pose fixed). With ``bar_search_mirror`` a bar is jammed together with its
+mirror bar on the other side (:func:`mirror_bars`): robot and bodies are nearly symmetric, so
+the worst patches come in mirror pairs, and one side alone barely moves the p95. The same
+re-solve without a new bar (the "control") is scored too, so a bar is credited only with what
+jamming adds beyond moving the joints again (where no bar is kept and the control predicts
+lower, the control is the result). The best candidate is kept if it lowers the predicted p95
+below both the current plan and the control by more than ``bar_search_min_gain_m``. One that
+did not may be tried again in a later round (the p95 is not additive: a bar whose patch is
+outside the worst 5% buys nothing until the worse patches are fixed). Rounds repeat while a
+candidate is kept and ``bar_search_budget`` predictions remain; the result is polished again
+(step 4) when a bar was jammed. A uniform configuration other than all vented in
+``bar_candidates`` (e.g. all jammed) still replaces the result if it predicts lower. The plan
+lists each kept bar (or pair) with the p95 before and after it (``bar_steps``).
 
 Target pose: after a first solve the target is moved rigidly onto the planned skin (ICP)
 and the joints are solved again, ``align_rounds`` times: a garment fits a shape, the scan is
