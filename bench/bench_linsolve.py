@@ -301,7 +301,7 @@ def _clock():
     return time.perf_counter(), time.process_time()
 
 
-def measure(system, a, b, exact=None, reps=5, budget_s=120.0, only=None):
+def measure(system, a, b, exact=None, reps=5, budget_s=60.0, only=None):
     """Rows (dicts with COLUMNS) for one system: A (n, n) full symmetric, b (n,) or (n, k).
 
     Round robin: every round times each backend once (a new factor: analyse + factor; then
@@ -419,8 +419,10 @@ def plot(rows, path):
                 ax.text(ax.get_xlim()[0], i, " no indefiniteness test", va="center", fontsize=6, color="crimson")
     axes[0][0].set_yticks(y, [n.replace(" (", "\n(") for n in names], fontsize=7)
     axes[0][0].invert_yaxis()
-    axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.suptitle(f"SPD backends on the shell's K_ff and the Laplacian (load average {os.getloadavg()[0]:.1f}, "
+    axes[0][-1].legend(fontsize=7, loc="best")
+    loads = [float(v) for r in rows if r.get("available") for v in str(r.get("load_avg", "")).split("-") if v]
+    span = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "?"
+    fig.suptitle(f"SPD backends on the shell's K_ff and the Laplacian (load average {span} during the runs, "
                  f"{os.cpu_count()} cores)", fontsize=10)
     return save(fig, path)
 

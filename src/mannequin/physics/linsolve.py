@@ -17,23 +17,31 @@ Backends (``BACKEND``, chosen at import; ``MANNEQUIN_LINSOLVE=superlu`` forces t
 * ``superlu``: SciPy's SuperLU in symmetric mode (minimum degree on A^T + A, diagonal
   pivots), so U = D L^T and the signs of U's diagonal are the inertia.
 
-Why (bench/bench_linsolve.py, results/bench/linsolve.csv; 2-core machine shared with
-other jobs, load average 7-30, CPU seconds by process_time, min of repeats).  Shell K_ff
-(element-projected, free dofs) on the shoulder skin, standard mesh (n 44978, 2.35 M
-lower-triangle entries) / coarse mesh (n 11299):
+Why (``python -m bench linsolve``: results/bench/linsolve.csv / .png; 2-core machine shared
+with other jobs, load average 2-14; CPU seconds by process_time, the minimum over rounds
+that take every backend in turn).  The shell's K_ff (element-projected, free dofs) on the
+shoulder skin, standard mesh (n 44978, 2.35 M lower-triangle entries) / coarse (n 11299):
 
-    backend                           analyse+factor  refactor   solve   indefinite?
-    MKL PARDISO SPD, 1 thread          0.88 / 0.23    0.40 / 0.069  0.028  error -4
-    cvxopt CHOLMOD supernodal          1.36 / 0.20    0.75 / 0.079  0.042  raises
-    scikit-sparse CHOLMOD supernodal   1.72 / 0.27    0.76 / 0.21   0.078  raises
-    cvxopt CHOLMOD simplicial (LDL')   15.7 / 1.0     14.8 / 0.77   0.047  D check
-    SuperLU symmetric mode             6.4 / 0.50     6.7 / 0.55    0.076  U diagonal
-    SuperLU COLAMD (old fallback)      25 / 2.5       27 / 2.4      0.14   cannot tell
+    backend                           analyse+factor  refactor       solve    indefinite
+    MKL PARDISO SPD, 1 thread          1.00 / 0.23    0.33 / 0.058   0.026    error -4
+    cvxopt CHOLMOD supernodal          1.10 / 0.21    0.49 / 0.068   0.026    raises
+    scikit-sparse CHOLMOD supernodal   4.05 / 0.64    3.24 / 0.64    0.045    raises
+    cvxopt CHOLMOD simplicial (LDL')   10.6 / 1.22    10.9 / 1.20    0.039    D check
+    PARDISO indefinite + inertia       1.23 / 0.27    0.61 / 0.081   0.040    inertia
+    pypardiso's API (LU, mtype 11)     3.39 / 1.49    2.24 / 0.48    0.117    cannot tell
+    SuperLU symmetric mode             6.01 / 0.72    7.04 / 0.64    0.076    U diagonal
+    SuperLU COLAMD (the old fallback)  31.4 / 2.78    32.4 / 2.45    0.192    cannot tell
 
-The Laplacian system (n 7767 standard, 3 right-hand sides) is factorised once and solved
-per command: PARDISO 0.13 s to analyse and factor, 0.012 s per solve; SuperLU symmetric
-0.20 s and 0.010 s (CPU), and on the coarse skin SuperLU's solves are the cheaper
-(``SpdFactor(..., supernodal=False)``, what ``laplacian.py`` asks for, takes SuperLU).
+(scikit-sparse 0.4.16 on Debian 12's libcholmod3 and reference BLAS; 0.5 needs SuiteSparse 7.)
+Every backend's residual is below 2e-14 except SuperLU COLAMD's 1.2e-13.  With 2 MKL
+threads (OpenMP layer) the standard refactorisation took 0.38 CPU s / 0.76 s wall against
+1 thread's 0.40 / 0.81 s (load average 10-28): no gain on this machine, so one thread
+by default.
+
+The Laplacian (standard n 7767 / coarse n 1973, 3 right-hand sides) is factorised once and
+solved per command: solves SuperLU symmetric 6.6 / 2.2 ms, PARDISO 7.8 / 3.3 ms (7.3 ms
+wall), so ``SpdFactor(..., supernodal=False)``, what ``laplacian.py`` asks for, takes SuperLU
+(its factorisation, once: 0.29 / 0.038 s).
 
 CHOLMOD (cvxopt: GPL-3.0+; Debian's libcholmod under scikit-sparse: its Supernodal module
 is GPL-2.0+) is not used: the project is Apache-2.0 (LICENSE) and keeps its runtime
