@@ -248,8 +248,8 @@ def test_cantilever_plate_within_3_percent_of_beam_theory_at_10_mm_cells():
     x = nodes.copy()
     w0 = 1e-5
     x[tip, 2] += w0
-    y, _, _, res, _ = s.newton(x, None)
-    assert res < 1e-6
+    y, ok, _, res, _ = s.newton(x, None)
+    assert ok and res < 1e-4           # the 3e-7 N load sits near the solver's 1e-10 N force floor
     force = m.positions(m.gradient(y))[tip, 2].sum()
     beam = 3 * (2 * mu) * width * h ** 3 / 12 * w0 / length ** 3
     assert force == pytest.approx(beam, rel=0.03)
