@@ -93,10 +93,6 @@ class ShellModel:
     the rest normal n_c that the mid-edge normal keeps there, so beta = n_c . (a - c).
     """
 
-    #: "exact": the full bending Hessian; "gauss_newton": its G^T K G part alone (no second
-    #: derivatives of the betas: about half the assembly, linear instead of quadratic convergence)
-    bending_hessian = "exact"
-
     def __init__(self, x_rest, faces, material: Material, hinge_faces=None):
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
@@ -247,13 +243,6 @@ class ShellModel:
             return float("inf")
         return float(w.sum() + bending.energy(beta, self.beta_rest, self.stiffness).sum())
 
-    def energy_parts(self, y):
-        """(membrane [J], bending [J]) of the whole mesh."""
-        m = self.material
-        w = membrane.energy(self.positions(y), self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
-                            self._fibre_frame, m.fibre_k)
-        return float(w.sum()), float(bending.energy(self.beta(y), self.beta_rest, self.stiffness).sum())
-
     def gradient(self, y):
         """dE/dy (n_dofs,): [N] on positions, [N m] on mid-edge angles."""
         return self._assemble(y, hessian=False)[0]
@@ -295,8 +284,7 @@ class ShellModel:
         x = self.positions(y)
         gm, hm = membrane.gradient_hessian(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
                                            self._fibre_frame, m.fibre_k, hessian=hessian)
-        exact = self.bending_hessian == "exact"
-        beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and exact and not project)
+        beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
         delta = beta - self.beta_rest
         kd = np.einsum("fij,fj->fi", self.stiffness, delta)           # dW/dbeta (F, 3)
         # gradients of each face's betas in its 21 dofs
@@ -314,7 +302,7 @@ class ShellModel:
         self._blocks = (hm, hb)
         data = np.bincount(self._scatter, weights=np.concatenate([(psd_part(hm) if project else hm).ravel(),
                                                                  hb.ravel()]), minlength=self._nnz)
-        if exact and not project:
+        if not project:
             hc = kd.reshape(-1)[:, None, None] * hh
             data += np.bincount(self._scatter_hinge, weights=hc.ravel(), minlength=self._nnz)
         k = self.pattern.copy()

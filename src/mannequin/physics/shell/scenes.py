@@ -121,12 +121,6 @@ def material(scene: ShellScene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_
     return Material(h, mu, lam, d, nu, dirs, ks, rig)
 
 
-def neutral_offset_m(scene: ShellScene, lambda_over_mu=mat.LAMBDA_OVER_MU):
-    """(F,) height [m] of each face's neutral surface above the bottom of its laminate."""
-    m = material(scene, np.zeros(len(scene.bar_names)), lambda_over_mu)
-    return laminate.laminate(np.where(m.h > 0, m.h, 1e-300), m.mu, m.lam)[2]
-
-
 # --------------------------------------------------------------------------- meshes
 def _orient_up(points2, tris):
     p = points2[tris]
@@ -136,13 +130,11 @@ def _orient_up(points2, tris):
     return tris
 
 
-def square_mesh(h_m, half_width_m=0.05, radius_m=0.035, graded=False):
+def square_mesh(h_m, half_width_m=0.05, radius_m=0.035):
     """Triangulated square [-a, a]^2 (z = 0) with the circle r = radius_m as a mesh line.
 
     Rings of spacing ~h_m inside the circle (a centre point), and between the circle and
-    the square's border the rays of the circle's points; graded=True spaces the points on
-    each ray like Chebyshev points (fine at the circle and at the border, where the
-    stretched skin's bending boundary layers, sqrt(D / N) ~ 1 mm wide, sit).  Delaunay
+    the square's border the rays of the circle's points, evenly spaced on each ray.  Delaunay
     triangles, counter-clockwise (normals +z).  Returns (points (n, 3), faces).
     """
     a, r0 = float(half_width_m), float(radius_m)
@@ -161,11 +153,8 @@ def square_mesh(h_m, half_width_m=0.05, radius_m=0.035, graded=False):
     c, s = np.cos(phi), np.sin(phi)
     r_edge = a / np.maximum(np.abs(c), np.abs(s))
     n_out = max(1, int(np.ceil((a * np.sqrt(2) - r0) / h_m * 0.75)))
-    if graded:
-        n_out = 2 * n_out
     for k in range(1, n_out + 1):
-        t = 0.5 - 0.5 * np.cos(np.pi * k / n_out) if graded else k / n_out
-        r = r0 + (r_edge - r0) * t
+        r = r0 + (r_edge - r0) * k / n_out
         pts.append(np.c_[r * c, r * s])
     # the square's corners and evenly spaced border points
     n_side = max(2, int(np.ceil(2 * a / h_m)))
@@ -230,7 +219,7 @@ def _ghosts(points, faces, clamped):
 
 
 def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e-3, patch_thickness_m=1.5e-3,
-                 bar_thickness_m=2.0e-3, half_width_m=0.05, radius_m=0.035, graded=False):
+                 bar_thickness_m=2.0e-3, half_width_m=0.05, radius_m=0.035):
     """The paper's validation sample (§II.C) as a shell on the skin's mid-surface.
 
     Square skin 2 half_width_m wide, ``skin_thickness_m`` thick, four edges clamped; a
@@ -241,7 +230,7 @@ def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e
     bars=True, two orthogonal bars 60 x 20 mm (x: ``bar_x``, y: ``bar_y``) lie on the
     patch, the patch bending around them (the Fig. 5d experiment).
     """
-    pts, faces = square_mesh(h_m, half_width_m, radius_m, graded)
+    pts, faces = square_mesh(h_m, half_width_m, radius_m)
     n = len(pts)
     xy = pts[:, :2]
     r = np.linalg.norm(xy, axis=1)
