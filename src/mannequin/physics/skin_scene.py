@@ -69,6 +69,55 @@ def rectangle_cover(triangles_m, centre_m, along, across, length_m, width_m, k=_
     return inside.mean(axis=1)
 
 
+def add_bar_cover(bar1, bar2, cover1, cover2, b, cover):
+    """Record bar ``b``'s cover (F,) of the faces in the (first, second) bar slots, in place:
+    a face takes a bar in its first free slot (two bars may cross on a face)."""
+    inside = cover > 0
+    second = inside & (bar1 >= 0)
+    bar2[second], cover2[second] = b, cover[second]
+    first = inside & (bar1 < 0)
+    bar1[first], cover1[first] = b, cover[first]
+
+
+def bar_footprints(vertices, faces, face_patch, normal, robot):
+    """Where the robot's bars lie on a skin mesh.
+
+    face_patch (F,): the design patch of each face (-1 in a gap); normal (n, 3): vertex
+    normals.  Each actuator's rod meets its patch at the centroid of the patch face nearest
+    to its rod end; each bar's rectangle (length x width along its direction projected on
+    the surface there) covers its patch's faces by ``rectangle_cover``.  Returns (centre
+    (A, 3) [m], bar1, bar2 (F,) bar index or -1, cover1, cover2 (F,) covered fractions,
+    bar_dir (B, 3) unit directions on the surface).  ValueError if a patch has no faces.
+    """
+    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+    centroid = v[f].mean(axis=1)
+    patch_index = {a.name: a.patch for a in robot.actuators}
+    act_of_patch = {a.patch: i for i, a in enumerate(robot.actuators)}
+    centre = np.zeros((len(robot.actuators), 3))
+    for i, a in enumerate(robot.actuators):
+        on = np.flatnonzero(face_patch == a.patch)
+        if on.size == 0:
+            raise ValueError(f"patch {a.patch} of {a.name} has no faces on this skin resolution")
+        centre[i] = centroid[on[np.argmin(np.linalg.norm(centroid[on] - a.rod_end_m, axis=1))]]
+    nf = len(f)
+    bar1, bar2 = -np.ones(nf, np.int64), -np.ones(nf, np.int64)
+    cover1, cover2 = np.zeros(nf), np.zeros(nf)
+    bar_dir = np.zeros((len(robot.bars), 3))
+    for b, bar in enumerate(robot.bars):
+        p = patch_index[bar.patch] if bar.patch in patch_index else int(bar.patch)
+        c = centre[act_of_patch[p]]
+        nrm = normal[f[np.argmin(np.linalg.norm(centroid - c, axis=1))]].mean(axis=0)
+        nrm /= np.linalg.norm(nrm)
+        d = np.asarray(bar.direction, float)
+        d = d - (d @ nrm) * nrm
+        bar_dir[b] = d = d / np.linalg.norm(d)
+        on = np.flatnonzero(face_patch == p)
+        cover = np.zeros(nf)
+        cover[on] = rectangle_cover(v[f[on]], c, d, np.cross(nrm, d), bar.length_m, bar.width_m)
+        add_bar_cover(bar1, bar2, cover1, cover2, b, cover)
+    return centre, bar1, bar2, cover1, cover2, bar_dir
+
+
 def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
                     patch_thickness_m=1.5e-3, bar_thickness_m=2e-3, rod_radius_m=0.012,
                     hold_border=False):
@@ -89,7 +138,6 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
         raise ValueError("skin has no patches (run `mannequin design` first)")
     t_skin = float(robot.skin_thickness_m)
     normal = vertex_normals(v, f)
-    n_act = len(robot.actuators)
 
     depths = list(np.linspace(0.0, t_skin, skin_layers + 1))
     d_patch = list(np.linspace(t_skin, t_skin + patch_thickness_m, patch_layers + 1))[1:]
@@ -100,37 +148,9 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
 
     # the skin's own face labels: patch faces, -1 for the gap strips between them
     face_patch = np.asarray(skin.face_patch, np.int64)
-    # bar footprints on the patch faces
-    centroid = v[f].mean(axis=1)
     bar_names = [b.name for b in robot.bars]
-    patch_index = {a.name: a.patch for a in robot.actuators}
     act_of_patch = {a.patch: i for i, a in enumerate(robot.actuators)}
-    centre = np.zeros((n_act, 3))
-    for i, a in enumerate(robot.actuators):
-        on = np.flatnonzero(face_patch == a.patch)
-        if on.size == 0:
-            raise ValueError(f"patch {a.patch} of {a.name} has no faces on this skin resolution")
-        centre[i] = centroid[on[np.argmin(np.linalg.norm(centroid[on] - a.rod_end_m, axis=1))]]
-    bar1 = -np.ones(len(f), np.int64)
-    bar2 = -np.ones(len(f), np.int64)
-    cover1, cover2 = np.zeros(len(f)), np.zeros(len(f))
-    for b, bar in enumerate(robot.bars):
-        p = patch_index[bar.patch] if bar.patch in patch_index else int(bar.patch)
-        i = act_of_patch[p]
-        c = centre[i]
-        nrm = normal[f[np.argmin(np.linalg.norm(centroid - c, axis=1))]].mean(axis=0)
-        d = np.asarray(bar.direction, float)
-        d = d - (d @ nrm) * nrm / (nrm @ nrm)
-        d /= np.linalg.norm(d)
-        side = np.cross(nrm / np.linalg.norm(nrm), d)
-        on = np.flatnonzero(face_patch == p)
-        cover = np.zeros(len(f))
-        cover[on] = rectangle_cover(v[f[on]], c, d, side, bar.length_m, bar.width_m)
-        inside = cover > 0
-        second = inside & (bar1 >= 0)
-        bar2[second], cover2[second] = b, cover[second]
-        first = inside & (bar1 < 0)
-        bar1[first], cover1[first] = b, cover[first]
+    centre, bar1, bar2, cover1, cover2, _ = bar_footprints(v, f, face_patch, normal, robot)
 
     # nodes per (level, vertex), created where a layer needs them
     layer_faces = []

@@ -244,7 +244,7 @@ def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e
     cov1, cov2 = np.zeros(nf), np.zeros(nf)
     bar_names, bar_dir = [], np.zeros((0, 3))
     if bars:
-        from ..skin_scene import rectangle_cover
+        from ..skin_scene import add_bar_cover, rectangle_cover
 
         bar_names = ["bar_x", "bar_y"]
         bar_dir = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -252,11 +252,7 @@ def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e
         for b, d in enumerate(bar_dir):
             cover = np.zeros(nf)
             cover[on] = rectangle_cover(pts[faces[on]], np.zeros(3), d, np.cross([0, 0, 1.0], d), 0.06, 0.02)
-            inside = cover > 0
-            second = inside & (bar1 >= 0)
-            bar2[second], cov2[second] = b, cover[second]
-            first = inside & (bar1 < 0)
-            bar1[first], cov1[first] = b, cover[first]
+            add_bar_cover(bar1, bar2, cov1, cov2, b, cover)
     rod = np.flatnonzero(r <= radius_m * (1 + 1e-9)) if rod_radius_m is None else np.flatnonzero(r <= rod_radius_m)
     fixed = np.r_[np.flatnonzero(clamped), n + np.arange(len(ghost))]
     return ShellScene(
@@ -280,7 +276,7 @@ def skin_scene(skin, robot, rod_radius_m=0.012, patch_thickness_m=1.5e-3, bar_th
     projected on its patch's faces (``skin_scene.rectangle_cover``).  Joint positions
     are measured from the robot's rest positions.
     """
-    from ..skin_scene import rectangle_cover
+    from ..skin_scene import bar_footprints
     from mannequin.geometry.skin import vertex_normals
 
     v = np.asarray(skin.vertices, float)
@@ -289,43 +285,12 @@ def skin_scene(skin, robot, rod_radius_m=0.012, patch_thickness_m=1.5e-3, bar_th
     face_patch_skin = np.asarray(skin.face_patch, np.int64)
     if face_patch_skin.max() < 0:
         raise ValueError("skin has no patches (run `mannequin design` first)")
-    normal = vertex_normals(v, f)
     act_of_patch = {a.patch: i for i, a in enumerate(robot.actuators)}
-    patch_index = {a.name: a.patch for a in robot.actuators}
     to_act = np.full(face_patch_skin.max() + 2, -1, np.int64)
     for p_, i in act_of_patch.items():
         to_act[p_] = i
     face_act = np.where(face_patch_skin >= 0, to_act[face_patch_skin], -1)
-    centroid = v[f].mean(axis=1)
-    n_act = len(robot.actuators)
-    centre = np.zeros((n_act, 3))
-    for i, a in enumerate(robot.actuators):
-        on = np.flatnonzero(face_act == i)
-        if on.size == 0:
-            raise ValueError(f"patch {a.patch} of {a.name} has no faces on this skin resolution")
-        centre[i] = centroid[on[np.argmin(np.linalg.norm(centroid[on] - a.rod_end_m, axis=1))]]
-    nf = len(f)
-    bar1, bar2 = -np.ones(nf, np.int64), -np.ones(nf, np.int64)
-    cov1, cov2 = np.zeros(nf), np.zeros(nf)
-    bar_dir = np.zeros((len(robot.bars), 3))
-    for b, bar in enumerate(robot.bars):
-        p = patch_index[bar.patch] if bar.patch in patch_index else int(bar.patch)
-        i = act_of_patch[p]
-        c = centre[i]
-        nrm = normal[f[np.argmin(np.linalg.norm(centroid - c, axis=1))]].mean(axis=0)
-        nrm /= np.linalg.norm(nrm)
-        d = np.asarray(bar.direction, float)
-        d = d - (d @ nrm) * nrm
-        d /= np.linalg.norm(d)
-        bar_dir[b] = d
-        on = np.flatnonzero(face_act == i)
-        cover = np.zeros(nf)
-        cover[on] = rectangle_cover(v[f[on]], c, d, np.cross(nrm, d), bar.length_m, bar.width_m)
-        inside = cover > 0
-        second = inside & (bar1 >= 0)
-        bar2[second], cov2[second] = b, cover[second]
-        first = inside & (bar1 < 0)
-        bar1[first], cov1[first] = b, cover[first]
+    centre, bar1, bar2, cov1, cov2, bar_dir = bar_footprints(v, f, face_patch_skin, vertex_normals(v, f), robot)
     patch_v = np.asarray(skin.patch, np.int64)
     vert_act = np.where(patch_v >= 0, to_act[np.maximum(patch_v, 0)], -1)
     rod_nodes = []
