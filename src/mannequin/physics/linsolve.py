@@ -50,6 +50,8 @@ dependencies permissive; PARDISO is also the fastest measured.
 
 from __future__ import annotations
 
+import atexit
+
 import ctypes
 import os
 import threading
@@ -222,9 +224,19 @@ class _Pardiso:
         return x
 
     def __del__(self):
-        if getattr(self, "_alive", False) and _PARDISO is not None:  # None at interpreter shutdown
+        # at interpreter exit the process frees the memory, and the call's imports may be gone
+        if getattr(self, "_alive", False) and _PARDISO is not None and not _EXITING:
             self._alive = False
             self._call(-1, np.zeros((self.n, 1)))  # release the handle's memory
+
+
+_EXITING = False
+
+
+@atexit.register
+def _exiting():
+    global _EXITING
+    _EXITING = True
 
 
 class _SuperLU:
