@@ -51,7 +51,6 @@ dependencies permissive; PARDISO is also the fastest measured.
 from __future__ import annotations
 
 import atexit
-
 import ctypes
 import os
 import threading
