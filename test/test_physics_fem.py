@@ -179,7 +179,7 @@ def test_bad_inputs_raise_value_error():
 
 
 def test_superlu_fallback_without_cholmod(monkeypatch):
-    # cvxopt (CHOLMOD) is optional: the same solve must work with SuperLU alone
+    # the fast backend (PARDISO) is optional: the same solve must work with SuperLU alone
     from mannequin.physics import linsolve
 
     monkeypatch.setattr(linsolve, "HAVE_CHOLMOD", False)

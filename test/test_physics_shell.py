@@ -349,6 +349,23 @@ def test_a_compressed_strip_buckling_is_reported_as_a_jump():
     assert np.abs(rep.x[:, 2]).max() > 5e-3                     # it did buckle
 
 
+def test_a_continuation_that_cannot_finish_returns_its_last_equilibrium_unconverged():
+    """One Newton iteration per load step cannot follow the buckling strip: the report says
+    where it stopped and that it did not converge; nothing past that point is returned."""
+    length, width = 0.1, 0.01
+    pts, faces = rectangle_mesh(length, width, 0.0025)
+    pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)
+    left, right = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
+    sc = _strip_scene(pts, faces, left | right, np.flatnonzero(right), [-1.0, 0, 0])
+    sc.fixed_nodes = sc.fixed_nodes[~np.isin(sc.fixed_nodes, np.flatnonzero(right))]
+    s = ShellSolver(sc, newton_tol=1e-9, step_max_m=5e-4)
+    rep = s.solve(np.array([0.002, 0, 0]), np.zeros(0), start=(np.zeros(3), s.model.rest_state), max_iter=1)
+    assert not rep.converged and not rep.constraints_met
+    assert "continuation stopped at" in rep.reason
+    # the returned state is an equilibrium reached on the way: its rods are short of the target
+    assert s.rod_targets(np.array([0.002, 0, 0]))[0, 0] < rep.x[np.flatnonzero(right)[0], 0]
+
+
 def test_a_smoothly_inverting_arch_reports_no_jump():
     length, width, rise = 0.1, 0.01, 0.006
     pts, faces = rectangle_mesh(length, width, 0.0025)

@@ -12,7 +12,7 @@ C x = t, where each row of C is a barycentric combination of vertices (a single
     (L^T L + w^2 C^T C) x = L^T (R delta) + w^2 C^T t
 
 The matrix does not depend on the command: it is Cholesky-factorised once
-(``linsolve.SpdFactor``, CHOLMOD) and every solve is one back-substitution
+(``linsolve.SpdFactor``) and every solve is one back-substitution
 with the three right-hand sides x, y, z.
 
 R_i (the ASAP step of the paper) is the rotation that best maps the rest

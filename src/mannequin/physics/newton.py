@@ -27,7 +27,7 @@ Minimises  Pi(x) = E(x) - f_ext . x  over the free nodes, E from a
   slower (batched eigh).
 * Assembly into a fixed pattern: ``FreeSystem`` (cached per mesh and free dof
   set) assembles the lower triangle of K_ff straight from the element blocks
-  and keeps the CHOLMOD symbolic factorisation, so an iteration costs one
+  and keeps the sparse Cholesky's symbolic analysis, so an iteration costs one
   element-block evaluation, one bincount and a numeric factorisation.
 * Near equilibrium the energy change of a Newton step can fall below the
   round-off of the total energy (the small-strain terms cancel to eps mu per
@@ -107,7 +107,7 @@ class FreeSystem:
 
     The lower triangle of K_ff is assembled straight from the element blocks
     (T, 3k, 3k) into CSC order by one bincount over precomputed slots, and
-    the CHOLMOD symbolic analysis of that pattern is done once
+    the symbolic analysis of that pattern is done once
     (``linsolve.SpdFactor``): a Newton iteration only refactorises numerically.
     ``coupling`` is K_fc dx_c, the free rows of K times the constrained part of dx,
     computed element by element on the elements that touch a constrained dof.
