@@ -53,23 +53,13 @@ def test_a_scan_in_millimetres_read_as_metres_is_refused_before_connecting(custo
 def mock_graph(tmp_path_factory):
     """The mock graph (every node a process) in its own domain; the simulated robot at the
     Laplacian level (cheap; the test is about the command's path, not the physics)."""
-    from mannequin.cli.graph import MockGraph, fresh_domain, prepare_config
+    from test_imitate_integration import start_mock_graph
 
     root = tmp_path_factory.mktemp("graph")
-    cfg = prepare_config(root, commander={"planner.bar_candidates": ["vented"], "planner.align_rounds": 1,
-                                          "settle_s": 0.2},
-                         recorder={"flush_period_s": 0.5, "fsync": False},
-                         mock={"simulated_robot.fidelity": "laplacian"})
-    env = dict(os.environ, ROS_DOMAIN_ID=fresh_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               MANNEQUIN_CONFIG_DIR=str(cfg))
     nodes = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander",
              "scan_evaluator")
-    g = MockGraph(cfg, root / "graph.log", nodes, ready_timeout_s=200.0, env=env).start()
-    ok, why = g.wait_ready()
-    if not ok:
-        log = g.log()
-        g.stop()
-        pytest.fail(f"mock graph did not come up: {why}\n{log[-4000:]}")
+    g, _, env = start_mock_graph(root, nodes, {"planner.bar_candidates": ["vented"], "planner.align_rounds": 1,
+                                               "settle_s": 0.2}, ready_timeout_s=200.0)
     try:
         yield g, env, root
     finally:

@@ -21,8 +21,8 @@ NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controll
 COMMANDER = {"model.resolution_m": 0.02, "planner.bar_candidates": ["jammed"], "settle_s": 0.2, "loop.max_rounds": 1}
 
 
-def start_mock_graph(root, nodes=NODES, commander=COMMANDER, mock=None):
-    """(graph, config dir): the graph in its own ROS domain, paths under ``root``; ``mock``:
+def start_mock_graph(root, nodes=NODES, commander=COMMANDER, mock=None, ready_timeout_s=150.0):
+    """(graph, config dir, env): the graph in its own ROS domain, paths under ``root``; ``mock``:
     mock_hardware parameter overrides."""
     # the simulated robot at the Laplacian level: these tests are about the trial's path (a shell
     # solve per scan would make a trial outlast its wait on a loaded machine)
@@ -30,7 +30,7 @@ def start_mock_graph(root, nodes=NODES, commander=COMMANDER, mock=None):
     cfg = prepare_config(root, commander=commander, recorder={"flush_period_s": 0.5, "fsync": False}, mock=mock)
     env = dict(os.environ, ROS_DOMAIN_ID=fresh_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                MANNEQUIN_CONFIG_DIR=str(cfg))
-    g = MockGraph(cfg, root / "graph.log", nodes, ready_timeout_s=150.0, env=env).start()
+    g = MockGraph(cfg, root / "graph.log", nodes, ready_timeout_s=ready_timeout_s, env=env).start()
     ok, why = g.wait_ready()
     if not ok:
         log = g.log()
