@@ -47,6 +47,8 @@ from typing import Callable
 
 import numpy as np
 
+from mannequin.design.kinematics import rigid_fit
+
 from .model import ShapeModel
 from .targets import Target
 
@@ -186,15 +188,6 @@ class Proposal:
         return self.joint_positions_m is None
 
 
-def _kabsch(P, Q):
-    """(R, t) with R p + t ~ q (least squares), P, Q (k, 3)."""
-    pb, qb = P.mean(axis=0), Q.mean(axis=0)
-    U, _, Vt = np.linalg.svd((P - pb).T @ (Q - qb))
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, qb - R @ pb
-
-
 def align_points(points, surface, iterations: int = 15, max_points: int = 6000,
                  seed: int = 0) -> tuple[np.ndarray, float]:
     """Rigid transform (4, 4) moving ``points`` (N, 3) onto ``surface`` by ICP (closest points,
@@ -209,7 +202,7 @@ def align_points(points, surface, iterations: int = 15, max_points: int = 6000,
         keep = c["distance"] <= 2.5 * max(np.median(c["distance"]), 1e-5)
         if keep.sum() < 3:
             break
-        R, t = _kabsch(cur[keep], c["points"][keep])
+        R, t = rigid_fit(cur[keep], c["points"][keep])
         cur = cur @ R.T + t
         step = np.eye(4)
         step[:3, :3], step[:3, 3] = R, t
