@@ -23,6 +23,8 @@ import yaml
 
 from conftest import InProcessGraph, ProcessLauncher
 
+from mannequin.client import DISCOVERY_SETTLE_S
+from mannequin.nodes import service_qos
 from mannequin.cli.graph import fresh_domain
 from mannequin.hardware.config import default_config_path, merge
 
@@ -85,8 +87,9 @@ class Graph:
     # ------------------------------------------------------------------ calls
     def srv(self, name: str, srv_type, timeout_s: float = 60.0):
         if name not in self._clients:
-            c = self.node.create_client(srv_type, name)
+            c = self.node.create_client(srv_type, name, qos_profile=service_qos())
             self.procs.wait_until(lambda: c.service_is_ready(), timeout_s, f"service {name}")
+            time.sleep(DISCOVERY_SETTLE_S)
             self._clients[name] = c
         return self._clients[name]
 

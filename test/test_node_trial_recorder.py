@@ -128,7 +128,8 @@ def test_best_effort_publishers_need_best_effort_subscriptions(graph, tmp_path):
 
 @pytest.mark.parametrize("overrides, match", [
     ([Parameter("types", value=["std_msgs/msg/String"])], "same length"),
-    ([Parameter("reliability", value=["sometimes"] * 11)], "reliable | best_effort"),
+    ([Parameter("topics", value=["/a"]), Parameter("types", value=["std_msgs/msg/String"]),
+      Parameter("reliability", value=["sometimes"])], "reliable | best_effort"),
     ([Parameter("topics", value=["/a"]), Parameter("types", value=["nopkg/msg/X"]),
       Parameter("reliability", value=["reliable"])], "nopkg/msg/X"),
     ([Parameter("topics", value=["/a", "/a"]), Parameter("types", value=["std_msgs/msg/String"] * 2),

@@ -35,6 +35,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 #: Canonical joint order (DESIGN.md section 3).
+#: A client sees a server (its request writer matched the server's reader) before the server's
+#: reader has matched the writer; a request written in between is lost (volatile QoS, as
+#: rmw_fastrtps' service discovery does). A new client waits this long once before its first call.
+DISCOVERY_SETTLE_S = 0.5
 PATCH_JOINTS = tuple(f"patch_{i:02d}" for i in range(1, 28))
 PLATFORM_JOINTS = ("platform_left", "platform_right")
 JOINT_NAMES = PATCH_JOINTS + PLATFORM_JOINTS
@@ -429,6 +433,7 @@ class Mannequin:
         self._thread = threading.Thread(target=self._spin, name="mannequin_client_spin", daemon=True)
         self._thread.start()
         self._clients: dict[str, Any] = {}
+        self._settled: set[str] = set()   # services whose first call waited DISCOVERY_SETTLE_S
         self._tmpdirs: list[str] = []
 
     # -- plumbing
@@ -475,14 +480,19 @@ class Mannequin:
         return future.result()
 
     def _service(self, name: str, srv_type, wait_s: float | None = None):
+        from mannequin.nodes import service_qos
+
         key = f"srv:{name}"
         client = self._clients.get(key)
         if client is None:
-            client = self._node.create_client(srv_type, name)
+            client = self._node.create_client(srv_type, name, qos_profile=service_qos())
             self._clients[key] = client
         wait = self.timeout_s if wait_s is None else wait_s
         if not client.wait_for_service(timeout_sec=wait):
             raise GraphUnavailable(f"service {name} is not available (waited {wait:.1f} s): is the graph running?")
+        if key not in self._settled:
+            time.sleep(DISCOVERY_SETTLE_S)
+            self._settled.add(key)
         return client
 
     def _action(self, name: str, action_type, wait_s: float | None = None):

@@ -55,7 +55,8 @@ def service_qos(gate=None, depth: int = 100):
     """QoS of a service whose request history holds a burst of callers: ``depth`` requests,
     or four times the executor threads of ``gate`` (a :class:`mannequin.guards.AdmissionGate`)
     when that is more. rclpy's default keeps 10: while the callbacks were busy, the 11th
-    waiting request was dropped and its caller never answered."""
+    waiting request was dropped and its caller never answered. A client that sends a burst
+    needs the same on its side: its reply history otherwise keeps the last 10 replies."""
     from rclpy.qos import QoSProfile, qos_profile_services_default as default
 
     if gate is not None:
