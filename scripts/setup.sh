@@ -68,13 +68,14 @@ if [ "$(readlink "$want_inc" 2>/dev/null)" != "$PYINC" ] || [ "$(readlink "$want
 fi
 
 # --- interfaces: colcon build, installed into the venv (the venv is the ROS prefix) ----
+# mannequin_interfaces, and the ROS message packages no wheel provides (src/ros_vendor: tf2_msgs)
 ifstamp=$VENV/.setup-stamp-interfaces
-if [ ! -f "$ifstamp" ] || [ -n "$(find src/mannequin_interfaces -newer "$ifstamp" -print -quit)" ]; then
-  say "colcon build mannequin_interfaces"
+if [ ! -f "$ifstamp" ] || [ -n "$(find src/mannequin_interfaces src/ros_vendor -newer "$ifstamp" -print -quit)" ]; then
+  say "colcon build mannequin_interfaces tf2_msgs"
   (
     export AMENT_PREFIX_PATH=$VENV CMAKE_PREFIX_PATH=$VENV PATH=$VENV/bin:$PATH
     "$VENV/bin/colcon" --log-base build/log build --merge-install \
-      --base-paths src/mannequin_interfaces --build-base build/interfaces --install-base "$VENV" \
+      --base-paths src/mannequin_interfaces src/ros_vendor/tf2_msgs --build-base build/interfaces --install-base "$VENV" \
       --event-handlers console_direct- console_cohesion- summary+ \
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF
   )
