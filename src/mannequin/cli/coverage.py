@@ -52,8 +52,16 @@ def coverage_table(cov) -> str:
         pm, pw = PAPER_COVERAGE.get(k, (math.nan, math.nan))
         paper = f"{pm:.0%} / {pw:.0%}" if math.isfinite(pm) else "-"
         rows.append((k, rng, men, women, f"{cov.fraction(k, 'male'):.0%}", f"{cov.fraction(k, 'female'):.0%}", paper))
+    rows.append(("failed bodies", "not measured" + (" or planned" if cov.planned_p95_m is not None else ""), "", "",
+                 *(_failed_of(cov, sex) for sex in ("male", "female")), "-"))
     return table(rows, ("dimension", "imitable range", "men mean ± sd", "women mean ± sd", "men covered",
                         "women covered", "paper men / women"))
+
+
+def _failed_of(cov, sex: str) -> str:
+    """"f of n": failed bodies of ``sex`` out of its bodies."""
+    n = sum(s == sex for s in cov.sexes)
+    return f"{sum(cov.sexes[i] == sex for i, _ in cov.failures)} of {n}"
 
 
 def coverage_chart(cov, path: Path) -> Path:
@@ -115,21 +123,12 @@ def run_coverage(args) -> int:
     if getattr(args, "derive", False):
         derive(args)
     rest = _rest_measurements()
-    model, note = None, ""
-    if not args.planned:
-        note = "planned criterion not run (add --planned: one plan per body on the shoulder skin)"
-    else:
-        try:
-            from mannequin.planning import robot_model
-
-            model = robot_model({"scene": "skin"}, fidelity="laplacian")
-        except Exception as exc:  # noqa: BLE001 - the dimension criterion does not need it
-            note = f"planned criterion not run: shoulder-skin robot model unavailable ({type(exc).__name__}: {exc})"
+    planned, note = _planned_fidelity(args)
     if note:
         print(f"coverage: {note}", file=sys.stderr)
     print(f"coverage: measuring {2 * args.bodies} population bodies (seed {args.seed}) ...", file=sys.stderr)
-    cov = coverage(args.bodies, args.seed, model=model, tolerance_m=args.tolerance_mm * 1e-3,
-                   log=lambda s: print(f"coverage: {s}", file=sys.stderr))
+    cov = coverage(args.bodies, args.seed, planned=planned, tolerance_m=args.tolerance_mm * 1e-3,
+                   workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None), progress=True)
     cov.note = note
     source = ranges_source()
     chart = coverage_chart(cov, out / "coverage.png")
@@ -150,11 +149,34 @@ def run_coverage(args) -> int:
         sw = "shoulder_width"
         print(f"\nshoulder width: ours {cov.fraction(sw, 'male'):.0%} men / {cov.fraction(sw, 'female'):.0%} women, "
               f"paper 50% / 70%")
-        print(f"{cov.failed} of {len(cov.sexes)} bodies could not be measured; {cov.time_s:.1f} s")
+        print(f"{failures_line(cov)}; {cov.time_s:.1f} s")
         if note:
             print(note)
         print(f"chart: {chart}")
     return 0
+
+
+def _planned_fidelity(args) -> tuple[str | None, str]:
+    """(fidelity of the planned criterion or None, a note why it does not run): ``--planned``
+    needs the shoulder-skin robot model, checked here once (cached: in process the bodies
+    reuse it) rather than failing every body."""
+    if not args.planned:
+        return None, "planned criterion not run (add --planned: one plan per body on the shoulder skin)"
+    try:
+        from mannequin.planning import cached_robot_model
+
+        cached_robot_model("skin", "laplacian")
+    except Exception as exc:  # noqa: BLE001 - the dimension criterion does not need it
+        return None, f"planned criterion not run: shoulder-skin robot model unavailable ({type(exc).__name__}: {exc})"
+    return "laplacian", ""
+
+
+def failures_line(cov) -> str:
+    """"N of M bodies failed: body i (sex): reason; ..." or "all M bodies measured"."""
+    from mannequin.sweep import failure_summary
+
+    return (failure_summary(cov.failures, len(cov.sexes), [f"body {i} ({s})" for i, s in enumerate(cov.sexes)])
+            or f"all {len(cov.sexes)} bodies measured")
 
 
 def _rest_measurements() -> dict:

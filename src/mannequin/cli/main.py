@@ -8,9 +8,11 @@
     mannequin evaluate --scan scan.ply --target body.ply [--heatmap err.png]
     mannequin status | estop | record start|stop
     mannequin design ...            (offline: mannequin.design.cli)
+    mannequin urdf [--out FILE|-]   (offline: the robot's URDF, generated from robot.yaml)
     mannequin demo --out DIR        (starts the mock graph itself, runs a trial, exits)
-    mannequin coverage [--out DIR] [--derive]  (offline: this robot's imitable ranges beside Table I, and
-                                    which population bodies it can imitate)
+    mannequin coverage [--out DIR] [--derive] [--workers N | --scheduler tcp://HOST:8786]  (offline: this
+                                    robot's imitable ranges beside Table I, and which population bodies it
+                                    can imitate; the bodies as Dask tasks, see mannequin.sweep)
     mannequin fit-scan scan.ply --out fitted.ply [--no-refine] [--units mm|m] [--up z|y]  (offline: a scan in
                                     the body model's topology)
 
@@ -26,6 +28,8 @@ import math
 import re
 import sys
 from typing import Any, Sequence
+
+from mannequin.sweep import add_sweep_arguments
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 
@@ -392,6 +396,17 @@ def cmd_design(args) -> int:
     return int(rc or 0)
 
 
+def cmd_urdf(args) -> int:
+    """Offline: the URDF of the robot description (mannequin.design.urdf), to a file or stdout."""
+    from mannequin.design.urdf import urdf_from_config, write_urdf
+
+    if args.out == "-":
+        print(urdf_from_config(args.robot)[0], end="")
+    else:
+        print(f"wrote {write_urdf(args.robot, args.out)}")
+    return EXIT_OK
+
+
 def cmd_demo(args) -> int:
     from mannequin.cli.demo import run_demo
 
@@ -524,6 +539,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("design_args", nargs=argparse.REMAINDER)
     sp.set_defaults(func=cmd_design)
 
+    sp = sub.add_parser("urdf", help="write the robot's URDF (generated from robot.yaml, offline)")
+    sp.add_argument("--out", metavar="FILE", help="where to write it (default: mannequin.urdf beside robot.yaml; "
+                                                "- prints it)")
+    sp.add_argument("--robot", metavar="YAML", help="robot description (default: the configured robot.yaml)")
+    sp.set_defaults(func=cmd_urdf)
+
     sp = sub.add_parser("demo", parents=[common], help="start the mock graph, imitate a population body, "
                                                        "record, plot, exit")
     sp.add_argument("--out", default="results/demo", metavar="DIR")
@@ -549,6 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--corners", type=int, default=16, help="--derive: random corners of the joint box")
     sp.add_argument("--inside", type=int, default=32, help="--derive: random points inside the joint box")
     sp.add_argument("--ranges-out", metavar="FILE", help="--derive: write the ranges here instead of config/")
+    add_sweep_arguments(sp)
     sp.set_defaults(func=cmd_coverage)
 
     sp = sub.add_parser("fit-scan", parents=[common], help="fit the body model to a scan: a mesh in the body "

@@ -6,7 +6,7 @@ scipy/open3d at start-up.
 import importlib
 
 _EXPORTS = {
-    "ShapeModel": "model", "from_predictor": "model", "robot_model": "model",
+    "ShapeModel": "model", "from_predictor": "model", "robot_model": "model", "cached_robot_model": "model",
     "LsqOptions": "planner", "Plan": "planner", "PredictedError": "planner", "per_patch_commands": "planner",
     "plan": "planner", "plan_lsq": "planner", "plan_per_patch": "planner", "polish": "planner", "skin_error": "planner",
     "search_bars": "planner", "bar_patches": "planner",

@@ -10,7 +10,9 @@ Two criteria:
   plan, inside every limit, predicts a 95th-percentile skin error <= ``tolerance_m``.
 
 Bodies come from ``mannequin.geometry.body.sample_population`` (seeded, both sexes) and are
-measured with ``mannequin.geometry.measure.measure_all`` (~0.5 s a body).
+measured with ``mannequin.geometry.measure.measure_all`` (~0.5 s a body), one task a body
+(:func:`measure_body`, run by :func:`mannequin.sweep.run_per_body`: in process or on Dask
+workers); a body that cannot be measured (or planned) is a failure of that body only.
 
 **Derived ranges** (:func:`derive_ranges`, ``mannequin coverage --derive``): the paper's
 Table I describes the paper's robot; this robot has its own rest skin, joint limits and
@@ -27,6 +29,7 @@ it for comparison.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -55,7 +58,8 @@ class Coverage:
     covered: dict = field(default_factory=dict)  # dimension -> (N,) bool
     planned_p95_m: np.ndarray | None = None  # (N,) when the planned criterion ran
     tolerance_m: float = math.nan
-    failed: int = 0  # bodies whose measurement failed
+    failed: int = 0  # bodies whose measurement (or plan) failed
+    failures: list = field(default_factory=list)  # (body index, message) of each failed body
     time_s: float = 0.0
     note: str = ""
 
@@ -72,6 +76,7 @@ class Coverage:
 
     def to_dict(self) -> dict:
         return {"tolerance_m": self.tolerance_m, "failed": self.failed, "time_s": self.time_s, "note": self.note,
+                "failures": [{"body": i, "sex": self.sexes[i], "error": e} for i, e in self.failures],
                 "bodies": {"male": int(np.sum(np.asarray(self.sexes) == "male")),
                            "female": int(np.sum(np.asarray(self.sexes) == "female"))},
                 "coverage": {k: {"male": self.fraction(k, "male"), "female": self.fraction(k, "female"),
@@ -79,28 +84,41 @@ class Coverage:
                                  "paper": list(PAPER_COVERAGE.get(k, (None, None)))} for k in self.covered}}
 
 
-def population_measurements(n_per_sex: int, seed: int = 0):
-    """(sexes (2n,), params list, meshes list, measurements dict of (2n,) arrays, failures)."""
-    from mannequin.geometry.body import BodyModel, sample_population
+@functools.lru_cache(maxsize=1)
+def _body_model():
+    """The body model, built once per process (a sweep's worker keeps it for its bodies)."""
+    from mannequin.geometry.body import BodyModel
+
+    return BodyModel()
+
+
+def measure_body(params: dict, planned: str | None = None) -> dict:
+    """One population body: ``{"measurements": dimension -> value [m | rad], "p95_m": the
+    predicted 95th-percentile skin error of its plan [m] (NaN without ``planned``)}``.
+
+    ``planned``: the fidelity of the shoulder-skin robot model that plans the body (the
+    ``planned`` criterion; the model is built once per process). Raises ValueError when the
+    body cannot be measured or planned (the message says which)."""
     from mannequin.geometry.measure import measure_all
 
-    if n_per_sex < 1:
-        raise ValueError(f"bodies per sex must be >= 1, got {n_per_sex}")
-    pop = sample_population(2 * int(n_per_sex), seed=seed)
-    model = BodyModel()
-    meas = {k: np.full(len(pop), np.nan) for k in DIMENSIONS}
-    meshes, failed = [], 0
-    for i, (_, params) in enumerate(pop):
-        mesh = model.body(params)
-        meshes.append(mesh)
+    mesh = _body_model().body(params)
+    try:
+        m = measure_all(mesh)
+    except ValueError as exc:
+        raise ValueError(f"not measurable: {exc}") from exc
+    out = {"measurements": {k: float(m[k]) for k in DIMENSIONS}, "p95_m": math.nan}
+    if planned is not None:
+        from .model import cached_robot_model
+        from .planner import LsqOptions, plan_lsq
+        from .targets import target_from_mesh
+
         try:
-            m = measure_all(mesh)
-        except ValueError:
-            failed += 1
-            continue
-        for k in DIMENSIONS:
-            meas[k][i] = m[k]
-    return [s for s, _ in pop], [p for _, p in pop], meshes, meas, failed
+            pl = plan_lsq(cached_robot_model("skin", planned), target_from_mesh(mesh.vertices, mesh.faces, "body"),
+                          LsqOptions(bar_candidates=("vented",), refine_iterations=1))
+        except ValueError as exc:
+            raise ValueError(f"not planned: {exc}") from exc
+        out["p95_m"] = float(pl.predicted.p95_m)
+    return out
 
 
 def dimension_coverage(sexes, measurements: dict, ranges: dict | None = None) -> dict:
@@ -114,27 +132,33 @@ def dimension_coverage(sexes, measurements: dict, ranges: dict | None = None) ->
     return covered
 
 
-def coverage(n_per_sex: int = 50, seed: int = 0, model=None, tolerance_m: float = 0.005, log=None) -> Coverage:
-    """Coverage of ``2 n_per_sex`` population bodies; ``model`` (a ShapeModel of the shoulder
-    skin) adds the planned criterion."""
-    t0 = time.perf_counter()
-    sexes, params, meshes, meas, failed = population_measurements(n_per_sex, seed)
-    ranges = imitable_ranges()
-    cov = Coverage(sexes, meas, ranges, dimension_coverage(sexes, meas, ranges), failed=failed,
-                   tolerance_m=float(tolerance_m))
-    if model is not None:
-        from .planner import LsqOptions, plan_lsq
-        from .targets import target_from_mesh
+def coverage(n_per_sex: int = 50, seed: int = 0, planned: str | None = None, tolerance_m: float = 0.005, *,
+             population: list | None = None, workers: int | None = 1, scheduler: str | None = None,
+             progress: bool = False) -> Coverage:
+    """Coverage of ``2 n_per_sex`` seeded population bodies (or of ``population``, a list of
+    ``(sex, params)``). ``planned``: also plan every body on the shoulder skin with the robot
+    model at this fidelity (the planned criterion). The bodies are measured (and planned) by
+    :func:`mannequin.sweep.run_per_body` (``workers``, ``scheduler``, ``progress`` as there);
+    a body that fails has NaN measurements, is covered nowhere and is listed in ``failures``."""
+    from mannequin.sweep import failures, run_per_body
 
-        p95 = np.full(len(meshes), np.nan)
-        for i, mesh in enumerate(meshes):
-            try:
-                pl = plan_lsq(model, target_from_mesh(mesh.vertices, mesh.faces, f"body {i}"),
-                              LsqOptions(bar_candidates=("vented",), refine_iterations=1))
-                p95[i] = pl.predicted.p95_m
-            except ValueError as exc:
-                if log:
-                    log(f"body {i}: {exc}")
+    t0 = time.perf_counter()
+    if population is None:
+        from mannequin.geometry.body import sample_population
+
+        if n_per_sex < 1:
+            raise ValueError(f"bodies per sex must be >= 1, got {n_per_sex}")
+        population = sample_population(2 * int(n_per_sex), seed=seed)
+    results = run_per_body(functools.partial(measure_body, planned=planned), [p for _, p in population],
+                           workers=workers, scheduler=scheduler, progress=progress, label="coverage")
+    sexes = [s for s, _ in population]
+    meas = {k: np.array([r.value["measurements"][k] if r.ok else math.nan for r in results]) for k in DIMENSIONS}
+    ranges = imitable_ranges()
+    failed = failures(results)
+    cov = Coverage(sexes, meas, ranges, dimension_coverage(sexes, meas, ranges), failed=len(failed),
+                   failures=failed, tolerance_m=float(tolerance_m))
+    if planned is not None:
+        p95 = np.array([r.value["p95_m"] if r.ok else math.nan for r in results])
         cov.planned_p95_m = p95
         cov.covered["planned"] = np.isfinite(p95) & (p95 <= tolerance_m)
     cov.time_s = time.perf_counter() - t0

@@ -15,6 +15,7 @@ predictor is built (stand-in scene, real shoulder skin, a test's synthetic model
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -200,3 +201,11 @@ def robot_model(params: dict | None = None, fidelity: str = "fem_pass") -> Shape
     except (ImportError, ValueError) as exc:
         raise RuntimeError(f"predictor scene {known.get('scene', pm.DEFAULTS['scene'])!r} not available: {exc}") from exc
     return from_predictor(pred, fidelity)
+
+
+@functools.lru_cache(maxsize=4)
+def cached_robot_model(scene: str | None = "skin", fidelity: str = "fem_pass") -> ShapeModel:
+    """``robot_model({"scene": scene}, fidelity)`` (``scene`` None: the configured scene), built
+    once per process and shared: a sweep's worker builds it at its first body and plans the
+    others with it. Callers must not change it."""
+    return robot_model({"scene": scene} if scene is not None else None, fidelity=fidelity)
