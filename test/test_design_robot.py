@@ -101,7 +101,7 @@ def test_design_pipeline_small_population(tmp_path):
     out = tmp_path / "robot.yaml"
     rc = cli.main(["--population", "6", "--seed", "3", "--out", str(out),
                    "--patch-data", str(tmp_path / "robot_patches.npz"), "--figures", str(tmp_path / "fig"),
-                   "--calibration-out", str(tmp_path / "calibration.npz")])
+                   "--calibration-out", str(tmp_path / "calibration.npz"), "--workers", "1"])
     assert rc == 0
     desc = RB.load_robot(out, check_skin=False)
     assert desc.raw["population"]["size"] == 6

@@ -97,6 +97,7 @@ class Design:
     rest_measurements: dict
     placement: PL.Placement = None  # housings: rod ends, rolls, clearances, buildable
     run_time_s: float = 0.0
+    measure_failures: list = dataclasses.field(default_factory=list)  # (target index, message) not measured
 
 
 def face_regions(vertex_region: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -149,8 +150,34 @@ def choose_rest_stroke(d: np.ndarray) -> np.ndarray:
     return grid[np.argmax(inside, axis=0)]
 
 
-def run_design(n: int = 200, seed: int = 0, measure_population: bool = True, log=print) -> Design:
-    """Design the robot from a seeded population of ``n`` bodies (see module docstring)."""
+def measure_target(x: np.ndarray, faces: np.ndarray) -> dict:
+    """Measurements [m | rad] of one aligned target, vertices ``x`` (n, 3) [m]; ValueError when
+    it cannot be measured."""
+    import trimesh
+
+    from mannequin.geometry.measure import measure_all
+
+    return measure_all(trimesh.Trimesh(x, faces, process=False))
+
+
+def measure_targets(X: np.ndarray, faces: np.ndarray, *, workers: int | None = 1, scheduler: str | None = None,
+                    progress: bool = False) -> tuple[list, list]:
+    """(measurements per target, None where it failed; (index, message) of the failures) of
+    the aligned targets ``X`` (k, n, 3) [m], one task a target (``mannequin.sweep.run_per_body``)."""
+    import functools
+
+    from mannequin.sweep import failures, run_per_body
+
+    results = run_per_body(functools.partial(measure_target, faces=faces), list(X), workers=workers,
+                           scheduler=scheduler, progress=progress, label="design: measuring")
+    return [r.value if r.ok else None for r in results], failures(results)
+
+
+def run_design(n: int = 200, seed: int = 0, measure_population: bool = True, log=print, *, workers: int | None = 1,
+               scheduler: str | None = None, progress: bool = False) -> Design:
+    """Design the robot from a seeded population of ``n`` bodies (see module docstring); the
+    population's measurements are per-body tasks (``workers``, ``scheduler``, ``progress``: see
+    ``mannequin.sweep.run_per_body``)."""
     from mannequin.geometry.body import BodyModel, sample_population
     from mannequin.geometry.measure import find_landmarks, measure_all
     from mannequin.geometry import skin as SK
@@ -199,14 +226,10 @@ def run_design(n: int = 200, seed: int = 0, measure_population: bool = True, log
     d = np.zeros((len(pop), n_p))
 
     rest_w = measure_all(rest_mesh, lm)["shoulder_width"]
-    meas = []
+    meas, failed = [], []
     if measure_population:
-        for x in X:
-            try:
-                meas.append(measure_all(trimesh.Trimesh(x, faces, process=False)))
-            except ValueError:
-                meas.append(None)
-        log(f"measured {sum(m is not None for m in meas)} of {len(meas)} bodies")
+        meas, failed = measure_targets(X, faces, workers=workers, scheduler=scheduler, progress=progress)
+        log(f"measured {len(meas) - len(failed)} of {len(meas)} bodies")
     widths = np.array([m["shoulder_width"] if m else rest_w for m in meas]) if meas else np.full(len(pop), rest_w)
     shift = np.clip(0.5 * (widths - rest_w), 0.0, PLATFORM_TRAVEL_M)
     platform_shift = np.stack([shift, shift], axis=1)
@@ -270,7 +293,7 @@ def run_design(n: int = 200, seed: int = 0, measure_population: bool = True, log
                  face_patch=face_patch, patch_platform=platform, patch_region=plan_region,
                  centroid=centroid, normal=normal, mean_rotation=Rbar, direction=tbar, strokes=d,
                  rest_stroke=rest, platform_shift=platform_shift, bars=bars, target_measurements=meas,
-                 rest_measurements=measure_all(rest_mesh, lm), placement=placement)
+                 rest_measurements=measure_all(rest_mesh, lm), placement=placement, measure_failures=failed)
     out.run_time_s = time.time() - t0
     return out
 
