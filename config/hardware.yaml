@@ -46,6 +46,11 @@ boards:
     # bars: taken from config/robot.yaml when it lists jamming bars, else two per patch:
     bars_per_patch: [a, b]    # -> patch_01_a, patch_01_b, ..., patch_27_b (54 bars)
 
+scanner:                      # the 3D scanner: the frame_id of its clouds (/scanner/cloud) and that frame's pose
+  frame_id: scanner           #   in mannequin_base (REP 105: the URDF's fixed joint mannequin_base -> scanner,
+  pose_xyz_m: [0.0, 0.0, 0.0] #   on /tf_static). A hand-held scanner has no fixed pose: /scan/evaluate registers
+  pose_rpy_rad: [0.0, 0.0, 0.0]  # its clouds to the target. The mock's clouds (random_pose false) lie on the skin.
+
 serial:                       # host-side request/response policy (assumptions)
   timeout_s: 0.05             # reply timeout per attempt
   retries: 2                  # extra attempts per request (same seq)

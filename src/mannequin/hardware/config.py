@@ -16,6 +16,8 @@ import yaml
 JOINT_NAMES = [f"patch_{i:02d}" for i in range(1, 28)]
 PLATFORM_NAMES = ["platform_left", "platform_right"]
 BOARD_TYPES = ("actuator", "stepper", "pneumatic")
+#: frame of the scanner's clouds when hardware.yaml has no ``scanner.frame_id``
+SCANNER_FRAME = "scanner"
 
 
 def default_config_path() -> Path:
@@ -161,6 +163,20 @@ def merge(base: dict, over: dict) -> dict:
         else:
             out[k] = copy.deepcopy(v)
     return out
+
+
+def scanner_frame(cfg: dict) -> tuple[str, list[float], list[float]]:
+    """(frame id, xyz [m], roll-pitch-yaw [rad]) of the 3D scanner: the frame of its clouds
+    and that frame's pose in mannequin_base (hardware.yaml ``scanner``; the defaults where it
+    says nothing: frame ``scanner`` at mannequin_base)."""
+    sc = cfg.get("scanner") or {}
+    frame = str(sc.get("frame_id", SCANNER_FRAME))
+    xyz = [float(x) for x in sc.get("pose_xyz_m", (0.0, 0.0, 0.0))]
+    rpy = [float(x) for x in sc.get("pose_rpy_rad", (0.0, 0.0, 0.0))]
+    if not frame or len(xyz) != 3 or len(rpy) != 3:
+        raise ValueError(f"hardware config: scanner needs a frame_id and 3 numbers in pose_xyz_m and pose_rpy_rad, "
+                         f"got {sc!r}")
+    return frame, xyz, rpy
 
 
 def boards_of_type(cfg: dict, board_type: str) -> dict:
