@@ -9,7 +9,6 @@
     mannequin status | estop | record start|stop
     mannequin design ...            (offline: mannequin.design.cli)
     mannequin urdf [--out FILE|-]   (offline: the robot's URDF, generated from robot.yaml)
-    mannequin urdf [--out FILE|-]   (offline: the robot's URDF, generated from robot.yaml)
     mannequin demo --out DIR        (starts the mock graph itself, runs a trial, exits)
     mannequin coverage [--out DIR] [--derive] [--workers N | --scheduler tcp://HOST:8786]  (offline: this
                                     robot's imitable ranges beside Table I, and which population bodies it
@@ -408,17 +407,6 @@ def cmd_urdf(args) -> int:
     return EXIT_OK
 
 
-def cmd_urdf(args) -> int:
-    """Offline: the URDF of the robot description (mannequin.design.urdf), to a file or stdout."""
-    from mannequin.design.urdf import urdf_from_config, write_urdf
-
-    if args.out == "-":
-        print(urdf_from_config(args.robot)[0], end="")
-    else:
-        print(f"wrote {write_urdf(args.robot, args.out)}")
-    return EXIT_OK
-
-
 def cmd_demo(args) -> int:
     from mannequin.cli.demo import run_demo
 
@@ -550,12 +538,6 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("design", help="offline design tools (patches, actuator poses)", add_help=False)
     sp.add_argument("design_args", nargs=argparse.REMAINDER)
     sp.set_defaults(func=cmd_design)
-
-    sp = sub.add_parser("urdf", help="write the robot's URDF (generated from robot.yaml, offline)")
-    sp.add_argument("--out", metavar="FILE", help="where to write it (default: mannequin.urdf beside robot.yaml; "
-                                                "- prints it)")
-    sp.add_argument("--robot", metavar="YAML", help="robot description (default: the configured robot.yaml)")
-    sp.set_defaults(func=cmd_urdf)
 
     sp = sub.add_parser("urdf", help="write the robot's URDF (generated from robot.yaml, offline)")
     sp.add_argument("--out", metavar="FILE", help="where to write it (default: mannequin.urdf beside robot.yaml; "
