@@ -13,6 +13,7 @@ NODES = [
     "mock_hardware",
     "actuator_driver",
     "stepper_driver",
+    "state_publisher",
     "jamming_controller",
     "deformation_predictor",
     "scan_evaluator",
@@ -29,7 +30,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", glob("config/*.yaml") + glob("config/*.npz")),
+        ("share/" + PACKAGE + "/config", glob("config/*.yaml") + glob("config/*.npz") + glob("config/*.urdf")
+         + glob("config/*.rviz")),
         ("share/" + PACKAGE + "/launch_scripts", glob("launch_scripts/*.py")),
     ],
     install_requires=["setuptools"],

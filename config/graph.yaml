@@ -34,6 +34,11 @@ nodes:
     parameters: {autostart: true}
     ready: {lifecycle: active}
     respawn: true
+  - name: state_publisher
+    executable: state_publisher
+    params: [state_publisher.yaml]
+    ready: {services: [/state_publisher/get_parameters]}
+    respawn: true
   - name: jamming_controller
     executable: jamming_controller
     params: [jamming_controller.yaml]

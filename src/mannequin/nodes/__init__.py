@@ -65,6 +65,17 @@ def service_qos(gate=None, depth: int = 100):
                       durability=default.durability)
 
 
+def latched_qos(depth: int = 1):
+    """QoS of a topic whose last ``depth`` messages a late subscriber still gets (reliable,
+    transient local: /robot_description, /tf_static, the skin marker, the error cloud). A
+    subscriber asking for transient local needs it on the publisher too; a volatile one gets
+    new messages only."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2) -> int:
     """The Jazzy-style main of every node: init, build, spin on a multi-threaded executor,
     destroy, ``try_shutdown``.

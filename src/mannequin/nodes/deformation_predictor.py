@@ -11,8 +11,9 @@ positions. Duplicate joint or bar names are refused; ``tolerance_m`` below
 ``min_tolerance_m`` is refused. One prediction runs at a time, ``queue_depth`` wait (each at
 most ``queue_timeout_s``), further requests are answered "busy: ..." at once.
 
-Topic ``/deformation/skin`` (visualization_msgs/Marker, TRIANGLE_LIST): the last
-prediction, when the request sets ``publish_marker``.
+Topic ``/deformation/skin`` (visualization_msgs/Marker, TRIANGLE_LIST; reliable, transient
+local, so RViz started later shows it): the last prediction, when the request sets
+``publish_marker``.
 
 Parameters (config/deformation_predictor.yaml) are those of
 ``mannequin.physics.predictor.DEFAULTS`` plus ``frame_id`` and ``marker_color_rgba``;
@@ -34,7 +35,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
 from mannequin.guards import AdmissionGate, answer_errors, require_unique
-from mannequin.nodes import run_node, service_qos
+from mannequin.nodes import latched_qos, run_node, service_qos
 from mannequin.config import node_parameters
 from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
@@ -173,7 +174,7 @@ class DeformationPredictorNode(Node):
                                    self.get_parameter("queue_timeout_s").value)
         self.executor_threads = self._gate.threads_needed + 1   # + the parameter services
         self.add_on_set_parameters_callback(self._on_parameters)
-        self.marker_pub = self.create_publisher(Marker, "/deformation/skin", 1)
+        self.marker_pub = self.create_publisher(Marker, "/deformation/skin", latched_qos())
         self.srv = self.create_service(PredictDeformation, "/deformation/predict",
                                        answer_errors(self._on_predict, self.get_logger(), "/deformation/predict"),
                                        qos_profile=service_qos(self._gate), callback_group=ReentrantCallbackGroup())

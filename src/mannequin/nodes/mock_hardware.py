@@ -24,7 +24,8 @@ scanner would (:mod:`mannequin.hardware.scanner`); see :meth:`MockHardwareNode.a
 A request's ``save_path`` is a ``.ply`` name relative to the parameter ``results_dir``
 (absolute paths, ``..``, symlinks out of it, directories are refused:
 :func:`mannequin.guards.output_path`). One capture runs at a time, ``scanner.queue_depth``
-wait, further ones are answered "busy" at once.
+wait, further ones are answered "busy" at once. Each scan is also published on ``/scanner/cloud``
+(reliable, transient local: the last scan), in the frame hardware.yaml's ``scanner.frame_id`` names.
 """
 
 from __future__ import annotations
@@ -37,8 +38,8 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
-from mannequin.nodes import run_node, service_qos
-from mannequin.hardware.config import load_config
+from mannequin.nodes import latched_qos, run_node, service_qos
+from mannequin.hardware.config import load_config, scanner_frame
 from mannequin.hardware.emulator import EmulatedRobot, MotionFirmwareTypes
 
 FAULT_KEYS = ("unplugged", "garble_prob", "drop_prob", "delay_s", "silent")
@@ -209,7 +210,7 @@ class MockHardwareNode(Node):
             "scanner.queue_timeout_s", 300.0, d("longest wait of a queued capture [s]")).value
         self._capture_gate = AdmissionGate("/scanner/capture", 1, int(queue_depth), float(queue_timeout))
         self.executor_threads = self._capture_gate.threads_needed + 2   # + clear_faults, parameters
-        self._cloud_pub = self.create_publisher(PointCloud2, "/scanner/cloud", 2)
+        self._cloud_pub = self.create_publisher(PointCloud2, "/scanner/cloud", latched_qos())
         self.create_service(CaptureScan, "/scanner/capture",
                             answer_errors(self._on_capture, self.get_logger(), "/scanner/capture"),
                             qos_profile=service_qos(self._capture_gate),
@@ -276,7 +277,7 @@ class MockHardwareNode(Node):
                                 f"spacing_m {config.spacing_m:g} m is too coarse for this surface")
             return response
         self._scan_count += 1
-        response.cloud = pointcloud2_from_points(scan.points, frame_id="scanner",
+        response.cloud = pointcloud2_from_points(scan.points, frame_id=scanner_frame(self.cfg)[0],
                                                  stamp=self.get_clock().now().to_msg())
         if save_to is not None:
             try:

@@ -41,13 +41,12 @@ from geometry_msgs.msg import Transform
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker
 
 from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
-from mannequin.nodes import run_node, service_qos
+from mannequin.nodes import latched_qos, run_node, service_qos
 from mannequin.config import node_parameters
 from mannequin.registration import (
     REGION_NAMES,
@@ -159,10 +158,7 @@ class ScanEvaluatorNode(Node):
 
         self._cache: OrderedDict = OrderedDict()
         self._skin: tuple | None = None  # (vertices, faces, key) of the last skin marker
-        cloud_qos = QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
-        )
-        self.cloud_pub = self.create_publisher(PointCloud2, "/scan/error_cloud", cloud_qos)
+        self.cloud_pub = self.create_publisher(PointCloud2, "/scan/error_cloud", latched_qos())
         self.create_subscription(Marker, self.get_parameter("skin_topic").value, self._on_skin, 1)
         self._gate = AdmissionGate("/scan/evaluate", 1, int(self.get_parameter("queue_depth").value),
                                    float(self.get_parameter("queue_timeout_s").value))
