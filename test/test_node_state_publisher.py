@@ -26,6 +26,7 @@ class Listener:
     """The last transform of every (parent, child) seen on /tf and /tf_static, and the description."""
 
     def __init__(self, node) -> None:
+        from sensor_msgs.msg import JointState
         from std_msgs.msg import String
         from tf2_msgs.msg import TFMessage
 
@@ -35,7 +36,9 @@ class Listener:
         self.tf: dict[str, tuple[Transform, float]] = {}   # child -> (transform, stamp [s])
         self.static: dict[str, Transform] = {}
         self.description = ""
+        self.strokes: dict[float, float] = {}   # joint-state stamp [s] -> ROD's measured stroke [m]
         node.create_subscription(TFMessage, "/tf", lambda m: self._on_tf(m, self.tf), 100)
+        node.create_subscription(JointState, "/actuators/joint_states", self._on_joint_state, 100)
         node.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, self.static), latched_qos())
         node.create_subscription(String, "/robot_description", self._on_description, latched_qos())
 
@@ -46,6 +49,11 @@ class Listener:
                 tf = Transform(t.header.frame_id, t.child_frame_id, (tr.x, tr.y, tr.z), (r.x, r.y, r.z, r.w))
                 stamp = t.header.stamp.sec + 1e-9 * t.header.stamp.nanosec
                 into[t.child_frame_id] = (tf, stamp) if into is self.tf else tf
+
+    def _on_joint_state(self, msg) -> None:
+        if ROD in msg.name:
+            with self.lock:
+                self.strokes[msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec] = msg.position[msg.name.index(ROD)]
 
     def _on_description(self, msg) -> None:
         self.description = msg.data
@@ -114,10 +122,12 @@ def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
             "/tf of the platforms and the rods")
     assert tf.tf["platform_left_link"][0].parent == BASE_LINK
 
+    tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] in tf.strokes, 5.0, "the joint state of the rod's /tf")
     with tf.lock:
         before, t_before = tf.tf[f"{ROD}_rod"]
+        start = tf.strokes[t_before]
     length = next(j.xyz[2] for j in joints if j.name == ROD)   # rod frame: z = length + stroke
-    start = before.translation[2] - length
+    assert before.translation[2] == pytest.approx(length + start, abs=1e-12)
     target = 0.012 if start < 0.008 else 0.004
     mover = ActionClient(node, MoveActuators, "/actuators/move")
     assert mover.wait_for_server(timeout_sec=15.0)
@@ -125,19 +135,20 @@ def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
     assert handle.accepted
     result = graph.wait_for(handle.get_result_async(), 20.0).result
     assert result.success, result.message
-    measured = result.final_positions[list(result.joint_names).index(ROD)]
     done = time.time()
-    tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] > done + 0.1, 5.0, "/tf after the move")   # the state after the move
+    tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] > done and tf.tf[f"{ROD}_rod"][1] in tf.strokes, 5.0,
+            "/tf after the move")
     with tf.lock:
-        after = tf.tf[f"{ROD}_rod"][0]
+        after, t_after = tf.tf[f"{ROD}_rod"]
+        stroke = tf.strokes[t_after] - start   # what the driver measured between the two joint states
         static = dict(tf.static)
-    # the frame moved along the rod by the stroke the driver measured (potentiometer noise: 20 um)
-    assert after.translation[2] - before.translation[2] == pytest.approx(measured - start, abs=1e-4)
-    assert after.translation[2] - length == pytest.approx(target, abs=5e-4)
+    assert stroke == pytest.approx(target - start, abs=5e-4)
+    # the frame moved along the rod by that stroke
+    assert after.translation[2] - before.translation[2] == pytest.approx(stroke, abs=1e-12)
     np.testing.assert_allclose(after.translation[:2], before.translation[:2], atol=1e-12)
     # in mannequin_base: along the actuator's push direction, by the same stroke
     housing = static[f"{ROD}_housing"].matrix()
     moved = (housing @ after.matrix())[:3, 3] - (housing @ before.matrix())[:3, 3]
     direction = link_poses(joints, {})[f"{ROD}_housing"][:3, 2]
-    np.testing.assert_allclose(moved, (after.translation[2] - before.translation[2]) * direction, atol=1e-9)
+    np.testing.assert_allclose(moved, stroke * direction, atol=1e-9)
     assert g.alive()
