@@ -115,6 +115,17 @@ def test_scanner_frame_and_pose_come_from_the_hardware_config(robot):
         robot_urdf(robot, {"scanner": {"pose_xyz_m": [0.0, 0.0]}})
 
 
+def test_housing_and_rod_sizes_from_the_description_else_the_design_constants(robot, text):
+    from mannequin.design.placement import ACTUATOR_SIZE_M, ROD_DIAMETER_M
+
+    housing = URDF.from_xml_string(text).link_map["patch_01_housing"].visual.geometry.size
+    assert housing == pytest.approx([robot.raw["assumptions"]["actuator_size_m"][i] for i in (2, 1, 0)])
+    bare = dataclasses.replace(robot, raw={k: v for k, v in robot.raw.items() if k != "assumptions"})
+    links = URDF.from_xml_string(robot_urdf(bare)).link_map
+    assert links["patch_01_housing"].visual.geometry.size == pytest.approx(list(ACTUATOR_SIZE_M[::-1]))
+    assert links["patch_01_rod"].visual.geometry.radius == pytest.approx(ROD_DIAMETER_M / 2)
+
+
 def test_bad_descriptions_and_joints_are_refused(robot):
     with pytest.raises(ValueError, match="joints must be"):
         robot_urdf(dataclasses.replace(robot, actuators=robot.actuators[::-1]))

@@ -54,10 +54,6 @@ class JointDynamics:
 
 
 DEFAULT_DYNAMICS = JointDynamics()
-#: housing size (length along the push, width, height) [m] and rod diameter [m] when the
-#: description's ``assumptions`` do not name them
-DEFAULT_ACTUATOR_SIZE_M = (0.04, 0.02, 0.01)
-DEFAULT_ROD_DIAMETER_M = 0.004
 PLATFORM_DISC_M = (0.03, 0.005)  # radius, thickness of a platform's visual disc [m]
 COLOURS = {"housing": (0.35, 0.35, 0.38, 1.0), "rod": (0.8, 0.8, 0.82, 1.0), "platform": (0.2, 0.35, 0.7, 1.0)}
 
@@ -86,6 +82,19 @@ def _num(x: float) -> str:
 
 def _vec(v: Iterable[float]) -> str:
     return " ".join(_num(x) for x in v)
+
+
+def actuator_geometry(robot) -> tuple[float, float, float, float]:
+    """(housing length along the push, width, height, rod radius) [m]: the description's
+    ``assumptions`` (``actuator_size_m``, ``actuator_length_m``, ``rod_diameter_m``), else the
+    design's (:mod:`mannequin.design.placement`)."""
+    a = robot.raw.get("assumptions") or {}
+    if "actuator_size_m" in a and "rod_diameter_m" in a:
+        size, rod = a["actuator_size_m"], a["rod_diameter_m"]
+    else:
+        from mannequin.design.placement import ACTUATOR_SIZE_M as size, ROD_DIAMETER_M as rod
+    length, width, height = (float(x) for x in size)
+    return float(a.get("actuator_length_m", length)), width, height, 0.5 * float(rod)
 
 
 def housing_rotation(direction, height_axis) -> np.ndarray:
@@ -149,10 +158,7 @@ def robot_urdf(robot, hardware: Mapping | None = None) -> str:
     if names != JOINT_NAMES:
         raise ValueError(f"the description's joints must be {JOINT_NAMES[0]}..{JOINT_NAMES[-1]}, got {names}")
     dyn = dynamics_from_hardware(hardware)
-    assumptions = robot.raw.get("assumptions", {}) or {}
-    length, width, height = (float(x) for x in assumptions.get("actuator_size_m", DEFAULT_ACTUATOR_SIZE_M))
-    length = float(assumptions.get("actuator_length_m", length))
-    rod_radius = 0.5 * float(assumptions.get("rod_diameter_m", DEFAULT_ROD_DIAMETER_M))
+    length, width, height, rod_radius = actuator_geometry(robot)
 
     root = ET.Element("robot", name=ROBOT_NAME)
     root.append(ET.Comment(f" generated from {pathlib.Path(robot.path).name} by mannequin.design.urdf: "
