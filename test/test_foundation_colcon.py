@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-NODES = ["mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller",
+NODES = ["mock_hardware", "actuator_driver", "stepper_driver", "state_publisher", "jamming_controller",
          "deformation_predictor", "scan_evaluator", "shape_commander", "trial_recorder"]
 
 
@@ -40,6 +40,8 @@ def test_ament_index_and_share(colcon_install):
     assert (share / "ament_index" / "resource_index" / "packages" / "mannequin").is_file()
     assert (share / "mannequin" / "package.xml").is_file()
     assert any((share / "mannequin" / "config").glob("*.yaml"))
+    for name in ("mannequin.urdf", "mannequin.rviz"):   # for robot_state_publisher and rviz2 -d
+        assert (share / "mannequin" / "config" / name).is_file(), name
     iface = colcon_install / "mannequin_interfaces" / "share"
     assert (iface / "ament_index" / "resource_index" / "packages" / "mannequin_interfaces").is_file()
     assert (iface / "mannequin_interfaces" / "srv" / "PredictDeformation.srv").is_file()
