@@ -32,11 +32,20 @@ failed has NaNs and the reason) and planning_jamming.png, and prints on how many
 per-bar plan predicts lower and the median gain. A prediction of the shoulder skin's shell
 costs seconds, so a body costs up to ``--budget`` + 3 of them (~4 min a body on the 2-core
 machine at fem_pass): mind the time at 20 bodies.
+
+Each body is one task of ``mannequin.sweep.run_per_body``: ``--workers N`` local worker
+processes (default one per core; 1: in this process), ``--scheduler tcp://HOST:8786`` an
+existing Dask cluster. Every worker builds the robot model (and the simulated robot) once,
+for all its bodies; a body's simulated-trial noise is seeded by (``--seed``, body), so its
+numbers do not depend on which worker ran it. A body whose planning raised is a row with the
+reason (``method`` "failed" in planning.csv, ``stop`` in planning_jamming.csv) and is
+counted in the summary; the others are compared.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import math
 import sys
 import time
@@ -110,6 +119,8 @@ SECTION_DEFAULTS = {"methods": {"bodies": 12, "fidelity": "laplacian"},
 
 
 def main(argv=None) -> int:
+    from mannequin.sweep import add_sweep_arguments
+
     ap = argparse.ArgumentParser(prog="bench_planning")
     ap.add_argument("--out", default="results/bench")
     ap.add_argument("--section", choices=("all", "methods", "jamming"), default="all",
@@ -132,6 +143,7 @@ def main(argv=None) -> int:
     ap.add_argument("--polish-steps", type=int, default=0,
                     help="jamming: polish steps of the all-vented plan and, if bars were jammed, of the result "
                          "(each ~25 predictions)")
+    add_sweep_arguments(ap)
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -145,66 +157,102 @@ def main(argv=None) -> int:
     return rc
 
 
+@functools.lru_cache(maxsize=1)
+def _simulated_robot():
+    """The robot the mock scanner sees (perturbed, reference fidelity), built once per process."""
+    from mannequin.config import node_parameters
+    from mannequin.hardware.simulated_robot import SimulatedSkin
+
+    params = {**node_parameters("deformation_predictor.yaml", "deformation_predictor"), "scene": "skin"}
+    return SimulatedSkin(params, fidelity="reference")
+
+
+def _methods_body(item, *, scene, fidelity, bars, achieved, seed) -> list[dict]:
+    """The three methods' rows of one body ``item`` = (index, kind, target): predicted errors
+    [mm], planning time [s], and for lsq the achieved error of a simulated trial (noise and
+    scan seeded by (seed, index), so a body's numbers do not depend on where it ran)."""
+    from mannequin.planning import LsqOptions, cached_robot_model, plan_lsq, plan_per_patch
+
+    i, kind, target = item
+    model = cached_robot_model(scene, fidelity)
+    rng = np.random.default_rng([seed, i])
+    rows = []
+    for method in ("lsq", "lsq_linear", "per_patch"):
+        t = time.perf_counter()
+        if method == "per_patch":
+            p = plan_per_patch(model, target)
+        elif method == "lsq":
+            p = plan_lsq(model, target, LsqOptions(bar_candidates=tuple(bars.split(",")),
+                                                   refine_iterations=1, align_rounds=2))
+        else:  # the linear response alone, no predictor refine, no per-patch seed
+            p = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0,
+                                                   align_rounds=0, per_patch_candidate=False))
+        dt = time.perf_counter() - t
+        row = {"body": i, "kind": kind, "method": method, "mean_mm": p.predicted.mean_m * 1e3,
+               **{f"{k}_p95_mm": v.p95_m * 1e3 for k, v in p.predicted.regions.items()},
+               "p95_mm": p.predicted.p95_m * 1e3, "max_mm": p.predicted.max_m * 1e3,
+               "plan_s": dt, "predictions": p.predictions,
+               "at_limit": int(np.sum((p.joint_positions_m <= model.lower_m + 1e-9)
+                                      | (p.joint_positions_m >= model.upper_m - 1e-9)))}
+        if method == "lsq" and achieved:
+            am, ap95, amax, haus, et = _achieved(model, p, target, rng, _simulated_robot() if scene else None)
+            row.update(achieved_mean_mm=am * 1e3, achieved_p95_mm=ap95 * 1e3, achieved_max_mm=amax * 1e3,
+                       achieved_hausdorff_mm=haus * 1e3, evaluate_s=et)
+        rows.append(row)
+    return rows
+
+
+def _print_methods_rows(rows):
+    for row in rows:
+        print(f"body {row['body']:2d} {row['kind']:9s} {row['method']:10s} mean {row['mean_mm']:6.2f} "
+              f"p95 {row['p95_mm']:6.2f} max {row['max_mm']:6.2f} mm  {row['plan_s']:5.1f} s"
+              + (f"  achieved p95 {row['achieved_p95_mm']:.2f} mm" if "achieved_p95_mm" in row else ""),
+              flush=True)
+
+
 def _methods(args, out: Path, n_bodies: int, fidelity: str) -> int:
-    from mannequin.planning import LsqOptions, plan_lsq, plan_per_patch, robot_model
+    from mannequin.planning import cached_robot_model
+    from mannequin.sweep import failure_summary, failures, run_per_body
 
     args.bodies, args.fidelity = n_bodies, fidelity
     t = time.perf_counter()
-    robot = None
+    scene = "skin"
     try:
-        model = robot_model({"scene": "skin"}, fidelity=args.fidelity)
+        model = cached_robot_model(scene, args.fidelity)
         bodies = _population(model, args.bodies, args.seed)
-        if not args.no_achieved:  # the robot the mock scanner sees: perturbed, reference fidelity
-            from mannequin.config import node_parameters
-            from mannequin.hardware.simulated_robot import SimulatedSkin
-
-            params = {**node_parameters("deformation_predictor.yaml", "deformation_predictor"), "scene": "skin"}
-            robot = SimulatedSkin(params, fidelity="reference")
     except RuntimeError as exc:
         print(f"shoulder-skin scene unavailable ({exc}): stand-in scene and stand-in bodies")
-        model = robot_model(fidelity="laplacian")
+        scene, fidelity = None, "laplacian"
+        model = cached_robot_model(scene, fidelity)
         bodies = _bodies(model, args.bodies, args.seed)
     print(f"model {model.name}: {model.n_vertices} skin vertices, refine {model.fidelity} "
           f"({time.perf_counter() - t:.1f} s)")
-    rng = np.random.default_rng(args.seed)
-    rows = []
-    for i, (kind, target) in enumerate(bodies):
-        for method in ("lsq", "lsq_linear", "per_patch"):
-            t = time.perf_counter()
-            if method == "per_patch":
-                p = plan_per_patch(model, target)
-            elif method == "lsq":
-                p = plan_lsq(model, target, LsqOptions(bar_candidates=tuple(args.bars.split(",")),
-                                                       refine_iterations=1, align_rounds=2))
-            else:  # the linear response alone, no predictor refine, no per-patch seed
-                p = plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), refine_iterations=0,
-                                                       align_rounds=0, per_patch_candidate=False))
-            dt = time.perf_counter() - t
-            row = {"body": i, "kind": kind, "method": method, "mean_mm": p.predicted.mean_m * 1e3,
-                   **{f"{k}_p95_mm": v.p95_m * 1e3 for k, v in p.predicted.regions.items()},
-                   "p95_mm": p.predicted.p95_m * 1e3, "max_mm": p.predicted.max_m * 1e3,
-                   "plan_s": dt, "predictions": p.predictions,
-                   "at_limit": int(np.sum((p.joint_positions_m <= model.lower_m + 1e-9)
-                                          | (p.joint_positions_m >= model.upper_m - 1e-9)))}
-            if method == "lsq" and not args.no_achieved:
-                am, ap95, amax, haus, et = _achieved(model, p, target, rng, robot)
-                row.update(achieved_mean_mm=am * 1e3, achieved_p95_mm=ap95 * 1e3, achieved_max_mm=amax * 1e3,
-                           achieved_hausdorff_mm=haus * 1e3, evaluate_s=et)
-            rows.append(row)
-            print(f"body {i:2d} {kind:9s} {method:10s} mean {row['mean_mm']:6.2f} p95 {row['p95_mm']:6.2f} "
-                  f"max {row['max_mm']:6.2f} mm  {dt:5.1f} s"
-                  + (f"  achieved p95 {row['achieved_p95_mm']:.2f} mm" if "achieved_p95_mm" in row else ""),
-                  flush=True)
+    body = functools.partial(_methods_body, scene=scene, fidelity=fidelity, bars=args.bars,
+                             achieved=not args.no_achieved, seed=args.seed)
+    results = run_per_body(body, [(i, kind, target) for i, (kind, target) in enumerate(bodies)],
+                           workers=args.workers, scheduler=args.scheduler, label="planning methods",
+                           on_result=lambda r: _print_methods_rows(r.value) if r.ok else None)
+    rows = [row for r in results if r.ok for row in r.value]
+    failed = failures(results)
+    for i, msg in failed:
+        rows.append({"body": i, "kind": bodies[i][0], "method": "failed", "error": msg})
+    if len(failed) == len(results):
+        print(failure_summary(failed, len(results)))
+        return 1
+    rows.sort(key=lambda r: r["body"])
     keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
     with open(out / "planning.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
+        w = csv.DictWriter(fh, fieldnames=keys, restval="")
         w.writeheader()
         w.writerows(rows)
+    planned = [r.index for r in results if r.ok]
     by = {(r["body"], r["method"]): r for r in rows}
-    wins = [by[(b, "lsq")]["p95_mm"] < by[(b, "per_patch")]["p95_mm"] for b in range(args.bodies)]
-    ties = [by[(b, "lsq")]["p95_mm"] == by[(b, "per_patch")]["p95_mm"] for b in range(args.bodies)]
+    wins = [by[(b, "lsq")]["p95_mm"] < by[(b, "per_patch")]["p95_mm"] for b in planned]
+    ties = [by[(b, "lsq")]["p95_mm"] == by[(b, "per_patch")]["p95_mm"] for b in planned]
     print(f"\nlsq predicts a lower p95 than per_patch on {sum(wins)} of {len(wins)} bodies "
           f"({sum(ties)} ties: the per-patch seed was kept)")
+    if failed:
+        print(failure_summary(failed, len(results)))
     kinds = sorted({r["kind"] for r in rows})
     for kind in kinds:
         for method in ("lsq", "lsq_linear", "per_patch"):
@@ -213,20 +261,55 @@ def _methods(args, out: Path, n_bodies: int, fidelity: str) -> int:
                 print(f"{kind:9s} {method:10s} median p95 {np.median([r['p95_mm'] for r in sel]):6.2f} mm, "
                       f"median max {np.median([r['max_mm'] for r in sel]):6.2f} mm, "
                       f"median time {np.median([r['plan_s'] for r in sel]):5.2f} s")
-    _plot(out / "planning.png", rows, args.bodies)
+    _plot(out / "planning.png", rows, planned)
     print(f"outputs in {out}/")
     return 0 if all(w or t for w, t in zip(wins, ties)) else 1
+
+
+def _jamming_body(item, *, fidelity, options) -> dict:
+    """The CSV row of one body ``item`` = (index, sex, seed, target): its greedy per-bar plan
+    against all vented (errors [mm], time [s], the bars and the search's steps); raises
+    RuntimeError when no candidate reached an equilibrium of the predictor."""
+    from mannequin.planning import cached_robot_model, plan_lsq
+
+    i, sex, seed, target = item
+    t = time.perf_counter()
+    p = plan_lsq(cached_robot_model("skin", fidelity), target, options)
+    dt = time.perf_counter() - t
+    s = p.bar_search
+    # all vented: the plan the search starts from, or its joints re-solved without a bar if lower
+    vented = min(s.get("p95_start_m", p.predicted.p95_m), s.get("p95_start_resolved_m", np.inf))
+    return {"body": i, "p95_vented_mm": vented * 1e3, "p95_per_bar_mm": p.predicted.p95_m * 1e3,
+            "bars_jammed": len(p.bars_jammed), "time_s": dt, "sex": sex, "seed": seed,
+            "gain_mm": (vented - p.predicted.p95_m) * 1e3, "bars": " ".join(p.bars_jammed),
+            "bar_gains_mm": " ".join(f"{b['gain_m'] * 1e3:.3f}" for b in p.bar_steps),
+            "predictions": p.predictions, "search_predictions": s.get("predictions", 0),
+            "search_rounds": s.get("rounds", 0), "candidates_tried": len(s.get("tried", [])),
+            "best_candidate_gain_mm": (vented - min((c["p95_m"] for c in s.get("tried", [])),
+                                                    default=vented)) * 1e3,
+            "stop": s.get("stop", ""),
+            "mean_per_bar_mm": p.predicted.mean_m * 1e3, "max_per_bar_mm": p.predicted.max_m * 1e3}
+
+
+def _jamming_row(r, item) -> dict:
+    """The CSV row of a sweep result: the body's row, or NaNs and the reason its plan failed."""
+    if r.ok:
+        return r.value
+    i, sex, seed, _ = item
+    return {"body": i, "p95_vented_mm": math.nan, "p95_per_bar_mm": math.nan, "bars_jammed": 0,
+            "time_s": r.time_s, "sex": sex, "seed": seed, "gain_mm": math.nan, "stop": f"plan failed: {r.error}"}
 
 
 def _jamming(args, out: Path, n_bodies: int, fidelity: str) -> int:
     """Per-bar jamming against all vented on population bodies; 0 when it ran."""
     from dataclasses import replace
 
-    from mannequin.planning import LsqOptions, plan_lsq, robot_model
+    from mannequin.planning import LsqOptions, cached_robot_model
+    from mannequin.sweep import failure_summary, failures, run_per_body
 
     t = time.perf_counter()
     try:
-        model = robot_model({"scene": "skin"}, fidelity=fidelity)
+        model = cached_robot_model("skin", fidelity)
     except RuntimeError as exc:
         print(f"shoulder-skin scene unavailable ({exc}): no jamming comparison")
         return 1
@@ -242,52 +325,47 @@ def _jamming(args, out: Path, n_bodies: int, fidelity: str) -> int:
         o = replace(o, bar_search_min_gain_m=args.min_gain_mm * 1e-3)
     print(f"per-bar search: budget {o.bar_search_budget} predictions, {o.bar_search_patches} patches a round, "
           f"min gain {o.bar_search_min_gain_m * 1e3:.2f} mm, polish steps {o.polish_steps}", flush=True)
+    items = [(i, sex, args.seed + i, target) for i, (sex, target) in enumerate(_population(model, n_bodies,
+                                                                                        args.seed))]
     rows = []
-    for i, (sex, target) in enumerate(_population(model, n_bodies, args.seed)):
-        t = time.perf_counter()
-        try:
-            p = plan_lsq(model, target, o)
-        except RuntimeError as exc:  # no candidate reached an equilibrium of the predictor
-            rows.append({"body": i, "p95_vented_mm": math.nan, "p95_per_bar_mm": math.nan, "bars_jammed": 0,
-                         "time_s": time.perf_counter() - t, "sex": sex, "seed": args.seed + i, "gain_mm": math.nan,
-                         "stop": f"plan failed: {exc}"})
-            print(f"body {i:2d} {sex:6s} plan failed: {exc}", flush=True)
-            _write_csv(out / "planning_jamming.csv", rows)
-            continue
-        dt = time.perf_counter() - t
-        s = p.bar_search
-        # all vented: the plan the search starts from, or its joints re-solved without a bar if lower
-        vented = min(s.get("p95_start_m", p.predicted.p95_m), s.get("p95_start_resolved_m", np.inf))
-        rows.append({"body": i, "p95_vented_mm": vented * 1e3, "p95_per_bar_mm": p.predicted.p95_m * 1e3,
-                     "bars_jammed": len(p.bars_jammed), "time_s": dt, "sex": sex, "seed": args.seed + i,
-                     "gain_mm": (vented - p.predicted.p95_m) * 1e3, "bars": " ".join(p.bars_jammed),
-                     "bar_gains_mm": " ".join(f"{b['gain_m'] * 1e3:.3f}" for b in p.bar_steps),
-                     "predictions": p.predictions, "search_predictions": s.get("predictions", 0),
-                     "search_rounds": s.get("rounds", 0), "candidates_tried": len(s.get("tried", [])),
-                     "best_candidate_gain_mm": (vented - min((c["p95_m"] for c in s.get("tried", [])),
-                                                             default=vented)) * 1e3,
-                     "stop": s.get("stop", ""),
-                     "mean_per_bar_mm": p.predicted.mean_m * 1e3, "max_per_bar_mm": p.predicted.max_m * 1e3})
-        r = rows[-1]
-        print(f"body {i:2d} {sex:6s} p95 vented {r['p95_vented_mm']:6.2f} -> per-bar {r['p95_per_bar_mm']:6.2f} mm "
-              f"({r['bars_jammed']} bars: {r['bars'] or '-'}; {r['predictions']} predictions, {dt:6.1f} s; "
-              f"{r['stop']})", flush=True)
-        _write_csv(out / "planning_jamming.csv", rows)  # after every body: a long run keeps what it has
-    planned = [r for r in rows if np.isfinite(r["gain_mm"])]
+
+    def arrived(r):  # print the body, rewrite the CSV: a long run keeps what it has
+        row = _jamming_row(r, items[r.index])
+        _print_jamming_row(row)
+        rows.append(row)
+        rows.sort(key=lambda x: x["body"])
+        _write_csv(out / "planning_jamming.csv", rows)
+
+    results = run_per_body(functools.partial(_jamming_body, fidelity=fidelity, options=o), items,
+                           workers=args.workers, scheduler=args.scheduler, label="planning jamming",
+                           on_result=arrived)
+    planned = [r.value for r in results if r.ok]
+    failed = failures(results)
     if not planned:
-        print("no body was planned")
+        print("no body was planned" + (f": {failure_summary(failed, len(results))}" if failed else ""))
         return 1
     gains = np.array([r["gain_mm"] for r in planned])
     lower = int(np.sum(gains > 0))
     print(f"\nper-bar jamming predicts a lower p95 than all vented on {lower} of {len(planned)} bodies planned "
-          f"({len(rows) - len(planned)} plans failed); "
+          f"({len(failed)} plans failed); "
           f"median gain {np.median(gains):.3f} mm (over the bodies it helped: "
           f"{np.median(gains[gains > 0]) if lower else 0.0:.3f} mm); bars jammed median "
           f"{np.median([r['bars_jammed'] for r in planned]):.0f}; median time "
           f"{np.median([r['time_s'] for r in planned]):.0f} s")
+    if failed:
+        print(failure_summary(failed, len(results)))
     _plot_jamming(out / "planning_jamming.png", planned, fidelity)
     print(f"outputs in {out}/")
     return 0
+
+
+def _print_jamming_row(r):
+    if not np.isfinite(r["p95_vented_mm"]):
+        print(f"body {r['body']:2d} {r['sex']:6s} {r['stop']}", flush=True)
+        return
+    print(f"body {r['body']:2d} {r['sex']:6s} p95 vented {r['p95_vented_mm']:6.2f} -> per-bar "
+          f"{r['p95_per_bar_mm']:6.2f} mm ({r['bars_jammed']} bars: {r['bars'] or '-'}; {r['predictions']} "
+          f"predictions, {r['time_s']:6.1f} s; {r['stop']})", flush=True)
 
 
 def _write_csv(path, rows):
@@ -314,21 +392,22 @@ def _plot_jamming(path, rows, fidelity):
     save(fig, path, dpi=120)
 
 
-def _plot(path, rows, n):
+def _plot(path, rows, bodies):
+    """Predicted p95 per method of the planned ``bodies`` (indices), lsq's achieved p95 beside."""
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(9, 3.8))
-    x = np.arange(n)
+    x = np.arange(len(bodies))
     for k, (method, color) in enumerate((("lsq", "tab:green"), ("lsq_linear", "tab:olive"),
                                          ("per_patch", "tab:gray"))):
-        v = [next(r["p95_mm"] for r in rows if r["body"] == b and r["method"] == method) for b in range(n)]
+        v = [next(r["p95_mm"] for r in rows if r["body"] == b and r["method"] == method) for b in bodies]
         ax.bar(x + (k - 1) * 0.27, v, 0.27, color=color, label=method)
     ach = [next((r.get("achieved_p95_mm") for r in rows if r["body"] == b and r["method"] == "lsq"), None)
-           for b in range(n)]
+           for b in bodies]
     if all(a is not None for a in ach):
         ax.scatter(x - 0.27, ach, marker="x", color="k", zorder=3, label="lsq achieved (simulated scan)")
-    kinds = [next(r["kind"] for r in rows if r["body"] == b) for b in range(n)]
-    ax.set_xticks(x, [f"{b}\n{k}" for b, k in zip(range(n), kinds)], fontsize=7)
+    kinds = [next(r["kind"] for r in rows if r["body"] == b) for b in bodies]
+    ax.set_xticks(x, [f"{b}\n{k}" for b, k in zip(bodies, kinds)], fontsize=7)
     ax.set_yscale("log")
     ax.set_ylabel("predicted p95 error [mm]")
     ax.set_title("planner: bounded least squares vs the paper's per-patch rule (eq. 11)")
