@@ -60,6 +60,7 @@ class Coverage:
     tolerance_m: float = math.nan
     failed: int = 0  # bodies whose measurement (or plan) failed
     failures: list = field(default_factory=list)  # (body index, message) of each failed body
+    body_time_s: np.ndarray | None = None  # (N,) wall time of each body's task where it ran [s]
     time_s: float = 0.0
     note: str = ""
 
@@ -156,7 +157,8 @@ def coverage(n_per_sex: int = 50, seed: int = 0, planned: str | None = None, tol
     ranges = imitable_ranges()
     failed = failures(results)
     cov = Coverage(sexes, meas, ranges, dimension_coverage(sexes, meas, ranges), failed=len(failed),
-                   failures=failed, tolerance_m=float(tolerance_m))
+                   failures=failed, tolerance_m=float(tolerance_m),
+                   body_time_s=np.array([r.time_s for r in results]))
     if planned is not None:
         p95 = np.array([r.value["p95_m"] if r.ok else math.nan for r in results])
         cov.planned_p95_m = p95
