@@ -15,7 +15,13 @@ Where the calls run:
 ``func`` and the bodies are pickled (``func`` a module-level function or a
 ``functools.partial`` of one). A model that is expensive to build belongs in a
 module-level ``functools.lru_cache`` function that ``func`` calls: each worker process
-builds it once, at its first body, and keeps it for the others (in process: once).
+builds it once, at its first body, and keeps it for the others (in process: once); a model
+that remembers its calls (the predictor's warm starts, off by default) would make a body's
+answer depend on the bodies its worker ran before.
+
+The workers' BLAS is single-threaded (distributed sets ``OMP_NUM_THREADS=1`` and the like in
+them); in process it may split its sums over threads, so the two agree to the last bits
+(~1e-15 relative on the coverage measurements), not always bit for bit.
 
 Progress goes to stderr: bodies done / total, failures, elapsed time and an ETA.
 """
