@@ -41,6 +41,32 @@ def test_cobs_round_trip_and_no_zeros(data):
     assert P.cobs_decode(enc) == data
 
 
+def test_cobs_known_vectors():
+    # Cheshire & Baker / Wikipedia examples; a final run of 254 non-zero bytes ends in a 0x01 block
+    run = bytes(range(1, 255))
+    vectors = [
+        (b"", "01"),
+        (b"\x00", "01 01"),
+        (b"\x00\x00", "01 01 01"),
+        (b"\x11\x22\x00\x33", "03 11 22 02 33"),
+        (b"\x11\x00\x00\x00", "02 11 01 01 01"),
+        (run, "ff" + run.hex() + "01"),
+        (b"\x00" + run, "01 ff" + run.hex() + "01"),
+        (run + b"\x00", "ff" + run.hex() + "01 01"),
+        (bytes(range(1, 256)), "ff" + run.hex() + "02 ff"),
+    ]
+    for data, wire in vectors:
+        assert P.cobs_encode(data) == bytes.fromhex(wire), data
+        assert P.cobs_decode(bytes.fromhex(wire)) == data
+
+
+@pytest.mark.parametrize("bad", ["00", "03 11", "02 00", "03 11 00 22"])
+def test_cobs_decode_rejects_malformed_blocks(bad):
+    with pytest.raises(P.ProtocolError) as info:
+        P.cobs_decode(bytes.fromhex(bad))
+    assert info.value.reason == "cobs"
+
+
 @given(frames)
 def test_frame_round_trip(frame):
     wire = P.encode_frame(frame)

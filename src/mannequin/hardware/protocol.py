@@ -109,11 +109,13 @@ This module is pure: encode/decode functions and a streaming parser, no I/O.
 
 from __future__ import annotations
 
+import binascii
 import enum
 import struct
 from dataclasses import dataclass, field
 
 import numpy as np
+from cobs import cobs as _cobs
 
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD = 1024
@@ -209,67 +211,33 @@ class Frame:
 
 
 # --------------------------------------------------------------------------- CRC
-def _crc_table() -> np.ndarray:
-    table = np.zeros(256, dtype=np.uint16)
-    for i in range(256):
-        c = i << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        table[i] = c & 0xFFFF
-    return table
-
-
-_CRC_TABLE = [int(v) for v in _crc_table()]
-
-
 def crc16_ccitt(data: bytes, crc: int = 0xFFFF) -> int:
     """CRC-16/CCITT-FALSE of ``data`` (poly 0x1021, init 0xFFFF); crc(b"123456789") = 0x29B1."""
-    t = _CRC_TABLE
-    for b in data:
-        crc = ((crc << 8) & 0xFF00) ^ t[((crc >> 8) ^ b) & 0xFF]
-    return crc
+    return binascii.crc_hqx(data, crc)
 
 
 # -------------------------------------------------------------------------- COBS
 def cobs_encode(data: bytes) -> bytes:
-    """COBS-encode ``data``: the result contains no 0x00 byte and is <= len+len/254+1 long."""
-    out = bytearray()
-    block = bytearray()
-    for b in data:
-        if b == 0:
-            out.append(len(block) + 1)
-            out += block
-            block.clear()
-        else:
-            block.append(b)
-            if len(block) == 254:
-                out.append(255)
-                out += block
-                block.clear()
-    out.append(len(block) + 1)
-    out += block
-    return bytes(out)
+    """COBS-encode ``data``: the result contains no 0x00 byte and is <= len+len/254+1 long.
+
+    A final run of non-zero bytes whose length is a multiple of 254 is closed by a 0x01
+    code byte (an empty block, as in Cheshire & Baker's reference encoder);
+    ``cobs.cobs.encode`` ends such data without it. Both forms decode to the same bytes; the 0x01 keeps one canonical
+    encoding on the wire.
+    """
+    out = _cobs.encode(data)
+    tail = len(data) - (data.rfind(b"\x00") + 1)
+    if tail and tail % 254 == 0:
+        out += b"\x01"
+    return out
 
 
 def cobs_decode(data: bytes) -> bytes:
     """Inverse of :func:`cobs_encode`; raises ProtocolError on a malformed block."""
-    out = bytearray()
-    i, n = 0, len(data)
-    while i < n:
-        code = data[i]
-        if code == 0:
-            raise ProtocolError("COBS: zero byte inside frame", "cobs")
-        end = i + code
-        if end > n:
-            raise ProtocolError("COBS: block runs past end of frame", "cobs")
-        block = data[i + 1:end]
-        if 0 in block:
-            raise ProtocolError("COBS: zero byte inside block", "cobs")
-        out += block
-        i = end
-        if code != 255 and i < n:
-            out.append(0)
-    return bytes(out)
+    try:
+        return _cobs.decode(data)
+    except _cobs.DecodeError as exc:
+        raise ProtocolError(f"COBS: {exc}", "cobs") from None
 
 
 # ------------------------------------------------------------------------ frames
