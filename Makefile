@@ -3,6 +3,8 @@ SHELL := /bin/bash
 VENV   := .venv
 PY     := $(VENV)/bin/python
 PYTEST_ARGS ?=
+# pytest-xdist workers; each test file runs whole on one worker (its module fixtures once)
+TEST_WORKERS ?= 2
 
 .PHONY: setup test demo bench design shell clean
 
@@ -10,7 +12,7 @@ setup:
 	@scripts/setup.sh
 
 test: setup
-	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
+	$(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --durations=25 $(PYTEST_ARGS)
 
 demo: setup
 	$(VENV)/bin/mannequin demo --out results/demo

@@ -24,8 +24,18 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 
-# Domain ids 0..101 are safe on Linux with default ports; pick one from the pid.
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+# Domain ids 1..101 are safe on Linux with default ports. Each pytest-xdist worker
+# (PYTEST_XDIST_WORKER gw0, gw1, ...) draws from its own share of them, from its pid on.
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0)
+_SHARE = 101 // max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+_DOMAINS = itertools.count(os.getpid())
+
+
+def _next_domain() -> int:
+    return 1 + _WORKER * _SHARE + next(_DOMAINS) % _SHARE
+
+
+os.environ.setdefault("ROS_DOMAIN_ID", str(_next_domain()))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
 os.environ.setdefault("PYTHONUNBUFFERED", "1")
@@ -43,13 +53,10 @@ def executable(name: str) -> str:
     return found
 
 
-_DOMAINS = itertools.count(os.getpid())
-
-
 @pytest.fixture()
 def ros_domain_id(monkeypatch) -> int:
-    """This test's ROS domain: the next of 1..101 (safe with the default ports on Linux)."""
-    domain = 1 + next(_DOMAINS) % 101
+    """This test's ROS domain: the next of this worker's share of 1..101."""
+    domain = _next_domain()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     return domain
 
