@@ -36,6 +36,7 @@
   <exec_depend>python3-dask-pip</exec_depend>
   <exec_depend>python3-distributed-pip</exec_depend>
   <exec_depend>python3-cobs-pip</exec_depend>
+  <exec_depend>python3-mcap-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -25,8 +25,9 @@ file, ``os.replace``). Optional ``fsync`` makes the checkpoint survive power los
 
 Data written after the last flush is lost (at most one flush period, 1 s by default). For the
 remaining corner case (a kill inside the single write, or a bag from another writer with no
-footer), :func:`recover_bag` scans the file record by record, keeps every complete chunk and
-writes a new, complete bag (what ``mcap recover`` / ``ros2 bag reindex`` do for rosbag2).
+footer), :func:`recover_bag` reads the file record by record with ``mcap``'s stream reader,
+keeps every complete chunk and writes a new, complete bag (what ``mcap recover`` /
+``ros2 bag reindex`` do for rosbag2).
 
 Command line (machines without ``ros2 bag``): ``python -m mannequin.recording info BAG``
 and ``python -m mannequin.recording recover BAG [--out OUT]``.
@@ -36,9 +37,7 @@ from __future__ import annotations
 import io
 import json
 import os
-import struct
 import sys
-import zlib
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -384,43 +383,33 @@ def bag_message_counts(path: str | Path) -> dict[str, int]:
 
 
 # -- recovery ---------------------------------------------------------------------------------
-def _records(bio: io.BytesIO | memoryview, end: int, start: int = 0):
-    """Yield ``(op, body)`` of every complete MCAP record in ``bio[start:end]``; stop at the
-    first incomplete one (the cut of a truncated file)."""
-    pos = start
-    while pos + 9 <= end:
-        op = bio[pos]
-        (length,) = struct.unpack_from("<Q", bio, pos + 1)
-        if pos + 9 + length > end:
+def _complete_records(raw: bytes):
+    """MCAP records of ``raw`` in file order, read by ``mcap``'s StreamReader, up to the first
+    one it cannot read (the cut of a truncated file: the reader raises there) and before the
+    data end / footer (what follows is the summary of an earlier checkpoint). Chunks are
+    opened here: a damaged one (unknown compression, undecodable data, CRC mismatch when
+    the writer stored one) is skipped and the records after it are still read."""
+    from mcap.records import Chunk, DataEnd, Footer
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    records = StreamReader(io.BytesIO(raw), emit_chunks=True, record_size_limit=len(raw)).records
+    while True:
+        try:
+            record = next(records)
+        except Exception:  # noqa: BLE001 - StopIteration, or a cut / damaged record: the end
             return
-        yield op, bio[pos + 9:pos + 9 + length]
-        pos += 9 + length
-
-
-def _string(buf, pos: int) -> tuple[str, int]:
-    (n,) = struct.unpack_from("<I", buf, pos)
-    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
-
-
-def _decode_chunk(body) -> memoryview | None:
-    """Records of a chunk, or None when it is damaged (CRC mismatch, unknown compression)."""
-    _, _, size, crc = struct.unpack_from("<QQQI", body, 0)
-    compression, pos = _string(body, 28)
-    (clen,) = struct.unpack_from("<Q", body, pos)
-    data = bytes(body[pos + 8:pos + 8 + clen])
-    if len(data) != clen:
-        return None
-    if compression == "zstd":
-        if sys.version_info >= (3, 14):
-            from compression import zstd
-        else:
-            from backports import zstd
-        data = zstd.decompress(data)
-    elif compression:
-        return None
-    if len(data) != size or (crc and zlib.crc32(data) != crc):
-        return None
-    return memoryview(data)
+        if isinstance(record, (DataEnd, Footer)):
+            return
+        if not isinstance(record, Chunk):
+            yield record
+            continue
+        if record.compression not in ("", "zstd"):
+            continue
+        try:
+            inner = breakup_chunk(record, validate_crc=True)
+        except Exception:  # noqa: BLE001 - damaged chunk: skip it, keep the ones after it
+            continue
+        yield from inner
 
 
 def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
@@ -435,36 +424,21 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     files = sorted(path.glob("*.mcap"))
     if len(files) != 1:
         raise ValueError(f"{path} must hold exactly one .mcap file to recover, found {len(files)}")
-    raw = memoryview(files[0].read_bytes())
-    if bytes(raw[:8]) != MCAP_MAGIC:
+    raw = files[0].read_bytes()
+    if raw[:8] != MCAP_MAGIC:
         raise ValueError(f"{files[0]} is not an MCAP file (bad magic)")
+    from mcap.records import Channel, Message, Schema
+
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     messages: list[tuple[int, str, bytes]] = []
-
-    def visit(op: int, body) -> None:
-        if op == 0x03:
-            (sid,) = struct.unpack_from("<H", body, 0)
-            schemas[sid], _ = _string(body, 2)
-        elif op == 0x04:
-            cid, sid = struct.unpack_from("<HH", body, 0)
-            topic, _ = _string(body, 4)
-            channels[cid] = (topic, schemas.get(sid, ""))
-        elif op == 0x05:
-            cid, _, t_ns = struct.unpack_from("<HIQ", body, 0)
-            if cid in channels:
-                messages.append((t_ns, channels[cid][0], bytes(body[22:])))
-
-    for op, body in _records(raw, len(raw), 8):
-        if op == 0x06:
-            inner = _decode_chunk(body)
-            if inner is not None:
-                for iop, ibody in _records(inner, len(inner)):
-                    visit(iop, ibody)
-        elif op in (0x0F, 0x02):  # data end / footer: what follows is the (old) summary
-            break
-        else:
-            visit(op, body)
+    for record in _complete_records(raw):
+        if isinstance(record, Schema):
+            schemas[record.id] = record.name
+        elif isinstance(record, Channel):
+            channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+        elif isinstance(record, Message) and record.channel_id in channels:
+            messages.append((record.log_time, channels[record.channel_id][0], bytes(record.data)))
     custom: dict[str, str] = {}
     try:
         custom = bag_custom_data(path)
