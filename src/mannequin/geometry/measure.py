@@ -56,6 +56,7 @@ import pathlib
 
 import numpy as np
 import trimesh
+from scipy.optimize import minimize_scalar
 from scipy.spatial import ConvexHull
 
 ARM_GIRTH_BELOW_AXILLA_M = 0.025
@@ -366,8 +367,9 @@ def fit_shoulder_profile(y: np.ndarray, z: np.ndarray) -> tuple[float, float, fl
 
     Least-squares continuous three-segment line: neck flare (``y < b1``),
     shoulder line (``b1..b2``), arm (``y > b2``).  ``b1`` may sit at the start
-    (no flare, e.g. a cylindrical neck).  Hinges on a grid, then refined by
-    coordinate golden-section search.  Returns ``(b1, z(b1), b2, z(b2))``.
+    (no flare, e.g. a cylindrical neck).  Hinges on a grid, then refined one at a
+    time by bounded scalar minimisation (scipy's ``minimize_scalar``).  Returns
+    ``(b1, z(b1), b2, z(b2))``.
     """
     lo, hi = float(y.min()), float(y.max())
     span = hi - lo
@@ -387,19 +389,15 @@ def fit_shoulder_profile(y: np.ndarray, z: np.ndarray) -> tuple[float, float, fl
     _, b1, b2 = best
     step1, step2 = 0.5 * span / 15, 0.06 * span
 
-    def golden(f, a_, c_):
-        g = (np.sqrt(5) - 1) / 2
-        for _ in range(25):
-            x1, x2 = c_ - g * (c_ - a_), a_ + g * (c_ - a_)
-            if f(x1) < f(x2):
-                c_ = x2
-            else:
-                a_ = x1
-        return 0.5 * (a_ + c_)
+    def refine(f, a_, c_):
+        # each hinge to 3e-6 of its search interval: ~1e-7 m on a body's profile
+        res = minimize_scalar(f, bounds=(a_, c_), method="bounded",
+                              options={"xatol": 3e-6 * (c_ - a_)})
+        return float(res.x)
 
     for _ in range(2):
-        b2 = golden(lambda t: sse(b1, t), max(b2 - step2, b1 + 1e-4), min(b2 + step2, hi))
-        b1 = golden(lambda t: sse(t, b2), max(b1 - step1, lo), min(b1 + step1, b2 - 1e-4))
+        b2 = refine(lambda t: sse(b1, t), max(b2 - step2, b1 + 1e-4), min(b2 + step2, hi))
+        b1 = refine(lambda t: sse(t, b2), max(b1 - step1, lo), min(b1 + step1, b2 - 1e-4))
     _, coef = _piecewise_fit(y, z, b1, b2)
     c, s2 = coef[0], coef[2]
     return float(b1), float(c), float(b2), float(c + s2 * (b2 - b1))
