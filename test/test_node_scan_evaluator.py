@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 
 from mannequin.hardware.scanner import ScannerConfig, simulate_scan
 from mannequin.registration import REGION_NAMES, pose_error, rigid_transform
-from mannequin.registration.io import mesh_to_msg, pointcloud2_from_points, save_points_ply, unpack_rgb
+from mannequin.nodes.conversions import mesh_to_msg
+from mannequin.registration.io import pointcloud2_from_points, save_points_ply, unpack_rgb
 from mannequin.registration.synthetic import shoulder_like_mesh
 from mannequin_interfaces.srv import EvaluateScan
 from sensor_msgs.msg import PointCloud2

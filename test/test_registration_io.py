@@ -191,13 +191,6 @@ def test_pointcloud2_without_xyz_is_refused():
         io.points_from_pointcloud2(msg)
 
 
-def test_mesh_msg_round_trip(mesh):
-    pytest.importorskip("shape_msgs.msg")
-    v, f = mesh
-    v2, f2 = io.mesh_from_msg(io.mesh_to_msg(v, f))
-    assert np.array_equal(v2, v) and np.array_equal(f2, f)
-
-
 def test_core_imports_without_ros():
     """The registration core and the scanner must not pull in ROS (message modules are
     imported lazily by the converters only)."""

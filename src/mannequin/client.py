@@ -34,6 +34,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from mannequin.nodes.conversions import mesh_from_msg
+
 #: Canonical joint order (DESIGN.md section 3).
 #: A client sees a server (its request writer matched the server's reader) before the server's
 #: reader has matched the writer; a request written in between is lost (volatile QoS, as
@@ -294,24 +296,6 @@ class ImitationFeedback:
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def mesh_from_msg(mesh) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (n, 3) [m], faces (m, 3)) of a shape_msgs/Mesh."""
-    v = np.array([[p.x, p.y, p.z] for p in mesh.vertices], dtype=float).reshape(-1, 3)
-    f = np.array([list(t.vertex_indices) for t in mesh.triangles], dtype=np.int64).reshape(-1, 3)
-    return v, f
-
-
-def mesh_to_msg(vertices, faces):
-    """shape_msgs/Mesh of vertices (n, 3) [m] and triangles (m, 3)."""
-    from geometry_msgs.msg import Point
-    from shape_msgs.msg import Mesh, MeshTriangle
-
-    msg = Mesh()
-    msg.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in np.asarray(vertices, float)]
-    msg.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in np.asarray(faces)]
-    return msg
 
 
 def split_measurements(measurements: Mapping[str, float] | None) -> tuple[list[str], list[float]]:

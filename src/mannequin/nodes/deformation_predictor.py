@@ -30,12 +30,12 @@ from geometry_msgs.msg import Point
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
-from shape_msgs.msg import Mesh, MeshTriangle
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
 from mannequin.guards import AdmissionGate, answer_errors, require_unique
 from mannequin.nodes import latched_qos, run_node, service_qos
+from mannequin.nodes.conversions import mesh_to_msg
 from mannequin.config import node_parameters
 from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
@@ -113,14 +113,6 @@ def _element_count(scene) -> str:
         if arr is not None and hasattr(arr, "shape"):
             return f"{arr.shape[0]} {what}"
     return "elements unknown"
-
-
-def mesh_message(vertices, faces) -> Mesh:
-    """shape_msgs/Mesh of vertices (n, 3) [m] and triangles (F, 3)."""
-    msg = Mesh()
-    msg.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in vertices]
-    msg.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in faces]
-    return msg
 
 
 def marker_message(vertices, faces, frame_id, rgba, stamp) -> Marker:
@@ -270,7 +262,7 @@ class DeformationPredictorNode(Node):
         response.stage_names = list(pred.stage_times_s)
         response.stage_times_s = [float(v) for v in pred.stage_times_s.values()]
         response.max_displacement_m = float(pred.max_displacement_m)
-        response.skin = mesh_message(pred.skin_vertices, pred.faces)
+        response.skin = mesh_to_msg(pred.skin_vertices, pred.faces)
         if request.publish_marker:
             self.marker_pub.publish(marker_message(
                 pred.skin_vertices, pred.faces, self.get_parameter("frame_id").value,

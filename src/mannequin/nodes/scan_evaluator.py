@@ -47,6 +47,7 @@ from visualization_msgs.msg import Marker
 
 from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
 from mannequin.nodes import latched_qos, run_node, service_qos
+from mannequin.nodes.conversions import mesh_from_msg
 from mannequin.config import node_parameters
 from mannequin.registration import (
     REGION_NAMES,
@@ -60,7 +61,6 @@ from mannequin.registration.io import (
     check_mesh,
     load_mesh,
     load_points,
-    mesh_from_msg,
     pointcloud2_from_points,
     points_from_pointcloud2,
 )

@@ -677,7 +677,7 @@ class ShapeCommander(Node):
         detail = f"graph predictor ({r.fidelity_used}, converged {r.converged})"
         checked = None
         if r.skin.vertices and r.skin.triangles:
-            from mannequin.client import mesh_from_msg
+            from mannequin.nodes.conversions import mesh_from_msg
             from mannequin.planning import skin_error
             from mannequin.registration.metrics import TargetSurface
 

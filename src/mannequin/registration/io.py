@@ -1,7 +1,7 @@
-"""Scan and target input/output, sanity checks, and numpy <-> ROS message converters.
+"""Scan and target input/output, sanity checks, and numpy <-> PointCloud2 converters.
 
-Everything here is ROS-free at import time: the converters import ``sensor_msgs`` /
-``shape_msgs`` only when called, so the core can be used and tested without a ROS graph.
+Everything here is ROS-free at import time: the converters import ``sensor_msgs`` only
+when called, so the core can be used and tested without a ROS graph.
 
 Units are metres. The checks reject what would otherwise give a silent wrong number:
 empty or one-point clouds, NaN/inf, degenerate (collinear) geometry, and data whose
@@ -257,24 +257,4 @@ def pointcloud2_from_points(points, colors=None, *, frame_id: str = "mannequin_b
     msg.row_step = msg.point_step * len(p)
     msg.is_dense = True
     msg.data = rec.tobytes()
-    return msg
-
-
-def mesh_from_msg(msg) -> tuple[np.ndarray, np.ndarray]:
-    """``(vertices (V, 3) float64, faces (F, 3) int64)`` from a ``shape_msgs/Mesh``."""
-    v = np.array([[p.x, p.y, p.z] for p in msg.vertices], dtype=np.float64).reshape(-1, 3)
-    f = np.array([t.vertex_indices for t in msg.triangles], dtype=np.int64).reshape(-1, 3)
-    return v, f
-
-
-def mesh_to_msg(vertices, faces):
-    """``shape_msgs/Mesh`` from ``(V, 3)`` vertices [m] and ``(F, 3)`` faces."""
-    from geometry_msgs.msg import Point
-    from shape_msgs.msg import Mesh, MeshTriangle
-
-    msg = Mesh()
-    msg.vertices = [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in np.asarray(vertices, dtype=float)]
-    msg.triangles = [
-        MeshTriangle(vertex_indices=np.asarray(t, dtype=np.uint32)) for t in np.asarray(faces, dtype=np.int64)
-    ]
     return msg
