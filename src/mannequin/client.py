@@ -34,16 +34,13 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from mannequin.geometry.robot import JOINT_NAMES, PATCH_NAMES
 from mannequin.nodes.conversions import mesh_from_msg
 
-#: Canonical joint order (DESIGN.md section 3).
 #: A client sees a server (its request writer matched the server's reader) before the server's
 #: reader has matched the writer; a request written in between is lost (volatile QoS, as
 #: rmw_fastrtps' service discovery does). A new client waits this long once before its first call.
 DISCOVERY_SETTLE_S = 0.5
-PATCH_JOINTS = tuple(f"patch_{i:02d}" for i in range(1, 28))
-PLATFORM_JOINTS = ("platform_left", "platform_right")
-JOINT_NAMES = PATCH_JOINTS + PLATFORM_JOINTS
 
 #: Measurement names understood by /plan and /imitate (PlanImitation.srv).
 MEASUREMENT_NAMES = (
@@ -598,13 +595,13 @@ class Mannequin:
         from mannequin_interfaces.srv import PredictDeformation
 
         if joint_positions is None:
-            names, values = [], [0.0] * len(PATCH_JOINTS)
-            names = list(PATCH_JOINTS)
+            names, values = [], [0.0] * len(PATCH_NAMES)
+            names = list(PATCH_NAMES)
         elif isinstance(joint_positions, Mapping):
             names, values = list(joint_positions), [float(v) for v in joint_positions.values()]
         else:
             values = [float(v) for v in joint_positions]
-            if len(values) not in (len(PATCH_JOINTS), len(JOINT_NAMES)):
+            if len(values) not in (len(PATCH_NAMES), len(JOINT_NAMES)):
                 raise ValueError(f"give 27 strokes or 29 joint positions, got {len(values)} values")
             names = list(JOINT_NAMES[: len(values)])
         if not all(math.isfinite(v) for v in values):

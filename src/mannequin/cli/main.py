@@ -284,7 +284,7 @@ def cmd_imitate(args) -> int:
 
 
 def cmd_predict(args) -> int:
-    from mannequin.client import JOINT_NAMES
+    from mannequin.geometry.robot import JOINT_NAMES
 
     joints: dict[str, float] = {}
     if args.strokes:

@@ -8,6 +8,8 @@ import numpy as np
 
 N_PATCHES = 27
 N_JOINTS = 29
+#: The joints in canonical order (DESIGN.md section 3): the 27 actuator rods, then the two
+#: platform steppers. Every module that names joints imports these.
 PATCH_NAMES = tuple(f"patch_{i:02d}" for i in range(1, N_PATCHES + 1))
 STEPPER_NAMES = ("platform_left", "platform_right")
 JOINT_NAMES = PATCH_NAMES + STEPPER_NAMES

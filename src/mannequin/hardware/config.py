@@ -13,8 +13,8 @@ from pathlib import Path
 
 import yaml
 
-JOINT_NAMES = [f"patch_{i:02d}" for i in range(1, 28)]
-PLATFORM_NAMES = ["platform_left", "platform_right"]
+from mannequin.geometry.robot import PATCH_NAMES
+
 BOARD_TYPES = ("actuator", "stepper", "pneumatic")
 #: frame of the scanner's clouds when hardware.yaml has no ``scanner.frame_id``
 SCANNER_FRAME = "scanner"
@@ -97,7 +97,7 @@ def platform_limits_from_robot(robot_yaml: Path) -> tuple[float, float] | None:
 
 def derive_bar_names(bars_per_patch) -> list[str]:
     """``patch_NN_<suffix>`` for every patch and suffix: 27 x len(bars_per_patch) names."""
-    return [f"{p}_{s}" for p in JOINT_NAMES for s in bars_per_patch]
+    return [f"{p}_{s}" for p in PATCH_NAMES for s in bars_per_patch]
 
 
 def validate(cfg: dict) -> dict:
@@ -119,7 +119,7 @@ def validate(cfg: dict) -> dict:
                 raise ValueError(f"hardware config: channel {j!r} on both {seen[j]!r} and {name!r}")
             seen[j] = name
     acts = [j for b in boards.values() if b["type"] == "actuator" for j in b["joints"]]
-    if sorted(acts) != JOINT_NAMES:
+    if sorted(acts) != list(PATCH_NAMES):
         raise ValueError("hardware config: actuator boards must cover patch_01..patch_27 exactly once")
     return cfg
 

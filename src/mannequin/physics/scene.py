@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mannequin.geometry.robot import PATCH_NAMES, STEPPER_NAMES
+
 from . import meshing
 from .neohookean import orient_tets
 
@@ -232,7 +234,11 @@ def sheet_scene(us, vs, patches, bars, rods, skin_thickness_m, patch_thickness_m
     a = len(patches)
     platform = -np.ones(a, dtype=np.int64) if platform is None else np.asarray(platform, np.int64)
     platform_dir = np.array([[-1.0, 0, 0], [1.0, 0, 0]]) if platform_dir is None else np.asarray(platform_dir)
-    joint_names = joint_names or [f"patch_{i + 1:02d}" for i in range(a)] + ["platform_left", "platform_right"]
+    if not joint_names:
+        if a > len(PATCH_NAMES):
+            raise ValueError(f"a scene of {a} patches needs its joint_names "
+                             f"(the robot has {len(PATCH_NAMES)} patches)")
+        joint_names = [*PATCH_NAMES[:a], *STEPPER_NAMES]
     bar_names = bar_names or [f"bar_{b + 1:02d}" for b in range(len(bars))]
     scene = Scene(nodes, tets, body, pid, bid, bid2, surface_faces, np.flatnonzero(fixed_mask),
                   rod_nodes, patch_nodes, push_dir, platform, platform_dir, joint_names, bar_names,
@@ -265,7 +271,7 @@ def square_scene(h_m=5e-3, layers=(2, 2, 2), bar_thickness_m=2e-3, rod_half_widt
     rods = [lambda u, v: (np.abs(u) <= hw) & (np.abs(v) <= hw)]
     return sheet_scene(us, vs, patch, bars, rods, 1.0e-3, 1.5e-3, bar_thickness_m, layers,
                        push_dir=[[0.0, 0.0, 1.0]], name="square", resolution_m=h_m,
-                       joint_names=["patch_01", "platform_left", "platform_right"],
+                       joint_names=[PATCH_NAMES[0], *STEPPER_NAMES],
                        bar_names=["bar_x", "bar_y"])
 
 

@@ -22,7 +22,6 @@ from typing import Callable
 import numpy as np
 
 N_ACTUATORS = 27
-PLATFORMS = ("platform_left", "platform_right")
 
 
 @dataclass

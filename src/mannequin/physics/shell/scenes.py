@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import Delaunay
 
+from mannequin.geometry.robot import PATCH_NAMES, STEPPER_NAMES
+
 from .. import materials as mat
 from ..scene import joint_matrix
 from . import laminate
@@ -257,7 +259,7 @@ def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e
     fixed = np.r_[np.flatnonzero(clamped), n + np.arange(len(ghost))]
     return ShellScene(
         nodes, faces, hinge_faces, face_patch, bar1, bar2, cov1, cov2, bar_dir, fixed, [rod],
-        np.array([[0.0, 0.0, 1.0]]), np.array([-1]), np.zeros((2, 3)), ["patch_01", "platform_left", "platform_right"],
+        np.array([[0.0, 0.0, 1.0]]), np.array([-1]), np.zeros((2, 3)), [PATCH_NAMES[0], *STEPPER_NAMES],
         bar_names, np.where(r <= radius_m, 0, -1), n, skin_thickness_m=skin_thickness_m,
         patch_thickness_m=patch_thickness_m, bar_thickness_m=bar_thickness_m,
         name=f"square_shell_{h_m * 1e3:g}mm", resolution_m=float(h_m),
