@@ -34,9 +34,11 @@ def test_serial_and_two_workers_give_the_same_coverage_table():
         w = cov.measurements["shoulder_width"][:4]
         assert np.all((w > 0.3) & (w < 0.5))  # adult shoulder widths [m]
     for k in DIMENSIONS:
-        # the same up to the last bits: the workers' BLAS runs single-threaded (distributed sets
-        # OMP_NUM_THREADS=1 in them), this process's may split its sums over threads
-        np.testing.assert_allclose(serial.measurements[k], local.measurements[k], rtol=1e-12, atol=0)
+        # the same to the measurements' precision: the workers' BLAS runs single-threaded
+        # (distributed sets OMP_NUM_THREADS=1 in them), this process's may split its sums over
+        # threads, and a last-bit difference can move where the hinge search (geometry.measure,
+        # xatol 3e-6 of its interval) stops
+        np.testing.assert_allclose(serial.measurements[k], local.measurements[k], rtol=1e-6, atol=0)
         np.testing.assert_array_equal(serial.covered[k], local.covered[k])
     assert np.all(serial.body_time_s[:4] > 0) and np.all(local.body_time_s[:4] > 0)
     table = coverage_table(serial)
