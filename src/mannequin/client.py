@@ -595,8 +595,7 @@ class Mannequin:
         from mannequin_interfaces.srv import PredictDeformation
 
         if joint_positions is None:
-            names, values = [], [0.0] * len(PATCH_NAMES)
-            names = list(PATCH_NAMES)
+            names, values = list(PATCH_NAMES), [0.0] * len(PATCH_NAMES)
         elif isinstance(joint_positions, Mapping):
             names, values = list(joint_positions), [float(v) for v in joint_positions.values()]
         else:
