@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import ctypes
 import os
 import time
 from pathlib import Path
@@ -126,7 +125,6 @@ class MklPardiso:
     (mtype 2), which reports a non-positive pivot as error -4."""
 
     def __init__(self, low, mtype=-2):
-        self._call = linsolve._PARDISO[0]
         self.n = low.shape[0]
         self.mtype = int(mtype)
         self._ia = np.ascontiguousarray(low.indptr, dtype=np.int32)
@@ -145,16 +143,8 @@ class MklPardiso:
         self._phase(11, np.zeros((self.n, 1)))
 
     def _phase(self, phase, b):
-        x = np.zeros_like(b)
-        err = ctypes.c_int32(0)
-        i32 = ctypes.c_int32
-        self._call(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(1)), ctypes.byref(i32(1)),
-                   ctypes.byref(i32(self.mtype)), ctypes.byref(i32(phase)), ctypes.byref(i32(self.n)),
-                   self._a.ctypes.data, self._ia.ctypes.data_as(ctypes.POINTER(i32)),
-                   self._ja.ctypes.data_as(ctypes.POINTER(i32)), self._perm.ctypes.data_as(ctypes.POINTER(i32)),
-                   ctypes.byref(i32(b.shape[1])), self.iparm.ctypes.data_as(ctypes.POINTER(i32)),
-                   ctypes.byref(i32(0)), b.ctypes.data, x.ctypes.data, ctypes.byref(err))
-        return x, err.value
+        return linsolve.pardiso_call(self.pt, self.mtype, phase, self._a, self._ia, self._ja, self._perm,
+                                     self.iparm, b)
 
     def factorize(self, data):
         self._a[:] = data

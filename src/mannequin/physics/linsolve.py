@@ -170,6 +170,22 @@ HAVE_CHOLMOD = HAVE_PARDISO
 BACKEND = "pardiso" if HAVE_PARDISO else "superlu"
 
 
+def pardiso_call(pt, mtype, phase, a, ia, ja, perm, iparm, b):
+    """One call of MKL's ``pardiso`` (one matrix, message level 0) on the CSR upper triangle
+    (a, ia, ja) with handle ``pt`` (64 int64), ``iparm`` (64 int32) and right-hand sides b
+    (n, k) Fortran order; returns (x (n, k), PARDISO's error code)."""
+    x = np.zeros_like(b)
+    err = ctypes.c_int32(0)
+    i32 = ctypes.c_int32
+    _PARDISO[0](pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(1)), ctypes.byref(i32(1)),
+                ctypes.byref(i32(mtype)), ctypes.byref(i32(phase)), ctypes.byref(i32(len(ia) - 1)),
+                a.ctypes.data, ia.ctypes.data_as(ctypes.POINTER(i32)), ja.ctypes.data_as(ctypes.POINTER(i32)),
+                perm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(b.shape[1])),
+                iparm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(0)), b.ctypes.data, x.ctypes.data,
+                ctypes.byref(err))
+    return x, err.value
+
+
 class _Pardiso:
     """One PARDISO handle: phase 11 (ordering, symbolic) here, 22 (numeric) per factorize,
     33 (solve).  The lower triangle in CSC is the upper triangle in CSR, which is what
@@ -195,18 +211,9 @@ class _Pardiso:
         self._alive = True
 
     def _call(self, phase, b):
-        fn = _PARDISO[0]
-        x = np.zeros_like(b)
-        err = ctypes.c_int32(0)
-        i32 = ctypes.c_int32
         with self._lock:
-            fn(self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(1)), ctypes.byref(i32(1)),
-               ctypes.byref(i32(_PARDISO_SPD)), ctypes.byref(i32(phase)), ctypes.byref(i32(self.n)),
-               self._a.ctypes.data, self._ia.ctypes.data_as(ctypes.POINTER(i32)),
-               self._ja.ctypes.data_as(ctypes.POINTER(i32)), self._perm.ctypes.data_as(ctypes.POINTER(i32)),
-               ctypes.byref(i32(b.shape[1])), self._iparm.ctypes.data_as(ctypes.POINTER(i32)),
-               ctypes.byref(i32(0)), b.ctypes.data, x.ctypes.data, ctypes.byref(err))
-        return x, err.value
+            return pardiso_call(self._pt, _PARDISO_SPD, phase, self._a, self._ia, self._ja, self._perm,
+                                self._iparm, b)
 
     def factorize(self, data):
         self._a[:] = data
