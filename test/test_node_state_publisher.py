@@ -152,3 +152,29 @@ def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
     direction = link_poses(joints, {})[f"{ROD}_housing"][:3, 2]
     np.testing.assert_allclose(moved, stroke * direction, atol=1e-9)
     assert g.alive()
+
+
+def test_unknown_names_and_non_finite_positions_are_skipped_and_a_bad_rate_is_refused(rclpy_context):
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from mannequin.design.urdf import moving_transforms
+    from mannequin.nodes.state_publisher import StatePublisher
+
+    with pytest.raises(ValueError, match="publish_frequency"):
+        StatePublisher(context=rclpy_context, parameter_overrides=[Parameter("publish_frequency", value=-1.0)])
+    node = StatePublisher(context=rclpy_context, parameter_overrides=[Parameter("publish_frequency", value=0.0)])
+    try:
+        sent = []
+        node.tf_pub.publish = sent.append   # what the callback publishes, without a subscriber
+        msg = JointState(name=["nonexistent", "patch_01", ROD], position=[0.01, float("nan"), 0.004])
+        msg.header.stamp.sec = 7
+        node._on_joint_state("/actuators/joint_states", msg)
+        assert len(sent) == 1
+        want = moving_transforms(node.joints, {ROD: 0.004})
+        assert [t.child_frame_id for t in sent[0].transforms] == [t.child for t in want]
+        assert all(t.header.stamp.sec == 7 for t in sent[0].transforms)
+        node._on_joint_state("/actuators/joint_states", JointState(name=["patch_01"], position=[float("inf")]))
+        assert len(sent) == 1   # nothing it knows: nothing published
+    finally:
+        node.destroy_node()
