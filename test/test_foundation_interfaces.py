@@ -1,7 +1,6 @@
 """Every custom interface: serialisation round trip, and a real round trip across two OS
 processes for every service and action type."""
 import math
-import time
 from pathlib import Path
 
 import pytest
@@ -118,8 +117,4 @@ def test_round_trip_across_processes(launcher, graph):
         gh = graph.wait_for(client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback)))
         assert gh.accepted
         result = graph.wait_for(gh.get_result_async()).result
-        # feedback is a topic and the result a service: the last feedback may arrive after it
-        deadline = time.monotonic() + 5.0
-        while not check(result, feedback) and time.monotonic() < deadline:
-            time.sleep(0.02)
         assert result.success and check(result, feedback), (name, result, feedback)

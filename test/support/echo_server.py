@@ -5,6 +5,7 @@ the process boundary can check that data crossed both ways.
 """
 import math
 import sys
+import time
 
 import rclpy
 from rclpy.action import ActionServer
@@ -20,6 +21,10 @@ from mannequin_interfaces.srv import (
     PredictDeformation,
     SetJamming,
 )
+
+# rclpy's ActionClient drops feedback that arrives after the result (feedback is a topic, the
+# result a service reply), so the server pauses between its last feedback and the result.
+FEEDBACK_GRACE_S = 0.5
 
 
 class EchoServer(Node):
@@ -77,6 +82,7 @@ class EchoServer(Node):
                                         positions=[p * (i + 1) / 3 for p in g.positions],
                                         elapsed_s=float(i))
             goal_handle.publish_feedback(fb)
+        time.sleep(FEEDBACK_GRACE_S)
         goal_handle.succeed()
         return MoveActuators.Result(success=True, outcome=MoveActuators.Result.REACHED,
                                     joint_names=list(g.joint_names),
@@ -87,6 +93,7 @@ class EchoServer(Node):
         for i, stage in enumerate(["plan", "predict"]):
             goal_handle.publish_feedback(ImitateBody.Feedback(stage=stage, stage_index=i + 1,
                                                               stage_count=2, progress=(i + 1) / 2))
+        time.sleep(FEEDBACK_GRACE_S)
         goal_handle.succeed()
         return ImitateBody.Result(success=True, message=g.target_path,
                                   achieved_hausdorff_m=g.tolerance_m * math.pi)
