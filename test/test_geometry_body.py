@@ -112,3 +112,12 @@ def test_population_bad_size():
         B.sample_population(0)
     with pytest.raises(ValueError, match="sex"):
         B.sample_population(2, sexes=("robot",))
+
+
+def test_the_stored_population_calibration_is_current():
+    # population_calibration reads the stored file only when its key (model data, measure.py,
+    # constants) matches; a stale file makes every process re-measure 66 bodies (~45 s)
+    stored = np.load(B.CALIBRATION_PATH)
+    assert str(stored["key"]) == B.calibration_key(), (
+        "src/mannequin/data/population_calibration.npz is stale: run `mannequin design` or "
+        "`python -c 'from mannequin.geometry.body import save_population_calibration as s; s()'`")
