@@ -387,3 +387,13 @@ def test_pyserial_sees_vanished_device(robot):
     port.close()
     import os
     assert not os.path.exists(dev.link_path)
+
+
+def test_percentile_of_sorted_matches_numpy():
+    from mannequin.hardware.drivers import percentile_of_sorted
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 5, 256):
+        x = sorted(rng.exponential(0.01, n))
+        for q in (0.0, 50.0, 99.0, 100.0):
+            assert percentile_of_sorted(x, q) == pytest.approx(np.percentile(x, q), rel=1e-12, abs=0.0)

@@ -32,6 +32,15 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
+def percentile_of_sorted(values: list, q: float) -> float:
+    """The q-th percentile of ascending ``values`` with linear interpolation between the
+    closest ranks (numpy's default method)."""
+    pos = (len(values) - 1) * q / 100.0
+    lo = int(pos)
+    hi = min(lo + 1, len(values) - 1)
+    return float(values[lo] + (values[hi] - values[lo]) * (pos - lo))
+
+
 class DeviceError(RuntimeError):
     """A request that did not get a valid reply."""
 
@@ -278,21 +287,32 @@ class SerialLink:
             self.events.append((self.clock(), kind))
 
     def recent(self, kind: str) -> int:
+        return self._recent_counts().get(kind, 0)
+
+    def _recent_counts(self) -> dict[str, int]:
+        """Events per kind within the health window (one pass over the event log)."""
         t0 = self.clock() - self.health_window_s
         with self._stats_lock:
             events = list(self.events)
-        return sum(1 for t, k in events if t >= t0 and k == kind)
+        counts: dict[str, int] = {}
+        for t, k in events:
+            if t >= t0:
+                counts[k] = counts.get(k, 0) + 1
+        return counts
 
     def health(self) -> Health:
+        # called several times per control tick (poll, diagnostics), so kept to plain Python
+        # over the small logs: numpy's percentile cost ~0.2 ms a call
+        counts = self._recent_counts()
         values = {"device": self.device, "requests": self.requests, "reconnects": self.reconnects,
                   "misses_in_row": self.misses_in_row,
-                  "retries_recent": self.recent("retry"), "crc_errors_recent": self.recent("crc"),
-                  "slow_recent": self.recent("slow"), "timeouts_recent": self.recent("timeout")}
+                  "retries_recent": counts.get("retry", 0), "crc_errors_recent": counts.get("crc", 0),
+                  "slow_recent": counts.get("slow", 0), "timeouts_recent": counts.get("timeout", 0)}
         with self._stats_lock:
-            lat = np.asarray(self.latency, dtype=float)
-        if lat.size:
-            values["latency_p50_ms"] = round(float(np.percentile(lat, 50)) * 1e3, 3)
-            values["latency_p99_ms"] = round(float(np.percentile(lat, 99)) * 1e3, 3)
+            lat = sorted(self.latency)
+        if lat:
+            values["latency_p50_ms"] = round(percentile_of_sorted(lat, 50) * 1e3, 3)
+            values["latency_p99_ms"] = round(percentile_of_sorted(lat, 99) * 1e3, 3)
         if self.port is None:
             wait = max(0.0, self.next_attempt - self.clock())
             return Health(ERROR, f"disconnected ({self.last_error or 'not opened'}); retry in {wait:.2f} s", values)
