@@ -76,9 +76,15 @@ def latched_qos(depth: int = 1):
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2) -> int:
-    """The Jazzy-style main of every node: init, build, spin on a multi-threaded executor,
-    destroy, ``try_shutdown``.
+def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2, executor: str = "multi_threaded") -> int:
+    """The Jazzy-style main of every node: init, build, spin, destroy, ``try_shutdown``.
+
+    ``executor``: ``multi_threaded`` (rclpy's MultiThreadedExecutor, ``num_threads``
+    threads: nodes whose callbacks block, e.g. an action waiting for a motion) or ``events``
+    (rclpy's EventsExecutor, one thread: nodes whose callbacks are all short). The
+    MultiThreadedExecutor rebuilds its wait set in Python on every wake-up, about twice per
+    message; a node receiving 150 messages/s spends ~0.5 core on that, the EventsExecutor
+    a tenth of it.
 
     Only building the node may stop it: a configuration error (ValueError /
     FileNotFoundError from ``node_factory``) is printed and gives exit code 1. Once spinning,
@@ -100,15 +106,17 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    if executor not in ("multi_threaded", "events"):
+        raise ValueError(f"executor must be multi_threaded | events, got {executor!r}")
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     name = getattr(node_factory, "__name__", "node")
-    node = executor = None
+    node = ex = None
     stopping = threading.Event()
 
     def on_signal(signum, frame):
         stopping.set()
-        if executor is not None:
-            executor.wake()
+        if ex is not None:
+            ex.wake()
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -119,12 +127,17 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
         except (ValueError, FileNotFoundError) as exc:
             print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
             return 1
-        threads = max(int(num_threads), int(getattr(node, "executor_threads", 0) or 0))
-        executor = MultiThreadedExecutor(num_threads=threads)
-        executor.add_node(node)
+        if executor == "events":
+            from rclpy.experimental import EventsExecutor
+
+            ex = EventsExecutor()
+        else:
+            threads = max(int(num_threads), int(getattr(node, "executor_threads", 0) or 0))
+            ex = MultiThreadedExecutor(num_threads=threads)
+        ex.add_node(node)
         while rclpy.ok() and not stopping.is_set():
             try:
-                executor.spin_once(timeout_sec=0.25)
+                ex.spin_once(timeout_sec=0.25)
             except (KeyboardInterrupt, ExternalShutdownException):
                 raise
             except Exception as exc:  # noqa: BLE001 - a callback's bug must not stop the node
@@ -137,7 +150,7 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if executor is not None and not stop_executor(executor):
+        if ex is not None and not stop_executor(ex):
             print(f"[{name}] a callback is still running after 5 s; the process exits when it returns",
                   file=sys.stderr, flush=True)
         if node is not None:

@@ -28,7 +28,6 @@ from pathlib import Path
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -123,10 +122,9 @@ class TrialRecorder(Node):
                                      event_callbacks=events)
         self.create_service(Trigger, "/recorder/start", answer_errors(self._start, self.get_logger(), "/recorder/start"))
         self.create_service(Trigger, "/recorder/stop", answer_errors(self._stop, self.get_logger(), "/recorder/stop"))
-        # Checkpoints run on their own thread (main() spins a 2-thread executor) so that a
-        # slow disk never starves the subscriptions: the DDS queues would overflow and drop.
-        self._flush_timer = self.create_timer(self.get_parameter("flush_period_s").value, self._flush,
-                                              callback_group=MutuallyExclusiveCallbackGroup())
+        # A checkpoint holds the bag's lock, so messages wait in their subscriptions' DDS queues
+        # (qos_depth each) while it writes.
+        self._flush_timer = self.create_timer(self.get_parameter("flush_period_s").value, self._flush)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"ready: {len(self.topic_types)} topics, bags under "
                                f"{self._bag_root()}")
@@ -260,7 +258,8 @@ class TrialRecorder(Node):
 
 
 def main(argv=None) -> int:
-    return run_node(TrialRecorder, argv, num_threads=2)
+    # every callback is short (a raw message appended, a checkpoint, a bag opened or closed)
+    return run_node(TrialRecorder, argv, executor="events")
 
 
 if __name__ == "__main__":
