@@ -178,19 +178,22 @@ def surface_at(resolution: str) -> trimesh.Trimesh:
     return trimesh.Trimesh(v, f, process=False)
 
 
-def closest_on_surface(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, k: int = 12):
-    """Closest points on a triangle surface: exact point-triangle distance over the ``k``
-    faces with the nearest centroids (no rtree needed).  Returns (points, distance, face)."""
-    tri = np.asarray(vertices)[np.asarray(faces)]
-    k = min(k, len(tri))
-    _, cand = cKDTree(tri.mean(axis=1)).query(points, k=k)
-    cand = cand.reshape(len(points), k)
-    rep = np.repeat(np.asarray(points, dtype=float), k, axis=0)
-    cp = trimesh.triangles.closest_point(tri[cand.ravel()], rep).reshape(len(points), k, 3)
-    dist = np.linalg.norm(cp - np.asarray(points)[:, None, :], axis=2)
-    best = dist.argmin(axis=1)
-    rows = np.arange(len(points))
-    return cp[rows, best], dist[rows, best], cand[rows, best]
+def closest_on_surface(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray):
+    """Closest points on a triangle surface: open3d's BVH query (float32, relative to the
+    mesh's centroid) picks each point's triangle, and the closest point on that triangle is
+    recomputed in float64.  Returns (points, distance, face)."""
+    import open3d as o3d
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    origin = v.mean(axis=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor((v - origin).astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    fid = scene.compute_closest_points(o3d.core.Tensor((x - origin).astype(np.float32)))["primitive_ids"]
+    fid = fid.numpy().astype(np.int64)
+    cp = trimesh.triangles.closest_point(v[f[fid]], x)
+    return cp, np.linalg.norm(cp - x, axis=1), fid
 
 
 def boundary_edges(faces: np.ndarray) -> np.ndarray:
