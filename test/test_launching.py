@@ -218,9 +218,26 @@ def test_one_dead_node_does_not_stop_the_rest_of_the_graph(launcher, graph, tmp_
     proc = launcher.start("mannequin_launch", "--only", "scan_evaluator,trial_recorder", "--grace", "3",
                           "--config-dir", str(cfg))
     _wait_log(proc, "graph ready", launcher)
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    statuses = {}  # node -> (level, message) of the launcher's latest process status
+    graph.node("process_status_listener").create_subscription(
+        DiagnosticArray, "/diagnostics",
+        lambda m: statuses.update({s.hardware_id: (s.level, s.message) for s in m.status
+                                   if s.name.startswith("mannequin_launch: ")}), 10)
+    deadline = time.monotonic() + 20
+    while len(statuses) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert {n: lv for n, (lv, _) in statuses.items()} == {"scan_evaluator": DiagnosticStatus.OK,
+                                                          "trial_recorder": DiagnosticStatus.OK}, statuses
     os.kill(_child_pid(proc, "trial_recorder"), signal.SIGKILL)
     _wait_log(proc, "trial_recorder exited unexpectedly with code -9 (respawn off); the rest of the graph "
                     "keeps running", launcher)
+    deadline = time.monotonic() + 10
+    while statuses["trial_recorder"][0] != DiagnosticStatus.ERROR and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert statuses["trial_recorder"] == (DiagnosticStatus.ERROR, "exited with code -9 (respawn off); not running")
+    assert statuses["scan_evaluator"][0] == DiagnosticStatus.OK and "running (pid" in statuses["scan_evaluator"][1]
     time.sleep(0.5)
     assert proc.alive()
     evaluator = _child_pid(proc, "scan_evaluator")

@@ -10,7 +10,9 @@ advertised, lifecycle nodes active), then supervises: a node that exits is resta
 its ``respawn`` policy allows (``respawn: true``, at most ``respawn_max`` times, after
 ``respawn_delay_s``, as launch_ros's ``respawn`` / ``respawn_max_retries``), else it is
 reported and the rest of the graph keeps running; the launcher ends by itself only when no
-node is left. SIGINT / SIGTERM shut down cleanly: SIGINT to every node (reverse start
+node is left. While it supervises, the launcher publishes one ``/diagnostics`` status per node
+process (:class:`ProcessMonitor`): a killed node is named at once, where its DDS entries
+outlive it by the participant's lease (~20 s). SIGINT / SIGTERM shut down cleanly: SIGINT to every node (reverse start
 order), SIGKILL to those still alive after ``--grace`` seconds.
 
 Exit codes: 0 clean shutdown with no node lost, 1 a node died (and was not respawned) or the
@@ -173,6 +175,54 @@ def _die_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+PROCESS_STATUS_PREFIX = "mannequin_launch: "
+"""Name prefix of the launcher's per-node ``/diagnostics`` statuses; the hardware_id is the node's name."""
+
+
+class ProcessMonitor:
+    """The launcher's ROS node while it supervises: every ``period_s`` and at once when a node's
+    state changes, a DiagnosticArray on ``/diagnostics`` with one status per node process,
+    ``mannequin_launch: <node>``: OK "running (pid N)", ERROR "exited with code C; ..." (what
+    the launcher does about it). shape_commander ends the stage a dead node was serving."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+
+        self.period_s = float(period_s)
+        self._ctx = Context()
+        rclpy.init(context=self._ctx, signal_handler_options=SignalHandlerOptions.NO)
+        self._node = rclpy.create_node("mannequin_launch", context=self._ctx, start_parameter_services=False)
+        self._pub = self._node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._last: dict[str, tuple[bool, str]] = {}
+        self._sent_at = -float("inf")
+
+    def update(self, states: dict[str, tuple[bool, str]]) -> bool:
+        """Publish ``states`` ({node: (running, message)}) if they changed or ``period_s`` has
+        passed; True when published."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+        now = time.monotonic()
+        if states == self._last and now - self._sent_at < self.period_s:
+            return False
+        arr = DiagnosticArray()
+        arr.header.stamp = self._node.get_clock().now().to_msg()
+        for name, (running, message) in states.items():
+            arr.status.append(DiagnosticStatus(level=DiagnosticStatus.OK if running else DiagnosticStatus.ERROR,
+                                               name=PROCESS_STATUS_PREFIX + name, hardware_id=name, message=message))
+        self._pub.publish(arr)
+        self._last, self._sent_at = dict(states), now
+        return True
+
+    def close(self) -> None:
+        import rclpy
+
+        self._node.destroy_node()
+        rclpy.try_shutdown(context=self._ctx)
+
+
 class GraphProcesses:
     """The running node processes, their prefixed output, readiness and shutdown."""
 
@@ -219,13 +269,15 @@ class GraphProcesses:
         pump.start()
         self._pumps.append(pump)
 
-    def supervise(self, stop: threading.Event, poll_s: float = 0.1) -> int:
+    def supervise(self, stop: threading.Event, poll_s: float = 0.1, monitor: ProcessMonitor | None = None) -> int:
         """Until ``stop`` or no node is left: restart dead nodes by their respawn policy,
-        report the others (the rest keeps running). Returns 1 if a node was lost, else 0."""
+        report the others (the rest keeps running), and keep ``monitor``'s statuses current.
+        Returns 1 if a node was lost, else 0."""
         specs = {s.name: s for s in self.specs}
         restarts = {n: 0 for n in specs}
         lost: set[str] = set()
         due: dict[str, float] = {}   # node -> monotonic time of its restart
+        exited: dict[str, str] = {}  # node -> why it is not running (while lost or respawn is due)
         while not stop.is_set():
             for name, rc in self.dead():
                 if name in lost or name in due:
@@ -234,11 +286,14 @@ class GraphProcesses:
                 if spec.respawn and restarts[name] < spec.respawn_max:
                     restarts[name] += 1
                     due[name] = time.monotonic() + spec.respawn_delay_s
+                    exited[name] = (f"exited with code {rc}; respawning in {spec.respawn_delay_s:g} s "
+                                    f"({restarts[name]}/{spec.respawn_max})")
                     self.say(f"{name} exited unexpectedly with code {rc}; respawning in "
                              f"{spec.respawn_delay_s:g} s ({restarts[name]}/{spec.respawn_max})")
                 else:
                     lost.add(name)
                     why = (f"respawn limit {spec.respawn_max} reached" if spec.respawn else "respawn off")
+                    exited[name] = f"exited with code {rc} ({why}); not running"
                     self.say(f"{name} exited unexpectedly with code {rc} ({why}); the rest of the graph keeps "
                              "running")
             for name, when in list(due.items()):
@@ -246,10 +301,15 @@ class GraphProcesses:
                     due.pop(name)
                     try:
                         self.restart(specs[name])
+                        exited.pop(name, None)
                         self.say(f"respawned {name} (pid {self.procs[name].pid})")
                     except OSError as exc:
                         lost.add(name)
+                        exited[name] = f"cannot respawn: {exc}; not running"
                         self.say(f"cannot respawn {name}: {exc}")
+            if monitor is not None:
+                monitor.update({n: (n not in exited, exited.get(n) or f"running (pid {p.pid})")
+                                for n, p in self.procs.items()})
             if len(lost) == len(self.procs):
                 self.say("no node left running")
                 break
@@ -434,7 +494,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             graph.say(f"graph ready: {', '.join(s.name for s in selected)}")
         if code == 0 and not stop.is_set() and len(graph.procs) == len(selected):
-            code = graph.supervise(stop)
+            monitor = None
+            try:
+                monitor = ProcessMonitor()
+            except Exception as exc:  # noqa: BLE001 - supervising goes on without the statuses
+                graph.say(f"no /diagnostics of the node processes: {exc}")
+            try:
+                code = graph.supervise(stop, monitor=monitor)
+            finally:
+                if monitor is not None:
+                    monitor.close()
         if received:
             graph.say(f"received {signal.Signals(received[0]).name}: shutting down")
     finally:

@@ -32,9 +32,11 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -43,6 +45,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from mannequin.guards import AdmissionGate, answer_errors, require_unique
+from mannequin.launching import PROCESS_STATUS_PREFIX
 from mannequin.nodes import run_node, service_qos
 from mannequin.nodes.action_client import ActionClient
 from mannequin_interfaces.action import ImitateBody, MoveActuators
@@ -185,7 +188,13 @@ class ShapeCommander(Node):
                         ("/jamming/set", SetJamming), ("/scanner/capture", CaptureScan),
                         ("/scan/evaluate", EvaluateScan), ("/deformation/predict", PredictDeformation),
                         ("/recorder/start", Trigger), ("/recorder/stop", Trigger)):
-            self._srv[name] = self.create_client(t, name, callback_group=self._cb)
+            self._srv[name] = self.create_client(t, name, qos_profile=service_qos(), callback_group=self._cb)
+        # node processes the launcher reports: those down now, node -> (its message, the
+        # services and actions it served), and every death (monotonic time, node, message,
+        # served); a stage waiting on a server that is down or died during the wait ends at once
+        self._down_nodes: dict[str, tuple[str, set]] = {}
+        self._deaths: deque = deque(maxlen=100)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50, callback_group=self._cb)
         self.get_logger().info("shape_commander up: /plan, /imitate, /estop (building the robot model)")
 
     # ------------------------------------------------------------------ model
@@ -298,7 +307,11 @@ class ShapeCommander(Node):
         futures, report, ok = {}, [], True
         for n in names:
             c = self._srv[n]
-            if c.service_is_ready() or c.wait_for_service(timeout_sec=1.0):
+            down = self._lost_server(n, since=math.inf)
+            if down:
+                ok = False
+                report.append(f"{n}: not available ({down})")
+            elif c.service_is_ready() or c.wait_for_service(timeout_sec=1.0):
                 futures[n] = c.call_async(Trigger.Request())
             else:
                 ok = False
@@ -330,13 +343,61 @@ class ShapeCommander(Node):
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
-    def _wait(self, future, timeout_s: float, stage: str, goal_handle):
-        deadline = time.monotonic() + timeout_s
+    # ------------------------------------------------------------------ dead nodes
+
+    def _served_by(self, node: str) -> set:
+        """Service and action names the ROS graph lists for ``node`` (empty when it is gone)."""
+        from rclpy.action import get_action_server_names_and_types_by_node
+
+        names: set = set()
+        for query in (self.get_service_names_and_types_by_node,
+                      lambda n, ns: get_action_server_names_and_types_by_node(self, n, ns)):
+            try:
+                names |= {n for n, _ in query(node, "/")}
+            except Exception:  # noqa: BLE001 - rclpy raises when the graph no longer has the node
+                pass
+        return names
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if not st.name.startswith(PROCESS_STATUS_PREFIX):
+                continue
+            node = st.hardware_id
+            if st.level == DiagnosticStatus.OK:
+                self._down_nodes.pop(node, None)
+            elif node not in self._down_nodes:
+                # a killed process's entries stay in the graph for its DDS lease: read them now
+                served = self._served_by(node)
+                self._down_nodes[node] = (st.message, served)
+                self._deaths.append((time.monotonic(), node, st.message, served))
+                self.get_logger().warn(f"{node} {st.message} (reported by the launcher)")
+
+    def _lost_server(self, server: str | None, since: float) -> str | None:
+        """Why the node serving ``server`` (a service or action name) is down or died after
+        ``since`` (monotonic time; a respawned node no longer holds what it was asked), else None."""
+        if server is None:
+            return None
+        for node, (message, served) in list(self._down_nodes.items()):
+            if server in served:
+                return f"{node} {message}"
+        for t, node, message, served in list(self._deaths):
+            if t >= since and server in served:
+                return f"{node} {message}"
+        return None
+
+    def _wait(self, future, timeout_s: float, stage: str, goal_handle, server: str | None = None):
+        """The result of ``future``; StageFailed on cancel, e-stop, timeout or when the node
+        serving ``server`` has died (the launcher's /diagnostics)."""
+        since = time.monotonic()
+        deadline = since + timeout_s
         while not future.done():
             if goal_handle is not None and goal_handle.is_cancel_requested:
                 raise Canceled(stage)
             if self._estop.is_set():
                 raise StageFailed(stage, "emergency stop")
+            lost = self._lost_server(server, since)
+            if lost:
+                raise StageFailed(stage, f"{server} has no server: {lost}")
             if time.monotonic() > deadline:
                 raise StageFailed(stage, f"no answer after {timeout_s:.1f} s")
             time.sleep(0.01)
@@ -346,7 +407,7 @@ class ShapeCommander(Node):
         c = self._srv[name]
         if not c.wait_for_service(timeout_sec=float(self.p["server_wait_s"])):
             raise StageFailed(stage, f"service {name} is not available")
-        return self._wait(c.call_async(request), timeout_s, stage, goal_handle)
+        return self._wait(c.call_async(request), timeout_s, stage, goal_handle, server=name)
 
     def _move(self, which: str, names, positions, timeout_s: float, goal_handle):
         client = self._moves[which]
@@ -355,14 +416,15 @@ class ShapeCommander(Node):
         goal = MoveActuators.Goal(joint_names=list(names), positions=[float(v) for v in positions],
                                   tolerance_m=float(self.p["move_tolerance_m"]), timeout_s=float(timeout_s))
         try:
-            gh = self._wait(client.send_goal_async(goal), float(self.p["server_wait_s"]) + 5.0, which, goal_handle)
+            gh = self._wait(client.send_goal_async(goal), float(self.p["server_wait_s"]) + 5.0, which, goal_handle,
+                            server=f"/{which}/move")
         except StageFailed as exc:
             raise StageFailed(which, f"action /{which}/move did not answer the goal ({exc}): is the driver down?")
         if not gh.accepted:
             raise StageFailed(which, f"/{which}/move rejected the goal")
         self._active_move = gh
         try:
-            wrapped = self._wait(gh.get_result_async(), timeout_s + 5.0, which, goal_handle)
+            wrapped = self._wait(gh.get_result_async(), timeout_s + 5.0, which, goal_handle, server=f"/{which}/move")
         except (Canceled, StageFailed):
             gh.cancel_goal_async()  # the driver's goal ends too (the stop services follow)
             raise
@@ -671,7 +733,8 @@ class ShapeCommander(Node):
             bar_names=list(plan_obj.bar_names), bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
             tolerance_m=float(goal_handle.request.tolerance_m), fidelity=str(self.p["predict.fidelity"]),
             publish_marker=True)
-        r = self._wait(c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle)
+        r = self._wait(c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle,
+                       server="/deformation/predict")
         if not r.success:
             raise StageFailed("predict", f"/deformation/predict refused the plan: {r.message}")
         detail = f"graph predictor ({r.fidelity_used}, converged {r.converged})"

@@ -1,0 +1,69 @@
+"""A node killed in the middle of a trial is named: the launcher publishes each node process's
+state on /diagnostics the moment it exits, and shape_commander ends the stage that node was
+serving with its name and exit code, instead of waiting out the stage timeout (a SIGKILLed
+process's DDS entries stay in the graph for its lease, ~20 s, so the graph alone cannot tell)."""
+import os
+import re
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from test_imitate_integration import COMMANDER, start_mock_graph
+
+NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander")
+# long enough that only the launcher's report can end the stage within the test's wait
+ACTUATORS_TIMEOUT_S = 300.0
+
+
+@pytest.fixture()
+def graph_and_target(tmp_path):
+    g, cfg, env = start_mock_graph(tmp_path, NODES, {**COMMANDER, "actuators_timeout_s": ACTUATORS_TIMEOUT_S})
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "MANNEQUIN_CONFIG_DIR")}
+    os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], MANNEQUIN_CONFIG_DIR=str(cfg))
+    try:
+        from mannequin.planning import robot_model
+
+        model = robot_model({"resolution_m": 0.02}, fidelity="laplacian")
+        q = np.r_[np.full(27, 0.02), 0.03, 0.03]  # every rod far from rest: the move takes seconds
+        target = tmp_path / "target.ply"
+        trimesh.Trimesh(model.predict(q, np.zeros(len(model.bar_names))), model.faces, process=False).export(target)
+        yield g, target
+    finally:
+        g.stop()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def test_a_driver_killed_mid_motion_is_named_and_the_trial_ends(graph_and_target):
+    from mannequin.client import Mannequin
+
+    g, target = graph_and_target
+    pid = int(re.search(r"started actuator_driver \(pid (\d+)\)", g.log()).group(1))
+    moving = threading.Event()
+
+    def on_feedback(fb):
+        if fb.stage == "actuators":
+            moving.set()
+
+    with Mannequin(node_name="dead_node_test", timeout_s=60.0) as robot:
+        robot.wait_until_ready(("/imitate",), timeout_s=60)
+        handle = robot.imitate(target, skip_scan=True, wait=False, feedback_callback=on_feedback)
+        assert moving.wait(timeout=240), g.log()[-3000:]
+        time.sleep(1.0)  # the goal accepted, the rods on their way (a move of 20 mm takes seconds)
+        os.kill(pid, signal.SIGKILL)
+        killed = time.monotonic()
+        result = handle.result(timeout_s=ACTUATORS_TIMEOUT_S / 3)  # far below the stage's own timeout
+        ended_after_s = time.monotonic() - killed
+    assert not result.success and result.failed_stage == "actuators", result.message
+    assert "actuator_driver exited with code -9" in result.message and "/actuators/move" in result.message
+    assert ended_after_s < ACTUATORS_TIMEOUT_S / 3
+    log = g.log()
+    assert "actuator_driver exited unexpectedly with code -9" in log          # the launcher's line
+    assert "(reported by the launcher)" in log                                 # the commander heard it
