@@ -1,17 +1,20 @@
 """/imitate end to end on mock hardware, every node a real process (mannequin_launch --mock).
 
 Checks the result against the target with numbers, the trial bag's content, that cancel in
-the middle of a motion leaves every actuator stopped short of its target, and that a bad
-target is refused before anything moves. One graph serves the module (start-up dominates).
+the middle of a motion leaves every actuator stopped short of its target, that a bad
+target is refused before anything moves, and that a plan with both platforms at their limit
+runs the whole trial. One graph serves the module (start-up dominates).
 """
 import json
 import os
+import subprocess
 import time
 
 import numpy as np
 import pytest
 import trimesh
 
+from conftest import executable
 from mannequin.cli.graph import MockGraph, fresh_domain, prepare_config
 
 NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander",
@@ -205,3 +208,29 @@ def test_bad_target_is_refused_before_anything_moves(graph_env, robot, model):
     r = robot.imitate(measurements={"shoulder_width": 0.65}, skip_scan=True, timeout_s=60)  # this robot: <= 593 mm
     assert not r.success and r.failed_stage == "plan" and "shoulder_width = 650.0 mm" in r.message
 
+
+
+def test_a_plan_with_both_platforms_at_their_limit_runs_the_whole_trial(graph_env, model):
+    """robot.yaml is the one source of the platform limit: the planner's model, the drivers (the
+    hardware config) and the simulated robot behind the scanner agree on it. The steppers land
+    within their positioning tolerance of it, over it too (0.06919 / 0.06901 m on a 0.069 m
+    limit in a real trial), and the scan takes the robot as at its end stop instead of
+    refusing it. The simulated robot runs at the Laplacian level here: what is tested is where
+    the limit is checked, not the physics."""
+    from mannequin.geometry.robot import load_robot
+    from mannequin.hardware.config import load_config
+
+    g, root = graph_env
+    top = load_robot().upper_limits[27:]
+    assert load_config()["limits"]["platform_max_m"] == pytest.approx(top.min())
+    np.testing.assert_allclose(model.upper_m[27:], top)  # the commander's model
+    target = _write_target(model, np.r_[np.linspace(0.004, 0.016, 27), top], root / "wide.ply")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    p = subprocess.run([executable("mannequin"), "imitate", "--target", str(target), "--rounds", "1", "--json",
+                        "--call-timeout", "600"], env=env, capture_output=True, text=True, timeout=700)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:] + g.log()[-3000:]
+    r = json.loads(p.stdout)
+    assert r["success"] and r["stage_names"][-2:] == ["scan", "evaluate"], r["message"]
+    np.testing.assert_allclose(r["joint_positions"][27:], top, atol=3e-4)  # planned at the limit
+    assert 0 < r["achieved_mean_m"] <= r["achieved_p95_m"] < np.inf  # scanned and evaluated
+    assert "scan refused" not in g.log()
