@@ -238,3 +238,33 @@ def test_a_body_outside_the_imitable_ranges_is_planned_with_a_warning(graph, com
     assert r.success, r.message
     assert "WARNING: outside this robot's imitable ranges" in r.message and all(w in r.message for w in expected)
     assert f"error predicted by the planner's {commander.model().fidelity} model" in r.message
+
+
+def test_parameters_set_at_run_time_take_effect_and_bad_ones_are_refused(graph, commander, tmp_path):
+    # as `ros2 param set` does: the node's own SetParameters service
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(graph.node("param_client"), "shape_commander")
+    assert client.wait_for_services(timeout_sec=20)
+
+    def set_(name, value):
+        return graph.wait_for(client.set_parameters([Parameter(name, value=value)]), 20).results[0]
+
+    path = _target_file(commander, tmp_path, Q)
+    plan = wait_for_service(graph.node("plan_client_2"), PlanImitation, "/plan")
+    lsq = graph.wait_for(plan.call_async(PlanImitation.Request(target_path=str(path))), 60)
+    r = set_("planner.method", "per_patch")
+    assert r.successful and commander.p["planner.method"] == "per_patch"
+    paper = graph.wait_for(plan.call_async(PlanImitation.Request(target_path=str(path))), 60)
+    assert paper.success and paper.predicted_p95_m > lsq.predicted_p95_m  # the paper's plan, as asked
+    refused = {"planner.method": "newton", "planner.bar_search": "exhaustive", "loop.gain": 2.0,
+               "actuators_timeout_s": -1.0, "planner.huber_m": 0.0}
+    for name, value in refused.items():
+        r = set_(name, value)
+        assert not r.successful and name.split(".")[-1] in r.reason, (name, r.reason)
+    r = set_("model.resolution_m", 0.01)  # the model is built once, at start-up
+    assert not r.successful and "read-only" in r.reason
+    assert commander.p["planner.method"] == "per_patch" and commander.p["loop.gain"] != 2.0
+    assert commander.p["model.resolution_m"] == 0.02
+    r = set_("settle_s", 0.3)
+    assert r.successful and commander.p["settle_s"] == 0.3

@@ -4,6 +4,8 @@ Targets are made by the predictor itself from known joint positions, so the exac
 known: a reachable target must be recovered (joint positions and ~0 predicted error), an
 unreachable one must give a plan inside every limit.
 """
+import re
+
 import numpy as np
 import pytest
 
@@ -192,3 +194,18 @@ def test_unknown_method_and_bad_joints_are_refused(model):
         plan(model, target, "magic")
     with pytest.raises(ValueError, match="outside the limits: patch_01"):
         model.check_joints(np.r_[0.03, np.zeros(28)])
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("icp_iterations", -1, "icp_iterations must be an integer >= 0"),
+    ("polish_steps", 1.5, "polish_steps must be an integer"),
+    ("huber_m", 0.0, "huber_m must be > 0"),
+    ("regularisation", float("nan"), "regularisation must be finite"),
+    ("bar_candidates", ("half",), "subset of vented, jammed"),
+    ("bar_search", "exhaustive", "unknown bar_search 'exhaustive'"),
+    ("bar_search_rank", "max", "unknown bar_search_rank"),
+    ("bar_search_pressure_pa", 1000.0, "vacuum"),
+])
+def test_options_out_of_range_are_refused_by_name(field, value, words):
+    with pytest.raises(ValueError, match=re.escape(words)):
+        LsqOptions(**{field: value})

@@ -105,15 +105,15 @@ class ShapeCommander(Node):
         d = _file_defaults()
         self.p = {}
 
-        def declare(name, default, description):
+        def declare(name, default, description, read_only=False):
             value = d.get(name, default)
             if isinstance(default, float):
                 value = float(value)
-            self.declare_parameter(name, value, ParameterDescriptor(description=description))
+            self.declare_parameter(name, value, ParameterDescriptor(description=description, read_only=read_only))
             self.p[name] = self.get_parameter(name).value
 
         declare("planner.method", "lsq", "lsq | per_patch")
-        declare("planner.refine_fidelity", "laplacian", "predictor level refining a plan")
+        declare("planner.refine_fidelity", "laplacian", "predictor level refining a plan", read_only=True)
         declare("planner.icp_iterations", 6, "correspondence updates of the linear solve")
         declare("planner.refine_iterations", 2, "defect-correction rounds with the predictor")
         declare("planner.point_to_point_weight", 0.0, "beta of the point-to-point term")
@@ -134,8 +134,8 @@ class ShapeCommander(Node):
         declare("planner.bar_search_mirror", True, "jam a bar together with its mirror bar (y -> -y)")
         declare("predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)")
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
-        declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)")
-        declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)")
+        declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)", read_only=True)
+        declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)", read_only=True)
         for k, (lo, hi) in _ranges_default().items():
             declare(f"imitable_ranges.{k}", [lo, hi], f"imitable range of {k} [m or rad] (default: this robot's, "
                                                        "config/imitable_ranges.yaml; the paper's Table I without it)")
@@ -158,7 +158,10 @@ class ShapeCommander(Node):
         for name, description in OPTION_HELP.items():
             declare(f"loop.{name}", getattr(LoopOptions, name), f"closed loop: {description}")
         declare("min_tolerance_m", 0.001, "smallest ImitateBody.tolerance_m accepted (0 = default) [m]")
-        declare("plan_queue_depth", 2, "/plan requests waiting while one plans; more are answered busy at once")
+        declare("plan_queue_depth", 2, "/plan requests waiting while one plans; more are answered busy at once", read_only=True)
+        self.check_parameters(self.p)  # a bad configuration stops the node at start-up, naming the value
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         self._plan_gate = AdmissionGate("/plan", 1, int(self.p["plan_queue_depth"]), 600.0)
         self.executor_threads = self._plan_gate.threads_needed + 6   # + /imitate, /estop, clients, parameters
 
@@ -225,26 +228,72 @@ class ShapeCommander(Node):
             raise StageFailed("plan", self._model_error)
         return self._model
 
+    # ------------------------------------------------------------------ parameters
+
+    @staticmethod
+    def check_parameters(p: dict) -> None:
+        """ValueError naming the first of the parameter values ``p`` that is out of range: the
+        planner's and the closed loop's options are built from them, the rest checked here."""
+        if p["planner.method"] not in ("lsq", "per_patch"):
+            raise ValueError(f"planner.method must be lsq | per_patch, got {p['planner.method']!r}")
+        ShapeCommander._options_from(p)
+        ShapeCommander._loop_options_from(p)
+        for name in ("server_wait_s", "platforms_timeout_s", "actuators_timeout_s", "jamming_timeout_s",
+                     "scan_timeout_s", "evaluate_timeout_s", "predict_timeout_s", "planner.max_median_distance_m",
+                     "scan.spacing_m"):
+            if not (math.isfinite(p[name]) and p[name] > 0):
+                raise ValueError(f"{name} must be > 0, got {p[name]!r}")
+        for name in ("settle_s", "move_tolerance_m", "recorder_flush_wait_s", "min_tolerance_m"):
+            if not (math.isfinite(p[name]) and p[name] >= 0):
+                raise ValueError(f"{name} must be >= 0, got {p[name]!r}")
+
+    def _on_set_parameters(self, params):
+        """Accept a change (``ros2 param set``) only if the values it gives are all in range."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        candidate = {**self.p, **{q.name: q.value for q in params if q.name in self.p}}
+        try:
+            self.check_parameters(candidate)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _on_parameters_set(self, params) -> None:
+        """The accepted values take effect from the next plan, stage or round that reads them."""
+        for q in params:
+            if q.name in self.p:
+                self.p[q.name] = q.value
+
     def _options(self):
+        return self._options_from(self.p)
+
+    @staticmethod
+    def _loop_options_from(p: dict):
+        from mannequin.planning.closed_loop import LoopOptions
+
+        return LoopOptions.from_params({k: v for k, v in p.items() if k.startswith("loop.")})
+
+    @staticmethod
+    def _options_from(p: dict):
         from mannequin.planning import LsqOptions
 
-        return LsqOptions(icp_iterations=int(self.p["planner.icp_iterations"]),
-                          refine_iterations=int(self.p["planner.refine_iterations"]),
-                          point_to_point_weight=float(self.p["planner.point_to_point_weight"]),
-                          regularisation=float(self.p["planner.regularisation"]),
-                          huber_m=float(self.p["planner.huber_m"]),
-                          bar_candidates=tuple(self.p["planner.bar_candidates"]),
-                          align_rounds=int(self.p["planner.align_rounds"]),
-                          per_patch_candidate=bool(self.p["planner.per_patch_candidate"]),
-                          polish_steps=int(self.p["planner.polish_steps"]),
-                          bar_search=str(self.p["planner.bar_search"]),
-                          bar_search_patches=int(self.p["planner.bar_search_patches"]),
-                          bar_search_budget=int(self.p["planner.bar_search_budget"]),
-                          bar_search_min_gain_m=float(self.p["planner.bar_search_min_gain_m"]),
-                          bar_search_pressure_pa=float(self.p["planner.bar_search_pressure_pa"]),
-                          bar_search_resolve=int(self.p["planner.bar_search_resolve"]),
-                          bar_search_rank=str(self.p["planner.bar_search_rank"]),
-                          bar_search_mirror=bool(self.p["planner.bar_search_mirror"]))
+        return LsqOptions(icp_iterations=int(p["planner.icp_iterations"]),
+                          refine_iterations=int(p["planner.refine_iterations"]),
+                          point_to_point_weight=float(p["planner.point_to_point_weight"]),
+                          regularisation=float(p["planner.regularisation"]),
+                          huber_m=float(p["planner.huber_m"]),
+                          bar_candidates=tuple(p["planner.bar_candidates"]),
+                          align_rounds=int(p["planner.align_rounds"]),
+                          per_patch_candidate=bool(p["planner.per_patch_candidate"]),
+                          polish_steps=int(p["planner.polish_steps"]),
+                          bar_search=str(p["planner.bar_search"]),
+                          bar_search_patches=int(p["planner.bar_search_patches"]),
+                          bar_search_budget=int(p["planner.bar_search_budget"]),
+                          bar_search_min_gain_m=float(p["planner.bar_search_min_gain_m"]),
+                          bar_search_pressure_pa=float(p["planner.bar_search_pressure_pa"]),
+                          bar_search_resolve=int(p["planner.bar_search_resolve"]),
+                          bar_search_rank=str(p["planner.bar_search_rank"]),
+                          bar_search_mirror=bool(p["planner.bar_search_mirror"]))
 
     def _ranges(self) -> dict:
         return {k: tuple(self.get_parameter(f"imitable_ranges.{k}").value) for k in _table_i()}

@@ -208,6 +208,31 @@ class LsqOptions:
     bar_search_rank: str = "p95"  # residual of a patch that ranks it: p95 | mean of its vertices' distances
     bar_search_mirror: bool = True  # a candidate jams a bar together with its mirror bar (other side, y -> -y)
 
+    def __post_init__(self):
+        """ValueError naming the first option out of its range (the node checks a parameter
+        change by building the options it would give)."""
+        counts = {"icp_iterations": 0, "refine_iterations": 0, "align_rounds": 0, "align_iterations": 1,
+                  "polish_steps": 0, "bar_search_patches": 1, "bar_search_budget": 0, "bar_search_resolve": 0}
+        for name, least in counts.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < least:
+                raise ValueError(f"{name} must be an integer >= {least}, got {v!r}")
+        for name in ("point_to_point_weight", "regularisation", "step_tol_m", "polish_min_drop_m",
+                     "bar_search_min_gain_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not (math.isfinite(self.huber_m) and self.huber_m > 0) or not (math.isfinite(self.power) and self.power >= 1):
+            raise ValueError(f"huber_m must be > 0 and power >= 1, got {self.huber_m!r}, {self.power!r}")
+        if not self.bar_candidates or set(self.bar_candidates) - {"vented", "jammed"}:
+            raise ValueError(f"bar_candidates must be a non-empty subset of vented, jammed, got {list(self.bar_candidates)}")
+        if self.bar_search not in BAR_SEARCHES:
+            raise ValueError(f"unknown bar_search {self.bar_search!r}: expected one of {BAR_SEARCHES}")
+        if self.bar_search_rank not in ("p95", "mean"):
+            raise ValueError(f"unknown bar_search_rank {self.bar_search_rank!r}: expected 'p95' or 'mean'")
+        if not (math.isfinite(self.bar_search_pressure_pa) and self.bar_search_pressure_pa < 0):
+            raise ValueError(f"bar_search_pressure_pa must be a vacuum (< 0 Pa gauge), got {self.bar_search_pressure_pa!r}")
+
 
 def _face_normals(v, f) -> np.ndarray:
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
@@ -680,8 +705,6 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         return Plan("lsq", list(model.joint_names), q_lin, list(model.bar_names), np.zeros(len(model.bar_names)),
                     lin_err, "linear", model.linear(q_lin), model.faces, lin_err, time.perf_counter() - t0, times,
                     0, f"linear model only ({iters} ICP iterations): no predictor to refine with", [], T)
-    if o.bar_search not in BAR_SEARCHES:
-        raise ValueError(f"unknown bar_search {o.bar_search!r}: expected one of {BAR_SEARCHES}")
     best = None
     failures = []  # reasons of the predictions that reached no equilibrium
     by_label = {}  # label -> best state (err, q, x, T, corr, p, description) of that bar configuration
