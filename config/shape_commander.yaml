@@ -1,6 +1,9 @@
 # shape_commander: orchestrates a trial (/imitate, /plan, /estop). Values here are the node's
 # defaults (the node reads this file itself when started without a parameter file).
 # Units SI: metres, radians, pascals, seconds.
+# `ros2 param set /shape_commander <name> <value>` takes effect from the next plan, stage or round;
+# a value out of range is refused with the reason; model.*, planner.refine_fidelity and
+# plan_queue_depth are read-only (fixed when the node starts).
 shape_commander:
   ros__parameters:
     # --- planner (mannequin.planning.planner.LsqOptions) --------------------------------
