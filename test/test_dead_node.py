@@ -1,7 +1,8 @@
 """A node killed in the middle of a trial is named: the launcher publishes each node process's
 state on /diagnostics the moment it exits, and shape_commander ends the stage that node was
 serving with its name and exit code, instead of waiting out the stage timeout (a SIGKILLed
-process's DDS entries stay in the graph for its lease, ~20 s, so the graph alone cannot tell)."""
+process's DDS entries stay in the graph for its lease, ~20 s, so the graph alone cannot tell).
+The respawned driver holds the rods until it is commanded again."""
 import os
 import re
 import signal
@@ -61,6 +62,24 @@ def test_a_driver_killed_mid_motion_is_named_and_the_trial_ends(graph_and_target
         killed = time.monotonic()
         result = handle.result(timeout_s=ACTUATORS_TIMEOUT_S / 3)  # far below the stage's own timeout
         ended_after_s = time.monotonic() - killed
+        # the launcher respawns it (graph.yaml: respawn); the new driver holds the rods until commanded
+        deadline = time.monotonic() + 120
+        while not re.search(r"^\[actuator_driver\] .*active: ", g.log().partition("respawned actuator_driver")[2],
+                            re.M):
+            assert time.monotonic() < deadline, g.log()[-3000:]
+            time.sleep(0.2)
+        # the new driver's services matched by the commander (discovery), and the rods the dead
+        # driver left moving stopped by the firmware's watchdog
+        time.sleep(3.0)
+        held = robot.status(listen_s=0.6).joint_positions
+        time.sleep(1.0)
+        later = robot.status(listen_s=0.6).joint_positions
+        rods = [f"patch_{i:02d}" for i in range(1, 28)]
+        assert max(abs(later[n] - held[n]) for n in rods) < 1e-4, (held, later)
+        again = robot.imitate(target, skip_scan=True, timeout_s=240)
+        assert again.success, again.message  # commanded again: it moves to the plan
+        after = robot.status(listen_s=0.6).joint_positions
+        assert max(abs(after[n] - v) for n, v in zip(rods, again.joint_positions)) < 1e-3
     assert not result.success and result.failed_stage == "actuators", result.message
     assert "actuator_driver exited with code -9" in result.message and "/actuators/move" in result.message
     assert ended_after_s < ACTUATORS_TIMEOUT_S / 3
