@@ -12,8 +12,8 @@ its ``respawn`` policy allows (``respawn: true``, at most ``respawn_max`` times,
 reported and the rest of the graph keeps running; the launcher ends by itself only when no
 node is left. While it supervises, the launcher publishes one ``/diagnostics`` status per node
 process (:class:`ProcessMonitor`): a killed node is named at once, where its DDS entries
-outlive it by the participant's lease (~20 s). SIGINT / SIGTERM shut down cleanly: SIGINT to every node (reverse start
-order), SIGKILL to those still alive after ``--grace`` seconds.
+outlive it by the participant's lease (~20 s). SIGINT / SIGTERM shut down cleanly: SIGINT to
+every node (reverse start order), SIGKILL to those still alive after ``--grace`` seconds.
 
 Exit codes: 0 clean shutdown with no node lost, 1 a node died (and was not respawned) or the
 graph was not ready in time, 2 bad command line or graph file.

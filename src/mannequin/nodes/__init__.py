@@ -76,7 +76,8 @@ def latched_qos(depth: int = 1):
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2, executor: str = "multi_threaded") -> int:
+def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2,
+             executor: str = "multi_threaded") -> int:
     """The Jazzy-style main of every node: init, build, spin, destroy, ``try_shutdown``.
 
     ``executor``: ``multi_threaded`` (rclpy's MultiThreadedExecutor, ``num_threads``

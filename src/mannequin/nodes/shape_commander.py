@@ -135,7 +135,8 @@ class ShapeCommander(Node):
         declare("predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)")
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
         declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)", read_only=True)
-        declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)", read_only=True)
+        declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)",
+                read_only=True)
         for k, (lo, hi) in _ranges_default().items():
             declare(f"imitable_ranges.{k}", [lo, hi], f"imitable range of {k} [m or rad] (default: this robot's, "
                                                        "config/imitable_ranges.yaml; the paper's Table I without it)")
@@ -158,7 +159,8 @@ class ShapeCommander(Node):
         for name, description in OPTION_HELP.items():
             declare(f"loop.{name}", getattr(LoopOptions, name), f"closed loop: {description}")
         declare("min_tolerance_m", 0.001, "smallest ImitateBody.tolerance_m accepted (0 = default) [m]")
-        declare("plan_queue_depth", 2, "/plan requests waiting while one plans; more are answered busy at once", read_only=True)
+        declare("plan_queue_depth", 2, "/plan requests waiting while one plans; more are answered busy at once",
+                read_only=True)
         self.check_parameters(self.p)  # a bad configuration stops the node at start-up, naming the value
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)

@@ -222,16 +222,20 @@ class LsqOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
-        if not (math.isfinite(self.huber_m) and self.huber_m > 0) or not (math.isfinite(self.power) and self.power >= 1):
-            raise ValueError(f"huber_m must be > 0 and power >= 1, got {self.huber_m!r}, {self.power!r}")
+        if not (math.isfinite(self.huber_m) and self.huber_m > 0):
+            raise ValueError(f"huber_m must be > 0, got {self.huber_m!r}")
+        if not (math.isfinite(self.power) and self.power >= 1):
+            raise ValueError(f"power must be >= 1, got {self.power!r}")
         if not self.bar_candidates or set(self.bar_candidates) - {"vented", "jammed"}:
-            raise ValueError(f"bar_candidates must be a non-empty subset of vented, jammed, got {list(self.bar_candidates)}")
+            raise ValueError("bar_candidates must be a non-empty subset of vented, jammed, got "
+                             f"{list(self.bar_candidates)}")
         if self.bar_search not in BAR_SEARCHES:
             raise ValueError(f"unknown bar_search {self.bar_search!r}: expected one of {BAR_SEARCHES}")
         if self.bar_search_rank not in ("p95", "mean"):
             raise ValueError(f"unknown bar_search_rank {self.bar_search_rank!r}: expected 'p95' or 'mean'")
         if not (math.isfinite(self.bar_search_pressure_pa) and self.bar_search_pressure_pa < 0):
-            raise ValueError(f"bar_search_pressure_pa must be a vacuum (< 0 Pa gauge), got {self.bar_search_pressure_pa!r}")
+            raise ValueError("bar_search_pressure_pa must be a vacuum (< 0 Pa gauge), got "
+                             f"{self.bar_search_pressure_pa!r}")
 
 
 def _face_normals(v, f) -> np.ndarray:
