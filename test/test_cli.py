@@ -54,7 +54,8 @@ def test_status_lists_the_graph(cli_graph):
     rc, out, err = run(env, "status", "--json", "--listen", "3")
     assert rc == 0, err
     s = json.loads(out)
-    assert {"shape_commander", "actuator_driver", "mock_hardware"} <= set(s["nodes"])
+    # every node the launcher reports running is listed (status waits for their discovery)
+    assert set(NODES) | {"mannequin_launch"} <= set(s["nodes"]), s["nodes"]
     assert s["available"]["/imitate"] and s["available"]["/plan"] and not s["available"]["/deformation/predict"]
     assert len(s["joint_positions"]) == 29 and len(s["jamming"]) > 0
     rc, out, err = run(env, "status", "--listen", "6")  # discovery of every node can take seconds under load

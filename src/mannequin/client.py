@@ -692,8 +692,11 @@ class Mannequin:
         me = self._node.get_name()
         t0 = time.monotonic()
         nodes: list[str] = []
-        # listen listen_s, then on until discovery settles (the node set unchanged for 1.5 s);
-        # while nothing is discovered keep looking up to timeout_s
+        # listen listen_s, then on until discovery settles: the node set unchanged for 1.5 s and
+        # holding every node mannequin_launch reports running (its /diagnostics statuses); while
+        # nothing is discovered keep looking up to timeout_s
+        from mannequin.launching import PROCESS_STATUS_PREFIX
+
         changed = t0
         while True:
             time.sleep(0.1)
@@ -704,7 +707,10 @@ class Mannequin:
             elapsed = now - t0
             if elapsed >= max(listen_s, self.timeout_s):
                 break
-            if elapsed >= listen_s and nodes and now - changed >= 1.5:
+            with self._mon_lock:
+                running = {d["name"][len(PROCESS_STATUS_PREFIX):] for d in self._mon["diags"].values()
+                           if d["name"].startswith(PROCESS_STATUS_PREFIX) and d["level"] == 0}
+            if elapsed >= listen_s and nodes and now - changed >= 1.5 and running <= set(nodes):
                 break
         present = self._present()
         with self._mon_lock:
