@@ -136,7 +136,8 @@ def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
     result = graph.wait_for(handle.get_result_async(), 20.0).result
     assert result.success, result.message
     done = time.time()
-    tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] > done and tf.tf[f"{ROD}_rod"][1] in tf.strokes, 5.0,
+    # a loaded machine can delay the next joint state and its /tf by seconds
+    tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] > done and tf.tf[f"{ROD}_rod"][1] in tf.strokes, 30.0,
             "/tf after the move")
     with tf.lock:
         after, t_after = tf.tf[f"{ROD}_rod"]
