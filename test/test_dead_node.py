@@ -11,9 +11,8 @@ import time
 
 import numpy as np
 import pytest
-import trimesh
 
-from test_imitate_integration import COMMANDER, start_mock_graph
+from test_imitate_integration import COMMANDER, _write_target, start_mock_graph
 
 NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander")
 # long enough that only the launcher's report can end the stage within the test's wait
@@ -21,25 +20,18 @@ ACTUATORS_TIMEOUT_S = 300.0
 
 
 @pytest.fixture()
-def graph_and_target(tmp_path):
+def graph_and_target(tmp_path, monkeypatch):
     g, cfg, env = start_mock_graph(tmp_path, NODES, {**COMMANDER, "actuators_timeout_s": ACTUATORS_TIMEOUT_S})
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "MANNEQUIN_CONFIG_DIR")}
-    os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], MANNEQUIN_CONFIG_DIR=str(cfg))
+    monkeypatch.setenv("ROS_DOMAIN_ID", env["ROS_DOMAIN_ID"])
+    monkeypatch.setenv("MANNEQUIN_CONFIG_DIR", str(cfg))
     try:
         from mannequin.planning import robot_model
 
         model = robot_model({"resolution_m": 0.02}, fidelity="laplacian")
         q = np.r_[np.full(27, 0.02), 0.03, 0.03]  # every rod far from rest: the move takes seconds
-        target = tmp_path / "target.ply"
-        trimesh.Trimesh(model.predict(q, np.zeros(len(model.bar_names))), model.faces, process=False).export(target)
-        yield g, target
+        yield g, _write_target(model, q, tmp_path / "target.ply")
     finally:
         g.stop()
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def test_a_driver_killed_mid_motion_is_named_and_the_trial_ends(graph_and_target):

@@ -1,6 +1,8 @@
 """run_node: a callback exception is logged and survived; only building the node stops it."""
 import time
 
+import pytest
+
 from std_srvs.srv import Trigger
 
 from conftest import REPO, wait_for_service
@@ -31,3 +33,10 @@ def test_a_configuration_error_at_start_up_exits_1(launcher, tmp_path):
     proc = launcher.start(str(script))
     assert proc.proc.wait(timeout=30) == 1
     assert "[BadNode] error: parameter x must be > 0" in proc.log()
+
+
+def test_an_unknown_executor_is_refused_before_ros_starts():
+    from mannequin.nodes import run_node
+
+    with pytest.raises(ValueError, match="executor must be multi_threaded \\| events"):
+        run_node(lambda: None, args=[], executor="single")
