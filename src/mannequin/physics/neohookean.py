@@ -75,9 +75,9 @@ class TetModel:
     grad: np.ndarray
     rows: np.ndarray
     cols: np.ndarray
-    csr_indptr: np.ndarray = None
-    csr_indices: np.ndarray = None
-    csr_slot: np.ndarray = None
+    csr_indptr: np.ndarray | None = None
+    csr_indices: np.ndarray | None = None
+    csr_slot: np.ndarray | None = None
     quad: int = 1
 
     @property

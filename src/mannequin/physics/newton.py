@@ -173,7 +173,7 @@ class FreeSystem:
         return np.bincount(dof_e.ravel(), weights=y.ravel(), minlength=self._n)[self.fdof]
 
 
-_SYSTEMS = []  # (tets array, fdof, FreeSystem, lock), most recent first
+_SYSTEMS: list[tuple] = []  # (tets array, fdof, FreeSystem, lock), most recent first
 _SYSTEMS_LOCK = threading.Lock()
 _MAX_SYSTEMS = 8
 

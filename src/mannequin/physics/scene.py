@@ -68,9 +68,9 @@ class Scene:
     resolution_m: float = float("nan")
     meta: dict = field(default_factory=dict)
 
-    surface_patch: np.ndarray = None
-    bar_cover: np.ndarray = None
-    bar_cover2: np.ndarray = None
+    surface_patch: np.ndarray | None = None
+    bar_cover: np.ndarray | None = None
+    bar_cover2: np.ndarray | None = None
 
     def __post_init__(self):
         self.surface_nodes = np.unique(self.surface_faces)

@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -109,7 +109,7 @@ class LoopOptions:
     def from_params(cls, params: dict, prefix: str = "loop.") -> "LoopOptions":
         """Options from flat node parameters (``loop.max_rounds`` ...); unknown keys ignored."""
         names = {f.name: f.type for f in cls.__dataclass_fields__.values()}
-        kw = {}
+        kw: dict[str, Any] = {}
         for k, v in params.items():
             if k.startswith(prefix) and k[len(prefix):] in names:
                 name = k[len(prefix):]
@@ -365,7 +365,10 @@ class ClosedLoop:
 
     def _base(self) -> tuple[np.ndarray, np.ndarray, Target]:
         """(q, measured skin, posed target) of the best round: where corrections start from."""
-        k = self.rounds.index(self.best)
+        best = self.best
+        if best is None:
+            raise RuntimeError("no round observed yet")
+        k = self.rounds.index(best)
         return self.rounds[k].joint_positions_m, self.measurements[k].skin_m, self._targets[k]
 
     def _belief_at(self, q) -> np.ndarray:
@@ -399,11 +402,12 @@ class ClosedLoop:
 
     def propose(self) -> Proposal:
         """The next round's commands, or the reason to stop (after at least one observation)."""
-        if not self.rounds:
+        best = self.best
+        if best is None:
             raise RuntimeError("propose() before any observe(): run the plan's round first")
         t0 = time.perf_counter()
         o = self.options
-        last, best = self.rounds[-1], self.best
+        last = self.rounds[-1]
         p = self.pressure.copy()
         tail = f"best is round {best.index}, achieved p95 {best.achieved_p95_m * 1e3:.2f} mm"
         if best.achieved_p95_m <= o.tolerance_m:
@@ -452,6 +456,8 @@ class ClosedLoop:
             p95 = self._p95(x, t.vertices)
             if best is None or p95 < best[2]:
                 best = (q, x, p95)
+        if best is None:
+            raise ValueError("LoopOptions.powers is empty: no correction to propose")
         return best
 
 
@@ -486,6 +492,6 @@ def run(model: ShapeModel, plan, target: Target, trial: Callable[[np.ndarray, np
         obs = trial(q, p)
         loop.observe(q, obs.aligned_scan_m, obs.achieved_p95_m, obs.info)
         prop = loop.propose()
-        if prop.stop:
+        if prop.stop or prop.joint_positions_m is None:
             return loop, prop.reason
         q, p = prop.joint_positions_m, prop.bar_pressure_pa

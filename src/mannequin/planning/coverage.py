@@ -281,7 +281,7 @@ def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16,
     body_rest, body_faces = np.asarray(body.vertices), np.asarray(body.faces)
     bars = np.zeros(len(model.bar_names))
     skin_rest = rest_skin(model)
-    values = {k: [] for k in DIMENSIONS}
+    values: dict[str, list[float]] = {k: [] for k in DIMENSIONS}
     rest, notes, measured = {}, [], 0
     samples = range_samples(np.asarray(model.lower_m), np.asarray(model.upper_m), groups, rest_q, corners, seed,
                             inside)

@@ -349,6 +349,8 @@ def _reduce(M, rhs):
 def _try_predict(model: ShapeModel, q, pressure_pa) -> tuple[np.ndarray | None, str]:
     """(skin (n, 3) [m], "") of ``model.predict``, or (None, reason) where the predictor reached
     no equilibrium there (it raises RuntimeError): such a trial is skipped, not planned on."""
+    if model.predict is None:
+        return None, "the model has no predictor"
     try:
         return model.predict(q, pressure_pa), ""
     except RuntimeError as exc:
@@ -417,7 +419,7 @@ def polish(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: L
                             best = trial(q_t, best)
                 if better(best):
                     break
-        if not better(best):
+        if best is None or not better(best):
             break
         q, x, err = best
         accepted += 1
@@ -828,7 +830,7 @@ def normal_pairs(surface: TargetSurface, x, normals, max_m: float = 0.05) -> np.
     o = (np.asarray(x, float) - surface.origin).astype(np.float32)
     n = np.asarray(normals, np.float32)
     rays = np.vstack([np.hstack([o, n]), np.hstack([o, -n])])
-    t = surface.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(2, -1)
+    t = surface.scene.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy().reshape(2, -1)
     s = np.where(t[0] <= t[1], t[0], -t[1])
     hit = np.abs(s) <= max_m
     out = surface.closest(x)["points"]
@@ -849,14 +851,14 @@ def per_patch_commands(model: ShapeModel, target: Target) -> np.ndarray:
     q = np.zeros(model.n_joints)
     plat = np.asarray(model.platform_of_actuator) if model.platform_of_actuator is not None else -np.ones(a, int)
     shift = np.zeros((a, 3))
-    for k in range(2 if model.platform_dir is not None else 0):
+    platform_dir = model.platform_dir if model.platform_dir is not None else np.zeros((0, 3))
+    for k, e in enumerate(platform_dir):
         on = np.isin(patch, np.flatnonzero(plat == k))
         if on.any():
-            e = model.platform_dir[k]
             q[a + k] = float(np.mean((c[on] - x0[on]) @ e))
     q = model.clip(q)
-    for k in range(2 if model.platform_dir is not None else 0):
-        shift[plat == k] = q[a + k] * model.platform_dir[k]
+    for k, e in enumerate(platform_dir):
+        shift[plat == k] = q[a + k] * e
     x_shift = x0 + np.where(patch[:, None] >= 0, shift[np.maximum(patch, 0)], 0.0)
     c = normal_pairs(surface, x_shift, nrm)  # re-pair after the platforms moved
     for i in range(a):

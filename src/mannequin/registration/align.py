@@ -182,7 +182,8 @@ def _vertex_normals(vertices, faces, face_normal, weight):
 
 
 def _fpfh(cloud: o3d.geometry.PointCloud, voxel: float, config: RegistrationConfig) -> reg.Feature:
-    return reg.compute_fpfh_feature(
+    # open3d's generated stub drops the default of ``indices`` (all points)
+    return reg.compute_fpfh_feature(  # type: ignore[call-arg]
         cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=config.feature_radius_factor * voxel, max_nn=config.feature_max_nn)
     )
 

@@ -11,6 +11,7 @@ extent says it is in millimetres (a body is well below ``max_extent_m`` = 5 m).
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -114,6 +115,8 @@ def load_mesh(path: str | os.PathLike, *, check: bool = True) -> tuple[np.ndarra
     _require_file(path, _MESH_SUFFIXES, "mesh")
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
+        if not isinstance(mesh, trimesh.Trimesh):
+            raise ValueError(f"read as {type(mesh).__name__}, not a triangle mesh")
         if path.lower().endswith(".stl"):
             mesh.merge_vertices()
     except Exception as exc:  # trimesh raises many types for malformed files
@@ -138,7 +141,7 @@ def load_points(path: str | os.PathLike, *, check: bool = True) -> np.ndarray:
     else:
         import open3d as o3d
 
-        cloud = o3d.io.read_point_cloud(path)
+        cloud = o3d.io.read_point_cloud(Path(path))
         points = np.asarray(cloud.points, dtype=np.float64)
         if len(points) == 0 and suffix == ".ply":
             # A PLY mesh whose vertices open3d did not read as a cloud: fall back to trimesh.
@@ -160,7 +163,7 @@ def save_points_ply(path: str | os.PathLike, points, colors=None) -> str:
         c = c / 255.0 if c.dtype == np.uint8 else c
         cloud.colors = o3d.utility.Vector3dVector(np.asarray(c, dtype=np.float64))
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    if not o3d.io.write_point_cloud(path, cloud, write_ascii=False):
+    if not o3d.io.write_point_cloud(Path(path), cloud, write_ascii=False):
         raise ValueError(f"{path}: could not be written")
     return path
 

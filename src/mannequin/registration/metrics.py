@@ -51,7 +51,7 @@ class TargetSurface:
         normal, ``triangle`` (N,) and ``vertex`` (N,) the nearest vertex of that triangle.
         """
         p = np.asarray(points, dtype=np.float64) - self.origin
-        r = self.scene.compute_closest_points(o3d.core.Tensor(p.astype(np.float32)))
+        r = self.scene.compute_closest_points(o3d.core.Tensor.from_numpy(p.astype(np.float32)))
         q = r["points"].numpy().astype(np.float64)
         tri = r["primitive_ids"].numpy().astype(np.int64)
         uv = r["primitive_uvs"].numpy()
@@ -150,7 +150,8 @@ def surface_errors(
     d_target, _ = tree.query(surface.vertices, k=1, workers=workers)
     s2t, t2s = ErrorStats.of(d), ErrorStats.of(d_target)
     regions = {"all": s2t}
-    point_region, order = None, ()
+    point_region = None
+    order: tuple[str, ...] = ()
     if target_region is not None:
         labels = region_labels(target_region, len(surface.vertices), region_names)
         # Integer codes: comparing 200k strings per region would cost more than the stats.

@@ -44,14 +44,15 @@ def cube_sphere(n: int) -> tuple[np.ndarray, np.ndarray]:
     if n < 2:
         raise ValueError(f"cube_sphere needs n >= 2 points per edge, got {n}")
     t = np.linspace(-1.0, 1.0, n)
-    a, b = np.meshgrid(t, t, indexing="ij")
-    a, b = a.ravel(), b.ravel()
+    grid_a, grid_b = np.meshgrid(t, t, indexing="ij")
+    a, b = grid_a.ravel(), grid_b.ravel()
     one = np.ones_like(a)
     idx = np.arange(n * n).reshape(n, n)
     q0, q1, q2, q3 = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
     quads = np.stack([q0, q1, q2, q3], axis=-1).reshape(-1, 4)
     grid_faces = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
-    verts, faces = [], []
+    verts: list[np.ndarray] = []
+    faces: list[np.ndarray] = []
     for axis in range(3):
         for sign in (1.0, -1.0):
             p = np.empty((n * n, 3))

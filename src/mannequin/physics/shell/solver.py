@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from .. import laplacian as lp
 from .. import linsolve
 from .. import materials as mat
-from .model import ShellModel
+from .model import Material, ShellModel
 from .scenes import ShellScene, material
 
 
@@ -111,7 +111,7 @@ class ShellSolver:
         self.step_max_m = float(step_max_m)
         self.jump_tol_m = float(jump_tol_m)
         self.max_bisections = int(max_bisections)
-        self._materials = {}
+        self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))),
                                 hinge_faces=scene.hinge_faces)
         self.rods = np.concatenate(scene.rod_nodes)
