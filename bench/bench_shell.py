@@ -12,6 +12,9 @@ Writes into results/bench/ (or --out):
   independent library solution (model ``independent``, from bench/data/square_independent.json,
   written by bench/physics_square_independent.py);
   physics_validation_profile.csv: the skin mid-surface height along y = 0 at 20 mm;
+* physics_validation_held.csv: the independent solid with other held regions (the skin's
+  bottom face, or the whole skin, over the disc lifted rigidly instead of the patch's lower
+  face) against the scene and the shell (``_held_region``);
 * physics_fig5d.csv / .png: rod under the patch's centre, two orthogonal 60 x 20 mm bars:
   no bar / bar x / bar y jammed, the largest differences between the three shapes and the
   mirror error (bar-y shape turned by 90 degrees against the bar-x shape);
@@ -123,11 +126,13 @@ def validation(out):
                          f"-> {'met' if max(errs) <= lim else 'NOT met'}")
         if "profile_x_mm" in ind:
             xi, zi = np.asarray(ind["profile_x_mm"]), np.asarray(ind["profile_z_mm"])
-            for (model, h), (xs, z) in profiles.items():
+            for (model, _h), (xs, z) in profiles.items():
                 if model in ("coupled", "reference"):
                     dz = np.nanmax(np.abs(np.interp(xs * 1e3, xi, zi) - z * 1e3))
                     goals.append(f"GOAL {model} centreline profile at 20 mm within 0.3 mm: {dz:.3f} mm "
                                  f"-> {'met' if dz <= 0.3 else 'NOT met'}")
+    if ind and ind.get("held_variants"):
+        goals += _held_region(out, rows, ind)
     fig, ax = pyplot().subplots(1, 2, figsize=(11, 4.2))
     for model in dict.fromkeys(r["model"] for r in rows):
         for mesh in dict.fromkeys(r["mesh"] for r in rows if r["model"] == model):
@@ -144,6 +149,32 @@ def validation(out):
     ax[1].legend(fontsize=7)
     save(fig, out / "physics_validation_square.png")
     return goals
+
+
+def _held_region(out, rows, ind):
+    """physics_validation_held.csv (held,d_mm,force_n,ratio_to_scene,coupled_over_held,
+    reference_over_held): the independent solid with the validation scene's held patch face
+    and with the variants of ``physics_square_independent.HELD`` (the skin's bottom face over
+    the disc; the whole skin over the disc, which is what the shell's held disc is), and the
+    shell's levels against each.  The shell against ``skin_disc`` is the shell's own error;
+    ``skin_disc`` against the scene is what a rigidly held disc leaves out (the patch and the
+    skin deforming through their thickness at the rim)."""
+    scene = dict(zip(map(float, ind["d_mm"]), map(float, ind["force_n"])))
+    shell = {m: {r["d_mm"]: r["force_n"] for r in rows if r["model"] == m} for m in ("coupled", "reference")}
+    held_rows, notes = [], []
+    for held, v in [("patch_face", ind), *sorted(ind["held_variants"].items())]:
+        for d, f in zip(map(float, v["d_mm"]), map(float, v["force_n"])):
+            held_rows.append({"held": held, "d_mm": d, "force_n": round(f, 5),
+                              "ratio_to_scene": round(f / scene[d], 4),
+                              "coupled_over_held": round(shell["coupled"][d] / f, 4) if d in shell["coupled"] else "",
+                              "reference_over_held": round(shell["reference"][d] / f, 4)
+                              if d in shell["reference"] else ""})
+    _write_csv(out / "physics_validation_held.csv", held_rows)
+    for r in held_rows:
+        if r["held"] == "skin_disc" and r["d_mm"] >= 10:
+            notes.append(f"held skin disc, d = {r['d_mm']:g} mm: solid {r['ratio_to_scene']:.3f} x the scene's; "
+                         f"shell coupled {r['coupled_over_held']} x, reference {r['reference_over_held']} x that solid")
+    return notes
 
 
 def fig5d(out, h=0.0025, d_mm=20.0):

@@ -34,6 +34,13 @@ force the actuator has to apply, positive upward); and at the largest d the skin
 profile along y = 0: for the material points (x, 0, 0) and (x, 0, 1) (the skin's bottom and
 top surfaces, undeformed x = 0, 1, ..., 50) the mean of their deformed positions.
 
+Held region (``--held``), to tell the thin-shell model's own error from what a shell
+does not represent: ``patch_face`` is the scene above; ``skin_bottom`` has no patch and lifts
+the skin's bottom face over the disc (z = 0, r <= 35) rigidly; ``skin_disc`` has no patch
+and the whole skin thickness over the disc rigid (its elements left out, the interface
+r = 35, z in [0, 1] lifted: a rigid translation stores no energy), which is what the
+shell's held disc is.
+
 ``python -m bench.physics_square_independent`` writes results/bench/physics_square_independent.csv
 (``level,mesh,dofs,d_mm,force_n,time_s``; time_s is the level's wall time from the start of
 its solve up to that d, on a shared machine) and ..._profile.csv (``x_mm,z_mm``, finest level);
@@ -64,6 +71,10 @@ MU_SKIN = 0.23        # [MPa]
 MU_PATCH = 0.41       # [MPa]
 NU = 0.45
 D_MM = (5.0, 10.0, 15.0, 20.0)
+#: undeformed x [mm] of the skin mid-surface profile along y = 0
+PROFILE_X_MM = np.arange(0.0, HALF + 0.5, 1.0)
+#: what is lifted rigidly (module docstring); the first is the validation scene
+HELD = ("patch_face", "skin_bottom", "skin_disc")
 
 REPO = Path(__file__).resolve().parents[1]
 CACHE = REPO / "bench" / "data" / "square_independent.json"
@@ -171,16 +182,20 @@ _HEX_FACES = ((0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 
 BOUNDARIES = ("symx", "symy", "clamp", "lift", "free")
 
 
-def hex_mesh(level: Level):
+def hex_mesh(level: Level, held: str = HELD[0]):
     """Hexahedra of the quarter in logical coordinates.
 
     Returns ``(coords (n, 3), hexes (m, 8) in netgen's vertex order, domain (m,) 1 = skin,
     2 = patch, boundary faces [(vertex ids outward-oriented, name, domain)])``.
-    Boundary names: symx (x = 0), symy (y = 0), clamp (x = 50 or y = 50), lift (z = -1.5),
-    free (the rest: skin top, skin bottom outside the patch, patch rim)."""
+    Boundary names: symx (x = 0), symy (y = 0), clamp (x = 50 or y = 50), lift (the held
+    region's faces: z = -1.5 for ``patch_face``, z = 0 inside r = 35 for ``skin_bottom``,
+    r = 35 for ``skin_disc``), free (the rest)."""
+    if held not in HELD:
+        raise ValueError(f"held must be one of {HELD}, got {held!r}")
     p2, quads, inside, _ = ogrid_quarter(level)
-    zs = list(-T_PATCH + T_PATCH * np.arange(level.nz_patch + 1) / level.nz_patch) + \
-        list(T_SKIN * np.arange(1, level.nz_skin + 1) / level.nz_skin)
+    nz_patch = level.nz_patch if held == "patch_face" else 0
+    zs = list(-T_PATCH + T_PATCH * np.arange(nz_patch) / max(nz_patch, 1)) + \
+        list(T_SKIN * np.arange(level.nz_skin + 1) / level.nz_skin)
     nz = len(zs)
     ids: dict[tuple[int, int], int] = {}
     coords = []
@@ -193,12 +208,14 @@ def hex_mesh(level: Level):
 
     hexes, dom = [], []
     for q, patch in zip(quads, inside):
+        if patch and held == "skin_disc":
+            continue
         p0, p1, p2_, p3 = (int(v) for v in q)
-        for k in range(0 if patch else level.nz_patch, nz - 1):
+        for k in range(0 if patch else nz_patch, nz - 1):
             # netgen's order: a bottom quad then the one above it, "up" along logical x
             hexes.append([pid(p0, k), pid(p0, k + 1), pid(p3, k + 1), pid(p3, k),
                           pid(p1, k), pid(p1, k + 1), pid(p2_, k + 1), pid(p2_, k)])
-            dom.append(2 if k < level.nz_patch else 1)
+            dom.append(2 if k < nz_patch else 1)
     coords = np.array(coords)
     hexes = np.array(hexes)
     dom = np.array(dom)
@@ -223,12 +240,22 @@ def hex_mesh(level: Level):
             name = "symy"
         elif np.all(np.abs(X[:, 0] - HALF) < tol) or np.all(np.abs(X[:, 1] - HALF) < tol):
             name = "clamp"
-        elif np.all(np.abs(X[:, 2] + T_PATCH) < tol):
+        elif _lifted(X, held, tol):
             name = "lift"
         else:
             name = "free"
         faces.append((vs, name, int(dom[e])))
     return coords, hexes, dom, faces
+
+
+def _lifted(X, held, tol):
+    """Whether the boundary face with logical corners X (4, 3) belongs to the held region."""
+    s_inf = np.maximum(X[:, 0], X[:, 1])      # logical L-inf radius: s <= RADIUS is r <= 35
+    if held == "patch_face":
+        return bool(np.all(np.abs(X[:, 2] + T_PATCH) < tol))
+    if held == "skin_bottom":
+        return bool(np.all(np.abs(X[:, 2]) < tol) and np.all(s_inf <= RADIUS + tol))
+    return bool(np.all(np.abs(s_inf - RADIUS) < tol))
 
 
 def _physical_cf():
@@ -253,7 +280,7 @@ def _physical_cf():
     return px, py
 
 
-def ngsolve_mesh(level: Level):
+def ngsolve_mesh(level: Level, held: str = HELD[0]):
     """The level's NGSolve mesh and its geometry map.
 
     The mesh is the straight (trilinear) hexahedral mesh in logical coordinates, materials
@@ -267,7 +294,7 @@ def ngsolve_mesh(level: Level):
     from netgen.meshing import Mesh as NetgenMesh
     import ngsolve as ngs
 
-    coords, hexes, dom, faces = hex_mesh(level)
+    coords, hexes, dom, faces = hex_mesh(level, held)
     m = NetgenMesh()
     m.dim = 3
     pids = [m.Add(MeshPoint(Pnt(*map(float, c)))) for c in coords]
@@ -387,29 +414,33 @@ class StaticSolver:
         return False
 
 
-def _profile(mesh, gfu, xs):
+def _profile(mesh, gfu, xs, lift_mm=0.0):
     """Skin mid-surface along y = 0: deformed (x, z) averaged over the material points
-    (x, 0, 0) and (x, 0, T_SKIN) for undeformed x in ``xs`` [mm]."""
+    (x, 0, 0) and (x, 0, T_SKIN) for undeformed x in ``xs`` [mm]; a point with no element
+    (the rigid disc of ``skin_disc``) moves by (0, 0, lift_mm)."""
+    rigid = (0.0, 0.0, float(lift_mm))
     xd, zd = [], []
     for x in xs:
         xq = min(max(float(x), 1e-9), HALF - 1e-9)
-        ub = gfu(mesh(xq, 1e-9, 0.0))
-        ut = gfu(mesh(xq, 1e-9, T_SKIN))
+        pb, pt = mesh(xq, 1e-9, 0.0), mesh(xq, 1e-9, T_SKIN)
+        ub = gfu(pb) if pb.nr >= 0 else rigid
+        ut = gfu(pt) if pt.nr >= 0 else rigid
         xd.append(x + 0.5 * (ub[0] + ut[0]))
         zd.append(0.5 * ((0.0 + ub[2]) + (T_SKIN + ut[2])))
     return np.array(xd), np.array(zd)
 
 
 def solve_level(level: Level, d_mm=D_MM, threads: int = 1, verbose: bool = False,
-                profile_x=np.arange(0.0, HALF + 0.5, 1.0)) -> dict:
-    """Solves one level for the lifts ``d_mm`` (ascending, mm), continuing from each solution.
+                profile_x=PROFILE_X_MM, held: str = HELD[0]) -> dict:
+    """Solves one level for the lifts ``d_mm`` (ascending, mm) of the ``held`` region,
+    continuing from each solution.
 
     Returns dict(level, mesh, dofs, d_mm, force_n (full scene, N), energy_nmm (Pi of the full
     scene, N·mm), time_s (cumulative wall time after each d, mesh excluded), cpu_s, newton_iterations, factorizations, profile
     (x_mm undeformed, x_deformed_mm, z_mm at the last d))."""
     import ngsolve as ngs
     ngs.SetNumThreads(threads)
-    mesh, geometry = ngsolve_mesh(level)
+    mesh, geometry = ngsolve_mesh(level, held)
     mesh.SetDeformation(geometry)
     fes = ngs.VectorH1(mesh, order=level.order, dirichletx="symx|clamp|lift",
                        dirichlety="symy|clamp|lift", dirichletz="clamp|lift")
@@ -454,15 +485,15 @@ def solve_level(level: Level, d_mm=D_MM, threads: int = 1, verbose: bool = False
             print(f"{level.name} {fes.ndof} dofs d={d_target} F={forces[-1]:.5f} N "
                   f"t={times[-1]:.1f}s", flush=True)
     mesh.UnsetDeformation()   # point search in logical coordinates (= physical on y = 0)
-    xd, zd = _profile(mesh, gfu, profile_x)
-    return dict(level=level.name, mesh=level.mesh, dofs=int(fes.ndof), d_mm=list(map(float, d_mm)),
+    xd, zd = _profile(mesh, gfu, profile_x, d_mm[-1])
+    return dict(level=level.name, mesh=level.mesh, held=held, dofs=int(fes.ndof), d_mm=list(map(float, d_mm)),
                 force_n=[float(f) for f in forces], energy_nmm=[float(e) for e in energies], time_s=times, cpu_s=time.process_time() - c0,
                 newton_iterations=solver.iterations, factorizations=solver.factorizations,
                 profile=dict(x_mm=list(map(float, profile_x)), x_deformed_mm=xd.tolist(), z_mm=zd.tolist()))
 
 
 def solve_square(levels=LEVELS, d_mm=D_MM, threads: int = 1, verbose: bool = False,
-                 run_cache: Path | None = None) -> list[dict]:
+                 run_cache: Path | None = None, held: str = HELD[0]) -> list[dict]:
     """Solves every level (coarse to fine) for the lifts ``d_mm``; see :func:`solve_level`.
 
     With ``run_cache`` (a folder) each level's result is stored there as JSON, keyed by its
@@ -472,13 +503,15 @@ def solve_square(levels=LEVELS, d_mm=D_MM, threads: int = 1, verbose: bool = Fal
         path = None
         if run_cache is not None:
             key = f"{lv.mesh}|{tuple(map(float, d_mm))}|{library_version()}"
+            if held != HELD[0]:
+                key += f"|{held}"
             path = Path(run_cache) / f"{lv.name}-{hashlib.sha1(key.encode()).hexdigest()[:12]}.json"
             if path.exists():
                 out.append(json.loads(path.read_text()))
                 if verbose:
                     print(f"{lv.name}: cached result {path}", flush=True)
                 continue
-        r = solve_level(lv, d_mm, threads=threads, verbose=verbose)
+        r = solve_level(lv, d_mm, threads=threads, verbose=verbose, held=held)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(r))
@@ -543,9 +576,20 @@ def write_cache(results: list[dict], path: Path = CACHE, notes: str = "") -> dic
     return data
 
 
+def write_held_variant(results: list[dict], path: Path = CACHE) -> dict:
+    """Stores the finest level of a ``held`` variant in the cache's ``held_variants``."""
+    fine = results[-1]
+    data = load_reference(path)
+    data.setdefault("held_variants", {})[fine["held"]] = {
+        k: fine[k] for k in ("level", "mesh", "dofs", "d_mm", "force_n", "energy_nmm", "time_s", "profile")}
+    path.write_text(json.dumps(data, indent=1) + "\n")
+    return data
+
+
 def load_reference(path: Path = CACHE) -> dict:
     """The cached reference: keys library, dofs, d_mm, force_n (full scene, N), profile
-    (x_mm, x_deformed_mm, z_mm), rel_change_force_20mm, convergence (all levels)."""
+    (x_mm, x_deformed_mm, z_mm), rel_change_force_20mm, convergence (all levels), and
+    held_variants (``HELD`` name -> the same keys of its finest level) where solved."""
     return json.loads(Path(path).read_text())
 
 
@@ -580,11 +624,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write-cache", action="store_true", help=f"also write {CACHE.relative_to(REPO)}")
     ap.add_argument("--fresh", action="store_true",
                     help="solve every level again instead of reusing <out>/physics_square_independent_runs/")
+    ap.add_argument("--held", choices=HELD, default=HELD[0],
+                    help="what is lifted rigidly (module docstring); a variant's finest level goes into "
+                         "the cache's held_variants with --write-cache")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     levels = [LEVELS_BY_NAME[n] for n in args.levels.split(",")]
     run_cache = None if args.fresh else Path(args.out) / "physics_square_independent_runs"
-    results = solve_square(levels, threads=args.threads, verbose=args.verbose, run_cache=run_cache)
+    results = solve_square(levels, threads=args.threads, verbose=args.verbose, run_cache=run_cache,
+                           held=args.held)
+    if args.held != HELD[0]:
+        print(f"held region: {args.held}")
+        if args.write_cache:
+            write_held_variant(results)
+            print(f"wrote held_variants[{args.held!r}] into {CACHE}")
+        for r in results:
+            print(f"{r['level']:5s} {r['dofs']:8d} " + "  ".join(f"{f:10.4f}" for f in r["force_n"]))
+        return 0
     write_outputs(results, Path(args.out))
     print("level  dofs     " + "  ".join(f"F({d:g}) [N]" for d in D_MM) + "   time [s]")
     for r in results:

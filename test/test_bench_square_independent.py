@@ -120,3 +120,47 @@ def test_cached_reference_is_converged_and_physical():
     # symmetry axis and clamp do not move in x
     xd = np.array(p["x_deformed_mm"])
     assert xd[0] == pytest.approx(0.0, abs=1e-9) and xd[-1] == pytest.approx(50.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("held", ["skin_bottom", "skin_disc"])
+def test_held_variants_lift_the_region_they_name(held):
+    # skin_bottom: no patch, the skin's bottom face over the disc lifted (a quarter disc of
+    # r = 35 mm); skin_disc: no skin over the disc either, its rim r = 35, z in [0, 1]
+    # lifted (a quarter cylinder 35 pi / 2 x 1 mm^2)
+    import ngsolve as ngs
+
+    lv = ind.Level("g", nt=6, n_in=3, n_out=4, nz_skin=1, nz_patch=1, order=3, growth=1.3)
+    mesh, geometry = ind.ngsolve_mesh(lv, held)
+    mesh.SetDeformation(geometry)
+    lift = ngs.Integrate(1, mesh, definedon=mesh.Boundaries("lift"))
+    vol = ngs.Integrate(1, mesh)
+    quarter_disc = math.pi * ind.RADIUS ** 2 / 4
+    if held == "skin_bottom":
+        assert lift == pytest.approx(quarter_disc, rel=1e-5)
+        assert vol == pytest.approx(ind.HALF ** 2 * ind.T_SKIN, rel=1e-5)
+    else:
+        assert lift == pytest.approx(math.pi * ind.RADIUS / 2 * ind.T_SKIN, rel=1e-5)
+        assert vol == pytest.approx((ind.HALF ** 2 - quarter_disc) * ind.T_SKIN, rel=1e-5)
+    assert ngs.Integrate(1, mesh, definedon=mesh.Materials("patch")) == 0.0
+    with pytest.raises(ValueError, match="held must be one of"):
+        ind.hex_mesh(lv, "patch_top")
+
+
+def test_cached_held_variants_order_as_their_constraints():
+    # Holding more of the body rigid minimises the same energy over fewer displacement
+    # fields, so the equilibrium energy cannot drop: E(skin_bottom) <= E(skin_disc) at every
+    # lift (a rigid skin disc has its bottom face lifted). Each variant's force is the slope
+    # of its energy: Simpson's rule over F(0..20 mm) gives E(20 mm).
+    ref = ind.load_reference()
+    var = ref["held_variants"]
+    assert set(var) == {"skin_bottom", "skin_disc"}
+    for v in var.values():
+        assert v["d_mm"] == ref["d_mm"] == [5.0, 10.0, 15.0, 20.0]
+        f = np.r_[0.0, v["force_n"]]
+        simpson = 5.0 / 3.0 * (f[0] + 4 * f[1] + 2 * f[2] + 4 * f[3] + f[4])
+        assert simpson == pytest.approx(v["energy_nmm"][-1], rel=0.02)
+    assert np.all(np.array(var["skin_bottom"]["energy_nmm"]) <= np.array(var["skin_disc"]["energy_nmm"]))
+    # with the whole skin disc rigid there is nothing left over it: the profile is the lift
+    p = var["skin_disc"]["profile"]
+    inside = np.array(p["x_mm"]) < ind.RADIUS
+    assert np.allclose(np.array(p["z_mm"])[inside], 20.0 + 0.5 * ind.T_SKIN)
