@@ -98,7 +98,7 @@ def main(argv=None) -> int:
         prepared = prepare_target(target.vertices, target.faces, reg_cfg)
         times = []
 
-        def trial(q, p):
+        def trial(q, p, times=times, prepared=prepared):
             t = time.perf_counter()
             qn = model.clip(q + rng.normal(0.0, 20e-6, model.n_joints))
             v, f, _ = robot.skin(dict(zip(model.joint_names, qn)), dict(zip(model.bar_names, p)))

@@ -182,7 +182,7 @@ def main() -> int:
     axes[0].legend(fontsize=7)
     save(fig, OUT / "hardware_latency.png")
     print("metric                                   baud     p50 ms   p99 ms")
-    for m, b, p50, p99, n in lat_rows:
+    for m, b, p50, p99, _n in lat_rows:
         print(f"{m:40s} {b:7d} {p50:8.3f} {p99:8.3f}")
     for m, b, v in rate_rows:
         print(f"{m:40s} {b:7d} {v:8.2f}")

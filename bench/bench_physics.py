@@ -244,7 +244,7 @@ def skfem_newton(scene, model, x0, fixed_nodes, targets, tol, max_iter=60):
         return asm(energy_density, basis, u=basis.interpolate(uu), mu=mu, lam=lam)
 
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count is read after the loop)
         uh = basis.interpolate(u)
         r = asm(residual, basis, u=uh, mu=mu, lam=lam)
         scale = np.linalg.norm(r)

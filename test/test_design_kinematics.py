@@ -45,7 +45,10 @@ def test_karcher_mean_of_symmetric_spread_returns_centre():
 def test_karcher_mean_minimises_eq8():
     R = Rotation.from_rotvec(np.random.default_rng(3).normal(size=(20, 3)) * 0.3).as_matrix()
     M = K.karcher_mean(R)
-    cost = lambda X: np.sum(K.rotation_distance(np.broadcast_to(X, R.shape), R) ** 2)
+
+    def cost(X):
+        return np.sum(K.rotation_distance(np.broadcast_to(X, R.shape), R) ** 2)
+
     for w in np.eye(3) * 1e-3:
         for s in (1, -1):
             assert cost(M @ Rotation.from_rotvec(s * w).as_matrix()) > cost(M)

@@ -210,7 +210,7 @@ def test_branch_and_bound_matches_brute_force():
     import itertools
 
     rng = np.random.default_rng(5)
-    for trial in range(20):
+    for _trial in range(20):
         K = (6, 7, 5)
         costs = [np.sort(rng.uniform(0, 1, k)) for k in K]
         unary = [rng.uniform(size=k) < 0.8 for k in K]

@@ -114,7 +114,7 @@ def test_round_trip_across_processes(launcher, graph):
         client = ActionClient(node, action, name)
         assert client.wait_for_server(timeout_sec=20)
         feedback = []
-        gh = graph.wait_for(client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback)))
+        gh = graph.wait_for(client.send_goal_async(goal, feedback_callback=lambda m, fb=feedback: fb.append(m.feedback)))
         assert gh.accepted
         result = graph.wait_for(gh.get_result_async()).result
         assert result.success and check(result, feedback), (name, result, feedback)

@@ -1,6 +1,8 @@
 """Firmware emulator physics against analytic solutions, driven with explicit clock times
 (no pty, no thread), and the hardware config loader."""
 
+import itertools
+
 import numpy as np
 import pytest
 import yaml
@@ -13,9 +15,12 @@ CFG = load_config()
 LIM = CFG["limits"]
 
 
-def req(fw, cmd, payload=b"", now=0.0, seq=[0]):
-    seq[0] = (seq[0] + 1) & 0xFF
-    return fw.handle(P.Frame(seq[0], int(cmd), payload), now)
+_SEQ = itertools.count(1)
+
+
+def req(fw, cmd, payload=b"", now=0.0):
+    """One request frame to the firmware, with the next sequence number (mod 256)."""
+    return fw.handle(P.Frame(next(_SEQ) & 0xFF, int(cmd), payload), now)
 
 
 def actuator(**over):

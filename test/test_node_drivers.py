@@ -295,7 +295,7 @@ def test_full_graph_as_processes(launcher, tmp_path, fast_config):
         assert act.wait_for_server(timeout_sec=30.0) and plat.wait_for_server(timeout_sec=30.0)
         targets = np.linspace(0.0, 0.02, 27)[::-1]
         results = {}
-        for name, cli, names, pos, tol in (("act", act, [], targets, 0.0003),
+        for name, cli, _names, pos, tol in (("act", act, [], targets, 0.0003),
                                            ("plat", plat, [], [0.02, 0.05], 0.0002)):
             # the driver may still be activating: REJECTED while inactive, so retry until accepted work
             t0 = time.monotonic()

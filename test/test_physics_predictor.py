@@ -43,7 +43,10 @@ def test_three_distinct_shapes_with_mirror_symmetry(square, shapes):
         assert np.all(np.isfinite(p.skin_vertices))
         assert p.max_displacement_m == pytest.approx(0.020, abs=2e-3)  # the pushed centre
     j = _swap_map(s)
-    swap = lambda x: x[:, [1, 0, 2]]
+
+    def swap(x):
+        return x[:, [1, 0, 2]]
+
     # jamming bar_x then bar_y: mirror images of each other across the diagonal x = y
     assert np.abs(shapes["bar_x"].skin_vertices - swap(shapes["bar_y"].skin_vertices[j])).max() < 2e-4
     # vented: symmetric under x <-> y by itself

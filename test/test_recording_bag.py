@@ -4,6 +4,7 @@ import shutil
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReaderError
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, String
 from sensor_msgs.msg import JointState, PointCloud2, PointField
@@ -97,7 +98,7 @@ def test_checkpoint_is_a_complete_bag_at_every_flush(tmp_path):
     bag = TrialBagWriter(path, TOPICS).open()
     written = 0
     for k in range(4):
-        for i in range(7):
+        for _i in range(7):
             bag.write_message("/trial/result", T0 + written, String(data=f"m{written}"))
             written += 1
         bag.flush()
@@ -155,7 +156,7 @@ def test_recover_a_file_cut_anywhere(tmp_path):
     ends = []  # (file offset where flush k's data ended, messages up to then)
     bag = TrialBagWriter(path, TOPICS, custom_data={"trial": "{}"}).open()
     n = 0
-    for k in range(3):
+    for _k in range(3):
         for _ in range(5):
             bag.write_message("/trial/result", T0 + n, String(data=str(n)))
             n += 1
@@ -169,7 +170,7 @@ def test_recover_a_file_cut_anywhere(tmp_path):
         case = tmp_path / f"case_{cut}"
         shutil.copytree(path, case)
         (case / "cut.mcap").write_bytes(full[:cut])
-        with pytest.raises(Exception):
+        with pytest.raises(AnyReaderError):   # the independent reader refuses the cut file
             read_bag(case)
         if expected == 0:  # not even the first chunk (schemas, channels) is complete
             with pytest.raises(ValueError, match="nothing to recover"):
@@ -251,8 +252,11 @@ def test_command_line_info_and_recover(tmp_path):
             bag.write_message("/trial/result", T0 + i, String(data=str(i)))
         bag.flush()
         cut_at = bag._data_end
-    run = lambda *a: subprocess.run([sys.executable, "-m", "mannequin.recording", *map(str, a)],
-                                    capture_output=True, text=True, timeout=60)
+
+    def run(*a):
+        return subprocess.run([sys.executable, "-m", "mannequin.recording", *map(str, a)],
+                              capture_output=True, text=True, timeout=60)
+
     res = run("info", path, "--json")
     assert res.returncode == 0, res.stderr
     info = json.loads(res.stdout)

@@ -37,7 +37,7 @@ def coverage_table(cov) -> str:
     from mannequin.planning.coverage import PAPER_COVERAGE
 
     rows = []
-    for k, c in cov.covered.items():
+    for k, _c in cov.covered.items():
         unit, s = _u(k)
         if k in cov.measurements:
             lo, hi = cov.ranges[k]

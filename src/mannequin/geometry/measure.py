@@ -396,8 +396,8 @@ def fit_shoulder_profile(y: np.ndarray, z: np.ndarray) -> tuple[float, float, fl
         return float(res.x)
 
     for _ in range(2):
-        b2 = refine(lambda t: sse(b1, t), max(b2 - step2, b1 + 1e-4), min(b2 + step2, hi))
-        b1 = refine(lambda t: sse(t, b2), max(b1 - step1, lo), min(b1 + step1, b2 - 1e-4))
+        b2 = refine(lambda t, b1=b1: sse(b1, t), max(b2 - step2, b1 + 1e-4), min(b2 + step2, hi))
+        b1 = refine(lambda t, b2=b2: sse(t, b2), max(b1 - step1, lo), min(b1 + step1, b2 - 1e-4))
     _, coef = _piecewise_fit(y, z, b1, b2)
     c, s2 = coef[0], coef[2]
     return float(b1), float(c), float(b2), float(c + s2 * (b2 - b1))

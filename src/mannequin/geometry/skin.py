@@ -593,7 +593,7 @@ def build_skin(resolution: str = "standard") -> Skin:
     v, f, fp = (np.array(a) for a in labelled_surface(resolution))
     v, f, fp = v.astype(float), f.astype(np.int64), fp.astype(np.int64)
     if _design_data() is None:
-        warnings.warn(f"{PATCH_DATA} missing: run `mannequin design`; all skin vertices get patch -1")
+        warnings.warn(f"{PATCH_DATA} missing: run `mannequin design`; all skin vertices get patch -1", stacklevel=2)
     region = region_labels(trimesh.Trimesh(v, f, process=False))
     patch = vertex_patch_of_faces(f, fp, len(v))
     x, tets, outer, inner = tet_layer(v, f)

@@ -415,7 +415,7 @@ class MotionDriverNode(LifecycleNode):
             if held:
                 self._cb_lock.release()
             self.action.destroy()
-            return super().destroy_node()
+            super().destroy_node()
 
 
 def run(node_cls, args=None) -> int:

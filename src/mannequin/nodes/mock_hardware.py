@@ -137,7 +137,7 @@ class MockHardwareNode(Node):
                 fw.leak_tau[idx] = tau
 
     def _on_clear(self, request, response):
-        for name, dev in self.robot.devices.items():
+        for _name, dev in self.robot.devices.items():
             dev.clear_faults()
             dev.replug()
             with dev.fw.lock:

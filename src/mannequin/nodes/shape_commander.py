@@ -470,7 +470,7 @@ class ShapeCommander(Node):
             gh = self._wait(client.send_goal_async(goal), float(self.p["server_wait_s"]) + 5.0, which, goal_handle,
                             server=f"/{which}/move")
         except StageFailed as exc:
-            raise StageFailed(which, f"action /{which}/move did not answer the goal ({exc}): is the driver down?")
+            raise StageFailed(which, f"action /{which}/move did not answer the goal ({exc}): is the driver down?") from exc
         if not gh.accepted:
             raise StageFailed(which, f"/{which}/move rejected the goal")
         self._active_move = gh

@@ -191,7 +191,10 @@ def sheet_scene(us, vs, patches, bars, rods, skin_thickness_m, patch_thickness_m
     cells = np.concatenate(cells)
     body = np.concatenate(body)
     tets_cells = meshing.cell_tets(cells, shape)
-    rep = lambda a: np.repeat(np.concatenate(a) if isinstance(a, list) else a, 6)
+
+    def rep(a):
+        return np.repeat(np.concatenate(a) if isinstance(a, list) else a, 6)
+
     body, pid, bid, bid2 = rep(body), rep(pid), rep(bid), rep(bid2)
     gu, gv, gw = meshing.grid_nodes(us, vs, ws).T
     mapping = mapping or (lambda u, v, w: (u, v, w))
@@ -319,7 +322,10 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
 
     # the skin is held along its lower and upper edges only (30 mm beyond the patches):
     # the platforms slide the patches sideways, which a skin held all round would shear
-    fixed = lambda u, v: np.isclose(v, vs[0]) | np.isclose(v, vs[-1])
+
+    def fixed(u, v):
+        return np.isclose(v, vs[0]) | np.isclose(v, vs[-1])
+
     return sheet_scene(us, vs, patches, bars, rods, 1.5e-3, 1.5e-3, bar_thickness_m, layers,
                        mapping=mapping, platform=platform, fixed=fixed, name="shoulder_like",
                        resolution_m=h_m)

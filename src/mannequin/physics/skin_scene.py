@@ -154,7 +154,7 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
 
     # nodes per (level, vertex), created where a layer needs them
     layer_faces = []
-    for l, k in enumerate(kind):
+    for k in kind:
         if k == SKIN:
             layer_faces.append(np.arange(len(f)))
         elif k == PATCH:

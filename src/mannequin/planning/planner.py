@@ -301,7 +301,7 @@ def solve_linear(model: ShapeModel, corr: _Correspondences, *, defect_m=None, q_
     area = vertex_areas(model.b, model.faces)
     area = area / area.sum()
     it = 0
-    for it in range(1, o.icp_iterations + 1):
+    for it in range(1, o.icp_iterations + 1):  # noqa: B007 (the count is read after the loop)
         x = b + A @ q
         c, nrm, _ = corr(x)
         r_plane = np.einsum("ij,ij->i", nrm, x - c)

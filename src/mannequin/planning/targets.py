@@ -280,7 +280,7 @@ def _default_jacobian(step: float = 0.1):
     names = tuple(TABLE_I_RANGES)
     m0 = _vector(_measure(base), names)
     cols = []
-    for k, (lo, hi) in FIT_PARAMS.items():
+    for k, (_lo, hi) in FIT_PARAMS.items():
         h = step if base[k] + step <= hi else -step
         m = _vector(_measure({**base, k: base[k] + h}), names)
         cols.append((m - m0) / h)

@@ -296,7 +296,7 @@ def skin_scene(skin, robot, rod_radius_m=0.012, patch_thickness_m=1.5e-3, bar_th
     patch_v = np.asarray(skin.patch, np.int64)
     vert_act = np.where(patch_v >= 0, to_act[np.maximum(patch_v, 0)], -1)
     rod_nodes = []
-    for i, a in enumerate(robot.actuators):
+    for i, _a in enumerate(robot.actuators):
         verts = np.flatnonzero(vert_act == i)
         dist = np.linalg.norm(v[verts] - centre[i], axis=1)
         pick = verts[dist <= rod_radius_m]
