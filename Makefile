@@ -6,13 +6,19 @@ PYTEST_ARGS ?=
 # pytest-xdist workers; each test file runs whole on one worker (its module fixtures once)
 TEST_WORKERS ?= 2
 
-.PHONY: setup test demo bench design shell clean
+.PHONY: setup test lint demo bench design shell clean
 
 setup:
 	@scripts/setup.sh
 
 test: setup
 	$(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --durations=25 $(PYTEST_ARGS)
+
+# ruff (lint, format check; ruff.toml) and mypy (setup.cfg [mypy]); CI runs it before the tests
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 demo: setup
 	$(VENV)/bin/mannequin demo --out results/demo

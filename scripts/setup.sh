@@ -14,8 +14,8 @@ if [ -f /opt/ros/jazzy/setup.bash ]; then
   if [ ! -f "$stamp" ] || [ -n "$(find src package.xml setup.py setup.cfg config launch_scripts requirements-bench.txt -newer "$stamp" -print -quit)" ]; then
     say "ROS 2 Jazzy found in /opt/ros/jazzy: colcon build of mannequin_interfaces and mannequin"
     set +u; source /opt/ros/jazzy/setup.bash; set -u
-    python3 -m pip install --quiet --user -r requirements.txt -r requirements-bench.txt -c constraints.txt 2>/dev/null \
-      || python3 -m pip install --quiet --user --break-system-packages -r requirements.txt -r requirements-bench.txt
+    python3 -m pip install --quiet --user -r requirements.txt -r requirements-dev.txt -r requirements-bench.txt -c constraints.txt 2>/dev/null \
+      || python3 -m pip install --quiet --user --break-system-packages -r requirements.txt -r requirements-dev.txt -r requirements-bench.txt
     colcon build --symlink-install --base-paths . src/mannequin_interfaces
     touch "$stamp"
   fi
@@ -40,10 +40,10 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 pipstamp=$VENV/.setup-stamp-pip
-if [ ! -f "$pipstamp" ] || [ requirements.txt -nt "$pipstamp" ] || [ requirements-ros.txt -nt "$pipstamp" ] || [ constraints.txt -nt "$pipstamp" ]; then
+if [ ! -f "$pipstamp" ] || [ requirements.txt -nt "$pipstamp" ] || [ requirements-dev.txt -nt "$pipstamp" ] || [ requirements-ros.txt -nt "$pipstamp" ] || [ constraints.txt -nt "$pipstamp" ]; then
   say "pip install (pinned: constraints.txt)"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip setuptools==75.8.0 wheel==0.48.0
-  "$VENV/bin/python" -m pip install --quiet -r requirements-ros.txt -r requirements.txt -c constraints.txt
+  "$VENV/bin/python" -m pip install --quiet -r requirements-ros.txt -r requirements.txt -r requirements-dev.txt -c constraints.txt
   touch "$pipstamp"
 fi
 # benchmark-only dependencies (bench/ and its tests; the product does not import them)
