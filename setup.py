@@ -3,6 +3,7 @@
 Node executables install into lib/mannequin (what `ros2 run mannequin <node>` looks for);
 config/ and launch_scripts/ install under share/mannequin.
 """
+
 from glob import glob
 
 from setuptools import find_packages, setup
@@ -30,8 +31,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", glob("config/*.yaml") + glob("config/*.npz") + glob("config/*.urdf")
-         + glob("config/*.rviz")),
+        (
+            "share/" + PACKAGE + "/config",
+            glob("config/*.yaml") + glob("config/*.npz") + glob("config/*.urdf") + glob("config/*.rviz"),
+        ),
         ("share/" + PACKAGE + "/launch_scripts", glob("launch_scripts/*.py")),
     ],
     install_requires=["setuptools"],

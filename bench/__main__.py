@@ -1,6 +1,7 @@
 """`make bench`: run every benchmark module bench/bench_*.py (each has ``main()``), one
 process each so a failing benchmark does not hide the others. Each writes CSV + PNG into
 results/bench/; this prints a summary and exits non-zero if any benchmark failed."""
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     for mod in modules:
         print(f"=== {mod} ===", flush=True)
         t0 = time.perf_counter()
-        rc = subprocess.call([sys.executable, "-c", f"import sys; from bench.{mod} import main; sys.exit(main() or 0)"],
-                             cwd=here.parent)
+        rc = subprocess.call(
+            [sys.executable, "-c", f"import sys; from bench.{mod} import main; sys.exit(main() or 0)"], cwd=here.parent
+        )
         summary.append((mod, rc, time.perf_counter() - t0))
     print("\nbenchmark            status   wall [s]")
     for mod, rc, dt in summary:

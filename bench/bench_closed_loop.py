@@ -15,6 +15,7 @@ Writes results/bench/closed_loop.csv (one row per round) and closed_loop.png; pr
 planned / open-loop / closed-loop p95, rounds and time per round, and the medians against the
 issue's goal (closed loop <= planned + 1 mm at the median; never worse than round 1).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -63,14 +64,23 @@ def main(argv=None) -> int:
     mock = node_parameters("mock_hardware.yaml", "mock_hardware")
     pred = node_parameters("deformation_predictor.yaml", "deformation_predictor")
     try:
-        reg_cfg = RegistrationConfig.from_dict({k: v for k, v in node_parameters(
-            "scan_evaluator.yaml", "scan_evaluator").items() if k in RegistrationConfig().as_dict()})
+        reg_cfg = RegistrationConfig.from_dict(
+            {
+                k: v
+                for k, v in node_parameters("scan_evaluator.yaml", "scan_evaluator").items()
+                if k in RegistrationConfig().as_dict()
+            }
+        )
     except (FileNotFoundError, ValueError):
         reg_cfg = RegistrationConfig()
     model = robot_model(fidelity=cmd.get("planner.refine_fidelity", "laplacian"))
-    lsq = LsqOptions(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in (
-        (k.removeprefix("planner."), v) for k, v in cmd.items() if k.startswith("planner."))
-        if k in LsqOptions.__dataclass_fields__})
+    lsq = LsqOptions(
+        **{
+            k: (tuple(v) if isinstance(v, list) else v)
+            for k, v in ((k.removeprefix("planner."), v) for k, v in cmd.items() if k.startswith("planner."))
+            if k in LsqOptions.__dataclass_fields__
+        }
+    )
     params = dict(cmd)
     if args.jacobian:
         params["loop.jacobian"] = args.jacobian
@@ -78,9 +88,13 @@ def main(argv=None) -> int:
         params["loop.max_rounds"] = args.rounds
     loop_opts = LoopOptions.from_params(params)
     fidelity = args.fidelity or mock.get("simulated_robot.fidelity", "reference")
-    pert = Perturbation(**{k: mock[f"simulated_robot.{k}"] for k in
-                           ("push_dir_sigma_rad", "backlash_m", "lambda_over_mu_scale", "seed")
-                           if f"simulated_robot.{k}" in mock})
+    pert = Perturbation(
+        **{
+            k: mock[f"simulated_robot.{k}"]
+            for k in ("push_dir_sigma_rad", "backlash_m", "lambda_over_mu_scale", "seed")
+            if f"simulated_robot.{k}" in mock
+        }
+    )
     robot = SimulatedSkin(pred, pert, fidelity)
     spacing = float(cmd.get("scan.spacing_m", 0.002))
     print(f"closed loop on the mock robot ({fidelity}, {pert}); planner {model.fidelity}; {loop_opts}", flush=True)
@@ -111,17 +125,41 @@ def main(argv=None) -> int:
         loop, why = run(model, pl, target, trial, loop_opts, lsq)
         p95 = [r.achieved_p95_m for r in loop.rounds]
         for r, dt in zip(loop.rounds, times):
-            rows.append({"body": label, "round": r.index, "planned_p95_mm": pl.predicted.p95_m * 1e3,
-                         "predicted_p95_mm": r.predicted_p95_m * 1e3, "achieved_p95_mm": r.achieved_p95_m * 1e3,
-                         "achieved_mean_mm": r.info["mean_m"] * 1e3, "measured_p95_mm": r.measured_p95_m * 1e3,
-                         "measured_fraction": r.measured_fraction, "step_mm": r.step_m * 1e3,
-                         "robot_scan_eval_s": dt, "loop_s": r.time_s, "kept": int(r is loop.best)})
+            rows.append(
+                {
+                    "body": label,
+                    "round": r.index,
+                    "planned_p95_mm": pl.predicted.p95_m * 1e3,
+                    "predicted_p95_mm": r.predicted_p95_m * 1e3,
+                    "achieved_p95_mm": r.achieved_p95_m * 1e3,
+                    "achieved_mean_mm": r.info["mean_m"] * 1e3,
+                    "measured_p95_mm": r.measured_p95_m * 1e3,
+                    "measured_fraction": r.measured_fraction,
+                    "step_mm": r.step_m * 1e3,
+                    "robot_scan_eval_s": dt,
+                    "loop_s": r.time_s,
+                    "kept": int(r is loop.best),
+                }
+            )
         per_round = (sum(times) + sum(r.time_s for r in loop.rounds)) / len(loop.rounds)
-        summary.append((label, pl.predicted.p95_m, p95[0], loop.best.achieved_p95_m, len(p95), per_round,
-                        t_plan, loop.jacobian_source))
-        print(f"{label:24s} planned {pl.predicted.p95_m * 1e3:6.2f}  open loop {p95[0] * 1e3:6.2f}  closed loop "
-              f"{loop.best.achieved_p95_m * 1e3:6.2f} mm (round {loop.best.index} of {len(p95)}; "
-              f"{per_round:.1f} s a round, plan {t_plan:.1f} s): {why}", flush=True)
+        summary.append(
+            (
+                label,
+                pl.predicted.p95_m,
+                p95[0],
+                loop.best.achieved_p95_m,
+                len(p95),
+                per_round,
+                t_plan,
+                loop.jacobian_source,
+            )
+        )
+        print(
+            f"{label:24s} planned {pl.predicted.p95_m * 1e3:6.2f}  open loop {p95[0] * 1e3:6.2f}  closed loop "
+            f"{loop.best.achieved_p95_m * 1e3:6.2f} mm (round {loop.best.index} of {len(p95)}; "
+            f"{per_round:.1f} s a round, plan {t_plan:.1f} s): {why}",
+            flush=True,
+        )
     if not summary:
         print("no body planned")
         return 1
@@ -130,11 +168,13 @@ def main(argv=None) -> int:
         w.writeheader()
         w.writerows(rows)
     planned, opened, closed = (np.array([s[i] for s in summary]) * 1e3 for i in (1, 2, 3))
-    print(f"\nmedian over {len(summary)} bodies: planned {np.median(planned):.2f}, open loop {np.median(opened):.2f}, "
-          f"closed loop {np.median(closed):.2f} mm; closed - planned: median {np.median(closed - planned):+.2f} mm "
-          f"(goal <= +1 mm), open - planned {np.median(opened - planned):+.2f} mm; never worse than round 1: "
-          f"{bool(np.all(closed <= opened + 1e-9))}; rounds {np.median([s[4] for s in summary]):.0f} (median), "
-          f"{np.median([s[5] for s in summary]):.1f} s a round (median, robot + scan + evaluation + loop)")
+    print(
+        f"\nmedian over {len(summary)} bodies: planned {np.median(planned):.2f}, open loop {np.median(opened):.2f}, "
+        f"closed loop {np.median(closed):.2f} mm; closed - planned: median {np.median(closed - planned):+.2f} mm "
+        f"(goal <= +1 mm), open - planned {np.median(opened - planned):+.2f} mm; never worse than round 1: "
+        f"{bool(np.all(closed <= opened + 1e-9))}; rounds {np.median([s[4] for s in summary]):.0f} (median), "
+        f"{np.median([s[5] for s in summary]):.1f} s a round (median, robot + scan + evaluation + loop)"
+    )
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(summary)), 3.5))
     x = np.arange(len(summary))

@@ -2,6 +2,7 @@
 
 Writes results/bench/geometry.csv (operation, size, seconds) and prints it.
 """
+
 from __future__ import annotations
 
 import csv
@@ -48,13 +49,25 @@ def main(out_dir: str = "results/bench") -> int:
         path = Path(tmp) / "scan.ply"
         trimesh.Trimesh(fv * 1000.0, ff, process=False).export(path)
         r, t = _timed(fit_scan_file, path, units="mm")
-    rows.append((f"fit_scan_file, whole-body mesh in mm [{len(fv)} vertices, {r.scan['points']} points, region p95 "
-                 f"{r.region_residuals.p95_m * 1e3:.2f} mm]", 1, t))
+    rows.append(
+        (
+            f"fit_scan_file, whole-body mesh in mm [{len(fv)} vertices, {r.scan['points']} points, region p95 "
+            f"{r.region_residuals.p95_m * 1e3:.2f} mm]",
+            1,
+            t,
+        )
+    )
     for res in SK.RESOLUTIONS:
         SK.build_skin.cache_clear()
         s, t = _timed(SK.build_skin, res)
-        rows.append((f"build_skin({res!r}) [{len(s.vertices)} vertices, {len(s.tets)} tets, "
-                     f"min dihedral {s.quality['min_dihedral_deg']:.2f} deg]", 1, t))
+        rows.append(
+            (
+                f"build_skin({res!r}) [{len(s.vertices)} vertices, {len(s.tets)} tets, "
+                f"min dihedral {s.quality['min_dihedral_deg']:.2f} deg]",
+                1,
+                t,
+            )
+        )
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     with open(Path(out_dir) / "geometry.csv", "w", newline="") as fh:
         w = csv.writer(fh)

@@ -84,11 +84,19 @@ def _node_rate(cfg_path: Path, devdir: str, seconds: float = 3.0) -> tuple[float
     rclpy.init(context=ctx)
     stamps = []
     try:
-        node = MotionDriverNode(context=ctx, parameter_overrides=[
-            Parameter("config_file", value=str(cfg_path)), Parameter("device_dir", value=devdir),
-            Parameter("autostart", value=True), Parameter("state_rate_hz", value=100.0)])
+        node = MotionDriverNode(
+            context=ctx,
+            parameter_overrides=[
+                Parameter("config_file", value=str(cfg_path)),
+                Parameter("device_dir", value=devdir),
+                Parameter("autostart", value=True),
+                Parameter("state_rate_hz", value=100.0),
+            ],
+        )
         sub_node = rclpy.create_node("bench_js_sub", context=ctx)
-        sub_node.create_subscription(JointState, "/actuators/joint_states", lambda m: stamps.append(time.perf_counter()), 100)
+        sub_node.create_subscription(
+            JointState, "/actuators/joint_states", lambda m: stamps.append(time.perf_counter()), 100
+        )
         # as in deployment: the driver on its own multi-threaded executor, the subscriber apart
         ex = MultiThreadedExecutor(num_threads=4, context=ctx)
         ex.add_node(node)
@@ -116,6 +124,7 @@ def main() -> int:
     rng = np.random.default_rng(0)
     lat_rows, rate_rows, curves = [], [], {}
     import yaml
+
     for baud in (1000000, 115200):
         over = {"emulator": {"emulate_baud": True}, "boards": {}}
         base = load_config()
@@ -129,9 +138,11 @@ def main() -> int:
             for b in acts + [pneu]:
                 b.open()
             a = acts[0]
-            for label, board, cmd in (("GET_VERSION", a, P.Cmd.GET_VERSION),
-                                      ("READ_STATE_16ch", a, P.Cmd.READ_STATE),
-                                      ("READ_PRESSURES_54bars", pneu, P.Cmd.READ_PRESSURES)):
+            for label, board, cmd in (
+                ("GET_VERSION", a, P.Cmd.GET_VERSION),
+                ("READ_STATE_16ch", a, P.Cmd.READ_STATE),
+                ("READ_PRESSURES_54bars", pneu, P.Cmd.READ_PRESSURES),
+            ):
                 lat = _round_trips(board, cmd, 400)
                 lat_rows.append((label, baud, *np.percentile(lat, [50, 99]) * 1e3, lat.size))
                 curves[(label, baud)] = lat

@@ -47,9 +47,24 @@ import scipy.sparse.linalg as spla
 from mannequin.physics import linsolve
 from mannequin.physics.linsolve import NotPositiveDefinite, lower_pattern
 
-COLUMNS = ["system", "n", "nnz_lower", "backend", "available", "analyse_factor_s", "analyse_factor_cpu_s",
-           "refactor_s", "refactor_cpu_s", "solve_s", "solve_cpu_s", "residual", "detects_indefinite",
-           "exact_hessian_says", "note", "load_avg"]
+COLUMNS = [
+    "system",
+    "n",
+    "nnz_lower",
+    "backend",
+    "available",
+    "analyse_factor_s",
+    "analyse_factor_cpu_s",
+    "refactor_s",
+    "refactor_cpu_s",
+    "solve_s",
+    "solve_cpu_s",
+    "residual",
+    "detects_indefinite",
+    "exact_hessian_says",
+    "note",
+    "load_avg",
+]
 
 
 # -- candidates: analyse(low) in the constructor, factorize(data) (raises NotPositiveDefinite), solve(b) --
@@ -64,8 +79,12 @@ class CvxoptCholmod:
         self._cvx, self._ch = cvxopt, ch
         n = low.shape[0]
         col = np.repeat(np.arange(n), np.diff(low.indptr))
-        self._m = cvxopt.spmatrix(cvxopt.matrix(np.ones(low.nnz)), cvxopt.matrix(low.indices.astype(int)),
-                                  cvxopt.matrix(col.astype(int)), size=low.shape)
+        self._m = cvxopt.spmatrix(
+            cvxopt.matrix(np.ones(low.nnz)),
+            cvxopt.matrix(low.indices.astype(int)),
+            cvxopt.matrix(col.astype(int)),
+            size=low.shape,
+        )
         self._supernodal = supernodal
         ch.options["supernodal"] = 2 if supernodal else 0
         self._sym = ch.symbolic(self._m)
@@ -143,8 +162,7 @@ class MklPardiso:
         self._phase(11, np.zeros((self.n, 1)))
 
     def _phase(self, phase, b):
-        return linsolve.pardiso_call(self.pt, self.mtype, phase, self._a, self._ia, self._ja, self._perm,
-                                     self.iparm, b)
+        return linsolve.pardiso_call(self.pt, self.mtype, phase, self._a, self._ia, self._ja, self._perm, self.iparm, b)
 
     def factorize(self, data):
         self._a[:] = data
@@ -152,8 +170,9 @@ class MklPardiso:
         if err != 0:
             raise RuntimeError(f"PARDISO error {err}")
         if self.iparm[22] > 0 or self.iparm[21] < self.n:
-            raise NotPositiveDefinite(f"PARDISO inertia: {self.iparm[22]} negative, "
-                                      f"{self.n - self.iparm[21] - self.iparm[22]} zero pivots")
+            raise NotPositiveDefinite(
+                f"PARDISO inertia: {self.iparm[22]} negative, {self.n - self.iparm[21] - self.iparm[22]} zero pivots"
+            )
 
     def inertia(self):
         """(positive, negative) pivots of the last factorisation."""
@@ -209,8 +228,7 @@ class SuperLU:
         if not self._symmetric:
             self._lu = spla.splu(full)
             return
-        self._lu = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                             options=dict(SymmetricMode=True))
+        self._lu = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
         d = self._lu.U.diagonal()
         if not (np.array_equal(self._lu.perm_r, self._lu.perm_c) and np.all(np.isfinite(d)) and d.min() > 0):
             raise NotPositiveDefinite("SuperLU: a non-positive or off-diagonal pivot")
@@ -279,8 +297,12 @@ def exact_inertia(low):
         except NotPositiveDefinite:
             pass
         return f.inertia()
-    lu = spla.splu(sp.csc_matrix(low + sp.tril(low, k=-1).T), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                   options=dict(SymmetricMode=True))
+    lu = spla.splu(
+        sp.csc_matrix(low + sp.tril(low, k=-1).T),
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.0,
+        options=dict(SymmetricMode=True),
+    )
     if not np.array_equal(lu.perm_r, lu.perm_c):
         return None
     d = lu.U.diagonal()
@@ -315,8 +337,14 @@ def measure(system, a, b, exact=None, reps=5, budget_s=60.0, only=None):
             row["note"] = f"{module} not installed"
         else:
             live.append((row, make))
-            for k in ("analyse_factor_s", "analyse_factor_cpu_s", "refactor_s", "refactor_cpu_s", "solve_s",
-                      "solve_cpu_s"):
+            for k in (
+                "analyse_factor_s",
+                "analyse_factor_cpu_s",
+                "refactor_s",
+                "refactor_cpu_s",
+                "solve_s",
+                "solve_cpu_s",
+            ):
                 row[k] = float("inf")
             row["_spent"], row["_load"] = 0.0, []
         rows.append(row)
@@ -334,8 +362,11 @@ def measure(system, a, b, exact=None, reps=5, budget_s=60.0, only=None):
             w2, c2 = _clock()
             x = f.solve(b)
             w3, c3 = _clock()
-            for key, (dw, dc) in (("analyse_factor", (w1 - w0, c1 - c0)), ("refactor", (w2 - w1, c2 - c1)),
-                                  ("solve", (w3 - w2, c3 - c2))):
+            for key, (dw, dc) in (
+                ("analyse_factor", (w1 - w0, c1 - c0)),
+                ("refactor", (w2 - w1, c2 - c1)),
+                ("solve", (w3 - w2, c3 - c2)),
+            ):
                 row[key + "_s"] = min(row[key + "_s"], dw)
                 row[key + "_cpu_s"] = min(row[key + "_cpu_s"], dc)
             row["_spent"] += w3 - w0
@@ -360,8 +391,12 @@ def measure(system, a, b, exact=None, reps=5, budget_s=60.0, only=None):
         loads = row.pop("_load")
         row.pop("_spent")
         row["load_avg"] = f"{min(loads):.1f}-{max(loads):.1f}"
-        print(" | ".join(f"{k}={row[k]:.3g}" if isinstance(row.get(k), float) else f"{k}={row.get(k, '')}"
-                         for k in COLUMNS[3:]), flush=True)
+        print(
+            " | ".join(
+                f"{k}={row[k]:.3g}" if isinstance(row.get(k), float) else f"{k}={row.get(k, '')}" for k in COLUMNS[3:]
+            ),
+            flush=True,
+        )
     return rows
 
 
@@ -397,8 +432,11 @@ def plot(rows, path):
     y = np.arange(len(names))
     for ax, system in zip(axes[0], systems):
         by = {r["backend"]: r for r in rows if r["system"] == system and r.get("available")}
-        for off, key, label in ((-0.27, "analyse_factor_cpu_s", "analyse+factor"),
-                                (0.0, "refactor_cpu_s", "refactor"), (0.27, "solve_cpu_s", "solve")):
+        for off, key, label in (
+            (-0.27, "analyse_factor_cpu_s", "analyse+factor"),
+            (0.0, "refactor_cpu_s", "refactor"),
+            (0.27, "solve_cpu_s", "solve"),
+        ):
             v = [by[nm][key] if nm in by else np.nan for nm in names]
             ax.barh(y + off, v, height=0.27, label=label)
         ax.set_xscale("log")
@@ -412,8 +450,11 @@ def plot(rows, path):
     axes[0][-1].legend(fontsize=7, loc="best")
     loads = [float(v) for r in rows if r.get("available") for v in str(r.get("load_avg", "")).split("-") if v]
     span = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "?"
-    fig.suptitle(f"SPD backends on the shell's K_ff and the Laplacian (load average {span} during the runs, "
-                 f"{os.cpu_count()} cores)", fontsize=10)
+    fig.suptitle(
+        f"SPD backends on the shell's K_ff and the Laplacian (load average {span} during the runs, "
+        f"{os.cpu_count()} cores)",
+        fontsize=10,
+    )
     return save(fig, path)
 
 

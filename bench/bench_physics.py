@@ -85,6 +85,7 @@ def _builder(kind):
             for tag in tags:
                 p.update({"skin_layers": int(tag[:-1])} if tag.endswith("L") else {"element_order": int(tag[1:])})
             return Predictor.from_skin(build_skin(name), robot, p)
+
         return make
     build = sc.square_scene if kind == "square" else sc.shoulder_like_scene
     return lambda res: Predictor(build(res))
@@ -95,8 +96,11 @@ def skin_knobs():
     from mannequin.config import node_parameters
 
     cfg = node_parameters("deformation_predictor.yaml", "deformation_predictor")
-    return {k: cfg[k] for k in ("asap_iterations", "skin_layers", "element_order", "coupled_method",
-                                "fem_pass_newton_iterations") if k in cfg}
+    return {
+        k: cfg[k]
+        for k in ("asap_iterations", "skin_layers", "element_order", "coupled_method", "fem_pass_newton_iterations")
+        if k in cfg
+    }
 
 
 LEVELS = ("laplacian", "fem_pass", "coupled", "coupled_monolithic")
@@ -127,11 +131,23 @@ def fidelity_table(kind, resolutions, ref_resolution, cases, levels=LEVELS):
         r = ref_pred.predict(q, pr, fidelity="reference")
         dt = time.perf_counter() - t
         refs[name] = r
-        rows.append(dict(scene=kind, case=name, resolution=ref_resolution, tets=ref_pred.scene.tets.shape[0],
-                         fidelity="reference", time_s=dt, hausdorff_m=0.0, converged=r.converged,
-                         iterations=r.iterations))
-        print(f"  {name} reference {ref_resolution}: {ref_pred.scene.tets.shape[0]} tets, {dt:.2f} s, "
-              f"{r.reason}", flush=True)
+        rows.append(
+            dict(
+                scene=kind,
+                case=name,
+                resolution=ref_resolution,
+                tets=ref_pred.scene.tets.shape[0],
+                fidelity="reference",
+                time_s=dt,
+                hausdorff_m=0.0,
+                converged=r.converged,
+                iterations=r.iterations,
+            )
+        )
+        print(
+            f"  {name} reference {ref_resolution}: {ref_pred.scene.tets.shape[0]} tets, {dt:.2f} s, {r.reason}",
+            flush=True,
+        )
     for h in resolutions:
         h, mesh_levels = h if isinstance(h, tuple) else (h, levels)
         pred = make(h)
@@ -142,22 +158,37 @@ def fidelity_table(kind, resolutions, ref_resolution, cases, levels=LEVELS):
                 p = _predict(pred, q, pr, lv)
                 dt = time.perf_counter() - t
                 err = surface_hausdorff_m(p.skin_vertices, p.faces, refs[name].skin_vertices, refs[name].faces)
-                rows.append(dict(scene=kind, case=name, resolution=h, tets=pred.scene.tets.shape[0],
-                                 fidelity=lv, time_s=dt, hausdorff_m=err, converged=p.converged,
-                                 iterations=p.iterations))
-                print(f"  {name} {lv:18s} {h}: {pred.scene.tets.shape[0]} tets {dt:7.3f} s  Hausdorff "
-                      f"{err * 1e3:6.3f} mm converged={p.converged}", flush=True)
+                rows.append(
+                    dict(
+                        scene=kind,
+                        case=name,
+                        resolution=h,
+                        tets=pred.scene.tets.shape[0],
+                        fidelity=lv,
+                        time_s=dt,
+                        hausdorff_m=err,
+                        converged=p.converged,
+                        iterations=p.iterations,
+                    )
+                )
+                print(
+                    f"  {name} {lv:18s} {h}: {pred.scene.tets.shape[0]} tets {dt:7.3f} s  Hausdorff "
+                    f"{err * 1e3:6.3f} mm converged={p.converged}",
+                    flush=True,
+                )
     return rows
 
 
 def skin_cases(n_random=2):
     """Real skin: every stroke 5 mm beyond rest with the platforms out 20 mm, and ``n_random``
     seeded random commands (strokes in 0..20 mm, platforms 0..40 mm, alternate bars jammed)."""
+
     def push(pred):
         rest = pred.joint_rest.copy()
         rest[:27] = np.clip(rest[:27] + 0.005, 0.0, 0.020)
         rest[27:] = np.minimum(rest[27:] + 0.020, 0.069)
         return rest
+
     cases = [("skin_push", push, None)]
     for seed in range(1, n_random + 1):
         rng = np.random.default_rng(seed)
@@ -179,19 +210,39 @@ def fem_scaling(resolutions):
         s = CoupledSolver(sc.square_scene(h))
         r = s.solve_monolithic(np.array([0.02, 0.0, 0.0]), [JAM, 0.0])
         dt = r.stage_times_s["fem"]
-        rows.append(dict(resolution_m=h, tets=s.scene.tets.shape[0], dof=3 * s.scene.nodes_m.shape[0],
-                         fem_time_s=dt, newton_iterations=r.iterations, converged=r.converged,
-                         time_per_iteration_s=dt / max(r.iterations, 1)))
-        print(f"  FEM h={h * 1e3:.2f} mm {rows[-1]['tets']} tets: {dt:.2f} s, {r.iterations} Newton iterations",
-              flush=True)
+        rows.append(
+            dict(
+                resolution_m=h,
+                tets=s.scene.tets.shape[0],
+                dof=3 * s.scene.nodes_m.shape[0],
+                fem_time_s=dt,
+                newton_iterations=r.iterations,
+                converged=r.converged,
+                time_per_iteration_s=dt / max(r.iterations, 1),
+            )
+        )
+        print(
+            f"  FEM h={h * 1e3:.2f} mm {rows[-1]['tets']} tets: {dt:.2f} s, {r.iterations} Newton iterations",
+            flush=True,
+        )
     return rows
 
 
 def skfem_newton(scene, model, x0, fixed_nodes, targets, tol, max_iter=60):
     """The same problem with scikit-fem assembly: P1 vector tets, Newton + backtracking."""
     import scipy.sparse as sp
-    from skfem import (Basis, BilinearForm, ElementTetP1, ElementVector, Functional, LinearForm, MeshTet,
-                       asm, condense, solve)
+    from skfem import (
+        Basis,
+        BilinearForm,
+        ElementTetP1,
+        ElementVector,
+        Functional,
+        LinearForm,
+        MeshTet,
+        asm,
+        condense,
+        solve,
+    )
     from skfem.helpers import ddot, det, grad, identity, inv, mul, trace, transpose
 
     mesh = MeshTet(scene.nodes_m.T.copy(), model.tets.T.copy())
@@ -215,11 +266,15 @@ def skfem_newton(scene, model, x0, fixed_nodes, targets, tol, max_iter=60):
     def stiffness(du, v, w):
         f, fit, j = kin(w)
         d = grad(du)
-        dp = (w["mu"] * d + (w["mu"] - w["lam"] * np.log(j)) * mul(fit, mul(transpose(d), fit))
-              + w["lam"] * trace(mul(transpose(fit), d)) * fit)
+        dp = (
+            w["mu"] * d
+            + (w["mu"] - w["lam"] * np.log(j)) * mul(fit, mul(transpose(d), fit))
+            + w["lam"] * trace(mul(transpose(fit), d)) * fit
+        )
         return ddot(dp, grad(v))
 
     dof = basis.nodal_dofs  # (3, N): dof of component c at node i
+
     def to_u(x):
         u = np.zeros(basis.N)
         u[dof.T.ravel()] = (x - scene.nodes_m).ravel()
@@ -232,6 +287,7 @@ def skfem_newton(scene, model, x0, fixed_nodes, targets, tol, max_iter=60):
     fixed_dofs = dof[:, fixed_nodes].T.ravel()
     u[fixed_dofs] = (targets - scene.nodes_m[fixed_nodes]).ravel()
     free = np.setdiff1d(np.arange(basis.N), fixed_dofs)
+
     @Functional
     def energy_density(w):
         f, _, j = kin(w)
@@ -283,14 +339,24 @@ def skfem_comparison(h):
     u_sk = x_sk - s.scene.nodes_m
     rel = float(np.linalg.norm(u_ours - u_sk) / np.linalg.norm(u_sk))
     maxdiff = float(np.abs(u_ours - u_sk).max())
-    row = dict(resolution_m=h, tets=s.scene.tets.shape[0], ours_time_s=t_ours, ours_iterations=ours.iterations,
-               skfem_time_s=t_sk, skfem_iterations=it_sk, relative_displacement_difference=rel,
-               max_displacement_difference_m=maxdiff, speed_ratio=t_sk / t_ours,
-               speed_ratio_per_iteration=(t_sk / max(it_sk, 1)) / (t_ours / max(ours.iterations, 1)))
-    print(f"  scikit-fem: ours {t_ours:.2f} s ({ours.iterations} it), scikit-fem {t_sk:.2f} s ({it_sk} it); "
-          f"relative displacement difference {rel:.2e} (max {maxdiff * 1e3:.4f} mm); "
-          f"speed ratio {t_sk / t_ours:.2f}x ({row['speed_ratio_per_iteration']:.2f}x per Newton iteration)",
-          flush=True)
+    row = dict(
+        resolution_m=h,
+        tets=s.scene.tets.shape[0],
+        ours_time_s=t_ours,
+        ours_iterations=ours.iterations,
+        skfem_time_s=t_sk,
+        skfem_iterations=it_sk,
+        relative_displacement_difference=rel,
+        max_displacement_difference_m=maxdiff,
+        speed_ratio=t_sk / t_ours,
+        speed_ratio_per_iteration=(t_sk / max(it_sk, 1)) / (t_ours / max(ours.iterations, 1)),
+    )
+    print(
+        f"  scikit-fem: ours {t_ours:.2f} s ({ours.iterations} it), scikit-fem {t_sk:.2f} s ({it_sk} it); "
+        f"relative displacement difference {rel:.2e} (max {maxdiff * 1e3:.4f} mm); "
+        f"speed ratio {t_sk / t_ours:.2f}x ({row['speed_ratio_per_iteration']:.2f}x per Newton iteration)",
+        flush=True,
+    )
     return row
 
 
@@ -303,19 +369,28 @@ def laplacian_timing(h, n_commands=30, kind="shoulder_like"):
         load = _load()
         t = time.perf_counter()
         pred.solver.laplacian_surface(q)
-        rows.append(dict(command=k, scene=kind, resolution=h, surface_vertices=pred.scene.surface_nodes.size,
-                         laplacian_time_s=time.perf_counter() - t,
-                         factorisation_time_s=pred.solver.factorisation_time_s, load_1min=load))
+        rows.append(
+            dict(
+                command=k,
+                scene=kind,
+                resolution=h,
+                surface_vertices=pred.scene.surface_nodes.size,
+                laplacian_time_s=time.perf_counter() - t,
+                factorisation_time_s=pred.solver.factorisation_time_s,
+                load_1min=load,
+            )
+        )
     ts = np.array([r["laplacian_time_s"] for r in rows])
-    print(f"  Laplacian on {kind} {h} ({rows[0]['surface_vertices']} surface vertices): "
-          f"median {np.median(ts) * 1e3:.1f} ms, min {ts.min() * 1e3:.1f} ms per command "
-          f"(factorisation {rows[0]['factorisation_time_s'] * 1e3:.1f} ms once), load {rows[0]['load_1min']:.2f}",
-          flush=True)
+    print(
+        f"  Laplacian on {kind} {h} ({rows[0]['surface_vertices']} surface vertices): "
+        f"median {np.median(ts) * 1e3:.1f} ms, min {ts.min() * 1e3:.1f} ms per command "
+        f"(factorisation {rows[0]['factorisation_time_s'] * 1e3:.1f} ms once), load {rows[0]['load_1min']:.2f}",
+        flush=True,
+    )
     return rows
 
 
-def laplacian_asap_sweep(resolutions=("coarse", "standard"), iterations=(0, 1, 2, 3), converged_at=8,
-                         n_commands=10):
+def laplacian_asap_sweep(resolutions=("coarse", "standard"), iterations=(0, 1, 2, 3), converged_at=8, n_commands=10):
     """The Laplacian stage's fidelity knob on the real skin: time per command against the
     deviation from the converged ASAP solution (``converged_at`` alternations), per
     ``asap_iterations`` (0 = plain Laplacian with the handles' seed rotations)."""
@@ -337,12 +412,23 @@ def laplacian_asap_sweep(resolutions=("coarse", "standard"), iterations=(0, 1, 2
                 x = s.laplacian_surface(q)
                 ts.append(time.perf_counter() - t)
                 dev.append(float(np.linalg.norm(x - x_ref, axis=1).max()))
-            rows.append(dict(resolution=res, surface_vertices=pred.scene.surface_nodes.size, asap_iterations=it,
-                             median_time_s=float(np.median(ts)), max_deviation_m=max(dev),
-                             converged_at=converged_at, load_1min=_load()))
-            print(f"  ASAP {it} on skin {res} ({rows[-1]['surface_vertices']} vertices): median "
-                  f"{rows[-1]['median_time_s'] * 1e3:.1f} ms, max deviation from {converged_at} alternations "
-                  f"{rows[-1]['max_deviation_m'] * 1e3:.3f} mm", flush=True)
+            rows.append(
+                dict(
+                    resolution=res,
+                    surface_vertices=pred.scene.surface_nodes.size,
+                    asap_iterations=it,
+                    median_time_s=float(np.median(ts)),
+                    max_deviation_m=max(dev),
+                    converged_at=converged_at,
+                    load_1min=_load(),
+                )
+            )
+            print(
+                f"  ASAP {it} on skin {res} ({rows[-1]['surface_vertices']} vertices): median "
+                f"{rows[-1]['median_time_s'] * 1e3:.1f} ms, max deviation from {converged_at} alternations "
+                f"{rows[-1]['max_deviation_m'] * 1e3:.3f} mm",
+                flush=True,
+            )
     return rows
 
 
@@ -351,11 +437,20 @@ def plot_asap(path, rows):
     fig, axis = plt.subplots(figsize=(5.5, 4))
     for res in sorted({r["resolution"] for r in rows}):
         sel = [r for r in rows if r["resolution"] == res]
-        axis.plot([r["median_time_s"] * 1e3 for r in sel], [max(r["max_deviation_m"] * 1e3, 1e-4) for r in sel],
-                  "o-", label=f"skin {res} ({sel[0]['surface_vertices']} vertices)")
+        axis.plot(
+            [r["median_time_s"] * 1e3 for r in sel],
+            [max(r["max_deviation_m"] * 1e3, 1e-4) for r in sel],
+            "o-",
+            label=f"skin {res} ({sel[0]['surface_vertices']} vertices)",
+        )
         for r in sel:
-            axis.annotate(str(r["asap_iterations"]), (r["median_time_s"] * 1e3, max(r["max_deviation_m"] * 1e3, 1e-4)),
-                          fontsize=7, xytext=(3, 3), textcoords="offset points")
+            axis.annotate(
+                str(r["asap_iterations"]),
+                (r["median_time_s"] * 1e3, max(r["max_deviation_m"] * 1e3, 1e-4)),
+                fontsize=7,
+                xytext=(3, 3),
+                textcoords="offset points",
+            )
     axis.axvline(20, color="grey", ls="--", lw=0.8)
     axis.set_yscale("log")
     axis.set_xlabel("Laplacian stage per command [ms]")
@@ -377,8 +472,9 @@ def coupled_timing(resolution="coarse", follow_ups=2, step_m=0.001):
     from mannequin.geometry.robot import load_robot
     from mannequin.geometry.skin import build_skin
 
-    pred = Predictor.from_skin(build_skin(resolution), load_robot(),
-                               dict(skin_knobs(), coupled_method="monolithic", warm_start_max_m=0.002))
+    pred = Predictor.from_skin(
+        build_skin(resolution), load_robot(), dict(skin_knobs(), coupled_method="monolithic", warm_start_max_m=0.002)
+    )
     lo, hi = pred.joint_limits()
     rng = np.random.default_rng(7)
     rows = []
@@ -391,14 +487,28 @@ def coupled_timing(resolution="coarse", follow_ups=2, step_m=0.001):
             load = _load()
             t, c = time.perf_counter(), time.process_time()
             p = pred.predict(q, pr, fidelity="coupled")
-            rows.append(dict(case=name, start="warm" if "warm start" in p.reason else "cold", resolution=resolution,
-                             tets=pred.scene.tets.shape[0], time_s=time.perf_counter() - t,
-                             cpu_s=time.process_time() - c, laplacian_s=p.stage_times_s.get("laplacian", float("nan")),
-                             fem_s=p.stage_times_s.get("fem", float("nan")), newton_iterations=p.iterations,
-                             converged=p.converged, residual=p.residual, load_1min=load))
-            print(f"  coupled (monolithic) {name} {rows[-1]['start']} {resolution}: {rows[-1]['time_s']:.2f} s wall, "
-                  f"{rows[-1]['cpu_s']:.2f} s CPU, {p.iterations} Newton iterations, converged={p.converged}, "
-                  f"load {load:.2f}", flush=True)
+            rows.append(
+                dict(
+                    case=name,
+                    start="warm" if "warm start" in p.reason else "cold",
+                    resolution=resolution,
+                    tets=pred.scene.tets.shape[0],
+                    time_s=time.perf_counter() - t,
+                    cpu_s=time.process_time() - c,
+                    laplacian_s=p.stage_times_s.get("laplacian", float("nan")),
+                    fem_s=p.stage_times_s.get("fem", float("nan")),
+                    newton_iterations=p.iterations,
+                    converged=p.converged,
+                    residual=p.residual,
+                    load_1min=load,
+                )
+            )
+            print(
+                f"  coupled (monolithic) {name} {rows[-1]['start']} {resolution}: {rows[-1]['time_s']:.2f} s wall, "
+                f"{rows[-1]['cpu_s']:.2f} s CPU, {p.iterations} Newton iterations, converged={p.converged}, "
+                f"load {load:.2f}",
+                flush=True,
+            )
     return rows
 
 
@@ -420,8 +530,11 @@ def refinement_study(resolutions=("coarse", "standard", "fine"), cases=None):
             t = time.perf_counter()
             p = _predict(pred, q, pr, "coupled_monolithic")
             sols[res, name] = (p, time.perf_counter() - t)
-            print(f"  refinement {res} {name}: {p.skin_vertices.shape[0]} vertices, {sols[res, name][1]:.1f} s, "
-                  f"{p.iterations} Newton iterations, converged={p.converged}", flush=True)
+            print(
+                f"  refinement {res} {name}: {p.skin_vertices.shape[0]} vertices, {sols[res, name][1]:.1f} s, "
+                f"{p.iterations} Newton iterations, converged={p.converged}",
+                flush=True,
+            )
         del pred
     finest = resolutions[-1]
     rows = []
@@ -431,12 +544,20 @@ def refinement_study(resolutions=("coarse", "standard", "fine"), cases=None):
             f = sols[finest, name][0]
             n = p.skin_vertices.shape[0]
             d = np.linalg.norm(p.skin_vertices - f.skin_vertices[:n], axis=1)
-            rows.append(dict(resolution=res, case=name, vertices=n, time_s=dt, newton_iterations=p.iterations,
-                             converged=p.converged,
-                             hausdorff_to_finest_m=surface_hausdorff_m(p.skin_vertices, p.faces, f.skin_vertices,
-                                                                       f.faces),
-                             median_to_finest_m=float(np.median(d)), p95_to_finest_m=float(np.percentile(d, 95)),
-                             max_to_finest_m=float(d.max())))
+            rows.append(
+                dict(
+                    resolution=res,
+                    case=name,
+                    vertices=n,
+                    time_s=dt,
+                    newton_iterations=p.iterations,
+                    converged=p.converged,
+                    hausdorff_to_finest_m=surface_hausdorff_m(p.skin_vertices, p.faces, f.skin_vertices, f.faces),
+                    median_to_finest_m=float(np.median(d)),
+                    p95_to_finest_m=float(np.percentile(d, 95)),
+                    max_to_finest_m=float(d.max()),
+                )
+            )
     return rows
 
 
@@ -471,9 +592,11 @@ def goal_lines(lap_rows, coupled_rows):
     if lap:
         ts = np.array([r["laplacian_time_s"] for r in lap])
         med = float(np.median(ts))
-        lines.append(f"GOAL laplacian: standard skin ({lap[0]['surface_vertices']} vertices) median "
-                     f"{med * 1e3:.1f} ms per command over {ts.size} commands (goal <= 20 ms: "
-                     f"{'met' if med <= 0.020 else 'NOT met'}), load {lap[0].get('load_1min', float('nan')):.2f}")
+        lines.append(
+            f"GOAL laplacian: standard skin ({lap[0]['surface_vertices']} vertices) median "
+            f"{med * 1e3:.1f} ms per command over {ts.size} commands (goal <= 20 ms: "
+            f"{'met' if med <= 0.020 else 'NOT met'}), load {lap[0].get('load_1min', float('nan')):.2f}"
+        )
     for start in ("cold", "warm"):
         sel = [r for r in coupled_rows if r.get("start", "cold") == start]
         if not sel:
@@ -481,11 +604,13 @@ def goal_lines(lap_rows, coupled_rows):
         ts = np.array([r["time_s"] for r in sel])
         med = float(np.median(ts))
         its = [int(r["newton_iterations"]) for r in sel]
-        lines.append(f"GOAL coupled ({start} start): {sel[0]['resolution']} skin monolithic median {med:.2f} s "
-                     f"(range {ts.min():.2f}-{ts.max():.2f} s) over {ts.size} commands (goal <= 2 s: "
-                     f"{'met' if med <= 2.0 else 'NOT met'}), {min(its)}-{max(its)} Newton iterations, "
-                     f"converged={all(r['converged'] for r in sel)}, "
-                     f"load {np.median([r['load_1min'] for r in sel]):.2f}")
+        lines.append(
+            f"GOAL coupled ({start} start): {sel[0]['resolution']} skin monolithic median {med:.2f} s "
+            f"(range {ts.min():.2f}-{ts.max():.2f} s) over {ts.size} commands (goal <= 2 s: "
+            f"{'met' if med <= 2.0 else 'NOT met'}), {min(its)}-{max(its)} Newton iterations, "
+            f"converged={all(r['converged'] for r in sel)}, "
+            f"load {np.median([r['load_1min'] for r in sel]):.2f}"
+        )
     return lines
 
 
@@ -501,8 +626,12 @@ def plot(out, fid_rows, scale_rows):
             for h in sorted({str(r["resolution"]) for r in rows}):
                 sel = [r for r in rows if r["fidelity"] == lv and str(r["resolution"]) == h]
                 if sel:
-                    axis.scatter([r["time_s"] for r in sel], [r["hausdorff_m"] * 1e3 for r in sel],
-                                 marker=marker, label=f"{lv} {h}")
+                    axis.scatter(
+                        [r["time_s"] for r in sel],
+                        [r["hausdorff_m"] * 1e3 for r in sel],
+                        marker=marker,
+                        label=f"{lv} {h}",
+                    )
         axis.axhline(0.5, color="grey", ls="--", lw=0.8)
         axis.set_xscale("log")
         axis.set_xlabel("wall time per prediction [s]")
@@ -528,10 +657,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="bench_physics")
     ap.add_argument("--out", default="results/bench")
     ap.add_argument("--quick", action="store_true", help="coarse meshes only (smoke run)")
-    ap.add_argument("--sections", default="laplacian,goals,skfem,scaling,square,shoulder,skin,refinement",
-                    help="comma list of: laplacian, goals, skfem, scaling, square, shoulder, skin, refinement "
-                         "(goals: the issue-4 timings alone, real skin; refinement: the converged level on the "
-                         "coarse, standard and fine skin, about 10 min)")
+    ap.add_argument(
+        "--sections",
+        default="laplacian,goals,skfem,scaling,square,shoulder,skin,refinement",
+        help="comma list of: laplacian, goals, skfem, scaling, square, shoulder, skin, refinement "
+        "(goals: the issue-4 timings alone, real skin; refinement: the converged level on the "
+        "coarse, standard and fine skin, about 10 min)",
+    )
     args = ap.parse_args(argv)
     sections = set(args.sections.split(","))
     out = Path(args.out)
@@ -550,7 +682,7 @@ def main(argv=None):
         print("Laplacian stage per command after factorisation:", flush=True)
         lap_rows = laplacian_timing(0.016 if not quick else 0.03, 10 if quick else 30)
         if have_skin and "skin" in sections:
-            for res in (("coarse",) if quick else ("coarse", "standard")):
+            for res in ("coarse",) if quick else ("coarse", "standard"):
                 lap_rows += laplacian_timing(res, 10 if quick else 30, kind="skin")
         _write_csv(out / "physics_laplacian.csv", lap_rows)
         if have_skin and "skin" in sections:
@@ -574,12 +706,12 @@ def main(argv=None):
         _write_csv(out / "physics_fem_scaling.csv", scale_rows)
     if "square" in sections:
         print("fidelity x resolution (square sample):", flush=True)
-        fid += fidelity_table("square", [10e-3] if quick else [10e-3, 5e-3], 5e-3 if quick else 2.5e-3,
-                              square_cases())
+        fid += fidelity_table("square", [10e-3] if quick else [10e-3, 5e-3], 5e-3 if quick else 2.5e-3, square_cases())
     if "shoulder" in sections:
         print("fidelity x resolution (shoulder-like):", flush=True)
-        fid += fidelity_table("shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012,
-                              shoulder_cases())
+        fid += fidelity_table(
+            "shoulder_like", [0.04] if quick else [0.024, 0.016], 0.03 if quick else 0.012, shoulder_cases()
+        )
     if have_skin and "skin" in sections:
         print("fidelity x resolution (real skin):", flush=True)
         try:
@@ -588,22 +720,31 @@ def main(argv=None):
             # the standard mesh with the config's skin layers and with two, and with quadratic tets
             # (converged level only); the reference (config reference_skin_layers) has two skin layers
             meshes = ["coarse", "coarse-2L"] + ([] if quick else [("coarse-P2", ("coupled_monolithic",))])
-            skin_rows = fidelity_table("skin", meshes, "coarse-2L" if quick else "standard-2L",
-                                       skin_cases(0 if quick else 2),
-                                       levels=("laplacian", "fem_pass", "coupled_monolithic"))
+            skin_rows = fidelity_table(
+                "skin",
+                meshes,
+                "coarse-2L" if quick else "standard-2L",
+                skin_cases(0 if quick else 2),
+                levels=("laplacian", "fem_pass", "coupled_monolithic"),
+            )
         except Exception as exc:  # noqa: BLE001 - report, keep the other results
             print(f"  real skin section failed: {exc!r}", flush=True)
     if have_skin and "refinement" in sections:
         print("refinement (real skin, converged coupled level):", flush=True)
-        ref_rows = refinement_study(("coarse", "standard") if quick else ("coarse", "standard", "fine"),
-                                    skin_cases(0 if quick else 2))
+        ref_rows = refinement_study(
+            ("coarse", "standard") if quick else ("coarse", "standard", "fine"), skin_cases(0 if quick else 2)
+        )
         _write_csv(out / "physics_refinement_skin.csv", ref_rows)
         plot_refinement(out / "physics_refinement_skin.png", ref_rows)
         for r in ref_rows:
             if r["resolution"] != ref_rows[-1]["resolution"]:
-                print(f"  refinement {r['resolution']:8s} {r['case']:14s} to finest: Hausdorff "
-                      f"{r['hausdorff_to_finest_m'] * 1e3:.2f} mm, same points median {r['median_to_finest_m'] * 1e3:.2f} "
-                      f"p95 {r['p95_to_finest_m'] * 1e3:.2f} max {r['max_to_finest_m'] * 1e3:.2f} mm", flush=True)
+                print(
+                    f"  refinement {r['resolution']:8s} {r['case']:14s} to finest: Hausdorff "
+                    f"{r['hausdorff_to_finest_m'] * 1e3:.2f} mm, "
+                    f"same points median {r['median_to_finest_m'] * 1e3:.2f} "
+                    f"p95 {r['p95_to_finest_m'] * 1e3:.2f} max {r['max_to_finest_m'] * 1e3:.2f} mm",
+                    flush=True,
+                )
     fid = fid + skin_rows
     # one CSV per scene (a run of some sections keeps the others' files), plus the union
     for kind in sorted({r["scene"] for r in fid}):
@@ -627,14 +768,18 @@ def main(argv=None):
             print(f"  Laplacian per command {kind} {res}: median {np.median(ts) * 1e3:.1f} ms (goal <= 20 ms)")
     for r in fid:
         if r["fidelity"] != "reference":
-            print(f"  {r['scene']:13s} {r['case']:14s} {str(r['resolution']):8s} {r['fidelity']:18s} "
-                  f"{r['time_s']:8.3f} s  Hausdorff {r['hausdorff_m'] * 1e3:7.3f} mm  converged={r['converged']}")
+            print(
+                f"  {r['scene']:13s} {r['case']:14s} {str(r['resolution']):8s} {r['fidelity']:18s} "
+                f"{r['time_s']:8.3f} s  Hausdorff {r['hausdorff_m'] * 1e3:7.3f} mm  converged={r['converged']}"
+            )
     for line in goal_lines(lap_rows, coupled_rows):
         print("  " + line)
     if sk:
-        print(f"  scikit-fem: difference {sk['relative_displacement_difference'] * 100:.3g} % (goal <= 1 %), "
-              f"speed ratio {sk['speed_ratio']:.2f}x (goal >= 3x), "
-              f"{sk['speed_ratio_per_iteration']:.2f}x per iteration")
+        print(
+            f"  scikit-fem: difference {sk['relative_displacement_difference'] * 100:.3g} % (goal <= 1 %), "
+            f"speed ratio {sk['speed_ratio']:.2f}x (goal >= 3x), "
+            f"{sk['speed_ratio_per_iteration']:.2f}x per iteration"
+        )
     print("  expected errors and times for config (max error / median time over cases, per level and mesh):")
     for kind in sorted({r["scene"] for r in fid}):
         rows = [r for r in fid if r["scene"] == kind]
@@ -642,8 +787,10 @@ def main(argv=None):
             for lv in LEVELS:
                 sel = [r for r in rows if r["fidelity"] == lv and r["resolution"] == res]
                 if sel:
-                    print(f"    {kind} {res} expected_error_{lv}_m: {max(r['hausdorff_m'] for r in sel):.4g}"
-                          f"  expected_time_{lv}_s: {np.median([r['time_s'] for r in sel]):.3g}")
+                    print(
+                        f"    {kind} {res} expected_error_{lv}_m: {max(r['hausdorff_m'] for r in sel):.4g}"
+                        f"  expected_time_{lv}_s: {np.median([r['time_s'] for r in sel]):.3g}"
+                    )
         t = [r["time_s"] for r in rows if r["fidelity"] == "reference"]
         if t:
             print(f"    {kind} expected_time_reference_s: {np.median(t):.3g}")

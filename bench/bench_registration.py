@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from mannequin.hardware.scanner import ScannerConfig, random_pose, simulate_scan
+from mannequin.plotting import pyplot, save
 from mannequin.registration import (
     evaluate,
     plain_icp,
@@ -42,7 +43,6 @@ from mannequin.registration import (
     transform_points,
 )
 from mannequin.registration.synthetic import shoulder_like_mesh
-from mannequin.plotting import pyplot, save
 
 METHODS = ("plain_icp", "plain_icp_centred", "ours")
 SIZES = (10_000, 50_000, 100_000, 200_000, 500_000, 1_000_000)
@@ -167,8 +167,12 @@ def _plot(path, size_rows, succ_rows):
 
     fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(15, 4.2))
     sizes = sorted({r["points"] for r in size_rows})
-    for key, label in (("cold_s", "evaluate, target prepared in the call"), ("warm_s", "evaluate, prepared target"),
-                       ("register_s", "registration only"), ("metrics_s", "metrics only")):
+    for key, label in (
+        ("cold_s", "evaluate, target prepared in the call"),
+        ("warm_s", "evaluate, prepared target"),
+        ("register_s", "registration only"),
+        ("metrics_s", "metrics only"),
+    ):
         med = [np.median([r[key] for r in size_rows if r["points"] == n]) for n in sizes]
         ax1.plot(sizes, med, "o-", label=label)
     ax1.axhline(1.0, color="k", ls="--", lw=0.8, label="goal 1 s")
@@ -227,16 +231,24 @@ def main(argv=None) -> int:
 
     print(f"success over {args.trials} random poses (200k points, full and 50% partial):")
     bases = [
-        _thin(simulate_scan(v, f, ScannerConfig(spacing_m=0.00085, seed=100 + k), random_pose_on=False).points,
-              200_000, rng)
+        _thin(
+            simulate_scan(v, f, ScannerConfig(spacing_m=0.00085, seed=100 + k), random_pose_on=False).points,
+            200_000,
+            rng,
+        )
         for k in range(5)
     ]
     succ_rows = success_trials(v, f, bases, args.trials, 200_000, rng)
     _write_csv(out / "registration_success.csv", succ_rows, note)
     _plot(out / "registration.png", size_rows, succ_rows)
 
-    ev = evaluate(transform_points(random_pose(rng, 0.5), bases[0]), v * 1.01, f, region,
-                  heatmap_path=str(out / "registration_heatmap.png"))
+    ev = evaluate(
+        transform_points(random_pose(rng, 0.5), bases[0]),
+        v * 1.01,
+        f,
+        region,
+        heatmap_path=str(out / "registration_heatmap.png"),
+    )
     print(f"heat map (target scaled 1 %): p95 {ev.metrics.scan_to_target.p95_m * 1e3:.2f} mm -> {ev.heatmap_path}")
 
     print("\nsummary")

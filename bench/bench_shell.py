@@ -85,10 +85,21 @@ def validation(out):
             if budget is None:
                 state, q0 = rep.state, q
             force = s.reaction_n(rep.state, np.zeros(0))[2]
-            rows.append({"model": model, "mesh": f"h{h * 1e3:g}mm", "dofs": len(s.free), "d_mm": d,
-                         "force_n": round(float(force), 5), "time_s": round(dt, 3)})
-            print(f"  {model:10s} h={h * 1e3:5.2f} mm d={d:4.1f} mm F={force:8.3f} N "
-                  f"{dt:6.2f} s {'ok' if rep.converged else 'NOT converged'}", flush=True)
+            rows.append(
+                {
+                    "model": model,
+                    "mesh": f"h{h * 1e3:g}mm",
+                    "dofs": len(s.free),
+                    "d_mm": d,
+                    "force_n": round(float(force), 5),
+                    "time_s": round(dt, 3),
+                }
+            )
+            print(
+                f"  {model:10s} h={h * 1e3:5.2f} mm d={d:4.1f} mm F={force:8.3f} N "
+                f"{dt:6.2f} s {'ok' if rep.converged else 'NOT converged'}",
+                flush=True,
+            )
             if d == D_MM[-1] and budget is None:
                 profiles[(model, h)] = _profile(sc, rep.x)
 
@@ -99,46 +110,67 @@ def validation(out):
         run("shell", h, 1e-9)
     rows += [{**r, "model": "shell"} for r in rows if r["model"] == "reference"]
     ind = json.loads(INDEPENDENT.read_text()) if INDEPENDENT.exists() else None
-    if ind and "profile" in ind:     # the skin mid-surface at 20 mm, at undeformed x
+    if ind and "profile" in ind:  # the skin mid-surface at 20 mm, at undeformed x
         # as a height above the rest mid-surface (z = skin_thickness / 2 there, 0 on the shell)
         z0 = 0.5 * ind["scene"]["skin_thickness_mm"]
         ind["profile_x_mm"] = ind["profile"]["x_mm"]
         ind["profile_z_mm"] = [z - z0 for z in ind["profile"]["z_mm"]]
     if ind:
         for d, f in zip(ind["d_mm"], ind["force_n"]):
-            rows.append({"model": "independent", "mesh": ind.get("mesh", "finest"), "dofs": ind.get("dofs", ""),
-                         "d_mm": float(d), "force_n": float(f), "time_s": ""})
+            rows.append(
+                {
+                    "model": "independent",
+                    "mesh": ind.get("mesh", "finest"),
+                    "dofs": ind.get("dofs", ""),
+                    "d_mm": float(d),
+                    "force_n": float(f),
+                    "time_s": "",
+                }
+            )
     _write_csv(out / "physics_validation_square.csv", rows)
     prof_rows = []
     for (model, h), (xs, z) in profiles.items():
-        prof_rows += [{"model": model, "mesh": f"h{h * 1e3:g}mm", "x_mm": round(1e3 * a, 3), "z_mm": round(1e3 * b, 4)}
-                      for a, b in zip(xs, z)]
+        prof_rows += [
+            {"model": model, "mesh": f"h{h * 1e3:g}mm", "x_mm": round(1e3 * a, 3), "z_mm": round(1e3 * b, 4)}
+            for a, b in zip(xs, z)
+        ]
     if ind and "profile_x_mm" in ind:
-        prof_rows += [{"model": "independent", "mesh": "finest", "x_mm": a, "z_mm": b}
-                      for a, b in zip(ind["profile_x_mm"], ind["profile_z_mm"])]
+        prof_rows += [
+            {"model": "independent", "mesh": "finest", "x_mm": a, "z_mm": b}
+            for a, b in zip(ind["profile_x_mm"], ind["profile_z_mm"])
+        ]
     _write_csv(out / "physics_validation_profile.csv", prof_rows)
     goals = []
     if ind:
         ref = dict(zip(map(float, ind["d_mm"]), map(float, ind["force_n"])))
         for model, lim in (("coupled", 0.03), ("reference", 0.01)):
             errs = [abs(r["force_n"] / ref[r["d_mm"]] - 1) for r in rows if r["model"] == model and r["d_mm"] >= 10]
-            goals.append(f"GOAL {model} within {lim:.0%} of independent at d >= 10 mm: max {max(errs):.2%} "
-                         f"-> {'met' if max(errs) <= lim else 'NOT met'}")
+            goals.append(
+                f"GOAL {model} within {lim:.0%} of independent at d >= 10 mm: max {max(errs):.2%} "
+                f"-> {'met' if max(errs) <= lim else 'NOT met'}"
+            )
         if "profile_x_mm" in ind:
             xi, zi = np.asarray(ind["profile_x_mm"]), np.asarray(ind["profile_z_mm"])
             for (model, _h), (xs, z) in profiles.items():
                 if model in ("coupled", "reference"):
                     dz = np.nanmax(np.abs(np.interp(xs * 1e3, xi, zi) - z * 1e3))
-                    goals.append(f"GOAL {model} centreline profile at 20 mm within 0.3 mm: {dz:.3f} mm "
-                                 f"-> {'met' if dz <= 0.3 else 'NOT met'}")
+                    goals.append(
+                        f"GOAL {model} centreline profile at 20 mm within 0.3 mm: {dz:.3f} mm "
+                        f"-> {'met' if dz <= 0.3 else 'NOT met'}"
+                    )
     if ind and ind.get("held_variants"):
         goals += _held_region(out, rows, ind)
     fig, ax = pyplot().subplots(1, 2, figsize=(11, 4.2))
     for model in dict.fromkeys(r["model"] for r in rows):
         for mesh in dict.fromkeys(r["mesh"] for r in rows if r["model"] == model):
             sel = [r for r in rows if r["model"] == model and r["mesh"] == mesh]
-            ax[0].plot([r["d_mm"] for r in sel], [r["force_n"] for r in sel], "o-" if model != "shell" else ".--",
-                       label=f"{model} {mesh}", lw=2 if model == "independent" else 1)
+            ax[0].plot(
+                [r["d_mm"] for r in sel],
+                [r["force_n"] for r in sel],
+                "o-" if model != "shell" else ".--",
+                label=f"{model} {mesh}",
+                lw=2 if model == "independent" else 1,
+            )
     ax[0].set(xlabel="lift d [mm]", ylabel="reaction force [N]", title="square sample: force against lift")
     ax[0].legend(fontsize=7)
     for (model, h), (xs, z) in profiles.items():
@@ -164,16 +196,23 @@ def _held_region(out, rows, ind):
     held_rows, notes = [], []
     for held, v in [("patch_face", ind), *sorted(ind["held_variants"].items())]:
         for d, f in zip(map(float, v["d_mm"]), map(float, v["force_n"])):
-            held_rows.append({"held": held, "d_mm": d, "force_n": round(f, 5),
-                              "ratio_to_scene": round(f / scene[d], 4),
-                              "coupled_over_held": round(shell["coupled"][d] / f, 4) if d in shell["coupled"] else "",
-                              "reference_over_held": round(shell["reference"][d] / f, 4)
-                              if d in shell["reference"] else ""})
+            held_rows.append(
+                {
+                    "held": held,
+                    "d_mm": d,
+                    "force_n": round(f, 5),
+                    "ratio_to_scene": round(f / scene[d], 4),
+                    "coupled_over_held": round(shell["coupled"][d] / f, 4) if d in shell["coupled"] else "",
+                    "reference_over_held": round(shell["reference"][d] / f, 4) if d in shell["reference"] else "",
+                }
+            )
     _write_csv(out / "physics_validation_held.csv", held_rows)
     for r in held_rows:
         if r["held"] == "skin_disc" and r["d_mm"] >= 10:
-            notes.append(f"held skin disc, d = {r['d_mm']:g} mm: solid {r['ratio_to_scene']:.3f} x the scene's; "
-                         f"shell coupled {r['coupled_over_held']} x, reference {r['reference_over_held']} x that solid")
+            notes.append(
+                f"held skin disc, d = {r['d_mm']:g} mm: solid {r['ratio_to_scene']:.3f} x the scene's; "
+                f"shell coupled {r['coupled_over_held']} x, reference {r['reference_over_held']} x that solid"
+            )
     return notes
 
 
@@ -194,14 +233,20 @@ def fig5d(out, h=0.0025, d_mm=20.0):
     names = list(shapes)
     rows = []
     for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            rows.append({"case_a": a, "case_b": b, "max_difference_mm":
-                         round(1e3 * float(np.linalg.norm(shapes[a] - shapes[b], axis=1).max()), 3)})
+        for b in names[i + 1 :]:
+            rows.append(
+                {
+                    "case_a": a,
+                    "case_b": b,
+                    "max_difference_mm": round(1e3 * float(np.linalg.norm(shapes[a] - shapes[b], axis=1).max()), 3),
+                }
+            )
     turned = LinearNDInterpolator(rest, shapes["bar y jammed"][:, 2])(rest[:, ::-1])
     ok = np.isfinite(turned)
     mirror = float(np.abs(turned[ok] - shapes["bar x jammed"][ok, 2]).max())
-    rows.append({"case_a": "bar x jammed", "case_b": "bar y jammed turned 90 deg", "max_difference_mm":
-                 round(1e3 * mirror, 3)})
+    rows.append(
+        {"case_a": "bar x jammed", "case_b": "bar y jammed turned 90 deg", "max_difference_mm": round(1e3 * mirror, 3)}
+    )
     _write_csv(out / "physics_fig5d.csv", rows)
     fig, ax = pyplot().subplots(1, 3, figsize=(13, 4))
     for a, name in zip(ax, names):
@@ -217,8 +262,7 @@ def _skin_cases(robot, n_random=2):
     20 mm (vented), and seeded random commands with alternate bars fully jammed."""
     rest = np.asarray(robot.rest_positions, float)
     lo, hi = np.asarray(robot.lower_limits, float), np.asarray(robot.upper_limits, float)
-    cases = [("skin_push", np.clip(rest + np.r_[np.full(27, 0.005), 0.02, 0.02], lo, hi),
-              np.zeros(len(robot.bars)))]
+    cases = [("skin_push", np.clip(rest + np.r_[np.full(27, 0.005), 0.02, 0.02], lo, hi), np.zeros(len(robot.bars)))]
     for seed in range(1, n_random + 1):
         rng = np.random.default_rng(seed)
         q = np.clip(np.r_[rng.uniform(0, 0.02, 27), rng.uniform(0, 0.04, 2)], lo, hi)
@@ -251,43 +295,70 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=2):
             rep = s.solve(dq, pr)
             dt = time.perf_counter() - t
             results[(mesh, name)] = (sc, rep.x[: sc.n_surface], dt, rep)
-            for level, x, tt in (("laplacian", lap, t_lap), ("fem_pass", rep5.x[: sc.n_surface], t5),
-                                 ("coupled", rep.x[: sc.n_surface], dt)):
-                level_rows.append({"command": name, "mesh": mesh, "level": level, "x": x, "time_s": tt,
-                                   "scene": sc})
+            for level, x, tt in (
+                ("laplacian", lap, t_lap),
+                ("fem_pass", rep5.x[: sc.n_surface], t5),
+                ("coupled", rep.x[: sc.n_surface], dt),
+            ):
+                level_rows.append({"command": name, "mesh": mesh, "level": level, "x": x, "time_s": tt, "scene": sc})
             print(f"  {mesh:8s} {name:14s} {sc.dofs:6d} dofs: {rep.reason} ({dt:.1f} s)", flush=True)
     finest = meshes[-1]
     rows = []
     for (mesh, name), (sc, x, dt, rep) in results.items():
         scf, xf, _, _ = results[(finest, name)]
         hd = surface_hausdorff_m(x, sc.faces, xf, scf.faces)
-        rows.append({"command": name, "mesh": mesh, "hausdorff_to_finest_mm": round(1e3 * hd, 3),
-                     "vertices": sc.n_surface, "dofs": sc.dofs, "time_s": round(dt, 2),
-                     "newton_iterations": rep.iterations, "converged": rep.converged})
+        rows.append(
+            {
+                "command": name,
+                "mesh": mesh,
+                "hausdorff_to_finest_mm": round(1e3 * hd, 3),
+                "vertices": sc.n_surface,
+                "dofs": sc.dofs,
+                "time_s": round(dt, 2),
+                "newton_iterations": rep.iterations,
+                "converged": rep.converged,
+            }
+        )
     _write_csv(out / "physics_refinement_skin.csv", rows)
     lv = []
     for r in level_rows:
         scf, xf, _, _ = results[(finest, r["command"])]
         hd = surface_hausdorff_m(r["x"], r["scene"].faces, xf, scf.faces)
-        lv.append({"command": r["command"], "mesh": r["mesh"], "level": r["level"],
-                   "hausdorff_to_finest_mm": round(1e3 * hd, 3), "time_s": round(r["time_s"], 3)})
+        lv.append(
+            {
+                "command": r["command"],
+                "mesh": r["mesh"],
+                "level": r["level"],
+                "hausdorff_to_finest_mm": round(1e3 * hd, 3),
+                "time_s": round(r["time_s"], 3),
+            }
+        )
     _write_csv(out / "physics_levels_skin.csv", lv)
     fig, ax = pyplot().subplots(figsize=(6.5, 4.5))
     for level, marker in (("laplacian", "s"), ("fem_pass", "^"), ("coupled", "o")):
         for mesh in meshes:
             sel = [r for r in lv if r["level"] == level and r["mesh"] == mesh]
-            ax.scatter([r["time_s"] for r in sel], [r["hausdorff_to_finest_mm"] for r in sel], marker=marker,
-                       label=f"{level} {mesh}")
-    ax.set(xscale="log", xlabel="time per prediction [s]", ylabel=f"Hausdorff to converged {finest} [mm]",
-           title="shoulder skin: error against time")
+            ax.scatter(
+                [r["time_s"] for r in sel],
+                [r["hausdorff_to_finest_mm"] for r in sel],
+                marker=marker,
+                label=f"{level} {mesh}",
+            )
+    ax.set(
+        xscale="log",
+        xlabel="time per prediction [s]",
+        ylabel=f"Hausdorff to converged {finest} [mm]",
+        title="shoulder skin: error against time",
+    )
     ax.legend(fontsize=7)
     save(fig, out / "physics_refinement_skin.png")
     goals = []
     if len(meshes) >= 3:
         for mesh, lim in ((meshes[0], 2.0), (meshes[1], 1.0)):
             worst = max(r["hausdorff_to_finest_mm"] for r in rows if r["mesh"] == mesh)
-            goals.append(f"GOAL {mesh} within {lim} mm of {finest}: max {worst:.2f} mm -> "
-                         f"{'met' if worst <= lim else 'NOT met'}")
+            goals.append(
+                f"GOAL {mesh} within {lim} mm of {finest}: max {worst:.2f} mm -> {'met' if worst <= lim else 'NOT met'}"
+            )
     return goals
 
 

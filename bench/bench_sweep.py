@@ -10,6 +10,7 @@ average before and after. Prints the wall-time ratio serial / parallel and how f
 modes' measurements are; writes results/bench/sweep.csv and sweep.png. On a machine busy with
 other work the ratio measures the share of the cores this run got: ``cores_used`` says so.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -60,10 +61,19 @@ def _row(mode: str, workers: int, cov, wall: float, cpu: float, load_before: flo
     """One CSV row (times in s; cores_used = CPU time / wall time)."""
     t = cov.body_time_s[np.isfinite(cov.body_time_s)]
     n = len(cov.sexes)
-    return {"mode": mode, "workers": workers, "bodies": n, "failed": cov.failed, "wall_s": round(wall, 3),
-            "s_per_body": round(wall / n, 4), "median_body_task_s": round(float(np.median(t)), 4),
-            "cpu_s": round(cpu, 2), "cores_used": round(cpu / wall, 3), "load_1min_before": round(load_before, 2),
-            "load_1min_after": round(os.getloadavg()[0], 2)}
+    return {
+        "mode": mode,
+        "workers": workers,
+        "bodies": n,
+        "failed": cov.failed,
+        "wall_s": round(wall, 3),
+        "s_per_body": round(wall / n, 4),
+        "median_body_task_s": round(float(np.median(t)), 4),
+        "cpu_s": round(cpu, 2),
+        "cores_used": round(cpu / wall, 3),
+        "load_1min_before": round(load_before, 2),
+        "load_1min_after": round(os.getloadavg()[0], 2),
+    }
 
 
 def _plot(path: Path, rows: list[dict]) -> None:
@@ -75,8 +85,13 @@ def _plot(path: Path, rows: list[dict]) -> None:
     ideal = rows[0]["wall_s"] / rows[-1]["workers"]
     ax.axhline(ideal, color="k", ls="--", lw=1, label=f"serial / {rows[-1]['workers']} (perfect scaling)")
     for i, r in enumerate(rows):
-        ax.annotate(f"{r['wall_s']:.0f} s, {r['cores_used']:.2f} cores used", (i, r["wall_s"]), ha="center",
-                    va="bottom", fontsize=8)
+        ax.annotate(
+            f"{r['wall_s']:.0f} s, {r['cores_used']:.2f} cores used",
+            (i, r["wall_s"]),
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
     ax.set_ylabel("wall time [s]")
     ax.set_title(f"coverage of {rows[0]['bodies']} bodies: serial vs LocalCluster")
     ax.legend(fontsize=8)
@@ -97,16 +112,18 @@ def main(argv=None) -> int:
     population = sample_population(args.bodies, seed=args.seed)
     rows, covs = [], []
     for mode, workers in (("serial", 1), ("local cluster", args.workers)):
-        print(f"=== sweep: {args.bodies} bodies, {mode} ({workers} worker{'s' if workers > 1 else ''}) ===",
-              flush=True)
+        print(f"=== sweep: {args.bodies} bodies, {mode} ({workers} worker{'s' if workers > 1 else ''}) ===", flush=True)
         load = os.getloadavg()[0]
         cov, wall, cpu = _timed_coverage(population, workers)
         covs.append(cov)
         rows.append(_row(mode, workers, cov, wall, cpu, load))
         r = rows[-1]
-        print(f"{mode}: {wall:.1f} s wall, {r['s_per_body']:.3f} s a body, median task {r['median_body_task_s']:.3f} s,"
-              f" {r['cores_used']:.2f} cores used, load {r['load_1min_before']:.1f} -> {r['load_1min_after']:.1f},"
-              f" {cov.failed} failed", flush=True)
+        print(
+            f"{mode}: {wall:.1f} s wall, {r['s_per_body']:.3f} s a body, median task {r['median_body_task_s']:.3f} s,"
+            f" {r['cores_used']:.2f} cores used, load {r['load_1min_before']:.1f} -> {r['load_1min_after']:.1f},"
+            f" {cov.failed} failed",
+            flush=True,
+        )
     with open(out / "sweep.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
@@ -114,9 +131,11 @@ def main(argv=None) -> int:
     _plot(out / "sweep.png", rows)
     ratio = rows[0]["wall_s"] / rows[1]["wall_s"]
     diff = _max_relative_difference(*covs)
-    print(f"\nserial {rows[0]['wall_s']:.1f} s, {args.workers} workers {rows[1]['wall_s']:.1f} s: "
-          f"wall-time ratio {ratio:.2f} (perfect: {args.workers}, on {os.cpu_count()} cores); measurements "
-          f"{'bit for bit the same' if diff == 0 else f'the same to {diff:.1e} (relative)'}")
+    print(
+        f"\nserial {rows[0]['wall_s']:.1f} s, {args.workers} workers {rows[1]['wall_s']:.1f} s: "
+        f"wall-time ratio {ratio:.2f} (perfect: {args.workers}, on {os.cpu_count()} cores); measurements "
+        f"{'bit for bit the same' if diff == 0 else f'the same to {diff:.1e} (relative)'}"
+    )
     print(f"outputs in {out}/")
     return 0 if diff < 1e-12 else 1  # BLAS threads differ: the workers' are single-threaded
 

@@ -49,6 +49,7 @@ other bench code reads with :func:`load_reference` instead of solving again. Eac
 level is kept in results/bench/physics_square_independent_runs/ and reused (``--fresh``
 solves again).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -63,12 +64,12 @@ from pathlib import Path
 import numpy as np
 
 # ---- scene -------------------------------------------------------------------------------
-HALF = 50.0           # half side of the skin square [mm]
-RADIUS = 35.0         # patch radius [mm]
-T_SKIN = 1.0          # skin thickness [mm], z in [0, T_SKIN]
-T_PATCH = 1.5         # patch thickness [mm], z in [-T_PATCH, 0]
-MU_SKIN = 0.23        # [MPa]
-MU_PATCH = 0.41       # [MPa]
+HALF = 50.0  # half side of the skin square [mm]
+RADIUS = 35.0  # patch radius [mm]
+T_SKIN = 1.0  # skin thickness [mm], z in [0, T_SKIN]
+T_PATCH = 1.5  # patch thickness [mm], z in [-T_PATCH, 0]
+MU_SKIN = 0.23  # [MPa]
+MU_PATCH = 0.41  # [MPa]
 NU = 0.45
 D_MM = (5.0, 10.0, 15.0, 20.0)
 #: undeformed x [mm] of the skin mid-surface profile along y = 0
@@ -95,6 +96,7 @@ class Level:
     geometric ratio of neighbouring radial cells toward r = 35 and toward the clamp,
     ``nz_skin`` / ``nz_patch`` cells through each layer, ``order`` the polynomial degree.
     """
+
     name: str
     nt: int
     n_in: int
@@ -106,8 +108,10 @@ class Level:
 
     @property
     def mesh(self) -> str:
-        return (f"ogrid nt{self.nt} r{self.n_in}+{self.n_out} g{self.growth:g} "
-                f"z{self.nz_patch}+{self.nz_skin} hex p{self.order}")
+        return (
+            f"ogrid nt{self.nt} r{self.n_in}+{self.n_out} g{self.growth:g} "
+            f"z{self.nz_patch}+{self.nz_skin} hex p{self.order}"
+        )
 
 
 LEVELS = (
@@ -120,7 +124,7 @@ LEVELS = (
 # the finer levels use 4)
 CHECKS = (Level("N4", nt=4, n_in=4, n_out=6, nz_skin=1, nz_patch=1, order=3, growth=1.6),)
 
-CORE = 0.5 * RADIUS   # half side of the O-grid's core square [mm]
+CORE = 0.5 * RADIUS  # half side of the O-grid's core square [mm]
 
 
 def graded(a: float, b: float, n: int, g: float, fine_at: str) -> np.ndarray:
@@ -128,7 +132,7 @@ def graded(a: float, b: float, n: int, g: float, fine_at: str) -> np.ndarray:
     ('a', 'b' or 'both' ends); g = 1 gives a uniform grid."""
     i = np.arange(n, dtype=float)
     if fine_at == "a":
-        w = g ** i
+        w = g**i
     elif fine_at == "b":
         w = g ** (n - 1 - i)
     else:
@@ -148,8 +152,12 @@ def ogrid_quarter(level: Level):
     so the second-order nodes land on the curved grid lines (the circle among them).
     """
     t = np.tan(np.pi / 4 * np.arange(level.nt + 1) / level.nt)
-    s = np.concatenate([graded(CORE, RADIUS, level.n_in, level.growth, "b"),
-                        graded(RADIUS, HALF, level.n_out, level.growth, "both")[1:]])
+    s = np.concatenate(
+        [
+            graded(CORE, RADIUS, level.n_in, level.growth, "b"),
+            graded(RADIUS, HALF, level.n_out, level.growth, "both")[1:],
+        ]
+    )
     index: dict[tuple[float, float], int] = {}
     pts: list[tuple[float, float]] = []
 
@@ -169,11 +177,23 @@ def ogrid_quarter(level: Level):
     for k in range(len(s) - 1):
         patch = s[k + 1] <= RADIUS + 1e-9
         for j in range(level.nt):
-            quads.append([pid(s[k], s[k] * t[j]), pid(s[k + 1], s[k + 1] * t[j]),
-                          pid(s[k + 1], s[k + 1] * t[j + 1]), pid(s[k], s[k] * t[j + 1])])
+            quads.append(
+                [
+                    pid(s[k], s[k] * t[j]),
+                    pid(s[k + 1], s[k + 1] * t[j]),
+                    pid(s[k + 1], s[k + 1] * t[j + 1]),
+                    pid(s[k], s[k] * t[j + 1]),
+                ]
+            )
             inside.append(patch)
-            quads.append([pid(s[k] * t[j], s[k]), pid(s[k] * t[j + 1], s[k]),
-                          pid(s[k + 1] * t[j + 1], s[k + 1]), pid(s[k + 1] * t[j], s[k + 1])])
+            quads.append(
+                [
+                    pid(s[k] * t[j], s[k]),
+                    pid(s[k] * t[j + 1], s[k]),
+                    pid(s[k + 1] * t[j + 1], s[k + 1]),
+                    pid(s[k + 1] * t[j], s[k + 1]),
+                ]
+            )
             inside.append(patch)
     return np.array(pts), np.array(quads), np.array(inside), s
 
@@ -194,8 +214,9 @@ def hex_mesh(level: Level, held: str = HELD[0]):
         raise ValueError(f"held must be one of {HELD}, got {held!r}")
     p2, quads, inside, _ = ogrid_quarter(level)
     nz_patch = level.nz_patch if held == "patch_face" else 0
-    zs = list(-T_PATCH + T_PATCH * np.arange(nz_patch) / max(nz_patch, 1)) + \
-        list(T_SKIN * np.arange(level.nz_skin + 1) / level.nz_skin)
+    zs = list(-T_PATCH + T_PATCH * np.arange(nz_patch) / max(nz_patch, 1)) + list(
+        T_SKIN * np.arange(level.nz_skin + 1) / level.nz_skin
+    )
     nz = len(zs)
     ids: dict[tuple[int, int], int] = {}
     coords = []
@@ -213,8 +234,18 @@ def hex_mesh(level: Level, held: str = HELD[0]):
         p0, p1, p2_, p3 = (int(v) for v in q)
         for k in range(0 if patch else nz_patch, nz - 1):
             # netgen's order: a bottom quad then the one above it, "up" along logical x
-            hexes.append([pid(p0, k), pid(p0, k + 1), pid(p3, k + 1), pid(p3, k),
-                          pid(p1, k), pid(p1, k + 1), pid(p2_, k + 1), pid(p2_, k)])
+            hexes.append(
+                [
+                    pid(p0, k),
+                    pid(p0, k + 1),
+                    pid(p3, k + 1),
+                    pid(p3, k),
+                    pid(p1, k),
+                    pid(p1, k + 1),
+                    pid(p2_, k + 1),
+                    pid(p2_, k),
+                ]
+            )
             dom.append(2 if k < nz_patch else 1)
     coords = np.array(coords)
     hexes = np.array(hexes)
@@ -250,7 +281,7 @@ def hex_mesh(level: Level, held: str = HELD[0]):
 
 def _lifted(X, held, tol):
     """Whether the boundary face with logical corners X (4, 3) belongs to the held region."""
-    s_inf = np.maximum(X[:, 0], X[:, 1])      # logical L-inf radius: s <= RADIUS is r <= 35
+    s_inf = np.maximum(X[:, 0], X[:, 1])  # logical L-inf radius: s <= RADIUS is r <= 35
     if held == "patch_face":
         return bool(np.all(np.abs(X[:, 2] + T_PATCH) < tol))
     if held == "skin_bottom":
@@ -266,6 +297,7 @@ def _physical_cf():
     core's edge (CORE q) to the circle (RADIUS c); for RADIUS <= s <= HALF from the circle to
     the clamped square (HALF q)."""
     import ngsolve as ngs
+
     x, y = ngs.x, ngs.y
     s = ngs.IfPos(x - y, x, y)
     qx, qy = x / s, y / s
@@ -273,10 +305,16 @@ def _physical_cf():
     cx, cy = qx / nq, qy / nq
     w1 = (s - CORE) / (RADIUS - CORE)
     w2 = (s - RADIUS) / (HALF - RADIUS)
-    px = ngs.IfPos(s - CORE, ngs.IfPos(s - RADIUS, (1 - w2) * RADIUS * cx + w2 * HALF * qx,
-                                       (1 - w1) * CORE * qx + w1 * RADIUS * cx), x)
-    py = ngs.IfPos(s - CORE, ngs.IfPos(s - RADIUS, (1 - w2) * RADIUS * cy + w2 * HALF * qy,
-                                       (1 - w1) * CORE * qy + w1 * RADIUS * cy), y)
+    px = ngs.IfPos(
+        s - CORE,
+        ngs.IfPos(s - RADIUS, (1 - w2) * RADIUS * cx + w2 * HALF * qx, (1 - w1) * CORE * qx + w1 * RADIUS * cx),
+        x,
+    )
+    py = ngs.IfPos(
+        s - CORE,
+        ngs.IfPos(s - RADIUS, (1 - w2) * RADIUS * cy + w2 * HALF * qy, (1 - w1) * CORE * qy + w1 * RADIUS * cy),
+        y,
+    )
     return px, py
 
 
@@ -290,9 +328,9 @@ def ngsolve_mesh(level: Level, held: str = HELD[0]):
     nodes); ``mesh.SetDeformation(geometry)`` makes every integral and gradient physical.
     On the plane y = 0 the map is the identity, so logical points there are physical points.
     Returns ``(mesh, geometry)``."""
+    import ngsolve as ngs
     from netgen.meshing import Element2D, Element3D, FaceDescriptor, MeshPoint, Pnt
     from netgen.meshing import Mesh as NetgenMesh
-    import ngsolve as ngs
 
     coords, hexes, dom, faces = hex_mesh(level, held)
     m = NetgenMesh()
@@ -323,6 +361,7 @@ def neo_hookean_density(grad_u, mu, lam):
     """psi = mu/2 (tr(FᵀF) - 3) - mu ln J + lam/2 (ln J)², F = I + grad u, J = det F, as an
     NGSolve coefficient function [N·mm/mm³ = MPa]."""
     import ngsolve as ngs
+
     F = ngs.Id(3) + grad_u
     J = ngs.Det(F)
     return mu / 2 * (ngs.InnerProduct(F, F) - 3) - mu * ngs.log(J) + lam / 2 * ngs.log(J) ** 2
@@ -351,7 +390,7 @@ class StaticSolver:
         if self.inv is None:
             self.inv = self.a.mat.Inverse(self.free, inverse=self.inverse)
         else:
-            self.inv.Update()   # same sparsity: keeps the ordering, refactors
+            self.inv.Update()  # same sparsity: keeps the ordering, refactors
         self.factorizations += 1
 
     def _solve(self, rhs, out):
@@ -430,20 +469,24 @@ def _profile(mesh, gfu, xs, lift_mm=0.0):
     return np.array(xd), np.array(zd)
 
 
-def solve_level(level: Level, d_mm=D_MM, threads: int = 1, verbose: bool = False,
-                profile_x=PROFILE_X_MM, held: str = HELD[0]) -> dict:
+def solve_level(
+    level: Level, d_mm=D_MM, threads: int = 1, verbose: bool = False, profile_x=PROFILE_X_MM, held: str = HELD[0]
+) -> dict:
     """Solves one level for the lifts ``d_mm`` (ascending, mm) of the ``held`` region,
     continuing from each solution.
 
     Returns dict(level, mesh, dofs, d_mm, force_n (full scene, N), energy_nmm (Pi of the full
-    scene, N·mm), time_s (cumulative wall time after each d, mesh excluded), cpu_s, newton_iterations, factorizations, profile
+    scene, N·mm), time_s (cumulative wall time after each d, mesh excluded), cpu_s, newton_iterations,
+    factorizations, profile
     (x_mm undeformed, x_deformed_mm, z_mm at the last d))."""
     import ngsolve as ngs
+
     ngs.SetNumThreads(threads)
     mesh, geometry = ngsolve_mesh(level, held)
     mesh.SetDeformation(geometry)
-    fes = ngs.VectorH1(mesh, order=level.order, dirichletx="symx|clamp|lift",
-                       dirichlety="symy|clamp|lift", dirichletz="clamp|lift")
+    fes = ngs.VectorH1(
+        mesh, order=level.order, dirichletx="symx|clamp|lift", dirichlety="symy|clamp|lift", dirichletz="clamp|lift"
+    )
     u = fes.TrialFunction()
     mu = mesh.MaterialCF({"skin": MU_SKIN, "patch": MU_PATCH})
     lam = mesh.MaterialCF({"skin": lame_lambda(MU_SKIN), "patch": lame_lambda(MU_PATCH)})
@@ -451,7 +494,7 @@ def solve_level(level: Level, d_mm=D_MM, threads: int = 1, verbose: bool = False
     a += ngs.Variation(neo_hookean_density(ngs.Grad(u), mu, lam).Compile() * ngs.dx)
     gfu = ngs.GridFunction(fes)
     gfu.vec[:] = 0.0
-    lift = ngs.GridFunction(fes)   # e_z on the lifted face's unknowns, 0 elsewhere
+    lift = ngs.GridFunction(fes)  # e_z on the lifted face's unknowns, 0 elsewhere
     lift.Set(ngs.CF((0, 0, 1)), definedon=mesh.Boundaries("lift"))
     solver = StaticSolver(a, gfu)
     t0, c0 = time.perf_counter(), time.process_time()
@@ -482,18 +525,33 @@ def solve_level(level: Level, d_mm=D_MM, threads: int = 1, verbose: bool = False
         energies.append(4.0 * a.Energy(gfu.vec))
         times.append(time.perf_counter() - t0)
         if verbose:
-            print(f"{level.name} {fes.ndof} dofs d={d_target} F={forces[-1]:.5f} N "
-                  f"t={times[-1]:.1f}s", flush=True)
-    mesh.UnsetDeformation()   # point search in logical coordinates (= physical on y = 0)
+            print(f"{level.name} {fes.ndof} dofs d={d_target} F={forces[-1]:.5f} N t={times[-1]:.1f}s", flush=True)
+    mesh.UnsetDeformation()  # point search in logical coordinates (= physical on y = 0)
     xd, zd = _profile(mesh, gfu, profile_x, d_mm[-1])
-    return dict(level=level.name, mesh=level.mesh, held=held, dofs=int(fes.ndof), d_mm=list(map(float, d_mm)),
-                force_n=[float(f) for f in forces], energy_nmm=[float(e) for e in energies], time_s=times, cpu_s=time.process_time() - c0,
-                newton_iterations=solver.iterations, factorizations=solver.factorizations,
-                profile=dict(x_mm=list(map(float, profile_x)), x_deformed_mm=xd.tolist(), z_mm=zd.tolist()))
+    return dict(
+        level=level.name,
+        mesh=level.mesh,
+        held=held,
+        dofs=int(fes.ndof),
+        d_mm=list(map(float, d_mm)),
+        force_n=[float(f) for f in forces],
+        energy_nmm=[float(e) for e in energies],
+        time_s=times,
+        cpu_s=time.process_time() - c0,
+        newton_iterations=solver.iterations,
+        factorizations=solver.factorizations,
+        profile=dict(x_mm=list(map(float, profile_x)), x_deformed_mm=xd.tolist(), z_mm=zd.tolist()),
+    )
 
 
-def solve_square(levels=LEVELS, d_mm=D_MM, threads: int = 1, verbose: bool = False,
-                 run_cache: Path | None = None, held: str = HELD[0]) -> list[dict]:
+def solve_square(
+    levels=LEVELS,
+    d_mm=D_MM,
+    threads: int = 1,
+    verbose: bool = False,
+    run_cache: Path | None = None,
+    held: str = HELD[0],
+) -> list[dict]:
     """Solves every level (coarse to fine) for the lifts ``d_mm``; see :func:`solve_level`.
 
     With ``run_cache`` (a folder) each level's result is stored there as JSON, keyed by its
@@ -522,6 +580,7 @@ def solve_square(levels=LEVELS, d_mm=D_MM, threads: int = 1, verbose: bool = Fal
 # ---- outputs -----------------------------------------------------------------------------
 def library_version() -> str:
     import ngsolve
+
     return f"NGSolve {ngsolve.__version__}"
 
 
@@ -554,22 +613,37 @@ def write_cache(results: list[dict], path: Path = CACHE, notes: str = "") -> dic
     data = dict(
         library=library_version(),
         element=f"NGSolve VectorH1 order {LEVELS_BY_NAME[fine['level']].order} on hexahedra, isoparametric "
-                "O-grid geometry, static condensation of element interiors",
-        scene=dict(half_side_mm=HALF, patch_radius_mm=RADIUS, skin_thickness_mm=T_SKIN,
-                   patch_thickness_mm=T_PATCH, mu_skin_mpa=MU_SKIN, mu_patch_mpa=MU_PATCH, nu=NU,
-                   energy="mu/2 (I1 - 3) - mu ln J + lambda/2 (ln J)^2, lambda = 2 mu nu / (1 - 2 nu)",
-                   load="patch lower face moved rigidly by (0, 0, d); lateral skin faces clamped",
-                   symmetry="quarter model, forces are of the full scene (4 x quarter)"),
-        level=fine["level"], mesh=fine["mesh"], dofs=fine["dofs"],
-        d_mm=fine["d_mm"], force_n=fine["force_n"],
+        "O-grid geometry, static condensation of element interiors",
+        scene=dict(
+            half_side_mm=HALF,
+            patch_radius_mm=RADIUS,
+            skin_thickness_mm=T_SKIN,
+            patch_thickness_mm=T_PATCH,
+            mu_skin_mpa=MU_SKIN,
+            mu_patch_mpa=MU_PATCH,
+            nu=NU,
+            energy="mu/2 (I1 - 3) - mu ln J + lambda/2 (ln J)^2, lambda = 2 mu nu / (1 - 2 nu)",
+            load="patch lower face moved rigidly by (0, 0, d); lateral skin faces clamped",
+            symmetry="quarter model, forces are of the full scene (4 x quarter)",
+        ),
+        level=fine["level"],
+        mesh=fine["mesh"],
+        dofs=fine["dofs"],
+        d_mm=fine["d_mm"],
+        force_n=fine["force_n"],
         rel_change_force_20mm=relative_change(results, 20.0) if len(results) > 1 else None,
         converged_within_0p2pct=len(results) > 1 and relative_change(results, 20.0) < 2e-3,
-        convergence=[{k: r[k] for k in ("level", "mesh", "dofs", "d_mm", "force_n", "time_s", "cpu_s",
-                                        "newton_iterations")} for r in results],
+        convergence=[
+            {k: r[k] for k in ("level", "mesh", "dofs", "d_mm", "force_n", "time_s", "cpu_s", "newton_iterations")}
+            for r in results
+        ],
         notes=notes,
-        profile=dict(description="skin mid-surface along y = 0 at d = %g mm: mean of the deformed "
-                                 "positions of the material points (x, 0, 0) and (x, 0, 1), "
-                                 "x = undeformed position" % fine["d_mm"][-1], **fine["profile"]),
+        profile=dict(
+            description=f"skin mid-surface along y = 0 at d = {fine['d_mm'][-1]:g} mm: mean of the deformed "
+            "positions of the material points (x, 0, 0) and (x, 0, 1), "
+            "x = undeformed position",
+            **fine["profile"],
+        ),
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=1) + "\n")
@@ -581,7 +655,8 @@ def write_held_variant(results: list[dict], path: Path = CACHE) -> dict:
     fine = results[-1]
     data = load_reference(path)
     data.setdefault("held_variants", {})[fine["held"]] = {
-        k: fine[k] for k in ("level", "mesh", "dofs", "d_mm", "force_n", "energy_nmm", "time_s", "profile")}
+        k: fine[k] for k in ("level", "mesh", "dofs", "d_mm", "force_n", "energy_nmm", "time_s", "profile")
+    }
     path.write_text(json.dumps(data, indent=1) + "\n")
     return data
 
@@ -618,21 +693,30 @@ CHOICE_NOTES = (
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.physics_square_independent", description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/bench")
-    ap.add_argument("--levels", default=",".join(lv.name for lv in LEVELS),
-                    help="comma list of level names, coarse to fine (the last one is the reference)")
+    ap.add_argument(
+        "--levels",
+        default=",".join(lv.name for lv in LEVELS),
+        help="comma list of level names, coarse to fine (the last one is the reference)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--write-cache", action="store_true", help=f"also write {CACHE.relative_to(REPO)}")
-    ap.add_argument("--fresh", action="store_true",
-                    help="solve every level again instead of reusing <out>/physics_square_independent_runs/")
-    ap.add_argument("--held", choices=HELD, default=HELD[0],
-                    help="what is lifted rigidly (module docstring); a variant's finest level goes into "
-                         "the cache's held_variants with --write-cache")
+    ap.add_argument(
+        "--fresh",
+        action="store_true",
+        help="solve every level again instead of reusing <out>/physics_square_independent_runs/",
+    )
+    ap.add_argument(
+        "--held",
+        choices=HELD,
+        default=HELD[0],
+        help="what is lifted rigidly (module docstring); a variant's finest level goes into "
+        "the cache's held_variants with --write-cache",
+    )
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     levels = [LEVELS_BY_NAME[n] for n in args.levels.split(",")]
     run_cache = None if args.fresh else Path(args.out) / "physics_square_independent_runs"
-    results = solve_square(levels, threads=args.threads, verbose=args.verbose, run_cache=run_cache,
-                           held=args.held)
+    results = solve_square(levels, threads=args.threads, verbose=args.verbose, run_cache=run_cache, held=args.held)
     if args.held != HELD[0]:
         print(f"held region: {args.held}")
         if args.write_cache:
@@ -644,8 +728,11 @@ def main(argv: list[str] | None = None) -> int:
     write_outputs(results, Path(args.out))
     print("level  dofs     " + "  ".join(f"F({d:g}) [N]" for d in D_MM) + "   time [s]")
     for r in results:
-        print(f"{r['level']:5s} {r['dofs']:8d} " + "  ".join(f"{f:10.4f}" for f in r["force_n"])
-              + f"   {r['time_s'][-1]:8.1f}")
+        print(
+            f"{r['level']:5s} {r['dofs']:8d} "
+            + "  ".join(f"{f:10.4f}" for f in r["force_n"])
+            + f"   {r['time_s'][-1]:8.1f}"
+        )
     if len(results) > 1:
         print(f"relative change of F(20 mm), last two levels: {relative_change(results):.3%}")
     if args.write_cache:

@@ -11,6 +11,7 @@ The lifecycle drivers configure and activate themselves (``autostart: true``, re
 until their devices answer), so no lifecycle manager is needed and mock_hardware may come
 up after them.
 """
+
 import os
 
 from ament_index_python.packages import get_package_share_directory
@@ -34,43 +35,113 @@ def _graph(context, *args, **kwargs):
     mock = IfCondition(LaunchConfiguration("mock"))
     return [
         LogInfo(msg=f"mannequin: parameters from {config_dir}"),
-        Node(package=PACKAGE, executable="mock_hardware", name="mock_hardware", output="screen",
-             parameters=_params(config_dir, "mock_hardware.yaml"), condition=mock),
-        LifecycleNode(package=PACKAGE, executable="actuator_driver", name="actuator_driver",
-                      namespace="", output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-                      parameters=_params(config_dir, "actuator_driver.yaml", autostart=True)),
-        LifecycleNode(package=PACKAGE, executable="stepper_driver", name="stepper_driver",
-                      namespace="", output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-                      parameters=_params(config_dir, "stepper_driver.yaml", autostart=True)),
-        Node(package=PACKAGE, executable="state_publisher", name="state_publisher", output="screen",
-             respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-             parameters=_params(config_dir, "state_publisher.yaml")),
-        LifecycleNode(package=PACKAGE, executable="jamming_controller", name="jamming_controller",
-                      namespace="", output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-                      parameters=_params(config_dir, "jamming_controller.yaml", autostart=True)),
-        Node(package=PACKAGE, executable="deformation_predictor", name="deformation_predictor",
-             output="screen", respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-             parameters=_params(config_dir, "deformation_predictor.yaml")),
-        Node(package=PACKAGE, executable="scan_evaluator", name="scan_evaluator", output="screen",
-             respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-             parameters=_params(config_dir, "scan_evaluator.yaml")),
-        Node(package=PACKAGE, executable="shape_commander", name="shape_commander", output="screen",
-             respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-             parameters=_params(config_dir, "shape_commander.yaml")),
-        Node(package=PACKAGE, executable="trial_recorder", name="trial_recorder", output="screen",
-             respawn=True, respawn_delay=1.0, respawn_max_retries=3,
-             parameters=_params(config_dir, "trial_recorder.yaml")),
+        Node(
+            package=PACKAGE,
+            executable="mock_hardware",
+            name="mock_hardware",
+            output="screen",
+            parameters=_params(config_dir, "mock_hardware.yaml"),
+            condition=mock,
+        ),
+        LifecycleNode(
+            package=PACKAGE,
+            executable="actuator_driver",
+            name="actuator_driver",
+            namespace="",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "actuator_driver.yaml", autostart=True),
+        ),
+        LifecycleNode(
+            package=PACKAGE,
+            executable="stepper_driver",
+            name="stepper_driver",
+            namespace="",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "stepper_driver.yaml", autostart=True),
+        ),
+        Node(
+            package=PACKAGE,
+            executable="state_publisher",
+            name="state_publisher",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "state_publisher.yaml"),
+        ),
+        LifecycleNode(
+            package=PACKAGE,
+            executable="jamming_controller",
+            name="jamming_controller",
+            namespace="",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "jamming_controller.yaml", autostart=True),
+        ),
+        Node(
+            package=PACKAGE,
+            executable="deformation_predictor",
+            name="deformation_predictor",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "deformation_predictor.yaml"),
+        ),
+        Node(
+            package=PACKAGE,
+            executable="scan_evaluator",
+            name="scan_evaluator",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "scan_evaluator.yaml"),
+        ),
+        Node(
+            package=PACKAGE,
+            executable="shape_commander",
+            name="shape_commander",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "shape_commander.yaml"),
+        ),
+        Node(
+            package=PACKAGE,
+            executable="trial_recorder",
+            name="trial_recorder",
+            output="screen",
+            respawn=True,
+            respawn_delay=1.0,
+            respawn_max_retries=3,
+            parameters=_params(config_dir, "trial_recorder.yaml"),
+        ),
     ]
 
 
 def generate_launch_description():
-    return LaunchDescription([
-        DeclareLaunchArgument("mock", default_value="false",
-                              description="also start mock_hardware (emulated boards and scanner)"),
-        DeclareLaunchArgument("config",
-                              default_value=os.path.join(get_package_share_directory(PACKAGE), "config"),
-                              description="directory of the node parameter files"),
-        # Nodes that read config files themselves (robot.yaml, hardware.yaml) read the same dir.
-        SetEnvironmentVariable("MANNEQUIN_CONFIG_DIR", LaunchConfiguration("config")),
-        OpaqueFunction(function=_graph),
-    ])
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument(
+                "mock", default_value="false", description="also start mock_hardware (emulated boards and scanner)"
+            ),
+            DeclareLaunchArgument(
+                "config",
+                default_value=os.path.join(get_package_share_directory(PACKAGE), "config"),
+                description="directory of the node parameter files",
+            ),
+            # Nodes that read config files themselves (robot.yaml, hardware.yaml) read the same dir.
+            SetEnvironmentVariable("MANNEQUIN_CONFIG_DIR", LaunchConfiguration("config")),
+            OpaqueFunction(function=_graph),
+        ]
+    )

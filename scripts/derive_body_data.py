@@ -28,6 +28,7 @@ What is derived (written to ``src/mannequin/data/upper_body.npz``):
 
 Run: ``python scripts/derive_body_data.py [--anny-root DIR] [--out FILE]``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -77,13 +78,13 @@ SLOPE_SOFTNESS_M = 0.01
 SLOPE_FADE_M = 0.08
 
 # Region cut, on the base mesh in REP 103 metres (chosen by inspection of HM08):
-Z_BOTTOM_M = 0.30        # torso cut, ~8 cm below the bust points (z ~ 0.38)
+Z_BOTTOM_M = 0.30  # torso cut, ~8 cm below the bust points (z ~ 0.38)
 # neck cut: tilted plane z = Z_NECK_TOP_M + NECK_CUT_TILT * (NECK_FRONT_X_M - x), just under the
 # jaw in front (chin underside ~0.616) and ~4 cm higher at the nape (hairline ~0.66)
 Z_NECK_TOP_M = 0.615
 NECK_FRONT_X_M = 0.07
 NECK_CUT_TILT = 0.32
-ARM_CUT_FROM_SHOULDER_M = 0.19   # along shoulder->elbow joint axis (upper arm ~0.23 m)
+ARM_CUT_FROM_SHOULDER_M = 0.19  # along shoulder->elbow joint axis (upper arm ~0.23 m)
 ARM_BONES = ("upperarm01", "upperarm02", "lowerarm01", "lowerarm02", "wrist")
 EXCLUDED_BONES_PREFIX = ("head", "jaw", "lowerarm", "wrist", "finger", "metacarpal")
 
@@ -181,7 +182,12 @@ def select_region(verts_m, body_faces, dominant_bone, bone_names, groups_meta):
     in_body[np.unique(body_faces)] = True
     bone = np.asarray(bone_names)[dominant_bone]
     excluded = np.array([b.startswith(EXCLUDED_BONES_PREFIX) for b in bone])
-    mask = in_body & ~excluded & (verts_m[:, 2] >= Z_BOTTOM_M) & (verts_m[:, 2] <= Z_NECK_TOP_M + NECK_CUT_TILT * (NECK_FRONT_X_M - verts_m[:, 0]))
+    mask = (
+        in_body
+        & ~excluded
+        & (verts_m[:, 2] >= Z_BOTTOM_M)
+        & (verts_m[:, 2] <= Z_NECK_TOP_M + NECK_CUT_TILT * (NECK_FRONT_X_M - verts_m[:, 0]))
+    )
     for side in ("l", "r"):
         shoulder = group_centre(groups_meta, f"joint-{side}-shoulder", verts_m)
         elbow = group_centre(groups_meta, f"joint-{side}-elbow", verts_m)
@@ -209,8 +215,10 @@ def shoulder_slope_target(verts_m, mask, dominant, bone_names, groups_meta) -> n
     below the armpits stay put); arm vertices (upper-arm bones) take it fully.
     """
     bone = np.asarray(bone_names)[dominant]
-    sh = 0.5 * (group_centre(groups_meta, "joint-l-shoulder", verts_m)
-                + group_centre(groups_meta, "joint-r-shoulder", verts_m) * np.array([1, -1, 1]))
+    sh = 0.5 * (
+        group_centre(groups_meta, "joint-l-shoulder", verts_m)
+        + group_centre(groups_meta, "joint-r-shoulder", verts_m) * np.array([1, -1, 1])
+    )
     neck = group_centre(groups_meta, "joint-neck", verts_m)
     ay = np.abs(verts_m[:, 1] - neck[1])
     w_s = SLOPE_SOFTNESS_M
@@ -323,9 +331,11 @@ def main(argv=None) -> int:
     data = derive(args.anny_root or default_anny_root())
     args.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **data)
-    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB): "
-          f"{len(data['vertices_m'])} vertices, {len(data['faces'])} triangles, "
-          f"{len(data['macro_labels'])} macro + {2 * len(data['local_names'])} local targets")
+    print(
+        f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB): "
+        f"{len(data['vertices_m'])} vertices, {len(data['faces'])} triangles, "
+        f"{len(data['macro_labels'])} macro + {2 * len(data['local_names'])} local targets"
+    )
     return 0
 
 

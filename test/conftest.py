@@ -7,6 +7,7 @@ contexts and every subprocess it starts inherit it). A domain per test keeps an 
 test's participants, and their discovery entries that outlive them by the lease time,
 out of the next test's graph.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -16,8 +17,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import pytest
 
@@ -169,9 +170,7 @@ class NodeProcess:
 
     def check_alive(self) -> None:
         if not self.alive():
-            pytest.fail(
-                f"node {self.name} exited with code {self.proc.returncode}; its log:\n{self.log()}"
-            )
+            pytest.fail(f"node {self.name} exited with code {self.proc.returncode}; its log:\n{self.log()}")
 
     def stop(self, timeout_s: float = 10.0) -> int:
         """SIGINT (clean shutdown), then SIGTERM, then SIGKILL."""
@@ -194,8 +193,13 @@ class ProcessLauncher:
         self.procs.append(p)
         return p
 
-    def wait_until(self, predicate: Callable[[], bool], timeout_s: float = 20.0,
-                   what: str = "condition", procs: list[NodeProcess] | None = None) -> None:
+    def wait_until(
+        self,
+        predicate: Callable[[], bool],
+        timeout_s: float = 20.0,
+        what: str = "condition",
+        procs: list[NodeProcess] | None = None,
+    ) -> None:
         """Poll ``predicate``; fail with the logs of ``procs`` if one dies or time runs out."""
         watched = procs if procs is not None else self.procs
         deadline = time.monotonic() + timeout_s

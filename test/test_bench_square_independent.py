@@ -1,5 +1,6 @@
 """The independent (NGSolve) reference of the square validation scene: its energy and
 reaction against known answers, and the committed cache against the physics it describes."""
+
 from __future__ import annotations
 
 import math
@@ -14,8 +15,10 @@ from bench import physics_square_independent as ind
 def _uniaxial_first_piola(stretch: float, mu: float, lam: float) -> float:
     """P11 [MPa] of psi = mu/2 (I1-3) - mu ln J + lam/2 (ln J)^2 under F = diag(l, s, s) with
     the lateral stress free: P22 = mu (s - 1/s) + lam ln(J)/s = 0, J = l s²."""
+
     def p22(s):
         return mu * (s - 1 / s) + lam * math.log(stretch * s * s) / s
+
     s = brentq(p22, 0.2, 2.0, xtol=1e-15)
     return mu * (stretch - 1 / stretch) + lam * math.log(stretch * s * s) / stretch
 
@@ -46,12 +49,14 @@ def test_uniaxial_bar_reaction_is_the_analytic_neo_hookean_stress():
     a.Apply(gfu.vec, solver.r)
     reaction = sum(solver.r.FV().NumPy() * pull.vec.FV().NumPy())
     assert reaction == pytest.approx(_uniaxial_first_piola(1.6, mu, lam), rel=1e-8)
+
     def p22(s):
         return mu * (s - 1 / s) + lam * math.log(1.6 * s * s) / s
+
     s = brentq(p22, 0.2, 2.0, xtol=1e-15)
     assert 1 + gfu(mesh(1.0, 1.0, 1.0))[1] == pytest.approx(s, rel=1e-8)
     # not a tautology: the analytic answer differs from the incompressible one by ~1%
-    incompressible = mu * (1.6 - 1 / 1.6 ** 2)
+    incompressible = mu * (1.6 - 1 / 1.6**2)
     assert abs(reaction - incompressible) / incompressible > 5e-3
 
 
@@ -78,18 +83,17 @@ def test_mesh_has_the_scene_geometry():
     # these cells would be off by > 1e-4).
     import ngsolve as ngs
 
-    mesh, geometry = ind.ngsolve_mesh(ind.Level("g", nt=6, n_in=3, n_out=4, nz_skin=1, nz_patch=1, order=3,
-                                                growth=1.3))
+    mesh, geometry = ind.ngsolve_mesh(ind.Level("g", nt=6, n_in=3, n_out=4, nz_skin=1, nz_patch=1, order=3, growth=1.3))
     mesh.SetDeformation(geometry)
     area = {b: ngs.Integrate(1, mesh, definedon=mesh.Boundaries(b)) for b in ind.BOUNDARIES}
-    assert area["lift"] == pytest.approx(math.pi * ind.RADIUS ** 2 / 4, rel=1e-5)
+    assert area["lift"] == pytest.approx(math.pi * ind.RADIUS**2 / 4, rel=1e-5)
     assert area["symx"] == pytest.approx(ind.HALF * ind.T_SKIN + ind.RADIUS * ind.T_PATCH, rel=1e-5)
     assert area["symy"] == pytest.approx(area["symx"], rel=1e-5)
     assert area["clamp"] == pytest.approx(2 * ind.HALF * ind.T_SKIN, rel=1e-5)
     vol = ngs.Integrate(1, mesh)
-    assert vol == pytest.approx(ind.HALF ** 2 * ind.T_SKIN + math.pi * ind.RADIUS ** 2 / 4 * ind.T_PATCH, rel=1e-5)
+    assert vol == pytest.approx(ind.HALF**2 * ind.T_SKIN + math.pi * ind.RADIUS**2 / 4 * ind.T_PATCH, rel=1e-5)
     patch = ngs.Integrate(1, mesh, definedon=mesh.Materials("patch"))
-    assert patch == pytest.approx(math.pi * ind.RADIUS ** 2 / 4 * ind.T_PATCH, rel=1e-5)
+    assert patch == pytest.approx(math.pi * ind.RADIUS**2 / 4 * ind.T_PATCH, rel=1e-5)
 
 
 def test_cached_reference_is_converged_and_physical():
@@ -107,12 +111,13 @@ def test_cached_reference_is_converged_and_physical():
     fine = ref["convergence"][-1]
     assert fine["force_n"] == ref["force_n"] and fine["dofs"] == ref["dofs"]
     assert abs(ref["convergence"][-2]["force_n"][-1] - f[-1]) / f[-1] == pytest.approx(
-        ref["rel_change_force_20mm"], rel=1e-9)
+        ref["rel_change_force_20mm"], rel=1e-9
+    )
     p = ref["profile"]
     x, z = np.array(p["x_mm"]), np.array(p["z_mm"])
     assert np.allclose(x, np.arange(0.0, 51.0)) and len(z) == len(x) == len(p["x_deformed_mm"])
-    assert z[-1] == pytest.approx(0.5 * ind.T_SKIN, abs=1e-6)            # clamped
-    assert np.all(np.diff(z) <= 1e-9)                                    # monotone down to the clamp
+    assert z[-1] == pytest.approx(0.5 * ind.T_SKIN, abs=1e-6)  # clamped
+    assert np.all(np.diff(z) <= 1e-9)  # monotone down to the clamp
     # over the rigidly lifted patch the mid-surface is about d + 0.5 mm (flat, z' = 0 at the
     # symmetry axis, the patch barely compressed)
     assert abs(z[0] - (20.0 + 0.5 * ind.T_SKIN)) < 0.3
@@ -134,13 +139,13 @@ def test_held_variants_lift_the_region_they_name(held):
     mesh.SetDeformation(geometry)
     lift = ngs.Integrate(1, mesh, definedon=mesh.Boundaries("lift"))
     vol = ngs.Integrate(1, mesh)
-    quarter_disc = math.pi * ind.RADIUS ** 2 / 4
+    quarter_disc = math.pi * ind.RADIUS**2 / 4
     if held == "skin_bottom":
         assert lift == pytest.approx(quarter_disc, rel=1e-5)
-        assert vol == pytest.approx(ind.HALF ** 2 * ind.T_SKIN, rel=1e-5)
+        assert vol == pytest.approx(ind.HALF**2 * ind.T_SKIN, rel=1e-5)
     else:
         assert lift == pytest.approx(math.pi * ind.RADIUS / 2 * ind.T_SKIN, rel=1e-5)
-        assert vol == pytest.approx((ind.HALF ** 2 - quarter_disc) * ind.T_SKIN, rel=1e-5)
+        assert vol == pytest.approx((ind.HALF**2 - quarter_disc) * ind.T_SKIN, rel=1e-5)
     assert ngs.Integrate(1, mesh, definedon=mesh.Materials("patch")) == 0.0
     with pytest.raises(ValueError, match="held must be one of"):
         ind.hex_mesh(lv, "patch_top")

@@ -1,6 +1,7 @@
 """The operator command ``mannequin`` as subprocesses against a running mock graph: JSON
 output, tables, progress on stderr, and the exit codes (0 ok, 1 refused by the graph,
 2 usage, 3 graph unreachable)."""
+
 import json
 import os
 import subprocess
@@ -8,20 +9,27 @@ import subprocess
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import executable
 from test_imitate_integration import start_mock_graph
 
-NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander",
-         "trial_recorder", "scan_evaluator")
+NODES = (
+    "mock_hardware",
+    "actuator_driver",
+    "stepper_driver",
+    "jamming_controller",
+    "shape_commander",
+    "trial_recorder",
+    "scan_evaluator",
+)
 Q = np.r_[np.linspace(0.002, 0.012, 27), 0.01, 0.02]
 
 
 @pytest.fixture(scope="module")
 def cli_graph(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
-    g, cfg, env = start_mock_graph(root, NODES, {"model.resolution_m": 0.02, "planner.bar_candidates": ["vented"],
-                                                 "settle_s": 0.1})
+    g, cfg, env = start_mock_graph(
+        root, NODES, {"model.resolution_m": 0.02, "planner.bar_candidates": ["vented"], "settle_s": 0.1}
+    )
     try:
         yield root, env
     finally:
@@ -95,8 +103,9 @@ def test_evaluate_a_scan_file(cli_graph, target):
 
     root, env = cli_graph
     path, model = target
-    scan = simulate_scan(model.predict(Q, np.zeros(len(model.bar_names))), model.faces,
-                         ScannerConfig(spacing_m=0.003, seed=2))
+    scan = simulate_scan(
+        model.predict(Q, np.zeros(len(model.bar_names))), model.faces, ScannerConfig(spacing_m=0.003, seed=2)
+    )
     trimesh.PointCloud(scan.points).export(root / "scan.ply")
     rc, out, err = run(env, "evaluate", "--scan", str(root / "scan.ply"), "--target", str(path), "--json")
     assert rc == 0, err
@@ -133,12 +142,15 @@ def test_no_graph_exits_3(cli_graph):
     assert rc == 3 and "no mannequin node" in err
 
 
-@pytest.mark.parametrize("args,match", [
-    (("imitate",), "one of the arguments --target --measurements --scan is required"),
-    (("plan", "--measurements", "shoulder_width"), "expected name=value"),
-    (("plan", "--measurements", "shoulder_width=4furlongs"), "unknown unit"),
-    (("predict", "--strokes", "1,2,3"), "27 or 29 values"),
-])
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (("imitate",), "one of the arguments --target --measurements --scan is required"),
+        (("plan", "--measurements", "shoulder_width"), "expected name=value"),
+        (("plan", "--measurements", "shoulder_width=4furlongs"), "unknown unit"),
+        (("predict", "--strokes", "1,2,3"), "27 or 29 values"),
+    ],
+)
 def test_usage_errors_exit_2(cli_graph, args, match):
     root, env = cli_graph
     rc, out, err = run(env, "--timeout", "2", *args)

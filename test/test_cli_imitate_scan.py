@@ -2,6 +2,7 @@
 in millimetres with Z up, in the scanner's own pose, is fitted (fit-scan) and imitated on the
 mock graph with the closed loop; the same scan read as metres is refused before anything
 connects or moves."""
+
 import json
 import os
 import subprocess
@@ -9,7 +10,6 @@ import subprocess
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import executable
 
 
@@ -35,8 +35,9 @@ def customer_scan(tmp_path_factory):
 
 
 def _mannequin(args, env=None, timeout=900):
-    return subprocess.run([executable("mannequin"), *args], capture_output=True, text=True, timeout=timeout,
-                          env=env or dict(os.environ))
+    return subprocess.run(
+        [executable("mannequin"), *args], capture_output=True, text=True, timeout=timeout, env=env or dict(os.environ)
+    )
 
 
 def test_a_scan_in_millimetres_read_as_metres_is_refused_before_connecting(customer_scan, tmp_path):
@@ -56,10 +57,20 @@ def mock_graph(tmp_path_factory):
     from test_imitate_integration import start_mock_graph
 
     root = tmp_path_factory.mktemp("graph")
-    nodes = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander",
-             "scan_evaluator")
-    g, _, env = start_mock_graph(root, nodes, {"planner.bar_candidates": ["vented"], "planner.align_rounds": 1,
-                                               "settle_s": 0.2}, ready_timeout_s=200.0)
+    nodes = (
+        "mock_hardware",
+        "actuator_driver",
+        "stepper_driver",
+        "jamming_controller",
+        "shape_commander",
+        "scan_evaluator",
+    )
+    g, _, env = start_mock_graph(
+        root,
+        nodes,
+        {"planner.bar_candidates": ["vented"], "planner.align_rounds": 1, "settle_s": 0.2},
+        ready_timeout_s=200.0,
+    )
     try:
         yield g, env, root
     finally:
@@ -69,8 +80,27 @@ def mock_graph(tmp_path_factory):
 def test_imitate_scan_fits_then_runs_the_closed_loop_trial(customer_scan, mock_graph):
     g, env, root = mock_graph
     fitted = root / "fitted.ply"
-    r = _mannequin(["imitate", "--scan", str(customer_scan), "--units", "mm", "--up", "z", "--fitted", str(fitted),
-                    "--rounds", "2", "--tolerance", "0.5mm", "--json", "--timeout", "60"], env)
+    r = _mannequin(
+        [
+            "imitate",
+            "--scan",
+            str(customer_scan),
+            "--units",
+            "mm",
+            "--up",
+            "z",
+            "--fitted",
+            str(fitted),
+            "--rounds",
+            "2",
+            "--tolerance",
+            "0.5mm",
+            "--json",
+            "--timeout",
+            "60",
+        ],
+        env,
+    )
     assert r.returncode == 0, r.stderr[-3000:] + "\n" + g.log()[-3000:]
     out = json.loads(r.stdout)
     fit = out["fit"]

@@ -3,6 +3,7 @@ state on /diagnostics the moment it exits, and shape_commander ends the stage th
 serving with its name and exit code, instead of waiting out the stage timeout (a SIGKILLed
 process's DDS entries stay in the graph for its lease, ~20 s, so the graph alone cannot tell).
 The respawned driver holds the rods until it is commanded again."""
+
 import os
 import re
 import signal
@@ -11,7 +12,6 @@ import time
 
 import numpy as np
 import pytest
-
 from test_imitate_integration import COMMANDER, _write_target, start_mock_graph
 
 NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander")
@@ -56,8 +56,9 @@ def test_a_driver_killed_mid_motion_is_named_and_the_trial_ends(graph_and_target
         ended_after_s = time.monotonic() - killed
         # the launcher respawns it (graph.yaml: respawn); the new driver holds the rods until commanded
         deadline = time.monotonic() + 120
-        while not re.search(r"^\[actuator_driver\] .*active: ", g.log().partition("respawned actuator_driver")[2],
-                            re.M):
+        while not re.search(
+            r"^\[actuator_driver\] .*active: ", g.log().partition("respawned actuator_driver")[2], re.M
+        ):
             assert time.monotonic() < deadline, g.log()[-3000:]
             time.sleep(0.2)
         # the new driver's services matched by the commander (discovery), and the rods the dead
@@ -76,5 +77,5 @@ def test_a_driver_killed_mid_motion_is_named_and_the_trial_ends(graph_and_target
     assert "actuator_driver exited with code -9" in result.message and "/actuators/move" in result.message
     assert ended_after_s < ACTUATORS_TIMEOUT_S / 3
     log = g.log()
-    assert "actuator_driver exited unexpectedly with code -9" in log          # the launcher's line
-    assert "(reported by the launcher)" in log                                 # the commander heard it
+    assert "actuator_driver exited unexpectedly with code -9" in log  # the launcher's line
+    assert "(reported by the launcher)" in log  # the commander heard it

@@ -1,5 +1,6 @@
 """Deformation gradients, polar decomposition, rigid fit (eq. 6-7), SO(3) mean (eq. 8-9),
 push direction and strokes (eq. 10-11)."""
+
 import numpy as np
 import pytest
 import scipy.linalg

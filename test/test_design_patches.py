@@ -1,4 +1,5 @@
 """Clustering of a synthetic deformation field with planted regions; connectivity repair."""
+
 import numpy as np
 import pytest
 
@@ -21,12 +22,12 @@ def test_clustering_recovers_planted_regions():
     planted = np.digitize(c[:, 1], [0.10, 0.20])
     rng = np.random.default_rng(0)
     k = 12
-    stretch = rng.normal(size=(3, k, 3)) * 0.1           # per band, per target: diag stretch
+    stretch = rng.normal(size=(3, k, 3)) * 0.1  # per band, per target: diag stretch
     S = np.zeros((k, len(f), 3, 3))
     for band in range(3):
         for t in range(k):
             S[t, planted == band] = np.diag(1.0 + stretch[band, t])
-    S += 0.003 * rng.normal(size=S.shape)                 # measurement noise
+    S += 0.003 * rng.normal(size=S.shape)  # measurement noise
     S = 0.5 * (S + np.swapaxes(S, -1, -2))
     feat = PT.stretch_features(S)
     labels = PT.cluster_group(feat, 3, seed=1)
@@ -40,7 +41,7 @@ def test_segment_with_regions_plan_and_connectivity():
     v, f = grid_mesh()
     c = v[f].mean(axis=1)
     region_names = ("left_part", "right_part")
-    region = (c[:, 1] < 0.145).astype(int)               # 0 = y >= 0.145 ("left"), 1 = right
+    region = (c[:, 1] < 0.145).astype(int)  # 0 = y >= 0.145 ("left"), 1 = right
     # planted: two stretch behaviours per side split along z
     rng = np.random.default_rng(2)
     S = np.broadcast_to(np.eye(3), (8, len(f), 3, 3)).copy()
@@ -54,6 +55,7 @@ def test_segment_with_regions_plan_and_connectivity():
     adj = PT.face_adjacency(f)
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
+
     for p in range(4):
         sel = np.flatnonzero(lab == p)
         m = np.zeros(len(f), bool)
@@ -67,8 +69,8 @@ def test_segment_with_regions_plan_and_connectivity():
 def test_make_connected_merges_fragments():
     v, f = grid_mesh(10, 10)
     lab = np.zeros(len(f), int)
-    lab[f[:, 0] == 0] = 1          # one face of label 1 at a corner ...
-    lab[f[:, 0] == 55] = 1         # ... and a detached fragment in the middle
+    lab[f[:, 0] == 0] = 1  # one face of label 1 at a corner ...
+    lab[f[:, 0] == 55] = 1  # ... and a detached fragment in the middle
     out = PT.make_connected(lab, PT.face_adjacency(f))
     assert (out == 1).sum() == (f[:, 0] == 0).sum() or (out == 1).sum() == (f[:, 0] == 55).sum()
 

@@ -1,6 +1,7 @@
 """Actuator housings (design.placement): separating-axis test and exact box distance on boxes
 with known answers, signed depth under closed and open surfaces of known radius, the placement
 on a synthetic three-patch "arm", and the committed description's housings."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -57,13 +58,13 @@ def test_sat_agrees_with_exact_distance_on_random_boxes():
     ca, cb = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
     Aa, Ab = Rotation.random(n, random_state=1).as_matrix(), Rotation.random(n, random_state=2).as_matrix()
     ha, hb = rng.uniform(0.1, 1.0, (n, 3)), rng.uniform(0.1, 1.0, (n, 3))
-    g = PL.obb_gap(ca, Aa, ha, cb, Ab, hb)          # batched
+    g = PL.obb_gap(ca, Aa, ha, cb, Ab, hb)  # batched
     d = np.array([PL.box_distance(ca[k], Aa[k], ha[k], cb[k], Ab[k], hb[k]) for k in range(n)])
     sep = g > 1e-9
-    assert 30 < sep.sum() < n - 30                   # both cases occur
+    assert 30 < sep.sum() < n - 30  # both cases occur
     # SAT is exact about disjointness (a convex pair is disjoint iff some axis separates it)
     np.testing.assert_array_equal(sep, d > 1e-9)
-    assert np.all(g[sep] <= d[sep] + 1e-9)            # a gap along an axis never exceeds the distance
+    assert np.all(g[sep] <= d[sep] + 1e-9)  # a gap along an axis never exceeds the distance
     # symmetric in the two boxes
     np.testing.assert_allclose(PL.obb_gap(cb, Ab, hb, ca, Aa, ha), g, atol=1e-12)
 
@@ -119,7 +120,7 @@ def test_depth_inside_outside_sphere():
     depth = PL.skin_depth(u * rho[:, None], v, f)
     # the icosphere's facets lie between the inscribed radius and R: error below their sagitta
     edge = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).max()
-    sag = edge ** 2 / (4 * R)
+    sag = edge**2 / (4 * R)
     np.testing.assert_allclose(depth, R - rho, atol=sag)
     clear = np.abs(rho - R) > sag
     np.testing.assert_array_equal((depth > 0)[clear], (rho < R)[clear])
@@ -154,7 +155,7 @@ def test_housing_clearance_radial_actuator_in_a_tube():
     rod = np.array([0.0, 0.0, Rp - t_skin])
     t = np.array([0.0, 0.0, 1.0])
     A = PL.housing_frame(t, t, 0.0)
-    np.testing.assert_allclose(A, np.c_[t, [0, -1, 0], [1, 0, 0]], atol=1e-12)   # [t, w, h]
+    np.testing.assert_allclose(A, np.c_[t, [0, -1, 0], [1, 0, 0]], atol=1e-12)  # [t, w, h]
     expect = Rp - np.hypot(rod[2] - s0, PL.ACTUATOR_SIZE_M[2] / 2) - t_skin
     got = float(PL.housing_skin_clearance(rod, A, s0, v, f, t_skin))
     assert got == pytest.approx(expect, abs=1e-5)
@@ -234,9 +235,9 @@ def test_patch_candidates_stay_on_their_patch_away_from_its_border():
     v, f, patch, centroid, normal = _arm()
     c = PL.patch_candidates(1, v, f, patch, centroid[1], 3e-3)
     cp, d, fid = closest_on_surface(v, f, c.rod_end)
-    np.testing.assert_allclose(d, 3e-3, atol=2e-4)       # 3 mm under the skin ...
-    assert np.all(patch[fid] == 1)                       # ... of their own patch ...
-    rim = boundary_edges(f[patch == 1])                    # ... at least the margin inside its border
+    np.testing.assert_allclose(d, 3e-3, atol=2e-4)  # 3 mm under the skin ...
+    assert np.all(patch[fid] == 1)  # ... of their own patch ...
+    rim = boundary_edges(f[patch == 1])  # ... at least the margin inside its border
     assert PL.segment_distance(cp, v[rim[:, 0]], v[rim[:, 1]]).min() >= PL.ATTACH_MARGIN_M - 5e-4
     assert np.all(np.diff(c.cost) >= 0) and len(np.unique(c.roll)) == PL.ROLL_STEPS
     # cost: distance from the centroid (+ < 1.6 mm for the roll)
@@ -245,7 +246,7 @@ def test_patch_candidates_stay_on_their_patch_away_from_its_border():
 
 def test_placement_staggers_three_arm_actuators():
     v, f, patch, centroid, normal = _arm()
-    direction = normal.copy()                # radial push: the housings meet on the axis
+    direction = normal.copy()  # radial push: the housings meet on the axis
     rest = np.full(3, 0.010)
     plat = ["platform_left"] * 3
     t_skin = 3e-3
@@ -254,8 +255,9 @@ def test_placement_staggers_three_arm_actuators():
     from mannequin.geometry.skin import closest_on_surface
 
     before_rod = closest_on_surface(v, f, centroid)[0] - t_skin * normal
-    before = PL.place_actuators(v, f, patch, centroid, normal, direction, rest, plat, t_skin,
-                                initial_rod_end=before_rod, log=lambda *_: None)
+    before = PL.place_actuators(
+        v, f, patch, centroid, normal, direction, rest, plat, t_skin, initial_rod_end=before_rod, log=lambda *_: None
+    )
     assert np.all(before.housing_clearance_m < 0) and not before.buildable.any()
     after = PL.place_actuators(v, f, patch, centroid, normal, direction, rest, plat, t_skin, log=lambda *_: None)
     assert after.buildable.all(), after.reason
@@ -263,7 +265,7 @@ def test_placement_staggers_three_arm_actuators():
     assert np.all(after.housing_clearance_m >= PL.HOUSING_GAP_M - 1e-9)
     # the rod ends stay on their patches, moved along the arm (y)
     y = after.rod_end[:, 1]
-    assert np.ptp(y) > PL.ACTUATOR_SIZE_M[2]       # staggered by more than a housing's height
+    assert np.ptp(y) > PL.ACTUATOR_SIZE_M[2]  # staggered by more than a housing's height
     ang = np.degrees(np.arctan2(after.rod_end[:, 2], after.rod_end[:, 0])) % 360
     assert np.all(np.abs(((ang - [0, 120, 240] + 180) % 360) - 180) < 60)
     # the cheapest layout moves the rod ends by little more than a housing's height (the
@@ -272,8 +274,12 @@ def test_placement_staggers_three_arm_actuators():
     # the reported clearance is exact, to the nearest actuator: recompute every pair from the
     # boxes (one platform: no travel offsets)
     c, A, h = PL.actuator_boxes(after.rod_end, after.frame, rest)
-    pair = {k: min(PL.box_distance(c[0, i], A[0, i], h[0, i], c[k, j], A[k, j], h[k, j])
-                   for i in range(2) for j in range(2)) for k in (1, 2)}
+    pair = {
+        k: min(
+            PL.box_distance(c[0, i], A[0, i], h[0, i], c[k, j], A[k, j], h[k, j]) for i in range(2) for j in range(2)
+        )
+        for k in (1, 2)
+    }
     assert after.nearest[0] == min(pair, key=pair.get)
     assert after.housing_clearance_m[0] == pytest.approx(pair[after.nearest[0]], abs=1e-9)
 
@@ -282,8 +288,9 @@ def test_placement_reports_an_actuator_that_cannot_fit():
     # in a tube of radius 20 mm every chord along a radial push direction is at most 40 mm
     # long, shorter than the 3 + 10 + 40 mm the housing needs: nothing fits, and it says so
     v, f, patch, centroid, normal = _arm(R=0.02)
-    pl = PL.place_actuators(v, f, patch, centroid, normal, normal, np.full(3, 0.010), ["neck"] * 3, 3e-3,
-                            log=lambda *_: None)
+    pl = PL.place_actuators(
+        v, f, patch, centroid, normal, normal, np.full(3, 0.010), ["neck"] * 3, 3e-3, log=lambda *_: None
+    )
     assert not pl.buildable.any()
     assert all("inside the body" in r and "back end" in r for r in pl.reason)
     assert np.all(pl.skin_clearance_m < 0)
@@ -331,6 +338,9 @@ def test_committed_clearances_recompute_from_the_description(robot):
     for a in acts:
         i, j = names.index(a.name), names.index(a.nearest_housing)
         if a.platform == acts[j].platform:
-            d = min(PL.box_clearance(c[i, p], A[i, p], hh[i, p], c[j, q], A[j, q], hh[j, q])
-                    for p in range(2) for q in range(2))
+            d = min(
+                PL.box_clearance(c[i, p], A[i, p], hh[i, p], c[j, q], A[j, q], hh[j, q])
+                for p in range(2)
+                for q in range(2)
+            )
             assert d == pytest.approx(a.housing_clearance_m, abs=2e-5)

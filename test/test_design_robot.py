@@ -1,5 +1,6 @@
 """The committed robot description validates; corrupted descriptions fail with clear errors;
 the design pipeline runs end to end on a small population."""
+
 import copy
 import pathlib
 import shutil
@@ -48,7 +49,7 @@ def test_mirror_symmetric_layout(robot):
     cen = {a.name: np.asarray(robot.raw["actuators"][i]["patch_centroid_m"]) for i, a in enumerate(robot.actuators)}
     for a in left:
         b = min(right, key=lambda b: np.linalg.norm(cen[b.name] * M - cen[a.name]))
-        np.testing.assert_allclose(cen[b.name] * M, cen[a.name], atol=1e-5)   # 10 um: the average body
+        np.testing.assert_allclose(cen[b.name] * M, cen[a.name], atol=1e-5)  # 10 um: the average body
         # itself is symmetric to 4 um, the rigid alignment of the population to ~1e-5
         np.testing.assert_allclose(np.asarray(b.direction) * M, a.direction, atol=1e-4)
         assert b.rest_stroke_m == a.rest_stroke_m
@@ -62,27 +63,33 @@ def _write(tmp_path, raw):
     return p
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda r: r["actuators"].pop(), "27 actuators"),
-    (lambda r: r["joints"].pop(), "29 joints"),
-    (lambda r: r["actuators"][3].__setitem__("stroke_max_m", 0.05), "stroke limits"),
-    (lambda r: r["actuators"][3].__setitem__("direction", [1.0, 1.0, 0.0]), "unit vector"),
-    (lambda r: r["actuators"][3].__setitem__("mount_point_m", [0.0, float("nan"), 0.0]), "finite"),
-    (lambda r: r["actuators"][0].__setitem__("platform", "floor"), "platform"),
-    (lambda r: r["steppers"][0].__setitem__("travel_max_m", -0.01), "travel"),
-    (lambda r: r["jamming_bars"].pop(), "two jamming bars"),
-    (lambda r: r.__setitem__("frame", "world"), "mannequin_base"),
-    # the housing fields (design.placement)
-    (lambda r: r["actuators"][5].pop("skin_clearance_m"), "patch_06: missing 'skin_clearance_m'"),
-    (lambda r: r["actuators"][5].pop("buildable"), "patch_06: missing 'buildable'"),
-    (lambda r: r["actuators"][5].__setitem__("housing_clearance_m", float("nan")), "housing_clearance_m must be finite"),
-    (lambda r: r["actuators"][5].__setitem__("skin_clearance_m", "far"), "skin_clearance_m must be a number"),
-    (lambda r: r["actuators"][5].__setitem__("housing_height_axis", r["actuators"][5]["direction"]), "orthogonal"),
-    (lambda r: r["actuators"][5].__setitem__("housing_height_axis", [0.0, float("nan"), 1.0]), "finite"),
-    (lambda r: r["actuators"][5].__setitem__("nearest_housing", "patch_06"), "nearest_housing"),
-    (lambda r: r["actuators"][5].__setitem__("buildable", "yes"), "true or false"),
-    (lambda r: r["actuators"][5].update(buildable=False, buildable_reason=""), "must say why"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda r: r["actuators"].pop(), "27 actuators"),
+        (lambda r: r["joints"].pop(), "29 joints"),
+        (lambda r: r["actuators"][3].__setitem__("stroke_max_m", 0.05), "stroke limits"),
+        (lambda r: r["actuators"][3].__setitem__("direction", [1.0, 1.0, 0.0]), "unit vector"),
+        (lambda r: r["actuators"][3].__setitem__("mount_point_m", [0.0, float("nan"), 0.0]), "finite"),
+        (lambda r: r["actuators"][0].__setitem__("platform", "floor"), "platform"),
+        (lambda r: r["steppers"][0].__setitem__("travel_max_m", -0.01), "travel"),
+        (lambda r: r["jamming_bars"].pop(), "two jamming bars"),
+        (lambda r: r.__setitem__("frame", "world"), "mannequin_base"),
+        # the housing fields (design.placement)
+        (lambda r: r["actuators"][5].pop("skin_clearance_m"), "patch_06: missing 'skin_clearance_m'"),
+        (lambda r: r["actuators"][5].pop("buildable"), "patch_06: missing 'buildable'"),
+        (
+            lambda r: r["actuators"][5].__setitem__("housing_clearance_m", float("nan")),
+            "housing_clearance_m must be finite",
+        ),
+        (lambda r: r["actuators"][5].__setitem__("skin_clearance_m", "far"), "skin_clearance_m must be a number"),
+        (lambda r: r["actuators"][5].__setitem__("housing_height_axis", r["actuators"][5]["direction"]), "orthogonal"),
+        (lambda r: r["actuators"][5].__setitem__("housing_height_axis", [0.0, float("nan"), 1.0]), "finite"),
+        (lambda r: r["actuators"][5].__setitem__("nearest_housing", "patch_06"), "nearest_housing"),
+        (lambda r: r["actuators"][5].__setitem__("buildable", "yes"), "true or false"),
+        (lambda r: r["actuators"][5].update(buildable=False, buildable_reason=""), "must say why"),
+    ],
+)
 def test_corrupted_descriptions_fail_clearly(robot, tmp_path, mutate, message):
     raw = copy.deepcopy(robot.raw)
     mutate(raw)
@@ -99,11 +106,29 @@ def test_design_pipeline_small_population(tmp_path):
     from mannequin.design import cli
 
     out = tmp_path / "robot.yaml"
-    rc = cli.main(["--population", "6", "--seed", "3", "--out", str(out),
-                   "--patch-data", str(tmp_path / "robot_patches.npz"), "--figures", str(tmp_path / "fig"),
-                   "--calibration-out", str(tmp_path / "calibration.npz"), "--workers", "1"])
+    rc = cli.main(
+        [
+            "--population",
+            "6",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+            "--patch-data",
+            str(tmp_path / "robot_patches.npz"),
+            "--figures",
+            str(tmp_path / "fig"),
+            "--calibration-out",
+            str(tmp_path / "calibration.npz"),
+            "--workers",
+            "1",
+        ]
+    )
     assert rc == 0
     desc = RB.load_robot(out, check_skin=False)
     assert desc.raw["population"]["size"] == 6
     assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
-        "actuator_directions.png", "measurement_histograms.png", "patch_layout.png"]
+        "actuator_directions.png",
+        "measurement_histograms.png",
+        "patch_layout.png",
+    ]

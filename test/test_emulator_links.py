@@ -1,5 +1,6 @@
 """Device links of the emulated boards: one graph's links are not another's to replace or
 delete; mannequin_launch --mock gives each graph a device directory of its own."""
+
 import os
 
 import pytest
@@ -17,21 +18,21 @@ def test_a_second_emulator_does_not_take_over_live_links(tmp_path):
         assert held == first.devices["actuators_a"].path
         with pytest.raises(ValueError, match="did not open"):
             EmulatedRobot(cfg, link_dir=str(tmp_path)).start()
-        assert os.readlink(link) == held                     # untouched by the refused one
-    assert not link.exists() and not link.is_symlink()        # the owner removed its own links
+        assert os.readlink(link) == held  # untouched by the refused one
+    assert not link.exists() and not link.is_symlink()  # the owner removed its own links
 
 
 def test_a_stale_link_is_replaced_and_a_foreign_link_survives_close(tmp_path):
     cfg = load_config()
     link = tmp_path / "actuators_a"
-    link.symlink_to(tmp_path / "gone")                        # left by a killed graph
+    link.symlink_to(tmp_path / "gone")  # left by a killed graph
     r = EmulatedRobot(cfg, link_dir=str(tmp_path)).start()
     dev = r.devices["actuators_a"]
     assert os.readlink(link) == dev.path
     os.unlink(link)
-    link.symlink_to("/dev/null")                             # someone else's link now
+    link.symlink_to("/dev/null")  # someone else's link now
     r.close()
-    assert os.readlink(link) == "/dev/null"                  # not ours: not deleted
+    assert os.readlink(link) == "/dev/null"  # not ours: not deleted
 
 
 def test_launcher_mock_nodes_share_a_device_dir_the_others_do_not_get(tmp_path):

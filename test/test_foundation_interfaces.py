@@ -1,12 +1,12 @@
 """Every custom interface: serialisation round trip, and a real round trip across two OS
 processes for every service and action type."""
+
 import math
 from pathlib import Path
 
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
-
 from conftest import wait_for_service
+from rclpy.serialization import deserialize_message, serialize_message
 
 from mannequin.nodes.action_client import ActionClient
 from mannequin_interfaces.action import ImitateBody, MoveActuators
@@ -27,8 +27,11 @@ def test_every_declared_interface_is_generated():
     """The rosidl build produced a Python type for every .msg/.srv/.action file."""
     import importlib
 
-    files = sorted(IFACE_DIR.glob("msg/*.msg")) + sorted(IFACE_DIR.glob("srv/*.srv")) \
+    files = (
+        sorted(IFACE_DIR.glob("msg/*.msg"))
+        + sorted(IFACE_DIR.glob("srv/*.srv"))
         + sorted(IFACE_DIR.glob("action/*.action"))
+    )
     assert len(files) >= 9
     for f in files:
         mod = importlib.import_module(f"mannequin_interfaces.{f.parent.name}")
@@ -55,17 +58,27 @@ def test_every_response_has_success_and_message():
         assert fields.get("success") == "boolean" and fields.get("message") == "string", act
 
 
-@pytest.mark.parametrize("msg", [
-    JammingState(bar_names=["patch_01_a", "patch_01_b"], pressure_pa=[-80000.0, -1.5],
-                 setpoint_pa=[-80000.0, 0.0], jammed=[True, False], settled=[True, False],
-                 settle_time_s=[1.9, math.nan], supply_pressure_pa=8e5),
-    RegionError(region="neck", point_count=1234, mean_m=1e-3, rms_m=2e-3, p95_m=3e-3, max_m=4e-3),
-    PredictDeformation.Request(joint_positions=[0.01] * 29, bar_names=["a"], bar_pressure_pa=[-4e4],
-                               tolerance_m=5e-4, fidelity="coupled"),
-    EvaluateScan.Response(success=True, regions=[RegionError(region="back", max_m=0.5)]),
-    MoveActuators.Feedback(joint_names=["patch_01"], positions=[0.005], max_error_m=1e-4),
-    ImitateBody.Result(success=False, message="refused", failed_stage="plan"),
-])
+@pytest.mark.parametrize(
+    "msg",
+    [
+        JammingState(
+            bar_names=["patch_01_a", "patch_01_b"],
+            pressure_pa=[-80000.0, -1.5],
+            setpoint_pa=[-80000.0, 0.0],
+            jammed=[True, False],
+            settled=[True, False],
+            settle_time_s=[1.9, math.nan],
+            supply_pressure_pa=8e5,
+        ),
+        RegionError(region="neck", point_count=1234, mean_m=1e-3, rms_m=2e-3, p95_m=3e-3, max_m=4e-3),
+        PredictDeformation.Request(
+            joint_positions=[0.01] * 29, bar_names=["a"], bar_pressure_pa=[-4e4], tolerance_m=5e-4, fidelity="coupled"
+        ),
+        EvaluateScan.Response(success=True, regions=[RegionError(region="back", max_m=0.5)]),
+        MoveActuators.Feedback(joint_names=["patch_01"], positions=[0.005], max_error_m=1e-4),
+        ImitateBody.Result(success=False, message="refused", failed_stage="plan"),
+    ],
+)
 def test_serialisation_round_trip(msg):
     back = deserialize_message(serialize_message(msg), type(msg))
     for field in msg.get_fields_and_field_types():
@@ -89,32 +102,56 @@ def test_round_trip_across_processes(launcher, graph):
 
     r = call(SetJamming, "echo/set_jamming", SetJamming.Request(bar_names=["a", "b"], pressure_pa=[-80000.0, -40000.0]))
     assert r.success and list(r.bar_names) == ["a", "b"] and list(r.settle_time_s) == [2.0, 1.0]
-    r = call(CaptureScan, "echo/capture_scan", CaptureScan.Request(spacing_m=5e-4, noise_m=1e-4, save_path="/tmp/x.ply"))
+    r = call(
+        CaptureScan, "echo/capture_scan", CaptureScan.Request(spacing_m=5e-4, noise_m=1e-4, save_path="/tmp/x.ply")
+    )
     assert r.success and r.path == "/tmp/x.ply" and r.cloud.width == 5 and r.scanner_pose.translation.x == 1e-4
-    r = call(PredictDeformation, "echo/predict", PredictDeformation.Request(
-        joint_positions=[0.0] * 28 + [0.012], bar_names=["x"], bar_pressure_pa=[-8e4]))
+    r = call(
+        PredictDeformation,
+        "echo/predict",
+        PredictDeformation.Request(joint_positions=[0.0] * 28 + [0.012], bar_names=["x"], bar_pressure_pa=[-8e4]),
+    )
     assert r.success and r.fidelity_used == "laplacian" and r.max_displacement_m == 0.012
     assert list(r.stage_names) == ["x"] and list(r.stage_times_s) == [-8e4]
     req = EvaluateScan.Request(scan_path="s.ply", target_path="t.ply")
     req.scan.data = bytes(range(7))
     r = call(EvaluateScan, "echo/evaluate", req)
     assert r.message == "s.ply|t.ply" and r.regions[0].region == "neck" and r.regions[0].point_count == 7
-    r = call(PlanImitation, "echo/plan", PlanImitation.Request(
-        measurement_names=["shoulder_width"], measurement_values=[0.4], method="per_patch"))
+    r = call(
+        PlanImitation,
+        "echo/plan",
+        PlanImitation.Request(measurement_names=["shoulder_width"], measurement_values=[0.4], method="per_patch"),
+    )
     assert list(r.joint_names) == ["shoulder_width"] and list(r.joint_positions) == [0.8] and r.message == "per_patch"
 
     for action, name, goal, check in (
-        (MoveActuators, "echo/move", MoveActuators.Goal(joint_names=["patch_01"], positions=[0.009]),
-         lambda res, fbs: res.outcome == MoveActuators.Result.REACHED and list(res.final_positions) == [0.009]
-         and [round(f.positions[0], 6) for f in fbs] == [0.003, 0.006, 0.009]),
-        (ImitateBody, "echo/imitate", ImitateBody.Goal(target_path="body.ply", tolerance_m=1e-3),
-         lambda res, fbs: res.message == "body.ply" and abs(res.achieved_hausdorff_m - math.pi * 1e-3) < 1e-12
-         and [f.stage for f in fbs] == ["plan", "predict"]),
+        (
+            MoveActuators,
+            "echo/move",
+            MoveActuators.Goal(joint_names=["patch_01"], positions=[0.009]),
+            lambda res, fbs: (
+                res.outcome == MoveActuators.Result.REACHED
+                and list(res.final_positions) == [0.009]
+                and [round(f.positions[0], 6) for f in fbs] == [0.003, 0.006, 0.009]
+            ),
+        ),
+        (
+            ImitateBody,
+            "echo/imitate",
+            ImitateBody.Goal(target_path="body.ply", tolerance_m=1e-3),
+            lambda res, fbs: (
+                res.message == "body.ply"
+                and abs(res.achieved_hausdorff_m - math.pi * 1e-3) < 1e-12
+                and [f.stage for f in fbs] == ["plan", "predict"]
+            ),
+        ),
     ):
         client = ActionClient(node, action, name)
         assert client.wait_for_server(timeout_sec=20)
         feedback = []
-        gh = graph.wait_for(client.send_goal_async(goal, feedback_callback=lambda m, fb=feedback: fb.append(m.feedback)))
+        gh = graph.wait_for(
+            client.send_goal_async(goal, feedback_callback=lambda m, fb=feedback: fb.append(m.feedback))
+        )
         assert gh.accepted
         result = graph.wait_for(gh.get_result_async()).result
         assert result.success and check(result, feedback), (name, result, feedback)

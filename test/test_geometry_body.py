@@ -1,4 +1,5 @@
 """Body model: blending algebra (anny's rules), frame, units, population sampler."""
+
 import numpy as np
 import pytest
 
@@ -25,8 +26,10 @@ def test_macro_weights_partition_of_unity(model):
     # the universal block is a full tensor product of hat functions: its weights sum to 1
     labels = model.data.macro_labels
     rng = np.random.default_rng(3)
-    params = [dict(gender=g, age=a, muscle=m, weight=w) for g, a, m, w in
-              zip(rng.random(5), 2 / 3 + rng.random(5) / 3, rng.random(5), rng.random(5))]
+    params = [
+        dict(gender=g, age=a, muscle=m, weight=w)
+        for g, a, m, w in zip(rng.random(5), 2 / 3 + rng.random(5) / 3, rng.random(5), rng.random(5))
+    ]
     w = B.macro_weights(params, labels)
     uni = np.array([lab.startswith("universal") for lab in labels])
     np.testing.assert_allclose(w[:, uni].sum(axis=1), 1.0, atol=1e-12)
@@ -70,13 +73,16 @@ def test_stature_monotone_in_height(model):
     assert np.all(np.diff(h) > 0)
 
 
-@pytest.mark.parametrize("bad, word", [
-    ({"nonsense": 1.0}, "unknown"),
-    ({"gender": float("nan")}, "finite"),
-    ({"weight": 1.5}, "[0, 1]"),
-    ({"age": 0.3}, "adult"),
-    ({"neck_circ": 2.0}, "[-1, 1]"),
-])
+@pytest.mark.parametrize(
+    "bad, word",
+    [
+        ({"nonsense": 1.0}, "unknown"),
+        ({"gender": float("nan")}, "finite"),
+        ({"weight": 1.5}, "[0, 1]"),
+        ({"age": 0.3}, "adult"),
+        ({"neck_circ": 2.0}, "[-1, 1]"),
+    ],
+)
 def test_bad_parameters(model, bad, word):
     with pytest.raises(ValueError, match=word.replace("[", r"\[").replace("]", r"\]")):
         model.body(bad)
@@ -120,4 +126,5 @@ def test_the_stored_population_calibration_is_current():
     stored = np.load(B.CALIBRATION_PATH)
     assert str(stored["key"]) == B.calibration_key(), (
         "src/mannequin/data/population_calibration.npz is stale: run `mannequin design` or "
-        "`python -c 'from mannequin.geometry.body import save_population_calibration as s; s()'`")
+        "`python -c 'from mannequin.geometry.body import save_population_calibration as s; s()'`"
+    )

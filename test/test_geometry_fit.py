@@ -1,5 +1,6 @@
 """Scan -> body-model topology (mannequin.geometry.fit): derivatives, recovery of a known
 population body from a simulated hand-held scan, the non-rigid refinement, the CLI, bad input."""
+
 import json
 
 import numpy as np
@@ -173,14 +174,17 @@ def test_refinement_follows_the_scan_beyond_the_model(model, truth):
 
 
 # --------------------------------------------------------------------------- bad input
-@pytest.mark.parametrize("points, words", [
-    (np.empty((0, 3)), "empty"),
-    (np.full((500, 3), np.nan), "NaN"),
-    (np.random.default_rng(0).normal(0.0, 0.1, (100, 3)), "at least 200"),
-    (np.random.default_rng(0).normal(0.0, 0.1, (5000, 2)), r"\(N, 3\)"),
-    (np.random.default_rng(0).normal(0.0, 300.0, (5000, 3)), "millimetres"),
-    (np.random.default_rng(0).normal(0.0, 0.01, (5000, 3)), "too small for an upper body"),
-])
+@pytest.mark.parametrize(
+    "points, words",
+    [
+        (np.empty((0, 3)), "empty"),
+        (np.full((500, 3), np.nan), "NaN"),
+        (np.random.default_rng(0).normal(0.0, 0.1, (100, 3)), "at least 200"),
+        (np.random.default_rng(0).normal(0.0, 0.1, (5000, 2)), r"\(N, 3\)"),
+        (np.random.default_rng(0).normal(0.0, 300.0, (5000, 3)), "millimetres"),
+        (np.random.default_rng(0).normal(0.0, 0.01, (5000, 3)), "too small for an upper body"),
+    ],
+)
 def test_bad_scans(points, words):
     with pytest.raises(ValueError, match=words):
         F.fit_scan(points)
@@ -247,8 +251,7 @@ def full_body_fits(full_body_scan, tmp_path_factory):
     return rc, json.loads(buf.getvalue()), np.asarray(trimesh.load(out, process=False).vertices), second
 
 
-def test_a_coarse_full_body_mesh_fits_within_1mm_on_the_imitated_region(model, truth, full_body_scan,
-                                                                         full_body_fits):
+def test_a_coarse_full_body_mesh_fits_within_1mm_on_the_imitated_region(model, truth, full_body_scan, full_body_fits):
     from mannequin.registration.metrics import TargetSurface
 
     params, v = truth

@@ -1,4 +1,5 @@
 """Measurements: analytic shapes (cylinder, ellipse, slope), the body model, bad inputs."""
+
 import numpy as np
 import pytest
 import trimesh
@@ -117,14 +118,17 @@ def test_body_measurements_plausible(base_body):
         assert m2[key] == pytest.approx(m[key], rel=1e-6, abs=1e-9)
 
 
-@pytest.mark.parametrize("target, measurement", [
-    ("shoulder_dist", "shoulder_width"),
-    ("neck_circ", "neck_circumference"),
-    ("upperarm_circ", "arm_circumference"),
-    ("bust_circ", "chest_circumference"),
-    ("torso_depth", "shoulder_thickness"),
-    ("shoulder_slope", "shoulder_slope"),
-])
+@pytest.mark.parametrize(
+    "target, measurement",
+    [
+        ("shoulder_dist", "shoulder_width"),
+        ("neck_circ", "neck_circumference"),
+        ("upperarm_circ", "arm_circumference"),
+        ("bust_circ", "chest_circumference"),
+        ("torso_depth", "shoulder_thickness"),
+        ("shoulder_slope", "shoulder_slope"),
+    ],
+)
 def test_measure_targets_move_their_measurement_monotonically(model, base_body, target, measurement):
     lo, hi = (M.measure_all(model.body({"gender": 0.5, target: s}))[measurement] for s in (-0.8, 0.8))
     values = [lo, _base_measurements(base_body)[measurement], hi]
@@ -158,8 +162,9 @@ def _bad_meshes(body):
     }
 
 
-@pytest.mark.parametrize("case", ["empty", "nan", "millimetres", "lying", "upside_down",
-                                  "non_manifold", "missing_file"])
+@pytest.mark.parametrize(
+    "case", ["empty", "nan", "millimetres", "lying", "upside_down", "non_manifold", "missing_file"]
+)
 def test_bad_inputs_raise_clear_errors(base_body, case):
     mesh, word = _bad_meshes(base_body)[case]
     with pytest.raises(ValueError, match=word):

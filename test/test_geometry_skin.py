@@ -1,4 +1,5 @@
 """The skin: tet layer construction (conforming, oriented, right thickness), labels, patches."""
+
 import numpy as np
 import pytest
 import trimesh
@@ -18,11 +19,12 @@ def test_prism_split_is_conforming_and_positive():
     x, tets, outer, inner = SK.tet_layer(v, f, 0.0015)
     vol = SK.tet_volumes(x, tets)
     assert np.all(vol > 0)
-    faces = np.sort(np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]],
-                                    tets[:, [1, 2, 3]]]), axis=1)
+    faces = np.sort(
+        np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]], tets[:, [1, 2, 3]]]), axis=1
+    )
     _, counts = np.unique(faces, axis=0, return_counts=True)
-    assert counts.max() == 2                              # no face shared by 3 tets
-    assert (counts == 1).sum() == 2 * len(f)             # boundary = both surfaces only
+    assert counts.max() == 2  # no face shared by 3 tets
+    assert (counts == 1).sum() == 2 * len(f)  # boundary = both surfaces only
     # the tets fill exactly the shell between the polyhedron and its offset copy
     inner_mesh = trimesh.Trimesh(x[inner], f, process=False)
     assert vol.sum() == pytest.approx(sphere.volume - inner_mesh.volume, rel=1e-9)
@@ -45,8 +47,9 @@ def test_skin_layer_quality_and_fields(coarse):
     assert s.quality["inverted"] == 0 and s.quality["min_volume_m3"] > 0
     assert 0 < s.quality["min_dihedral_deg"] < s.quality["max_dihedral_deg"] < 180
     np.testing.assert_allclose(s.tet_vertices[s.outer_index], s.vertices)
-    np.testing.assert_allclose(np.linalg.norm(s.tet_vertices[s.outer_index] - s.tet_vertices[s.inner_index],
-                                              axis=1), SK.SKIN_THICKNESS_M)
+    np.testing.assert_allclose(
+        np.linalg.norm(s.tet_vertices[s.outer_index] - s.tet_vertices[s.inner_index], axis=1), SK.SKIN_THICKNESS_M
+    )
     mesh = trimesh.Trimesh(s.vertices, s.faces, process=False)
     assert mesh.is_winding_consistent and mesh.volume > 0
     # inner surface is inside: offset along the inward normal
@@ -93,7 +96,7 @@ def test_open_gaps_straight_border_is_exactly_six_mm():
     assert _areas(v2, f2)[fp2 < 0].sum() == pytest.approx(0.006 * 0.1, rel=1e-9)
     np.testing.assert_allclose(v2[vp == 0, 0].max(), 0.047, atol=1e-12)
     np.testing.assert_allclose(v2[vp == 1, 0].min(), 0.053, atol=1e-12)
-    assert np.all(vp >= 0)                               # every vertex on a patch, none inside the strip
+    assert np.all(vp >= 0)  # every vertex on a patch, none inside the strip
     np.testing.assert_allclose(SK.gap_widths(v2, f2, fp2), 0.006, atol=1e-12)
 
 
@@ -113,24 +116,28 @@ def test_open_gaps_junction_of_three_patches_is_closed():
     assert (fp2 < 0).sum() == 2 * (10 + 5) + 1
     assert _areas(v2, f2).sum() == pytest.approx(0.01, rel=1e-12)
     outline = v2[SK.boundary_vertices(f2)]
-    on_square = np.isclose(outline[:, 0], 0) | np.isclose(outline[:, 0], 0.1) | np.isclose(outline[:, 1], 0) \
+    on_square = (
+        np.isclose(outline[:, 0], 0)
+        | np.isclose(outline[:, 0], 0.1)
+        | np.isclose(outline[:, 1], 0)
         | np.isclose(outline[:, 1], 0.1)
+    )
     assert on_square.all()
     assert set(np.unique(vp)) == {0, 1, 2}
 
 
 def test_open_gaps_narrower_where_the_faces_are_too_small():
-    v, f = _grid(n=4, size_m=0.01)     # 2.5 mm cells cannot hold a 3 mm offset without flipping
+    v, f = _grid(n=4, size_m=0.01)  # 2.5 mm cells cannot hold a 3 mm offset without flipping
     fp = (v[f].mean(axis=1)[:, 0] > 0.005).astype(np.int64)
     v2, f2, fp2 = SK.open_gaps(v, f, fp, gap_width_m=0.006)
     n = trimesh.Trimesh(v2, f2, process=False).face_normals
-    assert np.all(n[:, 2] > 0)                          # nothing flipped ...
+    assert np.all(n[:, 2] > 0)  # nothing flipped ...
     w = SK.gap_widths(v2, f2, fp2)
-    assert np.all((w > 0) & (w < 0.006))                # ... and the report says the gap is narrower
+    assert np.all((w > 0) & (w < 0.006))  # ... and the report says the gap is narrower
 
 
 def test_open_gaps_reports_flips_it_cannot_avoid():
-    v, f = _grid(n=4, size_m=0.01)     # 2.5 mm cells, 3 mm offsets, no halving allowed
+    v, f = _grid(n=4, size_m=0.01)  # 2.5 mm cells, 3 mm offsets, no halving allowed
     fp = (v[f].mean(axis=1)[:, 0] > 0.005).astype(np.int64)
     with pytest.raises(ValueError, match="gaps flips"):
         SK.open_gaps(v, f, fp, gap_width_m=0.006, max_halvings=0)
@@ -141,7 +148,7 @@ def test_smooth_labels_keeps_the_last_face_of_a_patch():
     fp = np.zeros(len(f), np.int64)
     c = v[f].mean(axis=1)
     lone = np.flatnonzero((c[:, 0] > 0.04) & (c[:, 0] < 0.05) & (c[:, 1] > 0.04) & (c[:, 1] < 0.05))[0]
-    fp[lone] = 1                       # all three neighbours are patch 0, but it is patch 1's only face
+    fp[lone] = 1  # all three neighbours are patch 0, but it is patch 1's only face
     np.testing.assert_array_equal(SK.smooth_labels(f, fp), fp)
 
 
@@ -170,7 +177,7 @@ def test_smooth_labels_removes_a_tooth():
     fp = (v[f].mean(axis=1)[:, 0] > 0.05).astype(np.int64)
     fp_t = fp.copy()
     c = v[f].mean(axis=1)
-    fp_t[np.flatnonzero((c[:, 0] < 0.04) & (c[:, 0] > 0.03))[0]] = 1   # a lone face of patch 1 in patch 0
+    fp_t[np.flatnonzero((c[:, 0] < 0.04) & (c[:, 0] > 0.03))[0]] = 1  # a lone face of patch 1 in patch 0
     np.testing.assert_array_equal(SK.smooth_labels(f, fp_t), fp)
 
 
@@ -181,7 +188,7 @@ def test_patches_from_design(coarse):
         pytest.skip("no design file yet")
     assert set(np.unique(s.face_patch[s.face_patch >= 0])) == set(range(27))
     np.testing.assert_array_equal(s.patch, SK.vertex_patch_of_faces(s.faces, s.face_patch, len(s.vertices)))
-    assert np.all(s.patch >= 0)                          # coarse: every vertex on a patch (gaps are faces)
+    assert np.all(s.patch >= 0)  # coarse: every vertex on a patch (gaps are faces)
     q = s.quality
     assert 0.0055 <= q["gap_width_median_m"] <= 0.0065 and q["gap_width_p95_m"] <= 0.0065
     assert 0.05 < q["gap_area_fraction"] < 0.35

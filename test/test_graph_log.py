@@ -3,6 +3,7 @@
 A retry that is expected (the drivers configuring before the emulator's boards answer) is
 a WARN; a node that publishes while it shuts down is not an error either. A real failure
 still logs ERROR (the node tests check those paths)."""
+
 import re
 import time
 
@@ -24,7 +25,10 @@ def test_the_graph_starts_and_stops_without_an_error_line(tmp_path):
         rc = g.stop()
     log = g.log()
     lines = log.splitlines()
-    bad = [i for i, line in enumerate(lines)
-           if re.search(r"\[ERROR\]|Traceback|context is invalid|Failed to publish|never retrieved", line)]
-    assert not bad, "\n\n".join("\n".join(lines[max(0, i - 2):i + 12]) for i in bad[:6])
+    bad = [
+        i
+        for i, line in enumerate(lines)
+        if re.search(r"\[ERROR\]|Traceback|context is invalid|Failed to publish|never retrieved", line)
+    ]
+    assert not bad, "\n\n".join("\n".join(lines[max(0, i - 2) : i + 12]) for i in bad[:6])
     assert "graph ready" in log and rc == 0, log[-3000:]

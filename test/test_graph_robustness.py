@@ -7,12 +7,10 @@ One graph serves the module (start-up dominates): mock_hardware (fast emulator, 
 the skin at the laplacian level), the three drivers, the predictor and the commander's model
 on the paper's square sample (cheap), the evaluator and the recorder.
 """
+
 from __future__ import annotations
 
-import math
 import os
-import re
-import threading
 import time
 from pathlib import Path
 
@@ -20,23 +18,24 @@ import numpy as np
 import pytest
 import trimesh
 import yaml
-
 from conftest import InProcessGraph, ProcessLauncher
 
-from mannequin.client import DISCOVERY_SETTLE_S
-from mannequin.nodes import service_qos
 from mannequin.cli.graph import fresh_domain
+from mannequin.client import DISCOVERY_SETTLE_S
 from mannequin.hardware.config import default_config_path, merge
+from mannequin.nodes import service_qos
 
 FAST = {
-    "emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
-                 "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0, "initial_position_m": 0.004},
-                 "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05}},
+    "emulator": {
+        "actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
+        "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0, "initial_position_m": 0.004},
+        "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05},
+    },
     # two developers' test sessions share the cores: patient replies, as the mock graph uses
     "serial": {"timeout_s": 0.2, "retries": 3, "backoff_initial_s": 0.05, "backoff_max_s": 0.2},
 }
 PREDICT_QUEUE, EVALUATE_QUEUE = 4, 3
-STRESS_S = float(os.environ.get("MANNEQUIN_STRESS_S", "20"))   # the issue's full run: 60
+STRESS_S = float(os.environ.get("MANNEQUIN_STRESS_S", "20"))  # the issue's full run: 60
 #: a good prediction on the square sample (one patch; the platforms left out are at rest)
 PRED = {"joint_names": ["patch_01"], "joint_positions": [0.01]}
 
@@ -57,27 +56,71 @@ class Graph:
         dev = str(root / "dev")
         self.procs = ProcessLauncher(root)
         hwp = ["-p", f"config_file:={self.hw}", "-p", f"device_dir:={dev}"]
-        self.mock = self.procs.start("mock_hardware", "--ros-args", *hwp,
-                                     "-p", f"results_dir:={self.results / 'scanner'}",
-                                     "-p", "simulated_robot.fidelity:=laplacian", "-p", "scanner.queue_depth:=2")
+        self.mock = self.procs.start(
+            "mock_hardware",
+            "--ros-args",
+            *hwp,
+            "-p",
+            f"results_dir:={self.results / 'scanner'}",
+            "-p",
+            "simulated_robot.fidelity:=laplacian",
+            "-p",
+            "scanner.queue_depth:=2",
+        )
         self.procs.wait_until(lambda: (root / "dev" / "pneumatics").exists(), 30.0, "mock ptys", [self.mock])
-        self.drivers = [self.procs.start(n, "--ros-args", *hwp, "-p", "autostart:=true")
-                        for n in ("actuator_driver", "stepper_driver", "jamming_controller")]
+        self.drivers = [
+            self.procs.start(n, "--ros-args", *hwp, "-p", "autostart:=true")
+            for n in ("actuator_driver", "stepper_driver", "jamming_controller")
+        ]
         self.predictor = self.procs.start(
-            "deformation_predictor", "--ros-args", "-p", "scene:=square", "-p", "model:=tet",
-            "-p", "resolution_m:=0.01",
-            "-p", "reference_resolution_m:=0.01", "-p", f"queue_depth:={PREDICT_QUEUE}")
-        self.evaluator = self.procs.start("scan_evaluator", "--ros-args",
-                                          "-p", f"results_dir:={self.results / 'evaluator'}",
-                                          "-p", f"queue_depth:={EVALUATE_QUEUE}")
-        self.recorder = self.procs.start("trial_recorder", "--ros-args", "-p", f"bag_root:={root / 'bags'}",
-                                         "-p", "flush_period_s:=0.5")
+            "deformation_predictor",
+            "--ros-args",
+            "-p",
+            "scene:=square",
+            "-p",
+            "model:=tet",
+            "-p",
+            "resolution_m:=0.01",
+            "-p",
+            "reference_resolution_m:=0.01",
+            "-p",
+            f"queue_depth:={PREDICT_QUEUE}",
+        )
+        self.evaluator = self.procs.start(
+            "scan_evaluator",
+            "--ros-args",
+            "-p",
+            f"results_dir:={self.results / 'evaluator'}",
+            "-p",
+            f"queue_depth:={EVALUATE_QUEUE}",
+        )
+        self.recorder = self.procs.start(
+            "trial_recorder", "--ros-args", "-p", f"bag_root:={root / 'bags'}", "-p", "flush_period_s:=0.5"
+        )
         self.commander = self.procs.start(
-            "shape_commander", "--ros-args", "-p", "model.scene:=square", "-p", "model.resolution_m:=0.01",
-            "-p", "planner.bar_candidates:=[vented]", "-p", "planner.refine_iterations:=0",
-            "-p", "planner.polish_steps:=0", "-p", "planner.per_patch_candidate:=false",
-            "-p", "planner.align_rounds:=1", "-p", "server_wait_s:=2.0", "-p", "settle_s:=0.1",
-            "-p", f"trial_root:={root / 'trials'}")
+            "shape_commander",
+            "--ros-args",
+            "-p",
+            "model.scene:=square",
+            "-p",
+            "model.resolution_m:=0.01",
+            "-p",
+            "planner.bar_candidates:=[vented]",
+            "-p",
+            "planner.refine_iterations:=0",
+            "-p",
+            "planner.polish_steps:=0",
+            "-p",
+            "planner.per_patch_candidate:=false",
+            "-p",
+            "planner.align_rounds:=1",
+            "-p",
+            "server_wait_s:=2.0",
+            "-p",
+            "settle_s:=0.1",
+            "-p",
+            f"trial_root:={root / 'trials'}",
+        )
         self.ctx = Context()
         rclpy.init(context=self.ctx)
         self.client = InProcessGraph(self.ctx)
@@ -114,8 +157,9 @@ class Graph:
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        r = self.call(f"/{node}/set_parameters", SetParameters,
-                      parameters=[Parameter(name, value=value).to_parameter_msg()])
+        r = self.call(
+            f"/{node}/set_parameters", SetParameters, parameters=[Parameter(name, value=value).to_parameter_msg()]
+        )
         assert r.results[0].successful, r.results[0].reason
 
     def all_procs(self):
@@ -180,9 +224,17 @@ def _outside_untouched(g):
 
 def _bad_names(g, leaf: str, ext: str) -> list[tuple[str, str]]:
     """(request-named path, word the refusal names) for every path rule."""
-    return [(f"../../x{ext}", "'..'"), (f"sub/../../x{ext}", "'..'"), (str(g.outside / f"x{ext}"), "absolute"),
-            (f"~/x{ext}", "absolute"), (f"escape/x{ext}", "symlink"), (f"{leaf}_dir{ext}", "directory"),
-            ("sub/", "directory"), (f"x.exe", "extension"), ("noext", "extension")]
+    return [
+        (f"../../x{ext}", "'..'"),
+        (f"sub/../../x{ext}", "'..'"),
+        (str(g.outside / f"x{ext}"), "absolute"),
+        (f"~/x{ext}", "absolute"),
+        (f"escape/x{ext}", "symlink"),
+        (f"{leaf}_dir{ext}", "directory"),
+        ("sub/", "directory"),
+        ("x.exe", "extension"),
+        ("noext", "extension"),
+    ]
 
 
 # ---------------------------------------------------------------------------- output paths
@@ -216,7 +268,7 @@ def test_evaluate_heatmap_path_outside_the_results_dir_is_refused(g, files):
         t0 = time.monotonic()
         r = g.call("/scan/evaluate", EvaluateScan, scan_path=scan, target_path=target, heatmap_path=name)
         assert not r.success and "heatmap_path" in r.message and word in r.message, (name, r.message)
-        assert time.monotonic() - t0 < 5.0          # refused before the registration runs
+        assert time.monotonic() - t0 < 5.0  # refused before the registration runs
     _outside_untouched(g)
     r = g.call("/scan/evaluate", EvaluateScan, scan_path=scan, target_path=target, heatmap_path="t1/heat.png")
     assert r.success, r.message
@@ -249,9 +301,13 @@ def test_predict_bad_requests_then_a_good_one(g):
 def test_capture_bad_requests_then_a_good_one(g):
     from mannequin_interfaces.srv import CaptureScan
 
-    for fields, word in [({"noise_m": 1000.0}, "noise_m"), ({"spacing_m": 10.0}, "spacing_m"),
-                         ({"spacing_m": 1e-9}, "spacing_m"), ({"spacing_m": float("inf")}, "spacing_m"),
-                         ({"noise_m": float("nan")}, "noise_m")]:
+    for fields, word in [
+        ({"noise_m": 1000.0}, "noise_m"),
+        ({"spacing_m": 10.0}, "spacing_m"),
+        ({"spacing_m": 1e-9}, "spacing_m"),
+        ({"spacing_m": float("inf")}, "spacing_m"),
+        ({"noise_m": float("nan")}, "noise_m"),
+    ]:
         r = g.call("/scanner/capture", CaptureScan, **fields)
         assert not r.success and word in r.message and r.cloud.width == 0, (fields, r.message)
     r = g.call("/scanner/capture", CaptureScan, spacing_m=0.004, noise_m=0.0002)
@@ -264,7 +320,7 @@ def test_evaluate_bad_requests_then_a_good_one(g, files):
 
     target, scan, points = files
     for fields, word in [
-        ({"target_path": target}, "empty"),                                         # 0-point scan
+        ({"target_path": target}, "empty"),  # 0-point scan
         ({"scan": pointcloud2_from_points(points[:1]), "target_path": target}, "point"),
         ({"scan": pointcloud2_from_points(points * 1000.0), "target_path": target}, "millimetres"),
         ({"scan_path": str(g.root / "missing.ply"), "target_path": target}, "no such file"),
@@ -280,8 +336,9 @@ def test_evaluate_bad_requests_then_a_good_one(g, files):
 def test_jamming_bad_requests_then_a_good_one(g):
     from mannequin_interfaces.srv import SetJamming
 
-    g.procs.wait_until(lambda: g.call("/jamming/set", SetJamming, pressure_pa=[0.0]).success, 30.0,
-                       "jamming_controller active")
+    g.procs.wait_until(
+        lambda: g.call("/jamming/set", SetJamming, pressure_pa=[0.0]).success, 30.0, "jamming_controller active"
+    )
     from mannequin.hardware.config import load_config
 
     names = load_config(g.hw)["boards"]["pneumatics"]["bars"][:2]
@@ -303,8 +360,9 @@ def test_jamming_bad_requests_then_a_good_one(g):
 def _move(g, positions, names=(), timeout_s=5.0, tolerance_m=0.0):
     from mannequin_interfaces.action import MoveActuators
 
-    goal = MoveActuators.Goal(joint_names=list(names), positions=[float(v) for v in positions],
-                              tolerance_m=tolerance_m, timeout_s=timeout_s)
+    goal = MoveActuators.Goal(
+        joint_names=list(names), positions=[float(v) for v in positions], tolerance_m=tolerance_m, timeout_s=timeout_s
+    )
     return g.action("/actuators/move", MoveActuators, goal, timeout_s + 30.0)
 
 
@@ -314,6 +372,7 @@ def _wait_active(g):
     def active():
         ok, r = _move(g, [0.0] * 27)
         return ok and r.outcome != MoveActuators.Result.REJECTED
+
     g.procs.wait_until(active, 40.0, "actuator_driver active")
 
 
@@ -354,8 +413,10 @@ def test_plan_and_imitate_bad_requests_then_a_good_plan(g):
     from mannequin_interfaces.srv import PlanImitation
 
     for fields, word in [
-        ({"measurement_names": ["shoulder_width", "shoulder_width"], "measurement_values": [0.35, 0.40]},
-         "more than once"),
+        (
+            {"measurement_names": ["shoulder_width", "shoulder_width"], "measurement_values": [0.35, 0.40]},
+            "more than once",
+        ),
         ({"measurement_names": ["shoulder_width"] * 1000, "measurement_values": [0.35] * 1000}, "more than once"),
         ({"measurement_names": ["shoulder_width"], "measurement_values": [0.35, 0.4]}, "values"),
         ({"target_path": str(g.root / "missing.ply")}, "missing.ply"),
@@ -366,24 +427,33 @@ def test_plan_and_imitate_bad_requests_then_a_good_plan(g):
         assert not r.success and word in r.message, (fields, r.message)
         assert time.monotonic() - t0 < 60.0
     for goal, word in [
-        (ImitateBody.Goal(measurement_names=["shoulder_width"], measurement_values=[0.35], tolerance_m=1e-12,
-                          skip_scan=True), "tolerance_m"),
-        (ImitateBody.Goal(measurement_names=["neck_circumference"] * 2, measurement_values=[0.33, 0.34],
-                          skip_scan=True), "more than once"),
+        (
+            ImitateBody.Goal(
+                measurement_names=["shoulder_width"], measurement_values=[0.35], tolerance_m=1e-12, skip_scan=True
+            ),
+            "tolerance_m",
+        ),
+        (
+            ImitateBody.Goal(
+                measurement_names=["neck_circumference"] * 2, measurement_values=[0.33, 0.34], skip_scan=True
+            ),
+            "more than once",
+        ),
     ]:
         ok, r = g.action("/imitate", ImitateBody, goal, 180.0)
         assert ok and not r.success and r.failed_stage == "plan" and word in r.message, r.message
         assert "nothing moved" in r.message
     from mannequin.planning import robot_model
 
-    model = robot_model({"scene": "square", "resolution_m": 0.01}, fidelity="laplacian")   # the commander's
+    model = robot_model({"scene": "square", "resolution_m": 0.01}, fidelity="laplacian")  # the commander's
     target = g.root / "inputs" / "square_target.ply"
-    trimesh.Trimesh(model.predict(np.array([0.012, 0.0, 0.0]), np.zeros(len(model.bar_names))), model.faces,
-                    process=False).export(target)
+    trimesh.Trimesh(
+        model.predict(np.array([0.012, 0.0, 0.0]), np.zeros(len(model.bar_names))), model.faces, process=False
+    ).export(target)
     # per_patch: the lsq method's bounds are empty for the square's fixed platforms (it refuses)
     r = g.call("/plan", PlanImitation, wait_s=240.0, target_path=str(target), method="per_patch")
     assert r.success and r.joint_names[0] == "patch_01", r.message
-    assert 0.002 < r.joint_positions[0] <= 0.020, list(r.joint_positions)   # the patch pushed out
+    assert 0.002 < r.joint_positions[0] <= 0.020, list(r.joint_positions)  # the patch pushed out
 
 
 # ---------------------------------------------------------------------------- concurrency
@@ -395,10 +465,10 @@ def test_concurrent_predictions_and_evaluations_are_all_answered(g, files):
     pred = g.srv("/deformation/predict", PredictDeformation)
     ev = g.srv("/scan/evaluate", EvaluateScan)
     t0 = time.monotonic()
-    futures = [("predict", pred.call_async(PredictDeformation.Request(fidelity="fem_pass", **PRED)))
-               for _ in range(40)]
-    futures += [("evaluate", ev.call_async(EvaluateScan.Request(scan_path=scan, target_path=target)))
-                for _ in range(15)]
+    futures = [("predict", pred.call_async(PredictDeformation.Request(fidelity="fem_pass", **PRED))) for _ in range(40)]
+    futures += [
+        ("evaluate", ev.call_async(EvaluateScan.Request(scan_path=scan, target_path=target))) for _ in range(15)
+    ]
     answered_at = {}
     deadline = t0 + 120.0
     while len(answered_at) < len(futures) and time.monotonic() < deadline:
@@ -414,7 +484,7 @@ def test_concurrent_predictions_and_evaluations_are_all_answered(g, files):
         outcome = "ok" if r.success else ("busy" if r.message.startswith("busy") else r.message)
         counts[(kind, outcome)] = counts.get((kind, outcome), 0) + 1
         if outcome == "busy":
-            assert answered_at[k] < 5.0, (kind, answered_at[k])   # refused at once, not after the queue
+            assert answered_at[k] < 5.0, (kind, answered_at[k])  # refused at once, not after the queue
     assert set(o for _, o in counts) <= {"ok", "busy"}, counts
     # one runs and the queue's depth waits: at least that many results, the rest busy
     assert counts.get(("predict", "ok"), 0) >= 1 + PREDICT_QUEUE, counts
@@ -427,8 +497,9 @@ def test_concurrent_predictions_and_evaluations_are_all_answered(g, files):
 
 # ---------------------------------------------------------------------------- reply loss
 def test_reply_loss_every_goal_ends_truthfully_and_motion_stops(g):
-    from mannequin_interfaces.action import MoveActuators as M
     from sensor_msgs.msg import JointState
+
+    from mannequin_interfaces.action import MoveActuators as M
 
     _wait_active(g)
     states = []
@@ -444,13 +515,18 @@ def test_reply_loss_every_goal_ends_truthfully_and_motion_stops(g):
             target = rng.uniform(0.0, 0.02, 27)
             ok, r = _move(g, target, timeout_s=1.5)
             assert ok
-            name = {M.Result.REACHED: "reached", M.Result.TIMEOUT: "timeout", M.Result.FAULT: "fault",
-                    M.Result.REJECTED: "rejected", M.Result.CANCELED: "canceled"}[r.outcome]
+            name = {
+                M.Result.REACHED: "reached",
+                M.Result.TIMEOUT: "timeout",
+                M.Result.FAULT: "fault",
+                M.Result.REJECTED: "rejected",
+                M.Result.CANCELED: "canceled",
+            }[r.outcome]
             outcomes[name] = outcomes.get(name, 0) + 1
             assert r.success == (r.outcome == M.Result.REACHED), r
-            assert r.message, r                         # never the empty result of a crashed goal
+            assert r.message, r  # never the empty result of a crashed goal
             assert r.outcome != M.Result.REACHED or r.max_error_m <= 3e-4, r
-            if r.outcome == M.Result.REJECTED:          # the driver refused while the board was away
+            if r.outcome == M.Result.REJECTED:  # the driver refused while the board was away
                 assert "rejected" in r.message
             last = (r, target)
     finally:
@@ -468,5 +544,5 @@ def test_reply_loss_every_goal_ends_truthfully_and_motion_stops(g):
     assert r.success or r.message.startswith(("fault", "timeout", "rejected")), r.message
     log = g.drivers[0].log()
     assert "Traceback" not in log and "deque mutated" not in log, log[-3000:]
-    ok, r = _move(g, np.full(27, 0.005))                 # and moves again on a new command
+    ok, r = _move(g, np.full(27, 0.005))  # and moves again on a new command
     assert ok and r.success, r.message

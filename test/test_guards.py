@@ -1,7 +1,7 @@
 """mannequin.guards without ROS: request-named output paths stay inside the results
 directory, the admission gate answers every caller (queued or busy), duplicates refused,
 callback exceptions answered."""
-import os
+
 import threading
 import time
 from types import SimpleNamespace
@@ -30,25 +30,28 @@ def test_relative_name_resolves_inside_and_creates_its_directories(dirs):
     assert p.parent.is_dir() and not p.exists()
     assert write_output(p, lambda tmp: open(tmp, "w").write("data")) == str(p)
     assert p.read_text() == "data"
-    assert _tree(root) == ["trial_1", "trial_1/scans", "trial_1/scans/scan.PLY"]   # no temporary left
+    assert _tree(root) == ["trial_1", "trial_1/scans", "trial_1/scans/scan.PLY"]  # no temporary left
 
 
-@pytest.mark.parametrize("name, word", [
-    ("/etc/x.png", "absolute"),
-    ("~/x.png", "absolute"),
-    ("../x.png", "'..'"),
-    ("a/../../x.png", "'..'"),
-    ("../../etc/x", "'..'"),
-    ("sub/", "directory"),
-    (".", "directory"),
-    ("sub/.", "directory"),
-    ("x.exe", "extension"),
-    ("noext", "extension"),
-    ("", "empty"),
-    ("   ", "empty"),
-    (" x.png", "white space"),
-    ("a\x00.png", "NUL"),
-])
+@pytest.mark.parametrize(
+    "name, word",
+    [
+        ("/etc/x.png", "absolute"),
+        ("~/x.png", "absolute"),
+        ("../x.png", "'..'"),
+        ("a/../../x.png", "'..'"),
+        ("../../etc/x", "'..'"),
+        ("sub/", "directory"),
+        (".", "directory"),
+        ("sub/.", "directory"),
+        ("x.exe", "extension"),
+        ("noext", "extension"),
+        ("", "empty"),
+        ("   ", "empty"),
+        (" x.png", "white space"),
+        ("a\x00.png", "NUL"),
+    ],
+)
 def test_bad_names_are_refused_with_the_reason_and_nothing_is_created(dirs, name, word):
     root, outside = dirs
     with pytest.raises(ValueError, match=word) as info:
@@ -89,7 +92,7 @@ def test_write_replaces_a_link_planted_after_the_check_instead_of_following_it(d
     victim = outside / "victim.png"
     victim.write_text("keep")
     p = output_path(root, "x.png", (".png",))
-    p.symlink_to(victim)                       # swapped in between the check and the write
+    p.symlink_to(victim)  # swapped in between the check and the write
     write_output(p, lambda tmp: open(tmp, "w").write("new"))
     assert victim.read_text() == "keep"
     assert not p.is_symlink() and p.read_text() == "new"
@@ -138,7 +141,7 @@ def test_gate_queues_up_to_its_depth_and_refuses_the_rest_at_once():
             errors.append((k, str(exc)))
 
     threads = []
-    for k in range(3):                          # one runs, two wait
+    for k in range(3):  # one runs, two wait
         t = threading.Thread(target=worker, args=(k,))
         t.start()
         threads.append(t)
@@ -150,11 +153,11 @@ def test_gate_queues_up_to_its_depth_and_refuses_the_rest_at_once():
     with pytest.raises(Busy, match="busy: svc .*queue depth 2"):
         with gate.slot():
             pass
-    assert time.monotonic() - t0 < 0.1         # refused at once, not after the queue
+    assert time.monotonic() - t0 < 0.1  # refused at once, not after the queue
     release.set()
     for t in threads:
         t.join(10)
-    assert order == [0, 1, 2] and not errors   # first come, first served
+    assert order == [0, 1, 2] and not errors  # first come, first served
     assert (gate.admitted, gate.refused) == (3, 1)
     assert gate.threads_needed == 4
 
@@ -178,7 +181,7 @@ def test_gate_queue_wait_is_bounded():
     assert 0.15 < time.monotonic() - t0 < 2.0
     hold.set()
     t.join(5)
-    with gate.slot() as waited:                # free again
+    with gate.slot() as waited:  # free again
         assert waited < 0.1
 
 

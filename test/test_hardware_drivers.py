@@ -13,21 +13,39 @@ import serial
 
 from mannequin.hardware import protocol as P
 from mannequin.hardware.config import load_config
-from mannequin.hardware.drivers import (ERROR, OK, WARN, DeviceDisconnected, DeviceRejected, LimitError,
-                                        SerialLink, boards_from_config)
+from mannequin.hardware.drivers import (
+    ERROR,
+    OK,
+    WARN,
+    DeviceDisconnected,
+    DeviceRejected,
+    LimitError,
+    SerialLink,
+    boards_from_config,
+)
 from mannequin.hardware.emulator import EmulatedRobot
 from mannequin.hardware.supervisor import FAULT, REACHED, TIMEOUT, JammingSystem, MotionGroup, run_move
 
 # fast emulator + short supervision windows keep the whole file within a few seconds
 FAST = {
-    "emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
-                 "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0},
-                 "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05}},
+    "emulator": {
+        "actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
+        "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0},
+        "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05},
+    },
     # reply timeout and slow-reply threshold well above the loaded-machine p99 (~16 ms) so
     # that OK means OK; faults below are sized against these numbers
     # one unanswered request (after its retries) is a fault here: the level tests time one request
-    "serial": {"fault_after_misses": 1, "timeout_s": 0.06, "retries": 5, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
-               "firmware_watchdog_s": 0.3, "slow_reply_warn_s": 0.035, "health_window_s": 0.3},
+    "serial": {
+        "fault_after_misses": 1,
+        "timeout_s": 0.06,
+        "retries": 5,
+        "backoff_initial_s": 0.05,
+        "backoff_max_s": 0.2,
+        "firmware_watchdog_s": 0.3,
+        "slow_reply_warn_s": 0.035,
+        "health_window_s": 0.3,
+    },
     "actuator_driver": {"stuck_timeout_s": 0.15, "stuck_min_speed_m_s": 0.002},
 }
 
@@ -89,7 +107,7 @@ def test_all_actuators_reach_targets_within_tolerance(robot):
 def test_version_handshake_checks_board_type(robot, tmp_path):
     c = robot.board_config()
     b = boards_from_config(c, "actuator")[0]
-    b.link.device = robot.devices["steppers"].device   # wrong board on this port
+    b.link.device = robot.devices["steppers"].device  # wrong board on this port
     with pytest.raises(DeviceDisconnected, match="type 2, expected 1"):
         b.open()
     assert b.health().level == ERROR
@@ -134,12 +152,12 @@ def test_emulator_flags_and_rejects_an_over_limit_frame(tmp_path):
     with EmulatedRobot(cfg, link_dir=str(tmp_path)) as r:
         link = SerialLink(r.devices["actuators_a"].device, timeout_s=0.1)
         link.open()
-        raw = P.encode_targets([0], [20001], [30000])   # 1 um beyond the stroke
+        raw = P.encode_targets([0], [20001], [30000])  # 1 um beyond the stroke
         with pytest.raises(DeviceRejected, match="OUT_OF_RANGE"):
             link.request(P.Cmd.SET_TARGETS, raw)
         v = r.violations()
         assert len(v) == 1 and v[0][0] == "actuators_a" and "stroke" in v[0][1].reason
-        assert r.devices["actuators_a"].fw.target[0] == 0.0   # refused: nothing moved
+        assert r.devices["actuators_a"].fw.target[0] == 0.0  # refused: nothing moved
         link.close()
 
 
@@ -149,18 +167,18 @@ def test_retried_request_is_not_executed_twice(robot):
     link.open()
     wire = P.encode_frame(P.Frame(42, P.Cmd.HOME, P.encode_u32(0)))
     link.port.write(wire)
-    link.port.write(wire)        # same seq + cmd: a retry
+    link.port.write(wire)  # same seq + cmd: a retry
     time.sleep(0.05)
     homes = [f for _, f in fw.received if f.cmd == P.Cmd.HOME]
     assert len(homes) == 2
-    assert fw._last_reply.seq == 42   # answered from the cache the second time
+    assert fw._last_reply.seq == 42  # answered from the cache the second time
     link.close()
 
 
 def test_unplug_stops_motion_and_driver_reconnects_by_itself(robot):
     g = actuators(robot)
     dev = robot.devices["actuators_a"]
-    dev.fw.speed = 0.01       # a 2 s move, so the 0.3 s firmware watchdog acts mid-way
+    dev.fw.speed = 0.01  # a 2 s move, so the 0.3 s firmware watchdog acts mid-way
     g.set_targets(np.full(27, 0.020))
     time.sleep(0.05)
     dev.unplug()
@@ -187,12 +205,12 @@ def test_reconnect_holds_instead_of_resuming_old_motion(robot):
     g.set_targets(np.full(27, 0.020))
     time.sleep(0.05)
     dev.unplug()
-    dev.fw.watchdog_s = 0.0          # the board's own watchdog does not save us this time
+    dev.fw.watchdog_s = 0.0  # the board's own watchdog does not save us this time
     poll_until(g, lambda h: h.level == ERROR, 1.0)
     dev.replug()
     poll_until(g, lambda h: h.level == OK, 2.0)
     time.sleep(0.05)
-    np.testing.assert_allclose(dev.fw.target, dev.fw.x)     # holding, not resuming the old goal
+    np.testing.assert_allclose(dev.fw.target, dev.fw.x)  # holding, not resuming the old goal
     assert dev.fw.x.max() < 0.010
 
 
@@ -205,24 +223,32 @@ def test_backoff_doubles_up_to_max(tmp_path):
         waits.append(round(link.next_attempt - now[0], 9))
         now[0] = link.next_attempt
     assert waits == [0.1, 0.2, 0.4, 0.4, 0.4]
-    now[0] -= 0.01   # before the next attempt time: no attempt, no new failure
+    now[0] -= 0.01  # before the next attempt time: no attempt, no new failure
     failures = link.failures_in_row
     assert not link.ensure_open() and link.failures_in_row == failures
 
 
 # WARN cases: p = 0.2 per reply gives a retry within ~25 polls with probability 1 - 0.8^25 > 99.6 %,
 # while all 6 attempts of one request fail with probability 0.2^6 = 6e-5 (< 0.2 % over 25 polls)
-@pytest.mark.parametrize("fault,value,level", [("garble_prob", 1.0, ERROR), ("drop_prob", 1.0, ERROR),
-                                               ("delay_s", 0.6, ERROR), ("garble_prob", 0.2, WARN),
-                                               ("drop_prob", 0.2, WARN), ("delay_s", 0.045, WARN)])
+@pytest.mark.parametrize(
+    "fault,value,level",
+    [
+        ("garble_prob", 1.0, ERROR),
+        ("drop_prob", 1.0, ERROR),
+        ("delay_s", 0.6, ERROR),
+        ("garble_prob", 0.2, WARN),
+        ("drop_prob", 0.2, WARN),
+        ("delay_s", 0.045, WARN),
+    ],
+)
 def test_link_faults_give_expected_level(robot, fault, value, level):
     g = actuators(robot)
     dev = robot.devices["actuators_a"]
-    dev.fw.speed = 0.02       # 1 s move: still moving when the fault shows
+    dev.fw.speed = 0.02  # 1 s move: still moving when the fault shows
     spin(g, 0.05)
     g.set_targets(np.full(27, 0.020))
     setattr(dev, fault, value)
-    levels = spin(g, 0.35 if level == WARN else 0.8)   # ERROR: 6 attempts x 60 ms must fail first
+    levels = spin(g, 0.35 if level == WARN else 0.8)  # ERROR: 6 attempts x 60 ms must fail first
     assert max(levels) == level
     if level == ERROR:
         # the STOP reached the board (host->board direction works): motion stopped
@@ -252,7 +278,7 @@ def test_stuck_actuator_is_detected_and_stops_motion(robot):
 def test_stall_above_thrust_limit(robot):
     g = actuators(robot)
     fw = robot.devices["actuators_b"].fw
-    fw.ext_load_n[2] = 28.0          # + 500 N/m x 0.01 m = 33 N > 30 N near 10 mm
+    fw.ext_load_n[2] = 28.0  # + 500 N/m x 0.01 m = 33 N > 30 N near 10 mm
     tr = run_move(g, None, np.full(27, 0.015), 0.0003, 3.0)
     assert tr.outcome == FAULT and "stall" in tr.message and "patch_19" in tr.message
     # the stalled rod stopped where the load reached 30 N: x = (30 - 28) / 500 = 4 mm
@@ -286,7 +312,7 @@ def test_platforms_home_then_reach_targets(robot):
     fw = robot.devices["steppers"].fw
     with pytest.raises(DeviceRejected, match="NOT_HOMED"):
         s.set_targets([0.01, 0.01])
-    assert s.poll().level == ERROR            # a rejected command is reported
+    assert s.poll().level == ERROR  # a rejected command is reported
     assert s.home(timeout_s=2.0)
     tr = run_move(s, None, [0.030, 0.0655], 0.0002, 3.0)
     assert tr.outcome == REACHED, tr.message
@@ -338,9 +364,9 @@ def test_leaking_bar_warns(robot):
     jam = JammingSystem(board, tolerance_pa=2000.0, leak_warn_s=0.1, settle_timeout_s=1.0)
     jam.open()
     idx = jam.set(-80000.0, ["patch_03_a"])
-    jam.wait(idx, 10.0, period_s=0.01)   # generous: timing under CPU load
+    jam.wait(idx, 10.0, period_s=0.01)  # generous: timing under CPU load
     poll_until(jam, lambda h: h.level == OK, 10.0)
-    robot.devices["pneumatics"].fw.leak_tau[idx] = 0.05   # bar can no longer hold vacuum
+    robot.devices["pneumatics"].fw.leak_tau[idx] = 0.05  # bar can no longer hold vacuum
     t0 = time.monotonic()
     while time.monotonic() - t0 < 0.4:
         h = jam.poll()
@@ -360,7 +386,7 @@ def test_pneumatic_unplug_vents_by_watchdog_and_recovers(robot):
         h = jam.poll()
         time.sleep(0.01)
     assert h.level == ERROR and "disconnected" in h.message
-    assert dev.fw.pump_sp == 0.0 and dev.fw.valve[1] == P.Valve.VENT   # firmware watchdog STOP
+    assert dev.fw.pump_sp == 0.0 and dev.fw.valve[1] == P.Valve.VENT  # firmware watchdog STOP
     dev.replug()
     poll_until(jam, lambda h: h.level == OK, 2.0)
 
@@ -374,6 +400,7 @@ def test_bad_constructor_arguments():
         MotionGroup([])
     with pytest.raises(ValueError, match="board 'x' has unknown type"):
         from mannequin.hardware.config import validate
+
         validate({"boards": {"x": {"type": "laser", "device": "/dev/null"}}})
 
 
@@ -386,6 +413,7 @@ def test_pyserial_sees_vanished_device(robot):
         port.read(10)
     port.close()
     import os
+
     assert not os.path.exists(dev.link_path)
 
 

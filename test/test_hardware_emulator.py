@@ -93,7 +93,7 @@ def test_firmware_watchdog_stops_motion():
     req(fw, P.Cmd.SET_TARGETS, P.encode_targets([0], [20000], [30000]), now=0.0)
     fw.tick(0.1)
     assert fw.target[0] == 0.020
-    fw.tick(0.25)   # 250 ms without a request > 200 ms
+    fw.tick(0.25)  # 250 ms without a request > 200 ms
     assert fw.watchdog_trips == 1 and fw.target[0] == fw.x[0] < 0.003
 
 
@@ -102,13 +102,15 @@ def test_stepper_steps_lead_and_missed_steps():
     fw = StepperFirmware(2, params, LIM, now=0.0)
     step = 0.002 * 1.8 / 360
     assert fw.step_m == pytest.approx(step)
-    assert P.decode_error(req(fw, P.Cmd.SET_TARGETS, P.encode_targets([0], [1000], [100000])).payload)[1] \
+    assert (
+        P.decode_error(req(fw, P.Cmd.SET_TARGETS, P.encode_targets([0], [1000], [100000])).payload)[1]
         == P.ErrorCode.NOT_HOMED
+    )
     req(fw, P.Cmd.HOME, P.encode_u32(0))
     fw.step(0.01)
     assert fw.homed.all()
     req(fw, P.Cmd.SET_TARGETS, P.encode_targets([0, 1], [12345, 12345], [400000, 400000]), now=0.01)
-    fw.ext_load_n[1] = 500.0     # > 2 pi 0.45 0.3 / 0.002 = 424 N
+    fw.ext_load_n[1] = 500.0  # > 2 pi 0.45 0.3 / 0.002 = 424 N
     fw.step(3.0)
     st = P.decode_state(req(fw, P.Cmd.READ_STATE, now=3.0).payload)
     # target rounded to whole steps: 12345 um -> 1234 or 1235 steps of 10 um
@@ -121,7 +123,7 @@ def test_bar_first_order_response_reaches_minus_80_kpa_in_about_2_s():
     params = dict(CFG["emulator"]["pneumatic"])
     fw = PneumaticFirmware(4, params, LIM, now=0.0)
     req(fw, P.Cmd.SET_SUPPLY, P.encode_supply(600000, -80000), now=0.0)
-    fw.step(5.0)                    # supply up: line at the regulator's -80 kPa
+    fw.step(5.0)  # supply up: line at the regulator's -80 kPa
     assert fw.p_line == -80000.0 and fw.p_supply == pytest.approx(600000, rel=1e-6)
     req(fw, P.Cmd.SET_VALVES, P.encode_channel_values([0], [P.Valve.VACUUM], wide=False), now=5.0)
     tau, leak = params["bar_tau_s"], params["leak_tau_s"]
@@ -139,12 +141,12 @@ def test_bar_closed_loop_holds_band_and_leak_pulls_it_out():
     params = dict(CFG["emulator"]["pneumatic"])
     fw = PneumaticFirmware(2, params, LIM, now=0.0)
     req(fw, P.Cmd.SET_SUPPLY, P.encode_supply(600000, -80000))
-    fw.step(3.0)     # supply settled first: the closed loop must still start from rest
+    fw.step(3.0)  # supply settled first: the closed loop must still start from rest
     req(fw, P.Cmd.SET_PRESSURE, P.encode_channel_values([0, 1], [-40000, -40000], wide=True), now=3.0)
     fw.step(6.0)
     band = params["band_pa"]
     assert abs(fw.p[0] + 40000) <= band and abs(fw.p[1] + 40000) <= band
-    fw.leak_tau[1] = 0.05            # strong leak: vacuum valve open can only reach p_inf
+    fw.leak_tau[1] = 0.05  # strong leak: vacuum valve open can only reach p_inf
     fw.step(8.0)
     p_inf = -80000 * (1 / params["bar_tau_s"]) / (1 / params["bar_tau_s"] + 1 / 0.05)
     assert fw.p[1] == pytest.approx(p_inf, rel=1e-3) and fw.valve[1] == P.Valve.VACUUM

@@ -1,6 +1,7 @@
 """SerialLink health under reply loss, on the emulated boards (no ROS): a fault needs
 ``fault_after_misses`` consecutive unanswered requests; the event log is safe to read while
 other threads append to it."""
+
 import threading
 
 import pytest
@@ -31,9 +32,9 @@ def test_a_fault_needs_n_consecutive_misses(robot):
     assert levels == [WARN, WARN, ERROR]
     assert link.health().values["misses_in_row"] == 3 and "no reply to READ_STATE" in link.health().message
     dev.drop_prob = 0.0
-    link.request(P.Cmd.READ_STATE)                 # one answer ends the run of misses
+    link.request(P.Cmd.READ_STATE)  # one answer ends the run of misses
     h = link.health()
-    assert h.level == WARN and h.values["misses_in_row"] == 0   # the misses stay visible in the window
+    assert h.level == WARN and h.values["misses_in_row"] == 0  # the misses stay visible in the window
     link.close()
 
 
@@ -73,7 +74,7 @@ def test_health_reads_while_requests_append_events(robot):
     t = threading.Thread(target=requests)
     t.start()
     try:
-        for _ in range(6000):   # the unlocked log raised within ~2500 reads here
+        for _ in range(6000):  # the unlocked log raised within ~2500 reads here
             h = link.health()
             assert h.level in (OK, WARN, ERROR)
     finally:

@@ -80,7 +80,7 @@ def test_parser_handles_any_chunking(fs, chunk):
     parser = P.StreamParser()
     out = []
     for i in range(0, len(wire), chunk):
-        out += parser.feed(wire[i:i + chunk])
+        out += parser.feed(wire[i : i + chunk])
     assert out == fs
 
 
@@ -122,16 +122,20 @@ def test_encode_frame_rejects_bad_fields():
 
 
 def test_length_field_mismatch_is_rejected():
-    body = bytes([1, 2, 5, 0]) + b"abc"   # claims 5 payload bytes, carries 3
+    body = bytes([1, 2, 5, 0]) + b"abc"  # claims 5 payload bytes, carries 3
     import struct
+
     body += struct.pack("<H", P.crc16_ccitt(body))
     with pytest.raises(P.ProtocolError, match="length") as info:
         P.decode_body(P.cobs_encode(body))
     assert info.value.reason == "length"
 
 
-@given(st.lists(st.tuples(st.integers(0, 255), st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1)),
-                max_size=40))
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 255), st.integers(-(2**31), 2**31 - 1), st.integers(-(2**31), 2**31 - 1)), max_size=40
+    )
+)
 def test_targets_round_trip(rows):
     ch, tg, fl = (np.array(c, dtype=np.int64) for c in zip(*rows)) if rows else (np.zeros(0, int),) * 3
     dch, dtg, dfl = P.decode_targets(P.encode_targets(ch, tg, fl))
@@ -142,7 +146,7 @@ def test_targets_round_trip(rows):
 
 def test_state_and_pressure_round_trip():
     rng = np.random.default_rng(0)
-    pos, tg, ld = (rng.integers(-10**6, 10**6, 16) for _ in range(3))
+    pos, tg, ld = (rng.integers(-(10**6), 10**6, 16) for _ in range(3))
     fl = rng.integers(0, 64, 16)
     s = P.decode_state(P.encode_state(123456, pos, tg, ld, fl))
     assert s.uptime_ms == 123456

@@ -5,6 +5,7 @@ the middle of a motion leaves every actuator stopped short of its target, that a
 target is refused before anything moves, and that a plan with both platforms at their limit
 runs the whole trial. One graph serves the module (start-up dominates).
 """
+
 import json
 import os
 import subprocess
@@ -13,12 +14,19 @@ import time
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import executable
+
 from mannequin.cli.graph import MockGraph, fresh_domain, prepare_config
 
-NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_controller", "shape_commander",
-         "trial_recorder", "scan_evaluator")
+NODES = (
+    "mock_hardware",
+    "actuator_driver",
+    "stepper_driver",
+    "jamming_controller",
+    "shape_commander",
+    "trial_recorder",
+    "scan_evaluator",
+)
 # loop.max_rounds 1: these tests are about one trial's path (the closed loop's rounds have their
 # own tests: test_node_closed_loop, test_cli_imitate_scan)
 COMMANDER = {"model.resolution_m": 0.02, "planner.bar_candidates": ["jammed"], "settle_s": 0.2, "loop.max_rounds": 1}
@@ -31,8 +39,12 @@ def start_mock_graph(root, nodes=NODES, commander=COMMANDER, mock=None, ready_ti
     # solve per scan would make a trial outlast its wait on a loaded machine)
     mock = {"simulated_robot.fidelity": "laplacian", **(mock or {})}
     cfg = prepare_config(root, commander=commander, recorder={"flush_period_s": 0.5, "fsync": False}, mock=mock)
-    env = dict(os.environ, ROS_DOMAIN_ID=fresh_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               MANNEQUIN_CONFIG_DIR=str(cfg))
+    env = dict(
+        os.environ,
+        ROS_DOMAIN_ID=fresh_domain(),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        MANNEQUIN_CONFIG_DIR=str(cfg),
+    )
     g = MockGraph(cfg, root / "graph.log", nodes, ready_timeout_s=ready_timeout_s, env=env).start()
     ok, why = g.wait_ready()
     if not ok:
@@ -100,8 +112,7 @@ def test_recorded_trial_reaches_the_plan_and_the_bag_holds_it(graph_env, robot, 
     fb = []
     t0 = time.monotonic()
     scan_on_graph = robot.status(listen_s=0.3).available.get("/scanner/capture", False)
-    r = robot.imitate(str(target), record=True, skip_scan=not scan_on_graph, feedback_callback=fb.append,
-                      timeout_s=120)
+    r = robot.imitate(str(target), record=True, skip_scan=not scan_on_graph, feedback_callback=fb.append, timeout_s=120)
     assert r.success, r.message + "\n" + g.log()[-3000:]
     wall = time.monotonic() - t0
     # the plan recovers the joint positions that made the target, with ~0 predicted error
@@ -209,7 +220,6 @@ def test_bad_target_is_refused_before_anything_moves(graph_env, robot, model):
     assert not r.success and r.failed_stage == "plan" and "shoulder_width = 650.0 mm" in r.message
 
 
-
 def test_a_plan_with_both_platforms_at_their_limit_runs_the_whole_trial(graph_env, model):
     """robot.yaml is the one source of the platform limit: the planner's model, the drivers (the
     hardware config) and the simulated robot behind the scanner agree on it. The steppers land
@@ -226,8 +236,23 @@ def test_a_plan_with_both_platforms_at_their_limit_runs_the_whole_trial(graph_en
     np.testing.assert_allclose(model.upper_m[27:], top)  # the commander's model
     target = _write_target(model, np.r_[np.linspace(0.004, 0.016, 27), top], root / "wide.ply")
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    p = subprocess.run([executable("mannequin"), "imitate", "--target", str(target), "--rounds", "1", "--json",
-                        "--call-timeout", "600"], env=env, capture_output=True, text=True, timeout=700)
+    p = subprocess.run(
+        [
+            executable("mannequin"),
+            "imitate",
+            "--target",
+            str(target),
+            "--rounds",
+            "1",
+            "--json",
+            "--call-timeout",
+            "600",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=700,
+    )
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:] + g.log()[-3000:]
     r = json.loads(p.stdout)
     assert r["success"] and r["stage_names"][-2:] == ["scan", "evaluate"], r["message"]

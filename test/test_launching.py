@@ -1,4 +1,5 @@
 """The ros2 launch file against config/graph.yaml, and mannequin_launch as real processes."""
+
 import ast
 import os
 import re
@@ -12,9 +13,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from std_srvs.srv import Trigger
-
 from conftest import REPO, wait_for_service
+from std_srvs.srv import Trigger
 
 from mannequin.launching import NodeSpec, load_graph, node_command, parse_graph, select_nodes
 
@@ -26,16 +26,20 @@ def _launch_nodes():
     """(action, keyword arguments) of every Node/LifecycleNode call of the launch file, with
     the parameter files and overrides of its ``_params(config_dir, *files, **overrides)``."""
     tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
-    constants = {t.id: ast.literal_eval(a.value) for a in tree.body if isinstance(a, ast.Assign)
-                 for t in a.targets if isinstance(t, ast.Name)}
+    constants = {
+        t.id: ast.literal_eval(a.value)
+        for a in tree.body
+        if isinstance(a, ast.Assign)
+        for t in a.targets
+        if isinstance(t, ast.Name)
+    }
 
     def value(node):  # a literal, or a module-level constant such as PACKAGE
         return constants[node.id] if isinstance(node, ast.Name) else ast.literal_eval(node)
 
     found = []
     for call in ast.walk(tree):
-        if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) \
-                and call.func.id in ("Node", "LifecycleNode"):
+        if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id in ("Node", "LifecycleNode"):
             kw = {k.arg: k.value for k in call.keywords}
             params = kw["parameters"]
             assert isinstance(params, ast.Call) and params.func.id == "_params"
@@ -70,8 +74,11 @@ def test_launch_file_starts_exactly_the_graph_of_graph_yaml():
         assert n["respawn"] == s.respawn, s.name
         if s.respawn:
             assert (n["respawn_max"], n["respawn_delay"]) == (s.respawn_max, s.respawn_delay_s), s.name
-    args = [ast.literal_eval(c.args[0]) for c in ast.walk(tree) if isinstance(c, ast.Call)
-            and isinstance(c.func, ast.Name) and c.func.id == "DeclareLaunchArgument"]
+    args = [
+        ast.literal_eval(c.args[0])
+        for c in ast.walk(tree)
+        if isinstance(c, ast.Call) and isinstance(c.func, ast.Name) and c.func.id == "DeclareLaunchArgument"
+    ]
     assert args == ["mock", "config"]
 
 
@@ -88,18 +95,25 @@ def test_graph_names_every_console_script_node_and_its_parameter_file():
                 assert s.name in yaml.safe_load((CONFIG / f).read_text()), f
 
 
-@pytest.mark.parametrize("graph, match", [
-    ({}, "non-empty list"),
-    ({"nodes": [{"name": "a"}]}, "needs 'name' and 'executable'"),
-    ({"nodes": [{"name": "a", "executable": "a"}]}, "declares no readiness"),
-    ({"nodes": [{"name": "a", "executable": "a", "ready": {"lifecycle": "inactive"}}]}, "must be 'active'"),
-    ({"nodes": [{"name": "a", "executable": "a", "colour": 1, "ready": {"services": ["/x"]}}]}, "unknown keys"),
-    ({"nodes": [{"name": "a", "executable": "a", "params": "a.yaml", "ready": {"services": ["/x"]}}]},
-     "list of files"),
-    ({"nodes": [{"name": "a", "executable": "a", "ready": {"services": ["/x"]}}] * 2}, "unique"),
-    ({"nodes": [{"name": "a", "executable": "a", "ready": {"services": ["/x"]}}],
-      "ready_timeout_s": 0}, "ready_timeout_s"),
-])
+@pytest.mark.parametrize(
+    "graph, match",
+    [
+        ({}, "non-empty list"),
+        ({"nodes": [{"name": "a"}]}, "needs 'name' and 'executable'"),
+        ({"nodes": [{"name": "a", "executable": "a"}]}, "declares no readiness"),
+        ({"nodes": [{"name": "a", "executable": "a", "ready": {"lifecycle": "inactive"}}]}, "must be 'active'"),
+        ({"nodes": [{"name": "a", "executable": "a", "colour": 1, "ready": {"services": ["/x"]}}]}, "unknown keys"),
+        (
+            {"nodes": [{"name": "a", "executable": "a", "params": "a.yaml", "ready": {"services": ["/x"]}}]},
+            "list of files",
+        ),
+        ({"nodes": [{"name": "a", "executable": "a", "ready": {"services": ["/x"]}}] * 2}, "unique"),
+        (
+            {"nodes": [{"name": "a", "executable": "a", "ready": {"services": ["/x"]}}], "ready_timeout_s": 0},
+            "ready_timeout_s",
+        ),
+    ],
+)
 def test_bad_graph_files_are_refused(graph, match):
     with pytest.raises(ValueError, match=match):
         parse_graph(graph)
@@ -110,21 +124,38 @@ def test_node_selection_and_command_lines(tmp_path):
     names = [s.name for s in select_nodes(specs, mock=False)]
     assert "mock_hardware" not in names and len(names) == len(specs) - 1
     assert [s.name for s in select_nodes(specs, mock=True)] == [s.name for s in specs]
-    assert [s.name for s in select_nodes(specs, mock=False, only=["trial_recorder", "shape_commander"])] \
-        == ["shape_commander", "trial_recorder"]  # graph order, not command-line order
+    assert [s.name for s in select_nodes(specs, mock=False, only=["trial_recorder", "shape_commander"])] == [
+        "shape_commander",
+        "trial_recorder",
+    ]  # graph order, not command-line order
     with pytest.raises(ValueError, match="unknown node"):
         select_nodes(specs, mock=False, only=["trial_recorder", "nosuch"])
     with pytest.raises(ValueError, match="only with --mock"):
         select_nodes(specs, mock=False, only=["mock_hardware"])
 
     (tmp_path / "present.yaml").write_text("x: {ros__parameters: {}}\n")
-    spec = NodeSpec(name="renamed", executable="trial_recorder", params=("present.yaml", "absent.yaml"),
-                    parameters={"autostart": True, "rate_hz": 50.0, "names": ["a", "b"]},
-                    ready_services=("/x",))
+    spec = NodeSpec(
+        name="renamed",
+        executable="trial_recorder",
+        params=("present.yaml", "absent.yaml"),
+        parameters={"autostart": True, "rate_hz": 50.0, "names": ["a", "b"]},
+        ready_services=("/x",),
+    )
     warnings = []
     argv = node_command(spec, tmp_path, warnings.append)
-    assert argv[1:] == ["--ros-args", "-r", "__node:=renamed", "--params-file", str(tmp_path / "present.yaml"),
-                        "-p", "autostart:=true", "-p", "rate_hz:=50.0", "-p", "names:=[a,b]"]
+    assert argv[1:] == [
+        "--ros-args",
+        "-r",
+        "__node:=renamed",
+        "--params-file",
+        str(tmp_path / "present.yaml"),
+        "-p",
+        "autostart:=true",
+        "-p",
+        "rate_hz:=50.0",
+        "-p",
+        "names:=[a,b]",
+    ]
     assert Path(argv[0]).name == "trial_recorder" and os.access(argv[0], os.X_OK)
     assert len(warnings) == 1 and "absent.yaml" in warnings[0]
     with pytest.raises(FileNotFoundError, match="no_such_exe"):
@@ -133,8 +164,9 @@ def test_node_selection_and_command_lines(tmp_path):
 
 # -- real processes ---------------------------------------------------------------------------
 def _wait_log(proc, text, launcher, timeout_s=30.0):
-    launcher.wait_until(lambda: text in proc.log_path.read_text(errors="replace"),
-                        timeout_s=timeout_s, what=repr(text), procs=[proc])
+    launcher.wait_until(
+        lambda: text in proc.log_path.read_text(errors="replace"), timeout_s=timeout_s, what=repr(text), procs=[proc]
+    )
 
 
 def _child_pid(proc, name):
@@ -203,11 +235,11 @@ def test_a_dead_node_is_respawned_up_to_its_limit_then_the_launcher_exits_nonzer
             time.sleep(0.02)
         if fut.done():
             break
-    assert fut.done() and "not recording" in fut.result().message   # the new recorder answers
+    assert fut.done() and "not recording" in fut.result().message  # the new recorder answers
     second = [int(m) for m in re.findall(r"respawned trial_recorder \(pid (\d+)\)", proc.log_path.read_text())]
     assert second and second[0] != first
     os.kill(second[0], signal.SIGKILL)
-    assert proc.proc.wait(timeout=20) == 1          # limit reached, no node left
+    assert proc.proc.wait(timeout=20) == 1  # limit reached, no node left
     log = proc.log_path.read_text()
     assert "trial_recorder exited unexpectedly with code -9 (respawn limit 1 reached)" in log
     assert "no node left running" in log
@@ -215,24 +247,34 @@ def test_a_dead_node_is_respawned_up_to_its_limit_then_the_launcher_exits_nonzer
 
 def test_one_dead_node_does_not_stop_the_rest_of_the_graph(launcher, graph, tmp_path):
     cfg = _graph_copy(tmp_path, trial_recorder={"respawn": False}, scan_evaluator={"respawn": False})
-    proc = launcher.start("mannequin_launch", "--only", "scan_evaluator,trial_recorder", "--grace", "3",
-                          "--config-dir", str(cfg))
+    proc = launcher.start(
+        "mannequin_launch", "--only", "scan_evaluator,trial_recorder", "--grace", "3", "--config-dir", str(cfg)
+    )
     _wait_log(proc, "graph ready", launcher)
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     statuses = {}  # node -> (level, message) of the launcher's latest process status
     graph.node("process_status_listener").create_subscription(
-        DiagnosticArray, "/diagnostics",
-        lambda m: statuses.update({s.hardware_id: (s.level, s.message) for s in m.status
-                                   if s.name.startswith("mannequin_launch: ")}), 10)
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: statuses.update(
+            {s.hardware_id: (s.level, s.message) for s in m.status if s.name.startswith("mannequin_launch: ")}
+        ),
+        10,
+    )
     deadline = time.monotonic() + 20
     while len(statuses) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert {n: lv for n, (lv, _) in statuses.items()} == {"scan_evaluator": DiagnosticStatus.OK,
-                                                          "trial_recorder": DiagnosticStatus.OK}, statuses
+    assert {n: lv for n, (lv, _) in statuses.items()} == {
+        "scan_evaluator": DiagnosticStatus.OK,
+        "trial_recorder": DiagnosticStatus.OK,
+    }, statuses
     os.kill(_child_pid(proc, "trial_recorder"), signal.SIGKILL)
-    _wait_log(proc, "trial_recorder exited unexpectedly with code -9 (respawn off); the rest of the graph "
-                    "keeps running", launcher)
+    _wait_log(
+        proc,
+        "trial_recorder exited unexpectedly with code -9 (respawn off); the rest of the graph keeps running",
+        launcher,
+    )
     deadline = time.monotonic() + 10
     while statuses["trial_recorder"][0] != DiagnosticStatus.ERROR and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -241,14 +283,14 @@ def test_one_dead_node_does_not_stop_the_rest_of_the_graph(launcher, graph, tmp_
     time.sleep(0.5)
     assert proc.alive()
     evaluator = _child_pid(proc, "scan_evaluator")
-    os.kill(evaluator, 0)                            # still running
+    os.kill(evaluator, 0)  # still running
     from mannequin_interfaces.srv import EvaluateScan
 
     client = wait_for_service(graph.node("still_serving"), EvaluateScan, "/scan/evaluate")
     res = graph.wait_for(client.call_async(EvaluateScan.Request()), timeout_s=30)
-    assert not res.success and "scan" in res.message    # answered: the evaluator still serves
+    assert not res.success and "scan" in res.message  # answered: the evaluator still serves
     os.killpg(proc.proc.pid, signal.SIGINT)
-    assert proc.proc.wait(timeout=30) == 1           # a node was lost during the run
+    assert proc.proc.wait(timeout=30) == 1  # a node was lost during the run
 
 
 def _config_copy(tmp_path):
@@ -270,22 +312,24 @@ def test_launcher_reports_a_node_that_fails_before_it_is_ready(launcher, tmp_pat
 def test_a_node_ignoring_sigint_is_killed_after_the_grace_period(launcher, tmp_path):
     """A hung node does not hang the shutdown: SIGINT, then SIGKILL after --grace."""
     stubborn = tmp_path / "stubborn_node"
-    stubborn.write_text(textwrap.dedent(f"""\
+    stubborn.write_text(
+        textwrap.dedent(f"""\
         #!{sys.executable}
         import signal, time
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("ignoring SIGINT", flush=True)
         while True:
             time.sleep(1)
-        """))
+        """)
+    )
     stubborn.chmod(stubborn.stat().st_mode | stat.S_IEXEC)
     cfg = _config_copy(tmp_path)
     graph = yaml.safe_load((cfg / "graph.yaml").read_text())
-    graph["nodes"].append({"name": "stubborn", "executable": str(stubborn),
-                           "ready": {"services": ["/recorder/start"]}})
+    graph["nodes"].append({"name": "stubborn", "executable": str(stubborn), "ready": {"services": ["/recorder/start"]}})
     (cfg / "graph.yaml").write_text(yaml.safe_dump(graph))
-    proc = launcher.start("mannequin_launch", "--only", "trial_recorder,stubborn", "--grace", "1",
-                          "--config-dir", str(cfg))
+    proc = launcher.start(
+        "mannequin_launch", "--only", "trial_recorder,stubborn", "--grace", "1", "--config-dir", str(cfg)
+    )
     _wait_log(proc, "graph ready: trial_recorder, stubborn", launcher)
     pid = _child_pid(proc, "stubborn")
     os.killpg(proc.proc.pid, signal.SIGTERM)
@@ -296,12 +340,15 @@ def test_a_node_ignoring_sigint_is_killed_after_the_grace_period(launcher, tmp_p
     assert "received SIGTERM" in log and "stubborn still running after 1.0 s: SIGKILL" in log
 
 
-@pytest.mark.parametrize("args, match", [
-    (["--only", "nosuch"], "unknown node"),
-    (["--only", "mock_hardware"], "only with --mock"),
-    (["--grace", "-1"], "--grace"),
-    (["--ready-timeout", "0"], "--ready-timeout"),
-])
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--only", "nosuch"], "unknown node"),
+        (["--only", "mock_hardware"], "only with --mock"),
+        (["--grace", "-1"], "--grace"),
+        (["--ready-timeout", "0"], "--ready-timeout"),
+    ],
+)
 def test_bad_command_lines_exit_2_with_a_message(launcher, args, match):
     proc = launcher.start("mannequin_launch", *args)
     assert proc.proc.wait(timeout=20) == 2

@@ -60,8 +60,11 @@ def test_not_positive_definite_is_refused_and_recovered(backend):
     sing[:, 0] = 0.0
     sing = linsolve.lower_pattern(sp.csc_matrix(sing))
     data = np.zeros(low.nnz)
-    pos = {(r, c): k for c in range(low.shape[1]) for k, r in
-           zip(range(low.indptr[c], low.indptr[c + 1]), low.indices[low.indptr[c]:low.indptr[c + 1]])}
+    pos = {
+        (r, c): k
+        for c in range(low.shape[1])
+        for k, r in zip(range(low.indptr[c], low.indptr[c + 1]), low.indices[low.indptr[c] : low.indptr[c + 1]])
+    }
     sc = sing.tocoo()
     for r, c, v in zip(sc.row, sc.col, sc.data):
         data[pos[(r, c)]] = v
@@ -105,8 +108,9 @@ def test_bench_measure_small_system():
     from bench import bench_linsolve as bl
 
     a = _grid_laplacian(10)
-    rows = bl.measure("grid", a, np.ones(a.shape[0]), exact=a - 2.0 * sp.identity(a.shape[0]), reps=1,
-                      only=["linsolve"])
+    rows = bl.measure(
+        "grid", a, np.ones(a.shape[0]), exact=a - 2.0 * sp.identity(a.shape[0]), reps=1, only=["linsolve"]
+    )
     assert {r["backend"].split(":")[0] for r in rows} == {"linsolve"}
     for r in rows:
         if r["available"]:

@@ -1,5 +1,6 @@
 """mannequin.nodes.action_client: goals sent from a thread other than the spinning one are
 never lost, even when the response overtakes the client's own bookkeeping."""
+
 import time
 
 from rclpy.action import ActionServer
@@ -18,10 +19,12 @@ class _SlowSend:
     def __getattr__(self, name):
         attr = getattr(self._handle, name)
         if name.startswith("send_"):
+
             def send(*args):
                 seq = attr(*args)
                 time.sleep(self._pause_s)
                 return seq
+
             return send
         return attr
 

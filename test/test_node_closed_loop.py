@@ -3,25 +3,25 @@ scanner node that scans a deliberately mis-modelled simulated robot at the drive
 (every actuator mount 2 mm off along its push direction and tilted by 2 degrees, Laplacian
 skin), and the real scan_evaluator. Rounds, their feedback and messages, the best round kept,
 and cancel / estop in a later round stopping all motion."""
+
 import json
 import time
 
 import numpy as np
 import pytest
 import trimesh
+from conftest import wait_for_service
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from test_node_shape_commander import FakeDrivers, _imitate
 
 from mannequin.nodes.scan_evaluator import ScanEvaluatorNode
 from mannequin.nodes.shape_commander import LOOP_STAGE, ShapeCommander
 from mannequin_interfaces.action import ImitateBody
 from mannequin_interfaces.srv import CaptureScan
-
-from conftest import wait_for_service
-from test_node_shape_commander import FakeDrivers, _imitate
 
 Q = np.r_[np.linspace(0.004, 0.016, 27), 0.015, 0.025]
 
@@ -42,6 +42,7 @@ class SlowFakeDrivers(FakeDrivers):
             self.moves += 1
             self.move_s = self.slow_s if self.moves >= self.slow_from else 0.1
             return inner(goal_handle)
+
         return execute
 
 
@@ -62,8 +63,12 @@ class MisModelledScanner(Node):
         self.count += 1
         q = {n: float(self.drivers.positions.get(n, 0.0)) for n in self.joint_names}
         v, f, _ = self.robot.skin(q, {})
-        scan = simulate_scan(v, f, ScannerConfig(seed=self.count).for_request(request.spacing_m, request.noise_m),
-                             random_pose_on=request.random_pose)
+        scan = simulate_scan(
+            v,
+            f,
+            ScannerConfig(seed=self.count).for_request(request.spacing_m, request.noise_m),
+            random_pose_on=request.random_pose,
+        )
         path = self.results_dir / request.save_path
         path.parent.mkdir(parents=True, exist_ok=True)
         response.path = save_points_ply(path, scan.points)
@@ -78,26 +83,36 @@ def robot():
     from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
 
     params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
-    return SimulatedSkin(params, Perturbation(push_dir_sigma_rad=np.deg2rad(2.0), backlash_m=0.0,
-                                              lambda_over_mu_scale=1.0, seed=3, mount_offset_m=0.002),
-                         fidelity="laplacian")
+    return SimulatedSkin(
+        params,
+        Perturbation(
+            push_dir_sigma_rad=np.deg2rad(2.0), backlash_m=0.0, lambda_over_mu_scale=1.0, seed=3, mount_offset_m=0.002
+        ),
+        fidelity="laplacian",
+    )
 
 
 @pytest.fixture()
 def trial_graph(graph, tmp_path, robot):
     """(commander, drivers factory, target path): commander + evaluator + scanner in one graph."""
-    commander = ShapeCommander(context=graph.context, parameter_overrides=[
-        Parameter("planner.bar_candidates", value=["vented"]),
-        Parameter("planner.align_rounds", value=1),
-        Parameter("server_wait_s", value=2.0),
-        Parameter("settle_s", value=0.05),
-        Parameter("loop.max_rounds", value=3),
-        Parameter("loop.tolerance_m", value=0.0),
-        Parameter("trial_root", value=str(tmp_path / "trials")),
-    ])
+    commander = ShapeCommander(
+        context=graph.context,
+        parameter_overrides=[
+            Parameter("planner.bar_candidates", value=["vented"]),
+            Parameter("planner.align_rounds", value=1),
+            Parameter("server_wait_s", value=2.0),
+            Parameter("settle_s", value=0.05),
+            Parameter("loop.max_rounds", value=3),
+            Parameter("loop.tolerance_m", value=0.0),
+            Parameter("trial_root", value=str(tmp_path / "trials")),
+        ],
+    )
     graph.add(commander)
-    graph.add(ScanEvaluatorNode(context=graph.context, parameter_overrides=[
-        Parameter("results_dir", value=str(tmp_path / "results"))]))
+    graph.add(
+        ScanEvaluatorNode(
+            context=graph.context, parameter_overrides=[Parameter("results_dir", value=str(tmp_path / "results"))]
+        )
+    )
     model = commander.model(timeout_s=120)
     target = tmp_path / "target.ply"
     trimesh.Trimesh(model.predict(Q, np.zeros(len(model.bar_names))), model.faces, process=False).export(target)
@@ -125,8 +140,10 @@ def test_the_loop_runs_rounds_and_keeps_the_best(graph, trial_graph):
     assert res.success, res.message
     rounds = list(res.rounds)
     p95 = [r.achieved_p95_m for r in rounds]
-    print(f"rounds: {[f'{v * 1e3:.2f}' for v in p95]} mm, best {res.best_round}: {res.loop_message}; "
-          f"times {[round(r.time_s, 1) for r in rounds]} s")
+    print(
+        f"rounds: {[f'{v * 1e3:.2f}' for v in p95]} mm, best {res.best_round}: {res.loop_message}; "
+        f"times {[round(r.time_s, 1) for r in rounds]} s"
+    )
     assert 2 <= len(rounds) <= 3 and [r.round for r in rounds] == list(range(1, len(rounds) + 1))
     assert res.best_round == int(np.argmin(p95)) + 1 and res.achieved_p95_m == min(p95)
     assert res.achieved_p95_m <= 0.7 * p95[0]

@@ -4,13 +4,15 @@ import math
 
 import pytest
 from rclpy.parameter import Parameter
-
-from mannequin_interfaces.srv import PredictDeformation
 from visualization_msgs.msg import Marker
 
+from mannequin_interfaces.srv import PredictDeformation
 
-SQUARE = [Parameter("scene", value="square"), Parameter("resolution_m", value=0.01),
-          Parameter("reference_resolution_m", value=0.01)]
+SQUARE = [
+    Parameter("scene", value="square"),
+    Parameter("resolution_m", value=0.01),
+    Parameter("reference_resolution_m", value=0.01),
+]
 
 
 @pytest.fixture()
@@ -28,8 +30,14 @@ def predictor_node(graph):
 
 def test_prediction_with_marker(predictor_node):
     graph, node, client, markers = predictor_node
-    res = graph.call(client, joint_positions=[0.02, 0.0, 0.0], bar_names=["bar_x"],
-                bar_pressure_pa=[-40000.0], fidelity="laplacian", publish_marker=True)
+    res = graph.call(
+        client,
+        joint_positions=[0.02, 0.0, 0.0],
+        bar_names=["bar_x"],
+        bar_pressure_pa=[-40000.0],
+        fidelity="laplacian",
+        publish_marker=True,
+    )
     assert res.success, res.message
     assert res.fidelity_used == "laplacian"
     assert math.isclose(res.max_displacement_m, 0.02, abs_tol=2e-3)
@@ -37,6 +45,7 @@ def test_prediction_with_marker(predictor_node):
     assert len(res.skin.triangles) == node.predictor.scene.surface_faces.shape[0]
     assert len(res.stage_names) == len(res.stage_times_s) >= 1
     import time
+
     deadline = time.monotonic() + 5.0
     while not markers and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -57,15 +66,18 @@ def test_tolerance_picks_level_and_coupled_reports_iterations(predictor_node):
     assert "shell pass" in res.message
 
 
-@pytest.mark.parametrize("fields, word", [
-    ({"joint_positions": [0.01, 0.0]}, "expected 3 joint positions"),
-    ({"joint_positions": [float("nan"), 0.0, 0.0]}, "finite"),
-    ({"joint_positions": [0.03, 0.0, 0.0]}, "stroke outside"),
-    ({"joint_positions": [0.01, 0.0, 0.0], "bar_names": ["bar_x"], "bar_pressure_pa": [-1e5]}, "outside"),
-    ({"joint_positions": [0.01, 0.0, 0.0], "bar_names": ["nope"], "bar_pressure_pa": [-1e3]}, "unknown bar"),
-    ({"joint_positions": [0.01, 0.0, 0.0], "fidelity": "best"}, "unknown fidelity"),
-    ({"joint_positions": [0.01, 0.0, 0.0], "tolerance_m": -1.0}, "tolerance_m"),
-])
+@pytest.mark.parametrize(
+    "fields, word",
+    [
+        ({"joint_positions": [0.01, 0.0]}, "expected 3 joint positions"),
+        ({"joint_positions": [float("nan"), 0.0, 0.0]}, "finite"),
+        ({"joint_positions": [0.03, 0.0, 0.0]}, "stroke outside"),
+        ({"joint_positions": [0.01, 0.0, 0.0], "bar_names": ["bar_x"], "bar_pressure_pa": [-1e5]}, "outside"),
+        ({"joint_positions": [0.01, 0.0, 0.0], "bar_names": ["nope"], "bar_pressure_pa": [-1e3]}, "unknown bar"),
+        ({"joint_positions": [0.01, 0.0, 0.0], "fidelity": "best"}, "unknown fidelity"),
+        ({"joint_positions": [0.01, 0.0, 0.0], "tolerance_m": -1.0}, "tolerance_m"),
+    ],
+)
 def test_bad_requests_answered_and_node_keeps_serving(predictor_node, fields, word):
     graph, node, client, _ = predictor_node
     res = graph.call(client, **fields)

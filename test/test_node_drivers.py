@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import wait_for_service
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -14,7 +15,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from conftest import wait_for_service
 from mannequin.hardware.config import default_config_path, load_config, merge
 from mannequin.hardware.emulator import EmulatedRobot
 from mannequin.hardware.supervisor import CANCELED, FAULT, REACHED, REJECTED
@@ -24,11 +24,20 @@ from mannequin_interfaces.msg import JammingState
 from mannequin_interfaces.srv import SetJamming
 
 FAST = {
-    "emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
-                 "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0, "initial_position_m": 0.004},
-                 "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05}},
-    "serial": {"timeout_s": 0.06, "retries": 3, "backoff_initial_s": 0.05, "backoff_max_s": 0.2,
-               "firmware_watchdog_s": 0.5, "slow_reply_warn_s": 0.035, "health_window_s": 0.3},
+    "emulator": {
+        "actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
+        "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0, "initial_position_m": 0.004},
+        "pneumatic": {"bar_tau_s": 0.08, "vent_tau_s": 0.05, "pump_tau_s": 0.05},
+    },
+    "serial": {
+        "timeout_s": 0.06,
+        "retries": 3,
+        "backoff_initial_s": 0.05,
+        "backoff_max_s": 0.2,
+        "firmware_watchdog_s": 0.5,
+        "slow_reply_warn_s": 0.035,
+        "health_window_s": 0.3,
+    },
 }
 
 
@@ -51,8 +60,11 @@ def robot(tmp_path, fast_config):
 
 
 def node_params(fast_config, robot, **extra):
-    p = [Parameter("config_file", value=str(fast_config)), Parameter("device_dir", value=robot.devdir),
-         Parameter("diagnostics_rate_hz", value=10.0)]
+    p = [
+        Parameter("config_file", value=str(fast_config)),
+        Parameter("device_dir", value=robot.devdir),
+        Parameter("diagnostics_rate_hz", value=10.0),
+    ]
     return p + [Parameter(k, value=v) for k, v in extra.items()]
 
 
@@ -93,8 +105,11 @@ def send_goal(graph, client, names, positions, tol=0.0, timeout=0.0, cancel_afte
 def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
     from mannequin.nodes.actuator_driver import MotionDriverNode
 
-    node = graph.add(MotionDriverNode(context=graph.context,
-                                      parameter_overrides=node_params(fast_config, robot, command_timeout_s=0.0)))
+    node = graph.add(
+        MotionDriverNode(
+            context=graph.context, parameter_overrides=node_params(fast_config, robot, command_timeout_s=0.0)
+        )
+    )
     helper = graph.node("act_test_helper")
     diag, states = Collector(), Collector()
     helper.create_subscription(DiagnosticArray, "/diagnostics", diag, 50)
@@ -105,12 +120,17 @@ def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
     wait(lambda: diag.last_status("actuators_a") is not None, what="diagnostics while unconfigured")
     assert diag.last_status("actuators_a").level == DiagnosticStatus.STALE
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-    wait(lambda: diag.last_status("actuators_b").level == DiagnosticStatus.OK
-         and any(kv.value == "inactive" for kv in diag.last_status("actuators_b").values), what="OK while inactive")
+    wait(
+        lambda: (
+            diag.last_status("actuators_b").level == DiagnosticStatus.OK
+            and any(kv.value == "inactive" for kv in diag.last_status("actuators_b").values)
+        ),
+        what="OK while inactive",
+    )
     assert client.wait_for_server(timeout_sec=5.0)
     res = send_goal(graph, client, [], np.full(27, 0.01))
     assert res.outcome == REJECTED and "inactive" in res.message
-    assert not states.msgs                           # lifecycle publisher silent while inactive
+    assert not states.msgs  # lifecycle publisher silent while inactive
 
     assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
     wait(lambda: len(states.msgs) > 5, what="joint states")
@@ -139,7 +159,7 @@ def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
     time.sleep(0.05)
     fw = robot.devices["actuators_a"].fw
     np.testing.assert_allclose(fw.target, fw.x)
-    assert fw.x.max() > 0.005          # stopped mid-way (it was at 10.7 mm, 5 mm/s)
+    assert fw.x.max() > 0.005  # stopped mid-way (it was at 10.7 mm, 5 mm/s)
 
     # the stop service (what /estop calls) ends a running goal and stops the rods
     stop = wait_for_service(helper, Trigger, "/actuators/stop")
@@ -169,9 +189,11 @@ def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
 
     # topic command (forward-command style), then deactivate stops and cleanup closes
     pub = helper.create_publisher(Float64MultiArray, "/actuators/commands", 10)
-    def commanded():   # re-publish: the first message may go out before discovery matched us
+
+    def commanded():  # re-publish: the first message may go out before discovery matched us
         pub.publish(Float64MultiArray(data=[0.015] * 27))
         return all(abs(robot.devices[b].fw.x[i] - 0.015) < 1e-6 for b, i in (("actuators_a", 0), ("actuators_b", -1)))
+
     wait(commanded, what="topic command executed")
     # a command beyond the stroke is refused whole: the rods stay at 15 mm
     pub.publish(Float64MultiArray(data=[0.015] * 26 + [0.021]))
@@ -186,8 +208,15 @@ def test_actuator_driver_lifecycle_actions_faults(graph, robot, fast_config):
 def test_configure_fails_cleanly_without_device(graph, tmp_path, fast_config):
     from mannequin.nodes.actuator_driver import MotionDriverNode
 
-    node = graph.add(MotionDriverNode(context=graph.context, parameter_overrides=[
-        Parameter("config_file", value=str(fast_config)), Parameter("device_dir", value=str(tmp_path / "none"))]))
+    node = graph.add(
+        MotionDriverNode(
+            context=graph.context,
+            parameter_overrides=[
+                Parameter("config_file", value=str(fast_config)),
+                Parameter("device_dir", value=str(tmp_path / "none")),
+            ],
+        )
+    )
     assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
     assert node.group is None and node.state_label == "unconfigured"
 
@@ -197,13 +226,25 @@ def test_bad_node_parameters_raise_clear_errors(rclpy_context, fast_config):
     from mannequin.nodes.jamming_controller import JammingControllerNode
 
     with pytest.raises(ValueError, match="state_rate_hz must be > 0"):
-        MotionDriverNode(context=rclpy_context, parameter_overrides=[
-            Parameter("config_file", value=str(fast_config)), Parameter("state_rate_hz", value=0.0)])
+        MotionDriverNode(
+            context=rclpy_context,
+            parameter_overrides=[
+                Parameter("config_file", value=str(fast_config)),
+                Parameter("state_rate_hz", value=0.0),
+            ],
+        )
     with pytest.raises(ValueError, match="tolerance_pa must be > 0"):
-        JammingControllerNode(context=rclpy_context, parameter_overrides=[
-            Parameter("config_file", value=str(fast_config)), Parameter("tolerance_pa", value=-5.0)])
+        JammingControllerNode(
+            context=rclpy_context,
+            parameter_overrides=[
+                Parameter("config_file", value=str(fast_config)),
+                Parameter("tolerance_pa", value=-5.0),
+            ],
+        )
     with pytest.raises(ValueError, match="config file not found"):
-        MotionDriverNode(context=rclpy_context, parameter_overrides=[Parameter("config_file", value="/nonexistent.yaml")])
+        MotionDriverNode(
+            context=rclpy_context, parameter_overrides=[Parameter("config_file", value="/nonexistent.yaml")]
+        )
 
 
 def test_stepper_driver_homes_and_moves(graph, robot, fast_config):
@@ -214,7 +255,7 @@ def test_stepper_driver_homes_and_moves(graph, robot, fast_config):
     fw = robot.devices["steppers"].fw
     assert not fw.homed.any()
     assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
-    assert fw.homed.all() and np.all(fw.true_x == 0.0)   # started 4 mm out, homed to the switch
+    assert fw.homed.all() and np.all(fw.true_x == 0.0)  # started 4 mm out, homed to the switch
     helper = graph.node("step_test_helper")
     client = ActionClient(helper, MoveActuators, "/platforms/move")
     assert client.wait_for_server(timeout_sec=5.0)
@@ -227,8 +268,11 @@ def test_stepper_driver_homes_and_moves(graph, robot, fast_config):
 def test_jamming_controller_set_wait_and_stop(graph, robot, fast_config):
     from mannequin.nodes.jamming_controller import JammingControllerNode
 
-    node = graph.add(JammingControllerNode(context=graph.context, parameter_overrides=node_params(
-        fast_config, robot, autostart=True)))
+    node = graph.add(
+        JammingControllerNode(
+            context=graph.context, parameter_overrides=node_params(fast_config, robot, autostart=True)
+        )
+    )
     wait(lambda: node.state_label == "active", what="autostart")
     helper = graph.node("jam_test_helper")
     states = Collector()
@@ -249,8 +293,9 @@ def test_jamming_controller_set_wait_and_stop(graph, robot, fast_config):
     assert not bad.success and "outside" in bad.message
     bad = graph.wait_for(cli.call_async(SetJamming.Request(bar_names=["nope"], pressure_pa=[-1000.0])))
     assert not bad.success and "unknown" in bad.message
-    bad = graph.wait_for(cli.call_async(SetJamming.Request(bar_names=["patch_02_a", "patch_02_b"],
-                                                          pressure_pa=[-1.0, -2.0, -3.0])))
+    bad = graph.wait_for(
+        cli.call_async(SetJamming.Request(bar_names=["patch_02_a", "patch_02_b"], pressure_pa=[-1.0, -2.0, -3.0]))
+    )
     assert not bad.success and "3 values" in bad.message
     # without wait: NaN settle times
     res = graph.wait_for(cli.call_async(SetJamming.Request(pressure_pa=[-40000.0])))
@@ -270,11 +315,14 @@ def test_full_graph_as_processes(launcher, tmp_path, fast_config):
     common = ["--ros-args", "-p", f"config_file:={fast_config}", "-p", f"device_dir:={devdir}"]
     mock = launcher.start("mock_hardware", *common)
     launcher.wait_until(lambda: (tmp_path / "dev" / "pneumatics").exists(), 20.0, "mock_hardware ptys", [mock])
-    drivers = [launcher.start(n, *common, "-p", "autostart:=true")
-               for n in ("actuator_driver", "stepper_driver", "jamming_controller")]
+    drivers = [
+        launcher.start(n, *common, "-p", "autostart:=true")
+        for n in ("actuator_driver", "stepper_driver", "jamming_controller")
+    ]
     ctx = Context()
     rclpy.init(context=ctx)
     from rclpy.executors import SingleThreadedExecutor
+
     node = rclpy.create_node("graph_test_client", context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
@@ -295,8 +343,10 @@ def test_full_graph_as_processes(launcher, tmp_path, fast_config):
         assert act.wait_for_server(timeout_sec=30.0) and plat.wait_for_server(timeout_sec=30.0)
         targets = np.linspace(0.0, 0.02, 27)[::-1]
         results = {}
-        for name, cli, _names, pos, tol in (("act", act, [], targets, 0.0003),
-                                           ("plat", plat, [], [0.02, 0.05], 0.0002)):
+        for name, cli, _names, pos, tol in (
+            ("act", act, [], targets, 0.0003),
+            ("plat", plat, [], [0.02, 0.05], 0.0002),
+        ):
             # the driver may still be activating: REJECTED while inactive, so retry until accepted work
             t0 = time.monotonic()
             while True:
@@ -332,20 +382,29 @@ def test_mock_hardware_fault_parameters_and_clear_service(graph, tmp_path, fast_
     from mannequin.nodes.mock_hardware import MockHardwareNode
 
     devdir = tmp_path / "dev"
-    node = graph.add(MockHardwareNode(context=graph.context, parameter_overrides=[
-        Parameter("config_file", value=str(fast_config)), Parameter("device_dir", value=str(devdir)),
-        Parameter("emulator_overrides", value="{emulator: {actuator: {speed_m_s: 0.05}}}")]))
+    node = graph.add(
+        MockHardwareNode(
+            context=graph.context,
+            parameter_overrides=[
+                Parameter("config_file", value=str(fast_config)),
+                Parameter("device_dir", value=str(devdir)),
+                Parameter("emulator_overrides", value="{emulator: {actuator: {speed_m_s: 0.05}}}"),
+            ],
+        )
+    )
     r = node.robot
-    assert r.devices["actuators_a"].fw.speed == 0.05                       # override applied
+    assert r.devices["actuators_a"].fw.speed == 0.05  # override applied
     assert (devdir / "actuators_a").resolve() == Path(r.devices["actuators_a"].path)
-    results = node.set_parameters([
-        Parameter("actuators_a.garble_prob", value=0.25),
-        Parameter("steppers.delay_s", value=0.01),
-        Parameter("actuators_b.stuck_channels", value=[1, 4]),
-        Parameter("actuators_a.external_load_n", value=[0.0] * 15 + [12.5]),
-        Parameter("pneumatics.leaking_bars", value=["patch_02_b"]),
-        Parameter("pneumatics.unplugged", value=True),
-    ])
+    results = node.set_parameters(
+        [
+            Parameter("actuators_a.garble_prob", value=0.25),
+            Parameter("steppers.delay_s", value=0.01),
+            Parameter("actuators_b.stuck_channels", value=[1, 4]),
+            Parameter("actuators_a.external_load_n", value=[0.0] * 15 + [12.5]),
+            Parameter("pneumatics.leaking_bars", value=["patch_02_b"]),
+            Parameter("pneumatics.unplugged", value=True),
+        ]
+    )
     assert all(res.successful for res in results), [res.reason for res in results]
     assert r.devices["actuators_a"].garble_prob == 0.25 and r.devices["steppers"].delay_s == 0.01
     assert r.devices["actuators_b"].fw.stuck.tolist() == [i in (1, 4) for i in range(11)]

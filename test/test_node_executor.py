@@ -12,7 +12,6 @@ import threading
 import time
 import warnings
 
-
 from mannequin.nodes import stop_executor
 
 

@@ -1,21 +1,26 @@
 """/scanner/capture on mock_hardware: the simulated robot's skin scanned as the scanner would."""
+
 import numpy as np
 import pytest
+from conftest import wait_for_service
 from rclpy.parameter import Parameter
 from scipy.spatial.transform import Rotation
-
-from conftest import wait_for_service
 
 
 @pytest.fixture()
 def mock(graph, tmp_path):
     from mannequin.nodes.mock_hardware import MockHardwareNode
 
-    node = graph.add(MockHardwareNode(context=graph.context, parameter_overrides=[
-        Parameter("device_dir", value=str(tmp_path / "dev")),
-        Parameter("results_dir", value=str(tmp_path / "results")),
-        Parameter("simulated_robot.fidelity", value="laplacian"),   # cheap level: this tests the wiring
-    ]))
+    node = graph.add(
+        MockHardwareNode(
+            context=graph.context,
+            parameter_overrides=[
+                Parameter("device_dir", value=str(tmp_path / "dev")),
+                Parameter("results_dir", value=str(tmp_path / "results")),
+                Parameter("simulated_robot.fidelity", value="laplacian"),  # cheap level: this tests the wiring
+            ],
+        )
+    )
     from mannequin_interfaces.srv import CaptureScan
 
     client = wait_for_service(graph.node("scan_client"), CaptureScan, "/scanner/capture")
@@ -33,26 +38,25 @@ def test_scan_lies_on_the_simulated_skin_and_pose_is_reported(graph, mock, tmp_p
     from mannequin.registration.metrics import surface_errors
 
     node, client = mock
-    r = _capture(graph, client, spacing_m=0.003, noise_m=0.0, random_pose=False,
-                 save_path="scan.ply")
+    r = _capture(graph, client, spacing_m=0.003, noise_m=0.0, random_pose=False, save_path="scan.ply")
     assert r.success, r.message
     assert r.path == str((tmp_path / "results" / "scan.ply").resolve())
     pts = points_from_pointcloud2(r.cloud)
     assert len(pts) > 500
-    np.testing.assert_allclose(load_points(r.path), pts, atol=1e-6)           # file == message
+    np.testing.assert_allclose(load_points(r.path), pts, atol=1e-6)  # file == message
     state = node.robot_state()
     v, f, _ = node._sim_skin.skin({**state["actuators"], **state["platforms"]}, state["bars"])
     err = surface_errors(pts, v, f)
-    assert err.scan_to_target.max_m < 1e-5                                   # noise 0: on the skin
+    assert err.scan_to_target.max_m < 1e-5  # noise 0: on the skin
 
     r2 = _capture(graph, client, spacing_m=0.003, noise_m=0.0, random_pose=True)
     assert r2.success, r2.message
     q = r2.scanner_pose.rotation
     R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
     t = np.array([r2.scanner_pose.translation.x, r2.scanner_pose.translation.y, r2.scanner_pose.translation.z])
-    assert np.linalg.norm(t) > 1e-3                                          # really moved
-    back = (points_from_pointcloud2(r2.cloud) - t) @ R                       # undo scan = R p + t
-    assert surface_errors(back, v, f).scan_to_target.max_m < 1e-4            # float32 cloud
+    assert np.linalg.norm(t) > 1e-3  # really moved
+    back = (points_from_pointcloud2(r2.cloud) - t) @ R  # undo scan = R p + t
+    assert surface_errors(back, v, f).scan_to_target.max_m < 1e-4  # float32 cloud
 
 
 def test_simulated_robot_is_not_the_planner_model(graph, mock):
@@ -61,14 +65,14 @@ def test_simulated_robot_is_not_the_planner_model(graph, mock):
     from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
 
     node, client = mock
-    assert _capture(graph, client, spacing_m=0.004).success          # builds the simulated robot
+    assert _capture(graph, client, spacing_m=0.004).success  # builds the simulated robot
     joints = {j: 0.01 for j in node._sim_skin.joint_names}
     params = node_parameters("deformation_predictor.yaml", "deformation_predictor")  # the node's model
     exact = SimulatedSkin(params, Perturbation(0.0, 0.0, 1.0), fidelity="laplacian")
     v_sim, _, _ = node._sim_skin.skin(joints, {})
     v_model, _, _ = exact.skin(joints, {})
     gap = np.linalg.norm(v_sim - v_model, axis=1).max()
-    assert 1e-4 < gap < 5e-3, gap                  # visible, but a small robot-vs-model difference
+    assert 1e-4 < gap < 5e-3, gap  # visible, but a small robot-vs-model difference
 
 
 def test_bad_capture_request_is_refused_and_node_keeps_serving(graph, mock):
@@ -95,17 +99,27 @@ def test_tilt_directions_tilts_by_exactly_the_drawn_angle():
     assert np.allclose(tilt_directions(d, 0.0, rng), d)
 
 
-@pytest.mark.parametrize("override, words", [
-    (Parameter("simulated_robot.fidelity", value="bogus"), ("failed to build", "bogus")),
-    (Parameter("scanner.enabled", value=False), ("disabled",)),
-])
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        (Parameter("simulated_robot.fidelity", value="bogus"), ("failed to build", "bogus")),
+        (Parameter("scanner.enabled", value=False), ("disabled",)),
+    ],
+)
 def test_capture_without_a_simulated_robot_says_why_and_keeps_serving(graph, tmp_path, override, words):
     from mannequin.nodes.mock_hardware import MockHardwareNode
     from mannequin_interfaces.srv import CaptureScan
 
-    graph.add(MockHardwareNode(context=graph.context, parameter_overrides=[
-        Parameter("device_dir", value=str(tmp_path / "dev")),
-        Parameter("results_dir", value=str(tmp_path / "results")), override]))
+    graph.add(
+        MockHardwareNode(
+            context=graph.context,
+            parameter_overrides=[
+                Parameter("device_dir", value=str(tmp_path / "dev")),
+                Parameter("results_dir", value=str(tmp_path / "results")),
+                override,
+            ],
+        )
+    )
     client = wait_for_service(graph.node("scan_client"), CaptureScan, "/scanner/capture")
     for _ in range(2):  # the second request is answered the same way: nothing hangs or crashes
         r = _capture(graph, client, spacing_m=0.004)
@@ -124,8 +138,11 @@ def test_a_platform_at_its_limit_is_scanned_and_one_beyond_the_tolerance_is_refu
 
     top = load_robot().upper_limits
     assert load_config()["limits"]["platform_max_m"] == pytest.approx(top[27:].min())
-    sim = SimulatedSkin(node_parameters("deformation_predictor.yaml", "deformation_predictor"),
-                        Perturbation(backlash_m=2e-4), fidelity="laplacian")
+    sim = SimulatedSkin(
+        node_parameters("deformation_predictor.yaml", "deformation_predictor"),
+        Perturbation(backlash_m=2e-4),
+        fidelity="laplacian",
+    )
     np.testing.assert_allclose(sim.upper_m, top)
     tol = driver_tolerances()[1]
     assert 1e-5 <= tol < 1e-3  # at least one 10 um step, below a millimetre

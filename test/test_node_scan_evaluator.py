@@ -9,14 +9,14 @@ import pytest
 import trimesh
 from rclpy.parameter import Parameter
 from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import PointCloud2
 
 from mannequin.hardware.scanner import ScannerConfig, simulate_scan
-from mannequin.registration import REGION_NAMES, pose_error, rigid_transform
 from mannequin.nodes.conversions import mesh_to_msg
+from mannequin.registration import REGION_NAMES, pose_error, rigid_transform
 from mannequin.registration.io import pointcloud2_from_points, save_points_ply, unpack_rgb
 from mannequin.registration.synthetic import shoulder_like_mesh
 from mannequin_interfaces.srv import EvaluateScan
-from sensor_msgs.msg import PointCloud2
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +34,11 @@ def scan(body):
 def evaluator(graph, tmp_path):
     from mannequin.nodes.scan_evaluator import ScanEvaluatorNode
 
-    node = graph.add(ScanEvaluatorNode(context=graph.context, parameter_overrides=[
-        Parameter("results_dir", value=str(tmp_path / "results"))]))
+    node = graph.add(
+        ScanEvaluatorNode(
+            context=graph.context, parameter_overrides=[Parameter("results_dir", value=str(tmp_path / "results"))]
+        )
+    )
     client_node = graph.node("evaluate_client")
     client = client_node.create_client(EvaluateScan, "/scan/evaluate")
     assert client.wait_for_service(timeout_sec=10.0)
@@ -119,15 +122,24 @@ def _nan_cloud():
 BAD_REQUESTS = [
     (lambda tmp, m: {"scan": PointCloud2(), "target": m}, "empty"),
     (lambda tmp, m: {"scan": pointcloud2_from_points(np.array([[0.1, 0.2, 0.3]])), "target": m}, "1 point"),
-    (lambda tmp, m: {"scan": pointcloud2_from_points(np.outer(np.linspace(0, 0.2, 50), [1, 1, 0])), "target": m},
-     "collinear"),
+    (
+        lambda tmp, m: {"scan": pointcloud2_from_points(np.outer(np.linspace(0, 0.2, 50), [1, 1, 0])), "target": m},
+        "collinear",
+    ),
     (lambda tmp, m: {"scan": _nan_cloud(), "target": m}, "NaN"),
-    (lambda tmp, m: {"scan": pointcloud2_from_points(np.random.default_rng(1).random((50, 3)) * 400.0), "target": m},
-     "millimetres"),
+    (
+        lambda tmp, m: {"scan": pointcloud2_from_points(np.random.default_rng(1).random((50, 3)) * 400.0), "target": m},
+        "millimetres",
+    ),
     (lambda tmp, m: {"scan_path": str(tmp / "missing.ply"), "target": m}, "no such file"),
     (lambda tmp, m: {"scan": pointcloud2_from_points(np.random.default_rng(1).random((50, 3)) * 0.2)}, "no target"),
-    (lambda tmp, m: {"scan": pointcloud2_from_points(np.random.default_rng(1).random((50, 3)) * 0.2),
-                     "target_path": str(tmp / "nope.stl")}, "no such file"),
+    (
+        lambda tmp, m: {
+            "scan": pointcloud2_from_points(np.random.default_rng(1).random((50, 3)) * 0.2),
+            "target_path": str(tmp / "nope.stl"),
+        },
+        "no such file",
+    ),
 ]
 
 
@@ -149,12 +161,12 @@ def test_uncreatable_heatmap_is_refused_and_node_keeps_serving(evaluator, body, 
     blocker = tmp_path / "results" / "file"
     blocker.parent.mkdir(parents=True, exist_ok=True)
     blocker.write_text("x")
-    res = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f),
-                     heatmap_path="file/heat.png")   # a regular file where a directory should be
+    res = graph.call(
+        client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f), heatmap_path="file/heat.png"
+    )  # a regular file where a directory should be
     assert not res.success and res.heatmap_path == "" and "heatmap_path" in res.message
     assert blocker.read_text() == "x"
-    res = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f),
-                     heatmap_path="ok.png")
+    res = graph.call(client, scan=pointcloud2_from_points(scan.points), target=mesh_to_msg(v, f), heatmap_path="ok.png")
     assert res.success and res.heatmap_path.endswith("ok.png"), res.message
 
 

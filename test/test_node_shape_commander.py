@@ -1,11 +1,13 @@
 """shape_commander in-process against fake drivers (a test double that records every call):
 /plan numbers, refusals before motion, stage order and feedback, cancel -> stop calls, /estop."""
+
 import re
 import time
 
 import numpy as np
 import pytest
 import trimesh
+from conftest import wait_for_service
 from rclpy.action import ActionServer, CancelResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -16,8 +18,6 @@ from mannequin.nodes.action_client import ActionClient
 from mannequin.nodes.shape_commander import STAGES, ShapeCommander
 from mannequin_interfaces.action import ImitateBody, MoveActuators
 from mannequin_interfaces.srv import PlanImitation, SetJamming
-
-from conftest import wait_for_service
 
 
 class FakeDrivers(Node):
@@ -31,8 +31,14 @@ class FakeDrivers(Node):
         self.positions = {}
         cb = ReentrantCallbackGroup()
         for prefix in ("/actuators", "/platforms"):
-            ActionServer(self, MoveActuators, f"{prefix}/move", execute_callback=self._mover(prefix),
-                         cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=cb)
+            ActionServer(
+                self,
+                MoveActuators,
+                f"{prefix}/move",
+                execute_callback=self._mover(prefix),
+                cancel_callback=lambda _: CancelResponse.ACCEPT,
+                callback_group=cb,
+            )
             self.create_service(Trigger, f"{prefix}/stop", self._stopper(prefix), callback_group=cb)
         self.create_service(Trigger, "/jamming/stop", self._stopper("/jamming"), callback_group=cb)
         self.create_service(SetJamming, "/jamming/set", self._jam, callback_group=cb)
@@ -55,6 +61,7 @@ class FakeDrivers(Node):
             res.success, res.outcome, res.message = True, MoveActuators.Result.REACHED, "reached"
             res.final_positions = list(g.positions)
             return res
+
         return execute
 
     def _stopper(self, prefix):
@@ -62,6 +69,7 @@ class FakeDrivers(Node):
             self.calls.append((f"{prefix}/stop",))
             response.success, response.message = True, "stopped"
             return response
+
         return stop
 
     def _jam(self, request, response):
@@ -77,13 +85,16 @@ class FakeDrivers(Node):
 
 @pytest.fixture()
 def commander(graph, tmp_path):
-    node = ShapeCommander(context=graph.context, parameter_overrides=[
-        Parameter("model.resolution_m", value=0.02),
-        Parameter("planner.bar_candidates", value=["vented"]),
-        Parameter("server_wait_s", value=1.0),
-        Parameter("settle_s", value=0.1),
-        Parameter("trial_root", value=str(tmp_path / "trials")),
-    ])
+    node = ShapeCommander(
+        context=graph.context,
+        parameter_overrides=[
+            Parameter("model.resolution_m", value=0.02),
+            Parameter("planner.bar_candidates", value=["vented"]),
+            Parameter("server_wait_s", value=1.0),
+            Parameter("settle_s", value=0.1),
+            Parameter("trial_root", value=str(tmp_path / "trials")),
+        ],
+    )
     graph.add(node)
     node.model(timeout_s=60)
     return node
@@ -113,8 +124,9 @@ def test_plan_service_recovers_a_reachable_target(graph, commander, tmp_path):
     assert paper.success and paper.predicted_p95_m > r.predicted_p95_m
 
 
-@pytest.mark.parametrize("kind,match", [("mm", "millimetres"), ("measure", "outside the imitable range"),
-                                        ("none", "no target")])
+@pytest.mark.parametrize(
+    "kind,match", [("mm", "millimetres"), ("measure", "outside the imitable range"), ("none", "no target")]
+)
 def test_plan_refuses_bad_targets(graph, commander, tmp_path, kind, match):
     req = PlanImitation.Request()
     if kind == "mm":
@@ -142,8 +154,9 @@ def _imitate(graph, goal, feedback=None):
         client = ActionClient(node, ImitateBody, "/imitate")
         if client.wait_for_server(timeout_sec=wait_s):
             break
-        seen = {n: get_action_server_names_and_types_by_node(node, n, ns)
-                for n, ns in node.get_node_names_and_namespaces()}
+        seen = {
+            n: get_action_server_names_and_types_by_node(node, n, ns) for n, ns in node.get_node_names_and_namespaces()
+        }
         print(f"/imitate not ready for client {attempt} after {wait_s} s; action servers by node: {seen}")
     else:
         pytest.fail("/imitate not discovered by two clients in 90 s (see the output above)")
@@ -257,8 +270,13 @@ def test_parameters_set_at_run_time_take_effect_and_bad_ones_are_refused(graph, 
     assert r.successful and commander.p["planner.method"] == "per_patch"
     paper = graph.wait_for(plan.call_async(PlanImitation.Request(target_path=str(path))), 60)
     assert paper.success and paper.predicted_p95_m > lsq.predicted_p95_m  # the paper's plan, as asked
-    refused = {"planner.method": "newton", "planner.bar_search": "exhaustive", "loop.gain": 2.0,
-               "actuators_timeout_s": -1.0, "planner.huber_m": 0.0}
+    refused = {
+        "planner.method": "newton",
+        "planner.bar_search": "exhaustive",
+        "loop.gain": 2.0,
+        "actuators_timeout_s": -1.0,
+        "planner.huber_m": 0.0,
+    }
     for name, value in refused.items():
         r = set_(name, value)
         assert not r.successful and name.split(".")[-1] in r.reason, (name, r.reason)

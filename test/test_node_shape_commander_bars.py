@@ -1,5 +1,6 @@
 """shape_commander passes the per-bar search's parameters (planner.bar_search*) to the planner,
 and its config file's defaults are the planner's."""
+
 import dataclasses
 
 from rclpy.parameter import Parameter
@@ -20,12 +21,24 @@ def test_config_declares_every_bar_search_option_with_the_planners_default():
 
 
 def test_bar_search_parameters_reach_the_planner_options(graph):
-    set_to = {"bar_search": "uniform", "bar_search_patches": 5, "bar_search_budget": 7,
-              "bar_search_min_gain_m": 1e-3, "bar_search_pressure_pa": -50000.0, "bar_search_resolve": 0,
-              "bar_search_rank": "mean", "bar_search_mirror": False}
-    node = ShapeCommander(context=graph.context, parameter_overrides=[
-        Parameter("model.scene", value="shoulder_like"), Parameter("model.resolution_m", value=0.02),
-        *[Parameter(f"planner.{k}", value=v) for k, v in set_to.items()]])
+    set_to = {
+        "bar_search": "uniform",
+        "bar_search_patches": 5,
+        "bar_search_budget": 7,
+        "bar_search_min_gain_m": 1e-3,
+        "bar_search_pressure_pa": -50000.0,
+        "bar_search_resolve": 0,
+        "bar_search_rank": "mean",
+        "bar_search_mirror": False,
+    }
+    node = ShapeCommander(
+        context=graph.context,
+        parameter_overrides=[
+            Parameter("model.scene", value="shoulder_like"),
+            Parameter("model.resolution_m", value=0.02),
+            *[Parameter(f"planner.{k}", value=v) for k, v in set_to.items()],
+        ],
+    )
     graph.add(node)
     o = node._options()
     assert {k: getattr(o, k) for k in set_to} == set_to

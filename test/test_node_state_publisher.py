@@ -2,6 +2,7 @@
 processes; /robot_description and /tf_static are latched (a late subscriber gets them), /tf
 carries the joints from mannequin_base, and a rod moved by a MoveActuators goal moves its
 frame by the same stroke."""
+
 from __future__ import annotations
 
 import os
@@ -10,15 +11,15 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import InProcessGraph
 
 from mannequin.cli.graph import MockGraph, fresh_domain, prepare_config
 from mannequin.design.urdf import BASE_LINK, Transform, link_poses, urdf_joints
 
 NODES = ("mock_hardware", "actuator_driver", "stepper_driver", "state_publisher")
-FAST = {"emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0},
-                     "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0}}}
+FAST = {
+    "emulator": {"actuator": {"speed_m_s": 0.1, "accel_m_s2": 5.0}, "stepper": {"speed_m_s": 0.2, "accel_m_s2": 5.0}}
+}
 ROD = "patch_05"
 
 
@@ -33,10 +34,10 @@ class Listener:
         from mannequin.nodes import latched_qos
 
         self.lock = threading.Lock()
-        self.tf: dict[str, tuple[Transform, float]] = {}   # child -> (transform, stamp [s])
+        self.tf: dict[str, tuple[Transform, float]] = {}  # child -> (transform, stamp [s])
         self.static: dict[str, Transform] = {}
         self.description = ""
-        self.strokes: dict[float, float] = {}   # joint-state stamp [s] -> ROD's measured stroke [m]
+        self.strokes: dict[float, float] = {}  # joint-state stamp [s] -> ROD's measured stroke [m]
         node.create_subscription(TFMessage, "/tf", lambda m: self._on_tf(m, self.tf), 100)
         node.create_subscription(JointState, "/actuators/joint_states", self._on_joint_state, 100)
         node.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, self.static), latched_qos())
@@ -73,8 +74,9 @@ def mock_graph(tmp_path_factory):
     root = tmp_path_factory.mktemp("tf")
     cfg = prepare_config(root, hardware=FAST, mock={"scanner.enabled": False})
     domain = fresh_domain()
-    env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               MANNEQUIN_CONFIG_DIR=str(cfg))
+    env = dict(
+        os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MANNEQUIN_CONFIG_DIR=str(cfg)
+    )
     g = MockGraph(cfg, root / "graph.log", NODES, ready_timeout_s=45.0, env=env).start()
     ok, why = g.wait_ready()
     if not ok:
@@ -105,9 +107,8 @@ def client(mock_graph, monkeypatch):
 
 
 def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
-    from mannequin_interfaces.action import MoveActuators
-
     from mannequin.nodes.action_client import ActionClient
+    from mannequin_interfaces.action import MoveActuators
 
     graph, g = client
     node = graph.node("tf_test")
@@ -118,15 +119,18 @@ def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
     assert sum(j.type == "prismatic" for j in joints) == 29
     assert tf.static["scanner"].parent == BASE_LINK
     assert tf.static[f"{ROD}_housing"].parent == "platform_left_link"
-    tf.wait(lambda: {"platform_left_link", "platform_right_link", f"{ROD}_rod"} <= tf.tf.keys(), 15.0,
-            "/tf of the platforms and the rods")
+    tf.wait(
+        lambda: {"platform_left_link", "platform_right_link", f"{ROD}_rod"} <= tf.tf.keys(),
+        15.0,
+        "/tf of the platforms and the rods",
+    )
     assert tf.tf["platform_left_link"][0].parent == BASE_LINK
 
     tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] in tf.strokes, 5.0, "the joint state of the rod's /tf")
     with tf.lock:
         before, t_before = tf.tf[f"{ROD}_rod"]
         start = tf.strokes[t_before]
-    length = next(j.xyz[2] for j in joints if j.name == ROD)   # rod frame: z = length + stroke
+    length = next(j.xyz[2] for j in joints if j.name == ROD)  # rod frame: z = length + stroke
     assert before.translation[2] == pytest.approx(length + start, abs=1e-12)
     target = 0.012 if start < 0.008 else 0.004
     mover = ActionClient(node, MoveActuators, "/actuators/move")
@@ -137,11 +141,10 @@ def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
     assert result.success, result.message
     done = time.time()
     # a loaded machine can delay the next joint state and its /tf by seconds
-    tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] > done and tf.tf[f"{ROD}_rod"][1] in tf.strokes, 30.0,
-            "/tf after the move")
+    tf.wait(lambda: tf.tf[f"{ROD}_rod"][1] > done and tf.tf[f"{ROD}_rod"][1] in tf.strokes, 30.0, "/tf after the move")
     with tf.lock:
         after, t_after = tf.tf[f"{ROD}_rod"]
-        stroke = tf.strokes[t_after] - start   # what the driver measured between the two joint states
+        stroke = tf.strokes[t_after] - start  # what the driver measured between the two joint states
         static = dict(tf.static)
     assert stroke == pytest.approx(target - start, abs=5e-4)
     # the frame moved along the rod by that stroke
@@ -167,7 +170,7 @@ def test_unknown_names_and_non_finite_positions_are_skipped_and_a_bad_rate_is_re
     node = StatePublisher(context=rclpy_context, parameter_overrides=[Parameter("publish_frequency", value=0.0)])
     try:
         sent = []
-        node.tf_pub.publish = sent.append   # what the callback publishes, without a subscriber
+        node.tf_pub.publish = sent.append  # what the callback publishes, without a subscriber
         msg = JointState(name=["nonexistent", "patch_01", ROD], position=[0.01, float("nan"), 0.004])
         msg.header.stamp.sec = 7
         node._on_joint_state("/actuators/joint_states", msg)
@@ -176,6 +179,6 @@ def test_unknown_names_and_non_finite_positions_are_skipped_and_a_bad_rate_is_re
         assert [t.child_frame_id for t in sent[0].transforms] == [t.child for t in want]
         assert all(t.header.stamp.sec == 7 for t in sent[0].transforms)
         node._on_joint_state("/actuators/joint_states", JointState(name=["patch_01"], position=[float("inf")]))
-        assert len(sent) == 1   # nothing it knows: nothing published
+        assert len(sent) == 1  # nothing it knows: nothing published
     finally:
         node.destroy_node()

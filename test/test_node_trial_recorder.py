@@ -1,16 +1,16 @@
 """trial_recorder node: in-process service behaviour, and as a real process that is killed."""
+
 import json
 import os
 import signal
 import time
 
 import pytest
+from conftest import wait_for_service
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
-
-from conftest import wait_for_service
 
 from mannequin.config import config_path
 from mannequin.nodes.trial_recorder import TrialRecorder
@@ -32,9 +32,15 @@ def _wait(predicate, timeout_s=10.0, what="condition"):
 
 @pytest.fixture()
 def recorder(graph, tmp_path):
-    return graph.add(TrialRecorder(context=graph.context, parameter_overrides=[
-        Parameter("bag_root", value=str(tmp_path / "bags")),
-        Parameter("flush_period_s", value=0.1)]))
+    return graph.add(
+        TrialRecorder(
+            context=graph.context,
+            parameter_overrides=[
+                Parameter("bag_root", value=str(tmp_path / "bags")),
+                Parameter("flush_period_s", value=0.1),
+            ],
+        )
+    )
 
 
 def test_records_exactly_what_is_published_between_start_and_stop(graph, recorder):
@@ -55,8 +61,14 @@ def test_records_exactly_what_is_published_between_start_and_stop(graph, recorde
     meta.publish(String(data=json.dumps(trial)))
     for i in range(25):
         cmd.publish(Float64MultiArray(data=[0.0008 * i] * 27))
-    _wait(lambda: recorder._bag is not None and recorder._bag.counts["/actuators/commands"] == 25
-          and recorder._bag.counts["/trial/metadata"] == 1, what="25 commands recorded")
+    _wait(
+        lambda: (
+            recorder._bag is not None
+            and recorder._bag.counts["/actuators/commands"] == 25
+            and recorder._bag.counts["/trial/metadata"] == 1
+        ),
+        what="25 commands recorded",
+    )
     res = _call(graph, stop)
     assert res.success and res.message == bag_path
 
@@ -103,11 +115,17 @@ def test_best_effort_publishers_need_best_effort_subscriptions(graph, tmp_path):
     """A sensor-data (best-effort) publisher is recorded on a best_effort topic and is
     reported, not silently lost, on a reliable one."""
     topics = ["/scanner/cloud", "/scan/error_cloud"]
-    rec = graph.add(TrialRecorder(context=graph.context, parameter_overrides=[
-        Parameter("bag_root", value=str(tmp_path)),
-        Parameter("topics", value=topics),
-        Parameter("types", value=["sensor_msgs/msg/PointCloud2"] * 2),
-        Parameter("reliability", value=["best_effort", "reliable"])]))
+    rec = graph.add(
+        TrialRecorder(
+            context=graph.context,
+            parameter_overrides=[
+                Parameter("bag_root", value=str(tmp_path)),
+                Parameter("topics", value=topics),
+                Parameter("types", value=["sensor_msgs/msg/PointCloud2"] * 2),
+                Parameter("reliability", value=["best_effort", "reliable"]),
+            ],
+        )
+    )
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import PointCloud2
 
@@ -126,18 +144,39 @@ def test_best_effort_publishers_need_best_effort_subscriptions(graph, tmp_path):
     assert [m.width for _, m in data["/scanner/cloud"]] == [7] and data["/scan/error_cloud"] == []
 
 
-@pytest.mark.parametrize("overrides, match", [
-    ([Parameter("types", value=["std_msgs/msg/String"])], "same length"),
-    ([Parameter("topics", value=["/a"]), Parameter("types", value=["std_msgs/msg/String"]),
-      Parameter("reliability", value=["sometimes"])], "reliable | best_effort"),
-    ([Parameter("topics", value=["/a"]), Parameter("types", value=["nopkg/msg/X"]),
-      Parameter("reliability", value=["reliable"])], "nopkg/msg/X"),
-    ([Parameter("topics", value=["/a", "/a"]), Parameter("types", value=["std_msgs/msg/String"] * 2),
-      Parameter("reliability", value=["reliable"] * 2)], "twice"),
-    ([Parameter("compression", value="lz4")], "compression"),
-    ([Parameter("bag_prefix", value="a/b")], "bag_prefix"),
-    ([Parameter("flush_period_s", value=0.0)], "flush_period_s"),
-])
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        ([Parameter("types", value=["std_msgs/msg/String"])], "same length"),
+        (
+            [
+                Parameter("topics", value=["/a"]),
+                Parameter("types", value=["std_msgs/msg/String"]),
+                Parameter("reliability", value=["sometimes"]),
+            ],
+            "reliable | best_effort",
+        ),
+        (
+            [
+                Parameter("topics", value=["/a"]),
+                Parameter("types", value=["nopkg/msg/X"]),
+                Parameter("reliability", value=["reliable"]),
+            ],
+            "nopkg/msg/X",
+        ),
+        (
+            [
+                Parameter("topics", value=["/a", "/a"]),
+                Parameter("types", value=["std_msgs/msg/String"] * 2),
+                Parameter("reliability", value=["reliable"] * 2),
+            ],
+            "twice",
+        ),
+        ([Parameter("compression", value="lz4")], "compression"),
+        ([Parameter("bag_prefix", value="a/b")], "bag_prefix"),
+        ([Parameter("flush_period_s", value=0.0)], "flush_period_s"),
+    ],
+)
 def test_bad_configuration_is_refused_at_start_up(rclpy_context, overrides, match):
     with pytest.raises(ValueError, match=match):
         TrialRecorder(context=rclpy_context, parameter_overrides=overrides)
@@ -147,17 +186,29 @@ def test_runtime_parameter_changes_are_checked(recorder):
     assert recorder._flush_timer.timer_period_ns == 100_000_000
     assert recorder.set_parameters([Parameter("flush_period_s", value=0.5)])[0].successful
     assert recorder._flush_timer.timer_period_ns == 500_000_000  # the checkpoint timer follows
-    for bad in (Parameter("flush_period_s", value=120.0), Parameter("compression", value="gzip"),
-                Parameter("bag_prefix", value="x/y"), Parameter("topics", value=["/only"])):
+    for bad in (
+        Parameter("flush_period_s", value=120.0),
+        Parameter("compression", value="gzip"),
+        Parameter("bag_prefix", value="x/y"),
+        Parameter("topics", value=["/only"]),
+    ):
         res = recorder.set_parameters([bad])[0]
         assert not res.successful and res.reason, bad.name
     assert recorder.get_parameter("compression").value == "none"
 
 
 def _recorder_process(launcher, bag_root, *extra):
-    return launcher.start("trial_recorder", "--ros-args", "--params-file",
-                          str(config_path("trial_recorder.yaml")),
-                          "-p", f"bag_root:={bag_root}", "-p", "flush_period_s:=0.2", *extra)
+    return launcher.start(
+        "trial_recorder",
+        "--ros-args",
+        "--params-file",
+        str(config_path("trial_recorder.yaml")),
+        "-p",
+        f"bag_root:={bag_root}",
+        "-p",
+        "flush_period_s:=0.2",
+        *extra,
+    )
 
 
 def _count(path, topic):
@@ -179,8 +230,9 @@ def test_bag_survives_sigkill_of_the_recorder_process(launcher, graph, tmp_path)
     for i in range(40):
         pub.publish(JointState(name=names, position=[1e-4 * i] * 27))
     # Every message is on disk once a checkpoint after the last one has happened.
-    launcher.wait_until(lambda: _count(res.message, "/actuators/joint_states") == 40,
-                        what="40 messages checkpointed", procs=[proc])
+    launcher.wait_until(
+        lambda: _count(res.message, "/actuators/joint_states") == 40, what="40 messages checkpointed", procs=[proc]
+    )
     os.killpg(proc.proc.pid, signal.SIGKILL)
     proc.proc.wait(timeout=5)
     assert proc.proc.returncode == -signal.SIGKILL
@@ -207,8 +259,7 @@ def test_sigint_closes_the_open_bag_cleanly(launcher, graph, tmp_path):
     launcher.wait_until(lambda: pub.get_subscription_count() > 0, what="subscription", procs=[proc])
     res = _call(graph, start)
     pub.publish(String(data='{"success": true}'))
-    launcher.wait_until(lambda: _count(res.message, "/trial/result") == 1, what="result recorded",
-                        procs=[proc])
+    launcher.wait_until(lambda: _count(res.message, "/trial/result") == 1, what="result recorded", procs=[proc])
     assert proc.stop() == 0
     rec = json.loads(bag_custom_data(res.message)["recorder"])
     assert rec["stop_time_ns"] >= rec["start_time_ns"]

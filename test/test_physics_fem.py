@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from mannequin.physics import materials as mat
 from mannequin.physics import meshing, newton
 from mannequin.physics import neohookean as nh
-from mannequin.physics import materials as mat
 
 MU = mat.SKIN_MU_PA
 
@@ -108,8 +108,7 @@ def test_uniaxial_tension_matches_incompressible_formula():
         z_lo = np.flatnonzero(np.isclose(nodes[:, 2], 0))
         dofs = np.concatenate([3 * x_lo, 3 * x_hi, 3 * y_lo + 1, 3 * z_lo + 2])
         vals = np.concatenate([0 * x_lo, stretch * size + 0 * x_hi, 0 * y_lo, 0 * z_lo]).astype(float)
-        res = newton.solve_static(m, nodes, fixed_dofs=dofs, fixed_dof_targets_m=vals,
-                                  load_steps=4, tol=1e-11)
+        res = newton.solve_static(m, nodes, fixed_dofs=dofs, fixed_dof_targets_m=vals, load_steps=4, tol=1e-11)
         assert res.converged, res.reason
         f = nh.forces(m, res.x)
         nominal = -f[x_hi, 0].sum() / size**2  # applied force / reference area
@@ -127,8 +126,7 @@ def test_line_search_never_accepts_inversion_and_reports_backtracking():
     base = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.0))
     target = m.rest_m[corner] + np.array([-0.009, -0.009, -0.009])
     fixed = np.concatenate([base, [corner]])
-    res = newton.solve_static(m, m.rest_m, fixed, np.vstack([m.rest_m[base], target]),
-                              load_steps=1, max_iter=200)
+    res = newton.solve_static(m, m.rest_m, fixed, np.vstack([m.rest_m[base], target]), load_steps=1, max_iter=200)
     assert res.history, "solver took no step"
     assert min(h["min_j"] for h in res.history) > 0
     assert any(h["alpha"] < 1.0 for h in res.history)
@@ -209,8 +207,10 @@ def test_spd_factor_refactorises_one_pattern(monkeypatch, cholmod):
     b = np.random.default_rng(0).standard_normal((m.n_dof, 2))
     for scale in (1.0, 3.0):
         f.factorize(scale * low.data)
-        assert np.abs(f.solve(b) - np.linalg.solve(scale * k.toarray(), b)).max() < 1e-9 * np.abs(
-            np.linalg.solve(scale * k.toarray(), b)).max()
+        assert (
+            np.abs(f.solve(b) - np.linalg.solve(scale * k.toarray(), b)).max()
+            < 1e-9 * np.abs(np.linalg.solve(scale * k.toarray(), b)).max()
+        )
     with pytest.raises(ValueError, match="values"):
         f.factorize(low.data[:-1])
     if linsolve.HAVE_CHOLMOD:
@@ -237,8 +237,11 @@ def test_definiteness_correction_makes_every_element_psd(kind):
     # correction must remove exactly that (PSD after, untouched where already PSD)
     m = _cube(div=2)
     rng = np.random.default_rng(5)
-    lin = {"compressed": np.diag([0.7, 0.95, 0.95]), "stretched": np.diag([1.8, 0.8, 0.8]),
-           "volume_stretched": np.diag([1.15, 1.15, 1.15])}[kind]
+    lin = {
+        "compressed": np.diag([0.7, 0.95, 0.95]),
+        "stretched": np.diag([1.8, 0.8, 0.8]),
+        "volume_stretched": np.diag([1.15, 1.15, 1.15]),
+    }[kind]
     x = m.rest_m @ lin.T + 2e-4 * rng.standard_normal(m.rest_m.shape)
     ke = nh.element_hessians(m, x)
     ev0 = np.linalg.eigvalsh(ke)

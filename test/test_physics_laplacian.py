@@ -80,10 +80,15 @@ def test_barycentric_constraint_holds_a_point_inside_a_triangle():
     tri = np.array([[30, 31, 36]])
     w = np.array([[0.2, 0.3, 0.5]])
     import scipy.sparse as sp
+
     c = sp.vstack([c0, lp.barycentric_constraints(n, tri, w)])
     d = lp.LaplacianDeformer(nodes, lp.edges_from_cells(tets), c, weight=1e3)
-    t = np.vstack([nodes[np.flatnonzero(np.isclose(nodes[:, 0], 0) | np.isclose(nodes[:, 0], 0.02))],
-                   (w @ nodes[tri[0]]) + [0, 0, 0.004]])
+    t = np.vstack(
+        [
+            nodes[np.flatnonzero(np.isclose(nodes[:, 0], 0) | np.isclose(nodes[:, 0], 0.02))],
+            (w @ nodes[tri[0]]) + [0, 0, 0.004],
+        ]
+    )
     x = d.deform(t)
     assert np.allclose(w @ x[tri[0]], t[-1], atol=1e-5)
 

@@ -18,13 +18,16 @@ def test_fit_recovers_known_mu_from_noisy_synthetic_data():
     assert mat.fit_shear_modulus(stretch, stress) == pytest.approx(mat.SKIN_MU_PA, rel=1e-12)
 
 
-@pytest.mark.parametrize("stretch, stress, word", [
-    ([1.1, 1.2], [1.0], "length"),
-    ([], [], "at least one"),
-    ([1.1, np.nan], [1.0, 2.0], "finite"),
-    ([-1.0, 1.2], [1.0, 2.0], "positive"),
-    ([1.0, 1.0], [0.0, 0.0], "identifiable"),
-])
+@pytest.mark.parametrize(
+    "stretch, stress, word",
+    [
+        ([1.1, 1.2], [1.0], "length"),
+        ([], [], "at least one"),
+        ([1.1, np.nan], [1.0, 2.0], "finite"),
+        ([-1.0, 1.2], [1.0, 2.0], "positive"),
+        ([1.0, 1.0], [0.0, 0.0], "identifiable"),
+    ],
+)
 def test_fit_rejects_bad_data(stretch, stress, word):
     with pytest.raises(ValueError, match=word):
         mat.fit_shear_modulus(stretch, stress)
@@ -49,5 +52,4 @@ def test_jamming_ratio_and_lame_conversions():
     # E = mu (3 lam + 2 mu) / (lam + mu), nu = lam / (2 (lam + mu))
     assert mu * (3 * lam + 2 * mu) / (lam + mu) == pytest.approx(7e6)
     assert lam / (2 * (lam + mu)) == pytest.approx(0.3)
-    assert mat.poisson_ratio(mat.LAMBDA_OVER_MU) == pytest.approx(
-        mat.LAMBDA_OVER_MU / (2 * (mat.LAMBDA_OVER_MU + 1)))
+    assert mat.poisson_ratio(mat.LAMBDA_OVER_MU) == pytest.approx(mat.LAMBDA_OVER_MU / (2 * (mat.LAMBDA_OVER_MU + 1)))

@@ -91,8 +91,11 @@ def test_laplacian_is_blind_to_jamming_and_fem_pass_is_between(square, shapes):
 def test_monolithic_fem_pass_is_the_solve_cut_at_its_budget(square, shapes):
     """fem_pass with coupled_method monolithic: its budget of Newton iterations from the same start
     as the converged solve; a budget the solve does not need gives the converged answer itself."""
-    p = Predictor(square.scene, reference_scene=square.scene,
-                  params={"scene": "square", "coupled_method": "monolithic", "fem_pass_newton_iterations": 2})
+    p = Predictor(
+        square.scene,
+        reference_scene=square.scene,
+        params={"scene": "square", "coupled_method": "monolithic", "fem_pass_newton_iterations": 2},
+    )
     full = p.predict(PUSH, {"bar_x": JAM}, fidelity="coupled")
     assert full.converged and full.iterations > 3
     cut = p.predict(PUSH, {"bar_x": JAM}, fidelity="fem_pass")
@@ -113,9 +116,16 @@ def test_fem_pass_that_leaves_the_rods_short_is_not_complete(square):
     """From rest (what the skin's inverted Laplacian start falls back to), four load steps and a
     budget of 2 Newton iterations: the pass ends inside the first quarter of the push, with the
     rods short of their targets, and must not say it completed."""
-    p = Predictor(square.scene, reference_scene=square.scene,
-                  params={"scene": "square", "coupled_method": "monolithic", "fem_pass_newton_iterations": 2,
-                          "monolithic_load_steps": 4})
+    p = Predictor(
+        square.scene,
+        reference_scene=square.scene,
+        params={
+            "scene": "square",
+            "coupled_method": "monolithic",
+            "fem_pass_newton_iterations": 2,
+            "monolithic_load_steps": 4,
+        },
+    )
     p.solver.admissible_start = lambda q, notes=None: p.scene.nodes_m.copy()
     cut = p.predict(PUSH, {"bar_x": JAM}, fidelity="fem_pass")
     assert not cut.converged and "iteration limit" in cut.reason
@@ -147,8 +157,14 @@ def test_linear_response_reproduces_plain_laplacian(square):
 
 
 def test_fidelity_choice_cheapest_meeting_tolerance(square):
-    square = Predictor(square.scene, params={"expected_error_laplacian_m": 0.006, "expected_error_fem_pass_m": 0.002,
-                                             "expected_error_coupled_m": 0.0006})
+    square = Predictor(
+        square.scene,
+        params={
+            "expected_error_laplacian_m": 0.006,
+            "expected_error_fem_pass_m": 0.002,
+            "expected_error_coupled_m": 0.0006,
+        },
+    )
     e = square.expected_error_m
     assert square.choose_fidelity(e["laplacian"]) == "laplacian"
     assert square.choose_fidelity(0.5 * (e["fem_pass"] + e["coupled"])) == "coupled"
@@ -158,15 +174,29 @@ def test_fidelity_choice_cheapest_meeting_tolerance(square):
     assert p.fidelity_used == "laplacian" and p.converged
     assert set(FIDELITIES) == set(e)
     # a level that is calibrated worse than a cheaper one is never chosen over it
-    odd = Predictor(square.scene, params={"expected_error_laplacian_m": 0.01, "expected_error_fem_pass_m": 0.03,
-                                          "expected_error_coupled_m": 0.03})
+    odd = Predictor(
+        square.scene,
+        params={
+            "expected_error_laplacian_m": 0.01,
+            "expected_error_fem_pass_m": 0.03,
+            "expected_error_coupled_m": 0.03,
+        },
+    )
     assert odd.choose_fidelity(0.031) == "laplacian"
     assert odd.choose_fidelity(0.005) == "reference"
     # with calibrated times the least time among the levels meeting the tolerance wins
-    timed = Predictor(square.scene, params={"expected_error_laplacian_m": 0.033, "expected_error_fem_pass_m": 0.030,
-                                            "expected_error_coupled_m": 0.011, "expected_time_laplacian_s": 0.006,
-                                            "expected_time_fem_pass_s": 10.0, "expected_time_coupled_s": 3.0,
-                                            "expected_time_reference_s": 30.0})
+    timed = Predictor(
+        square.scene,
+        params={
+            "expected_error_laplacian_m": 0.033,
+            "expected_error_fem_pass_m": 0.030,
+            "expected_error_coupled_m": 0.011,
+            "expected_time_laplacian_s": 0.006,
+            "expected_time_fem_pass_s": 10.0,
+            "expected_time_coupled_s": 3.0,
+            "expected_time_reference_s": 30.0,
+        },
+    )
     assert timed.choose_fidelity(0.031) == "coupled"  # fem_pass meets it too, at 3x the time
     assert timed.choose_fidelity(0.034) == "laplacian"
     assert timed.choose_fidelity(0.005) == "reference"
@@ -174,20 +204,23 @@ def test_fidelity_choice_cheapest_meeting_tolerance(square):
     assert timed.choose_fidelity(0.031) == "fem_pass"
 
 
-@pytest.mark.parametrize("q, pr, kw, word", [
-    (np.zeros(2), None, {}, "expected 3 joint positions"),
-    ([np.nan, 0, 0], None, {}, "finite"),
-    ([0.021, 0, 0], None, {}, "stroke outside"),
-    ([-0.001, 0, 0], None, {}, "stroke outside"),
-    ([0.01, 0.5, 0], None, {}, "platform position outside"),
-    ([0.01, 0, 0], {"bar_x": -90e3}, {}, "outside"),
-    ([0.01, 0, 0], {"bar_x": 100.0}, {}, "outside"),
-    ([0.01, 0, 0], {"bar_z": -1e3}, {}, "unknown bar"),
-    ([0.01, 0, 0], [-1e3], {}, "expected 2 bar pressures"),
-    ([0.01, 0, 0], None, {"fidelity": "magic"}, "unknown fidelity"),
-    ([0.01, 0, 0], None, {"tolerance_m": -1.0}, "tolerance_m"),
-    ([0.01, 0, 0], None, {"joint_names": ["a", "b", "c"]}, "unknown joint"),
-])
+@pytest.mark.parametrize(
+    "q, pr, kw, word",
+    [
+        (np.zeros(2), None, {}, "expected 3 joint positions"),
+        ([np.nan, 0, 0], None, {}, "finite"),
+        ([0.021, 0, 0], None, {}, "stroke outside"),
+        ([-0.001, 0, 0], None, {}, "stroke outside"),
+        ([0.01, 0.5, 0], None, {}, "platform position outside"),
+        ([0.01, 0, 0], {"bar_x": -90e3}, {}, "outside"),
+        ([0.01, 0, 0], {"bar_x": 100.0}, {}, "outside"),
+        ([0.01, 0, 0], {"bar_z": -1e3}, {}, "unknown bar"),
+        ([0.01, 0, 0], [-1e3], {}, "expected 2 bar pressures"),
+        ([0.01, 0, 0], None, {"fidelity": "magic"}, "unknown fidelity"),
+        ([0.01, 0, 0], None, {"tolerance_m": -1.0}, "tolerance_m"),
+        ([0.01, 0, 0], None, {"joint_names": ["a", "b", "c"]}, "unknown joint"),
+    ],
+)
 def test_bad_requests_raise_value_error(square, q, pr, kw, word):
     with pytest.raises(ValueError, match=word):
         square.predict(q, pr, **kw)

@@ -4,9 +4,9 @@
 import numpy as np
 import pytest
 
+from mannequin.physics import materials as mat
 from mannequin.physics import meshing, newton
 from mannequin.physics import neohookean as nh
-from mannequin.physics import materials as mat
 from mannequin.physics.quadratic import edge_midpoints, quadratic_scene
 from mannequin.physics.scene import square_scene
 
@@ -144,8 +144,15 @@ def test_predictor_element_order_knob():
 
     asymmetry = {}
     for order in (1, 2):
-        p = Predictor.from_params({"scene": "square_tet", "resolution_m": 0.01, "reference_resolution_m": 0.01,
-                                   "element_order": order, "coupled_method": "monolithic"})
+        p = Predictor.from_params(
+            {
+                "scene": "square_tet",
+                "resolution_m": 0.01,
+                "reference_resolution_m": 0.01,
+                "element_order": order,
+                "coupled_method": "monolithic",
+            }
+        )
         assert p.scene.tets.shape[1] == (4 if order == 1 else 10)
         r = p.predict(np.array([0.010, 0.0, 0.0]), None, fidelity="coupled")
         assert r.converged, r.reason

@@ -24,11 +24,29 @@ def _strip_scene(pts, faces, clamped, rod, push, hinge=None, ghosts=()):
     nodes = pts
     if hinge is None:
         nodes, hinge, ghosts = clamp(pts, faces, clamped)
-    return ShellScene(nodes, faces, hinge, np.full(nf, -1), -np.ones(nf, np.int64), -np.ones(nf, np.int64),
-                      np.zeros(nf), np.zeros(nf), np.zeros((0, 3)), np.r_[np.flatnonzero(clamped), ghosts],
-                      [rod], np.array([push], float), np.array([-1]), np.zeros((2, 3)),
-                      ["patch_01", "platform_left", "platform_right"], [], np.where(np.isin(np.arange(n), rod), 0, -1),
-                      n, skin_thickness_m=1.5e-3, patch_thickness_m=0.0, name="strip")
+    return ShellScene(
+        nodes,
+        faces,
+        hinge,
+        np.full(nf, -1),
+        -np.ones(nf, np.int64),
+        -np.ones(nf, np.int64),
+        np.zeros(nf),
+        np.zeros(nf),
+        np.zeros((0, 3)),
+        np.r_[np.flatnonzero(clamped), ghosts],
+        [rod],
+        np.array([push], float),
+        np.array([-1]),
+        np.zeros((2, 3)),
+        ["patch_01", "platform_left", "platform_right"],
+        [],
+        np.where(np.isin(np.arange(n), rod), 0, -1),
+        n,
+        skin_thickness_m=1.5e-3,
+        patch_thickness_m=0.0,
+        name="strip",
+    )
 
 
 def _solver_on(model, held):
@@ -111,10 +129,16 @@ def curved_model():
     nodes, hinge, _ = clamp(pts, faces, np.isclose(pts[:, 0], 0))
     nf = len(faces)
     d = np.tile([1.0, 0.3, 0.1], (nf, 1))
-    m = Material(h=np.full((nf, 2), [1.0, 1.5]), mu=np.full((nf, 2), [0.23, 0.41]), lam=np.full((nf, 2), [2.0, 3.6]),
-                 rigidity=np.full(nf, 0.1), poisson=np.full(nf, 0.45), fibre_dir=[d],
-                 fibre_k=[np.where(np.arange(nf) % 2 == 0, 5.0, 0.0)],
-                 fibre_rigidity=[np.where(np.arange(nf) % 3 == 0, 2.0, 0.0)])
+    m = Material(
+        h=np.full((nf, 2), [1.0, 1.5]),
+        mu=np.full((nf, 2), [0.23, 0.41]),
+        lam=np.full((nf, 2), [2.0, 3.6]),
+        rigidity=np.full(nf, 0.1),
+        poisson=np.full(nf, 0.45),
+        fibre_dir=[d],
+        fibre_k=[np.where(np.arange(nf) % 2 == 0, 5.0, 0.0)],
+        fibre_rigidity=[np.where(np.arange(nf) % 3 == 0, 2.0, 0.0)],
+    )
     return ShellModel(nodes, faces, m, hinge_faces=hinge)
 
 
@@ -122,7 +146,7 @@ def test_shell_gradient_and_hessian_match_finite_differences(curved_model):
     m = curved_model
     rng = np.random.default_rng(3)
     y = m.rest_state + 0.002 * rng.normal(size=m.n_dofs)
-    y[3 * m.n:] = 0.2 * rng.normal(size=m.n_edges)
+    y[3 * m.n :] = 0.2 * rng.normal(size=m.n_edges)
     g, k = m.gradient_hessian(y)
     gn, kn = _fd_check(lambda yy: (m.energy(yy), m.gradient(yy)), y, eps=1e-7)
     assert np.abs(gn - g).max() <= 1e-7 * np.abs(g).max()
@@ -148,10 +172,29 @@ def test_membrane_hessian_matches_finite_differences_with_fibres():
         def f(v, e=e, idx=idx):
             xx = x.copy()
             xx[idx] = v.reshape(3, 3)
-            w = membrane.energy(xx, faces[e:e + 1], dm[e:e + 1], area[e:e + 1], h[e:e + 1], mu[e:e + 1],
-                                lam[e:e + 1], [d[0][e:e + 1]], [k[0][e:e + 1]])
-            g, _ = membrane.gradient_hessian(xx, faces[e:e + 1], dm[e:e + 1], area[e:e + 1], h[e:e + 1], mu[e:e + 1],
-                                             lam[e:e + 1], [d[0][e:e + 1]], [k[0][e:e + 1]], hessian=False)
+            w = membrane.energy(
+                xx,
+                faces[e : e + 1],
+                dm[e : e + 1],
+                area[e : e + 1],
+                h[e : e + 1],
+                mu[e : e + 1],
+                lam[e : e + 1],
+                [d[0][e : e + 1]],
+                [k[0][e : e + 1]],
+            )
+            g, _ = membrane.gradient_hessian(
+                xx,
+                faces[e : e + 1],
+                dm[e : e + 1],
+                area[e : e + 1],
+                h[e : e + 1],
+                mu[e : e + 1],
+                lam[e : e + 1],
+                [d[0][e : e + 1]],
+                [k[0][e : e + 1]],
+                hessian=False,
+            )
             return w.sum(), g.ravel()
 
         gn, jn = _fd_check(f, x[idx].ravel(), eps=1e-8)
@@ -181,7 +224,7 @@ def test_a_start_that_folds_a_triangle_is_reported_not_accepted():
     m = ShellModel(pts, faces, _isotropic(len(faces)))
     s = _solver_on(m, np.flatnonzero(pts[:, 0] < 1e-9))
     x = pts.copy()
-    x[4] = x[3]                    # a vertex on top of its neighbour: zero-area triangles
+    x[4] = x[3]  # a vertex on top of its neighbour: zero-area triangles
     y, ok, _, _, note = s.newton(x, None)
     assert not ok and "degenerate" in note
 
@@ -189,6 +232,7 @@ def test_a_start_that_folds_a_triangle_is_reported_not_accepted():
 # ----------------------------------------------------------------------------- membrane
 def _uniaxial_nominal_stress(stretch, mu, lam):
     """P11 [Pa] of the compressible neo-Hookean under uniaxial stress (lateral stretches equal)."""
+
     def lateral(l2):
         j = stretch * l2 * l2
         return mu * (l2 * l2 - 1.0) + lam * np.log(j)
@@ -212,8 +256,9 @@ def test_membrane_uniaxial_matches_plane_stress_neo_hookean(stretch):
     def homogeneous(l2):
         return m.state(np.c_[pts[:, 0] * stretch, pts[:, 1] * l2, pts[:, 2]])
 
-    l2 = minimize_scalar(lambda l: m.energy(homogeneous(l)), bounds=(0.3, 2.0), method="bounded",
-                         options={"xatol": 1e-12}).x
+    l2 = minimize_scalar(
+        lambda l: m.energy(homogeneous(l)), bounds=(0.3, 2.0), method="bounded", options={"xatol": 1e-12}
+    ).x
     g = m.positions(m.gradient(homogeneous(l2)))
     force = g[np.isclose(pts[:, 0], length), 0].sum()
     assert force == pytest.approx(_uniaxial_nominal_stress(stretch, mu, lam) * h * width, rel=1e-6)
@@ -222,15 +267,17 @@ def test_membrane_uniaxial_matches_plane_stress_neo_hookean(stretch):
 def test_membrane_patch_test_affine_stretch_is_reproduced():
     pts, faces = rectangle_mesh(0.05, 0.04, 0.01)
     rng = np.random.default_rng(5)
-    inner = np.flatnonzero((pts[:, 0] > 1e-9) & (pts[:, 0] < 0.05 - 1e-9) & (pts[:, 1] > 1e-9) & (pts[:, 1] < 0.04 - 1e-9))
-    pts[inner, :2] += 0.002 * rng.normal(size=(inner.size, 2))       # an irregular mesh
+    inner = np.flatnonzero(
+        (pts[:, 0] > 1e-9) & (pts[:, 0] < 0.05 - 1e-9) & (pts[:, 1] > 1e-9) & (pts[:, 1] < 0.04 - 1e-9)
+    )
+    pts[inner, :2] += 0.002 * rng.normal(size=(inner.size, 2))  # an irregular mesh
     m = ShellModel(pts, faces, _isotropic(len(faces), 1e-3, 0.23e6, 2e6))
     border = np.setdiff1d(np.arange(len(pts)), inner)
     s = _solver_on(m, border)
     a = np.array([[1.2, 0.1, 0.0], [0.05, 0.9, 0.0], [0.0, 0.0, 1.0]])
     x = pts @ a.T
     start = x.copy()
-    start[inner] = pts[inner]          # interior starts at rest, border at the affine map
+    start[inner] = pts[inner]  # interior starts at rest, border at the affine map
     y, ok, _, _, _ = s.newton(start, None)
     assert ok
     assert np.abs(m.positions(y) - x).max() < 1e-9
@@ -238,7 +285,7 @@ def test_membrane_patch_test_affine_stretch_is_reproduced():
 
 # ----------------------------------------------------------------------------- bending
 def test_cantilever_plate_within_3_percent_of_beam_theory_at_10_mm_cells():
-    mu, h = 1e6, 1.5e-3             # lambda = 0: nu = 0, plate and beam agree
+    mu, h = 1e6, 1.5e-3  # lambda = 0: nu = 0, plate and beam agree
     length, width = 0.1, 0.02
     pts, faces = rectangle_mesh(length, width, 0.01)
     root, tip = np.isclose(pts[:, 0], 0), np.flatnonzero(np.isclose(pts[:, 0], length))
@@ -249,21 +296,20 @@ def test_cantilever_plate_within_3_percent_of_beam_theory_at_10_mm_cells():
     w0 = 1e-5
     x[tip, 2] += w0
     y, ok, _, res, _ = s.newton(x, None)
-    assert ok and res < 1e-4           # the 3e-7 N load sits near the solver's 1e-10 N force floor
+    assert ok and res < 1e-4  # the 3e-7 N load sits near the solver's 1e-10 N force floor
     force = m.positions(m.gradient(y))[tip, 2].sum()
-    beam = 3 * (2 * mu) * width * h ** 3 / 12 * w0 / length ** 3
+    beam = 3 * (2 * mu) * width * h**3 / 12 * w0 / length**3
     assert force == pytest.approx(beam, rel=0.03)
 
 
 def test_clamped_plate_converges_to_plate_theory():
     """Clamped square plate, uniform pressure: w_c = 0.00126 q a^4 / D (Timoshenko)."""
     mu, h, a, q = 1e6, 1.5e-3, 0.1, 1.0
-    d = (2 * mu) * h ** 3 / 12
+    d = (2 * mu) * h**3 / 12
     ratios = []
     for cell in (0.01, 0.005):
         pts, faces = rectangle_mesh(a, a, cell)
-        edge = (np.isclose(pts[:, 0], 0) | np.isclose(pts[:, 0], a) | np.isclose(pts[:, 1], 0)
-                | np.isclose(pts[:, 1], a))
+        edge = np.isclose(pts[:, 0], 0) | np.isclose(pts[:, 0], a) | np.isclose(pts[:, 1], 0) | np.isclose(pts[:, 1], a)
         nodes, hinge, ghosts = clamp(pts, faces, edge)
         m = ShellModel(nodes, faces, _isotropic(len(faces), h, mu, 0.0), hinge_faces=hinge)
         s = _solver_on(m, np.r_[np.flatnonzero(edge), ghosts])
@@ -272,30 +318,32 @@ def test_clamped_plate_converges_to_plate_theory():
         y, ok, _, _, _ = s.newton(nodes.copy(), None, force_n=f)
         assert ok
         centre = np.argmin(np.linalg.norm(pts[:, :2] - a / 2, axis=1))
-        ratios.append(m.positions(y)[centre, 2] / (0.00126 * q * a ** 4 / d))
-    assert ratios[1] == pytest.approx(1.0, abs=0.03)          # 5 mm cells
+        ratios.append(m.positions(y)[centre, 2] / (0.00126 * q * a**4 / d))
+    assert ratios[1] == pytest.approx(1.0, abs=0.03)  # 5 mm cells
     assert abs(ratios[0] - 1.0) > 2.5 * abs(ratios[1] - 1.0)  # second-order convergence from 10 mm
-    assert ratios[0] == pytest.approx(1.0, abs=0.15)          # 10 mm cells (the goal is 3%: not met)
+    assert ratios[0] == pytest.approx(1.0, abs=0.15)  # 10 mm cells (the goal is 3%: not met)
 
 
 def test_uniform_curvatures_give_the_koiter_energy():
     """Cylinder, sphere and twist on a flat mesh: D/2 (nu tr^2 M + (1 - nu) tr M^2) on the
     interior faces once the mid-edge angles have relaxed (within 5%: the free border's
     faces relax too); with every angle at 0 (the mid-edge average) the twist costs 2.5x."""
-    mu, lam, h, a = 1e6, 1e6 * 0.75, 1.5e-3, 0.06      # nu = lambda / (2 (lambda + mu)) = 0.214
+    mu, lam, h, a = 1e6, 1e6 * 0.75, 1.5e-3, 0.06  # nu = lambda / (2 (lambda + mu)) = 0.214
     pts, faces = rectangle_mesh(a, a, 0.003)
     mt = _isotropic(len(faces), h, mu, lam)
     m = ShellModel(pts, faces, mt)
     d, nu = float(mt.rigidity[0]), float(mt.poisson[0])
     k = 0.5
-    cases = {"cylinder": (lambda u, v: 0.5 * k * u * u, d / 2 * k * k),
-             "sphere": (lambda u, v: 0.5 * k * (u * u + v * v), d / 2 * (4 * nu + 2 * (1 - nu)) * k * k),
-             "twist": (lambda u, v: k * u * v, d / 2 * 2 * (1 - nu) * k * k)}
+    cases = {
+        "cylinder": (lambda u, v: 0.5 * k * u * u, d / 2 * k * k),
+        "sphere": (lambda u, v: 0.5 * k * (u * u + v * v), d / 2 * (4 * nu + 2 * (1 - nu)) * k * k),
+        "twist": (lambda u, v: k * u * v, d / 2 * 2 * (1 - nu) * k * k),
+    }
     inner = (m.opposite >= 0).all(axis=1)
     for name, (w, density) in cases.items():
         x = pts.copy()
         x[:, 2] = w(pts[:, 0] - a / 2, pts[:, 1] - a / 2)
-        s = _solver_on(m, np.arange(m.n))            # positions held, the mid-edge angles relax
+        s = _solver_on(m, np.arange(m.n))  # positions held, the mid-edge angles relax
         e0 = bending.energy(m.beta(m.state(x)), m.beta_rest, m.stiffness)
         y, ok, _, _, _ = s.newton(m.state(x), None)
         assert ok
@@ -311,14 +359,17 @@ def test_laminate_of_two_equal_layers_is_one_thick_layer():
     d2, nu2, zn2 = laminate.laminate(np.array([h, h]), np.array([mu, mu]), np.array([lam, lam]))
     d1, nu1, zn1 = laminate.laminate(np.array([2 * h]), np.array([mu]), np.array([lam]))
     e, nu = laminate.youngs_poisson(mu, lam)
-    assert d2 == pytest.approx(d1) and d1 == pytest.approx(e * (2 * h) ** 3 / (12 * (1 - nu ** 2)))
+    assert d2 == pytest.approx(d1) and d1 == pytest.approx(e * (2 * h) ** 3 / (12 * (1 - nu**2)))
     assert zn2 == pytest.approx(h) and nu2 == pytest.approx(nu)
 
 
 def test_laminate_neutral_surface_moves_toward_the_stiffer_layer():
-    _, _, zn = laminate.laminate(np.array([1.5e-3, 1.5e-3]), np.array([mat.PATCH_MU_PA, mat.SKIN_MU_PA]),
-                                 np.array([mat.PATCH_MU_PA, mat.SKIN_MU_PA]) * 20)
-    q_p, q_s = mat.PATCH_MU_PA, mat.SKIN_MU_PA         # same nu: Q proportional to mu
+    _, _, zn = laminate.laminate(
+        np.array([1.5e-3, 1.5e-3]),
+        np.array([mat.PATCH_MU_PA, mat.SKIN_MU_PA]),
+        np.array([mat.PATCH_MU_PA, mat.SKIN_MU_PA]) * 20,
+    )
+    q_p, q_s = mat.PATCH_MU_PA, mat.SKIN_MU_PA  # same nu: Q proportional to mu
     assert zn == pytest.approx((q_p * 0.75e-3 + q_s * 2.25e-3) / (q_p + q_s))
     assert zn < 1.5e-3
 
@@ -328,7 +379,7 @@ def test_bar_stiffness_vented_to_jammed_follows_the_n_squared_rule():
     k_j, d_j = mat.bar_stiffness(mat.FULL_JAM_PRESSURE_PA, 2e-3)
     ratio_e = mat.BAR_E_JAMMED_PA / mat.BAR_E_UNJAMMED_PA
     assert k_j / k_v == pytest.approx(ratio_e)
-    assert d_j / d_v == pytest.approx(ratio_e * mat.BAR_LAYERS ** 2)
+    assert d_j / d_v == pytest.approx(ratio_e * mat.BAR_LAYERS**2)
     assert d_j == pytest.approx(mat.BAR_E_JAMMED_PA * (2e-3) ** 3 / 12)
     p = np.linspace(0, -80e3, 9)
     assert np.all(np.diff(mat.bar_stiffness(p, 2e-3)[1]) >= 0)
@@ -338,7 +389,7 @@ def test_bar_stiffness_vented_to_jammed_follows_the_n_squared_rule():
 def test_a_compressed_strip_buckling_is_reported_as_a_jump():
     length, width = 0.1, 0.01
     pts, faces = rectangle_mesh(length, width, 0.0025)
-    pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)        # a slight imperfection
+    pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)  # a slight imperfection
     left, right = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
     sc = _strip_scene(pts, faces, left | right, np.flatnonzero(right), [-1.0, 0, 0])
     sc.fixed_nodes = sc.fixed_nodes[~np.isin(sc.fixed_nodes, np.flatnonzero(right))]
@@ -346,7 +397,7 @@ def test_a_compressed_strip_buckling_is_reported_as_a_jump():
     rep = s.solve(np.array([0.002, 0, 0]), np.zeros(0), start=(np.zeros(3), s.model.rest_state))
     assert rep.converged and len(rep.jumps) == 1
     assert "jumps" in rep.reason
-    assert np.abs(rep.x[:, 2]).max() > 5e-3                     # it did buckle
+    assert np.abs(rep.x[:, 2]).max() > 5e-3  # it did buckle
 
 
 def test_a_continuation_that_cannot_finish_returns_its_last_equilibrium_unconverged():
@@ -376,7 +427,7 @@ def test_a_smoothly_inverting_arch_reports_no_jump():
     rep = s.solve(np.array([0.012, 0, 0]), np.zeros(0), start=(np.zeros(3), s.model.rest_state))
     assert rep.converged and rep.jumps == []
     far = np.argmin(np.abs(pts[:, 0] - 0.75 * length) + np.abs(pts[:, 1]))
-    assert rep.x[far, 2] < 0 < pts[far, 2]                      # the far half went through
+    assert rep.x[far, 2] < 0 < pts[far, 2]  # the far half went through
 
 
 # ----------------------------------------------------------------------------- the square sample
@@ -413,8 +464,8 @@ def test_fig5d_no_bar_one_bar_orthogonal_bar_give_three_mirror_shapes(square_bar
         assert rep.converged, rep.reason
         shapes[name] = rep.x[: sc.n_surface]
     diff = {k: np.abs(shapes[k] - shapes["none"])[:, 2].max() for k in ("x", "y")}
-    assert diff["x"] > 1e-3 and diff["y"] > 1e-3                     # jamming changes the shape
-    assert np.abs(shapes["x"] - shapes["y"])[:, 2].max() > 1e-3       # and which bar matters
+    assert diff["x"] > 1e-3 and diff["y"] > 1e-3  # jamming changes the shape
+    assert np.abs(shapes["x"] - shapes["y"])[:, 2].max() > 1e-3  # and which bar matters
     # the y-bar shape is the x-bar shape turned by 90 degrees: compare heights at mirrored points
     from scipy.interpolate import LinearNDInterpolator
 
@@ -428,10 +479,12 @@ def test_fig5d_no_bar_one_bar_orthogonal_bar_give_three_mirror_shapes(square_bar
 def test_square_material_has_the_bars_only_on_the_patch():
     sc = square_scene(0.005, bars=True, rod_radius_m=0.01)
     m = material(sc, np.array([-40e3, 0.0]))
-    covered = (sc.bar_of_face >= 0)
+    covered = sc.bar_of_face >= 0
     assert np.all(sc.face_patch[covered] >= 0)
     area = ShellModel(sc.nodes_m, sc.faces, m, sc.hinge_faces).area
     for b in (0, 1):
-        a = area[sc.bar_of_face == b] @ sc.bar_cover[sc.bar_of_face == b] + area[sc.bar_of_face2 == b] @ \
-            sc.bar_cover2[sc.bar_of_face2 == b]
-        assert a == pytest.approx(0.06 * 0.02, rel=0.1)               # each bar covers its 60 x 20 mm
+        a = (
+            area[sc.bar_of_face == b] @ sc.bar_cover[sc.bar_of_face == b]
+            + area[sc.bar_of_face2 == b] @ sc.bar_cover2[sc.bar_of_face2 == b]
+        )
+        assert a == pytest.approx(0.06 * 0.02, rel=0.1)  # each bar covers its 60 x 20 mm

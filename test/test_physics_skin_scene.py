@@ -25,18 +25,40 @@ def _sheet(nx=20, ny=10, size=(0.2, 0.1)):
 
 
 def _robot():
-    act = [SimpleNamespace(name=f"patch_0{i + 1}", patch=i, platform=("platform_left", "platform_right")[i],
-                           rod_end_m=np.array([0.05 + 0.1 * i, 0.05, -0.004]), direction=np.array([0.0, 0, 1.0]))
-           for i in range(2)]
-    bars = [SimpleNamespace(name=f"patch_0{i + 1}_a", patch=f"patch_0{i + 1}", direction=np.array([1.0, 0, 0]),
-                            length_m=0.06, width_m=0.02) for i in range(2)]
-    steppers = [SimpleNamespace(name="platform_left", axis=np.array([-1.0, 0, 0])),
-                SimpleNamespace(name="platform_right", axis=np.array([1.0, 0, 0]))]
-    return SimpleNamespace(skin_thickness_m=1.5e-3, actuators=act, bars=bars, steppers=steppers,
-                           joint_names=("patch_01", "patch_02", "platform_left", "platform_right"),
-                           rest_positions=np.array([0.005, 0.005, 0.0, 0.0]),
-                           lower_limits=np.array([0.0, 0.0, 0.0, 0.0]),
-                           upper_limits=np.array([0.02, 0.02, 0.05, 0.05]))
+    act = [
+        SimpleNamespace(
+            name=f"patch_0{i + 1}",
+            patch=i,
+            platform=("platform_left", "platform_right")[i],
+            rod_end_m=np.array([0.05 + 0.1 * i, 0.05, -0.004]),
+            direction=np.array([0.0, 0, 1.0]),
+        )
+        for i in range(2)
+    ]
+    bars = [
+        SimpleNamespace(
+            name=f"patch_0{i + 1}_a",
+            patch=f"patch_0{i + 1}",
+            direction=np.array([1.0, 0, 0]),
+            length_m=0.06,
+            width_m=0.02,
+        )
+        for i in range(2)
+    ]
+    steppers = [
+        SimpleNamespace(name="platform_left", axis=np.array([-1.0, 0, 0])),
+        SimpleNamespace(name="platform_right", axis=np.array([1.0, 0, 0])),
+    ]
+    return SimpleNamespace(
+        skin_thickness_m=1.5e-3,
+        actuators=act,
+        bars=bars,
+        steppers=steppers,
+        joint_names=("patch_01", "patch_02", "platform_left", "platform_right"),
+        rest_positions=np.array([0.005, 0.005, 0.0, 0.0]),
+        lower_limits=np.array([0.0, 0.0, 0.0, 0.0]),
+        upper_limits=np.array([0.02, 0.02, 0.05, 0.05]),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +73,7 @@ def test_layers_patches_bars_rods(scene):
     assert np.allclose(s.nodes_m[s.surface_nodes], _sheet().vertices)
     # every tet positive, patches under their own half, bars inside their 60 x 20 mm rectangle
     from mannequin.physics import neohookean as nh
+
     m = nh.make_model(s.nodes_m, s.tets, 1.0, 1.0)
     assert np.all(m.volume_m3 > 0)
     for i in range(2):
@@ -94,6 +117,7 @@ def test_skin_layers_split_the_skin_thickness(layers):
     assert np.isclose(skin_z.min(), -1.5e-3, atol=1e-15) and np.isclose(skin_z.max(), 0.0, atol=1e-15)
     assert np.unique(np.round(skin_z, 12)).size == layers + 1
     from mannequin.physics import neohookean as nh
+
     assert np.all(nh.make_model(s.nodes_m, s.tets, 1.0, 1.0).volume_m3 > 0)
 
 
@@ -110,8 +134,9 @@ def test_predictor_passes_its_layer_count_on_unrounded():
 
 
 def test_predictor_takes_its_skin_layers_and_the_reference_its_own():
-    p = Predictor.from_skin(_sheet(), _robot(), {"model": "tet", "skin_layers": 1, "reference_skin_layers": 2},
-                            reference_skin=_sheet())
+    p = Predictor.from_skin(
+        _sheet(), _robot(), {"model": "tet", "skin_layers": 1, "reference_skin_layers": 2}, reference_skin=_sheet()
+    )
     n_faces = len(_sheet().faces)
     assert np.sum(p.scene.body == SKIN) == 3 * n_faces
     assert np.sum(p.reference_solver.scene.body == SKIN) == 6 * n_faces

@@ -2,12 +2,14 @@
 known way.
 
 The synthetic skin is a 0.2 m square grid in the xy-plane (z up) cut into 4 patches
-(quadrants: patch 1 at low x and y, 2 at high x, 3 at high y, 4 at both high), each pushed along z by one actuator (x = b + A q, exactly linear) and carrying two
+(quadrants: patch 1 at low x and y, 2 at high x, 3 at high y, 4 at both high), each pushed along z by one actuator (x
+= b + A q, exactly linear) and carrying two
 bars, ``patch_0k_a`` and ``patch_0k_b``. A jammed bar (pressure at or below -40 kPa, linear in
 between) adds a fixed shape to its patch's vertices: bar a a cosine ripple along x, bar b one
 along y, each of zero mean over the patch, so no stroke reproduces it. The planner's linear
 response knows nothing of the bars: only ``predict`` does, as with the physics predictor.
 """
+
 import json
 from dataclasses import replace
 
@@ -60,8 +62,18 @@ class Robot:
         return self.rest + self.A @ np.asarray(q, float) + np.tensordot(s, self.shapes, axes=1)
 
     def model(self) -> ShapeModel:
-        return ShapeModel(self.joint_names, self.bar_names, np.zeros(4), np.full(4, 0.02), self.A, self.rest,
-                          self.faces, predict=self.predict, fidelity="synthetic", patch_of_vertex=self.patch)
+        return ShapeModel(
+            self.joint_names,
+            self.bar_names,
+            np.zeros(4),
+            np.full(4, 0.02),
+            self.A,
+            self.rest,
+            self.faces,
+            predict=self.predict,
+            fidelity="synthetic",
+            patch_of_vertex=self.patch,
+        )
 
     def target(self, q, jammed=()):
         p = np.zeros(len(self.bar_names))
@@ -199,8 +211,7 @@ def test_uniform_mode_is_the_old_planner_and_jamming_blind_models_are_reported()
     robot = Robot()
     model = robot.model()
     target = robot.target(Q, ["patch_03_b"])
-    uniform = plan_lsq(model, target, replace(OPTS, bar_search="uniform",
-                                                    bar_candidates=("vented", "jammed")))
+    uniform = plan_lsq(model, target, replace(OPTS, bar_search="uniform", bar_candidates=("vented", "jammed")))
     assert uniform.bar_search == {} and uniform.bar_steps == []
     assert {k for k, _ in uniform.candidates} == {"vented", "jammed"}
     assert uniform.bars_jammed in ([], list(robot.bar_names))

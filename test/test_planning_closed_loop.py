@@ -2,14 +2,20 @@
 Broyden's update, the stop rules, and the loop against a deliberately mis-modelled simulated
 robot (the planner's model with every actuator mount 2 mm off along its push direction and
 tilted by 2 degrees), scanned and evaluated as on the mock hardware."""
+
 import math
 
 import numpy as np
 import pytest
 
 from mannequin.planning.closed_loop import (
-    ClosedLoop, LoopOptions, Observation, measure_skin, run, transform, weighted_percentile)
-
+    ClosedLoop,
+    LoopOptions,
+    Observation,
+    measure_skin,
+    run,
+    weighted_percentile,
+)
 
 # ----------------------------------------------------------------------------- small synthetic pieces
 
@@ -50,11 +56,18 @@ def test_weighted_percentile_follows_the_weights():
 
 
 def test_loop_options_check_and_read_node_parameters():
-    o = LoopOptions.from_params({"loop.max_rounds": 3, "loop.tolerance_m": 0.002, "loop.jacobian": "fem_pass",
-                                 "planner.icp_iterations": 9})
+    o = LoopOptions.from_params(
+        {"loop.max_rounds": 3, "loop.tolerance_m": 0.002, "loop.jacobian": "fem_pass", "planner.icp_iterations": 9}
+    )
     assert (o.max_rounds, o.tolerance_m, o.jacobian) == (3, 0.002, "fem_pass")
-    for bad in ({"max_rounds": 0}, {"max_step_m": 0.0}, {"gain": 1.5}, {"jacobian": "fem"},
-                {"tolerance_m": math.nan}, {"patience": 0}):
+    for bad in (
+        {"max_rounds": 0},
+        {"max_step_m": 0.0},
+        {"gain": 1.5},
+        {"jacobian": "fem"},
+        {"tolerance_m": math.nan},
+        {"patience": 0},
+    ):
         with pytest.raises(ValueError):
             LoopOptions(**bad)
 
@@ -90,9 +103,13 @@ def _plan_at(model, q):
     from mannequin.registration.metrics import TargetSurface
 
     x = model.linear(q)
-    return SimpleNamespace(joint_positions_m=q, bar_pressure_pa=np.zeros(len(model.bar_names)),
-                           skin_vertices_m=x, target_to_robot=np.eye(4),
-                           predicted=skin_error(x, TargetSurface(x, model.faces)))
+    return SimpleNamespace(
+        joint_positions_m=q,
+        bar_pressure_pa=np.zeros(len(model.bar_names)),
+        skin_vertices_m=x,
+        target_to_robot=np.eye(4),
+        predicted=skin_error(x, TargetSurface(x, model.faces)),
+    )
 
 
 def _dense_scan(x, faces, n=60000, seed=0):
@@ -176,9 +193,13 @@ def mis_modelled(model):
     from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
 
     params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
-    robot = SimulatedSkin(params, Perturbation(push_dir_sigma_rad=np.deg2rad(2.0), backlash_m=0.0,
-                                               lambda_over_mu_scale=1.0, seed=3, mount_offset_m=0.002),
-                          fidelity="laplacian")
+    robot = SimulatedSkin(
+        params,
+        Perturbation(
+            push_dir_sigma_rad=np.deg2rad(2.0), backlash_m=0.0, lambda_over_mu_scale=1.0, seed=3, mount_offset_m=0.002
+        ),
+        fidelity="laplacian",
+    )
     return robot
 
 
@@ -209,11 +230,14 @@ def test_loop_cuts_the_error_of_a_mis_modelled_robot(model, mis_modelled):
     pl = plan(model, target, "lsq", lsq)
     assert pl.predicted.p95_m < 1e-4
     log = []
-    loop, why = run(model, pl, target, _trial(model, mis_modelled, target, log),
-                    LoopOptions(max_rounds=4, tolerance_m=0.0), lsq)
+    loop, why = run(
+        model, pl, target, _trial(model, mis_modelled, target, log), LoopOptions(max_rounds=4, tolerance_m=0.0), lsq
+    )
     open_loop, best = loop.rounds[0].achieved_p95_m, loop.best.achieved_p95_m
-    print(f"open loop {open_loop * 1e3:.2f} mm -> best {best * 1e3:.2f} mm (round {loop.best.index}) "
-          f"in {len(loop.rounds)} rounds: {why}")
+    print(
+        f"open loop {open_loop * 1e3:.2f} mm -> best {best * 1e3:.2f} mm (round {loop.best.index}) "
+        f"in {len(loop.rounds)} rounds: {why}"
+    )
     assert open_loop > 1e-3  # the mount errors show: the model alone is not the robot
     assert best <= 0.7 * open_loop
     assert best <= min(r.achieved_p95_m for r in loop.rounds)

@@ -54,8 +54,9 @@ def test_the_skin_carries_the_body_with_it():
     faces = np.array([[0, 1, 2], [1, 3, 2]])
     body = np.c_[rng.uniform(0.0, 0.1, (20, 2)), rng.uniform(-0.002, 0.002, 20)]
     np.testing.assert_allclose(skin_on_body(skin, skin, faces, body), body, atol=1e-7)
-    np.testing.assert_allclose(skin_on_body(skin, skin + [0.0, 0.0, 0.01], faces, body), body + [0.0, 0.0, 0.01],
-                               atol=1e-7)
+    np.testing.assert_allclose(
+        skin_on_body(skin, skin + [0.0, 0.0, 0.01], faces, body), body + [0.0, 0.0, 0.01], atol=1e-7
+    )
     bent = skin.copy()
     bent[3, 2] = 0.02  # one corner raised: points on the far triangle rise by its barycentric weight
     moved = skin_on_body(skin, bent, faces, body)

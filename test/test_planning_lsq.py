@@ -4,18 +4,29 @@ Targets are made by the predictor itself from known joint positions, so the exac
 known: a reachable target must be recovered (joint positions and ~0 predicted error), an
 unreachable one must give a plan inside every limit.
 """
+
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from mannequin.physics.predictor import Predictor
-from dataclasses import replace
-
-from mannequin.planning import (LsqOptions, ShapeModel, bar_patches, from_predictor, per_patch_commands, plan,
-                                plan_lsq, plan_per_patch, polish, skin_error, target_from_mesh)
-from mannequin.planning.planner import _Correspondences
 from mannequin.geometry.skin import vertex_normals
+from mannequin.physics.predictor import Predictor
+from mannequin.planning import (
+    LsqOptions,
+    ShapeModel,
+    bar_patches,
+    from_predictor,
+    per_patch_commands,
+    plan,
+    plan_lsq,
+    plan_per_patch,
+    polish,
+    skin_error,
+    target_from_mesh,
+)
+from mannequin.planning.planner import _Correspondences
 from mannequin.registration.metrics import TargetSurface
 
 FAST = LsqOptions(bar_candidates=("vented",))
@@ -76,8 +87,12 @@ def test_refinement_corrects_the_linearisation_error(model):
     # 3 refine predictions + the per-patch seed; the polish and the per-bar search add their
     # trials (none without a refine)
     assert coarse.predictions == 1 + 1 and "0 polish steps" in coarse.message and coarse.bar_search == {}
-    assert plan_lsq(model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0, polish_steps=0,
-                                              bar_search="uniform")).predictions == 3 + 1
+    assert (
+        plan_lsq(
+            model, target, LsqOptions(bar_candidates=("vented",), align_rounds=0, polish_steps=0, bar_search="uniform")
+        ).predictions
+        == 3 + 1
+    )
     assert fine.predictions >= 3 + 1
 
 
@@ -114,8 +129,9 @@ def test_per_patch_stroke_is_the_centroid_offset_along_the_push_direction(model)
 
 
 def test_linear_only_model_plans_without_a_predictor(model):
-    lin = ShapeModel(model.joint_names, model.bar_names, model.lower_m, model.upper_m, model.A, model.b,
-                     model.faces, predict=None)
+    lin = ShapeModel(
+        model.joint_names, model.bar_names, model.lower_m, model.upper_m, model.A, model.b, model.faces, predict=None
+    )
     q_true = _q(model, 6)
     p = plan_lsq(lin, target_from_mesh(lin.linear(q_true), lin.faces, "linear"), FAST)
     assert p.fidelity == "linear" and "no predictor" in p.message
@@ -129,8 +145,9 @@ def test_bar_candidates_choose_the_lower_predicted_error(model):
     assert set(labels) == {"vented", "jammed"} and len(p.candidates) == 4  # + the per-patch seed of each
     # the polish starts from the best candidate and keeps only steps that lower the p95
     assert p.predicted.p95_m <= min(v for _, v in p.candidates)
-    unpolished = plan_lsq(model, _target(model, _q(model, 7)), LsqOptions(bar_candidates=("vented", "jammed"),
-                                                                         polish_steps=0))
+    unpolished = plan_lsq(
+        model, _target(model, _q(model, 7)), LsqOptions(bar_candidates=("vented", "jammed"), polish_steps=0)
+    )
     assert unpolished.predicted.p95_m == pytest.approx(min(v for _, v in unpolished.candidates))
 
 
@@ -171,8 +188,9 @@ def test_polish_never_raises_the_predicted_p95_and_refuses_a_linear_model(model)
         assert e.p95_m <= e0.p95_m and steps in (0, 1) and n >= 1
         assert (steps == 1) == (e.p95_m < e0.p95_m)
         np.testing.assert_allclose(x, model.predict(q, p))  # the returned skin is the plan's prediction
-    lin = ShapeModel(model.joint_names, model.bar_names, model.lower_m, model.upper_m, model.A, model.b,
-                     model.faces, predict=None)
+    lin = ShapeModel(
+        model.joint_names, model.bar_names, model.lower_m, model.upper_m, model.A, model.b, model.faces, predict=None
+    )
     with pytest.raises(ValueError, match="needs a predictor"):
         polish(lin, np.zeros(model.n_joints), p, corr)
 
@@ -196,16 +214,19 @@ def test_unknown_method_and_bad_joints_are_refused(model):
         model.check_joints(np.r_[0.03, np.zeros(28)])
 
 
-@pytest.mark.parametrize("field, value, words", [
-    ("icp_iterations", -1, "icp_iterations must be an integer >= 0"),
-    ("polish_steps", 1.5, "polish_steps must be an integer"),
-    ("huber_m", 0.0, "huber_m must be > 0"),
-    ("regularisation", float("nan"), "regularisation must be finite"),
-    ("bar_candidates", ("half",), "subset of vented, jammed"),
-    ("bar_search", "exhaustive", "unknown bar_search 'exhaustive'"),
-    ("bar_search_rank", "max", "unknown bar_search_rank"),
-    ("bar_search_pressure_pa", 1000.0, "vacuum"),
-])
+@pytest.mark.parametrize(
+    "field, value, words",
+    [
+        ("icp_iterations", -1, "icp_iterations must be an integer >= 0"),
+        ("polish_steps", 1.5, "polish_steps must be an integer"),
+        ("huber_m", 0.0, "huber_m must be > 0"),
+        ("regularisation", float("nan"), "regularisation must be finite"),
+        ("bar_candidates", ("half",), "subset of vented, jammed"),
+        ("bar_search", "exhaustive", "unknown bar_search 'exhaustive'"),
+        ("bar_search_rank", "max", "unknown bar_search_rank"),
+        ("bar_search_pressure_pa", 1000.0, "vacuum"),
+    ],
+)
 def test_options_out_of_range_are_refused_by_name(field, value, words):
     with pytest.raises(ValueError, match=re.escape(words)):
         LsqOptions(**{field: value})

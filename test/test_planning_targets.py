@@ -1,13 +1,20 @@
 """Bad targets are refused before anything moves, with a message naming the problem; good
 measurements become a body whose measurements match them."""
+
 import math
 
 import numpy as np
 import pytest
 import trimesh
 
-from mannequin.planning import (TABLE_I_RANGES, body_from_measurements, check_measurements, check_near_robot,
-                                load_target, target_from_mesh)
+from mannequin.planning import (
+    TABLE_I_RANGES,
+    body_from_measurements,
+    check_measurements,
+    check_near_robot,
+    load_target,
+    target_from_mesh,
+)
 
 
 @pytest.fixture()
@@ -29,8 +36,10 @@ def test_good_file_loads_in_metres(body_file):
 
 def test_empty_mesh_file_is_refused(tmp_path):
     path = tmp_path / "empty.ply"
-    path.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
-                    "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+        "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+    )
     with pytest.raises(ValueError, match="empty|no triangles"):
         load_target(path)
 
@@ -67,14 +76,17 @@ def test_target_away_from_the_robot_is_refused(body_file):
     assert check_near_robot(target_from_mesh(mesh.vertices, mesh.faces), np.asarray(mesh.vertices)) < 1e-6
 
 
-@pytest.mark.parametrize("name,value,match", [
-    ("shoulder_width", 0.50, r"shoulder_width = 500.0 mm outside the imitable range \[320.0, 460.0\] mm"),
-    ("neck_circumference", 0.30, "neck_circumference = 300.0 mm outside"),
-    ("shoulder_slope", math.radians(40), "shoulder_slope = 40.0 deg outside"),
-    ("shoulder_width", 400.0, "metres: 0.40, not 400"),
-    ("shoulder_width", float("nan"), "not finite"),
-    ("hip_width", 0.3, "unknown measurement 'hip_width'"),
-])
+@pytest.mark.parametrize(
+    "name,value,match",
+    [
+        ("shoulder_width", 0.50, r"shoulder_width = 500.0 mm outside the imitable range \[320.0, 460.0\] mm"),
+        ("neck_circumference", 0.30, "neck_circumference = 300.0 mm outside"),
+        ("shoulder_slope", math.radians(40), "shoulder_slope = 40.0 deg outside"),
+        ("shoulder_width", 400.0, "metres: 0.40, not 400"),
+        ("shoulder_width", float("nan"), "not finite"),
+        ("hip_width", 0.3, "unknown measurement 'hip_width'"),
+    ],
+)
 def test_bad_measurements_are_refused(name, value, match):
     with pytest.raises(ValueError, match=match):
         check_measurements({name: value}, TABLE_I_RANGES)

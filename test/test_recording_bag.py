@@ -1,13 +1,14 @@
 """TrialBagWriter: rosbag2/MCAP bags written with rosbags, read back with rosbags' AnyReader
 (an independent reader), checkpoints that survive a crash, recovery of truncated files."""
+
 import shutil
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReaderError
 from rclpy.serialization import serialize_message
-from std_msgs.msg import Float64MultiArray, String
+from rosbags.highlevel import AnyReaderError
 from sensor_msgs.msg import JointState, PointCloud2, PointField
+from std_msgs.msg import Float64MultiArray, String
 
 from mannequin.recording.bag import (
     TrialBagWriter,
@@ -31,16 +32,23 @@ T0 = 1_700_000_000_000_000_000  # ns since the epoch
 
 def _joint_state(i):
     names = [f"patch_{k:02d}" for k in range(1, 28)]
-    return JointState(name=names, position=[0.020 * k / 27 + 1e-4 * i for k in range(27)],
-                      velocity=[0.0] * 27, effort=[])
+    return JointState(
+        name=names, position=[0.020 * k / 27 + 1e-4 * i for k in range(27)], velocity=[0.0] * 27, effort=[]
+    )
 
 
 def _cloud(n_points, seed):
     xyz = np.random.default_rng(seed).uniform(-0.2, 0.2, (n_points, 3)).astype(np.float32)
-    fields = [PointField(name=c, offset=4 * k, datatype=PointField.FLOAT32, count=1)
-              for k, c in enumerate("xyz")]
-    return PointCloud2(height=1, width=n_points, fields=fields, point_step=12,
-                       row_step=12 * n_points, is_dense=True, data=xyz.tobytes()), xyz
+    fields = [PointField(name=c, offset=4 * k, datatype=PointField.FLOAT32, count=1) for k, c in enumerate("xyz")]
+    return PointCloud2(
+        height=1,
+        width=n_points,
+        fields=fields,
+        point_step=12,
+        row_step=12 * n_points,
+        is_dense=True,
+        data=xyz.tobytes(),
+    ), xyz
 
 
 def test_round_trip_every_trial_type_with_content(tmp_path):
@@ -50,19 +58,31 @@ def test_round_trip_every_trial_type_with_content(tmp_path):
     cloud, xyz = _cloud(500, 0)
     with TrialBagWriter(path, TOPICS, custom_data={"trial": '{"target": "body_07"}'}) as bag:
         for i in range(10):
-            bag.write_message("/actuators/commands", T0 + 10 * i,
-                              Float64MultiArray(data=[0.001 * i] * 27))
+            bag.write_message("/actuators/commands", T0 + 10 * i, Float64MultiArray(data=[0.001 * i] * 27))
             bag.write_message("/actuators/joint_states", T0 + 10 * i + 5, _joint_state(i))
-        bag.write_message("/jamming/state", T0 + 200, JammingState(
-            bar_names=["patch_01_a", "patch_01_b"], pressure_pa=[-80000.0, -12.5],
-            setpoint_pa=[-80000.0, 0.0], jammed=[True, False], settled=[True, True],
-            settle_time_s=[1.8, float("nan")], supply_pressure_pa=8e5))
+        bag.write_message(
+            "/jamming/state",
+            T0 + 200,
+            JammingState(
+                bar_names=["patch_01_a", "patch_01_b"],
+                pressure_pa=[-80000.0, -12.5],
+                setpoint_pa=[-80000.0, 0.0],
+                jammed=[True, False],
+                settled=[True, True],
+                settle_time_s=[1.8, float("nan")],
+                supply_pressure_pa=8e5,
+            ),
+        )
         bag.write_message("/jamming/state", T0 + 201, JammingState())  # empty arrays
         bag.write_message("/scanner/cloud", T0 + 300, cloud)
     data = read_bag(path)
     assert {t: len(v) for t, v in data.items()} == {
-        "/actuators/commands": 10, "/actuators/joint_states": 10, "/jamming/state": 2,
-        "/trial/result": 0, "/scanner/cloud": 1}
+        "/actuators/commands": 10,
+        "/actuators/joint_states": 10,
+        "/jamming/state": 2,
+        "/trial/result": 0,
+        "/scanner/cloud": 1,
+    }
     assert [t for t, _ in data["/actuators/commands"]] == [T0 + 10 * i for i in range(10)]
     np.testing.assert_array_equal(data["/actuators/commands"][7][1].data, [0.007] * 27)
     js = data["/actuators/joint_states"][3][1]
@@ -165,12 +185,18 @@ def test_recover_a_file_cut_anywhere(tmp_path):
     bag.close()
     full = bag.mcap_path.read_bytes()
     # A chunk's message-index records follow it, so a cut inside them keeps the chunk.
-    for cut, expected in [(ends[0][0], 5), (ends[0][0] - 1, 5), (ends[0][0] + 20, 5),
-                          (ends[1][0], 10), (ends[2][0] + 40, 15), (40, 0)]:
+    for cut, expected in [
+        (ends[0][0], 5),
+        (ends[0][0] - 1, 5),
+        (ends[0][0] + 20, 5),
+        (ends[1][0], 10),
+        (ends[2][0] + 40, 15),
+        (40, 0),
+    ]:
         case = tmp_path / f"case_{cut}"
         shutil.copytree(path, case)
         (case / "cut.mcap").write_bytes(full[:cut])
-        with pytest.raises(AnyReaderError):   # the independent reader refuses the cut file
+        with pytest.raises(AnyReaderError):  # the independent reader refuses the cut file
             read_bag(case)
         if expected == 0:  # not even the first chunk (schemas, channels) is complete
             with pytest.raises(ValueError, match="nothing to recover"):
@@ -254,8 +280,9 @@ def test_command_line_info_and_recover(tmp_path):
         cut_at = bag._data_end
 
     def run(*a):
-        return subprocess.run([sys.executable, "-m", "mannequin.recording", *map(str, a)],
-                              capture_output=True, text=True, timeout=60)
+        return subprocess.run(
+            [sys.executable, "-m", "mannequin.recording", *map(str, a)], capture_output=True, text=True, timeout=60
+        )
 
     res = run("info", path, "--json")
     assert res.returncode == 0, res.stderr

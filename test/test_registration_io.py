@@ -106,7 +106,9 @@ def test_file_errors_name_the_problem(tmp_path):
     with pytest.raises(ValueError, match="unsupported"):
         io.load_points(bad)
     empty = tmp_path / "empty.ply"
-    empty.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
+    empty.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     with pytest.raises(ValueError, match="empty"):
         io.load_points(empty)
     pcd = tmp_path / "cloud.ply"

@@ -1,11 +1,10 @@
 """run_node: a callback exception is logged and survived; only building the node stops it."""
+
 import time
 
 import pytest
-
-from std_srvs.srv import Trigger
-
 from conftest import REPO, wait_for_service
+from std_srvs.srv import Trigger
 
 SCRIPT = str(REPO / "test" / "support" / "raising_node.py")
 
@@ -20,16 +19,18 @@ def test_a_raising_callback_is_logged_and_the_node_keeps_serving(launcher, graph
     assert not r.success and r.message == "internal error: ZeroDivisionError: service bug"
     time.sleep(0.3)
     r = graph.wait_for(ok.call_async(Trigger.Request()))
-    assert r.success and int(r.message.split()[1]) > 2          # the timer kept running after raising
+    assert r.success and int(r.message.split()[1]) > 2  # the timer kept running after raising
     proc.check_alive()
-    assert "Traceback" in proc.log()                            # the bug is logged with its traceback
+    assert "Traceback" in proc.log()  # the bug is logged with its traceback
 
 
 def test_a_configuration_error_at_start_up_exits_1(launcher, tmp_path):
     script = tmp_path / "bad_node.py"
-    script.write_text("import sys\nfrom mannequin.nodes import run_node\n"
-                      "def BadNode():\n    raise ValueError('parameter x must be > 0')\n"
-                      "sys.exit(run_node(BadNode, sys.argv))\n")
+    script.write_text(
+        "import sys\nfrom mannequin.nodes import run_node\n"
+        "def BadNode():\n    raise ValueError('parameter x must be > 0')\n"
+        "sys.exit(run_node(BadNode, sys.argv))\n"
+    )
     proc = launcher.start(str(script))
     assert proc.proc.wait(timeout=30) == 1
     assert "[BadNode] error: parameter x must be > 0" in proc.log()

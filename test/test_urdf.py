@@ -1,5 +1,6 @@
 """The URDF generated from config/robot.yaml (mannequin.design.urdf), read back by ROS's own
 parser (urdf_parser_py), its joint transforms, `mannequin urdf`, and the RViz config."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -7,14 +8,23 @@ import dataclasses
 import numpy as np
 import pytest
 import yaml
+from conftest import REPO
 from scipy.spatial.transform import Rotation
 from urdf_parser_py.urdf import URDF
 
-from conftest import REPO
-
 from mannequin.client import JOINT_NAMES
-from mannequin.design.urdf import (BASE_LINK, UrdfJoint, fixed_transforms, joint_transform, link_poses,
-                                   moving_transforms, robot_urdf, static_transform, urdf_from_config, urdf_joints)
+from mannequin.design.urdf import (
+    BASE_LINK,
+    UrdfJoint,
+    fixed_transforms,
+    joint_transform,
+    link_poses,
+    moving_transforms,
+    robot_urdf,
+    static_transform,
+    urdf_from_config,
+    urdf_joints,
+)
 from mannequin.geometry.robot import load_robot
 from mannequin.hardware.config import default_config_path, load_config
 
@@ -75,13 +85,17 @@ def test_rod_frames_sit_at_the_config_rod_ends_and_move_along_the_push_direction
         np.testing.assert_allclose(poses[f"{a.name}_rod"][:3, 2], a.direction, atol=1e-6)  # z along the push
     moved = link_poses(joints, {**rest, "patch_05": rest["patch_05"] + 0.004, "platform_right": 0.03})
     a5 = robot.actuators[4]
-    np.testing.assert_allclose(moved["patch_05_rod"][:3, 3] - poses["patch_05_rod"][:3, 3], 0.004 * a5.direction,
-                               atol=1e-8)  # the description's 6-digit unit vectors
+    np.testing.assert_allclose(
+        moved["patch_05_rod"][:3, 3] - poses["patch_05_rod"][:3, 3], 0.004 * a5.direction, atol=1e-8
+    )  # the description's 6-digit unit vectors
     right = robot.steppers[1]
     for a in robot.actuators:
         shift = moved[f"{a.name}_rod"][:3, 3] - poses[f"{a.name}_rod"][:3, 3]
-        expected = 0.03 * right.axis if a.platform == right.name else (0.004 * a.direction if a.name == "patch_05"
-                                                                       else np.zeros(3))
+        expected = (
+            0.03 * right.axis
+            if a.platform == right.name
+            else (0.004 * a.direction if a.name == "patch_05" else np.zeros(3))
+        )
         np.testing.assert_allclose(shift, expected, atol=1e-8, err_msg=a.name)
 
 
@@ -132,8 +146,10 @@ def test_bad_descriptions_and_joints_are_refused(robot):
     with pytest.raises(ValueError, match="not supported"):
         urdf_joints('<robot name="r"><joint name="j" type="planar"><parent link="a"/><child link="b"/></joint></robot>')
     with pytest.raises(ValueError, match="zero axis"):
-        urdf_joints('<robot name="r"><joint name="j" type="prismatic"><parent link="a"/><child link="b"/>'
-                    '<axis xyz="0 0 0"/></joint></robot>')
+        urdf_joints(
+            '<robot name="r"><joint name="j" type="prismatic"><parent link="a"/><child link="b"/>'
+            '<axis xyz="0 0 0"/></joint></robot>'
+        )
 
 
 def test_committed_urdf_is_the_generated_one_and_mannequin_urdf_writes_it(tmp_path, capsys):
@@ -154,13 +170,20 @@ def test_rviz_config_shows_robot_tf_skin_scan_and_error_cloud():
     cfg = yaml.safe_load((CONFIG / "mannequin.rviz").read_text())
     manager = cfg["Visualization Manager"]
     assert manager["Global Options"]["Fixed Frame"] == BASE_LINK
-    displays = {d["Class"].split("/")[-1] + ":" + (d.get("Topic") or d.get("Description Topic") or {}).get("Value", ""): d
-                for d in manager["Displays"]}
-    for key in ("RobotModel:/robot_description", "TF:", "Marker:/deformation/skin", "PointCloud2:/scanner/cloud",
-                "PointCloud2:/scan/error_cloud"):
+    displays = {
+        d["Class"].split("/")[-1] + ":" + (d.get("Topic") or d.get("Description Topic") or {}).get("Value", ""): d
+        for d in manager["Displays"]
+    }
+    for key in (
+        "RobotModel:/robot_description",
+        "TF:",
+        "Marker:/deformation/skin",
+        "PointCloud2:/scanner/cloud",
+        "PointCloud2:/scan/error_cloud",
+    ):
         assert key in displays, key
         assert displays[key]["Class"].startswith("rviz_default_plugins/") and displays[key]["Value"] is True
     for key, d in displays.items():
-        if ":/" in key:   # latched topics: a late RViz gets the last message
+        if ":/" in key:  # latched topics: a late RViz gets the last message
             topic = d.get("Topic") or d["Description Topic"]
             assert topic["Durability Policy"] == "Transient Local", key

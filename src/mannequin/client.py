@@ -19,6 +19,7 @@ Errors: a service/action that is not on the graph, or that does not answer in ti
 ``success=False`` and the graph's ``message``; malformed arguments raise ``ValueError`` before
 anything is sent. All values are SI (metres, radians, pascals, seconds).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -28,9 +29,10 @@ import os
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -44,8 +46,12 @@ DISCOVERY_SETTLE_S = 0.5
 
 #: Measurement names understood by /plan and /imitate (PlanImitation.srv).
 MEASUREMENT_NAMES = (
-    "shoulder_width", "shoulder_slope", "shoulder_thickness",
-    "neck_circumference", "arm_circumference", "chest_circumference",
+    "shoulder_width",
+    "shoulder_slope",
+    "shoulder_thickness",
+    "neck_circumference",
+    "arm_circumference",
+    "chest_circumference",
 )
 
 #: The graph's entry points: name -> (kind, type string).
@@ -87,7 +93,7 @@ class RegionErrorResult:
     max_m: float
 
     @classmethod
-    def from_msg(cls, m) -> "RegionErrorResult":
+    def from_msg(cls, m) -> RegionErrorResult:
         return cls(m.region, int(m.point_count), float(m.mean_m), float(m.rms_m), float(m.p95_m), float(m.max_m))
 
 
@@ -113,11 +119,21 @@ class RoundResult:
     scan_path: str
 
     @classmethod
-    def from_msg(cls, m) -> "RoundResult":
-        return cls(int(m.round), [float(v) for v in m.joint_positions], [float(v) for v in m.bar_pressure_pa],
-                   float(m.predicted_p95_m), float(m.achieved_mean_m), float(m.achieved_p95_m),
-                   float(m.achieved_max_m), float(m.achieved_hausdorff_m), _regions(m.achieved_regions),
-                   float(m.measured_fraction), float(m.time_s), m.scan_path)
+    def from_msg(cls, m) -> RoundResult:
+        return cls(
+            int(m.round),
+            [float(v) for v in m.joint_positions],
+            [float(v) for v in m.bar_pressure_pa],
+            float(m.predicted_p95_m),
+            float(m.achieved_mean_m),
+            float(m.achieved_p95_m),
+            float(m.achieved_max_m),
+            float(m.achieved_hausdorff_m),
+            _regions(m.achieved_regions),
+            float(m.measured_fraction),
+            float(m.time_s),
+            m.scan_path,
+        )
 
 
 @dataclass
@@ -145,11 +161,20 @@ class PlanResult(_Result):
     planning_time_s: float = math.nan
 
     @classmethod
-    def from_msg(cls, r) -> "PlanResult":
-        return cls(bool(r.success), r.message, list(r.joint_names), [float(v) for v in r.joint_positions],
-                   list(r.bar_names), [float(v) for v in r.bar_pressure_pa], float(r.predicted_mean_m),
-                   float(r.predicted_p95_m), float(r.predicted_max_m), _regions(r.predicted_regions),
-                   float(r.planning_time_s))
+    def from_msg(cls, r) -> PlanResult:
+        return cls(
+            bool(r.success),
+            r.message,
+            list(r.joint_names),
+            [float(v) for v in r.joint_positions],
+            list(r.bar_names),
+            [float(v) for v in r.bar_pressure_pa],
+            float(r.predicted_mean_m),
+            float(r.predicted_p95_m),
+            float(r.predicted_max_m),
+            _regions(r.predicted_regions),
+            float(r.planning_time_s),
+        )
 
 
 @dataclass
@@ -177,7 +202,7 @@ class ImitationResult(_Result):
     loop_message: str = ""  # why the closed loop stopped
 
     @classmethod
-    def from_msg(cls, r, canceled: bool = False) -> "ImitationResult":
+    def from_msg(cls, r, canceled: bool = False) -> ImitationResult:
         out = cls._from_msg(r, canceled)
         out.rounds = [RoundResult.from_msg(m) for m in r.rounds]
         out.best_round, out.loop_message = int(r.best_round), r.loop_message
@@ -188,14 +213,29 @@ class ImitationResult(_Result):
         return out
 
     @classmethod
-    def _from_msg(cls, r, canceled: bool = False) -> "ImitationResult":
-        return cls(bool(r.success), r.message, r.failed_stage, list(r.joint_names),
-                   [float(v) for v in r.joint_positions], list(r.bar_names),
-                   [float(v) for v in r.bar_pressure_pa], float(r.planned_mean_m), float(r.planned_p95_m),
-                   float(r.planned_max_m), _regions(r.planned_regions), float(r.achieved_mean_m),
-                   float(r.achieved_p95_m), float(r.achieved_max_m), float(r.achieved_hausdorff_m),
-                   _regions(r.achieved_regions), r.bag_path, list(r.stage_names),
-                   [float(v) for v in r.stage_times_s], canceled)
+    def _from_msg(cls, r, canceled: bool = False) -> ImitationResult:
+        return cls(
+            bool(r.success),
+            r.message,
+            r.failed_stage,
+            list(r.joint_names),
+            [float(v) for v in r.joint_positions],
+            list(r.bar_names),
+            [float(v) for v in r.bar_pressure_pa],
+            float(r.planned_mean_m),
+            float(r.planned_p95_m),
+            float(r.planned_max_m),
+            _regions(r.planned_regions),
+            float(r.achieved_mean_m),
+            float(r.achieved_p95_m),
+            float(r.achieved_max_m),
+            float(r.achieved_hausdorff_m),
+            _regions(r.achieved_regions),
+            r.bag_path,
+            list(r.stage_names),
+            [float(v) for v in r.stage_times_s],
+            canceled,
+        )
 
 
 @dataclass
@@ -212,11 +252,22 @@ class PredictionResult(_Result):
     skin_faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.int64), repr=False)
 
     @classmethod
-    def from_msg(cls, r) -> "PredictionResult":
+    def from_msg(cls, r) -> PredictionResult:
         v, f = mesh_from_msg(r.skin)
-        return cls(bool(r.success), r.message, r.fidelity_used, float(r.expected_error_m), int(r.iterations),
-                   float(r.residual), bool(r.converged), list(r.stage_names),
-                   [float(t) for t in r.stage_times_s], float(r.max_displacement_m), v, f)
+        return cls(
+            bool(r.success),
+            r.message,
+            r.fidelity_used,
+            float(r.expected_error_m),
+            int(r.iterations),
+            float(r.residual),
+            bool(r.converged),
+            list(r.stage_names),
+            [float(t) for t in r.stage_times_s],
+            float(r.max_displacement_m),
+            v,
+            f,
+        )
 
     def to_dict(self) -> dict:
         d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("skin_vertices_m", "skin_faces")}
@@ -241,11 +292,23 @@ class EvaluationResult(_Result):
     time_s: float = math.nan
 
     @classmethod
-    def from_msg(cls, r) -> "EvaluationResult":
-        return cls(bool(r.success), r.message, bool(r.trusted), float(r.fitness), float(r.inlier_rmse_m),
-                   float(r.hausdorff_m), float(r.scan_to_target_max_m), float(r.target_to_scan_max_m),
-                   float(r.mean_m), float(r.rms_m), float(r.p95_m), _regions(r.regions), r.heatmap_path,
-                   float(r.time_s))
+    def from_msg(cls, r) -> EvaluationResult:
+        return cls(
+            bool(r.success),
+            r.message,
+            bool(r.trusted),
+            float(r.fitness),
+            float(r.inlier_rmse_m),
+            float(r.hausdorff_m),
+            float(r.scan_to_target_max_m),
+            float(r.target_to_scan_max_m),
+            float(r.mean_m),
+            float(r.rms_m),
+            float(r.p95_m),
+            _regions(r.regions),
+            r.heatmap_path,
+            float(r.time_s),
+        )
 
 
 @dataclass
@@ -350,7 +413,7 @@ def _import_type(type_string: str):
 class ImitationHandle:
     """A running /imitate goal: ``done()``, ``result()``, ``cancel()``, ``feedback``."""
 
-    def __init__(self, client: "Mannequin", goal_handle, feedback_callback=None) -> None:
+    def __init__(self, client: Mannequin, goal_handle, feedback_callback=None) -> None:
         self._client = client
         self._goal = goal_handle
         self._result_future = goal_handle.get_result_async()
@@ -361,8 +424,17 @@ class ImitationHandle:
 
     def _on_feedback(self, msg) -> None:
         f = msg.feedback
-        fb = ImitationFeedback(f.stage, int(f.stage_index), int(f.stage_count), float(f.progress), f.detail,
-                               time.monotonic(), int(f.round), int(f.max_rounds), float(f.best_p95_m))
+        fb = ImitationFeedback(
+            f.stage,
+            int(f.stage_index),
+            int(f.stage_count),
+            float(f.progress),
+            f.detail,
+            time.monotonic(),
+            int(f.round),
+            int(f.max_rounds),
+            float(f.best_p95_m),
+        )
         self.feedback = fb
         self.feedback_history.append(fb)
         if self._callback is not None:
@@ -398,8 +470,7 @@ class Mannequin:
     (plan, predict, evaluate, imitate) take their own ``timeout_s`` argument.
     """
 
-    def __init__(self, node_name: str = "mannequin_client", *, timeout_s: float = 10.0,
-                 namespace: str = "") -> None:
+    def __init__(self, node_name: str = "mannequin_client", *, timeout_s: float = 10.0, namespace: str = "") -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import MultiThreadedExecutor
@@ -414,7 +485,7 @@ class Mannequin:
         self._thread = threading.Thread(target=self._spin, name="mannequin_client_spin", daemon=True)
         self._thread.start()
         self._clients: dict[str, Any] = {}
-        self._settled: set[str] = set()   # services whose first call waited DISCOVERY_SETTLE_S
+        self._settled: set[str] = set()  # services whose first call waited DISCOVERY_SETTLE_S
         self._tmpdirs: list[str] = []
 
     # -- plumbing
@@ -446,7 +517,7 @@ class Mannequin:
         finally:
             rclpy.try_shutdown(context=self._context)
 
-    def __enter__(self) -> "Mannequin":
+    def __enter__(self) -> Mannequin:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -493,8 +564,7 @@ class Mannequin:
         client = self._service(name, srv_type)
         return self._wait(client.call_async(request), timeout_s, f"service {name}")
 
-    def wait_until_ready(self, names: Sequence[str] = ("/plan", "/imitate", "/estop"),
-                         timeout_s: float = 30.0) -> None:
+    def wait_until_ready(self, names: Sequence[str] = ("/plan", "/imitate", "/estop"), timeout_s: float = 30.0) -> None:
         """Block until every named service/action of GRAPH_API is up; GraphUnavailable otherwise."""
         deadline = time.monotonic() + timeout_s
         missing = list(names)
@@ -523,22 +593,37 @@ class Mannequin:
 
     # -- the operator API
 
-    def plan(self, target=None, measurements: Mapping[str, float] | None = None, *, method: str = "lsq",
-             timeout_s: float = 120.0) -> PlanResult:
+    def plan(
+        self,
+        target=None,
+        measurements: Mapping[str, float] | None = None,
+        *,
+        method: str = "lsq",
+        timeout_s: float = 120.0,
+    ) -> PlanResult:
         """Plan strokes, platform positions and jamming for a target mesh file or measurements."""
         from mannequin_interfaces.srv import PlanImitation
 
         path, names, values = _target_args(target, measurements, self._tmpdirs)
         if method not in ("lsq", "per_patch", ""):
             raise ValueError(f"method must be 'lsq' or 'per_patch', got {method!r}")
-        req = PlanImitation.Request(target_path=path, measurement_names=names, measurement_values=values,
-                                    method=method)
+        req = PlanImitation.Request(target_path=path, measurement_names=names, measurement_values=values, method=method)
         return PlanResult.from_msg(self._call("/plan", PlanImitation, req, timeout_s))
 
-    def imitate(self, target=None, measurements: Mapping[str, float] | None = None, *, record: bool = False,
-                skip_scan: bool = False, tolerance_m: float = 0.0, rounds: int = 0, p95_tolerance_m: float = 0.0,
-                wait: bool = True, feedback_callback: Callable[[ImitationFeedback], None] | None = None,
-                timeout_s: float | None = 600.0):
+    def imitate(
+        self,
+        target=None,
+        measurements: Mapping[str, float] | None = None,
+        *,
+        record: bool = False,
+        skip_scan: bool = False,
+        tolerance_m: float = 0.0,
+        rounds: int = 0,
+        p95_tolerance_m: float = 0.0,
+        wait: bool = True,
+        feedback_callback: Callable[[ImitationFeedback], None] | None = None,
+        timeout_s: float | None = 600.0,
+    ):
         """Run /imitate. ``wait=True``: block and return an ImitationResult; else an ImitationHandle.
 
         ``tolerance_m``: accuracy asked of the predictor (0 = its default); ``rounds``: scan
@@ -555,9 +640,16 @@ class Mannequin:
         if int(rounds) != rounds or not 0 <= rounds <= 100:
             raise ValueError(f"rounds must be an integer in 0..100 (0 = the commander's default), got {rounds}")
         client = self._action("/imitate", ImitateBody)
-        goal = ImitateBody.Goal(target_path=path, measurement_names=names, measurement_values=values,
-                                tolerance_m=float(tolerance_m), record=bool(record), skip_scan=bool(skip_scan),
-                                max_rounds=int(rounds), p95_tolerance_m=float(p95_tolerance_m))
+        goal = ImitateBody.Goal(
+            target_path=path,
+            measurement_names=names,
+            measurement_values=values,
+            tolerance_m=float(tolerance_m),
+            record=bool(record),
+            skip_scan=bool(skip_scan),
+            max_rounds=int(rounds),
+            p95_tolerance_m=float(p95_tolerance_m),
+        )
         holder: dict[str, ImitationHandle] = {}
         early: list = []
 
@@ -573,8 +665,9 @@ class Mannequin:
         # the discovery of the server, so it gets at least a minute
         goal_handle = self._wait(send, max(self.timeout_s, 60.0), "/imitate goal")
         if not goal_handle.accepted:
-            return ImitationResult(False, "the commander rejected the goal (is another trial running?)",
-                                   failed_stage="accept")
+            return ImitationResult(
+                False, "the commander rejected the goal (is another trial running?)", failed_stage="accept"
+            )
         handle = ImitationHandle(self, goal_handle, feedback_callback)
         holder["h"] = handle
         for m in early:
@@ -587,10 +680,16 @@ class Mannequin:
             handle.cancel()
             raise
 
-    def predict(self, joint_positions: Mapping[str, float] | Sequence[float] | None = None, *,
-                bar_pressure_pa: Mapping[str, float] | None = None, fidelity: str = "",
-                tolerance_m: float = 0.0, publish_marker: bool = False,
-                timeout_s: float = 300.0) -> PredictionResult:
+    def predict(
+        self,
+        joint_positions: Mapping[str, float] | Sequence[float] | None = None,
+        *,
+        bar_pressure_pa: Mapping[str, float] | None = None,
+        fidelity: str = "",
+        tolerance_m: float = 0.0,
+        publish_marker: bool = False,
+        timeout_s: float = 300.0,
+    ) -> PredictionResult:
         """Predict the skin for joint positions (name -> m, or 29 values in JOINT_NAMES order)."""
         from mannequin_interfaces.srv import PredictDeformation
 
@@ -606,14 +705,20 @@ class Mannequin:
         if not all(math.isfinite(v) for v in values):
             raise ValueError("joint positions must be finite")
         bars = dict(bar_pressure_pa or {})
-        req = PredictDeformation.Request(joint_names=names, joint_positions=values, bar_names=list(bars),
-                                         bar_pressure_pa=[float(v) for v in bars.values()],
-                                         tolerance_m=float(tolerance_m), fidelity=fidelity,
-                                         publish_marker=bool(publish_marker))
+        req = PredictDeformation.Request(
+            joint_names=names,
+            joint_positions=values,
+            bar_names=list(bars),
+            bar_pressure_pa=[float(v) for v in bars.values()],
+            tolerance_m=float(tolerance_m),
+            fidelity=fidelity,
+            publish_marker=bool(publish_marker),
+        )
         return PredictionResult.from_msg(self._call("/deformation/predict", PredictDeformation, req, timeout_s))
 
-    def evaluate(self, scan, target, *, skip_global: bool = False, heatmap_path: str = "",
-                 timeout_s: float = 120.0) -> EvaluationResult:
+    def evaluate(
+        self, scan, target, *, skip_global: bool = False, heatmap_path: str = "", timeout_s: float = 120.0
+    ) -> EvaluationResult:
         """Align a scan file to a target mesh file (/scan/evaluate) and measure the error.
         ``heatmap_path``: a file name relative to the evaluator's results directory (its
         parameter ``results_dir``); the result's ``heatmap_path`` is where it was written."""
@@ -623,22 +728,37 @@ class Mannequin:
         for what, p in (("scan", scan_p), ("target", target_p)):
             if not p.is_file():
                 raise ValueError(f"{what} file {p} does not exist")
-        req = EvaluateScan.Request(scan_path=str(scan_p.resolve()), target_path=str(target_p.resolve()),
-                                   skip_global=bool(skip_global),
-                                   heatmap_path=str(heatmap_path))
+        req = EvaluateScan.Request(
+            scan_path=str(scan_p.resolve()),
+            target_path=str(target_p.resolve()),
+            skip_global=bool(skip_global),
+            heatmap_path=str(heatmap_path),
+        )
         return EvaluationResult.from_msg(self._call("/scan/evaluate", EvaluateScan, req, timeout_s))
 
-    def capture(self, save_path: str = "", *, random_pose: bool = False, spacing_m: float = 0.0,
-                noise_m: float = -1.0, timeout_s: float = 60.0) -> ServiceCallResult:
+    def capture(
+        self,
+        save_path: str = "",
+        *,
+        random_pose: bool = False,
+        spacing_m: float = 0.0,
+        noise_m: float = -1.0,
+        timeout_s: float = 60.0,
+    ) -> ServiceCallResult:
         """Take a scan with /scanner/capture; ``save_path`` is relative to the scanner's results
         directory, ``fields['path']`` is the PLY written (if asked)."""
         from mannequin_interfaces.srv import CaptureScan
 
-        req = CaptureScan.Request(spacing_m=float(spacing_m), noise_m=float(noise_m),
-                                  random_pose=bool(random_pose), save_path=str(save_path))
+        req = CaptureScan.Request(
+            spacing_m=float(spacing_m), noise_m=float(noise_m), random_pose=bool(random_pose), save_path=str(save_path)
+        )
         r = self._call("/scanner/capture", CaptureScan, req, timeout_s)
-        return ServiceCallResult(bool(r.success), r.message, "/scanner/capture",
-                                 {"path": r.path, "point_count": int(r.cloud.width * r.cloud.height)})
+        return ServiceCallResult(
+            bool(r.success),
+            r.message,
+            "/scanner/capture",
+            {"path": r.path, "point_count": int(r.cloud.width * r.cloud.height)},
+        )
 
     def _ensure_monitor(self) -> None:
         """Subscriptions to the state topics, created once and kept (destroying subscriptions
@@ -667,7 +787,9 @@ class Mannequin:
                     self._mon["jamming"][b] = {
                         "pressure_pa": float(at(msg.pressure_pa, i, math.nan)),
                         "setpoint_pa": float(at(msg.setpoint_pa, i, math.nan)),
-                        "jammed": bool(at(msg.jammed, i, False)), "settled": bool(at(msg.settled, i, False))}
+                        "jammed": bool(at(msg.jammed, i, False)),
+                        "settled": bool(at(msg.settled, i, False)),
+                    }
 
         def on_diag(msg):
             with self._mon_lock:
@@ -680,7 +802,8 @@ class Mannequin:
             self._node.create_subscription(JointState, "/actuators/joint_states", on_joints, 10, callback_group=group),
             self._node.create_subscription(JointState, "/platforms/joint_states", on_joints, 10, callback_group=group),
             self._node.create_subscription(JammingState, "/jamming/state", on_jamming, 10, callback_group=group),
-            self._node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50, callback_group=group)]
+            self._node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50, callback_group=group),
+        ]
 
     def status(self, listen_s: float = 1.5) -> Status:
         """Nodes, which API entry points exist, and the joint states, jamming state and
@@ -708,14 +831,22 @@ class Mannequin:
             if elapsed >= max(listen_s, self.timeout_s):
                 break
             with self._mon_lock:
-                running = {d["name"][len(PROCESS_STATUS_PREFIX):] for d in self._mon["diags"].values()
-                           if d["name"].startswith(PROCESS_STATUS_PREFIX) and d["level"] == 0}
+                running = {
+                    d["name"][len(PROCESS_STATUS_PREFIX) :]
+                    for d in self._mon["diags"].values()
+                    if d["name"].startswith(PROCESS_STATUS_PREFIX) and d["level"] == 0
+                }
             if elapsed >= listen_s and nodes and now - changed >= 1.5 and running <= set(nodes):
                 break
         present = self._present()
         with self._mon_lock:
-            return Status(nodes, present, dict(sorted(self._mon["joints"].items())), dict(self._mon["jamming"]),
-                          list(self._mon["diags"].values()))
+            return Status(
+                nodes,
+                present,
+                dict(sorted(self._mon["joints"].items())),
+                dict(self._mon["jamming"]),
+                list(self._mon["diags"].values()),
+            )
 
     def estop(self, timeout_s: float = 10.0) -> ServiceCallResult:
         """Stop everything: /estop on the commander; if it is absent, every driver's stop service."""

@@ -4,6 +4,7 @@ On a robot PC the config files are installed under ``share/mannequin/config`` (f
 ament index); in a source checkout (editable install) they are the repository's ``config/``.
 ``MANNEQUIN_CONFIG_DIR`` overrides both, for tests and experiments.
 """
+
 from __future__ import annotations
 
 import os
@@ -27,9 +28,7 @@ def config_dir() -> Path:
 
         return Path(get_package_share_directory("mannequin")) / "config"
     except Exception as exc:  # noqa: BLE001 - any lookup failure means "not installed"
-        raise FileNotFoundError(
-            "mannequin config directory not found: set MANNEQUIN_CONFIG_DIR"
-        ) from exc
+        raise FileNotFoundError("mannequin config directory not found: set MANNEQUIN_CONFIG_DIR") from exc
 
 
 def config_path(name: str) -> Path:

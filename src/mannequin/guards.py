@@ -16,6 +16,7 @@ and a wrapper that turns any exception of a service callback into an answer.
 * :func:`answer_errors`: wraps a service callback so that an exception it raises is logged
   and answered with ``success = false`` and the reason, and the node keeps serving.
 """
+
 from __future__ import annotations
 
 import functools
@@ -25,9 +26,9 @@ import threading
 import time
 import traceback
 from collections import deque
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
-from typing import Callable, Iterable, Iterator
 
 #: default root of the results directories, ``$MANNEQUIN_RESULTS_DIR`` overrides it
 DEFAULT_RESULTS_ROOT = "~/mannequin_results"
@@ -58,8 +59,9 @@ def output_path(root: str | os.PathLike, name: str, suffixes: Iterable[str], wha
     if text != text.strip():
         raise ValueError(f"{what} {text!r}: leading or trailing white space")
     if os.path.isabs(text) or text.startswith("~"):
-        raise ValueError(f"{what} {text!r}: absolute paths are refused; give a name relative to the "
-                         f"node's results directory {root}")
+        raise ValueError(
+            f"{what} {text!r}: absolute paths are refused; give a name relative to the node's results directory {root}"
+        )
     if text.endswith(("/", os.sep)) or text.endswith("/.") or text == ".":
         raise ValueError(f"{what} {text!r}: a directory name, not a file name")
     parts = PurePosixPath(text.replace(os.sep, "/")).parts
@@ -67,8 +69,9 @@ def output_path(root: str | os.PathLike, name: str, suffixes: Iterable[str], wha
         raise ValueError(f"{what} {text!r}: '..' is refused (the file must stay inside {root})")
     suffix = PurePosixPath(parts[-1]).suffix.lower()
     if suffix not in allowed:
-        raise ValueError(f"{what} {text!r}: unsupported extension {suffix or '(none)'!r}; "
-                         f"use one of {', '.join(allowed)}")
+        raise ValueError(
+            f"{what} {text!r}: unsupported extension {suffix or '(none)'!r}; use one of {', '.join(allowed)}"
+        )
     base = Path(os.path.expanduser(os.fspath(root)))
     try:
         base.mkdir(parents=True, exist_ok=True)
@@ -119,8 +122,9 @@ class Busy(RuntimeError):
 class AdmissionGate:
     """Bounded concurrency of one service: ``workers`` run, ``queue_depth`` wait (FIFO)."""
 
-    def __init__(self, name: str, workers: int = 1, queue_depth: int = 8, queue_timeout_s: float = 300.0,
-                 clock=time.monotonic) -> None:
+    def __init__(
+        self, name: str, workers: int = 1, queue_depth: int = 8, queue_timeout_s: float = 300.0, clock=time.monotonic
+    ) -> None:
         if int(workers) < 1:
             raise ValueError(f"{name}: workers must be >= 1, got {workers}")
         if int(queue_depth) < 0:
@@ -158,8 +162,10 @@ class AdmissionGate:
         with self._cond:
             if self._running >= self.workers and len(self._queue) >= self.queue_depth:
                 self.refused += 1
-                raise Busy(f"busy: {self.name} is running {self._running} request(s) and "
-                           f"{len(self._queue)} wait (queue depth {self.queue_depth}); try again later")
+                raise Busy(
+                    f"busy: {self.name} is running {self._running} request(s) and "
+                    f"{len(self._queue)} wait (queue depth {self.queue_depth}); try again later"
+                )
             ticket = object()
             self._queue.append(ticket)
             deadline = t0 + self.queue_timeout_s
@@ -169,8 +175,10 @@ class AdmissionGate:
                     self._queue.remove(ticket)
                     self.refused += 1
                     self._cond.notify_all()
-                    raise Busy(f"busy: {self.name} waited {self.queue_timeout_s:g} s in the queue "
-                               "without a free worker; try again later")
+                    raise Busy(
+                        f"busy: {self.name} waited {self.queue_timeout_s:g} s in the queue "
+                        "without a free worker; try again later"
+                    )
                 self._cond.wait(min(remaining, 1.0))
             self._queue.popleft()
             self._running += 1

@@ -18,6 +18,7 @@ every node (reverse start order), SIGKILL to those still alive after ``--grace``
 Exit codes: 0 clean shutdown with no node lost, 1 a node died (and was not respawned) or the
 graph was not ready in time, 2 bad command line or graph file.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,15 +29,25 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from mannequin.config import config_dir, load_yaml
 
 GRAPH_FILE = "graph.yaml"
-_NODE_KEYS = {"name", "executable", "params", "parameters", "mock_only", "ready", "respawn", "respawn_max",
-              "respawn_delay_s"}
+_NODE_KEYS = {
+    "name",
+    "executable",
+    "params",
+    "parameters",
+    "mock_only",
+    "ready",
+    "respawn",
+    "respawn_max",
+    "respawn_delay_s",
+}
 
 
 @dataclass(frozen=True)
@@ -73,8 +84,7 @@ def parse_graph(data: dict[str, Any]) -> tuple[list[NodeSpec], float]:
             raise ValueError(f"graph: node {entry['name']!r}: ready.lifecycle must be 'active'")
         services = tuple(ready.get("services") or ())
         if not services and lifecycle is None:
-            raise ValueError(f"graph: node {entry['name']!r} declares no readiness "
-                             "(ready.services or ready.lifecycle)")
+            raise ValueError(f"graph: node {entry['name']!r} declares no readiness (ready.services or ready.lifecycle)")
         params = entry.get("params") or []
         if isinstance(params, str):
             raise ValueError(f"graph: node {entry['name']!r}: 'params' must be a list of files")
@@ -83,14 +93,20 @@ def parse_graph(data: dict[str, Any]) -> tuple[list[NodeSpec], float]:
             raise ValueError(f"graph: node {entry['name']!r}: respawn_max must be an integer >= 0")
         if not isinstance(respawn_delay, (int, float)) or not respawn_delay >= 0:
             raise ValueError(f"graph: node {entry['name']!r}: respawn_delay_s must be >= 0")
-        specs.append(NodeSpec(
-            name=str(entry["name"]), executable=str(entry["executable"]),
-            params=tuple(str(p) for p in params),
-            parameters=dict(entry.get("parameters") or {}),
-            mock_only=bool(entry.get("mock_only", False)),
-            ready_services=services, ready_lifecycle=lifecycle == "active",
-            respawn=bool(entry.get("respawn", False)), respawn_max=int(respawn_max),
-            respawn_delay_s=float(respawn_delay)))
+        specs.append(
+            NodeSpec(
+                name=str(entry["name"]),
+                executable=str(entry["executable"]),
+                params=tuple(str(p) for p in params),
+                parameters=dict(entry.get("parameters") or {}),
+                mock_only=bool(entry.get("mock_only", False)),
+                ready_services=services,
+                ready_lifecycle=lifecycle == "active",
+                respawn=bool(entry.get("respawn", False)),
+                respawn_max=int(respawn_max),
+                respawn_delay_s=float(respawn_delay),
+            )
+        )
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ValueError(f"graph: node names must be unique, got {names}")
@@ -133,8 +149,9 @@ def node_command(spec: NodeSpec, cfg_dir: Path, warn=lambda msg: None) -> list[s
     exe = Path(sys.executable).parent / spec.executable
     exe_path = str(exe) if exe.exists() else shutil.which(spec.executable)
     if exe_path is None:
-        raise FileNotFoundError(f"executable {spec.executable!r} of node {spec.name!r} not found "
-                                f"next to {sys.executable} nor on PATH")
+        raise FileNotFoundError(
+            f"executable {spec.executable!r} of node {spec.name!r} not found next to {sys.executable} nor on PATH"
+        )
     argv = [exe_path, "--ros-args", "-r", f"__node:={spec.name}"]
     for fname in spec.params:
         path = cfg_dir / fname
@@ -147,8 +164,9 @@ def node_command(spec: NodeSpec, cfg_dir: Path, warn=lambda msg: None) -> list[s
     return argv
 
 
-def stop_process_group(proc: subprocess.Popen, sigint_wait_s: float = 10.0,
-                       term_wait_s: float = 3.0, kill_wait_s: float = 3.0) -> int | None:
+def stop_process_group(
+    proc: subprocess.Popen, sigint_wait_s: float = 10.0, term_wait_s: float = 3.0, kill_wait_s: float = 3.0
+) -> int | None:
     """Stop a process started with ``start_new_session=True`` and its children: SIGINT (a
     node's clean shutdown), then SIGTERM, then SIGKILL, each given its wait [s]."""
     for sig, wait in ((signal.SIGINT, sigint_wait_s), (signal.SIGTERM, term_wait_s), (signal.SIGKILL, kill_wait_s)):
@@ -210,8 +228,14 @@ class ProcessMonitor:
         arr = DiagnosticArray()
         arr.header.stamp = self._node.get_clock().now().to_msg()
         for name, (running, message) in states.items():
-            arr.status.append(DiagnosticStatus(level=DiagnosticStatus.OK if running else DiagnosticStatus.ERROR,
-                                               name=PROCESS_STATUS_PREFIX + name, hardware_id=name, message=message))
+            arr.status.append(
+                DiagnosticStatus(
+                    level=DiagnosticStatus.OK if running else DiagnosticStatus.ERROR,
+                    name=PROCESS_STATUS_PREFIX + name,
+                    hardware_id=name,
+                    message=message,
+                )
+            )
         self._pub.publish(arr)
         self._last, self._sent_at = dict(states), now
         return True
@@ -250,9 +274,14 @@ class GraphProcesses:
         self._env = env
         commands = {s.name: node_command(s, self.cfg_dir, self.say) for s in specs}
         for spec in specs:
-            proc = subprocess.Popen(commands[spec.name], stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                                    preexec_fn=_die_with_parent)
+            proc = subprocess.Popen(
+                commands[spec.name],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                env=env,
+                start_new_session=True,
+                preexec_fn=_die_with_parent,
+            )
             self.procs[spec.name] = proc
             pump = threading.Thread(target=self._pump, args=(spec.name, proc.stdout), daemon=True)
             pump.start()
@@ -262,8 +291,14 @@ class GraphProcesses:
     def restart(self, spec: NodeSpec) -> None:
         """Start ``spec`` again (its process exited); its output keeps its prefix."""
         command = node_command(spec, self.cfg_dir, self.say)
-        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self._env,
-                                start_new_session=True, preexec_fn=_die_with_parent)
+        proc = subprocess.Popen(
+            command,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=self._env,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
         self.procs[spec.name] = proc
         pump = threading.Thread(target=self._pump, args=(spec.name, proc.stdout), daemon=True)
         pump.start()
@@ -276,7 +311,7 @@ class GraphProcesses:
         specs = {s.name: s for s in self.specs}
         restarts = {n: 0 for n in specs}
         lost: set[str] = set()
-        due: dict[str, float] = {}   # node -> monotonic time of its restart
+        due: dict[str, float] = {}  # node -> monotonic time of its restart
         exited: dict[str, str] = {}  # node -> why it is not running (while lost or respawn is due)
         while not stop.is_set():
             for name, rc in self.dead():
@@ -286,16 +321,19 @@ class GraphProcesses:
                 if spec.respawn and restarts[name] < spec.respawn_max:
                     restarts[name] += 1
                     due[name] = time.monotonic() + spec.respawn_delay_s
-                    exited[name] = (f"exited with code {rc}; respawning in {spec.respawn_delay_s:g} s "
-                                    f"({restarts[name]}/{spec.respawn_max})")
-                    self.say(f"{name} exited unexpectedly with code {rc}; respawning in "
-                             f"{spec.respawn_delay_s:g} s ({restarts[name]}/{spec.respawn_max})")
+                    exited[name] = (
+                        f"exited with code {rc}; respawning in {spec.respawn_delay_s:g} s "
+                        f"({restarts[name]}/{spec.respawn_max})"
+                    )
+                    self.say(
+                        f"{name} exited unexpectedly with code {rc}; respawning in "
+                        f"{spec.respawn_delay_s:g} s ({restarts[name]}/{spec.respawn_max})"
+                    )
                 else:
                     lost.add(name)
-                    why = (f"respawn limit {spec.respawn_max} reached" if spec.respawn else "respawn off")
+                    why = f"respawn limit {spec.respawn_max} reached" if spec.respawn else "respawn off"
                     exited[name] = f"exited with code {rc} ({why}); not running"
-                    self.say(f"{name} exited unexpectedly with code {rc} ({why}); the rest of the graph keeps "
-                             "running")
+                    self.say(f"{name} exited unexpectedly with code {rc} ({why}); the rest of the graph keeps running")
             for name, when in list(due.items()):
                 if time.monotonic() >= when:
                     due.pop(name)
@@ -308,8 +346,9 @@ class GraphProcesses:
                         exited[name] = f"cannot respawn: {exc}; not running"
                         self.say(f"cannot respawn {name}: {exc}")
             if monitor is not None:
-                monitor.update({n: (n not in exited, exited.get(n) or f"running (pid {p.pid})")
-                                for n, p in self.procs.items()})
+                monitor.update(
+                    {n: (n not in exited, exited.get(n) or f"running (pid {p.pid})") for n, p in self.procs.items()}
+                )
             if len(lost) == len(self.procs):
                 self.say("no node left running")
                 break
@@ -415,21 +454,28 @@ def with_device_dir(specs: Sequence[NodeSpec], device_dir: str) -> list[NodeSpec
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="mannequin_launch",
-        description="Start the mannequin node graph (config/graph.yaml) without ros2 launch.")
-    parser.add_argument("--mock", action="store_true",
-                        help="also start mock_hardware (emulated boards and scanner)")
-    parser.add_argument("--only", metavar="NAMES",
-                        help="comma-separated subset of the graph's nodes to start")
-    parser.add_argument("--config-dir", type=Path,
-                        help="config directory (default: the package's config/, or $MANNEQUIN_CONFIG_DIR)")
-    parser.add_argument("--grace", type=float, default=10.0, metavar="S",
-                        help="seconds between SIGINT and SIGKILL at shutdown (default 10)")
-    parser.add_argument("--ready-timeout", type=float, metavar="S",
-                        help="override graph.yaml's ready_timeout_s")
-    parser.add_argument("--device-dir", type=Path, metavar="DIR",
-                        help="with --mock: directory of the emulated boards' device links, passed to mock_hardware "
-                             "and the drivers as device_dir (default: a new directory per graph, removed at exit)")
+        prog="mannequin_launch", description="Start the mannequin node graph (config/graph.yaml) without ros2 launch."
+    )
+    parser.add_argument("--mock", action="store_true", help="also start mock_hardware (emulated boards and scanner)")
+    parser.add_argument("--only", metavar="NAMES", help="comma-separated subset of the graph's nodes to start")
+    parser.add_argument(
+        "--config-dir", type=Path, help="config directory (default: the package's config/, or $MANNEQUIN_CONFIG_DIR)"
+    )
+    parser.add_argument(
+        "--grace",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds between SIGINT and SIGKILL at shutdown (default 10)",
+    )
+    parser.add_argument("--ready-timeout", type=float, metavar="S", help="override graph.yaml's ready_timeout_s")
+    parser.add_argument(
+        "--device-dir",
+        type=Path,
+        metavar="DIR",
+        help="with --mock: directory of the emulated boards' device links, passed to mock_hardware "
+        "and the drivers as device_dir (default: a new directory per graph, removed at exit)",
+    )
     parser.add_argument("--list", action="store_true", help="print the node commands and exit")
     return parser
 
@@ -479,8 +525,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     code = 0
     try:
         # Emulated hardware first: the drivers' first configure then finds their devices.
-        waves = [w for w in ([s for s in selected if s.mock_only],
-                             [s for s in selected if not s.mock_only]) if w]
+        waves = [w for w in ([s for s in selected if s.mock_only], [s for s in selected if not s.mock_only]) if w]
         deadline = time.monotonic() + timeout_s
         for wave in waves:
             try:

@@ -2,6 +2,7 @@
 
 Nodes, CI and the benchmarks run without a display, so every chart uses the Agg backend.
 """
+
 from __future__ import annotations
 
 import os

@@ -25,6 +25,7 @@ them); in process it may split its sums over threads, so the two agree to the la
 
 Progress goes to stderr: bodies done / total, failures, elapsed time and an ETA.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,8 +33,9 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -58,17 +60,32 @@ def default_workers() -> int:
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``--workers`` / ``--scheduler`` options of a command that sweeps over bodies."""
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="local worker processes for the per-body work (default: one per core); "
-                             "1: in this process, no Dask cluster")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="run the per-body work on an existing Dask cluster, e.g. tcp://HOST:8786 "
-                             "(--workers is then ignored)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local worker processes for the per-body work (default: one per core); "
+        "1: in this process, no Dask cluster",
+    )
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the per-body work on an existing Dask cluster, e.g. tcp://HOST:8786 (--workers is then ignored)",
+    )
 
 
-def run_per_body(func: Callable[[Any], Any], bodies: Sequence, *, workers: int | None = None,
-                 scheduler: str | None = None, progress: bool = True, label: str = "sweep",
-                 on_result: Callable[[BodyResult], None] | None = None) -> list[BodyResult]:
+def run_per_body(
+    func: Callable[[Any], Any],
+    bodies: Sequence,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    label: str = "sweep",
+    on_result: Callable[[BodyResult], None] | None = None,
+) -> list[BodyResult]:
     """``func(body)`` for every body (see the module docstring); results in input order.
     ``on_result``: called in this process with each result as it arrives (completion order)."""
     bodies = list(bodies)
@@ -96,12 +113,13 @@ def failures(results: Sequence[BodyResult]) -> list[tuple[int, str]]:
 
 
 def failure_summary(failed: Sequence[tuple[int, str]], total: int, names: Sequence[str] | None = None) -> str:
-    """"N of M bodies failed: name: message; ..." ('' when none failed) from ``failed``
+    """ "N of M bodies failed: name: message; ..." ('' when none failed) from ``failed``
     ((index, message) pairs, see :func:`failures`); ``names`` per body index (default "body i")."""
     if not failed:
         return ""
     return f"{len(failed)} of {total} bodies failed: " + "; ".join(
-        f"{names[i] if names is not None else f'body {i}'}: {msg}" for i, msg in failed)
+        f"{names[i] if names is not None else f'body {i}'}: {msg}" for i, msg in failed
+    )
 
 
 def _attempt(body, call) -> tuple[Any, str | None, float]:
@@ -145,8 +163,9 @@ class _client:
         if self.scheduler is not None:
             self.client = Client(self.scheduler)
         else:
-            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+            self.cluster = LocalCluster(
+                n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None
+            )
             self.client = Client(self.cluster)
         return self.client
 
@@ -191,8 +210,10 @@ class Progress:
     def line(self) -> str:
         elapsed = time.perf_counter() - self.t0
         eta = elapsed / self.done * (self.total - self.done) if self.done else math.nan
-        return (f"{self.label}: {self.done}/{self.total} bodies ({self.failed} failed), {_clock(elapsed)} elapsed, "
-                f"ETA {_clock(eta)}")
+        return (
+            f"{self.label}: {self.done}/{self.total} bodies ({self.failed} failed), {_clock(elapsed)} elapsed, "
+            f"ETA {_clock(eta)}"
+        )
 
     def close(self) -> None:
         if self.enabled and self.tty and self.done:

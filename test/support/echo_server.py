@@ -3,6 +3,7 @@
 Each server answers with values computed from the request so the test on the other side of
 the process boundary can check that data crossed both ways.
 """
+
 import math
 import sys
 import time
@@ -78,25 +79,29 @@ class EchoServer(Node):
     def move(self, goal_handle):
         g = goal_handle.request
         for i in range(3):
-            fb = MoveActuators.Feedback(joint_names=list(g.joint_names),
-                                        positions=[p * (i + 1) / 3 for p in g.positions],
-                                        elapsed_s=float(i))
+            fb = MoveActuators.Feedback(
+                joint_names=list(g.joint_names), positions=[p * (i + 1) / 3 for p in g.positions], elapsed_s=float(i)
+            )
             goal_handle.publish_feedback(fb)
         time.sleep(FEEDBACK_GRACE_S)
         goal_handle.succeed()
-        return MoveActuators.Result(success=True, outcome=MoveActuators.Result.REACHED,
-                                    joint_names=list(g.joint_names),
-                                    final_positions=list(g.positions), max_error_m=0.0)
+        return MoveActuators.Result(
+            success=True,
+            outcome=MoveActuators.Result.REACHED,
+            joint_names=list(g.joint_names),
+            final_positions=list(g.positions),
+            max_error_m=0.0,
+        )
 
     def imitate(self, goal_handle):
         g = goal_handle.request
         for i, stage in enumerate(["plan", "predict"]):
-            goal_handle.publish_feedback(ImitateBody.Feedback(stage=stage, stage_index=i + 1,
-                                                              stage_count=2, progress=(i + 1) / 2))
+            goal_handle.publish_feedback(
+                ImitateBody.Feedback(stage=stage, stage_index=i + 1, stage_count=2, progress=(i + 1) / 2)
+            )
         time.sleep(FEEDBACK_GRACE_S)
         goal_handle.succeed()
-        return ImitateBody.Result(success=True, message=g.target_path,
-                                  achieved_hausdorff_m=g.tolerance_m * math.pi)
+        return ImitateBody.Result(success=True, message=g.target_path, achieved_hausdorff_m=g.tolerance_m * math.pi)
 
 
 def main():

@@ -1,6 +1,7 @@
 """A node whose timer raises once and whose /raising/boom service raises on every call
 (wrapped by answer_errors), run through mannequin.nodes.run_node: test_run_node checks that
 the process survives both and keeps serving /raising/ok."""
+
 import sys
 
 from rclpy.node import Node

@@ -1,4 +1,5 @@
 """``mannequin coverage``: Table-I-like coverage of the population, a chart, and the paper's claims."""
+
 from __future__ import annotations
 
 import json
@@ -27,8 +28,14 @@ def ranges_table(ranges: dict, rest: dict | None = None) -> str:
         unit, s = _u(k)
         plo, phi = TABLE_I_RANGES[k]
         r = (rest or {}).get(k, math.nan)
-        rows.append((k, f"{lo * s:.0f}-{hi * s:.0f} {unit}", f"{r * s:.0f} {unit}" if math.isfinite(r) else "-",
-                     f"{plo * s:.0f}-{phi * s:.0f} {unit}"))
+        rows.append(
+            (
+                k,
+                f"{lo * s:.0f}-{hi * s:.0f} {unit}",
+                f"{r * s:.0f} {unit}" if math.isfinite(r) else "-",
+                f"{plo * s:.0f}-{phi * s:.0f} {unit}",
+            )
+        )
     return table(rows, ("dimension", "this robot (used by the checks)", "rest skin", "paper Table I"))
 
 
@@ -52,14 +59,32 @@ def coverage_table(cov) -> str:
         pm, pw = PAPER_COVERAGE.get(k, (math.nan, math.nan))
         paper = f"{pm:.0%} / {pw:.0%}" if math.isfinite(pm) else "-"
         rows.append((k, rng, men, women, f"{cov.fraction(k, 'male'):.0%}", f"{cov.fraction(k, 'female'):.0%}", paper))
-    rows.append(("failed bodies", "not measured" + (" or planned" if cov.planned_p95_m is not None else ""), "", "",
-                 *(_failed_of(cov, sex) for sex in ("male", "female")), "-"))
-    return table(rows, ("dimension", "imitable range", "men mean ± sd", "women mean ± sd", "men covered",
-                        "women covered", "paper men / women"))
+    rows.append(
+        (
+            "failed bodies",
+            "not measured" + (" or planned" if cov.planned_p95_m is not None else ""),
+            "",
+            "",
+            *(_failed_of(cov, sex) for sex in ("male", "female")),
+            "-",
+        )
+    )
+    return table(
+        rows,
+        (
+            "dimension",
+            "imitable range",
+            "men mean ± sd",
+            "women mean ± sd",
+            "men covered",
+            "women covered",
+            "paper men / women",
+        ),
+    )
 
 
 def _failed_of(cov, sex: str) -> str:
-    """"f of n": failed bodies of ``sex`` out of its bodies."""
+    """ "f of n": failed bodies of ``sex`` out of its bodies."""
     n = sum(s == sex for s in cov.sexes)
     return f"{sum(cov.sexes[i] == sex for i, _ in cov.failures)} of {n}"
 
@@ -73,11 +98,22 @@ def coverage_chart(cov, path: Path) -> Path:
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 2]})
     x = np.arange(len(keys))
     for j, (sex, color) in enumerate((("male", "tab:blue"), ("female", "tab:red"))):
-        ax.bar(x + (j - 0.5) * 0.38, [100 * cov.fraction(k, sex) for k in keys], 0.38, color=color,
-               label=f"{'men' if sex == 'male' else 'women'} (ours)")
+        ax.bar(
+            x + (j - 0.5) * 0.38,
+            [100 * cov.fraction(k, sex) for k in keys],
+            0.38,
+            color=color,
+            label=f"{'men' if sex == 'male' else 'women'} (ours)",
+        )
         px = [i for i, k in enumerate(keys) if k in PAPER_COVERAGE]
-        ax.scatter(np.array(px) + (j - 0.5) * 0.38, [100 * PAPER_COVERAGE[keys[i]][j] for i in px], marker="D",
-                   color="k", zorder=3, label="paper" if j == 0 else None)
+        ax.scatter(
+            np.array(px) + (j - 0.5) * 0.38,
+            [100 * PAPER_COVERAGE[keys[i]][j] for i in px],
+            marker="D",
+            color="k",
+            zorder=3,
+            label="paper" if j == 0 else None,
+        )
     ax.set_xticks(x, [k.replace("_", "\n") for k in keys], fontsize=8)
     ax.set_ylabel("population covered [%]")
     ax.set_ylim(0, 105)
@@ -103,14 +139,23 @@ def derive(args) -> Path:
     from mannequin.planning.targets import DERIVED_RANGES_FILE
 
     path = Path(args.ranges_out) if args.ranges_out else config_dir() / DERIVED_RANGES_FILE
-    print(f"coverage: deriving this robot's imitable ranges ({args.fidelity}, {args.corners} random corners, "
-          f"{args.inside} points inside) ...",
-          file=sys.stderr)
-    d = derive_ranges(fidelity=args.fidelity, corners=args.corners, inside=args.inside, seed=args.seed,
-                      log=lambda s: print(f"coverage: {s}", file=sys.stderr))
+    print(
+        f"coverage: deriving this robot's imitable ranges ({args.fidelity}, {args.corners} random corners, "
+        f"{args.inside} points inside) ...",
+        file=sys.stderr,
+    )
+    d = derive_ranges(
+        fidelity=args.fidelity,
+        corners=args.corners,
+        inside=args.inside,
+        seed=args.seed,
+        log=lambda s: print(f"coverage: {s}", file=sys.stderr),
+    )
     path.write_text(d.to_yaml())
-    print(f"coverage: {d.measured} of {d.samples} predicted skins measured in {d.time_s:.0f} s; ranges written to "
-          f"{path}", file=sys.stderr)
+    print(
+        f"coverage: {d.measured} of {d.samples} predicted skins measured in {d.time_s:.0f} s; ranges written to {path}",
+        file=sys.stderr,
+    )
     return path
 
 
@@ -127,15 +172,27 @@ def run_coverage(args) -> int:
     if note:
         print(f"coverage: {note}", file=sys.stderr)
     print(f"coverage: measuring {2 * args.bodies} population bodies (seed {args.seed}) ...", file=sys.stderr)
-    cov = coverage(args.bodies, args.seed, planned=planned, tolerance_m=args.tolerance_mm * 1e-3,
-                   workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None), progress=True)
+    cov = coverage(
+        args.bodies,
+        args.seed,
+        planned=planned,
+        tolerance_m=args.tolerance_mm * 1e-3,
+        workers=getattr(args, "workers", None),
+        scheduler=getattr(args, "scheduler", None),
+        progress=True,
+    )
     cov.note = note
     source = ranges_source()
     chart = coverage_chart(cov, out / "coverage.png")
     from mannequin.planning.targets import TABLE_I_RANGES
 
-    doc = {**cov.to_dict(), "ranges_used": source, "derived_ranges": derived_ranges(),
-           "table_i_ranges": TABLE_I_RANGES, "rest_measurements": rest}
+    doc = {
+        **cov.to_dict(),
+        "ranges_used": source,
+        "derived_ranges": derived_ranges(),
+        "table_i_ranges": TABLE_I_RANGES,
+        "rest_measurements": rest,
+    }
     (out / "coverage.json").write_text(json.dumps(doc, indent=2))
     if args.json:
         from mannequin.cli.main import emit_json
@@ -147,8 +204,10 @@ def run_coverage(args) -> int:
         print()
         print(coverage_table(cov))
         sw = "shoulder_width"
-        print(f"\nshoulder width: ours {cov.fraction(sw, 'male'):.0%} men / {cov.fraction(sw, 'female'):.0%} women, "
-              f"paper 50% / 70%")
+        print(
+            f"\nshoulder width: ours {cov.fraction(sw, 'male'):.0%} men / {cov.fraction(sw, 'female'):.0%} women, "
+            f"paper 50% / 70%"
+        )
         print(f"{failures_line(cov)}; {cov.time_s:.1f} s")
         if note:
             print(note)
@@ -172,11 +231,13 @@ def _planned_fidelity(args) -> tuple[str | None, str]:
 
 
 def failures_line(cov) -> str:
-    """"N of M bodies failed: body i (sex): reason; ..." or "all M bodies measured"."""
+    """ "N of M bodies failed: body i (sex): reason; ..." or "all M bodies measured"."""
     from mannequin.sweep import failure_summary
 
-    return (failure_summary(cov.failures, len(cov.sexes), [f"body {i} ({s})" for i, s in enumerate(cov.sexes)])
-            or f"all {len(cov.sexes)} bodies measured")
+    return (
+        failure_summary(cov.failures, len(cov.sexes), [f"body {i} ({s})" for i, s in enumerate(cov.sexes)])
+        or f"all {len(cov.sexes)} bodies measured"
+    )
 
 
 def _rest_measurements() -> dict:

@@ -23,6 +23,7 @@ shoulder width, and the demo says that too.
 Every wait has a deadline inside ``--budget`` seconds. Exit code 0 when a pipeline ran to its
 end, 1 when a step failed, 3 when the graph could not be reached.
 """
+
 from __future__ import annotations
 
 import json
@@ -53,8 +54,11 @@ class DemoLog:
     def add(self, name: str, status: str, detail: str, time_s: float = 0.0) -> Step:
         s = Step(name, status, detail, float(time_s))
         self.steps.append(s)
-        print(f"demo: {name:<12s} {status.upper():<7s} {detail}" + (f" ({time_s:.1f} s)" if time_s else ""),
-              file=sys.stderr, flush=True)
+        print(
+            f"demo: {name:<12s} {status.upper():<7s} {detail}" + (f" ({time_s:.1f} s)" if time_s else ""),
+            file=sys.stderr,
+            flush=True,
+        )
         return s
 
     def say(self, text: str) -> None:
@@ -63,8 +67,10 @@ class DemoLog:
     def summary(self) -> str:
         from mannequin.cli.main import table
 
-        return table([(s.name, s.status, f"{s.time_s:.1f}", s.detail) for s in self.steps],
-                     ("step", "status", "time s", "detail"))
+        return table(
+            [(s.name, s.status, f"{s.time_s:.1f}", s.detail) for s in self.steps],
+            ("step", "status", "time s", "detail"),
+        )
 
 
 def run_demo(args) -> int:
@@ -111,8 +117,10 @@ def demo_target(model, seed: int, log: DemoLog):
         body = target_from_mesh(mesh.vertices, mesh.faces, f"population body (seed {seed}, {sex})", params)
         check_near_robot(body, model.b)
         return body, f"population body (seed {seed}, {sex}), {len(mesh.vertices)} vertices"
-    log.say(f"the predictor runs on its stand-in scene {model.name!r}, not the shoulder skin: "
-            "a population body is not a target of this robot model")
+    log.say(
+        f"the predictor runs on its stand-in scene {model.name!r}, not the shoulder skin: "
+        "a population body is not a target of this robot model"
+    )
     from mannequin.config import load_yaml
     from mannequin.geometry.measure import shoulder_width
 
@@ -127,9 +135,11 @@ def demo_target(model, seed: int, log: DemoLog):
     q = model.clip(q)
     x = model.predict(q, np.zeros(len(model.bar_names))) if model.predict else model.linear(q)
     t = target_from_mesh(x, model.faces, "stand-in target")
-    return t, (f"stand-in target: the predictor's {model.name} skin at strokes drawn from the design's population "
-               f"range and platforms {q[a] * 1e3:.1f} mm from the {sex} body's shoulder width {sw * 1e3:.0f} mm "
-               f"(the predictor has no shoulder-skin scene yet)")
+    return t, (
+        f"stand-in target: the predictor's {model.name} skin at strokes drawn from the design's population "
+        f"range and platforms {q[a] * 1e3:.1f} mm from the {sex} body's shoulder width {sw * 1e3:.0f} mm "
+        f"(the predictor has no shoulder-skin scene yet)"
+    )
 
 
 # ----------------------------------------------------------------------------- graph path
@@ -153,8 +163,13 @@ def _graph_demo(out: Path, args, log: DemoLog, t0: float) -> int | None:
     if graph is None:
         log.add("graph", "failed", f"{why}; see {out / 'graph.log'}", time.monotonic() - t)
         return None
-    log.add("graph", "ran", f"mannequin_launch --mock: {', '.join(nodes)} (ROS_DOMAIN_ID "
-                            f"{os.environ['ROS_DOMAIN_ID']}, log {out / 'graph.log'})", time.monotonic() - t)
+    log.add(
+        "graph",
+        "ran",
+        f"mannequin_launch --mock: {', '.join(nodes)} (ROS_DOMAIN_ID "
+        f"{os.environ['ROS_DOMAIN_ID']}, log {out / 'graph.log'})",
+        time.monotonic() - t,
+    )
     os.environ["MANNEQUIN_CONFIG_DIR"] = str(out / "config")  # in-process model = the graph's config
     try:
         return _trial(out, args, log, t0, graph, nodes)
@@ -171,18 +186,29 @@ def _scene_choice(log: DemoLog):
     try:
         m = robot_model({"scene": "skin"}, fidelity="laplacian")
     except Exception as exc:  # noqa: BLE001 - fall back to the configured scene, and say so
-        return ({}, {"planner.bar_candidates": ["vented"], "loop.max_rounds": DEMO_ROUNDS},
-                f"shoulder-skin scene unavailable ({type(exc).__name__}: {exc}): using the configured scene")
-    return ({"scene": "skin"},
-            # one bar configuration, planned on the Laplacian response (FEM refinement of a plan
-            # costs minutes on the skin with its 6 mm gap strips), checked by the predictor at
-            # DEMO_ROBOT_FIDELITY: the trial stays within the demo's budget
-            {"planner.bar_candidates": ["vented"], "planner.refine_fidelity": "laplacian",
-             "planner.align_rounds": 1, "predict.fidelity": DEMO_ROBOT_FIDELITY, "predict_timeout_s": 600.0,
-             "scan_timeout_s": 600.0, "loop.max_rounds": DEMO_ROUNDS},
-            f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans on the Laplacian "
-            f"response, checked by the predictor at {DEMO_ROBOT_FIDELITY}; the mock scanner sees a perturbed robot at "
-            f"{DEMO_ROBOT_FIDELITY}")
+        return (
+            {},
+            {"planner.bar_candidates": ["vented"], "loop.max_rounds": DEMO_ROUNDS},
+            f"shoulder-skin scene unavailable ({type(exc).__name__}: {exc}): using the configured scene",
+        )
+    return (
+        {"scene": "skin"},
+        # one bar configuration, planned on the Laplacian response (FEM refinement of a plan
+        # costs minutes on the skin with its 6 mm gap strips), checked by the predictor at
+        # DEMO_ROBOT_FIDELITY: the trial stays within the demo's budget
+        {
+            "planner.bar_candidates": ["vented"],
+            "planner.refine_fidelity": "laplacian",
+            "planner.align_rounds": 1,
+            "predict.fidelity": DEMO_ROBOT_FIDELITY,
+            "predict_timeout_s": 600.0,
+            "scan_timeout_s": 600.0,
+            "loop.max_rounds": DEMO_ROUNDS,
+        },
+        f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans on the Laplacian "
+        f"response, checked by the predictor at {DEMO_ROBOT_FIDELITY}; the mock scanner sees a perturbed robot at "
+        f"{DEMO_ROBOT_FIDELITY}",
+    )
 
 
 def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
@@ -217,12 +243,16 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
         t = time.monotonic()
 
         def progress(fb):
-            print(f"  [{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}% {fb.detail}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"  [{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}% {fb.detail}",
+                file=sys.stderr,
+                flush=True,
+            )
 
         remaining = max(20.0, budget - (time.monotonic() - t0) - 40.0)
-        handle = robot.imitate(str(target_path), record=record, skip_scan=not scan_on_graph, wait=False,
-                               feedback_callback=progress)
+        handle = robot.imitate(
+            str(target_path), record=record, skip_scan=not scan_on_graph, wait=False, feedback_callback=progress
+        )
         if not hasattr(handle, "result"):
             log.add("imitate", "failed", handle.message, time.monotonic() - t)
             return 1
@@ -232,9 +262,12 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
             handle.cancel()
             log.add("imitate", "failed", "no result within the demo budget; canceled", time.monotonic() - t)
             return 1
-        log.add("imitate", "ran" if result.success else "failed",
-                result.message + ("" if record else " (trial_recorder not running: not recorded)"),
-                time.monotonic() - t)
+        log.add(
+            "imitate",
+            "ran" if result.success else "failed",
+            result.message + ("" if record else " (trial_recorder not running: not recorded)"),
+            time.monotonic() - t,
+        )
         if not result.success:
             print_imitation(result)
             return 1
@@ -251,9 +284,13 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
         _plot_regions(out / "regions.png", result.planned_regions, result.achieved_regions)
         if result.rounds:
             _plot_rounds(out / "rounds.png", result)
-        log.add("plots", "ran", f"{out / 'regions.png'}" + (f", {out / 'heatmap.png'}"
-                                                           if (out / "heatmap.png").exists() else "")
-                + (f", {out / 'rounds.png'}" if result.rounds else ""))
+        log.add(
+            "plots",
+            "ran",
+            f"{out / 'regions.png'}"
+            + (f", {out / 'heatmap.png'}" if (out / "heatmap.png").exists() else "")
+            + (f", {out / 'rounds.png'}" if result.rounds else ""),
+        )
         if result.bag_path:
             _bag_report(result.bag_path, log)
         return 0
@@ -277,10 +314,14 @@ def _scan_measured_robot(out, robot, model, target, target_path, result, log: De
 
     scan_path = out / "scan.ply"
     trimesh.PointCloud(scan.points).export(scan_path)
-    log.add("scan", "ran", f"no /scanner/capture on the graph: simulated scan ({len(scan.points)} points, random "
-                           f"pose) of the predicted skin at the measured joint positions (max |measured - "
-                           f"planned| {np.max(np.abs(q - np.asarray(result.joint_positions))) * 1e3:.2f} mm)",
-            time.monotonic() - t)
+    log.add(
+        "scan",
+        "ran",
+        f"no /scanner/capture on the graph: simulated scan ({len(scan.points)} points, random "
+        f"pose) of the predicted skin at the measured joint positions (max |measured - "
+        f"planned| {np.max(np.abs(q - np.asarray(result.joint_positions))) * 1e3:.2f} mm)",
+        time.monotonic() - t,
+    )
     t = time.monotonic()
     heat = out / "heatmap.png"
     if present.get("/scan/evaluate", False):
@@ -303,14 +344,19 @@ def _scan_measured_robot(out, robot, model, target, target_path, result, log: De
         m = ev.metrics
         result.achieved_mean_m, result.achieved_p95_m = m.scan_to_target.mean_m, m.scan_to_target.p95_m
         result.achieved_max_m, result.achieved_hausdorff_m = m.scan_to_target.max_m, m.hausdorff_m
-        result.achieved_regions = [RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m)
-                                   for k, s in m.regions.items()]
+        result.achieved_regions = [
+            RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m) for k, s in m.regions.items()
+        ]
         where = "in-process registration (no /scan/evaluate on the graph)"
     result.stage_names += ["scan(demo)", "evaluate(demo)"]
     result.stage_times_s += [0.0, time.monotonic() - t]
-    log.add("evaluate", "ran", f"{where}: achieved mean {result.achieved_mean_m * 1e3:.2f} mm, p95 "
-                               f"{result.achieved_p95_m * 1e3:.2f} mm, max {result.achieved_max_m * 1e3:.2f} mm",
-            time.monotonic() - t)
+    log.add(
+        "evaluate",
+        "ran",
+        f"{where}: achieved mean {result.achieved_mean_m * 1e3:.2f} mm, p95 "
+        f"{result.achieved_p95_m * 1e3:.2f} mm, max {result.achieved_max_m * 1e3:.2f} mm",
+        time.monotonic() - t,
+    )
 
 
 def _bag_report(bag_path: str, log: DemoLog) -> None:
@@ -343,8 +389,9 @@ def _offline_demo(out: Path, args, log: DemoLog) -> int:
     except Exception as exc:  # noqa: BLE001
         log.add("model", "failed", f"robot model: {type(exc).__name__}: {exc}", time.monotonic() - t)
         return 1
-    log.add("model", "ran", f"{model.name}: {model.n_vertices} skin vertices, {model.n_joints} joints",
-            time.monotonic() - t)
+    log.add(
+        "model", "ran", f"{model.name}: {model.n_vertices} skin vertices, {model.n_joints} joints", time.monotonic() - t
+    )
     t = time.monotonic()
     target, how = demo_target(model, args.seed, log)
     log.add("target", "ran", how, time.monotonic() - t)
@@ -354,9 +401,13 @@ def _offline_demo(out: Path, args, log: DemoLog) -> int:
     except ValueError as exc:
         log.add("plan", "failed", str(exc), time.monotonic() - t)
         return 1
-    log.add("plan", "ran", f"{p.message}: predicted mean {p.predicted.mean_m * 1e3:.2f} mm, p95 "
-                           f"{p.predicted.p95_m * 1e3:.2f} mm, max {p.predicted.max_m * 1e3:.2f} mm",
-            time.monotonic() - t)
+    log.add(
+        "plan",
+        "ran",
+        f"{p.message}: predicted mean {p.predicted.mean_m * 1e3:.2f} mm, p95 "
+        f"{p.predicted.p95_m * 1e3:.2f} mm, max {p.predicted.max_m * 1e3:.2f} mm",
+        time.monotonic() - t,
+    )
     (out / "plan.json").write_text(json.dumps(_jsonable(p.to_dict()), indent=2))
     from mannequin.hardware.scanner import ScannerConfig, simulate_scan
     from mannequin.registration import evaluate
@@ -365,13 +416,20 @@ def _offline_demo(out: Path, args, log: DemoLog) -> int:
     scan = simulate_scan(p.skin_vertices_m, p.skin_faces, ScannerConfig(spacing_m=0.002, seed=args.seed))
     ev = evaluate(scan.points, target.vertices, target.faces, heatmap_path=str(out / "heatmap.png"))
     m = ev.metrics.scan_to_target
-    log.add("scan+eval", "ran", f"simulated scan of the predicted skin (no hardware): mean {m.mean_m * 1e3:.2f} mm, "
-                                f"p95 {m.p95_m * 1e3:.2f} mm, max {m.max_m * 1e3:.2f} mm", time.monotonic() - t)
-    planned = [RegionErrorResult("all", s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m)
-               for s in [p.predicted.stats]]
-    planned += [RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m) for k, s in p.predicted.regions.items()]
-    achieved = [RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m)
-                for k, s in ev.metrics.regions.items()]
+    log.add(
+        "scan+eval",
+        "ran",
+        f"simulated scan of the predicted skin (no hardware): mean {m.mean_m * 1e3:.2f} mm, "
+        f"p95 {m.p95_m * 1e3:.2f} mm, max {m.max_m * 1e3:.2f} mm",
+        time.monotonic() - t,
+    )
+    planned = [RegionErrorResult("all", s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m) for s in [p.predicted.stats]]
+    planned += [
+        RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m) for k, s in p.predicted.regions.items()
+    ]
+    achieved = [
+        RegionErrorResult(k, s.count, s.mean_m, s.rms_m, s.p95_m, s.max_m) for k, s in ev.metrics.regions.items()
+    ]
     _plot_regions(out / "regions.png", planned, achieved)
     log.add("record", "skipped", "offline: no graph, nothing recorded")
     return 0
@@ -410,10 +468,19 @@ def _plot_regions(path: Path, planned, achieved) -> None:
         by = {r.region: r for r in regions}
         if not by:
             continue
-        ax.bar(x + (2 * k - 1) * width, [by[n].p95_m * 1e3 if n in by else math.nan for n in names], width,
-               label=f"{label} p95")
-        ax.bar(x + 2 * k * width, [by[n].max_m * 1e3 if n in by else math.nan for n in names], width,
-               label=f"{label} max", alpha=0.6)
+        ax.bar(
+            x + (2 * k - 1) * width,
+            [by[n].p95_m * 1e3 if n in by else math.nan for n in names],
+            width,
+            label=f"{label} p95",
+        )
+        ax.bar(
+            x + 2 * k * width,
+            [by[n].max_m * 1e3 if n in by else math.nan for n in names],
+            width,
+            label=f"{label} max",
+            alpha=0.6,
+        )
     ax.set_xticks(x, names)
     ax.set_ylabel("error [mm]")
     ax.set_title("shape error per region")

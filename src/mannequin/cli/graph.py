@@ -4,6 +4,7 @@ Used by ``mannequin demo`` and the integration tests: the copy puts every device
 file and bag under one directory, so a demo or a test never touches another run's ptys or
 bags, and it runs in its own ROS domain (localhost only).
 """
+
 from __future__ import annotations
 
 import os
@@ -21,8 +22,14 @@ ESSENTIAL = ("mock_hardware", "actuator_driver", "stepper_driver", "jamming_cont
 OPTIONAL = ("trial_recorder", "scan_evaluator", "deformation_predictor")
 
 
-def prepare_config(root: Path, commander: dict | None = None, recorder: dict | None = None,
-                   hardware: dict | None = None, predictor: dict | None = None, mock: dict | None = None) -> Path:
+def prepare_config(
+    root: Path,
+    commander: dict | None = None,
+    recorder: dict | None = None,
+    hardware: dict | None = None,
+    predictor: dict | None = None,
+    mock: dict | None = None,
+) -> Path:
     """Copy the package's config/ to ``root/config`` with paths under ``root``; returns that dir.
 
     ``commander`` / ``recorder``: ros__parameters overrides of shape_commander / trial_recorder;
@@ -52,8 +59,9 @@ def prepare_config(root: Path, commander: dict | None = None, recorder: dict | N
     if hardware:
         hw = merge(hw, hardware)
     hw_path.write_text(yaml.safe_dump(hw, sort_keys=False))
-    _patch_params(dst / "shape_commander.yaml", "shape_commander",
-                  {"trial_root": str(root / "trials"), **(commander or {})})
+    _patch_params(
+        dst / "shape_commander.yaml", "shape_commander", {"trial_root": str(root / "trials"), **(commander or {})}
+    )
     _patch_params(dst / "trial_recorder.yaml", "trial_recorder", {"bag_root": str(root / "bags"), **(recorder or {})})
     if predictor:
         _patch_params(dst / "deformation_predictor.yaml", "deformation_predictor", predictor)
@@ -79,7 +87,7 @@ def fresh_domain() -> str:
             for item in env.read_bytes().split(b"\0"):
                 if item.startswith(b"ROS_DOMAIN_ID="):
                     used.add(item.split(b"=", 1)[1].decode(errors="replace"))
-        except OSError:   # gone, or another user's
+        except OSError:  # gone, or another user's
             continue
     free = [d for d in range(110, 201) if str(d) not in used] or list(range(110, 201))
     return str(random.SystemRandom().choice(free))
@@ -88,8 +96,14 @@ def fresh_domain() -> str:
 class MockGraph:
     """``mannequin_launch --mock --only ...`` as a child process with its log in a file."""
 
-    def __init__(self, config: Path, log_path: Path, nodes=ESSENTIAL + OPTIONAL, ready_timeout_s: float = 150.0,
-                 env: dict | None = None) -> None:
+    def __init__(
+        self,
+        config: Path,
+        log_path: Path,
+        nodes=ESSENTIAL + OPTIONAL,
+        ready_timeout_s: float = 150.0,
+        env: dict | None = None,
+    ) -> None:
         self.config, self.log_path = Path(config), Path(log_path)
         self.nodes = list(nodes)
         self.ready_timeout_s = float(ready_timeout_s)
@@ -97,15 +111,26 @@ class MockGraph:
         self.proc: subprocess.Popen | None = None
         self._log = None
 
-    def start(self) -> "MockGraph":
+    def start(self) -> MockGraph:
         exe = Path(sys.executable).parent / "mannequin_launch"
         argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "mannequin.launching"]
-        argv += ["--mock", "--only", ",".join(self.nodes), "--config-dir", str(self.config),
-                 "--device-dir", str(self.config.parent / "dev"),   # where prepare_config put the boards
-                 "--ready-timeout", f"{self.ready_timeout_s:.0f}", "--grace", "5"]
+        argv += [
+            "--mock",
+            "--only",
+            ",".join(self.nodes),
+            "--config-dir",
+            str(self.config),
+            "--device-dir",
+            str(self.config.parent / "dev"),  # where prepare_config put the boards
+            "--ready-timeout",
+            f"{self.ready_timeout_s:.0f}",
+            "--grace",
+            "5",
+        ]
         self._log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, env=self.env,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            argv, stdout=self._log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True
+        )
         return self
 
     def log(self) -> str:

@@ -19,6 +19,7 @@
 ``--json`` prints one JSON document on stdout (progress goes to stderr). Exit codes:
 0 ok, 1 the graph reported a failure, 2 usage / bad input, 3 graph unreachable or timeout.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,14 +28,24 @@ import json
 import math
 import re
 import sys
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from mannequin.sweep import add_sweep_arguments
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 
-_UNITS = {"": 1.0, "m": 1.0, "cm": 1e-2, "mm": 1e-3, "rad": 1.0, "deg": math.pi / 180.0,
-          "pa": 1.0, "kpa": 1e3, "mpa": 1e6}
+_UNITS = {
+    "": 1.0,
+    "m": 1.0,
+    "cm": 1e-2,
+    "mm": 1e-3,
+    "rad": 1.0,
+    "deg": math.pi / 180.0,
+    "pa": 1.0,
+    "kpa": 1e3,
+    "mpa": 1e6,
+}
 
 
 class UsageError(ValueError):
@@ -130,8 +141,10 @@ def print_plan(r) -> None:
     if not r.success:
         return
     print(commands_table(r.joint_names, r.joint_positions, r.bar_names, r.bar_pressure_pa))
-    print(f"predicted error: mean {_mm(r.predicted_mean_m):.2f} mm, p95 {_mm(r.predicted_p95_m):.2f} mm, "
-          f"max {_mm(r.predicted_max_m):.2f} mm  (planning {r.planning_time_s:.2f} s)")
+    print(
+        f"predicted error: mean {_mm(r.predicted_mean_m):.2f} mm, p95 {_mm(r.predicted_p95_m):.2f} mm, "
+        f"max {_mm(r.predicted_max_m):.2f} mm  (planning {r.planning_time_s:.2f} s)"
+    )
     if r.predicted_regions:
         print(region_table(r.predicted_regions, "predicted error per region"))
 
@@ -143,9 +156,10 @@ def print_imitation(r) -> None:
         print(table(list(zip(r.stage_names, r.stage_times_s)), ("stage", "time s")))
     if r.joint_names:
         print(commands_table(r.joint_names, r.joint_positions, r.bar_names, r.bar_pressure_pa))
-    rows = [("planned", _mm(r.planned_mean_m), _mm(r.planned_p95_m), _mm(r.planned_max_m), math.nan),
-            ("achieved", _mm(r.achieved_mean_m), _mm(r.achieved_p95_m), _mm(r.achieved_max_m),
-             _mm(r.achieved_hausdorff_m))]
+    rows = [
+        ("planned", _mm(r.planned_mean_m), _mm(r.planned_p95_m), _mm(r.planned_max_m), math.nan),
+        ("achieved", _mm(r.achieved_mean_m), _mm(r.achieved_p95_m), _mm(r.achieved_max_m), _mm(r.achieved_hausdorff_m)),
+    ]
     print(table(rows, ("error", "mean mm", "p95 mm", "max mm", "hausdorff mm")))
     if r.planned_regions:
         print(region_table(r.planned_regions, "planned error per region"))
@@ -163,8 +177,18 @@ def rounds_table(r) -> str:
     for x in r.rounds:
         kind = "open loop" if x.round == 1 else "closed loop"
         mark = " (kept)" if x.round == r.best_round else ""
-        rows.append((x.round, kind + mark, _mm(x.predicted_p95_m), _mm(x.achieved_mean_m), _mm(x.achieved_p95_m),
-                     _mm(x.achieved_max_m), f"{x.measured_fraction * 100:.0f}", x.time_s))
+        rows.append(
+            (
+                x.round,
+                kind + mark,
+                _mm(x.predicted_p95_m),
+                _mm(x.achieved_mean_m),
+                _mm(x.achieved_p95_m),
+                _mm(x.achieved_max_m),
+                f"{x.measured_fraction * 100:.0f}",
+                x.time_s,
+            )
+        )
     head = ("round", "", "predicted p95 mm", "mean mm", "p95 mm", "max mm", "measured %", "time s")
     return f"rounds ({r.loop_message})\n" + table(rows, head)
 
@@ -216,15 +240,20 @@ def _fit_customer_scan(args) -> tuple[str, dict]:
     try:
         fit = fit_scan_file(args.scan, **kwargs)
     except ValueError as exc:
-        hint = {"millimetres": " (a scan in millimetres: --units mm)",
-                "too small": " (a scan in metres read as millimetres? --units m)"}
+        hint = {
+            "millimetres": " (a scan in millimetres: --units mm)",
+            "too small": " (a scan in metres read as millimetres? --units m)",
+        }
         extra = "" if "--units" in str(exc) else next((h for k, h in hint.items() if k in str(exc)), "")
         raise UsageError(f"fit-scan: {exc}{extra}") from None
     path = args.fitted or os.path.join(tempfile.mkdtemp(prefix="mannequin_fit_"), "fitted.ply")
     fit.mesh().export(path)
     summary = {**fit.to_dict(), "fitted_path": os.path.abspath(path), "scan": os.path.abspath(args.scan)}
-    print(f"fit-scan: {'trusted' if fit.trusted else 'NOT TRUSTED'}: {fit.message}; fitted body -> {path}",
-          file=sys.stderr, flush=True)
+    print(
+        f"fit-scan: {'trusted' if fit.trusted else 'NOT TRUSTED'}: {fit.message}; fitted body -> {path}",
+        file=sys.stderr,
+        flush=True,
+    )
     if not fit.trusted:
         raise _NotTrusted(summary)
     return path, summary
@@ -250,8 +279,9 @@ def cmd_imitate(args) -> int:
             path, fit = _fit_customer_scan(args)
         except _NotTrusted as exc:
             if args.json:
-                emit_json({"success": False, "message": f"fit-scan not trusted, nothing imitated: {exc}",
-                           "fit": exc.summary})
+                emit_json(
+                    {"success": False, "message": f"fit-scan not trusted, nothing imitated: {exc}", "fit": exc.summary}
+                )
             else:
                 print(f"imitate: FAILED at fit-scan: the fit is not trusted, nothing imitated: {exc}")
             return EXIT_FAILED
@@ -260,13 +290,23 @@ def cmd_imitate(args) -> int:
         kw = _target_kwargs(args)
 
     def progress(fb):
-        print(f"[{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}%  {fb.detail}",
-              file=sys.stderr, flush=True)
+        print(
+            f"[{fb.stage_index}/{fb.stage_count}] {fb.stage:<9s} {fb.progress * 100:5.1f}%  {fb.detail}",
+            file=sys.stderr,
+            flush=True,
+        )
 
     with _client(args) as robot:
-        handle = robot.imitate(record=args.record, skip_scan=args.skip_scan,
-                               tolerance_m=args.tolerance_mm * 1e-3, rounds=args.rounds or 0,
-                               p95_tolerance_m=tolerance, wait=False, feedback_callback=progress, **kw)
+        handle = robot.imitate(
+            record=args.record,
+            skip_scan=args.skip_scan,
+            tolerance_m=args.tolerance_mm * 1e-3,
+            rounds=args.rounds or 0,
+            p95_tolerance_m=tolerance,
+            wait=False,
+            feedback_callback=progress,
+            **kw,
+        )
         if not hasattr(handle, "result"):  # rejected goal: an ImitationResult already
             r = handle
         else:
@@ -295,9 +335,14 @@ def cmd_predict(args) -> int:
     joints.update(parse_assignments(args.joint))
     bars = parse_assignments(args.bar)
     with _client(args) as robot:
-        r = robot.predict(joints or None, bar_pressure_pa=bars, fidelity=args.fidelity,
-                          tolerance_m=args.tolerance_mm * 1e-3, publish_marker=args.marker,
-                          timeout_s=args.call_timeout)
+        r = robot.predict(
+            joints or None,
+            bar_pressure_pa=bars,
+            fidelity=args.fidelity,
+            tolerance_m=args.tolerance_mm * 1e-3,
+            publish_marker=args.marker,
+            timeout_s=args.call_timeout,
+        )
     if r.success and args.out:
         import trimesh
 
@@ -307,10 +352,19 @@ def cmd_predict(args) -> int:
     else:
         print(f"predict: {'ok' if r.success else 'FAILED'}: {r.message}")
         if r.success:
-            print(table([("fidelity", r.fidelity_used), ("expected error mm", _mm(r.expected_error_m)),
-                         ("iterations", r.iterations), ("converged", r.converged),
-                         ("max displacement mm", _mm(r.max_displacement_m)),
-                         ("skin vertices", len(r.skin_vertices_m))], ("quantity", "value")))
+            print(
+                table(
+                    [
+                        ("fidelity", r.fidelity_used),
+                        ("expected error mm", _mm(r.expected_error_m)),
+                        ("iterations", r.iterations),
+                        ("converged", r.converged),
+                        ("max displacement mm", _mm(r.max_displacement_m)),
+                        ("skin vertices", len(r.skin_vertices_m)),
+                    ],
+                    ("quantity", "value"),
+                )
+            )
             print(table(list(zip(r.stage_names, r.stage_times_s)), ("stage", "time s")))
             if args.out:
                 print(f"skin written to {args.out}")
@@ -319,16 +373,32 @@ def cmd_predict(args) -> int:
 
 def cmd_evaluate(args) -> int:
     with _client(args) as robot:
-        r = robot.evaluate(args.scan, args.target, skip_global=args.skip_global, heatmap_path=args.heatmap or "",
-                           timeout_s=args.call_timeout)
+        r = robot.evaluate(
+            args.scan,
+            args.target,
+            skip_global=args.skip_global,
+            heatmap_path=args.heatmap or "",
+            timeout_s=args.call_timeout,
+        )
     if args.json:
         emit_json(r)
     else:
         print(f"evaluate: {'ok' if r.success else 'FAILED'}: {r.message}")
         if r.success:
-            print(table([("trusted", r.trusted), ("fitness", r.fitness), ("inlier rmse mm", _mm(r.inlier_rmse_m)),
-                         ("mean mm", _mm(r.mean_m)), ("p95 mm", _mm(r.p95_m)),
-                         ("hausdorff mm", _mm(r.hausdorff_m)), ("time s", r.time_s)], ("quantity", "value")))
+            print(
+                table(
+                    [
+                        ("trusted", r.trusted),
+                        ("fitness", r.fitness),
+                        ("inlier rmse mm", _mm(r.inlier_rmse_m)),
+                        ("mean mm", _mm(r.mean_m)),
+                        ("p95 mm", _mm(r.p95_m)),
+                        ("hausdorff mm", _mm(r.hausdorff_m)),
+                        ("time s", r.time_s),
+                    ],
+                    ("quantity", "value"),
+                )
+            )
             if r.regions:
                 print(region_table(r.regions, "error per region (scan -> target)"))
             if r.heatmap_path:
@@ -342,8 +412,9 @@ def cmd_status(args) -> int:
     with _client(args) as robot:
         s = robot.status(listen_s=args.listen)
     if not s.nodes:
-        raise GraphUnavailable("no mannequin node found on the graph (ROS_DOMAIN_ID "
-                               f"{_domain()}): start it with `mannequin_launch --mock`")
+        raise GraphUnavailable(
+            f"no mannequin node found on the graph (ROS_DOMAIN_ID {_domain()}): start it with `mannequin_launch --mock`"
+        )
     if args.json:
         emit_json(s)
         return EXIT_OK
@@ -352,12 +423,23 @@ def cmd_status(args) -> int:
     if s.joint_positions:
         print(table([(k, f"{v * 1e3:.2f} mm") for k, v in s.joint_positions.items()], ("joint", "position")))
     if s.jamming:
-        print(table([(k, f"{v['pressure_pa'] / 1e3:.1f}", f"{v['setpoint_pa'] / 1e3:.1f}", v["jammed"], v["settled"])
-                     for k, v in s.jamming.items()], ("bar", "kPa", "setpoint kPa", "jammed", "settled")))
+        print(
+            table(
+                [
+                    (k, f"{v['pressure_pa'] / 1e3:.1f}", f"{v['setpoint_pa'] / 1e3:.1f}", v["jammed"], v["settled"])
+                    for k, v in s.jamming.items()
+                ],
+                ("bar", "kPa", "setpoint kPa", "jammed", "settled"),
+            )
+        )
     if s.diagnostics:
         levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
-        print(table([(d["name"], levels.get(d["level"], d["level"]), d["message"]) for d in s.diagnostics],
-                    ("device", "level", "message")))
+        print(
+            table(
+                [(d["name"], levels.get(d["level"], d["level"]), d["message"]) for d in s.diagnostics],
+                ("device", "level", "message"),
+            )
+        )
     return EXIT_OK
 
 
@@ -430,8 +512,10 @@ def cmd_fit_scan(args) -> int:
     try:
         r = fit_scan_file(args.scan, config, units=args.units, up=args.up)
     except ValueError as exc:
-        hint = {"millimetres": " (a scan in millimetres: --units mm)",
-                "too small": " (a scan in metres read as millimetres? --units m)"}
+        hint = {
+            "millimetres": " (a scan in millimetres: --units mm)",
+            "too small": " (a scan in metres read as millimetres? --units m)",
+        }
         raise UsageError(str(exc) + next((h for k, h in hint.items() if k in str(exc)), "")) from None
     if args.out:
         r.mesh().export(args.out)
@@ -439,16 +523,25 @@ def cmd_fit_scan(args) -> int:
         emit_json({**r.to_dict(), "out": args.out or ""})
     else:
         print(f"fit-scan: {'ok' if r.trusted else 'NOT TRUSTED'}: {r.message}")
-        rows = [(name, _mm(s.mean_m), _mm(s.p95_m), _mm(s.max_m))
-                for name, s in (("imitated region (judged)", r.region_residuals),
-                                ("fitted mesh, inliers", r.residuals), ("body model, inliers", r.parametric_residuals))]
+        rows = [
+            (name, _mm(s.mean_m), _mm(s.p95_m), _mm(s.max_m))
+            for name, s in (
+                ("imitated region (judged)", r.region_residuals),
+                ("fitted mesh, inliers", r.residuals),
+                ("body model, inliers", r.parametric_residuals),
+            )
+        ]
         print(table(rows, ("scan -> surface", "mean mm", "p95 mm", "max mm")))
-        print(f"sex {r.sex} (fitted gender {r.params['gender']:.3f}; template {r.template}), region covered "
-              f"{r.region_coverage:.0%}, scan read as {args.units}, {args.up} up")
+        print(
+            f"sex {r.sex} (fitted gender {r.params['gender']:.3f}; template {r.template}), region covered "
+            f"{r.region_coverage:.0%}, scan read as {args.units}, {args.up} up"
+        )
         print(table([(k, f"{v:.3f}") for k, v in r.params.items()], ("body parameter", "value")))
         if args.out:
-            print(f"fitted mesh ({len(r.vertices_m)} vertices, body-model topology, metres, mannequin_base) "
-                  f"written to {args.out}")
+            print(
+                f"fitted mesh ({len(r.vertices_m)} vertices, body-model topology, metres, mannequin_base) "
+                f"written to {args.out}"
+            )
     return EXIT_OK if r.trusted else EXIT_FAILED
 
 
@@ -458,42 +551,70 @@ def cmd_fit_scan(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     # SUPPRESS: the option may come before or after the subcommand without one overriding the other.
-    common.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
-                        help="print one JSON document on stdout")
-    common.add_argument("--timeout", type=float, default=argparse.SUPPRESS, metavar="S",
-                        help="seconds to wait for the graph's servers (default 10)")
-    p = argparse.ArgumentParser(prog="mannequin", parents=[common],
-                                description="Operate the shape-changing mannequin shoulder.",
-                                epilog="exit codes: 0 ok, 1 failure reported by the graph, 2 usage, "
-                                       "3 graph unreachable / timeout")
+    common.add_argument(
+        "--json", action="store_true", default=argparse.SUPPRESS, help="print one JSON document on stdout"
+    )
+    common.add_argument(
+        "--timeout",
+        type=float,
+        default=argparse.SUPPRESS,
+        metavar="S",
+        help="seconds to wait for the graph's servers (default 10)",
+    )
+    p = argparse.ArgumentParser(
+        prog="mannequin",
+        parents=[common],
+        description="Operate the shape-changing mannequin shoulder.",
+        epilog="exit codes: 0 ok, 1 failure reported by the graph, 2 usage, 3 graph unreachable / timeout",
+    )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
     def target_opts(sp):
         g = sp.add_mutually_exclusive_group(required=True)
         g.add_argument("--target", metavar="FILE", help="target body mesh (PLY/OBJ/STL, metres, Z up)")
-        g.add_argument("--measurements", metavar="K=V,...",
-                       help="body measurements, SI or with units: shoulder_width=400mm,shoulder_slope=20deg,...")
-        sp.add_argument("--call-timeout", type=float, default=600.0, metavar="S",
-                        help="seconds to wait for the answer (default 600)")
+        g.add_argument(
+            "--measurements",
+            metavar="K=V,...",
+            help="body measurements, SI or with units: shoulder_width=400mm,shoulder_slope=20deg,...",
+        )
+        sp.add_argument(
+            "--call-timeout",
+            type=float,
+            default=600.0,
+            metavar="S",
+            help="seconds to wait for the answer (default 600)",
+        )
         return g
 
     sp = sub.add_parser("imitate", parents=[common], help="make the robot imitate a body (the whole trial)")
-    target_opts(sp).add_argument("--scan", metavar="FILE", help="a customer's scan (any pose): fit-scan it, then "
-                                                                "imitate the fitted body")
+    target_opts(sp).add_argument(
+        "--scan", metavar="FILE", help="a customer's scan (any pose): fit-scan it, then imitate the fitted body"
+    )
     sp.add_argument("--units", choices=("m", "mm"), default="m", help="--scan: length unit of the scan (default m)")
     sp.add_argument("--up", choices=("z", "y"), default="z", help="--scan: the scan's up axis (default z)")
     sp.add_argument("--fitted", metavar="FILE", help="--scan: write the fitted body here (default: a temporary file)")
-    sp.add_argument("--rounds", type=int, metavar="N",
-                    help="scan rounds at most, the plan's (open loop) included: 1 = open loop, more = corrections "
-                         "from the scan (default: the commander's loop.max_rounds)")
-    sp.add_argument("--tolerance", metavar="P95",
-                    help="the loop stops once the achieved p95 is at or below this, e.g. 4mm (default: the "
-                         "commander's loop.tolerance_m)")
+    sp.add_argument(
+        "--rounds",
+        type=int,
+        metavar="N",
+        help="scan rounds at most, the plan's (open loop) included: 1 = open loop, more = corrections "
+        "from the scan (default: the commander's loop.max_rounds)",
+    )
+    sp.add_argument(
+        "--tolerance",
+        metavar="P95",
+        help="the loop stops once the achieved p95 is at or below this, e.g. 4mm (default: the "
+        "commander's loop.tolerance_m)",
+    )
     sp.add_argument("--record", action="store_true", help="record the trial as a rosbag2")
     sp.add_argument("--skip-scan", action="store_true", help="stop after settle (no scan / evaluation)")
-    sp.add_argument("--tolerance-mm", type=float, default=0.0,
-                    help="accuracy asked of the predictor in the predict stage [mm]; 0 = default")
+    sp.add_argument(
+        "--tolerance-mm",
+        type=float,
+        default=0.0,
+        help="accuracy asked of the predictor in the predict stage [mm]; 0 = default",
+    )
     sp.set_defaults(func=cmd_imitate)
 
     sp = sub.add_parser("plan", parents=[common], help="plan commands for a body, without moving")
@@ -502,9 +623,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_plan)
 
     sp = sub.add_parser("predict", parents=[common], help="predict the skin for joint positions")
-    sp.add_argument("--strokes", metavar="V", nargs="+",
-                    help="27 strokes (platforms at rest) or 29 joint positions in canonical order, "
-                         "comma- or space-separated, units allowed (12mm)")
+    sp.add_argument(
+        "--strokes",
+        metavar="V",
+        nargs="+",
+        help="27 strokes (platforms at rest) or 29 joint positions in canonical order, "
+        "comma- or space-separated, units allowed (12mm)",
+    )
     sp.add_argument("--joint", action="append", metavar="NAME=V", help="one joint position, repeatable")
     sp.add_argument("--bar", action="append", metavar="NAME=P", help="one bar pressure (e.g. -80kPa), repeatable")
     sp.add_argument("--fidelity", default="", choices=("", "laplacian", "fem_pass", "coupled", "reference"))
@@ -518,8 +643,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scan", required=True, metavar="FILE")
     sp.add_argument("--target", required=True, metavar="FILE")
     sp.add_argument("--skip-global", action="store_true", help="trust the scan's pose: ICP refinement only")
-    sp.add_argument("--heatmap", metavar="PNG", help="heat map file name, relative to the evaluator's results "
-                                                    "directory (printed where it was written)")
+    sp.add_argument(
+        "--heatmap",
+        metavar="PNG",
+        help="heat map file name, relative to the evaluator's results directory (printed where it was written)",
+    )
     sp.add_argument("--call-timeout", type=float, default=120.0, metavar="S")
     sp.set_defaults(func=cmd_evaluate)
 
@@ -530,8 +658,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("estop", parents=[common], help="stop every actuator, stepper and valve now")
     sp.set_defaults(func=cmd_estop)
 
-    sp = sub.add_parser("record", parents=[common], help="start / stop a trial recording (the bag is named "
-                                                         "<bag_prefix>_<UTC time>, see trial_recorder)")
+    sp = sub.add_parser(
+        "record",
+        parents=[common],
+        help="start / stop a trial recording (the bag is named <bag_prefix>_<UTC time>, see trial_recorder)",
+    )
     sp.add_argument("action", choices=("start", "stop"))
     sp.set_defaults(func=cmd_record)
 
@@ -540,49 +671,78 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_design)
 
     sp = sub.add_parser("urdf", help="write the robot's URDF (generated from robot.yaml, offline)")
-    sp.add_argument("--out", metavar="FILE", help="where to write it (default: mannequin.urdf beside robot.yaml; "
-                                                "- prints it)")
+    sp.add_argument(
+        "--out", metavar="FILE", help="where to write it (default: mannequin.urdf beside robot.yaml; - prints it)"
+    )
     sp.add_argument("--robot", metavar="YAML", help="robot description (default: the configured robot.yaml)")
     sp.set_defaults(func=cmd_urdf)
 
-    sp = sub.add_parser("demo", parents=[common], help="start the mock graph, imitate a population body, "
-                                                       "record, plot, exit")
+    sp = sub.add_parser(
+        "demo", parents=[common], help="start the mock graph, imitate a population body, record, plot, exit"
+    )
     sp.add_argument("--out", default="results/demo", metavar="DIR")
     sp.add_argument("--seed", type=int, default=7, help="population sample of the demo body")
-    sp.add_argument("--budget", type=float, default=900.0, metavar="S",
-                    help="overall time limit [s] (the closed loop scans up to 3 times)")
+    sp.add_argument(
+        "--budget",
+        type=float,
+        default=900.0,
+        metavar="S",
+        help="overall time limit [s] (the closed loop scans up to 3 times)",
+    )
     sp.add_argument("--offline", action="store_true", help="do not start a graph: run the pipeline in-process")
     sp.set_defaults(func=cmd_demo)
 
     sp = sub.add_parser("coverage", parents=[common], help="which population bodies the robot can imitate")
     sp.add_argument("--out", default="results/coverage", metavar="DIR")
     sp.add_argument("--bodies", type=int, default=100, help="bodies per sex (~0.2 s each to measure)")
-    sp.add_argument("--tolerance-mm", type=float, default=10.0,
-                    help="--planned: imitated when the predicted p95 error <= this [mm]")
-    sp.add_argument("--planned", action="store_true",
-                    help="also plan every body on the shoulder skin (Laplacian refine, ~1 s a body)")
+    sp.add_argument(
+        "--tolerance-mm", type=float, default=10.0, help="--planned: imitated when the predicted p95 error <= this [mm]"
+    )
+    sp.add_argument(
+        "--planned",
+        action="store_true",
+        help="also plan every body on the shoulder skin (Laplacian refine, ~1 s a body)",
+    )
     sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--derive", action="store_true",
-                    help="first derive this robot's imitable ranges from its predicted skin (rest pose, joint limits,"
-                         " region extremes, random corners) and write them (config/imitable_ranges.yaml)")
-    sp.add_argument("--fidelity", default="laplacian", choices=("laplacian", "fem_pass", "coupled"),
-                    help="--derive: predictor level of the skins measured (default laplacian, the planner's)")
+    sp.add_argument(
+        "--derive",
+        action="store_true",
+        help="first derive this robot's imitable ranges from its predicted skin (rest pose, joint limits,"
+        " region extremes, random corners) and write them (config/imitable_ranges.yaml)",
+    )
+    sp.add_argument(
+        "--fidelity",
+        default="laplacian",
+        choices=("laplacian", "fem_pass", "coupled"),
+        help="--derive: predictor level of the skins measured (default laplacian, the planner's)",
+    )
     sp.add_argument("--corners", type=int, default=16, help="--derive: random corners of the joint box")
     sp.add_argument("--inside", type=int, default=32, help="--derive: random points inside the joint box")
     sp.add_argument("--ranges-out", metavar="FILE", help="--derive: write the ranges here instead of config/")
     add_sweep_arguments(sp)
     sp.set_defaults(func=cmd_coverage)
 
-    sp = sub.add_parser("fit-scan", parents=[common], help="fit the body model to a scan: a mesh in the body "
-                                                          "model's topology (offline)")
-    sp.add_argument("scan", metavar="SCAN", help="scan point cloud or mesh (PLY/PCD/XYZ/OBJ/STL, any pose; a mesh "
-                                                 "is sampled on its faces, by area)")
+    sp = sub.add_parser(
+        "fit-scan", parents=[common], help="fit the body model to a scan: a mesh in the body model's topology (offline)"
+    )
+    sp.add_argument(
+        "scan",
+        metavar="SCAN",
+        help="scan point cloud or mesh (PLY/PCD/XYZ/OBJ/STL, any pose; a mesh is sampled on its faces, by area)",
+    )
     sp.add_argument("--out", metavar="FILE", help="write the fitted mesh here (PLY/OBJ/STL)")
-    sp.add_argument("--no-refine", action="store_true",
-                    help="the body model at the fitted parameters only (no non-rigid refinement)")
+    sp.add_argument(
+        "--no-refine",
+        action="store_true",
+        help="the body model at the fitted parameters only (no non-rigid refinement)",
+    )
     sp.add_argument("--units", choices=("m", "mm"), default="m", help="length unit of the scan file (default m)")
-    sp.add_argument("--up", choices=("z", "y"), default="z",
-                    help="the scan's up axis (default z; y: a Y-up export, x right, z forward)")
+    sp.add_argument(
+        "--up",
+        choices=("z", "y"),
+        default="z",
+        help="the scan's up axis (default z; y: a Y-up export, x right, z forward)",
+    )
     sp.set_defaults(func=cmd_fit_scan)
     return p
 

@@ -8,6 +8,7 @@ Prints the run time and the population size. The population's measurements are o
 task a body (``mannequin.sweep``: a local cluster of one worker per core by default,
 ``--workers 1`` in process).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,14 +25,25 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--population", type=int, default=200, help="number of bodies (default 200)")
     ap.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
     ap.add_argument("--out", type=pathlib.Path, default=DEFAULT_YAML, help="robot description YAML")
-    ap.add_argument("--patch-data", type=pathlib.Path, default=None,
-                    help="companion npz (default: mannequin/data/robot_patches.npz)")
-    ap.add_argument("--figures", type=pathlib.Path, default=REPO / "results" / "design",
-                    help="directory for the PNG figures (default results/design)")
+    ap.add_argument(
+        "--patch-data",
+        type=pathlib.Path,
+        default=None,
+        help="companion npz (default: mannequin/data/robot_patches.npz)",
+    )
+    ap.add_argument(
+        "--figures",
+        type=pathlib.Path,
+        default=REPO / "results" / "design",
+        help="directory for the PNG figures (default results/design)",
+    )
     ap.add_argument("--no-figures", action="store_true", help="skip the figures")
-    ap.add_argument("--calibration-out", type=pathlib.Path, default=None,
-                    help="where to cache the population calibration "
-                         "(default: mannequin/data/population_calibration.npz)")
+    ap.add_argument(
+        "--calibration-out",
+        type=pathlib.Path,
+        default=None,
+        help="where to cache the population calibration (default: mannequin/data/population_calibration.npz)",
+    )
     add_sweep_arguments(ap)
     return ap
 
@@ -42,12 +54,10 @@ def main(argv=None) -> int:
         print("mannequin design: --population must be at least 2", file=sys.stderr)
         return 2
     from mannequin.design.pipeline import run_design, write_design
-
     from mannequin.geometry.body import save_population_calibration
 
     t0 = time.time()
-    design = run_design(args.population, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                        progress=True)
+    design = run_design(args.population, seed=args.seed, workers=args.workers, scheduler=args.scheduler, progress=True)
     try:
         print(f"wrote {save_population_calibration(*([args.calibration_out] if args.calibration_out else []))}")
     except OSError as exc:  # read-only install: the calibration is recomputed per process
@@ -63,14 +73,17 @@ def main(argv=None) -> int:
         for p in write_figures(design, args.figures):
             print(f"wrote {p}")
     rm = design.rest_measurements
-    print("rest skin: " + ", ".join(f"{k} {v * 1000:.0f} mm" if k != "shoulder_slope"
-                                    else f"{k} {v * 57.29578:.1f} deg" for k, v in rm.items()))
+    print(
+        "rest skin: "
+        + ", ".join(
+            f"{k} {v * 1000:.0f} mm" if k != "shoulder_slope" else f"{k} {v * 57.29578:.1f} deg" for k, v in rm.items()
+        )
+    )
     if design.measure_failures:
         from mannequin.sweep import failure_summary
 
         print(failure_summary(design.measure_failures, design.population_size))
-    print(f"population size {design.population_size} (seed {design.seed}); "
-          f"run time {time.time() - t0:.1f} s")
+    print(f"population size {design.population_size} (seed {design.seed}); run time {time.time() - t0:.1f} s")
     return 0
 
 

@@ -1,5 +1,6 @@
 """Design figures (PNG): patch layout (cf. paper Fig. 4b), actuator directions,
 population measurements against the imitable ranges of Table I."""
+
 from __future__ import annotations
 
 import pathlib
@@ -16,8 +17,6 @@ TABLE_I_MM = {  # imitable ranges of the paper's prototype (Table I)
     "arm_circumference": (285, 350),
     "shoulder_slope": (0, 35),  # degrees
 }
-
-
 
 
 def patch_layout(design, path):
@@ -37,8 +36,17 @@ def patch_layout(design, path):
         n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         vis = n[:, 0] > 0 if front else n[:, 0] < 0
         yy = v[:, 1] if front else -v[:, 1]
-        ax.tripcolor(yy, v[:, 2], f[vis], facecolors=lab[vis].astype(float), cmap=cmap, vmin=-0.5, vmax=26.5,
-                     edgecolors="k", linewidth=0.05)
+        ax.tripcolor(
+            yy,
+            v[:, 2],
+            f[vis],
+            facecolors=lab[vis].astype(float),
+            cmap=cmap,
+            vmin=-0.5,
+            vmax=26.5,
+            edgecolors="k",
+            linewidth=0.05,
+        )
         for p in range(len(design.centroid)):
             sel = (lab == p) & vis
             if sel.sum() > 5:

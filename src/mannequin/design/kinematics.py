@@ -2,6 +2,7 @@
 
 All functions are vectorised over leading axes and use SI units (metres).
 """
+
 from __future__ import annotations
 
 import numpy as np

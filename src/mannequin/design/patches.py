@@ -16,6 +16,7 @@ constrained clustering of the skin's triangles:
 3. every patch is made edge-connected: fragments are merged into the
    neighbouring patch they share most edges with.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,8 +31,14 @@ PCA_COMPONENTS = 8
 # (region, side) -> number of patches; side +1 left (y > 0), -1 right, 0 both
 PATCH_PLAN = {
     ("neck", 0): 3,
-    ("shoulder", 1): 3, ("chest", 1): 3, ("back", 1): 3, ("upper_arm", 1): 3,
-    ("shoulder", -1): 3, ("chest", -1): 3, ("back", -1): 3, ("upper_arm", -1): 3,
+    ("shoulder", 1): 3,
+    ("chest", 1): 3,
+    ("back", 1): 3,
+    ("upper_arm", 1): 3,
+    ("shoulder", -1): 3,
+    ("chest", -1): 3,
+    ("back", -1): 3,
+    ("upper_arm", -1): 3,
 }
 N_PATCHES = sum(PATCH_PLAN.values())
 
@@ -50,13 +57,13 @@ def stretch_features(S: np.ndarray, n_components: int = PCA_COMPONENTS) -> np.nd
     """
     k, m = S.shape[:2]
     iu = np.triu_indices(3)
-    X = (S - np.eye(3))[..., iu[0], iu[1]]          # (k, m, 6)
+    X = (S - np.eye(3))[..., iu[0], iu[1]]  # (k, m, 6)
     X = np.moveaxis(X, 0, 1).reshape(m, k * 6)
     X = X - X.mean(axis=0)
     U, s, _ = np.linalg.svd(X, full_matrices=False)
     c = min(n_components, len(s))
     scores = U[:, :c] * s[:c]
-    total = np.sqrt((scores ** 2).sum(axis=1).mean())
+    total = np.sqrt((scores**2).sum(axis=1).mean())
     return scores / total if total > 0 else scores
 
 
@@ -135,16 +142,23 @@ def mirror_labels(labels: np.ndarray, face_centres: np.ndarray, y_mid: float = 0
     return out
 
 
-def segment(face_centres: np.ndarray, face_region: np.ndarray, region_names, faces: np.ndarray,
-            S: np.ndarray, seed: int = 0, plan: dict = PATCH_PLAN,
-            position_weight: float = POSITION_WEIGHT) -> np.ndarray:
+def segment(
+    face_centres: np.ndarray,
+    face_region: np.ndarray,
+    region_names,
+    faces: np.ndarray,
+    S: np.ndarray,
+    seed: int = 0,
+    plan: dict = PATCH_PLAN,
+    position_weight: float = POSITION_WEIGHT,
+) -> np.ndarray:
     """(m,) patch index per face, 0..N-1, numbered by the plan's order (see module docstring).
 
     ``face_region``: region index per face; ``S``: (k, m, 3, 3) stretches over targets.
     """
     feat = stretch_features(S)
     pos = face_centres - face_centres.mean(axis=0)
-    pos = pos / np.sqrt((pos ** 2).sum(axis=1).mean())
+    pos = pos / np.sqrt((pos**2).sum(axis=1).mean())
     side = np.sign(face_centres[:, 1] - face_centres[:, 1].mean())
     labels = -np.ones(len(face_centres), dtype=np.int64)
     offset = 0

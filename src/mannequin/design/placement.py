@@ -56,6 +56,7 @@ reported ``buildable: false`` with the reason (for the skin: the best clearance
 anywhere on its patch and where the housing pokes out); it is left out of the
 constraints of the others.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -65,17 +66,17 @@ import numpy as np
 from mannequin.geometry.robot import PATCH_NAMES
 from mannequin.geometry.skin import boundary_edges
 
-ACTUATOR_SIZE_M = (0.040, 0.020, 0.010)   # length (along t), width, height (paper IV)
+ACTUATOR_SIZE_M = (0.040, 0.020, 0.010)  # length (along t), width, height (paper IV)
 STROKE_MAX_M = 0.020
-ROD_DIAMETER_M = 4e-3          # assumption: the paper gives only the housing's size
-SKIN_CLEARANCE_M = 2e-3        # housing to the inner patch surface
-HOUSING_GAP_M = 1e-3           # housing/rod to any other housing/rod
-ATTACH_MARGIN_M = 8e-3         # rod end to its patch's border: half gap 3 mm + rod pad 5 mm
-ROLL_STEPS = 6                 # rolls k * 30 deg, k = 0..5
+ROD_DIAMETER_M = 4e-3  # assumption: the paper gives only the housing's size
+SKIN_CLEARANCE_M = 2e-3  # housing to the inner patch surface
+HOUSING_GAP_M = 1e-3  # housing/rod to any other housing/rod
+ATTACH_MARGIN_M = 8e-3  # rod end to its patch's border: half gap 3 mm + rod pad 5 mm
+ROLL_STEPS = 6  # rolls k * 30 deg, k = 0..5
 ROLL_COST_M_PER_RAD = 1e-3
-SEARCH_STEP_M = 10e-3          # housing surface samples while searching ...
-CHECK_STEP_M = 2e-3            # ... and in the final check
-TRAVEL_SAMPLES = 3             # platform offsets 0, T/2, T per platform
+SEARCH_STEP_M = 10e-3  # housing surface samples while searching ...
+CHECK_STEP_M = 2e-3  # ... and in the final check
+TRAVEL_SAMPLES = 3  # platform offsets 0, T/2, T per platform
 CANDIDATE_BUDGETS = (16, 64, 256, 1024)
 
 
@@ -102,8 +103,9 @@ def housing_frame(direction, normal, roll_rad) -> np.ndarray:
     return np.stack([t, w, h], axis=-1)
 
 
-def actuator_boxes(rod_end, frame, rest_stroke_m, size_m=ACTUATOR_SIZE_M, stroke_max_m=STROKE_MAX_M,
-                   rod_diameter_m=ROD_DIAMETER_M):
+def actuator_boxes(
+    rod_end, frame, rest_stroke_m, size_m=ACTUATOR_SIZE_M, stroke_max_m=STROKE_MAX_M, rod_diameter_m=ROD_DIAMETER_M
+):
     """Housing and swept rod of actuators: ``(centre (..., 2, 3), axes (..., 2, 3, 3), half (..., 2, 3))``
     with index 0 the housing, 1 the rod (module docstring)."""
     r = np.asarray(rod_end, float)
@@ -115,8 +117,9 @@ def actuator_boxes(rod_end, frame, rest_stroke_m, size_m=ACTUATOR_SIZE_M, stroke
     c_rod = r + (0.5 * stroke_max_m - s0) * t
     centre = np.stack([c_house, c_rod], axis=-2)
     axes = np.stack([A, A], axis=-3)
-    half = np.broadcast_to(np.array([[L, W, H], [stroke_max_m, rod_diameter_m, rod_diameter_m]]) / 2,
-                           centre.shape).copy()
+    half = np.broadcast_to(
+        np.array([[L, W, H], [stroke_max_m, rod_diameter_m, rod_diameter_m]]) / 2, centre.shape
+    ).copy()
     return centre, axes, half
 
 
@@ -142,11 +145,11 @@ def obb_gap(ca, Aa, ha, cb, Ab, hb) -> np.ndarray:
     > 0: disjoint (a lower bound of their distance); <= 0: touching or overlapping by
     minus this depth."""
     Aa, Ab = np.asarray(Aa, float), np.asarray(Ab, float)
-    a = np.swapaxes(Aa, -1, -2)                       # rows = axes
+    a = np.swapaxes(Aa, -1, -2)  # rows = axes
     b = np.swapaxes(Ab, -1, -2)
     a, b = np.broadcast_arrays(a, b)
     cr = np.cross(a[..., :, None, :], b[..., None, :, :]).reshape(a.shape[:-2] + (9, 3))
-    L = np.concatenate([a, b, cr], axis=-2)           # (..., 15, 3)
+    L = np.concatenate([a, b, cr], axis=-2)  # (..., 15, 3)
     nl = np.linalg.norm(L, axis=-1)
     valid = nl > 1e-9
     L = L / np.where(valid, nl, 1.0)[..., None]
@@ -233,13 +236,19 @@ def compatible(boxes_a, boxes_b, offsets, gap_m=HOUSING_GAP_M, chunk=64) -> np.n
     ca, Aa, ha = boxes_a
     cb, Ab, hb = boxes_b
     ok = np.ones((len(ca), len(cb)), bool)
-    for s in range(0, len(ca), chunk):                  # rows in chunks: (chunk, Kb, 15, 3) arrays
+    for s in range(0, len(ca), chunk):  # rows in chunks: (chunk, Kb, 15, 3) arrays
         r = slice(s, s + chunk)
         for d in offsets:
             for i in range(2):
                 for j in range(2):
-                    g = obb_gap(ca[r, None, i], Aa[r, None, i], ha[r, None, i] + 0.5 * gap_m,
-                                cb[None, :, j] + d, Ab[None, :, j], hb[None, :, j] + 0.5 * gap_m)
+                    g = obb_gap(
+                        ca[r, None, i],
+                        Aa[r, None, i],
+                        ha[r, None, i] + 0.5 * gap_m,
+                        cb[None, :, j] + d,
+                        Ab[None, :, j],
+                        hb[None, :, j] + 0.5 * gap_m,
+                    )
                     ok[r] &= g > 0
     return ok
 
@@ -248,8 +257,9 @@ def solid_clearance(boxes_a, boxes_b, offsets) -> float:
     """Smallest ``box_clearance`` between two actuators' solids (one candidate each) over the offsets."""
     ca, Aa, ha = boxes_a
     cb, Ab, hb = boxes_b
-    return min(box_clearance(ca[i], Aa[i], ha[i], cb[j] + d, Ab[j], hb[j])
-               for d in offsets for i in range(2) for j in range(2))
+    return min(
+        box_clearance(ca[i], Aa[i], ha[i], cb[j] + d, Ab[j], hb[j]) for d in offsets for i in range(2) for j in range(2)
+    )
 
 
 # --------------------------------------------------------------------------- placement
@@ -257,16 +267,16 @@ def solid_clearance(boxes_a, boxes_b, offsets) -> float:
 class Placement:
     """Where the actuators go (metres, radians), with their clearances."""
 
-    rod_end: np.ndarray            # (27, 3)
-    roll_rad: np.ndarray           # (27,)
-    frame: np.ndarray              # (27, 3, 3) columns t, w, h
-    mount_point: np.ndarray        # (27, 3)
-    skin_clearance_m: np.ndarray   # (27,) housing to the inner patch surface
+    rod_end: np.ndarray  # (27, 3)
+    roll_rad: np.ndarray  # (27,)
+    frame: np.ndarray  # (27, 3, 3) columns t, w, h
+    mount_point: np.ndarray  # (27, 3)
+    skin_clearance_m: np.ndarray  # (27,) housing to the inner patch surface
     housing_clearance_m: np.ndarray  # (27,) to the nearest other actuator's housing/rod (< 0: overlap)
-    nearest: list                  # (27,) index of that actuator
-    offset_m: np.ndarray           # (27,) rod end's distance from the patch centroid
-    buildable: np.ndarray          # (27,) bool
-    reason: list                   # (27,) '' when buildable
+    nearest: list  # (27,) index of that actuator
+    offset_m: np.ndarray  # (27,) rod end's distance from the patch centroid
+    buildable: np.ndarray  # (27,) bool
+    reason: list  # (27,) '' when buildable
     candidates: list = dataclasses.field(default=None, repr=False)  # (27,) Candidates of the search
 
 
@@ -274,10 +284,10 @@ class Placement:
 class Candidates:
     """Rod-end and roll candidates of one actuator with their (lazily computed) skin clearances."""
 
-    rod_end: np.ndarray    # (K, 3)
-    roll: np.ndarray       # (K,)
-    cost: np.ndarray       # (K,) ascending
-    skin: np.ndarray       # (K,) coarse skin clearance (SEARCH_STEP_M samples), NaN until evaluated
+    rod_end: np.ndarray  # (K, 3)
+    roll: np.ndarray  # (K,)
+    cost: np.ndarray  # (K,) ascending
+    skin: np.ndarray  # (K,) coarse skin clearance (SEARCH_STEP_M samples), NaN until evaluated
     dense: np.ndarray = None  # (K,) dense skin clearance (CHECK_STEP_M samples), NaN until evaluated
 
     def __post_init__(self):
@@ -285,8 +295,9 @@ class Candidates:
             self.dense = np.full(len(self.cost), np.nan)
 
 
-def patch_candidates(p, vertices, faces, face_patch, centroid, t_skin_m, margin_m=ATTACH_MARGIN_M,
-                     roll_steps=ROLL_STEPS) -> Candidates:
+def patch_candidates(
+    p, vertices, faces, face_patch, centroid, t_skin_m, margin_m=ATTACH_MARGIN_M, roll_steps=ROLL_STEPS
+) -> Candidates:
     """Rod-end candidates on patch ``p`` (module docstring), sorted by cost."""
     import trimesh
 
@@ -295,7 +306,7 @@ def patch_candidates(p, vertices, faces, face_patch, centroid, t_skin_m, margin_
     v, f = np.asarray(vertices, float), np.asarray(faces)
     fp = np.flatnonzero(face_patch == p)
     sv, sf = subdivide_midpoint(v, f[fp], 1)
-    sn, _ = trimesh.remesh.subdivide(vertex_normals(v, f), f[fp])   # same topology: midpoint normals
+    sn, _ = trimesh.remesh.subdivide(vertex_normals(v, f), f[fp])  # same topology: midpoint normals
     pts = sv[sf].mean(axis=1)
     nrm = np.asarray(sn)[sf].mean(axis=1)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
@@ -303,7 +314,7 @@ def patch_candidates(p, vertices, faces, face_patch, centroid, t_skin_m, margin_
     seg = boundary_edges(f[fp])
     d = segment_distance(pts, v[seg[:, 0]], v[seg[:, 1]]).min(axis=1)
     keep = d >= margin_m
-    if not np.any(keep):     # a patch too narrow for the margin: its most interior points
+    if not np.any(keep):  # a patch too narrow for the margin: its most interior points
         keep = d >= d.max() - 1e-9
     pts, nrm = pts[keep], nrm[keep]
     rod = pts - t_skin_m * nrm
@@ -322,7 +333,7 @@ def _eval_skin(cand, idx, direction, normal, rest, vertices, faces, t_skin_m, de
     idx = np.arange(idx) if np.isscalar(idx) else np.asarray(idx, int)
     todo = idx[np.isnan(cache[idx])]
     for s in range(0, len(todo), chunk // (8 if dense else 1)):
-        k = todo[s:s + chunk // (8 if dense else 1)]
+        k = todo[s : s + chunk // (8 if dense else 1)]
         A = housing_frame(np.broadcast_to(direction, (len(k), 3)), normal, cand.roll[k])
         cache[k] = housing_skin_clearance(cand.rod_end[k], A, np.full(len(k), rest), vertices, faces, t_skin_m, step)
 
@@ -349,14 +360,36 @@ def _feasible(cand, n_want, direction, normal, rest, vertices, faces, t_skin_m, 
             todo = ok[np.isnan(cand.dense[ok])]
             if len(passed) >= n_want or len(todo) == 0:
                 break
-            _eval_skin(cand, todo[:max(32, n_want - len(passed))], direction, normal, rest, vertices, faces,
-                       t_skin_m, dense=True)
+            _eval_skin(
+                cand,
+                todo[: max(32, n_want - len(passed))],
+                direction,
+                normal,
+                rest,
+                vertices,
+                faces,
+                t_skin_m,
+                dense=True,
+            )
         if len(passed) >= n_want or k_hi == len(cand.cost):
             return passed[:n_want]
 
 
-def rest_stroke_to_fit(p, vertices, faces, face_patch, centroid, normal, direction, rest_stroke_m, t_skin_m,
-                       step_m=1e-3, stroke_max_m=STROKE_MAX_M, n_try=128, cand=None):
+def rest_stroke_to_fit(
+    p,
+    vertices,
+    faces,
+    face_patch,
+    centroid,
+    normal,
+    direction,
+    rest_stroke_m,
+    t_skin_m,
+    step_m=1e-3,
+    stroke_max_m=STROKE_MAX_M,
+    n_try=128,
+    cand=None,
+):
     """A rest stroke > ``rest_stroke_m`` (the first on a ``step_m`` grid up to the full stroke) at
     which a candidate of patch ``p`` keeps its housing ``SKIN_CLEARANCE_M`` inside the body (coarse
     check), or ``None``.  A deeper housing clears a patch it is tilted under.  Only the ``n_try``
@@ -371,8 +404,9 @@ def rest_stroke_to_fit(p, vertices, faces, face_patch, centroid, normal, directi
         r = np.full(len(k), s0)
         coarse = housing_skin_clearance(c.rod_end[k], A, r, vertices, faces, t_skin_m, SEARCH_STEP_M)
         ok = coarse >= SKIN_CLEARANCE_M
-        if np.any(ok) and np.any(housing_skin_clearance(c.rod_end[k][ok], A[ok], r[ok], vertices, faces, t_skin_m)
-                                 >= SKIN_CLEARANCE_M):
+        if np.any(ok) and np.any(
+            housing_skin_clearance(c.rod_end[k][ok], A[ok], r[ok], vertices, faces, t_skin_m) >= SKIN_CLEARANCE_M
+        ):
             return float(s0)
     return None
 
@@ -390,11 +424,11 @@ def _branch_and_bound(costs, pair_ok, unary_ok):
             if partial < best[0]:
                 best[0], best[1] = partial, list(chosen)
             return
-        rest_lb = sum(min_cost[m + 1:])
+        rest_lb = sum(min_cost[m + 1 :])
         for k in np.flatnonzero(masks[m]):
             c = partial + costs[m][k]
             if c + rest_lb >= best[0]:
-                break                                  # costs ascending: nothing cheaper follows
+                break  # costs ascending: nothing cheaper follows
             nm = list(masks)
             dead = False
             for q in range(m + 1, n):
@@ -419,15 +453,29 @@ def _skin_reason(rod, frame, rest, vertices, faces, face_patch, t_skin_m, step_m
     dep = depth - t_skin_m
     q = int(np.argmin(dep))
     u = A[0].T @ (pts[q] - c[0])
-    end = "front face (rod side)" if u[0] > h[0, 0] - 1e-9 else ("back end (mount)" if u[0] < -h[0, 0] + 1e-9
-                                                              else "side")
+    end = (
+        "front face (rod side)" if u[0] > h[0, 0] - 1e-9 else ("back end (mount)" if u[0] < -h[0, 0] + 1e-9 else "side")
+    )
     _, _, fid = closest_on_surface(vertices, faces, pts[q][None])
     where = "beyond the skin's open end" if rim[q] else f"under {PATCH_NAMES[int(face_patch[fid[0]])]}"
     return f"its {end} comes {1e3 * dep[q]:.1f} mm from the inner patch surface {where}"
 
 
-def place_actuators(vertices, faces, face_patch, centroid, normal, direction, rest_stroke_m, platform,
-                    t_skin_m, platform_axes=None, travel_m=0.0, initial_rod_end=None, log=print) -> Placement:
+def place_actuators(
+    vertices,
+    faces,
+    face_patch,
+    centroid,
+    normal,
+    direction,
+    rest_stroke_m,
+    platform,
+    t_skin_m,
+    platform_axes=None,
+    travel_m=0.0,
+    initial_rod_end=None,
+    log=print,
+) -> Placement:
     """Place the actuators (module docstring).  ``platform`` names each actuator's support; the
     supports in ``platform_axes`` (name -> unit axis) slide over ``[0, travel_m]``.  With
     ``initial_rod_end`` the search is skipped: the given rod ends (roll 0) are only evaluated."""
@@ -436,12 +484,29 @@ def place_actuators(vertices, faces, face_patch, centroid, normal, direction, re
     n_a = len(centroid)
     platform_axes = {k: np.asarray(a, float) for k, a in (platform_axes or {}).items()}
     rest = np.asarray(rest_stroke_m, float)
-    offsets = {(i, j): _offsets(platform[i], platform[j], platform_axes, travel_m)
-               for i in range(n_a) for j in range(n_a) if i != j}
+    offsets = {
+        (i, j): _offsets(platform[i], platform[j], platform_axes, travel_m)
+        for i in range(n_a)
+        for j in range(n_a)
+        if i != j
+    }
     if initial_rod_end is not None:
         rod = np.asarray(initial_rod_end, float)
-        return _report(rod, np.zeros(n_a), v, f, fpatch, centroid, normal, direction, rest, t_skin_m, offsets,
-                       np.ones(n_a, bool), [""] * n_a)
+        return _report(
+            rod,
+            np.zeros(n_a),
+            v,
+            f,
+            fpatch,
+            centroid,
+            normal,
+            direction,
+            rest,
+            t_skin_m,
+            offsets,
+            np.ones(n_a, bool),
+            [""] * n_a,
+        )
 
     cands = [patch_candidates(p, v, f, fpatch, centroid[p], t_skin_m) for p in range(n_a)]
     choice, active, reason = _search(cands, v, f, fpatch, normal, direction, rest, t_skin_m, offsets, log)
@@ -468,23 +533,25 @@ def _search(cands, v, f, fpatch, normal, direction, rest, t_skin_m, offsets, log
         # not buildable: it stays at the cheapest candidate (the patch is pushed near its centroid),
         # the reason names the best place there is
         _eval_skin(c, len(c.cost), direction[i], normal[i], rest[i], v, f, t_skin_m)
-        top = np.argsort(-c.skin)[:32]                 # the best coarse places, checked densely
+        top = np.argsort(-c.skin)[:32]  # the best coarse places, checked densely
         _eval_skin(c, top, direction[i], normal[i], rest[i], v, f, t_skin_m, dense=True)
         best = int(top[np.argmax(c.dense[top])])
         choice[i] = 0
         active[i] = False
         A = housing_frame(direction[i], normal[i], c.roll[best])
-        reason[i] = (f"no rod end on the patch and no roll keeps the housing {1e3 * SKIN_CLEARANCE_M:.0f} mm "
-                     f"inside the body (rest stroke {1e3 * rest[i]:.1f} mm, t.n = {direction[i] @ normal[i]:.2f}); "
-                     f"at the best place ({1e3 * c.cost[best]:.0f} mm from the patch centroid) "
-                     + _skin_reason(c.rod_end[best], A, rest[i], v, f, fpatch, t_skin_m)
-                     + "; kept at the place nearest the centroid")
+        reason[i] = (
+            f"no rod end on the patch and no roll keeps the housing {1e3 * SKIN_CLEARANCE_M:.0f} mm "
+            f"inside the body (rest stroke {1e3 * rest[i]:.1f} mm, t.n = {direction[i] @ normal[i]:.2f}); "
+            f"at the best place ({1e3 * c.cost[best]:.0f} mm from the patch centroid) "
+            + _skin_reason(c.rod_end[best], A, rest[i], v, f, fpatch, t_skin_m)
+            + "; kept at the place nearest the centroid"
+        )
 
     def boxes(i, ks):
         A = housing_frame(np.broadcast_to(direction[i], (len(ks), 3)), normal[i], cands[i].roll[ks])
         return actuator_boxes(cands[i].rod_end[ks], A, np.full(len(ks), rest[i]))
 
-    for _ in range(4 * n_a):                                # each round settles one group
+    for _ in range(4 * n_a):  # each round settles one group
         cur = [boxes(i, [choice[i]]) for i in range(n_a)]
         conflict = np.zeros((n_a, n_a), bool)
         for i in range(n_a):
@@ -501,15 +568,31 @@ def _search(cands, v, f, fpatch, normal, direction, rest, t_skin_m, offsets, log
             # candidates passing the coarse check (and not known to fail the dense one); the
             # solution's are then checked densely, and the group solved again if one fails
             while True:
-                ks = [_feasible(cands[i], budget, direction[i], normal[i], rest[i], v, f, t_skin_m,
-                                SKIN_CLEARANCE_M, verify=False) for i in g]
+                ks = [
+                    _feasible(
+                        cands[i],
+                        budget,
+                        direction[i],
+                        normal[i],
+                        rest[i],
+                        v,
+                        f,
+                        t_skin_m,
+                        SKIN_CLEARANCE_M,
+                        verify=False,
+                    )
+                    for i in g
+                ]
                 bx = [boxes(i, k) for i, k in zip(g, ks)]
                 unary = [np.ones(len(k), bool) for k in ks]
                 for m, i in enumerate(g):
                     for j in others:
                         unary[m] &= compatible(bx[m], cur[j], offsets[(i, j)])[:, 0]
-                pair = {(a, b): compatible(bx[a], bx[b], offsets[(g[a], g[b])])
-                        for a in range(len(g)) for b in range(a + 1, len(g))}
+                pair = {
+                    (a, b): compatible(bx[a], bx[b], offsets[(g[a], g[b])])
+                    for a in range(len(g))
+                    for b in range(a + 1, len(g))
+                }
                 sol = _branch_and_bound([cands[i].cost[k] for i, k in zip(g, ks)], pair, unary)
                 if sol is None:
                     break
@@ -527,8 +610,10 @@ def _search(cands, v, f, fpatch, normal, direction, rest, t_skin_m, offsets, log
             worst = g[np.argmax(conflict[np.ix_(g, g)].sum(axis=1))]
             active[worst] = False
             hit = [PATCH_NAMES[j] for j in np.flatnonzero(conflict[worst])]
-            reason[worst] = (f"no rod end and roll among its {CANDIDATE_BUDGETS[-1]} cheapest skin-clear candidates "
-                             f"keeps its housing {1e3 * HOUSING_GAP_M:.0f} mm from {', '.join(hit)}")
+            reason[worst] = (
+                f"no rod end and roll among its {CANDIDATE_BUDGETS[-1]} cheapest skin-clear candidates "
+                f"keeps its housing {1e3 * HOUSING_GAP_M:.0f} mm from {', '.join(hit)}"
+            )
             log(f"placement: group {names} infeasible, {PATCH_NAMES[worst]} not buildable")
         else:
             log(f"placement: group {names} re-placed")
@@ -539,7 +624,7 @@ def _nearest_clearances(sol, offsets):
     """(n, n) clearance matrix, exact for each actuator's nearest neighbour (and all pairs whose
     bounding-sphere lower bound is below it), the lower bound elsewhere."""
     n_a = len(sol)
-    c = np.array([s[0] for s in sol])                      # (n, 2, 3)
+    c = np.array([s[0] for s in sol])  # (n, 2, 3)
     reach = np.array([np.linalg.norm(s[2], axis=1).max() for s in sol])
     lb = np.full((n_a, n_a), np.inf)
     for (i, j), d in offsets.items():
@@ -557,8 +642,7 @@ def _nearest_clearances(sol, offsets):
     return M
 
 
-def _report(rod, roll, v, f, fpatch, centroid, normal, direction, rest, t_skin_m, offsets, active,
-            reason) -> Placement:
+def _report(rod, roll, v, f, fpatch, centroid, normal, direction, rest, t_skin_m, offsets, active, reason) -> Placement:
     """Dense skin check and exact nearest clearances of a placement; sets ``buildable``."""
     n_a = len(rod)
     A = housing_frame(direction, normal, roll)
@@ -575,12 +659,22 @@ def _report(rod, roll, v, f, fpatch, centroid, normal, direction, rest, t_skin_m
             msg.append(_skin_reason(rod[i], A[i], rest[i], v, f, fpatch, t_skin_m))
         bad = [j for j in range(n_a) if active[j] and j != i and M[i, j] < HOUSING_GAP_M - 1e-9]
         if bad:
-            msg.append(f"its housing is within {1e3 * HOUSING_GAP_M:.0f} mm of "
-                       + ", ".join(f"{PATCH_NAMES[j]} ({1e3 * M[i, j]:.1f} mm)" for j in bad))
+            msg.append(
+                f"its housing is within {1e3 * HOUSING_GAP_M:.0f} mm of "
+                + ", ".join(f"{PATCH_NAMES[j]} ({1e3 * M[i, j]:.1f} mm)" for j in bad)
+            )
         if msg:
             buildable[i] = False
             reason[i] = "; ".join(msg)
-    return Placement(rod_end=rod, roll_rad=roll, frame=A, mount_point=mount_point(rod, direction, rest),
-                     skin_clearance_m=skin, housing_clearance_m=M.min(axis=1),
-                     nearest=[int(np.argmin(M[i])) for i in range(n_a)],
-                     offset_m=np.linalg.norm(rod - centroid, axis=1), buildable=buildable, reason=reason)
+    return Placement(
+        rod_end=rod,
+        roll_rad=roll,
+        frame=A,
+        mount_point=mount_point(rod, direction, rest),
+        skin_clearance_m=skin,
+        housing_clearance_m=M.min(axis=1),
+        nearest=[int(np.argmin(M[i])) for i in range(n_a)],
+        offset_m=np.linalg.norm(rod - centroid, axis=1),
+        buildable=buildable,
+        reason=reason,
+    )

@@ -25,13 +25,14 @@ force limit and speeds are hardware.yaml's (``limits.platform_force_max_n``,
 ``emulator.actuator.speed_m_s``, ``emulator.stepper.speed_m_s``) when a hardware
 configuration is given, else :data:`DEFAULT_DYNAMICS`.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
 import pathlib
 import xml.etree.ElementTree as ET
-from typing import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -48,9 +49,9 @@ ROBOT_NAME = "mannequin"
 class JointDynamics:
     """URDF effort / velocity limits that the robot description does not hold (SI units)."""
 
-    rod_velocity_m_s: float = 0.010       # rod speed (hardware.yaml emulator.actuator.speed_m_s)
+    rod_velocity_m_s: float = 0.010  # rod speed (hardware.yaml emulator.actuator.speed_m_s)
     platform_velocity_m_s: float = 0.020  # platform speed (hardware.yaml emulator.stepper.speed_m_s)
-    platform_effort_n: float = 400.0      # axial force limit (hardware.yaml limits.platform_force_max_n)
+    platform_effort_n: float = 400.0  # axial force limit (hardware.yaml limits.platform_force_max_n)
 
 
 DEFAULT_DYNAMICS = JointDynamics()
@@ -68,7 +69,8 @@ def dynamics_from_hardware(cfg: Mapping | None) -> JointDynamics:
     return JointDynamics(
         rod_velocity_m_s=float(emulator.get("actuator", {}).get("speed_m_s", d.rod_velocity_m_s)),
         platform_velocity_m_s=float(emulator.get("stepper", {}).get("speed_m_s", d.platform_velocity_m_s)),
-        platform_effort_n=float(cfg.get("limits", {}).get("platform_force_max_n", d.platform_effort_n)))
+        platform_effort_n=float(cfg.get("limits", {}).get("platform_force_max_n", d.platform_effort_n)),
+    )
 
 
 # ----------------------------------------------------------------------------- writing
@@ -92,7 +94,8 @@ def actuator_geometry(robot) -> tuple[float, float, float, float]:
     if "actuator_size_m" in a and "rod_diameter_m" in a:
         size, rod = a["actuator_size_m"], a["rod_diameter_m"]
     else:
-        from mannequin.design.placement import ACTUATOR_SIZE_M as size, ROD_DIAMETER_M as rod
+        from mannequin.design.placement import ACTUATOR_SIZE_M as size
+        from mannequin.design.placement import ROD_DIAMETER_M as rod
     length, width, height = (float(x) for x in size)
     return float(a.get("actuator_length_m", length)), width, height, 0.5 * float(rod)
 
@@ -116,8 +119,14 @@ def _origin(parent: ET.Element, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0)) -> Non
     ET.SubElement(parent, "origin", xyz=_vec(xyz), rpy=_vec(rpy))
 
 
-def _link(robot: ET.Element, name: str, shape: tuple | None = None, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
-          material: str = "") -> None:
+def _link(
+    robot: ET.Element,
+    name: str,
+    shape: tuple | None = None,
+    xyz=(0.0, 0.0, 0.0),
+    rpy=(0.0, 0.0, 0.0),
+    material: str = "",
+) -> None:
     """A link; ``shape`` ``("box", (sx, sy, sz))`` or ``("cylinder", (radius, length))`` [m]
     gives it a visual at ``xyz`` / ``rpy``."""
     link = ET.SubElement(robot, "link", name=name)
@@ -135,8 +144,17 @@ def _link(robot: ET.Element, name: str, shape: tuple | None = None, xyz=(0.0, 0.
         ET.SubElement(visual, "material", name=material)
 
 
-def _joint(robot: ET.Element, name: str, kind: str, parent: str, child: str, xyz, rpy=(0.0, 0.0, 0.0),
-           axis=None, limits: tuple | None = None) -> None:
+def _joint(
+    robot: ET.Element,
+    name: str,
+    kind: str,
+    parent: str,
+    child: str,
+    xyz,
+    rpy=(0.0, 0.0, 0.0),
+    axis=None,
+    limits: tuple | None = None,
+) -> None:
     """A joint; ``limits`` = (lower, upper, effort, velocity) for a prismatic one."""
     joint = ET.SubElement(robot, "joint", name=name, type=kind)
     ET.SubElement(joint, "parent", link=parent)
@@ -146,8 +164,9 @@ def _joint(robot: ET.Element, name: str, kind: str, parent: str, child: str, xyz
         ET.SubElement(joint, "axis", xyz=_vec(axis))
     if limits is not None:
         lower, upper, effort, velocity = limits
-        ET.SubElement(joint, "limit", lower=_num(lower), upper=_num(upper), effort=_num(effort),
-                      velocity=_num(velocity))
+        ET.SubElement(
+            joint, "limit", lower=_num(lower), upper=_num(upper), effort=_num(effort), velocity=_num(velocity)
+        )
 
 
 def robot_urdf(robot, hardware: Mapping | None = None) -> str:
@@ -161,8 +180,12 @@ def robot_urdf(robot, hardware: Mapping | None = None) -> str:
     length, width, height, rod_radius = actuator_geometry(robot)
 
     root = ET.Element("robot", name=ROBOT_NAME)
-    root.append(ET.Comment(f" generated from {pathlib.Path(robot.path).name} by mannequin.design.urdf: "
-                           "regenerate with `mannequin urdf`, do not edit "))
+    root.append(
+        ET.Comment(
+            f" generated from {pathlib.Path(robot.path).name} by mannequin.design.urdf: "
+            "regenerate with `mannequin urdf`, do not edit "
+        )
+    )
     for material, rgba in COLOURS.items():
         ET.SubElement(ET.SubElement(root, "material", name=material), "color", rgba=_vec(rgba))
     _link(root, BASE_LINK)
@@ -171,8 +194,16 @@ def robot_urdf(robot, hardware: Mapping | None = None) -> str:
         centre = np.mean(mounts, axis=0) if mounts else np.zeros(3)
         rpy = rpy_of(housing_rotation(s.axis, _orthogonal(s.axis)))
         _link(root, f"{s.name}_link", ("cylinder", PLATFORM_DISC_M), xyz=centre, rpy=rpy, material="platform")
-        _joint(root, s.name, "prismatic", BASE_LINK, f"{s.name}_link", (0.0, 0.0, 0.0), axis=s.axis,
-               limits=(s.travel_min_m, s.travel_max_m, dyn.platform_effort_n, dyn.platform_velocity_m_s))
+        _joint(
+            root,
+            s.name,
+            "prismatic",
+            BASE_LINK,
+            f"{s.name}_link",
+            (0.0, 0.0, 0.0),
+            axis=s.axis,
+            limits=(s.travel_min_m, s.travel_max_m, dyn.platform_effort_n, dyn.platform_velocity_m_s),
+        )
     for a in robot.actuators:
         parent = f"{a.platform}_link" if a.platform in STEPPER_NAMES else BASE_LINK
         housing, rod = f"{a.name}_housing", f"{a.name}_rod"
@@ -181,8 +212,16 @@ def robot_urdf(robot, hardware: Mapping | None = None) -> str:
         _joint(root, f"{housing}_joint", "fixed", parent, housing, a.mount_point_m, rpy)
         stroke = a.stroke_max_m - a.stroke_min_m
         _link(root, rod, ("cylinder", (rod_radius, stroke)), xyz=(0.0, 0.0, -0.5 * stroke), material="rod")
-        _joint(root, a.name, "prismatic", housing, rod, (0.0, 0.0, length), axis=(0.0, 0.0, 1.0),
-               limits=(a.stroke_min_m, a.stroke_max_m, a.max_thrust_n, dyn.rod_velocity_m_s))
+        _joint(
+            root,
+            a.name,
+            "prismatic",
+            housing,
+            rod,
+            (0.0, 0.0, length),
+            axis=(0.0, 0.0, 1.0),
+            limits=(a.stroke_min_m, a.stroke_max_m, a.max_thrust_n, dyn.rod_velocity_m_s),
+        )
     scanner, xyz, rpy = scanner_frame(hardware or {})
     _link(root, scanner)
     _joint(root, f"{scanner}_joint", "fixed", BASE_LINK, scanner, xyz, rpy)
@@ -276,11 +315,19 @@ def urdf_joints(urdf: str) -> list[UrdfJoint]:
             raise ValueError(f"joint {j.get('name')!r}: zero axis")
         lower = float(limit.get("lower", 0.0)) if limit is not None and kind != "continuous" else -math.inf
         upper = float(limit.get("upper", 0.0)) if limit is not None and kind != "continuous" else math.inf
-        joints.append(UrdfJoint(
-            name=j.get("name"), type=kind, parent=j.find("parent").get("link"), child=j.find("child").get("link"),
-            xyz=_floats(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0)),
-            rpy=_floats(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0)),
-            axis=tuple(a / np.linalg.norm(a)), lower=lower, upper=upper))
+        joints.append(
+            UrdfJoint(
+                name=j.get("name"),
+                type=kind,
+                parent=j.find("parent").get("link"),
+                child=j.find("child").get("link"),
+                xyz=_floats(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0)),
+                rpy=_floats(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0)),
+                axis=tuple(a / np.linalg.norm(a)),
+                lower=lower,
+                upper=upper,
+            )
+        )
     return joints
 
 
@@ -298,8 +345,7 @@ def joint_transform(joint: UrdfJoint, position: float = 0.0) -> Transform:
         R = R0 * Rotation.from_rotvec(axis * float(position))
     else:
         R = R0
-    return Transform(joint.parent, joint.child, tuple(float(x) for x in t),
-                     tuple(float(x) for x in R.as_quat()))
+    return Transform(joint.parent, joint.child, tuple(float(x) for x in t), tuple(float(x) for x in R.as_quat()))
 
 
 def fixed_transforms(joints: Sequence[UrdfJoint]) -> list[Transform]:

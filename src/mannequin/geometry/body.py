@@ -24,12 +24,13 @@ MakeHuman's age scale); younger ages raise ``ValueError``.
 The output frame is ``mannequin_base``: the centroid of the torso's lower cut
 loop is the origin, so bodies of different stature stand on the same base.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import functools
 import pathlib
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 import trimesh
@@ -39,13 +40,26 @@ DATA_PATH = pathlib.Path(__file__).resolve().parent.parent / "data" / "upper_bod
 MACRO_PARAMS = ("gender", "age", "muscle", "weight", "height", "proportions")
 RACE_PARAMS = ("african", "asian", "caucasian")
 LOCAL_PARAMS = (
-    "shoulder_dist", "neck_circ", "upperarm_circ", "bust_circ", "frontchest_dist",
-    "torso_depth", "torso_vshape", "pectoral", "dorsi", "deltoid", "neck_height",
+    "shoulder_dist",
+    "neck_circ",
+    "upperarm_circ",
+    "bust_circ",
+    "frontchest_dist",
+    "torso_depth",
+    "torso_vshape",
+    "pectoral",
+    "dorsi",
+    "deltoid",
+    "neck_height",
     "shoulder_slope",
 )
 ALL_PARAMS = MACRO_PARAMS + RACE_PARAMS + LOCAL_PARAMS
-DEFAULTS = {**{k: 0.5 for k in MACRO_PARAMS}, "age": 2.0 / 3.0,
-            **{k: 1.0 / 3.0 for k in RACE_PARAMS}, **{k: 0.0 for k in LOCAL_PARAMS}}
+DEFAULTS = {
+    **{k: 0.5 for k in MACRO_PARAMS},
+    "age": 2.0 / 3.0,
+    **{k: 1.0 / 3.0 for k in RACE_PARAMS},
+    **{k: 0.0 for k in LOCAL_PARAMS},
+}
 
 _ANCHORS = {
     "gender": (("male", "female"), (0.0, 1.0)),
@@ -82,18 +96,18 @@ def interpolation_coefficients(value: np.ndarray, anchors) -> np.ndarray:
 class BodyData:
     """Arrays of the derived upper-body model (see module docstring)."""
 
-    vertices_m: np.ndarray          # (n, 3) base mesh
-    faces: np.ndarray               # (m, 3)
-    macro_labels: tuple             # (K,) "block-comp-comp-..."
-    macro_deltas_m: np.ndarray      # (K, n, 3)
-    local_deltas_m: np.ndarray      # (L, 2, n, 3) decr / incr
+    vertices_m: np.ndarray  # (n, 3) base mesh
+    faces: np.ndarray  # (m, 3)
+    macro_labels: tuple  # (K,) "block-comp-comp-..."
+    macro_deltas_m: np.ndarray  # (K, n, 3)
+    local_deltas_m: np.ndarray  # (L, 2, n, 3) decr / incr
     landmark_vertices_m: np.ndarray  # (2, 3) head top, sole
     landmark_macro_deltas_m: np.ndarray  # (K, 2, 3)
     landmark_local_deltas_m: np.ndarray  # (L, 2, 2, 3)
-    dominant_bone: np.ndarray       # (n,) index into bone_names
+    dominant_bone: np.ndarray  # (n,) index into bone_names
     bone_names: tuple
-    bottom_loop: np.ndarray         # vertex indices of the torso's lower cut loop
-    source_index: np.ndarray        # (n,) vertex index in MakeHuman's base.obj
+    bottom_loop: np.ndarray  # vertex indices of the torso's lower cut loop
+    source_index: np.ndarray  # (n,) vertex index in MakeHuman's base.obj
 
 
 @functools.lru_cache(maxsize=4)
@@ -144,8 +158,7 @@ def _as_batch(params) -> dict[str, np.ndarray]:
         if np.any((out[k] < 0.0) | (out[k] > 1.0)):
             raise ValueError(f"body parameter {k!r} must be in [0, 1], got {out[k]}")
     if np.any(out["age"] < 2.0 / 3.0 - 1e-12):
-        raise ValueError("age below 2/3 (25 years) is not derived: adult bodies only "
-                         "(use age_from_years)")
+        raise ValueError("age below 2/3 (25 years) is not derived: adult bodies only (use age_from_years)")
     for k in LOCAL_PARAMS:
         if np.any(np.abs(out[k]) > 1.0):
             raise ValueError(f"local target {k!r} must be in [-1, 1], got {out[k]}")
@@ -219,9 +232,11 @@ class BodyModel:
         d = self.data
         wm = macro_weights(params, d.macro_labels)
         wl = local_weights(params)
-        lm = (d.landmark_vertices_m[None]
-              + np.einsum("bk,kpc->bpc", wm, d.landmark_macro_deltas_m)
-              + np.einsum("bls,lspc->bpc", wl, d.landmark_local_deltas_m))
+        lm = (
+            d.landmark_vertices_m[None]
+            + np.einsum("bk,kpc->bpc", wm, d.landmark_macro_deltas_m)
+            + np.einsum("bls,lspc->bpc", wl, d.landmark_local_deltas_m)
+        )
         h = lm[:, 0, 2] - lm[:, 1, 2]
         return float(h[0]) if single else h
 
@@ -280,21 +295,38 @@ ANTHROPOMETRY = {
         "shoulder_slope": (0.358, 0.079),
     },
 }
-CALIBRATED = ("stature", "chest_circumference", "shoulder_width", "shoulder_thickness",
-              "neck_circumference", "arm_circumference", "shoulder_slope")
+CALIBRATED = (
+    "stature",
+    "chest_circumference",
+    "shoulder_width",
+    "shoulder_thickness",
+    "neck_circumference",
+    "arm_circumference",
+    "shoulder_slope",
+)
 # ASSUMED correlations between the calibrated items (same order): stature is
 # moderately correlated with breadths, girths strongly with each other.
-CORRELATION = np.array([
-    [1.00, 0.30, 0.45, 0.25, 0.30, 0.20, 0.00],
-    [0.30, 1.00, 0.55, 0.70, 0.70, 0.70, 0.00],
-    [0.45, 0.55, 1.00, 0.35, 0.45, 0.45, -0.10],
-    [0.25, 0.70, 0.35, 1.00, 0.55, 0.55, 0.00],
-    [0.30, 0.70, 0.45, 0.55, 1.00, 0.60, 0.00],
-    [0.20, 0.70, 0.45, 0.55, 0.60, 1.00, 0.00],
-    [0.00, 0.00, -0.10, 0.00, 0.00, 0.00, 1.00],
-])
-CONTROLS = ("height", "shoulder_dist", "bust_circ", "torso_depth", "neck_circ", "upperarm_circ", "deltoid",
-            "shoulder_slope")
+CORRELATION = np.array(
+    [
+        [1.00, 0.30, 0.45, 0.25, 0.30, 0.20, 0.00],
+        [0.30, 1.00, 0.55, 0.70, 0.70, 0.70, 0.00],
+        [0.45, 0.55, 1.00, 0.35, 0.45, 0.45, -0.10],
+        [0.25, 0.70, 0.35, 1.00, 0.55, 0.55, 0.00],
+        [0.30, 0.70, 0.45, 0.55, 1.00, 0.60, 0.00],
+        [0.20, 0.70, 0.45, 0.55, 0.60, 1.00, 0.00],
+        [0.00, 0.00, -0.10, 0.00, 0.00, 0.00, 1.00],
+    ]
+)
+CONTROLS = (
+    "height",
+    "shoulder_dist",
+    "bust_circ",
+    "torso_depth",
+    "neck_circ",
+    "upperarm_circ",
+    "deltoid",
+    "shoulder_slope",
+)
 """Parameters solved per body; height is linear in stature, the local targets are
 linear on each side of 0 (decr / incr), so each gets two one-sided slopes."""
 NUISANCE = {"muscle": (0.3, 0.7), "weight": (0.35, 0.65), "proportions": (0.3, 0.7)}
@@ -313,8 +345,13 @@ def reference_params(sex: str) -> dict:
     """Reference phenotype of a sex: gender 0 (male) / 1 (female), 35 years, Asian, averages."""
     if sex not in SEXES:
         raise ValueError(f"sex must be one of {SEXES}, got {sex!r}")
-    return {"gender": 0.0 if sex == "male" else 1.0, "age": float(age_from_years(35.0)),
-            "african": 0.0, "asian": 1.0, "caucasian": 0.0}
+    return {
+        "gender": 0.0 if sex == "male" else 1.0,
+        "age": float(age_from_years(35.0)),
+        "african": 0.0,
+        "asian": 1.0,
+        "caucasian": 0.0,
+    }
 
 
 CALIBRATION_PATH = DATA_PATH.parent / "population_calibration.npz"
@@ -329,8 +366,23 @@ def calibration_key() -> str:
     h = hashlib.sha256()
     h.update(DATA_PATH.read_bytes())
     h.update(pathlib.Path(measure.__file__).read_bytes())
-    h.update(repr((CONTROLS, CALIBRATED, FD_STEP, RIDGE, STATURE_WEIGHT, PILOT_BODIES, PILOT_SEED, NUISANCE,
-                   AGE_RANGE_YEARS, ANTHROPOMETRY, CORRELATION.tolist())).encode())
+    h.update(
+        repr(
+            (
+                CONTROLS,
+                CALIBRATED,
+                FD_STEP,
+                RIDGE,
+                STATURE_WEIGHT,
+                PILOT_BODIES,
+                PILOT_SEED,
+                NUISANCE,
+                AGE_RANGE_YEARS,
+                ANTHROPOMETRY,
+                CORRELATION.tolist(),
+            )
+        ).encode()
+    )
     return h.hexdigest()
 
 

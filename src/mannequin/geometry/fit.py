@@ -80,6 +80,7 @@ Repeatable: the subsets are drawn with ``seed``, the registration's RANSAC runs 
 seeded and the least-squares solves are deterministic, so two runs on the same scan
 give the same parameters and flag.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -140,13 +141,23 @@ class FitConfig:
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("voxel_m", "loss_scale_m", "refine_max_offset_m", "trust_max_p95_m", "outlier_distance_m",
-                     "boundary_tol_m", "coverage_distance_m", "mesh_spacing_m"):
+        for name in (
+            "voxel_m",
+            "loss_scale_m",
+            "refine_max_offset_m",
+            "trust_max_p95_m",
+            "outlier_distance_m",
+            "boundary_tol_m",
+            "coverage_distance_m",
+            "mesh_spacing_m",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"FitConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.max_points < MIN_SCAN_POINTS or self.rounds < 1 or self.max_nfev < 1 or not self.start_cells:
-            raise ValueError(f"FitConfig: max_points >= {MIN_SCAN_POINTS}, rounds >= 1, max_nfev >= 1, start_cells "
-                             "not empty required")
+            raise ValueError(
+                f"FitConfig: max_points >= {MIN_SCAN_POINTS}, rounds >= 1, max_nfev >= 1, start_cells "
+                "not empty required"
+            )
         if self.refine_iterations < 0 or self.refine_weight <= 0 or not self.refine_min_points > 0:
             raise ValueError("FitConfig: refine_iterations >= 0, refine_weight > 0, refine_min_points > 0 required")
         if self.loss not in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
@@ -213,8 +224,10 @@ def check_scan(points) -> np.ndarray:
     p = check_points(points, "scan", min_points=MIN_SCAN_POINTS, allow_planar=False)
     extent = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
     if extent < MIN_SCAN_EXTENT_M:
-        raise ValueError(f"scan: bounding-box diagonal {extent:.4g} m is below {MIN_SCAN_EXTENT_M} m, too small "
-                         "for an upper body; is it an upper body, and are its units the ones given?")
+        raise ValueError(
+            f"scan: bounding-box diagonal {extent:.4g} m is below {MIN_SCAN_EXTENT_M} m, too small "
+            "for an upper body; is it an upper body, and are its units the ones given?"
+        )
     return p
 
 
@@ -250,8 +263,10 @@ def sample_mesh_surface(vertices, faces, spacing_m: float, seed: int = 0) -> np.
     area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
     expected = area.sum() / spacing_m**2
     if expected > 5e6:
-        raise ValueError(f"scan mesh: {area.sum():.3g} m^2 sampled at {spacing_m * 1e3:g} mm would be "
-                         f"{expected:.3g} points; is it in metres (or give its units)?")
+        raise ValueError(
+            f"scan mesh: {area.sum():.3g} m^2 sampled at {spacing_m * 1e3:g} mm would be "
+            f"{expected:.3g} points; is it in metres (or give its units)?"
+        )
     count = np.floor(area / spacing_m**2 + rng.random(len(f))).astype(np.int64)
     idx = np.repeat(np.arange(len(f)), count)
     a, b = rng.random((2, len(idx)))
@@ -367,9 +382,9 @@ class _ParametricProblem:
             e[j] = h
             Rp, Rm = (Rotation.from_rotvec(w + s * e).as_matrix() for s in (1.0, -1.0))
             J[: len(p), nt + j] = np.einsum("ic,ic->i", n, v @ ((Rp - Rm) / (2 * h)).T)
-        J[: len(p), nt + 3:] = n
+        J[: len(p), nt + 3 :] = n
         J[: len(p)] *= self.keep[:, None]
-        J[len(p):, :nt] = PRIOR_M * np.eye(nt)
+        J[len(p) :, :nt] = PRIOR_M * np.eye(nt)
         return J
 
     def _vertex_derivatives(self, theta) -> np.ndarray:
@@ -430,8 +445,16 @@ class _Fit:
     cost: float
 
 
-def fit_parameters(model: BodyModel, points: np.ndarray, start: dict, config: FitConfig, *,
-                   x0: np.ndarray | None = None, rounds: int | None = None, max_nfev: int | None = None) -> _Fit:
+def fit_parameters(
+    model: BodyModel,
+    points: np.ndarray,
+    start: dict,
+    config: FitConfig,
+    *,
+    x0: np.ndarray | None = None,
+    rounds: int | None = None,
+    max_nfev: int | None = None,
+) -> _Fit:
     """Least-squares fit of ``FIT_PARAMS`` and a pose to ``points`` (already roughly aligned).
 
     From ``start`` (pose first, then everything ``rounds`` times), or continued from a
@@ -453,9 +476,19 @@ def fit_parameters(model: BodyModel, points: np.ndarray, start: dict, config: Fi
             xf[active] = a
             return xf
 
-        sol = least_squares(lambda a: prob.fun(full(a)), x[active], jac=lambda a: prob.jac(full(a))[:, active],
-                            bounds=(lo[active], hi[active]), loss=config.loss, f_scale=config.loss_scale_m,
-                            x_scale="jac", max_nfev=nfev, method="trf", ftol=config.ftol, xtol=config.xtol)
+        sol = least_squares(
+            lambda a: prob.fun(full(a)),
+            x[active],
+            jac=lambda a: prob.jac(full(a))[:, active],
+            bounds=(lo[active], hi[active]),
+            loss=config.loss,
+            f_scale=config.loss_scale_m,
+            x_scale="jac",
+            max_nfev=nfev,
+            method="trf",
+            ftol=config.ftol,
+            xtol=config.xtol,
+        )
         return full(sol.x)
 
     # the pose first: fitting the local targets from a poor pose lets them absorb the pose
@@ -501,8 +534,9 @@ def surface_offsets(vertices, faces, points, config: FitConfig):
     tri = faces[c["triangle"]]
     bary = trimesh.triangles.points_to_barycentric(vertices[tri], c["points"])
     d = c["signed"]
-    use = (np.abs(d) <= config.refine_max_offset_m) & ~beyond_boundary(vertices, faces, tri, bary,
-                                                                           config.boundary_tol_m)
+    use = (np.abs(d) <= config.refine_max_offset_m) & ~beyond_boundary(
+        vertices, faces, tri, bary, config.boundary_tol_m
+    )
     n = len(vertices)
     robust = 1.0 / (1.0 + (d / config.loss_scale_m) ** 2)  # Cauchy weights, as the parameter fit's loss
     count, wsum, dsum = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -577,17 +611,28 @@ def judge_region(vertices, faces, points, config: FitConfig) -> tuple[ErrorStats
     coverage = float(area[np.isfinite(near)].sum() / area.sum())
     reasons = []
     if not stats.count or not stats.p95_m <= config.trust_max_p95_m:
-        reasons.append(f"p95 {stats.p95_m * 1e3:.2f} mm on the imitated region is above "
-                       f"{config.trust_max_p95_m * 1e3:g} mm: the fitted body is not the scanned one there")
+        reasons.append(
+            f"p95 {stats.p95_m * 1e3:.2f} mm on the imitated region is above "
+            f"{config.trust_max_p95_m * 1e3:g} mm: the fitted body is not the scanned one there"
+        )
     if coverage < config.trust_min_coverage:
-        reasons.append(f"only {coverage:.0%} of the imitated region has scan points within "
-                       f"{config.coverage_distance_m * 1e3:g} mm (at least {config.trust_min_coverage:.0%} needed): "
-                       "the scan misses that part of the body, or the fit is not where the scan is")
+        reasons.append(
+            f"only {coverage:.0%} of the imitated region has scan points within "
+            f"{config.coverage_distance_m * 1e3:g} mm (at least {config.trust_min_coverage:.0%} needed): "
+            "the scan misses that part of the body, or the fit is not where the scan is"
+        )
     return stats, coverage, not reasons, "; ".join(reasons)
 
 
-def fit_scan(points, config: FitConfig | None = None, *, model: BodyModel | None = None,
-             init: np.ndarray | None = None, start: dict | None = None, scan_info: dict | None = None) -> FitResult:
+def fit_scan(
+    points,
+    config: FitConfig | None = None,
+    *,
+    model: BodyModel | None = None,
+    init: np.ndarray | None = None,
+    start: dict | None = None,
+    scan_info: dict | None = None,
+) -> FitResult:
     """Fit the body model to a scan ``points`` (N, 3) [m] in any pose; see the module docstring.
 
     ``init`` (4x4, scan -> ``mannequin_base``) skips the global registration (the scan is
@@ -637,8 +682,10 @@ def fit_scan(points, config: FitConfig | None = None, *, model: BodyModel | None
     for cell in cells(template)[1:]:
         screen(T0, template, fitness, cell)
     cost, _, first, T0, template, fitness, sub = min(screened, key=lambda c: c[:2])
-    candidates = [(t, c.start.get("muscle", DEFAULTS["muscle"]), c.start.get("weight", DEFAULTS["weight"]), k)
-                  for k, _, c, _, t, _, _ in screened]
+    candidates = [
+        (t, c.start.get("muscle", DEFAULTS["muscle"]), c.start.get("weight", DEFAULTS["weight"]), k)
+        for k, _, c, _, t, _, _ in screened
+    ]
     final = fit_parameters(model, sub, first.start, config, x0=first.x)
     params, pose, keep = final.params, final.pose, final.keep
     T = pose @ T0
@@ -659,20 +706,41 @@ def fit_scan(points, config: FitConfig | None = None, *, model: BodyModel | None
     region, coverage, trusted, why = judge_region(x, model.faces, dense_m, config)
     sex = sex_of(params)
     info = dict(scan_info or {"kind": "points", "points": int(len(scan))})
-    what = (f"{info['points']} points sampled on the {info['faces']} faces of a {info['vertices']}-vertex mesh "
-            f"({info['spacing_m'] * 1e3:g} mm)" if info.get("kind") == "mesh" else f"{len(scan)} scan points")
-    message = (f"fitted {what}, {sex} (gender {params['gender']:.2f}, {template} template): imitated region p95 "
-               f"{region.p95_m * 1e3:.2f} mm over {region.count} points, {coverage:.0%} covered"
-               + ("" if trusted else f"; NOT trusted: {why}"))
-    return FitResult(vertices_m=x, faces=model.faces, parametric_vertices_m=xp, params=params, sex=sex,
-                     template=template, transform=T, residuals=res, parametric_residuals=res_par,
-                     region_residuals=region, region_coverage=coverage, inlier_fraction=inliers,
-                     registration_fitness=float(fitness), trusted=trusted, message=message, scan=info,
-                     candidates=candidates)
+    what = (
+        f"{info['points']} points sampled on the {info['faces']} faces of a {info['vertices']}-vertex mesh "
+        f"({info['spacing_m'] * 1e3:g} mm)"
+        if info.get("kind") == "mesh"
+        else f"{len(scan)} scan points"
+    )
+    message = (
+        f"fitted {what}, {sex} (gender {params['gender']:.2f}, {template} template): imitated region p95 "
+        f"{region.p95_m * 1e3:.2f} mm over {region.count} points, {coverage:.0%} covered"
+        + ("" if trusted else f"; NOT trusted: {why}")
+    )
+    return FitResult(
+        vertices_m=x,
+        faces=model.faces,
+        parametric_vertices_m=xp,
+        params=params,
+        sex=sex,
+        template=template,
+        transform=T,
+        residuals=res,
+        parametric_residuals=res_par,
+        region_residuals=region,
+        region_coverage=coverage,
+        inlier_fraction=inliers,
+        registration_fitness=float(fitness),
+        trusted=trusted,
+        message=message,
+        scan=info,
+        candidates=candidates,
+    )
 
 
-def fit_scan_file(path: str | os.PathLike, config: FitConfig | None = None, *, units: str = "m", up: str = "z",
-                  **kwargs) -> FitResult:
+def fit_scan_file(
+    path: str | os.PathLike, config: FitConfig | None = None, *, units: str = "m", up: str = "z", **kwargs
+) -> FitResult:
     """:func:`fit_scan` of a scan file: a PLY/PCD/XYZ cloud, or a PLY/OBJ/STL/OFF mesh whose
     faces are sampled by area every ``config.mesh_spacing_m`` (:func:`sample_mesh_surface`).
     ``units`` (m | mm) and ``up`` (z | y) say how the file is written (:func:`scan_to_base`);
@@ -686,11 +754,20 @@ def fit_scan_file(path: str | os.PathLike, config: FitConfig | None = None, *, u
         if not np.all(np.isfinite(v)):
             raise ValueError(f"{path}: mesh vertices contain NaN or inf")
         if units == "m" and float(np.ptp(v, axis=0).max()) > 5.0:
-            raise ValueError(f"{path}: extent {float(np.ptp(v, axis=0).max()):.1f} m is too large for a body in "
-                             "metres: it looks like millimetres (give --units mm)")
+            raise ValueError(
+                f"{path}: extent {float(np.ptp(v, axis=0).max()):.1f} m is too large for a body in "
+                "metres: it looks like millimetres (give --units mm)"
+            )
         pts = sample_mesh_surface(v, f, config.mesh_spacing_m, config.seed)
-        info = {"kind": "mesh", "vertices": int(len(v)), "faces": int(len(f)), "points": int(len(pts)),
-                "spacing_m": config.mesh_spacing_m, "units": units, "up": up}
+        info = {
+            "kind": "mesh",
+            "vertices": int(len(v)),
+            "faces": int(len(f)),
+            "points": int(len(pts)),
+            "spacing_m": config.mesh_spacing_m,
+            "units": units,
+            "up": up,
+        }
         v = pts
     r = fit_scan(v, config, scan_info=info, **kwargs)  # fit_scan checks the points (check_scan)
     r.transform = r.transform @ S

@@ -16,6 +16,7 @@ out as beyond the model's boundary); they are not anatomy. Lengths in metres, fr
 :func:`to_scan_frame` turns such a mesh into what a scanner exports: millimetres and/or
 Y up (the inverse of ``mannequin fit-scan --units mm --up y``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -24,10 +25,17 @@ from scipy.interpolate import PchipInterpolator
 
 #: (distance along the outward axis [m], loop scale) control points of each part's profile
 PROFILES = {
-    "head": ((0.0, 1.0), (0.04, 1.0), (0.08, 1.3), (0.14, 1.6), (0.20, 1.45), (0.24, 1.0), (0.265, 0.5),
-             (0.275, 0.0)),
-    "lower_body": ((0.0, 1.0), (0.10, 1.02), (0.22, 1.08), (0.35, 0.95), (0.60, 0.65), (0.90, 0.45),
-                   (0.98, 0.3), (1.0, 0.0)),
+    "head": ((0.0, 1.0), (0.04, 1.0), (0.08, 1.3), (0.14, 1.6), (0.20, 1.45), (0.24, 1.0), (0.265, 0.5), (0.275, 0.0)),
+    "lower_body": (
+        (0.0, 1.0),
+        (0.10, 1.02),
+        (0.22, 1.08),
+        (0.35, 0.95),
+        (0.60, 0.65),
+        (0.90, 0.45),
+        (0.98, 0.3),
+        (1.0, 0.0),
+    ),
     "forearm": ((0.0, 1.0), (0.10, 0.92), (0.25, 0.78), (0.40, 0.58), (0.47, 0.5), (0.515, 0.25), (0.525, 0.0)),
 }
 
@@ -108,4 +116,4 @@ def to_scan_frame(vertices, *, units: str = "m", up: str = "z") -> np.ndarray:
     from mannequin.geometry.fit import scan_to_base
 
     T = scan_to_base(units, up)
-    return (np.asarray(vertices, float) @ np.linalg.inv(T[:3, :3]).T)
+    return np.asarray(vertices, float) @ np.linalg.inv(T[:3, :3]).T

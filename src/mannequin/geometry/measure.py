@@ -49,6 +49,7 @@ measurement outside the adult ranges of ``PLAUSIBLE_RANGES`` raises
 :class:`MeasurementError` naming it.  ``measure_all(..., notes=[])`` collects what
 was left out.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -66,8 +67,14 @@ NECK_WIDENING = 1.25
 NECK_TILTS_DEG = (-10.0, 0.0, 10.0, 20.0, 30.0)
 PROFILE_BIN_M = 0.004
 MIN_EXTENT_M, MAX_EXTENT_M = 0.05, 3.0
-MEASUREMENT_NAMES = ("shoulder_width", "shoulder_slope", "shoulder_thickness",
-                     "neck_circumference", "arm_circumference", "chest_circumference")
+MEASUREMENT_NAMES = (
+    "shoulder_width",
+    "shoulder_slope",
+    "shoulder_thickness",
+    "neck_circumference",
+    "arm_circumference",
+    "chest_circumference",
+)
 NECK_SLICE_MIN_RATIO = 0.7
 #: Far outside what adults measure (m; slope rad): a value beyond is a failed measurement,
 #: not a body.  Adult neck girths are ~0.28-0.48 m, upper arms ~0.20-0.45 m, chests
@@ -130,20 +137,25 @@ def validate_body_mesh(mesh_or_path, *, require_manifold: bool = True) -> trimes
     ext = v.max(axis=0) - v.min(axis=0)
     if ext.max() > MAX_EXTENT_M:
         unit = "millimetres" if ext.max() > 100 * MAX_EXTENT_M else "centimetres or another unit"
-        raise ValueError(f"mesh extent {ext.max():.1f} is too large for a body in metres; "
-                         f"it looks like {unit}: scale it to metres")
+        raise ValueError(
+            f"mesh extent {ext.max():.1f} is too large for a body in metres; it looks like {unit}: scale it to metres"
+        )
     if ext.max() < MIN_EXTENT_M:
         raise ValueError(f"mesh extent {ext.max():.4f} m is too small for a body in metres")
     if not (ext[0] < ext[1] and ext[0] < ext[2]):
-        raise ValueError(f"wrong up axis: extents x={ext[0]:.3f}, y={ext[1]:.3f}, z={ext[2]:.3f} m; "
-                         "expected an upright body (z up, x forward: depth x the smallest extent), "
-                         "is the body lying down?")
+        raise ValueError(
+            f"wrong up axis: extents x={ext[0]:.3f}, y={ext[1]:.3f}, z={ext[2]:.3f} m; "
+            "expected an upright body (z up, x forward: depth x the smallest extent), "
+            "is the body lying down?"
+        )
     z = v[:, 2]
     top = v[z > z.max() - 0.1 * ext[2], 1]
     bottom = v[z < z.min() + 0.1 * ext[2], 1]
     if np.ptp(top) > np.ptp(bottom):
-        raise ValueError("wrong up axis: the top of the mesh is wider than its bottom "
-                         "(an upright body has the neck on top); is it upside down?")
+        raise ValueError(
+            "wrong up axis: the top of the mesh is wider than its bottom "
+            "(an upright body has the neck on top); is it upside down?"
+        )
     if require_manifold:
         _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
         if np.any(counts > 2):
@@ -153,6 +165,7 @@ def validate_body_mesh(mesh_or_path, *, require_manifold: bool = True) -> trimes
 
 # --------------------------------------------------------------------------- sections
 Z_UP = np.array([0.0, 0.0, 1.0])
+
 
 @dataclasses.dataclass(frozen=True)
 class Loop:
@@ -192,7 +205,7 @@ def plane_section(vertices: np.ndarray, faces: np.ndarray, origin, normal) -> li
     pts = vertices[a] + t[:, None] * (vertices[b] - vertices[a])
     # adjacency: each node has <= 2 neighbours on a manifold mesh
     m = len(uniq)
-    ends = np.concatenate([inv, inv[:, ::-1]])          # directed (node, neighbour)
+    ends = np.concatenate([inv, inv[:, ::-1]])  # directed (node, neighbour)
     order = np.argsort(ends[:, 0], kind="stable")
     ends = ends[order]
     deg = np.bincount(ends[:, 0], minlength=m)
@@ -268,13 +281,13 @@ class Landmarks:
     """Geometric landmarks of an upright upper body (metres)."""
 
     axilla_z: float
-    neck_centre: np.ndarray       # centroid of the narrowest neck loop
-    neck_loops: list              # (normal, Loop, width) of the closed neck sections
-    acromion: np.ndarray          # (2, 3) left (+y), right (-y)
-    side_neck_point: np.ndarray   # (2, 3)
-    shoulder_slope: np.ndarray    # (2,) rad
-    arm_axis_point: np.ndarray    # (2, 3) axis point at the girth level
-    arm_axis: np.ndarray          # (2, 3) unit, pointing down the arm
+    neck_centre: np.ndarray  # centroid of the narrowest neck loop
+    neck_loops: list  # (normal, Loop, width) of the closed neck sections
+    acromion: np.ndarray  # (2, 3) left (+y), right (-y)
+    side_neck_point: np.ndarray  # (2, 3)
+    shoulder_slope: np.ndarray  # (2,) rad
+    arm_axis_point: np.ndarray  # (2, 3) axis point at the girth level
+    arm_axis: np.ndarray  # (2, 3) unit, pointing down the arm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -285,7 +298,7 @@ class _Plain:
     faces: np.ndarray
 
     @staticmethod
-    def of(mesh) -> "_Plain":
+    def of(mesh) -> _Plain:
         return _Plain(np.array(mesh.vertices, dtype=float), np.array(mesh.faces, dtype=np.int64))
 
 
@@ -328,8 +341,10 @@ def find_axilla_z(mesh: trimesh.Trimesh, step_m: float = 0.01) -> float:
     apart = np.array([_arms_apart(_horizontal(mesh, z)) for z in zs])
     hits = np.flatnonzero(apart)
     if len(hits) == 0:
-        raise ValueError("no armpit found: no horizontal section separates the arms from the torso "
-                         "(arms must be held away from the body, A-pose)")
+        raise ValueError(
+            "no armpit found: no horizontal section separates the arms from the torso "
+            "(arms must be held away from the body, A-pose)"
+        )
     lo, hi = zs[hits[-1]], zs[hits[-1]] + step_m
     for _ in range(7):  # bisection to step/128
         mid = 0.5 * (lo + hi)
@@ -344,8 +359,7 @@ def _piecewise_fit(y: np.ndarray, z: np.ndarray, b1: float, b2: float):
     """SSE and coefficients of the continuous 3-segment line with hinges b1 < b2.
 
     ``z = c + s1 min(y - b1, 0) + s2 (clip(y, b1, b2) - b1) + s3 max(y - b2, 0)``."""
-    A = np.stack([np.ones_like(y), np.minimum(y - b1, 0.0), np.clip(y, b1, b2) - b1,
-                  np.maximum(y - b2, 0.0)], axis=1)
+    A = np.stack([np.ones_like(y), np.minimum(y - b1, 0.0), np.clip(y, b1, b2) - b1, np.maximum(y - b2, 0.0)], axis=1)
     # normal equations (4 x 4): much cheaper than lstsq for the many hinge candidates
     coef = np.linalg.solve(A.T @ A + 1e-12 * np.eye(4), A.T @ z)
     r = A @ coef - z
@@ -391,8 +405,7 @@ def fit_shoulder_profile(y: np.ndarray, z: np.ndarray) -> tuple[float, float, fl
 
     def refine(f, a_, c_):
         # each hinge to 3e-6 of its search interval: ~1e-7 m on a body's profile
-        res = minimize_scalar(f, bounds=(a_, c_), method="bounded",
-                              options={"xatol": 3e-6 * (c_ - a_)})
+        res = minimize_scalar(f, bounds=(a_, c_), method="bounded", options={"xatol": 3e-6 * (c_ - a_)})
         return float(res.x)
 
     for _ in range(2):
@@ -429,8 +442,10 @@ def _neck_loops(mesh, z_ax):
             mine.append((normal, lp, w))
         found += mine
     if not found:
-        raise ValueError("no neck found: need closed sections of the neck on top "
-                         "(is the mesh an upright upper body with its neck on top?)")
+        raise ValueError(
+            "no neck found: need closed sections of the neck on top "
+            "(is the mesh an upright upper body with its neck on top?)"
+        )
     return found
 
 
@@ -446,8 +461,9 @@ def find_landmarks(mesh_or_path) -> Landmarks:
     half_neck = 0.5 * w_n
 
     # coronal section through the neck centre -> upper profile per side -> 3-segment fit
-    pts = np.concatenate([_densify(lp.points, lp.closed) for lp in
-                          plane_section(v, mesh.faces, neck_centre, (1.0, 0.0, 0.0))])
+    pts = np.concatenate(
+        [_densify(lp.points, lp.closed) for lp in plane_section(v, mesh.faces, neck_centre, (1.0, 0.0, 0.0))]
+    )
     acromion, snp, slope = np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2)
     for k, side in enumerate((1.0, -1.0)):
         yy = side * (pts[:, 1] - neck_centre[1])
@@ -493,8 +509,16 @@ def find_landmarks(mesh_or_path) -> Landmarks:
         z_g = z_ax - ARM_GIRTH_BELOW_AXILLA_M
         arm_point[k] = mean + a * (z_g - mean[2]) / a[2]
         arm_axis[k] = a
-    return Landmarks(axilla_z=z_ax, neck_centre=neck_centre, neck_loops=found, acromion=acromion, side_neck_point=snp,
-                     shoulder_slope=slope, arm_axis_point=arm_point, arm_axis=arm_axis)
+    return Landmarks(
+        axilla_z=z_ax,
+        neck_centre=neck_centre,
+        neck_loops=found,
+        acromion=acromion,
+        side_neck_point=snp,
+        shoulder_slope=slope,
+        arm_axis_point=arm_point,
+        arm_axis=arm_axis,
+    )
 
 
 # --------------------------------------------------------------------------- measurements
@@ -519,8 +543,10 @@ def neck_girths(neck_loops: list, notes: list | None = None) -> list[float]:
         ok = g >= NECK_SLICE_MIN_RATIO * np.median(g)
         if notes is not None and not ok.all():
             tilt = np.degrees(np.arctan2(n[0], n[2]))
-            notes.append(f"neck: {int((~ok).sum())} failed section(s) at {tilt:.0f} deg tilt left out (girth "
-                         f"{', '.join(f'{x * 1e3:.0f}' for x in g[~ok])} mm against a median {np.median(g) * 1e3:.0f} mm)")
+            notes.append(
+                f"neck: {int((~ok).sum())} failed section(s) at {tilt:.0f} deg tilt left out (girth "
+                f"{', '.join(f'{x * 1e3:.0f}' for x in g[~ok])} mm against a median {np.median(g) * 1e3:.0f} mm)"
+            )
         out += list(g[ok])
     return out
 
@@ -532,8 +558,10 @@ def check_plausible(measurements: dict) -> list[str]:
         lo, hi = PLAUSIBLE_RANGES.get(k, (-np.inf, np.inf))
         if not lo <= v <= hi:
             unit, s = ("deg", 180.0 / np.pi) if k == "shoulder_slope" else ("mm", 1e3)
-            bad.append(f"{k} {v * s:.0f} {unit} is no adult's (plausible {lo * s:.0f}-{hi * s:.0f} {unit}): "
-                       "a failed section, not a body")
+            bad.append(
+                f"{k} {v * s:.0f} {unit} is no adult's (plausible {lo * s:.0f}-{hi * s:.0f} {unit}): "
+                "a failed section, not a body"
+            )
     return bad
 
 

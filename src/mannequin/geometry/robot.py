@@ -1,4 +1,5 @@
 """Load and validate the robot description ``config/robot.yaml`` (written by ``mannequin design``)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -58,8 +59,8 @@ class JammingBar:
     length_m: float
     width_m: float
     layers: int
-    centre_m: np.ndarray | None = None   # bar centre (the actuator's rod end), metres
-    normal: np.ndarray | None = None     # patch normal: the bar lies in the plane normal to it
+    centre_m: np.ndarray | None = None  # bar centre (the actuator's rod end), metres
+    normal: np.ndarray | None = None  # patch normal: the bar lies in the plane normal to it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,8 +99,9 @@ class RobotDescription:
         """Patch (0..26, -1 gap) of every vertex of a surface near the design skin."""
         from mannequin.geometry.skin import transfer_patches
 
-        return transfer_patches(vertices, faces, self.average_vertices_m, self.design_faces, self.face_patch,
-                                self.gap_width_m)
+        return transfer_patches(
+            vertices, faces, self.average_vertices_m, self.design_faces, self.face_patch, self.gap_width_m
+        )
 
 
 def _err(path, msg):
@@ -117,8 +119,14 @@ def _vec3(path, where, v, unit=False):
 
 def _housing(path, name, a, direction) -> dict:
     """The housing fields of an actuator entry, validated (written by ``mannequin design``)."""
-    for key in ("housing_height_axis", "skin_clearance_m", "housing_clearance_m", "nearest_housing",
-                "buildable", "buildable_reason"):
+    for key in (
+        "housing_height_axis",
+        "skin_clearance_m",
+        "housing_clearance_m",
+        "nearest_housing",
+        "buildable",
+        "buildable_reason",
+    ):
         if key not in a:
             raise _err(path, f"{name}: missing {key!r} (regenerate the description with `mannequin design`)")
     h = _vec3(path, f"{name}.housing_height_axis", a["housing_height_axis"], unit=True)
@@ -140,8 +148,7 @@ def _housing(path, name, a, direction) -> dict:
     reason = a["buildable_reason"]
     if not isinstance(reason, str) or (not a["buildable"] and not reason.strip()):
         raise _err(path, f"{name}: buildable is false, so buildable_reason must say why")
-    return {**out, "nearest_housing": a["nearest_housing"], "buildable": a["buildable"],
-            "buildable_reason": reason}
+    return {**out, "nearest_housing": a["nearest_housing"], "buildable": a["buildable"], "buildable_reason": reason}
 
 
 def _resolve_patch_data(path: pathlib.Path, name: str) -> pathlib.Path:
@@ -162,13 +169,14 @@ def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
     that order), finite mount points, unit directions, limits ``0 <= min <
     max`` (strokes <= 20 mm), rest inside the limits, platform names, the
     housing fields (height axis orthogonal to the direction, finite clearances,
-    ``buildable`` with a reason when false), two bars per patch with positive sizes, the companion patch data (every patch
+    ``buildable`` with a reason when false), two bars per patch with positive sizes, the companion patch data (every
+    patch
     0..26 present on the design skin), and, with ``check_skin``, every vertex
     of the standard skin on a patch or in a gap.
     """
-    import yaml
-
     import os
+
+    import yaml
 
     from mannequin.config import config_dir
 
@@ -208,13 +216,22 @@ def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
         if int(a["patch"]) != i:
             raise _err(path, f"{name}: patch index must be {i}")
         direction = _vec3(path, f"{name}.direction", a["direction"], unit=True)
-        actuators.append(Actuator(
-            name=name, patch=i, platform=a["platform"],
-            mount_point_m=_vec3(path, f"{name}.mount_point_m", a["mount_point_m"]),
-            rod_end_m=_vec3(path, f"{name}.rod_end_m", a["rod_end_m"]),
-            direction=direction,
-            stroke_min_m=lo, stroke_max_m=hi, rest_stroke_m=rest, max_thrust_n=float(a["max_thrust_n"]),
-            region=str(a.get("region", "")), **_housing(path, name, a, direction)))
+        actuators.append(
+            Actuator(
+                name=name,
+                patch=i,
+                platform=a["platform"],
+                mount_point_m=_vec3(path, f"{name}.mount_point_m", a["mount_point_m"]),
+                rod_end_m=_vec3(path, f"{name}.rod_end_m", a["rod_end_m"]),
+                direction=direction,
+                stroke_min_m=lo,
+                stroke_max_m=hi,
+                rest_stroke_m=rest,
+                max_thrust_n=float(a["max_thrust_n"]),
+                region=str(a.get("region", "")),
+                **_housing(path, name, a, direction),
+            )
+        )
     counts = {p: sum(a.platform == p for a in actuators) for p in PLATFORMS}
     if counts != {"platform_left": 12, "platform_right": 12, "neck": 3}:
         raise _err(path, f"expected 12 + 12 actuators on the platforms and 3 on the neck, got {counts}")
@@ -229,22 +246,34 @@ def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
             raise _err(path, f"{name}: travel limits must satisfy 0 <= min < max <= 0.2 m, got {lo}, {hi}")
         if not (lo <= rest <= hi):
             raise _err(path, f"{name}: rest {rest} outside the travel")
-        steppers.append(Stepper(name=name, axis=_vec3(path, f"{name}.axis", s["axis"], unit=True),
-                                travel_min_m=lo, travel_max_m=hi, rest_m=rest,
-                                actuators=tuple(s.get("actuators", ()))))
+        steppers.append(
+            Stepper(
+                name=name,
+                axis=_vec3(path, f"{name}.axis", s["axis"], unit=True),
+                travel_min_m=lo,
+                travel_max_m=hi,
+                rest_m=rest,
+                actuators=tuple(s.get("actuators", ())),
+            )
+        )
     bars = []
     for b in raw["jamming_bars"]:
         if b.get("patch") not in PATCH_NAMES:
             raise _err(path, f"bar {b.get('name')!r}: unknown patch {b.get('patch')!r}")
         if float(b["length_m"]) <= 0 or float(b["width_m"]) <= 0 or int(b["layers"]) < 1:
             raise _err(path, f"bar {b.get('name')!r}: length, width and layers must be positive")
-        bars.append(JammingBar(name=b["name"], patch=b["patch"],
-                               direction=_vec3(path, f"bar {b['name']}.direction", b["direction"], unit=True),
-                               length_m=float(b["length_m"]), width_m=float(b["width_m"]), layers=int(b["layers"]),
-                               centre_m=_vec3(path, f"bar {b['name']}.centre_m", b["centre_m"])
-                               if "centre_m" in b else None,
-                               normal=_vec3(path, f"bar {b['name']}.normal", b["normal"], unit=True)
-                               if "normal" in b else None))
+        bars.append(
+            JammingBar(
+                name=b["name"],
+                patch=b["patch"],
+                direction=_vec3(path, f"bar {b['name']}.direction", b["direction"], unit=True),
+                length_m=float(b["length_m"]),
+                width_m=float(b["width_m"]),
+                layers=int(b["layers"]),
+                centre_m=_vec3(path, f"bar {b['name']}.centre_m", b["centre_m"]) if "centre_m" in b else None,
+                normal=_vec3(path, f"bar {b['name']}.normal", b["normal"], unit=True) if "normal" in b else None,
+            )
+        )
     per_patch = {p: sum(b.patch == p for b in bars) for p in PATCH_NAMES}
     if any(v != 2 for v in per_patch.values()):
         raise _err(path, "every patch needs exactly two jamming bars")
@@ -257,11 +286,21 @@ def load_robot(path=None, check_skin: bool = True) -> RobotDescription:
     missing = sorted(set(range(N_PATCHES)) - set(np.unique(fpatch).tolist()))
     if missing:
         raise _err(path, f"{npz}: patches {missing} have no faces")
-    desc = RobotDescription(path=path, frame=raw["frame"], joint_names=joints, actuators=tuple(actuators),
-                            steppers=tuple(steppers), bars=tuple(bars),
-                            skin_thickness_m=float(skin["thickness_m"]), gap_width_m=float(skin["gap_width_m"]),
-                            patch_data_path=npz, average_vertices_m=avg, design_faces=faces, face_patch=fpatch,
-                            raw=raw)
+    desc = RobotDescription(
+        path=path,
+        frame=raw["frame"],
+        joint_names=joints,
+        actuators=tuple(actuators),
+        steppers=tuple(steppers),
+        bars=tuple(bars),
+        skin_thickness_m=float(skin["thickness_m"]),
+        gap_width_m=float(skin["gap_width_m"]),
+        patch_data_path=npz,
+        average_vertices_m=avg,
+        design_faces=faces,
+        face_patch=fpatch,
+        raw=raw,
+    )
     if check_skin:
         from mannequin.geometry.skin import surface_at
 

@@ -27,6 +27,7 @@ Labels: ``face_patch`` (0..26, -1 for gap faces); a vertex's ``patch`` is the
 patch among its faces (border vertices lie on their patch's edge), -1 only
 for vertices inside a strip (the midpoints of a subdivided strip).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -36,8 +37,8 @@ import warnings
 from typing import ClassVar
 
 import numpy as np
-import trimesh
 import scipy.sparse as sp
+import trimesh
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -58,15 +59,15 @@ class Skin:
     """Skin surface, labels and tetrahedral layer (metres, frame mannequin_base)."""
 
     REGION_NAMES: ClassVar[tuple] = REGION_NAMES
-    vertices: np.ndarray      # (n, 3) outer surface
-    faces: np.ndarray         # (m, 3), outward normals
-    region: np.ndarray        # (n,) index into REGION_NAMES
-    patch: np.ndarray         # (n,) patch 0..26 (border vertices: their own patch), -1 inside a gap
-    face_patch: np.ndarray    # (m,) patch 0..26 of every face, -1 for gap faces
+    vertices: np.ndarray  # (n, 3) outer surface
+    faces: np.ndarray  # (m, 3), outward normals
+    region: np.ndarray  # (n,) index into REGION_NAMES
+    patch: np.ndarray  # (n,) patch 0..26 (border vertices: their own patch), -1 inside a gap
+    face_patch: np.ndarray  # (m,) patch 0..26 of every face, -1 for gap faces
     tet_vertices: np.ndarray  # (2n, 3): outer vertices then inner vertices
-    tets: np.ndarray          # (3m, 4), positive volume
-    outer_index: np.ndarray   # (n,) rows of tet_vertices on the outer surface
-    inner_index: np.ndarray   # (n,) rows of tet_vertices on the inner surface
+    tets: np.ndarray  # (3m, 4), positive volume
+    outer_index: np.ndarray  # (n,) rows of tet_vertices on the outer surface
+    inner_index: np.ndarray  # (n,) rows of tet_vertices on the inner surface
     resolution: str = "standard"
     quality: dict = dataclasses.field(default_factory=dict)
 
@@ -162,8 +163,9 @@ def labelled_surface(resolution: str):
     d = _design_data()
     if d is None:
         return v, f, -np.ones(len(f), np.int64)
-    fp = faces_on_patches(v, f, d["average_vertices_m"], d["design_faces"].astype(np.int64),
-                          d["face_patch"].astype(np.int64))
+    fp = faces_on_patches(
+        v, f, d["average_vertices_m"], d["design_faces"].astype(np.int64), d["face_patch"].astype(np.int64)
+    )
     v, f, fp = open_gaps(v, f, smooth_labels(f, fp))
     # faces next to a moved copy can get short edges: relax the patch interiors around
     # the (fixed) gap strips
@@ -207,8 +209,13 @@ def boundary_vertices(faces: np.ndarray) -> np.ndarray:
     return np.unique(boundary_edges(faces))
 
 
-def relax_tangential(vertices: np.ndarray, faces: np.ndarray, iterations: int = RELAX_ITERATIONS,
-                     step: float = 0.5, fixed: np.ndarray | None = None) -> np.ndarray:
+def relax_tangential(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    iterations: int = RELAX_ITERATIONS,
+    step: float = 0.5,
+    fixed: np.ndarray | None = None,
+) -> np.ndarray:
     """Improve triangle shapes: move interior vertices toward their neighbours' mean within
     the tangent plane (umbrella operator minus its normal part), boundary fixed, then
     project back onto the original surface.  MakeHuman's nipple fans and the midpoint
@@ -266,8 +273,7 @@ def region_labels(mesh: trimesh.Trimesh, landmarks=None) -> np.ndarray:
 def face_incidence(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
     """(n, m) sparse 0/1 matrix: vertex i is a corner of face j (for repeated normal sums)."""
     f = np.asarray(faces)
-    return sp.csr_matrix((np.ones(f.size), (f.ravel(), np.repeat(np.arange(len(f)), 3))),
-                         shape=(n_vertices, len(f)))
+    return sp.csr_matrix((np.ones(f.size), (f.ravel(), np.repeat(np.arange(len(f)), 3))), shape=(n_vertices, len(f)))
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix | None = None) -> np.ndarray:
@@ -291,8 +297,7 @@ def prism_tets(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     s = np.sort(faces, axis=1)
     i, j, k = s.T
     ip, jp, kp = i + n_vertices, j + n_vertices, k + n_vertices
-    return np.concatenate([np.stack([i, j, k, kp], 1), np.stack([i, j, jp, kp], 1),
-                           np.stack([i, ip, jp, kp], 1)])
+    return np.concatenate([np.stack([i, j, k, kp], 1), np.stack([i, j, jp, kp], 1), np.stack([i, ip, jp, kp], 1)])
 
 
 def tet_volumes(x: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -331,9 +336,14 @@ def mesh_quality(x: np.ndarray, tets: np.ndarray) -> dict:
     """Min/max volume (m^3) and worst (smallest / largest) dihedral angles (deg) of a tet mesh."""
     vol = tet_volumes(x, tets)
     dih = np.degrees(dihedral_angles(x, tets))
-    return {"n_tets": int(len(tets)), "min_volume_m3": float(vol.min()), "max_volume_m3": float(vol.max()),
-            "min_dihedral_deg": float(dih.min()), "max_dihedral_deg": float(dih.max()),
-            "inverted": int((vol <= 0).sum())}
+    return {
+        "n_tets": int(len(tets)),
+        "min_volume_m3": float(vol.min()),
+        "max_volume_m3": float(vol.max()),
+        "min_dihedral_deg": float(dih.min()),
+        "max_dihedral_deg": float(dih.max()),
+        "inverted": int((vol <= 0).sum()),
+    }
 
 
 def tet_layer(vertices: np.ndarray, faces: np.ndarray, thickness_m: float = SKIN_THICKNESS_M):
@@ -374,17 +384,27 @@ def _border_points(vertices, faces, face_patch, step_m=5e-4):
     return np.repeat(a, k + 1, axis=0) + np.repeat(b - a, k + 1, axis=0) * t[:, None]
 
 
-def faces_on_patches(vertices: np.ndarray, faces: np.ndarray, design_vertices: np.ndarray,
-                     design_faces: np.ndarray, design_face_patch: np.ndarray) -> np.ndarray:
+def faces_on_patches(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    design_vertices: np.ndarray,
+    design_faces: np.ndarray,
+    design_face_patch: np.ndarray,
+) -> np.ndarray:
     """(m,) patch of every face of a surface near the design surface: the design face
     nearest to the face's centroid."""
     _, _, fid = closest_on_surface(design_vertices, design_faces, np.asarray(vertices)[faces].mean(axis=1))
     return np.asarray(design_face_patch, np.int64)[fid]
 
 
-def transfer_patches(vertices: np.ndarray, faces: np.ndarray, design_vertices: np.ndarray,
-                     design_faces: np.ndarray, design_face_patch: np.ndarray,
-                     gap_width_m: float = GAP_WIDTH_M) -> np.ndarray:
+def transfer_patches(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    design_vertices: np.ndarray,
+    design_faces: np.ndarray,
+    design_face_patch: np.ndarray,
+    gap_width_m: float = GAP_WIDTH_M,
+) -> np.ndarray:
     """(n,) patch per vertex of any surface near the design surface (a scan, another mesh),
     -1 in gaps: within half the gap width of a design border, or between faces of
     different patches.  The skin itself has explicit gap strips (``open_gaps``)."""
@@ -424,7 +444,7 @@ def _fill_junctions(faces: np.ndarray, original: np.ndarray) -> np.ndarray:
         nxt = dict(zip(chain[:, 0].tolist(), chain[:, 1].tolist()))
         if len(nxt) != len(chain):
             raise ValueError(f"patch junction at vertex {o} is not a simple fan")
-        starts = set(nxt) - set(nxt.values())       # a path (mesh border) or a cycle
+        starts = set(nxt) - set(nxt.values())  # a path (mesh border) or a cycle
         u = [starts.pop() if starts else chain[0, 0]]
         while u[-1] in nxt and len(u) <= len(chain):
             u.append(nxt[u[-1]])
@@ -447,7 +467,7 @@ def smooth_labels(faces: np.ndarray, face_patch: np.ndarray, max_rounds: int = 1
     src, dst = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
     order = np.argsort(src, kind="stable")
     src, dst = src[order], dst[order]
-    slot = np.arange(len(src)) - np.searchsorted(src, src)     # 0, 1, 2 within each face
+    slot = np.arange(len(src)) - np.searchsorted(src, src)  # 0, 1, 2 within each face
     nb = np.full((m, 3), -1)
     nb[src, slot] = dst
     for _ in range(max_rounds):
@@ -465,8 +485,13 @@ def smooth_labels(faces: np.ndarray, face_patch: np.ndarray, max_rounds: int = 1
     return fp
 
 
-def open_gaps(vertices: np.ndarray, faces: np.ndarray, face_patch: np.ndarray,
-              gap_width_m: float = GAP_WIDTH_M, max_halvings: int = 6):
+def open_gaps(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_patch: np.ndarray,
+    gap_width_m: float = GAP_WIDTH_M,
+    max_halvings: int = 6,
+):
     """Cut a labelled surface along its patch borders and insert explicit gap strips.
 
     Every vertex on a border is split into one copy per fan sector of equally labelled
@@ -498,7 +523,7 @@ def open_gaps(vertices: np.ndarray, faces: np.ndarray, face_patch: np.ndarray,
     links = [(_corner(f0, pairs[same, 0], u), _corner(f0, pairs[same, 1], u)) for u in edges[same].T]
     a, b = np.concatenate([l[0] for l in links]), np.concatenate([l[1] for l in links])
     graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(3 * m, 3 * m))
-    _, comp = connected_components(graph, directed=False)     # one new vertex per corner sector
+    _, comp = connected_components(graph, directed=False)  # one new vertex per corner sector
     _, first, copy_of_corner = np.unique(comp, return_index=True, return_inverse=True)
     original = f0.ravel()[first]
     f1 = copy_of_corner.reshape(m, 3)
@@ -519,7 +544,7 @@ def open_gaps(vertices: np.ndarray, faces: np.ndarray, face_patch: np.ndarray,
     x = v0[original]
     s = np.zeros_like(x)
     cnt = np.zeros(len(x))  # border edges per copy
-    for tail, head in ((a1, b1), (b2, a2)):                  # border edges as their patch face has them
+    for tail, head in ((a1, b1), (b2, a2)):  # border edges as their patch face has them
         for c in (tail, head):
             d = np.cross(nrm[original[c]], x[head] - x[tail])
             d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
@@ -543,8 +568,12 @@ def open_gaps(vertices: np.ndarray, faces: np.ndarray, face_patch: np.ndarray,
         raise ValueError(f"opening {gap_width_m * 1e3:.1f} mm gaps flips {int(flipped.sum())} faces")
     # quad b1 -> a1 -> a2 -> b2: split along its shorter diagonal
     short = (np.linalg.norm(moved[b1] - moved[a2], axis=1) <= np.linalg.norm(moved[a1] - moved[b2], axis=1))[:, None]
-    strips = np.concatenate([np.where(short, np.stack([b1, a1, a2], 1), np.stack([b1, a1, b2], 1)),
-                             np.where(short, np.stack([b1, a2, b2], 1), np.stack([a1, a2, b2], 1))])
+    strips = np.concatenate(
+        [
+            np.where(short, np.stack([b1, a1, a2], 1), np.stack([b1, a1, b2], 1)),
+            np.where(short, np.stack([b1, a2, b2], 1), np.stack([a1, a2, b2], 1)),
+        ]
+    )
     faces_out = np.concatenate([f1, strips])
     faces_out = np.concatenate([faces_out, _fill_junctions(faces_out, original)])
     face_patch_out = np.concatenate([fp, np.full(len(faces_out) - m, -1, np.int64)])
@@ -567,8 +596,8 @@ def vertex_patch_of_faces(faces: np.ndarray, face_patch: np.ndarray, n_vertices:
 
 def subdivide_labelled(vertices: np.ndarray, faces: np.ndarray, face_patch: np.ndarray, times: int):
     """Midpoint subdivision keeping face labels (each child has its parent's patch)."""
-    v, f = subdivide_midpoint(vertices, faces, times)   # children of face i: rows 4^t i .. 4^t (i + 1) - 1
-    return v, f, np.repeat(np.asarray(face_patch), 4 ** times)
+    v, f = subdivide_midpoint(vertices, faces, times)  # children of face i: rows 4^t i .. 4^t (i + 1) - 1
+    return v, f, np.repeat(np.asarray(face_patch), 4**times)
 
 
 def gap_widths(vertices: np.ndarray, faces: np.ndarray, face_patch: np.ndarray) -> np.ndarray:
@@ -601,11 +630,27 @@ def build_skin(resolution: str = "standard") -> Skin:
     if (fp >= 0).any():
         w = gap_widths(v, f, fp)
         area = trimesh.triangles.area(v[f])
-        q.update({"gap_width_median_m": float(np.median(w)), "gap_width_min_m": float(w.min()),
-                  "gap_width_p95_m": float(np.percentile(w, 95)),
-                  "gap_area_fraction": float(area[fp < 0].sum() / area.sum()),
-                  "gap_vertex_fraction": float(np.mean(patch < 0))})
+        q.update(
+            {
+                "gap_width_median_m": float(np.median(w)),
+                "gap_width_min_m": float(w.min()),
+                "gap_width_p95_m": float(np.percentile(w, 95)),
+                "gap_area_fraction": float(area[fp < 0].sum() / area.sum()),
+                "gap_vertex_fraction": float(np.mean(patch < 0)),
+            }
+        )
     for arr in (v, f, fp, region, patch, x, tets, outer, inner):
         arr.setflags(write=False)
-    return Skin(vertices=v, faces=f, region=region, patch=patch, face_patch=fp, tet_vertices=x, tets=tets,
-                outer_index=outer, inner_index=inner, resolution=resolution, quality=q)
+    return Skin(
+        vertices=v,
+        faces=f,
+        region=region,
+        patch=patch,
+        face_patch=fp,
+        tet_vertices=x,
+        tets=tets,
+        outer_index=outer,
+        inner_index=inner,
+        resolution=resolution,
+        quality=q,
+    )

@@ -124,8 +124,9 @@ def validate(cfg: dict) -> dict:
     return cfg
 
 
-def load_config(path: str | os.PathLike | None = None, robot_yaml: str | os.PathLike | None = None,
-                overrides: dict | None = None) -> dict:
+def load_config(
+    path: str | os.PathLike | None = None, robot_yaml: str | os.PathLike | None = None, overrides: dict | None = None
+) -> dict:
     """Read hardware.yaml, expand device paths, fill pneumatic bar names, validate.
 
     The platform limits are robot.yaml's stepper travel when that file lists steppers
@@ -174,8 +175,9 @@ def scanner_frame(cfg: dict) -> tuple[str, list[float], list[float]]:
     xyz = [float(x) for x in sc.get("pose_xyz_m", (0.0, 0.0, 0.0))]
     rpy = [float(x) for x in sc.get("pose_rpy_rad", (0.0, 0.0, 0.0))]
     if not frame or len(xyz) != 3 or len(rpy) != 3:
-        raise ValueError(f"hardware config: scanner needs a frame_id and 3 numbers in pose_xyz_m and pose_rpy_rad, "
-                         f"got {sc!r}")
+        raise ValueError(
+            f"hardware config: scanner needs a frame_id and 3 numbers in pose_xyz_m and pose_rpy_rad, got {sc!r}"
+        )
     return frame, xyz, rpy
 
 

@@ -101,10 +101,19 @@ class SerialLink:
     Thread-safe: one request at a time (a lock). ``clock`` is injectable for tests.
     """
 
-    def __init__(self, device: str, baud: int = 115200, timeout_s: float = 0.05, retries: int = 2,
-                 backoff_initial_s: float = 0.1, backoff_max_s: float = 2.0,
-                 slow_reply_warn_s: float = 0.02, health_window_s: float = 2.0, fault_after_misses: int = 1,
-                 clock=time.monotonic):
+    def __init__(
+        self,
+        device: str,
+        baud: int = 115200,
+        timeout_s: float = 0.05,
+        retries: int = 2,
+        backoff_initial_s: float = 0.1,
+        backoff_max_s: float = 2.0,
+        slow_reply_warn_s: float = 0.02,
+        health_window_s: float = 2.0,
+        fault_after_misses: int = 1,
+        clock=time.monotonic,
+    ):
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         if retries < 0:
@@ -114,7 +123,7 @@ class SerialLink:
         if int(fault_after_misses) < 1:
             raise ValueError(f"fault_after_misses must be >= 1, got {fault_after_misses}")
         self.fault_after_misses = int(fault_after_misses)
-        self.misses_in_row = 0   # consecutive requests without a valid reply (after their retries)
+        self.misses_in_row = 0  # consecutive requests without a valid reply (after their retries)
         self.device, self.baud = device, int(baud)
         self.timeout_s, self.retries = float(timeout_s), int(retries)
         self.backoff_initial_s, self.backoff_max_s = float(backoff_initial_s), float(backoff_max_s)
@@ -137,7 +146,7 @@ class SerialLink:
         self.events: deque = deque(maxlen=512)
         self.latency = deque(maxlen=256)
         self.requests = 0
-        self.last_failed = False   # the latest request got no valid reply
+        self.last_failed = False  # the latest request got no valid reply
         self.on_connect = None  # callable(link) run after every (re)open; may raise DeviceError
 
     # ------------------------------------------------------------ connection
@@ -152,8 +161,13 @@ class SerialLink:
             try:
                 # generous write timeout: pyserial raises it after a completed write when the
                 # thread was merely descheduled; a vanished device fails the write at once anyway
-                self.port = serial.Serial(self.device, self.baud, timeout=self.timeout_s,
-                                          write_timeout=max(1.0, 10 * self.timeout_s), exclusive=True)
+                self.port = serial.Serial(
+                    self.device,
+                    self.baud,
+                    timeout=self.timeout_s,
+                    write_timeout=max(1.0, 10 * self.timeout_s),
+                    exclusive=True,
+                )
                 self.port.reset_input_buffer()
             except (serial.SerialException, OSError, ValueError) as exc:
                 self._disconnected(f"cannot open {self.device}: {exc}")
@@ -223,7 +237,7 @@ class SerialLink:
                     self.port.write(wire)
                     reply = self._await(self.seq)
                 except serial.SerialTimeoutException:
-                    reply = None   # the same seq is retried; the firmware de-duplicates
+                    reply = None  # the same seq is retried; the firmware de-duplicates
                 except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                     # TypeError/AttributeError: pyserial internals after the fd vanished
                     self._disconnected(f"lost {self.device}: {exc}")
@@ -304,10 +318,16 @@ class SerialLink:
         # called several times per control tick (poll, diagnostics), so kept to plain Python
         # over the small logs: numpy's percentile cost ~0.2 ms a call
         counts = self._recent_counts()
-        values = {"device": self.device, "requests": self.requests, "reconnects": self.reconnects,
-                  "misses_in_row": self.misses_in_row,
-                  "retries_recent": counts.get("retry", 0), "crc_errors_recent": counts.get("crc", 0),
-                  "slow_recent": counts.get("slow", 0), "timeouts_recent": counts.get("timeout", 0)}
+        values = {
+            "device": self.device,
+            "requests": self.requests,
+            "reconnects": self.reconnects,
+            "misses_in_row": self.misses_in_row,
+            "retries_recent": counts.get("retry", 0),
+            "crc_errors_recent": counts.get("crc", 0),
+            "slow_recent": counts.get("slow", 0),
+            "timeouts_recent": counts.get("timeout", 0),
+        }
         with self._stats_lock:
             lat = sorted(self.latency)
         if lat:
@@ -318,8 +338,11 @@ class SerialLink:
             return Health(ERROR, f"disconnected ({self.last_error or 'not opened'}); retry in {wait:.2f} s", values)
         if self.last_failed:
             return Health(ERROR, self.last_error, values)
-        problems = [f"{values[k]} {k.replace('_recent', '').replace('_', ' ')}"
-                    for k in ("retries_recent", "crc_errors_recent", "slow_recent", "timeouts_recent") if values[k]]
+        problems = [
+            f"{values[k]} {k.replace('_recent', '').replace('_', ' ')}"
+            for k in ("retries_recent", "crc_errors_recent", "slow_recent", "timeouts_recent")
+            if values[k]
+        ]
         if problems:
             return Health(WARN, f"degraded link: {', '.join(problems)} in the last {self.health_window_s:g} s", values)
         return Health(OK, "ok", values)
@@ -327,10 +350,21 @@ class SerialLink:
 
 def link_from_config(board_cfg: dict, serial_cfg: dict, clock=time.monotonic) -> SerialLink:
     """SerialLink from a ``boards.<name>`` entry and the ``serial`` section of hardware.yaml."""
-    keys = ("timeout_s", "retries", "backoff_initial_s", "backoff_max_s", "slow_reply_warn_s", "health_window_s",
-            "fault_after_misses")
-    return SerialLink(board_cfg["device"], board_cfg.get("baud", 115200),
-                      **{k: serial_cfg[k] for k in keys if k in serial_cfg}, clock=clock)
+    keys = (
+        "timeout_s",
+        "retries",
+        "backoff_initial_s",
+        "backoff_max_s",
+        "slow_reply_warn_s",
+        "health_window_s",
+        "fault_after_misses",
+    )
+    return SerialLink(
+        board_cfg["device"],
+        board_cfg.get("baud", 115200),
+        **{k: serial_cfg[k] for k in keys if k in serial_cfg},
+        clock=clock,
+    )
 
 
 class BoardClient:
@@ -345,8 +379,8 @@ class BoardClient:
         self.n = len(self.channel_names)
         self.watchdog_s = float(watchdog_s)
         self.version: P.Version | None = None
-        self.rejected = ""       # last rejected request; cleared by the next accepted command
-        self.motion_fault = ""   # stall / stuck, from the latest state reading
+        self.rejected = ""  # last rejected request; cleared by the next accepted command
+        self.motion_fault = ""  # stall / stuck, from the latest state reading
         link.on_connect = self._handshake
 
     @property
@@ -427,9 +461,20 @@ class MotionReading:
 class MotionBoard(BoardClient):
     """Actuator or stepper board client: validated targets, state, stall/stuck detection."""
 
-    def __init__(self, name: str, link: SerialLink, channel_names, *, min_m: float, max_m: float,
-                 force_max_n: float, watchdog_s: float = 1.0, stuck_timeout_s: float = 0.5,
-                 stuck_min_speed_m_s: float = 0.0005, tolerance_m: float = 0.0003):
+    def __init__(
+        self,
+        name: str,
+        link: SerialLink,
+        channel_names,
+        *,
+        min_m: float,
+        max_m: float,
+        force_max_n: float,
+        watchdog_s: float = 1.0,
+        stuck_timeout_s: float = 0.5,
+        stuck_min_speed_m_s: float = 0.0005,
+        tolerance_m: float = 0.0003,
+    ):
         super().__init__(name, link, channel_names, watchdog_s)
         if not min_m < max_m:
             raise ValueError(f"{name}: need min_m < max_m, got {min_m}, {max_m}")
@@ -440,12 +485,12 @@ class MotionBoard(BoardClient):
         self.stuck_min_speed = float(stuck_min_speed_m_s)
         self.tolerance_m = float(tolerance_m)
         self.last: MotionReading | None = None
-        self.commanded = np.full(self.n, np.nan)   # last target we sent [m]
-        self._progress_ref: np.ndarray | None = None   # position where progress was last seen [m]
+        self.commanded = np.full(self.n, np.nan)  # last target we sent [m]
+        self._progress_ref: np.ndarray | None = None  # position where progress was last seen [m]
         self._progress_t = np.zeros(self.n)
         self.stuck = np.zeros(self.n, bool)
         self._sync_commanded = False
-        self.fault_hold_s = float(link.health_window_s)   # keep a cleared fault visible this long
+        self.fault_hold_s = float(link.health_window_s)  # keep a cleared fault visible this long
         self._fault_seen = -np.inf
 
     def check_targets(self, positions_m, force_limit_n=None, names=None):
@@ -459,10 +504,14 @@ class MotionBoard(BoardClient):
         bad = (pos < self.min_m - 1e-12) | (pos > self.max_m + 1e-12)
         if bad.any():
             which = [self.channel_names[i] for i in idx[bad]]
-            raise LimitError(f"{self.name}: target(s) outside [{self.min_m}, {self.max_m}] m for {which}: "
-                             f"{pos[bad].tolist()}")
-        fl = np.full(idx.size, self.force_max_n) if force_limit_n is None else \
-            np.broadcast_to(np.asarray(force_limit_n, dtype=float), idx.shape).copy()
+            raise LimitError(
+                f"{self.name}: target(s) outside [{self.min_m}, {self.max_m}] m for {which}: {pos[bad].tolist()}"
+            )
+        fl = (
+            np.full(idx.size, self.force_max_n)
+            if force_limit_n is None
+            else np.broadcast_to(np.asarray(force_limit_n, dtype=float), idx.shape).copy()
+        )
         if not np.all(np.isfinite(fl)) or fl.min() < 0 or fl.max() > self.force_max_n:
             raise LimitError(f"{self.name}: force limit must be in [0, {self.force_max_n}] N")
         return idx, pos, fl
@@ -479,7 +528,7 @@ class MotionBoard(BoardClient):
             self.rejected = f"{self.name}: {exc}"
             raise
         self.rejected = ""
-        self.motion_fault, self._fault_seen = "", -np.inf   # a new accepted command acknowledges
+        self.motion_fault, self._fault_seen = "", -np.inf  # a new accepted command acknowledges
         self.commanded[idx] = um * 1e-6
         self.stuck[idx] = False
         self._progress_t[idx] = self.link.clock()
@@ -494,7 +543,7 @@ class MotionBoard(BoardClient):
 
     def stop(self, wait: bool = True) -> bool:
         ok = super().stop(wait)
-        self._sync_commanded = True   # the board now holds where it stopped: adopt its targets
+        self._sync_commanded = True  # the board now holds where it stopped: adopt its targets
         return ok
 
     def read_state(self) -> MotionReading:
@@ -503,8 +552,9 @@ class MotionBoard(BoardClient):
         if st.position_um.size != self.n:
             raise DeviceError(f"{self.name}: state has {st.position_um.size} channels, expected {self.n}")
         now = self.link.clock()
-        r = MotionReading(now, st.uptime_ms / 1000.0, st.position_um * 1e-6, st.target_um * 1e-6,
-                          st.load_mn * 1e-3, st.flags)
+        r = MotionReading(
+            now, st.uptime_ms / 1000.0, st.position_um * 1e-6, st.target_um * 1e-6, st.load_mn * 1e-3, st.flags
+        )
         if self._sync_commanded:
             self.commanded = r.target_m.copy()
             self._sync_commanded = False
@@ -518,7 +568,7 @@ class MotionBoard(BoardClient):
             names = [self.channel_names[i] for i in np.flatnonzero(self.stuck)]
             self.motion_fault = f"{self.name}: stuck channel(s) {names}: no motion toward target"
         elif self.motion_fault and now - self._fault_seen > self.fault_hold_s:
-            self.motion_fault = ""   # condition gone for fault_hold_s: recovered
+            self.motion_fault = ""  # condition gone for fault_hold_s: recovered
         if stalled.any() or self.stuck.any():
             self._fault_seen = now
         return r
@@ -576,8 +626,17 @@ class PneumaticBoard(BoardClient):
 
     board_type = P.BoardType.PNEUMATIC
 
-    def __init__(self, name: str, link: SerialLink, bar_names, *, p_min_pa: float = -80000.0,
-                 p_max_pa: float = 0.0, pump_max_pa: float = 800000.0, watchdog_s: float = 1.0):
+    def __init__(
+        self,
+        name: str,
+        link: SerialLink,
+        bar_names,
+        *,
+        p_min_pa: float = -80000.0,
+        p_max_pa: float = 0.0,
+        pump_max_pa: float = 800000.0,
+        watchdog_s: float = 1.0,
+    ):
         super().__init__(name, link, bar_names, watchdog_s)
         if not p_min_pa < p_max_pa:
             raise ValueError("need p_min_pa < p_max_pa")
@@ -595,8 +654,10 @@ class PneumaticBoard(BoardClient):
             raise LimitError(f"{self.name}: non-finite pressure setpoint(s)")
         bad = (p < self.p_min) | (p > self.p_max)
         if bad.any():
-            raise LimitError(f"{self.name}: setpoint(s) outside [{self.p_min}, {self.p_max}] Pa for "
-                             f"{[self.channel_names[i] for i in idx[bad]]}: {p[bad].tolist()}")
+            raise LimitError(
+                f"{self.name}: setpoint(s) outside [{self.p_min}, {self.p_max}] Pa for "
+                f"{[self.channel_names[i] for i in idx[bad]]}: {p[bad].tolist()}"
+            )
         return idx, p
 
     def set_pressures(self, pressure_pa, names=None) -> np.ndarray:
@@ -626,14 +687,23 @@ class PneumaticBoard(BoardClient):
         st = P.decode_pressures(self.link.request(P.Cmd.READ_PRESSURES).payload)
         if st.pressure_pa.size != self.n:
             raise DeviceError(f"{self.name}: {st.pressure_pa.size} bars reported, expected {self.n}")
-        r = PressureReading(self.link.clock(), st.uptime_ms / 1000.0, float(st.supply_pa), float(st.vacuum_line_pa),
-                            st.pressure_pa.astype(float), st.setpoint_pa.astype(float), st.valve, st.flags)
+        r = PressureReading(
+            self.link.clock(),
+            st.uptime_ms / 1000.0,
+            float(st.supply_pa),
+            float(st.vacuum_line_pa),
+            st.pressure_pa.astype(float),
+            st.setpoint_pa.astype(float),
+            st.valve,
+            st.flags,
+        )
         self.last = r
         return r
 
 
-def boards_from_config(cfg: dict, board_type: str, driver_section: dict | None = None,
-                       clock=time.monotonic) -> list[BoardClient]:
+def boards_from_config(
+    cfg: dict, board_type: str, driver_section: dict | None = None, clock=time.monotonic
+) -> list[BoardClient]:
     """Board clients for every board of ``board_type`` in a loaded hardware config."""
     from .config import boards_of_type
 
@@ -643,17 +713,46 @@ def boards_from_config(cfg: dict, board_type: str, driver_section: dict | None =
     out: list[BoardClient] = []
     for name, b in boards_of_type(cfg, board_type).items():
         link = link_from_config(b, ser, clock)
-        common = dict(watchdog_s=wd, stuck_timeout_s=float(drv.get("stuck_timeout_s", 0.5)),
-                      stuck_min_speed_m_s=float(drv.get("stuck_min_speed_m_s", 0.0005)),
-                      tolerance_m=float(drv.get("default_tolerance_m", 0.0003)))
+        common = dict(
+            watchdog_s=wd,
+            stuck_timeout_s=float(drv.get("stuck_timeout_s", 0.5)),
+            stuck_min_speed_m_s=float(drv.get("stuck_min_speed_m_s", 0.0005)),
+            tolerance_m=float(drv.get("default_tolerance_m", 0.0003)),
+        )
         if board_type == "actuator":
-            out.append(ActuatorBoard(name, link, b["joints"], min_m=lim["stroke_min_m"], max_m=lim["stroke_max_m"],
-                                     force_max_n=lim["thrust_max_n"], **common))
+            out.append(
+                ActuatorBoard(
+                    name,
+                    link,
+                    b["joints"],
+                    min_m=lim["stroke_min_m"],
+                    max_m=lim["stroke_max_m"],
+                    force_max_n=lim["thrust_max_n"],
+                    **common,
+                )
+            )
         elif board_type == "stepper":
-            out.append(StepperBoard(name, link, b["joints"], min_m=lim["platform_min_m"], max_m=lim["platform_max_m"],
-                                    force_max_n=lim["platform_force_max_n"], **common))
+            out.append(
+                StepperBoard(
+                    name,
+                    link,
+                    b["joints"],
+                    min_m=lim["platform_min_m"],
+                    max_m=lim["platform_max_m"],
+                    force_max_n=lim["platform_force_max_n"],
+                    **common,
+                )
+            )
         else:
-            out.append(PneumaticBoard(name, link, b["bars"], p_min_pa=lim["bar_pressure_min_pa"],
-                                      p_max_pa=lim["bar_pressure_max_pa"], pump_max_pa=lim["pump_max_pa"],
-                                      watchdog_s=wd))
+            out.append(
+                PneumaticBoard(
+                    name,
+                    link,
+                    b["bars"],
+                    p_min_pa=lim["bar_pressure_min_pa"],
+                    p_max_pa=lim["bar_pressure_max_pa"],
+                    pump_max_pa=lim["pump_max_pa"],
+                    watchdog_s=wd,
+                )
+            )
     return out

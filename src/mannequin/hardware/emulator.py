@@ -94,8 +94,7 @@ class BoardFirmware:
                 return self._last_reply
             try:
                 if frame.cmd == P.Cmd.GET_VERSION:
-                    body = P.encode_version(P.Version(*self.version, int(self.board_type), self.n,
-                                                      P.PROTOCOL_VERSION))
+                    body = P.encode_version(P.Version(*self.version, int(self.board_type), self.n, P.PROTOCOL_VERSION))
                 elif frame.cmd == P.Cmd.SET_WATCHDOG:
                     self.watchdog_s = P.decode_u32(frame.payload) / 1000.0
                     body = b""
@@ -130,7 +129,7 @@ class BoardFirmware:
         if dt <= 0:
             return
         if self.at_rest():
-            self.t = now   # nothing evolves: skip the substeps (keeps an idle emulator cheap)
+            self.t = now  # nothing evolves: skip the substeps (keeps an idle emulator cheap)
             return
         nsub = int(np.ceil(dt / _SUBSTEP_S))
         h = dt / nsub
@@ -254,8 +253,9 @@ class ActuatorFirmware(BoardFirmware):
             return b""
         if cmd == P.Cmd.READ_STATE:
             load = self.load_n() + self.rng.normal(0.0, self.load_noise_n, self.n)
-            return P.encode_state(self.uptime_ms(), self.read_position_m() * 1e6, self.target * 1e6,
-                                  load * 1e3, self.flags())
+            return P.encode_state(
+                self.uptime_ms(), self.read_position_m() * 1e6, self.target * 1e6, load * 1e3, self.flags()
+            )
         if cmd == P.Cmd.HOME:
             ch = P.channels_from_mask(P.decode_u32(payload), self.n)
             self.target[ch] = self.stroke_min_m
@@ -277,14 +277,16 @@ class StepperFirmware(BoardFirmware):
         self.force_max_n = float(limits["platform_force_max_n"])
         self.lead_m = float(params["lead_m"])
         self.step_m = self.lead_m * float(params["step_angle_deg"]) / 360.0 / int(params.get("microsteps", 1))
-        self.capacity_n = 2 * np.pi * float(params["holding_torque_nm"]) * float(params["screw_efficiency"]) / self.lead_m
+        self.capacity_n = (
+            2 * np.pi * float(params["holding_torque_nm"]) * float(params["screw_efficiency"]) / self.lead_m
+        )
         self.friction_n = float(params["friction_n"])
         self.speed = float(params["speed_m_s"])
         self.accel = float(params["accel_m_s2"])
         self.homing_speed = float(params.get("homing_speed_m_s", self.speed))
         self.stall_detect_steps = int(params.get("stall_detect_steps", 4))
         self.true_x = np.full(self.n, float(params.get("initial_position_m", 0.0)))
-        self.cmd_x = self.true_x.copy()     # continuous commanded position (profile)
+        self.cmd_x = self.true_x.copy()  # continuous commanded position (profile)
         self.counter = np.zeros(self.n, np.int64)  # steps issued since home
         self.v = np.zeros(self.n)
         self.target = self.cmd_x.copy()
@@ -293,7 +295,7 @@ class StepperFirmware(BoardFirmware):
         self.homing = np.zeros(self.n, bool)
         self.stalled = np.zeros(self.n, bool)
         self.missed_run = np.zeros(self.n, np.int64)
-        self.missed_steps = np.zeros(self.n, np.int64)   # ground truth, for tests
+        self.missed_steps = np.zeros(self.n, np.int64)  # ground truth, for tests
         self.ext_load_n = np.zeros(self.n)
         self.stuck = np.zeros(self.n, bool)
 
@@ -405,28 +407,34 @@ class PneumaticFirmware(BoardFirmware):
 
     def at_rest(self) -> bool:
         # vented/held bars at atmosphere and the pump at its setpoint: nothing changes
-        return (self.p_supply == self.pump_sp and bool(np.all(self.valve != P.Valve.VACUUM))
-                and bool(np.all(np.abs(self.p) < 0.01))
-                and not np.any(self.auto & (np.abs(self.p - self.setpoint) > self.band)))
+        return (
+            self.p_supply == self.pump_sp
+            and bool(np.all(self.valve != P.Valve.VACUUM))
+            and bool(np.all(np.abs(self.p) < 0.01))
+            and not np.any(self.auto & (np.abs(self.p - self.setpoint) > self.band))
+        )
 
     def physics(self, dt: float) -> None:
         self.p_supply = min(self.pump_sp + (self.p_supply - self.pump_sp) * np.exp(-dt / self.tau_pump), self.pump_max)
         if abs(self.p_supply - self.pump_sp) < 0.5:
-            self.p_supply = self.pump_sp   # converged below the sensor resolution
+            self.p_supply = self.pump_sp  # converged below the sensor resolution
         # closed loop with hysteresis for bars in AUTO
         a = self.auto
         hi = a & (self.p > self.setpoint + self.band)
         lo = a & (self.p < self.setpoint - self.band)
         vent_only = a & (self.setpoint >= -self.band)
-        back_in = a & (((self.valve == P.Valve.VACUUM) & (self.p <= self.setpoint))
-                       | ((self.valve == P.Valve.VENT) & (self.p >= self.setpoint)))
+        back_in = a & (
+            ((self.valve == P.Valve.VACUUM) & (self.p <= self.setpoint))
+            | ((self.valve == P.Valve.VENT) & (self.p >= self.setpoint))
+        )
         self.valve = np.where(back_in, int(P.Valve.HOLD), self.valve)
         self.valve = np.where(hi, int(P.Valve.VACUUM), self.valve)
         self.valve = np.where(lo | vent_only, int(P.Valve.VENT), self.valve)
         # dp/dt = (p_src - p)/tau_valve - p/tau_leak: relaxation at the summed rate toward
         # the rate-weighted source (exact for piecewise-constant valve states)
-        rate_v = np.select([self.valve == P.Valve.VACUUM, self.valve == P.Valve.VENT],
-                           [1.0 / self.tau_bar, 1.0 / self.tau_vent], 0.0)
+        rate_v = np.select(
+            [self.valve == P.Valve.VACUUM, self.valve == P.Valve.VENT], [1.0 / self.tau_bar, 1.0 / self.tau_vent], 0.0
+        )
         rate = rate_v + 1.0 / self.leak_tau
         src = np.where(self.valve == P.Valve.VACUUM, self.p_line, 0.0)
         target = src * rate_v / rate
@@ -471,8 +479,9 @@ class PneumaticFirmware(BoardFirmware):
             meas = self.read_pressure()
             flags = np.where(self.auto, int(P.PFlag.AUTO), 0)
             flags |= np.where(np.abs(self.p - self.setpoint) <= self.band, int(P.PFlag.IN_BAND), 0)
-            return P.encode_pressures(self.uptime_ms(), round(self.p_supply), round(self.p_line),
-                                      meas, self.setpoint, self.valve, flags)
+            return P.encode_pressures(
+                self.uptime_ms(), round(self.p_supply), round(self.p_line), meas, self.setpoint, self.valve, flags
+            )
         raise _Reject(P.ErrorCode.UNSUPPORTED)
 
 
@@ -487,9 +496,15 @@ class PtyDevice:
     ``delay_s`` (extra reply latency), ``silent`` (stop answering, device stays present).
     """
 
-    def __init__(self, firmware: BoardFirmware, link_path: str | None = None,
-                 reply_delay_s: float = 0.0005, tick_s: float = 0.02, seed: int = 1,
-                 baud: float | None = None):
+    def __init__(
+        self,
+        firmware: BoardFirmware,
+        link_path: str | None = None,
+        reply_delay_s: float = 0.0005,
+        tick_s: float = 0.02,
+        seed: int = 1,
+        baud: float | None = None,
+    ):
         self.fw = firmware
         self.baud = float(baud) if baud else None
         self.link_path = link_path
@@ -512,7 +527,7 @@ class PtyDevice:
         self._thread: threading.Thread | None = None
 
     # -- lifecycle
-    def start(self) -> "PtyDevice":
+    def start(self) -> PtyDevice:
         self._open()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"pty-{self.link_path or 'dev'}", daemon=True)
@@ -559,9 +574,11 @@ class PtyDevice:
                         os.close(master)
                         os.close(slave)
                         self._master = self._slave = None
-                        raise ValueError(f"{link} already points at {held}, a terminal this emulator did not "
-                                         "open (another mock graph?); give this one a device directory of its "
-                                         "own (parameter device_dir, mannequin_launch --device-dir)")
+                        raise ValueError(
+                            f"{link} already points at {held}, a terminal this emulator did not "
+                            "open (another mock graph?); give this one a device directory of its "
+                            "own (parameter device_dir, mannequin_launch --device-dir)"
+                        )
                 tmp = link.with_name(link.name + ".tmp")
                 if tmp.is_symlink() or tmp.exists():
                     tmp.unlink()
@@ -578,8 +595,12 @@ class PtyDevice:
                         pass
             self._master = self._slave = None
             # only our own link: another graph's emulator may have replaced it with its pty
-            if self.link_path and os.path.islink(self.link_path) and self.path \
-                    and os.readlink(self.link_path) == self.path:
+            if (
+                self.link_path
+                and os.path.islink(self.link_path)
+                and self.path
+                and os.readlink(self.link_path) == self.path
+            ):
                 os.unlink(self.link_path)
 
     # -- faults
@@ -686,11 +707,15 @@ class EmulatedRobot:
         emulate_baud = bool(self.cfg["emulator"].get("emulate_baud", False))
         for i, (name, b) in enumerate(self.cfg["boards"].items()):
             link = os.path.join(link_dir, name) if link_dir else b["device"]
-            self.devices[name] = PtyDevice(make_firmware(b, self.cfg, seed + i), link,
-                                           reply_delay_s=delay, seed=seed + 100 + i,
-                                           baud=b.get("baud") if emulate_baud else None)
+            self.devices[name] = PtyDevice(
+                make_firmware(b, self.cfg, seed + i),
+                link,
+                reply_delay_s=delay,
+                seed=seed + 100 + i,
+                baud=b.get("baud") if emulate_baud else None,
+            )
 
-    def start(self) -> "EmulatedRobot":
+    def start(self) -> EmulatedRobot:
         for d in self.devices.values():
             d.start()
         return self
@@ -707,8 +732,10 @@ class EmulatedRobot:
 
     def board_config(self) -> dict:
         """The hardware config with each board's ``device`` set to where this robot serves it."""
-        out = {**self.cfg, "boards": {n: {**b, "device": self.devices[n].device}
-                                      for n, b in self.cfg["boards"].items()}}
+        out = {
+            **self.cfg,
+            "boards": {n: {**b, "device": self.devices[n].device} for n, b in self.cfg["boards"].items()},
+        }
         return out
 
     def violations(self) -> list[tuple[str, Violation]]:

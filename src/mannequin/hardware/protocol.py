@@ -265,7 +265,7 @@ def decode_body(encoded: bytes) -> Frame:
     (crc,) = struct.unpack_from("<H", body, len(body) - 2)
     if crc != crc16_ccitt(body[:-2]):
         raise ProtocolError("CRC mismatch", "crc")
-    return Frame(seq, cmd, bytes(body[_HEADER.size:-2]))
+    return Frame(seq, cmd, bytes(body[_HEADER.size : -2]))
 
 
 @dataclass
@@ -403,8 +403,9 @@ def encode_state(uptime_ms: int, position_um, target_um, load_mn, flags) -> byte
     for a, nm in ((pos, "position_um"), (tg, "target_um"), (ld, "load_mn")):
         _check_i32(a, nm)
     head = _STATE_HEAD.pack(int(uptime_ms) & 0xFFFFFFFF, pos.size)
-    return head + b"".join(_STATE_ITEM.pack(int(p), int(t), int(lo), int(f) & 0xFF)
-                           for p, t, lo, f in zip(pos, tg, ld, fl))
+    return head + b"".join(
+        _STATE_ITEM.pack(int(p), int(t), int(lo), int(f) & 0xFF) for p, t, lo, f in zip(pos, tg, ld, fl)
+    )
 
 
 def decode_state(payload: bytes) -> MotionState:
@@ -412,7 +413,7 @@ def decode_state(payload: bytes) -> MotionState:
         raise ProtocolError("READ_STATE reply: payload too short")
     up, n = _STATE_HEAD.unpack_from(payload)
     _need(payload, _STATE_HEAD.size + n * _STATE_ITEM.size, "READ_STATE reply")
-    rows = np.array(list(_STATE_ITEM.iter_unpack(payload[_STATE_HEAD.size:])), dtype=np.int64).reshape(n, 4)
+    rows = np.array(list(_STATE_ITEM.iter_unpack(payload[_STATE_HEAD.size :])), dtype=np.int64).reshape(n, 4)
     return MotionState(up, rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3])
 
 
@@ -429,16 +430,18 @@ class PressureState:
     flags: np.ndarray
 
 
-def encode_pressures(uptime_ms: int, supply_pa: int, vacuum_line_pa: int,
-                     pressure_pa, setpoint_pa, valve, flags) -> bytes:
+def encode_pressures(
+    uptime_ms: int, supply_pa: int, vacuum_line_pa: int, pressure_pa, setpoint_pa, valve, flags
+) -> bytes:
     p = _as_int_array(pressure_pa, "pressure_pa")
     s = _as_int_array(setpoint_pa, "setpoint_pa")
     v = _as_int_array(valve, "valve")
     f = _as_int_array(flags, "flags")
     _check_count(p.size)
     head = _PRESS_HEAD.pack(int(uptime_ms) & 0xFFFFFFFF, int(supply_pa), int(vacuum_line_pa), p.size)
-    return head + b"".join(_PRESS_ITEM.pack(int(a), int(b), int(c) & 0xFF, int(d) & 0xFF)
-                           for a, b, c, d in zip(p, s, v, f))
+    return head + b"".join(
+        _PRESS_ITEM.pack(int(a), int(b), int(c) & 0xFF, int(d) & 0xFF) for a, b, c, d in zip(p, s, v, f)
+    )
 
 
 def decode_pressures(payload: bytes) -> PressureState:
@@ -446,7 +449,7 @@ def decode_pressures(payload: bytes) -> PressureState:
         raise ProtocolError("READ_PRESSURES reply: payload too short")
     up, sup, vac, n = _PRESS_HEAD.unpack_from(payload)
     _need(payload, _PRESS_HEAD.size + n * _PRESS_ITEM.size, "READ_PRESSURES reply")
-    rows = np.array(list(_PRESS_ITEM.iter_unpack(payload[_PRESS_HEAD.size:])), dtype=np.int64).reshape(n, 4)
+    rows = np.array(list(_PRESS_ITEM.iter_unpack(payload[_PRESS_HEAD.size :])), dtype=np.int64).reshape(n, 4)
     return PressureState(up, sup, vac, rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3])
 
 

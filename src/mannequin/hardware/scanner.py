@@ -58,7 +58,7 @@ class ScannerConfig:
         if self.hole_count < 0 or not 0 <= lo <= hi:
             raise ValueError("hole_count >= 0 and 0 <= hole_radius_m[0] <= hole_radius_m[1] required")
 
-    def for_request(self, spacing_m: float = 0.0, noise_m: float = -1.0, seed=None) -> "ScannerConfig":
+    def for_request(self, spacing_m: float = 0.0, noise_m: float = -1.0, seed=None) -> ScannerConfig:
         """This config with a CaptureScan request's overrides: ``spacing_m`` 0 and
         ``noise_m`` < 0 mean "scanner default" (as in CaptureScan.srv)."""
         from dataclasses import replace
@@ -66,8 +66,10 @@ class ScannerConfig:
         if not (np.isfinite(spacing_m) and np.isfinite(noise_m)) or spacing_m < 0:
             raise ValueError(f"spacing_m must be >= 0 and finite, noise_m finite; got {spacing_m}, {noise_m}")
         if spacing_m > 0 and not REQUEST_SPACING_M[0] <= spacing_m <= REQUEST_SPACING_M[1]:
-            raise ValueError(f"spacing_m {spacing_m:g} m outside [{REQUEST_SPACING_M[0]:g}, {REQUEST_SPACING_M[1]:g}] m "
-                             "(0 = scanner default)")
+            raise ValueError(
+                f"spacing_m {spacing_m:g} m outside [{REQUEST_SPACING_M[0]:g}, {REQUEST_SPACING_M[1]:g}] m "
+                "(0 = scanner default)"
+            )
         if noise_m > REQUEST_NOISE_MAX_M:
             raise ValueError(f"noise_m {noise_m:g} m above {REQUEST_NOISE_MAX_M:g} m: not a scanner's range noise")
         return replace(

@@ -23,6 +23,7 @@ driver's positioning tolerance, so a plan at the limit lands up to that much ove
 Positions within ``limit_tolerance_m`` of the range are the mechanism at its end stop
 (clipped to the limit); farther out is a fault and refused, naming the joints.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -72,8 +73,10 @@ def driver_tolerances() -> tuple[float, float]:
     cfg = load_config()
     st = cfg.get("emulator", {}).get("stepper", {})
     step = float(st.get("lead_m", 0.0)) * float(st.get("step_angle_deg", 0.0)) / 360.0 / int(st.get("microsteps", 1))
-    return (float(cfg["actuator_driver"]["default_tolerance_m"]),
-            max(float(cfg["stepper_driver"]["default_tolerance_m"]), step))
+    return (
+        float(cfg["actuator_driver"]["default_tolerance_m"]),
+        max(float(cfg["stepper_driver"]["default_tolerance_m"]), step),
+    )
 
 
 class SimulatedSkin:
@@ -86,8 +89,13 @@ class SimulatedSkin:
     as at the limit (default :func:`driver_tolerances`: the drivers' positioning tolerances).
     """
 
-    def __init__(self, predictor_params: dict | None = None, perturbation: Perturbation | None = None,
-                 fidelity: str = "reference", limit_tolerance_m: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self,
+        predictor_params: dict | None = None,
+        perturbation: Perturbation | None = None,
+        fidelity: str = "reference",
+        limit_tolerance_m: tuple[float, float] | None = None,
+    ) -> None:
         from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
         if fidelity not in FIDELITIES:
@@ -98,7 +106,8 @@ class SimulatedSkin:
         base = Predictor.from_params(params)
         rng = np.random.default_rng(self.perturbation.seed)
         scene = dataclasses.replace(
-            base.scene, push_dir=tilt_directions(base.scene.push_dir, self.perturbation.push_dir_sigma_rad, rng))
+            base.scene, push_dir=tilt_directions(base.scene.push_dir, self.perturbation.push_dir_sigma_rad, rng)
+        )
         scene.meta = dict(base.scene.meta)
         params = dict(base.params)
         params["lambda_over_mu"] = float(params["lambda_over_mu"]) * self.perturbation.lambda_over_mu_scale
@@ -132,20 +141,25 @@ class SimulatedSkin:
             raise ValueError(f"simulated robot: no position for joints {missing}")
         measured = np.array([joint_positions_m[j] for j in self.joint_names], float)
         lo, hi, tol = self.lower_m, self.upper_m, self.limit_tolerance_m
-        bad = [f"{j}={x:.6g}" for j, x, a, b, t in zip(self.joint_names, measured, lo, hi, tol)
-               if not a - t <= x <= b + t]
+        bad = [
+            f"{j}={x:.6g}" for j, x, a, b, t in zip(self.joint_names, measured, lo, hi, tol) if not a - t <= x <= b + t
+        ]
         if bad:
-            raise ValueError(f"joint position beyond its limit by more than the positioning tolerance: {bad} "
-                             f"(limits: strokes [{lo[0]:g}, {hi[0]:g}] m, platforms [{lo[-1]:g}, {hi[-1]:g}] m, "
-                             f"tolerance {tol[0] * 1e3:g} / {tol[-1] * 1e3:g} mm)")
+            raise ValueError(
+                f"joint position beyond its limit by more than the positioning tolerance: {bad} "
+                f"(limits: strokes [{lo[0]:g}, {hi[0]:g}] m, platforms [{lo[-1]:g}, {hi[-1]:g}] m, "
+                f"tolerance {tol[0] * 1e3:g} / {tol[-1] * 1e3:g} mm)"
+            )
         return np.clip(measured + self.joint_offset_m, lo, hi)
 
     def skin(self, joint_positions_m: dict[str, float], bar_pressure_pa: dict[str, float]):
         """``(vertices [m], faces, prediction)`` of the simulated robot's outer skin."""
         q = self.true_joint_positions(joint_positions_m)
         p = self.predictor.params
-        pressures = {b: float(np.clip(bar_pressure_pa.get(b, 0.0), p["pressure_min_pa"], p["pressure_max_pa"]))
-                     for b in self.predictor.bar_names}
+        pressures = {
+            b: float(np.clip(bar_pressure_pa.get(b, 0.0), p["pressure_min_pa"], p["pressure_max_pa"]))
+            for b in self.predictor.bar_names
+        }
         with self._lock:  # the solver caches factorisations: one solve at a time
             pred = self.predictor.predict(q, pressures, fidelity=self.fidelity)
         return pred.skin_vertices, pred.faces, pred

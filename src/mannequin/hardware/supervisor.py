@@ -18,8 +18,18 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .drivers import (ERROR, OK, WARN, DeviceDisconnected, DeviceError, Health, LimitError, MotionBoard,
-                      PneumaticBoard, worst)
+from .drivers import (
+    ERROR,
+    OK,
+    WARN,
+    DeviceDisconnected,
+    DeviceError,
+    Health,
+    LimitError,
+    MotionBoard,
+    PneumaticBoard,
+    worst,
+)
 
 REACHED, TIMEOUT, FAULT, CANCELED, REJECTED = 0, 1, 2, 3, 4
 OUTCOME_NAMES = {REACHED: "reached", TIMEOUT: "timeout", FAULT: "fault", CANCELED: "canceled", REJECTED: "rejected"}
@@ -75,7 +85,7 @@ class MotionGroup:
         """Reconnect (with backoff) and read every board; stop all on ERROR or watchdog."""
         with self.lock:
             if self._pool is not None:
-                list(self._pool.map(self._read_board, self.boards))   # one port each: overlap the waits
+                list(self._pool.map(self._read_board, self.boards))  # one port each: overlap the waits
             else:
                 for b in self.boards:
                     self._read_board(b)
@@ -84,8 +94,12 @@ class MotionGroup:
             if self.moving and h.level >= ERROR:
                 self.stop(reason=f"fault: {h.message}")
                 self.fault_stops += 1
-            elif (self.moving and self.command_timeout_s > 0
-                  and now - self.last_command > self.command_timeout_s and not self.reached_all()):
+            elif (
+                self.moving
+                and self.command_timeout_s > 0
+                and now - self.last_command > self.command_timeout_s
+                and not self.reached_all()
+            ):
                 self.stop(reason=f"command watchdog: no command for {self.command_timeout_s:g} s")
                 self.watchdog_trips += 1
             return h
@@ -106,8 +120,7 @@ class MotionGroup:
 
     def positions(self) -> np.ndarray:
         """Latest measured positions [m] in joint order; NaN for boards never read."""
-        return np.concatenate([b.last.position_m if b.last is not None else np.full(b.n, np.nan)
-                               for b in self.boards])
+        return np.concatenate([b.last.position_m if b.last is not None else np.full(b.n, np.nan) for b in self.boards])
 
     def loads(self) -> np.ndarray:
         return np.concatenate([b.last.load_n if b.last is not None else np.full(b.n, np.nan) for b in self.boards])
@@ -189,8 +202,10 @@ class MotionGroup:
         t0 = self.clock()
         while self.clock() - t0 < timeout_s:
             self.poll()
-            ready = all(b.last is not None and b.last.has(Flag.HOMED).all() and not b.last.has(Flag.MOVING).any()
-                        for b in self.boards)
+            ready = all(
+                b.last is not None and b.last.has(Flag.HOMED).all() and not b.last.has(Flag.MOVING).any()
+                for b in self.boards
+            )
             if ready:
                 return True
             sleep(period_s)
@@ -247,8 +262,15 @@ class MoveTracker:
         self.outcome, self.message = CANCELED, "canceled: motion stopped"
 
 
-def run_move(group: MotionGroup, names, positions_m, tolerance_m: float, timeout_s: float,
-             period_s: float = 0.01, sleep=time.sleep) -> MoveTracker:
+def run_move(
+    group: MotionGroup,
+    names,
+    positions_m,
+    tolerance_m: float,
+    timeout_s: float,
+    period_s: float = 0.01,
+    sleep=time.sleep,
+) -> MoveTracker:
     """Blocking move without ROS (tests, bench): poll, step until an outcome."""
     tr = MoveTracker(group, names, positions_m, tolerance_m, timeout_s)
     tr.start()
@@ -262,9 +284,17 @@ def run_move(group: MotionGroup, names, positions_m, tolerance_m: float, timeout
 class JammingSystem:
     """Pneumatic board supervision: supply start-up, setpoints, settle times, leak warnings."""
 
-    def __init__(self, board: PneumaticBoard, pump_pa: float = 600000.0, regulator_pa: float = -80000.0,
-                 tolerance_pa: float = 2000.0, jam_threshold_pa: float = -20000.0, leak_warn_s: float = 0.5,
-                 settle_timeout_s: float = 5.0, clock=time.monotonic):
+    def __init__(
+        self,
+        board: PneumaticBoard,
+        pump_pa: float = 600000.0,
+        regulator_pa: float = -80000.0,
+        tolerance_pa: float = 2000.0,
+        jam_threshold_pa: float = -20000.0,
+        leak_warn_s: float = 0.5,
+        settle_timeout_s: float = 5.0,
+        clock=time.monotonic,
+    ):
         if tolerance_pa <= 0:
             raise ValueError("tolerance_pa must be > 0")
         self.board = board
@@ -278,7 +308,7 @@ class JammingSystem:
         self.setpoint = np.zeros(n)
         self.t_change = np.full(n, clock())
         self.settle_time = np.full(n, np.nan)
-        self.out_since = np.full(n, np.nan)    # first time a settled bar left the band
+        self.out_since = np.full(n, np.nan)  # first time a settled bar left the band
         self.leaking = np.zeros(n, bool)
         self.unreached = np.zeros(n, bool)
         self.active = False
@@ -335,7 +365,7 @@ class JammingSystem:
                     pass
             h = self.health()
             if h.level >= ERROR and self.active and self.board.link.connected:
-                self.board.stop(wait=False)   # board misbehaves: vent + pump off, best effort
+                self.board.stop(wait=False)  # board misbehaves: vent + pump off, best effort
                 self.active = False
                 self._changed(np.arange(self.board.n), np.zeros(self.board.n))
             return h
@@ -383,11 +413,15 @@ class JammingSystem:
             return h
         notes = []
         if self.leaking.any():
-            notes.append(f"leak suspected on {[self.bar_names[i] for i in np.flatnonzero(self.leaking)]}: "
-                         f"pressure left its band for > {self.leak_warn_s:g} s")
+            notes.append(
+                f"leak suspected on {[self.bar_names[i] for i in np.flatnonzero(self.leaking)]}: "
+                f"pressure left its band for > {self.leak_warn_s:g} s"
+            )
         if self.unreached.any():
-            notes.append(f"{[self.bar_names[i] for i in np.flatnonzero(self.unreached)]} not at setpoint "
-                         f"after {self.settle_timeout_s:g} s (leak or supply)")
+            notes.append(
+                f"{[self.bar_names[i] for i in np.flatnonzero(self.unreached)]} not at setpoint "
+                f"after {self.settle_timeout_s:g} s (leak or supply)"
+            )
         if notes:
             return Health(max(h.level, WARN), "; ".join(notes + ([h.message] if h.level > OK else [])), h.values)
         return h

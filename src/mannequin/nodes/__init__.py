@@ -1,9 +1,10 @@
 """One module per rclpy node (executable); the algorithms live in the ROS-free rooms."""
+
 from __future__ import annotations
 
 import sys
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 
 def stop_executor(executor, timeout_s: float = 5.0) -> bool:
@@ -44,8 +45,11 @@ def log_setup_failure(node, text: str) -> None:
     import time
 
     since = getattr(node, "_autostart_since", None)
-    if getattr(node, "_autostart_timer", None) is not None and since is not None \
-            and time.monotonic() - since < AUTOSTART_QUIET_S:
+    if (
+        getattr(node, "_autostart_timer", None) is not None
+        and since is not None
+        and time.monotonic() - since < AUTOSTART_QUIET_S
+    ):
         node.get_logger().warn(f"{text} (autostart retries: expected while the boards come up)")
     else:
         node.get_logger().error(text)
@@ -57,12 +61,14 @@ def service_qos(gate=None, depth: int = 100):
     when that is more. rclpy's default keeps 10: while the callbacks were busy, the 11th
     waiting request was dropped and its caller never answered. A client that sends a burst
     needs the same on its side: its reply history otherwise keeps the last 10 replies."""
-    from rclpy.qos import QoSProfile, qos_profile_services_default as default
+    from rclpy.qos import QoSProfile
+    from rclpy.qos import qos_profile_services_default as default
 
     if gate is not None:
         depth = max(int(depth), 4 * gate.threads_needed)
-    return QoSProfile(history=default.history, depth=int(depth), reliability=default.reliability,
-                      durability=default.durability)
+    return QoSProfile(
+        history=default.history, depth=int(depth), reliability=default.reliability, durability=default.durability
+    )
 
 
 def latched_qos(depth: int = 1):
@@ -72,12 +78,17 @@ def latched_qos(depth: int = 1):
     new messages only."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=int(depth),
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
-def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2,
-             executor: str = "multi_threaded") -> int:
+def run_node(
+    node_factory: Callable[[], object], args=None, num_threads: int = 2, executor: str = "multi_threaded"
+) -> int:
     """The Jazzy-style main of every node: init, build, spin, destroy, ``try_shutdown``.
 
     ``executor``: ``multi_threaded`` (rclpy's MultiThreadedExecutor, ``num_threads``
@@ -142,8 +153,9 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
             except (KeyboardInterrupt, ExternalShutdownException):
                 raise
             except Exception as exc:  # noqa: BLE001 - a callback's bug must not stop the node
-                text = f"a callback raised {type(exc).__name__}: {exc}; the node keeps running\n" \
-                       f"{traceback.format_exc()}"
+                text = (
+                    f"a callback raised {type(exc).__name__}: {exc}; the node keeps running\n{traceback.format_exc()}"
+                )
                 try:
                     node.get_logger().error(text)
                 except Exception:  # noqa: BLE001 - the logger itself failed: stderr still works
@@ -152,8 +164,11 @@ def run_node(node_factory: Callable[[], object], args=None, num_threads: int = 2
         pass
     finally:
         if ex is not None and not stop_executor(ex):
-            print(f"[{name}] a callback is still running after 5 s; the process exits when it returns",
-                  file=sys.stderr, flush=True)
+            print(
+                f"[{name}] a callback is still running after 5 s; the process exits when it returns",
+                file=sys.stderr,
+                flush=True,
+            )
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -9,6 +9,7 @@ although the server accepted the goal. A CI run hit this: the commander executed
 from their own threads (the operator API, the commander's execute callback on a
 multi-threaded executor), so one lock spans "send + register" and "take the responses".
 """
+
 from __future__ import annotations
 
 import threading

@@ -35,11 +35,10 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from mannequin.guards import answer_errors
-from mannequin.nodes import log_setup_failure, run_node
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
-from mannequin.hardware.supervisor import (CANCELED, FAULT, OUTCOME_NAMES, REACHED, REJECTED, MotionGroup,
-                                           MoveTracker)
+from mannequin.hardware.supervisor import CANCELED, FAULT, OUTCOME_NAMES, REACHED, REJECTED, MotionGroup, MoveTracker
+from mannequin.nodes import log_setup_failure, run_node
 from mannequin_interfaces.action import MoveActuators
 
 _LEVEL = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR, 3: DiagnosticStatus.STALE}
@@ -52,8 +51,9 @@ def diagnostic_status(node_name: str, board: str, device: str, health: Health, s
     st.name = f"{node_name}: {board}"
     st.hardware_id = device
     st.message = health.message
-    st.values = [KeyValue(key="lifecycle_state", value=state)] + \
-        [KeyValue(key=str(k), value=str(v)) for k, v in health.values.items()]
+    st.values = [KeyValue(key="lifecycle_state", value=state)] + [
+        KeyValue(key=str(k), value=str(v)) for k, v in health.values.items()
+    ]
     return st
 
 
@@ -74,9 +74,12 @@ def require_positive(params: dict, *names: str) -> None:
 def declare_common(node, section: str) -> dict:
     """Parameters every hardware node shares; ``section`` defaults come from hardware.yaml."""
     p = {}
-    p["config_file"] = declare(node, "config_file", "", "hardware.yaml path; empty = the package's config/hardware.yaml")
-    p["device_dir"] = declare(node, "device_dir", "",
-                              "if set, board <name> is opened at <device_dir>/<name> instead of its configured device")
+    p["config_file"] = declare(
+        node, "config_file", "", "hardware.yaml path; empty = the package's config/hardware.yaml"
+    )
+    p["device_dir"] = declare(
+        node, "device_dir", "", "if set, board <name> is opened at <device_dir>/<name> instead of its configured device"
+    )
     p["autostart"] = declare(node, "autostart", False, "configure and activate on start (no lifecycle manager needed)")
     p["autostart_retry_s"] = declare(node, "autostart_retry_s", 1.0, "retry period of autostart configure [s]")
     p["diagnostics_rate_hz"] = declare(node, "diagnostics_rate_hz", 2.0, "/diagnostics publishing rate [Hz]")
@@ -98,21 +101,48 @@ class MotionDriverNode(LifecycleNode):
         super().__init__(node_name, **kwargs)
         self.p = declare_common(self, self.config_section)
         d = self.p["_defaults"]
-        self.p["state_rate_hz"] = declare(self, "state_rate_hz", float(d.get("state_rate_hz", 100.0)),
-                                          "JointState publishing / control loop rate [Hz] (>= 50)")
-        self.p["command_timeout_s"] = declare(self, "command_timeout_s", float(d.get("command_timeout_s", 5.0)),
-                                              "watchdog: stop when no command/goal for this long while moving [s]; 0 = off")
-        self.p["default_tolerance_m"] = declare(self, "default_tolerance_m", float(d.get("default_tolerance_m", 3e-4)),
-                                                "goal tolerance when a goal gives 0 [m]")
-        self.p["default_timeout_s"] = declare(self, "default_timeout_s", float(d.get("default_timeout_s", 10.0)),
-                                              "goal timeout when a goal gives 0 [s]")
-        self.p["stuck_timeout_s"] = declare(self, "stuck_timeout_s", float(d.get("stuck_timeout_s", 0.5)),
-                                            "no progress toward a target for this long -> channel fault [s]")
-        self.p["stuck_min_speed_m_s"] = declare(self, "stuck_min_speed_m_s", float(d.get("stuck_min_speed_m_s", 5e-4)),
-                                                "slower than this counts as no progress [m/s]")
+        self.p["state_rate_hz"] = declare(
+            self,
+            "state_rate_hz",
+            float(d.get("state_rate_hz", 100.0)),
+            "JointState publishing / control loop rate [Hz] (>= 50)",
+        )
+        self.p["command_timeout_s"] = declare(
+            self,
+            "command_timeout_s",
+            float(d.get("command_timeout_s", 5.0)),
+            "watchdog: stop when no command/goal for this long while moving [s]; 0 = off",
+        )
+        self.p["default_tolerance_m"] = declare(
+            self,
+            "default_tolerance_m",
+            float(d.get("default_tolerance_m", 3e-4)),
+            "goal tolerance when a goal gives 0 [m]",
+        )
+        self.p["default_timeout_s"] = declare(
+            self, "default_timeout_s", float(d.get("default_timeout_s", 10.0)), "goal timeout when a goal gives 0 [s]"
+        )
+        self.p["stuck_timeout_s"] = declare(
+            self,
+            "stuck_timeout_s",
+            float(d.get("stuck_timeout_s", 0.5)),
+            "no progress toward a target for this long -> channel fault [s]",
+        )
+        self.p["stuck_min_speed_m_s"] = declare(
+            self,
+            "stuck_min_speed_m_s",
+            float(d.get("stuck_min_speed_m_s", 5e-4)),
+            "slower than this counts as no progress [m/s]",
+        )
         self.extra_parameters(d)
-        require_positive(self.p, "state_rate_hz", "diagnostics_rate_hz", "autostart_retry_s", "default_tolerance_m",
-                         "default_timeout_s")
+        require_positive(
+            self.p,
+            "state_rate_hz",
+            "diagnostics_rate_hz",
+            "autostart_retry_s",
+            "default_tolerance_m",
+            "default_timeout_s",
+        )
         if self.p["command_timeout_s"] < 0 or self.p["stuck_timeout_s"] < 0:
             raise ValueError("parameters command_timeout_s and stuck_timeout_s must be >= 0 (0 = off)")
         if self.p["state_rate_hz"] < 50.0:
@@ -123,30 +153,42 @@ class MotionDriverNode(LifecycleNode):
         self._closing = False
         self._cb_lock = threading.Lock()
         self._goal_lock = threading.Lock()
-        self._goal_serial = 0          # preemption: a running goal ends when this changes
+        self._goal_serial = 0  # preemption: a running goal ends when this changes
         self._stop_reason = ""
         self._last_levels: dict[str, int] = {}
         self._ctl_group = MutuallyExclusiveCallbackGroup()
         self._io_group = ReentrantCallbackGroup()
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.state_pub = self.create_lifecycle_publisher(JointState, f"{self.prefix}/joint_states", 10)
-        self.create_subscription(Float64MultiArray, f"{self.prefix}/commands", self._on_command, 10,
-                                 callback_group=self._io_group)
-        self.create_service(Trigger, f"{self.prefix}/stop",
-                            answer_errors(self._on_stop, self.get_logger(), f"{self.prefix}/stop"),
-                            callback_group=self._io_group)
-        self.action = ActionServer(self, MoveActuators, f"{self.prefix}/move", execute_callback=self._execute,
-                                   goal_callback=lambda g: GoalResponse.ACCEPT,
-                                   cancel_callback=lambda g: CancelResponse.ACCEPT,
-                                   handle_accepted_callback=self._accepted, callback_group=self._io_group)
+        self.create_subscription(
+            Float64MultiArray, f"{self.prefix}/commands", self._on_command, 10, callback_group=self._io_group
+        )
+        self.create_service(
+            Trigger,
+            f"{self.prefix}/stop",
+            answer_errors(self._on_stop, self.get_logger(), f"{self.prefix}/stop"),
+            callback_group=self._io_group,
+        )
+        self.action = ActionServer(
+            self,
+            MoveActuators,
+            f"{self.prefix}/move",
+            execute_callback=self._execute,
+            goal_callback=lambda g: GoalResponse.ACCEPT,
+            cancel_callback=lambda g: CancelResponse.ACCEPT,
+            handle_accepted_callback=self._accepted,
+            callback_group=self._io_group,
+        )
         self.control_timer = None
-        self.diag_timer = self.create_timer(1.0 / self.p["diagnostics_rate_hz"], self._on_diag,
-                                            callback_group=self._ctl_group)
+        self.diag_timer = self.create_timer(
+            1.0 / self.p["diagnostics_rate_hz"], self._on_diag, callback_group=self._ctl_group
+        )
         self._autostart_timer = None
         if self.p["autostart"]:
             self._autostart_since = time.monotonic()
-            self._autostart_timer = self.create_timer(self.p["autostart_retry_s"], self._autostart,
-                                                      callback_group=self._ctl_group)
+            self._autostart_timer = self.create_timer(
+                self.p["autostart_retry_s"], self._autostart, callback_group=self._ctl_group
+            )
             self._autostart()
 
     def extra_parameters(self, defaults: dict) -> None:
@@ -167,10 +209,14 @@ class MotionDriverNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         cfg = self.p["_cfg"]
         drv = dict(self.p["_defaults"])
-        drv.update({k: self.get_parameter(k).value for k in
-                    ("default_tolerance_m", "stuck_timeout_s", "stuck_min_speed_m_s")})
+        drv.update(
+            {k: self.get_parameter(k).value for k in ("default_tolerance_m", "stuck_timeout_s", "stuck_min_speed_m_s")}
+        )
         if self.p["device_dir"]:
-            cfg = {**cfg, "boards": {n: {**b, "device": f"{self.p['device_dir']}/{n}"} for n, b in cfg["boards"].items()}}
+            cfg = {
+                **cfg,
+                "boards": {n: {**b, "device": f"{self.p['device_dir']}/{n}"} for n, b in cfg["boards"].items()},
+            }
         boards = boards_from_config(cfg, self.board_type, drv)
         group = MotionGroup(boards, command_timeout_s=self.get_parameter("command_timeout_s").value)
         try:
@@ -189,11 +235,13 @@ class MotionDriverNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         if not self.prepare_activation():
             return TransitionCallbackReturn.FAILURE
-        self.control_timer = self.create_timer(1.0 / self.get_parameter("state_rate_hz").value, self._on_control,
-                                               callback_group=self._ctl_group)
+        self.control_timer = self.create_timer(
+            1.0 / self.get_parameter("state_rate_hz").value, self._on_control, callback_group=self._ctl_group
+        )
         self.state_label = "active"
-        self.get_logger().info(f"active: {len(self.group.joint_names)} joints, state at "
-                               f"{self.get_parameter('state_rate_hz').value:g} Hz")
+        self.get_logger().info(
+            f"active: {len(self.group.joint_names)} joints, state at {self.get_parameter('state_rate_hz').value:g} Hz"
+        )
         return super().on_activate(state)
 
     def prepare_activation(self) -> bool:
@@ -233,7 +281,7 @@ class MotionDriverNode(LifecycleNode):
 
     # --------------------------------------------------------------------- loops
     def _on_control(self) -> None:
-        with self._cb_lock:   # destroy_node waits for a running loop instead of pulling handles from under it
+        with self._cb_lock:  # destroy_node waits for a running loop instead of pulling handles from under it
             if not self._closing:
                 self._control_step()
 
@@ -250,7 +298,7 @@ class MotionDriverNode(LifecycleNode):
         msg.effort = [float(v) for v in g.loads()]
         self.state_pub.publish(msg)
         levels = {n: h.level for n, h in g.board_healths()}
-        if levels != self._last_levels:   # publish level changes at once, not at the next diag tick
+        if levels != self._last_levels:  # publish level changes at once, not at the next diag tick
             self._last_levels = levels
             self._publish_diag(g, self.state_label)
 
@@ -260,7 +308,7 @@ class MotionDriverNode(LifecycleNode):
                 return
             g = self.group
             if g is not None and self.state_label == "inactive":
-                g.poll()   # keep health truthful (and reconnect) while inactive
+                g.poll()  # keep health truthful (and reconnect) while inactive
             self._publish_diag(g, self.state_label)
 
     def _publish_diag(self, group: MotionGroup | None, state: str) -> None:
@@ -272,7 +320,9 @@ class MotionDriverNode(LifecycleNode):
             for bname, b in cfg["boards"].items():
                 if b["type"] == self.board_type:
                     dev = f"{self.p['device_dir']}/{bname}" if self.p["device_dir"] else b["device"]
-                    arr.status.append(diagnostic_status(name, bname, dev, Health(STALE, f"port closed ({state})"), state))
+                    arr.status.append(
+                        diagnostic_status(name, bname, dev, Health(STALE, f"port closed ({state})"), state)
+                    )
         else:
             for b in group.boards:
                 arr.status.append(diagnostic_status(name, b.name, b.link.device, b.health(), state))
@@ -343,9 +393,14 @@ class MotionDriverNode(LifecycleNode):
             except Exception:  # noqa: BLE001 - already terminal: the result below still goes out
                 pass
             names = list(goal_handle.request.joint_names)
-            return self._result(FAULT, f"fault: internal error {type(exc).__name__}: {exc}; motion "
-                                f"{'stopped' if stopped else 'stop sent, not acknowledged'}",
-                                names, [], float("nan"))
+            return self._result(
+                FAULT,
+                f"fault: internal error {type(exc).__name__}: {exc}; motion "
+                f"{'stopped' if stopped else 'stop sent, not acknowledged'}",
+                names,
+                [],
+                float("nan"),
+            )
 
     def _execute_goal(self, goal_handle):
         goal = goal_handle.request
@@ -368,8 +423,9 @@ class MotionDriverNode(LifecycleNode):
             # a board that took its targets before another failed would move: stop them all
             stopped = g.stop(reason=f"fault: {exc}")
             goal_handle.abort()
-            return self._result(FAULT, f"fault: {exc}; motion {'stopped' if stopped else 'stop sent'}",
-                                names, [], float("nan"))
+            return self._result(
+                FAULT, f"fault: {exc}; motion {'stopped' if stopped else 'stop sent'}", names, [], float("nan")
+            )
         period = 1.0 / self.get_parameter("state_rate_hz").value
         fb = MoveActuators.Feedback()
         fb.joint_names = list(tr.names)

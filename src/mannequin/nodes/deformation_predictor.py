@@ -20,6 +20,7 @@ Parameters (config/deformation_predictor.yaml) are those of
 tolerances and iteration limits may be changed at run time, the scene and mesh not.
 The algorithms live in ``mannequin.physics``; this module only adapts messages.
 """
+
 from __future__ import annotations
 
 import sys
@@ -33,10 +34,10 @@ from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
+from mannequin.config import node_parameters
 from mannequin.guards import AdmissionGate, answer_errors, require_unique
 from mannequin.nodes import latched_qos, run_node, service_qos
 from mannequin.nodes.conversions import mesh_to_msg
-from mannequin.config import node_parameters
 from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
 NODE_NAME = "deformation_predictor"
@@ -44,17 +45,17 @@ CONFIG_FILE = "deformation_predictor.yaml"
 
 _DESCRIPTIONS = {
     "scene": "scene to predict on: square (paper's 100 mm sample) | shoulder_like (27-patch tet stand-in) "
-             "| skin (the robot's skin from geometry.skin and config/robot.yaml) | square_tet",
+    "| skin (the robot's skin from geometry.skin and config/robot.yaml) | square_tet",
     "model": "skin and square scenes: shell (thin-shell laminate on the skin's surface mesh) | tet (tetrahedra)",
     "step_max_m": "shell continuation along the load path: largest joint change per load step [m]",
     "jump_tol_m": "shell continuation: a vertex moving this far beyond the rods in one step is checked for a "
-                  "jump (snap-through, buckle) [m]",
+    "jump (snap-through, buckle) [m]",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",
     "reference_skin_layers": "skin elements through the skin's thickness on the reference mesh (scene skin, >= 1)",
     "element_order": "1: linear tetrahedra, 2: quadratic (10-node) tetrahedra on the standard mesh (bend without "
-                     "shear locking; about 10x the cost on the same mesh)",
+    "shear locking; about 10x the cost on the same mesh)",
     "reference_element_order": "element order (1 | 2) of the reference mesh",
     "resolution_m": "in-plane element size of the standard mesh [m]",
     "reference_resolution_m": "element size of the reference mesh [m]",
@@ -67,11 +68,10 @@ _DESCRIPTIONS = {
     "newton_max_iter": "Newton iteration limit per solve",
     "sub_iterations": "Newton iterations per patch/skin sub-solve inside the coupling loop",
     "monolithic_load_steps": "load increments of the monolithic solve (halved where a step would invert)",
-    "fem_pass_newton_iterations": "fem_pass: Newton iterations of the pass (shell; tet with coupled_method "
-                                  "monolithic)",
+    "fem_pass_newton_iterations": "fem_pass: Newton iterations of the pass (shell; tet with coupled_method monolithic)",
     "chord_below": "below this relative residual Newton reuses the last factorised stiffness (0: never)",
     "warm_start_max_m": "coupled (monolithic): start Newton from a cached converged state within this distance "
-                        "in every joint, same bar pressures [m] (0: always from the Laplacian start or rest)",
+    "in every joint, same bar pressures [m] (0: always from the Laplacian start or rest)",
     "warm_start_cache": "converged coupled states kept for warm starts",
     "lambda_over_mu": "Lame lambda / mu of the silicones (near-incompressibility)",
     "laplacian_weight": "weight of the patch constraints in the Laplacian least squares",
@@ -99,11 +99,26 @@ _NODE_PARAMS = {
     "queue_timeout_s": (600.0, "longest wait of a queued prediction before it is refused 'busy' [s] (read at start)"),
 }
 #: parameters that may change while running (the mesh and its factorisation may not)
-_RUNTIME = {"default_tolerance_m", "coupling_tolerance_m", "max_couplings", "coupled_method", "newton_tol",
-            "fem_pass_newton_iterations",
-            "newton_max_iter", "sub_iterations", "warm_start_max_m", "warm_start_cache", "expected_error_laplacian_m",
-            "expected_error_fem_pass_m", "expected_error_coupled_m", "expected_time_laplacian_s",
-            "expected_time_fem_pass_s", "expected_time_coupled_s", "expected_time_reference_s", "marker_color_rgba"}
+_RUNTIME = {
+    "default_tolerance_m",
+    "coupling_tolerance_m",
+    "max_couplings",
+    "coupled_method",
+    "newton_tol",
+    "fem_pass_newton_iterations",
+    "newton_max_iter",
+    "sub_iterations",
+    "warm_start_max_m",
+    "warm_start_cache",
+    "expected_error_laplacian_m",
+    "expected_error_fem_pass_m",
+    "expected_error_coupled_m",
+    "expected_time_laplacian_s",
+    "expected_time_fem_pass_s",
+    "expected_time_coupled_s",
+    "expected_time_reference_s",
+    "marker_color_rgba",
+}
 
 
 def _element_count(scene) -> str:
@@ -139,17 +154,18 @@ class DeformationPredictorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         from mannequin_interfaces.srv import PredictDeformation
 
-        defaults = {**DEFAULTS, "frame_id": "mannequin_base",
-                    "marker_color_rgba": [0.95, 0.75, 0.6, 0.9]}
+        defaults = {**DEFAULTS, "frame_id": "mannequin_base", "marker_color_rgba": [0.95, 0.75, 0.6, 0.9]}
         defaults.update(node_parameters(CONFIG_FILE, NODE_NAME))
-        undescribed = {k: "predictor parameter (mannequin.physics.predictor.DEFAULTS)" for k in DEFAULTS
-                       if k not in _DESCRIPTIONS}
+        undescribed = {
+            k: "predictor parameter (mannequin.physics.predictor.DEFAULTS)" for k in DEFAULTS if k not in _DESCRIPTIONS
+        }
         for name, description in {**_DESCRIPTIONS, **undescribed}.items():
             value = defaults[name]
             if isinstance(value, int) and not isinstance(value, bool) and isinstance(DEFAULTS.get(name), float):
                 value = float(value)
-            self.declare_parameter(name, value, ParameterDescriptor(
-                description=description, read_only=name not in _RUNTIME))
+            self.declare_parameter(
+                name, value, ParameterDescriptor(description=description, read_only=name not in _RUNTIME)
+            )
         params = {k: self.get_parameter(k).value for k in DEFAULTS}
         t0 = time.perf_counter()
         self.predictor = predictor if predictor is not None else Predictor.from_params(params)
@@ -158,22 +174,34 @@ class DeformationPredictorNode(Node):
         self._sync_expected_errors()
         for name, (default, description) in _NODE_PARAMS.items():
             value = defaults.get(name, default)
-            self.declare_parameter(name, type(default)(value), ParameterDescriptor(
-                description=description, read_only=name in ("queue_depth", "queue_timeout_s")))
+            self.declare_parameter(
+                name,
+                type(default)(value),
+                ParameterDescriptor(description=description, read_only=name in ("queue_depth", "queue_timeout_s")),
+            )
         if not self.get_parameter("min_tolerance_m").value > 0:
             raise ValueError("min_tolerance_m must be > 0")
-        self._gate = AdmissionGate("/deformation/predict", 1, self.get_parameter("queue_depth").value,
-                                   self.get_parameter("queue_timeout_s").value)
-        self.executor_threads = self._gate.threads_needed + 1   # + the parameter services
+        self._gate = AdmissionGate(
+            "/deformation/predict",
+            1,
+            self.get_parameter("queue_depth").value,
+            self.get_parameter("queue_timeout_s").value,
+        )
+        self.executor_threads = self._gate.threads_needed + 1  # + the parameter services
         self.add_on_set_parameters_callback(self._on_parameters)
         self.marker_pub = self.create_publisher(Marker, "/deformation/skin", latched_qos())
-        self.srv = self.create_service(PredictDeformation, "/deformation/predict",
-                                       answer_errors(self._on_predict, self.get_logger(), "/deformation/predict"),
-                                       qos_profile=service_qos(self._gate), callback_group=ReentrantCallbackGroup())
+        self.srv = self.create_service(
+            PredictDeformation,
+            "/deformation/predict",
+            answer_errors(self._on_predict, self.get_logger(), "/deformation/predict"),
+            qos_profile=service_qos(self._gate),
+            callback_group=ReentrantCallbackGroup(),
+        )
         self.get_logger().info(
             f"ready: scene {self.predictor.scene.name}, {_element_count(self.predictor.scene)}, "
             f"{len(self.predictor.joint_names)} joints, {len(self.predictor.bar_names)} bars "
-            f"(built in {time.perf_counter() - t0:.2f} s)")
+            f"(built in {time.perf_counter() - t0:.2f} s)"
+        )
 
     def _sync_expected_errors(self):
         for level in ("laplacian", "fem_pass", "coupled"):
@@ -225,8 +253,10 @@ class DeformationPredictorNode(Node):
                 raise ValueError(f"tolerance_m must be >= 0 (0 = default), got {tol}")
             tol_min = float(self.get_parameter("min_tolerance_m").value)
             if 0 < tol < tol_min:
-                raise ValueError(f"tolerance_m {tol:g} m is below min_tolerance_m {tol_min:g} m (no level is "
-                                 "calibrated that fine; 0 = default)")
+                raise ValueError(
+                    f"tolerance_m {tol:g} m is below min_tolerance_m {tol_min:g} m (no level is "
+                    "calibrated that fine; 0 = default)"
+                )
             joint_names, q = self._joints(request)
         except ValueError as exc:
             response.success = False
@@ -240,9 +270,11 @@ class DeformationPredictorNode(Node):
             pred = self.predictor.predict(
                 np.asarray(q, dtype=float),
                 np.asarray(request.bar_pressure_pa, dtype=float),
-                tolerance_m=tol if tol > 0 else None, fidelity=fidelity or None,
+                tolerance_m=tol if tol > 0 else None,
+                fidelity=fidelity or None,
                 joint_names=joint_names,
-                bar_names=list(request.bar_names) or None)
+                bar_names=list(request.bar_names) or None,
+            )
         except ValueError as exc:
             response.success = False
             response.message = f"bad request: {exc}"
@@ -264,9 +296,15 @@ class DeformationPredictorNode(Node):
         response.max_displacement_m = float(pred.max_displacement_m)
         response.skin = mesh_to_msg(pred.skin_vertices, pred.faces)
         if request.publish_marker:
-            self.marker_pub.publish(marker_message(
-                pred.skin_vertices, pred.faces, self.get_parameter("frame_id").value,
-                self.get_parameter("marker_color_rgba").value, self.get_clock().now().to_msg()))
+            self.marker_pub.publish(
+                marker_message(
+                    pred.skin_vertices,
+                    pred.faces,
+                    self.get_parameter("frame_id").value,
+                    self.get_parameter("marker_color_rgba").value,
+                    self.get_clock().now().to_msg(),
+                )
+            )
         return response
 
 

@@ -18,10 +18,10 @@ import threading
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from std_srvs.srv import Trigger
-from diagnostic_msgs.msg import DiagnosticArray
 
 from mannequin.guards import answer_errors, require_unique
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
@@ -30,7 +30,6 @@ from mannequin.nodes import log_setup_failure
 from mannequin.nodes.actuator_driver import declare, declare_common, diagnostic_status, require_positive, run
 from mannequin_interfaces.msg import JammingState
 from mannequin_interfaces.srv import SetJamming
-
 
 #: longest settle wait a /jamming/set request may ask for [s]
 MAX_WAIT_S = 120.0
@@ -41,22 +40,48 @@ class JammingControllerNode(LifecycleNode):
         super().__init__(node_name, **kwargs)
         self.p = declare_common(self, "jamming_controller")
         d = self.p["_defaults"]
-        self.p["state_rate_hz"] = declare(self, "state_rate_hz", float(d.get("state_rate_hz", 20.0)),
-                                          "JammingState publishing rate [Hz]")
-        self.p["pump_pa"] = declare(self, "pump_pa", float(d.get("pump_pa", 600000.0)),
-                                    "pump outlet setpoint while active [Pa] (<= 0.8 MPa)")
-        self.p["regulator_pa"] = declare(self, "regulator_pa", float(d.get("regulator_pa", -80000.0)),
-                                         "vacuum line setpoint [Pa] in [-80 kPa, 0]")
-        self.p["tolerance_pa"] = declare(self, "tolerance_pa", float(d.get("tolerance_pa", 2000.0)),
-                                         "a bar is settled when |p - setpoint| <= this [Pa]")
-        self.p["jam_threshold_pa"] = declare(self, "jam_threshold_pa", float(d.get("jam_threshold_pa", -20000.0)),
-                                             "settled bars with a setpoint below this count as jammed [Pa]")
-        self.p["default_timeout_s"] = declare(self, "default_timeout_s", float(d.get("default_timeout_s", 5.0)),
-                                              "wait timeout when a request gives 0 [s]; also the leak/unreached warning time")
-        self.p["leak_warn_s"] = declare(self, "leak_warn_s", float(d.get("leak_warn_s", 0.5)),
-                                        "a settled bar out of band this long -> leak warning [s]")
-        require_positive(self.p, "state_rate_hz", "diagnostics_rate_hz", "autostart_retry_s", "tolerance_pa",
-                         "default_timeout_s", "leak_warn_s")
+        self.p["state_rate_hz"] = declare(
+            self, "state_rate_hz", float(d.get("state_rate_hz", 20.0)), "JammingState publishing rate [Hz]"
+        )
+        self.p["pump_pa"] = declare(
+            self, "pump_pa", float(d.get("pump_pa", 600000.0)), "pump outlet setpoint while active [Pa] (<= 0.8 MPa)"
+        )
+        self.p["regulator_pa"] = declare(
+            self, "regulator_pa", float(d.get("regulator_pa", -80000.0)), "vacuum line setpoint [Pa] in [-80 kPa, 0]"
+        )
+        self.p["tolerance_pa"] = declare(
+            self,
+            "tolerance_pa",
+            float(d.get("tolerance_pa", 2000.0)),
+            "a bar is settled when |p - setpoint| <= this [Pa]",
+        )
+        self.p["jam_threshold_pa"] = declare(
+            self,
+            "jam_threshold_pa",
+            float(d.get("jam_threshold_pa", -20000.0)),
+            "settled bars with a setpoint below this count as jammed [Pa]",
+        )
+        self.p["default_timeout_s"] = declare(
+            self,
+            "default_timeout_s",
+            float(d.get("default_timeout_s", 5.0)),
+            "wait timeout when a request gives 0 [s]; also the leak/unreached warning time",
+        )
+        self.p["leak_warn_s"] = declare(
+            self,
+            "leak_warn_s",
+            float(d.get("leak_warn_s", 0.5)),
+            "a settled bar out of band this long -> leak warning [s]",
+        )
+        require_positive(
+            self.p,
+            "state_rate_hz",
+            "diagnostics_rate_hz",
+            "autostart_retry_s",
+            "tolerance_pa",
+            "default_timeout_s",
+            "leak_warn_s",
+        )
         self.jam: JammingSystem | None = None
         self.state_label = "unconfigured"
         self._closing = False
@@ -65,17 +90,29 @@ class JammingControllerNode(LifecycleNode):
         self._io = ReentrantCallbackGroup()
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.state_pub = self.create_lifecycle_publisher(JammingState, "/jamming/state", 10)
-        self.create_service(SetJamming, "/jamming/set", answer_errors(self._on_set, self.get_logger(), "/jamming/set"),
-                            callback_group=self._io)
-        self.create_service(Trigger, "/jamming/stop", answer_errors(self._on_stop, self.get_logger(), "/jamming/stop"),
-                            callback_group=self._io)
+        self.create_service(
+            SetJamming,
+            "/jamming/set",
+            answer_errors(self._on_set, self.get_logger(), "/jamming/set"),
+            callback_group=self._io,
+        )
+        self.create_service(
+            Trigger,
+            "/jamming/stop",
+            answer_errors(self._on_stop, self.get_logger(), "/jamming/stop"),
+            callback_group=self._io,
+        )
         self.state_timer = None
         self._last_level = None
-        self.diag_timer = self.create_timer(1.0 / self.p["diagnostics_rate_hz"], self._on_diag, callback_group=self._ctl)
+        self.diag_timer = self.create_timer(
+            1.0 / self.p["diagnostics_rate_hz"], self._on_diag, callback_group=self._ctl
+        )
         self._autostart_timer = None
         if self.p["autostart"]:
             self._autostart_since = time.monotonic()
-            self._autostart_timer = self.create_timer(self.p["autostart_retry_s"], self._autostart, callback_group=self._ctl)
+            self._autostart_timer = self.create_timer(
+                self.p["autostart_retry_s"], self._autostart, callback_group=self._ctl
+            )
             self._autostart()
 
     def _autostart(self) -> None:
@@ -91,16 +128,25 @@ class JammingControllerNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         cfg = self.p["_cfg"]
         if self.p["device_dir"]:
-            cfg = {**cfg, "boards": {n: {**b, "device": f"{self.p['device_dir']}/{n}"} for n, b in cfg["boards"].items()}}
+            cfg = {
+                **cfg,
+                "boards": {n: {**b, "device": f"{self.p['device_dir']}/{n}"} for n, b in cfg["boards"].items()},
+            }
         boards = boards_from_config(cfg, "pneumatic")
         if len(boards) != 1:
             self.get_logger().error(f"expected exactly one pneumatic board in the config, found {len(boards)}")
             return TransitionCallbackReturn.FAILURE
         gp = lambda k: self.get_parameter(k).value  # noqa: E731
         try:
-            jam = JammingSystem(boards[0], pump_pa=gp("pump_pa"), regulator_pa=gp("regulator_pa"),
-                                tolerance_pa=gp("tolerance_pa"), jam_threshold_pa=gp("jam_threshold_pa"),
-                                leak_warn_s=gp("leak_warn_s"), settle_timeout_s=gp("default_timeout_s"))
+            jam = JammingSystem(
+                boards[0],
+                pump_pa=gp("pump_pa"),
+                regulator_pa=gp("regulator_pa"),
+                tolerance_pa=gp("tolerance_pa"),
+                jam_threshold_pa=gp("jam_threshold_pa"),
+                leak_warn_s=gp("leak_warn_s"),
+                settle_timeout_s=gp("default_timeout_s"),
+            )
             if not 0.0 <= gp("pump_pa") <= boards[0].pump_max:
                 raise LimitError(f"pump_pa {gp('pump_pa')} outside [0, {boards[0].pump_max}] Pa")
             jam.open()
@@ -119,8 +165,9 @@ class JammingControllerNode(LifecycleNode):
         except DeviceError as exc:
             log_setup_failure(self, f"activate failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.state_timer = self.create_timer(1.0 / self.get_parameter("state_rate_hz").value, self._on_state,
-                                             callback_group=self._ctl)
+        self.state_timer = self.create_timer(
+            1.0 / self.get_parameter("state_rate_hz").value, self._on_state, callback_group=self._ctl
+        )
         self.state_label = "active"
         self.get_logger().info(f"active: pump {self.jam.pump_pa:g} Pa, regulator {self.jam.regulator_pa:g} Pa")
         return super().on_activate(state)
@@ -153,7 +200,7 @@ class JammingControllerNode(LifecycleNode):
 
     # --------------------------------------------------------------------- loops
     def _on_state(self) -> None:
-        with self._cb_lock:   # destroy_node waits for a running callback
+        with self._cb_lock:  # destroy_node waits for a running callback
             if not self._closing:
                 self._state_step()
 
@@ -208,11 +255,20 @@ class JammingControllerNode(LifecycleNode):
             for name, b in self.p["_cfg"]["boards"].items():
                 if b["type"] == "pneumatic":
                     dev = f"{self.p['device_dir']}/{name}" if self.p["device_dir"] else b["device"]
-                    arr.status.append(diagnostic_status(self.get_name(), name, dev,
-                                                        Health(STALE, f"port closed ({self.state_label})"), self.state_label))
+                    arr.status.append(
+                        diagnostic_status(
+                            self.get_name(),
+                            name,
+                            dev,
+                            Health(STALE, f"port closed ({self.state_label})"),
+                            self.state_label,
+                        )
+                    )
         else:
             b = self.jam.board
-            arr.status.append(diagnostic_status(self.get_name(), b.name, b.link.device, self.jam.health(), self.state_label))
+            arr.status.append(
+                diagnostic_status(self.get_name(), b.name, b.link.device, self.jam.health(), self.state_label)
+            )
         self.diag_pub.publish(arr)
 
     # ------------------------------------------------------------------ services

@@ -38,9 +38,9 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
-from mannequin.nodes import latched_qos, run_node, service_qos
 from mannequin.hardware.config import load_config, scanner_frame
 from mannequin.hardware.emulator import EmulatedRobot, MotionFirmwareTypes
+from mannequin.nodes import latched_qos, run_node, service_qos
 
 FAULT_KEYS = ("unplugged", "garble_prob", "drop_prob", "delay_s", "silent")
 
@@ -74,8 +74,9 @@ class MockHardwareNode(Node):
         self.declare_parameter("pneumatics.leaking_bars", [""], d("bars with a leak"))
         self.declare_parameter("pneumatics.leak_tau_s", 0.3, d("leak time constant of a leaking bar [s]"))
         self.add_on_set_parameters_callback(self._on_params)
-        self.create_service(Trigger, "/mock_hardware/clear_faults",
-                            answer_errors(self._on_clear, self.get_logger(), "clear_faults"))
+        self.create_service(
+            Trigger, "/mock_hardware/clear_faults", answer_errors(self._on_clear, self.get_logger(), "clear_faults")
+        )
         self.attach_scanner()
 
     # -------------------------------------------------------------- faults
@@ -180,41 +181,55 @@ class MockHardwareNode(Node):
 
         d = lambda desc: ParameterDescriptor(description=desc)  # noqa: E731
         self._scan_enabled = self.declare_parameter(
-            "scanner.enabled", True, d("serve /scanner/capture (needs the physics model)")).value
+            "scanner.enabled", True, d("serve /scanner/capture (needs the physics model)")
+        ).value
         self._scan_seed = int(self.declare_parameter("scanner.seed", 0, d("seed of scan sampling and pose")).value)
         self._sim_fidelity = self.declare_parameter(
-            "simulated_robot.fidelity", "reference", d("predictor level of the simulated robot")).value
+            "simulated_robot.fidelity", "reference", d("predictor level of the simulated robot")
+        ).value
         self._sim_perturbation = {
             "push_dir_sigma_rad": self.declare_parameter(
-                "simulated_robot.push_dir_sigma_rad", 0.035, d("std of mount direction tilt [rad]")).value,
+                "simulated_robot.push_dir_sigma_rad", 0.035, d("std of mount direction tilt [rad]")
+            ).value,
             "backlash_m": self.declare_parameter(
-                "simulated_robot.backlash_m", 2.0e-4, d("max joint backlash offset [m]")).value,
+                "simulated_robot.backlash_m", 2.0e-4, d("max joint backlash offset [m]")
+            ).value,
             "lambda_over_mu_scale": self.declare_parameter(
-                "simulated_robot.lambda_over_mu_scale", 1.3, d("scale of the silicones' lambda/mu")).value,
+                "simulated_robot.lambda_over_mu_scale", 1.3, d("scale of the silicones' lambda/mu")
+            ).value,
             "seed": self.declare_parameter("simulated_robot.seed", 7, d("seed of the perturbations")).value,
         }
         build_on_start = self.declare_parameter(
-            "simulated_robot.build_on_start", False,
-            d("build the simulated robot at start-up (else on the first capture)")).value
+            "simulated_robot.build_on_start",
+            False,
+            d("build the simulated robot at start-up (else on the first capture)"),
+        ).value
         self._sim_skin = None
         self._sim_error = "simulated robot model not built"
         self._sim_ready = threading.Event()
         self._sim_build_lock = threading.Lock()
         self._scan_count = 0
         self.results_dir = self.declare_parameter(
-            "results_dir", default_results_dir("mock_hardware"),
-            d("directory of the files a capture request names (save_path is relative to it)")).value
+            "results_dir",
+            default_results_dir("mock_hardware"),
+            d("directory of the files a capture request names (save_path is relative to it)"),
+        ).value
         queue_depth = self.declare_parameter(
-            "scanner.queue_depth", 4, d("captures waiting while one runs; more are refused 'busy'")).value
+            "scanner.queue_depth", 4, d("captures waiting while one runs; more are refused 'busy'")
+        ).value
         queue_timeout = self.declare_parameter(
-            "scanner.queue_timeout_s", 300.0, d("longest wait of a queued capture [s]")).value
+            "scanner.queue_timeout_s", 300.0, d("longest wait of a queued capture [s]")
+        ).value
         self._capture_gate = AdmissionGate("/scanner/capture", 1, int(queue_depth), float(queue_timeout))
-        self.executor_threads = self._capture_gate.threads_needed + 2   # + clear_faults, parameters
+        self.executor_threads = self._capture_gate.threads_needed + 2  # + clear_faults, parameters
         self._cloud_pub = self.create_publisher(PointCloud2, "/scanner/cloud", latched_qos())
-        self.create_service(CaptureScan, "/scanner/capture",
-                            answer_errors(self._on_capture, self.get_logger(), "/scanner/capture"),
-                            qos_profile=service_qos(self._capture_gate),
-                            callback_group=ReentrantCallbackGroup())
+        self.create_service(
+            CaptureScan,
+            "/scanner/capture",
+            answer_errors(self._on_capture, self.get_logger(), "/scanner/capture"),
+            qos_profile=service_qos(self._capture_gate),
+            callback_group=ReentrantCallbackGroup(),
+        )
         if not self._scan_enabled:
             self._sim_error = "scanner disabled (parameter scanner.enabled is false)"
             self._sim_ready.set()
@@ -233,7 +248,8 @@ class MockHardwareNode(Node):
                 params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
                 self._sim_skin = SimulatedSkin(params, Perturbation(**self._sim_perturbation), self._sim_fidelity)
                 self.get_logger().info(
-                    f"simulated robot ready ({self._sim_fidelity}, {len(self._sim_skin.joint_names)} joints)")
+                    f"simulated robot ready ({self._sim_fidelity}, {len(self._sim_skin.joint_names)} joints)"
+                )
             except Exception as exc:  # noqa: BLE001 - reported on every capture request
                 self._sim_error = f"simulated robot model failed to build: {exc}"
                 self.get_logger().error(self._sim_error)
@@ -243,8 +259,9 @@ class MockHardwareNode(Node):
     def _on_capture(self, request, response):
         response.success = False
         try:
-            save_to = output_path(self.results_dir, request.save_path, (".ply",), "save_path") \
-                if request.save_path else None
+            save_to = (
+                output_path(self.results_dir, request.save_path, (".ply",), "save_path") if request.save_path else None
+            )
         except (ValueError, OSError) as exc:
             response.message = f"scan refused: {exc}"
             return response
@@ -264,7 +281,8 @@ class MockHardwareNode(Node):
             return response
         try:
             config = ScannerConfig(seed=self._scan_seed + self._scan_count).for_request(
-                request.spacing_m, request.noise_m)
+                request.spacing_m, request.noise_m
+            )
             state = self.robot_state()
             joints = {**state["actuators"], **state["platforms"]}
             vertices, faces, _ = self._sim_skin.skin(joints, state["bars"])
@@ -273,12 +291,15 @@ class MockHardwareNode(Node):
             response.message = f"scan refused: {exc}"
             return response
         if len(scan.points) < MIN_SCAN_POINTS:
-            response.message = (f"scan failed: {len(scan.points)} points (fewer than {MIN_SCAN_POINTS}); "
-                                f"spacing_m {config.spacing_m:g} m is too coarse for this surface")
+            response.message = (
+                f"scan failed: {len(scan.points)} points (fewer than {MIN_SCAN_POINTS}); "
+                f"spacing_m {config.spacing_m:g} m is too coarse for this surface"
+            )
             return response
         self._scan_count += 1
-        response.cloud = pointcloud2_from_points(scan.points, frame_id=scanner_frame(self.cfg)[0],
-                                                 stamp=self.get_clock().now().to_msg())
+        response.cloud = pointcloud2_from_points(
+            scan.points, frame_id=scanner_frame(self.cfg)[0], stamp=self.get_clock().now().to_msg()
+        )
         if save_to is not None:
             try:
                 response.path = write_output(save_to, lambda tmp: save_points_ply(tmp, scan.points))

@@ -45,10 +45,10 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker
 
+from mannequin.config import node_parameters
 from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
 from mannequin.nodes import latched_qos, run_node, service_qos
 from mannequin.nodes.conversions import mesh_from_msg
-from mannequin.config import node_parameters
 from mannequin.registration import (
     REGION_NAMES,
     RegistrationConfig,
@@ -98,8 +98,11 @@ _NODE_DEFAULTS = {
     "target_cache_size": (4, "prepared targets kept for repeated requests"),
     "skin_topic": ("/deformation/skin", "Marker (TRIANGLE_LIST) of the current skin, the target when none is given"),
     "region_source": ("auto", "auto: <target>.regions.npy, else garment landmarks | landmarks | none"),
-    "results_dir": ("", "directory of the heat maps a request names (heatmap_path is relative to it; "
-                        "empty = $MANNEQUIN_RESULTS_DIR/scan_evaluator or ~/mannequin_results/scan_evaluator)"),
+    "results_dir": (
+        "",
+        "directory of the heat maps a request names (heatmap_path is relative to it; "
+        "empty = $MANNEQUIN_RESULTS_DIR/scan_evaluator or ~/mannequin_results/scan_evaluator)",
+    ),
     "queue_depth": (8, "evaluations waiting while one runs (read at start); more are refused 'busy' at once"),
     "queue_timeout_s": (300.0, "longest wait of a queued evaluation before it is refused 'busy' [s] (read at start)"),
 }
@@ -160,12 +163,20 @@ class ScanEvaluatorNode(Node):
         self._skin: tuple | None = None  # (vertices, faces, key) of the last skin marker
         self.cloud_pub = self.create_publisher(PointCloud2, "/scan/error_cloud", latched_qos())
         self.create_subscription(Marker, self.get_parameter("skin_topic").value, self._on_skin, 1)
-        self._gate = AdmissionGate("/scan/evaluate", 1, int(self.get_parameter("queue_depth").value),
-                                   float(self.get_parameter("queue_timeout_s").value))
-        self.executor_threads = self._gate.threads_needed + 1   # + parameter services and the skin topic
-        self.srv = self.create_service(EvaluateScan, "/scan/evaluate",
-                                       answer_errors(self._on_evaluate, self.get_logger(), "/scan/evaluate"),
-                                       qos_profile=service_qos(self._gate), callback_group=ReentrantCallbackGroup())
+        self._gate = AdmissionGate(
+            "/scan/evaluate",
+            1,
+            int(self.get_parameter("queue_depth").value),
+            float(self.get_parameter("queue_timeout_s").value),
+        )
+        self.executor_threads = self._gate.threads_needed + 1  # + parameter services and the skin topic
+        self.srv = self.create_service(
+            EvaluateScan,
+            "/scan/evaluate",
+            answer_errors(self._on_evaluate, self.get_logger(), "/scan/evaluate"),
+            qos_profile=service_qos(self._gate),
+            callback_group=ReentrantCallbackGroup(),
+        )
         self._rng = np.random.default_rng(0)
         self.get_logger().info("ready: /scan/evaluate, publishing /scan/error_cloud")
 
@@ -273,8 +284,11 @@ class ScanEvaluatorNode(Node):
         t0 = time.perf_counter()
         try:
             root = self.get_parameter("results_dir").value or default_results_dir(NODE_NAME)
-            heatmap = output_path(root, request.heatmap_path, _HEATMAP_SUFFIXES, "heatmap_path") \
-                if request.heatmap_path else None
+            heatmap = (
+                output_path(root, request.heatmap_path, _HEATMAP_SUFFIXES, "heatmap_path")
+                if request.heatmap_path
+                else None
+            )
         except (ValueError, OSError) as exc:
             response.success, response.message = False, f"bad request: {exc}"
             return response
@@ -285,7 +299,9 @@ class ScanEvaluatorNode(Node):
         try:
             scan = self._scan(request)
             target, region, note = self._target(request)
-            ev = evaluate(scan, target=target, target_region=region, config=self.config, skip_global=request.skip_global)
+            ev = evaluate(
+                scan, target=target, target_region=region, config=self.config, skip_global=request.skip_global
+            )
         except ValueError as exc:
             response.success = False
             response.message = f"bad request: {exc}"
@@ -320,9 +336,14 @@ class ScanEvaluatorNode(Node):
         response.p95_m = m.scan_to_target.p95_m
         response.regions = [self._region_msg(name, s) for name, s in m.regions.items()]
         response.time_s = time.perf_counter() - t0
-        trust = "trusted" if reg.trusted else (
-            f"NOT trusted (fitness {reg.fitness:.3f} < {self.config.trust_min_fitness}"
-            f" or inlier RMSE {reg.inlier_rmse_m * 1e3:.2f} mm > {self.config.trust_max_inlier_rmse_m * 1e3:.2f} mm)"
+        trust = (
+            "trusted"
+            if reg.trusted
+            else (
+                f"NOT trusted (fitness {reg.fitness:.3f} < {self.config.trust_min_fitness}"
+                f" or inlier RMSE {reg.inlier_rmse_m * 1e3:.2f} mm"
+                f" > {self.config.trust_max_inlier_rmse_m * 1e3:.2f} mm)"
+            )
         )
         response.message = "; ".join(
             [f"{len(scan)} points, {reg.method}, {trust}, p95 {m.scan_to_target.p95_m * 1e3:.3f} mm"] + notes

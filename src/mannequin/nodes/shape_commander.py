@@ -11,7 +11,8 @@ Interfaces:
   -> evaluate runs again, until the loop stops; the robot is left at the best round's
   commands (moved back if a later round was worse). Feedback carries the round and the
   best achieved p95 so far; the result every round's commands and errors, and each round
-  is published on ``/trial/round`` (std_msgs/String JSON) for the bag. Cancel stops motion (``/actuators/stop``, ``/platforms/stop``)
+  is published on ``/trial/round`` (std_msgs/String JSON) for the bag. Cancel stops motion (``/actuators/stop``,
+  ``/platforms/stop``)
   and ends the goal CANCELED; a failing stage ends it with ``failed_stage`` and the reason.
   A bad target is refused in the plan stage, before anything moves.
 * srv ``/plan`` (PlanImitation): the plan and its predicted error, nothing moves.
@@ -25,6 +26,7 @@ Interfaces:
 The robot model (physics predictor + linear response) is built in the background at start;
 /plan and /imitate wait for it.
 """
+
 from __future__ import annotations
 
 import json
@@ -94,8 +96,16 @@ def region_msgs(predicted) -> list:
     out = []
     items = [("all", predicted.stats)] + list(predicted.regions.items())
     for name, s in items:
-        out.append(RegionError(region=name, point_count=int(s.count), mean_m=float(s.mean_m), rms_m=float(s.rms_m),
-                               p95_m=float(s.p95_m), max_m=float(s.max_m)))
+        out.append(
+            RegionError(
+                region=name,
+                point_count=int(s.count),
+                mean_m=float(s.mean_m),
+                rms_m=float(s.rms_m),
+                p95_m=float(s.p95_m),
+                max_m=float(s.max_m),
+            )
+        )
     return out
 
 
@@ -123,23 +133,33 @@ class ShapeCommander(Node):
         declare("planner.align_rounds", 3, "rigid target-to-skin alignments (0 = target pose fixed)")
         declare("planner.per_patch_candidate", True, "also try the paper's per-patch plan")
         declare("planner.polish_steps", 4, "Gauss-Newton polish steps on the best candidate (each ~25 predictions)")
-        declare("planner.bar_search", "greedy", "greedy: jam bars one at a time from the all-vented plan | "
-                                                "uniform: the bar_candidates only")
+        declare(
+            "planner.bar_search",
+            "greedy",
+            "greedy: jam bars one at a time from the all-vented plan | uniform: the bar_candidates only",
+        )
         declare("planner.bar_search_patches", 6, "worst patches (by residual) whose bars a search round tries")
-        declare("planner.bar_search_budget", 40, "predictions the per-bar search may use (a candidate 2, a round 1 more)")
+        declare(
+            "planner.bar_search_budget", 40, "predictions the per-bar search may use (a candidate 2, a round 1 more)"
+        )
         declare("planner.bar_search_min_gain_m", 5e-5, "a bar is kept only if it lowers the predicted p95 by more [m]")
         declare("planner.bar_search_pressure_pa", -80000.0, "gauge pressure of a bar the search jams [Pa]")
         declare("planner.bar_search_resolve", 1, "joint re-solves per candidate bar (0: same joints)")
         declare("planner.bar_search_rank", "p95", "patch residual that ranks patches: p95 | mean")
         declare("planner.bar_search_mirror", True, "jam a bar together with its mirror bar (y -> -y)")
-        declare("predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)")
+        declare(
+            "predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)"
+        )
         declare("planner.max_median_distance_m", 0.08, "refuse targets farther from the robot [m]")
         declare("model.scene", "", "predictor scene ('' = deformation_predictor.yaml)", read_only=True)
-        declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)",
-                read_only=True)
+        declare("model.resolution_m", 0.0, "predictor mesh size [m] (0 = deformation_predictor.yaml)", read_only=True)
         for k, (lo, hi) in _ranges_default().items():
-            declare(f"imitable_ranges.{k}", [lo, hi], f"imitable range of {k} [m or rad] (default: this robot's, "
-                                                       "config/imitable_ranges.yaml; the paper's Table I without it)")
+            declare(
+                f"imitable_ranges.{k}",
+                [lo, hi],
+                f"imitable range of {k} [m or rad] (default: this robot's, "
+                "config/imitable_ranges.yaml; the paper's Table I without it)",
+            )
         declare("server_wait_s", 5.0, "wait for a server to appear [s]")
         declare("platforms_timeout_s", 30.0, "platform move timeout [s]")
         declare("actuators_timeout_s", 20.0, "actuator move timeout [s]")
@@ -159,13 +179,17 @@ class ShapeCommander(Node):
         for name, description in OPTION_HELP.items():
             declare(f"loop.{name}", getattr(LoopOptions, name), f"closed loop: {description}")
         declare("min_tolerance_m", 0.001, "smallest ImitateBody.tolerance_m accepted (0 = default) [m]")
-        declare("plan_queue_depth", 2, "/plan requests waiting while one plans; more are answered busy at once",
-                read_only=True)
+        declare(
+            "plan_queue_depth",
+            2,
+            "/plan requests waiting while one plans; more are answered busy at once",
+            read_only=True,
+        )
         self.check_parameters(self.p)  # a bad configuration stops the node at start-up, naming the value
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._plan_gate = AdmissionGate("/plan", 1, int(self.p["plan_queue_depth"]), 600.0)
-        self.executor_threads = self._plan_gate.threads_needed + 6   # + /imitate, /estop, clients, parameters
+        self.executor_threads = self._plan_gate.threads_needed + 6  # + /imitate, /estop, clients, parameters
 
         self._cb = ReentrantCallbackGroup()
         self._model = None
@@ -179,20 +203,41 @@ class ShapeCommander(Node):
         self._meta_pub = self.create_publisher(String, "/trial/metadata", 10)
         self._result_pub = self.create_publisher(String, "/trial/result", 10)
         self._round_pub = self.create_publisher(String, "/trial/round", 10)
-        self.create_service(PlanImitation, "/plan", answer_errors(self._on_plan, self.get_logger(), "/plan"),
-                            qos_profile=service_qos(self._plan_gate), callback_group=self._cb)
-        self.create_service(Trigger, "/estop", answer_errors(self._on_estop, self.get_logger(), "/estop"),
-                            callback_group=self._cb)
-        self._imitate = ActionServer(self, ImitateBody, "/imitate", execute_callback=self._execute,
-                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                     callback_group=self._cb)
-        self._moves = {"platforms": ActionClient(self, MoveActuators, "/platforms/move", callback_group=self._cb),
-                       "actuators": ActionClient(self, MoveActuators, "/actuators/move", callback_group=self._cb)}
+        self.create_service(
+            PlanImitation,
+            "/plan",
+            answer_errors(self._on_plan, self.get_logger(), "/plan"),
+            qos_profile=service_qos(self._plan_gate),
+            callback_group=self._cb,
+        )
+        self.create_service(
+            Trigger, "/estop", answer_errors(self._on_estop, self.get_logger(), "/estop"), callback_group=self._cb
+        )
+        self._imitate = ActionServer(
+            self,
+            ImitateBody,
+            "/imitate",
+            execute_callback=self._execute,
+            goal_callback=self._on_goal,
+            cancel_callback=lambda _: CancelResponse.ACCEPT,
+            callback_group=self._cb,
+        )
+        self._moves = {
+            "platforms": ActionClient(self, MoveActuators, "/platforms/move", callback_group=self._cb),
+            "actuators": ActionClient(self, MoveActuators, "/actuators/move", callback_group=self._cb),
+        }
         self._srv = {}
-        for name, t in (("/actuators/stop", Trigger), ("/platforms/stop", Trigger), ("/jamming/stop", Trigger),
-                        ("/jamming/set", SetJamming), ("/scanner/capture", CaptureScan),
-                        ("/scan/evaluate", EvaluateScan), ("/deformation/predict", PredictDeformation),
-                        ("/recorder/start", Trigger), ("/recorder/stop", Trigger)):
+        for name, t in (
+            ("/actuators/stop", Trigger),
+            ("/platforms/stop", Trigger),
+            ("/jamming/stop", Trigger),
+            ("/jamming/set", SetJamming),
+            ("/scanner/capture", CaptureScan),
+            ("/scan/evaluate", EvaluateScan),
+            ("/deformation/predict", PredictDeformation),
+            ("/recorder/start", Trigger),
+            ("/recorder/stop", Trigger),
+        ):
             self._srv[name] = self.create_client(t, name, qos_profile=service_qos(), callback_group=self._cb)
         # node processes the launcher reports: those down now, node -> (its message, the
         # services and actions it served), and every death (monotonic time, node, message,
@@ -215,8 +260,9 @@ class ShapeCommander(Node):
             params["resolution_m"] = self.p["model.resolution_m"]
         try:
             self._model = robot_model(params, fidelity=self.p["planner.refine_fidelity"])
-            self.get_logger().info(f"robot model ready ({self._model.n_vertices} skin vertices, "
-                                   f"{time.perf_counter() - t:.1f} s)")
+            self.get_logger().info(
+                f"robot model ready ({self._model.n_vertices} skin vertices, {time.perf_counter() - t:.1f} s)"
+            )
         except Exception as exc:  # noqa: BLE001 - reported to every request
             self._model_error = f"robot model unavailable: {type(exc).__name__}: {exc}"
             self.get_logger().error(self._model_error)
@@ -240,9 +286,17 @@ class ShapeCommander(Node):
             raise ValueError(f"planner.method must be lsq | per_patch, got {p['planner.method']!r}")
         ShapeCommander._options_from(p)
         ShapeCommander._loop_options_from(p)
-        for name in ("server_wait_s", "platforms_timeout_s", "actuators_timeout_s", "jamming_timeout_s",
-                     "scan_timeout_s", "evaluate_timeout_s", "predict_timeout_s", "planner.max_median_distance_m",
-                     "scan.spacing_m"):
+        for name in (
+            "server_wait_s",
+            "platforms_timeout_s",
+            "actuators_timeout_s",
+            "jamming_timeout_s",
+            "scan_timeout_s",
+            "evaluate_timeout_s",
+            "predict_timeout_s",
+            "planner.max_median_distance_m",
+            "scan.spacing_m",
+        ):
             if not (math.isfinite(p[name]) and p[name] > 0):
                 raise ValueError(f"{name} must be > 0, got {p[name]!r}")
         for name in ("settle_s", "move_tolerance_m", "recorder_flush_wait_s", "min_tolerance_m"):
@@ -279,23 +333,25 @@ class ShapeCommander(Node):
     def _options_from(p: dict):
         from mannequin.planning import LsqOptions
 
-        return LsqOptions(icp_iterations=int(p["planner.icp_iterations"]),
-                          refine_iterations=int(p["planner.refine_iterations"]),
-                          point_to_point_weight=float(p["planner.point_to_point_weight"]),
-                          regularisation=float(p["planner.regularisation"]),
-                          huber_m=float(p["planner.huber_m"]),
-                          bar_candidates=tuple(p["planner.bar_candidates"]),
-                          align_rounds=int(p["planner.align_rounds"]),
-                          per_patch_candidate=bool(p["planner.per_patch_candidate"]),
-                          polish_steps=int(p["planner.polish_steps"]),
-                          bar_search=str(p["planner.bar_search"]),
-                          bar_search_patches=int(p["planner.bar_search_patches"]),
-                          bar_search_budget=int(p["planner.bar_search_budget"]),
-                          bar_search_min_gain_m=float(p["planner.bar_search_min_gain_m"]),
-                          bar_search_pressure_pa=float(p["planner.bar_search_pressure_pa"]),
-                          bar_search_resolve=int(p["planner.bar_search_resolve"]),
-                          bar_search_rank=str(p["planner.bar_search_rank"]),
-                          bar_search_mirror=bool(p["planner.bar_search_mirror"]))
+        return LsqOptions(
+            icp_iterations=int(p["planner.icp_iterations"]),
+            refine_iterations=int(p["planner.refine_iterations"]),
+            point_to_point_weight=float(p["planner.point_to_point_weight"]),
+            regularisation=float(p["planner.regularisation"]),
+            huber_m=float(p["planner.huber_m"]),
+            bar_candidates=tuple(p["planner.bar_candidates"]),
+            align_rounds=int(p["planner.align_rounds"]),
+            per_patch_candidate=bool(p["planner.per_patch_candidate"]),
+            polish_steps=int(p["planner.polish_steps"]),
+            bar_search=str(p["planner.bar_search"]),
+            bar_search_patches=int(p["planner.bar_search_patches"]),
+            bar_search_budget=int(p["planner.bar_search_budget"]),
+            bar_search_min_gain_m=float(p["planner.bar_search_min_gain_m"]),
+            bar_search_pressure_pa=float(p["planner.bar_search_pressure_pa"]),
+            bar_search_resolve=int(p["planner.bar_search_resolve"]),
+            bar_search_rank=str(p["planner.bar_search_rank"]),
+            bar_search_mirror=bool(p["planner.bar_search_mirror"]),
+        )
 
     def _ranges(self) -> dict:
         return {k: tuple(self.get_parameter(f"imitable_ranges.{k}").value) for k in _table_i()}
@@ -340,8 +396,9 @@ class ShapeCommander(Node):
             response.planning_time_s = time.perf_counter() - t
             return response
         response.success = True
-        response.message = (f"{pl.message}; error predicted by the planner's {pl.fidelity} model"
-                            + _range_warning(target))
+        response.message = f"{pl.message}; error predicted by the planner's {pl.fidelity} model" + _range_warning(
+            target
+        )
         fill_plan(response, pl, "predicted")
         response.planning_time_s = time.perf_counter() - t
         return response
@@ -401,8 +458,10 @@ class ShapeCommander(Node):
         from rclpy.action import get_action_server_names_and_types_by_node
 
         names: set = set()
-        for query in (self.get_service_names_and_types_by_node,
-                      lambda n, ns: get_action_server_names_and_types_by_node(self, n, ns)):
+        for query in (
+            self.get_service_names_and_types_by_node,
+            lambda n, ns: get_action_server_names_and_types_by_node(self, n, ns),
+        ):
             try:
                 names |= {n for n, _ in query(node, "/")}
             except Exception:  # noqa: BLE001 - rclpy raises when the graph no longer has the node
@@ -464,13 +523,24 @@ class ShapeCommander(Node):
         client = self._moves[which]
         if not client.wait_for_server(timeout_sec=float(self.p["server_wait_s"])):
             raise StageFailed(which, f"action /{which}/move is not available (is the {which} driver running?)")
-        goal = MoveActuators.Goal(joint_names=list(names), positions=[float(v) for v in positions],
-                                  tolerance_m=float(self.p["move_tolerance_m"]), timeout_s=float(timeout_s))
+        goal = MoveActuators.Goal(
+            joint_names=list(names),
+            positions=[float(v) for v in positions],
+            tolerance_m=float(self.p["move_tolerance_m"]),
+            timeout_s=float(timeout_s),
+        )
         try:
-            gh = self._wait(client.send_goal_async(goal), float(self.p["server_wait_s"]) + 5.0, which, goal_handle,
-                            server=f"/{which}/move")
+            gh = self._wait(
+                client.send_goal_async(goal),
+                float(self.p["server_wait_s"]) + 5.0,
+                which,
+                goal_handle,
+                server=f"/{which}/move",
+            )
         except StageFailed as exc:
-            raise StageFailed(which, f"action /{which}/move did not answer the goal ({exc}): is the driver down?") from exc
+            raise StageFailed(
+                which, f"action /{which}/move did not answer the goal ({exc}): is the driver down?"
+            ) from exc
         if not gh.accepted:
             raise StageFailed(which, f"/{which}/move rejected the goal")
         self._active_move = gh
@@ -540,8 +610,9 @@ class ShapeCommander(Node):
             begin("plan", "target -> commands")
             tol, tol_min = float(g.tolerance_m), float(self.p["min_tolerance_m"])
             if not (tol == 0.0 or tol_min <= tol < float("inf")):
-                raise StageFailed("plan", f"tolerance_m {tol:g} m refused: give 0 (default) or a finite value "
-                                          f">= {tol_min:g} m")
+                raise StageFailed(
+                    "plan", f"tolerance_m {tol:g} m refused: give 0 (default) or a finite value >= {tol_min:g} m"
+                )
             loop_opts = self._loop_options(g, max_rounds)
             try:
                 target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)
@@ -554,10 +625,23 @@ class ShapeCommander(Node):
 
             trimesh.Trimesh(target.vertices, target.faces, process=False).export(target_path)
             fill_plan(res, plan_obj, "planned")
-            self._meta_pub.publish(String(data=json.dumps({
-                "target": {"source": target.source, "measurements": target.measurements,
-                           "body_params": target.body_params, "saved": target_path},
-                "plan": plan_obj.to_dict(), "record": bool(g.record)}, default=float)))
+            self._meta_pub.publish(
+                String(
+                    data=json.dumps(
+                        {
+                            "target": {
+                                "source": target.source,
+                                "measurements": target.measurements,
+                                "body_params": target.body_params,
+                                "saved": target_path,
+                            },
+                            "plan": plan_obj.to_dict(),
+                            "record": bool(g.record),
+                        },
+                        default=float,
+                    )
+                )
+            )
             end("plan")
             self._check_cancel(goal_handle, "plan")
             # -- predict: the graph's predictor cross-checks the plan (and shows it in RViz)
@@ -600,18 +684,31 @@ class ShapeCommander(Node):
                 suffix = "" if cur_round == 1 else f"_round{cur_round}"
                 begin("scan", f"{note}capturing")
                 # the scanner and the evaluator write into their own results directories
-                r = self._call("/scanner/capture", CaptureScan.Request(
-                    spacing_m=float(self.p["scan.spacing_m"]), noise_m=float(self.p["scan.noise_m"]),
-                    random_pose=bool(self.p["scan.random_pose"]), save_path=f"{trial_dir.name}/scan{suffix}.ply"),
-                    float(self.p["scan_timeout_s"]), "scan", goal_handle)
+                r = self._call(
+                    "/scanner/capture",
+                    CaptureScan.Request(
+                        spacing_m=float(self.p["scan.spacing_m"]),
+                        noise_m=float(self.p["scan.noise_m"]),
+                        random_pose=bool(self.p["scan.random_pose"]),
+                        save_path=f"{trial_dir.name}/scan{suffix}.ply",
+                    ),
+                    float(self.p["scan_timeout_s"]),
+                    "scan",
+                    goal_handle,
+                )
                 if not r.success or not r.path:
                     raise StageFailed("scan", f"/scanner/capture: {r.message or 'no scan file written'}")
                 end("scan")
                 begin("evaluate", f"{note}{r.cloud.width * r.cloud.height} points")
-                ev = self._call("/scan/evaluate", EvaluateScan.Request(
-                    scan_path=r.path, target_path=target_path,
-                    heatmap_path=f"{trial_dir.name}/heatmap{suffix}.png"),
-                    float(self.p["evaluate_timeout_s"]), "evaluate", goal_handle)
+                ev = self._call(
+                    "/scan/evaluate",
+                    EvaluateScan.Request(
+                        scan_path=r.path, target_path=target_path, heatmap_path=f"{trial_dir.name}/heatmap{suffix}.png"
+                    ),
+                    float(self.p["evaluate_timeout_s"]),
+                    "evaluate",
+                    goal_handle,
+                )
                 if not ev.success:
                     raise StageFailed("evaluate", f"/scan/evaluate: {ev.message}")
                 end("evaluate")
@@ -621,8 +718,10 @@ class ShapeCommander(Node):
                 best_p95 = float(ev.p95_m) if math.isnan(best_p95) else min(best_p95, float(ev.p95_m))
                 proposal = None
                 if loop is not None:
-                    begin(LOOP_STAGE, f"round {cur_round}: achieved p95 {ev.p95_m * 1e3:.2f} mm, best "
-                                      f"{best_p95 * 1e3:.2f} mm")
+                    begin(
+                        LOOP_STAGE,
+                        f"round {cur_round}: achieved p95 {ev.p95_m * 1e3:.2f} mm, best {best_p95 * 1e3:.2f} mm",
+                    )
                     proposal = self._correct(loop, rd, r.cloud, ev)
                     self._check_cancel(goal_handle, LOOP_STAGE)
                     feedback(LOOP_STAGE, proposal.reason, 1.0)
@@ -637,20 +736,30 @@ class ShapeCommander(Node):
                 best = min(res.rounds, key=lambda x: x.achieved_p95_m)
                 res.best_round = best.round
                 if best.round != res.rounds[-1].round:
-                    self._move_joints(np.asarray(best.joint_positions), names, begin, end, goal_handle,
-                                      f"back to round {best.round} (the best): ")
+                    self._move_joints(
+                        np.asarray(best.joint_positions),
+                        names,
+                        begin,
+                        end,
+                        goal_handle,
+                        f"back to round {best.round} (the best): ",
+                    )
                 res.joint_positions = list(best.joint_positions)
                 res.achieved_mean_m, res.achieved_p95_m = best.achieved_mean_m, best.achieved_p95_m
                 res.achieved_max_m, res.achieved_hausdorff_m = best.achieved_max_m, best.achieved_hausdorff_m
                 res.achieved_regions = list(best.achieved_regions)
             res.success = True
-            res.message = (f"imitated: planned p95 {res.planned_p95_m * 1e3:.2f} mm ({planned_by})"
-                           + ("" if g.skip_scan else f", achieved p95 {res.achieved_p95_m * 1e3:.2f} mm")
-                           + _range_warning(target))
+            res.message = (
+                f"imitated: planned p95 {res.planned_p95_m * 1e3:.2f} mm ({planned_by})"
+                + ("" if g.skip_scan else f", achieved p95 {res.achieved_p95_m * 1e3:.2f} mm")
+                + _range_warning(target)
+            )
             if len(res.rounds) > 1:
-                res.message += (f"; closed loop: {len(res.rounds)} rounds, achieved p95 "
-                                f"{res.rounds[0].achieved_p95_m * 1e3:.2f} mm open loop -> "
-                                f"{res.achieved_p95_m * 1e3:.2f} mm (round {res.best_round}): {res.loop_message}")
+                res.message += (
+                    f"; closed loop: {len(res.rounds)} rounds, achieved p95 "
+                    f"{res.rounds[0].achieved_p95_m * 1e3:.2f} mm open loop -> "
+                    f"{res.achieved_p95_m * 1e3:.2f} mm (round {res.best_round}): {res.loop_message}"
+                )
             status = "succeed"
         except Canceled as exc:
             ok, msg = self.stop_all(include_jamming=False)
@@ -663,8 +772,9 @@ class ShapeCommander(Node):
             if moved:
                 _, stop_msg = self.stop_all(include_jamming=False)
             res.success, res.failed_stage = False, exc.stage
-            res.message = f"{exc.stage} failed: {exc}" + (f"; motion stopped ({stop_msg})" if moved else
-                                                          "; nothing moved")
+            res.message = f"{exc.stage} failed: {exc}" + (
+                f"; motion stopped ({stop_msg})" if moved else "; nothing moved"
+            )
             status = "abort"
         except Exception as exc:  # noqa: BLE001 - a bug must still stop the robot and answer
             self.get_logger().error(f"trial crashed in {stage}: {exc!r}")
@@ -675,16 +785,37 @@ class ShapeCommander(Node):
         now = time.perf_counter()
         res.stage_names = [s for s, _, _ in ran]  # the failed / canceled stage counts until now
         res.stage_times_s = [float(now - t if d is None else d) for _, t, d in ran]
-        result_json = {k: getattr(res, k) for k in (
-            "success", "message", "failed_stage", "joint_names", "bar_names", "planned_mean_m", "planned_p95_m",
-            "planned_max_m", "achieved_mean_m", "achieved_p95_m", "achieved_max_m", "achieved_hausdorff_m",
-            "bag_path", "stage_names")}
-        result_json.update(joint_positions=list(res.joint_positions), bar_pressure_pa=list(res.bar_pressure_pa),
-                           stage_times_s=list(res.stage_times_s), status=status, trial_dir=str(trial_dir),
-                           planned_regions=[_region_dict(r) for r in res.planned_regions],
-                           achieved_regions=[_region_dict(r) for r in res.achieved_regions],
-                           rounds=[_round_dict(r) for r in res.rounds], best_round=int(res.best_round),
-                           loop_message=res.loop_message)
+        result_json = {
+            k: getattr(res, k)
+            for k in (
+                "success",
+                "message",
+                "failed_stage",
+                "joint_names",
+                "bar_names",
+                "planned_mean_m",
+                "planned_p95_m",
+                "planned_max_m",
+                "achieved_mean_m",
+                "achieved_p95_m",
+                "achieved_max_m",
+                "achieved_hausdorff_m",
+                "bag_path",
+                "stage_names",
+            )
+        }
+        result_json.update(
+            joint_positions=list(res.joint_positions),
+            bar_pressure_pa=list(res.bar_pressure_pa),
+            stage_times_s=list(res.stage_times_s),
+            status=status,
+            trial_dir=str(trial_dir),
+            planned_regions=[_region_dict(r) for r in res.planned_regions],
+            achieved_regions=[_region_dict(r) for r in res.achieved_regions],
+            rounds=[_round_dict(r) for r in res.rounds],
+            best_round=int(res.best_round),
+            loop_message=res.loop_message,
+        )
         self._result_pub.publish(String(data=json.dumps(result_json, default=_json_default)))
         if recording:
             time.sleep(float(self.p["recorder_flush_wait_s"]))  # let /trial/result reach the recorder
@@ -716,9 +847,15 @@ class ShapeCommander(Node):
             # one pressure for every bar: say so (empty names = every bar), which holds
             # whatever bar naming the jamming controller uses
             bars, pressures = [], [pressures[0]]
-        r = self._call("/jamming/set", SetJamming.Request(
-            bar_names=bars, pressure_pa=pressures, wait=True, timeout_s=float(self.p["jamming_timeout_s"])),
-            float(self.p["jamming_timeout_s"]) + 5.0, "jamming", goal_handle)
+        r = self._call(
+            "/jamming/set",
+            SetJamming.Request(
+                bar_names=bars, pressure_pa=pressures, wait=True, timeout_s=float(self.p["jamming_timeout_s"])
+            ),
+            float(self.p["jamming_timeout_s"]) + 5.0,
+            "jamming",
+            goal_handle,
+        )
         if not r.success:
             raise StageFailed("jamming", f"/jamming/set: {r.message}")
 
@@ -729,8 +866,9 @@ class ShapeCommander(Node):
 
         tol = float(goal.p95_tolerance_m)
         if not (math.isfinite(tol) and tol >= 0.0):
-            raise StageFailed("plan", f"p95_tolerance_m {tol:g} m refused: give 0 (config default) or a finite "
-                                      "value >= 0")
+            raise StageFailed(
+                "plan", f"p95_tolerance_m {tol:g} m refused: give 0 (config default) or a finite value >= 0"
+            )
         params = {k: v for k, v in self.p.items() if k.startswith("loop.")}
         params["loop.max_rounds"] = max(1, int(max_rounds))
         if tol > 0:
@@ -762,8 +900,12 @@ class ShapeCommander(Node):
             return loop.propose()
         except Exception as exc:  # noqa: BLE001 - the loop is an improvement, never a reason to fail
             self.get_logger().error(f"closed loop failed in round {rd.round}: {exc!r}")
-            return Proposal(None, loop.pressure, float("nan"),
-                            f"closed loop stopped in round {rd.round}: {type(exc).__name__}: {exc}")
+            return Proposal(
+                None,
+                loop.pressure,
+                float("nan"),
+                f"closed loop stopped in round {rd.round}: {type(exc).__name__}: {exc}",
+            )
 
     def _check_cancel(self, goal_handle, stage: str) -> None:
         if goal_handle.is_cancel_requested:
@@ -780,12 +922,17 @@ class ShapeCommander(Node):
         if not c.wait_for_service(timeout_sec=min(1.0, float(self.p["server_wait_s"]))):
             return "no /deformation/predict on the graph: using the planner's prediction", None
         req = PredictDeformation.Request(
-            joint_names=list(plan_obj.joint_names), joint_positions=[float(v) for v in plan_obj.joint_positions_m],
-            bar_names=list(plan_obj.bar_names), bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
-            tolerance_m=float(goal_handle.request.tolerance_m), fidelity=str(self.p["predict.fidelity"]),
-            publish_marker=True)
-        r = self._wait(c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle,
-                       server="/deformation/predict")
+            joint_names=list(plan_obj.joint_names),
+            joint_positions=[float(v) for v in plan_obj.joint_positions_m],
+            bar_names=list(plan_obj.bar_names),
+            bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
+            tolerance_m=float(goal_handle.request.tolerance_m),
+            fidelity=str(self.p["predict.fidelity"]),
+            publish_marker=True,
+        )
+        r = self._wait(
+            c.call_async(req), float(self.p["predict_timeout_s"]), "predict", goal_handle, server="/deformation/predict"
+        )
         if not r.success:
             raise StageFailed("predict", f"/deformation/predict refused the plan: {r.message}")
         detail = f"graph predictor ({r.fidelity_used}, converged {r.converged})"
@@ -800,12 +947,17 @@ class ShapeCommander(Node):
             model = self.model()
             region = model.region if model.region is not None and len(model.region) == len(v) else None
             e = skin_error(v, TargetSurface(target.vertices @ T[:3, :3].T + T[:3, 3], target.faces), region)
-            checked = (e, f"checked by the graph's predictor at {r.fidelity_used}; the planner's "
-                          f"{plan_obj.fidelity} model predicted p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm")
+            checked = (
+                e,
+                f"checked by the graph's predictor at {r.fidelity_used}; the planner's "
+                f"{plan_obj.fidelity} model predicted p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm",
+            )
             e = e.stats
-            detail += (f": skin -> target mean {e.mean_m * 1e3:.2f} mm, p95 {e.p95_m * 1e3:.2f} mm, "
-                       f"max {e.max_m * 1e3:.2f} mm (planner {plan_obj.fidelity}: p95 "
-                       f"{plan_obj.predicted.p95_m * 1e3:.2f} mm)")
+            detail += (
+                f": skin -> target mean {e.mean_m * 1e3:.2f} mm, p95 {e.p95_m * 1e3:.2f} mm, "
+                f"max {e.max_m * 1e3:.2f} mm (planner {plan_obj.fidelity}: p95 "
+                f"{plan_obj.predicted.p95_m * 1e3:.2f} mm)"
+            )
         self.get_logger().info(f"predict stage: {detail}")
         return detail, checked
 
@@ -822,25 +974,46 @@ def _transform_matrix(tf) -> np.ndarray:
 
 
 def _round_msg(index, q, pressure, ev, scan_path) -> ImitationRound:
-    return ImitationRound(round=int(index), joint_positions=[float(v) for v in q],
-                          bar_pressure_pa=[float(v) for v in pressure], predicted_p95_m=float("nan"),
-                          achieved_mean_m=float(ev.mean_m), achieved_p95_m=float(ev.p95_m),
-                          achieved_max_m=float(ev.scan_to_target_max_m), achieved_hausdorff_m=float(ev.hausdorff_m),
-                          achieved_regions=list(ev.regions), scan_path=str(scan_path))
+    return ImitationRound(
+        round=int(index),
+        joint_positions=[float(v) for v in q],
+        bar_pressure_pa=[float(v) for v in pressure],
+        predicted_p95_m=float("nan"),
+        achieved_mean_m=float(ev.mean_m),
+        achieved_p95_m=float(ev.p95_m),
+        achieved_max_m=float(ev.scan_to_target_max_m),
+        achieved_hausdorff_m=float(ev.hausdorff_m),
+        achieved_regions=list(ev.regions),
+        scan_path=str(scan_path),
+    )
 
 
 def _round_dict(r) -> dict:
-    return {"round": int(r.round), "joint_positions": list(r.joint_positions),
-            "bar_pressure_pa": list(r.bar_pressure_pa), "predicted_p95_m": r.predicted_p95_m,
-            "achieved_mean_m": r.achieved_mean_m, "achieved_p95_m": r.achieved_p95_m,
-            "achieved_max_m": r.achieved_max_m, "achieved_hausdorff_m": r.achieved_hausdorff_m,
-            "achieved_regions": [_region_dict(x) for x in r.achieved_regions],
-            "measured_fraction": r.measured_fraction, "time_s": r.time_s, "scan_path": r.scan_path}
+    return {
+        "round": int(r.round),
+        "joint_positions": list(r.joint_positions),
+        "bar_pressure_pa": list(r.bar_pressure_pa),
+        "predicted_p95_m": r.predicted_p95_m,
+        "achieved_mean_m": r.achieved_mean_m,
+        "achieved_p95_m": r.achieved_p95_m,
+        "achieved_max_m": r.achieved_max_m,
+        "achieved_hausdorff_m": r.achieved_hausdorff_m,
+        "achieved_regions": [_region_dict(x) for x in r.achieved_regions],
+        "measured_fraction": r.measured_fraction,
+        "time_s": r.time_s,
+        "scan_path": r.scan_path,
+    }
 
 
 def _region_dict(r) -> dict:
-    return {"region": r.region, "point_count": int(r.point_count), "mean_m": r.mean_m, "rms_m": r.rms_m,
-            "p95_m": r.p95_m, "max_m": r.max_m}
+    return {
+        "region": r.region,
+        "point_count": int(r.point_count),
+        "mean_m": r.mean_m,
+        "rms_m": r.rms_m,
+        "p95_m": r.p95_m,
+        "max_m": r.max_m,
+    }
 
 
 def _json_default(o):

@@ -12,6 +12,7 @@ machines without it; the same topics and QoS, so RViz and tf2 see no difference)
 
 The transforms are computed by :mod:`mannequin.design.urdf` (ROS-free); this node adapts messages.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,8 +31,10 @@ from mannequin.nodes import latched_qos, run_node
 
 PARAMS = {
     "robot_description": ("", "URDF text; empty = generated from the configured robot.yaml and hardware.yaml"),
-    "joint_state_topics": (["/actuators/joint_states", "/platforms/joint_states"],
-                           "sensor_msgs/JointState topics whose joints move the TF frames"),
+    "joint_state_topics": (
+        ["/actuators/joint_states", "/platforms/joint_states"],
+        "sensor_msgs/JointState topics whose joints move the TF frames",
+    ),
     "publish_frequency": (20.0, "most /tf messages a second per joint-state topic [Hz]; 0 = one per joint state"),
 }
 TF_QOS_DEPTH = 100  # tf2_ros' dynamic broadcaster's depth
@@ -76,8 +79,10 @@ class StatePublisher(Node):
         topics = list(self.get_parameter("joint_state_topics").value)
         for topic in topics:
             self.create_subscription(JointState, topic, lambda msg, topic=topic: self._on_joint_state(topic, msg), 10)
-        self.get_logger().info(f"ready: {len(self.moving)} moving joints from {', '.join(topics)}, "
-                               f"{len(statics)} fixed transforms on /tf_static")
+        self.get_logger().info(
+            f"ready: {len(self.moving)} moving joints from {', '.join(topics)}, "
+            f"{len(statics)} fixed transforms on /tf_static"
+        )
 
     def _on_joint_state(self, topic: str, msg: JointState) -> None:
         """Publish the moving joints of ``msg`` on /tf (unless this topic published less than
@@ -89,10 +94,12 @@ class StatePublisher(Node):
         if not positions:
             return
         self._last_publish[topic] = now
-        stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) \
-            else self.get_clock().now().to_msg()
-        self.tf_pub.publish(TFMessage(transforms=[transform_message(t, stamp)
-                                                  for t in moving_transforms(self.joints, positions)]))
+        stamp = (
+            msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else self.get_clock().now().to_msg()
+        )
+        self.tf_pub.publish(
+            TFMessage(transforms=[transform_message(t, stamp) for t in moving_transforms(self.joints, positions)])
+        )
 
 
 def main(argv=None) -> int:

@@ -25,10 +25,12 @@ class StepperDriverNode(MotionDriverNode):
         super().__init__(node_name, **kwargs)
 
     def extra_parameters(self, d: dict) -> None:
-        self.p["home_on_activate"] = declare(self, "home_on_activate", bool(d.get("home_on_activate", True)),
-                                             "home unhomed platforms on activate")
-        self.p["home_timeout_s"] = declare(self, "home_timeout_s", float(d.get("home_timeout_s", 20.0)),
-                                           "homing must finish within this time [s]")
+        self.p["home_on_activate"] = declare(
+            self, "home_on_activate", bool(d.get("home_on_activate", True)), "home unhomed platforms on activate"
+        )
+        self.p["home_timeout_s"] = declare(
+            self, "home_timeout_s", float(d.get("home_timeout_s", 20.0)), "homing must finish within this time [s]"
+        )
 
     def prepare_activation(self) -> bool:
         g = self.group

@@ -16,6 +16,7 @@ Trial metadata in the bag's ``custom_data``: ``recorder`` (JSON: start/stop time
 version, host, topics) and ``trial`` (the last JSON seen on ``metadata_topic``, published by
 shape_commander: target, plan, ...). The metadata topic is recorded as a topic too.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -23,7 +24,7 @@ import os
 import socket
 import sys
 import threading
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -35,9 +36,9 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from mannequin.config import node_parameters
 from mannequin.guards import answer_errors
 from mannequin.nodes import run_node
-from mannequin.config import node_parameters
 from mannequin.recording.bag import TrialBagWriter, metadata_json, software_version, typestore_for
 
 NODE_NAME = "trial_recorder"
@@ -93,8 +94,10 @@ class TrialRecorder(Node):
         types = list(self.get_parameter("types").value)
         reliability = list(self.get_parameter("reliability").value)
         if not len(topics) == len(types) == len(reliability):
-            raise ValueError(f"parameters 'topics' ({len(topics)}), 'types' ({len(types)}) and "
-                             f"'reliability' ({len(reliability)}) must have the same length")
+            raise ValueError(
+                f"parameters 'topics' ({len(topics)}), 'types' ({len(types)}) and "
+                f"'reliability' ({len(reliability)}) must have the same length"
+            )
         bad = sorted(set(reliability) - set(_RELIABILITY))
         if bad:
             raise ValueError(f"parameter 'reliability' must hold reliable | best_effort, got {bad}")
@@ -116,24 +119,32 @@ class TrialRecorder(Node):
             qos = QoSProfile(depth=depth, reliability=_RELIABILITY[rel])
             # A publisher whose QoS cannot match would be silently missing from every bag.
             events = SubscriptionEventCallbacks(
-                incompatible_qos=lambda info, t=topic, r=rel: self._on_incompatible_qos(t, r, info))
-            self.create_subscription(message_class(type_name), topic,
-                                     lambda data, t=topic: self._on_message(t, data), qos, raw=True,
-                                     event_callbacks=events)
-        self.create_service(Trigger, "/recorder/start", answer_errors(self._start, self.get_logger(), "/recorder/start"))
+                incompatible_qos=lambda info, t=topic, r=rel: self._on_incompatible_qos(t, r, info)
+            )
+            self.create_subscription(
+                message_class(type_name),
+                topic,
+                lambda data, t=topic: self._on_message(t, data),
+                qos,
+                raw=True,
+                event_callbacks=events,
+            )
+        self.create_service(
+            Trigger, "/recorder/start", answer_errors(self._start, self.get_logger(), "/recorder/start")
+        )
         self.create_service(Trigger, "/recorder/stop", answer_errors(self._stop, self.get_logger(), "/recorder/stop"))
         # A checkpoint holds the bag's lock, so messages wait in their subscriptions' DDS queues
         # (qos_depth each) while it writes.
         self._flush_timer = self.create_timer(self.get_parameter("flush_period_s").value, self._flush)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.get_logger().info(f"ready: {len(self.topic_types)} topics, bags under "
-                               f"{self._bag_root()}")
+        self.get_logger().info(f"ready: {len(self.topic_types)} topics, bags under {self._bag_root()}")
 
     def _on_incompatible_qos(self, topic: str, reliability: str, info) -> None:
         self.incompatible_qos[topic] = self.incompatible_qos.get(topic, 0) + 1
         self.get_logger().warning(
             f"{topic}: a publisher's QoS is incompatible with this {reliability} subscription "
-            f"(policy id {info.last_policy_kind}); its messages are NOT recorded")
+            f"(policy id {info.last_policy_kind}); its messages are NOT recorded"
+        )
 
     # -- parameters -------------------------------------------------------------------------
     def _check_settings(self) -> None:
@@ -189,7 +200,7 @@ class TrialRecorder(Node):
     def _recorder_metadata(self, stop_ns: int | None) -> str:
         return metadata_json(
             start_time_ns=self._started_ns,
-            start_time_utc=datetime.fromtimestamp(self._started_ns / 1e9, timezone.utc).isoformat(),
+            start_time_utc=datetime.fromtimestamp(self._started_ns / 1e9, UTC).isoformat(),
             stop_time_ns=stop_ns,
             software=self._software,
             host=socket.gethostname(),
@@ -203,7 +214,7 @@ class TrialRecorder(Node):
             if self._bag is not None:
                 return False, f"already recording into {self._bag.path}; call /recorder/stop first"
             now_ns = self.get_clock().now().nanoseconds
-            stamp = datetime.fromtimestamp(now_ns / 1e9, timezone.utc).strftime("%Y%m%dT%H%M%S_%fZ")
+            stamp = datetime.fromtimestamp(now_ns / 1e9, UTC).strftime("%Y%m%dT%H%M%S_%fZ")
             root = self._bag_root()
             path = root / f"{self.get_parameter('bag_prefix').value}_{stamp}"
             try:
@@ -213,10 +224,13 @@ class TrialRecorder(Node):
                 self._started_ns = now_ns
                 if not hasattr(self, "_software"):
                     self._software = software_version()
-                bag = TrialBagWriter(path, self.topic_types,
-                                     compression=self.get_parameter("compression").value,
-                                     fsync=self.get_parameter("fsync").value,
-                                     custom_data={"recorder": self._recorder_metadata(None)})
+                bag = TrialBagWriter(
+                    path,
+                    self.topic_types,
+                    compression=self.get_parameter("compression").value,
+                    fsync=self.get_parameter("fsync").value,
+                    custom_data={"recorder": self._recorder_metadata(None)},
+                )
                 bag.open()
             except (OSError, ValueError) as exc:
                 return False, f"cannot start recording in {root}: {exc}"
@@ -234,8 +248,7 @@ class TrialRecorder(Node):
                 return False, "not recording; call /recorder/start first"
             self._bag = None
             try:
-                bag.set_custom_data("recorder",
-                                    self._recorder_metadata(self.get_clock().now().nanoseconds))
+                bag.set_custom_data("recorder", self._recorder_metadata(self.get_clock().now().nanoseconds))
                 bag.close()
             except OSError as exc:
                 return False, f"closing {bag.path} failed: {exc} (readable up to its last checkpoint)"

@@ -33,10 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import laplacian as lp
-from . import linsolve
+from . import linsolve, newton
 from . import materials as mat
 from . import neohookean as nh
-from . import newton
 from .scene import BAR, SKIN
 
 
@@ -90,9 +89,19 @@ class CoupledSolver:
     (see config/deformation_predictor.yaml).
     """
 
-    def __init__(self, scene, lambda_over_mu=mat.LAMBDA_OVER_MU, laplacian_weight=100.0,
-                 asap_iterations=2, newton_tol=1e-6, newton_max_iter=60, load_steps=2,
-                 sub_iterations=3, monolithic_load_steps=1, chord_below=1e-2):
+    def __init__(
+        self,
+        scene,
+        lambda_over_mu=mat.LAMBDA_OVER_MU,
+        laplacian_weight=100.0,
+        asap_iterations=2,
+        newton_tol=1e-6,
+        newton_max_iter=60,
+        load_steps=2,
+        sub_iterations=3,
+        monolithic_load_steps=1,
+        chord_below=1e-2,
+    ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
         self.asap_iterations = int(asap_iterations)
@@ -143,13 +152,18 @@ class CoupledSolver:
             pn_owner[p] = i
         self._pn_owner = pn_owner
         from scipy.spatial import cKDTree
+
         rest = scene.nodes_m
         self._anchor = cKDTree(rest[sn]).query(rest)[1]
         self._anchored = np.flatnonzero((pn_owner < 0) & ~np.isin(np.arange(n), scene.fixed_nodes))
         t0 = time.perf_counter()
-        self.laplacian = lp.LaplacianDeformer(rest[sn], self._surf_edges,
-                                              lp.point_constraints(sn.size, rows), laplacian_weight,
-                                              faces=scene.surface_faces_local)
+        self.laplacian = lp.LaplacianDeformer(
+            rest[sn],
+            self._surf_edges,
+            lp.point_constraints(sn.size, rows),
+            laplacian_weight,
+            faces=scene.surface_faces_local,
+        )
         # targets are affine in q, so the plain (R = I) solution is x = b + A q: the first
         # iterate of every rotated deformation without a solve (patches only translate)
         self._plain = self.laplacian.linear_response(self._lap_t0, self._lap_tq)
@@ -168,8 +182,9 @@ class CoupledSolver:
         a, b = self._plain
         # einsum, not a @ q: a multithreaded BLAS dgemv of this size costs 10-20 ms on a
         # loaded 2-core machine (thread hand-off), the plain loop 0.2 ms
-        return self.laplacian.deform(t, rotate=rotate, iterations=self.asap_iterations,
-                                     plain_m=(b + np.einsum("ij,j->i", a, q)).reshape(-1, 3))
+        return self.laplacian.deform(
+            t, rotate=rotate, iterations=self.asap_iterations, plain_m=(b + np.einsum("ij,j->i", a, q)).reshape(-1, 3)
+        )
 
     def laplacian_positions(self, q, rotate=True, rotate_offsets=True):
         """Laplacian initialisation of every node (N, 3) [m].
@@ -208,9 +223,11 @@ class CoupledSolver:
 
     def _materials(self, bar_pressure_pa):
         mu, lam = tet_materials(self.scene, bar_pressure_pa, self.lambda_over_mu)
-        return (nh.with_material(self.full, mu, lam),
-                nh.with_material(self.skin_model, mu[self._skin_sel], lam[self._skin_sel]),
-                nh.with_material(self.patch_model, mu[self._patch_sel], lam[self._patch_sel]))
+        return (
+            nh.with_material(self.full, mu, lam),
+            nh.with_material(self.skin_model, mu[self._skin_sel], lam[self._skin_sel]),
+            nh.with_material(self.patch_model, mu[self._patch_sel], lam[self._patch_sel]),
+        )
 
     def solve_monolithic(self, q, bar_pressure_pa, x0=None, tol=None, max_iter=None):
         """Skin + patches + bars as one body: rim fixed, rods at their targets."""
@@ -224,15 +241,31 @@ class CoupledSolver:
             t = time.perf_counter()
         fixed = np.concatenate([self.scene.fixed_nodes, self.rods])
         targets = np.vstack([self.scene.nodes_m[self.scene.fixed_nodes], self.rod_targets(q)])
-        res = newton.solve_static(full, x0, fixed, targets, load_steps=self.monolithic_load_steps,
-                                  max_iter=max_iter or self.newton_max_iter,
-                                  tol=tol or self.newton_tol, chord_below=self.chord_below)
+        res = newton.solve_static(
+            full,
+            x0,
+            fixed,
+            targets,
+            load_steps=self.monolithic_load_steps,
+            max_iter=max_iter or self.newton_max_iter,
+            tol=tol or self.newton_tol,
+            chord_below=self.chord_below,
+        )
         times["fem"] = time.perf_counter() - t
-        return SolveReport(res.x, res.converged, res.iterations, res.residual, "; ".join(notes + [res.reason]),
-                           times, 0, res.iterations, res.iteration_limit, res.constraints_met)
+        return SolveReport(
+            res.x,
+            res.converged,
+            res.iterations,
+            res.residual,
+            "; ".join(notes + [res.reason]),
+            times,
+            0,
+            res.iterations,
+            res.iteration_limit,
+            res.constraints_met,
+        )
 
-    def solve_coupled(self, q, bar_pressure_pa, tol_m=1e-4, max_couplings=30, one_pass=False,
-                      x0=None):
+    def solve_coupled(self, q, bar_pressure_pa, tol_m=1e-4, max_couplings=30, one_pass=False, x0=None):
         """The §III.B-C iteration from the Laplacian start; one_pass stops after one round.
 
         The sub-solves keep Newton's uniform Levenberg-Marquardt damping
@@ -253,8 +286,16 @@ class CoupledSolver:
         pnodes = np.concatenate([self.interface, self.patch_only])
         # the Laplacian start can leave the skin far from equilibrium: settle it first
         t = time.perf_counter()
-        rs = newton.solve_static(skin, x, fixed_skin, x[fixed_skin], load_steps=1,
-                                 max_iter=self.sub_iterations, tol=self.newton_tol, definiteness="uniform")
+        rs = newton.solve_static(
+            skin,
+            x,
+            fixed_skin,
+            x[fixed_skin],
+            load_steps=1,
+            max_iter=self.sub_iterations,
+            tol=self.newton_tol,
+            definiteness="uniform",
+        )
         times["skin_fem"] += time.perf_counter() - t
         if "restarted" in rs.reason:  # must not happen: admissible_start guarantees J > 0
             reasons.append(f"initial skin solve: {rs.reason}")
@@ -266,9 +307,17 @@ class CoupledSolver:
             t = time.perf_counter()
             f_skin = np.zeros_like(x)
             f_skin[self.interface] = nh.forces(skin, x)[self.interface]
-            rp = newton.solve_static(patch, x, self.rods, rods_t, external_force_n=f_skin,
-                                     load_steps=1, max_iter=self.sub_iterations, tol=self.newton_tol,
-                                     definiteness="uniform")
+            rp = newton.solve_static(
+                patch,
+                x,
+                self.rods,
+                rods_t,
+                external_force_n=f_skin,
+                load_steps=1,
+                max_iter=self.sub_iterations,
+                tol=self.newton_tol,
+                definiteness="uniform",
+            )
             times["patch_fem"] += time.perf_counter() - t
             newton_iters += rp.iterations
             if not rp.converged and not rp.reason.startswith("iteration limit"):
@@ -293,14 +342,29 @@ class CoupledSolver:
             x_start = x.copy()
             x_start[self.patch_only] = x_try[self.patch_only]
             t = time.perf_counter()
-            rs = newton.solve_static(skin, x_start, fixed_skin, x_try[fixed_skin], load_steps=1,
-                                     max_iter=self.sub_iterations, tol=self.newton_tol, definiteness="uniform")
+            rs = newton.solve_static(
+                skin,
+                x_start,
+                fixed_skin,
+                x_try[fixed_skin],
+                load_steps=1,
+                max_iter=self.sub_iterations,
+                tol=self.newton_tol,
+                definiteness="uniform",
+            )
             newton_iters += rs.iterations
             if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 1e-12:
                 # the skin must reach the patch before the next round: finish this solve
-                rs = newton.solve_static(skin, rs.x, fixed_skin, x_try[fixed_skin],
-                                         load_steps=self.load_steps,
-                                         max_iter=self.newton_max_iter, tol=self.newton_tol, definiteness="uniform")
+                rs = newton.solve_static(
+                    skin,
+                    rs.x,
+                    fixed_skin,
+                    x_try[fixed_skin],
+                    load_steps=self.load_steps,
+                    max_iter=self.newton_max_iter,
+                    tol=self.newton_tol,
+                    definiteness="uniform",
+                )
                 newton_iters += rs.iterations
                 if np.abs(rs.x[fixed_skin] - x_try[fixed_skin]).max() > 1e-12:
                     reasons.append(f"skin could not follow the patch in round {k}: {rs.reason}")
@@ -322,11 +386,15 @@ class CoupledSolver:
             reason = f"one coupling pass; last surface change {change * 1e3:.3g} mm"
             converged = not reasons
         elif converged:
-            reason = (f"coupling converged in {k} iterations (surface change {change * 1e3:.3g} mm, "
-                      f"patch update {patch_step * 1e3:.3g} mm)")
+            reason = (
+                f"coupling converged in {k} iterations (surface change {change * 1e3:.3g} mm, "
+                f"patch update {patch_step * 1e3:.3g} mm)"
+            )
         else:
-            reason = (f"coupling iteration limit {max_couplings} reached (surface change {change * 1e3:.3g} mm, "
-                      f"patch update {patch_step * 1e3:.3g} mm)")
+            reason = (
+                f"coupling iteration limit {max_couplings} reached (surface change {change * 1e3:.3g} mm, "
+                f"patch update {patch_step * 1e3:.3g} mm)"
+            )
         if notes:
             reason += "; " + "; ".join(notes)
         if reasons:

@@ -50,8 +50,7 @@ def edges_from_cells(cells):
 def uniform_laplacian(n, edges):
     """Sparse L = I - D^-1 A (n, n) of the graph with ``edges`` (eq. 12)."""
     e = np.asarray(edges, dtype=np.int64)
-    a = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                      shape=(n, n)).tocsr()
+    a = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
     deg = np.asarray(a.sum(axis=1)).ravel()
     if np.any(deg == 0):
         raise ValueError(f"{int(np.sum(deg == 0))} isolated vertices: Laplacian undefined")
@@ -173,8 +172,9 @@ class RotationFit:
         self.n = n
         d0 = rest[e[:, 1]] - rest[e[:, 0]]
         inc = edge_incidence(n, e)
-        diff = sp.csr_matrix((np.r_[-np.ones(k), np.ones(k)], (np.r_[np.arange(k), np.arange(k)],
-                                                                np.r_[e[:, 0], e[:, 1]])), shape=(k, n))
+        diff = sp.csr_matrix(
+            (np.r_[-np.ones(k), np.ones(k)], (np.r_[np.arange(k), np.arange(k)], np.r_[e[:, 0], e[:, 1]])), shape=(k, n)
+        )
         self._op = sp.vstack([inc @ sp.diags(d0[:, a]) @ diff for a in range(3)]).tocsr()
         self.faces = None if faces is None else np.asarray(faces, dtype=np.int64)
         if self.faces is not None:
@@ -224,8 +224,9 @@ class LaplacianDeformer:
         try:
             self._factor = linsolve.SpdFactor.of(k, supernodal=False)
         except linsolve.NotPositiveDefinite as exc:  # semidefinite up to round-off
-            raise ValueError("Laplacian system is singular: constrain at least one vertex "
-                             "of every connected component") from exc
+            raise ValueError(
+                "Laplacian system is singular: constrain at least one vertex of every connected component"
+            ) from exc
         self._lt = self.lap.T.tocsr()
         self._wct = (self.weight**2 * self.c.T).tocsr()
         # seed rotations: each constraint row is represented by its dominant vertex;
@@ -260,8 +261,11 @@ class LaplacianDeformer:
             return self._solve(self._lt @ self.delta + ct) if plain_m is None else np.array(plain_m, float)
         r = self._seed(t)
         if r is None:  # handles only translate: the first iterate is the plain solution
-            x = (self._solve(self._lt @ self.delta + ct) if plain_m is None
-                 else np.asarray(plain_m, dtype=float).reshape(-1, 3))
+            x = (
+                self._solve(self._lt @ self.delta + ct)
+                if plain_m is None
+                else np.asarray(plain_m, dtype=float).reshape(-1, 3)
+            )
         else:
             x = self._solve(self._lt @ np.einsum("nij,nj->ni", r, self.delta) + ct)
         for _ in range(int(iterations)):
@@ -330,5 +334,7 @@ def _require_constrained_components(n, edges, constraints):
     held = np.zeros(n_comp, bool)
     held[label[np.unique(constraints.tocoo().col)]] = True
     if not held.all():
-        raise ValueError(f"Laplacian system is singular: {int(np.sum(~held))} of {n_comp} connected "
-                         "components have no constrained vertex (constrain at least one vertex of each)")
+        raise ValueError(
+            f"Laplacian system is singular: {int(np.sum(~held))} of {n_comp} connected "
+            "components have no constrained vertex (constrain at least one vertex of each)"
+        )

@@ -154,8 +154,24 @@ def _load_pardiso():
     else:
         lib.MKL_Set_Num_Threads(ctypes.c_int(threads))
     i32 = ctypes.POINTER(ctypes.c_int32)
-    fn.argtypes = [ctypes.POINTER(ctypes.c_int64), i32, i32, i32, i32, i32, ctypes.c_void_p, i32, i32, i32, i32,
-                   i32, i32, ctypes.c_void_p, ctypes.c_void_p, i32]
+    fn.argtypes = [
+        ctypes.POINTER(ctypes.c_int64),
+        i32,
+        i32,
+        i32,
+        i32,
+        i32,
+        ctypes.c_void_p,
+        i32,
+        i32,
+        i32,
+        i32,
+        i32,
+        i32,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        i32,
+    ]
     fn.restype = None
     return fn, threads
 
@@ -177,12 +193,24 @@ def pardiso_call(pt, mtype, phase, a, ia, ja, perm, iparm, b):
     x = np.zeros_like(b)
     err = ctypes.c_int32(0)
     i32 = ctypes.c_int32
-    _PARDISO[0](pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(1)), ctypes.byref(i32(1)),
-                ctypes.byref(i32(mtype)), ctypes.byref(i32(phase)), ctypes.byref(i32(len(ia) - 1)),
-                a.ctypes.data, ia.ctypes.data_as(ctypes.POINTER(i32)), ja.ctypes.data_as(ctypes.POINTER(i32)),
-                perm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(b.shape[1])),
-                iparm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(0)), b.ctypes.data, x.ctypes.data,
-                ctypes.byref(err))
+    _PARDISO[0](
+        pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+        ctypes.byref(i32(1)),
+        ctypes.byref(i32(1)),
+        ctypes.byref(i32(mtype)),
+        ctypes.byref(i32(phase)),
+        ctypes.byref(i32(len(ia) - 1)),
+        a.ctypes.data,
+        ia.ctypes.data_as(ctypes.POINTER(i32)),
+        ja.ctypes.data_as(ctypes.POINTER(i32)),
+        perm.ctypes.data_as(ctypes.POINTER(i32)),
+        ctypes.byref(i32(b.shape[1])),
+        iparm.ctypes.data_as(ctypes.POINTER(i32)),
+        ctypes.byref(i32(0)),
+        b.ctypes.data,
+        x.ctypes.data,
+        ctypes.byref(err),
+    )
     return x, err.value
 
 
@@ -212,8 +240,7 @@ class _Pardiso:
 
     def _call(self, phase, b):
         with self._lock:
-            return pardiso_call(self._pt, _PARDISO_SPD, phase, self._a, self._ia, self._ja, self._perm,
-                                self._iparm, b)
+            return pardiso_call(self._pt, _PARDISO_SPD, phase, self._a, self._ia, self._ja, self._perm, self._iparm, b)
 
     def factorize(self, data):
         self._a[:] = data

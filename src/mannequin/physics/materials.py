@@ -127,4 +127,4 @@ def bar_stiffness(pressure_pa, thickness_m, n_layers=BAR_LAYERS):
     s = np.clip(p / FULL_JAM_PRESSURE_PA, 0.0, 1.0)
     r = np.exp(-(1.0 - s) * np.log(jammed_bending_ratio(n_layers)))
     t = float(thickness_m)
-    return e * t, e * t ** 3 / 12.0 * r
+    return e * t, e * t**3 / 12.0 * r

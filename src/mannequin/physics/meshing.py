@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 # The 6 Kuhn tetrahedra of the unit cube, corners numbered i + 2 j + 4 k.
-_KUHN = np.array([[0, 1, 3, 7], [0, 3, 2, 7], [0, 2, 6, 7],
-                  [0, 6, 4, 7], [0, 4, 5, 7], [0, 5, 1, 7]])
+_KUHN = np.array([[0, 1, 3, 7], [0, 3, 2, 7], [0, 2, 6, 7], [0, 6, 4, 7], [0, 4, 5, 7], [0, 5, 1, 7]])
 
 
 def grid_nodes(xs, ys, zs):

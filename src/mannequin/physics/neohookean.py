@@ -156,8 +156,7 @@ def make_model(rest_m, tets, mu_pa, lam_pa):
     dm = shape_matrix(rest_m, tets[:, :4])
     det = np.linalg.det(dm)
     if np.any(det <= 1e-12 * np.mean(np.abs(det))):
-        raise ValueError(f"{int(np.sum(det <= 1e-12 * np.mean(np.abs(det))))} degenerate or inverted rest "
-                         "tetrahedra")
+        raise ValueError(f"{int(np.sum(det <= 1e-12 * np.mean(np.abs(det))))} degenerate or inverted rest tetrahedra")
     dm_inv = np.linalg.inv(dm)
     grad = np.empty((tets.shape[0], 4, 3))
     grad[:, :3, :] = dm_inv  # row c of Dm^-1 is the gradient of node c's shape function
@@ -183,8 +182,9 @@ def make_model(rest_m, tets, mu_pa, lam_pa):
     r_u = uniq // n
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(r_u, minlength=n), out=indptr[1:])
-    return TetModel(rest_m, tets, mu, lam, dm_inv, weight, grad, rows, cols,
-                    indptr, (uniq % n).astype(np.int64), slot.ravel(), quad)
+    return TetModel(
+        rest_m, tets, mu, lam, dm_inv, weight, grad, rows, cols, indptr, (uniq % n).astype(np.int64), slot.ravel(), quad
+    )
 
 
 def with_material(model, mu_pa, lam_pa):
@@ -192,9 +192,21 @@ def with_material(model, mu_pa, lam_pa):
     t = model.tets.shape[0]
     mu = np.repeat(np.broadcast_to(np.asarray(mu_pa, dtype=float), (t,)), model.quad)
     lam = np.repeat(np.broadcast_to(np.asarray(lam_pa, dtype=float), (t,)), model.quad)
-    return TetModel(model.rest_m, model.tets, mu, lam, model.dm_inv, model.volume_m3,
-                    model.grad, model.rows, model.cols, model.csr_indptr, model.csr_indices,
-                    model.csr_slot, model.quad)
+    return TetModel(
+        model.rest_m,
+        model.tets,
+        mu,
+        lam,
+        model.dm_inv,
+        model.volume_m3,
+        model.grad,
+        model.rows,
+        model.cols,
+        model.csr_indptr,
+        model.csr_indices,
+        model.csr_slot,
+        model.quad,
+    )
 
 
 def _per_element(model, values):
@@ -208,8 +220,9 @@ def _per_element(model, values):
 # gathers of the 9 entries (row-major 3 i + j): closed-form 3x3 determinants and inverses are
 # several times faster than numpy's batched LAPACK calls on (T, 3, 3) stacks
 _I3 = np.arange(3)
-COFACTOR_TERMS = tuple((3 * ((_I3[:, None] + a) % 3) + (_I3[None, :] + b) % 3).ravel()
-                       for a, b in ((1, 1), (2, 2), (1, 2), (2, 1)))
+COFACTOR_TERMS = tuple(
+    (3 * ((_I3[:, None] + a) % 3) + (_I3[None, :] + b) % 3).ravel() for a, b in ((1, 1), (2, 2), (1, 2), (2, 1))
+)
 
 
 def cofactor(f):
@@ -335,7 +348,7 @@ def element_hessians(model, x, project=False):
     g = model.grad
     h = g @ np.transpose(fit, (0, 2, 1))  # (T, k, 3): h[t, k] = F^-T g_k
     hf = h.reshape(t, 3 * nn)
-    hs = ((w * (model.mu_pa - model.lam_pa * logj))[:, None] * hf)
+    hs = (w * (model.mu_pa - model.lam_pa * logj))[:, None] * hf
     if model.quad == 1:
         ke = hf[:, :, None] * (w * model.lam_pa)[:, None, None] * hf[:, None, :]
         # second term from the contiguous outer product o[(l,a),(k,c)] = hs_la h_kc, read transposed
@@ -400,7 +413,8 @@ def definiteness_correction(model, x, margin=1e-3):
     on all modes and the correction is isotropic, W s (g_k . g_l) d_ac.
     s is scaled by 1 + margin against round-off.  Only elements that need a
     correction are returned (quadratic tets: one block per quadrature point
-    that needs one, with its element's index; an element may appear more than once).  Used by ``newton`` when K is not definite: far
+    that needs one, with its element's index; an element may appear more than once).  Used by ``newton`` when K is
+    not definite: far
     cheaper than per-element eigen-projection, and unlike a uniform
     Levenberg-Marquardt shift it does not stiffen the rest of the mesh.
     """

@@ -98,8 +98,10 @@ _ENERGY_NOISE_PER_ELEMENT = 64.0
 #: (fraction theta of the element definiteness correction, Levenberg-Marquardt tau) tried in
 #: order until K_ff + theta C + tau mean(diag K) I factorises (C: neohookean.definiteness_correction)
 _LM_TAUS = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
-_ATTEMPTS = {"element": ((0.0, 0.0), (0.01, 0.0), (0.1, 0.0), (1.0, 0.0)) + tuple((1.0, t) for t in _LM_TAUS),
-             "uniform": ((0.0, 0.0),) + tuple((0.0, t) for t in _LM_TAUS)}
+_ATTEMPTS = {
+    "element": ((0.0, 0.0), (0.01, 0.0), (0.1, 0.0), (1.0, 0.0)) + tuple((1.0, t) for t in _LM_TAUS),
+    "uniform": ((0.0, 0.0),) + tuple((0.0, t) for t in _LM_TAUS),
+}
 
 
 class FreeSystem:
@@ -147,12 +149,12 @@ class FreeSystem:
 
     def assemble(self, element_blocks):
         """Lower-triangle CSC values (nnz,) of K_ff from element blocks (T, 3k, 3k)."""
-        return np.bincount(self.slot, weights=element_blocks.reshape(-1), minlength=self.nnz + 1)[:self.nnz]
+        return np.bincount(self.slot, weights=element_blocks.reshape(-1), minlength=self.nnz + 1)[: self.nnz]
 
     def assemble_elements(self, elements, blocks):
         """Lower-triangle CSC values of the stiffness of ``blocks`` (m, 3k, 3k) on ``elements`` (m,)."""
         slots = self.slot.reshape(-1, self._nk**2)[elements]
-        return np.bincount(slots.ravel(), weights=blocks.reshape(-1), minlength=self.nnz + 1)[:self.nnz]
+        return np.bincount(slots.ravel(), weights=blocks.reshape(-1), minlength=self.nnz + 1)[: self.nnz]
 
     def coupling(self, element_blocks, dx, elements=None):
         """(K dx_c)[fdof] (nf,) for the constrained part dx_c of dx (3 N,) (free entries ignored).
@@ -190,8 +192,12 @@ def free_system(model, fdof):
     hit = None
     with _SYSTEMS_LOCK:
         for i, (tets, f, system, lock) in enumerate(_SYSTEMS):
-            if (tets is model.tets and np.array_equal(f, fdof) and system.cholmod == linsolve.HAVE_CHOLMOD
-                    and lock.acquire(blocking=False)):
+            if (
+                tets is model.tets
+                and np.array_equal(f, fdof)
+                and system.cholmod == linsolve.HAVE_CHOLMOD
+                and lock.acquire(blocking=False)
+            ):
                 hit = system, lock
                 _SYSTEMS.insert(0, _SYSTEMS.pop(i))
                 break
@@ -207,9 +213,23 @@ def free_system(model, fdof):
         hit[1].release()
 
 
-def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force_n=None,
-                 load_steps=1, max_iter=50, tol=1e-8, max_halvings=6, armijo=1e-4, definiteness="element",
-                 fixed_dofs=(), fixed_dof_targets_m=None, step_tol=None, chord_below=0.0):
+def solve_static(
+    model,
+    x0,
+    fixed_nodes=(),
+    fixed_targets_m=None,
+    external_force_n=None,
+    load_steps=1,
+    max_iter=50,
+    tol=1e-8,
+    max_halvings=6,
+    armijo=1e-4,
+    definiteness="element",
+    fixed_dofs=(),
+    fixed_dof_targets_m=None,
+    step_tol=None,
+    chord_below=0.0,
+):
     """Solve for equilibrium; returns a NewtonResult (never raises on non-convergence).
 
     model: neohookean.TetModel; x0: (N, 3) initial positions [m];
@@ -244,8 +264,9 @@ def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force
     if targets.shape != (fixed_nodes.size, 3):
         raise ValueError(f"fixed_targets_m must be ({fixed_nodes.size}, 3), got {targets.shape}")
     fixed_dofs = np.asarray(fixed_dofs, dtype=np.int64).ravel()
-    dof_targets = (x0.ravel()[fixed_dofs].copy() if fixed_dof_targets_m is None
-                   else np.asarray(fixed_dof_targets_m, float).ravel())
+    dof_targets = (
+        x0.ravel()[fixed_dofs].copy() if fixed_dof_targets_m is None else np.asarray(fixed_dof_targets_m, float).ravel()
+    )
     if dof_targets.shape != fixed_dofs.shape:
         raise ValueError("fixed_dof_targets_m must match fixed_dofs in length")
     if load_steps < 1 or max_iter < 1:
@@ -265,12 +286,44 @@ def solve_static(model, x0, fixed_nodes=(), fixed_targets_m=None, external_force
     fdof = np.flatnonzero(is_free)
     step_tol = tol if step_tol is None else max(float(step_tol), tol)
     with free_system(model, fdof) as system:
-        return _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, max_iter, tol,
-                        max_halvings, armijo, definiteness, step_tol, float(chord_below))
+        return _iterate(
+            model,
+            x0,
+            used,
+            cdof,
+            targets,
+            fdof,
+            system,
+            f_ext,
+            load_steps,
+            max_iter,
+            tol,
+            max_halvings,
+            armijo,
+            definiteness,
+            step_tol,
+            float(chord_below),
+        )
 
 
-def _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, max_iter, tol,
-             max_halvings, armijo, definiteness, step_tol, chord_below):
+def _iterate(
+    model,
+    x0,
+    used,
+    cdof,
+    targets,
+    fdof,
+    system,
+    f_ext,
+    load_steps,
+    max_iter,
+    tol,
+    max_halvings,
+    armijo,
+    definiteness,
+    step_tol,
+    chord_below,
+):
     """The load-stepped Newton loop of ``solve_static`` (arguments validated there)."""
     n = x0.shape[0]
     notes = []
@@ -287,8 +340,12 @@ def _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, ma
     # so that an unloaded body at rest is judged against a meaningful force, not 0/0
     length = float(np.ptp(model.rest_m[used], axis=0).max())
     force_floor = 1e-4 * float(np.mean(model.mu_pa)) * length**2
-    noise_j = (_ENERGY_NOISE_PER_ELEMENT * np.finfo(float).eps * np.sqrt(model.tets.shape[0])
-               * float(np.sum(model.volume_m3 * model.mu_pa)))
+    noise_j = (
+        _ENERGY_NOISE_PER_ELEMENT
+        * np.finfo(float).eps
+        * np.sqrt(model.tets.shape[0])
+        * float(np.sum(model.volume_m3 * model.mu_pa))
+    )
     history = []
     iters = 0
     residual = np.inf
@@ -304,8 +361,7 @@ def _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, ma
         ok, why = False, ""
         while True:
             g, f_el = _gradient(model, x, f_ext)
-            scale = max(linsolve.norm(f_el), force_floor,
-                        0.0 if f_ext is None else linsolve.norm(f_ext))
+            scale = max(linsolve.norm(f_el), force_floor, 0.0 if f_ext is None else linsolve.norm(f_ext))
             gap = goal - x.ravel()[cdof]
             gap_norm = linsolve.norm(gap)
             residual = linsolve.norm(g.ravel()[fdof]) / scale
@@ -319,16 +375,29 @@ def _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, ma
             dx = np.zeros(3 * n)
             dx[cdof] = gap
             step = None if fdof.size else np.zeros(0)  # nothing free: only the gap moves
-            chord = (step is None and factored and gap_norm == 0.0 and residual < chord_below
-                     and (chord_residual is None or residual < 0.5 * chord_residual))
+            chord = (
+                step is None
+                and factored
+                and gap_norm == 0.0
+                and residual < chord_below
+                and (chord_residual is None or residual < 0.5 * chord_residual)
+            )
             chord_residual = residual if chord else None
             if chord:  # the factor is SPD, so -K^-1 g is a descent direction
                 step = system.factor.solve(-g.ravel()[fdof])
             elif step is None:
                 # start one level below the level that worked last time: the failed attempts
                 # cost a (partial) factorisation each, and the level changes slowly
-                step, level, diag_max = _newton_step(model, x, g.ravel()[fdof], dx, gap_norm, system, attempts,
-                                                     max(level - 1, 0) if definiteness == "element" else 0)
+                step, level, diag_max = _newton_step(
+                    model,
+                    x,
+                    g.ravel()[fdof],
+                    dx,
+                    gap_norm,
+                    system,
+                    attempts,
+                    max(level - 1, 0) if definiteness == "element" else 0,
+                )
                 factored = step is not None
                 if step is None:  # nothing factorised: a scaled gradient step
                     step = -g.ravel()[fdof] / max(diag_max, 1e-30)
@@ -346,9 +415,12 @@ def _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, ma
                 if np.isfinite(et) and (gap_norm > 0 or et <= e0 + armijo * alpha * slope + 1e-13 * abs(e0)):
                     accepted = True
                     break
-                if (np.isfinite(et) and alpha == 1.0 and abs(et - e0) <= max(_ENERGY_NOISE * abs(e0), noise_j)
-                        and linsolve.norm(_gradient(model, xt, f_ext)[0].ravel()[fdof])
-                        < linsolve.norm(g.ravel()[fdof])):
+                if (
+                    np.isfinite(et)
+                    and alpha == 1.0
+                    and abs(et - e0) <= max(_ENERGY_NOISE * abs(e0), noise_j)
+                    and linsolve.norm(_gradient(model, xt, f_ext)[0].ravel()[fdof]) < linsolve.norm(g.ravel()[fdof])
+                ):
                     # energy change within its round-off (sums of small strain energies):
                     # the full Newton step is judged by the force residual instead
                     accepted = True
@@ -373,12 +445,22 @@ def _iterate(model, x0, used, cdof, targets, fdof, system, f_ext, load_steps, ma
             x, dfrac, halvings = x_saved, dfrac / 2.0, halvings + 1
             continue
         notes.append(f"{why} at load fraction {step_to:.3g}")
-        return NewtonResult(x, False, iters, float(residual), "; ".join(notes), steps_done,
-                            _objective(model, x, f_ext), history, why.startswith("iteration limit"),
-                            bool(np.array_equal(x.ravel()[cdof], targets)))
+        return NewtonResult(
+            x,
+            False,
+            iters,
+            float(residual),
+            "; ".join(notes),
+            steps_done,
+            _objective(model, x, f_ext),
+            history,
+            why.startswith("iteration limit"),
+            bool(np.array_equal(x.ravel()[cdof], targets)),
+        )
     notes.append(f"converged in {iters} iterations")
-    return NewtonResult(x, True, iters, float(residual), "; ".join(notes), steps_done,
-                        _objective(model, x, f_ext), history)
+    return NewtonResult(
+        x, True, iters, float(residual), "; ".join(notes), steps_done, _objective(model, x, f_ext), history
+    )
 
 
 def _newton_step(model, x, g_free, dx, gap_norm, system, attempts, first):

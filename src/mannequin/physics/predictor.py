@@ -40,38 +40,38 @@ FIDELITIES = ("laplacian", "fem_pass", "coupled", "reference")
 
 #: defaults of config/deformation_predictor.yaml (ros__parameters), flat names
 DEFAULTS = {
-    "scene": "shoulder_like",          # square | shoulder_like | skin (shell) | square_tet (tets)
-    "model": "shell",                  # skin and square scenes: shell (thin-shell laminate) | tet (tetrahedra)
-    "step_max_m": 0.005,               # shell continuation: largest joint change per load step
-    "jump_tol_m": 0.003,               # shell continuation: a vertex moving this much beyond the rods is a jump
-    "skin_resolution": "coarse",       # geometry.skin resolution of the standard mesh (scene: skin)
+    "scene": "shoulder_like",  # square | shoulder_like | skin (shell) | square_tet (tets)
+    "model": "shell",  # skin and square scenes: shell (thin-shell laminate) | tet (tetrahedra)
+    "step_max_m": 0.005,  # shell continuation: largest joint change per load step
+    "jump_tol_m": 0.003,  # shell continuation: a vertex moving this much beyond the rods is a jump
+    "skin_resolution": "coarse",  # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
-    "skin_layers": 1,                  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
-    "reference_skin_layers": 2,        # the same, reference mesh
-    "element_order": 1,                # 1: linear tets, 2: quadratic (10-node) tets on the same mesh, standard
-    "reference_element_order": 1,      # the same, reference mesh
-    "resolution_m": 0.016,             # in-plane element size of the standard mesh
-    "reference_resolution_m": 0.012,   # finest mesh, reference level
+    "skin_layers": 1,  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
+    "reference_skin_layers": 2,  # the same, reference mesh
+    "element_order": 1,  # 1: linear tets, 2: quadratic (10-node) tets on the same mesh, standard
+    "reference_element_order": 1,  # the same, reference mesh
+    "resolution_m": 0.016,  # in-plane element size of the standard mesh
+    "reference_resolution_m": 0.012,  # finest mesh, reference level
     "default_tolerance_m": 0.015,
-    "coupling_tolerance_m": 1.0e-4,    # surface change that ends the coupling iteration
+    "coupling_tolerance_m": 1.0e-4,  # surface change that ends the coupling iteration
     "reference_newton_tol": 1.0e-9,
     "newton_tol": 1.0e-6,
     "newton_max_iter": 60,
     "sub_iterations": 3,
     "monolithic_load_steps": 1,
-    "fem_pass_newton_iterations": 5,   # fem_pass with coupled_method monolithic: Newton iterations of the pass
+    "fem_pass_newton_iterations": 5,  # fem_pass with coupled_method monolithic: Newton iterations of the pass
     "chord_below": 1.0e-2,
-    "warm_start_max_m": 0.0,           # coupled monolithic: start from a cached solution this close in every joint
-    "warm_start_cache": 8,             # converged monolithic states kept for warm starts
+    "warm_start_max_m": 0.0,  # coupled monolithic: start from a cached solution this close in every joint
+    "warm_start_cache": 8,  # converged monolithic states kept for warm starts
     "max_couplings": 30,
-    "coupled_method": "partitioned",   # partitioned (paper's skin/patch iteration) | monolithic
+    "coupled_method": "partitioned",  # partitioned (paper's skin/patch iteration) | monolithic
     "lambda_over_mu": mat.LAMBDA_OVER_MU,
     "laplacian_weight": 100.0,
     "asap_iterations": 2,
-    "expected_error_laplacian_m": 0.0131,   # measured, bench_physics, shoulder_like 16 vs 12 mm
+    "expected_error_laplacian_m": 0.0131,  # measured, bench_physics, shoulder_like 16 vs 12 mm
     "expected_error_fem_pass_m": 0.0344,
     "expected_error_coupled_m": 0.0071,
-    "expected_time_laplacian_s": 0.0,       # calibrated wall time per prediction [s]; 0 = unknown (use the order)
+    "expected_time_laplacian_s": 0.0,  # calibrated wall time per prediction [s]; 0 = unknown (use the order)
     "expected_time_fem_pass_s": 0.0,
     "expected_time_coupled_s": 0.0,
     "expected_time_reference_s": 0.0,
@@ -88,8 +88,8 @@ DEFAULTS = {
 class Prediction:
     """A predicted outer skin surface and how it was obtained (SI units)."""
 
-    skin_vertices: np.ndarray          # (n, 3) [m]
-    faces: np.ndarray                  # (F, 3)
+    skin_vertices: np.ndarray  # (n, 3) [m]
+    faces: np.ndarray  # (F, 3)
     fidelity_used: str
     expected_error_m: float
     iterations: int
@@ -160,19 +160,37 @@ class Predictor:
         # joint positions at which the scene's mesh is the rest shape (robot.rest_positions)
         self.joint_rest = np.asarray(scene.meta.get("joint_rest", np.zeros(scene.n_joints)), float)
         self._warm = []  # (q (J,) [m], pressures (B,) [Pa], state, level) of converged solves
-        self.expected_error_m = {"laplacian": float(p["expected_error_laplacian_m"]),
-                                 "fem_pass": float(p["expected_error_fem_pass_m"]),
-                                 "coupled": float(p["expected_error_coupled_m"]),
-                                 "reference": 0.0}
+        self.expected_error_m = {
+            "laplacian": float(p["expected_error_laplacian_m"]),
+            "fem_pass": float(p["expected_error_fem_pass_m"]),
+            "coupled": float(p["expected_error_coupled_m"]),
+            "reference": 0.0,
+        }
 
     def _make_solver(self, scene, newton_tol, newton_max_iter):
         p = self.params
         if isinstance(scene, shell_scenes.ShellScene):
-            return ShellSolver(scene, p["lambda_over_mu"], p["laplacian_weight"], p["asap_iterations"],
-                               newton_tol, newton_max_iter, step_max_m=p["step_max_m"], jump_tol_m=p["jump_tol_m"])
-        return CoupledSolver(scene, p["lambda_over_mu"], p["laplacian_weight"], p["asap_iterations"],
-                             newton_tol, newton_max_iter, sub_iterations=p["sub_iterations"],
-                             monolithic_load_steps=p["monolithic_load_steps"], chord_below=p["chord_below"])
+            return ShellSolver(
+                scene,
+                p["lambda_over_mu"],
+                p["laplacian_weight"],
+                p["asap_iterations"],
+                newton_tol,
+                newton_max_iter,
+                step_max_m=p["step_max_m"],
+                jump_tol_m=p["jump_tol_m"],
+            )
+        return CoupledSolver(
+            scene,
+            p["lambda_over_mu"],
+            p["laplacian_weight"],
+            p["asap_iterations"],
+            newton_tol,
+            newton_max_iter,
+            sub_iterations=p["sub_iterations"],
+            monolithic_load_steps=p["monolithic_load_steps"],
+            chord_below=p["chord_below"],
+        )
 
     # -- construction --------------------------------------------------------
     @classmethod
@@ -186,8 +204,9 @@ class Predictor:
             from mannequin.geometry.skin import build_skin
 
             robot = load_robot()
-            return cls.from_skin(build_skin(p["skin_resolution"]), robot, p,
-                                 reference_skin=build_skin(p["reference_skin_resolution"]))
+            return cls.from_skin(
+                build_skin(p["skin_resolution"]), robot, p, reference_skin=build_skin(p["reference_skin_resolution"])
+            )
         if model == "shell" and kind == "square":
             ref_res = float(p["reference_resolution_m"])
             return cls(build_scene(kind, float(p["resolution_m"])), lambda: build_scene(kind, ref_res), p)
@@ -211,9 +230,16 @@ class Predictor:
             ref = None if reference_skin is None else (lambda: shell_scenes.skin_scene(reference_skin, robot))
         else:
             scene = with_element_order(scene_from_skin(skin, robot, skin_layers=k["skin_layers"]), k["element_order"])
-            ref = None if reference_skin is None else (lambda: with_element_order(
-                scene_from_skin(reference_skin, robot, skin_layers=k["reference_skin_layers"]),
-                k["reference_element_order"]))
+            ref = (
+                None
+                if reference_skin is None
+                else (
+                    lambda: with_element_order(
+                        scene_from_skin(reference_skin, robot, skin_layers=k["reference_skin_layers"]),
+                        k["reference_element_order"],
+                    )
+                )
+            )
         p.setdefault("scene", "skin")
         return cls(scene, ref, p)
 
@@ -234,8 +260,9 @@ class Predictor:
             if ref_scene.joint_names != self.scene.joint_names or ref_scene.bar_names != self.scene.bar_names:
                 raise ValueError("reference scene must have the same joints and bars")
             p = self.params
-            self._reference = self._make_solver(ref_scene, p["reference_newton_tol"],
-                                                max(2 * p["newton_max_iter"], 100))
+            self._reference = self._make_solver(
+                ref_scene, p["reference_newton_tol"], max(2 * p["newton_max_iter"], 100)
+            )
         return self._reference
 
     def joint_limits(self):
@@ -295,7 +322,7 @@ class Predictor:
             if bar_names is None or len(bar_names) == 0:
                 if len(values) not in (0, len(names)):
                     raise ValueError(f"expected {len(names)} bar pressures (or names with them), got {len(values)}")
-                bar_names = names[:len(values)]
+                bar_names = names[: len(values)]
         if len(bar_names) != len(values):
             raise ValueError(f"{len(bar_names)} bar names for {len(values)} pressures")
         p = self.params
@@ -314,8 +341,9 @@ class Predictor:
     def choose_fidelity(self, tolerance_m=None, fidelity=None):
         """The level to use: ``fidelity`` if named, else the cheapest meeting tolerance_m."""
         if self.params["coupled_method"] not in ("partitioned", "monolithic"):
-            raise ValueError(f"coupled_method must be 'partitioned' or 'monolithic', "
-                             f"got {self.params['coupled_method']!r}")
+            raise ValueError(
+                f"coupled_method must be 'partitioned' or 'monolithic', got {self.params['coupled_method']!r}"
+            )
         if fidelity:
             if fidelity not in FIDELITIES:
                 raise ValueError(f"unknown fidelity {fidelity!r}: expected one of {FIDELITIES}")
@@ -330,8 +358,9 @@ class Predictor:
         return meets[0]
 
     # -- prediction ------------------------------------------------------------
-    def predict(self, joint_positions_m, bar_pressure_pa=None, tolerance_m=None, fidelity=None,
-                joint_names=None, bar_names=None):
+    def predict(
+        self, joint_positions_m, bar_pressure_pa=None, tolerance_m=None, fidelity=None, joint_names=None, bar_names=None
+    ):
         """Predict the outer skin surface; returns a Prediction.
 
         joint_positions_m: (J,) strokes [m] in [0, 0.020] then platform positions
@@ -395,30 +424,56 @@ class Predictor:
                 # the pass is its iteration budget: complete when Newton converged, or used the
                 # budget with every rod at its target (the residual says how far from equilibrium)
                 converged = converged or (rep.iteration_limit and rep.constraints_met)
-                reason = (f"FEM pass: {iters} Newton iterations of the monolithic solve, relative residual "
-                          f"{residual:.2g}: " + warm + rep.reason)
+                reason = (
+                    f"FEM pass: {iters} Newton iterations of the monolithic solve, relative residual "
+                    f"{residual:.2g}: " + warm + rep.reason
+                )
         elif level in ("fem_pass", "coupled"):
             solver = self.solver
-            rep = solver.solve_coupled(q, pr, tol_m=p["coupling_tolerance_m"],
-                                       max_couplings=int(p["max_couplings"]),
-                                       one_pass=(level == "fem_pass"))
+            rep = solver.solve_coupled(
+                q,
+                pr,
+                tol_m=p["coupling_tolerance_m"],
+                max_couplings=int(p["max_couplings"]),
+                one_pass=(level == "fem_pass"),
+            )
             xs = rep.x[solver.scene.surface_nodes]
-            times, iters, residual, converged, reason = (rep.stage_times_s, rep.couplings,
-                                                         rep.residual, rep.converged, rep.reason)
+            times, iters, residual, converged, reason = (
+                rep.stage_times_s,
+                rep.couplings,
+                rep.residual,
+                rep.converged,
+                rep.reason,
+            )
             reason += f"; {rep.newton_iterations} Newton iterations"
         else:
             solver = self.reference_solver
             rep = solver.solve_monolithic(q, pr)
             xs = rep.x[solver.scene.surface_nodes]
-            times, iters, residual, converged, reason = (rep.stage_times_s, rep.iterations,
-                                                         rep.residual, rep.converged, rep.reason)
+            times, iters, residual, converged, reason = (
+                rep.stage_times_s,
+                rep.iterations,
+                rep.residual,
+                rep.converged,
+                rep.reason,
+            )
         sc = solver.scene
         disp = np.linalg.norm(xs - sc.nodes_m[sc.surface_nodes], axis=1)
         if not np.all(np.isfinite(xs)):
             converged, reason = False, reason + "; non-finite positions"
-        return Prediction(xs, sc.surface_faces_local.copy(), level, self.expected_error_m[level],
-                          int(iters), float(residual), bool(converged), reason, times,
-                          float(np.nanmax(disp)), jumps)
+        return Prediction(
+            xs,
+            sc.surface_faces_local.copy(),
+            level,
+            self.expected_error_m[level],
+            int(iters),
+            float(residual),
+            bool(converged),
+            reason,
+            times,
+            float(np.nanmax(disp)),
+            jumps,
+        )
 
     def _warm_start(self, q, pressures, level="coupled"):
         """(start or None, note): the cached converged state nearest to joints q (max |dq|,
@@ -482,8 +537,9 @@ class Predictor:
                     t = time.perf_counter()
                     pred = self.predict(q, pr, fidelity=lv)
                     times[lv].append(time.perf_counter() - t)
-                    worst[lv] = max(worst[lv], surface_hausdorff_m(pred.skin_vertices, pred.faces,
-                                                                   ref.skin_vertices, ref.faces))
+                    worst[lv] = max(
+                        worst[lv], surface_hausdorff_m(pred.skin_vertices, pred.faces, ref.skin_vertices, ref.faces)
+                    )
         finally:
             self.params["warm_start_max_m"] = warm
         self.expected_error_m.update(worst)

@@ -48,6 +48,7 @@ def _midpoint_lookup(edges, n_nodes):
         k = lo * n_nodes + hi
         pos = np.clip(np.searchsorted(key, k), 0, key.size - 1)
         return np.where(key[pos] == k, n_nodes + pos, -1)
+
     return mid
 
 
@@ -72,8 +73,9 @@ def quadratic_scene(scene):
     mab, mbc, mca = mid(f[:, 0], f[:, 1]), mid(f[:, 1], f[:, 2]), mid(f[:, 2], f[:, 0])
     if np.any(np.c_[mab, mbc, mca] < 0):
         raise ValueError("a surface edge is not an edge of the tets")
-    faces = np.concatenate([np.c_[f[:, 0], mab, mca], np.c_[mab, f[:, 1], mbc],
-                            np.c_[mca, mbc, f[:, 2]], np.c_[mab, mbc, mca]])  # orientation kept
+    faces = np.concatenate(
+        [np.c_[f[:, 0], mab, mca], np.c_[mab, f[:, 1], mbc], np.c_[mca, mbc, f[:, 2]], np.c_[mab, mbc, mca]]
+    )  # orientation kept
     new_sn = np.unique(faces)
     corner = new_sn < n
     e = edges[new_sn[~corner] - n]
@@ -92,11 +94,26 @@ def quadratic_scene(scene):
     meta = dict(scene.meta)
     if "surface_region" in meta:
         meta["surface_region"] = per_new_surface_node(meta["surface_region"])
-    return Scene(nodes, tets10, scene.body, scene.patch_of_tet, scene.bar_of_tet, scene.bar_of_tet2, faces,
-                 _with_midpoints(scene.fixed_nodes, edges, n),
-                 [_with_midpoints(r, edges, n) for r in scene.rod_nodes],
-                 [_with_midpoints(p, edges, n) for p in scene.patch_nodes],
-                 scene.push_dir, scene.platform, scene.platform_dir, list(scene.joint_names),
-                 list(scene.bar_names), name=f"{scene.name}_p2", resolution_m=scene.resolution_m,
-                 meta=meta, surface_patch=sp,
-                 bar_cover=scene.bar_cover, bar_cover2=scene.bar_cover2)
+    return Scene(
+        nodes,
+        tets10,
+        scene.body,
+        scene.patch_of_tet,
+        scene.bar_of_tet,
+        scene.bar_of_tet2,
+        faces,
+        _with_midpoints(scene.fixed_nodes, edges, n),
+        [_with_midpoints(r, edges, n) for r in scene.rod_nodes],
+        [_with_midpoints(p, edges, n) for p in scene.patch_nodes],
+        scene.push_dir,
+        scene.platform,
+        scene.platform_dir,
+        list(scene.joint_names),
+        list(scene.bar_names),
+        name=f"{scene.name}_p2",
+        resolution_m=scene.resolution_m,
+        meta=meta,
+        surface_patch=sp,
+        bar_cover=scene.bar_cover,
+        bar_cover2=scene.bar_cover2,
+    )

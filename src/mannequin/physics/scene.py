@@ -80,6 +80,7 @@ class Scene:
         if self.surface_patch is None:
             # skin vertex over a patch: its nearest patch node lies within the skin thickness
             from scipy.spatial import cKDTree
+
             pn = np.concatenate(self.patch_nodes)
             owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(self.patch_nodes)])
             d, j = cKDTree(self.nodes_m[pn]).query(self.nodes_m[self.surface_nodes])
@@ -132,10 +133,26 @@ def _grid_levels(lo, hi, h, must=()):
     return pts[(pts >= lo - 1e-12) & (pts <= hi + 1e-12)]
 
 
-def sheet_scene(us, vs, patches, bars, rods, skin_thickness_m, patch_thickness_m,
-                bar_thickness_m, layers=(2, 2, 2), mapping=None, push_dir=None,
-                platform=None, platform_dir=None, fixed=None, name="sheet",
-                resolution_m=float("nan"), joint_names=None, bar_names=None):
+def sheet_scene(
+    us,
+    vs,
+    patches,
+    bars,
+    rods,
+    skin_thickness_m,
+    patch_thickness_m,
+    bar_thickness_m,
+    layers=(2, 2, 2),
+    mapping=None,
+    push_dir=None,
+    platform=None,
+    platform_dir=None,
+    fixed=None,
+    name="sheet",
+    resolution_m=float("nan"),
+    joint_names=None,
+    bar_names=None,
+):
     """Build a layered Scene on the tensor grid us x vs.
 
     patches: list of predicates inside(u, v) -> bool array, one per patch;
@@ -147,9 +164,11 @@ def sheet_scene(us, vs, patches, bars, rods, skin_thickness_m, patch_thickness_m
     mapped w direction at the rod centre); platform (A,), platform_dir (2, 3).
     """
     ns, np_, nb = layers
-    ws = np.r_[np.linspace(-patch_thickness_m - bar_thickness_m, -patch_thickness_m, nb + 1)[:-1],
-               np.linspace(-patch_thickness_m, 0.0, np_ + 1)[:-1],
-               np.linspace(0.0, skin_thickness_m, ns + 1)]
+    ws = np.r_[
+        np.linspace(-patch_thickness_m - bar_thickness_m, -patch_thickness_m, nb + 1)[:-1],
+        np.linspace(-patch_thickness_m, 0.0, np_ + 1)[:-1],
+        np.linspace(0.0, skin_thickness_m, ns + 1),
+    ]
     kb = np.arange(nb)
     kp = nb + np.arange(np_)
     ks = nb + np_ + np.arange(ns)
@@ -211,16 +230,18 @@ def sheet_scene(us, vs, patches, bars, rods, skin_thickness_m, patch_thickness_m
     is_skin = np.zeros(nodes.shape[0], bool)
     is_skin[skin_nodes] = True
     if fixed is None:
-        fixed_mask = (np.isclose(gu, us[0]) | np.isclose(gu, us[-1]) |
-                      np.isclose(gv, vs[0]) | np.isclose(gv, vs[-1])) & is_skin
+        fixed_mask = (
+            np.isclose(gu, us[0]) | np.isclose(gu, us[-1]) | np.isclose(gv, vs[0]) | np.isclose(gv, vs[-1])
+        ) & is_skin
     else:
         fixed_mask = fixed(gu, gv) & is_skin
     patch_nodes = [np.unique(tets[(pid == i) & (body != SKIN)]) for i in range(len(patches))]
     bottom = np.isclose(gw, ws[0])
     rod_nodes = []
     for i, inside in enumerate(rods):
-        bar_nodes = np.unique(tets[(pid == i) & (body == BAR)]) if np.any((pid == i) & (body == BAR)) \
-            else patch_nodes[i]
+        bar_nodes = (
+            np.unique(tets[(pid == i) & (body == BAR)]) if np.any((pid == i) & (body == BAR)) else patch_nodes[i]
+        )
         wmin = gw[bar_nodes].min()
         cand = bar_nodes[np.isclose(gw[bar_nodes], wmin) & inside(gu[bar_nodes], gv[bar_nodes])]
         if cand.size == 0:
@@ -239,15 +260,29 @@ def sheet_scene(us, vs, patches, bars, rods, skin_thickness_m, patch_thickness_m
     platform_dir = np.array([[-1.0, 0, 0], [1.0, 0, 0]]) if platform_dir is None else np.asarray(platform_dir)
     if not joint_names:
         if a > len(PATCH_NAMES):
-            raise ValueError(f"a scene of {a} patches needs its joint_names "
-                             f"(the robot has {len(PATCH_NAMES)} patches)")
+            raise ValueError(f"a scene of {a} patches needs its joint_names (the robot has {len(PATCH_NAMES)} patches)")
         joint_names = [*PATCH_NAMES[:a], *STEPPER_NAMES]
     bar_names = bar_names or [f"bar_{b + 1:02d}" for b in range(len(bars))]
-    scene = Scene(nodes, tets, body, pid, bid, bid2, surface_faces, np.flatnonzero(fixed_mask),
-                  rod_nodes, patch_nodes, push_dir, platform, platform_dir, joint_names, bar_names,
-                  name=name, resolution_m=resolution_m,
-                  meta={"uvw": np.c_[gu, gv, gw], "bottom_nodes": np.flatnonzero(bottom),
-                        "skin_thickness_m": skin_thickness_m})
+    scene = Scene(
+        nodes,
+        tets,
+        body,
+        pid,
+        bid,
+        bid2,
+        surface_faces,
+        np.flatnonzero(fixed_mask),
+        rod_nodes,
+        patch_nodes,
+        push_dir,
+        platform,
+        platform_dir,
+        joint_names,
+        bar_names,
+        name=name,
+        resolution_m=resolution_m,
+        meta={"uvw": np.c_[gu, gv, gw], "bottom_nodes": np.flatnonzero(bottom), "skin_thickness_m": skin_thickness_m},
+    )
     return scene
 
 
@@ -268,14 +303,28 @@ def square_scene(h_m=5e-3, layers=(2, 2, 2), bar_thickness_m=2e-3, rod_half_widt
     vs = us.copy()
     r = 0.035
     patch = [lambda u, v: u * u + v * v <= r * r]
-    bars = [(0, lambda u, v: (np.abs(u) <= 0.03) & (np.abs(v) <= 0.01)),
-            (0, lambda u, v: (np.abs(v) <= 0.03) & (np.abs(u) <= 0.01))]
+    bars = [
+        (0, lambda u, v: (np.abs(u) <= 0.03) & (np.abs(v) <= 0.01)),
+        (0, lambda u, v: (np.abs(v) <= 0.03) & (np.abs(u) <= 0.01)),
+    ]
     hw = rod_half_width_m + 1e-9
     rods = [lambda u, v: (np.abs(u) <= hw) & (np.abs(v) <= hw)]
-    return sheet_scene(us, vs, patch, bars, rods, 1.0e-3, 1.5e-3, bar_thickness_m, layers,
-                       push_dir=[[0.0, 0.0, 1.0]], name="square", resolution_m=h_m,
-                       joint_names=[PATCH_NAMES[0], *STEPPER_NAMES],
-                       bar_names=["bar_x", "bar_y"])
+    return sheet_scene(
+        us,
+        vs,
+        patch,
+        bars,
+        rods,
+        1.0e-3,
+        1.5e-3,
+        bar_thickness_m,
+        layers,
+        push_dir=[[0.0, 0.0, 1.0]],
+        name="square",
+        resolution_m=h_m,
+        joint_names=[PATCH_NAMES[0], *STEPPER_NAMES],
+        bar_names=["bar_x", "bar_y"],
+    )
 
 
 def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
@@ -295,10 +344,28 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
     gap = 6e-3
     pu, pv = su / nu_, sv / nv_
     rw = 0.012  # rod mount half-width [m], the same on every mesh (grid lines on its edges)
-    must_u = np.concatenate([[-su / 2 + k * pu + gap / 2, -su / 2 + (k + 1) * pu - gap / 2,
-                              -su / 2 + (k + 0.5) * pu - rw, -su / 2 + (k + 0.5) * pu + rw] for k in range(nu_)])
-    must_v = np.concatenate([[-sv / 2 + k * pv + gap / 2, -sv / 2 + (k + 1) * pv - gap / 2,
-                              -sv / 2 + (k + 0.5) * pv - rw, -sv / 2 + (k + 0.5) * pv + rw] for k in range(nv_)])
+    must_u = np.concatenate(
+        [
+            [
+                -su / 2 + k * pu + gap / 2,
+                -su / 2 + (k + 1) * pu - gap / 2,
+                -su / 2 + (k + 0.5) * pu - rw,
+                -su / 2 + (k + 0.5) * pu + rw,
+            ]
+            for k in range(nu_)
+        ]
+    )
+    must_v = np.concatenate(
+        [
+            [
+                -sv / 2 + k * pv + gap / 2,
+                -sv / 2 + (k + 1) * pv - gap / 2,
+                -sv / 2 + (k + 0.5) * pv - rw,
+                -sv / 2 + (k + 0.5) * pv + rw,
+            ]
+            for k in range(nv_)
+        ]
+    )
     margin_v = 0.03
     us = _grid_levels(-su / 2 - 0.012, su / 2 + 0.012, h_m, must_u)
     vs = _grid_levels(-sv / 2 - margin_v, sv / 2 + margin_v, h_m, must_v)
@@ -310,8 +377,14 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
             uc, vc = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
             patches.append(lambda u, v, a=u0, b=u1, c=v0, d=v1: (u >= a) & (u <= b) & (v >= c) & (v <= d))
             bw = 0.5 * (v1 - v0) * 0.5
-            bars.append((len(patches) - 1, lambda u, v, a=u0, b=u1, c=vc, w=bw:
-                         (u >= a + 0.004) & (u <= b - 0.004) & (np.abs(v - c) <= w + 1e-9)))
+            bars.append(
+                (
+                    len(patches) - 1,
+                    lambda u, v, a=u0, b=u1, c=vc, w=bw: (
+                        (u >= a + 0.004) & (u <= b - 0.004) & (np.abs(v - c) <= w + 1e-9)
+                    ),
+                )
+            )
             rods.append(lambda u, v, a=uc, c=vc, w=rw + 1e-9: (np.abs(u - a) <= w) & (np.abs(v - c) <= w))
             platform.append(0 if i < 4 else (-1 if i == 4 else 1))
 
@@ -326,6 +399,19 @@ def shoulder_like_scene(h_m=12e-3, layers=(2, 2, 1), bar_thickness_m=2e-3):
     def fixed(u, v):
         return np.isclose(v, vs[0]) | np.isclose(v, vs[-1])
 
-    return sheet_scene(us, vs, patches, bars, rods, 1.5e-3, 1.5e-3, bar_thickness_m, layers,
-                       mapping=mapping, platform=platform, fixed=fixed, name="shoulder_like",
-                       resolution_m=h_m)
+    return sheet_scene(
+        us,
+        vs,
+        patches,
+        bars,
+        rods,
+        1.5e-3,
+        1.5e-3,
+        bar_thickness_m,
+        layers,
+        mapping=mapping,
+        platform=platform,
+        fixed=fixed,
+        name="shoulder_like",
+        resolution_m=h_m,
+    )

@@ -38,7 +38,6 @@ import numpy as np
 
 from .scene import BAR, PATCH, SKIN, Scene
 
-
 #: sub-triangles per face edge for the bar cover: k^2 equal-area cells, whose centroids
 #: are tested against the rectangle (error at most 1/k of a face that the border crosses)
 _BAR_SAMPLES = 8
@@ -57,15 +56,18 @@ def rectangle_cover(triangles_m, centre_m, along, across, length_m, width_m, k=_
     crosses.
     """
     i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
-    up = (i + j) <= k - 1                       # upward sub-triangles: centroid (i + 1/3, j + 1/3) / k
-    down = (i + j) <= k - 2                     # downward ones: (i + 2/3, j + 2/3) / k
+    up = (i + j) <= k - 1  # upward sub-triangles: centroid (i + 1/3, j + 1/3) / k
+    down = (i + j) <= k - 2  # downward ones: (i + 2/3, j + 2/3) / k
     a = np.r_[i[up] + 1 / 3, i[down] + 2 / 3] / k
     b = np.r_[j[up] + 1 / 3, j[down] + 2 / 3] / k
-    bary = np.c_[1 - a - b, a, b]               # (k^2, 3)
+    bary = np.c_[1 - a - b, a, b]  # (k^2, 3)
     pts = np.einsum("sk,fkd->fsd", bary, np.asarray(triangles_m, float)) - np.asarray(centre_m, float)
     along, across = np.asarray(along, float), np.asarray(across, float)
-    inside = ((np.abs(pts @ along) <= 0.5 * length_m) & (np.abs(pts @ across) <= 0.5 * width_m)
-              & (np.abs(pts @ np.cross(along, across)) <= 0.5 * length_m))
+    inside = (
+        (np.abs(pts @ along) <= 0.5 * length_m)
+        & (np.abs(pts @ across) <= 0.5 * width_m)
+        & (np.abs(pts @ np.cross(along, across)) <= 0.5 * length_m)
+    )
     return inside.mean(axis=1)
 
 
@@ -118,9 +120,17 @@ def bar_footprints(vertices, faces, face_patch, normal, robot):
     return centre, bar1, bar2, cover1, cover2, bar_dir
 
 
-def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
-                    patch_thickness_m=1.5e-3, bar_thickness_m=2e-3, rod_radius_m=0.012,
-                    hold_border=False):
+def scene_from_skin(
+    skin,
+    robot,
+    skin_layers=1,
+    patch_layers=1,
+    bar_layers=1,
+    patch_thickness_m=1.5e-3,
+    bar_thickness_m=2e-3,
+    rod_radius_m=0.012,
+    hold_border=False,
+):
     """Scene of the robot's skin, patches and bars; see the module docstring.
 
     skin_layers, patch_layers, bar_layers: elements through each layer's thickness (>= 1).
@@ -141,8 +151,9 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
 
     depths = list(np.linspace(0.0, t_skin, skin_layers + 1))
     d_patch = list(np.linspace(t_skin, t_skin + patch_thickness_m, patch_layers + 1))[1:]
-    d_bar = list(np.linspace(t_skin + patch_thickness_m, t_skin + patch_thickness_m + bar_thickness_m,
-                             bar_layers + 1))[1:]
+    d_bar = list(np.linspace(t_skin + patch_thickness_m, t_skin + patch_thickness_m + bar_thickness_m, bar_layers + 1))[
+        1:
+    ]
     levels = depths + d_patch + d_bar
     kind = [SKIN] * skin_layers + [PATCH] * patch_layers + [BAR] * bar_layers  # layer l -> body
 
@@ -227,11 +238,33 @@ def scene_from_skin(skin, robot, skin_layers=1, patch_layers=1, bar_layers=1,
         to_act[p_] = i
     surface_patch[over] = to_act[patch_v[over]]  # actuator index of the patch under each vertex
     sp_local = surface_patch[np.argsort(idx[0])]  # surface nodes are idx[0] (sorted ascending)
-    scene = Scene(nodes, tets, body, pid, bid, bid2, surface_faces, fixed, rod_nodes, patch_nodes, push,
-                  platform, platform_dir, list(robot.joint_names), bar_names, name=f"skin_{skin.resolution}",
-                  resolution_m=float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1))),
-                  surface_patch=sp_local, bar_cover=np.concatenate(cov), bar_cover2=np.concatenate(cov2),
-                  meta={"skin_thickness_m": t_skin, "joint_rest": np.asarray(robot.rest_positions, float),
-                        "surface_region": np.asarray(getattr(skin, "region", np.full(n, -1)), np.int64),
-                        "lower_limits": robot.lower_limits, "upper_limits": robot.upper_limits})
+    scene = Scene(
+        nodes,
+        tets,
+        body,
+        pid,
+        bid,
+        bid2,
+        surface_faces,
+        fixed,
+        rod_nodes,
+        patch_nodes,
+        push,
+        platform,
+        platform_dir,
+        list(robot.joint_names),
+        bar_names,
+        name=f"skin_{skin.resolution}",
+        resolution_m=float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1))),
+        surface_patch=sp_local,
+        bar_cover=np.concatenate(cov),
+        bar_cover2=np.concatenate(cov2),
+        meta={
+            "skin_thickness_m": t_skin,
+            "joint_rest": np.asarray(robot.rest_positions, float),
+            "surface_region": np.asarray(getattr(skin, "region", np.full(n, -1)), np.int64),
+            "lower_limits": robot.lower_limits,
+            "upper_limits": robot.upper_limits,
+        },
+    )
     return scene

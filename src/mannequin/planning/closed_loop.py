@@ -38,12 +38,14 @@ target, and the scan's residual says nothing about which bars to jam.
 Error measures: the achieved p95 is the evaluation's (scan -> target after registration),
 the predicted p95 that of the skin vertices against the target (the planner's measure).
 """
+
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -64,8 +66,12 @@ class LoopOptions:
     tolerance_m: float = 0.004  # stop once an achieved p95 is at or below this
     min_improvement_m: float = 3e-4  # a round improves when it lowers the best achieved p95 by at least this
     patience: int = 2  # stop after this many rounds in a row that did not improve
-    max_step_m: float = 0.005  # trust region: per-joint change of a correction (halved after a round that did not improve)
-    jacobian: str = "linear"  # first Jacobian: the predictor's linear response, or a fidelity level for finite differences
+    max_step_m: float = (
+        0.005  # trust region: per-joint change of a correction (halved after a round that did not improve)
+    )
+    jacobian: str = (
+        "linear"  # first Jacobian: the predictor's linear response, or a fidelity level for finite differences
+    )
     jacobian_step_m: float = 1e-3  # finite-difference step of a ``jacobian`` fidelity level
     damping: float = 1e-9  # least-motion weight of the correction solve (LsqOptions.regularisation, centred on q_k)
     gain: float = 1.0  # fraction of the solved correction sent
@@ -106,13 +112,13 @@ class LoopOptions:
             raise ValueError("align_rounds, align_iterations and scan_align_iterations must be >= 0")
 
     @classmethod
-    def from_params(cls, params: dict, prefix: str = "loop.") -> "LoopOptions":
+    def from_params(cls, params: dict, prefix: str = "loop.") -> LoopOptions:
         """Options from flat node parameters (``loop.max_rounds`` ...); unknown keys ignored."""
         names = {f.name: f.type for f in cls.__dataclass_fields__.values()}
         kw: dict[str, Any] = {}
         for k, v in params.items():
-            if k.startswith(prefix) and k[len(prefix):] in names:
-                name = k[len(prefix):]
+            if k.startswith(prefix) and k[len(prefix) :] in names:
+                name = k[len(prefix) :]
                 default = getattr(cls, name)
                 kw[name] = type(default)(v) if isinstance(default, (bool, int, float, tuple)) else v
         return cls(**kw)
@@ -126,7 +132,7 @@ OPTION_HELP = {
     "patience": "stop after this many rounds in a row that did not improve",
     "max_step_m": "trust region: per-joint change of a correction [m] (halved after a round that did not improve)",
     "jacobian": "first Jacobian: 'linear' (the predictor's linear response) or a fidelity level (finite differences "
-                "at the plan, one prediction per joint)",
+    "at the plan, one prediction per joint)",
     "damping": "least-motion weight of the correction solve (centred on the best round's commands)",
     "gain": "fraction of the solved correction sent (0..1]",
     "broyden": "correct the Jacobian from each round's measured (dq, ds)",
@@ -167,11 +173,18 @@ class Round:
     info: dict = field(default_factory=dict)  # the caller's (evaluation details, scan path, ...)
 
     def to_dict(self) -> dict:
-        return {"round": self.index, "joint_positions_m": self.joint_positions_m.tolist(),
-                "bar_pressure_pa": self.bar_pressure_pa.tolist(), "predicted_p95_m": self.predicted_p95_m,
-                "achieved_p95_m": self.achieved_p95_m, "measured_p95_m": self.measured_p95_m,
-                "measured_fraction": self.measured_fraction, "jacobian_change": self.jacobian_change,
-                "step_m": self.step_m, "loop_time_s": self.time_s}
+        return {
+            "round": self.index,
+            "joint_positions_m": self.joint_positions_m.tolist(),
+            "bar_pressure_pa": self.bar_pressure_pa.tolist(),
+            "predicted_p95_m": self.predicted_p95_m,
+            "achieved_p95_m": self.achieved_p95_m,
+            "measured_p95_m": self.measured_p95_m,
+            "measured_fraction": self.measured_fraction,
+            "jacobian_change": self.jacobian_change,
+            "step_m": self.step_m,
+            "loop_time_s": self.time_s,
+        }
 
 
 @dataclass
@@ -188,8 +201,9 @@ class Proposal:
         return self.joint_positions_m is None
 
 
-def align_points(points, surface, iterations: int = 15, max_points: int = 6000,
-                 seed: int = 0) -> tuple[np.ndarray, float]:
+def align_points(
+    points, surface, iterations: int = 15, max_points: int = 6000, seed: int = 0
+) -> tuple[np.ndarray, float]:
     """Rigid transform (4, 4) moving ``points`` (N, 3) onto ``surface`` by ICP (closest points,
     pairs beyond 2.5 x the median distance dropped), and the median distance after it [m]."""
     pts = np.asarray(points, float)
@@ -217,7 +231,9 @@ def transform(T, points) -> np.ndarray:
     return np.asarray(points, float) @ T[:3, :3].T + T[:3, 3]
 
 
-def measure_skin(belief_m, faces, scan_m, options: LoopOptions | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def measure_skin(
+    belief_m, faces, scan_m, options: LoopOptions | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(skin (n, 3), measured (n,), offset (n,)): the skin vertices ``belief_m`` moved along
     their normals onto the scan ``scan_m`` (M, 3), both in the robot frame [m].
 
@@ -265,8 +281,7 @@ class ClosedLoop:
     to leave the robot at.
     """
 
-    def __init__(self, model: ShapeModel, plan, target: Target, options: LoopOptions | None = None,
-                 lsq=None) -> None:
+    def __init__(self, model: ShapeModel, plan, target: Target, options: LoopOptions | None = None, lsq=None) -> None:
         from .planner import LsqOptions, vertex_areas
 
         self.model = model
@@ -325,8 +340,9 @@ class ClosedLoop:
             # round's measurement with the current Jacobian
             belief, predicted = self._belief_at(q), math.nan
         scan = transform(self.target_to_robot, aligned_scan_m)
-        R, resid = align_points(scan, TargetSurface(belief, self.model.faces), o.scan_align_iterations,
-                                o.scan_align_points, o.seed)
+        R, resid = align_points(
+            scan, TargetSurface(belief, self.model.faces), o.scan_align_iterations, o.scan_align_points, o.seed
+        )
         skin, ok, d = measure_skin(belief, self.model.faces, transform(R, scan), o)
         meas = Measurement(skin, ok, d, R, resid)
         posed = self._posed(R @ self.target_to_robot)
@@ -337,8 +353,19 @@ class ClosedLoop:
             step = float(np.max(np.abs(dq)))
             if o.broyden and step >= o.broyden_min_step_m:
                 change = self._broyden(dq, skin - pm.skin_m, ok & pm.measured)
-        r = Round(len(self.rounds) + 1, q.copy(), self.pressure.copy(), float(predicted), float(achieved_p95_m),
-                  self._p95(skin, posed.vertices), meas.fraction, change, step, 0.0, dict(info or {}))
+        r = Round(
+            len(self.rounds) + 1,
+            q.copy(),
+            self.pressure.copy(),
+            float(predicted),
+            float(achieved_p95_m),
+            self._p95(skin, posed.vertices),
+            meas.fraction,
+            change,
+            step,
+            0.0,
+            dict(info or {}),
+        )
         before = self.best
         self.rounds.append(r)
         self.measurements.append(meas)
@@ -411,11 +438,17 @@ class ClosedLoop:
         p = self.pressure.copy()
         tail = f"best is round {best.index}, achieved p95 {best.achieved_p95_m * 1e3:.2f} mm"
         if best.achieved_p95_m <= o.tolerance_m:
-            return Proposal(None, p, math.nan, f"achieved p95 within the tolerance {o.tolerance_m * 1e3:.2f} mm: "
-                                               + tail)
+            return Proposal(
+                None, p, math.nan, f"achieved p95 within the tolerance {o.tolerance_m * 1e3:.2f} mm: " + tail
+            )
         if self._failures >= o.patience:
-            return Proposal(None, p, math.nan, f"{self._failures} round(s) in a row lowered the best achieved p95 "
-                                               f"by less than {o.min_improvement_m * 1e3:.2f} mm: " + tail)
+            return Proposal(
+                None,
+                p,
+                math.nan,
+                f"{self._failures} round(s) in a row lowered the best achieved p95 "
+                f"by less than {o.min_improvement_m * 1e3:.2f} mm: " + tail,
+            )
         if len(self.rounds) >= o.max_rounds:
             return Proposal(None, p, math.nan, f"max_rounds {o.max_rounds} reached: " + tail)
         if len(self.rounds) == 1 and o.jacobian != "linear":
@@ -424,14 +457,24 @@ class ClosedLoop:
         q_next, x_next, pred = self._solve()
         last.time_s += time.perf_counter() - t0
         if pred >= best.measured_p95_m - o.min_improvement_m:
-            return Proposal(None, p, pred, f"the corrected model predicts p95 {pred * 1e3:.2f} mm, not "
-                                           f"{o.min_improvement_m * 1e3:.2f} mm below the measured "
-                                           f"{best.measured_p95_m * 1e3:.2f} mm: " + tail)
+            return Proposal(
+                None,
+                p,
+                pred,
+                f"the corrected model predicts p95 {pred * 1e3:.2f} mm, not "
+                f"{o.min_improvement_m * 1e3:.2f} mm below the measured "
+                f"{best.measured_p95_m * 1e3:.2f} mm: " + tail,
+            )
         self._pending = (q_next, x_next, pred)
-        return Proposal(q_next, p, pred, f"round {len(self.rounds) + 1}: correction of round {best.index} by "
-                                         f"{np.max(np.abs(q_next - best.joint_positions_m)) * 1e3:.2f} mm at most "
-                                         f"(trust region {self.radius_m * 1e3:.2f} mm), predicted p95 "
-                                         f"{pred * 1e3:.2f} mm")
+        return Proposal(
+            q_next,
+            p,
+            pred,
+            f"round {len(self.rounds) + 1}: correction of round {best.index} by "
+            f"{np.max(np.abs(q_next - best.joint_positions_m)) * 1e3:.2f} mm at most "
+            f"(trust region {self.radius_m * 1e3:.2f} mm), predicted p95 "
+            f"{pred * 1e3:.2f} mm",
+        )
 
     def _solve(self) -> tuple[np.ndarray, np.ndarray, float]:
         """The bounded least-squares correction from the best round: (q, predicted skin, p95)."""
@@ -482,8 +525,14 @@ class Observation:
     info: dict = field(default_factory=dict)
 
 
-def run(model: ShapeModel, plan, target: Target, trial: Callable[[np.ndarray, np.ndarray], Observation],
-        options: LoopOptions | None = None, lsq=None) -> tuple[ClosedLoop, str]:
+def run(
+    model: ShapeModel,
+    plan,
+    target: Target,
+    trial: Callable[[np.ndarray, np.ndarray], Observation],
+    options: LoopOptions | None = None,
+    lsq=None,
+) -> tuple[ClosedLoop, str]:
     """Drive the loop with ``trial(q, pressures) -> Observation`` (move, settle, scan,
     evaluate); returns the loop (its rounds, its best) and why it stopped."""
     loop = ClosedLoop(model, plan, target, options, lsq)

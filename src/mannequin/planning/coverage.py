@@ -20,13 +20,15 @@ patches, so its ranges are measured on it: the skin predicted by the robot model
 planner's, at ``laplacian`` by default: the level the planner refines its plans with, so
 the ranges are what the planner itself can reach) at the rest pose, at every joint's lower
 and upper limit, with each region's actuators (and the platforms) at their upper limit
-alone, at seeded random corners of the joint box and at random points inside it; each predicted skin is carried onto the average
+alone, at seeded random corners of the joint box and at random points inside it; each predicted skin is carried onto
+the average
 body's mesh (:func:`skin_on_body`) and measured, and a dimension's range is the smallest to
 the largest value measured. The result is written to ``config/imitable_ranges.yaml``;
 :func:`mannequin.planning.targets.imitable_ranges` (the checks: measurement targets,
 the planner's out-of-range warning, the dimension coverage) reads it, Table I stays beside
 it for comparison.
 """
+
 from __future__ import annotations
 
 import functools
@@ -44,8 +46,14 @@ PAPER_COVERAGE = {
     "shoulder_width": (0.50, 0.70),
     "shoulder_thickness": (0.55, 0.70),
 }
-DIMENSIONS = ("neck_circumference", "chest_circumference", "shoulder_width", "shoulder_thickness",
-              "arm_circumference", "shoulder_slope")
+DIMENSIONS = (
+    "neck_circumference",
+    "chest_circumference",
+    "shoulder_width",
+    "shoulder_thickness",
+    "arm_circumference",
+    "shoulder_slope",
+)
 
 
 @dataclass
@@ -76,13 +84,26 @@ class Coverage:
         return (float(v.mean()), float(v.std(ddof=1))) if v.size > 1 else (math.nan, math.nan)
 
     def to_dict(self) -> dict:
-        return {"tolerance_m": self.tolerance_m, "failed": self.failed, "time_s": self.time_s, "note": self.note,
-                "failures": [{"body": i, "sex": self.sexes[i], "error": e} for i, e in self.failures],
-                "bodies": {"male": int(np.sum(np.asarray(self.sexes) == "male")),
-                           "female": int(np.sum(np.asarray(self.sexes) == "female"))},
-                "coverage": {k: {"male": self.fraction(k, "male"), "female": self.fraction(k, "female"),
-                                 "range": list(self.ranges.get(k, (None, None))),
-                                 "paper": list(PAPER_COVERAGE.get(k, (None, None)))} for k in self.covered}}
+        return {
+            "tolerance_m": self.tolerance_m,
+            "failed": self.failed,
+            "time_s": self.time_s,
+            "note": self.note,
+            "failures": [{"body": i, "sex": self.sexes[i], "error": e} for i, e in self.failures],
+            "bodies": {
+                "male": int(np.sum(np.asarray(self.sexes) == "male")),
+                "female": int(np.sum(np.asarray(self.sexes) == "female")),
+            },
+            "coverage": {
+                k: {
+                    "male": self.fraction(k, "male"),
+                    "female": self.fraction(k, "female"),
+                    "range": list(self.ranges.get(k, (None, None))),
+                    "paper": list(PAPER_COVERAGE.get(k, (None, None))),
+                }
+                for k in self.covered
+            },
+        }
 
 
 @functools.lru_cache(maxsize=1)
@@ -114,8 +135,11 @@ def measure_body(params: dict, planned: str | None = None) -> dict:
         from .targets import target_from_mesh
 
         try:
-            pl = plan_lsq(cached_robot_model("skin", planned), target_from_mesh(mesh.vertices, mesh.faces, "body"),
-                          LsqOptions(bar_candidates=("vented",), refine_iterations=1))
+            pl = plan_lsq(
+                cached_robot_model("skin", planned),
+                target_from_mesh(mesh.vertices, mesh.faces, "body"),
+                LsqOptions(bar_candidates=("vented",), refine_iterations=1),
+            )
         except ValueError as exc:
             raise ValueError(f"not planned: {exc}") from exc
         out["p95_m"] = float(pl.predicted.p95_m)
@@ -133,9 +157,17 @@ def dimension_coverage(sexes, measurements: dict, ranges: dict | None = None) ->
     return covered
 
 
-def coverage(n_per_sex: int = 50, seed: int = 0, planned: str | None = None, tolerance_m: float = 0.005, *,
-             population: list | None = None, workers: int | None = 1, scheduler: str | None = None,
-             progress: bool = False) -> Coverage:
+def coverage(
+    n_per_sex: int = 50,
+    seed: int = 0,
+    planned: str | None = None,
+    tolerance_m: float = 0.005,
+    *,
+    population: list | None = None,
+    workers: int | None = 1,
+    scheduler: str | None = None,
+    progress: bool = False,
+) -> Coverage:
     """Coverage of ``2 n_per_sex`` seeded population bodies (or of ``population``, a list of
     ``(sex, params)``). ``planned``: also plan every body on the shoulder skin with the robot
     model at this fidelity (the planned criterion). The bodies are measured (and planned) by
@@ -150,15 +182,28 @@ def coverage(n_per_sex: int = 50, seed: int = 0, planned: str | None = None, tol
         if n_per_sex < 1:
             raise ValueError(f"bodies per sex must be >= 1, got {n_per_sex}")
         population = sample_population(2 * int(n_per_sex), seed=seed)
-    results = run_per_body(functools.partial(measure_body, planned=planned), [p for _, p in population],
-                           workers=workers, scheduler=scheduler, progress=progress, label="coverage")
+    results = run_per_body(
+        functools.partial(measure_body, planned=planned),
+        [p for _, p in population],
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+        label="coverage",
+    )
     sexes = [s for s, _ in population]
     meas = {k: np.array([r.value["measurements"][k] if r.ok else math.nan for r in results]) for k in DIMENSIONS}
     ranges = imitable_ranges()
     failed = failures(results)
-    cov = Coverage(sexes, meas, ranges, dimension_coverage(sexes, meas, ranges), failed=len(failed),
-                   failures=failed, tolerance_m=float(tolerance_m),
-                   body_time_s=np.array([r.time_s for r in results]))
+    cov = Coverage(
+        sexes,
+        meas,
+        ranges,
+        dimension_coverage(sexes, meas, ranges),
+        failed=len(failed),
+        failures=failed,
+        tolerance_m=float(tolerance_m),
+        body_time_s=np.array([r.time_s for r in results]),
+    )
     if planned is not None:
         p95 = np.array([r.value["p95_m"] if r.ok else math.nan for r in results])
         cov.planned_p95_m = p95
@@ -203,8 +248,9 @@ def rest_skin(model) -> np.ndarray:
     return model.meta["rest_skin"]
 
 
-def range_samples(lower: np.ndarray, upper: np.ndarray, groups: dict, rest: np.ndarray, corners: int,
-                  seed: int = 0, inside: int = 0) -> list[tuple[str, np.ndarray]]:
+def range_samples(
+    lower: np.ndarray, upper: np.ndarray, groups: dict, rest: np.ndarray, corners: int, seed: int = 0, inside: int = 0
+) -> list[tuple[str, np.ndarray]]:
     """Named joint vectors of :func:`derive_ranges`: rest, all lower, all upper, each group
     alone at its upper limit (``groups``: name -> joint indices), ``corners`` random corners
     and ``inside`` uniform random points of the joint box (a measurement is not monotonic in
@@ -239,25 +285,32 @@ class DerivedRanges:
 
         from .targets import TABLE_I_RANGES
 
-        head = ("# Imitable ranges of THIS robot, derived by `mannequin coverage --derive`\n"
-                "# (mannequin.planning.coverage.derive_ranges): the skin predicted at the rest pose, at the joint\n"
-                "# limits, with each region's actuators at their upper limit, at random corners of the joint box and\n"
-                "# at random points inside it,\n"
-                "# carried onto the average body and measured; a range is the smallest to the largest value measured.\n"
-                "# The checks (measurement targets, the planner's out-of-range warning, coverage) use these ranges;\n"
-                "# table_i is the paper's Table I (its robot), kept for comparison. Metres; shoulder_slope radians.\n"
-                "# Regenerate after `mannequin design` or a change of the predictor.\n")
-        doc = {"derived_by": "mannequin coverage --derive", "fidelity": self.fidelity,
-               "samples": self.samples, "measured": self.measured,
-               "imitable_ranges": {k: [round(float(lo), 6), round(float(hi), 6)] for k, (lo, hi) in self.ranges.items()},
-               "rest_measurements": {k: round(float(v), 6) for k, v in self.rest.items()},
-               "table_i": {k: [round(float(lo), 6), round(float(hi), 6)] for k, (lo, hi) in TABLE_I_RANGES.items()},
-               "notes": list(self.notes)}
+        head = (
+            "# Imitable ranges of THIS robot, derived by `mannequin coverage --derive`\n"
+            "# (mannequin.planning.coverage.derive_ranges): the skin predicted at the rest pose, at the joint\n"
+            "# limits, with each region's actuators at their upper limit, at random corners of the joint box and\n"
+            "# at random points inside it,\n"
+            "# carried onto the average body and measured; a range is the smallest to the largest value measured.\n"
+            "# The checks (measurement targets, the planner's out-of-range warning, coverage) use these ranges;\n"
+            "# table_i is the paper's Table I (its robot), kept for comparison. Metres; shoulder_slope radians.\n"
+            "# Regenerate after `mannequin design` or a change of the predictor.\n"
+        )
+        doc = {
+            "derived_by": "mannequin coverage --derive",
+            "fidelity": self.fidelity,
+            "samples": self.samples,
+            "measured": self.measured,
+            "imitable_ranges": {k: [round(float(lo), 6), round(float(hi), 6)] for k, (lo, hi) in self.ranges.items()},
+            "rest_measurements": {k: round(float(v), 6) for k, v in self.rest.items()},
+            "table_i": {k: [round(float(lo), 6), round(float(hi), 6)] for k, (lo, hi) in TABLE_I_RANGES.items()},
+            "notes": list(self.notes),
+        }
         return head + yaml.safe_dump(doc, sort_keys=False, width=110, default_flow_style=None)
 
 
-def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16, inside: int = 32, seed: int = 0,
-                  log=None) -> DerivedRanges:
+def derive_ranges(
+    model=None, *, fidelity: str = "laplacian", corners: int = 16, inside: int = 32, seed: int = 0, log=None
+) -> DerivedRanges:
     """This robot's imitable ranges (see the module docstring); ``model`` a ShapeModel of
     the shoulder skin (default: the planner's robot model at ``fidelity``)."""
     import trimesh
@@ -283,8 +336,7 @@ def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16,
     skin_rest = rest_skin(model)
     values: dict[str, list[float]] = {k: [] for k in DIMENSIONS}
     rest, notes, measured = {}, [], 0
-    samples = range_samples(np.asarray(model.lower_m), np.asarray(model.upper_m), groups, rest_q, corners, seed,
-                            inside)
+    samples = range_samples(np.asarray(model.lower_m), np.asarray(model.upper_m), groups, rest_q, corners, seed, inside)
     for name, q in samples:
         x = skin_on_body(skin_rest, model.predict(q, bars), model.faces, body_rest)
         try:
@@ -298,8 +350,10 @@ def derive_ranges(model=None, *, fidelity: str = "laplacian", corners: int = 16,
         for k in DIMENSIONS:
             values[k].append(m[k])
         if log:
-            log(f"{name}: " + ", ".join(f"{k} {m[k] * (180 / math.pi if k == 'shoulder_slope' else 1e3):.1f}"
-                                        for k in DIMENSIONS))
+            log(
+                f"{name}: "
+                + ", ".join(f"{k} {m[k] * (180 / math.pi if k == 'shoulder_slope' else 1e3):.1f}" for k in DIMENSIONS)
+            )
     if not measured:
         raise ValueError("no predicted skin could be measured: " + "; ".join(notes))
     ranges = {k: (float(min(v)), float(max(v))) for k, v in values.items()}

@@ -13,11 +13,12 @@ The planner needs, from the physics predictor (``mannequin.physics.predictor.Pre
 :class:`ShapeModel` holds exactly that, so the planner is independent of how the
 predictor is built (stand-in scene, real shoulder skin, a test's synthetic model).
 """
+
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -86,8 +87,11 @@ class ShapeModel:
         q = np.asarray(q, float).reshape(-1)
         if q.shape != (self.n_joints,):
             raise ValueError(f"expected {self.n_joints} joint positions, got {q.size}")
-        bad = [f"{n}={v:.4g} m" for n, v, lo, hi in zip(self.joint_names, q, self.lower_m, self.upper_m)
-               if not (np.isfinite(v) and lo - 1e-12 <= v <= hi + 1e-12)]
+        bad = [
+            f"{n}={v:.4g} m"
+            for n, v, lo, hi in zip(self.joint_names, q, self.lower_m, self.upper_m)
+            if not (np.isfinite(v) and lo - 1e-12 <= v <= hi + 1e-12)
+        ]
         if bad:
             raise ValueError(f"joint positions outside the limits: {', '.join(bad)}")
         return q
@@ -96,7 +100,11 @@ class ShapeModel:
         p = np.asarray(p, float).reshape(-1)
         if p.shape != (len(self.bar_names),):
             raise ValueError(f"expected {len(self.bar_names)} bar pressures, got {p.size}")
-        if not np.all(np.isfinite(p)) or np.any(p < self.pressure_min_pa - 1e-9) or np.any(p > self.pressure_max_pa + 1e-9):
+        if (
+            not np.all(np.isfinite(p))
+            or np.any(p < self.pressure_min_pa - 1e-9)
+            or np.any(p > self.pressure_max_pa + 1e-9)
+        ):
             raise ValueError(f"bar pressures must lie in [{self.pressure_min_pa}, {self.pressure_max_pa}] Pa")
         return p
 
@@ -120,8 +128,12 @@ def _surface_regions(scene) -> np.ndarray | None:
 def _bar_patches(scene) -> np.ndarray | None:
     """Patch index of every bar of a physics scene: the patch of most of the cells (shell faces,
     or tets) the bar covers, -1 for a bar on none; None when the scene does not say."""
-    pairs = [("bar_of_face", "face_patch"), ("bar_of_face2", "face_patch"),
-             ("bar_of_tet", "patch_of_tet"), ("bar_of_tet2", "patch_of_tet")]
+    pairs = [
+        ("bar_of_face", "face_patch"),
+        ("bar_of_face2", "face_patch"),
+        ("bar_of_tet", "patch_of_tet"),
+        ("bar_of_tet2", "patch_of_tet"),
+    ]
     nb = len(getattr(scene, "bar_names", ()) or ())
     votes = np.zeros((nb, int(getattr(scene, "n_actuators", 0)) + 1))
     found = False
@@ -167,12 +179,24 @@ def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
         return pred.skin_vertices
 
     return ShapeModel(
-        joint_names=tuple(predictor.joint_names), bar_names=tuple(predictor.bar_names),
-        lower_m=lower, upper_m=upper, A=A, b=b, faces=sc.surface_faces_local, predict=predict,
-        fidelity=fidelity, pressure_min_pa=float(p["pressure_min_pa"]), pressure_max_pa=float(p["pressure_max_pa"]),
-        region=_surface_regions(sc), patch_of_vertex=np.asarray(sc.surface_patch),
-        push_dir=np.asarray(sc.push_dir), platform_of_actuator=np.asarray(sc.platform),
-        platform_dir=np.asarray(sc.platform_dir), bar_patch=_bar_patches(sc), name=getattr(sc, "name", "robot"),
+        joint_names=tuple(predictor.joint_names),
+        bar_names=tuple(predictor.bar_names),
+        lower_m=lower,
+        upper_m=upper,
+        A=A,
+        b=b,
+        faces=sc.surface_faces_local,
+        predict=predict,
+        fidelity=fidelity,
+        pressure_min_pa=float(p["pressure_min_pa"]),
+        pressure_max_pa=float(p["pressure_max_pa"]),
+        region=_surface_regions(sc),
+        patch_of_vertex=np.asarray(sc.surface_patch),
+        push_dir=np.asarray(sc.push_dir),
+        platform_of_actuator=np.asarray(sc.platform),
+        platform_dir=np.asarray(sc.platform_dir),
+        bar_patch=_bar_patches(sc),
+        name=getattr(sc, "name", "robot"),
         meta={"predictor": predictor},
     )
 
@@ -198,7 +222,9 @@ def robot_model(params: dict | None = None, fidelity: str = "fem_pass") -> Shape
     try:
         pred = Predictor.from_params(known)  # 'skin' = the real shoulder skin (geometry.skin), else a stand-in
     except (ImportError, ValueError) as exc:
-        raise RuntimeError(f"predictor scene {known.get('scene', pm.DEFAULTS['scene'])!r} not available: {exc}") from exc
+        raise RuntimeError(
+            f"predictor scene {known.get('scene', pm.DEFAULTS['scene'])!r} not available: {exc}"
+        ) from exc
     return from_predictor(pred, fidelity)
 
 

@@ -34,7 +34,8 @@ summarised as mean, 95th percentile, max, and the same per body region.
    ``polish_coordinate_steps_m``, the next h only if the previous found nothing) is tried
    once; if it helps, Gauss-Newton resumes, else polishing stops. "Lower" means by more
    than ``polish_min_drop_m`` (rounding noise is no improvement). Least squares minimises
-   the mean square, not the p95: the L_p fits and the acceptance test on the very metric the plan reports make the plan no
+   the mean square, not the p95: the L_p fits and the acceptance test on the very metric the plan reports make the
+   plan no
    worse than any candidate and, where a descent step exists, strictly better.
 
 Per-bar jamming (``bar_search`` 'greedy', the default; 'uniform' stops at step 4): from the
@@ -69,6 +70,7 @@ and q_bar_i the centroid of its closest target points, t_i the actuator's push d
 the skin it carries (the paper does not say how it sets the platforms: our assumption).
 Bars are vented. Clipped to the limits.
 """
+
 from __future__ import annotations
 
 import math
@@ -114,8 +116,13 @@ class PredictedError:
         return self.stats.rms_m
 
     def to_dict(self) -> dict:
-        return {"mean_m": self.mean_m, "rms_m": self.rms_m, "p95_m": self.p95_m, "max_m": self.max_m,
-                "regions": {k: vars(v) for k, v in self.regions.items()}}
+        return {
+            "mean_m": self.mean_m,
+            "rms_m": self.rms_m,
+            "p95_m": self.p95_m,
+            "max_m": self.max_m,
+            "regions": {k: vars(v) for k, v in self.regions.items()},
+        }
 
 
 def skin_error(skin_m, surface: TargetSurface, region=None) -> PredictedError:
@@ -149,7 +156,9 @@ class Plan:
     stage_times_s: dict = field(default_factory=dict)
     predictions: int = 0  # predictor (FEM) calls
     message: str = ""
-    candidates: list = field(default_factory=list)  # (label, p95_m) of the bar configurations tried (NaN: no equilibrium)
+    candidates: list = field(
+        default_factory=list
+    )  # (label, p95_m) of the bar configurations tried (NaN: no equilibrium)
     target_to_robot: np.ndarray = field(default_factory=lambda: np.eye(4))  # 4x4 pose the target was planned in
     # per-bar search, one dict per kept bar (or mirror pair) in the order kept: bar (label), bars
     # (names), patch / patches (indices), pressure_pa,
@@ -165,15 +174,22 @@ class Plan:
 
     def to_dict(self) -> dict:
         return {
-            "method": self.method, "fidelity": self.fidelity, "message": self.message,
-            "joint_names": list(self.joint_names), "joint_positions_m": self.joint_positions_m.tolist(),
-            "bar_names": list(self.bar_names), "bar_pressure_pa": self.bar_pressure_pa.tolist(),
+            "method": self.method,
+            "fidelity": self.fidelity,
+            "message": self.message,
+            "joint_names": list(self.joint_names),
+            "joint_positions_m": self.joint_positions_m.tolist(),
+            "bar_names": list(self.bar_names),
+            "bar_pressure_pa": self.bar_pressure_pa.tolist(),
             "predicted": self.predicted.to_dict(),
             "linear_predicted": None if self.linear_predicted is None else self.linear_predicted.to_dict(),
-            "planning_time_s": self.planning_time_s, "stage_times_s": dict(self.stage_times_s),
-            "predictions": self.predictions, "candidates": list(self.candidates),
+            "planning_time_s": self.planning_time_s,
+            "stage_times_s": dict(self.stage_times_s),
+            "predictions": self.predictions,
+            "candidates": list(self.candidates),
             "target_to_robot": np.asarray(self.target_to_robot).tolist(),
-            "bars_jammed": self.bars_jammed, "bar_steps": [dict(b) for b in self.bar_steps],
+            "bars_jammed": self.bars_jammed,
+            "bar_steps": [dict(b) for b in self.bar_steps],
             "bar_search": dict(self.bar_search),
         }
 
@@ -211,14 +227,27 @@ class LsqOptions:
     def __post_init__(self):
         """ValueError naming the first option out of its range (the node checks a parameter
         change by building the options it would give)."""
-        counts = {"icp_iterations": 0, "refine_iterations": 0, "align_rounds": 0, "align_iterations": 1,
-                  "polish_steps": 0, "bar_search_patches": 1, "bar_search_budget": 0, "bar_search_resolve": 0}
+        counts = {
+            "icp_iterations": 0,
+            "refine_iterations": 0,
+            "align_rounds": 0,
+            "align_iterations": 1,
+            "polish_steps": 0,
+            "bar_search_patches": 1,
+            "bar_search_budget": 0,
+            "bar_search_resolve": 0,
+        }
         for name, least in counts.items():
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < least:
                 raise ValueError(f"{name} must be an integer >= {least}, got {v!r}")
-        for name in ("point_to_point_weight", "regularisation", "step_tol_m", "polish_min_drop_m",
-                     "bar_search_min_gain_m"):
+        for name in (
+            "point_to_point_weight",
+            "regularisation",
+            "step_tol_m",
+            "polish_min_drop_m",
+            "bar_search_min_gain_m",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
@@ -227,15 +256,17 @@ class LsqOptions:
         if not (math.isfinite(self.power) and self.power >= 1):
             raise ValueError(f"power must be >= 1, got {self.power!r}")
         if not self.bar_candidates or set(self.bar_candidates) - {"vented", "jammed"}:
-            raise ValueError("bar_candidates must be a non-empty subset of vented, jammed, got "
-                             f"{list(self.bar_candidates)}")
+            raise ValueError(
+                f"bar_candidates must be a non-empty subset of vented, jammed, got {list(self.bar_candidates)}"
+            )
         if self.bar_search not in BAR_SEARCHES:
             raise ValueError(f"unknown bar_search {self.bar_search!r}: expected one of {BAR_SEARCHES}")
         if self.bar_search_rank not in ("p95", "mean"):
             raise ValueError(f"unknown bar_search_rank {self.bar_search_rank!r}: expected 'p95' or 'mean'")
         if not (math.isfinite(self.bar_search_pressure_pa) and self.bar_search_pressure_pa < 0):
-            raise ValueError("bar_search_pressure_pa must be a vacuum (< 0 Pa gauge), got "
-                             f"{self.bar_search_pressure_pa!r}")
+            raise ValueError(
+                f"bar_search_pressure_pa must be a vacuum (< 0 Pa gauge), got {self.bar_search_pressure_pa!r}"
+            )
 
 
 def _face_normals(v, f) -> np.ndarray:
@@ -283,13 +314,27 @@ def align_target(target: Target, skin_m, iterations: int = 10) -> tuple[Target, 
         T = step @ T
         if np.linalg.norm(t) < 1e-6 and np.abs(R - np.eye(3)).max() < 1e-7:
             break
-    moved = Target(v, target.faces, target.source, target.measurements, target.body_params,
-                   target.fitted_measurements, target.fit_error_rel)
+    moved = Target(
+        v,
+        target.faces,
+        target.source,
+        target.measurements,
+        target.body_params,
+        target.fitted_measurements,
+        target.fit_error_rel,
+    )
     return moved, T
 
 
-def solve_linear(model: ShapeModel, corr: _Correspondences, *, defect_m=None, q_init=None,
-                 options: LsqOptions | None = None, q_ref=None) -> tuple[np.ndarray, int]:
+def solve_linear(
+    model: ShapeModel,
+    corr: _Correspondences,
+    *,
+    defect_m=None,
+    q_init=None,
+    options: LsqOptions | None = None,
+    q_ref=None,
+) -> tuple[np.ndarray, int]:
     """The ICP-style bounded least-squares loop of step 2; returns (q, iterations)."""
     o = options or LsqOptions()
     A, b = model.A, model.b + (0.0 if defect_m is None else np.asarray(defect_m, float))
@@ -357,8 +402,15 @@ def _try_predict(model: ShapeModel, q, pressure_pa) -> tuple[np.ndarray | None, 
         return None, str(exc)
 
 
-def polish(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: LsqOptions | None = None,
-           x=None, err: PredictedError | None = None) -> tuple[np.ndarray, np.ndarray, PredictedError, int, int]:
+def polish(
+    model: ShapeModel,
+    q,
+    pressure_pa,
+    corr: _Correspondences,
+    options: LsqOptions | None = None,
+    x=None,
+    err: PredictedError | None = None,
+) -> tuple[np.ndarray, np.ndarray, PredictedError, int, int]:
     """Step 4: bounded Gauss-Newton steps from joints q (J,) [m] at bar pressures (B,) [Pa]
     against the target surface of ``corr`` (its pose fixed), kept only while the predicted
     p95 skin -> target distance drops.
@@ -401,8 +453,9 @@ def polish(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: L
         defect = x - model.linear(q)
         best = None
         for pw in o.polish_powers:
-            q_p, _ = solve_linear(model, corr, defect_m=defect, q_init=q,
-                                  options=replace(o, icp_iterations=1, power=float(pw)))
+            q_p, _ = solve_linear(
+                model, corr, defect_m=defect, q_init=q, options=replace(o, icp_iterations=1, power=float(pw))
+            )
             for t in o.polish_fractions:
                 q_t = model.clip(q + float(t) * (q_p - q))
                 if np.max(np.abs(q_t - q)) >= o.step_tol_m:
@@ -474,7 +527,7 @@ def mirror_bars(model: ShapeModel, tol_m: float = MIRROR_TOL_M) -> np.ndarray:
 
     def suffix(b):
         m = _BAR_PATCH.match(str(model.bar_names[b]))
-        return str(model.bar_names[b])[m.end():] if m else None
+        return str(model.bar_names[b])[m.end() :] if m else None
 
     for k, j in partner.items():
         mine, theirs = np.flatnonzero(bar_patch == k), np.flatnonzero(bar_patch == j)
@@ -518,8 +571,15 @@ class BarSearch:
     summary: dict  # Plan.bar_search
 
 
-def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: LsqOptions | None = None,
-                x=None, err: PredictedError | None = None) -> BarSearch:
+def search_bars(
+    model: ShapeModel,
+    q,
+    pressure_pa,
+    corr: _Correspondences,
+    options: LsqOptions | None = None,
+    x=None,
+    err: PredictedError | None = None,
+) -> BarSearch:
     """Greedy per-bar jamming from joints q (J,) [m] and bar pressures (B,) [Pa] (usually all
     vented) against the target surface of ``corr`` (its pose fixed); see the module docstring.
 
@@ -561,8 +621,12 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
 
     def describe(group):
         names = [str(model.bar_names[b]) for b in group]
-        return {"bar": " + ".join(names), "bars": names, "patch": int(bar_patch[group[0]]),
-                "patches": [int(bar_patch[b]) for b in group]}
+        return {
+            "bar": " + ".join(names),
+            "bars": names,
+            "patch": int(bar_patch[group[0]]),
+            "patches": [int(bar_patch[b]) for b in group],
+        }
 
     def score(p_c, q0, x0=None):
         """(err, q, x) of the lowest p95 for pressures p_c from joints q0: predicted at q0
@@ -601,9 +665,8 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
             stop = "every bar jammed" if np.any(bar_patch >= 0) else "no bar belongs to a known patch"
             break
         res = patch_residuals(model, err.distance_m, o.bar_search_rank)
-        with_bars = sorted({int(bar_patch[b]) for b in free if np.isfinite(res[bar_patch[b]])},
-                           key=lambda k: -res[k])
-        worst = with_bars[:max(1, int(o.bar_search_patches))]
+        with_bars = sorted({int(bar_patch[b]) for b in free if np.isfinite(res[bar_patch[b]])}, key=lambda k: -res[k])
+        worst = with_bars[: max(1, int(o.bar_search_patches))]
         cands = []  # groups of bars jammed together: a bar, with its mirror bar where it has a free one
         for b in (b for k in worst for b in free if bar_patch[b] == k):
             group = (b,) if mirror[b] < 0 or mirror[b] not in free else tuple(sorted((b, int(mirror[b]))))
@@ -651,16 +714,31 @@ def search_bars(model: ShapeModel, q, pressure_pa, corr: _Correspondences, optio
                 stop += "; the joints re-solved without a new bar kept"
             break
         group, e_c, q_c, x_c = best
-        steps.append({**describe(group), "pressure_pa": jam,
-                      "p95_before_m": float(err.p95_m),
-                      "p95_resolved_m": float(resolved_p95),
-                      "p95_after_m": float(e_c.p95_m), "gain_m": float(ref_p95 - e_c.p95_m)})
+        steps.append(
+            {
+                **describe(group),
+                "pressure_pa": jam,
+                "p95_before_m": float(err.p95_m),
+                "p95_resolved_m": float(resolved_p95),
+                "p95_after_m": float(e_c.p95_m),
+                "gain_m": float(ref_p95 - e_c.p95_m),
+            }
+        )
         p[list(group)] = jam
         q, x, err = q_c, x_c, e_c
-    summary = {"mode": "greedy", "p95_start_m": float(start_p95),
-               "p95_start_resolved_m": float(min(start_p95, start_resolved_p95)), "p95_end_m": float(err.p95_m),
-               "predictions": n, "budget": budget, "rounds": rounds, "stop": stop,
-               "patches_per_round": int(o.bar_search_patches), "min_gain_m": min_gain, "tried": tried}
+    summary = {
+        "mode": "greedy",
+        "p95_start_m": float(start_p95),
+        "p95_start_resolved_m": float(min(start_p95, start_resolved_p95)),
+        "p95_end_m": float(err.p95_m),
+        "predictions": n,
+        "budget": budget,
+        "rounds": rounds,
+        "stop": stop,
+        "patches_per_round": int(o.bar_search_patches),
+        "min_gain_m": min_gain,
+        "tried": tried,
+    }
     return BarSearch(q, p, x, err, n, steps, summary)
 
 
@@ -668,12 +746,15 @@ def bar_search_note(steps: list, summary: dict) -> str:
     """One line for a plan's message: the bars kept and what each bought [mm]."""
     if not summary:
         return ""
-    kept = ", ".join(f"{s['bar']} (p95 {s['p95_before_m'] * 1e3:.2f} -> {s['p95_after_m'] * 1e3:.2f} mm)"
-                     for s in steps)
+    kept = ", ".join(
+        f"{s['bar']} (p95 {s['p95_before_m'] * 1e3:.2f} -> {s['p95_after_m'] * 1e3:.2f} mm)" for s in steps
+    )
     count = sum(len(st.get("bars", [st["bar"]])) for st in steps)
     head = f"per-bar search jammed {count} bar{'s' if count != 1 else ''}"
-    return (f"{head}{': ' + kept if kept else ''} ({summary['predictions']} predictions, "
-            f"{summary['rounds']} round{'s' if summary['rounds'] != 1 else ''}; {summary['stop']})")
+    return (
+        f"{head}{': ' + kept if kept else ''} ({summary['predictions']} predictions, "
+        f"{summary['rounds']} round{'s' if summary['rounds'] != 1 else ''}; {summary['stop']})"
+    )
 
 
 def _uniform_bars(model: ShapeModel, label: str) -> np.ndarray:
@@ -685,8 +766,7 @@ def _uniform_bars(model: ShapeModel, label: str) -> np.ndarray:
     raise ValueError(f"unknown bar candidate {label!r}: expected 'vented' or 'jammed'")
 
 
-def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = None,
-             check_frame: bool = True) -> Plan:
+def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = None, check_frame: bool = True) -> Plan:
     """Plan by bounded least squares on the linear response, refined with the predictor."""
     o = options or LsqOptions()
     t0 = time.perf_counter()
@@ -708,9 +788,24 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
             q_lin, it2 = solve_linear(model, corr, q_init=q_lin, options=o)
             iters += it2
         lin_err = skin_error(model.linear(q_lin), corr.surface, model.region)
-        return Plan("lsq", list(model.joint_names), q_lin, list(model.bar_names), np.zeros(len(model.bar_names)),
-                    lin_err, "linear", model.linear(q_lin), model.faces, lin_err, time.perf_counter() - t0, times,
-                    0, f"linear model only ({iters} ICP iterations): no predictor to refine with", [], T)
+        return Plan(
+            "lsq",
+            list(model.joint_names),
+            q_lin,
+            list(model.bar_names),
+            np.zeros(len(model.bar_names)),
+            lin_err,
+            "linear",
+            model.linear(q_lin),
+            model.faces,
+            lin_err,
+            time.perf_counter() - t0,
+            times,
+            0,
+            f"linear model only ({iters} ICP iterations): no predictor to refine with",
+            [],
+            T,
+        )
     best = None
     failures = []  # reasons of the predictions that reached no equilibrium
     by_label = {}  # label -> best state (err, q, x, T, corr, p, description) of that bar configuration
@@ -764,8 +859,10 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         if best is None or state[0].p95_m < best[0].p95_m:
             best = state
     if best is None:
-        raise RuntimeError(f"no candidate plan reached an equilibrium of the {model.fidelity} predictor: "
-                           + (failures[-1] if failures else "no bar candidates"))
+        raise RuntimeError(
+            f"no candidate plan reached an equilibrium of the {model.fidelity} predictor: "
+            + (failures[-1] if failures else "no bar candidates")
+        )
     times["refine"] = time.perf_counter() - t
     t = time.perf_counter()
     steps = 0
@@ -792,8 +889,15 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         t = time.perf_counter()
         predictions += found.predictions
         bar_steps, bar_summary = found.steps, found.summary
-        state = (found.error, found.q, found.skin_m, T, corr, found.pressure_pa,
-                 f"{label}, then per bar" if found.steps else label)
+        state = (
+            found.error,
+            found.q,
+            found.skin_m,
+            T,
+            corr,
+            found.pressure_pa,
+            f"{label}, then per bar" if found.steps else label,
+        )
         if found.steps:
             state = polished(state)
             bar_summary["p95_polished_m"] = float(state[0].p95_m)
@@ -813,11 +917,30 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         err, q, x, T, corr, p, label = best
         times["polish"] = time.perf_counter() - t
     lin_at_q = skin_error(model.linear(q), corr.surface, model.region)
-    msg = (f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
-           f"({predictions} predictions); bars {label}; {steps} polish steps kept{note}")
-    return Plan("lsq", list(model.joint_names), q, list(model.bar_names), p, err, model.fidelity, x,
-                model.faces, lin_at_q, time.perf_counter() - t0, times, predictions, msg, candidates, T,
-                list(bar_steps), dict(bar_summary))
+    msg = (
+        f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
+        f"({predictions} predictions); bars {label}; {steps} polish steps kept{note}"
+    )
+    return Plan(
+        "lsq",
+        list(model.joint_names),
+        q,
+        list(model.bar_names),
+        p,
+        err,
+        model.fidelity,
+        x,
+        model.faces,
+        lin_at_q,
+        time.perf_counter() - t0,
+        times,
+        predictions,
+        msg,
+        candidates,
+        T,
+        list(bar_steps),
+        dict(bar_summary),
+    )
 
 
 def normal_pairs(surface: TargetSurface, x, normals, max_m: float = 0.05) -> np.ndarray:
@@ -886,9 +1009,24 @@ def plan_per_patch(model: ShapeModel, target: Target, check_frame: bool = True, 
     else:
         x = model.predict(q, p)
         err, fid, n = skin_error(x, surface, model.region), model.fidelity, 1
-    return Plan("per_patch", list(model.joint_names), q, list(model.bar_names), p, err, fid, x, model.faces,
-                lin, time.perf_counter() - t0, {}, n, "per-patch centroid strokes (paper eq. 11), bars vented",
-                [], T)
+    return Plan(
+        "per_patch",
+        list(model.joint_names),
+        q,
+        list(model.bar_names),
+        p,
+        err,
+        fid,
+        x,
+        model.faces,
+        lin,
+        time.perf_counter() - t0,
+        {},
+        n,
+        "per-patch centroid strokes (paper eq. 11), bars vented",
+        [],
+        T,
+    )
 
 
 def plan(model: ShapeModel, target: Target, method: str = "lsq", options: LsqOptions | None = None) -> Plan:

@@ -19,12 +19,13 @@ the phenotype parameters are fitted so that the garment measurements of the mode
 finite-difference Jacobian with box-bounded steps (scipy.optimize.lsq_linear), residuals
 scaled by the width of each imitable range so millimetres and radians weigh alike.
 """
+
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 
@@ -40,9 +41,15 @@ TABLE_I_RANGES = {
 
 #: Body-model parameters fitted to measurements, with their bounds.
 FIT_PARAMS = {
-    "gender": (0.0, 1.0), "weight": (0.0, 1.0), "muscle": (0.0, 1.0),
-    "shoulder_dist": (-1.0, 1.0), "neck_circ": (-1.0, 1.0), "upperarm_circ": (-1.0, 1.0),
-    "bust_circ": (-1.0, 1.0), "torso_depth": (-1.0, 1.0), "torso_vshape": (-1.0, 1.0),
+    "gender": (0.0, 1.0),
+    "weight": (0.0, 1.0),
+    "muscle": (0.0, 1.0),
+    "shoulder_dist": (-1.0, 1.0),
+    "neck_circ": (-1.0, 1.0),
+    "upperarm_circ": (-1.0, 1.0),
+    "bust_circ": (-1.0, 1.0),
+    "torso_depth": (-1.0, 1.0),
+    "torso_vshape": (-1.0, 1.0),
     "deltoid": (-1.0, 1.0),
 }
 
@@ -84,8 +91,11 @@ def derived_ranges() -> dict[str, tuple[float, float]] | None:
 
 def ranges_source() -> str:
     """Which ranges :func:`imitable_ranges` returns, in words."""
-    return ("this robot's derived ranges (config/imitable_ranges.yaml)" if derived_ranges() is not None
-            else "the paper's Table I (no config/imitable_ranges.yaml: run `mannequin coverage --derive`)")
+    return (
+        "this robot's derived ranges (config/imitable_ranges.yaml)"
+        if derived_ranges() is not None
+        else "the paper's Table I (no config/imitable_ranges.yaml: run `mannequin coverage --derive`)"
+    )
 
 
 def imitable_ranges() -> dict[str, tuple[float, float]]:
@@ -123,12 +133,12 @@ def check_measurements(measurements: Mapping[str, float], ranges=None) -> dict[s
         lo, hi = ranges[k]
         if not lo - 1e-12 <= v <= hi + 1e-12:
             unit, s = _unit(k)
-            problems.append(f"{k} = {v * s:.1f} {unit} outside the imitable range "
-                            f"[{lo * s:.1f}, {hi * s:.1f}] {unit}")
+            problems.append(f"{k} = {v * s:.1f} {unit} outside the imitable range [{lo * s:.1f}, {hi * s:.1f}] {unit}")
         out[k] = v
     if problems:
-        hint = " (lengths are in metres: 0.40, not 400)" if any(
-            out[k] > 10 for k in out if k != "shoulder_slope") else ""
+        hint = (
+            " (lengths are in metres: 0.40, not 400)" if any(out[k] > 10 for k in out if k != "shoulder_slope") else ""
+        )
         raise ValueError("target out of the robot's range: " + "; ".join(problems) + hint)
     return out
 
@@ -160,12 +170,14 @@ def range_warnings(measurements: Mapping[str, float], ranges=None) -> list[str]:
     for k, d in out_of_range(measurements, ranges).items():
         unit, s = _unit(k)
         lo, hi = ranges[k]
-        out.append(f"{k} {measurements[k] * s:.1f} {unit} is {abs(d) * s:.1f} {unit} "
-                   f"{'below' if d < 0 else 'above'} the imitable range [{lo * s:.1f}, {hi * s:.1f}] {unit}")
+        out.append(
+            f"{k} {measurements[k] * s:.1f} {unit} is {abs(d) * s:.1f} {unit} "
+            f"{'below' if d < 0 else 'above'} the imitable range [{lo * s:.1f}, {hi * s:.1f}] {unit}"
+        )
     return out
 
 
-def measure_target(target: "Target", ranges=None, skin_rest_m=None) -> list[str]:
+def measure_target(target: Target, ranges=None, skin_rest_m=None) -> list[str]:
     """Measure a mesh target and return its out-of-range warnings; sets ``target.measured``
     and ``target.warnings``. A body mesh (e.g. from ``mannequin fit-scan``) is measured as it
     is; a mesh in the robot skin's topology (``skin_rest_m``: the skin at the rest pose,
@@ -182,8 +194,12 @@ def measure_target(target: "Target", ranges=None, skin_rest_m=None) -> list[str]
             from .coverage import skin_on_body
 
             body = average_body()
-            v = skin_on_body(np.asarray(skin_rest_m), np.asarray(target.vertices), np.asarray(target.faces),
-                             np.asarray(body.vertices))
+            v = skin_on_body(
+                np.asarray(skin_rest_m),
+                np.asarray(target.vertices),
+                np.asarray(target.faces),
+                np.asarray(body.vertices),
+            )
             target.measured = measure_all((v, np.asarray(body.faces)))
         else:
             target.measured = measure_all((target.vertices, target.faces))
@@ -207,8 +223,10 @@ def check_target_mesh(vertices, faces, name: str = "target", max_extent_m: float
     extent = float(np.ptp(v, axis=0).max())
     if extent > max_extent_m:
         unit = "millimetres" if extent > 300 else "centimetres"
-        raise ValueError(f"{name}: extent {extent:.1f} is too large for a body in metres (max {max_extent_m} m);"
-                         f" it looks like {unit}: scale it to metres")
+        raise ValueError(
+            f"{name}: extent {extent:.1f} is too large for a body in metres (max {max_extent_m} m);"
+            f" it looks like {unit}: scale it to metres"
+        )
     return check_mesh(v, f, name=name, max_extent_m=max_extent_m)
 
 
@@ -220,9 +238,11 @@ def check_near_robot(target: Target, skin_rest_m: np.ndarray, max_median_m: floa
     d = TargetSurface(target.vertices, target.faces).closest(skin_rest_m)["distance"]
     med = float(np.median(d))
     if med > max_median_m:
-        raise ValueError(f"{target.source}: the target is not where the robot is: median distance "
-                         f"{med * 1e3:.0f} mm from the robot's skin (limit {max_median_m * 1e3:.0f} mm);"
-                         " give it in metres in the mannequin_base frame (z up, x forward)")
+        raise ValueError(
+            f"{target.source}: the target is not where the robot is: median distance "
+            f"{med * 1e3:.0f} mm from the robot's skin (limit {max_median_m * 1e3:.0f} mm);"
+            " give it in metres in the mannequin_base frame (z up, x forward)"
+        )
     return med
 
 
@@ -287,8 +307,9 @@ def _default_jacobian(step: float = 0.1):
     return base, names, m0, np.stack(cols, axis=1)
 
 
-def body_from_measurements(measurements: Mapping[str, float], *, iterations: int = 5,
-                           tolerance_rel: float = 0.02, ranges=None) -> Target:
+def body_from_measurements(
+    measurements: Mapping[str, float], *, iterations: int = 5, tolerance_rel: float = 0.02, ranges=None
+) -> Target:
     """Fit the body model to measurements (after checking them against the imitable ranges).
 
     Minimises sum_k ((m_k(theta) - m*_k) / w_k)^2 + eps ||theta - theta_0||^2 over the
@@ -334,5 +355,12 @@ def body_from_measurements(measurements: Mapping[str, float], *, iterations: int
     params = dict(zip(keys, (float(t) for t in theta)))
     mesh = _body_model().body(params)
     fitted = dict(zip(names, (float(x) for x in m)))
-    return Target(np.asarray(mesh.vertices), np.asarray(mesh.faces), "measurements",
-                  measurements=asked, body_params=params, fitted_measurements=fitted, fit_error_rel=err)
+    return Target(
+        np.asarray(mesh.vertices),
+        np.asarray(mesh.faces),
+        "measurements",
+        measurements=asked,
+        body_params=params,
+        fitted_measurements=fitted,
+        fit_error_rel=err,
+    )

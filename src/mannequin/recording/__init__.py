@@ -1,4 +1,5 @@
 """rosbag2 (MCAP) trial recording without ROS: see :mod:`mannequin.recording.bag`."""
+
 from mannequin.recording.bag import (  # noqa: F401 - the room's public API
     TrialBagWriter,
     bag_custom_data,

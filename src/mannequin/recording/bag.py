@@ -32,22 +32,25 @@ keeps every complete chunk and writes a new, complete bag (what ``mcap recover``
 Command line (machines without ``ros2 bag``): ``python -m mannequin.recording info BAG``
 and ``python -m mannequin.recording recover BAG [--out OUT]``.
 """
+
 from __future__ import annotations
 
 import io
 import json
 import os
 import sys
+from collections.abc import Iterable, Mapping
+from datetime import UTC
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import yaml
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Nodetype
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-from rosbags.interfaces import Nodetype
 
 __all__ = [
     "TrialBagWriter",
@@ -150,9 +153,15 @@ class TrialBagWriter:
     ``compression="zstd"`` compresses each MCAP chunk (rosbag2's storage compression for MCAP).
     """
 
-    def __init__(self, path: str | Path, topics: Mapping[str, str], *,
-                 compression: str = "none", fsync: bool = True,
-                 custom_data: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        topics: Mapping[str, str],
+        *,
+        compression: str = "none",
+        fsync: bool = True,
+        custom_data: Mapping[str, str] | None = None,
+    ) -> None:
         self.path = Path(path)
         if not topics:
             raise ValueError("a trial bag needs at least one topic")
@@ -180,7 +189,7 @@ class TrialBagWriter:
         self.flush_count = 0
 
     # -- lifecycle -------------------------------------------------------------------------
-    def open(self) -> "TrialBagWriter":
+    def open(self) -> TrialBagWriter:
         """Create the bag directory and register every topic; writes a first checkpoint so
         even an empty bag is a valid one."""
         parent = self.path.parent
@@ -198,7 +207,7 @@ class TrialBagWriter:
         self.flush()
         return self
 
-    def __enter__(self) -> "TrialBagWriter":
+    def __enter__(self) -> TrialBagWriter:
         return self.open()
 
     def __exit__(self, *exc) -> None:
@@ -299,16 +308,28 @@ class TrialBagWriter:
             "starting_time": {"nanoseconds_since_epoch": start},
             "message_count": count,
             "topics_with_message_count": [
-                {"topic_metadata": {"name": c.topic, "type": c.msgtype,
-                                    "serialization_format": c.ext.serialization_format,
-                                    "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),
-                                    "type_description_hash": c.digest},
-                 "message_count": w.counts[c.id]}
-                for c in w.connections],
+                {
+                    "topic_metadata": {
+                        "name": c.topic,
+                        "type": c.msgtype,
+                        "serialization_format": c.ext.serialization_format,
+                        "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),
+                        "type_description_hash": c.digest,
+                    },
+                    "message_count": w.counts[c.id],
+                }
+                for c in w.connections
+            ],
             "compression_format": "",
             "compression_mode": "",
-            "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "files": [
+                {
+                    "path": name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": count,
+                }
+            ],
             "custom_data": dict(w.custom_data) or None,
             "ros_distro": "rosbags",
         }
@@ -469,24 +490,26 @@ def _completed_recorder_metadata(recorder_json: str | None, stamps: list[int]) -
         return {}
     if not isinstance(rec, dict) or rec.get("stop_time_ns") is not None:
         return {}
-    from datetime import datetime, timezone
+    from datetime import datetime
 
     start = rec.get("start_time_ns")
     stop = max(stamps) if stamps else start
     if stop is None:
         return {}
     rec["stop_time_ns"] = int(stop)
-    rec["stop_time_utc"] = datetime.fromtimestamp(int(stop) / 1e9, timezone.utc).isoformat()
-    rec["stop_reason"] = ("recovered: the recorder did not stop the bag (killed?); stop time = the last "
-                          "recorded message" if stamps else "recovered: no message recorded; stop time = start")
+    rec["stop_time_utc"] = datetime.fromtimestamp(int(stop) / 1e9, UTC).isoformat()
+    rec["stop_reason"] = (
+        "recovered: the recorder did not stop the bag (killed?); stop time = the last recorded message"
+        if stamps
+        else "recovered: no message recorded; stop time = start"
+    )
     return {"recorder": metadata_json(**rec)}
 
 
 def _yaml(data: Any) -> str:
     """Block-style YAML with libyaml's C emitter when available (fast enough per flush)."""
     dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
-    return yaml.dump(data, Dumper=dumper, default_flow_style=False, sort_keys=False,
-                     allow_unicode=True)
+    return yaml.dump(data, Dumper=dumper, default_flow_style=False, sort_keys=False, allow_unicode=True)
 
 
 def metadata_json(**fields: Any) -> str:
@@ -506,8 +529,13 @@ def software_version() -> dict[str, str]:
         info["version"] = "unknown"
     try:
         described = subprocess.run(
-            ["git", "describe", "--always", "--dirty", "--tags"], cwd=Path(__file__).parent,
-            capture_output=True, text=True, timeout=5, check=True)
+            ["git", "describe", "--always", "--dirty", "--tags"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        )
         info["git"] = described.stdout.strip()
     except (OSError, subprocess.SubprocessError):
         info["git"] = "unknown"  # installed package: no repository around it
@@ -517,13 +545,17 @@ def software_version() -> dict[str, str]:
 def bag_summary(path: str | Path) -> dict[str, Any]:
     """What ``ros2 bag info`` shows: per topic type and count, time span, custom data."""
     with _reader(path) as reader:
-        topics = {name: {"type": info.msgtype, "count": info.msgcount}
-                  for name, info in reader.topics.items()}
+        topics = {name: {"type": info.msgtype, "count": info.msgcount} for name, info in reader.topics.items()}
         count = reader.message_count
         span = (reader.start_time, reader.end_time) if count else (0, 0)
-    return {"path": str(path), "message_count": count, "start_ns": span[0],
-            "duration_s": (span[1] - span[0]) / 1e9, "topics": topics,
-            "custom_data": bag_custom_data(path)}
+    return {
+        "path": str(path),
+        "message_count": count,
+        "start_ns": span[0],
+        "duration_s": (span[1] - span[0]) / 1e9,
+        "topics": topics,
+        "custom_data": bag_custom_data(path),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -531,8 +563,9 @@ def main(argv: list[str] | None = None) -> int:
     on a machine without ``ros2 bag``. Exit code 1 with a message for an unreadable bag."""
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m mannequin.recording",
-                                     description="Inspect or recover a trial bag (rosbag2, MCAP).")
+    parser = argparse.ArgumentParser(
+        prog="python -m mannequin.recording", description="Inspect or recover a trial bag (rosbag2, MCAP)."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     info = sub.add_parser("info", help="topics, counts, time span and trial metadata")
     info.add_argument("bag", type=Path)
@@ -551,18 +584,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 - rosbags' reader errors: say what to do
-        print(f"error: {args.bag} is not readable ({exc}); try the 'recover' command",
-              file=sys.stderr)
+        print(f"error: {args.bag} is not readable ({exc}); try the 'recover' command", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
-    print(f"bag:       {summary['path']}\nmessages:  {summary['message_count']}\n"
-          f"duration:  {summary['duration_s']:.3f} s")
+    print(
+        f"bag:       {summary['path']}\nmessages:  {summary['message_count']}\nduration:  {summary['duration_s']:.3f} s"
+    )
     width = max((len(t) for t in summary["topics"]), default=0)
     for topic, t in summary["topics"].items():
         print(f"  {topic:<{width}}  {t['count']:>7}  {t['type']}")
     for key, value in summary["custom_data"].items():
         print(f"custom_data[{key}]: {value}")
     return 0
-

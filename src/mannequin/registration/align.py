@@ -76,7 +76,7 @@ class RegistrationConfig:
             raise ValueError("RegistrationConfig.icp_scales must be positive numbers")
 
     @classmethod
-    def from_dict(cls, values: dict) -> "RegistrationConfig":
+    def from_dict(cls, values: dict) -> RegistrationConfig:
         """Build from a (YAML/ROS parameter) dict; unknown keys are an error."""
         names = {f.name for f in fields(cls)}
         unknown = set(values) - names
@@ -120,7 +120,7 @@ class PreparedTarget:
     surface: TargetSurface  # exact point-to-triangle distances for fitness / RMSE
     finer: dict = field(default_factory=dict, repr=False)  # voxel step -> PreparedTarget (small scans)
 
-    def at_voxel(self, voxel_m: float, config: "RegistrationConfig") -> "PreparedTarget":
+    def at_voxel(self, voxel_m: float, config: RegistrationConfig) -> PreparedTarget:
         """This target prepared at a finer voxel (rounded down to a 2^(1/4) step, cached)."""
         step = int(np.floor(4.0 * np.log2(voxel_m)))
         if step not in self.finer:
@@ -184,7 +184,8 @@ def _vertex_normals(vertices, faces, face_normal, weight):
 def _fpfh(cloud: o3d.geometry.PointCloud, voxel: float, config: RegistrationConfig) -> reg.Feature:
     # open3d's generated stub drops the default of ``indices`` (all points)
     return reg.compute_fpfh_feature(  # type: ignore[call-arg]
-        cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=config.feature_radius_factor * voxel, max_nn=config.feature_max_nn)
+        cloud,
+        o3d.geometry.KDTreeSearchParamHybrid(radius=config.feature_radius_factor * voxel, max_nn=config.feature_max_nn),
     )
 
 
@@ -195,9 +196,7 @@ def _orient_outward(cloud: o3d.geometry.PointCloud, voxel: float, config: Regist
     the outward side for a body-like (star-shaped) surface, also for a one-sided scan
     whose centroid lies behind its surface.
     """
-    cloud.estimate_normals(
-        o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_factor * voxel, max_nn=30)
-    )
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_factor * voxel, max_nn=30))
     p = np.asarray(cloud.points)
     n = np.asarray(cloud.normals)
     sign = np.sign(np.einsum("ij,ij->i", n, p - p.mean(axis=0)))
@@ -284,7 +283,8 @@ def register(
     coarse_scan = fine_scan.voxel_down_sample(voxel)
     if len(coarse_scan.points) < 4:
         raise ValueError(
-            f"scan: only {len(coarse_scan.points)} voxel(s) of {voxel * 1e3:.3g} mm; too small or too sparse to register"
+            f"scan: only {len(coarse_scan.points)} voxel(s) of {voxel * 1e3:.3g} mm; too small or too sparse "
+            "to register"
         )
     _orient_outward(coarse_scan, voxel, config)
     fine_scan = _thin(fine_scan, config.max_fine_points, rng)

@@ -83,7 +83,7 @@ class ErrorStats:
     max_m: float
 
     @classmethod
-    def of(cls, d) -> "ErrorStats":
+    def of(cls, d) -> ErrorStats:
         d = np.asarray(d, dtype=np.float64)
         if d.size == 0:
             return cls(0, float("nan"), float("nan"), float("nan"), float("nan"))

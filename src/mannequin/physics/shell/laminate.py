@@ -48,6 +48,6 @@ def laminate(thickness_m, mu_pa, lam_pa):
     z = top - 0.5 * h
     qh = q * h
     zn = (qh * z).sum(-1) / qh.sum(-1)
-    d = (q * (h ** 3 / 12.0 + h * (z - zn[..., None]) ** 2)).sum(-1)
+    d = (q * (h**3 / 12.0 + h * (z - zn[..., None]) ** 2)).sum(-1)
     nu_eff = (qh * nu).sum(-1) / qh.sum(-1)
     return d, nu_eff, zn

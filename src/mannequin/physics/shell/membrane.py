@@ -60,8 +60,13 @@ def rest_frames(x_rest, faces):
     n /= (2.0 * area)[:, None]
     t2 = np.cross(n, t1)
     frame = np.stack([t1, t2], axis=2)
-    dm = np.stack([np.stack([np.einsum("fi,fi->f", e1, t1), np.einsum("fi,fi->f", e2, t1)], 1),
-                   np.stack([np.zeros(len(e1)), np.einsum("fi,fi->f", e2, t2)], 1)], axis=1)
+    dm = np.stack(
+        [
+            np.stack([np.einsum("fi,fi->f", e1, t1), np.einsum("fi,fi->f", e2, t1)], 1),
+            np.stack([np.zeros(len(e1)), np.einsum("fi,fi->f", e2, t2)], 1),
+        ],
+        axis=1,
+    )
     return np.linalg.inv(dm), area, frame
 
 
@@ -127,7 +132,10 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
     det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
     if np.any(det <= 0):
         raise FloatingPointError(f"{int(np.sum(det <= 0))} degenerate triangles")
-    ci = np.stack([np.stack([c[:, 1, 1], -c[:, 0, 1]], 1), np.stack([-c[:, 1, 0], c[:, 0, 0]], 1)], 1) / det[:, None, None]
+    ci = (
+        np.stack([np.stack([c[:, 1, 1], -c[:, 0, 1]], 1), np.stack([-c[:, 1, 0], c[:, 0, 0]], 1)], 1)
+        / det[:, None, None]
+    )
     q = np.einsum("eij,ejk->eik", f, ci)
     big_l = 0.5 * np.log(det)
     _, gamma, kappa = _layer_terms(big_l, h, mu, lam)
@@ -138,14 +146,19 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
         # dP_ij / dF_kl as (E, i, j, k, l), by broadcasting (index order noted per term)
         eye3 = np.eye(3)
         pi = np.matmul(q, np.transpose(f, (0, 2, 1)))
-        cit = np.transpose(ci, (0, 2, 1))                                   # [e, j, l] = Ci_lj
-        qt = np.transpose(q, (0, 2, 1))                                     # [e, j, k] = Q_kj
+        cit = np.transpose(ci, (0, 2, 1))  # [e, j, l] = Ci_lj
+        qt = np.transpose(q, (0, 2, 1))  # [e, j, k] = Q_kj
         e5 = (None, slice(None), None, slice(None), None)
-        tan = (m[:, None, None, None, None] * np.einsum("ik,jl->ijkl", eye3, np.eye(2))[None]
-               + kappa[:, None, None, None, None] * (q[:, :, :, None, None] * q[:, None, None, :, :])
-               + gamma[:, None, None, None, None] * (eye3[e5] * cit[:, None, :, None, :]
-                                                     - q[:, :, None, None, :] * qt[:, None, :, :, None]
-                                                     - pi[:, :, None, :, None] * cit[:, None, :, None, :]))
+        tan = (
+            m[:, None, None, None, None] * np.einsum("ik,jl->ijkl", eye3, np.eye(2))[None]
+            + kappa[:, None, None, None, None] * (q[:, :, :, None, None] * q[:, None, None, :, :])
+            + gamma[:, None, None, None, None]
+            * (
+                eye3[e5] * cit[:, None, :, None, :]
+                - q[:, :, None, None, :] * qt[:, None, :, :, None]
+                - pi[:, :, None, :, None] * cit[:, None, :, None, :]
+            )
+        )
     if fibre_dir is not None:
         for d, k in zip(fibre_dir, fibre_k):
             fd = np.einsum("eij,ej->ei", f, d)
@@ -154,15 +167,16 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
             if hessian:
                 tan = tan + k[:, None, None, None, None] * (
                     np.einsum("ei,ej,ek,el->eijkl", fd, d, fd, d)
-                    + eps[:, None, None, None, None] * np.einsum("ik,ej,el->eijkl", np.eye(3), d, d))
+                    + eps[:, None, None, None, None] * np.einsum("ik,ej,el->eijkl", np.eye(3), d, d)
+                )
     dmat = np.einsum("aj,ejl->eal", EDGE_MAP, dm_inv)  # (E, 3 vertices, 2)
     grad = area[:, None, None] * np.einsum("eaj,eij->eai", dmat, p)
     if not hessian:
         return grad, None
     # H[(a, i), (b, k)] = area sum_jl D_aj T_ijkl D_bl, as two batched products
     e = len(f)
-    half = np.matmul(tan.reshape(e, 6, 3, 2), np.transpose(dmat, (0, 2, 1))[:, None])   # (E, ij, k, b)
-    half = np.transpose(half.reshape(e, 3, 2, 3, 3), (0, 1, 3, 4, 2))                  # (E, i, k, b, j)
-    hess = np.matmul(dmat[:, None, None], np.transpose(half, (0, 1, 2, 4, 3)))         # (E, i, k, a, b)
-    hess = area[:, None, None, None, None] * np.transpose(hess, (0, 3, 1, 4, 2))        # (E, a, i, b, k)
+    half = np.matmul(tan.reshape(e, 6, 3, 2), np.transpose(dmat, (0, 2, 1))[:, None])  # (E, ij, k, b)
+    half = np.transpose(half.reshape(e, 3, 2, 3, 3), (0, 1, 3, 4, 2))  # (E, i, k, b, j)
+    hess = np.matmul(dmat[:, None, None], np.transpose(half, (0, 1, 2, 4, 3)))  # (E, i, k, a, b)
+    hess = area[:, None, None, None, None] * np.transpose(hess, (0, 3, 1, 4, 2))  # (E, a, i, b, k)
     return grad, hess.reshape(-1, 9, 9)

@@ -34,14 +34,15 @@ def face_neighbours(faces, hinge_faces=None):
     f0 = np.asarray(faces, np.int64)
     f = f0 if hinge_faces is None or len(hinge_faces) == 0 else np.vstack([f0, np.asarray(hinge_faces, np.int64)])
     nf = len(f)
-    a = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])   # edge i = (p_{i+1}, p_{i+2})
+    a = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])  # edge i = (p_{i+1}, p_{i+2})
     b = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
     c = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
     slot = np.repeat(np.arange(3), nf) * nf + np.tile(np.arange(nf), 3)
     key_dir = a * (f.max() + 1) + b
     if np.unique(key_dir).size != key_dir.size:
-        raise ValueError("faces are not consistently oriented (a directed edge appears twice) "
-                         "or an edge has more than two faces")
+        raise ValueError(
+            "faces are not consistently oriented (a directed edge appears twice) or an edge has more than two faces"
+        )
     key_rev = b * (f.max() + 1) + a
     order = np.argsort(key_dir)
     pos = np.searchsorted(key_dir[order], key_rev)
@@ -51,7 +52,7 @@ def face_neighbours(faces, hinge_faces=None):
     out[found] = c[order[pos[found]]]
     res = np.empty((nf, 3), np.int64)
     res[slot % nf, slot // nf] = out
-    return res[:len(f0)]
+    return res[: len(f0)]
 
 
 def psd_part(blocks):
@@ -106,15 +107,16 @@ class ShellModel:
         hf, hi = np.repeat(np.arange(nf), 3), np.tile(np.arange(3), nf)
         self.hinge_face, self.hinge_edge = hf, hi
         across = opp[hf, hi]
-        self.hinge_verts = np.stack([f[hf, (hi + 1) % 3], f[hf, (hi + 2) % 3], f[hf, hi],
-                                     np.where(across >= 0, across, f[hf, hi])], 1)
+        self.hinge_verts = np.stack(
+            [f[hf, (hi + 1) % 3], f[hf, (hi + 2) % 3], f[hf, hi], np.where(across >= 0, across, f[hf, hi])], 1
+        )
         in_faces = np.zeros(self.n, bool)
         in_faces[f.ravel()] = True
         has = across >= 0
         self.clamped = has & ~in_faces[np.maximum(across, 0)]
         self.interior = has & ~self.clamped
         hv = self.x_rest[self.hinge_verts[self.clamped]]
-        nc = np.cross(hv[:, 0] - hv[:, 1], hv[:, 3] - hv[:, 1])     # ghost face (b, a, d)
+        nc = np.cross(hv[:, 0] - hv[:, 1], hv[:, 3] - hv[:, 1])  # ghost face (b, a, d)
         self.clamp_normal = nc / np.linalg.norm(nc, axis=1, keepdims=True)
         # mid-edge unknowns: every edge that is not clamped; sign +1 where a < b
         a, b = self.hinge_verts[:, 0], self.hinge_verts[:, 1]
@@ -135,9 +137,10 @@ class ShellModel:
         self._face_has_xi = xi_face >= 0
         # position of each half-hinge's 13 local dofs (a, b, c, d, xi) among its face's 21
         loc = np.stack([(hi + 1) % 3, (hi + 2) % 3, hi, 3 + hi], 1)
-        self._hinge_local = np.concatenate([(3 * loc[:, :, None] + np.arange(3)).reshape(-1, 12),
-                                            (18 + hi)[:, None]], 1)
-        e = self.x_rest[f[:, 1:]] - self.x_rest[f[:, :1]]          # (F, 2, 3)
+        self._hinge_local = np.concatenate(
+            [(3 * loc[:, :, None] + np.arange(3)).reshape(-1, 12), (18 + hi)[:, None]], 1
+        )
+        e = self.x_rest[f[:, 1:]] - self.x_rest[f[:, :1]]  # (F, 2, 3)
         self.metric = np.einsum("fid,fjd->fij", e, e)
         self._edges = e
         self.beta_rest = self.beta(self.rest_state)
@@ -160,9 +163,14 @@ class ShellModel:
             dirs2.append(t)
             dirs_frame.append(np.einsum("fdi,fd->fi", self.frame, d))  # in the orthonormal rest frame
         self._fibre_frame = dirs_frame
-        self.stiffness = bending.face_stiffness(self.metric, self.area, np.asarray(m.rigidity, float),
-                                                np.asarray(m.poisson, float), dirs2,
-                                                [np.asarray(r, float) for r in m.fibre_rigidity])
+        self.stiffness = bending.face_stiffness(
+            self.metric,
+            self.area,
+            np.asarray(m.rigidity, float),
+            np.asarray(m.poisson, float),
+            dirs2,
+            [np.asarray(r, float) for r in m.fibre_rigidity],
+        )
 
     # -- state --------------------------------------------------------------
     def positions(self, y):
@@ -217,8 +225,9 @@ class ShellModel:
             return beta, grad, None
         hh2 = np.zeros((nh, 12, 12))
         hh2[:, :9, :9] = h2h
-        hb = ((hh2 - 2.0 * np.einsum("ei,ej->eij", ga, ga) - 2.0 * a_val[:, None, None] * a_hess)
-              / (2.0 * b_val)[:, None, None] - np.einsum("ei,ej->eij", gb, gb) / b_val[:, None, None])
+        hb = (hh2 - 2.0 * np.einsum("ei,ej->eij", ga, ga) - 2.0 * a_val[:, None, None] * a_hess) / (2.0 * b_val)[
+            :, None, None
+        ] - np.einsum("ei,ej->eij", gb, gb) / b_val[:, None, None]
         hess = np.zeros((nh, 13, 13))
         hess[:, :12, :12] = cs[:, None, None] * a_hess + sn[:, None, None] * hb
         cross = -np.sin(xi)[:, None] * ga + (sg * np.cos(xi))[:, None] * gb
@@ -233,8 +242,7 @@ class ShellModel:
         """Total energy [J]; +inf where a triangle degenerates or a hinge folds flat."""
         m = self.material
         x = self.positions(y)
-        w = membrane.energy(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
-                            self._fibre_frame, m.fibre_k)
+        w = membrane.energy(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k)
         if not np.all(np.isfinite(w)):
             return float("inf")
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -273,7 +281,7 @@ class ShellModel:
         # csr data order equals sorted unique keys (row-major), so data[k] belongs to uniq[k]
         self._nnz = uniq.size
         self._dof_m = dof_m
-        hd = np.take_along_axis(dof_b[self.hinge_face], self._hinge_local, axis=1)    # (3F, 13)
+        hd = np.take_along_axis(dof_b[self.hinge_face], self._hinge_local, axis=1)  # (3F, 13)
         self._hinge_dofs = hd
         hkey = np.repeat(hd, 13, axis=1).ravel() * nd + np.tile(hd, (1, 13)).ravel()
         self._scatter_hinge = np.searchsorted(uniq, hkey)
@@ -282,26 +290,31 @@ class ShellModel:
         m = self.material
         nf = len(self.faces)
         x = self.positions(y)
-        gm, hm = membrane.gradient_hessian(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam,
-                                           self._fibre_frame, m.fibre_k, hessian=hessian)
+        gm, hm = membrane.gradient_hessian(
+            x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k, hessian=hessian
+        )
         beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
         delta = beta - self.beta_rest
-        kd = np.einsum("fij,fj->fi", self.stiffness, delta)           # dW/dbeta (F, 3)
+        kd = np.einsum("fij,fj->fi", self.stiffness, delta)  # dW/dbeta (F, 3)
         # gradients of each face's betas in its 21 dofs
         gface = np.zeros((nf * 3, 21))
         np.put_along_axis(gface, self._hinge_local, gh, axis=1)
         gface = gface.reshape(nf, 3, 21)
         gb = np.einsum("fi,fia->fa", kd, gface)
         nd = self.n_dofs
-        g = (np.bincount(self._dof_m.ravel(), weights=gm.reshape(-1), minlength=nd)
-             + np.bincount(self._face_dofs.ravel(), weights=gb.ravel(), minlength=nd))
+        g = np.bincount(self._dof_m.ravel(), weights=gm.reshape(-1), minlength=nd) + np.bincount(
+            self._face_dofs.ravel(), weights=gb.ravel(), minlength=nd
+        )
         if not hessian:
             return g, None
         hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)
         # second-derivative terms of the betas: weight dW/dbeta_i of the half-hinge
         self._blocks = (hm, hb)
-        data = np.bincount(self._scatter, weights=np.concatenate([(psd_part(hm) if project else hm).ravel(),
-                                                                 hb.ravel()]), minlength=self._nnz)
+        data = np.bincount(
+            self._scatter,
+            weights=np.concatenate([(psd_part(hm) if project else hm).ravel(), hb.ravel()]),
+            minlength=self._nnz,
+        )
         if not project:
             hc = kd.reshape(-1)[:, None, None] * hh
             data += np.bincount(self._scatter_hinge, weights=hc.ravel(), minlength=self._nnz)
@@ -313,5 +326,6 @@ class ShellModel:
         """``gradient_hessian(y, project=True)``'s Hessian values (pattern order) at the y of the
         last Hessian assembly, from its cached element blocks."""
         hm, hb = self._blocks
-        return np.bincount(self._scatter, weights=np.concatenate([psd_part(hm).ravel(), hb.ravel()]),
-                           minlength=self._nnz)
+        return np.bincount(
+            self._scatter, weights=np.concatenate([psd_part(hm).ravel(), hb.ravel()]), minlength=self._nnz
+        )

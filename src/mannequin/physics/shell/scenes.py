@@ -103,8 +103,8 @@ def material(scene: ShellScene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_
     on_patch = scene.face_patch >= 0
     h = np.zeros((nf, 2))
     mu = np.zeros((nf, 2))
-    h[:, 0] = np.where(on_patch, scene.patch_thickness_m, 0.0)   # bottom: patch
-    h[:, 1] = scene.skin_thickness_m                               # top: skin
+    h[:, 0] = np.where(on_patch, scene.patch_thickness_m, 0.0)  # bottom: patch
+    h[:, 1] = scene.skin_thickness_m  # top: skin
     mu[:, 0] = np.where(on_patch, scene.patch_mu_pa, scene.skin_mu_pa)
     mu[:, 1] = scene.skin_mu_pa
     lam = mu * float(lambda_over_mu)
@@ -126,7 +126,9 @@ def material(scene: ShellScene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_
 # --------------------------------------------------------------------------- meshes
 def _orient_up(points2, tris):
     p = points2[tris]
-    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (
+        p[:, 2, 0] - p[:, 0, 0]
+    )
     tris = tris.copy()
     tris[cross < 0] = tris[cross < 0][:, [0, 2, 1]]
     return tris
@@ -161,8 +163,14 @@ def square_mesh(h_m, half_width_m=0.05, radius_m=0.035):
     # the square's corners and evenly spaced border points
     n_side = max(2, int(np.ceil(2 * a / h_m)))
     t = np.linspace(-a, a, n_side + 1)
-    border = np.vstack([np.c_[t, np.full_like(t, -a)], np.c_[t, np.full_like(t, a)],
-                        np.c_[np.full_like(t, -a), t], np.c_[np.full_like(t, a), t]])
+    border = np.vstack(
+        [
+            np.c_[t, np.full_like(t, -a)],
+            np.c_[t, np.full_like(t, a)],
+            np.c_[np.full_like(t, -a), t],
+            np.c_[np.full_like(t, a), t],
+        ]
+    )
     pts.append(border)
     p2 = np.vstack(pts)
     # merge points closer than h/4 (the ray ends and the border points), keep the first
@@ -220,8 +228,16 @@ def _ghosts(points, faces, clamped):
     return ghost, np.stack([b, a, gi], 1)
 
 
-def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e-3, patch_thickness_m=1.5e-3,
-                 bar_thickness_m=2.0e-3, half_width_m=0.05, radius_m=0.035):
+def square_scene(
+    h_m=0.005,
+    bars=False,
+    rod_radius_m=None,
+    skin_thickness_m=1.0e-3,
+    patch_thickness_m=1.5e-3,
+    bar_thickness_m=2.0e-3,
+    half_width_m=0.05,
+    radius_m=0.035,
+):
     """The paper's validation sample (§II.C) as a shell on the skin's mid-surface.
 
     Square skin 2 half_width_m wide, ``skin_thickness_m`` thick, four edges clamped; a
@@ -258,13 +274,35 @@ def square_scene(h_m=0.005, bars=False, rod_radius_m=None, skin_thickness_m=1.0e
     rod = np.flatnonzero(r <= radius_m * (1 + 1e-9)) if rod_radius_m is None else np.flatnonzero(r <= rod_radius_m)
     fixed = np.r_[np.flatnonzero(clamped), n + np.arange(len(ghost))]
     return ShellScene(
-        nodes, faces, hinge_faces, face_patch, bar1, bar2, cov1, cov2, bar_dir, fixed, [rod],
-        np.array([[0.0, 0.0, 1.0]]), np.array([-1]), np.zeros((2, 3)), [PATCH_NAMES[0], *STEPPER_NAMES],
-        bar_names, np.where(r <= radius_m, 0, -1), n, skin_thickness_m=skin_thickness_m,
-        patch_thickness_m=patch_thickness_m, bar_thickness_m=bar_thickness_m,
-        name=f"square_shell_{h_m * 1e3:g}mm", resolution_m=float(h_m),
-        meta={"joint_rest": np.zeros(3), "lower_limits": np.array([0.0, 0.0, 0.0]),
-              "upper_limits": np.array([0.025, 0.0, 0.0])})
+        nodes,
+        faces,
+        hinge_faces,
+        face_patch,
+        bar1,
+        bar2,
+        cov1,
+        cov2,
+        bar_dir,
+        fixed,
+        [rod],
+        np.array([[0.0, 0.0, 1.0]]),
+        np.array([-1]),
+        np.zeros((2, 3)),
+        [PATCH_NAMES[0], *STEPPER_NAMES],
+        bar_names,
+        np.where(r <= radius_m, 0, -1),
+        n,
+        skin_thickness_m=skin_thickness_m,
+        patch_thickness_m=patch_thickness_m,
+        bar_thickness_m=bar_thickness_m,
+        name=f"square_shell_{h_m * 1e3:g}mm",
+        resolution_m=float(h_m),
+        meta={
+            "joint_rest": np.zeros(3),
+            "lower_limits": np.array([0.0, 0.0, 0.0]),
+            "upper_limits": np.array([0.025, 0.0, 0.0]),
+        },
+    )
 
 
 def skin_scene(skin, robot, rod_radius_m=0.012, patch_thickness_m=1.5e-3, bar_thickness_m=2.0e-3):
@@ -278,8 +316,9 @@ def skin_scene(skin, robot, rod_radius_m=0.012, patch_thickness_m=1.5e-3, bar_th
     projected on its patch's faces (``skin_scene.rectangle_cover``).  Joint positions
     are measured from the robot's rest positions.
     """
-    from ..skin_scene import bar_footprints
     from mannequin.geometry.skin import vertex_normals
+
+    from ..skin_scene import bar_footprints
 
     v = np.asarray(skin.vertices, float)
     f = np.asarray(skin.faces, np.int64)
@@ -312,12 +351,34 @@ def skin_scene(skin, robot, rod_radius_m=0.012, patch_thickness_m=1.5e-3, bar_th
     surface_patch[over] = vert_act[over]
     # a border vertex of a patch takes its own patch (vertex label) where it has one
     return ShellScene(
-        v.copy(), f, np.zeros((0, 3), np.int64), face_act, bar1, bar2, cov1, cov2, bar_dir,
-        np.array([], np.int64), rod_nodes, push, platform, platform_dir, list(robot.joint_names),
-        [b.name for b in robot.bars], surface_patch, n, skin_thickness_m=float(robot.skin_thickness_m),
-        patch_thickness_m=patch_thickness_m, bar_thickness_m=bar_thickness_m, name=f"skin_shell_{skin.resolution}",
+        v.copy(),
+        f,
+        np.zeros((0, 3), np.int64),
+        face_act,
+        bar1,
+        bar2,
+        cov1,
+        cov2,
+        bar_dir,
+        np.array([], np.int64),
+        rod_nodes,
+        push,
+        platform,
+        platform_dir,
+        list(robot.joint_names),
+        [b.name for b in robot.bars],
+        surface_patch,
+        n,
+        skin_thickness_m=float(robot.skin_thickness_m),
+        patch_thickness_m=patch_thickness_m,
+        bar_thickness_m=bar_thickness_m,
+        name=f"skin_shell_{skin.resolution}",
         resolution_m=float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1))),
-        meta={"joint_rest": np.asarray(robot.rest_positions, float),
-              "surface_region": np.asarray(getattr(skin, "region", np.full(n, -1)), np.int64),
-              "lower_limits": robot.lower_limits, "upper_limits": robot.upper_limits,
-              "rod_centre_m": centre})
+        meta={
+            "joint_rest": np.asarray(robot.rest_positions, float),
+            "surface_region": np.asarray(getattr(skin, "region", np.full(n, -1)), np.int64),
+            "lower_limits": robot.lower_limits,
+            "upper_limits": robot.upper_limits,
+            "rod_centre_m": centre,
+        },
+    )

@@ -60,7 +60,8 @@ class ShellReport:
 
 
 class _FreeSystem:
-    """K_ff of one free-dof set: the lower-triangle pattern, its sparse Cholesky analysis (``linsolve.SpdFactor``), the data map."""
+    """K_ff of one free-dof set: the lower-triangle pattern, its sparse Cholesky analysis "
+    "(``linsolve.SpdFactor``), the data map."""
 
     def __init__(self, pattern, free):
         probe = pattern.copy()
@@ -100,9 +101,18 @@ class ShellSolver:
     #: not: a jump of finite size, or motion ~ sqrt(step)), the step is a jump
     SMOOTH_RATIO = 0.6
 
-    def __init__(self, scene: ShellScene, lambda_over_mu=mat.LAMBDA_OVER_MU, laplacian_weight=100.0,
-                 asap_iterations=1, newton_tol=1e-6, newton_max_iter=60, step_max_m=0.005, jump_tol_m=0.003,
-                 max_bisections=3):
+    def __init__(
+        self,
+        scene: ShellScene,
+        lambda_over_mu=mat.LAMBDA_OVER_MU,
+        laplacian_weight=100.0,
+        asap_iterations=1,
+        newton_tol=1e-6,
+        newton_max_iter=60,
+        step_max_m=0.005,
+        jump_tol_m=0.003,
+        max_bisections=3,
+    ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
         self.asap_iterations = int(asap_iterations)
@@ -112,15 +122,18 @@ class ShellSolver:
         self.jump_tol_m = float(jump_tol_m)
         self.max_bisections = int(max_bisections)
         self._materials: dict[bytes, Material] = {}
-        self.model = ShellModel(scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))),
-                                hinge_faces=scene.hinge_faces)
+        self.model = ShellModel(
+            scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
+        )
         self.rods = np.concatenate(scene.rod_nodes)
         self._rod_owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(scene.rod_nodes)])
         self.jm = scene.joint_matrix()
         held = np.unique(np.concatenate([np.asarray(scene.fixed_nodes, np.int64), self.rods]))
         self.held = held
         free_v = np.setdiff1d(np.arange(len(scene.nodes_m)), held)
-        self.free = np.r_[(3 * free_v[:, None] + np.arange(3)).ravel(), 3 * len(scene.nodes_m) + np.arange(self.model.n_edges)]
+        self.free = np.r_[
+            (3 * free_v[:, None] + np.arange(3)).ravel(), 3 * len(scene.nodes_m) + np.arange(self.model.n_edges)
+        ]
         self._system = _FreeSystem(self.model.pattern, self.free)
         self._shift_level = 0
         # Laplacian on the surface: vertices over patch i move with actuator i, held vertices stay
@@ -134,8 +147,13 @@ class ShellSolver:
         over = sp_[rows] >= 0
         tq[over] = self.jm[sp_[rows][over]]
         self._lap_tq = tq
-        self.laplacian = lp.LaplacianDeformer(scene.nodes_m[:ns], lp.edges_from_cells(scene.faces),
-                                              lp.point_constraints(ns, rows), laplacian_weight, faces=scene.faces)
+        self.laplacian = lp.LaplacianDeformer(
+            scene.nodes_m[:ns],
+            lp.edges_from_cells(scene.faces),
+            lp.point_constraints(ns, rows),
+            laplacian_weight,
+            faces=scene.faces,
+        )
         self._plain = self.laplacian.linear_response(self._lap_t0, self._lap_tq)
 
     # -- pieces -------------------------------------------------------------
@@ -155,9 +173,12 @@ class ShellSolver:
         """Laplacian deformation of the skin surface (n, 3) [m] (§III.A)."""
         q = np.asarray(q, float)
         a, b = self._plain
-        return self.laplacian.deform(self._lap_t0 + self._lap_tq @ q, rotate=rotate,
-                                     iterations=self.asap_iterations,
-                                     plain_m=(b + np.einsum("ij,j->i", a, q)).reshape(-1, 3))
+        return self.laplacian.deform(
+            self._lap_t0 + self._lap_tq @ q,
+            rotate=rotate,
+            iterations=self.asap_iterations,
+            plain_m=(b + np.einsum("ij,j->i", a, q)).reshape(-1, 3),
+        )
 
     def linear_response(self, q0=None):
         """Surface positions as x = b + A q: A (3 n, J) [m/m], b (3 n,) [m] (plain Laplacian,
@@ -205,7 +226,7 @@ class ShellSolver:
             return x, False, 0, float("inf"), "start has a degenerate triangle or a folded hinge"
         free = self.free
         residual = float("inf")
-        projected = 0          # iterations left on the projected Hessian before the exact one is tried again
+        projected = 0  # iterations left on the projected Hessian before the exact one is tried again
         for it in range(max_iter + 1):
             g, k = model.gradient_hessian(x, project=projected > 0)
             scale = linsolve.norm(g) if f_ext is None else max(linsolve.norm(g), linsolve.norm(f_ext))
@@ -286,11 +307,19 @@ class ShellSolver:
             t1 = time.perf_counter()
             x, ok, it, res, note = self.newton(x0, pressures, tol, max_iter)
             times["shell"] = time.perf_counter() - t1
-            started = "start has" not in note       # the Laplacian start was admissible
+            started = "start has" not in note  # the Laplacian start was admissible
             if ok or (max_iter is not None and started):
                 # a budgeted pass returns its last iterate, converged or not (the flags say which)
-                return ShellReport(self.model.positions(x), x, ok, it, res, "Laplacian start; " + note, times,
-                                   iteration_limit="iteration limit" in note)
+                return ShellReport(
+                    self.model.positions(x),
+                    x,
+                    ok,
+                    it,
+                    res,
+                    "Laplacian start; " + note,
+                    times,
+                    iteration_limit="iteration limit" in note,
+                )
             rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol, max_iter)
             rep.reason = f"from the Laplacian start: {note}; continuation from rest: " + rep.reason
             rep.iterations += it
@@ -314,7 +343,7 @@ class ShellSolver:
             for bis in range(self.max_bisections + 1):
                 qa, qb = q0 + s * (q1 - q0), q0 + (s + ds) * (q1 - q0)
                 pred = x.copy()
-                pos = pred[: 3 * len(self.scene.nodes_m)].reshape(-1, 3)   # a view into pred
+                pos = pred[: 3 * len(self.scene.nodes_m)].reshape(-1, 3)  # a view into pred
                 a, _ = self._plain
                 pos[:ns] += np.einsum("ij,j->i", a, qb - qa).reshape(-1, 3)
                 pos[self.rods] = self.rod_targets(qb)
@@ -324,7 +353,7 @@ class ShellSolver:
                 move = np.linalg.norm(self.model.positions(xn)[:ns] - self.model.positions(x)[:ns], axis=1)
                 excess = float(move.max()) - rod_move
                 if ok and prev_excess is not None and excess > self.SMOOTH_RATIO * prev_excess:
-                    jumped = True      # halving the step did not halve the motion: not a smooth path
+                    jumped = True  # halving the step did not halve the motion: not a smooth path
                     break
                 if ok and excess <= self.jump_tol_m:
                     break
@@ -335,10 +364,18 @@ class ShellSolver:
                     break
                 ds *= 0.5
             if not ok:
-                return ShellReport(self.model.positions(x), x, False, total_it, res,
-                                   f"continuation stopped at {s:.3f} of the path: {note}",
-                                   {"continuation": time.perf_counter() - t0}, steps, jumps,
-                                   constraints_met=False)
+                return ShellReport(
+                    self.model.positions(x),
+                    x,
+                    False,
+                    total_it,
+                    res,
+                    f"continuation stopped at {s:.3f} of the path: {note}",
+                    {"continuation": time.perf_counter() - t0},
+                    steps,
+                    jumps,
+                    constraints_met=False,
+                )
             if jumped:
                 jumps.append((s + ds, excess, int(np.argmax(move))))
             x, s, steps = xn, s + ds, steps + 1
@@ -346,8 +383,20 @@ class ShellSolver:
         reason = f"continuation in {steps} steps, {total_it} Newton iterations"
         if jumps:
             worst = max(jumps, key=lambda j: j[1])
-            reason += (f"; the skin jumps (snap-through, a buckle or wrinkle) {len(jumps)} time(s) along the path, the largest "
-                       f"{worst[1] * 1e3:.1f} mm beyond the rods' motion at vertex {worst[2]} "
-                       f"({worst[0]:.2f} of the way)")
-        return ShellReport(self.model.positions(x), x, True, total_it, res, reason,
-                           {"continuation": time.perf_counter() - t0}, steps, jumps)
+            reason += (
+                f"; the skin jumps (snap-through, a buckle or wrinkle) {len(jumps)} time(s) along the path, "
+                "the largest "
+                f"{worst[1] * 1e3:.1f} mm beyond the rods' motion at vertex {worst[2]} "
+                f"({worst[0]:.2f} of the way)"
+            )
+        return ShellReport(
+            self.model.positions(x),
+            x,
+            True,
+            total_it,
+            res,
+            reason,
+            {"continuation": time.perf_counter() - t0},
+            steps,
+            jumps,
+        )
