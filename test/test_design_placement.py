@@ -69,6 +69,40 @@ def test_sat_agrees_with_exact_distance_on_random_boxes():
     np.testing.assert_allclose(PL.obb_gap(cb, Ab, hb, ca, Aa, ha), g, atol=1e-12)
 
 
+def test_compatible_is_the_pairwise_separating_axis_test_at_every_offset():
+    # compatible() tests every candidate pair at every relative offset with one set of axes
+    # per box pair; the answer must be obb_gap's, box by box and offset by offset
+    rng = np.random.default_rng(11)
+    ka, kb, d = 7, 5, 4
+
+    def boxes(k, seed):
+        c = rng.normal(scale=0.04, size=(k, 2, 3))
+        A = Rotation.random(2 * k, random_state=seed).as_matrix().reshape(k, 2, 3, 3)
+        return c, A, rng.uniform(0.005, 0.03, (k, 2, 3))
+
+    a, b = boxes(ka, 3), boxes(kb, 4)
+    offsets = rng.normal(scale=0.02, size=(d, 3))
+    gap_m = 0.002
+    got = PL.compatible(a, b, offsets, gap_m=gap_m, chunk=3)
+    want = np.ones((ka, kb), bool)
+    for p in range(ka):
+        for q in range(kb):
+            for off in offsets:
+                for i in range(2):
+                    for j in range(2):
+                        g = PL.obb_gap(
+                            a[0][p, i],
+                            a[1][p, i],
+                            a[2][p, i] + gap_m / 2,
+                            b[0][q, j] + off,
+                            b[1][q, j],
+                            b[2][q, j] + gap_m / 2,
+                        )
+                        want[p, q] &= bool(g > 0)
+    assert 0 < want.sum() < want.size  # both answers occur
+    np.testing.assert_array_equal(got, want)
+
+
 def test_coarse_housing_samples_are_a_subset_of_the_dense_ones():
     # so the coarse skin clearance (search filter) is never below the dense one (decision)
     half = np.array(PL.ACTUATOR_SIZE_M) / 2

@@ -144,6 +144,15 @@ def obb_gap(ca, Aa, ha, cb, Ab, hb) -> np.ndarray:
     (face normals ``a_k``, ``b_k`` and the 9 ``a_i x b_j``; parallel pairs skipped).
     > 0: disjoint (a lower bound of their distance); <= 0: touching or overlapping by
     minus this depth."""
+    L, reach = _separating_axes(Aa, ha, Ab, hb)
+    T = np.asarray(cb, float) - np.asarray(ca, float)
+    return (np.abs(np.einsum("...li,...i->...l", L, T)) - reach).max(axis=-1)
+
+
+def _separating_axes(Aa, ha, Ab, hb):
+    """The 15 unit axes L (..., 15, 3) of the separating-axis test of boxes with axes Aa, Ab
+    (columns) and half sizes ha, hb, and the boxes' summed reach along each (..., 15) [m]
+    (+inf on the cross axes of parallel pairs, which then never separate)."""
     Aa, Ab = np.asarray(Aa, float), np.asarray(Ab, float)
     a = np.swapaxes(Aa, -1, -2)  # rows = axes
     b = np.swapaxes(Ab, -1, -2)
@@ -153,11 +162,9 @@ def obb_gap(ca, Aa, ha, cb, Ab, hb) -> np.ndarray:
     nl = np.linalg.norm(L, axis=-1)
     valid = nl > 1e-9
     L = L / np.where(valid, nl, 1.0)[..., None]
-    T = np.asarray(cb, float) - np.asarray(ca, float)
     ra = np.einsum("...lk,...k->...l", np.abs(L @ Aa), np.asarray(ha, float))
     rb = np.einsum("...lk,...k->...l", np.abs(L @ Ab), np.asarray(hb, float))
-    gap = np.abs(np.einsum("...li,...i->...l", L, T)) - ra - rb
-    return np.where(valid, gap, -np.inf).max(axis=-1)
+    return L, np.where(valid, ra + rb, np.inf)
 
 
 def box_distance(ca, Aa, ha, cb, Ab, hb) -> float:
@@ -235,21 +242,19 @@ def compatible(boxes_a, boxes_b, offsets, gap_m=HOUSING_GAP_M, chunk=64) -> np.n
     stay ``gap_m`` apart at every relative offset (boxes inflated by ``gap_m / 2`` each)."""
     ca, Aa, ha = boxes_a
     cb, Ab, hb = boxes_b
+    offsets = np.asarray(offsets, float)
     ok = np.ones((len(ca), len(cb)), bool)
     for s in range(0, len(ca), chunk):  # rows in chunks: (chunk, Kb, 15, 3) arrays
         r = slice(s, s + chunk)
-        for d in offsets:
-            for i in range(2):
-                for j in range(2):
-                    g = obb_gap(
-                        ca[r, None, i],
-                        Aa[r, None, i],
-                        ha[r, None, i] + 0.5 * gap_m,
-                        cb[None, :, j] + d,
-                        Ab[None, :, j],
-                        hb[None, :, j] + 0.5 * gap_m,
-                    )
-                    ok[r] &= g > 0
+        for i in range(2):
+            for j in range(2):
+                # the axes do not depend on the offset: one set for all offsets (obb_gap's test)
+                L, reach = _separating_axes(
+                    Aa[r, None, i], ha[r, None, i] + 0.5 * gap_m, Ab[None, :, j], hb[None, :, j] + 0.5 * gap_m
+                )
+                T = (cb[None, :, j] - ca[r, None, i])[None] + offsets[:, None, None, :]  # (D, chunk, Kb, 3)
+                gap = (np.abs(np.einsum("...li,d...i->d...l", L, T)) - reach).max(axis=-1)
+                ok[r] &= (gap > 0).all(axis=0)
     return ok
 
 
