@@ -1,5 +1,5 @@
-"""mannequin builds with colcon over the colcon-built interfaces, as on a robot PC, and installs what `ros2 "
-"run` needs."""
+"""mannequin builds with colcon over the colcon-built interfaces, as on a robot PC, and installs
+what `ros2 run` needs."""
 
 import os
 import subprocess

@@ -60,8 +60,8 @@ class ShellReport:
 
 
 class _FreeSystem:
-    """K_ff of one free-dof set: the lower-triangle pattern, its sparse Cholesky analysis "
-    "(``linsolve.SpdFactor``), the data map."""
+    """K_ff of one free-dof set: the lower-triangle pattern, its sparse Cholesky analysis
+    (``linsolve.SpdFactor``), the data map."""
 
     def __init__(self, pattern, free):
         probe = pattern.copy()
