@@ -1,7 +1,7 @@
 """ros2 launch file of the mannequin node graph (robot PC with ROS 2 Jazzy installed).
 
-    ros2 launch mannequin mannequin.launch.py            # the robot
-    ros2 launch mannequin mannequin.launch.py mock:=true # plus emulated boards and scanner
+    ros2 launch mannequin mannequin.launch.py hardware:=robot  # the robot (config/hardware.robot.yaml's devices)
+    ros2 launch mannequin mannequin.launch.py mock:=true       # emulated boards and scanner
 
 Parameter files come from ``share/mannequin/config`` (``config:=DIR`` overrides). The same
 graph is listed in ``config/graph.yaml``, which ``mannequin_launch`` (the project's launcher
@@ -33,6 +33,7 @@ def _params(config_dir, *files, **overrides):
 def _graph(context, *args, **kwargs):
     config_dir = LaunchConfiguration("config").perform(context)
     mock = IfCondition(LaunchConfiguration("mock"))
+    hardware = LaunchConfiguration("hardware").perform(context)
     return [
         LogInfo(msg=f"mannequin: parameters from {config_dir}"),
         Node(
@@ -52,7 +53,7 @@ def _graph(context, *args, **kwargs):
             respawn=True,
             respawn_delay=1.0,
             respawn_max_retries=3,
-            parameters=_params(config_dir, "actuator_driver.yaml", autostart=True),
+            parameters=_params(config_dir, "actuator_driver.yaml", autostart=True, hardware_profile=hardware),
         ),
         LifecycleNode(
             package=PACKAGE,
@@ -63,7 +64,7 @@ def _graph(context, *args, **kwargs):
             respawn=True,
             respawn_delay=1.0,
             respawn_max_retries=3,
-            parameters=_params(config_dir, "stepper_driver.yaml", autostart=True),
+            parameters=_params(config_dir, "stepper_driver.yaml", autostart=True, hardware_profile=hardware),
         ),
         Node(
             package=PACKAGE,
@@ -84,7 +85,7 @@ def _graph(context, *args, **kwargs):
             respawn=True,
             respawn_delay=1.0,
             respawn_max_retries=3,
-            parameters=_params(config_dir, "jamming_controller.yaml", autostart=True),
+            parameters=_params(config_dir, "jamming_controller.yaml", autostart=True, hardware_profile=hardware),
         ),
         Node(
             package=PACKAGE,
@@ -132,6 +133,12 @@ def _graph(context, *args, **kwargs):
 def generate_launch_description():
     return LaunchDescription(
         [
+            DeclareLaunchArgument(
+                "hardware",
+                default_value="",
+                description="drivers' hardware profile: config/hardware.<name>.yaml over hardware.yaml "
+                "(robot: the robot PC's serial devices)",
+            ),
             DeclareLaunchArgument(
                 "mock", default_value="false", description="also start mock_hardware (emulated boards and scanner)"
             ),

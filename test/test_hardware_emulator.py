@@ -183,3 +183,17 @@ def test_config_bar_names_and_validation(tmp_path):
     with pytest.raises(ValueError, match="patch_01"):
         validate(c)
     assert "{user}" not in load_config()["boards"]["steppers"]["device"]
+
+
+def test_the_robot_profile_changes_only_the_serial_devices():
+    # config/hardware.robot.yaml is merged over hardware.yaml: the boards' devices become the
+    # robot PC's stable /dev/serial/by-id names, everything else is hardware.yaml's
+    mock, robot = load_config(), load_config(profile="robot")
+    for name, board in robot["boards"].items():
+        assert board["device"].startswith("/dev/serial/by-id/"), name
+        assert {k: v for k, v in board.items() if k != "device"} == {
+            k: v for k, v in mock["boards"][name].items() if k != "device"
+        }
+    assert {k: v for k, v in robot.items() if k != "boards"} == {k: v for k, v in mock.items() if k != "boards"}
+    with pytest.raises(ValueError, match=r"hardware profile 'lab' not found .*profiles: \['robot'\]"):
+        load_config(profile="lab")

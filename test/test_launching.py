@@ -372,3 +372,16 @@ def test_a_killed_launcher_leaves_no_orphan_nodes(launcher):
     os.killpg(proc.proc.pid, signal.SIGKILL)  # the launcher's group only: nodes have their own
     proc.proc.wait(timeout=5)
     assert _gone(child, timeout_s=10.0)
+
+
+def test_the_hardware_profile_goes_to_the_drivers_only(capsys):
+    from mannequin.launching import main
+
+    assert main(["--hardware", "robot", "--list"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if not line.startswith("#")]
+    with_profile = {line.split()[0].rsplit("/", 1)[-1] for line in lines if "hardware_profile:=robot" in line}
+    assert with_profile == {"actuator_driver", "stepper_driver", "jamming_controller"}
+    assert main(["--hardware", "lab", "--list"]) == 2
+    assert "hardware profile 'lab' not found" in capsys.readouterr().err
+    assert main(["--hardware", "robot", "--mock", "--list"]) == 2
+    assert "does not go with --mock" in capsys.readouterr().err

@@ -452,6 +452,19 @@ def with_device_dir(specs: Sequence[NodeSpec], device_dir: str) -> list[NodeSpec
     return out
 
 
+def with_hardware_profile(specs: Sequence[NodeSpec], profile: str) -> list[NodeSpec]:
+    """``specs`` with ``hardware_profile`` set on the drivers (lifecycle nodes) that do not set it
+    themselves (``hardware.<profile>.yaml`` merged over hardware.yaml: the robot PC's devices)."""
+    from dataclasses import replace
+
+    return [
+        replace(s, parameters={**s.parameters, "hardware_profile": profile})
+        if s.ready_lifecycle and "hardware_profile" not in s.parameters
+        else s
+        for s in specs
+    ]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mannequin_launch", description="Start the mannequin node graph (config/graph.yaml) without ros2 launch."
@@ -476,6 +489,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --mock: directory of the emulated boards' device links, passed to mock_hardware "
         "and the drivers as device_dir (default: a new directory per graph, removed at exit)",
     )
+    parser.add_argument(
+        "--hardware",
+        metavar="PROFILE",
+        help="hardware profile of the drivers: config/hardware.<PROFILE>.yaml merged over hardware.yaml "
+        "(robot: the robot PC's serial devices)",
+    )
     parser.add_argument("--list", action="store_true", help="print the node commands and exit")
     return parser
 
@@ -497,6 +516,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             timeout_s = args.ready_timeout
         if args.device_dir is not None and not args.mock:
             raise ValueError("--device-dir needs --mock")
+        if args.hardware:
+            if args.mock:
+                raise ValueError("--hardware is the real boards' profile: it does not go with --mock")
+            from mannequin.hardware.config import profile_path
+
+            profile_path(args.hardware)  # ValueError naming the profiles there
+            selected = with_hardware_profile(selected, args.hardware)
         made_dir = None
         if args.mock:
             if args.device_dir is None and not args.list:

@@ -28,6 +28,21 @@ def default_config_path() -> Path:
     return config_dir() / "hardware.yaml"
 
 
+def profiles() -> list[str]:
+    """Names of the hardware profiles in the config directory (``hardware.<name>.yaml``)."""
+    return sorted(
+        p.name[len("hardware.") : -len(".yaml")] for p in default_config_path().parent.glob("hardware.*.yaml")
+    )
+
+
+def profile_path(profile: str) -> Path:
+    """``hardware.<profile>.yaml`` beside hardware.yaml; ValueError naming the profiles there."""
+    path = default_config_path().parent / f"hardware.{profile}.yaml"
+    if not path.is_file():
+        raise ValueError(f"hardware profile {profile!r} not found ({path}); profiles: {profiles() or 'none'}")
+    return path
+
+
 def _user() -> str:
     try:
         return getpass.getuser()
@@ -125,9 +140,15 @@ def validate(cfg: dict) -> dict:
 
 
 def load_config(
-    path: str | os.PathLike | None = None, robot_yaml: str | os.PathLike | None = None, overrides: dict | None = None
+    path: str | os.PathLike | None = None,
+    robot_yaml: str | os.PathLike | None = None,
+    overrides: dict | None = None,
+    profile: str | None = None,
 ) -> dict:
     """Read hardware.yaml, expand device paths, fill pneumatic bar names, validate.
+
+    ``profile`` (e.g. ``robot``): ``hardware.<profile>.yaml`` of the config directory is merged
+    over the file first (the robot PC's serial devices); None or "": the file alone.
 
     The platform limits are robot.yaml's stepper travel when that file lists steppers
     (:func:`platform_limits_from_robot`; hardware.yaml's own values only stand in where it
@@ -140,6 +161,8 @@ def load_config(
     if not path.is_file():
         raise ValueError(f"hardware config file not found: {path}")
     cfg = yaml.safe_load(path.read_text()) or {}
+    if profile:
+        cfg = merge(cfg, yaml.safe_load(profile_path(profile).read_text()) or {})
     if overrides:
         cfg = merge(cfg, overrides)
     robot = Path(robot_yaml) if robot_yaml else path.parent / "robot.yaml"

@@ -77,13 +77,20 @@ def declare_common(node, section: str) -> dict:
     p["config_file"] = declare(
         node, "config_file", "", "hardware.yaml path; empty = the package's config/hardware.yaml"
     )
+    p["hardware_profile"] = declare(
+        node,
+        "hardware_profile",
+        "",
+        "hardware.<profile>.yaml merged over the config file (robot: the robot PC's serial devices); empty = none",
+        read_only=True,
+    )
     p["device_dir"] = declare(
         node, "device_dir", "", "if set, board <name> is opened at <device_dir>/<name> instead of its configured device"
     )
     p["autostart"] = declare(node, "autostart", False, "configure and activate on start (no lifecycle manager needed)")
     p["autostart_retry_s"] = declare(node, "autostart_retry_s", 1.0, "retry period of autostart configure [s]")
     p["diagnostics_rate_hz"] = declare(node, "diagnostics_rate_hz", 2.0, "/diagnostics publishing rate [Hz]")
-    cfg = load_config(p["config_file"] or None)
+    cfg = load_config(p["config_file"] or None, profile=p["hardware_profile"] or None)
     defaults = cfg.get(section, {})
     p["_cfg"] = cfg
     p["_defaults"] = defaults
