@@ -12,6 +12,8 @@
 
   <exec_depend>mannequin_interfaces</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -29,18 +31,17 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- not in rosdep's Debian keys on every distro: installed with pip (requirements.txt) -->
+  <!-- rosdep installs these with pip -->
   <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-open3d-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-dask-pip</exec_depend>
-  <exec_depend>python3-distributed-pip</exec_depend>
-  <exec_depend>python3-cobs-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python-cobs-pip</exec_depend>
+  <!-- dask/distributed (sweeps) and mcap (bag recovery) have no rosdep key: requirements.txt -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-scikit-fem-pip</test_depend>
+  <test_depend>urdfdom_py</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
