@@ -20,6 +20,7 @@ from mannequin.launching import NodeSpec, load_graph, node_command, parse_graph,
 
 LAUNCH_FILE = REPO / "launch_scripts" / "mannequin.launch.py"
 CONFIG = REPO / "config"
+HARDWARE_ARG = "<hardware:=>"
 
 
 def _launch_nodes():
@@ -33,6 +34,9 @@ def _launch_nodes():
         for t in a.targets
         if isinstance(t, ast.Name)
     }
+
+    # the hardware:= launch argument, as the launcher's --hardware gives it
+    constants["hardware"] = HARDWARE_ARG
 
     def value(node):  # a literal, or a module-level constant such as PACKAGE
         return constants[node.id] if isinstance(node, ast.Name) else ast.literal_eval(node)
@@ -61,8 +65,10 @@ def _launch_nodes():
 
 def test_launch_file_starts_exactly_the_graph_of_graph_yaml():
     compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), "exec")  # valid Python
+    from mannequin.launching import with_hardware_profile
+
     tree, nodes = _launch_nodes()
-    specs, _ = load_graph()
+    specs = with_hardware_profile(load_graph()[0], HARDWARE_ARG)
     assert [n["name"] for n in nodes] == [s.name for s in specs]
     for n, s in zip(nodes, specs):
         assert n["package"] == "mannequin"
@@ -79,7 +85,7 @@ def test_launch_file_starts_exactly_the_graph_of_graph_yaml():
         for c in ast.walk(tree)
         if isinstance(c, ast.Call) and isinstance(c.func, ast.Name) and c.func.id == "DeclareLaunchArgument"
     ]
-    assert args == ["mock", "config"]
+    assert args == ["hardware", "mock", "config"]
 
 
 def test_graph_names_every_console_script_node_and_its_parameter_file():
