@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import trimesh
+from action_msgs.msg import GoalStatus
 from conftest import wait_for_service
 from rclpy.action import ActionServer, CancelResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -16,7 +17,7 @@ from std_srvs.srv import Trigger
 
 from mannequin.nodes.action_client import ActionClient
 from mannequin.nodes.shape_commander import STAGES, ShapeCommander
-from mannequin_interfaces.action import ImitateBody, MoveActuators
+from mannequin_interfaces.action import ImitateBody, MoveActuators, PlanBody
 from mannequin_interfaces.srv import PlanImitation, SetJamming
 
 
@@ -213,6 +214,68 @@ def test_cancel_during_motion_stops_the_drivers(graph, commander, tmp_path):
     names = drivers.names()
     assert "/actuators/stop" in names and "/platforms/stop" in names
     assert "/platforms/move canceled" in names and "/actuators/move" not in names
+
+
+def _plan_body(graph, path, feedback):
+    client = ActionClient(graph.node("plan_body_client"), PlanBody, "/plan_body")
+    assert client.wait_for_server(timeout_sec=30)
+    gh = graph.wait_for(
+        client.send_goal_async(
+            PlanBody.Goal(target_path=str(path)), feedback_callback=lambda m: feedback.append(m.feedback)
+        ),
+        30,
+    )
+    assert gh.accepted
+    return gh
+
+
+def test_plan_action_reports_its_predictions_and_returns_the_plan(graph, commander, tmp_path):
+    path = _target_file(commander, tmp_path, Q)
+    feedback = []
+    wrapped = graph.wait_for(_plan_body(graph, path, feedback).get_result_async(), 120)
+    assert wrapped.status == GoalStatus.STATUS_SUCCEEDED
+    r = wrapped.result
+    assert r.success and np.max(np.abs(np.array(r.joint_positions) - Q)) < 3e-4, r.message
+    counts = [f.predictions for f in feedback]
+    assert counts and counts[0] >= 1 and counts == sorted(counts)
+    assert all(f.elapsed_s <= r.planning_time_s for f in feedback)
+
+
+def test_plan_action_cancelled_mid_plan_ends_at_once_and_nothing_moves(graph, commander, tmp_path):
+    drivers = graph.add(FakeDrivers(graph.context))
+    path = _target_file(commander, tmp_path, Q)
+    feedback = []
+    gh = _plan_body(graph, path, feedback)
+    deadline = time.monotonic() + 60
+    while not feedback:  # the plan is among its skin predictions
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    t = time.monotonic()
+    graph.wait_for(gh.cancel_goal_async(), 10)
+    wrapped = graph.wait_for(gh.get_result_async(), 10)
+    took_s = time.monotonic() - t
+    assert wrapped.status == GoalStatus.STATUS_CANCELED
+    assert took_s < 1.0, took_s  # taken between two predictions (ms each at the Laplacian level)
+    assert not wrapped.result.success and "cancelled after" in wrapped.result.message
+    assert "nothing moved" in wrapped.result.message and drivers.calls == []
+    # the commander serves the next plan
+    r = graph.wait_for(_plan_body(graph, path, []).get_result_async(), 120).result
+    assert r.success, r.message
+
+
+def test_imitate_cancelled_while_planning_ends_in_the_plan_stage(graph, commander, tmp_path):
+    drivers = graph.add(FakeDrivers(graph.context))
+    path = _target_file(commander, tmp_path, Q)
+    stages = []
+    gh = _imitate(graph, ImitateBody.Goal(target_path=str(path), skip_scan=True), lambda m: stages.append(m.feedback))
+    deadline = time.monotonic() + 60
+    while not any(f.stage == "plan" for f in stages):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    graph.wait_for(gh.cancel_goal_async(), 10)
+    wrapped = graph.wait_for(gh.get_result_async(), 10)
+    assert wrapped.status == GoalStatus.STATUS_CANCELED
+    assert wrapped.result.failed_stage == "plan" and not any(c[0].endswith("/move") for c in drivers.calls)
 
 
 def test_missing_driver_fails_that_stage_clearly(graph, commander, tmp_path):

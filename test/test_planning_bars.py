@@ -264,3 +264,21 @@ def test_predictions_without_an_equilibrium_are_skipped_not_planned_on():
     model.predict = never
     with pytest.raises(RuntimeError, match="no candidate plan reached an equilibrium.*start folds a hinge"):
         plan_lsq(model, robot.target(Q), OPTS)
+
+
+def test_a_watched_model_plans_the_same_and_stops_at_the_prediction_asked():
+    from mannequin.planning import PlanCancelled, watched
+
+    robot = Robot()
+    model = robot.model()
+    target = robot.target(Q, ["patch_03_b"])
+    plain = plan_lsq(model, target, OPTS)
+    seen = []
+    same = plan_lsq(watched(model, lambda: False, seen.append), target, OPTS)
+    np.testing.assert_array_equal(same.joint_positions_m, plain.joint_positions_m)
+    assert same.bars_jammed == plain.bars_jammed and seen == list(range(1, plain.predictions + 1))
+    # asked to stop after its 3rd prediction: the 4th is never made
+    robot.calls, count = 0, []
+    with pytest.raises(PlanCancelled, match="cancelled after 3 predictions"):
+        plan_lsq(watched(model, lambda: len(count) >= 3, count.append), target, OPTS)
+    assert robot.calls == 3 and count == [1, 2, 3]

@@ -57,6 +57,7 @@ MEASUREMENT_NAMES = (
 #: The graph's entry points: name -> (kind, type string).
 GRAPH_API = {
     "/plan": ("service", "mannequin_interfaces/srv/PlanImitation"),
+    "/plan_body": ("action", "mannequin_interfaces/action/PlanBody"),
     "/imitate": ("action", "mannequin_interfaces/action/ImitateBody"),
     "/estop": ("service", "std_srvs/srv/Trigger"),
     "/deformation/predict": ("service", "mannequin_interfaces/srv/PredictDeformation"),

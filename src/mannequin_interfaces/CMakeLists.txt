@@ -19,6 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/PlanImitation.srv"
   "action/MoveActuators.action"
   "action/ImitateBody.action"
+  "action/PlanBody.action"
   DEPENDENCIES std_msgs geometry_msgs sensor_msgs shape_msgs
 )
 

@@ -11,11 +11,13 @@ Interfaces:
   -> evaluate runs again, until the loop stops; the robot is left at the best round's
   commands (moved back if a later round was worse). Feedback carries the round and the
   best achieved p95 so far; the result every round's commands and errors, and each round
-  is published on ``/trial/round`` (std_msgs/String JSON) for the bag. Cancel stops motion (``/actuators/stop``,
-  ``/platforms/stop``)
-  and ends the goal CANCELED; a failing stage ends it with ``failed_stage`` and the reason.
+  is published on ``/trial/round`` (std_msgs/String JSON) for the bag. Cancel stops motion
+  (``/actuators/stop``, ``/platforms/stop``) and ends the goal CANCELED (in the plan stage:
+  between two skin predictions); a failing stage ends it with ``failed_stage`` and the reason.
   A bad target is refused in the plan stage, before anything moves.
 * srv ``/plan`` (PlanImitation): the plan and its predicted error, nothing moves.
+* action ``/plan_body`` (PlanBody): the same plan with feedback (skin predictions so far) and
+  cancel, taken between two predictions; nothing moves.
 * srv ``/estop`` (std_srvs/Trigger): aborts a running trial and calls every driver's stop
   (actuators, platforms, jamming: pump off, bars vented).
 * pub ``/trial/metadata`` (std_msgs/String JSON: target, plan) at the start of a trial and
@@ -50,7 +52,8 @@ from mannequin.guards import AdmissionGate, answer_errors, require_unique
 from mannequin.launching import PROCESS_STATUS_PREFIX
 from mannequin.nodes import run_node, service_qos
 from mannequin.nodes.action_client import ActionClient
-from mannequin_interfaces.action import ImitateBody, MoveActuators
+from mannequin.planning.model import PlanCancelled
+from mannequin_interfaces.action import ImitateBody, MoveActuators, PlanBody
 from mannequin_interfaces.msg import ImitationRound, RegionError
 from mannequin_interfaces.srv import CaptureScan, EvaluateScan, PlanImitation, PredictDeformation, SetJamming
 
@@ -212,6 +215,14 @@ class ShapeCommander(Node):
         )
         self.create_service(
             Trigger, "/estop", answer_errors(self._on_estop, self.get_logger(), "/estop"), callback_group=self._cb
+        )
+        self._plan_action = ActionServer(
+            self,
+            PlanBody,
+            "/plan_body",
+            execute_callback=self._execute_plan,
+            cancel_callback=lambda _: CancelResponse.ACCEPT,
+            callback_group=self._cb,
         )
         self._imitate = ActionServer(
             self,
@@ -376,11 +387,15 @@ class ShapeCommander(Node):
             raise ValueError(f"{len(names)} measurement names for {len(values)} values")
         return body_from_measurements(dict(zip(names, values)), ranges=self._ranges())
 
-    def make_plan(self, target, method: str = ""):
-        from mannequin.planning import check_near_robot, plan
+    def make_plan(self, target, method: str = "", should_stop=None, on_prediction=None):
+        """The plan of ``target``; with ``should_stop`` (a callable) it is asked before every
+        skin prediction and True stops the plan (planning.PlanCancelled)."""
+        from mannequin.planning import check_near_robot, plan, watched
 
         model = self.model()
         check_near_robot(target, model.b, float(self.p["planner.max_median_distance_m"]))
+        if should_stop is not None:
+            model = watched(model, should_stop, on_prediction)
         return plan(model, target, method or self.p["planner.method"], self._options())
 
     # ------------------------------------------------------------------ /plan
@@ -402,6 +417,44 @@ class ShapeCommander(Node):
         fill_plan(response, pl, "predicted")
         response.planning_time_s = time.perf_counter() - t
         return response
+
+    # ------------------------------------------------------------------ /plan_body
+
+    def _execute_plan(self, goal_handle):
+        """/plan_body: the /plan service's work as an action, feedback after every skin
+        prediction (at most 5 a second) and cancel between two predictions."""
+        t0 = time.perf_counter()
+        g = goal_handle.request
+        res = PlanBody.Result()
+        last = [0.0]
+
+        def on_prediction(n):
+            now = time.perf_counter()
+            if now - last[0] >= 0.2:
+                last[0] = now
+                fb = PlanBody.Feedback(predictions=n, elapsed_s=now - t0, detail=f"{n} skin predictions")
+                goal_handle.publish_feedback(fb)
+
+        try:
+            target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)
+            with self._plan_gate.slot():
+                pl = self.make_plan(target, g.method, lambda: goal_handle.is_cancel_requested, on_prediction)
+        except PlanCancelled as exc:
+            goal_handle.canceled()
+            res.success, res.message = False, f"{exc} ({time.perf_counter() - t0:.2f} s); nothing moved"
+            res.planning_time_s = time.perf_counter() - t0
+            return res
+        except (ValueError, StageFailed, RuntimeError) as exc:
+            goal_handle.abort()
+            res.success, res.message = False, f"refused: {exc}"
+            res.planning_time_s = time.perf_counter() - t0
+            return res
+        goal_handle.succeed()
+        res.success = True
+        res.message = f"{pl.message}; error predicted by the planner's {pl.fidelity} model" + _range_warning(target)
+        fill_plan(res, pl, "predicted")
+        res.planning_time_s = time.perf_counter() - t0
+        return res
 
     # ------------------------------------------------------------------ /estop
 
@@ -616,9 +669,14 @@ class ShapeCommander(Node):
             loop_opts = self._loop_options(g, max_rounds)
             try:
                 target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)
-                plan_obj = self.make_plan(target)
+                plan_obj = self.make_plan(
+                    target, should_stop=lambda: goal_handle.is_cancel_requested or self._estop.is_set()
+                )
             except ValueError as exc:
                 raise StageFailed("plan", f"target refused: {exc}") from None
+            except PlanCancelled:
+                self._check_cancel(goal_handle, "plan")  # Canceled, or StageFailed on an e-stop
+                raise
             trial_dir.mkdir(parents=True, exist_ok=True)
             target_path = str(trial_dir / "target.ply")
             import trimesh

@@ -11,6 +11,8 @@ _EXPORTS = {
     "from_predictor": "model",
     "robot_model": "model",
     "cached_robot_model": "model",
+    "PlanCancelled": "model",
+    "watched": "model",
     "LsqOptions": "planner",
     "Plan": "planner",
     "PredictedError": "planner",

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -199,6 +199,34 @@ def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
         name=getattr(sc, "name", "robot"),
         meta={"predictor": predictor},
     )
+
+
+class PlanCancelled(Exception):
+    """A plan stopped on request, between two skin predictions (not a RuntimeError: the
+    planner skips predictions that raise those, and must not skip this)."""
+
+
+def watched(model: ShapeModel, should_stop: Callable[[], bool], on_prediction: Callable[[int], None] | None = None):
+    """``model`` whose every prediction first asks ``should_stop()`` (True: raises
+    :class:`PlanCancelled`) and then reports how many it has made to ``on_prediction``: a
+    plan on it can be cancelled and followed without the planner knowing. The cancel waits
+    for the prediction under way (milliseconds at the Laplacian level, seconds above)."""
+    inner = model.predict
+    if inner is None:
+        return model
+    made = 0
+
+    def predict(q, p):
+        nonlocal made
+        if should_stop():
+            raise PlanCancelled(f"cancelled after {made} predictions")
+        x = inner(q, p)
+        made += 1
+        if on_prediction is not None:
+            on_prediction(made)
+        return x
+
+    return replace(model, predict=predict)
 
 
 def robot_model(params: dict | None = None, fidelity: str = "fem_pass") -> ShapeModel:
