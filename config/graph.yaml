@@ -1,6 +1,5 @@
 # The node graph of the robot PC: what launch_scripts/mannequin.launch.py (ros2 launch) and
-# mannequin_launch (the project's own launcher, where ros2 launch is absent) both start.
-# Keep the two in step: test/test_launching.py compares the launch file with this list.
+# mannequin_launch (the project's own launcher, where ros2 launch is absent) both read and start.
 #
 # Per node:
 #   executable   console script / `ros2 run mannequin <executable>`

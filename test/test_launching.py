@@ -1,6 +1,5 @@
 """The ros2 launch file against config/graph.yaml, and mannequin_launch as real processes."""
 
-import ast
 import os
 import re
 import shutil
@@ -20,72 +19,84 @@ from mannequin.launching import NodeSpec, load_graph, node_command, parse_graph,
 
 LAUNCH_FILE = REPO / "launch_scripts" / "mannequin.launch.py"
 CONFIG = REPO / "config"
-HARDWARE_ARG = "<hardware:=>"
 
 
-def _launch_nodes():
-    """(action, keyword arguments) of every Node/LifecycleNode call of the launch file, with
-    the parameter files and overrides of its ``_params(config_dir, *files, **overrides)``."""
-    tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
-    constants = {
-        t.id: ast.literal_eval(a.value)
-        for a in tree.body
-        if isinstance(a, ast.Assign)
-        for t in a.targets
-        if isinstance(t, ast.Name)
-    }
+class _Recorded:
+    """Stand-in for a launch / launch_ros action class: records its arguments."""
 
-    # the hardware:= launch argument, as the launcher's --hardware gives it
-    constants["hardware"] = HARDWARE_ARG
-
-    def value(node):  # a literal, or a module-level constant such as PACKAGE
-        return constants[node.id] if isinstance(node, ast.Name) else ast.literal_eval(node)
-
-    found = []
-    for call in ast.walk(tree):
-        if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id in ("Node", "LifecycleNode"):
-            kw = {k.arg: k.value for k in call.keywords}
-            params = kw["parameters"]
-            assert isinstance(params, ast.Call) and params.func.id == "_params"
-            entry = {
-                "action": call.func.id,
-                "name": value(kw["name"]),
-                "executable": value(kw["executable"]),
-                "package": value(kw["package"]),
-                "params": [value(a) for a in params.args[1:]],
-                "parameters": {k.arg: value(k.value) for k in params.keywords},
-                "conditional": "condition" in kw,
-                "respawn": value(kw["respawn"]) if "respawn" in kw else False,
-                "respawn_max": value(kw["respawn_max_retries"]) if "respawn_max_retries" in kw else -1,
-                "respawn_delay": value(kw["respawn_delay"]) if "respawn_delay" in kw else 0.0,
-            }
-            found.append(entry)
-    return tree, found
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
 
 
-def test_launch_file_starts_exactly_the_graph_of_graph_yaml():
-    compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), "exec")  # valid Python
-    from mannequin.launching import with_hardware_profile
+def _run_launch_file(monkeypatch, **arguments):
+    """The launch file's description and the node actions of its OpaqueFunction, run against
+    recording stand-ins of ``launch`` and ``launch_ros`` (not installable here: ROS's own
+    ``ros2 launch`` runs the same file on the robot PC); launch arguments from ``arguments``."""
+    import types
 
-    tree, nodes = _launch_nodes()
-    specs = with_hardware_profile(load_graph()[0], HARDWARE_ARG)
-    assert [n["name"] for n in nodes] == [s.name for s in specs]
+    classes = {}
+
+    def module(name, **attrs):
+        m = types.ModuleType(name)
+        for k, v in attrs.items():
+            setattr(m, k, v)
+        monkeypatch.setitem(sys.modules, name, m)
+        return m
+
+    def recorder(name):
+        classes[name] = type(name, (_Recorded,), {})
+        return classes[name]
+
+    class LaunchConfiguration(_Recorded):
+        def perform(self, context):
+            return context[self.args[0]]
+
+    module("launch", LaunchDescription=recorder("LaunchDescription"))
+    module(
+        "launch.actions",
+        **{n: recorder(n) for n in ("DeclareLaunchArgument", "LogInfo", "OpaqueFunction", "SetEnvironmentVariable")},
+    )
+    module("launch.conditions", IfCondition=recorder("IfCondition"))
+    module("launch.substitutions", LaunchConfiguration=LaunchConfiguration)
+    module("launch_ros")
+    module("launch_ros.actions", Node=recorder("Node"), LifecycleNode=recorder("LifecycleNode"))
+    module("ament_index_python")
+    module("ament_index_python.packages", get_package_share_directory=lambda pkg: f"/share/{pkg}")
+    namespace: dict = {"__name__": "mannequin_launch_file"}
+    exec(compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), "exec"), namespace)
+    description = namespace["generate_launch_description"]()
+    entities = description.args[0]
+    declared = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
+    (opaque,) = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
+    context = {**declared, "config": str(CONFIG), **arguments}
+    nodes = [a for a in opaque.kwargs["function"](context) if type(a).__name__ in ("Node", "LifecycleNode")]
+    return declared, nodes
+
+
+@pytest.mark.parametrize("hardware", ["", "robot"])
+def test_launch_file_starts_exactly_the_graph_of_graph_yaml(monkeypatch, hardware):
+    declared, nodes = _run_launch_file(monkeypatch, hardware=hardware)
+    assert list(declared) == ["hardware", "mock", "config"] and declared["hardware"] == ""
+    specs, _ = load_graph()
+    assert [n.kwargs["name"] for n in nodes] == [s.name for s in specs]
     for n, s in zip(nodes, specs):
-        assert n["package"] == "mannequin"
-        assert n["executable"] == s.executable, s.name
-        assert n["params"] == list(s.params), s.name
-        assert n["parameters"] == s.parameters, s.name
-        assert n["conditional"] == s.mock_only, s.name  # only mock_hardware depends on mock:=
-        assert (n["action"] == "LifecycleNode") == s.ready_lifecycle, s.name
-        assert n["respawn"] == s.respawn, s.name
+        kw = n.kwargs
+        assert kw["package"] == "mannequin" and kw["executable"] == s.executable, s.name
+        assert (type(n).__name__ == "LifecycleNode") == s.ready_lifecycle, s.name
+        assert ("condition" in kw) == s.mock_only, s.name  # only mock_hardware depends on mock:=
+        if s.mock_only:
+            assert kw["condition"].args[0].args == ("mock",)
+        files = [str(CONFIG / f) for f in s.params if (CONFIG / f).is_file()]
+        overrides = dict(s.parameters)
+        if hardware and s.ready_lifecycle:
+            overrides["hardware_profile"] = hardware
+        assert kw["parameters"] == files + ([overrides] if overrides else []), s.name
+        assert kw.get("respawn", False) == s.respawn, s.name
         if s.respawn:
-            assert (n["respawn_max"], n["respawn_delay"]) == (s.respawn_max, s.respawn_delay_s), s.name
-    args = [
-        ast.literal_eval(c.args[0])
-        for c in ast.walk(tree)
-        if isinstance(c, ast.Call) and isinstance(c.func, ast.Name) and c.func.id == "DeclareLaunchArgument"
-    ]
-    assert args == ["hardware", "mock", "config"]
+            assert (kw["respawn_max_retries"], kw["respawn_delay"]) == (s.respawn_max, s.respawn_delay_s), s.name
+    # the launch file names no node itself: the list is graph.yaml's alone
+    text = LAUNCH_FILE.read_text()
+    assert not [s.name for s in specs if f'"{s.name}"' in text]
 
 
 def test_graph_names_every_console_script_node_and_its_parameter_file():

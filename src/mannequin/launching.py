@@ -465,6 +465,28 @@ def with_hardware_profile(specs: Sequence[NodeSpec], profile: str) -> list[NodeS
     ]
 
 
+def launch_node_arguments(spec: NodeSpec, config: Path, hardware: str = "") -> dict[str, Any]:
+    """launch_ros keyword arguments of one graph node (the launch file makes a ``LifecycleNode``
+    of a lifecycle node, else a ``Node``, and conditions a ``mock_only`` one on ``mock:=``):
+    package, executable, name, output, the parameter files of ``config`` that exist then the
+    overrides (the drivers' ``hardware_profile`` from ``hardware:=``), and the respawn policy."""
+    files = [str(Path(config) / f) for f in spec.params if (Path(config) / f).is_file()]
+    if hardware:
+        spec = with_hardware_profile([spec], hardware)[0]
+    kw: dict[str, Any] = {
+        "package": "mannequin",
+        "executable": spec.executable,
+        "name": spec.name,
+        "output": "screen",
+        "parameters": files + ([dict(spec.parameters)] if spec.parameters else []),
+    }
+    if spec.ready_lifecycle:
+        kw["namespace"] = ""
+    if spec.respawn:
+        kw.update(respawn=True, respawn_delay=float(spec.respawn_delay_s), respawn_max_retries=int(spec.respawn_max))
+    return kw
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mannequin_launch", description="Start the mannequin node graph (config/graph.yaml) without ros2 launch."
