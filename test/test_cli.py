@@ -5,6 +5,8 @@ output, tables, progress on stderr, and the exit codes (0 ok, 1 refused by the g
 import json
 import os
 import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -160,3 +162,32 @@ def test_usage_errors_exit_2(cli_graph, args, match):
 def test_design_delegates_to_the_design_tool():
     p = subprocess.run([executable("mannequin"), "design", "--help"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0 and "usage: mannequin design" in p.stdout and "--population" in p.stdout
+
+
+def test_the_operator_api_follows_a_plan_and_its_timeout_cancels_it(cli_graph, target):
+    # an operator's script (a process of its own, as on the robot PC): a plan that outlives its
+    # timeout is cancelled on the commander too (the error says so), the next plan is served,
+    # and its feedback counts the skin predictions
+    root, env = cli_graph
+    path, _ = target
+    script = textwrap.dedent(
+        """
+        import json, sys
+        from mannequin.client import GraphUnavailable, Mannequin
+        seen = []
+        with Mannequin() as m:
+            try:
+                m.plan(sys.argv[1], timeout_s=0.5)
+                timed_out = ""
+            except GraphUnavailable as exc:
+                timed_out = str(exc)
+            r = m.plan(sys.argv[1], feedback_callback=lambda n, t: seen.append(n))
+        print(json.dumps({"timed_out": timed_out, "ok": r.success, "message": r.message, "seen": seen}))
+        """
+    )
+    p = subprocess.run([sys.executable, "-c", script, str(path)], env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert "no answer after 0.5 s" in out["timed_out"] and "cancelled after" in out["timed_out"], out
+    assert out["ok"], out
+    assert out["seen"] and out["seen"] == sorted(out["seen"]) and out["seen"][0] >= 1

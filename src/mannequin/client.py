@@ -601,15 +601,36 @@ class Mannequin:
         *,
         method: str = "lsq",
         timeout_s: float = 120.0,
+        feedback_callback: Callable[[int, float], None] | None = None,
     ) -> PlanResult:
-        """Plan strokes, platform positions and jamming for a target mesh file or measurements."""
-        from mannequin_interfaces.srv import PlanImitation
+        """Plan strokes, platform positions and jamming for a target mesh file or measurements
+        (action /plan_body: nothing moves). ``feedback_callback(predictions, elapsed_s)`` follows
+        the plan; Ctrl-C or the timeout cancels it on the commander too."""
+        from mannequin_interfaces.action import PlanBody
 
         path, names, values = _target_args(target, measurements, self._tmpdirs)
         if method not in ("lsq", "per_patch", ""):
             raise ValueError(f"method must be 'lsq' or 'per_patch', got {method!r}")
-        req = PlanImitation.Request(target_path=path, measurement_names=names, measurement_values=values, method=method)
-        return PlanResult.from_msg(self._call("/plan", PlanImitation, req, timeout_s))
+        client = self._action("/plan_body", PlanBody)
+
+        def on_feedback(msg):
+            if feedback_callback is not None:
+                feedback_callback(int(msg.feedback.predictions), float(msg.feedback.elapsed_s))
+
+        goal = PlanBody.Goal(target_path=path, measurement_names=names, measurement_values=values, method=method)
+        handle = self._wait(client.send_goal_async(goal, feedback_callback=on_feedback), 60.0, "/plan_body goal")
+        if not handle.accepted:
+            return PlanResult.from_msg(PlanBody.Result(success=False, message="the commander rejected the plan"))
+        result = handle.get_result_async()
+        try:
+            return PlanResult.from_msg(self._wait(result, timeout_s, "/plan_body").result)
+        except KeyboardInterrupt:  # the plan must not go on without its caller
+            handle.cancel_goal_async()
+            raise
+        except GraphUnavailable as exc:
+            self._wait(handle.cancel_goal_async(), 5.0, "/plan_body cancel")
+            ended = self._wait(result, 5.0, "/plan_body cancel").result
+            raise GraphUnavailable(f"{exc}; the commander stopped the plan: {ended.message}") from None
 
     def imitate(
         self,

@@ -212,8 +212,15 @@ def _target_kwargs(args) -> dict:
 
 def cmd_plan(args) -> int:
     kw = _target_kwargs(args)
+
+    def progress(predictions, elapsed_s):
+        if sys.stderr.isatty():
+            print(f"\rplanning: {predictions} skin predictions, {elapsed_s:.1f} s", end="", file=sys.stderr, flush=True)
+
     with _client(args) as robot:
-        r = robot.plan(method=args.method, timeout_s=args.call_timeout, **kw)
+        r = robot.plan(method=args.method, timeout_s=args.call_timeout, feedback_callback=progress, **kw)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
     emit_json(r) if args.json else print_plan(r)
     return EXIT_OK if r.success else EXIT_FAILED
 
