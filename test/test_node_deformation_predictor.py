@@ -101,3 +101,67 @@ def test_parameters_declared_with_descriptions(predictor_node):
     assert node.predictor.params["default_tolerance_m"] == 0.5
     assert not node.set_parameters([Parameter("resolution_m", value=0.005)])[0].successful
     assert not node.set_parameters([Parameter("coupling_tolerance_m", value=-1.0)])[0].successful
+
+
+@pytest.fixture()
+def predict_action(graph):
+    """The node on the square, continuing along the load path in 0.5 mm steps (many Newton
+    iterations between two cached shapes), and a /deformation/predict_skin client."""
+    from mannequin.nodes.action_client import ActionClient
+    from mannequin.nodes.deformation_predictor import DeformationPredictorNode
+    from mannequin_interfaces.action import PredictSkin
+
+    params = [*SQUARE, Parameter("step_max_m", value=0.0005), Parameter("warm_start_max_m", value=0.05)]
+    node = graph.add(DeformationPredictorNode(context=graph.context, parameter_overrides=params))
+    client = ActionClient(graph.node("predict_skin_client"), PredictSkin, "/deformation/predict_skin")
+    assert client.wait_for_server(timeout_sec=10.0)
+
+    def send(**fields):
+        feedback = []
+        goal = PredictSkin.Goal(**{"fidelity": "coupled", **fields})
+        gh = graph.wait_for(client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback)), 10)
+        assert gh.accepted
+        return gh, feedback
+
+    return graph, node, send
+
+
+def test_predict_action_reports_newton_iterations_and_answers_as_the_service(predict_action):
+    from action_msgs.msg import GoalStatus
+
+    graph, node, send = predict_action
+    gh, feedback = send(joint_positions=[0.02, 0.0, 0.0])
+    wrapped = graph.wait_for(gh.get_result_async(), 120)
+    assert wrapped.status == GoalStatus.STATUS_SUCCEEDED
+    r = wrapped.result
+    assert r.success and r.converged and r.fidelity_used == "coupled", r.message
+    assert math.isclose(r.max_displacement_m, 0.02, abs_tol=2e-3)
+    its = [f.iterations for f in feedback]
+    assert its and its == sorted(its) and its[-1] <= r.iterations
+    gh, _ = send(joint_positions=[0.01, 0.0, 0.0], fidelity="best")
+    bad = graph.wait_for(gh.get_result_async(), 30)
+    assert bad.status == GoalStatus.STATUS_ABORTED and "unknown fidelity" in bad.result.message
+
+
+def test_predict_action_cancelled_between_newton_iterations(predict_action):
+    import time
+
+    from action_msgs.msg import GoalStatus
+
+    graph, node, send = predict_action
+    first = graph.wait_for(send(joint_positions=[0.0, 0.0, 0.0])[0].get_result_async(), 120).result
+    assert first.success, first.message  # cached: the next goal continues from it in 0.5 mm steps
+    gh, feedback = send(joint_positions=[0.02, 0.0, 0.0])
+    deadline = time.monotonic() + 60
+    while not feedback:
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    t = time.monotonic()
+    graph.wait_for(gh.cancel_goal_async(), 10)
+    wrapped = graph.wait_for(gh.get_result_async(), 10)
+    took_s = time.monotonic() - t
+    assert wrapped.status == GoalStatus.STATUS_CANCELED, wrapped.result.message
+    assert took_s < 1.0 and "cancelled after" in wrapped.result.message
+    # the node keeps serving, and the cancelled solve left no hook behind
+    again = graph.wait_for(send(joint_positions=[0.01, 0.0, 0.0])[0].get_result_async(), 120).result
+    assert again.success and again.converged, again.message

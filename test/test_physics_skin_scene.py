@@ -225,3 +225,21 @@ def test_rectangle_cover_ignores_the_far_side_of_a_wrapped_surface():
     assert cover[c[:, 2] < 0].max() == 0.0  # the bottom half would project into |y| <= 10 mm as well
     top = (c[:, 2] > 0) & (np.abs(c[:, 0]) < 0.025) & (np.abs(c[:, 1]) < 0.005)
     assert top.sum() >= 8 and cover[top].min() == 1.0  # the top strip under the rectangle is covered
+
+
+def test_a_shell_prediction_reports_its_newton_iterations_and_stops_when_asked():
+    from mannequin.physics.shell.solver import SolveCancelled
+
+    p = Predictor.from_skin(_sheet(), _robot())
+    one_side = p.joint_rest + np.array([0.008, 0.0, 0.0, 0.0])
+    seen = []
+    full = p.predict(one_side, None, fidelity="coupled", on_iteration=seen.append)
+    assert full.converged and len(seen) >= 3 and seen == list(range(1, len(seen) + 1))
+    count = []
+    other_side = p.joint_rest + np.array([0.0, 0.008, 0.0, 0.0])
+    with pytest.raises(SolveCancelled, match="cancelled after 2 Newton iterations"):
+        p.predict(other_side, None, fidelity="coupled", should_stop=lambda: len(count) >= 2, on_iteration=count.append)
+    assert count == [1, 2]
+    # the hooks end with their call: the next prediction runs to its end
+    again = p.predict(other_side, None, fidelity="coupled")
+    assert again.converged, again.reason

@@ -61,6 +61,7 @@ GRAPH_API = {
     "/imitate": ("action", "mannequin_interfaces/action/ImitateBody"),
     "/estop": ("service", "std_srvs/srv/Trigger"),
     "/deformation/predict": ("service", "mannequin_interfaces/srv/PredictDeformation"),
+    "/deformation/predict_skin": ("action", "mannequin_interfaces/action/PredictSkin"),
     "/scan/evaluate": ("service", "mannequin_interfaces/srv/EvaluateScan"),
     "/scanner/capture": ("service", "mannequin_interfaces/srv/CaptureScan"),
     "/jamming/set": ("service", "mannequin_interfaces/srv/SetJamming"),

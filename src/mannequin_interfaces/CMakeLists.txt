@@ -20,6 +20,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "action/MoveActuators.action"
   "action/ImitateBody.action"
   "action/PlanBody.action"
+  "action/PredictSkin.action"
   DEPENDENCIES std_msgs geometry_msgs sensor_msgs shape_msgs
 )
 

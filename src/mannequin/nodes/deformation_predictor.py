@@ -11,6 +11,10 @@ positions. Duplicate joint or bar names are refused; ``tolerance_m`` below
 ``min_tolerance_m`` is refused. One prediction runs at a time, ``queue_depth`` wait (each at
 most ``queue_timeout_s``), further requests are answered "busy: ..." at once.
 
+Action ``/deformation/predict_skin`` (PredictSkin): the same request and answer, with feedback
+(Newton iterations so far) and cancel, taken between two Newton iterations of the shell
+model (the tet contrast model runs to its end); it shares the service's queue.
+
 Topic ``/deformation/skin`` (visualization_msgs/Marker, TRIANGLE_LIST; reliable, transient
 local, so RViz started later shows it): the last prediction, when the request sets
 ``publish_marker``.
@@ -29,16 +33,19 @@ import time
 import numpy as np
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.action import ActionServer, CancelResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
 from mannequin.config import node_parameters
-from mannequin.guards import AdmissionGate, answer_errors, require_unique
+from mannequin.guards import AdmissionGate, Busy, answer_errors, require_unique
 from mannequin.nodes import latched_qos, run_node, service_qos
 from mannequin.nodes.conversions import mesh_to_msg
 from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
+from mannequin.physics.shell.solver import SolveCancelled
+from mannequin_interfaces.action import PredictSkin
 
 NODE_NAME = "deformation_predictor"
 CONFIG_FILE = "deformation_predictor.yaml"
@@ -187,7 +194,8 @@ class DeformationPredictorNode(Node):
             self.get_parameter("queue_depth").value,
             self.get_parameter("queue_timeout_s").value,
         )
-        self.executor_threads = self._gate.threads_needed + 1  # + the parameter services
+        # + the parameter services, + the action's goal / cancel callbacks beside a running goal
+        self.executor_threads = self._gate.threads_needed + 2
         self.add_on_set_parameters_callback(self._on_parameters)
         self.marker_pub = self.create_publisher(Marker, "/deformation/skin", latched_qos())
         self.srv = self.create_service(
@@ -195,6 +203,14 @@ class DeformationPredictorNode(Node):
             "/deformation/predict",
             answer_errors(self._on_predict, self.get_logger(), "/deformation/predict"),
             qos_profile=service_qos(self._gate),
+            callback_group=ReentrantCallbackGroup(),
+        )
+        self.action = ActionServer(
+            self,
+            PredictSkin,
+            "/deformation/predict_skin",
+            execute_callback=self._execute_predict,
+            cancel_callback=lambda _: CancelResponse.ACCEPT,
             callback_group=ReentrantCallbackGroup(),
         )
         self.get_logger().info(
@@ -239,33 +255,75 @@ class DeformationPredictorNode(Node):
                 q.append(rest[n])
         return names, q
 
-    def _on_predict(self, request, response):
+    def _check(self, request):
+        """(fidelity, tolerance, joint names, joint positions) of a request; ValueError naming
+        what is wrong."""
         fidelity = request.fidelity.strip()
+        if fidelity and fidelity not in FIDELITIES:
+            raise ValueError(f"unknown fidelity {fidelity!r}: expected one of {list(FIDELITIES)} or empty")
+        if len(request.bar_names) != len(request.bar_pressure_pa):
+            if len(request.bar_names) or len(request.bar_pressure_pa) != len(self.predictor.bar_names):
+                raise ValueError(f"{len(request.bar_names)} bar names for {len(request.bar_pressure_pa)} pressures")
+        require_unique(request.bar_names, "bar_names")
+        tol = float(request.tolerance_m)
+        if not np.isfinite(tol) or tol < 0:
+            raise ValueError(f"tolerance_m must be >= 0 (0 = default), got {tol}")
+        tol_min = float(self.get_parameter("min_tolerance_m").value)
+        if 0 < tol < tol_min:
+            raise ValueError(
+                f"tolerance_m {tol:g} m is below min_tolerance_m {tol_min:g} m (no level is "
+                "calibrated that fine; 0 = default)"
+            )
+        joint_names, q = self._joints(request)
+        return fidelity, tol, joint_names, q
+
+    def _on_predict(self, request, response):
         try:
-            if fidelity and fidelity not in FIDELITIES:
-                raise ValueError(f"unknown fidelity {fidelity!r}: expected one of {list(FIDELITIES)} or empty")
-            if len(request.bar_names) != len(request.bar_pressure_pa):
-                if len(request.bar_names) or len(request.bar_pressure_pa) != len(self.predictor.bar_names):
-                    raise ValueError(f"{len(request.bar_names)} bar names for {len(request.bar_pressure_pa)} pressures")
-            require_unique(request.bar_names, "bar_names")
-            tol = float(request.tolerance_m)
-            if not np.isfinite(tol) or tol < 0:
-                raise ValueError(f"tolerance_m must be >= 0 (0 = default), got {tol}")
-            tol_min = float(self.get_parameter("min_tolerance_m").value)
-            if 0 < tol < tol_min:
-                raise ValueError(
-                    f"tolerance_m {tol:g} m is below min_tolerance_m {tol_min:g} m (no level is "
-                    "calibrated that fine; 0 = default)"
-                )
-            joint_names, q = self._joints(request)
+            checked = self._check(request)
         except ValueError as exc:
             response.success = False
             response.message = f"bad request: {exc}"
             return response
         with self._gate.slot():
-            return self._predict(request, response, fidelity, tol, joint_names, q)
+            return self._predict(request, response, *checked)
 
-    def _predict(self, request, response, fidelity, tol, joint_names, q):
+    def _execute_predict(self, goal_handle):
+        """/deformation/predict_skin: the service's work as an action, feedback after every Newton
+        iteration (at most 5 a second) and cancel between two iterations."""
+        t0 = time.perf_counter()
+        res = PredictSkin.Result()
+        last = [0.0]
+
+        def on_iteration(n):
+            now = time.perf_counter()
+            if now - last[0] >= 0.2:
+                last[0] = now
+                goal_handle.publish_feedback(
+                    PredictSkin.Feedback(iterations=n, elapsed_s=now - t0, detail=f"{n} Newton iterations")
+                )
+
+        try:
+            checked = self._check(goal_handle.request)
+            with self._gate.slot():
+                self._predict(
+                    goal_handle.request,
+                    res,
+                    *checked,
+                    should_stop=lambda: goal_handle.is_cancel_requested,
+                    on_iteration=on_iteration,
+                )
+        except SolveCancelled as exc:
+            goal_handle.canceled()
+            res.success, res.message = False, f"{exc} ({time.perf_counter() - t0:.2f} s)"
+            return res
+        except (ValueError, Busy) as exc:
+            goal_handle.abort()
+            res.success, res.message = False, (f"bad request: {exc}" if isinstance(exc, ValueError) else str(exc))
+            return res
+        (goal_handle.succeed if res.success else goal_handle.abort)()
+        return res
+
+    def _predict(self, request, response, fidelity, tol, joint_names, q, should_stop=None, on_iteration=None):
         try:
             pred = self.predictor.predict(
                 np.asarray(q, dtype=float),
@@ -274,7 +332,11 @@ class DeformationPredictorNode(Node):
                 fidelity=fidelity or None,
                 joint_names=joint_names,
                 bar_names=list(request.bar_names) or None,
+                should_stop=should_stop,
+                on_iteration=on_iteration,
             )
+        except SolveCancelled:
+            raise
         except ValueError as exc:
             response.success = False
             response.message = f"bad request: {exc}"

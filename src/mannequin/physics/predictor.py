@@ -155,6 +155,7 @@ class Predictor:
         self.scene = scene
         self._reference_source = reference_scene
         self._reference = None
+        self._hooks = (None, None)  # (should_stop, on_iteration) of the predict call under way
         self.shell = isinstance(scene, shell_scenes.ShellScene)
         self.solver = self._make_solver(scene, p["newton_tol"], p["newton_max_iter"])
         # joint positions at which the scene's mesh is the rest shape (robot.rest_positions)
@@ -359,7 +360,15 @@ class Predictor:
 
     # -- prediction ------------------------------------------------------------
     def predict(
-        self, joint_positions_m, bar_pressure_pa=None, tolerance_m=None, fidelity=None, joint_names=None, bar_names=None
+        self,
+        joint_positions_m,
+        bar_pressure_pa=None,
+        tolerance_m=None,
+        fidelity=None,
+        joint_names=None,
+        bar_names=None,
+        should_stop=None,
+        on_iteration=None,
     ):
         """Predict the outer skin surface; returns a Prediction.
 
@@ -367,7 +376,19 @@ class Predictor:
         [m]; bar_pressure_pa: dict name -> Pa, or (B,) array, in [-80000, 0] Pa
         (None: all vented); tolerance_m: accuracy needed (None: config
         default); fidelity: force a level.  Bad input raises ValueError.
+        should_stop / on_iteration (shell model): asked before, and told the count after, every
+        Newton iteration; should_stop() True raises ``shell.solver.SolveCancelled``.
         """
+        self._hooks = (should_stop, on_iteration)
+        try:
+            return self._predict(joint_positions_m, bar_pressure_pa, tolerance_m, fidelity, joint_names, bar_names)
+        finally:
+            self._hooks = (None, None)
+            for s in (self.solver, self._reference):
+                if s is not None and hasattr(s, "should_stop"):
+                    s.should_stop = s.on_iteration = None
+
+    def _predict(self, joint_positions_m, bar_pressure_pa, tolerance_m, fidelity, joint_names, bar_names):
         q = self.validate_joints(joint_positions_m, joint_names) - self.joint_rest
         pr = self.validate_pressures(bar_pressure_pa, bar_names)
         level = self.choose_fidelity(tolerance_m, fidelity)
@@ -387,6 +408,7 @@ class Predictor:
         elif self.shell:
             solver = self.solver if level != "reference" else self.reference_solver
             solver.newton_tol = float(p["newton_tol" if level != "reference" else "reference_newton_tol"])
+            solver.should_stop, solver.on_iteration = self._hooks
             if level == "fem_pass":
                 budget = int(p["fem_pass_newton_iterations"])
                 if budget < 1:

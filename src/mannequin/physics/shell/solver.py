@@ -29,6 +29,7 @@ Residual: ||g_free|| / max(||g|| incl. reactions, floor), dimensionless.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,10 @@ class ShellReport:
     jumps: list = field(default_factory=list)
     iteration_limit: bool = False
     constraints_met: bool = True
+
+
+class SolveCancelled(Exception):
+    """A solve stopped on request, between two Newton iterations (``ShellSolver.should_stop``)."""
 
 
 class _FreeSystem:
@@ -122,6 +127,11 @@ class ShellSolver:
         self.jump_tol_m = float(jump_tol_m)
         self.max_bisections = int(max_bisections)
         self._materials: dict[bytes, Material] = {}
+        #: asked before every Newton iteration; True stops the solve (SolveCancelled)
+        self.should_stop: Callable[[], bool] | None = None
+        #: told the Newton iterations made since the solve began, after each one
+        self.on_iteration: Callable[[int], None] | None = None
+        self._iterations_made = 0
         self.model = ShellModel(
             scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
         )
@@ -228,6 +238,8 @@ class ShellSolver:
         residual = float("inf")
         projected = 0  # iterations left on the projected Hessian before the exact one is tried again
         for it in range(max_iter + 1):
+            if self.should_stop is not None and self.should_stop():
+                raise SolveCancelled(f"cancelled after {self._iterations_made} Newton iterations")
             g, k = model.gradient_hessian(x, project=projected > 0)
             scale = linsolve.norm(g) if f_ext is None else max(linsolve.norm(g), linsolve.norm(f_ext))
             if f_ext is not None:
@@ -260,6 +272,9 @@ class ShellSolver:
             if not accepted:
                 return x, False, it, residual, f"line search failed after {it} Newton iterations"
             x, energy = xt, et
+            self._iterations_made += 1
+            if self.on_iteration is not None:
+                self.on_iteration(self._iterations_made)
             if alpha * np.abs(dx).max() < 1e-13:
                 g = model.gradient(x) - (0.0 if f_ext is None else f_ext)
                 residual = linsolve.norm(g[free]) / max(scale, 1e-12)
@@ -300,6 +315,7 @@ class ShellSolver:
         ``converged`` False: never a silent answer.
         """
         q = np.asarray(q, float)
+        self._iterations_made = 0
         times, t0 = {}, time.perf_counter()
         if start is None:
             x0 = self.laplacian_positions(q)
