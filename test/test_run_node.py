@@ -41,3 +41,15 @@ def test_an_unknown_executor_is_refused_before_ros_starts():
 
     with pytest.raises(ValueError, match="executor must be multi_threaded \\| events"):
         run_node(lambda: None, args=[], executor="single")
+
+
+def test_throttled_sends_the_first_call_then_at_most_once_a_period():
+    from mannequin.nodes import throttled
+
+    clock = [100.0]
+    sent = []
+    send = throttled(sent.append, period_s=0.2, clock=lambda: clock[0])
+    for t, n in ((100.0, 1), (100.1, 2), (100.19, 3), (100.2, 4), (100.25, 5), (100.5, 6)):
+        clock[0] = t
+        send(n)
+    assert sent == [1, 4, 6]

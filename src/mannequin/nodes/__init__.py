@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Callable
 
 
@@ -53,6 +54,22 @@ def log_setup_failure(node, text: str) -> None:
         node.get_logger().warn(f"{text} (autostart retries: expected while the boards come up)")
     else:
         node.get_logger().error(text)
+
+
+def throttled(
+    send: Callable[..., None], period_s: float = 0.2, clock: Callable[[], float] = time.monotonic
+) -> Callable[..., None]:
+    """``send(*args)`` at most once every ``period_s`` [s] of ``clock``, the first call always:
+    action feedback after every step of long work without flooding the client."""
+    last = [-float("inf")]
+
+    def call(*args) -> None:
+        now = clock()
+        if now - last[0] >= period_s:
+            last[0] = now
+            send(*args)
+
+    return call
 
 
 def service_qos(gate=None, depth: int = 100):

@@ -41,7 +41,7 @@ from visualization_msgs.msg import Marker
 
 from mannequin.config import node_parameters
 from mannequin.guards import AdmissionGate, Busy, answer_errors, require_unique
-from mannequin.nodes import latched_qos, run_node, service_qos
+from mannequin.nodes import latched_qos, run_node, service_qos, throttled
 from mannequin.nodes.conversions import mesh_to_msg
 from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 from mannequin.physics.shell.solver import SolveCancelled
@@ -292,15 +292,11 @@ class DeformationPredictorNode(Node):
         iteration (at most 5 a second) and cancel between two iterations."""
         t0 = time.perf_counter()
         res = PredictSkin.Result()
-        last = [0.0]
-
-        def on_iteration(n):
-            now = time.perf_counter()
-            if now - last[0] >= 0.2:
-                last[0] = now
-                goal_handle.publish_feedback(
-                    PredictSkin.Feedback(iterations=n, elapsed_s=now - t0, detail=f"{n} Newton iterations")
-                )
+        on_iteration = throttled(
+            lambda n: goal_handle.publish_feedback(
+                PredictSkin.Feedback(iterations=n, elapsed_s=time.perf_counter() - t0, detail=f"{n} Newton iterations")
+            )
+        )
 
         try:
             checked = self._check(goal_handle.request)

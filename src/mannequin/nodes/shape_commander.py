@@ -50,7 +50,7 @@ from std_srvs.srv import Trigger
 
 from mannequin.guards import AdmissionGate, answer_errors, require_unique
 from mannequin.launching import PROCESS_STATUS_PREFIX
-from mannequin.nodes import run_node, service_qos
+from mannequin.nodes import run_node, service_qos, throttled
 from mannequin.nodes.action_client import ActionClient
 from mannequin.planning.model import PlanCancelled
 from mannequin_interfaces.action import ImitateBody, MoveActuators, PlanBody
@@ -426,14 +426,11 @@ class ShapeCommander(Node):
         t0 = time.perf_counter()
         g = goal_handle.request
         res = PlanBody.Result()
-        last = [0.0]
-
-        def on_prediction(n):
-            now = time.perf_counter()
-            if now - last[0] >= 0.2:
-                last[0] = now
-                fb = PlanBody.Feedback(predictions=n, elapsed_s=now - t0, detail=f"{n} skin predictions")
-                goal_handle.publish_feedback(fb)
+        on_prediction = throttled(
+            lambda n: goal_handle.publish_feedback(
+                PlanBody.Feedback(predictions=n, elapsed_s=time.perf_counter() - t0, detail=f"{n} skin predictions")
+            )
+        )
 
         try:
             target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)

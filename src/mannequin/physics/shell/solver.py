@@ -105,6 +105,11 @@ class ShellSolver:
     #: shrinks by less than this factor (smooth paths halve it, a fold or a bifurcation does
     #: not: a jump of finite size, or motion ~ sqrt(step)), the step is a jump
     SMOOTH_RATIO = 0.6
+    #: asked before every Newton iteration; True stops the solve (SolveCancelled)
+    should_stop: Callable[[], bool] | None = None
+    #: told the Newton iterations made since the solve began, after each one
+    on_iteration: Callable[[int], None] | None = None
+    _iterations_made = 0
 
     def __init__(
         self,
@@ -127,11 +132,6 @@ class ShellSolver:
         self.jump_tol_m = float(jump_tol_m)
         self.max_bisections = int(max_bisections)
         self._materials: dict[bytes, Material] = {}
-        #: asked before every Newton iteration; True stops the solve (SolveCancelled)
-        self.should_stop: Callable[[], bool] | None = None
-        #: told the Newton iterations made since the solve began, after each one
-        self.on_iteration: Callable[[int], None] | None = None
-        self._iterations_made = 0
         self.model = ShellModel(
             scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
         )
