@@ -118,6 +118,19 @@ class InProcessGraph:
             time.sleep(0.01)
         return future.result()
 
+    def cancel_when(self, goal_handle, ready, wait_s: float = 60.0):
+        """Cancel a goal as soon as ``ready()`` (polled every 5 ms, at most ``wait_s``); returns
+        (the wrapped result, seconds from the cancel request to the result)."""
+        deadline = time.monotonic() + wait_s
+        while not ready():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"not ready to cancel after {wait_s} s")
+            time.sleep(0.005)
+        t = time.monotonic()
+        self.wait_for(goal_handle.cancel_goal_async(), 10)
+        wrapped = self.wait_for(goal_handle.get_result_async(), 10)
+        return wrapped, time.monotonic() - t
+
     def call(self, client, timeout_s: float = 60.0, **fields):
         """Call the service of ``client`` with a request built from ``fields``; its response."""
         return self.wait_for(client.call_async(client.srv_type.Request(**fields)), timeout_s)

@@ -144,7 +144,6 @@ def test_predict_action_reports_newton_iterations_and_answers_as_the_service(pre
 
 
 def test_predict_action_cancelled_between_newton_iterations(predict_action):
-    import time
 
     from action_msgs.msg import GoalStatus
 
@@ -152,14 +151,7 @@ def test_predict_action_cancelled_between_newton_iterations(predict_action):
     first = graph.wait_for(send(joint_positions=[0.0, 0.0, 0.0])[0].get_result_async(), 120).result
     assert first.success, first.message  # cached: the next goal continues from it in 0.5 mm steps
     gh, feedback = send(joint_positions=[0.02, 0.0, 0.0])
-    deadline = time.monotonic() + 60
-    while not feedback:
-        assert time.monotonic() < deadline
-        time.sleep(0.005)
-    t = time.monotonic()
-    graph.wait_for(gh.cancel_goal_async(), 10)
-    wrapped = graph.wait_for(gh.get_result_async(), 10)
-    took_s = time.monotonic() - t
+    wrapped, took_s = graph.cancel_when(gh, lambda: feedback)  # the solve is among its iterations
     assert wrapped.status == GoalStatus.STATUS_CANCELED, wrapped.result.message
     assert took_s < 1.0 and "cancelled after" in wrapped.result.message
     # the node keeps serving, and the cancelled solve left no hook behind

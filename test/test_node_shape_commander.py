@@ -246,14 +246,7 @@ def test_plan_action_cancelled_mid_plan_ends_at_once_and_nothing_moves(graph, co
     path = _target_file(commander, tmp_path, Q)
     feedback = []
     gh = _plan_body(graph, path, feedback)
-    deadline = time.monotonic() + 60
-    while not feedback:  # the plan is among its skin predictions
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
-    t = time.monotonic()
-    graph.wait_for(gh.cancel_goal_async(), 10)
-    wrapped = graph.wait_for(gh.get_result_async(), 10)
-    took_s = time.monotonic() - t
+    wrapped, took_s = graph.cancel_when(gh, lambda: feedback)  # the plan is among its skin predictions
     assert wrapped.status == GoalStatus.STATUS_CANCELED
     assert took_s < 1.0, took_s  # taken between two predictions (ms each at the Laplacian level)
     assert not wrapped.result.success and "cancelled after" in wrapped.result.message
@@ -268,12 +261,7 @@ def test_imitate_cancelled_while_planning_ends_in_the_plan_stage(graph, commande
     path = _target_file(commander, tmp_path, Q)
     stages = []
     gh = _imitate(graph, ImitateBody.Goal(target_path=str(path), skip_scan=True), lambda m: stages.append(m.feedback))
-    deadline = time.monotonic() + 60
-    while not any(f.stage == "plan" for f in stages):
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
-    graph.wait_for(gh.cancel_goal_async(), 10)
-    wrapped = graph.wait_for(gh.get_result_async(), 10)
+    wrapped, _ = graph.cancel_when(gh, lambda: any(f.stage == "plan" for f in stages))
     assert wrapped.status == GoalStatus.STATUS_CANCELED
     assert wrapped.result.failed_stage == "plan" and not any(c[0].endswith("/move") for c in drivers.calls)
 
