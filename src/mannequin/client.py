@@ -44,16 +44,6 @@ from mannequin.nodes.conversions import mesh_from_msg
 #: rmw_fastrtps' service discovery does). A new client waits this long once before its first call.
 DISCOVERY_SETTLE_S = 0.5
 
-#: Measurement names understood by /plan and /imitate (PlanImitation.srv).
-MEASUREMENT_NAMES = (
-    "shoulder_width",
-    "shoulder_slope",
-    "shoulder_thickness",
-    "neck_circumference",
-    "arm_circumference",
-    "chest_circumference",
-)
-
 #: The graph's entry points: name -> (kind, type string).
 GRAPH_API = {
     "/plan": ("service", "mannequin_interfaces/srv/PlanImitation"),
@@ -364,6 +354,8 @@ def split_measurements(measurements: Mapping[str, float] | None) -> tuple[list[s
     """Names and values (SI) of a measurement mapping; unknown names / non-finite -> ValueError."""
     if not measurements:
         return [], []
+    from mannequin.geometry.measure import MEASUREMENT_NAMES  # those /plan and /imitate understand
+
     names, values = [], []
     for k, v in measurements.items():
         if k not in MEASUREMENT_NAMES:
