@@ -191,3 +191,15 @@ def test_the_operator_api_follows_a_plan_and_its_timeout_cancels_it(cli_graph, t
     assert "no answer after 0.5 s" in out["timed_out"] and "cancelled after" in out["timed_out"], out
     assert out["ok"], out
     assert out["seen"] and out["seen"] == sorted(out["seen"]) and out["seen"][0] >= 1
+
+
+def test_the_client_takes_the_body_measurements_by_name():
+    from mannequin.client import split_measurements
+    from mannequin.geometry.measure import MEASUREMENT_NAMES
+
+    names, values = split_measurements({n: 0.1 for n in MEASUREMENT_NAMES})
+    assert names == list(MEASUREMENT_NAMES) and values == [0.1] * len(MEASUREMENT_NAMES)
+    with pytest.raises(ValueError, match="unknown measurement 'hip_width'"):
+        split_measurements({"hip_width": 0.3})
+    with pytest.raises(ValueError, match="finite"):
+        split_measurements({"shoulder_width": float("nan")})
