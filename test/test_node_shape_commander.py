@@ -241,6 +241,16 @@ def test_plan_action_reports_its_predictions_and_returns_the_plan(graph, command
     assert all(f.elapsed_s <= r.planning_time_s for f in feedback)
 
 
+def test_plan_action_aborts_a_bad_target_with_the_reason_and_serves_on(graph, commander, tmp_path):
+    feedback = []
+    bad = graph.wait_for(_plan_body(graph, tmp_path / "missing.ply", feedback).get_result_async(), 60)
+    assert bad.status == GoalStatus.STATUS_ABORTED and not bad.result.success
+    assert bad.result.message.startswith("refused:") and "missing.ply" in bad.result.message
+    assert feedback == []  # refused before any prediction
+    good = graph.wait_for(_plan_body(graph, _target_file(commander, tmp_path, Q), []).get_result_async(), 120)
+    assert good.status == GoalStatus.STATUS_SUCCEEDED and good.result.success, good.result.message
+
+
 def test_plan_action_cancelled_mid_plan_ends_at_once_and_nothing_moves(graph, commander, tmp_path):
     drivers = graph.add(FakeDrivers(graph.context))
     path = _target_file(commander, tmp_path, Q)
