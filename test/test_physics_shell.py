@@ -488,3 +488,28 @@ def test_square_material_has_the_bars_only_on_the_patch():
             + area[sc.bar_of_face2 == b] @ sc.bar_cover2[sc.bar_of_face2 == b]
         )
         assert a == pytest.approx(0.06 * 0.02, rel=0.1)  # each bar covers its 60 x 20 mm
+
+
+def test_tangent_response_is_the_derivative_of_the_equilibrium_and_sees_the_jammed_bar(square_bars):
+    """dx/dq at an equilibrium (implicit function theorem) against central differences of
+    converged solves; jamming a bar changes the response (the planner's Jacobian sees it)."""
+    sc, s = square_bars
+    q0, h = np.array([0.012, 0.0, 0.0]), 2e-4
+    ns = sc.n_surface
+    responses = {}
+    for name, p in (("vented", np.zeros(2)), ("x", np.array([-40e3, 0.0]))):
+        rep = s.solve(q0, p)
+        assert rep.converged, rep.reason
+        A = s.tangent_response(rep.state, p)
+        assert A.shape == (3 * ns, 3)
+        for j in range(3):
+            dq = np.zeros(3)
+            dq[j] = h
+            plus = s.solve(q0 + dq, p, start=(q0, rep.state), tol=1e-10)
+            minus = s.solve(q0 - dq, p, start=(q0, rep.state), tol=1e-10)
+            assert plus.converged and minus.converged
+            fd = (plus.x[:ns] - minus.x[:ns]).ravel() / (2 * h)
+            assert np.abs(A[:, j] - fd).max() <= 2e-3 * np.abs(fd).max()
+        responses[name] = A
+    lift = responses["vented"][2::3, 0]  # height per lift of the rod
+    assert np.abs(responses["x"][2::3, 0] - lift).max() > 0.05 * np.abs(lift).max()

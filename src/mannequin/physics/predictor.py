@@ -100,6 +100,8 @@ class Prediction:
     max_displacement_m: float = 0.0
     #: shell continuation: (path fraction, jump beyond the rods [m], vertex) of each snap-through
     jumps: list = field(default_factory=list)
+    #: shell levels: the solver's state (positions and mid-edge angles, ``ShellModel.state``)
+    state: np.ndarray | None = None
 
 
 def build_scene(kind, resolution_m, model="shell"):
@@ -398,7 +400,7 @@ class Predictor:
         self.solver.newton_max_iter = int(p["newton_max_iter"])
         self.solver.sub_iterations = int(p["sub_iterations"])
         t0 = time.perf_counter()
-        jumps = []
+        jumps, state = [], None
         if level == "laplacian":
             solver = self.solver
             xs = solver.laplacian_surface(q)
@@ -426,7 +428,7 @@ class Predictor:
                 reason = f"shell pass: {iters} Newton iterations, relative residual {residual:.2g}: " + rep.reason
             else:
                 reason = "shell: " + warm + rep.reason
-            jumps = list(rep.jumps)
+            jumps, state = list(rep.jumps), rep.state
         elif level in ("fem_pass", "coupled") and p["coupled_method"] == "monolithic":
             solver = self.solver
             x0, warm = self._warm_start(q, pr)
@@ -495,6 +497,7 @@ class Predictor:
             times,
             float(np.nanmax(disp)),
             jumps,
+            state,
         )
 
     def _warm_start(self, q, pressures, level="coupled"):
@@ -538,6 +541,21 @@ class Predictor:
         q0r = None if q0 is None else self.validate_joints(q0) - self.joint_rest
         a, b = self.solver.linear_response(q0r)
         return a, b - a @ self.joint_rest
+
+    def tangent_response(self, joint_positions_m, bar_pressure_pa=None, fidelity="coupled"):
+        """(A (3 n, J) [m/m], Prediction): the shell's skin predicted at the joints and
+        pressures at ``fidelity``, and its change per joint there (the shell linearised at
+        that state, ``ShellSolver.tangent_response``; rows as ``linear_response``).  Unlike
+        the Laplacian's, this response bends the patches as the shell does, stiffened by the
+        jammed bars.  The shell model only (ValueError otherwise)."""
+        if not self.shell:
+            raise ValueError("a tangent response needs the shell model (model: shell)")
+        if fidelity not in ("fem_pass", "coupled", "reference"):
+            raise ValueError(f"a tangent response needs a shell level (fem_pass, coupled, reference), got {fidelity!r}")
+        pred = self.predict(joint_positions_m, bar_pressure_pa, fidelity=fidelity)
+        solver = self.solver if fidelity != "reference" else self.reference_solver
+        pr = self.validate_pressures(bar_pressure_pa)
+        return solver.tangent_response(pred.state, pr), pred
 
     def calibrate(self, samples, levels=("laplacian", "fem_pass", "coupled")):
         """Measured Hausdorff error [m] of each level against the reference, max over samples,

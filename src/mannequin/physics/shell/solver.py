@@ -205,6 +205,34 @@ class ShellSolver:
         x[self.rods] = self.rod_targets(q)
         return x
 
+    def tangent_response(self, state, pressures):
+        """A (3 n_surface, J) [m/m]: the surface's change per joint at the equilibrium ``state``,
+        dx/dq of the shell linearised there (implicit function theorem on grad E = 0 at the
+        free dofs f, the rods r moved by the joints, the clamped border still):
+
+            K_ff dy_f = -K_fr dy_r,   dy_r = (joint matrix of each rod's patch) dq.
+
+        One factorisation of K_ff and J solves.  Where K_ff is not positive definite (a state
+        off equilibrium or on a buckle) the projected Hessian with the smallest shift that
+        factorises is used instead, as Newton does.  Rows (surface vertex, xyz), as
+        ``laplacian_surface``."""
+        model = self.model
+        model.set_material(self._material(pressures))
+        state = np.asarray(state, float)
+        _, k = model.gradient_hessian(state)
+        J = self.scene.n_joints
+        rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
+        dy_r = self.jm[self._rod_owner].reshape(-1, J)  # (3 R, J)
+        rhs = -(k[self.free][:, rod_dofs] @ dy_r)
+        try:
+            dy_f = self._system.solve(k.data, rhs, 0.0)
+        except linsolve.NotPositiveDefinite:
+            dy_f = self._shifted(model.projected_hessian_data(), -rhs)
+        dy = np.zeros((model.n_dofs, J))
+        dy[self.free] = dy_f
+        dy[rod_dofs] = dy_r
+        return dy[: 3 * self.scene.n_surface]
+
     def reaction_n(self, state, pressures, nodes=None):
         """Sum (3,) [N] of the elastic forces on the held ``nodes`` (default: all rods) at a state."""
         self.model.set_material(self._material(pressures))
