@@ -16,6 +16,7 @@ from mannequin.planning.closed_loop import (
     run,
     weighted_percentile,
 )
+from mannequin.planning.targets import Target
 
 # ----------------------------------------------------------------------------- small synthetic pieces
 
@@ -65,11 +66,35 @@ def test_loop_options_check_and_read_node_parameters():
         {"max_step_m": 0.0},
         {"gain": 1.5},
         {"jacobian": "fem"},
+        {"jacobian": "tangent", "jacobian_fidelity": "laplacian"},
         {"tolerance_m": math.nan},
         {"patience": 0},
     ):
         with pytest.raises(ValueError):
             LoopOptions(**bad)
+
+
+def test_tangent_jacobian_moves_every_rod_with_its_joint_and_is_what_the_loop_corrects_with(model):
+    """``jacobian: tangent``: the shell linearised at the plan's state. The rods are held, so
+    column j moves actuator i's rod nodes by exactly ``scene.joint_matrix()[i, :, j]`` and the
+    clamped border by nothing; the loop's first correction is solved with it."""
+    q = np.r_[np.full(27, 0.008), 0.02, 0.03]
+    pl = _plan_at(model, q)
+    target = Target(pl.skin_vertices_m, model.faces, "own skin")
+    loop = ClosedLoop(model, pl, target, LoopOptions(jacobian="tangent", max_rounds=2, tolerance_m=0.0))
+    loop.observe(q, _dense_scan(pl.skin_vertices_m, model.faces), 0.005)
+    pred = model.meta["predictor"]
+    expect, prediction = pred.tangent_response(q, pl.bar_pressure_pa, fidelity="fem_pass")
+    loop.propose()
+    assert loop.jacobian_source == "shell tangent (fem_pass)"
+    np.testing.assert_allclose(loop.A, expect.reshape(model.A.shape))
+    sc = pred.solver.scene
+    jm = sc.joint_matrix()
+    for i, rods in enumerate(sc.rod_nodes):
+        np.testing.assert_allclose(loop.A[rods], np.broadcast_to(jm[i], (len(rods), *jm[i].shape)), atol=1e-9)
+    np.testing.assert_allclose(loop.A[np.asarray(sc.fixed_nodes)], 0.0, atol=1e-12)
+    # the patches bend: off the rods the shell's response is not the Laplacian's
+    assert np.abs(loop.A - model.A).max() > 0.1 * np.abs(model.A).max()
 
 
 # ----------------------------------------------------------------------------- a linear robot

@@ -18,8 +18,10 @@ loop uses it. One round k (k = 1 is the plan):
    ``measure_max_gap_m``; elsewhere, holes and unseen skin, s_i = b_i).
 3. **Correct the Jacobian** (round k >= 2, Broyden's rank-one update): with
    dq = q_k - q_{k-1}, ds = s_k - s_{k-1} on the vertices measured in both rounds,
-   A <- A + (ds - A dq) dq^T / (dq^T dq). Round 1 starts from the predictor's linear
-   response (``ShapeModel.A``). Steps shorter than ``broyden_min_step_m`` update nothing
+   A <- A + (ds - A dq) dq^T / (dq^T dq). Round 1 starts from ``jacobian``: the predictor's
+   linear response (``ShapeModel.A``), the shell's tangent at the state it predicts for the
+   plan (``Predictor.tangent_response``: the patches bend, jammed bars stiffen them), or
+   finite differences of a fidelity level. Steps shorter than ``broyden_min_step_m`` update nothing
    (the scan's noise would dominate).
 4. **Stop or solve.** Stop when the achieved p95 is at or below ``tolerance_m``, when the
    last round lowered the best achieved p95 by less than ``min_improvement_m``, or after
@@ -58,6 +60,11 @@ from .targets import Target
 # at start-up without them
 
 
+#: first Jacobians: the predictor's linear response, the shell's tangent at the plan, or finite
+#: differences of a fidelity level at the plan
+JACOBIANS = ("linear", "tangent", "laplacian", "fem_pass", "coupled", "reference")
+
+
 @dataclass(frozen=True)
 class LoopOptions:
     """Parameters of the closed loop (SI units); defaults in config/shape_commander.yaml ``loop.*``."""
@@ -69,9 +76,8 @@ class LoopOptions:
     max_step_m: float = (
         0.005  # trust region: per-joint change of a correction (halved after a round that did not improve)
     )
-    jacobian: str = (
-        "linear"  # first Jacobian: the predictor's linear response, or a fidelity level for finite differences
-    )
+    jacobian: str = "linear"  # first Jacobian: linear response, shell tangent, or finite differences at a level
+    jacobian_fidelity: str = "fem_pass"  # shell level whose state the ``tangent`` Jacobian linearises
     jacobian_step_m: float = 1e-3  # finite-difference step of a ``jacobian`` fidelity level
     damping: float = 1e-9  # least-motion weight of the correction solve (LsqOptions.regularisation, centred on q_k)
     gain: float = 1.0  # fraction of the solved correction sent
@@ -98,8 +104,12 @@ class LoopOptions:
             raise ValueError(f"patience must be >= 1, got {self.patience}")
         if not (math.isfinite(self.gain) and 0 < self.gain <= 1):
             raise ValueError(f"gain must be in (0, 1], got {self.gain}")
-        if self.jacobian not in ("linear", "laplacian", "fem_pass", "coupled", "reference"):
-            raise ValueError(f"jacobian must be 'linear' or a predictor fidelity level, got {self.jacobian!r}")
+        if self.jacobian not in JACOBIANS:
+            raise ValueError(f"jacobian must be one of {JACOBIANS}, got {self.jacobian!r}")
+        if self.jacobian_fidelity not in ("fem_pass", "coupled", "reference"):
+            raise ValueError(
+                f"jacobian_fidelity must be fem_pass, coupled or reference, got {self.jacobian_fidelity!r}"
+            )
         for name in ("max_step_m", "measure_max_offset_m", "measure_max_gap_m", "jacobian_step_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -131,8 +141,10 @@ OPTION_HELP = {
     "min_improvement_m": "a round improves when it lowers the best achieved p95 by at least this [m]",
     "patience": "stop after this many rounds in a row that did not improve",
     "max_step_m": "trust region: per-joint change of a correction [m] (halved after a round that did not improve)",
-    "jacobian": "first Jacobian: 'linear' (the predictor's linear response) or a fidelity level (finite differences "
-    "at the plan, one prediction per joint)",
+    "jacobian": "first Jacobian: 'linear' (the predictor's linear response), 'tangent' (the shell linearised at "
+    "the plan's predicted state: bending and jammed bars seen) or a fidelity level (finite differences at the plan, "
+    "one prediction per joint)",
+    "jacobian_fidelity": "shell level whose state the 'tangent' Jacobian linearises: fem_pass | coupled | reference",
     "damping": "least-motion weight of the correction solve (centred on the best round's commands)",
     "gain": "fraction of the solved correction sent (0..1]",
     "broyden": "correct the Jacobian from each round's measured (dq, ds)",
@@ -402,13 +414,28 @@ class ClosedLoop:
         q0, s0, _ = self._base()
         return s0 + self.A @ (np.asarray(q, float) - q0)
 
+    def _predictor(self):
+        pred = (self.model.meta or {}).get("predictor")
+        if pred is None:
+            raise ValueError("this Jacobian needs the model's predictor (planning.from_predictor)")
+        return pred
+
+    def tangent_jacobian(self, fidelity: str = "fem_pass", q=None) -> np.ndarray:
+        """(n, 3, J) Jacobian of the shell at the state it reaches at ``fidelity`` for q (default:
+        the plan's commands) and the plan's pressures: ``Predictor.tangent_response`` (one
+        prediction, one factorisation, J solves)."""
+        q = self.rounds[0].joint_positions_m if q is None else np.asarray(q, float)
+        A, _ = self._predictor().tangent_response(q, self.pressure, fidelity=fidelity)
+        A = np.asarray(A, float)
+        if not np.all(np.isfinite(A)):
+            raise RuntimeError(f"the shell tangent ({fidelity}) is not finite")
+        return A.reshape(self.model.A.shape)
+
     def finite_difference_jacobian(self, fidelity: str, q=None) -> np.ndarray:
         """(n, 3, J) Jacobian of the model's predictor at ``fidelity`` by one-sided differences
         of ``jacobian_step_m`` at q (default: the plan's commands); J + 1 predictions."""
         m = self.model
-        pred = (m.meta or {}).get("predictor")
-        if pred is None:
-            raise ValueError("a finite-difference Jacobian needs the model's predictor (planning.from_predictor)")
+        pred = self._predictor()
         q = self.rounds[0].joint_positions_m if q is None else np.asarray(q, float)
         h = float(self.options.jacobian_step_m)
 
@@ -451,7 +478,10 @@ class ClosedLoop:
             )
         if len(self.rounds) >= o.max_rounds:
             return Proposal(None, p, math.nan, f"max_rounds {o.max_rounds} reached: " + tail)
-        if len(self.rounds) == 1 and o.jacobian != "linear":
+        if len(self.rounds) == 1 and o.jacobian == "tangent":
+            self.A = self.tangent_jacobian(o.jacobian_fidelity)
+            self.jacobian_source = f"shell tangent ({o.jacobian_fidelity})"
+        elif len(self.rounds) == 1 and o.jacobian != "linear":
             self.A = self.finite_difference_jacobian(o.jacobian)
             self.jacobian_source = f"finite differences ({o.jacobian})"
         q_next, x_next, pred = self._solve()
