@@ -5,7 +5,8 @@ Bodies: the demo body (``mannequin demo``'s seed 7) and ``--bodies`` population 
 plan of the commander's planner (config/shape_commander.yaml ``planner.*``, its refine
 fidelity), then the trial ROS-free, as shape_commander runs it: the mock hardware's simulated
 robot (config/mock_hardware.yaml: the predictor at ``simulated_robot.fidelity`` with tilted
-mounts, backlash, other lambda/mu; ``--fidelity`` overrides the level) at the commanded joints
+mounts, backlash, other lambda/mu, settling from its last state; ``--fidelity`` overrides the
+level) at the commanded joints
 with the emulator's 20 um potentiometer noise -> the simulated scanner (the commander's
 ``scan.spacing_m``, random pose) -> registration onto the target (the scan_evaluator's
 config) -> ``planning.closed_loop`` with the commander's ``loop.*`` options (``--jacobian``,
@@ -95,7 +96,7 @@ def main(argv=None) -> int:
             if f"simulated_robot.{k}" in mock
         }
     )
-    robot = SimulatedSkin(pred, pert, fidelity)
+    robot = SimulatedSkin(pred, pert, fidelity, newton_iterations=mock.get("simulated_robot.newton_iterations"))
     spacing = float(cmd.get("scan.spacing_m", 0.002))
     print(f"closed loop on the mock robot ({fidelity}, {pert}); planner {model.fidelity}; {loop_opts}", flush=True)
 

@@ -513,3 +513,47 @@ def test_tangent_response_is_the_derivative_of_the_equilibrium_and_sees_the_jamm
         responses[name] = A
     lift = responses["vented"][2::3, 0]  # height per lift of the rod
     assert np.abs(responses["x"][2::3, 0] - lift).max() > 0.05 * np.abs(lift).max()
+
+
+def test_relax_settles_from_the_last_state_onto_the_path_followed_equilibrium(square_bars):
+    """``relax`` (the simulated robot's skin): from the equilibrium at q0, enough Newton
+    iterations at q1 reach the equilibrium continuation reaches; from the equilibrium at q1
+    itself it has nothing to do; a budget of one iteration leaves it short of it."""
+    sc, s = square_bars
+    p = np.zeros(2)
+    q0, q1 = np.array([0.010, 0.0, 0.0]), np.array([0.012, 0.0, 0.0])
+    at0 = s.solve(q0, p)
+    at1 = s.solve(q1, p, start=(q0, at0.state))
+    assert at0.converged and at1.converged
+    ns = sc.n_surface
+    settled = s.relax(q0, at0.state, q1, p, max_iter=60)
+    assert settled.converged, settled.reason
+    assert np.abs(settled.x[:ns] - at1.x[:ns]).max() < 1e-6
+    again = s.relax(q1, at1.state, q1, p, max_iter=60)
+    assert again.converged and again.iterations == 0
+    short = s.relax(q0, at0.state, q1, p, max_iter=1)
+    assert not short.converged and short.iteration_limit
+    assert np.abs(short.x[:ns] - at1.x[:ns]).max() > 1e-6
+
+
+def test_simulated_robot_skin_settles_from_the_state_it_was_in():
+    """The simulated robot at fem_pass (the shell): each shape is its budget of Newton
+    iterations from the last one, so asking the same joints again brings it closer to the
+    converged equilibrium, where the predictor's own fem_pass (from the Laplacian start
+    every time) answers the same each time."""
+    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
+    from mannequin.physics.predictor import Predictor
+
+    params = {"scene": "square", "model": "shell", "resolution_m": 0.01}
+    robot = SimulatedSkin(params, Perturbation(0.0, 0.0, 1.0), "fem_pass", (1e-4, 1e-4), newton_iterations=2)
+    joints = dict(zip(robot.joint_names, [0.015, 0.0, 0.0]))
+    converged = robot.predictor.predict([0.015, 0.0, 0.0], fidelity="coupled").skin_vertices
+    gaps = []
+    for _ in range(3):
+        x, _, pred = robot.skin(joints, {})
+        gaps.append(np.abs(x - converged).max())
+        assert pred.iterations == 2
+    assert gaps[2] < gaps[1] < gaps[0]
+    own = Predictor.from_params(params)
+    a, b = (own.predict([0.015, 0.0, 0.0], fidelity="fem_pass").skin_vertices for _ in range(2))
+    np.testing.assert_array_equal(a, b)

@@ -84,7 +84,11 @@ class SimulatedSkin:
 
     ``predictor_params``: the deformation predictor's parameters (flat names, as in
     config/deformation_predictor.yaml); the scene is built from them, then perturbed.
-    ``fidelity``: predictor level used for the simulated robot.
+    ``fidelity``: predictor level used for the simulated robot; at ``fem_pass`` (the shell)
+    the skin settles ``newton_iterations`` Newton iterations from the state it was in
+    (from the Laplacian start the first time), so its shapes follow its own history as
+    a real skin's do, and a small change of the joints changes the shape a little.
+    ``newton_iterations``: that budget (None: the predictor's ``fem_pass_newton_iterations``).
     ``limit_tolerance_m``: how far beyond a joint limit a measured position still counts
     as at the limit (default :func:`driver_tolerances`: the drivers' positioning tolerances).
     """
@@ -95,6 +99,7 @@ class SimulatedSkin:
         perturbation: Perturbation | None = None,
         fidelity: str = "reference",
         limit_tolerance_m: tuple[float, float] | None = None,
+        newton_iterations: int | None = None,
     ) -> None:
         from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
 
@@ -113,6 +118,12 @@ class SimulatedSkin:
         params["lambda_over_mu"] = float(params["lambda_over_mu"]) * self.perturbation.lambda_over_mu_scale
         # the robot follows its own path: each shape continues from the last one it took
         params["warm_start_max_m"] = 1.0
+        params["warm_start_cache"] = 1  # the one state the skin is in
+        params["fem_pass_from_last_state"] = True
+        if newton_iterations is not None:
+            if int(newton_iterations) < 1:
+                raise ValueError(f"newton_iterations must be >= 1, got {newton_iterations}")
+            params["fem_pass_newton_iterations"] = int(newton_iterations)
         # reference level on the perturbed scene itself (no separate finer mesh: the
         # simulated robot is one fixed body, and its cost must stay within a scan's time)
         self.predictor = Predictor(scene, None, params)

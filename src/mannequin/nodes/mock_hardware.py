@@ -187,6 +187,13 @@ class MockHardwareNode(Node):
         self._sim_fidelity = self.declare_parameter(
             "simulated_robot.fidelity", "reference", d("predictor level of the simulated robot")
         ).value
+        self._sim_newton_iterations = int(
+            self.declare_parameter(
+                "simulated_robot.newton_iterations",
+                30,
+                d("fem_pass: Newton iterations the simulated skin settles from its last state"),
+            ).value
+        )
         self._sim_perturbation = {
             "push_dir_sigma_rad": self.declare_parameter(
                 "simulated_robot.push_dir_sigma_rad", 0.035, d("std of mount direction tilt [rad]")
@@ -246,7 +253,12 @@ class MockHardwareNode(Node):
                 return
             try:
                 params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
-                self._sim_skin = SimulatedSkin(params, Perturbation(**self._sim_perturbation), self._sim_fidelity)
+                self._sim_skin = SimulatedSkin(
+                    params,
+                    Perturbation(**self._sim_perturbation),
+                    self._sim_fidelity,
+                    newton_iterations=self._sim_newton_iterations,
+                )
                 self.get_logger().info(
                     f"simulated robot ready ({self._sim_fidelity}, {len(self._sim_skin.joint_names)} joints)"
                 )

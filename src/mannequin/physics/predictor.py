@@ -5,7 +5,9 @@ On the shell model (``model: shell``, the skin and square scenes; ``shell/``):
 * ``laplacian``  Laplacian deformation only (§III.A), milliseconds, blind to
   jamming and to the skin's elasticity;
 * ``fem_pass``   Laplacian start + the first ``fem_pass_newton_iterations`` Newton
-  iterations of the shell solve;
+  iterations of the shell solve; with ``fem_pass_from_last_state`` (the simulated robot)
+  that many iterations from the last state it reached within ``warm_start_max_m`` instead
+  (``ShellSolver.relax``: a skin that settles from where it was);
 * ``coupled``    the shell solve converged on the standard mesh (skin bonded on
   patches, bars as stiffeners: the glued layers are one laminate, so the paper's
   skin/patch iteration has nothing left to iterate); from a cached converged state
@@ -60,9 +62,10 @@ DEFAULTS = {
     "sub_iterations": 3,
     "monolithic_load_steps": 1,
     "fem_pass_newton_iterations": 5,  # fem_pass with coupled_method monolithic: Newton iterations of the pass
+    "fem_pass_from_last_state": False,  # shell fem_pass: iterate from the last fem_pass state (warm_start_max_m)
     "chord_below": 1.0e-2,
-    "warm_start_max_m": 0.0,  # coupled monolithic: start from a cached solution this close in every joint
-    "warm_start_cache": 8,  # converged monolithic states kept for warm starts
+    "warm_start_max_m": 0.0,  # coupled / shell fem_pass: start from a cached state this close in every joint
+    "warm_start_cache": 8,  # states kept for warm starts (converged ones; on the shell also fem_pass's last)
     "max_couplings": 30,
     "coupled_method": "partitioned",  # partitioned (paper's skin/patch iteration) | monolithic
     "lambda_over_mu": mat.LAMBDA_OVER_MU,
@@ -415,7 +418,14 @@ class Predictor:
                 budget = int(p["fem_pass_newton_iterations"])
                 if budget < 1:
                     raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
-                rep, warm = solver.solve(q, pr, max_iter=budget), ""
+                settles = bool(p["fem_pass_from_last_state"])
+                start, warm = self._warm_start(q, pr, level) if settles else (None, "")
+                if start is None:
+                    rep = solver.solve(q, pr, max_iter=budget)
+                else:
+                    rep = solver.relax(*start, q, pr, max_iter=budget)
+                if settles:
+                    self._remember(q, pr, rep.state, level)
             else:
                 start, warm = self._warm_start(q, pr, level)
                 rep = solver.solve(q, pr, start=start)
@@ -425,7 +435,7 @@ class Predictor:
             times, iters, residual, converged = rep.stage_times_s, rep.iterations, rep.residual, rep.converged
             if level == "fem_pass":
                 converged = converged or rep.iteration_limit
-                reason = f"shell pass: {iters} Newton iterations, relative residual {residual:.2g}: " + rep.reason
+                reason = f"shell pass: {iters} Newton iterations, relative residual {residual:.2g}: " + warm + rep.reason
             else:
                 reason = "shell: " + warm + rep.reason
             jumps, state = list(rep.jumps), rep.state

@@ -372,6 +372,40 @@ class ShellSolver:
         q0, x0 = start
         return self.continuation(np.asarray(q0, float), np.asarray(x0, float), q, pressures, tol, max_iter)
 
+    def predicted_state(self, x, qa, qb):
+        """The state x (at joints qa) moved to joints qb by the Laplacian's linear response
+        (surface positions + a (qb - qa)), rods at their targets: a load step's start."""
+        pred = np.array(x, float)
+        pos = pred[: 3 * len(self.scene.nodes_m)].reshape(-1, 3)  # a view into pred
+        a, _ = self._plain
+        pos[: self.scene.n_surface] += np.einsum("ij,j->i", a, np.asarray(qb) - np.asarray(qa)).reshape(-1, 3)
+        pos[self.rods] = self.rod_targets(qb)
+        return pred
+
+    def relax(self, q0, x0, q1, pressures, max_iter, tol=None):
+        """``max_iter`` Newton iterations at joints q1 from the state x0 the skin had at q0
+        (moved there by ``predicted_state``): a skin that settles from where it was, for a
+        budget, converged or not (the report says which).  A start that folds a hinge or
+        degenerates a triangle falls back to the budgeted pass from the Laplacian start."""
+        t0 = time.perf_counter()
+        q1 = np.asarray(q1, float)
+        self._iterations_made = 0
+        x, ok, it, res, note = self.newton(self.predicted_state(x0, q0, q1), pressures, tol, max_iter)
+        if "start has" in note:
+            rep = self.solve(q1, pressures, tol=tol, max_iter=max_iter)
+            rep.reason = f"from the last state: {note}; " + rep.reason
+            return rep
+        return ShellReport(
+            self.model.positions(x),
+            x,
+            ok,
+            it,
+            res,
+            "from the last state; " + note,
+            {"shell": time.perf_counter() - t0},
+            iteration_limit="iteration limit" in note,
+        )
+
     def continuation(self, q0, x0, q1, pressures, tol=None, max_iter=None):
         """Follow the equilibrium from (q0, state x0) to q1 in steps of at most step_max_m per joint."""
         t0 = time.perf_counter()
@@ -386,12 +420,7 @@ class ShellSolver:
             prev_excess, jumped = None, False
             for bis in range(self.max_bisections + 1):
                 qa, qb = q0 + s * (q1 - q0), q0 + (s + ds) * (q1 - q0)
-                pred = x.copy()
-                pos = pred[: 3 * len(self.scene.nodes_m)].reshape(-1, 3)  # a view into pred
-                a, _ = self._plain
-                pos[:ns] += np.einsum("ij,j->i", a, qb - qa).reshape(-1, 3)
-                pos[self.rods] = self.rod_targets(qb)
-                xn, ok, it, res, note = self.newton(pred, pressures, tol, max_iter)
+                xn, ok, it, res, note = self.newton(self.predicted_state(x, qa, qb), pressures, tol, max_iter)
                 total_it += it
                 rod_move = float(np.linalg.norm((self.jm @ (qb - qa)), axis=1).max()) if qb.size else 0.0
                 move = np.linalg.norm(self.model.positions(xn)[:ns] - self.model.positions(x)[:ns], axis=1)
