@@ -435,7 +435,7 @@ class Predictor:
             times, iters, residual, converged = rep.stage_times_s, rep.iterations, rep.residual, rep.converged
             if level == "fem_pass":
                 converged = converged or rep.iteration_limit
-                reason = f"shell pass: {iters} Newton iterations, relative residual {residual:.2g}: " + warm + rep.reason
+                reason = f"shell pass: {iters} Newton iterations, relative residual {residual:.2g}: {warm}{rep.reason}"
             else:
                 reason = "shell: " + warm + rep.reason
             jumps, state = list(rep.jumps), rep.state
