@@ -13,8 +13,10 @@ config) -> ``planning.closed_loop`` with the commander's ``loop.*`` options (``-
 ``--rounds`` override) until it stops.
 
 Writes results/bench/closed_loop.csv (one row per round) and closed_loop.png; prints per body
-planned / open-loop / closed-loop p95, rounds and time per round, and the medians against the
-issue's goal (closed loop <= planned + 1 mm at the median; never worse than round 1).
+planned p95 (skin vertices -> target), the plan's skin scanned and evaluated (the achieved p95
+of a robot exactly like the model: the same measure as the rounds'), open-loop / closed-loop
+p95, rounds and time per round, and the medians against the issue's goal (closed loop <=
+planned + 1 mm at the median; never worse than round 1).
 """
 
 from __future__ import annotations
@@ -111,6 +113,10 @@ def main(argv=None) -> int:
             continue
         t_plan = time.perf_counter() - t0
         prepared = prepare_target(target.vertices, target.faces, reg_cfg)
+        # the plan's own skin scanned and evaluated: what a robot exactly like the model scores
+        # (the planned p95 is over skin vertices, the achieved one over scan points)
+        own = simulate_scan(pl.skin_vertices_m, model.faces, ScannerConfig(seed=0).for_request(spacing))
+        own_p95 = evaluate(own.points, target=prepared, config=reg_cfg).metrics.scan_to_target.p95_m
         times = []
 
         def trial(q, p, times=times, prepared=prepared):
@@ -131,6 +137,7 @@ def main(argv=None) -> int:
                     "body": label,
                     "round": r.index,
                     "planned_p95_mm": pl.predicted.p95_m * 1e3,
+                    "plan_scanned_p95_mm": own_p95 * 1e3,
                     "predicted_p95_mm": r.predicted_p95_m * 1e3,
                     "achieved_p95_mm": r.achieved_p95_m * 1e3,
                     "achieved_mean_mm": r.info["mean_m"] * 1e3,
@@ -153,10 +160,12 @@ def main(argv=None) -> int:
                 per_round,
                 t_plan,
                 loop.jacobian_source,
+                own_p95,
             )
         )
         print(
-            f"{label:24s} planned {pl.predicted.p95_m * 1e3:6.2f}  open loop {p95[0] * 1e3:6.2f}  closed loop "
+            f"{label:24s} planned {pl.predicted.p95_m * 1e3:6.2f} (scanned {own_p95 * 1e3:6.2f})  "
+            f"open loop {p95[0] * 1e3:6.2f}  closed loop "
             f"{loop.best.achieved_p95_m * 1e3:6.2f} mm (round {loop.best.index} of {len(p95)}; "
             f"{per_round:.1f} s a round, plan {t_plan:.1f} s): {why}",
             flush=True,
@@ -168,11 +177,12 @@ def main(argv=None) -> int:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    planned, opened, closed = (np.array([s[i] for s in summary]) * 1e3 for i in (1, 2, 3))
+    planned, opened, closed, scanned = (np.array([s[i] for s in summary]) * 1e3 for i in (1, 2, 3, 8))
     print(
         f"\nmedian over {len(summary)} bodies: planned {np.median(planned):.2f}, open loop {np.median(opened):.2f}, "
         f"closed loop {np.median(closed):.2f} mm; closed - planned: median {np.median(closed - planned):+.2f} mm "
-        f"(goal <= +1 mm), open - planned {np.median(opened - planned):+.2f} mm; never worse than round 1: "
+        f"(goal <= +1 mm), open - planned {np.median(opened - planned):+.2f} mm; closed - the plan scanned "
+        f"{np.median(closed - scanned):+.2f} mm (open {np.median(opened - scanned):+.2f}); never worse than round 1: "
         f"{bool(np.all(closed <= opened + 1e-9))}; rounds {np.median([s[4] for s in summary]):.0f} (median), "
         f"{np.median([s[5] for s in summary]):.1f} s a round (median, robot + scan + evaluation + loop)"
     )
