@@ -71,6 +71,7 @@ shape_commander:
     loop.damping: 1.0e-9                # least-motion weight of the correction solve
     loop.gain: 1.0                      # fraction of the solved correction sent
     loop.broyden: true                  # rank-one Jacobian update from each round's measured (dq, ds)
+    loop.correct_on: scan               # points a correction fits: scan (the scan's own, the evaluation's measure) | vertices (the measured skin's)
     loop.measure_max_offset_m: 0.02     # skin vertices farther from the scan are not measured [m]
     loop.measure_max_gap_m: 0.004       # a measured skin point needs a scan point within this [m]
     # --- trial files (target, scan, heat map) -----------------------------------------------

@@ -67,6 +67,7 @@ def test_loop_options_check_and_read_node_parameters():
         {"gain": 1.5},
         {"jacobian": "fem"},
         {"jacobian": "tangent", "jacobian_fidelity": "laplacian"},
+        {"correct_on": "points"},
         {"tolerance_m": math.nan},
         {"patience": 0},
     ):
@@ -242,7 +243,8 @@ def _trial(model, robot, target, log):
     return trial
 
 
-def test_loop_cuts_the_error_of_a_mis_modelled_robot(model, mis_modelled):
+@pytest.mark.parametrize("correct_on", ["scan", "vertices"])
+def test_loop_cuts_the_error_of_a_mis_modelled_robot(model, mis_modelled, correct_on):
     """Target: the model's own skin at commands Q (planned p95 ~0). The mis-modelled robot
     misses it by its mount errors in the open loop (round 1); the loop must cut the achieved
     p95 by at least 30 %, with every round inside the joint limits and the trust region, and
@@ -256,7 +258,12 @@ def test_loop_cuts_the_error_of_a_mis_modelled_robot(model, mis_modelled):
     assert pl.predicted.p95_m < 1e-4
     log = []
     loop, why = run(
-        model, pl, target, _trial(model, mis_modelled, target, log), LoopOptions(max_rounds=4, tolerance_m=0.0), lsq
+        model,
+        pl,
+        target,
+        _trial(model, mis_modelled, target, log),
+        LoopOptions(max_rounds=4, tolerance_m=0.0, correct_on=correct_on),
+        lsq,
     )
     open_loop, best = loop.rounds[0].achieved_p95_m, loop.best.achieved_p95_m
     print(

@@ -89,6 +89,21 @@ def test_distance_is_to_triangles_not_vertices():
     assert np.linalg.norm(pts[:, None, :] - v[None], axis=2).min() > 0.05
 
 
+def test_closest_barycentric_weights_rebuild_the_closest_point(body):
+    """``closest``'s barycentric weights (non-negative, summing to 1) blend the triangle's
+    vertices into the closest point it reports (points off the surface, on both sides)."""
+    from mannequin.registration.metrics import TargetSurface
+
+    v, f = body[0], body[1]
+    rng = np.random.default_rng(1)
+    pts = v[rng.choice(len(v), 300)] + rng.normal(0.0, 0.004, (300, 3))
+    c = TargetSurface(v, f).closest(pts)
+    w = c["barycentric"]
+    assert np.all(w >= -1e-6) and np.allclose(w.sum(axis=1), 1.0)
+    rebuilt = np.einsum("mk,mki->mi", w, v[f[c["triangle"]]])
+    assert np.abs(rebuilt - c["points"]).max() < 1e-6
+
+
 @pytest.fixture(scope="module")
 def body():
     return shoulder_like_mesh(30)

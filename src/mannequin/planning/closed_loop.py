@@ -26,8 +26,14 @@ loop uses it. One round k (k = 1 is the plan):
 4. **Stop or solve.** Stop when the achieved p95 is at or below ``tolerance_m``, when the
    last round lowered the best achieved p95 by less than ``min_improvement_m``, or after
    ``max_rounds``. Otherwise solve the planner's bounded least squares
-   (:func:`mannequin.planning.planner.solve_linear`) on the measured skin's linearisation,
-   x(q) = s_k + A (q - q_k), against the target at ``R T``, inside the joint limits and a
+   (:func:`mannequin.planning.planner.solve_linear`) on a linearisation against the target
+   at ``R T``: with ``correct_on: scan`` of the scan's own points (``correction_points`` of
+   them), each riding on the measured skin's triangle it lies on, P(q) = P + A_P (q - q_k)
+   with A_P the barycentric blend of the triangle's rows of A, equal weights (the scan samples
+   the skin by area, and its p95 is the evaluation's measure); with ``vertices`` of the
+   measured skin vertices, x(q) = s_k + A (q - q_k), area-weighted (the planner's measure;
+   vertices moved along the belief's normals sample the skin unevenly where it slid
+   sideways, so their p95 reads low); inside the joint limits and a
    trust region of ``max_step_m`` per joint around q_k, with the least-motion term centred
    on q_k; then ``align_rounds`` times align the target onto the corrected skin and solve
    again (the target's pose is free, as in the planner). When the predicted p95 of the
@@ -37,8 +43,10 @@ The linearisation starts from the best round so far (kept: "never worse than rou
 and the bar pressures stay those of the plan in every round: the planner chose them for the
 target, and the scan's residual says nothing about which bars to jam.
 
-Error measures: the achieved p95 is the evaluation's (scan -> target after registration),
-the predicted p95 that of the skin vertices against the target (the planner's measure).
+Error measures: the achieved p95 is the evaluation's (scan -> target after registration);
+a round's predicted p95 is over ``correct_on``'s points against the target at ``R T`` (the
+plan's, round 1, over the skin vertices: the planner's measure); ``measured_p95_m`` over the
+measured skin vertices.
 """
 
 from __future__ import annotations
@@ -84,6 +92,8 @@ class LoopOptions:
     broyden: bool = True  # correct the Jacobian from each round's measured (dq, ds)
     broyden_min_step_m: float = 2e-4  # shorter steps (max |dq|) leave the Jacobian as it is
     powers: tuple = (2.0, 4.0, 8.0)  # L_p fits solved for a correction; the lowest predicted p95 is sent
+    correct_on: str = "scan"  # the points a correction fits: "scan" (the scan's own points) | "vertices"
+    correction_points: int = 6000  # scan points a "scan" correction fits (random subset)
     align_rounds: int = 1  # target-onto-corrected-skin alignments after the first solve
     align_iterations: int = 5
     scan_align_iterations: int = 15  # ICP iterations of the scan onto the belief
@@ -116,8 +126,10 @@ class LoopOptions:
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
         if not self.powers or any(not (math.isfinite(p) and p >= 2.0) for p in self.powers):
             raise ValueError(f"powers must be a non-empty tuple of numbers >= 2, got {self.powers}")
-        if self.measure_neighbours < 3 or self.scan_align_points < 3:
-            raise ValueError("measure_neighbours and scan_align_points must be >= 3")
+        if self.correct_on not in ("scan", "vertices"):
+            raise ValueError(f"correct_on must be 'scan' or 'vertices', got {self.correct_on!r}")
+        if self.measure_neighbours < 3 or self.scan_align_points < 3 or self.correction_points < 3:
+            raise ValueError("measure_neighbours, scan_align_points and correction_points must be >= 3")
         if self.align_rounds < 0 or self.align_iterations < 0 or self.scan_align_iterations < 0:
             raise ValueError("align_rounds, align_iterations and scan_align_iterations must be >= 0")
 
@@ -148,6 +160,8 @@ OPTION_HELP = {
     "damping": "least-motion weight of the correction solve (centred on the best round's commands)",
     "gain": "fraction of the solved correction sent (0..1]",
     "broyden": "correct the Jacobian from each round's measured (dq, ds)",
+    "correct_on": "the points a correction fits: 'scan' (the scan's own points, moved with the skin: the "
+    "evaluation's measure) | 'vertices' (the measured skin vertices: the planner's)",
     "measure_max_offset_m": "a skin vertex farther than this from the scan is not measured [m]",
     "measure_max_gap_m": "a measured skin point needs a scan point within this [m]",
 }
@@ -162,6 +176,7 @@ class Measurement:
     offset_m: np.ndarray  # (n,) signed belief -> scan distance along the normal (0 where not measured)
     scan_to_belief: np.ndarray  # (4, 4) R: T-moved scan -> robot frame
     scan_residual_m: float  # median distance of the ICP's kept scan points to the belief after R
+    scan_points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3) robot frame, a subset
 
     @property
     def fraction(self) -> float:
@@ -356,7 +371,11 @@ class ClosedLoop:
             scan, TargetSurface(belief, self.model.faces), o.scan_align_iterations, o.scan_align_points, o.seed
         )
         skin, ok, d = measure_skin(belief, self.model.faces, transform(R, scan), o)
-        meas = Measurement(skin, ok, d, R, resid)
+        scan_r = transform(R, scan)
+        if len(scan_r) > o.correction_points:
+            pick = np.random.default_rng(o.seed).choice(len(scan_r), o.correction_points, replace=False)
+            scan_r = scan_r[pick]
+        meas = Measurement(skin, ok, d, R, resid, scan_r)
         posed = self._posed(R @ self.target_to_robot)
         change, step = 0.0, 0.0
         if self.rounds:
@@ -484,16 +503,16 @@ class ClosedLoop:
         elif len(self.rounds) == 1 and o.jacobian != "linear":
             self.A = self.finite_difference_jacobian(o.jacobian)
             self.jacobian_source = f"finite differences ({o.jacobian})"
-        q_next, x_next, pred = self._solve()
+        q_next, x_next, pred, now = self._solve()
         last.time_s += time.perf_counter() - t0
-        if pred >= best.measured_p95_m - o.min_improvement_m:
+        if pred >= now - o.min_improvement_m:
             return Proposal(
                 None,
                 p,
                 pred,
                 f"the corrected model predicts p95 {pred * 1e3:.2f} mm, not "
                 f"{o.min_improvement_m * 1e3:.2f} mm below the measured "
-                f"{best.measured_p95_m * 1e3:.2f} mm: " + tail,
+                f"{now * 1e3:.2f} mm: " + tail,
             )
         self._pending = (q_next, x_next, pred)
         return Proposal(
@@ -506,32 +525,60 @@ class ClosedLoop:
             f"{pred * 1e3:.2f} mm",
         )
 
-    def _solve(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """The bounded least-squares correction from the best round: (q, predicted skin, p95)."""
+    def _solve(self) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """The bounded least-squares correction from the best round: (q, predicted skin,
+        predicted p95, the measured p95 it starts from), the p95s over ``correct_on``'s points."""
         from .planner import _Correspondences, align_target, solve_linear
 
         o, m = self.options, self.model
         q0, s0, tg = self._base()
         lo = np.maximum(m.lower_m, q0 - self.radius_m)
         hi = np.minimum(m.upper_m, q0 + self.radius_m)
-        local = replace(m, A=self.A, lower_m=lo, upper_m=hi)
-        defect = s0 - m.b - self.A @ q0  # local.b + defect + A q = s0 + A (q - q0)
+        if o.correct_on == "scan":
+            # the scan's points ride on the measured skin's triangles: P(q) = P + A_P (q - q0)
+            P = self.measurements[self.rounds.index(self.best)].scan_points_m
+            c = self._surface(s0).closest(P)
+            A_pts = np.einsum("mk,mkij->mij", c["barycentric"], self.A[m.faces[c["triangle"]]])
+            local = replace(m, A=A_pts, b=P - A_pts @ q0, lower_m=lo, upper_m=hi)
+            weights, defect = np.ones(len(P)), None
+        else:
+            P, A_pts = s0, self.A
+            local = replace(m, A=self.A, lower_m=lo, upper_m=hi)
+            weights, defect = None, s0 - m.b - self.A @ q0  # local.b + defect + A q = s0 + A (q - q0)
+
+        def p95(points, target):
+            d = self._surface_of(target).closest(points)["distance"]
+            return float(np.percentile(d, 95.0)) if weights is not None else weighted_percentile(d, self.area, 95.0)
+
+        now = p95(P, tg)
         best = None
         for power in o.powers:  # L_p fits (IRLS, as the planner's polish): p > 2 leans on the tail the p95 counts
             lsq = replace(self.lsq, power=float(power), regularisation=float(o.damping))
-            t, corr = tg, _Correspondences(tg)
-            q, _ = solve_linear(local, corr, defect_m=defect, q_init=q0, options=lsq, q_ref=q0)
+            t = tg
+            kw = {"defect_m": defect, "options": lsq, "q_ref": q0, "weights": weights}
+            q, _ = solve_linear(local, _Correspondences(t), q_init=q0, **kw)
             for _ in range(int(o.align_rounds)):
-                t, _ = align_target(t, s0 + self.A @ (q - q0), o.align_iterations)
-                q, _ = solve_linear(local, _Correspondences(t), defect_m=defect, q_init=q, options=lsq, q_ref=q0)
+                t, _ = align_target(t, P + A_pts @ (q - q0), o.align_iterations)
+                q, _ = solve_linear(local, _Correspondences(t), q_init=q, **kw)
             q = m.check_joints(m.clip(q0 + float(o.gain) * (q - q0)))
             x = s0 + self.A @ (q - q0)
-            p95 = self._p95(x, t.vertices)
-            if best is None or p95 < best[2]:
-                best = (q, x, p95)
+            pred = p95(P + A_pts @ (q - q0), t)
+            if best is None or pred < best[2]:
+                best = (q, x, pred, now)
         if best is None:
             raise ValueError("LoopOptions.powers is empty: no correction to propose")
         return best
+
+    def _surface(self, vertices):
+        from mannequin.registration.metrics import TargetSurface
+
+        return TargetSurface(vertices, self.model.faces)
+
+    @staticmethod
+    def _surface_of(target: Target):
+        from mannequin.registration.metrics import TargetSurface
+
+        return TargetSurface(target.vertices, target.faces)
 
 
 def weighted_percentile(values, weights, percent: float) -> float:

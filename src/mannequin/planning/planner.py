@@ -334,8 +334,10 @@ def solve_linear(
     q_init=None,
     options: LsqOptions | None = None,
     q_ref=None,
+    weights=None,
 ) -> tuple[np.ndarray, int]:
-    """The ICP-style bounded least-squares loop of step 2; returns (q, iterations)."""
+    """The ICP-style bounded least-squares loop of step 2; returns (q, iterations).
+    weights (n,): each point's share of the fit (default: the skin vertices' areas)."""
     o = options or LsqOptions()
     A, b = model.A, model.b + (0.0 if defect_m is None else np.asarray(defect_m, float))
     n, J = len(b), model.n_joints
@@ -343,7 +345,7 @@ def solve_linear(
     span = np.where(hi > lo, hi - lo, 1.0)
     q = model.clip(np.zeros(J) if q_init is None else q_init)
     q_ref = model.clip(np.zeros(J) if q_ref is None else q_ref)
-    area = vertex_areas(model.b, model.faces)
+    area = vertex_areas(model.b, model.faces) if weights is None else np.asarray(weights, float)
     area = area / area.sum()
     it = 0
     for it in range(1, o.icp_iterations + 1):  # noqa: B007 (the count is read after the loop)

@@ -48,7 +48,8 @@ class TargetSurface:
         Returns a dict with ``distance`` (N,) [m], ``signed`` (N,) [m] (positive on the
         side the triangle normal points to: outside for an outward-oriented skin),
         ``points`` (N, 3) closest points, ``normal`` (N, 3) the closest triangle's unit
-        normal, ``triangle`` (N,) and ``vertex`` (N,) the nearest vertex of that triangle.
+        normal, ``triangle`` (N,), ``barycentric`` (N, 3) the closest point's weights on that
+        triangle's vertices, and ``vertex`` (N,) the nearest vertex of that triangle.
         """
         p = np.asarray(points, dtype=np.float64) - self.origin
         r = self.scene.compute_closest_points(o3d.core.Tensor.from_numpy(p.astype(np.float32)))
@@ -68,6 +69,7 @@ class TargetSurface:
             "points": q + self.origin,
             "normal": normal,
             "triangle": tri,
+            "barycentric": bary,
             "vertex": vertex,
         }
 
