@@ -98,6 +98,19 @@ def test_tangent_jacobian_moves_every_rod_with_its_joint_and_is_what_the_loop_co
     assert np.abs(loop.A - model.A).max() > 0.1 * np.abs(model.A).max()
 
 
+def test_tangent_jacobian_without_a_shell_keeps_the_linear_response_and_says_why(model):
+    from dataclasses import replace
+
+    bare = replace(model, meta={})
+    q = np.r_[np.full(27, 0.008), 0.02, 0.03]
+    pl = _plan_at(bare, q)
+    loop = ClosedLoop(bare, pl, Target(pl.skin_vertices_m, bare.faces, "own"), LoopOptions(jacobian="tangent"))
+    loop.observe(q, _dense_scan(pl.skin_vertices_m, bare.faces), 0.005)
+    loop.propose()
+    np.testing.assert_array_equal(loop.A, bare.A)
+    assert loop.jacobian_source.startswith("linear response (no shell tangent: ")
+
+
 # ----------------------------------------------------------------------------- a linear robot
 
 

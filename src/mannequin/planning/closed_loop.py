@@ -498,8 +498,11 @@ class ClosedLoop:
         if len(self.rounds) >= o.max_rounds:
             return Proposal(None, p, math.nan, f"max_rounds {o.max_rounds} reached: " + tail)
         if len(self.rounds) == 1 and o.jacobian == "tangent":
-            self.A = self.tangent_jacobian(o.jacobian_fidelity)
-            self.jacobian_source = f"shell tangent ({o.jacobian_fidelity})"
+            try:
+                self.A = self.tangent_jacobian(o.jacobian_fidelity)
+                self.jacobian_source = f"shell tangent ({o.jacobian_fidelity})"
+            except ValueError as exc:  # not the shell model: the linear response stays
+                self.jacobian_source = f"linear response (no shell tangent: {exc})"
         elif len(self.rounds) == 1 and o.jacobian != "linear":
             self.A = self.finite_difference_jacobian(o.jacobian)
             self.jacobian_source = f"finite differences ({o.jacobian})"
