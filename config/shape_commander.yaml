@@ -66,7 +66,7 @@ shape_commander:
     loop.min_improvement_m: 0.0003      # a round improves when it lowers the best achieved p95 by this [m]
     loop.patience: 2                    # stop after this many rounds in a row without improvement
     loop.max_step_m: 0.005              # trust region per joint and correction [m], halved after a round without improvement
-    loop.jacobian: linear               # linear (the predictor's linear response) | tangent (the shell linearised at the plan) | a fidelity level (finite differences at the plan, 29 predictions)
+    loop.jacobian: tangent              # linear (the predictor's linear response) | tangent (the shell linearised at the plan) | a fidelity level (finite differences at the plan, 29 predictions)
     loop.jacobian_fidelity: fem_pass    # shell level whose state the tangent linearises: fem_pass | coupled | reference
     loop.damping: 1.0e-9                # least-motion weight of the correction solve
     loop.gain: 1.0                      # fraction of the solved correction sent

@@ -104,6 +104,7 @@ def trial_graph(graph, tmp_path, robot):
             Parameter("settle_s", value=0.05),
             Parameter("loop.max_rounds", value=3),
             Parameter("loop.tolerance_m", value=0.0),
+            Parameter("loop.jacobian", value="linear"),  # the robot is the Laplacian: the linear response
             Parameter("trial_root", value=str(tmp_path / "trials")),
         ],
     )

@@ -168,7 +168,12 @@ def test_broyden_update_meets_the_secant_equation_on_measured_vertices(model):
     robot = _LinearRobot(model)
     q0 = model.clip(np.full(model.n_joints, 0.008))
     target = target_from_mesh(model.linear(model.clip(q0 + 0.003)), model.faces, "target")
-    loop = ClosedLoop(model, _plan_at(model, q0), target, LoopOptions(max_rounds=3, tolerance_m=0.0, align_rounds=0))
+    loop = ClosedLoop(
+        model,
+        _plan_at(model, q0),
+        target,
+        LoopOptions(max_rounds=3, tolerance_m=0.0, align_rounds=0, jacobian="linear"),
+    )
     r1 = loop.observe(q0, _dense_scan(robot.skin(q0), model.faces), 0.01)
     prop = loop.propose()
     assert not prop.stop, prop.reason
@@ -208,7 +213,9 @@ def test_stop_rules_keep_the_best_round(model):
         seen.append(q.copy())
         return Observation(_dense_scan(robot.skin(q), model.faces, seed=len(seen)), next(p95))
 
-    loop, why = run(model, _plan_at(model, q0), target, trial, LoopOptions(max_rounds=6, tolerance_m=0.0))
+    loop, why = run(
+        model, _plan_at(model, q0), target, trial, LoopOptions(max_rounds=6, tolerance_m=0.0, jacobian="linear")
+    )
     assert [r.achieved_p95_m for r in loop.rounds] == [0.010, 0.0099, 0.0101]
     assert loop.best.index == 2 and "2 round(s) in a row" in why
     assert loop.radius_m == pytest.approx(LoopOptions().max_step_m / 4)  # halved after each failure
@@ -216,7 +223,9 @@ def test_stop_rules_keep_the_best_round(model):
     assert np.max(np.abs(seen[2] - seen[1])) <= LoopOptions().max_step_m / 2 + 1e-12
     assert np.max(np.abs(seen[1] - seen[0])) > LoopOptions().max_step_m / 2
     p95 = iter([0.003])
-    loop, why = run(model, _plan_at(model, q0), target, trial, LoopOptions(max_rounds=6, tolerance_m=0.004))
+    loop, why = run(
+        model, _plan_at(model, q0), target, trial, LoopOptions(max_rounds=6, tolerance_m=0.004, jacobian="linear")
+    )
     assert len(loop.rounds) == 1 and "within the tolerance" in why
 
 
@@ -275,7 +284,8 @@ def test_loop_cuts_the_error_of_a_mis_modelled_robot(model, mis_modelled, correc
         pl,
         target,
         _trial(model, mis_modelled, target, log),
-        LoopOptions(max_rounds=4, tolerance_m=0.0, correct_on=correct_on),
+        # the robot is the Laplacian model mis-mounted: its Jacobian is the linear response
+        LoopOptions(max_rounds=4, tolerance_m=0.0, correct_on=correct_on, jacobian="linear"),
         lsq,
     )
     open_loop, best = loop.rounds[0].achieved_p95_m, loop.best.achieved_p95_m

@@ -84,7 +84,7 @@ class LoopOptions:
     max_step_m: float = (
         0.005  # trust region: per-joint change of a correction (halved after a round that did not improve)
     )
-    jacobian: str = "linear"  # first Jacobian: linear response, shell tangent, or finite differences at a level
+    jacobian: str = "tangent"  # first Jacobian: linear response, shell tangent, or finite differences at a level
     jacobian_fidelity: str = "fem_pass"  # shell level whose state the ``tangent`` Jacobian linearises
     jacobian_step_m: float = 1e-3  # finite-difference step of a ``jacobian`` fidelity level
     damping: float = 1e-9  # least-motion weight of the correction solve (LsqOptions.regularisation, centred on q_k)
