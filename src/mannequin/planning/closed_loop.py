@@ -421,12 +421,15 @@ class ClosedLoop:
         self.A = A.reshape(self.A.shape)
         return float(np.linalg.norm(dA)) / norm if norm > 0 else math.inf
 
-    def _base(self) -> tuple[np.ndarray, np.ndarray, Target]:
-        """(q, measured skin, posed target) of the best round: where corrections start from."""
+    def _best_index(self) -> int:
         best = self.best
         if best is None:
             raise RuntimeError("no round observed yet")
-        k = self.rounds.index(best)
+        return self.rounds.index(best)
+
+    def _base(self) -> tuple[np.ndarray, np.ndarray, Target]:
+        """(q, measured skin, posed target) of the best round: where corrections start from."""
+        k = self._best_index()
         return self.rounds[k].joint_positions_m, self.measurements[k].skin_m, self._targets[k]
 
     def _belief_at(self, q) -> np.ndarray:
@@ -539,7 +542,7 @@ class ClosedLoop:
         hi = np.minimum(m.upper_m, q0 + self.radius_m)
         if o.correct_on == "scan":
             # the scan's points ride on the measured skin's triangles: P(q) = P + A_P (q - q0)
-            P = self.measurements[self.rounds.index(self.best)].scan_points_m
+            P = self.measurements[self._best_index()].scan_points_m
             c = self._surface(s0).closest(P)
             A_pts = np.einsum("mk,mkij->mij", c["barycentric"], self.A[m.faces[c["triangle"]]])
             local = replace(m, A=A_pts, b=P - A_pts @ q0, lower_m=lo, upper_m=hi)
@@ -558,11 +561,13 @@ class ClosedLoop:
         for power in o.powers:  # L_p fits (IRLS, as the planner's polish): p > 2 leans on the tail the p95 counts
             lsq = replace(self.lsq, power=float(power), regularisation=float(o.damping))
             t = tg
-            kw = {"defect_m": defect, "options": lsq, "q_ref": q0, "weights": weights}
-            q, _ = solve_linear(local, _Correspondences(t), q_init=q0, **kw)
-            for _ in range(int(o.align_rounds)):
-                t, _ = align_target(t, P + A_pts @ (q - q0), o.align_iterations)
-                q, _ = solve_linear(local, _Correspondences(t), q_init=q, **kw)
+            q = q0
+            for k in range(int(o.align_rounds) + 1):
+                if k:
+                    t, _ = align_target(t, P + A_pts @ (q - q0), o.align_iterations)
+                q, _ = solve_linear(
+                    local, _Correspondences(t), defect_m=defect, q_init=q, options=lsq, q_ref=q0, weights=weights
+                )
             q = m.check_joints(m.clip(q0 + float(o.gain) * (q - q0)))
             x = s0 + self.A @ (q - q0)
             pred = p95(P + A_pts @ (q - q0), t)
