@@ -52,7 +52,8 @@ scanner:                      # the 3D scanner: the frame_id of its clouds (/sca
   pose_rpy_rad: [0.0, 0.0, 0.0]  # its clouds to the target. The mock's clouds (random_pose false) lie on the skin.
 
 serial:                       # host-side request/response policy (assumptions)
-  timeout_s: 0.05             # reply timeout per attempt
+  timeout_s: 0.05             # reply timeout per attempt before replies are timed, and its floor
+  timeout_max_s: 0.5          # ceiling of the timeout from measured latency (smoothed + 4 deviations, RFC 6298)
   retries: 2                  # extra attempts per request (same seq)
   backoff_initial_s: 0.1      # reconnect backoff after unplug, doubled per failure
   backoff_max_s: 2.0

@@ -83,3 +83,73 @@ def test_health_reads_while_requests_append_events(robot):
     link.close()
     assert not errors
     assert link.recent("retry") > 0 or link.recent("timeout") > 0
+
+
+def test_reply_timeout_follows_rfc_6298():
+    """SRTT/RTTVAR by hand for three samples; clamped to [min, max]; before a sample the floor."""
+    from mannequin.hardware.reply_timeout import ReplyTimeout
+
+    rt = ReplyTimeout(0.001, 1.0, granularity_s=0.0)
+    assert rt.seconds == 0.001
+    rt.sample(0.040)
+    assert rt.srtt_s == pytest.approx(0.040) and rt.rttvar_s == pytest.approx(0.020)
+    assert rt.seconds == pytest.approx(0.040 + 4 * 0.020)
+    rt.sample(0.020)  # RTTVAR = 3/4 0.02 + 1/4 |0.04 - 0.02|; SRTT = 7/8 0.04 + 1/8 0.02
+    var, srtt = 0.75 * 0.020 + 0.25 * 0.020, 0.875 * 0.040 + 0.125 * 0.020
+    assert rt.rttvar_s == pytest.approx(var) and rt.srtt_s == pytest.approx(srtt)
+    rt.sample(0.100)
+    var, srtt = 0.75 * var + 0.25 * abs(srtt - 0.100), 0.875 * srtt + 0.125 * 0.100
+    assert rt.seconds == pytest.approx(srtt + 4 * var)
+    assert ReplyTimeout(0.05, 0.2).seconds == 0.05
+    slow = ReplyTimeout(0.05, 0.2)
+    slow.sample(0.5)
+    assert slow.seconds == 0.2  # the ceiling
+    fast = ReplyTimeout(0.05, 0.2)
+    fast.sample(0.001)
+    assert fast.seconds == 0.05  # the floor
+    backed = ReplyTimeout(0.05, 0.3)
+    backed.expired()
+    assert backed.seconds == pytest.approx(0.1)
+    backed.expired()
+    backed.expired()
+    assert backed.seconds == pytest.approx(0.3)  # doubled up to the ceiling
+    backed.sample(0.01)
+    assert backed.seconds == pytest.approx(0.05)  # a sample recomputes it (floored)
+    for bad in ((0.0, 1.0), (0.2, 0.1), (0.05, float("inf"))):
+        with pytest.raises(ValueError):
+            ReplyTimeout(*bad)
+
+
+def test_a_board_that_slows_down_is_waited_for_not_called_lost(robot):
+    """Replies 60 ms late: a fixed 30 ms timeout loses them all; one learned from the replies
+    (floor 30 ms, ceiling 0.5 s, doubled after an expiry) catches up and answers them."""
+    dev = robot.devices["actuators_a"]
+    fixed = SerialLink(dev.device, timeout_s=0.03, retries=0, fault_after_misses=1000)
+    fixed.open()
+    dev.delay_s = 0.06
+    lost = 0
+    for _ in range(5):
+        try:
+            fixed.request(P.Cmd.READ_STATE)
+        except DeviceTimeout:
+            lost += 1
+    fixed.close()
+    assert lost == 5
+    dev.delay_s = 0.0
+    link = SerialLink(dev.device, timeout_s=0.03, retries=1, fault_after_misses=1000, timeout_max_s=0.5)
+    link.open()
+    for _ in range(5):
+        link.request(P.Cmd.READ_STATE)  # ~1 ms: the timeout stays at its floor
+    assert link.reply_timeout.seconds == pytest.approx(0.03)
+    dev.delay_s = 0.06
+    answered = 0
+    for _ in range(20):
+        try:
+            link.request(P.Cmd.READ_STATE)
+            answered += 1
+        except DeviceTimeout:
+            pass
+    assert answered >= 18, answered
+    assert link.reply_timeout.seconds > 0.06
+    assert link.health().values["reply_timeout_ms"] > 60.0
+    link.close()

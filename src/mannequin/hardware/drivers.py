@@ -27,6 +27,7 @@ import numpy as np
 import serial
 
 from . import protocol as P
+from .reply_timeout import ReplyTimeout
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
@@ -98,6 +99,11 @@ def worst(healths) -> Health:
 class SerialLink:
     """Request/response over one serial port with retries and reconnect backoff.
 
+    Each attempt waits ``reply_timeout.seconds`` for its reply: ``timeout_s`` until replies
+    have been timed, then the smoothed latency plus four deviations, doubled after an attempt
+    that expired until the next reply (``reply_timeout``, RFC 6298), at least ``timeout_s``
+    and at most ``timeout_max_s`` (None: ``timeout_s``, a fixed timeout).
+
     Thread-safe: one request at a time (a lock). ``clock`` is injectable for tests.
     """
 
@@ -112,10 +118,14 @@ class SerialLink:
         slow_reply_warn_s: float = 0.02,
         health_window_s: float = 2.0,
         fault_after_misses: int = 1,
+        timeout_max_s: float | None = None,
         clock=time.monotonic,
     ):
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+        self.reply_timeout = ReplyTimeout(
+            float(timeout_s), float(timeout_s if timeout_max_s is None else timeout_max_s)
+        )
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
         if not 0 < backoff_initial_s <= backoff_max_s:
@@ -243,8 +253,11 @@ class SerialLink:
                     self._disconnected(f"lost {self.device}: {exc}")
                     raise DeviceDisconnected(self.last_error) from exc
                 if reply is None:
+                    self.reply_timeout.expired()
                     continue
                 lat = self.clock() - t_start
+                if attempt == 0:  # Karn's rule: a reply after a retry answers an unknown attempt
+                    self.reply_timeout.sample(lat)
                 with self._stats_lock:
                     self.latency.append(lat)
                 if lat > self.slow_reply_warn_s:
@@ -277,7 +290,7 @@ class SerialLink:
                 self._disconnected(f"lost {self.device}: {exc}")
 
     def _await(self, seq: int) -> P.Frame | None:
-        deadline = self.clock() + self.timeout_s
+        deadline = self.clock() + self.reply_timeout.seconds
         crc_before = self.parser.error_count
         while True:
             remaining = deadline - self.clock()
@@ -327,6 +340,7 @@ class SerialLink:
             "crc_errors_recent": counts.get("crc", 0),
             "slow_recent": counts.get("slow", 0),
             "timeouts_recent": counts.get("timeout", 0),
+            "reply_timeout_ms": round(self.reply_timeout.seconds * 1e3, 3),
         }
         with self._stats_lock:
             lat = sorted(self.latency)
@@ -358,6 +372,7 @@ def link_from_config(board_cfg: dict, serial_cfg: dict, clock=time.monotonic) ->
         "slow_reply_warn_s",
         "health_window_s",
         "fault_after_misses",
+        "timeout_max_s",
     )
     return SerialLink(
         board_cfg["device"],
