@@ -285,6 +285,25 @@ def test_missing_driver_fails_that_stage_clearly(graph, commander, tmp_path):
     assert re.search(r"/platforms/move (is not available|did not answer)", res.message), res.message
 
 
+def test_a_driver_the_launcher_reported_down_fails_its_stage_without_waiting(graph, commander, tmp_path):
+    """The launcher's /diagnostics said stepper_driver exited (as test_dead_node kills it): the
+    platforms stage names it at once instead of waiting ``server_wait_s`` for its server."""
+    commander.set_parameters([Parameter("server_wait_s", value=120.0)])
+    commander._down_nodes["stepper_driver"] = ("exited with code -9", {"/platforms/move"})
+    path = _target_file(commander, tmp_path, Q)
+    seen = []
+    gh = _imitate(
+        graph,
+        ImitateBody.Goal(target_path=str(path), skip_scan=True),
+        lambda m: seen.append((time.monotonic(), m.feedback.stage)),
+    )
+    res = graph.wait_for(gh.get_result_async(), 100).result
+    started = min(t for t, stage in seen if stage == "platforms")
+    assert time.monotonic() - started < 5.0  # not server_wait_s
+    assert not res.success and res.failed_stage == "platforms"
+    assert "/platforms/move has no server: stepper_driver exited with code -9" in res.message, res.message
+
+
 def test_estop_calls_every_driver_stop(graph, commander):
     drivers = graph.add(FakeDrivers(graph.context))
     client = wait_for_service(graph.node("estop_client"), Trigger, "/estop")

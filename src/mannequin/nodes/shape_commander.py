@@ -563,14 +563,23 @@ class ShapeCommander(Node):
             time.sleep(0.01)
         return future.result()
 
+    def _known_down(self, name: str, stage: str) -> None:
+        """StageFailed at once when the launcher has reported the node serving ``name`` down
+        (no wait for a server that is known to be gone)."""
+        down = self._lost_server(name, time.monotonic())
+        if down:
+            raise StageFailed(stage, f"{name} has no server: {down}")
+
     def _call(self, name: str, request, timeout_s: float, stage: str, goal_handle):
         c = self._srv[name]
+        self._known_down(name, stage)
         if not c.wait_for_service(timeout_sec=float(self.p["server_wait_s"])):
             raise StageFailed(stage, f"service {name} is not available")
         return self._wait(c.call_async(request), timeout_s, stage, goal_handle, server=name)
 
     def _move(self, which: str, names, positions, timeout_s: float, goal_handle):
         client = self._moves[which]
+        self._known_down(f"/{which}/move", which)
         if not client.wait_for_server(timeout_sec=float(self.p["server_wait_s"])):
             raise StageFailed(which, f"action /{which}/move is not available (is the {which} driver running?)")
         goal = MoveActuators.Goal(
