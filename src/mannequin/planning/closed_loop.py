@@ -176,7 +176,7 @@ class Measurement:
     offset_m: np.ndarray  # (n,) signed belief -> scan distance along the normal (0 where not measured)
     scan_to_belief: np.ndarray  # (4, 4) R: T-moved scan -> robot frame
     scan_residual_m: float  # median distance of the ICP's kept scan points to the belief after R
-    scan_points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3) robot frame, a subset
+    scan_points_m: np.ndarray  # (M, 3) the scan in the robot frame (``correction_points`` at most)
 
     @property
     def fraction(self) -> float:
@@ -370,8 +370,8 @@ class ClosedLoop:
         R, resid = align_points(
             scan, TargetSurface(belief, self.model.faces), o.scan_align_iterations, o.scan_align_points, o.seed
         )
-        skin, ok, d = measure_skin(belief, self.model.faces, transform(R, scan), o)
         scan_r = transform(R, scan)
+        skin, ok, d = measure_skin(belief, self.model.faces, scan_r, o)
         if len(scan_r) > o.correction_points:
             pick = np.random.default_rng(o.seed).choice(len(scan_r), o.correction_points, replace=False)
             scan_r = scan_r[pick]
@@ -534,6 +534,8 @@ class ClosedLoop:
     def _solve(self) -> tuple[np.ndarray, np.ndarray, float, float]:
         """The bounded least-squares correction from the best round: (q, predicted skin,
         predicted p95, the measured p95 it starts from), the p95s over ``correct_on``'s points."""
+        from mannequin.registration.metrics import TargetSurface
+
         from .planner import _Correspondences, align_target, solve_linear
 
         o, m = self.options, self.model
@@ -543,7 +545,7 @@ class ClosedLoop:
         if o.correct_on == "scan":
             # the scan's points ride on the measured skin's triangles: P(q) = P + A_P (q - q0)
             P = self.measurements[self._best_index()].scan_points_m
-            c = self._surface(s0).closest(P)
+            c = TargetSurface(s0, m.faces).closest(P)
             A_pts = np.einsum("mk,mkij->mij", c["barycentric"], self.A[m.faces[c["triangle"]]])
             local = replace(m, A=A_pts, b=P - A_pts @ q0, lower_m=lo, upper_m=hi)
             weights, defect = np.ones(len(P)), None
@@ -552,41 +554,28 @@ class ClosedLoop:
             local = replace(m, A=self.A, lower_m=lo, upper_m=hi)
             weights, defect = None, s0 - m.b - self.A @ q0  # local.b + defect + A q = s0 + A (q - q0)
 
-        def p95(points, target):
-            d = self._surface_of(target).closest(points)["distance"]
+        def p95(points, corr) -> float:
+            d = corr.surface.closest(points)["distance"]
             return float(np.percentile(d, 95.0)) if weights is not None else weighted_percentile(d, self.area, 95.0)
 
-        now = p95(P, tg)
+        corr0 = _Correspondences(tg)  # the best round's target: every power's first solve
+        now = p95(P, corr0)
         best = None
         for power in o.powers:  # L_p fits (IRLS, as the planner's polish): p > 2 leans on the tail the p95 counts
             lsq = replace(self.lsq, power=float(power), regularisation=float(o.damping))
-            t = tg
-            q = q0
+            t, corr, q = tg, corr0, q0
             for k in range(int(o.align_rounds) + 1):
                 if k:
                     t, _ = align_target(t, P + A_pts @ (q - q0), o.align_iterations)
-                q, _ = solve_linear(
-                    local, _Correspondences(t), defect_m=defect, q_init=q, options=lsq, q_ref=q0, weights=weights
-                )
+                    corr = _Correspondences(t)
+                q, _ = solve_linear(local, corr, defect_m=defect, q_init=q, options=lsq, q_ref=q0, weights=weights)
             q = m.check_joints(m.clip(q0 + float(o.gain) * (q - q0)))
-            x = s0 + self.A @ (q - q0)
-            pred = p95(P + A_pts @ (q - q0), t)
+            pred = p95(P + A_pts @ (q - q0), corr)
             if best is None or pred < best[2]:
-                best = (q, x, pred, now)
+                best = (q, s0 + self.A @ (q - q0), pred)
         if best is None:
             raise ValueError("LoopOptions.powers is empty: no correction to propose")
-        return best
-
-    def _surface(self, vertices):
-        from mannequin.registration.metrics import TargetSurface
-
-        return TargetSurface(vertices, self.model.faces)
-
-    @staticmethod
-    def _surface_of(target: Target):
-        from mannequin.registration.metrics import TargetSurface
-
-        return TargetSurface(target.vertices, target.faces)
+        return (*best, now)
 
 
 def weighted_percentile(values, weights, percent: float) -> float:
