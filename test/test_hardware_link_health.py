@@ -51,6 +51,10 @@ def test_one_miss_is_a_fault_by_default_and_config_sets_n(robot):
     assert link_from_config(cfg["boards"]["actuators_a"], {"fault_after_misses": 4}).fault_after_misses == 4
     with pytest.raises(ValueError, match="fault_after_misses"):
         SerialLink(dev.device, fault_after_misses=0)
+    assert link_from_config(cfg["boards"]["actuators_a"], {"timeout_max_s": 0.4}).reply_timeout.max_s == 0.4
+    for bad in (0.01, float("nan")):  # below timeout_s, not a number
+        with pytest.raises(ValueError, match="timeout_max_s must be >= timeout_s"):
+            link_from_config(cfg["boards"]["actuators_a"], {"timeout_s": 0.05, "timeout_max_s": bad})
 
 
 def test_health_reads_while_requests_append_events(robot):

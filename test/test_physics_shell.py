@@ -534,6 +534,15 @@ def test_relax_settles_from_the_last_state_onto_the_path_followed_equilibrium(sq
     short = s.relax(q0, at0.state, q1, p, max_iter=1)
     assert not short.converged and short.iteration_limit
     assert np.abs(short.x[:ns] - at1.x[:ns]).max() > 1e-6
+    # a last state with a collapsed triangle: the budgeted pass from the Laplacian start instead
+    bad = at0.state.copy()
+    pos = bad[: 3 * len(sc.nodes_m)].reshape(-1, 3)
+    a, b, c = sc.faces[len(sc.faces) // 2]
+    pos[b] = pos[c] = pos[a]
+    fallback = s.relax(q0, bad, q1, p, max_iter=60)
+    assert fallback.reason.startswith("from the last state: start has a degenerate triangle"), fallback.reason
+    cold = s.solve(q1, p, max_iter=60)
+    np.testing.assert_allclose(fallback.x, cold.x)
 
 
 def test_simulated_robot_skin_settles_from_the_state_it_was_in():
@@ -554,6 +563,8 @@ def test_simulated_robot_skin_settles_from_the_state_it_was_in():
         gaps.append(np.abs(x - converged).max())
         assert pred.iterations == 2
     assert gaps[2] < gaps[1] < gaps[0]
+    with pytest.raises(ValueError, match="newton_iterations must be >= 1"):
+        SimulatedSkin(params, Perturbation(0.0, 0.0, 1.0), "fem_pass", (1e-4, 1e-4), newton_iterations=0)
     own = Predictor.from_params(params)
     a, b = (own.predict([0.015, 0.0, 0.0], fidelity="fem_pass").skin_vertices for _ in range(2))
     np.testing.assert_array_equal(a, b)

@@ -123,9 +123,10 @@ class SerialLink:
     ):
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
-        self.reply_timeout = ReplyTimeout(
-            float(timeout_s), float(timeout_s if timeout_max_s is None else timeout_max_s)
-        )
+        ceiling = timeout_s if timeout_max_s is None else timeout_max_s
+        if not ceiling >= timeout_s:
+            raise ValueError(f"timeout_max_s must be >= timeout_s ({timeout_s}), got {timeout_max_s}")
+        self.reply_timeout = ReplyTimeout(float(timeout_s), float(ceiling))
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
         if not 0 < backoff_initial_s <= backoff_max_s:
