@@ -262,6 +262,25 @@ def test_a_dead_node_is_respawned_up_to_its_limit_then_the_launcher_exits_nonzer
     assert "no node left running" in log
 
 
+def test_without_its_diagnostics_node_the_launcher_says_so_and_still_respawns(launcher, graph, tmp_path):
+    """The fallback when the launcher's own ROS node cannot start: no per-process statuses,
+    the reason printed, and supervision (respawn, clean SIGINT) unchanged."""
+    cfg = _graph_copy(tmp_path, trial_recorder={"respawn": True, "respawn_max": 1, "respawn_delay_s": 0.2})
+    script = str(REPO / "test" / "support" / "launcher_without_monitor.py")
+    proc = launcher.start(script, "--only", "trial_recorder", "--grace", "3", "--config-dir", str(cfg))
+    _wait_log(proc, "graph ready", launcher)
+    _wait_log(proc, "no /diagnostics of the node processes: rcl node creation failed (test)", launcher)
+    first = _child_pid(proc, "trial_recorder")
+    os.kill(first, signal.SIGKILL)
+    _wait_log(proc, "respawned trial_recorder", launcher)
+    second = int(re.search(r"respawned trial_recorder \(pid (\d+)\)", proc.log_path.read_text()).group(1))
+    assert second != first and not _gone(second, timeout_s=0.5)
+    os.killpg(proc.proc.pid, signal.SIGINT)
+    assert proc.proc.wait(timeout=20) == 0  # respawned: no node lost
+    assert _gone(second)
+    assert "[mannequin_launch] all nodes stopped" in proc.log_path.read_text()
+
+
 def test_one_dead_node_does_not_stop_the_rest_of_the_graph(launcher, graph, tmp_path):
     cfg = _graph_copy(tmp_path, trial_recorder={"respawn": False}, scan_evaluator={"respawn": False})
     proc = launcher.start(
