@@ -57,11 +57,11 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     from mannequin.config import node_parameters
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
-    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
     from mannequin.planning import LsqOptions, plan, robot_model
     from mannequin.planning.closed_loop import LoopOptions, Observation, run
     from mannequin.registration import RegistrationConfig, evaluate, prepare_target
+    from mannequin.simulation.robot import Perturbation, SimulatedSkin
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     cmd = node_parameters("shape_commander.yaml", "shape_commander")
     mock = node_parameters("mock_hardware.yaml", "mock_hardware")

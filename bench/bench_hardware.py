@@ -28,9 +28,9 @@ import numpy as np
 from mannequin.hardware import protocol as P
 from mannequin.hardware.config import default_config_path, load_config
 from mannequin.hardware.drivers import boards_from_config
-from mannequin.hardware.emulator import EmulatedRobot
 from mannequin.hardware.supervisor import MotionGroup
 from mannequin.plotting import pyplot, save
+from mannequin.simulation.emulator import EmulatedRobot
 
 OUT = Path("results/bench")
 

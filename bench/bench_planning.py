@@ -100,9 +100,9 @@ def _bodies(model, n, seed):
 
 def _achieved(model, plan, target, rng, robot=None):
     """Achieved error of a simulated trial. ``robot``: the mock hardware's perturbed simulated
-    robot (hardware.simulated_robot.SimulatedSkin); None = the planner's own model."""
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+    robot (simulation.robot.SimulatedSkin); None = the planner's own model."""
     from mannequin.registration import evaluate
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     q = model.clip(plan.joint_positions_m + rng.normal(0.0, 20e-6, model.n_joints))
     if robot is None:
@@ -189,7 +189,7 @@ def main(argv=None) -> int:
 def _simulated_robot():
     """The robot the mock scanner sees (perturbed, reference fidelity), built once per process."""
     from mannequin.config import node_parameters
-    from mannequin.hardware.simulated_robot import SimulatedSkin
+    from mannequin.simulation.robot import SimulatedSkin
 
     params = {**node_parameters("deformation_predictor.yaml", "deformation_predictor"), "scene": "skin"}
     return SimulatedSkin(params, fidelity="reference")

@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-from mannequin.hardware.scanner import ScannerConfig, random_pose, simulate_scan
 from mannequin.plotting import pyplot, save
 from mannequin.registration import (
     evaluate,
@@ -43,6 +42,7 @@ from mannequin.registration import (
     transform_points,
 )
 from mannequin.registration.synthetic import shoulder_like_mesh
+from mannequin.simulation.scanner import ScannerConfig, random_pose, simulate_scan
 
 METHODS = ("plain_icp", "plain_icp_centred", "ours")
 SIZES = (10_000, 50_000, 100_000, 200_000, 500_000, 1_000_000)

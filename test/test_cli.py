@@ -101,7 +101,7 @@ def test_imitate_shows_progress_and_exits_0(cli_graph, target):
 
 
 def test_evaluate_a_scan_file(cli_graph, target):
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     root, env = cli_graph
     path, model = target

@@ -6,8 +6,8 @@ import os
 import pytest
 
 from mannequin.hardware.config import load_config
-from mannequin.hardware.emulator import EmulatedRobot
 from mannequin.launching import load_graph, select_nodes, with_device_dir
+from mannequin.simulation.emulator import EmulatedRobot
 
 
 def test_a_second_emulator_does_not_take_over_live_links(tmp_path):

@@ -11,9 +11,9 @@ from mannequin.geometry import body as B
 from mannequin.geometry import fit as F
 from mannequin.geometry.measure import measure_all
 from mannequin.geometry.skin import vertex_normals
-from mannequin.hardware.scanner import ScannerConfig, simulate_scan
 from mannequin.registration import pose_error
 from mannequin.registration.io import save_points_ply
+from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
 NOISE_M = 0.0005
 SCANNER = ScannerConfig(spacing_m=0.003, noise_m=NOISE_M, hole_count=6, hole_radius_m=(0.01, 0.03), seed=5)

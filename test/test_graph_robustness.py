@@ -205,9 +205,9 @@ def every_node_survives(g):
 @pytest.fixture(scope="module")
 def files(g):
     """A target mesh and a scan of it (the evaluator's synthetic body) as input files."""
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
     from mannequin.registration.io import save_points_ply
     from mannequin.registration.synthetic import shoulder_like_mesh
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     v, f, _ = shoulder_like_mesh(16)
     target = g.root / "inputs" / "target.ply"

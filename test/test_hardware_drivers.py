@@ -23,8 +23,8 @@ from mannequin.hardware.drivers import (
     SerialLink,
     boards_from_config,
 )
-from mannequin.hardware.emulator import EmulatedRobot
 from mannequin.hardware.supervisor import FAULT, REACHED, TIMEOUT, JammingSystem, MotionGroup, run_move
+from mannequin.simulation.emulator import EmulatedRobot
 
 # fast emulator + short supervision windows keep the whole file within a few seconds
 FAST = {

@@ -9,7 +9,7 @@ import yaml
 
 from mannequin.hardware import protocol as P
 from mannequin.hardware.config import bar_names_from_robot, derive_bar_names, load_config, validate
-from mannequin.hardware.emulator import ActuatorFirmware, PneumaticFirmware, StepperFirmware
+from mannequin.simulation.emulator import ActuatorFirmware, PneumaticFirmware, StepperFirmware
 
 CFG = load_config()
 LIM = CFG["limits"]

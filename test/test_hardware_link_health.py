@@ -9,7 +9,7 @@ import pytest
 from mannequin.hardware import protocol as P
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import ERROR, OK, WARN, DeviceTimeout, SerialLink, link_from_config
-from mannequin.hardware.emulator import EmulatedRobot
+from mannequin.simulation.emulator import EmulatedRobot
 
 
 @pytest.fixture

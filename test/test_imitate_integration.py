@@ -168,7 +168,7 @@ def test_recorded_trial_reaches_the_plan_and_the_bag_holds_it(graph_env, robot, 
 def _scan_and_evaluate_measured(robot, model, measured, r, root, target):
     """No scanner node on the graph: scan the predicted skin at the measured joints (the
     simulated scanner), evaluate it with /scan/evaluate: sub-millimetre against the target."""
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     qm = model.clip([measured[n] for n in model.joint_names])
     x = model.predict(qm, np.asarray(r.bar_pressure_pa))

@@ -57,8 +57,8 @@ class MisModelledScanner(Node):
         self.create_service(CaptureScan, "/scanner/capture", self._capture, callback_group=ReentrantCallbackGroup())
 
     def _capture(self, request, response):
-        from mannequin.hardware.scanner import ScannerConfig, simulate_scan
         from mannequin.registration.io import pointcloud2_from_points, save_points_ply
+        from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
         self.count += 1
         q = {n: float(self.drivers.positions.get(n, 0.0)) for n in self.joint_names}
@@ -80,7 +80,7 @@ class MisModelledScanner(Node):
 @pytest.fixture(scope="module")
 def robot():
     from mannequin.config import node_parameters
-    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
+    from mannequin.simulation.robot import Perturbation, SimulatedSkin
 
     params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
     return SimulatedSkin(

@@ -16,9 +16,9 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from mannequin.hardware.config import default_config_path, load_config, merge
-from mannequin.hardware.emulator import EmulatedRobot
 from mannequin.hardware.supervisor import CANCELED, FAULT, REACHED, REJECTED
 from mannequin.nodes.action_client import ActionClient
+from mannequin.simulation.emulator import EmulatedRobot
 from mannequin_interfaces.action import MoveActuators
 from mannequin_interfaces.msg import JammingState
 from mannequin_interfaces.srv import SetJamming

@@ -62,7 +62,7 @@ def test_scan_lies_on_the_simulated_skin_and_pose_is_reported(graph, mock, tmp_p
 def test_simulated_robot_is_not_the_planner_model(graph, mock):
     """The perturbations (mount tilt, backlash) move the skin away from the unperturbed model."""
     from mannequin.config import node_parameters
-    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
+    from mannequin.simulation.robot import Perturbation, SimulatedSkin
 
     node, client = mock
     assert _capture(graph, client, spacing_m=0.004).success  # builds the simulated robot
@@ -86,7 +86,7 @@ def test_bad_capture_request_is_refused_and_node_keeps_serving(graph, mock):
 
 
 def test_tilt_directions_tilts_by_exactly_the_drawn_angle():
-    from mannequin.hardware.simulated_robot import tilt_directions
+    from mannequin.simulation.robot import tilt_directions
 
     rng = np.random.default_rng(1)
     d = rng.normal(size=(500, 3))
@@ -134,7 +134,7 @@ def test_a_platform_at_its_limit_is_scanned_and_one_beyond_the_tolerance_is_refu
     from mannequin.config import node_parameters
     from mannequin.geometry.robot import load_robot
     from mannequin.hardware.config import load_config
-    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin, driver_tolerances
+    from mannequin.simulation.robot import Perturbation, SimulatedSkin, driver_tolerances
 
     top = load_robot().upper_limits
     assert load_config()["limits"]["platform_max_m"] == pytest.approx(top[27:].min())

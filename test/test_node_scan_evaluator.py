@@ -11,11 +11,11 @@ from rclpy.parameter import Parameter
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 
-from mannequin.hardware.scanner import ScannerConfig, simulate_scan
 from mannequin.nodes.conversions import mesh_to_msg
 from mannequin.registration import REGION_NAMES, pose_error, rigid_transform
 from mannequin.registration.io import pointcloud2_from_points, save_points_ply, unpack_rgb
 from mannequin.registration.synthetic import shoulder_like_mesh
+from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 from mannequin_interfaces.srv import EvaluateScan
 
 

@@ -550,8 +550,8 @@ def test_simulated_robot_skin_settles_from_the_state_it_was_in():
     iterations from the last one, so asking the same joints again brings it closer to the
     converged equilibrium, where the predictor's own fem_pass (from the Laplacian start
     every time) answers the same each time."""
-    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
     from mannequin.physics.predictor import Predictor
+    from mannequin.simulation.robot import Perturbation, SimulatedSkin
 
     params = {"scene": "square", "model": "shell", "resolution_m": 0.01}
     robot = SimulatedSkin(params, Perturbation(0.0, 0.0, 1.0), "fem_pass", (1e-4, 1e-4), newton_iterations=2)

@@ -238,7 +238,7 @@ def mis_modelled(model):
     push direction (random sign) and tilted by 2 degrees; scanned at 2 mm spacing with 0.1 mm
     noise, holes and a random pose, and evaluated by the product's registration."""
     from mannequin.config import node_parameters
-    from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
+    from mannequin.simulation.robot import Perturbation, SimulatedSkin
 
     params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
     robot = SimulatedSkin(
@@ -252,8 +252,8 @@ def mis_modelled(model):
 
 
 def _trial(model, robot, target, log):
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
     from mannequin.registration import evaluate
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     def trial(q, p):
         log.append(q.copy())

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mannequin.hardware.scanner import ScannerConfig, simulate_scan
 from mannequin.registration import (
     RegistrationConfig,
     evaluate,
@@ -16,6 +15,7 @@ from mannequin.registration import (
     transform_points,
 )
 from mannequin.registration.synthetic import shoulder_like_mesh
+from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
 DEG = np.pi / 180.0
 # The acceptance bounds: 0.1 deg and 0.1 mm.

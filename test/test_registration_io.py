@@ -200,7 +200,7 @@ def test_core_imports_without_ros():
     import sys
 
     code = (
-        "import sys, mannequin.registration, mannequin.registration.io, mannequin.hardware.scanner\n"
+        "import sys, mannequin.registration, mannequin.registration.io, mannequin.simulation.scanner\n"
         "ros = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', 'shape_msgs', 'geometry_msgs')]\n"
         "assert not ros, ros\n"
     )

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from mannequin.hardware.scanner import ScannerConfig, simulate_scan
 from mannequin.registration import (
     REGION_NAMES,
     ErrorStats,
@@ -17,6 +16,7 @@ from mannequin.registration import (
 )
 from mannequin.registration.metrics import region_labels
 from mannequin.registration.synthetic import shoulder_like_mesh
+from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
 
 def fibonacci_sphere(n, radius):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from mannequin.hardware.scanner import ScannerConfig, simulate_scan, viewpoints
 from mannequin.registration import TargetSurface, transform_points
 from mannequin.registration.synthetic import shoulder_like_mesh
+from mannequin.simulation.scanner import ScannerConfig, simulate_scan, viewpoints
 
 
 @pytest.fixture(scope="module")

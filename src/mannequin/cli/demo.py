@@ -299,7 +299,7 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
 def _scan_measured_robot(out, robot, model, target, target_path, result, log: DemoLog, present) -> None:
     """No scanner on the graph: scan the predicted skin at the *measured* joint positions."""
     from mannequin.client import RegionErrorResult
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     t = time.monotonic()
     st = robot.status(listen_s=0.5)
@@ -409,8 +409,8 @@ def _offline_demo(out: Path, args, log: DemoLog) -> int:
         time.monotonic() - t,
     )
     (out / "plan.json").write_text(json.dumps(_jsonable(p.to_dict()), indent=2))
-    from mannequin.hardware.scanner import ScannerConfig, simulate_scan
     from mannequin.registration import evaluate
+    from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 
     t = time.monotonic()
     scan = simulate_scan(p.skin_vertices_m, p.skin_faces, ScannerConfig(spacing_m=0.002, seed=args.seed))

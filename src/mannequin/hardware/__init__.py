@@ -1,4 +1,5 @@
-"""Robot hardware without ROS: the serial protocol (:mod:`.protocol`), the hardware config
-(:mod:`.config`), pyserial board clients (:mod:`.drivers`), driver-side supervision of
-motion and jamming (:mod:`.supervisor`) and the firmware emulator on ptys (:mod:`.emulator`).
+"""Robot hardware without ROS, host side: the serial protocol (:mod:`.protocol`), the hardware
+config (:mod:`.config`), pyserial board clients (:mod:`.drivers`) with their reply timeout
+(:mod:`.reply_timeout`), and driver-side supervision of motion and jamming (:mod:`.supervisor`).
+The boards' simulated side is :mod:`mannequin.simulation`.
 """

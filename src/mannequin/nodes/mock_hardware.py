@@ -1,6 +1,6 @@
 """``mock_hardware``: the three controller boards emulated on pseudo-terminals.
 
-Starts :class:`mannequin.hardware.emulator.EmulatedRobot` and links each board's pty at
+Starts :class:`mannequin.simulation.emulator.EmulatedRobot` and links each board's pty at
 its configured device path (``config/hardware.yaml`` ``boards.<name>.device``, or
 ``<device_dir>/<name>``), which is where the drivers open them.
 
@@ -19,8 +19,8 @@ and by service ``/mock_hardware/clear_faults`` (std_srvs/Trigger). ``emulator_ov
 (YAML text, e.g. ``"{emulator: {actuator: {speed_m_s: 0.05}}}"``) is merged over the config.
 
 Scanner: ``/scanner/capture`` (CaptureScan) scans the simulated robot's skin (the physics
-predictor with perturbed parameters, :mod:`mannequin.hardware.simulated_robot`) as the 3D
-scanner would (:mod:`mannequin.hardware.scanner`); see :meth:`MockHardwareNode.attach_scanner`.
+predictor with perturbed parameters, :mod:`mannequin.simulation.robot`) as the 3D
+scanner would (:mod:`mannequin.simulation.scanner`); see :meth:`MockHardwareNode.attach_scanner`.
 A request's ``save_path`` is a ``.ply`` name relative to the parameter ``results_dir``
 (absolute paths, ``..``, symlinks out of it, directories are refused:
 :func:`mannequin.guards.output_path`). One capture runs at a time, ``scanner.queue_depth``
@@ -39,8 +39,8 @@ from std_srvs.srv import Trigger
 
 from mannequin.guards import AdmissionGate, answer_errors, default_results_dir, output_path, write_output
 from mannequin.hardware.config import load_config, scanner_frame
-from mannequin.hardware.emulator import EmulatedRobot, MotionFirmwareTypes
 from mannequin.nodes import latched_qos, run_node, service_qos
+from mannequin.simulation.emulator import EmulatedRobot, MotionFirmwareTypes
 
 FAULT_KEYS = ("unplugged", "garble_prob", "drop_prob", "delay_s", "silent")
 
@@ -169,8 +169,8 @@ class MockHardwareNode(Node):
     def attach_scanner(self) -> None:
         """Serve ``/scanner/capture`` (CaptureScan): the simulated robot's skin for the
         emulator's true joint positions and bar pressures (physics predictor with perturbed
-        parameters, see :mod:`mannequin.hardware.simulated_robot`), scanned by
-        :mod:`mannequin.hardware.scanner`. The model builds at start-up in the background
+        parameters, see :mod:`mannequin.simulation.robot`), scanned by
+        :mod:`mannequin.simulation.scanner`. The model builds at start-up in the background
         (``simulated_robot.build_on_start``) or on the first capture; the cloud is also
         published on ``/scanner/cloud``."""
         import threading
@@ -246,7 +246,7 @@ class MockHardwareNode(Node):
     def _build_simulated_skin(self) -> None:
         """Build the simulated robot once; a second caller waits for the first build."""
         from mannequin.config import node_parameters
-        from mannequin.hardware.simulated_robot import Perturbation, SimulatedSkin
+        from mannequin.simulation.robot import Perturbation, SimulatedSkin
 
         with self._sim_build_lock:
             if self._sim_ready.is_set():
@@ -283,8 +283,8 @@ class MockHardwareNode(Node):
     def _capture(self, request, response, save_to):
         from scipy.spatial.transform import Rotation
 
-        from mannequin.hardware.scanner import MIN_SCAN_POINTS, ScannerConfig, simulate_scan
         from mannequin.registration.io import pointcloud2_from_points, save_points_ply
+        from mannequin.simulation.scanner import MIN_SCAN_POINTS, ScannerConfig, simulate_scan
 
         if not self._sim_ready.is_set():
             self._build_simulated_skin()  # waits for a build already running

@@ -41,8 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import protocol as P
-from .config import boards_of_type, load_config
+from ..hardware import protocol as P
+from ..hardware.config import boards_of_type, load_config
 
 _SUBSTEP_S = 0.002
 
