@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mannequin.config import node_parameters
 from mannequin.hardware import protocol as P
 from mannequin.hardware.config import default_config_path, load_config
 from mannequin.hardware.drivers import boards_from_config
@@ -133,7 +134,7 @@ def main() -> int:
         cfg = load_config(overrides=over)
         with tempfile.TemporaryDirectory() as tmp, EmulatedRobot(cfg, link_dir=tmp) as robot:
             c = robot.board_config()
-            acts = boards_from_config(c, "actuator", c["actuator_driver"])
+            acts = boards_from_config(c, "actuator", node_parameters("actuator_driver.yaml", "actuator_driver"))
             pneu = boards_from_config(c, "pneumatic")[0]
             for b in acts + [pneu]:
                 b.open()

@@ -3,7 +3,8 @@
 # 2 steppers 1.8 deg/step 0.45 N m through screw-threaded flanges, pump 0.8 MPa, vacuum
 # regulator, valves, jamming at -80 kPa within ~2 s). EVERYTHING ELSE HERE IS A NAMED
 # ASSUMPTION of this project: board split, device paths, baud rates, speeds, lead pitch,
-# noise, time constants, tolerances. Change it here, not in code.
+# noise, time constants. Change it here, not in code. The drivers' own settings (rates, tolerances,
+# timeouts) are their parameter files: actuator_driver.yaml, stepper_driver.yaml, jamming_controller.yaml.
 # Device paths: "{user}" is replaced by the login name (mock_hardware symlinks its ptys there).
 
 limits:                       # enforced by the drivers BEFORE anything is sent (and checked by the emulator)
@@ -61,33 +62,6 @@ serial:                       # host-side request/response policy (assumptions)
   slow_reply_warn_s: 0.02     # replies slower than this -> WARN
   health_window_s: 2.0        # retries/CRC errors within this window -> WARN
   fault_after_misses: 3       # ERROR only after this many consecutive requests without a reply (fewer: WARN)
-
-actuator_driver:
-  state_rate_hz: 100.0        # JointState publishing rate (>= 50 Hz required)
-  command_timeout_s: 5.0      # watchdog: no command/goal for this long while moving -> stop (0 = off)
-  default_tolerance_m: 0.0003
-  default_timeout_s: 10.0
-  stuck_timeout_s: 0.5        # no progress for this long while far from target -> channel fault
-  stuck_min_speed_m_s: 0.0005
-
-stepper_driver:
-  state_rate_hz: 100.0
-  command_timeout_s: 10.0
-  default_tolerance_m: 0.0002
-  default_timeout_s: 20.0
-  stuck_timeout_s: 0.5
-  stuck_min_speed_m_s: 0.0005
-  home_on_activate: true
-  home_timeout_s: 20.0
-
-jamming_controller:
-  state_rate_hz: 20.0
-  pump_pa: 600000.0           # assumption: pump setpoint while jamming (below the 0.8 MPa limit)
-  regulator_pa: -80000.0      # vacuum line setpoint
-  tolerance_pa: 2000.0        # settled when |p - setpoint| <= tolerance
-  jam_threshold_pa: -20000.0  # a bar counts as jammed below this setpoint
-  default_timeout_s: 5.0
-  leak_warn_s: 0.5            # settled bar drifting out of band for this long -> WARN (leak)
 
 emulator:
   firmware_version: [1, 0, 0]

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import serial
 
+from mannequin.config import node_parameters
 from mannequin.hardware import protocol as P
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import (
@@ -46,8 +47,14 @@ FAST = {
         "slow_reply_warn_s": 0.035,
         "health_window_s": 0.3,
     },
-    "actuator_driver": {"stuck_timeout_s": 0.15, "stuck_min_speed_m_s": 0.002},
 }
+#: the actuator driver's settings (config/actuator_driver.yaml) with short stuck detection
+ACTUATOR_DRIVER = {
+    **node_parameters("actuator_driver.yaml", "actuator_driver"),
+    "stuck_timeout_s": 0.15,
+    "stuck_min_speed_m_s": 0.002,
+}
+STEPPER_DRIVER = node_parameters("stepper_driver.yaml", "stepper_driver")
 
 
 @pytest.fixture
@@ -61,14 +68,14 @@ def robot(tmp_path):
 
 def actuators(robot):
     c = robot.board_config()
-    g = MotionGroup(boards_from_config(c, "actuator", c["actuator_driver"]))
+    g = MotionGroup(boards_from_config(c, "actuator", ACTUATOR_DRIVER))
     g.open()
     return g
 
 
 def steppers(robot):
     c = robot.board_config()
-    g = MotionGroup(boards_from_config(c, "stepper", c["stepper_driver"]))
+    g = MotionGroup(boards_from_config(c, "stepper", STEPPER_DRIVER))
     g.open()
     return g
 
@@ -402,6 +409,9 @@ def test_bad_constructor_arguments():
         from mannequin.hardware.config import validate
 
         validate({"boards": {"x": {"type": "laser", "device": "/dev/null"}}})
+    # a driver's settings left in hardware.yaml would be ignored: refused, naming their file
+    with pytest.raises(ValueError, match="unknown section.*actuator_driver.*config/actuator_driver.yaml"):
+        load_config(overrides={"actuator_driver": {"state_rate_hz": 50.0}})
 
 
 def test_pyserial_sees_vanished_device(robot):

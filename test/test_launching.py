@@ -101,15 +101,15 @@ def test_launch_file_starts_exactly_the_graph_of_graph_yaml(monkeypatch, hardwar
 
 def test_graph_names_every_console_script_node_and_its_parameter_file():
     """Every node executable that setup.py registers is in the graph, and each node's
-    parameter file carries a section for that node name."""
+    parameter file exists and carries a section for that node name."""
     setup = (REPO / "setup.py").read_text()
     registered = re.findall(r'^\s+"(\w+)",$', setup.split("NODES = [")[1].split("]")[0], re.M)
     specs, _ = load_graph()
     assert sorted(s.executable for s in specs) == sorted(registered)
     for s in specs:
+        assert s.params, s.name
         for f in s.params:
-            if (CONFIG / f).is_file():
-                assert s.name in yaml.safe_load((CONFIG / f).read_text()), f
+            assert s.name in yaml.safe_load((CONFIG / f).read_text()), f
 
 
 @pytest.mark.parametrize(

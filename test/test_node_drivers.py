@@ -247,6 +247,41 @@ def test_bad_node_parameters_raise_clear_errors(rclpy_context, fast_config):
         )
 
 
+@pytest.mark.parametrize("node_name", ["actuator_driver", "stepper_driver", "jamming_controller"])
+def test_each_driver_takes_its_defaults_from_its_own_parameter_file(
+    rclpy_context, fast_config, tmp_path, monkeypatch, node_name
+):
+    """Without a --params-file (``ros2 run``) a driver declares exactly its config/<node>.yaml
+    values; a changed file changes the node (one source of defaults)."""
+    import shutil
+
+    from mannequin.config import config_dir, node_parameters
+    from mannequin.nodes.actuator_driver import MotionDriverNode
+    from mannequin.nodes.jamming_controller import JammingControllerNode
+    from mannequin.nodes.stepper_driver import StepperDriverNode
+
+    cls = {"actuator_driver": MotionDriverNode, "stepper_driver": StepperDriverNode}.get(
+        node_name, JammingControllerNode
+    )
+    cfg = tmp_path / "config"
+    shutil.copytree(config_dir(), cfg)
+    path = cfg / f"{node_name}.yaml"
+    data = yaml.safe_load(path.read_text())
+    data[node_name]["ros__parameters"]["state_rate_hz"] = 77.0
+    path.write_text(yaml.safe_dump(data))
+    file_values = node_parameters(f"{node_name}.yaml", node_name)
+    for env, expected_rate in ((str(config_dir()), file_values["state_rate_hz"]), (str(cfg), 77.0)):
+        monkeypatch.setenv("MANNEQUIN_CONFIG_DIR", env)
+        node = cls(context=rclpy_context, parameter_overrides=[Parameter("config_file", value=str(fast_config))])
+        try:
+            assert node.get_parameter("state_rate_hz").value == expected_rate
+            for key, value in file_values.items():
+                if key != "state_rate_hz":
+                    assert node.get_parameter(key).value == value, key
+        finally:
+            node.destroy_node()
+
+
 def test_stepper_driver_homes_and_moves(graph, robot, fast_config):
     from mannequin.nodes.stepper_driver import StepperDriverNode
 

@@ -53,12 +53,13 @@ def prepare_config(
     # a busy machine (CI, several test sessions) delays replies: more patience than on the
     # robot PC, so a slow reply is not taken for a dead board
     hw = merge(hw, {"serial": {"timeout_s": 0.2, "retries": 3}})
-    # and the motion drivers poll at the required minimum rate: at 100 Hz an idle mock graph
-    # keeps most of a core busy polling its emulated boards
-    hw = merge(hw, {d: {"state_rate_hz": 50.0} for d in ("actuator_driver", "stepper_driver")})
     if hardware:
         hw = merge(hw, hardware)
     hw_path.write_text(yaml.safe_dump(hw, sort_keys=False))
+    # the motion drivers poll at the required minimum rate: at 100 Hz an idle mock graph keeps
+    # most of a core busy polling its emulated boards
+    for driver in ("actuator_driver", "stepper_driver"):
+        _patch_params(dst / f"{driver}.yaml", driver, {"state_rate_hz": 50.0})
     _patch_params(
         dst / "shape_commander.yaml", "shape_commander", {"trial_root": str(root / "trials"), **(commander or {})}
     )

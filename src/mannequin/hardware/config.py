@@ -16,6 +16,8 @@ import yaml
 from mannequin.geometry.robot import PATCH_NAMES
 
 BOARD_TYPES = ("actuator", "stepper", "pneumatic")
+#: the top-level sections of hardware.yaml; each driver node's own settings are its parameter file
+SECTIONS = ("limits", "boards", "scanner", "serial", "emulator")
 #: frame of the scanner's clouds when hardware.yaml has no ``scanner.frame_id``
 SCANNER_FRAME = "scanner"
 
@@ -116,7 +118,13 @@ def derive_bar_names(bars_per_patch) -> list[str]:
 
 
 def validate(cfg: dict) -> dict:
-    """Check the layout: known board types, unique joints, all 27 actuators and 2 platforms."""
+    """Check the layout: known sections and board types, unique joints, all 27 actuators."""
+    unknown = sorted(set(cfg) - set(SECTIONS))
+    if unknown:
+        raise ValueError(
+            f"hardware config: unknown section(s) {', '.join(unknown)} (sections: {', '.join(SECTIONS)}); "
+            "a driver's settings go in its parameter file, e.g. config/actuator_driver.yaml"
+        )
     boards = cfg.get("boards")
     if not isinstance(boards, dict) or not boards:
         raise ValueError("hardware config: 'boards' must be a non-empty mapping")

@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from mannequin.config import node_parameters
 from mannequin.guards import answer_errors
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
@@ -71,9 +72,16 @@ def require_positive(params: dict, *names: str) -> None:
             raise ValueError(f"parameter {n} must be > 0, got {v!r}")
 
 
-def declare_common(node, section: str) -> dict:
-    """Parameters every hardware node shares; ``section`` defaults come from hardware.yaml."""
-    p = {}
+def declare_common(node, params_file: str) -> dict:
+    """Parameters every hardware node shares. ``p["_defaults"]``: the node's parameter file
+    (``config/<params_file>``, the same file the launchers pass), the one source of the
+    defaults of every parameter the node declares; ``p["_cfg"]``: hardware.yaml (boards,
+    limits, serial policy)."""
+    try:
+        d = node_parameters(params_file, node.get_name())
+    except FileNotFoundError:
+        d = {}
+    p = {"_defaults": d}
     p["config_file"] = declare(
         node, "config_file", "", "hardware.yaml path; empty = the package's config/hardware.yaml"
     )
@@ -87,13 +95,19 @@ def declare_common(node, section: str) -> dict:
     p["device_dir"] = declare(
         node, "device_dir", "", "if set, board <name> is opened at <device_dir>/<name> instead of its configured device"
     )
-    p["autostart"] = declare(node, "autostart", False, "configure and activate on start (no lifecycle manager needed)")
-    p["autostart_retry_s"] = declare(node, "autostart_retry_s", 1.0, "retry period of autostart configure [s]")
-    p["diagnostics_rate_hz"] = declare(node, "diagnostics_rate_hz", 2.0, "/diagnostics publishing rate [Hz]")
-    cfg = load_config(p["config_file"] or None, profile=p["hardware_profile"] or None)
-    defaults = cfg.get(section, {})
-    p["_cfg"] = cfg
-    p["_defaults"] = defaults
+    p["autostart"] = declare(
+        node,
+        "autostart",
+        bool(d.get("autostart", False)),
+        "configure and activate on start (no lifecycle manager needed)",
+    )
+    p["autostart_retry_s"] = declare(
+        node, "autostart_retry_s", float(d.get("autostart_retry_s", 1.0)), "retry period of autostart configure [s]"
+    )
+    p["diagnostics_rate_hz"] = declare(
+        node, "diagnostics_rate_hz", float(d.get("diagnostics_rate_hz", 2.0)), "/diagnostics publishing rate [Hz]"
+    )
+    p["_cfg"] = load_config(p["config_file"] or None, profile=p["hardware_profile"] or None)
     return p
 
 
@@ -102,11 +116,11 @@ class MotionDriverNode(LifecycleNode):
 
     board_type = "actuator"
     prefix = "/actuators"
-    config_section = "actuator_driver"
+    params_file = "actuator_driver.yaml"
 
     def __init__(self, node_name: str = "actuator_driver", **kwargs):
         super().__init__(node_name, **kwargs)
-        self.p = declare_common(self, self.config_section)
+        self.p = declare_common(self, self.params_file)
         d = self.p["_defaults"]
         self.p["state_rate_hz"] = declare(
             self,
@@ -215,10 +229,9 @@ class MotionDriverNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         cfg = self.p["_cfg"]
-        drv = dict(self.p["_defaults"])
-        drv.update(
-            {k: self.get_parameter(k).value for k in ("default_tolerance_m", "stuck_timeout_s", "stuck_min_speed_m_s")}
-        )
+        drv = {
+            k: self.get_parameter(k).value for k in ("default_tolerance_m", "stuck_timeout_s", "stuck_min_speed_m_s")
+        }
         if self.p["device_dir"]:
             cfg = {
                 **cfg,

@@ -38,7 +38,7 @@ MAX_WAIT_S = 120.0
 class JammingControllerNode(LifecycleNode):
     def __init__(self, node_name: str = "jamming_controller", **kwargs):
         super().__init__(node_name, **kwargs)
-        self.p = declare_common(self, "jamming_controller")
+        self.p = declare_common(self, "jamming_controller.yaml")
         d = self.p["_defaults"]
         self.p["state_rate_hz"] = declare(
             self, "state_rate_hz", float(d.get("state_rate_hz", 20.0)), "JammingState publishing rate [Hz]"

@@ -19,7 +19,7 @@ from mannequin.nodes.actuator_driver import MotionDriverNode, declare, run
 class StepperDriverNode(MotionDriverNode):
     board_type = "stepper"
     prefix = "/platforms"
-    config_section = "stepper_driver"
+    params_file = "stepper_driver.yaml"
 
     def __init__(self, node_name: str = "stepper_driver", **kwargs):
         super().__init__(node_name, **kwargs)

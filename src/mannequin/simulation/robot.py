@@ -65,18 +65,17 @@ def tilt_directions(directions: np.ndarray, sigma_rad: float, rng: np.random.Gen
 
 
 def driver_tolerances() -> tuple[float, float]:
-    """(actuator, stepper) positioning tolerance [m] of the drivers (hardware.yaml
-    ``actuator_driver`` / ``stepper_driver`` ``default_tolerance_m``), at least one step of
-    the stepper (``emulator.stepper``: lead x step angle / microsteps)."""
+    """(actuator, stepper) positioning tolerance [m] of the drivers (``default_tolerance_m`` of
+    config/actuator_driver.yaml and stepper_driver.yaml), at least one step of the stepper
+    (hardware.yaml ``emulator.stepper``: lead x step angle / microsteps)."""
+    from mannequin.config import node_parameters
     from mannequin.hardware.config import load_config
 
-    cfg = load_config()
-    st = cfg.get("emulator", {}).get("stepper", {})
+    st = load_config().get("emulator", {}).get("stepper", {})
     step = float(st.get("lead_m", 0.0)) * float(st.get("step_angle_deg", 0.0)) / 360.0 / int(st.get("microsteps", 1))
-    return (
-        float(cfg["actuator_driver"]["default_tolerance_m"]),
-        max(float(cfg["stepper_driver"]["default_tolerance_m"]), step),
-    )
+    actuator = node_parameters("actuator_driver.yaml", "actuator_driver")
+    stepper = node_parameters("stepper_driver.yaml", "stepper_driver")
+    return float(actuator["default_tolerance_m"]), max(float(stepper["default_tolerance_m"]), step)
 
 
 class SimulatedSkin:
