@@ -19,7 +19,8 @@ from std_srvs.srv import Trigger
 from test_node_shape_commander import FakeDrivers, _imitate
 
 from mannequin.nodes.scan_evaluator import ScanEvaluatorNode
-from mannequin.nodes.shape_commander import LOOP_STAGE, ShapeCommander
+from mannequin.nodes.shape_commander import ShapeCommander
+from mannequin.trial import LOOP_STAGE
 from mannequin_interfaces.action import ImitateBody
 from mannequin_interfaces.srv import CaptureScan
 

@@ -16,7 +16,8 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from mannequin.nodes.action_client import ActionClient
-from mannequin.nodes.shape_commander import STAGES, ShapeCommander
+from mannequin.nodes.shape_commander import ShapeCommander
+from mannequin.trial import STAGES
 from mannequin_interfaces.action import ImitateBody, MoveActuators, PlanBody
 from mannequin_interfaces.srv import PlanImitation, SetJamming
 

@@ -1,4 +1,6 @@
-"""``shape_commander``: orchestrates a trial. No algorithm lives here (see mannequin.planning).
+"""``shape_commander``: orchestrates a trial. No algorithm lives here: the trial's stages, rounds
+and result are :class:`mannequin.trial.TrialRunner`'s, the plans :mod:`mannequin.planning`'s; the
+node serves them over ROS (:class:`GraphPort`: the drivers, scanner, evaluator and recorder).
 
 Interfaces:
 
@@ -37,7 +39,6 @@ import os
 import threading
 import time
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -53,24 +54,23 @@ from mannequin.launching import PROCESS_STATUS_PREFIX
 from mannequin.nodes import run_node, service_qos, throttled
 from mannequin.nodes.action_client import ActionClient
 from mannequin.planning.model import PlanCancelled
+from mannequin.trial import (
+    Canceled,
+    Evaluation,
+    Round,
+    Scan,
+    StageFailed,
+    TrialRequest,
+    TrialResult,
+    TrialRunner,
+    TrialSettings,
+)
+from mannequin.trial.runner import range_warning as _range_warning
 from mannequin_interfaces.action import ImitateBody, MoveActuators, PlanBody
 from mannequin_interfaces.msg import ImitationRound, RegionError
 from mannequin_interfaces.srv import CaptureScan, EvaluateScan, PlanImitation, PredictDeformation, SetJamming
 
-STAGES = ("plan", "predict", "platforms", "actuators", "jamming", "settle", "scan", "evaluate")
-LOOP_STAGE = "correct"  # after evaluate, when the trial has more than one round
-ROUND_STAGES = ("platforms", "actuators", "jamming", "settle", "scan", "evaluate", LOOP_STAGE)
 NODE_NAME = "shape_commander"
-
-
-class StageFailed(Exception):
-    def __init__(self, stage: str, message: str):
-        super().__init__(message)
-        self.stage = stage
-
-
-class Canceled(Exception):
-    pass
 
 
 def _file_defaults() -> dict:
@@ -203,9 +203,9 @@ class ShapeCommander(Node):
         self._busy = threading.Lock()
         self._estop = threading.Event()
         self._active_move = None  # goal handle of the running driver move
-        self._meta_pub = self.create_publisher(String, "/trial/metadata", 10)
-        self._result_pub = self.create_publisher(String, "/trial/result", 10)
-        self._round_pub = self.create_publisher(String, "/trial/round", 10)
+        self._trial_pubs = {
+            t: self.create_publisher(String, f"/trial/{t}", 10) for t in ("metadata", "round", "result")
+        }
         self.create_service(
             PlanImitation,
             "/plan",
@@ -326,7 +326,7 @@ class ShapeCommander(Node):
         return SetParametersResult(successful=True)
 
     def _on_parameters_set(self, params) -> None:
-        """The accepted values take effect from the next plan, stage or round that reads them."""
+        """The accepted values take effect from the next plan, trial or stage that reads them."""
         for q in params:
             if q.name in self.p:
                 self.p[q.name] = q.value
@@ -618,292 +618,28 @@ class ShapeCommander(Node):
     def _execute(self, goal_handle):
         with self._busy:
             self._estop.clear()
-            return self._run_trial(goal_handle)
-
-    def _run_trial(self, goal_handle):
-        g = goal_handle.request
-        res = ImitateBody.Result()
-        stages = [s for s in STAGES if not (g.skip_scan and s in ("scan", "evaluate"))]
-        max_rounds = 1 if g.skip_scan else int(g.max_rounds or self.p["loop.max_rounds"])
-        if max_rounds > 1:
-            stages.append(LOOP_STAGE)
-        ran: list = []  # [stage, start, duration or None] in the order run (rounds repeat stages)
-        cur_round, best_p95, last_progress = 0, float("nan"), 0.0
-        stage = "plan"
-        trial_dir = Path(os.path.expanduser(self.p["trial_root"])) / time.strftime("trial_%Y%m%dT%H%M%S")
-        recording = False
-        plan_obj = None
-        target_path = ""
-
-        def feedback(stage_name, detail, frac=0.0):
-            nonlocal last_progress
-            fb = ImitateBody.Feedback()
-            k = stages.index(stage_name)
-            fb.stage, fb.stage_index, fb.stage_count = stage_name, k + 1, len(stages)
-            # round r of R takes the r-th share of the progress (the plan and predict: round 1's)
-            # (never back: the move back to the best round after the last one)
-            last_progress = max(last_progress, (max(cur_round, 1) - 1 + (k + frac) / len(stages)) / max(max_rounds, 1))
-            fb.progress = float(last_progress)
-            fb.detail = detail
-            fb.round, fb.max_rounds, fb.best_p95_m = int(cur_round), int(max_rounds), float(best_p95)
-            goal_handle.publish_feedback(fb)
-
-        def begin(stage_name, detail):
-            nonlocal stage
-            stage = stage_name
-            ran.append([stage_name, time.perf_counter(), None])
-            feedback(stage_name, detail)
-
-        def end(stage_name):
-            entry = next(e for e in reversed(ran) if e[0] == stage_name)
-            entry[2] = time.perf_counter() - entry[1]
-
-        try:
-            if g.record:
-                r = self._call("/recorder/start", Trigger.Request(), 10.0, "record", goal_handle)
-                if not r.success:
-                    raise StageFailed("record", f"/recorder/start: {r.message}")
-                recording = True
-                res.bag_path = r.message
-            # -- plan: nothing has moved yet; a bad target ends the trial here
-            begin("plan", "target -> commands")
-            tol, tol_min = float(g.tolerance_m), float(self.p["min_tolerance_m"])
-            if not (tol == 0.0 or tol_min <= tol < float("inf")):
-                raise StageFailed(
-                    "plan", f"tolerance_m {tol:g} m refused: give 0 (default) or a finite value >= {tol_min:g} m"
-                )
-            loop_opts = self._loop_options(g, max_rounds)
-            try:
-                target = self.make_target(g.target_path, g.measurement_names, g.measurement_values)
-                plan_obj = self.make_plan(
-                    target, should_stop=lambda: goal_handle.is_cancel_requested or self._estop.is_set()
-                )
-            except ValueError as exc:
-                raise StageFailed("plan", f"target refused: {exc}") from None
-            except PlanCancelled:
-                self._check_cancel(goal_handle, "plan")  # Canceled, or StageFailed on an e-stop
-                raise
-            trial_dir.mkdir(parents=True, exist_ok=True)
-            target_path = str(trial_dir / "target.ply")
-            import trimesh
-
-            trimesh.Trimesh(target.vertices, target.faces, process=False).export(target_path)
-            fill_plan(res, plan_obj, "planned")
-            self._meta_pub.publish(
-                String(
-                    data=json.dumps(
-                        {
-                            "target": {
-                                "source": target.source,
-                                "measurements": target.measurements,
-                                "body_params": target.body_params,
-                                "saved": target_path,
-                            },
-                            "plan": plan_obj.to_dict(),
-                            "record": bool(g.record),
-                        },
-                        default=float,
-                    )
-                )
+            g = goal_handle.request
+            request = TrialRequest(
+                target_path=g.target_path,
+                measurement_names=tuple(g.measurement_names),
+                measurement_values=tuple(g.measurement_values),
+                tolerance_m=float(g.tolerance_m),
+                max_rounds=int(g.max_rounds),
+                p95_tolerance_m=float(g.p95_tolerance_m),
+                skip_scan=bool(g.skip_scan),
+                record=bool(g.record),
             )
-            end("plan")
-            self._check_cancel(goal_handle, "plan")
-            # -- predict: the graph's predictor cross-checks the plan (and shows it in RViz)
-            begin("predict", f"planned p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm")
-            detail, checked = self._predict_stage(plan_obj, target, goal_handle)
-            if checked is not None:  # the graph's check of the plan is the planned error of the result
-                planned_by = checked[1]
-                for stat in ("mean", "p95", "max"):
-                    setattr(res, f"planned_{stat}_m", float(getattr(checked[0].stats, f"{stat}_m")))
-                res.planned_regions = region_msgs(checked[0])
-            else:
-                planned_by = f"the planner's {plan_obj.fidelity} model"
-            feedback("predict", detail, 1.0)
-            end("predict")
-            # -- rounds: move, jam, settle, scan, evaluate; round 1 runs the plan (open loop),
-            # each later round a correction from the scans (planning.closed_loop)
-            names = list(plan_obj.joint_names)
-            q, pressure = np.asarray(plan_obj.joint_positions_m, float), np.asarray(plan_obj.bar_pressure_pa, float)
-            loop = None if max_rounds <= 1 else self._closed_loop(plan_obj, target, loop_opts)
-            res.loop_message = "open loop: no scan" if g.skip_scan else "open loop: max_rounds 1"
-            jammed_at = None  # the bar pressures last set
-            while True:
-                cur_round += 1
-                t_round = time.perf_counter()
-                note = "" if cur_round == 1 else f"round {cur_round}: "
-                self._move_joints(q, names, begin, end, goal_handle, note)
-                if jammed_at is None or not np.array_equal(pressure, jammed_at):
-                    begin("jamming", f"{note}{int(np.sum(pressure < 0))} bars jammed")
-                    self._set_jamming(list(plan_obj.bar_names), pressure, goal_handle)
-                    jammed_at = pressure.copy()
-                    end("jamming")
-                begin("settle", f"{note}{self.p['settle_s']:.1f} s")
-                deadline = time.monotonic() + float(self.p["settle_s"])
-                while time.monotonic() < deadline:
-                    self._check_cancel(goal_handle, "settle")
-                    time.sleep(0.02)
-                end("settle")
-                if g.skip_scan:
-                    break
-                suffix = "" if cur_round == 1 else f"_round{cur_round}"
-                begin("scan", f"{note}capturing")
-                # the scanner and the evaluator write into their own results directories
-                r = self._call(
-                    "/scanner/capture",
-                    CaptureScan.Request(
-                        spacing_m=float(self.p["scan.spacing_m"]),
-                        noise_m=float(self.p["scan.noise_m"]),
-                        random_pose=bool(self.p["scan.random_pose"]),
-                        save_path=f"{trial_dir.name}/scan{suffix}.ply",
-                    ),
-                    float(self.p["scan_timeout_s"]),
-                    "scan",
-                    goal_handle,
-                )
-                if not r.success or not r.path:
-                    raise StageFailed("scan", f"/scanner/capture: {r.message or 'no scan file written'}")
-                end("scan")
-                begin("evaluate", f"{note}{r.cloud.width * r.cloud.height} points")
-                ev = self._call(
-                    "/scan/evaluate",
-                    EvaluateScan.Request(
-                        scan_path=r.path, target_path=target_path, heatmap_path=f"{trial_dir.name}/heatmap{suffix}.png"
-                    ),
-                    float(self.p["evaluate_timeout_s"]),
-                    "evaluate",
-                    goal_handle,
-                )
-                if not ev.success:
-                    raise StageFailed("evaluate", f"/scan/evaluate: {ev.message}")
-                end("evaluate")
-                rd = _round_msg(cur_round, q, pressure, ev, r.path)
-                rd.predicted_p95_m = float(res.planned_p95_m) if cur_round == 1 else float("nan")  # the planned row
-                res.rounds.append(rd)
-                best_p95 = float(ev.p95_m) if math.isnan(best_p95) else min(best_p95, float(ev.p95_m))
-                proposal = None
-                if loop is not None:
-                    begin(
-                        LOOP_STAGE,
-                        f"round {cur_round}: achieved p95 {ev.p95_m * 1e3:.2f} mm, best {best_p95 * 1e3:.2f} mm",
-                    )
-                    proposal = self._correct(loop, rd, r.cloud, ev)
-                    self._check_cancel(goal_handle, LOOP_STAGE)
-                    feedback(LOOP_STAGE, proposal.reason, 1.0)
-                    end(LOOP_STAGE)
-                    res.loop_message = proposal.reason
-                rd.time_s = time.perf_counter() - t_round
-                self._round_pub.publish(String(data=json.dumps(_round_dict(rd), default=_json_default)))
-                if proposal is None or proposal.stop:
-                    break
-                q, pressure = proposal.joint_positions_m, proposal.bar_pressure_pa
-            if res.rounds:  # the robot stays at the best round's commands
-                best = min(res.rounds, key=lambda x: x.achieved_p95_m)
-                res.best_round = best.round
-                if best.round != res.rounds[-1].round:
-                    self._move_joints(
-                        np.asarray(best.joint_positions),
-                        names,
-                        begin,
-                        end,
-                        goal_handle,
-                        f"back to round {best.round} (the best): ",
-                    )
-                res.joint_positions = list(best.joint_positions)
-                res.achieved_mean_m, res.achieved_p95_m = best.achieved_mean_m, best.achieved_p95_m
-                res.achieved_max_m, res.achieved_hausdorff_m = best.achieved_max_m, best.achieved_hausdorff_m
-                res.achieved_regions = list(best.achieved_regions)
-            res.success = True
-            res.message = (
-                f"imitated: planned p95 {res.planned_p95_m * 1e3:.2f} mm ({planned_by})"
-                + ("" if g.skip_scan else f", achieved p95 {res.achieved_p95_m * 1e3:.2f} mm")
-                + _range_warning(target)
+            settings = TrialSettings(
+                trial_root=str(self.p["trial_root"]),
+                settle_s=float(self.p["settle_s"]),
+                min_tolerance_m=float(self.p["min_tolerance_m"]),
+                max_rounds=int(self.p["loop.max_rounds"]),
+                loop_params={k: v for k, v in self.p.items() if k.startswith("loop.")},
             )
-            if len(res.rounds) > 1:
-                res.message += (
-                    f"; closed loop: {len(res.rounds)} rounds, achieved p95 "
-                    f"{res.rounds[0].achieved_p95_m * 1e3:.2f} mm open loop -> "
-                    f"{res.achieved_p95_m * 1e3:.2f} mm (round {res.best_round}): {res.loop_message}"
-                )
-            status = "succeed"
-        except Canceled as exc:
-            ok, msg = self.stop_all(include_jamming=False)
-            res.success, res.failed_stage = False, str(exc)
-            res.message = f"canceled during {exc}; motion stopped ({msg})"
-            status = "canceled"
-        except StageFailed as exc:
-            moved = stage not in ("plan", "predict", "record")
-            stop_msg = ""
-            if moved:
-                _, stop_msg = self.stop_all(include_jamming=False)
-            res.success, res.failed_stage = False, exc.stage
-            res.message = f"{exc.stage} failed: {exc}" + (
-                f"; motion stopped ({stop_msg})" if moved else "; nothing moved"
-            )
-            status = "abort"
-        except Exception as exc:  # noqa: BLE001 - a bug must still stop the robot and answer
-            self.get_logger().error(f"trial crashed in {stage}: {exc!r}")
-            _, stop_msg = self.stop_all(include_jamming=False)
-            res.success, res.failed_stage = False, stage
-            res.message = f"internal error in {stage}: {type(exc).__name__}: {exc}; motion stopped ({stop_msg})"
-            status = "abort"
-        now = time.perf_counter()
-        res.stage_names = [s for s, _, _ in ran]  # the failed / canceled stage counts until now
-        res.stage_times_s = [float(now - t if d is None else d) for _, t, d in ran]
-        result_json = {
-            k: getattr(res, k)
-            for k in (
-                "success",
-                "message",
-                "failed_stage",
-                "joint_names",
-                "bar_names",
-                "planned_mean_m",
-                "planned_p95_m",
-                "planned_max_m",
-                "achieved_mean_m",
-                "achieved_p95_m",
-                "achieved_max_m",
-                "achieved_hausdorff_m",
-                "bag_path",
-                "stage_names",
-            )
-        }
-        result_json.update(
-            joint_positions=list(res.joint_positions),
-            bar_pressure_pa=list(res.bar_pressure_pa),
-            stage_times_s=list(res.stage_times_s),
-            status=status,
-            trial_dir=str(trial_dir),
-            planned_regions=[_region_dict(r) for r in res.planned_regions],
-            achieved_regions=[_region_dict(r) for r in res.achieved_regions],
-            rounds=[_round_dict(r) for r in res.rounds],
-            best_round=int(res.best_round),
-            loop_message=res.loop_message,
-        )
-        self._result_pub.publish(String(data=json.dumps(result_json, default=_json_default)))
-        if recording:
-            time.sleep(float(self.p["recorder_flush_wait_s"]))  # let /trial/result reach the recorder
-            try:
-                r = self._call("/recorder/stop", Trigger.Request(), 15.0, "record", None)
-                res.bag_path = r.message if r.success else res.bag_path
-                if not r.success:
-                    res.message += f"; recorder stop failed: {r.message}"
-            except StageFailed as exc:
-                res.message += f"; recorder stop failed: {exc}"
-        getattr(goal_handle, status)()
-        self.get_logger().info(f"trial {status}: {res.message}")
-        return res
-
-    def _move_joints(self, q, names, begin, end, goal_handle, note: str = "") -> None:
-        """Stages platforms then actuators: the joints ``names`` to ``q`` [m]."""
-        plat = [i for i, n in enumerate(names) if n.startswith("platform_")]
-        act = [i for i, n in enumerate(names) if not n.startswith("platform_")]
-        begin("platforms", note + ", ".join(f"{names[i]} {q[i] * 1e3:.1f} mm" for i in plat))
-        self._move("platforms", [names[i] for i in plat], q[plat], float(self.p["platforms_timeout_s"]), goal_handle)
-        end("platforms")
-        begin("actuators", f"{note}27 strokes, max {q[act].max() * 1e3:.1f} mm")
-        self._move("actuators", [names[i] for i in act], q[act], float(self.p["actuators_timeout_s"]), goal_handle)
-        end("actuators")
+            res = TrialRunner(GraphPort(self, goal_handle), settings).run(request)
+            getattr(goal_handle, res.status)()
+            self.get_logger().info(f"trial {res.status}: {res.message}")
+            return result_msg(res)
 
     def _set_jamming(self, bar_names, pressure_pa, goal_handle) -> None:
         bars, pressures = list(bar_names), [float(v) for v in pressure_pa]
@@ -923,61 +659,7 @@ class ShapeCommander(Node):
         if not r.success:
             raise StageFailed("jamming", f"/jamming/set: {r.message}")
 
-    def _loop_options(self, goal, max_rounds: int):
-        """LoopOptions of the config with the goal's max_rounds / p95_tolerance_m; StageFailed
-        ("plan") for a bad tolerance (nothing has moved)."""
-        from mannequin.planning.closed_loop import LoopOptions
-
-        tol = float(goal.p95_tolerance_m)
-        if not (math.isfinite(tol) and tol >= 0.0):
-            raise StageFailed(
-                "plan", f"p95_tolerance_m {tol:g} m refused: give 0 (config default) or a finite value >= 0"
-            )
-        params = {k: v for k, v in self.p.items() if k.startswith("loop.")}
-        params["loop.max_rounds"] = max(1, int(max_rounds))
-        if tol > 0:
-            params["loop.tolerance_m"] = tol
-        try:
-            return LoopOptions.from_params(params)
-        except ValueError as exc:
-            raise StageFailed("plan", f"closed-loop parameters refused: {exc}") from None
-
-    def _closed_loop(self, plan_obj, target, options):
-        from mannequin.planning.closed_loop import ClosedLoop
-
-        return ClosedLoop(self.model(), plan_obj, target, options, self._options())
-
-    def _correct(self, loop, rd, cloud, ev):
-        """The loop's observation of a round (scan registered onto the target) and its next
-        proposal; a failure of the loop's own computation ends the loop (the best round so
-        far stays), it does not fail the trial."""
-        from mannequin.planning.closed_loop import Proposal
-        from mannequin.registration.io import points_from_pointcloud2
-
-        try:
-            E = _transform_matrix(ev.scan_to_target)
-            scan = points_from_pointcloud2(cloud)
-            obs = loop.observe(np.asarray(rd.joint_positions), scan @ E[:3, :3].T + E[:3, 3], float(ev.p95_m))
-            rd.measured_fraction = float(obs.measured_fraction)
-            if rd.round > 1:
-                rd.predicted_p95_m = float(obs.predicted_p95_m)
-            return loop.propose()
-        except Exception as exc:  # noqa: BLE001 - the loop is an improvement, never a reason to fail
-            self.get_logger().error(f"closed loop failed in round {rd.round}: {exc!r}")
-            return Proposal(
-                None,
-                loop.pressure,
-                float("nan"),
-                f"closed loop stopped in round {rd.round}: {type(exc).__name__}: {exc}",
-            )
-
-    def _check_cancel(self, goal_handle, stage: str) -> None:
-        if goal_handle.is_cancel_requested:
-            raise Canceled(stage)
-        if self._estop.is_set():
-            raise StageFailed(stage, "emergency stop")
-
-    def _predict_stage(self, plan_obj, target, goal_handle) -> tuple:
+    def _predict_stage(self, plan_obj, target, tolerance_m: float, goal_handle) -> tuple:
         """Ask /deformation/predict for the planned commands (marker for RViz); a missing
         service is reported, not fatal: the plan already carries the planner's prediction.
         Returns ``(detail, checked)``: ``checked`` = (PredictedError of the graph predictor's
@@ -990,7 +672,7 @@ class ShapeCommander(Node):
             joint_positions=[float(v) for v in plan_obj.joint_positions_m],
             bar_names=list(plan_obj.bar_names),
             bar_pressure_pa=[float(v) for v in plan_obj.bar_pressure_pa],
-            tolerance_m=float(goal_handle.request.tolerance_m),
+            tolerance_m=float(tolerance_m),
             fidelity=str(self.p["predict.fidelity"]),
             publish_marker=True,
         )
@@ -1037,36 +719,156 @@ def _transform_matrix(tf) -> np.ndarray:
     return T
 
 
-def _round_msg(index, q, pressure, ev, scan_path) -> ImitationRound:
+class GraphPort:
+    """The trial's :class:`~mannequin.trial.TrialPort` over this node's clients, for one
+    /imitate goal: every wait ends on the goal's cancel, an e-stop, its timeout or the death of
+    the node that serves it."""
+
+    def __init__(self, node: ShapeCommander, goal_handle) -> None:
+        self.node, self.goal_handle = node, goal_handle
+
+    def cancel_requested(self) -> bool:
+        return bool(self.goal_handle.is_cancel_requested)
+
+    def estopped(self) -> bool:
+        return self.node._estop.is_set()
+
+    def feedback(self, fb) -> None:
+        self.goal_handle.publish_feedback(
+            ImitateBody.Feedback(
+                stage=fb.stage,
+                stage_index=fb.stage_index,
+                stage_count=fb.stage_count,
+                progress=float(fb.progress),
+                detail=fb.detail,
+                round=int(fb.round),
+                max_rounds=int(fb.max_rounds),
+                best_p95_m=float(fb.best_p95_m),
+            )
+        )
+
+    def start_recording(self) -> str:
+        r = self.node._call("/recorder/start", Trigger.Request(), 10.0, "record", self.goal_handle)
+        if not r.success:
+            raise StageFailed("record", f"/recorder/start: {r.message}")
+        return r.message
+
+    def stop_recording(self) -> str:
+        time.sleep(float(self.node.p["recorder_flush_wait_s"]))  # let /trial/result reach the recorder
+        r = self.node._call("/recorder/stop", Trigger.Request(), 15.0, "record", None)
+        if not r.success:
+            raise StageFailed("record", r.message)
+        return r.message
+
+    def make_target(self, request: TrialRequest):
+        return self.node.make_target(request.target_path, request.measurement_names, request.measurement_values)
+
+    def make_plan(self, target, should_stop):
+        return self.node.make_plan(target, should_stop=should_stop)
+
+    def check_plan(self, plan, target, tolerance_m: float) -> tuple:
+        return self.node._predict_stage(plan, target, tolerance_m, self.goal_handle)
+
+    def move(self, which: str, names, positions_m) -> None:
+        timeout_s = float(self.node.p[f"{which}_timeout_s"])
+        self.node._move(which, names, positions_m, timeout_s, self.goal_handle)
+
+    def set_jamming(self, bar_names, pressure_pa) -> None:
+        self.node._set_jamming(bar_names, pressure_pa, self.goal_handle)
+
+    def capture_scan(self, save_name: str) -> Scan:
+        from mannequin.registration.io import points_from_pointcloud2
+
+        p = self.node.p
+        r = self.node._call(
+            "/scanner/capture",
+            CaptureScan.Request(
+                spacing_m=float(p["scan.spacing_m"]),
+                noise_m=float(p["scan.noise_m"]),
+                random_pose=bool(p["scan.random_pose"]),
+                save_path=save_name,
+            ),
+            float(p["scan_timeout_s"]),
+            "scan",
+            self.goal_handle,
+        )
+        if not r.success or not r.path:
+            raise StageFailed("scan", f"/scanner/capture: {r.message or 'no scan file written'}")
+        return Scan(r.path, points_from_pointcloud2(r.cloud))
+
+    def evaluate(self, scan_path: str, target_path: str, heatmap_name: str) -> Evaluation:
+        ev = self.node._call(
+            "/scan/evaluate",
+            EvaluateScan.Request(scan_path=scan_path, target_path=target_path, heatmap_path=heatmap_name),
+            float(self.node.p["evaluate_timeout_s"]),
+            "evaluate",
+            self.goal_handle,
+        )
+        if not ev.success:
+            raise StageFailed("evaluate", f"/scan/evaluate: {ev.message}")
+        return Evaluation(
+            mean_m=float(ev.mean_m),
+            p95_m=float(ev.p95_m),
+            max_m=float(ev.scan_to_target_max_m),
+            hausdorff_m=float(ev.hausdorff_m),
+            scan_to_target=_transform_matrix(ev.scan_to_target),
+            regions=[_region_dict(r) for r in ev.regions],
+        )
+
+    def stop_motion(self) -> str:
+        return self.node.stop_all(include_jamming=False)[1]
+
+    def closed_loop(self, plan, target, options):
+        from mannequin.planning.closed_loop import ClosedLoop
+
+        return ClosedLoop(self.node.model(), plan, target, options, self.node._options())
+
+    def publish(self, topic: str, data: dict) -> None:
+        self.node._trial_pubs[topic].publish(String(data=json.dumps(data, default=_json_default)))
+
+    def log_error(self, text: str) -> None:
+        self.node.get_logger().error(text)
+
+
+def result_msg(res: TrialResult) -> ImitateBody.Result:
+    """The ImitateBody result of a trial."""
+    msg = ImitateBody.Result(success=bool(res.success), message=res.message, failed_stage=res.failed_stage)
+    if res.plan is not None:
+        fill_plan(msg, res.plan, "planned")
+    if res.planned is not None:  # the graph's check of the plan, when there was one
+        for stat in ("mean", "p95", "max"):
+            setattr(msg, f"planned_{stat}_m", float(getattr(res.planned.stats, f"{stat}_m")))
+        msg.planned_regions = region_msgs(res.planned)
+    msg.rounds = [_round_msg(r) for r in res.rounds]
+    best = res.best
+    if best is not None:
+        msg.best_round = int(best.round)
+        msg.joint_positions = [float(v) for v in best.joint_positions_m]
+        e = best.evaluation
+        msg.achieved_mean_m, msg.achieved_p95_m = float(e.mean_m), float(e.p95_m)
+        msg.achieved_max_m, msg.achieved_hausdorff_m = float(e.max_m), float(e.hausdorff_m)
+        msg.achieved_regions = [RegionError(**d) for d in e.regions]
+    msg.bag_path, msg.loop_message = res.bag_path, res.loop_message
+    msg.stage_names, msg.stage_times_s = list(res.stage_names), [float(t) for t in res.stage_times_s]
+    return msg
+
+
+def _round_msg(r: Round) -> ImitationRound:
+    e = r.evaluation
     return ImitationRound(
-        round=int(index),
-        joint_positions=[float(v) for v in q],
-        bar_pressure_pa=[float(v) for v in pressure],
-        predicted_p95_m=float("nan"),
-        achieved_mean_m=float(ev.mean_m),
-        achieved_p95_m=float(ev.p95_m),
-        achieved_max_m=float(ev.scan_to_target_max_m),
-        achieved_hausdorff_m=float(ev.hausdorff_m),
-        achieved_regions=list(ev.regions),
-        scan_path=str(scan_path),
+        round=int(r.round),
+        joint_positions=[float(v) for v in r.joint_positions_m],
+        bar_pressure_pa=[float(v) for v in r.bar_pressure_pa],
+        predicted_p95_m=float(r.predicted_p95_m),
+        achieved_mean_m=float(e.mean_m),
+        achieved_p95_m=float(e.p95_m),
+        achieved_max_m=float(e.max_m),
+        achieved_hausdorff_m=float(e.hausdorff_m),
+        achieved_regions=[RegionError(**d) for d in e.regions],
+        measured_fraction=float(r.measured_fraction),
+        time_s=float(r.time_s),
+        scan_path=str(r.scan_path),
     )
-
-
-def _round_dict(r) -> dict:
-    return {
-        "round": int(r.round),
-        "joint_positions": list(r.joint_positions),
-        "bar_pressure_pa": list(r.bar_pressure_pa),
-        "predicted_p95_m": r.predicted_p95_m,
-        "achieved_mean_m": r.achieved_mean_m,
-        "achieved_p95_m": r.achieved_p95_m,
-        "achieved_max_m": r.achieved_max_m,
-        "achieved_hausdorff_m": r.achieved_hausdorff_m,
-        "achieved_regions": [_region_dict(x) for x in r.achieved_regions],
-        "measured_fraction": r.measured_fraction,
-        "time_s": r.time_s,
-        "scan_path": r.scan_path,
-    }
 
 
 def _region_dict(r) -> dict:
@@ -1086,12 +888,6 @@ def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     return str(o)
-
-
-def _range_warning(target) -> str:
-    """``; WARNING: ...`` naming the measurements of a target outside the imitable ranges, or ''."""
-    w = getattr(target, "warnings", None)
-    return f"; WARNING: outside this robot's imitable ranges: {'; '.join(w)}" if w else ""
 
 
 def _ranges_default() -> dict:
