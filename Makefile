@@ -5,6 +5,8 @@ PY     := $(VENV)/bin/python
 PYTEST_ARGS ?=
 # pytest-xdist workers; each test file runs whole on one worker (its module fixtures once)
 TEST_WORKERS ?= 2
+# on a robot PC (ROS 2 Jazzy installed) the commands run in ROS's environment and the colcon install's
+ROS_ENV := $(if $(wildcard /opt/ros/jazzy/setup.bash),set +u; source /opt/ros/jazzy/setup.bash; source install/setup.bash; set -u;,)
 
 .PHONY: setup test lint demo bench design shell clean
 
@@ -12,7 +14,7 @@ setup:
 	@scripts/setup.sh
 
 test: setup
-	$(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --durations=25 $(PYTEST_ARGS)
+	$(ROS_ENV) $(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --durations=25 $(PYTEST_ARGS)
 
 # ruff (lint, format check; ruff.toml) and mypy (setup.cfg [mypy]); CI runs it before the tests
 lint: setup
@@ -21,13 +23,13 @@ lint: setup
 	$(VENV)/bin/mypy
 
 demo: setup
-	$(VENV)/bin/mannequin demo --out results/demo
+	$(ROS_ENV) $(PY) -m mannequin.cli.main demo --out results/demo
 
 bench: setup
-	$(PY) -m bench --out results/bench
+	$(ROS_ENV) $(PY) -m bench --out results/bench
 
 design: setup
-	$(VENV)/bin/mannequin design
+	$(ROS_ENV) $(PY) -m mannequin.cli.main design
 
 # A shell where the node executables and `mannequin` run.
 shell: setup

@@ -8,15 +8,40 @@ ROOT=$PWD
 VENV=$ROOT/.venv
 say() { echo "[setup] $*"; }
 
-# --- a robot PC with ROS 2 Jazzy installed: use it ---------------------------------
+# --- a robot PC with ROS 2 Jazzy installed: a venv over it (PEP 668: no pip into the system) ---
+# apt (rosdep) installs package.xml's keys except the pip ones; .venv sees ROS's and apt's Python
+# packages and gets the rest by pip (requirements-robot.txt), with apt's numpy, scipy, PyYAML,
+# pyserial and matplotlib pinned as installed; colcon runs from the venv, so the node scripts do.
+APT_PYTHON="numpy scipy matplotlib PyYAML pyserial"
 if [ -f /opt/ros/jazzy/setup.bash ]; then
+  set +u; source /opt/ros/jazzy/setup.bash; set -u
+  depstamp=install/.setup-stamp-rosdep
+  if [ ! -f "$depstamp" ] || [ package.xml -nt "$depstamp" ] || [ src/mannequin_interfaces/package.xml -nt "$depstamp" ]; then
+    PIP_KEYS=$(sed -n 's#.*<[a-z_]*depend>\([^<]*-pip\)</[a-z_]*depend>.*#\1#p' package.xml | tr '\n' ' ')
+    say "rosdep install (apt; the pip keys $PIP_KEYS go into $VENV)"
+    rosdep install --from-paths . src/mannequin_interfaces --ignore-src -y -q --skip-keys "$PIP_KEYS"
+    mkdir -p install && touch "$depstamp"
+  fi
+  if [ ! -x "$VENV/bin/python" ]; then
+    say "creating $VENV over ROS 2 Jazzy and apt's Python packages"
+    /usr/bin/python3 -m venv --system-site-packages "$VENV"
+    touch "$VENV/COLCON_IGNORE"
+  fi
+  pipstamp=$VENV/.setup-stamp-pip
+  if [ ! -f "$pipstamp" ] || [ requirements-robot.txt -nt "$pipstamp" ] || [ requirements-dev.txt -nt "$pipstamp" ] || [ constraints.txt -nt "$pipstamp" ]; then
+    say "pip install requirements-robot.txt into $VENV (apt's $APT_PYTHON kept)"
+    apt_re=$(echo "$APT_PYTHON" | tr ' ' '|')
+    # constraints.txt is the CPython 3.11 lock; open3d-cpu's pinned release has no 3.12 wheel
+    grep -v -i -E "^($apt_re|open3d-cpu)==" constraints.txt > "$VENV/constraints-robot.txt"
+    "$VENV/bin/python" -c 'import importlib.metadata as m, sys
+for d in sys.argv[1:]: print(f"{d}=={m.version(d)}")' $APT_PYTHON >> "$VENV/constraints-robot.txt"
+    "$VENV/bin/python" -m pip install --quiet -r requirements-robot.txt -r requirements-dev.txt -r requirements-bench.txt -c "$VENV/constraints-robot.txt"
+    touch "$pipstamp"
+  fi
   stamp=install/.setup-stamp
-  if [ ! -f "$stamp" ] || [ -n "$(find src package.xml setup.py setup.cfg config launch_scripts requirements-bench.txt -newer "$stamp" -print -quit)" ]; then
-    say "ROS 2 Jazzy found in /opt/ros/jazzy: colcon build of mannequin_interfaces and mannequin"
-    set +u; source /opt/ros/jazzy/setup.bash; set -u
-    python3 -m pip install --quiet --user -r requirements.txt -r requirements-dev.txt -r requirements-bench.txt -c constraints.txt 2>/dev/null \
-      || python3 -m pip install --quiet --user --break-system-packages -r requirements.txt -r requirements-dev.txt -r requirements-bench.txt
-    colcon build --symlink-install --base-paths . src/mannequin_interfaces
+  if [ ! -f "$stamp" ] || [ -n "$(find src package.xml setup.py setup.cfg config launch_scripts -newer "$stamp" -print -quit)" ]; then
+    say "colcon build of mannequin_interfaces and mannequin (the venv's Python)"
+    "$VENV/bin/python" -m colcon build --symlink-install --base-paths . src/mannequin_interfaces
     touch "$stamp"
   fi
   exit 0

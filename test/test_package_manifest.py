@@ -83,3 +83,34 @@ def test_the_import_scan_finds_what_the_package_imports():
     used = _third_party(_imports([REPO / "src" / "mannequin", REPO / "launch_scripts"]))
     assert {"numpy", "rclpy", "open3d", "launch_ros", "cobs", "distributed"} <= set(used)
     assert "os" not in used and "mannequin" not in used
+
+
+def _names(requirements_file: str) -> set[str]:
+    """Distribution names (lower case) a requirements file lists."""
+    return {
+        re.split(r"[=<>;\s\[]", line, maxsplit=1)[0].lower()
+        for line in (REPO / requirements_file).read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    }
+
+
+def test_the_robot_pc_venv_gets_what_rosdep_skips_and_nothing_apt_provides():
+    """scripts/setup.sh's robot-PC route: rosdep skips package.xml's pip keys and .venv gets them
+    (and the imports rosdistro has no key for) from requirements-robot.txt; the Python packages
+    apt installs (APT_PYTHON) are never pip-installed there."""
+    import importlib.metadata
+
+    setup_sh = (REPO / "scripts" / "setup.sh").read_text()
+    apt_python = {n.lower() for n in re.search(r'^APT_PYTHON="([^"]*)"', setup_sh, re.M).group(1).split()}
+    robot = _names("requirements-robot.txt")
+    keys = {k for tag in DEPEND_TAGS for k in _declared()[tag]}
+    for key in sorted(k for k in keys if k.endswith("-pip")):
+        name = KEYS["rosdep"][key].removeprefix("pip:").lower()
+        assert name in robot or f"{name}-cpu" in robot, (key, name)
+    assert {d.lower() for d in KEYS["pip_only"].values()} <= robot
+    assert not robot & apt_python, robot & apt_python
+    # every apt key of a Python import is a distribution setup.sh pins as apt's
+    distributions = importlib.metadata.packages_distributions()
+    for module, key in KEYS["imports"].items():
+        if key.startswith("python3-") and not key.endswith("-pip"):
+            assert {d.lower() for d in distributions[module]} & apt_python, (module, key)
