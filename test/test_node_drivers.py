@@ -282,6 +282,28 @@ def test_each_driver_takes_its_defaults_from_its_own_parameter_file(
             node.destroy_node()
 
 
+def test_run_time_parameter_changes_are_checked_and_start_up_ones_are_read_only(rclpy_context, fast_config):
+    """``ros2 param set`` on a driver: an out-of-range value is refused naming it, a value read
+    only at start is read-only, an accepted one is what the node reads next."""
+    from mannequin.nodes.actuator_driver import MotionDriverNode
+    from mannequin.nodes.jamming_controller import JammingControllerNode
+
+    for cls, good, bad in (
+        (MotionDriverNode, ("default_tolerance_m", 0.0005), ("state_rate_hz", 0.0)),
+        (JammingControllerNode, ("tolerance_pa", 1500.0), ("leak_warn_s", -1.0)),
+    ):
+        node = cls(context=rclpy_context, parameter_overrides=[Parameter("config_file", value=str(fast_config))])
+        try:
+            (refused,) = node.set_parameters([Parameter(bad[0], value=bad[1])])
+            assert not refused.successful and bad[0] in refused.reason
+            (read_only,) = node.set_parameters([Parameter("device_dir", value="/tmp/elsewhere")])
+            assert not read_only.successful and node.get_parameter("device_dir").value == ""
+            (accepted,) = node.set_parameters([Parameter(good[0], value=good[1])])
+            assert accepted.successful and node.get_parameter(good[0]).value == good[1]
+        finally:
+            node.destroy_node()
+
+
 def test_stepper_driver_homes_and_moves(graph, robot, fast_config):
     from mannequin.nodes.stepper_driver import StepperDriverNode
 

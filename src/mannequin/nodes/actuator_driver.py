@@ -72,6 +72,24 @@ def require_positive(params: dict, *names: str) -> None:
             raise ValueError(f"parameter {n} must be > 0, got {v!r}")
 
 
+def refuse_bad_changes(node, check) -> None:
+    """``ros2 param set`` on ``node`` is accepted only when ``check`` (a callable raising
+    ValueError) passes on the node's parameters (``node.p``'s names) with the change applied; the
+    changed values take effect where the node reads them (the next configure, activate or goal)."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    def on_set(params):
+        values = {n: node.get_parameter(n).value for n in node.p if not n.startswith("_")}
+        values.update({q.name: q.value for q in params})
+        try:
+            check(values)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
 def declare_common(node, params_file: str) -> dict:
     """Parameters every hardware node shares. ``p["_defaults"]``: the node's parameter file
     (``config/<params_file>``, the same file the launchers pass), the one source of the
@@ -83,7 +101,11 @@ def declare_common(node, params_file: str) -> dict:
         d = {}
     p = {"_defaults": d}
     p["config_file"] = declare(
-        node, "config_file", "", "hardware.yaml path; empty = the package's config/hardware.yaml"
+        node,
+        "config_file",
+        "",
+        "hardware.yaml path; empty = the package's config/hardware.yaml (read at start)",
+        read_only=True,
     )
     p["hardware_profile"] = declare(
         node,
@@ -93,19 +115,32 @@ def declare_common(node, params_file: str) -> dict:
         read_only=True,
     )
     p["device_dir"] = declare(
-        node, "device_dir", "", "if set, board <name> is opened at <device_dir>/<name> instead of its configured device"
+        node,
+        "device_dir",
+        "",
+        "if set, board <name> is opened at <device_dir>/<name> instead of its configured device (read at start)",
+        read_only=True,
     )
     p["autostart"] = declare(
         node,
         "autostart",
         bool(d.get("autostart", False)),
         "configure and activate on start (no lifecycle manager needed)",
+        read_only=True,
     )
     p["autostart_retry_s"] = declare(
-        node, "autostart_retry_s", float(d.get("autostart_retry_s", 1.0)), "retry period of autostart configure [s]"
+        node,
+        "autostart_retry_s",
+        float(d.get("autostart_retry_s", 1.0)),
+        "retry period of autostart configure [s]",
+        read_only=True,
     )
     p["diagnostics_rate_hz"] = declare(
-        node, "diagnostics_rate_hz", float(d.get("diagnostics_rate_hz", 2.0)), "/diagnostics publishing rate [Hz]"
+        node,
+        "diagnostics_rate_hz",
+        float(d.get("diagnostics_rate_hz", 2.0)),
+        "/diagnostics publishing rate [Hz] (read at start)",
+        read_only=True,
     )
     p["_cfg"] = load_config(p["config_file"] or None, profile=p["hardware_profile"] or None)
     return p
@@ -156,16 +191,8 @@ class MotionDriverNode(LifecycleNode):
             "slower than this counts as no progress [m/s]",
         )
         self.extra_parameters(d)
-        require_positive(
-            self.p,
-            "state_rate_hz",
-            "diagnostics_rate_hz",
-            "autostart_retry_s",
-            "default_tolerance_m",
-            "default_timeout_s",
-        )
-        if self.p["command_timeout_s"] < 0 or self.p["stuck_timeout_s"] < 0:
-            raise ValueError("parameters command_timeout_s and stuck_timeout_s must be >= 0 (0 = off)")
+        self.check_parameters(self.p)
+        refuse_bad_changes(self, self.check_parameters)
         if self.p["state_rate_hz"] < 50.0:
             self.get_logger().warn(f"state_rate_hz={self.p['state_rate_hz']} is below the required 50 Hz")
         self.group: MotionGroup | None = None
@@ -214,6 +241,15 @@ class MotionDriverNode(LifecycleNode):
 
     def extra_parameters(self, defaults: dict) -> None:
         """Hook for subclasses (stepper homing parameters)."""
+
+    @staticmethod
+    def check_parameters(p: dict) -> None:
+        """ValueError naming the first out-of-range value of the parameters ``p``."""
+        require_positive(
+            p, "state_rate_hz", "diagnostics_rate_hz", "autostart_retry_s", "default_tolerance_m", "default_timeout_s"
+        )
+        if p["command_timeout_s"] < 0 or p["stuck_timeout_s"] < 0:
+            raise ValueError("parameters command_timeout_s and stuck_timeout_s must be >= 0 (0 = off)")
 
     # ------------------------------------------------------------------ lifecycle
     def _autostart(self) -> None:

@@ -27,7 +27,14 @@ from mannequin.guards import answer_errors, require_unique
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import JammingSystem
 from mannequin.nodes import log_setup_failure
-from mannequin.nodes.actuator_driver import declare, declare_common, diagnostic_status, require_positive, run
+from mannequin.nodes.actuator_driver import (
+    declare,
+    declare_common,
+    diagnostic_status,
+    refuse_bad_changes,
+    require_positive,
+    run,
+)
 from mannequin_interfaces.msg import JammingState
 from mannequin_interfaces.srv import SetJamming
 
@@ -73,15 +80,8 @@ class JammingControllerNode(LifecycleNode):
             float(d.get("leak_warn_s", 0.5)),
             "a settled bar out of band this long -> leak warning [s]",
         )
-        require_positive(
-            self.p,
-            "state_rate_hz",
-            "diagnostics_rate_hz",
-            "autostart_retry_s",
-            "tolerance_pa",
-            "default_timeout_s",
-            "leak_warn_s",
-        )
+        self.check_parameters(self.p)
+        refuse_bad_changes(self, self.check_parameters)
         self.jam: JammingSystem | None = None
         self.state_label = "unconfigured"
         self._closing = False
@@ -114,6 +114,19 @@ class JammingControllerNode(LifecycleNode):
                 self.p["autostart_retry_s"], self._autostart, callback_group=self._ctl
             )
             self._autostart()
+
+    @staticmethod
+    def check_parameters(p: dict) -> None:
+        """ValueError naming the first out-of-range value of the parameters ``p``."""
+        require_positive(
+            p,
+            "state_rate_hz",
+            "diagnostics_rate_hz",
+            "autostart_retry_s",
+            "tolerance_pa",
+            "default_timeout_s",
+            "leak_warn_s",
+        )
 
     def _autostart(self) -> None:
         if self.state_label == "unconfigured" and self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
