@@ -1,6 +1,7 @@
 # actuator_driver: the 27 linear actuators (the boards of type actuator in hardware.yaml, where
 # their devices, the limits and the serial policy are). These values are also the node's defaults
-# under `ros2 run` without a parameter file.
+# under `ros2 run` without a parameter file. `ros2 param set` checks a change; it takes effect at
+# the next configure, activate or goal (diagnostics_rate_hz and autostart_retry_s are read-only).
 actuator_driver:
   ros__parameters:
     state_rate_hz: 100.0          # JointState publishing and control loop rate [Hz] (>= 50 required)

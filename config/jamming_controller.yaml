@@ -1,6 +1,7 @@
 # jamming_controller: pump, vacuum regulator and bar valves (the board of type pneumatic in
 # hardware.yaml). These values are also the node's defaults under `ros2 run` without a parameter
-# file.
+# file. `ros2 param set` checks a change; it takes effect at the next configure, activate or request
+# (diagnostics_rate_hz and autostart_retry_s are read-only).
 jamming_controller:
   ros__parameters:
     state_rate_hz: 20.0           # /jamming/state publishing rate [Hz]

@@ -1,5 +1,7 @@
 # stepper_driver: the two platform steppers (the board of type stepper in hardware.yaml). These
-# values are also the node's defaults under `ros2 run` without a parameter file.
+# values are also the node's defaults under `ros2 run` without a parameter file. `ros2 param set`
+# checks a change; it takes effect at the next configure, activate or goal (diagnostics_rate_hz
+# and autostart_retry_s are read-only).
 stepper_driver:
   ros__parameters:
     state_rate_hz: 100.0          # JointState publishing and control loop rate [Hz] (>= 50 required)
