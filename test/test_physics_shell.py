@@ -9,7 +9,7 @@ from mannequin.physics import materials as mat
 from mannequin.physics.shell import bending, laminate, membrane
 from mannequin.physics.shell.model import Material, ShellModel
 from mannequin.physics.shell.scenes import ShellScene, clamp, material, rectangle_mesh, square_scene
-from mannequin.physics.shell.solver import ShellSolver
+from mannequin.physics.shell.solver import INADMISSIBLE, ShellSolver
 
 
 def _isotropic(nf, h=1.5e-3, mu=1e6, lam=0.0, layers=1):
@@ -225,8 +225,8 @@ def test_a_start_that_folds_a_triangle_is_reported_not_accepted():
     s = _solver_on(m, np.flatnonzero(pts[:, 0] < 1e-9))
     x = pts.copy()
     x[4] = x[3]  # a vertex on top of its neighbour: zero-area triangles
-    y, ok, _, _, note = s.newton(x, None)
-    assert not ok and "degenerate" in note
+    y, ok, iterations, _, note, status = s.newton(x, None)
+    assert not ok and iterations == 0 and "degenerate" in note and status == INADMISSIBLE
 
 
 # ----------------------------------------------------------------------------- membrane
@@ -278,7 +278,7 @@ def test_membrane_patch_test_affine_stretch_is_reproduced():
     x = pts @ a.T
     start = x.copy()
     start[inner] = pts[inner]  # interior starts at rest, border at the affine map
-    y, ok, _, _, _ = s.newton(start, None)
+    y, ok, _, _, _, _ = s.newton(start, None)
     assert ok
     assert np.abs(m.positions(y) - x).max() < 1e-9
 
@@ -295,7 +295,7 @@ def test_cantilever_plate_within_3_percent_of_beam_theory_at_10_mm_cells():
     x = nodes.copy()
     w0 = 1e-5
     x[tip, 2] += w0
-    y, ok, _, res, _ = s.newton(x, None)
+    y, ok, _, res, _, _ = s.newton(x, None)
     assert ok and res < 1e-4  # the 3e-7 N load sits near the solver's 1e-10 N force floor
     force = m.positions(m.gradient(y))[tip, 2].sum()
     beam = 3 * (2 * mu) * width * h**3 / 12 * w0 / length**3
@@ -315,7 +315,7 @@ def test_clamped_plate_converges_to_plate_theory():
         s = _solver_on(m, np.r_[np.flatnonzero(edge), ghosts])
         f = np.zeros_like(nodes)
         np.add.at(f[:, 2], faces.ravel(), np.repeat(m.area / 3 * q, 3))
-        y, ok, _, _, _ = s.newton(nodes.copy(), None, force_n=f)
+        y, ok, _, _, _, _ = s.newton(nodes.copy(), None, force_n=f)
         assert ok
         centre = np.argmin(np.linalg.norm(pts[:, :2] - a / 2, axis=1))
         ratios.append(m.positions(y)[centre, 2] / (0.00126 * q * a**4 / d))
@@ -345,7 +345,7 @@ def test_uniform_curvatures_give_the_koiter_energy():
         x[:, 2] = w(pts[:, 0] - a / 2, pts[:, 1] - a / 2)
         s = _solver_on(m, np.arange(m.n))  # positions held, the mid-edge angles relax
         e0 = bending.energy(m.beta(m.state(x)), m.beta_rest, m.stiffness)
-        y, ok, _, _, _ = s.newton(m.state(x), None)
+        y, ok, _, _, _, _ = s.newton(m.state(x), None)
         assert ok
         e = bending.energy(m.beta(y), m.beta_rest, m.stiffness)
         assert e[inner].sum() / m.area[inner].sum() == pytest.approx(density, rel=0.05), name

@@ -31,6 +31,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -58,6 +59,26 @@ class ShellReport:
     jumps: list = field(default_factory=list)
     iteration_limit: bool = False
     constraints_met: bool = True
+
+
+#: NewtonResult.status: how a Newton solve ended
+CONVERGED = "converged"
+ITERATION_LIMIT = "iteration_limit"  # the budget ran out; the last iterate is returned
+LINE_SEARCH_FAILED = "line_search_failed"  # no step lowered the energy
+STALLED = "stalled"  # steps below 1e-13 m with the residual above the tolerance
+INADMISSIBLE = "inadmissible_start"  # the start has a degenerate triangle or a folded hinge: no iteration made
+
+
+class NewtonResult(NamedTuple):
+    """The end of :meth:`ShellSolver.newton`: the state, whether it converged, the iterations
+    made, the relative residual, a note for people and the ``status`` for code."""
+
+    state: np.ndarray
+    converged: bool
+    iterations: int
+    residual: float
+    note: str
+    status: str
 
 
 class SolveCancelled(Exception):
@@ -245,7 +266,7 @@ class ShellSolver:
         state, or positions (N, 3) with mid-edge angles 0); held vertices stay where x has
         them; force_n (N, 3) [N] external loads (None: none).
 
-        Returns (state, converged, iterations, residual, note)."""
+        Returns a :class:`NewtonResult`."""
         tol = self.newton_tol if tol is None else float(tol)
         max_iter = self.newton_max_iter if max_iter is None else int(max_iter)
         model = self.model
@@ -261,7 +282,9 @@ class ShellSolver:
 
         energy = total(x)
         if not np.isfinite(energy):
-            return x, False, 0, float("inf"), "start has a degenerate triangle or a folded hinge"
+            return NewtonResult(
+                x, False, 0, float("inf"), "start has a degenerate triangle or a folded hinge", INADMISSIBLE
+            )
         free = self.free
         residual = float("inf")
         projected = 0  # iterations left on the projected Hessian before the exact one is tried again
@@ -275,7 +298,7 @@ class ShellSolver:
             gf = g[free]
             residual = linsolve.norm(gf) / max(scale, 1e-12)
             if residual <= tol or linsolve.norm(gf) <= self.FORCE_FLOOR_N:
-                return x, True, it, residual, f"converged in {it} Newton iterations"
+                return NewtonResult(x, True, it, residual, f"converged in {it} Newton iterations", CONVERGED)
             if it == max_iter:
                 break
             if projected > 0:
@@ -298,7 +321,9 @@ class ShellSolver:
                     break
                 alpha *= 0.5
             if not accepted:
-                return x, False, it, residual, f"line search failed after {it} Newton iterations"
+                return NewtonResult(
+                    x, False, it, residual, f"line search failed after {it} Newton iterations", LINE_SEARCH_FAILED
+                )
             x, energy = xt, et
             self._iterations_made += 1
             if self.on_iteration is not None:
@@ -306,8 +331,10 @@ class ShellSolver:
             if alpha * np.abs(dx).max() < 1e-13:
                 g = model.gradient(x) - (0.0 if f_ext is None else f_ext)
                 residual = linsolve.norm(g[free]) / max(scale, 1e-12)
-                return x, residual <= max(tol, 1e-8), it + 1, residual, "step below 1e-13 m"
-        return x, False, max_iter, residual, f"iteration limit {max_iter} (relative residual {residual:.2g})"
+                ok = residual <= max(tol, 1e-8)
+                return NewtonResult(x, ok, it + 1, residual, "step below 1e-13 m", CONVERGED if ok else STALLED)
+        note = f"iteration limit {max_iter} (relative residual {residual:.2g})"
+        return NewtonResult(x, False, max_iter, residual, note, ITERATION_LIMIT)
 
     def _direction(self, x, k_data, gf):
         """Newton direction with the exact Hessian, None where it is not positive definite
@@ -349,9 +376,9 @@ class ShellSolver:
             x0 = self.laplacian_positions(q)
             times["laplacian"] = time.perf_counter() - t0
             t1 = time.perf_counter()
-            x, ok, it, res, note = self.newton(x0, pressures, tol, max_iter)
+            x, ok, it, res, note, status = self.newton(x0, pressures, tol, max_iter)
             times["shell"] = time.perf_counter() - t1
-            started = "start has" not in note  # the Laplacian start was admissible
+            started = status != INADMISSIBLE  # the Laplacian start was admissible
             if ok or (max_iter is not None and started):
                 # a budgeted pass returns its last iterate, converged or not (the flags say which)
                 return ShellReport(
@@ -362,7 +389,7 @@ class ShellSolver:
                     res,
                     "Laplacian start; " + note,
                     times,
-                    iteration_limit="iteration limit" in note,
+                    iteration_limit=status == ITERATION_LIMIT,
                 )
             rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol, max_iter)
             rep.reason = f"from the Laplacian start: {note}; continuation from rest: " + rep.reason
@@ -390,8 +417,8 @@ class ShellSolver:
         t0 = time.perf_counter()
         q1 = np.asarray(q1, float)
         self._iterations_made = 0
-        x, ok, it, res, note = self.newton(self.predicted_state(x0, q0, q1), pressures, tol, max_iter)
-        if "start has" in note:
+        x, ok, it, res, note, status = self.newton(self.predicted_state(x0, q0, q1), pressures, tol, max_iter)
+        if status == INADMISSIBLE:
             rep = self.solve(q1, pressures, tol=tol, max_iter=max_iter)
             rep.reason = f"from the last state: {note}; " + rep.reason
             return rep
@@ -403,7 +430,7 @@ class ShellSolver:
             res,
             "from the last state; " + note,
             {"shell": time.perf_counter() - t0},
-            iteration_limit="iteration limit" in note,
+            iteration_limit=status == ITERATION_LIMIT,
         )
 
     def continuation(self, q0, x0, q1, pressures, tol=None, max_iter=None):
@@ -420,7 +447,7 @@ class ShellSolver:
             prev_excess, jumped = None, False
             for bis in range(self.max_bisections + 1):
                 qa, qb = q0 + s * (q1 - q0), q0 + (s + ds) * (q1 - q0)
-                xn, ok, it, res, note = self.newton(self.predicted_state(x, qa, qb), pressures, tol, max_iter)
+                xn, ok, it, res, note, _ = self.newton(self.predicted_state(x, qa, qb), pressures, tol, max_iter)
                 total_it += it
                 rod_move = float(np.linalg.norm((self.jm @ (qb - qa)), axis=1).max()) if qb.size else 0.0
                 move = np.linalg.norm(self.model.positions(xn)[:ns] - self.model.positions(x)[:ns], axis=1)
