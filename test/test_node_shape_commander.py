@@ -287,10 +287,27 @@ def test_missing_driver_fails_that_stage_clearly(graph, commander, tmp_path):
 
 
 def test_a_driver_the_launcher_reported_down_fails_its_stage_without_waiting(graph, commander, tmp_path):
-    """The launcher's /diagnostics said stepper_driver exited (as test_dead_node kills it): the
-    platforms stage names it at once instead of waiting ``server_wait_s`` for its server."""
+    """The launcher's /diagnostics says stepper_driver exited (as test_dead_node kills it) while
+    the ROS graph still lists its /platforms/move (a killed process's entries outlive it for the
+    DDS lease): the platforms stage names it at once instead of waiting ``server_wait_s``."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    from mannequin.launching import PROCESS_STATUS_PREFIX
+
+    stale = graph.add(Node("stepper_driver", context=graph.context))  # the dead process's graph entries
+    ActionServer(stale, MoveActuators, "/platforms/move", execute_callback=lambda gh: time.sleep(600))
     commander.set_parameters([Parameter("server_wait_s", value=120.0)])
-    commander._down_nodes["stepper_driver"] = ("exited with code -9", {"/platforms/move"})
+    report = graph.node("launcher_report").create_publisher(DiagnosticArray, "/diagnostics", 10)
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.ERROR,
+        name=PROCESS_STATUS_PREFIX + "stepper_driver",
+        hardware_id="stepper_driver",
+        message="exited with code -9 (respawn off); not running",
+    )
+    deadline = time.monotonic() + 10.0
+    while "stepper_driver" not in commander._down_nodes and time.monotonic() < deadline:
+        report.publish(DiagnosticArray(status=[status]))
+        time.sleep(0.1)
     path = _target_file(commander, tmp_path, Q)
     seen = []
     gh = _imitate(
