@@ -242,12 +242,12 @@ class Shipped:
     installed) or forced onto its SuperLU fallback."""
 
     def __init__(self, low, fallback=False):
-        saved = linsolve.HAVE_CHOLMOD
-        linsolve.HAVE_CHOLMOD = saved and not fallback
+        saved = linsolve.USE_PARDISO
+        linsolve.USE_PARDISO = saved and not fallback
         try:
             self._f = linsolve.SpdFactor(low)
         finally:
-            linsolve.HAVE_CHOLMOD = saved
+            linsolve.USE_PARDISO = saved
 
     def factorize(self, data):
         self._f.factorize(data)

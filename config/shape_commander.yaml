@@ -8,10 +8,7 @@ shape_commander:
   ros__parameters:
     # --- planner (mannequin.planning.planner.LsqOptions) --------------------------------
     planner.method: lsq                 # lsq | per_patch (paper eq. 11)
-    planner.refine_fidelity: laplacian  # predictor level that refines a plan: laplacian | fem_pass | coupled
-                                        # (fem_pass, 5 Newton iterations a prediction: achieved p95 0-5.7 mm lower on 4
-                                        # population bodies, median 19.1 vs 23.6 mm, but 65-105 s a plan instead of ~2 s:
-                                        # `python -m bench.bench_planning --bodies 4 --fidelity fem_pass`)
+    planner.refine_fidelity: laplacian  # predictor level that refines a plan: laplacian | fem_pass | coupled (time against achieved error: bench_planning --fidelity)
     planner.icp_iterations: 6
     planner.refine_iterations: 2
     planner.point_to_point_weight: 0.0   # closest-point term biases bumps; point-to-plane converges in ~5 iterations

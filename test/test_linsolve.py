@@ -13,7 +13,7 @@ BACKENDS = ["superlu"] + (["pardiso"] if linsolve.HAVE_PARDISO else [])
 
 @pytest.fixture(params=BACKENDS)
 def backend(request, monkeypatch):
-    monkeypatch.setattr(linsolve, "HAVE_CHOLMOD", request.param == "pardiso")
+    monkeypatch.setattr(linsolve, "USE_PARDISO", request.param == "pardiso")
     return request.param
 
 

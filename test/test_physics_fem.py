@@ -176,30 +176,30 @@ def test_bad_inputs_raise_value_error():
         nh.make_model(np.zeros((4, 3)), [[0, 1, 2, 3]], MU, MU)
 
 
-def test_superlu_fallback_without_cholmod(monkeypatch):
+def test_superlu_fallback_without_pardiso(monkeypatch):
     # the fast backend (PARDISO) is optional: the same solve must work with SuperLU alone
     from mannequin.physics import linsolve
 
-    monkeypatch.setattr(linsolve, "HAVE_CHOLMOD", False)
+    monkeypatch.setattr(linsolve, "USE_PARDISO", False)
     m = _cube(div=2)
     top = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.01))
     base = np.flatnonzero(np.isclose(m.rest_m[:, 2], 0.0))
     tgt = np.vstack([m.rest_m[base], m.rest_m[top] + [0.0, 0.0, 0.004]])
     res = newton.solve_static(m, m.rest_m, np.concatenate([base, top]), tgt)
     assert res.converged, res.reason
-    monkeypatch.setattr(linsolve, "HAVE_CHOLMOD", True)
+    monkeypatch.setattr(linsolve, "USE_PARDISO", True)
     ref = newton.solve_static(m, m.rest_m, np.concatenate([base, top]), tgt)
     assert np.abs(res.x - ref.x).max() < 1e-10
 
 
-@pytest.mark.parametrize("cholmod", [True, False])
-def test_spd_factor_refactorises_one_pattern(monkeypatch, cholmod):
+@pytest.mark.parametrize("pardiso", [True, False])
+def test_spd_factor_refactorises_one_pattern(monkeypatch, pardiso):
     # one symbolic analysis, new values: each solve must match a dense solve
     import scipy.sparse as sp
 
     from mannequin.physics import linsolve
 
-    monkeypatch.setattr(linsolve, "HAVE_CHOLMOD", cholmod and linsolve.HAVE_CHOLMOD)
+    monkeypatch.setattr(linsolve, "USE_PARDISO", pardiso and linsolve.USE_PARDISO)
     m = _cube(div=2)
     k = nh.hessian(m, m.rest_m) + sp.identity(m.n_dof) * 1e3  # rest stiffness is PSD (rigid modes)
     low = linsolve.lower_pattern(k)
@@ -213,7 +213,7 @@ def test_spd_factor_refactorises_one_pattern(monkeypatch, cholmod):
         )
     with pytest.raises(ValueError, match="values"):
         f.factorize(low.data[:-1])
-    if linsolve.HAVE_CHOLMOD:
+    if linsolve.USE_PARDISO:
         with pytest.raises(linsolve.NotPositiveDefinite):
             f.factorize(-low.data)
         with pytest.raises(RuntimeError, match="factorize"):

@@ -253,7 +253,7 @@ SEXES = ("male", "female")
 # (胸围), maximum shoulder breadth (最大肩宽: our shoulder_width is the
 # shoulder-line/arm corner breadth, closer to it than to the biacromial 肩宽),
 # chest depth (胸厚: our shoulder_thickness).
-# Checked against secondary sources (session 2, 2026-12-12):
+# Checked against secondary sources:
 # * CONFIRMED men's stature 1543 1583 1604 1678 1754 1775 1814 mm (P1..P99):
 #   "人体尺度参数" lecture slides quoting the men's table (doczj.com/doc/3e12694236.html;
 #   also weight 44 48 50 59 71 75 83 kg, not used here); P50 1678 mm for men
@@ -261,7 +261,7 @@ SEXES = ("male", "female")
 #   Hence men (1.678, (1.775 - 1.583) / 3.29 = 0.058).  Consistent with the
 #   standard's regional mean statures quoted at 360docs.net/doc/8c13969307.html
 #   (men 1647..1693 mm, women 1546..1586 mm over the six regions).
-# * NOT CONFIRMED (no table found; values as typed from memory last session):
+# * NOT CONFIRMED (no table found; the values are not traced to a source):
 #   women's stature; chest girth, maximum shoulder breadth and chest depth of
 #   both sexes (the women's chest-girth SD 0.062 is the one SD that looks off
 #   the (P95 - P5) / 3.29 pattern of the others: check it first).

@@ -4,8 +4,8 @@ Why: rclpy (Jazzy) sends a goal, cancel or result request and only afterwards re
 the future for the request's sequence number (and the goal's feedback callback). An
 executor thread that takes the response in between finds no pending request, logs
 "Ignoring unexpected goal response", drops it, and the caller waits until its timeout
-although the server accepted the goal. A CI run hit this: the commander executed an
-``/imitate`` goal whose response the operator's client had dropped. Our callers send
+although the server accepted the goal (so an ``/imitate`` goal can run while the operator's
+client, which dropped its response, still waits). Our callers send
 from their own threads (the operator API, the commander's execute callback on a
 multi-threaded executor), so one lock spans "send + register" and "take the responses".
 """

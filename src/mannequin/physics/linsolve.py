@@ -30,7 +30,7 @@ shoulder skin, standard mesh (n 44978, 2.35 M lower-triangle entries) / coarse (
     PARDISO indefinite + inertia       1.23 / 0.27    0.61 / 0.081   0.040    inertia
     pypardiso's API (LU, mtype 11)     3.39 / 1.49    2.24 / 0.48    0.117    cannot tell
     SuperLU symmetric mode             6.01 / 0.72    7.04 / 0.64    0.076    U diagonal
-    SuperLU COLAMD (the old fallback)  31.4 / 2.78    32.4 / 2.45    0.192    cannot tell
+    SuperLU COLAMD (SciPy's default)   31.4 / 2.78    32.4 / 2.45    0.192    cannot tell
 
 (scikit-sparse 0.4.16 on Debian 12's libcholmod3 and reference BLAS; 0.5 needs SuiteSparse 7.)
 Every backend's residual is below 2e-14 except SuperLU COLAMD's 1.2e-13.  With 2 MKL
@@ -178,10 +178,9 @@ def _load_pardiso():
 
 _PARDISO = _load_pardiso()
 HAVE_PARDISO = _PARDISO is not None
-#: use the fast backend (PARDISO) when it is installed.  The name is historical (the fast
-#: backend used to be CHOLMOD): newton.py keys its cached factors on it, and tests set it
-#: False to run the SuperLU fallback.  Read when an ``SpdFactor`` is made.
-HAVE_CHOLMOD = HAVE_PARDISO
+#: use the fast backend (PARDISO) when it is installed: newton.py keys its cached factors on
+#: it, and tests set it False to run the SuperLU fallback.  Read when an ``SpdFactor`` is made.
+USE_PARDISO = HAVE_PARDISO
 #: the backend a new ``SpdFactor`` uses: "pardiso" or "superlu"
 BACKEND = "pardiso" if HAVE_PARDISO else "superlu"
 
@@ -308,7 +307,7 @@ class SpdFactor:
     that CSC order (``data`` of a matrix with this pattern) and raises
     ``NotPositiveDefinite`` for a matrix that is not positive definite (the factor is then
     invalid until the next successful ``factorize``).  The backend is fixed when the
-    factor is made (``BACKEND`` / ``HAVE_CHOLMOD``); ``self.backend`` names it.
+    factor is made (``BACKEND`` / ``USE_PARDISO``); ``self.backend`` names it.
     supernodal=False asks for the cheapest solves rather than the cheapest factorisation
     (a system factorised once and solved many times, like the Laplacian's): SuperLU, whose
     solves cost 2.4 ms (median wall) against PARDISO's 10.5 ms on the coarse skin's
@@ -324,7 +323,7 @@ class SpdFactor:
         self.indptr, self.indices = p.indptr.copy(), p.indices.copy()
         self.nnz = self.indices.size
         self._valid = False
-        self.backend = "pardiso" if (HAVE_CHOLMOD and HAVE_PARDISO and supernodal) else "superlu"
+        self.backend = "pardiso" if (USE_PARDISO and HAVE_PARDISO and supernodal) else "superlu"
         # a positive definite matrix has every diagonal entry > 0, so a pattern without one
         # never holds one (and PARDISO needs the diagonal stored)
         col = np.repeat(np.arange(n), np.diff(self.indptr))

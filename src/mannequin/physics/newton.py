@@ -145,7 +145,7 @@ class FreeSystem:
         self._touches = constrained[dof_e].any(axis=1)  # element has a constrained dof
         self._ctets = np.flatnonzero(self._touches)
         self._n = n
-        self.cholmod = linsolve.HAVE_CHOLMOD  # backend the factor was built with
+        self.pardiso = linsolve.USE_PARDISO  # backend the factor was built with
 
     def assemble(self, element_blocks):
         """Lower-triangle CSC values (nnz,) of K_ff from element blocks (T, 3k, 3k)."""
@@ -195,7 +195,7 @@ def free_system(model, fdof):
             if (
                 tets is model.tets
                 and np.array_equal(f, fdof)
-                and system.cholmod == linsolve.HAVE_CHOLMOD
+                and system.pardiso == linsolve.USE_PARDISO
                 and lock.acquire(blocking=False)
             ):
                 hit = system, lock
