@@ -35,14 +35,14 @@ def main(out_dir: str = "results/bench") -> int:
     for m in meshes:
         measure_all(m)
     rows.append(("measure_all per body", 20, (time.perf_counter() - t) / 20))
-    # fit-scan of a coarse whole-body mesh export (geometry.fullbody around a population
+    # fit-scan of a coarse whole-body mesh export (fitting.fullbody around a population
     # body, ~16k vertices, sampled on its faces at 2.5 mm): the whole of `mannequin fit-scan`
     import tempfile
 
     import trimesh
 
-    from mannequin.geometry.fit import fit_scan_file
-    from mannequin.geometry.fullbody import full_body
+    from mannequin.fitting.fullbody import full_body
+    from mannequin.fitting.scan import fit_scan_file
 
     fv, ff = full_body(model.vertices(pop[3][1]), model.faces)
     with tempfile.TemporaryDirectory() as tmp:

@@ -15,13 +15,13 @@ from conftest import executable
 
 @pytest.fixture(scope="module")
 def customer_scan(tmp_path_factory):
-    """A population body (seed 7) closed into a whole body (geometry.fullbody: head, lower
+    """A population body (seed 7) closed into a whole body (fitting.fullbody: head, lower
     body, forearms), 0.3 mm noise along the normals, turned 30 degrees about z and shifted
     (the scanner's frame), written in millimetres with Z up."""
     from scipy.spatial.transform import Rotation
 
+    from mannequin.fitting.fullbody import full_body, to_scan_frame
     from mannequin.geometry.body import BodyModel, sample_population
-    from mannequin.geometry.fullbody import full_body, to_scan_frame
     from mannequin.geometry.skin import vertex_normals
 
     sex, params = sample_population(2, seed=7)[1]

@@ -20,7 +20,7 @@ def _u(k):
 
 def ranges_table(ranges: dict, rest: dict | None = None) -> str:
     """This robot's imitable ranges (the ones the checks use) beside the paper's Table I."""
-    from mannequin.cli.main import table
+    from mannequin.cli.output import table
     from mannequin.planning.targets import TABLE_I_RANGES
 
     rows = []
@@ -40,7 +40,7 @@ def ranges_table(ranges: dict, rest: dict | None = None) -> str:
 
 
 def coverage_table(cov) -> str:
-    from mannequin.cli.main import table
+    from mannequin.cli.output import table
     from mannequin.planning.coverage import PAPER_COVERAGE
 
     rows = []
@@ -195,7 +195,7 @@ def run_coverage(args) -> int:
     }
     (out / "coverage.json").write_text(json.dumps(doc, indent=2))
     if args.json:
-        from mannequin.cli.main import emit_json
+        from mannequin.cli.output import emit_json
 
         emit_json({**doc, "chart": str(chart)})
     else:

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mannequin.cli.output import jsonable
 from mannequin.plotting import pyplot, save
 
 
@@ -65,7 +66,7 @@ class DemoLog:
         print(f"demo: {text}", file=sys.stderr, flush=True)
 
     def summary(self) -> str:
-        from mannequin.cli.main import table
+        from mannequin.cli.output import table
 
         return table(
             [(s.name, s.status, f"{s.time_s:.1f}", s.detail) for s in self.steps],
@@ -212,7 +213,7 @@ def _scene_choice(log: DemoLog):
 
 
 def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
-    from mannequin.cli.main import print_imitation
+    from mannequin.cli.output import print_imitation
     from mannequin.client import GraphUnavailable, Mannequin
     from mannequin.planning import robot_model
 
@@ -275,7 +276,7 @@ def _trial(out: Path, args, log: DemoLog, t0: float, graph, nodes) -> int:
             _scan_measured_robot(out, robot, model, target, target_path, result, log, present)
         print()
         print_imitation(result)
-        (out / "result.json").write_text(json.dumps(_jsonable(result), indent=2))
+        (out / "result.json").write_text(json.dumps(jsonable(result), indent=2))
         maps = sorted((out / "trials").glob("*/heatmap.png"), key=lambda p: p.stat().st_mtime)
         if scan_on_graph and maps:  # this trial's heat map (the newest), written by the commander
             import shutil
@@ -369,12 +370,6 @@ def _bag_report(bag_path: str, log: DemoLog) -> None:
         log.add("bag", "failed", f"{bag_path}: cannot read: {exc}")
 
 
-def _jsonable(obj):
-    from mannequin.cli.main import _jsonable as j
-
-    return j(obj)
-
-
 # ----------------------------------------------------------------------------- offline path
 
 
@@ -408,7 +403,7 @@ def _offline_demo(out: Path, args, log: DemoLog) -> int:
         f"{p.predicted.p95_m * 1e3:.2f} mm, max {p.predicted.max_m * 1e3:.2f} mm",
         time.monotonic() - t,
     )
-    (out / "plan.json").write_text(json.dumps(_jsonable(p.to_dict()), indent=2))
+    (out / "plan.json").write_text(json.dumps(jsonable(p.to_dict()), indent=2))
     from mannequin.registration import evaluate
     from mannequin.simulation.scanner import ScannerConfig, simulate_scan
 

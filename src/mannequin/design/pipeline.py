@@ -9,7 +9,7 @@ Correspondence: the population comes from the body model, so every target has
 the skin's topology and vertex ``i`` of a target corresponds to vertex ``i`` of
 the average; every target is rigidly aligned to the average (Kabsch over all
 vertices) before the analysis.  A user scan has no such correspondence until
-``mannequin.geometry.fit.fit_scan`` (CLI: ``mannequin fit-scan scan.ply --out
+``mannequin.fitting.scan.fit_scan`` (CLI: ``mannequin fit-scan scan.ply --out
 fitted.ply``) puts it into the body model's topology: rigid registration, a
 least-squares fit of the model's parameters, and a Laplacian-regularised
 non-rigid refinement of the template, in metres and in ``mannequin_base``.  Its

@@ -1,4 +1,4 @@
-"""Scan -> body-model topology (mannequin.geometry.fit): derivatives, recovery of a known
+"""Scan -> body-model topology (mannequin.fitting.scan): derivatives, recovery of a known
 population body from a simulated hand-held scan, the non-rigid refinement, the CLI, bad input."""
 
 import json
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from mannequin.cli.main import main
+from mannequin.fitting import scan as F
 from mannequin.geometry import body as B
-from mannequin.geometry import fit as F
 from mannequin.geometry.measure import measure_all
 from mannequin.geometry.skin import vertex_normals
 from mannequin.registration import pose_error
@@ -220,8 +220,8 @@ def test_cli_bad_input(model, tmp_path, capsys):
 @pytest.fixture(scope="module")
 def full_body_scan(model, truth, tmp_path_factory):
     """The truth as a coarse whole-body scan export: head, lower body and forearms closed
-    around it (geometry.fullbody), ~16k vertices, 0.3 mm noise on the vertices, millimetres, Z up."""
-    from mannequin.geometry.fullbody import full_body, to_scan_frame
+    around it (fitting.fullbody), ~16k vertices, 0.3 mm noise on the vertices, millimetres, Z up."""
+    from mannequin.fitting.fullbody import full_body, to_scan_frame
 
     _, v = truth
     fv, ff = full_body(v, model.faces)
@@ -309,7 +309,7 @@ def test_sex_follows_the_fitted_gender():
 
 
 def test_units_and_up_axis_of_a_scan_file():
-    from mannequin.geometry.fullbody import to_scan_frame
+    from mannequin.fitting.fullbody import to_scan_frame
 
     p = np.random.default_rng(0).normal(size=(10, 3))
     for units in ("m", "mm"):

@@ -113,7 +113,7 @@ def _edge_direction(faces: np.ndarray, i: int, j: int) -> int:
 def to_scan_frame(vertices, *, units: str = "m", up: str = "z") -> np.ndarray:
     """Vertices [m] of ``mannequin_base`` (z up) as a scanner exports them: ``units`` mm or m,
     ``up`` z (unchanged) or y (x forward, y up, z right: a proper rotation about x)."""
-    from mannequin.geometry.fit import scan_to_base
+    from mannequin.fitting.scan import scan_to_base
 
     T = scan_to_base(units, up)
     return np.asarray(vertices, float) @ np.linalg.inv(T[:3, :3]).T
