@@ -26,9 +26,10 @@ import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -58,9 +59,35 @@ def diagnostic_status(node_name: str, board: str, device: str, health: Health, s
     return st
 
 
+#: ranges [from, to] of the hardware nodes' rates, timeouts and tolerances (their descriptors';
+#: commands and pressures are bounded by hardware.yaml's limits instead)
+RANGES = {
+    "state_rate_hz": (1.0, 1000.0),
+    "diagnostics_rate_hz": (0.1, 100.0),
+    "autostart_retry_s": (0.01, 60.0),
+    "command_timeout_s": (0.0, 3600.0),
+    "default_tolerance_m": (1e-6, 0.01),
+    "default_timeout_s": (0.01, 3600.0),
+    "stuck_timeout_s": (0.0, 60.0),
+    "stuck_min_speed_m_s": (0.0, 0.1),
+    "home_timeout_s": (0.1, 600.0),
+    "tolerance_pa": (1.0, 80000.0),
+    "leak_warn_s": (0.01, 600.0),
+}
+
+
 def declare(node, name: str, default, description: str, read_only: bool = False):
-    """Declare a parameter with a descriptor; returns its value."""
-    node.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=read_only))
+    """Declare a parameter with a descriptor (its range from RANGES); returns its value.
+    ValueError naming it when the value is outside its range."""
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if name in RANGES:
+        lo, hi = RANGES[name]
+        desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
+        desc.description += f" [{lo:g}, {hi:g}]"
+    try:
+        node.declare_parameter(name, default, desc)
+    except InvalidParameterValueException as exc:
+        raise ValueError(f"parameter {name} must be in [{RANGES[name][0]:g}, {RANGES[name][1]:g}]: {exc}") from exc
     return node.get_parameter(name).value
 
 
