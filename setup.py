@@ -27,7 +27,7 @@ setup(
     version="0.1.0",
     package_dir={"": "src"},
     packages=find_packages("src", exclude=["mannequin_interfaces*"]),
-    package_data={"mannequin": ["data/*.npz", "data/*.json"]},
+    package_data={"mannequin": ["data/*.npz", "data/*.json", "data/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

@@ -43,7 +43,7 @@ from mannequin.config import node_parameters
 from mannequin.guards import AdmissionGate, Busy, answer_errors, require_unique
 from mannequin.nodes import latched_qos, run_node, service_qos, throttled
 from mannequin.nodes.conversions import mesh_to_msg
-from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor
+from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor, with_calibration
 from mannequin.physics.shell.solver import SolveCancelled
 from mannequin_interfaces.action import PredictSkin
 
@@ -161,8 +161,11 @@ class DeformationPredictorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         from mannequin_interfaces.srv import PredictDeformation
 
-        defaults = {**DEFAULTS, "frame_id": "mannequin_base", "marker_color_rgba": [0.95, 0.75, 0.6, 0.9]}
-        defaults.update(node_parameters(CONFIG_FILE, NODE_NAME))
+        from_file = node_parameters(CONFIG_FILE, NODE_NAME)
+        # DEFAULTS, the generated calibration of the configured scene, then the parameter file
+        defaults = {"frame_id": "mannequin_base", "marker_color_rgba": [0.95, 0.75, 0.6, 0.9]}
+        defaults.update(with_calibration({k: v for k, v in from_file.items() if k in DEFAULTS}))
+        defaults.update(from_file)
         undescribed = {
             k: "predictor parameter (mannequin.physics.predictor.DEFAULTS)" for k in DEFAULTS if k not in _DESCRIPTIONS
         }
