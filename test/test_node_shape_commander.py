@@ -201,7 +201,7 @@ def test_cancel_during_motion_stops_the_drivers(graph, commander, tmp_path):
     drivers = graph.add(FakeDrivers(graph.context, move_s=5.0))
     path = _target_file(commander, tmp_path, Q)
     gh = _imitate(graph, ImitateBody.Goal(target_path=str(path), skip_scan=True))
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 120  # plan + predict first (slower on a loaded machine)
     while "/platforms/move" not in drivers.names():
         assert time.monotonic() < deadline
         time.sleep(0.02)

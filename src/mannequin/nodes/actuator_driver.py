@@ -127,48 +127,23 @@ def declare_common(node, params_file: str) -> dict:
     except FileNotFoundError:
         d = {}
     p = {"_defaults": d}
-    p["config_file"] = declare(
-        node,
-        "config_file",
-        "",
-        "hardware.yaml path; empty = the package's config/hardware.yaml (read at start)",
-        read_only=True,
-    )
-    p["hardware_profile"] = declare(
-        node,
-        "hardware_profile",
-        "",
-        "hardware.<profile>.yaml merged over the config file (robot: the robot PC's serial devices); empty = none",
-        read_only=True,
-    )
-    p["device_dir"] = declare(
-        node,
-        "device_dir",
-        "",
-        "if set, board <name> is opened at <device_dir>/<name> instead of its configured device (read at start)",
-        read_only=True,
-    )
-    p["autostart"] = declare(
-        node,
-        "autostart",
-        bool(d.get("autostart", False)),
-        "configure and activate on start (no lifecycle manager needed)",
-        read_only=True,
-    )
-    p["autostart_retry_s"] = declare(
-        node,
-        "autostart_retry_s",
-        float(d.get("autostart_retry_s", 1.0)),
-        "retry period of autostart configure [s]",
-        read_only=True,
-    )
-    p["diagnostics_rate_hz"] = declare(
-        node,
-        "diagnostics_rate_hz",
-        float(d.get("diagnostics_rate_hz", 2.0)),
-        "/diagnostics publishing rate [Hz] (read at start)",
-        read_only=True,
-    )
+    for name, default, description in (
+        ("config_file", "", "hardware.yaml path; empty = the package's config/hardware.yaml (read at start)"),
+        (
+            "hardware_profile",
+            "",
+            "hardware.<profile>.yaml merged over the config file (robot: the robot PC's serial devices); empty = none",
+        ),
+        (
+            "device_dir",
+            "",
+            "if set, board <name> is opened at <device_dir>/<name> instead of its configured device (read at start)",
+        ),
+        ("autostart", False, "configure and activate on start (no lifecycle manager needed)"),
+        ("autostart_retry_s", 1.0, "retry period of autostart configure [s]"),
+        ("diagnostics_rate_hz", 2.0, "/diagnostics publishing rate [Hz] (read at start)"),
+    ):
+        p[name] = declare(node, name, type(default)(d.get(name, default)), description, read_only=True)
     p["_cfg"] = load_config(p["config_file"] or None, profile=p["hardware_profile"] or None)
     return p
 
