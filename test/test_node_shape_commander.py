@@ -378,6 +378,9 @@ def test_parameters_set_at_run_time_take_effect_and_bad_ones_are_refused(graph, 
     for name, value in refused.items():
         r = set_(name, value)
         assert not r.successful and name.split(".")[-1] in r.reason, (name, r.reason)
+    # the waits and lengths carry their range (ros2 param describe)
+    (rng,) = commander.describe_parameter("actuators_timeout_s").floating_point_range
+    assert (rng.from_value, rng.to_value) == (0.0, 3600.0)
     r = set_("model.resolution_m", 0.01)  # the model is built once, at start-up
     assert not r.successful and "read-only" in r.reason
     assert commander.p["planner.method"] == "per_patch" and commander.p["loop.gain"] != 2.0

@@ -42,9 +42,10 @@ from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -71,6 +72,28 @@ from mannequin_interfaces.msg import ImitationRound, RegionError
 from mannequin_interfaces.srv import CaptureScan, EvaluateScan, PlanImitation, PredictDeformation, SetJamming
 
 NODE_NAME = "shape_commander"
+#: ranges [from, to] in the descriptors of the commander's waits, timeouts and lengths [s, m]
+#: (check_parameters also refuses 0 where a value must be > 0)
+RANGES = {
+    **{
+        name: (0.0, 3600.0)
+        for name in (
+            "server_wait_s",
+            "platforms_timeout_s",
+            "actuators_timeout_s",
+            "jamming_timeout_s",
+            "scan_timeout_s",
+            "evaluate_timeout_s",
+            "predict_timeout_s",
+            "settle_s",
+            "recorder_flush_wait_s",
+        )
+    },
+    "planner.max_median_distance_m": (0.0, 1.0),
+    "scan.spacing_m": (0.0, 0.05),
+    "move_tolerance_m": (0.0, 0.01),
+    "min_tolerance_m": (0.0, 0.1),
+}
 
 
 def _file_defaults() -> dict:
@@ -122,7 +145,15 @@ class ShapeCommander(Node):
             value = d.get(name, default)
             if isinstance(default, float):
                 value = float(value)
-            self.declare_parameter(name, value, ParameterDescriptor(description=description, read_only=read_only))
+            desc = ParameterDescriptor(description=description, read_only=read_only)
+            if name in RANGES:
+                lo, hi = RANGES[name]
+                desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
+                desc.description += f" [{lo:g}, {hi:g}]"
+            try:
+                self.declare_parameter(name, value, desc)
+            except InvalidParameterValueException as exc:
+                raise ValueError(f"parameter {name} must be in [{lo:g}, {hi:g}]: {exc}") from exc
             self.p[name] = self.get_parameter(name).value
 
         declare("planner.method", "lsq", "lsq | per_patch")
