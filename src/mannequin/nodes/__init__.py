@@ -8,6 +8,29 @@ import time
 from collections.abc import Callable
 
 
+def declare_parameter(node, name: str, value, description: str, read_only: bool = False, value_range=None):
+    """Declare ``name`` on ``node`` with a ParameterDescriptor; ``value_range`` (from, to) is its
+    range (integer for two ints, else floating point), shown by ``ros2 param describe`` and
+    enforced by rclpy at start and on every set. Returns the value; ValueError naming the
+    parameter when ``value`` is outside the range."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterValueException
+
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if value_range is not None:
+        lo, hi = value_range
+        if isinstance(lo, int) and isinstance(hi, int):
+            desc.integer_range = [IntegerRange(from_value=lo, to_value=hi)]
+        else:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
+        desc.description += f" [{lo:g}, {hi:g}]"
+    try:
+        node.declare_parameter(name, value, desc)
+    except InvalidParameterValueException as exc:
+        raise ValueError(f"parameter {name} must be in [{lo:g}, {hi:g}], got {value!r}") from exc
+    return node.get_parameter(name).value
+
+
 def stop_executor(executor, timeout_s: float = 5.0) -> bool:
     """Shut down an executor that has stopped spinning, once the callbacks it handed out are done.
 

@@ -26,10 +26,8 @@ import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -40,7 +38,7 @@ from mannequin.guards import answer_errors
 from mannequin.hardware.config import load_config
 from mannequin.hardware.drivers import STALE, DeviceError, Health, LimitError, boards_from_config
 from mannequin.hardware.supervisor import CANCELED, FAULT, OUTCOME_NAMES, REACHED, REJECTED, MotionGroup, MoveTracker
-from mannequin.nodes import log_setup_failure, run_node
+from mannequin.nodes import declare_parameter, log_setup_failure, run_node
 from mannequin_interfaces.action import MoveActuators
 
 _LEVEL = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR, 3: DiagnosticStatus.STALE}
@@ -77,18 +75,8 @@ RANGES = {
 
 
 def declare(node, name: str, default, description: str, read_only: bool = False):
-    """Declare a parameter with a descriptor (its range from RANGES); returns its value.
-    ValueError naming it when the value is outside its range."""
-    desc = ParameterDescriptor(description=description, read_only=read_only)
-    if name in RANGES:
-        lo, hi = RANGES[name]
-        desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
-        desc.description += f" [{lo:g}, {hi:g}]"
-    try:
-        node.declare_parameter(name, default, desc)
-    except InvalidParameterValueException as exc:
-        raise ValueError(f"parameter {name} must be in [{RANGES[name][0]:g}, {RANGES[name][1]:g}]: {exc}") from exc
-    return node.get_parameter(name).value
+    """Declare a parameter with a descriptor (its range from RANGES); returns its value."""
+    return declare_parameter(node, name, default, description, read_only, RANGES.get(name))
 
 
 def require_positive(params: dict, *names: str) -> None:

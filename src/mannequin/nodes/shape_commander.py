@@ -42,17 +42,15 @@ from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from mannequin.guards import AdmissionGate, answer_errors, require_unique
 from mannequin.launching import PROCESS_STATUS_PREFIX
-from mannequin.nodes import run_node, service_qos, throttled
+from mannequin.nodes import declare_parameter, run_node, service_qos, throttled
 from mannequin.nodes.action_client import ActionClient
 from mannequin.planning.model import PlanCancelled
 from mannequin.trial import (
@@ -145,15 +143,7 @@ class ShapeCommander(Node):
             value = d.get(name, default)
             if isinstance(default, float):
                 value = float(value)
-            desc = ParameterDescriptor(description=description, read_only=read_only)
-            if name in RANGES:
-                lo, hi = RANGES[name]
-                desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
-                desc.description += f" [{lo:g}, {hi:g}]"
-            try:
-                self.declare_parameter(name, value, desc)
-            except InvalidParameterValueException as exc:
-                raise ValueError(f"parameter {name} must be in [{lo:g}, {hi:g}]: {exc}") from exc
+            declare_parameter(self, name, value, description, read_only, RANGES.get(name))
             self.p[name] = self.get_parameter(name).value
 
         declare("planner.method", "lsq", "lsq | per_patch")

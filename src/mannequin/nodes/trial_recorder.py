@@ -27,9 +27,7 @@ import threading
 from datetime import UTC, datetime
 from pathlib import Path
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -38,7 +36,7 @@ from std_srvs.srv import Trigger
 
 from mannequin.config import node_parameters
 from mannequin.guards import answer_errors
-from mannequin.nodes import run_node
+from mannequin.nodes import declare_parameter, run_node
 from mannequin.recording.bag import TrialBagWriter, metadata_json, software_version, typestore_for
 
 NODE_NAME = "trial_recorder"
@@ -57,6 +55,8 @@ _DESCRIPTIONS = {
     "reliability": "subscription reliability of each topic: reliable | best_effort, parallel to 'topics'",
 }
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+#: ranges [from, to] of the numeric parameters (their descriptors)
+_RANGES = {"flush_period_s": (0.01, 60.0), "qos_depth": (1, 10000)}
 _READ_ONLY = {"topics", "types", "reliability", "qos_depth", "metadata_topic"}  # fixed by the subscriptions
 
 
@@ -80,15 +80,7 @@ class TrialRecorder(Node):
         for name, description in _DESCRIPTIONS.items():
             if name not in defaults:
                 raise ValueError(f"config/{CONFIG_FILE} has no parameter {name!r}")
-            desc = ParameterDescriptor(description=description, read_only=name in _READ_ONLY)
-            if name == "flush_period_s":
-                desc.floating_point_range = [FloatingPointRange(from_value=0.01, to_value=60.0)]
-            if name == "qos_depth":
-                desc.integer_range = [IntegerRange(from_value=1, to_value=10000)]
-            try:
-                self.declare_parameter(name, defaults[name], desc)
-            except InvalidParameterValueException as exc:  # out of its descriptor's range
-                raise ValueError(f"parameter {name!r}: {exc}") from exc
+            declare_parameter(self, name, defaults[name], description, name in _READ_ONLY, _RANGES.get(name))
 
         topics = list(self.get_parameter("topics").value)
         types = list(self.get_parameter("types").value)
