@@ -70,12 +70,10 @@ from mannequin_interfaces.msg import ImitationRound, RegionError
 from mannequin_interfaces.srv import CaptureScan, EvaluateScan, PlanImitation, PredictDeformation, SetJamming
 
 NODE_NAME = "shape_commander"
-#: ranges [from, to] in the descriptors of the commander's waits, timeouts and lengths [s, m]
-#: (check_parameters also refuses 0 where a value must be > 0)
-RANGES = {
-    **{
-        name: (0.0, 3600.0)
-        for name in (
+#: the commander's waits, timeouts and lengths [s, m] that must be > 0, and their upper bound
+POSITIVE = {
+    **dict.fromkeys(
+        (
             "server_wait_s",
             "platforms_timeout_s",
             "actuators_timeout_s",
@@ -83,15 +81,16 @@ RANGES = {
             "scan_timeout_s",
             "evaluate_timeout_s",
             "predict_timeout_s",
-            "settle_s",
-            "recorder_flush_wait_s",
-        )
-    },
-    "planner.max_median_distance_m": (0.0, 1.0),
-    "scan.spacing_m": (0.0, 0.05),
-    "move_tolerance_m": (0.0, 0.01),
-    "min_tolerance_m": (0.0, 0.1),
+        ),
+        3600.0,
+    ),
+    "planner.max_median_distance_m": 1.0,
+    "scan.spacing_m": 0.05,
 }
+#: those that may be 0, and their upper bound
+NON_NEGATIVE = {"settle_s": 3600.0, "recorder_flush_wait_s": 3600.0, "move_tolerance_m": 0.01, "min_tolerance_m": 0.1}
+#: ranges [from, to] in their descriptors
+RANGES = {name: (0.0, hi) for name, hi in {**POSITIVE, **NON_NEGATIVE}.items()}
 
 
 def _file_defaults() -> dict:
@@ -318,20 +317,10 @@ class ShapeCommander(Node):
             raise ValueError(f"planner.method must be lsq | per_patch, got {p['planner.method']!r}")
         ShapeCommander._options_from(p)
         ShapeCommander._loop_options_from(p)
-        for name in (
-            "server_wait_s",
-            "platforms_timeout_s",
-            "actuators_timeout_s",
-            "jamming_timeout_s",
-            "scan_timeout_s",
-            "evaluate_timeout_s",
-            "predict_timeout_s",
-            "planner.max_median_distance_m",
-            "scan.spacing_m",
-        ):
+        for name in POSITIVE:
             if not (math.isfinite(p[name]) and p[name] > 0):
                 raise ValueError(f"{name} must be > 0, got {p[name]!r}")
-        for name in ("settle_s", "move_tolerance_m", "recorder_flush_wait_s", "min_tolerance_m"):
+        for name in NON_NEGATIVE:
             if not (math.isfinite(p[name]) and p[name] >= 0):
                 raise ValueError(f"{name} must be >= 0, got {p[name]!r}")
 
