@@ -1,86 +1,39 @@
 """The predictor's calibration on the product's configuration (config/deformation_predictor.yaml):
 each fidelity level's Hausdorff error to the reference level (max over the physics bench's skin
-commands, bench_shell._skin_cases) and its median time per prediction, measured by
-``Predictor.calibrate`` with warm starts off.
+commands, bench_shell._skin_cases: the push, plus ``--random-commands`` seeded random commands
+with alternate bars jammed) and its median time per prediction, every prediction from cold.
+A random command's reference solve takes over 40 min on the standard mesh, so the default is
+the push alone.
 
 Writes results/bench/predictor_calibration.csv (level,command,hausdorff_to_reference_mm,time_s)
 and .png (error against time), and the generated src/mannequin/data/predictor_calibration.yaml
 the predictor and deformation_predictor take their ``expected_*`` values from.
 
-    python -m bench.bench_calibration [--random-commands 2] [--no-write]
+    python -m bench.bench_calibration [--random-commands N] [--no-write]
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import time
 from pathlib import Path
-
-import numpy as np
 
 from bench.bench_shell import _skin_cases
 from mannequin.config import node_parameters
 from mannequin.physics.predictor import (
-    CALIBRATED,
     DEFAULTS,
     FIDELITIES,
     Predictor,
     calibration_key,
     save_calibration,
-    surface_hausdorff_m,
 )
 from mannequin.plotting import pyplot, save
-
-
-def measure(predictor: Predictor, cases) -> list[dict]:
-    """One row per (level, command): Hausdorff to the reference prediction [mm] and time [s]."""
-    rows = []
-    predictor.params["warm_start_max_m"] = 0.0  # every prediction from cold
-    for name, q, pr in cases:
-        t = time.perf_counter()
-        ref = predictor.predict(q, pr, fidelity="reference")
-        rows.append(
-            {
-                "level": "reference",
-                "command": name,
-                "hausdorff_to_reference_mm": 0.0,
-                "time_s": round(time.perf_counter() - t, 3),
-            }
-        )
-        print(f"  {name}: reference {rows[-1]['time_s']:.1f} s ({ref.reason})", flush=True)
-        for level in FIDELITIES[:-1]:
-            t = time.perf_counter()
-            pred = predictor.predict(q, pr, fidelity=level)
-            dt = time.perf_counter() - t
-            hd = surface_hausdorff_m(pred.skin_vertices, pred.faces, ref.skin_vertices, ref.faces)
-            rows.append(
-                {
-                    "level": level,
-                    "command": name,
-                    "hausdorff_to_reference_mm": round(1e3 * hd, 3),
-                    "time_s": round(dt, 3),
-                }
-            )
-            print(f"  {name}: {level} {1e3 * hd:.2f} mm in {dt:.2f} s", flush=True)
-    return rows
-
-
-def values_of(rows: list[dict]) -> dict:
-    """The calibration's ``expected_*`` values: max error [m] and median time [s] per level."""
-    out = {}
-    for level in FIDELITIES:
-        sel = [r for r in rows if r["level"] == level]
-        if level != "reference":
-            out[f"expected_error_{level}_m"] = max(r["hausdorff_to_reference_mm"] for r in sel) * 1e-3
-        out[f"expected_time_{level}_s"] = float(np.median([r["time_s"] for r in sel]))
-    return {k: out[k] for k in CALIBRATED}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.bench_calibration")
     ap.add_argument("--out", default="results/bench")
-    ap.add_argument("--random-commands", type=int, default=2, help="seeded random commands beside the push")
+    ap.add_argument("--random-commands", type=int, default=0, help="seeded random commands beside the push")
     ap.add_argument("--no-write", action="store_true", help="measure only; leave the generated calibration")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -92,7 +45,19 @@ def main(argv=None) -> int:
 
     cases = _skin_cases(load_robot(), args.random_commands)
     print(f"calibrating {calibration_key(params)} on {len(cases)} commands", flush=True)
-    rows = measure(predictor, cases)
+    measured: list[dict] = []
+    predictor.calibrate([(q, pr) for _, q, pr in cases], rows=measured)
+    rows = [
+        {
+            "level": r["level"],
+            "command": cases[r["sample"]][0],
+            "hausdorff_to_reference_mm": round(1e3 * r["hausdorff_to_reference_m"], 3),
+            "time_s": round(r["time_s"], 3),
+        }
+        for r in measured
+    ]
+    for r in rows:
+        print(f"  {r['command']}: {r['level']} {r['hausdorff_to_reference_mm']:.2f} mm in {r['time_s']:.2f} s")
     with open(out / "predictor_calibration.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
@@ -111,7 +76,8 @@ def main(argv=None) -> int:
     )
     ax.legend()
     save(fig, out / "predictor_calibration.png")
-    values = values_of(rows)
+    values = {f"expected_error_{lv}_m": predictor.expected_error_m[lv] for lv in FIDELITIES[:-1]}
+    values.update({f"expected_time_{lv}_s": predictor.params[f"expected_time_{lv}_s"] for lv in FIDELITIES})
     for k, v in values.items():
         print(f"{k}: {v:.4g}")
     if not args.no_write:

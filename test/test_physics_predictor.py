@@ -270,7 +270,11 @@ def test_runtime_solver_knobs_reach_the_solver():
 
 def test_calibrate_measures_errors_and_times(square):
     pred = Predictor(square.scene, reference_scene=square.scene, params={"coupled_method": "monolithic"})
-    worst = pred.calibrate([(PUSH, {"bar_x": JAM})], levels=("laplacian", "coupled"))
+    rows = []
+    worst = pred.calibrate([(PUSH, {"bar_x": JAM})], levels=("laplacian", "coupled"), rows=rows)
+    assert [(r["sample"], r["level"]) for r in rows] == [(0, "reference"), (0, "laplacian"), (0, "coupled")]
+    assert rows[1]["hausdorff_to_reference_m"] == worst["laplacian"]
+    assert pred.params["expected_time_coupled_s"] == rows[2]["time_s"]  # the median of one sample
     # same mesh as the reference: the converged level differs only by its Newton tolerance
     assert worst["coupled"] < 1e-5 and 10 * worst["coupled"] < worst["laplacian"]
     assert pred.expected_error_m["coupled"] == worst["coupled"]

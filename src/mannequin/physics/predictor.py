@@ -626,29 +626,41 @@ class Predictor:
         pr = self.validate_pressures(bar_pressure_pa)
         return solver.tangent_response(pred.state, pr), pred
 
-    def calibrate(self, samples, levels=("laplacian", "fem_pass", "coupled")):
+    def calibrate(self, samples, levels=("laplacian", "fem_pass", "coupled"), rows=None):
         """Measured Hausdorff error [m] of each level against the reference, max over samples,
         and the median wall time [s] of each level (reference included).
 
         samples: iterable of (joint_positions_m, bar_pressure_pa).  Updates
         ``expected_error_m`` and the ``expected_time_*_s`` parameters; returns
         {level: error}.  Warm starts are off while it runs (each sample from cold).
+        ``rows`` (a list): one dict per (sample index, level) appended, with its
+        ``hausdorff_to_reference_m`` and ``time_s``.
         """
         worst = {lv: 0.0 for lv in levels}
         times = {lv: [] for lv in (*levels, "reference")}
         warm, self.params["warm_start_max_m"] = self.params["warm_start_max_m"], 0.0
         try:
-            for q, pr in samples:
+            for k, (q, pr) in enumerate(samples):
                 t = time.perf_counter()
                 ref = self.predict(q, pr, fidelity="reference")
                 times["reference"].append(time.perf_counter() - t)
+                if rows is not None:
+                    rows.append(
+                        {
+                            "sample": k,
+                            "level": "reference",
+                            "hausdorff_to_reference_m": 0.0,
+                            "time_s": times["reference"][-1],
+                        }
+                    )
                 for lv in levels:
                     t = time.perf_counter()
                     pred = self.predict(q, pr, fidelity=lv)
                     times[lv].append(time.perf_counter() - t)
-                    worst[lv] = max(
-                        worst[lv], surface_hausdorff_m(pred.skin_vertices, pred.faces, ref.skin_vertices, ref.faces)
-                    )
+                    hd = surface_hausdorff_m(pred.skin_vertices, pred.faces, ref.skin_vertices, ref.faces)
+                    worst[lv] = max(worst[lv], hd)
+                    if rows is not None:
+                        rows.append({"sample": k, "level": lv, "hausdorff_to_reference_m": hd, "time_s": times[lv][-1]})
         finally:
             self.params["warm_start_max_m"] = warm
         self.expected_error_m.update(worst)
