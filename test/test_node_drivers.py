@@ -225,7 +225,7 @@ def test_bad_node_parameters_raise_clear_errors(rclpy_context, fast_config):
     from mannequin.nodes.actuator_driver import MotionDriverNode
     from mannequin.nodes.jamming_controller import JammingControllerNode
 
-    with pytest.raises(ValueError, match=r"state_rate_hz must be in \[1, 1000\]"):
+    with pytest.raises(ValueError, match=r"state_rate_hz refused \(allowed \[1, 1000\]\).*value: 0.0"):
         MotionDriverNode(
             context=rclpy_context,
             parameter_overrides=[
@@ -233,7 +233,7 @@ def test_bad_node_parameters_raise_clear_errors(rclpy_context, fast_config):
                 Parameter("state_rate_hz", value=0.0),
             ],
         )
-    with pytest.raises(ValueError, match=r"tolerance_pa must be in \[1, 80000\]"):
+    with pytest.raises(ValueError, match=r"tolerance_pa refused \(allowed \[1, 80000\]\).*value: -5.0"):
         JammingControllerNode(
             context=rclpy_context,
             parameter_overrides=[

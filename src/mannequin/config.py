@@ -48,8 +48,11 @@ def load_yaml(name: str) -> dict[str, Any]:
     return data
 
 
-def node_parameters(file_name: str, node_name: str) -> dict[str, Any]:
-    """The ``ros__parameters`` of ``node_name`` in a ROS 2 parameter YAML file."""
+def node_parameters(file_name: str, node_name: str, missing_ok: bool = False) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``node_name`` in a ROS 2 parameter YAML file (``missing_ok``:
+    {} when the file does not exist, as for a node started without its file)."""
+    if missing_ok and not (config_dir() / file_name).exists():
+        return {}
     data = load_yaml(file_name)
     section = data.get(node_name) or data.get("/**") or {}
     return dict(section.get("ros__parameters", {}))

@@ -11,8 +11,8 @@ from collections.abc import Callable
 def declare_parameter(node, name: str, value, description: str, read_only: bool = False, value_range=None):
     """Declare ``name`` on ``node`` with a ParameterDescriptor; ``value_range`` (from, to) is its
     range (integer for two ints, else floating point), shown by ``ros2 param describe`` and
-    enforced by rclpy at start and on every set. Returns the value; ValueError naming the
-    parameter when ``value`` is outside the range."""
+    enforced by rclpy at start and on every set. Returns the value (an override wins over
+    ``value``); ValueError naming the parameter when rclpy refuses the value."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     from rclpy.exceptions import InvalidParameterValueException
 
@@ -27,7 +27,8 @@ def declare_parameter(node, name: str, value, description: str, read_only: bool 
     try:
         node.declare_parameter(name, value, desc)
     except InvalidParameterValueException as exc:
-        raise ValueError(f"parameter {name} must be in [{lo:g}, {hi:g}], got {value!r}") from exc
+        allowed = "" if value_range is None else f" (allowed [{value_range[0]:g}, {value_range[1]:g}])"
+        raise ValueError(f"parameter {name} refused{allowed}: {exc}") from exc
     return node.get_parameter(name).value
 
 

@@ -79,41 +79,12 @@ def declare(node, name: str, default, description: str, read_only: bool = False)
     return declare_parameter(node, name, default, description, read_only, RANGES.get(name))
 
 
-def require_positive(params: dict, *names: str) -> None:
-    """ValueError naming the parameter when a rate / time / tolerance is not > 0."""
-    for n in names:
-        v = params[n]
-        if not (isinstance(v, (int, float)) and v > 0):
-            raise ValueError(f"parameter {n} must be > 0, got {v!r}")
-
-
-def refuse_bad_changes(node, check) -> None:
-    """``ros2 param set`` on ``node`` is accepted only when ``check`` (a callable raising
-    ValueError) passes on the node's parameters (``node.p``'s names) with the change applied; the
-    changed values take effect where the node reads them (the next configure, activate or goal)."""
-    from rcl_interfaces.msg import SetParametersResult
-
-    def on_set(params):
-        values = {n: node.get_parameter(n).value for n in node.p if not n.startswith("_")}
-        values.update({q.name: q.value for q in params})
-        try:
-            check(values)
-        except (ValueError, TypeError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
-
-    node.add_on_set_parameters_callback(on_set)
-
-
 def declare_common(node, params_file: str) -> dict:
     """Parameters every hardware node shares. ``p["_defaults"]``: the node's parameter file
     (``config/<params_file>``, the same file the launchers pass), the one source of the
     defaults of every parameter the node declares; ``p["_cfg"]``: hardware.yaml (boards,
     limits, serial policy)."""
-    try:
-        d = node_parameters(params_file, node.get_name())
-    except FileNotFoundError:
-        d = {}
+    d = node_parameters(params_file, node.get_name(), missing_ok=True)
     p = {"_defaults": d}
     for name, default, description in (
         ("config_file", "", "hardware.yaml path; empty = the package's config/hardware.yaml (read at start)"),
@@ -181,8 +152,6 @@ class MotionDriverNode(LifecycleNode):
             "slower than this counts as no progress [m/s]",
         )
         self.extra_parameters(d)
-        self.check_parameters(self.p)
-        refuse_bad_changes(self, self.check_parameters)
         if self.p["state_rate_hz"] < 50.0:
             self.get_logger().warn(f"state_rate_hz={self.p['state_rate_hz']} is below the required 50 Hz")
         self.group: MotionGroup | None = None
@@ -231,15 +200,6 @@ class MotionDriverNode(LifecycleNode):
 
     def extra_parameters(self, defaults: dict) -> None:
         """Hook for subclasses (stepper homing parameters)."""
-
-    @staticmethod
-    def check_parameters(p: dict) -> None:
-        """ValueError naming the first out-of-range value of the parameters ``p``."""
-        require_positive(
-            p, "state_rate_hz", "diagnostics_rate_hz", "autostart_retry_s", "default_tolerance_m", "default_timeout_s"
-        )
-        if p["command_timeout_s"] < 0 or p["stuck_timeout_s"] < 0:
-            raise ValueError("parameters command_timeout_s and stuck_timeout_s must be >= 0 (0 = off)")
 
     # ------------------------------------------------------------------ lifecycle
     def _autostart(self) -> None:

@@ -31,8 +31,6 @@ from mannequin.nodes.actuator_driver import (
     declare,
     declare_common,
     diagnostic_status,
-    refuse_bad_changes,
-    require_positive,
     run,
 )
 from mannequin_interfaces.msg import JammingState
@@ -80,8 +78,6 @@ class JammingControllerNode(LifecycleNode):
             float(d.get("leak_warn_s", 0.5)),
             "a settled bar out of band this long -> leak warning [s]",
         )
-        self.check_parameters(self.p)
-        refuse_bad_changes(self, self.check_parameters)
         self.jam: JammingSystem | None = None
         self.state_label = "unconfigured"
         self._closing = False
@@ -114,19 +110,6 @@ class JammingControllerNode(LifecycleNode):
                 self.p["autostart_retry_s"], self._autostart, callback_group=self._ctl
             )
             self._autostart()
-
-    @staticmethod
-    def check_parameters(p: dict) -> None:
-        """ValueError naming the first out-of-range value of the parameters ``p``."""
-        require_positive(
-            p,
-            "state_rate_hz",
-            "diagnostics_rate_hz",
-            "autostart_retry_s",
-            "tolerance_pa",
-            "default_timeout_s",
-            "leak_warn_s",
-        )
 
     def _autostart(self) -> None:
         if self.state_label == "unconfigured" and self.trigger_configure() != TransitionCallbackReturn.SUCCESS:

@@ -139,10 +139,7 @@ class ScanEvaluatorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         from mannequin_interfaces.srv import EvaluateScan
 
-        try:
-            from_file = node_parameters(CONFIG_FILE, NODE_NAME)
-        except FileNotFoundError:
-            from_file = {}
+        from_file = node_parameters(CONFIG_FILE, NODE_NAME, missing_ok=True)
         reg_defaults = RegistrationConfig().as_dict()
         for name, description in _REG_DESCRIPTIONS.items():
             value = from_file.get(name, reg_defaults[name])
