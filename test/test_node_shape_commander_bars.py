@@ -43,3 +43,12 @@ def test_bar_search_parameters_reach_the_planner_options(graph):
     o = node._options()
     assert {k: getattr(o, k) for k in set_to} == set_to
     node.model(timeout_s=60)  # let the model thread finish before the graph goes
+
+
+def test_a_start_up_value_outside_its_descriptor_range_stops_the_node_naming_it(rclpy_context):
+    import pytest
+
+    with pytest.raises(ValueError, match=r"settle_s refused \(allowed \[0, 3600\]\).*value: 7200.0"):
+        ShapeCommander(context=rclpy_context, parameter_overrides=[Parameter("settle_s", value=7200.0)])
+    with pytest.raises(ValueError, match=r"server_wait_s must be > 0, got 0.0"):  # in range, but not > 0
+        ShapeCommander(context=rclpy_context, parameter_overrides=[Parameter("server_wait_s", value=0.0)])

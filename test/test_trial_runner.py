@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from mannequin.planning.closed_loop import Proposal
+from mannequin.planning.model import PlanCancelled
 from mannequin.planning.planner import PredictedError
 from mannequin.registration.metrics import ErrorStats
 from mannequin.trial import (
@@ -108,6 +109,8 @@ class Port:
     def make_plan(self, target, should_stop):
         self.calls.append("make_plan")
         self._maybe_fail("make_plan")
+        if should_stop():  # the planner asks before every skin prediction
+            raise PlanCancelled("plan cancelled after 0 skin predictions")
         return _Plan()
 
     def check_plan(self, plan, target, tolerance_m):
@@ -154,7 +157,7 @@ class Port:
 
 
 def _run(port, tmp_path, settle_s=0.0, max_rounds=1, **request):
-    settings = TrialSettings(trial_root=str(tmp_path), settle_s=settle_s, max_rounds=max_rounds)
+    settings = TrialSettings(trial_root=str(tmp_path), settle_s=settle_s, loop_params={"loop.max_rounds": max_rounds})
     return TrialRunner(port, settings).run(TrialRequest(**request))
 
 
@@ -310,3 +313,16 @@ def test_skip_scan_stops_after_settle(tmp_path):
     assert "achieved" not in res.message and res.loop_message == "open loop: no scan"
     np.testing.assert_array_equal(res.joint_positions_m, _Plan.joint_positions_m)
     assert "closed_loop" not in port.calls
+
+
+@pytest.mark.parametrize("stop", ["cancel", "estop"])
+def test_a_plan_stopped_while_planning_ends_in_the_plan_stage(tmp_path, stop):
+    """The planner's should_stop is the goal's cancel or the e-stop: a cancel ends CANCELED, an
+    e-stop fails the plan stage; nothing has moved either way."""
+    port = Port(cancel_after=0) if stop == "cancel" else Port(estop_after=0)
+    res = _run(port, tmp_path)
+    assert res.failed_stage == "plan" and port.moves == [] and "check_plan" not in port.calls
+    if stop == "cancel":
+        assert res.status == "canceled" and res.message.startswith("canceled during plan")
+    else:
+        assert res.status == "abort" and "plan failed: emergency stop; nothing moved" in res.message

@@ -65,6 +65,7 @@ from mannequin.trial import (
     TrialSettings,
 )
 from mannequin.trial.runner import range_warning as _range_warning
+from mannequin.trial.runner import region_dicts
 from mannequin_interfaces.action import ImitateBody, MoveActuators, PlanBody
 from mannequin_interfaces.msg import ImitationRound, RegionError
 from mannequin_interfaces.srv import CaptureScan, EvaluateScan, PlanImitation, PredictDeformation, SetJamming
@@ -116,20 +117,7 @@ def fill_plan(msg, pl, prefix: str) -> None:
 
 def region_msgs(predicted) -> list:
     """RegionError messages ('all' first) of a planning.PredictedError or registration metrics."""
-    out = []
-    items = [("all", predicted.stats)] + list(predicted.regions.items())
-    for name, s in items:
-        out.append(
-            RegionError(
-                region=name,
-                point_count=int(s.count),
-                mean_m=float(s.mean_m),
-                rms_m=float(s.rms_m),
-                p95_m=float(s.p95_m),
-                max_m=float(s.max_m),
-            )
-        )
-    return out
+    return [RegionError(**d) for d in region_dicts(predicted)]
 
 
 class ShapeCommander(Node):
@@ -643,7 +631,6 @@ class ShapeCommander(Node):
                 trial_root=str(self.p["trial_root"]),
                 settle_s=float(self.p["settle_s"]),
                 min_tolerance_m=float(self.p["min_tolerance_m"]),
-                max_rounds=int(self.p["loop.max_rounds"]),
                 loop_params={k: v for k, v in self.p.items() if k.startswith("loop.")},
             )
             res = TrialRunner(GraphPort(self, goal_handle), settings).run(request)
@@ -864,21 +851,8 @@ def result_msg(res: TrialResult) -> ImitateBody.Result:
 
 
 def _round_msg(r: Round) -> ImitationRound:
-    e = r.evaluation
-    return ImitationRound(
-        round=int(r.round),
-        joint_positions=[float(v) for v in r.joint_positions_m],
-        bar_pressure_pa=[float(v) for v in r.bar_pressure_pa],
-        predicted_p95_m=float(r.predicted_p95_m),
-        achieved_mean_m=float(e.mean_m),
-        achieved_p95_m=float(e.p95_m),
-        achieved_max_m=float(e.max_m),
-        achieved_hausdorff_m=float(e.hausdorff_m),
-        achieved_regions=[RegionError(**d) for d in e.regions],
-        measured_fraction=float(r.measured_fraction),
-        time_s=float(r.time_s),
-        scan_path=str(r.scan_path),
-    )
+    d = r.to_dict()  # the message's fields, regions as dicts
+    return ImitationRound(**{**d, "achieved_regions": [RegionError(**x) for x in d["achieved_regions"]]})
 
 
 def _region_dict(r) -> dict:

@@ -68,8 +68,14 @@ class TrialSettings:
     trial_root: str = "~/mannequin_trials/commander"  # a directory per trial under it
     settle_s: float = 0.5  # wait after motion before scanning [s]
     min_tolerance_m: float = 0.001  # smallest request tolerance_m accepted (0 = default) [m]
-    max_rounds: int = 1  # loop.max_rounds: rounds when the request gives 0
     loop_params: dict = field(default_factory=dict)  # the loop.* parameters (LoopOptions.from_params)
+
+    @property
+    def max_rounds(self) -> int:
+        """Rounds when the request gives 0: ``loop.max_rounds`` (LoopOptions' default without it)."""
+        from mannequin.planning.closed_loop import LoopOptions
+
+        return int(self.loop_params.get("loop.max_rounds", LoopOptions.max_rounds))
 
 
 @dataclass
