@@ -557,12 +557,22 @@ def test_simulated_robot_skin_settles_from_the_state_it_was_in():
     robot = SimulatedSkin(params, Perturbation(0.0, 0.0, 1.0), "fem_pass", (1e-4, 1e-4), newton_iterations=2)
     joints = dict(zip(robot.joint_names, [0.015, 0.0, 0.0]))
     converged = robot.predictor.predict([0.015, 0.0, 0.0], fidelity="coupled").skin_vertices
+    jammed = {robot.predictor.bar_names[0]: -40e3}
+    target = robot.predictor.predict([0.015, 0.0, 0.0], jammed, fidelity="coupled").skin_vertices
+    assert np.abs(target - converged).max() > 1e-4  # the bar changes the shape
     gaps = []
     for _ in range(3):
         x, _, pred = robot.skin(joints, {})
         gaps.append(np.abs(x - converged).max())
         assert pred.iterations == 2
     assert gaps[2] < gaps[1] < gaps[0]
+    # jamming a bar changes the material, not where the skin is: it settles from its last state
+    jam_gaps = []
+    for _ in range(3):
+        x, _, pred = robot.skin(joints, jammed)
+        assert "from the last state" in pred.reason, pred.reason
+        jam_gaps.append(np.abs(x - target).max())
+    assert jam_gaps[2] < jam_gaps[1] < jam_gaps[0]
     with pytest.raises(ValueError, match="newton_iterations must be >= 1"):
         SimulatedSkin(params, Perturbation(0.0, 0.0, 1.0), "fem_pass", (1e-4, 1e-4), newton_iterations=0)
     own = Predictor.from_params(params)

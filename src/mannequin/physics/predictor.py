@@ -576,15 +576,18 @@ class Predictor:
 
         Where the skin has several equilibria the answer follows the robot's history (the
         path it came along), as the robot does; 0 turns it off (answers independent of
-        the call history).
+        the call history).  A skin that settles from its last state (fem_pass with
+        ``fem_pass_from_last_state``, the simulated robot) takes it whatever the bar
+        pressures were: jamming changes the material, the skin settles from where it is.
         """
         limit = float(self.params["warm_start_max_m"])
+        any_pressure = level == "fem_pass" and bool(self.params["fem_pass_from_last_state"])
         best, dist = None, np.inf
         for q_c, p_c, x_c, lv in self._warm if limit > 0 else ():
             if lv != level:
                 continue
             d = float(np.max(np.abs(q_c - q)))
-            if d <= limit and d < dist and np.array_equal(p_c, pressures):
+            if d <= limit and d < dist and (any_pressure or np.array_equal(p_c, pressures)):
                 best, dist = ((q_c, x_c.copy()) if self.shell else x_c), d
         if best is None:
             return None, ""
