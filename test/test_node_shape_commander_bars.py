@@ -52,3 +52,28 @@ def test_a_start_up_value_outside_its_descriptor_range_stops_the_node_naming_it(
         ShapeCommander(context=rclpy_context, parameter_overrides=[Parameter("settle_s", value=7200.0)])
     with pytest.raises(ValueError, match=r"server_wait_s must be > 0, got 0.0"):  # in range, but not > 0
         ShapeCommander(context=rclpy_context, parameter_overrides=[Parameter("server_wait_s", value=0.0)])
+
+
+def test_a_malformed_config_file_stops_the_node_naming_it(rclpy_context, tmp_path, monkeypatch):
+    """A shape_commander.yaml that is not YAML refuses the start naming the file (run_node prints
+    it and exits 1); the built-in defaults are not taken in silence. Without the file the
+    node starts on its defaults."""
+    import shutil
+
+    import pytest
+
+    from mannequin.config import config_dir
+
+    shutil.copytree(config_dir(), tmp_path, dirs_exist_ok=True)
+    monkeypatch.setenv("MANNEQUIN_CONFIG_DIR", str(tmp_path))
+    (tmp_path / "shape_commander.yaml").write_text("shape_commander:\n  ros__parameters: [settle_s: 1\n")
+    with pytest.raises(ValueError, match=r"shape_commander.yaml is not valid YAML"):
+        ShapeCommander(context=rclpy_context)
+    (tmp_path / "shape_commander.yaml").unlink()
+    overrides = [Parameter("model.scene", value="shoulder_like"), Parameter("model.resolution_m", value=0.02)]
+    node = ShapeCommander(context=rclpy_context, parameter_overrides=overrides)
+    try:
+        assert node.p["settle_s"] > 0
+        node.model(timeout_s=60)  # let the model thread finish before the node goes
+    finally:
+        node.destroy_node()

@@ -308,7 +308,10 @@ def test_the_generated_calibration_is_looked_up_by_configuration_and_explicit_va
         {**{k: 1.0 for k in pm.CALIBRATED}, "expected_error_laplacian_m": 0.5, "expected_error_fem_pass_m": 0.004},
         "test",
     )
+    reads = []
+    monkeypatch.setattr(pm, "calibration", lambda params, path=None, read=pm.calibration: reads.append(1) or read(params))
     pred = pm.Predictor.from_params(square)
+    assert len(reads) == 1  # the file is read once per predictor
     assert pred.expected_error_m["fem_pass"] == 0.004
     assert pred.choose_fidelity(tolerance_m=0.005) == "fem_pass"
     assert pred.choose_fidelity(tolerance_m=0.003) == "reference"  # coupled calibrated at 1 m

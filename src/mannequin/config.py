@@ -40,9 +40,14 @@ def config_path(name: str) -> Path:
 
 
 def load_yaml(name: str) -> dict[str, Any]:
-    """Load config file ``name`` as a dict."""
-    with open(config_path(name), encoding="utf-8") as fh:
-        data = yaml.safe_load(fh)
+    """Load config file ``name`` as a dict; ValueError naming the file if it is not YAML or not
+    a mapping."""
+    path = config_path(name)
+    with open(path, encoding="utf-8") as fh:
+        try:
+            data = yaml.safe_load(fh)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"config file {path} is not valid YAML: {exc}") from exc
     if not isinstance(data, dict):
         raise ValueError(f"config file {name} must hold a mapping, got {type(data).__name__}")
     return data

@@ -95,12 +95,11 @@ RANGES = {name: (0.0, hi) for name, hi in {**POSITIVE, **NON_NEGATIVE}.items()}
 
 
 def _file_defaults() -> dict:
-    try:
-        from mannequin.config import node_parameters
+    """shape_commander.yaml's parameters ({} without the file); a malformed file is a
+    start-up error (ValueError naming it), not the built-in defaults in silence."""
+    from mannequin.config import node_parameters
 
-        return node_parameters("shape_commander.yaml", NODE_NAME)
-    except (FileNotFoundError, ValueError):
-        return {}
+    return node_parameters("shape_commander.yaml", NODE_NAME, missing_ok=True)
 
 
 def fill_plan(msg, pl, prefix: str) -> None:

@@ -262,7 +262,8 @@ class Predictor:
     @classmethod
     def from_params(cls, params=None):
         """Predictor for a built-in scene named by params['scene'] (see DEFAULTS)."""
-        p = with_calibration(params)
+        given = dict(params or {})  # the constructor adds the calibration beneath them
+        p = {**DEFAULTS, **given}
         kind, model = p["scene"], _check_model(p["model"])
         if kind == "skin":
             from mannequin.geometry.robot import load_robot
@@ -270,14 +271,14 @@ class Predictor:
 
             robot = load_robot()
             return cls.from_skin(
-                build_skin(p["skin_resolution"]), robot, p, reference_skin=build_skin(p["reference_skin_resolution"])
+                build_skin(p["skin_resolution"]), robot, given, reference_skin=build_skin(p["reference_skin_resolution"])
             )
         if model == "shell" and kind == "square":
             ref_res = float(p["reference_resolution_m"])
-            return cls(build_scene(kind, float(p["resolution_m"])), lambda: build_scene(kind, ref_res), p)
+            return cls(build_scene(kind, float(p["resolution_m"])), lambda: build_scene(kind, ref_res), given)
         scene = with_element_order(build_scene(kind, float(p["resolution_m"]), "tet"), p["element_order"])
         ref_res, ref_order = float(p["reference_resolution_m"]), p["reference_element_order"]
-        return cls(scene, lambda: with_element_order(build_scene(kind, ref_res, "tet"), ref_order), p)
+        return cls(scene, lambda: with_element_order(build_scene(kind, ref_res, "tet"), ref_order), given)
 
     @classmethod
     def from_skin(cls, skin, robot, params=None, reference_skin=None):
