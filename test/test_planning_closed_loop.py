@@ -111,6 +111,27 @@ def test_tangent_jacobian_without_a_shell_keeps_the_linear_response_and_says_why
     assert loop.jacobian_source.startswith("linear response (no shell tangent: ")
 
 
+def test_a_tangent_that_is_not_finite_keeps_the_linear_response_and_says_why(model, monkeypatch):
+    """A shell tangent with a NaN (a singular stiffness at the plan's state) is not used: the
+    loop corrects with the linear response, names why, and its next commands are finite."""
+    q = np.r_[np.full(27, 0.008), 0.02, 0.03]
+    pl = _plan_at(model, q)
+    pred = model.meta["predictor"]
+
+    def broken(joint_positions_m, bar_pressure_pa=None, fidelity="coupled"):
+        A = np.ones((model.A.size // model.A.shape[-1], model.A.shape[-1]))
+        A[0, 0] = np.nan
+        return A, None
+
+    monkeypatch.setattr(pred, "tangent_response", broken)
+    loop = ClosedLoop(model, pl, Target(pl.skin_vertices_m, model.faces, "own"), LoopOptions(jacobian="tangent"))
+    loop.observe(q, _dense_scan(pl.skin_vertices_m, model.faces), 0.005)
+    proposal = loop.propose()
+    np.testing.assert_array_equal(loop.A, model.A)
+    assert loop.jacobian_source == "linear response (no shell tangent: the shell tangent (fem_pass) is not finite)"
+    assert proposal.joint_positions_m is None or np.all(np.isfinite(proposal.joint_positions_m))
+
+
 # ----------------------------------------------------------------------------- a linear robot
 
 

@@ -504,7 +504,9 @@ class ClosedLoop:
             try:
                 self.A = self.tangent_jacobian(o.jacobian_fidelity)
                 self.jacobian_source = f"shell tangent ({o.jacobian_fidelity})"
-            except ValueError as exc:  # not the shell model: the linear response stays
+            except (ValueError, RuntimeError, FloatingPointError) as exc:
+                # not the shell model, or a tangent that is not finite or not solvable: the
+                # linear response stays
                 self.jacobian_source = f"linear response (no shell tangent: {exc})"
         elif len(self.rounds) == 1 and o.jacobian != "linear":
             self.A = self.finite_difference_jacobian(o.jacobian)
