@@ -111,6 +111,32 @@ def test_tangent_jacobian_without_a_shell_keeps_the_linear_response_and_says_why
     assert loop.jacobian_source.startswith("linear response (no shell tangent: ")
 
 
+def test_the_scan_points_correction_solves_on_a_model_of_those_points(model, monkeypatch):
+    """correct_on scan: the bounded least squares runs on a model whose rows are the scan's points
+    (A and b), with no skin faces, regions or patches left over from the skin's vertices."""
+    from mannequin.planning import planner
+
+    q = np.r_[np.full(27, 0.008), 0.02, 0.03]
+    pl = _plan_at(model, q)
+    scan = _dense_scan(pl.skin_vertices_m, model.faces)
+    seen, solve = [], planner.solve_linear
+
+    def spy(local, *args, **kwargs):
+        seen.append(local)
+        return solve(local, *args, **kwargs)
+
+    monkeypatch.setattr(planner, "solve_linear", spy)
+    loop = ClosedLoop(
+        model, pl, Target(pl.skin_vertices_m + 0.002, model.faces, "own, 2 mm off"), LoopOptions(jacobian="linear")
+    )
+    loop.observe(q, scan, 0.005)
+    loop.propose()
+    assert seen
+    for local in seen:
+        assert local.A.shape[0] == len(local.b) != model.n_vertices
+        assert len(local.faces) == 0 and local.region is None and local.patch_of_vertex is None
+
+
 def test_a_tangent_that_is_not_finite_keeps_the_linear_response_and_says_why(model, monkeypatch):
     """A shell tangent with a NaN (a singular stiffness at the plan's state) is not used: the
     loop corrects with the linear response, names why, and its next commands are finite."""

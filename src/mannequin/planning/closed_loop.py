@@ -549,7 +549,18 @@ class ClosedLoop:
             P = self.measurements[self._best_index()].scan_points_m
             c = TargetSurface(s0, m.faces).closest(P)
             A_pts = np.einsum("mk,mkij->mij", c["barycentric"], self.A[m.faces[c["triangle"]]])
-            local = replace(m, A=A_pts, b=P - A_pts @ q0, lower_m=lo, upper_m=hi)
+            # a model of the scan's points, not of the skin: no faces, regions or patches of its own
+            local = replace(
+                m,
+                A=A_pts,
+                b=P - A_pts @ q0,
+                lower_m=lo,
+                upper_m=hi,
+                faces=np.zeros((0, 3), np.int64),
+                region=None,
+                patch_of_vertex=None,
+                meta={},
+            )
             weights, defect = np.ones(len(P)), None
         else:
             P, A_pts = s0, self.A
