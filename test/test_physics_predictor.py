@@ -309,7 +309,8 @@ def test_the_generated_calibration_is_looked_up_by_configuration_and_explicit_va
         "test",
     )
     reads = []
-    monkeypatch.setattr(pm, "calibration", lambda params, path=None, read=pm.calibration: reads.append(1) or read(params))
+    read = pm.calibration
+    monkeypatch.setattr(pm, "calibration", lambda params, path=None: reads.append(1) or read(params))
     pred = pm.Predictor.from_params(square)
     assert len(reads) == 1  # the file is read once per predictor
     assert pred.expected_error_m["fem_pass"] == 0.004

@@ -270,9 +270,8 @@ class Predictor:
             from mannequin.geometry.skin import build_skin
 
             robot = load_robot()
-            return cls.from_skin(
-                build_skin(p["skin_resolution"]), robot, given, reference_skin=build_skin(p["reference_skin_resolution"])
-            )
+            skin, reference = build_skin(p["skin_resolution"]), build_skin(p["reference_skin_resolution"])
+            return cls.from_skin(skin, robot, given, reference_skin=reference)
         if model == "shell" and kind == "square":
             ref_res = float(p["reference_resolution_m"])
             return cls(build_scene(kind, float(p["resolution_m"])), lambda: build_scene(kind, ref_res), given)
