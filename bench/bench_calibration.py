@@ -5,7 +5,8 @@ with alternate bars jammed) and its median time per prediction, every prediction
 A random command's reference solve takes over 40 min on the standard mesh, so the default is
 the push alone.
 
-Writes results/bench/predictor_calibration.csv (level,command,hausdorff_to_reference_mm,time_s)
+Writes results/bench/predictor_calibration.csv (level,command,hausdorff_to_reference_mm,time_s, then
+Newton's assembly_s, linear_solve_s, line_search_s)
 and .png (error against time), and the generated src/mannequin/data/predictor_calibration.yaml
 the predictor and deformation_predictor take their ``expected_*`` values from.
 
@@ -27,6 +28,7 @@ from mannequin.physics.predictor import (
     calibration_key,
     save_calibration,
 )
+from mannequin.physics.shell.solver import ShellSolver
 from mannequin.plotting import pyplot, save
 
 
@@ -53,6 +55,11 @@ def main(argv=None) -> int:
             "command": cases[r["sample"]][0],
             "hausdorff_to_reference_mm": round(1e3 * r["hausdorff_to_reference_m"], 3),
             "time_s": round(r["time_s"], 3),
+            # where a shell level's time went (0 for the Laplacian): ShellSolver.NEWTON_PARTS
+            **{
+                f"{part}_s": round(r["stage_times_s"].get(f"newton.{part}", 0.0), 3)
+                for part in ShellSolver.NEWTON_PARTS
+            },
         }
         for r in measured
     ]

@@ -60,6 +60,7 @@ def _solver_on(model, held):
     s._system = _FreeSystem(model.pattern, s.free)
     s._materials = {}
     s._material = lambda p: model.material
+    s._begin()
     return s
 
 
@@ -578,3 +579,18 @@ def test_simulated_robot_skin_settles_from_the_state_it_was_in():
     own = Predictor.from_params(params)
     a, b = (own.predict([0.015, 0.0, 0.0], fidelity="fem_pass").skin_vertices for _ in range(2))
     np.testing.assert_array_equal(a, b)
+
+
+def test_a_solve_reports_where_newton_spent_its_time(square_bars):
+    """stage_times_s holds Newton's parts (assembly, linear solves, line search) beside the
+    whole stage: each >= 0, together within the stage's time, and assembly > 0 when Newton
+    iterated; the next solve counts from 0 again."""
+    _, s = square_bars
+    p = np.zeros(2)
+    cold = s.solve(np.array([0.010, 0.0, 0.0]), p)
+    warm = s.solve(np.array([0.012, 0.0, 0.0]), p, start=(np.array([0.010, 0.0, 0.0]), cold.state))
+    settled = s.relax(np.array([0.010, 0.0, 0.0]), cold.state, np.array([0.011, 0.0, 0.0]), p, max_iter=3)
+    for rep, stage in ((cold, "shell"), (warm, "continuation"), (settled, "shell")):
+        parts = [rep.stage_times_s[f"newton.{k}"] for k in s.NEWTON_PARTS]
+        assert rep.iterations > 0 and min(parts) >= 0.0 and parts[0] > 0.0, rep.stage_times_s
+        assert sum(parts) <= rep.stage_times_s[stage] + 1e-6, rep.stage_times_s

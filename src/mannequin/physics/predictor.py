@@ -637,7 +637,7 @@ class Predictor:
         ``expected_error_m`` and the ``expected_time_*_s`` parameters; returns
         {level: error}.  Warm starts are off while it runs (each sample from cold).
         ``rows`` (a list): one dict per (sample index, level) appended, with its
-        ``hausdorff_to_reference_m`` and ``time_s``.
+        ``hausdorff_to_reference_m``, ``time_s`` and the prediction's ``stage_times_s``.
         """
         worst = {lv: 0.0 for lv in levels}
         times = {lv: [] for lv in (*levels, "reference")}
@@ -654,6 +654,7 @@ class Predictor:
                             "level": "reference",
                             "hausdorff_to_reference_m": 0.0,
                             "time_s": times["reference"][-1],
+                            "stage_times_s": dict(ref.stage_times_s),
                         }
                     )
                 for lv in levels:
@@ -663,7 +664,15 @@ class Predictor:
                     hd = surface_hausdorff_m(pred.skin_vertices, pred.faces, ref.skin_vertices, ref.faces)
                     worst[lv] = max(worst[lv], hd)
                     if rows is not None:
-                        rows.append({"sample": k, "level": lv, "hausdorff_to_reference_m": hd, "time_s": times[lv][-1]})
+                        rows.append(
+                            {
+                                "sample": k,
+                                "level": lv,
+                                "hausdorff_to_reference_m": hd,
+                                "time_s": times[lv][-1],
+                                "stage_times_s": dict(pred.stage_times_s),
+                            }
+                        )
         finally:
             self.params["warm_start_max_m"] = warm
         self.expected_error_m.update(worst)

@@ -131,6 +131,11 @@ class ShellSolver:
     #: told the Newton iterations made since the solve began, after each one
     on_iteration: Callable[[int], None] | None = None
     _iterations_made = 0
+    #: NEWTON_PARTS: wall time [s] of Newton's parts since the solve began: assembling the
+    #: gradient and Hessian, the linear solves (factorisations, projections and shifts
+    #: included) and the line search's energy trials; a report's stage_times_s holds them as
+    #: "newton.<part>" beside the whole stage ("shell" or "continuation")
+    NEWTON_PARTS = ("assembly", "linear_solve", "line_search")
 
     def __init__(
         self,
@@ -166,6 +171,7 @@ class ShellSolver:
             (3 * free_v[:, None] + np.arange(3)).ravel(), 3 * len(scene.nodes_m) + np.arange(self.model.n_edges)
         ]
         self._system = _FreeSystem(self.model.pattern, self.free)
+        self._begin()
         self._shift_level = 0
         # Laplacian on the surface: vertices over patch i move with actuator i, held vertices stay
         ns = scene.n_surface
@@ -291,7 +297,9 @@ class ShellSolver:
         for it in range(max_iter + 1):
             if self.should_stop is not None and self.should_stop():
                 raise SolveCancelled(f"cancelled after {self._iterations_made} Newton iterations")
+            t_part = time.perf_counter()
             g, k = model.gradient_hessian(x, project=projected > 0)
+            self._parts_s["assembly"] += time.perf_counter() - t_part
             scale = linsolve.norm(g) if f_ext is None else max(linsolve.norm(g), linsolve.norm(f_ext))
             if f_ext is not None:
                 g = g - f_ext
@@ -301,6 +309,7 @@ class ShellSolver:
                 return NewtonResult(x, True, it, residual, f"converged in {it} Newton iterations", CONVERGED)
             if it == max_iter:
                 break
+            t_part = time.perf_counter()
             if projected > 0:
                 dx = self._shifted(k.data, gf)
                 projected -= 1
@@ -309,6 +318,8 @@ class ShellSolver:
                 if dx is None:
                     dx = self._shifted(model.projected_hessian_data(), gf)
                     projected = self.PROJECTED_RUN
+            t_search = time.perf_counter()
+            self._parts_s["linear_solve"] += t_search - t_part
             slope = linsolve.dot(gf, dx)
             alpha, accepted = 1.0, False
             for _ in range(40):
@@ -320,6 +331,7 @@ class ShellSolver:
                     accepted = True
                     break
                 alpha *= 0.5
+            self._parts_s["line_search"] += time.perf_counter() - t_search
             if not accepted:
                 return NewtonResult(
                     x, False, it, residual, f"line search failed after {it} Newton iterations", LINE_SEARCH_FAILED
@@ -359,6 +371,15 @@ class ShellSolver:
         raise FloatingPointError("shell stiffness could not be made positive definite")
 
     # -- solves -------------------------------------------------------------
+    def _begin(self):
+        """A solve starts: its Newton iteration count and part times from 0."""
+        self._iterations_made = 0
+        self._parts_s = dict.fromkeys(self.NEWTON_PARTS, 0.0)
+
+    def _with_parts(self, rep: ShellReport) -> ShellReport:
+        rep.stage_times_s.update({f"newton.{k}": v for k, v in self._parts_s.items()})
+        return rep
+
     def solve(self, q, pressures, start=None, tol=None, max_iter=None):
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
@@ -370,7 +391,7 @@ class ShellSolver:
         ``converged`` False: never a silent answer.
         """
         q = np.asarray(q, float)
-        self._iterations_made = 0
+        self._begin()
         times, t0 = {}, time.perf_counter()
         if start is None:
             x0 = self.laplacian_positions(q)
@@ -381,23 +402,26 @@ class ShellSolver:
             started = status != INADMISSIBLE  # the Laplacian start was admissible
             if ok or (max_iter is not None and started):
                 # a budgeted pass returns its last iterate, converged or not (the flags say which)
-                return ShellReport(
-                    self.model.positions(x),
-                    x,
-                    ok,
-                    it,
-                    res,
-                    "Laplacian start; " + note,
-                    times,
-                    iteration_limit=status == ITERATION_LIMIT,
+                return self._with_parts(
+                    ShellReport(
+                        self.model.positions(x),
+                        x,
+                        ok,
+                        it,
+                        res,
+                        "Laplacian start; " + note,
+                        times,
+                        iteration_limit=status == ITERATION_LIMIT,
+                    )
                 )
             rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol, max_iter)
             rep.reason = f"from the Laplacian start: {note}; continuation from rest: " + rep.reason
             rep.iterations += it
             rep.stage_times_s = {**times, "continuation": rep.stage_times_s["continuation"]}
-            return rep
+            return self._with_parts(rep)
         q0, x0 = start
-        return self.continuation(np.asarray(q0, float), np.asarray(x0, float), q, pressures, tol, max_iter)
+        rep = self.continuation(np.asarray(q0, float), np.asarray(x0, float), q, pressures, tol, max_iter)
+        return self._with_parts(rep)
 
     def predicted_state(self, x, qa, qb):
         """The state x (at joints qa) moved to joints qb by the Laplacian's linear response
@@ -416,21 +440,23 @@ class ShellSolver:
         degenerates a triangle falls back to the budgeted pass from the Laplacian start."""
         t0 = time.perf_counter()
         q1 = np.asarray(q1, float)
-        self._iterations_made = 0
+        self._begin()
         x, ok, it, res, note, status = self.newton(self.predicted_state(x0, q0, q1), pressures, tol, max_iter)
         if status == INADMISSIBLE:
             rep = self.solve(q1, pressures, tol=tol, max_iter=max_iter)
             rep.reason = f"from the last state: {note}; " + rep.reason
             return rep
-        return ShellReport(
-            self.model.positions(x),
-            x,
-            ok,
-            it,
-            res,
-            "from the last state; " + note,
-            {"shell": time.perf_counter() - t0},
-            iteration_limit=status == ITERATION_LIMIT,
+        return self._with_parts(
+            ShellReport(
+                self.model.positions(x),
+                x,
+                ok,
+                it,
+                res,
+                "from the last state; " + note,
+                {"shell": time.perf_counter() - t0},
+                iteration_limit=status == ITERATION_LIMIT,
+            )
         )
 
     def continuation(self, q0, x0, q1, pressures, tol=None, max_iter=None):
