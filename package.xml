@@ -31,6 +31,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <!-- rosdep installs these with pip -->
   <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-open3d-pip</exec_depend>

@@ -11,8 +11,9 @@ say() { echo "[setup] $*"; }
 # --- a robot PC with ROS 2 Jazzy installed: a venv over it (PEP 668: no pip into the system) ---
 # apt (rosdep) installs package.xml's keys except the pip ones; .venv sees ROS's and apt's Python
 # packages and gets the rest by pip (requirements-robot.txt), with apt's numpy, scipy, PyYAML,
-# pyserial and matplotlib pinned as installed; colcon runs from the venv, so the node scripts do.
-APT_PYTHON="numpy scipy matplotlib PyYAML pyserial"
+# pyserial, matplotlib and numba (with its llvmlite) pinned as installed; colcon runs from the
+# venv, so the node scripts do.
+APT_PYTHON="numpy scipy matplotlib PyYAML pyserial numba llvmlite"
 if [ -f /opt/ros/jazzy/setup.bash ]; then
   set +u; source /opt/ros/jazzy/setup.bash; set -u
   depstamp=install/.setup-stamp-rosdep
@@ -113,4 +114,12 @@ if [ ! -f "$pkgstamp" ] || [ setup.py -nt "$pkgstamp" ] || [ setup.cfg -nt "$pkg
   say "pip install -e . (mannequin)"
   "$VENV/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e .
   touch "$pkgstamp"
+fi
+
+# --- the shell's element loops, compiled by numba once and cached beside their sources ---
+kstamp=$VENV/.setup-stamp-kernels
+if [ ! -f "$kstamp" ] || [ -n "$(find src/mannequin/physics/shell -name '*.py' -newer "$kstamp" -print -quit)" ]; then
+  say "compiling the shell's numba kernels"
+  "$VENV/bin/python" -c 'from mannequin.physics.shell import compile_kernels; compile_kernels()'
+  touch "$kstamp"
 fi

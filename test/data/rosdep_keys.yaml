@@ -10,6 +10,7 @@ rosdep:        # key: its rule on noble (apt package, or pip:<name>)
   python3-yaml: python3-yaml
   python3-serial: python3-serial
   python3-matplotlib: python3-matplotlib
+  python3-numba: python3-numba
   python3-pytest: python3-pytest
   python3-pytest-xdist: python3-pytest-xdist
   python3-hypothesis: python3-hypothesis
@@ -28,6 +29,7 @@ imports:
   yaml: python3-yaml
   serial: python3-serial
   matplotlib: python3-matplotlib
+  numba: python3-numba
   trimesh: python3-trimesh-pip
   open3d: python3-open3d-pip
   rosbags: python3-rosbags-pip

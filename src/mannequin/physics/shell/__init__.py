@@ -7,4 +7,23 @@
 ``model``     the assembled energy, gradient and Hessian on a mesh;
 ``solver``    Newton with line search and continuation along the load path;
 ``scenes``    the paper's square sample and the robot's shoulder skin as shell scenes.
+
+The element loops of ``bending`` and ``membrane`` are compiled by numba at their first call and
+cached beside their sources; ``compile_kernels`` (run by ``make setup``) does that once.
 """
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) every element loop of the shell, by one energy,
+    gradient and Hessian (exact and projected) on the small square scene with a bar jammed."""
+    from .model import ShellModel
+    from .scenes import material, square_scene
+
+    scene = square_scene(0.02, bars=True)
+    model = ShellModel(
+        scene.nodes_m, scene.faces, material(scene, [-40e3, 0.0][: len(scene.bar_names)]), scene.hinge_faces
+    )
+    y = model.rest_state
+    model.energy(y)
+    model.gradient_hessian(y)
+    model.gradient_hessian(y, project=True)

@@ -43,48 +43,187 @@ Energies in J, gradients in N, Hessians in N/m.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 #: db / dbeta_i in the (e1, e2) basis: b = sum_i beta_i B[i]
 B_BASIS = -2.0 * np.array([[[1.0, 1.0], [1.0, 1.0]], [[1.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]]])
 
 
-def _skew(v):
-    """[v]x (E, 3, 3): [v]x w = v x w."""
-    z = np.zeros(v.shape[0])
-    return np.stack(
-        [np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1), np.stack([-v[:, 1], v[:, 0], z], 1)],
-        1,
-    )
+# The half-hinge and height derivatives are element loops compiled by numba: per element they
+# are products of 9 x 9 and 12 x 12 matrices, which numpy's stacked operations spend most of
+# their time dispatching.  The loops allocate nothing per element (numba's small arrays are heap
+# objects): every intermediate lives in scratch buffers made once per call.  error_model numpy: a
+# degenerate element gives inf / nan (which the energy turns into +inf), not ZeroDivisionError.
 
 
-def _unit_normal_terms(u, v):
-    """n, dn/du, dn/dv (E, 3, 3), and the pieces for its second derivative, of n = unit(u x v)."""
-    big_n = np.cross(u, v)
-    ln = np.linalg.norm(big_n, axis=1)
-    n = big_n / ln[:, None]
-    proj = np.eye(3)[None] - np.einsum("ei,ej->eij", n, n)
-    dn_dn = proj / ln[:, None, None]
-    jn_u = -_skew(v)  # d(u x v)/du
-    jn_v = _skew(u)  # d(u x v)/dv
-    return n, ln, proj, dn_dn, jn_u, jn_v
+@njit(cache=True, error_model="numpy")
+def _cross_into(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-def _contract_normal_hessian(lam, n, ln, proj, dn_dn, jn_u, jn_v):
-    """sum_i lam_i d2 n_i / d(u, v)^2 as (E, 6, 6) for n = unit(u x v), weights lam (E, 3)."""
-    pl = np.einsum("eij,ej->ei", proj, lam)
-    ln_ = np.einsum("ei,ei->e", lam, n)
-    h_nn = (
-        -(np.einsum("ej,ek->ejk", n, pl) + np.einsum("ej,ek->ejk", pl, n) + ln_[:, None, None] * proj)
-        / (ln * ln)[:, None, None]
-    )
-    jn = np.concatenate([jn_u, jn_v], axis=2)  # (E, 3, 6)
-    out = np.matmul(np.matmul(np.transpose(jn, (0, 2, 1)), h_nn), jn)
-    mu = np.einsum("ej,eji->ei", lam, dn_dn)  # weights on N
-    # sum_j mu_j d2 N_j / du dv for N = u x v: mu . (u x v) = -u^T [mu]x v
-    s = _skew(mu)
-    out[:, :3, 3:] -= s
-    out[:, 3:, :3] += s  # (-[mu]x)^T = [mu]x
-    return out
+@njit(cache=True, error_model="numpy")
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True, error_model="numpy")
+def _skew_into(v, out, r0, c0, scale):
+    """out[r0:r0+3, c0:c0+3] += scale [v]x ([v]x w = v x w)."""
+    out[r0 + 0, c0 + 1] -= scale * v[2]
+    out[r0 + 0, c0 + 2] += scale * v[1]
+    out[r0 + 1, c0 + 0] += scale * v[2]
+    out[r0 + 1, c0 + 2] -= scale * v[0]
+    out[r0 + 2, c0 + 0] -= scale * v[1]
+    out[r0 + 2, c0 + 1] += scale * v[0]
+
+
+@njit(cache=True, error_model="numpy")
+def _normal_into(u, v, n, proj, jn):
+    """For N = u x v: n = N / |N| into n, P = I - n n^T into proj, dN/d(u, v) = [-[v]x | [u]x]
+    (3, 6) into jn; returns |N|."""
+    _cross_into(u, v, n)
+    ln = np.sqrt(_dot(n, n))
+    for i in range(3):
+        n[i] /= ln
+    for i in range(3):
+        for j in range(3):
+            proj[i, j] = (1.0 if i == j else 0.0) - n[i] * n[j]
+    jn[:, :] = 0.0
+    _skew_into(v, jn, 0, 0, -1.0)
+    _skew_into(u, jn, 0, 3, 1.0)
+    return ln
+
+
+@njit(cache=True, error_model="numpy")
+def _mm_into(a, b, out, scale):
+    """out = scale a b."""
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = scale * acc
+
+
+@njit(cache=True, error_model="numpy")
+def _congruence_into(j, h, tmp, out):
+    """out = j^T h j (tmp: a buffer of j's shape)."""
+    _mm_into(h, j, tmp, 1.0)
+    for a in range(j.shape[1]):
+        for b in range(j.shape[1]):
+            acc = 0.0
+            for k in range(j.shape[0]):
+                acc += j[k, a] * tmp[k, b]
+            out[a, b] = acc
+
+
+@njit(cache=True, error_model="numpy")
+def _add_normal_hessian(lam, n, ln, proj, jn, hnn, tmp, cont, out, idx):
+    """out[idx, idx] += sum_i lam_i d2 n_i / d(u, v)^2 for n = unit(u x v), weights lam (3,),
+    jn = dN/d(u, v) (3, 6); hnn (3, 3), tmp (3, 6), cont (6, 6) are buffers."""
+    pl = np.empty(3)  # P lam: the one small allocation, reused through the call
+    for i in range(3):
+        pl[i] = proj[i, 0] * lam[0] + proj[i, 1] * lam[1] + proj[i, 2] * lam[2]
+    lam_n = _dot(lam, n)
+    for i in range(3):
+        for j in range(3):
+            hnn[i, j] = -(n[i] * pl[j] + pl[i] * n[j] + lam_n * proj[i, j]) / (ln * ln)
+    _congruence_into(jn, hnn, tmp, cont)
+    # sum_j mu_j d2 N_j / du dv for N = u x v, mu = (dn/dN)^T lam = P lam / |N|:
+    # mu . (u x v) = -u^T [mu]x v
+    for i in range(3):
+        pl[i] /= ln
+    _skew_into(pl, cont, 0, 3, -1.0)
+    _skew_into(pl, cont, 3, 0, 1.0)
+    for a in range(6):
+        for b in range(6):
+            out[idx[a], idx[b]] += cont[a, b]
+
+
+@njit(cache=True, error_model="numpy")
+def _to_vertices(hz, out):
+    """Hessian hz (3k, 3k) by the edge vectors z_i = p_(i+1) - p_0 into out (3(k+1), 3(k+1)) by
+    the vertices (p_0, ..., p_k): out = T^T hz T, T the difference map, as block sums."""
+    k = hz.shape[0] // 3
+    out[:, :] = 0.0
+    for i in range(k):
+        for j in range(k):
+            for r in range(3):
+                for c in range(3):
+                    z = hz[3 * i + r, 3 * j + c]
+                    out[3 + 3 * i + r, 3 + 3 * j + c] = z
+                    out[r, 3 + 3 * j + c] -= z
+                    out[3 + 3 * i + r, c] -= z
+                    out[r, c] += z
+
+
+@njit(cache=True, error_model="numpy")
+def _half_hinge_kernel(a, b, c, d, want_hessian, beta, grad, hess):
+    u, v, w, r = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    nf, ng = np.empty(3), np.empty(3)
+    pf, pg = np.empty((3, 3)), np.empty((3, 3))
+    jf, jg = np.empty((3, 6)), np.empty((3, 6))  # dN_f/d(u, v), dN_g/d(w, u)
+    jnf, jng = np.empty((3, 6)), np.empty((3, 6))  # dn_f/d(u, v), dn_g/d(w, u)
+    d_nf, d_ng, d_r = np.empty(3), np.empty(3), np.empty(3)
+    h_y, jy, tmp9, h_z = np.zeros((9, 9)), np.zeros((9, 9)), np.empty((9, 9)), np.empty((9, 9))
+    hnn, tmp36, cont = np.empty((3, 3)), np.empty((3, 6)), np.empty((6, 6))
+    idx_f = np.arange(6)
+    idx_g = np.array([6, 7, 8, 0, 1, 2])  # (w, u) among (u, v, w)
+    for e in range(a.shape[0]):
+        for i in range(3):
+            u[i], v[i], w[i] = b[e, i] - a[e, i], c[e, i] - a[e, i], d[e, i] - a[e, i]
+            r[i] = -v[i]
+        lf = _normal_into(u, v, nf, pf, jf)
+        lg = _normal_into(w, u, ng, pg, jg)
+        s = np.sqrt(2.0 + 2.0 * _dot(nf, ng))
+        p = _dot(ng, r)
+        beta[e] = p / s
+        s3, s5 = s**3, s**5
+        # first derivatives by (n_f, n_g, r)
+        for i in range(3):
+            d_r[i] = ng[i] / s
+            d_ng[i] = r[i] / s - (p / s3) * nf[i]
+            d_nf[i] = -(p / s3) * ng[i]
+        _mm_into(pf, jf, jnf, 1.0 / lf)
+        _mm_into(pg, jg, jng, 1.0 / lg)
+        for k in range(3):
+            g_nf_u = g_nf_v = g_ng_w = g_ng_u = 0.0
+            for i in range(3):
+                g_nf_u += d_nf[i] * jnf[i, k]
+                g_nf_v += d_nf[i] * jnf[i, 3 + k]
+                g_ng_w += d_ng[i] * jng[i, k]
+                g_ng_u += d_ng[i] * jng[i, 3 + k]
+            gu, gv, gw = g_nf_u + g_ng_u, g_nf_v - d_r[k], g_ng_w
+            # (u, v, w) -> (a, b, c, d): u = b - a, v = c - a, w = d - a
+            grad[e, 0, k] = -(gu + gv + gw)
+            grad[e, 1, k], grad[e, 2, k], grad[e, 3, k] = gu, gv, gw
+        if not want_hessian:
+            continue
+        # second derivatives by y = (n_f, n_g, r); the (r, r) block is 0
+        big = 3.0 * p / s5
+        for i in range(3):
+            for j in range(3):
+                dij = 1.0 if i == j else 0.0
+                h_y[i, j] = big * ng[i] * ng[j]
+                h_y[3 + i, 3 + j] = -(r[i] * nf[j] + nf[i] * r[j]) / s3 + big * nf[i] * nf[j]
+                h_fg = -(ng[i] * r[j] + p * dij) / s3 + big * ng[i] * nf[j]  # d2 / dn_f,i dn_g,j
+                h_y[i, 3 + j] = h_y[3 + j, i] = h_fg
+                h_rg = dij / s - ng[i] * nf[j] / s3  # d2 / dr_i dn_g,j
+                h_y[6 + i, 3 + j] = h_y[3 + j, 6 + i] = h_rg
+                h_rf = -ng[i] * ng[j] / s3  # d2 / dr_i dn_f,j
+                h_y[6 + i, j] = h_y[j, 6 + i] = h_rf
+        # Jacobian of y by z = (u, v, w): n_f(u, v), n_g(w, u), r = -v
+        for i in range(3):
+            for k in range(3):
+                jy[i, k], jy[i, 3 + k] = jnf[i, k], jnf[i, 3 + k]
+                jy[3 + i, 6 + k], jy[3 + i, k] = jng[i, k], jng[i, 3 + k]
+            jy[6 + i, 3 + i] = -1.0
+        _congruence_into(jy, h_y, tmp9, h_z)
+        _add_normal_hessian(d_nf, nf, lf, pf, jf, hnn, tmp36, cont, h_z, idx_f)
+        _add_normal_hessian(d_ng, ng, lg, pg, jg, hnn, tmp36, cont, h_z, idx_g)
+        _to_vertices(h_z, hess[e])
 
 
 def half_hinge(a, b, c, d, hessian=True):
@@ -94,115 +233,126 @@ def half_hinge(a, b, c, d, hessian=True):
     neighbour face g = (b, a, d) (both oriented alike).  Returns beta (E,), gradient
     (E, 4, 3) and Hessian (E, 12, 12) (or None), vertex order (a, b, c, d).
     """
-    u, v, w = b - a, c - a, d - a
-    nf, lf, pf, dnf, jfu, jfv = _unit_normal_terms(u, v)  # N_f = u x v
-    ng, lg, pg, dng, jgw, jgu = _unit_normal_terms(w, u)  # N_g = w x u
-    r = -v
-    cc = np.einsum("ei,ei->e", nf, ng)
-    s = np.sqrt(2.0 + 2.0 * cc)
-    p = np.einsum("ei,ei->e", ng, r)
-    beta = p / s
-    s3 = s**3
-    # first derivatives by (n_f, n_g, r)
-    d_r = ng / s[:, None]
-    d_ng = r / s[:, None] - (p / s3)[:, None] * nf
-    d_nf = -(p / s3)[:, None] * ng
-    # chain to (u, v, w): n_f(u, v), n_g(w, u), r(v)
-    jnf = np.matmul(dnf, np.concatenate([jfu, jfv], 2))  # (E, 3, 6): (u, v)
-    jng = np.matmul(dng, np.concatenate([jgw, jgu], 2))  # (E, 3, 6): (w, u)
-    g_uvw = np.zeros((len(a), 9))
-    g_nf = np.einsum("ei,eik->ek", d_nf, jnf)
-    g_ng = np.einsum("ei,eik->ek", d_ng, jng)
-    g_uvw[:, 0:3] += g_nf[:, :3]
-    g_uvw[:, 3:6] += g_nf[:, 3:] - d_r
-    g_uvw[:, 6:9] += g_ng[:, :3]
-    g_uvw[:, 0:3] += g_ng[:, 3:]
-    # (u, v, w) -> (a, b, c, d): u = b - a, v = c - a, w = d - a
-    g = np.empty((len(a), 4, 3))
-    gu, gv, gw = g_uvw[:, 0:3], g_uvw[:, 3:6], g_uvw[:, 6:9]
-    g[:, 0] = -(gu + gv + gw)
-    g[:, 1], g[:, 2], g[:, 3] = gu, gv, gw
-    if not hessian:
-        return beta, g, None
-    eye = np.eye(3)[None]
-    ngnf = np.einsum("ei,ej->eij", ng, nf)
-    # second derivatives by y = (n_f, n_g, r): blocks
-    h_y = np.zeros((len(a), 9, 9))
-    h_y[:, 0:3, 0:3] = (3.0 * p / s**5)[:, None, None] * np.einsum("ei,ej->eij", ng, ng)
-    h_y[:, 3:6, 3:6] = -(np.einsum("ei,ej->eij", r, nf) + np.einsum("ei,ej->eij", nf, r)) / s3[:, None, None] + (
-        3.0 * p / s**5
-    )[:, None, None] * np.einsum("ei,ej->eij", nf, nf)
-    h_fg = (
-        -(np.einsum("ei,ej->eij", ng, r) + p[:, None, None] * eye) / s3[:, None, None]
-        + (3.0 * p / s**5)[:, None, None] * ngnf
-    )  # d2 / dn_f dn_g (row n_f)
-    h_y[:, 0:3, 3:6] = h_fg
-    h_y[:, 3:6, 0:3] = np.transpose(h_fg, (0, 2, 1))
-    h_rg = eye / s[:, None, None] - np.einsum("ei,ej->eij", ng, nf) / s3[:, None, None]  # d2/dr dn_g
-    h_rf = -np.einsum("ei,ej->eij", ng, ng) / s3[:, None, None]  # d2/dr dn_f
-    h_y[:, 6:9, 3:6] = h_rg
-    h_y[:, 3:6, 6:9] = np.transpose(h_rg, (0, 2, 1))
-    h_y[:, 6:9, 0:3] = h_rf
-    h_y[:, 0:3, 6:9] = np.transpose(h_rf, (0, 2, 1))
-    # Jacobian of y by z = (u, v, w)
-    jy = np.zeros((len(a), 9, 9))
-    jy[:, 0:3, 0:6] = jnf
-    jy[:, 3:6, 6:9] = jng[:, :, :3]
-    jy[:, 3:6, 0:3] = jng[:, :, 3:]
-    jy[:, 6:9, 3:6] = -eye
-    h_z = np.matmul(np.matmul(np.transpose(jy, (0, 2, 1)), h_y), jy)
-    hf = _contract_normal_hessian(d_nf, nf, lf, pf, dnf, jfu, jfv)  # over (u, v)
-    h_z[:, 0:6, 0:6] += hf
-    hg = _contract_normal_hessian(d_ng, ng, lg, pg, dng, jgw, jgu)  # over (w, u)
-    idx = np.r_[6:9, 0:3]
-    h_z[:, idx[:, None], idx[None, :]] += hg
-    # z -> (a, b, c, d)
-    t = np.zeros((9, 12))
-    for k, col in ((0, 3), (1, 6), (2, 9)):  # u = b - a, v = c - a, w = d - a
-        t[3 * k : 3 * k + 3, col : col + 3] = np.eye(3)
-        t[3 * k : 3 * k + 3, 0:3] = -np.eye(3)
-    h = np.matmul(np.matmul(t.T, h_z), t)
-    return beta, g, h
+    a, b, c, d = (np.ascontiguousarray(x, dtype=float) for x in (a, b, c, d))
+    e = len(a)
+    beta, grad = np.empty(e), np.empty((e, 4, 3))
+    hess = np.empty((e, 12, 12)) if hessian else np.empty((0, 12, 12))
+    _half_hinge_kernel(a, b, c, d, hessian, beta, grad, hess)
+    return beta, grad, (hess if hessian else None)
+
+
+@njit(cache=True, error_model="numpy")
+def _height_squared_kernel(a, b, c, derivatives, want_hessian, h2, grad, hess):
+    u, v, big_n = np.empty(3), np.empty(3), np.empty(3)
+    vn, nu = np.empty(3), np.empty(3)
+    gp, gq, g = np.empty(6), np.zeros(6), np.empty(6)
+    jn, h = np.zeros((3, 6)), np.empty((6, 6))
+    for e in range(a.shape[0]):
+        for i in range(3):
+            u[i], v[i] = b[e, i] - a[e, i], c[e, i] - a[e, i]
+        _cross_into(u, v, big_n)
+        p = _dot(big_n, big_n)
+        q = _dot(u, u)
+        h2[e] = p / q
+        if not derivatives:
+            continue
+        # p = N . N and q = u . u: gradients and Hessians by z = (u, v)
+        _cross_into(v, big_n, vn)
+        _cross_into(big_n, u, nu)
+        for i in range(3):
+            gp[i], gp[3 + i] = 2.0 * vn[i], 2.0 * nu[i]
+            gq[i] = 2.0 * u[i]
+        for i in range(6):
+            g[i] = gp[i] / q - (p / q**2) * gq[i]
+        for k in range(3):
+            grad[e, 1, k], grad[e, 2, k] = g[k], g[3 + k]
+            grad[e, 0, k] = -(g[k] + g[3 + k])
+        if not want_hessian:
+            continue
+        jn[:, :] = 0.0  # dN / d(u, v)
+        _skew_into(v, jn, 0, 0, -1.0)
+        _skew_into(u, jn, 0, 3, 1.0)
+        for i in range(6):
+            for j in range(6):
+                acc = 0.0
+                for k in range(3):
+                    acc += jn[k, i] * jn[k, j]
+                h[i, j] = 2.0 * acc / q - (gp[i] * gq[j] + gq[i] * gp[j]) / q**2 + (2.0 * p / q**3) * gq[i] * gq[j]
+        # hp's terms of d2 (N . N) / du dv = -2 [N]x, and - (p / q^2) d2q/du2 = - (2 p / q^2) I
+        _skew_into(big_n, h, 0, 3, -2.0 / q)
+        _skew_into(big_n, h, 3, 0, 2.0 / q)
+        for i in range(3):
+            h[i, i] -= 2.0 * p / q**2
+        _to_vertices(h, hess[e])
 
 
 def height_squared(a, b, c, derivatives=True, hessian=True):
     """H2 = h^2 = |(b - a) x (c - a)|^2 / |b - a|^2 (height of c over the edge a-b, squared)
     and its gradient (E, 3, 3) and Hessian (E, 9, 9) (or None) by (a, b, c)."""
-    u, v = b - a, c - a
-    big_n = np.cross(u, v)
-    p = np.einsum("ei,ei->e", big_n, big_n)
-    q = np.einsum("ei,ei->e", u, u)
-    h2 = p / q
-    if not derivatives:
-        return h2, None, None
+    a, b, c = (np.ascontiguousarray(x, dtype=float) for x in (a, b, c))
     e = len(a)
-    # p = N . N: gradient and Hessian by z = (u, v)
-    gp = np.concatenate([2.0 * np.cross(v, big_n), 2.0 * np.cross(big_n, u)], 1)
-    gq = np.concatenate([2.0 * u, np.zeros((e, 3))], 1)
-    g = gp / q[:, None] - (p / q**2)[:, None] * gq
-    # (u, v) -> (a, b, c)
-    g3 = np.empty((e, 3, 3))
-    g3[:, 1], g3[:, 2] = g[:, :3], g[:, 3:]
-    g3[:, 0] = -(g[:, :3] + g[:, 3:])
-    if not hessian:
-        return h2, g3, None
-    jn = np.concatenate([-_skew(v), _skew(u)], 2)  # dN / d(u, v)
-    hp = 2.0 * np.matmul(np.transpose(jn, (0, 2, 1)), jn)
-    sn = _skew(big_n)
-    hp[:, :3, 3:] -= 2.0 * sn
-    hp[:, 3:, :3] += 2.0 * sn
-    hq = np.zeros((e, 6, 6))
-    hq[:, :3, :3] = 2.0 * np.eye(3)
-    h = (
-        hp / q[:, None, None]
-        - (np.einsum("ei,ej->eij", gp, gq) + np.einsum("ei,ej->eij", gq, gp)) / (q**2)[:, None, None]
-        + (2.0 * p / q**3)[:, None, None] * np.einsum("ei,ej->eij", gq, gq)
-        - (p / q**2)[:, None, None] * hq
+    want_h = derivatives and hessian
+    h2 = np.empty(e)
+    grad = np.empty((e, 3, 3)) if derivatives else np.empty((0, 3, 3))
+    hess = np.empty((e, 9, 9)) if want_h else np.empty((0, 9, 9))
+    _height_squared_kernel(a, b, c, derivatives, want_h, h2, grad, hess)
+    return h2, (grad if derivatives else None), (hess if want_h else None)
+
+
+@njit(cache=True, error_model="numpy")
+def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want_hessian, beta, grad, hess):
+    for e in range(a_val.shape[0]):
+        av = a_val[e]
+        bv = np.sqrt(h2[e] - av * av)
+        cx, sx = np.cos(xi[e]), np.sin(xi[e])
+        cs, sn = cx, sign[e] * sx
+        beta[e] = av * cs + bv * sn
+        # B = sqrt(h^2 - A^2): dB = (dh^2 - 2 A dA) / (2 B)
+        gb = np.empty(12)
+        for i in range(12):
+            gi = h2_grad[e, i] if i < 9 else 0.0
+            gb[i] = (gi - 2.0 * av * a_grad[e, i]) / (2.0 * bv)
+            grad[e, i] = cs * a_grad[e, i] + sn * gb[i]
+        grad[e, 12] = -av * sx + sign[e] * bv * cx
+        if not want_hessian:
+            continue
+        for i in range(12):
+            for j in range(12):
+                hh = h2_hess[e, i, j] if i < 9 and j < 9 else 0.0
+                hb = (hh - 2.0 * a_grad[e, i] * a_grad[e, j] - 2.0 * av * a_hess[e, i, j]) / (2.0 * bv) - gb[i] * gb[
+                    j
+                ] / bv
+                hess[e, i, j] = cs * a_hess[e, i, j] + sn * hb
+            cross = -sx * a_grad[e, i] + sign[e] * cx * gb[i]
+            hess[e, i, 12] = hess[e, 12, i] = cross
+        hess[e, 12, 12] = -beta[e]
+
+
+def mid_edge(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, hessian=True):
+    """beta = A cos xi + sigma B sin xi, B = sqrt(h^2 - A^2), per half-hinge (module docstring),
+    and its gradient (E, 13) and Hessian (E, 13, 13) (or None) by (a, b, c, d, xi), from A
+    (``half_hinge``: value (E,), gradient (E, 4, 3), Hessian (E, 12, 12); zeros on a free
+    edge), h^2 (``height_squared``: (E,), (E, 3, 3), (E, 9, 9)), the angles xi (E,) [rad] and
+    the edge orientations sigma (E,) = +-1.  h2_hess / a_hess are not read without the Hessian."""
+    e = len(a_val)
+    beta, grad = np.empty(e), np.empty((e, 13))
+    hess = np.empty((e, 13, 13)) if hessian else np.empty((0, 13, 13))
+    empty = np.empty((0, 12, 12))
+    _mid_edge_kernel(
+        np.ascontiguousarray(a_val, dtype=float),
+        np.ascontiguousarray(a_grad, dtype=float).reshape(e, 12),
+        np.ascontiguousarray(a_hess, dtype=float) if hessian else empty,
+        np.ascontiguousarray(h2, dtype=float),
+        np.ascontiguousarray(h2_grad, dtype=float).reshape(e, 9),
+        np.ascontiguousarray(h2_hess, dtype=float) if hessian else np.empty((0, 9, 9)),
+        np.ascontiguousarray(xi, dtype=float),
+        np.ascontiguousarray(sign, dtype=float),
+        hessian,
+        beta,
+        grad,
+        hess,
     )
-    t = np.zeros((6, 9))
-    t[0:3, 3:6] = t[3:6, 6:9] = np.eye(3)
-    t[0:3, 0:3] = t[3:6, 0:3] = -np.eye(3)
-    return h2, g3, np.matmul(np.matmul(t.T, h), t)
+    return beta, grad, (hess if hessian else None)
 
 
 def face_stiffness(metric, area, rigidity, poisson, stiffener_dirs=(), stiffener_rigidity=()):

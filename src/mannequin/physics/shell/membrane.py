@@ -38,6 +38,7 @@ Energies in J, gradients in N, Hessians in N/m.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 #: maps the three vertex positions of a triangle to its two edges: Ds = X^T G
 EDGE_MAP = np.array([[-1.0, -1.0], [1.0, 0.0], [0.0, 1.0]])
@@ -141,42 +142,52 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
     _, gamma, kappa = _layer_terms(big_l, h, mu, lam)
     m = (h * mu).sum(1)
     p = m[:, None, None] * f + gamma[:, None, None] * q
-    tan = None
-    if hessian:
-        # dP_ij / dF_kl as (E, i, j, k, l), by broadcasting (index order noted per term)
-        eye3 = np.eye(3)
-        pi = np.matmul(q, np.transpose(f, (0, 2, 1)))
-        cit = np.transpose(ci, (0, 2, 1))  # [e, j, l] = Ci_lj
-        qt = np.transpose(q, (0, 2, 1))  # [e, j, k] = Q_kj
-        e5 = (None, slice(None), None, slice(None), None)
-        tan = (
-            m[:, None, None, None, None] * np.einsum("ik,jl->ijkl", eye3, np.eye(2))[None]
-            + kappa[:, None, None, None, None] * (q[:, :, :, None, None] * q[:, None, None, :, :])
-            + gamma[:, None, None, None, None]
-            * (
-                eye3[e5] * cit[:, None, :, None, :]
-                - q[:, :, None, None, :] * qt[:, None, :, :, None]
-                - pi[:, :, None, :, None] * cit[:, None, :, None, :]
-            )
-        )
-    if fibre_dir is not None:
-        for d, k in zip(fibre_dir, fibre_k):
-            fd = np.einsum("eij,ej->ei", f, d)
-            eps = 0.5 * (np.einsum("ei,ei->e", fd, fd) - 1.0)
-            p = p + (k * eps)[:, None, None] * np.einsum("ei,ej->eij", fd, d)
-            if hessian:
-                tan = tan + k[:, None, None, None, None] * (
-                    np.einsum("ei,ej,ek,el->eijkl", fd, d, fd, d)
-                    + eps[:, None, None, None, None] * np.einsum("ik,ej,el->eijkl", np.eye(3), d, d)
-                )
+    fibres = list(zip(fibre_dir, fibre_k)) if fibre_dir is not None else []
+    n_fib = len(fibres)
+    fib_d, fib_k = np.zeros((n_fib, len(f), 2)), np.zeros((n_fib, len(f)))
+    fib_fd, fib_eps = np.zeros((n_fib, len(f), 3)), np.zeros((n_fib, len(f)))
+    for n, (d, k) in enumerate(fibres):
+        fd = np.einsum("eij,ej->ei", f, d)
+        eps = 0.5 * (np.einsum("ei,ei->e", fd, fd) - 1.0)
+        p = p + (k * eps)[:, None, None] * np.einsum("ei,ej->eij", fd, d)
+        fib_d[n], fib_k[n], fib_fd[n], fib_eps[n] = d, k, fd, eps
     dmat = np.einsum("aj,ejl->eal", EDGE_MAP, dm_inv)  # (E, 3 vertices, 2)
     grad = area[:, None, None] * np.einsum("eaj,eij->eai", dmat, p)
     if not hessian:
         return grad, None
-    # H[(a, i), (b, k)] = area sum_jl D_aj T_ijkl D_bl, as two batched products
-    e = len(f)
-    half = np.matmul(tan.reshape(e, 6, 3, 2), np.transpose(dmat, (0, 2, 1))[:, None])  # (E, ij, k, b)
-    half = np.transpose(half.reshape(e, 3, 2, 3, 3), (0, 1, 3, 4, 2))  # (E, i, k, b, j)
-    hess = np.matmul(dmat[:, None, None], np.transpose(half, (0, 1, 2, 4, 3)))  # (E, i, k, a, b)
-    hess = area[:, None, None, None, None] * np.transpose(hess, (0, 3, 1, 4, 2))  # (E, a, i, b, k)
-    return grad, hess.reshape(-1, 9, 9)
+    hess = np.empty((len(f), 9, 9))
+    c_arrays = (np.ascontiguousarray(a, dtype=float) for a in (f, q, ci, m, gamma, kappa, dmat, area))
+    _hessian_kernel(*c_arrays, fib_d, fib_k, fib_fd, fib_eps, hess)
+    return grad, hess
+
+
+@njit(cache=True, error_model="numpy")
+def _hessian_kernel(f, q, ci, m, gamma, kappa, dmat, area, fib_d, fib_k, fib_fd, fib_eps, hess):
+    """H[(a, i), (b, k)] = area sum_jl D_aj T_ijkl D_bl per element, T = dP/dF (module docstring)
+    plus the fibres' k (fd_i d_j fd_k d_l + eps d_ik d_j d_l); an element loop (numba)."""
+    tan = np.empty((3, 2, 3, 2))
+    pi = np.empty((3, 3))
+    for e in range(f.shape[0]):
+        for i in range(3):
+            for k in range(3):
+                pi[i, k] = q[e, i, 0] * f[e, k, 0] + q[e, i, 1] * f[e, k, 1]
+        for i in range(3):
+            for j in range(2):
+                for k in range(3):
+                    for l in range(2):
+                        dik = 1.0 if i == k else 0.0
+                        t = m[e] * dik * (1.0 if j == l else 0.0) + kappa[e] * q[e, i, j] * q[e, k, l]
+                        t += gamma[e] * (dik * ci[e, l, j] - q[e, i, l] * q[e, k, j] - pi[i, k] * ci[e, l, j])
+                        for n in range(fib_k.shape[0]):
+                            dd = fib_d[n, e, j] * fib_d[n, e, l]
+                            t += fib_k[n, e] * (fib_fd[n, e, i] * fib_fd[n, e, k] * dd + fib_eps[n, e] * dik * dd)
+                        tan[i, j, k, l] = t
+        for a in range(3):
+            for i in range(3):
+                for b in range(3):
+                    for k in range(3):
+                        acc = 0.0
+                        for j in range(2):
+                            for l in range(2):
+                                acc += dmat[e, a, j] * tan[i, j, k, l] * dmat[e, b, l]
+                        hess[e, 3 * a + i, 3 * b + k] = area[e] * acc

@@ -199,43 +199,25 @@ class ShellModel:
             a_val[it], a_grad[it] = av, ag
             if want_h:
                 a_hess[it] = ah
-        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=derivatives, hessian=want_h)
-        b_val = np.sqrt(h2 - a_val * a_val)
+        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], hessian=want_h)
         xi = np.where(self.hinge_xi >= 0, y[3 * self.n + np.maximum(self.hinge_xi, 0)], 0.0)
-        sg = self.hinge_sign
-        cs, sn = np.cos(xi), sg * np.sin(xi)
-        beta_h = a_val * cs + b_val * sn
+        beta_h, grad, hess = bending.mid_edge(a_val, a_grad, a_hess, h2, h2g, h2h, xi, self.hinge_sign, want_h)
+        # a clamped edge: beta = n_c . (a - c), linear in a and c
         cl = self.clamped
         nc = self.clamp_normal
         beta_h[cl] = np.einsum("ei,ei->e", nc, v[cl, 0] - v[cl, 2])
         beta = beta_h.reshape(-1, 3)
         if not derivatives:
             return beta
-        ga = a_grad.reshape(nh, 12)
-        gh2 = np.zeros((nh, 12))
-        gh2[:, :9] = h2g.reshape(nh, 9)
-        gb = (gh2 - 2.0 * a_val[:, None] * ga) / (2.0 * b_val[:, None])
-        grad = np.zeros((nh, 13))
-        grad[:, :12] = cs[:, None] * ga + sn[:, None] * gb
-        grad[:, 12] = -a_val * np.sin(xi) * 1.0 + sg * b_val * np.cos(xi)
+        no_xi = self.hinge_xi < 0
         grad[cl] = 0.0
         grad[cl, 0:3], grad[cl, 6:9] = nc, -nc
-        grad[self.hinge_xi < 0, 12] = 0.0
+        grad[no_xi, 12] = 0.0
         if not want_h:
             return beta, grad, None
-        hh2 = np.zeros((nh, 12, 12))
-        hh2[:, :9, :9] = h2h
-        hb = (hh2 - 2.0 * np.einsum("ei,ej->eij", ga, ga) - 2.0 * a_val[:, None, None] * a_hess) / (2.0 * b_val)[
-            :, None, None
-        ] - np.einsum("ei,ej->eij", gb, gb) / b_val[:, None, None]
-        hess = np.zeros((nh, 13, 13))
-        hess[:, :12, :12] = cs[:, None, None] * a_hess + sn[:, None, None] * hb
-        cross = -np.sin(xi)[:, None] * ga + (sg * np.cos(xi))[:, None] * gb
-        hess[:, :12, 12] = hess[:, 12, :12] = cross
-        hess[:, 12, 12] = -beta_h
         hess[cl] = 0.0
-        hess[self.hinge_xi < 0, 12, :] = 0.0
-        hess[self.hinge_xi < 0, :, 12] = 0.0
+        hess[no_xi, 12, :] = 0.0
+        hess[no_xi, :, 12] = 0.0
         return beta, grad, hess
 
     def energy(self, y):
