@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
 from . import bending, membrane
 
@@ -53,6 +54,17 @@ def face_neighbours(faces, hinge_faces=None):
     res = np.empty((nf, 3), np.int64)
     res[slot % nf, slot // nf] = out
     return res[: len(f0)]
+
+
+@njit(cache=True, error_model="numpy")
+def _scatter_add(data, index, blocks, scale):
+    """data[index[e, k]] += scale[e] blocks[e, k] (scale None: 1): element blocks into the sparse
+    pattern's values, a loop compiled by numba (numpy's bincount needs the weights copied into
+    one array first)."""
+    for e in range(blocks.shape[0]):
+        w = 1.0 if scale is None else scale[e]
+        for k in range(blocks.shape[1]):
+            data[index[e, k]] += w * blocks[e, k]
 
 
 def psd_part(blocks):
@@ -257,7 +269,7 @@ class ShellModel:
         rows = np.concatenate([np.repeat(dof_m, 9, axis=1).ravel(), np.repeat(dof_b, 21, axis=1).ravel()])
         cols = np.concatenate([np.tile(dof_m, (1, 9)).ravel(), np.tile(dof_b, (1, 21)).ravel()])
         key = rows * nd + cols
-        uniq, self._scatter = np.unique(key, return_inverse=True)
+        uniq, scatter = np.unique(key, return_inverse=True)
         self.pattern = sp.csr_matrix((np.zeros(uniq.size), (uniq // nd, uniq % nd)), shape=(nd, nd))
         self.pattern.sort_indices()
         # csr data order equals sorted unique keys (row-major), so data[k] belongs to uniq[k]
@@ -266,7 +278,16 @@ class ShellModel:
         hd = np.take_along_axis(dof_b[self.hinge_face], self._hinge_local, axis=1)  # (3F, 13)
         self._hinge_dofs = hd
         hkey = np.repeat(hd, 13, axis=1).ravel() * nd + np.tile(hd, (1, 13)).ravel()
-        self._scatter_hinge = np.searchsorted(uniq, hkey)
+        self._scatter_hinge = np.searchsorted(uniq, hkey).reshape(len(hd), 169)
+        self._scatter_m = scatter[: nf * 81].reshape(nf, 81)
+        self._scatter_b = scatter[nf * 81 :].reshape(nf, 441)
+
+    def _face_data(self, hm, hb):
+        """The pattern's values (nnz,) of the membrane (F, 9, 9) and bending (F, 21, 21) face blocks."""
+        data = np.zeros(self._nnz)
+        _scatter_add(data, self._scatter_m, hm.reshape(len(hm), 81), None)
+        _scatter_add(data, self._scatter_b, hb.reshape(len(hb), 441), None)
+        return data
 
     def _assemble(self, y, hessian=True, project=False):
         m = self.material
@@ -292,14 +313,9 @@ class ShellModel:
         hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)
         # second-derivative terms of the betas: weight dW/dbeta_i of the half-hinge
         self._blocks = (hm, hb)
-        data = np.bincount(
-            self._scatter,
-            weights=np.concatenate([(psd_part(hm) if project else hm).ravel(), hb.ravel()]),
-            minlength=self._nnz,
-        )
+        data = self._face_data(psd_part(hm) if project else hm, hb)
         if not project:
-            hc = kd.reshape(-1)[:, None, None] * hh
-            data += np.bincount(self._scatter_hinge, weights=hc.ravel(), minlength=self._nnz)
+            _scatter_add(data, self._scatter_hinge, hh.reshape(len(hh), 169), kd.reshape(-1))
         k = self.pattern.copy()
         k.data = data
         return g, k
@@ -308,6 +324,4 @@ class ShellModel:
         """``gradient_hessian(y, project=True)``'s Hessian values (pattern order) at the y of the
         last Hessian assembly, from its cached element blocks."""
         hm, hb = self._blocks
-        return np.bincount(
-            self._scatter, weights=np.concatenate([psd_part(hm).ravel(), hb.ravel()]), minlength=self._nnz
-        )
+        return self._face_data(psd_part(hm), hb)
