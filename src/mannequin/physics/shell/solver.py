@@ -380,6 +380,21 @@ class ShellSolver:
         rep.stage_times_s.update({f"newton.{k}": v for k, v in self._parts_s.items()})
         return rep
 
+    def _newton_report(self, result: NewtonResult, reason: str, times: dict) -> ShellReport:
+        """The report of one Newton solve (a budgeted pass: converged or not, the flags say which)."""
+        x = result.state
+        rep = ShellReport(
+            self.model.positions(x),
+            x,
+            result.converged,
+            result.iterations,
+            result.residual,
+            reason + result.note,
+            times,
+            iteration_limit=result.status == ITERATION_LIMIT,
+        )
+        return self._with_parts(rep)
+
     def solve(self, q, pressures, start=None, tol=None, max_iter=None):
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
@@ -397,26 +412,15 @@ class ShellSolver:
             x0 = self.laplacian_positions(q)
             times["laplacian"] = time.perf_counter() - t0
             t1 = time.perf_counter()
-            x, ok, it, res, note, status = self.newton(x0, pressures, tol, max_iter)
+            result = self.newton(x0, pressures, tol, max_iter)
             times["shell"] = time.perf_counter() - t1
-            started = status != INADMISSIBLE  # the Laplacian start was admissible
-            if ok or (max_iter is not None and started):
+            started = result.status != INADMISSIBLE  # the Laplacian start was admissible
+            if result.converged or (max_iter is not None and started):
                 # a budgeted pass returns its last iterate, converged or not (the flags say which)
-                return self._with_parts(
-                    ShellReport(
-                        self.model.positions(x),
-                        x,
-                        ok,
-                        it,
-                        res,
-                        "Laplacian start; " + note,
-                        times,
-                        iteration_limit=status == ITERATION_LIMIT,
-                    )
-                )
+                return self._newton_report(result, "Laplacian start; ", times)
             rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol, max_iter)
-            rep.reason = f"from the Laplacian start: {note}; continuation from rest: " + rep.reason
-            rep.iterations += it
+            rep.reason = f"from the Laplacian start: {result.note}; continuation from rest: " + rep.reason
+            rep.iterations += result.iterations
             rep.stage_times_s = {**times, "continuation": rep.stage_times_s["continuation"]}
             return self._with_parts(rep)
         q0, x0 = start
@@ -441,23 +445,12 @@ class ShellSolver:
         t0 = time.perf_counter()
         q1 = np.asarray(q1, float)
         self._begin()
-        x, ok, it, res, note, status = self.newton(self.predicted_state(x0, q0, q1), pressures, tol, max_iter)
-        if status == INADMISSIBLE:
+        result = self.newton(self.predicted_state(x0, q0, q1), pressures, tol, max_iter)
+        if result.status == INADMISSIBLE:
             rep = self.solve(q1, pressures, tol=tol, max_iter=max_iter)
-            rep.reason = f"from the last state: {note}; " + rep.reason
+            rep.reason = f"from the last state: {result.note}; " + rep.reason
             return rep
-        return self._with_parts(
-            ShellReport(
-                self.model.positions(x),
-                x,
-                ok,
-                it,
-                res,
-                "from the last state; " + note,
-                {"shell": time.perf_counter() - t0},
-                iteration_limit=status == ITERATION_LIMIT,
-            )
-        )
+        return self._newton_report(result, "from the last state; ", {"shell": time.perf_counter() - t0})
 
     def continuation(self, q0, x0, q1, pressures, tol=None, max_iter=None):
         """Follow the equilibrium from (q0, state x0) to q1 in steps of at most step_max_m per joint."""
