@@ -49,7 +49,7 @@ from numba import njit
 B_BASIS = -2.0 * np.array([[[1.0, 1.0], [1.0, 1.0]], [[1.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]]])
 
 
-# The half-hinge and height derivatives are element loops compiled by numba: per element they
+# The half-hinge, height and mid-edge derivatives are element loops compiled by numba: per element they
 # are products of 9 x 9 and 12 x 12 matrices, which numpy's stacked operations spend most of
 # their time dispatching.  The loops allocate nothing per element (numba's small arrays are heap
 # objects): every intermediate lives in scratch buffers made once per call.  error_model numpy: a
@@ -120,10 +120,9 @@ def _congruence_into(j, h, tmp, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _add_normal_hessian(lam, n, ln, proj, jn, hnn, tmp, cont, out, idx):
+def _add_normal_hessian(lam, n, ln, proj, jn, pl, hnn, tmp, cont, out, idx):
     """out[idx, idx] += sum_i lam_i d2 n_i / d(u, v)^2 for n = unit(u x v), weights lam (3,),
-    jn = dN/d(u, v) (3, 6); hnn (3, 3), tmp (3, 6), cont (6, 6) are buffers."""
-    pl = np.empty(3)  # P lam: the one small allocation, reused through the call
+    jn = dN/d(u, v) (3, 6); pl (3,), hnn (3, 3), tmp (3, 6), cont (6, 6) are buffers."""
     for i in range(3):
         pl[i] = proj[i, 0] * lam[0] + proj[i, 1] * lam[1] + proj[i, 2] * lam[2]
     lam_n = _dot(lam, n)
@@ -168,7 +167,7 @@ def _half_hinge_kernel(a, b, c, d, want_hessian, beta, grad, hess):
     jnf, jng = np.empty((3, 6)), np.empty((3, 6))  # dn_f/d(u, v), dn_g/d(w, u)
     d_nf, d_ng, d_r = np.empty(3), np.empty(3), np.empty(3)
     h_y, jy, tmp9, h_z = np.zeros((9, 9)), np.zeros((9, 9)), np.empty((9, 9)), np.empty((9, 9))
-    hnn, tmp36, cont = np.empty((3, 3)), np.empty((3, 6)), np.empty((6, 6))
+    pl, hnn, tmp36, cont = np.empty(3), np.empty((3, 3)), np.empty((3, 6)), np.empty((6, 6))
     idx_f = np.arange(6)
     idx_g = np.array([6, 7, 8, 0, 1, 2])  # (w, u) among (u, v, w)
     for e in range(a.shape[0]):
@@ -221,8 +220,8 @@ def _half_hinge_kernel(a, b, c, d, want_hessian, beta, grad, hess):
                 jy[3 + i, 6 + k], jy[3 + i, k] = jng[i, k], jng[i, 3 + k]
             jy[6 + i, 3 + i] = -1.0
         _congruence_into(jy, h_y, tmp9, h_z)
-        _add_normal_hessian(d_nf, nf, lf, pf, jf, hnn, tmp36, cont, h_z, idx_f)
-        _add_normal_hessian(d_ng, ng, lg, pg, jg, hnn, tmp36, cont, h_z, idx_g)
+        _add_normal_hessian(d_nf, nf, lf, pf, jf, pl, hnn, tmp36, cont, h_z, idx_f)
+        _add_normal_hessian(d_ng, ng, lg, pg, jg, pl, hnn, tmp36, cont, h_z, idx_g)
         _to_vertices(h_z, hess[e])
 
 
@@ -301,6 +300,7 @@ def height_squared(a, b, c, derivatives=True, hessian=True):
 
 @njit(cache=True, error_model="numpy")
 def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want_hessian, beta, grad, hess):
+    gb = np.empty(12)
     for e in range(a_val.shape[0]):
         av = a_val[e]
         bv = np.sqrt(h2[e] - av * av)
@@ -308,7 +308,6 @@ def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want
         cs, sn = cx, sign[e] * sx
         beta[e] = av * cs + bv * sn
         # B = sqrt(h^2 - A^2): dB = (dh^2 - 2 A dA) / (2 B)
-        gb = np.empty(12)
         for i in range(12):
             gi = h2_grad[e, i] if i < 9 else 0.0
             gb[i] = (gi - 2.0 * av * a_grad[e, i]) / (2.0 * bv)
