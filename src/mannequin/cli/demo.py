@@ -96,7 +96,7 @@ def run_demo(args) -> int:
 DEMO_ROUNDS = 3  # scan rounds at most (loop.max_rounds): the plan's and two corrections
 # predictor level of the simulated robot behind the mock scanner (its skin settling from its last
 # state, config/mock_hardware.yaml) and of the predict stage's check (the predictor's budgeted pass);
-# a cold coupled solve of the shell skin takes ~20 s on a 2-core machine, the reference minutes
+# a cold coupled solve of the shell skin takes ~14 s on a 2-core machine, the reference ~75 s
 DEMO_ROBOT_FIDELITY = "fem_pass"
 STAND_IN_SCENES = ("shoulder_like", "square")  # physics.predictor scenes that are not the shoulder skin
 
