@@ -373,6 +373,8 @@ def test_parameters_set_at_run_time_take_effect_and_bad_ones_are_refused(graph, 
         "planner.bar_search": "exhaustive",
         "loop.gain": 2.0,
         "actuators_timeout_s": -1.0,
+        "settle_s": -0.1,  # below its descriptor range [0, 3600]
+        "server_wait_s": 0.0,  # in its range, but not > 0
         "planner.huber_m": 0.0,
     }
     for name, value in refused.items():

@@ -129,8 +129,7 @@ class ShapeCommander(Node):
             value = d.get(name, default)
             if isinstance(default, float):
                 value = float(value)
-            declare_parameter(self, name, value, description, read_only, RANGES.get(name))
-            self.p[name] = self.get_parameter(name).value
+            self.p[name] = declare_parameter(self, name, value, description, read_only, RANGES.get(name))
 
         declare("planner.method", "lsq", "lsq | per_patch")
         declare("planner.refine_fidelity", "laplacian", "predictor level refining a plan", read_only=True)
@@ -304,12 +303,11 @@ class ShapeCommander(Node):
             raise ValueError(f"planner.method must be lsq | per_patch, got {p['planner.method']!r}")
         ShapeCommander._options_from(p)
         ShapeCommander._loop_options_from(p)
+        # the descriptor ranges [0, upper] (RANGES) hold already: rclpy applies them at start and
+        # before this check on every set; what they let through is 0 where a value must be > 0
         for name in POSITIVE:
-            if not (math.isfinite(p[name]) and p[name] > 0):
+            if not p[name] > 0:
                 raise ValueError(f"{name} must be > 0, got {p[name]!r}")
-        for name in NON_NEGATIVE:
-            if not (math.isfinite(p[name]) and p[name] >= 0):
-                raise ValueError(f"{name} must be >= 0, got {p[name]!r}")
 
     def _on_set_parameters(self, params):
         """Accept a change (``ros2 param set``) only if the values it gives are all in range."""
