@@ -594,3 +594,20 @@ def test_a_solve_reports_where_newton_spent_its_time(square_bars):
         parts = [rep.stage_times_s[f"newton.{k}"] for k in s.NEWTON_PARTS]
         assert rep.iterations > 0 and min(parts) >= 0.0 and parts[0] > 0.0, rep.stage_times_s
         assert sum(parts) <= rep.stage_times_s[stage] + 1e-6, rep.stage_times_s
+
+
+def test_a_hinge_folded_flat_is_infinite_energy_not_an_exception():
+    """Two faces folded flat onto each other (n_f = -n_g): the compiled half-hinge gives a
+    non-finite beta (numpy's error model, no ZeroDivisionError), the energy is +inf, and Newton
+    refuses such a start as inadmissible."""
+    a, b, c = np.array([[0.0, 0, 0]]), np.array([[0.01, 0, 0]]), np.array([[0.0, 0.01, 0]])
+    beta, grad, hess = bending.half_hinge(a, b, c, c.copy())
+    assert not np.isfinite(beta[0])
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float) * 0.01
+    faces = np.array([[0, 1, 2], [1, 3, 2]])
+    m = ShellModel(pts, faces, _isotropic(2))
+    x = pts.copy()
+    x[3] = [0.0, 0.0, 0.0]  # face (1, 3, 2) folded onto (0, 1, 2) across their edge 1-2
+    assert m.energy(m.state(x)) == np.inf
+    _, ok, iterations, _, _, status = _solver_on(m, np.array([0, 1])).newton(x, None)
+    assert not ok and iterations == 0 and status == INADMISSIBLE

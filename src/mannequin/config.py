@@ -49,7 +49,7 @@ def load_yaml(name: str) -> dict[str, Any]:
         except yaml.YAMLError as exc:
             raise ValueError(f"config file {path} is not valid YAML: {exc}") from exc
     if not isinstance(data, dict):
-        raise ValueError(f"config file {name} must hold a mapping, got {type(data).__name__}")
+        raise ValueError(f"config file {path} must hold a mapping, got {type(data).__name__}")
     return data
 
 
