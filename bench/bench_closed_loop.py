@@ -52,6 +52,11 @@ def main(argv=None) -> int:
     ap.add_argument("--fidelity", default="", help="simulated robot's level (default: config/mock_hardware.yaml)")
     ap.add_argument("--jacobian", default="", help="loop.jacobian (default: config/shape_commander.yaml)")
     ap.add_argument("--rounds", type=int, default=0, help="loop.max_rounds (default: config)")
+    ap.add_argument(
+        "--planner-fidelity", default="", help="planner.refine_fidelity (default: config/shape_commander.yaml)"
+    )
+    ap.add_argument("--shell-steps", type=int, default=-1, help="planner.shell_steps (default: config)")
+    ap.add_argument("--shell-fidelity", default="", help="planner.shell_fidelity (default: config)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -76,7 +81,10 @@ def main(argv=None) -> int:
         )
     except (FileNotFoundError, ValueError):
         reg_cfg = RegistrationConfig()
-    model = robot_model(fidelity=cmd.get("planner.refine_fidelity", "laplacian"))
+    model = robot_model(
+        fidelity=args.planner_fidelity or cmd.get("planner.refine_fidelity", "laplacian"),
+        tangent_fidelity=args.shell_fidelity or cmd.get("planner.shell_fidelity", "fem_pass"),
+    )
     lsq = LsqOptions(
         **{
             k: (tuple(v) if isinstance(v, list) else v)
@@ -84,6 +92,10 @@ def main(argv=None) -> int:
             if k in LsqOptions.__dataclass_fields__
         }
     )
+    if args.shell_steps >= 0:
+        from dataclasses import replace
+
+        lsq = replace(lsq, shell_steps=args.shell_steps)
     params = dict(cmd)
     if args.jacobian:
         params["loop.jacobian"] = args.jacobian
@@ -112,6 +124,7 @@ def main(argv=None) -> int:
             print(f"{label}: refused: {exc}", flush=True)
             continue
         t_plan = time.perf_counter() - t0
+        print(f"{label}: {pl.message} ({t_plan:.1f} s)", flush=True)
         prepared = prepare_target(target.vertices, target.faces, reg_cfg)
         # the plan's own skin scanned and evaluated: what a robot exactly like the model scores
         # (the planned p95 is over skin vertices, the achieved one over scan points)

@@ -2,8 +2,8 @@
 # defaults (the node reads this file itself when started without a parameter file).
 # Units SI: metres, radians, pascals, seconds.
 # `ros2 param set /shape_commander <name> <value>` takes effect from the next plan, stage or round;
-# a value out of range is refused with the reason; model.*, planner.refine_fidelity and
-# plan_queue_depth are read-only (fixed when the node starts).
+# a value out of range is refused with the reason; model.*, planner.refine_fidelity,
+# planner.shell_fidelity and plan_queue_depth are read-only (fixed when the node starts).
 shape_commander:
   ros__parameters:
     # --- planner (mannequin.planning.planner.LsqOptions) --------------------------------
@@ -29,6 +29,9 @@ shape_commander:
                                         # symmetric, the worst patches come in mirror pairs, one side alone barely moves the p95
     planner.align_rounds: 3             # rigid target-to-skin alignments (the target's pose is free; 0 = fixed)
     planner.per_patch_candidate: true   # also predict the paper's per-patch plan and keep the better one
+    planner.shell_fidelity: fem_pass    # shell level whose state the shell steps linearise and judge by: fem_pass | coupled | reference
+    planner.shell_steps: 0              # Gauss-Newton steps on the converged shell (coupled, its own tangent) after the plan; 0: none
+    planner.shell_step_m: 0.005         # [m] trust region per joint of a shell step (halved after one that did not help)
     planner.polish_steps: 4             # Gauss-Newton polish of the best plan (~25 predictions a step: cheap at laplacian, ~20 s a step at fem_pass)
     planner.max_median_distance_m: 0.08 # refuse targets farther than this from the robot (other frame/units)
     predict.fidelity: ""                # level asked of /deformation/predict in the predict stage ("" = by its tolerance)

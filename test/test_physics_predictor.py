@@ -316,3 +316,20 @@ def test_the_generated_calibration_is_looked_up_by_configuration_and_explicit_va
     assert pred.expected_error_m["fem_pass"] == 0.004
     assert pred.choose_fidelity(tolerance_m=0.005) == "fem_pass"
     assert pred.choose_fidelity(tolerance_m=0.003) == "reference"  # coupled calibrated at 1 m
+
+
+def test_follow_continues_from_the_last_equilibrium_whatever_its_distance():
+    """``follow``: a coupled solve continues along the load path from the nearest converged
+    state before (the planner's shell steps, the robot's sequence of commands), even with
+    ``warm_start_max_m`` 0; on the square (one equilibrium) it reaches the cold answer. Without
+    it the solve starts cold; a state at other bar pressures is not followed."""
+    pred = Predictor.from_params({"scene": "square", "model": "shell", "resolution_m": 0.01, "warm_start_max_m": 0.0})
+    vented, jammed = np.zeros(2), np.array([-40e3, 0.0])
+    pred.predict(np.array([0.010, 0.0, 0.0]), vented, fidelity="coupled")
+    followed = pred.predict(np.array([0.016, 0.0, 0.0]), vented, fidelity="coupled", follow=True)
+    assert followed.converged and "continued from a cached state 6 mm away" in followed.reason
+    cold = pred.predict(np.array([0.016, 0.0, 0.0]), vented, fidelity="coupled")
+    assert cold.converged and "Laplacian start" in cold.reason
+    np.testing.assert_allclose(followed.skin_vertices, cold.skin_vertices, atol=1e-6)
+    other = pred.predict(np.array([0.012, 0.0, 0.0]), jammed, fidelity="coupled", follow=True)
+    assert other.converged and "Laplacian start" in other.reason

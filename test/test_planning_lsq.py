@@ -230,3 +230,73 @@ def test_unknown_method_and_bad_joints_are_refused(model):
 def test_options_out_of_range_are_refused_by_name(field, value, words):
     with pytest.raises(ValueError, match=re.escape(words)):
         LsqOptions(**{field: value})
+
+
+def _with_tangent(model, h=1e-4):
+    """The stand-in's nonlinear (ASAP-rotated) prediction as the 'shell', with its Jacobian by
+    one-sided differences: a tangent whose linearisation is exact to O(h)."""
+
+    def tangent(q, p):
+        x = model.predict(q, p)
+        cols = []
+        for j in range(model.n_joints):
+            s = h if q[j] + h <= model.upper_m[j] else -h
+            dq = np.zeros(model.n_joints)
+            dq[j] = s
+            cols.append((model.predict(q + dq, p) - x) / s)
+        return x, np.stack(cols, axis=-1)
+
+    return replace(model, tangent=tangent, tangent_fidelity="asap")
+
+
+def test_shell_steps_reach_a_reachable_target_with_the_tangent_and_keep_only_what_lowers_the_p95(model):
+    """Step 5 is Gauss-Newton with the model's own Jacobian: from the per-patch plan (millimetres
+    off) a reachable target made from known joints is reached in a few steps (p95 < 1% of the
+    start's, joints within 0.2 mm), inside the limits, each kept step lowering the p95. A
+    tangent with no equilibrium at any trial leaves the start as it is and says why."""
+    from mannequin.planning.planner import refine_on_shell
+
+    m = _with_tangent(model)
+    q_true = _q(model, 12)
+    target = _target(model, q_true)
+    corr = _Correspondences(target)
+    p = np.zeros(len(model.bar_names))
+    q0 = per_patch_commands(model, target)
+    o = LsqOptions(shell_steps=8, shell_step_m=0.01)
+    r = refine_on_shell(m, q0, p, corr, o)
+    assert r.p95_start_m > 1e-3 and r.accepted >= 1
+    assert r.error.p95_m < 0.01 * r.p95_start_m
+    assert np.max(np.abs(r.q - q_true)) < 2e-4
+    model.check_joints(r.q)
+    np.testing.assert_allclose(r.skin_m, model.predict(r.q, p))
+
+    calls = []
+
+    def no_equilibrium(q, pp):
+        calls.append(1)
+        if len(calls) > 1:
+            raise RuntimeError("predictor (asap) did not reach an equilibrium: test")
+        return m.tangent(q, pp)
+
+    stuck = refine_on_shell(replace(m, tangent=no_equilibrium), q0, p, corr, replace(o, shell_steps=2))
+    assert stuck.accepted == 0 and np.array_equal(stuck.q, model.clip(q0))
+    assert stuck.failures and "did not reach an equilibrium" in stuck.failures[0]
+    with pytest.raises(ValueError, match="tangent"):
+        refine_on_shell(model, q0, p, corr, o)
+
+
+def test_a_plan_with_shell_steps_reports_the_shells_level_and_error(model):
+    """plan_lsq with ``shell_steps``: the plan's prediction is the tangent's level, no worse
+    than the plan without them, and the message says what the steps bought."""
+    m = _with_tangent(model)
+    target = _target(model, _q(model, 13))
+    o = replace(FAST, polish_steps=0, bar_search="uniform", per_patch_candidate=False, refine_iterations=1)
+    base = plan_lsq(m, target, o)
+    refined = plan_lsq(m, target, replace(o, shell_steps=2))
+    assert base.fidelity == "laplacian" and refined.fidelity == "asap"
+    assert refined.predicted.p95_m <= base.predicted.p95_m
+    assert "refined on the shell (asap)" in refined.message
+    assert refined.stage_times_s["shell"] > 0
+    np.testing.assert_allclose(
+        refined.skin_vertices_m, model.predict(refined.joint_positions_m, refined.bar_pressure_pa)
+    )

@@ -133,6 +133,12 @@ class ShapeCommander(Node):
 
         declare("planner.method", "lsq", "lsq | per_patch")
         declare("planner.refine_fidelity", "laplacian", "predictor level refining a plan", read_only=True)
+        declare(
+            "planner.shell_fidelity",
+            "fem_pass",
+            "shell level whose state the shell steps linearise: fem_pass | coupled | reference",
+            read_only=True,
+        )
         declare("planner.icp_iterations", 6, "correspondence updates of the linear solve")
         declare("planner.refine_iterations", 2, "defect-correction rounds with the predictor")
         declare("planner.point_to_point_weight", 0.0, "beta of the point-to-point term")
@@ -156,6 +162,8 @@ class ShapeCommander(Node):
         declare("planner.bar_search_resolve", 1, "joint re-solves per candidate bar (0: same joints)")
         declare("planner.bar_search_rank", "p95", "patch residual that ranks patches: p95 | mean")
         declare("planner.bar_search_mirror", True, "jam a bar together with its mirror bar (y -> -y)")
+        declare("planner.shell_steps", 0, "Gauss-Newton steps on the converged shell after the plan (0: none)")
+        declare("planner.shell_step_m", 0.005, "trust region per joint of a shell step [m]")
         declare(
             "predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)"
         )
@@ -276,7 +284,9 @@ class ShapeCommander(Node):
         if self.p["model.resolution_m"] > 0:
             params["resolution_m"] = self.p["model.resolution_m"]
         try:
-            self._model = robot_model(params, fidelity=self.p["planner.refine_fidelity"])
+            self._model = robot_model(
+                params, fidelity=self.p["planner.refine_fidelity"], tangent_fidelity=self.p["planner.shell_fidelity"]
+            )
             self.get_logger().info(
                 f"robot model ready ({self._model.n_vertices} skin vertices, {time.perf_counter() - t:.1f} s)"
             )
@@ -357,6 +367,8 @@ class ShapeCommander(Node):
             bar_search_resolve=int(p["planner.bar_search_resolve"]),
             bar_search_rank=str(p["planner.bar_search_rank"]),
             bar_search_mirror=bool(p["planner.bar_search_mirror"]),
+            shell_steps=int(p["planner.shell_steps"]),
+            shell_step_m=float(p["planner.shell_step_m"]),
         )
 
     def _ranges(self) -> dict:

@@ -433,6 +433,7 @@ class Predictor:
         bar_names=None,
         should_stop=None,
         on_iteration=None,
+        follow=False,
     ):
         """Predict the outer skin surface; returns a Prediction.
 
@@ -442,17 +443,22 @@ class Predictor:
         default); fidelity: force a level.  Bad input raises ValueError.
         should_stop / on_iteration (shell model): asked before, and told the count after, every
         Newton iteration; should_stop() True raises ``shell.solver.SolveCancelled``.
+        follow (shell coupled / reference): continue from the nearest cached converged state
+        (same pressures) whatever its distance, as the robot follows a sequence of commands;
+        False: only from one within ``warm_start_max_m``.
         """
         self._hooks = (should_stop, on_iteration)
         try:
-            return self._predict(joint_positions_m, bar_pressure_pa, tolerance_m, fidelity, joint_names, bar_names)
+            return self._predict(
+                joint_positions_m, bar_pressure_pa, tolerance_m, fidelity, joint_names, bar_names, follow
+            )
         finally:
             self._hooks = (None, None)
             for s in (self.solver, self._reference):
                 if s is not None and hasattr(s, "should_stop"):
                     s.should_stop = s.on_iteration = None
 
-    def _predict(self, joint_positions_m, bar_pressure_pa, tolerance_m, fidelity, joint_names, bar_names):
+    def _predict(self, joint_positions_m, bar_pressure_pa, tolerance_m, fidelity, joint_names, bar_names, follow):
         q = self.validate_joints(joint_positions_m, joint_names) - self.joint_rest
         pr = self.validate_pressures(bar_pressure_pa, bar_names)
         level = self.choose_fidelity(tolerance_m, fidelity)
@@ -486,7 +492,7 @@ class Predictor:
                 if settles:
                     self._remember(q, pr, rep.state, level)
             else:
-                start, warm = self._warm_start(q, pr, level)
+                start, warm = self._warm_start(q, pr, level, np.inf if follow else None)
                 rep = solver.solve(q, pr, start=start)
                 if rep.converged:
                     self._remember(q, pr, rep.state, level)
@@ -569,10 +575,11 @@ class Predictor:
             state,
         )
 
-    def _warm_start(self, q, pressures, level="coupled"):
+    def _warm_start(self, q, pressures, level="coupled", limit_m=None):
         """(start or None, note): the cached converged state nearest to joints q (max |dq|,
-        same bar pressures) if within ``warm_start_max_m``: on the shell (q0, state) to
-        continue from along the load path, on the tet model the positions to start Newton.
+        same bar pressures) if within ``limit_m`` (None: ``warm_start_max_m``): on the shell
+        (q0, state) to continue from along the load path, on the tet model the positions to
+        start Newton.
 
         Where the skin has several equilibria the answer follows the robot's history (the
         path it came along), as the robot does; 0 turns it off (answers independent of
@@ -580,7 +587,7 @@ class Predictor:
         ``fem_pass_from_last_state``, the simulated robot) takes it whatever the bar
         pressures were: jamming changes the material, the skin settles from where it is.
         """
-        limit = float(self.params["warm_start_max_m"])
+        limit = float(self.params["warm_start_max_m"] if limit_m is None else limit_m)
         any_pressure = level == "fem_pass" and bool(self.params["fem_pass_from_last_state"])
         best, dist = None, np.inf
         for q_c, p_c, x_c, lv in self._warm if limit > 0 else ():
@@ -601,7 +608,7 @@ class Predictor:
 
     def _remember(self, q, pressures, x, level="coupled"):
         keep = int(self.params["warm_start_cache"])
-        if float(self.params["warm_start_max_m"]) > 0 and keep > 0:
+        if keep > 0:
             self._warm = ([(q.copy(), pressures.copy(), x.copy(), level)] + self._warm)[:keep]
 
     def linear_response(self, q0=None):
@@ -614,7 +621,7 @@ class Predictor:
         a, b = self.solver.linear_response(q0r)
         return a, b - a @ self.joint_rest
 
-    def tangent_response(self, joint_positions_m, bar_pressure_pa=None, fidelity="coupled"):
+    def tangent_response(self, joint_positions_m, bar_pressure_pa=None, fidelity="coupled", follow=False):
         """(A (3 n, J) [m/m], Prediction): the shell's skin predicted at the joints and
         pressures at ``fidelity``, and its change per joint there (the shell linearised at
         that state, ``ShellSolver.tangent_response``; rows as ``linear_response``).  Unlike
@@ -624,7 +631,7 @@ class Predictor:
             raise ValueError("a tangent response needs the shell model (model: shell)")
         if fidelity not in ("fem_pass", "coupled", "reference"):
             raise ValueError(f"a tangent response needs a shell level (fem_pass, coupled, reference), got {fidelity!r}")
-        pred = self.predict(joint_positions_m, bar_pressure_pa, fidelity=fidelity)
+        pred = self.predict(joint_positions_m, bar_pressure_pa, fidelity=fidelity, follow=follow)
         solver = self.solver if fidelity != "reference" else self.reference_solver
         pr = self.validate_pressures(bar_pressure_pa)
         return solver.tangent_response(pred.state, pr), pred

@@ -5,6 +5,9 @@ The planner needs, from the physics predictor (``mannequin.physics.predictor.Pre
 * the linear response of the outer skin surface, x = b + A q, with A (n, 3, J) [m/m] and
   b (n, 3) [m] for the J = 29 joints (27 strokes, 2 platform positions);
 * a higher-fidelity prediction x = f(q, p) (FEM), p the bar pressures [Pa];
+* where the predictor is the shell: its converged skin at (q, p) and the tangent dx/dq there
+  (the shell linearised at that equilibrium), following the sequence of calls as the robot
+  follows its commands;
 * the box limits lower <= q <= upper [m] and the pressure range [Pa];
 * per skin vertex: the patch under it (-1 in a gap) and its body region; per actuator
   its push direction t_i, its platform and the platforms' directions (for the paper's
@@ -23,6 +26,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 N_ACTUATORS = 27
+#: predictor levels that have a shell state to linearise (``ShapeModel.tangent``)
+SHELL_LEVELS = ("fem_pass", "coupled", "reference")
 
 
 @dataclass
@@ -30,7 +35,10 @@ class ShapeModel:
     """Skin of the robot as a function of joint positions q (J,) [m] and bar pressures p (B,) [Pa].
 
     ``A`` (n, 3, J), ``b`` (n, 3): the linear response x = b + A q. ``predict``: (q, p) -> (n, 3)
-    skin vertices at higher fidelity, or None when only the linear model exists.
+    skin vertices at higher fidelity, or None when only the linear model exists. ``tangent``:
+    (q, p) -> (x (n, 3) [m], dx/dq (n, 3, J) [m/m]) of the converged shell at level
+    ``tangent_fidelity`` (continued from the nearest state it reached before), or None.
+    Both raise RuntimeError where the predictor reaches no equilibrium.
     """
 
     joint_names: tuple
@@ -50,6 +58,8 @@ class ShapeModel:
     platform_of_actuator: np.ndarray | None = None  # (27,) 0 left, 1 right, -1 fixed (neck)
     platform_dir: np.ndarray | None = None  # (2, 3) unit directions of positive platform motion
     bar_patch: np.ndarray | None = None  # (B,) patch index of each bar, -1 = none (None: from the bar names)
+    tangent: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
+    tangent_fidelity: str = ""
     name: str = "robot"
     meta: dict = field(default_factory=dict)
 
@@ -152,11 +162,13 @@ def _bar_patches(scene) -> np.ndarray | None:
     return out
 
 
-def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
+def from_predictor(predictor, fidelity: str = "fem_pass", tangent_fidelity: str = "fem_pass") -> ShapeModel:
     """ShapeModel of a ``mannequin.physics.predictor.Predictor`` (its standard mesh).
 
     ``fidelity`` is the level used to refine plans ('laplacian' | 'fem_pass' | 'coupled' |
-    'reference'); the linear response is the predictor's plain-Laplacian one.
+    'reference'); the linear response is the predictor's plain-Laplacian one. On the shell
+    model, ``tangent`` is ``Predictor.tangent_response`` at ``tangent_fidelity`` (``SHELL_LEVELS``;
+    coupled and reference follow: each solve continues from the nearest converged state before).
     """
     sc = predictor.scene
     J = len(predictor.joint_names)
@@ -178,6 +190,19 @@ def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
             raise RuntimeError(f"predictor ({fidelity}) did not reach an equilibrium: {pred.reason}")
         return pred.skin_vertices
 
+    def tangent(q, pressure):
+        A_t, pred = predictor.tangent_response(q, pressure, fidelity=tangent_fidelity, follow=True)
+        if not pred.converged:
+            raise RuntimeError(f"predictor ({tangent_fidelity}) did not reach an equilibrium: {pred.reason}")
+        A_t = np.asarray(A_t, float).reshape(-1, 3, J)
+        if not (np.all(np.isfinite(pred.skin_vertices)) and np.all(np.isfinite(A_t))):
+            raise RuntimeError(f"the shell tangent ({tangent_fidelity}) is not finite: {pred.reason}")
+        return pred.skin_vertices, A_t
+
+    if tangent_fidelity not in SHELL_LEVELS:
+        raise ValueError(f"tangent_fidelity must be one of {SHELL_LEVELS}, got {tangent_fidelity!r}")
+    shell = bool(getattr(predictor, "shell", False))
+
     return ShapeModel(
         joint_names=tuple(predictor.joint_names),
         bar_names=tuple(predictor.bar_names),
@@ -196,6 +221,8 @@ def from_predictor(predictor, fidelity: str = "fem_pass") -> ShapeModel:
         platform_of_actuator=np.asarray(sc.platform),
         platform_dir=np.asarray(sc.platform_dir),
         bar_patch=_bar_patches(sc),
+        tangent=tangent if shell else None,
+        tangent_fidelity=tangent_fidelity if shell else "",
         name=getattr(sc, "name", "robot"),
         meta={"predictor": predictor},
     )
@@ -207,29 +234,32 @@ class PlanCancelled(Exception):
 
 
 def watched(model: ShapeModel, should_stop: Callable[[], bool], on_prediction: Callable[[int], None] | None = None):
-    """``model`` whose every prediction first asks ``should_stop()`` (True: raises
-    :class:`PlanCancelled`) and then reports how many it has made to ``on_prediction``: a
+    """``model`` whose every prediction (``predict`` and ``tangent``) first asks ``should_stop()``
+    (True: raises :class:`PlanCancelled`) and then reports how many it has made to ``on_prediction``: a
     plan on it can be cancelled and followed without the planner knowing. The cancel waits
     for the prediction under way (milliseconds at the Laplacian level, seconds above)."""
-    inner = model.predict
-    if inner is None:
-        return model
     made = 0
 
-    def predict(q, p):
-        nonlocal made
-        if should_stop():
-            raise PlanCancelled(f"cancelled after {made} predictions")
-        x = inner(q, p)
-        made += 1
-        if on_prediction is not None:
-            on_prediction(made)
-        return x
+    def watch(inner):
+        if inner is None:
+            return None
 
-    return replace(model, predict=predict)
+        def call(q, p):
+            nonlocal made
+            if should_stop():
+                raise PlanCancelled(f"cancelled after {made} predictions")
+            out = inner(q, p)
+            made += 1
+            if on_prediction is not None:
+                on_prediction(made)
+            return out
+
+        return call
+
+    return replace(model, predict=watch(model.predict), tangent=watch(model.tangent))
 
 
-def robot_model(params: dict | None = None, fidelity: str = "fem_pass") -> ShapeModel:
+def robot_model(params: dict | None = None, fidelity: str = "fem_pass", tangent_fidelity: str = "fem_pass") -> ShapeModel:
     """The robot's ShapeModel: the real shoulder skin when geometry provides it, else the
     predictor's configured scene. Raises RuntimeError saying what is missing."""
     try:
@@ -253,12 +283,14 @@ def robot_model(params: dict | None = None, fidelity: str = "fem_pass") -> Shape
         raise RuntimeError(
             f"predictor scene {known.get('scene', pm.DEFAULTS['scene'])!r} not available: {exc}"
         ) from exc
-    return from_predictor(pred, fidelity)
+    return from_predictor(pred, fidelity, tangent_fidelity)
 
 
 @functools.lru_cache(maxsize=4)
-def cached_robot_model(scene: str | None = "skin", fidelity: str = "fem_pass") -> ShapeModel:
-    """``robot_model({"scene": scene}, fidelity)`` (``scene`` None: the configured scene), built
-    once per process and shared: a sweep's worker builds it at its first body and plans the
-    others with it. Callers must not change it."""
-    return robot_model({"scene": scene} if scene is not None else None, fidelity=fidelity)
+def cached_robot_model(
+    scene: str | None = "skin", fidelity: str = "fem_pass", tangent_fidelity: str = "fem_pass"
+) -> ShapeModel:
+    """``robot_model({"scene": scene}, fidelity, tangent_fidelity)`` (``scene`` None: the
+    configured scene), built once per process and shared: a sweep's worker builds it at its
+    first body and plans the others with it. Callers must not change it."""
+    return robot_model({"scene": scene} if scene is not None else None, fidelity, tangent_fidelity)

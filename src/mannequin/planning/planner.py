@@ -223,6 +223,8 @@ class LsqOptions:
     bar_search_resolve: int = 1  # defect-corrected joint re-solves per candidate (0: re-predicted at the same joints)
     bar_search_rank: str = "p95"  # residual of a patch that ranks it: p95 | mean of its vertices' distances
     bar_search_mirror: bool = True  # a candidate jams a bar together with its mirror bar (other side, y -> -y)
+    shell_steps: int = 0  # Gauss-Newton steps on the converged shell (step 5, ShapeModel.tangent); 0: none
+    shell_step_m: float = 0.005  # trust region per joint of a shell step [m], halved after one that did not help
 
     def __post_init__(self):
         """ValueError naming the first option out of its range (the node checks a parameter
@@ -236,6 +238,7 @@ class LsqOptions:
             "bar_search_patches": 1,
             "bar_search_budget": 0,
             "bar_search_resolve": 0,
+            "shell_steps": 0,
         }
         for name, least in counts.items():
             v = getattr(self, name)
@@ -247,6 +250,7 @@ class LsqOptions:
             "step_tol_m",
             "polish_min_drop_m",
             "bar_search_min_gain_m",
+            "shell_step_m",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -479,6 +483,82 @@ def polish(
         q, x, err = best
         accepted += 1
     return q, x, err, n, accepted
+
+
+@dataclass
+class ShellRefine:
+    """Result of :func:`refine_on_shell`: the plan on the converged shell."""
+
+    q: np.ndarray
+    skin_m: np.ndarray
+    error: PredictedError
+    p95_start_m: float  # the shell's predicted p95 at the joints it started from
+    predictions: int  # shell solves (each with its tangent)
+    accepted: int  # steps kept
+    failures: list = field(default_factory=list)  # reasons of trials that reached no equilibrium
+
+
+def refine_on_shell(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: LsqOptions) -> ShellRefine:
+    """Step 5: Gauss-Newton on the converged shell (``model.tangent``) from joints q (J,) [m]
+    at fixed bar pressures, against the target surface of ``corr`` (its pose fixed).
+
+    Step k: the shell's equilibrium x_k at q_k and its tangent A_k = dx/dq there; the model
+    x(q) = x_k + A_k (q - q_k) replaces the Laplacian's in the bounded least squares of step 2
+    (no defect term: the linearisation is the shell's own), solved for every L_p in
+    ``polish_powers`` inside the joint limits and a trust region of ``shell_step_m`` per joint
+    around q_k. Each solution is solved on the shell, continuing from the nearest state
+    reached before (the path the robot follows); the lowest predicted p95 is kept if it is
+    lower than the current one by more than ``polish_min_drop_m``, else the trust region is
+    halved. ``shell_steps`` steps at most; a trust region below ``step_tol_m`` ends it.
+
+    Unlike polish (step 4), whose Jacobian is the Laplacian's and whose residual the shell
+    corrects, the shell's own Jacobian bends the patches and feels the jammed bars: a few
+    steps reach what the defect correction approaches over many."""
+    from dataclasses import replace
+
+    if model.tangent is None:
+        raise ValueError("refine_on_shell needs the shell's tangent (ShapeModel.tangent)")
+    o = options
+    q = model.clip(q)
+    x, A = model.tangent(q, pressure_pa)
+    err = skin_error(x, corr.surface, model.region)
+    out = ShellRefine(q, x, err, err.p95_m, 1, 0)
+    radius = float(o.shell_step_m)
+    for _ in range(int(o.shell_steps)):
+        if radius < o.step_tol_m:
+            break
+        lin = replace(
+            model,
+            A=A,
+            b=x - A @ q,
+            lower_m=np.maximum(model.lower_m, q - radius),
+            upper_m=np.minimum(model.upper_m, q + radius),
+            predict=None,
+            tangent=None,
+        )
+        best = None
+        for pw in o.polish_powers:
+            q_p, _ = solve_linear(lin, corr, q_init=q, q_ref=q, options=replace(o, power=float(pw)))
+            q_p = model.clip(q_p)
+            if np.max(np.abs(q_p - q)) < o.step_tol_m or (best is not None and np.array_equal(q_p, best[0])):
+                continue
+            try:
+                x_t, A_t = model.tangent(q_p, pressure_pa)
+            except RuntimeError as exc:  # no equilibrium there: not a trial
+                out.failures.append(str(exc))
+                continue
+            finally:
+                out.predictions += 1
+            e_t = skin_error(x_t, corr.surface, model.region)
+            if best is None or e_t.p95_m < best[3].p95_m:
+                best = (q_p, x_t, A_t, e_t)
+        if best is None or best[3].p95_m >= err.p95_m - o.polish_min_drop_m:
+            radius *= 0.5
+            continue
+        q, x, A, err = best
+        out.accepted += 1
+    out.q, out.skin_m, out.error = q, x, err
+    return out
 
 
 BAR_SEARCHES = ("greedy", "uniform")
@@ -918,6 +998,21 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
             best = polished(best)
         err, q, x, T, corr, p, label = best
         times["polish"] = time.perf_counter() - t
+    fidelity = model.fidelity
+    if o.shell_steps > 0 and model.tangent is not None:
+        t = time.perf_counter()
+        try:
+            sh = refine_on_shell(model, q, p, corr, o)
+        except RuntimeError as exc:  # no shell equilibrium at the plan: the plan stands as it is
+            note += f"; not refined on the shell ({model.tangent_fidelity}): {exc}"
+        else:
+            q, x, err, fidelity = sh.q, sh.skin_m, sh.error, model.tangent_fidelity
+            predictions += sh.predictions
+            note += (
+                f"; refined on the shell ({fidelity}): p95 {sh.p95_start_m * 1e3:.2f} -> {err.p95_m * 1e3:.2f} mm, "
+                f"{sh.accepted} of {o.shell_steps} steps kept, {sh.predictions} shell solves"
+            )
+        times["shell"] = time.perf_counter() - t
     lin_at_q = skin_error(model.linear(q), corr.surface, model.region)
     msg = (
         f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
@@ -930,7 +1025,7 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         list(model.bar_names),
         p,
         err,
-        model.fidelity,
+        fidelity,
         x,
         model.faces,
         lin_at_q,
