@@ -30,7 +30,7 @@ shape_commander:
     planner.align_rounds: 3             # rigid target-to-skin alignments (the target's pose is free; 0 = fixed)
     planner.per_patch_candidate: true   # also predict the paper's per-patch plan and keep the better one
     planner.shell_fidelity: fem_pass    # shell level whose state the shell steps linearise and judge by: fem_pass | coupled | reference
-    planner.shell_steps: 0              # Gauss-Newton steps on the converged shell (coupled, its own tangent) after the plan; 0: none
+    planner.shell_steps: 6              # Gauss-Newton steps on the shell (its own tangent) after the plan, ~3 shell solves each; 0: none
     planner.shell_step_m: 0.005         # [m] trust region per joint of a shell step (halved after one that did not help)
     planner.polish_steps: 4             # Gauss-Newton polish of the best plan (~25 predictions a step: cheap at laplacian, ~20 s a step at fem_pass)
     planner.max_median_distance_m: 0.08 # refuse targets farther than this from the robot (other frame/units)

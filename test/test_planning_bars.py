@@ -282,3 +282,28 @@ def test_a_watched_model_plans_the_same_and_stops_at_the_prediction_asked():
     with pytest.raises(PlanCancelled, match="cancelled after 3 predictions"):
         plan_lsq(watched(model, lambda: len(count) >= 3, count.append), target, OPTS)
     assert robot.calls == 3 and count == [1, 2, 3]
+
+
+def test_on_a_laplacian_plan_the_bars_are_searched_on_the_shell():
+    """The planner refines at a level blind to the bars (the Laplacian: here the linear skin);
+    with shell steps on, the per-bar search runs on the shell (``ShapeModel.tangent``: the
+    synthetic robot with its bars, Jacobian exact), finds the one bar the target needs and
+    the plan reports the shell's level. Without shell steps the blind level jams nothing."""
+    robot = Robot()
+    blind = replace(robot.model(), predict=lambda q, p: robot.rest + robot.A @ np.asarray(q, float))
+    blind = replace(blind, fidelity="laplacian")
+
+    def tangent(q, p, jacobian=True):
+        return robot.predict(q, p), (robot.A if jacobian else None)
+
+    model = replace(blind, tangent=tangent, tangent_fidelity="shell")
+    target = robot.target(Q, ["patch_03_b"])
+    o = replace(OPTS, shell_steps=2)
+    p = plan_lsq(model, target, o)
+    assert p.fidelity == "shell" and p.bars_jammed == ["patch_03_b"]
+    assert p.predicted.p95_m < 1e-5
+    np.testing.assert_allclose(p.joint_positions_m, Q, atol=1e-6)
+    assert "on the shell, per-bar search jammed 1 bar" in p.message
+    assert p.bar_steps[0]["bar"] == "patch_03_b"
+    plain = plan_lsq(blind, target, OPTS)
+    assert plain.fidelity == "laplacian" and plain.bars_jammed == []

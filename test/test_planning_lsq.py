@@ -236,8 +236,10 @@ def _with_tangent(model, h=1e-4):
     """The stand-in's nonlinear (ASAP-rotated) prediction as the 'shell', with its Jacobian by
     one-sided differences: a tangent whose linearisation is exact to O(h)."""
 
-    def tangent(q, p):
+    def tangent(q, p, jacobian=True):
         x = model.predict(q, p)
+        if not jacobian:
+            return x, None
         cols = []
         for j in range(model.n_joints):
             s = h if q[j] + h <= model.upper_m[j] else -h
@@ -272,11 +274,11 @@ def test_shell_steps_reach_a_reachable_target_with_the_tangent_and_keep_only_wha
 
     calls = []
 
-    def no_equilibrium(q, pp):
+    def no_equilibrium(q, pp, jacobian=True):
         calls.append(1)
         if len(calls) > 1:
             raise RuntimeError("predictor (asap) did not reach an equilibrium: test")
-        return m.tangent(q, pp)
+        return m.tangent(q, pp, jacobian)
 
     stuck = refine_on_shell(replace(m, tangent=no_equilibrium), q0, p, corr, replace(o, shell_steps=2))
     assert stuck.accepted == 0 and np.array_equal(stuck.q, model.clip(q0))

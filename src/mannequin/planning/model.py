@@ -37,7 +37,8 @@ class ShapeModel:
     ``A`` (n, 3, J), ``b`` (n, 3): the linear response x = b + A q. ``predict``: (q, p) -> (n, 3)
     skin vertices at higher fidelity, or None when only the linear model exists. ``tangent``:
     (q, p) -> (x (n, 3) [m], dx/dq (n, 3, J) [m/m]) of the converged shell at level
-    ``tangent_fidelity`` (continued from the nearest state it reached before), or None.
+    ``tangent_fidelity`` (continued from the nearest state it reached before), or None;
+    ``tangent(q, p, jacobian=False)`` gives (x, None) for the cost of the solve alone.
     Both raise RuntimeError where the predictor reaches no equilibrium.
     """
 
@@ -58,7 +59,7 @@ class ShapeModel:
     platform_of_actuator: np.ndarray | None = None  # (27,) 0 left, 1 right, -1 fixed (neck)
     platform_dir: np.ndarray | None = None  # (2, 3) unit directions of positive platform motion
     bar_patch: np.ndarray | None = None  # (B,) patch index of each bar, -1 = none (None: from the bar names)
-    tangent: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
+    tangent: Callable[..., tuple[np.ndarray, np.ndarray | None]] | None = None
     tangent_fidelity: str = ""
     name: str = "robot"
     meta: dict = field(default_factory=dict)
@@ -190,12 +191,15 @@ def from_predictor(predictor, fidelity: str = "fem_pass", tangent_fidelity: str 
             raise RuntimeError(f"predictor ({fidelity}) did not reach an equilibrium: {pred.reason}")
         return pred.skin_vertices
 
-    def tangent(q, pressure):
-        A_t, pred = predictor.tangent_response(q, pressure, fidelity=tangent_fidelity, follow=True)
+    def tangent(q, pressure, jacobian=True):
+        if jacobian:
+            A_t, pred = predictor.tangent_response(q, pressure, fidelity=tangent_fidelity, follow=True)
+            A_t = np.asarray(A_t, float).reshape(-1, 3, J)
+        else:
+            A_t, pred = None, predictor.predict(q, pressure, fidelity=tangent_fidelity, follow=True)
         if not pred.converged:
             raise RuntimeError(f"predictor ({tangent_fidelity}) did not reach an equilibrium: {pred.reason}")
-        A_t = np.asarray(A_t, float).reshape(-1, 3, J)
-        if not (np.all(np.isfinite(pred.skin_vertices)) and np.all(np.isfinite(A_t))):
+        if not (np.all(np.isfinite(pred.skin_vertices)) and (A_t is None or np.all(np.isfinite(A_t)))):
             raise RuntimeError(f"the shell tangent ({tangent_fidelity}) is not finite: {pred.reason}")
         return pred.skin_vertices, A_t
 
@@ -244,11 +248,11 @@ def watched(model: ShapeModel, should_stop: Callable[[], bool], on_prediction: C
         if inner is None:
             return None
 
-        def call(q, p):
+        def call(q, p, **kwargs):
             nonlocal made
             if should_stop():
                 raise PlanCancelled(f"cancelled after {made} predictions")
-            out = inner(q, p)
+            out = inner(q, p, **kwargs)
             made += 1
             if on_prediction is not None:
                 on_prediction(made)
@@ -259,7 +263,9 @@ def watched(model: ShapeModel, should_stop: Callable[[], bool], on_prediction: C
     return replace(model, predict=watch(model.predict), tangent=watch(model.tangent))
 
 
-def robot_model(params: dict | None = None, fidelity: str = "fem_pass", tangent_fidelity: str = "fem_pass") -> ShapeModel:
+def robot_model(
+    params: dict | None = None, fidelity: str = "fem_pass", tangent_fidelity: str = "fem_pass"
+) -> ShapeModel:
     """The robot's ShapeModel: the real shoulder skin when geometry provides it, else the
     predictor's configured scene. Raises RuntimeError saying what is missing."""
     try:

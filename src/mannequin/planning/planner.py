@@ -38,6 +38,14 @@ summarised as mean, 95th percentile, max, and the same per body region.
    plan no
    worse than any candidate and, where a descent step exists, strictly better.
 
+5. On the shell (``shell_steps`` > 0, a model with ``ShapeModel.tangent``): steps 1-4 refine
+   with the Laplacian's Jacobian, which neither bends the patches nor feels the bars; the
+   shell's predicted error of such a plan is millimetres above what it could be. A few
+   Gauss-Newton steps with the shell's own tangent at its state (:func:`refine_on_shell`,
+   trust region ``shell_step_m`` per joint) bring the plan onto the shell, and the plan reports
+   the shell's predicted error at ``ShapeModel.tangent_fidelity``: the number the robot's
+   scan is then held to.
+
 Per-bar jamming (``bar_search`` 'greedy', the default; 'uniform' stops at step 4): from the
 polished all-vented plan, :func:`search_bars` jams bars a few at a time. Each round ranks the
 patches by their residual (p95 or mean skin -> target distance over the patch's vertices,
@@ -76,7 +84,7 @@ from __future__ import annotations
 import math
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import trimesh
@@ -427,8 +435,6 @@ def polish(
     with the lowest p95 replaces q if it is lower by more than ``polish_min_drop_m``; if none is, one sweep of single-
     joint moves q +- h e_j (once per call) is tried the same way. ``x``, ``err``: the prediction at
     q and its error, when already known. Returns (q, x, err, predictions, accepted steps)."""
-    from dataclasses import replace
-
     o = options or LsqOptions()
     if model.predict is None:
         raise ValueError("polish needs a predictor (ShapeModel.predict)")
@@ -514,8 +520,6 @@ def refine_on_shell(model: ShapeModel, q, pressure_pa, corr: _Correspondences, o
     Unlike polish (step 4), whose Jacobian is the Laplacian's and whose residual the shell
     corrects, the shell's own Jacobian bends the patches and feels the jammed bars: a few
     steps reach what the defect correction approaches over many."""
-    from dataclasses import replace
-
     if model.tangent is None:
         raise ValueError("refine_on_shell needs the shell's tangent (ShapeModel.tangent)")
     o = options
@@ -673,8 +677,6 @@ def search_bars(
     predictions, rounds, the stop reason and every candidate tried (bar, bars, patch(es), round,
     p95_m). Where no bar is kept but the re-solve without one predicts lower, the result is that
     re-solve (bars unchanged)."""
-    from dataclasses import replace
-
     o = options or LsqOptions()
     if model.predict is None:
         raise ValueError("search_bars needs a predictor (ShapeModel.predict)")
@@ -952,6 +954,11 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
     search = o.bar_search == "greedy" and o.refine_iterations > 0 and "vented" in by_label
     if o.bar_search == "greedy" and o.refine_iterations > 0 and not search:
         note = "; per-bar search not run: it starts from all vented, which bar_candidates does not include"
+    on_shell = o.shell_steps > 0 and model.tangent is not None
+    # the Laplacian does not see the bars: with the shell steps on, the per-bar search runs on the shell
+    bars_on_shell = search and on_shell and model.fidelity == "laplacian"
+    if bars_on_shell:
+        search, best = False, by_label["vented"]
 
     def polished(state):
         nonlocal predictions, steps
@@ -999,7 +1006,7 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         err, q, x, T, corr, p, label = best
         times["polish"] = time.perf_counter() - t
     fidelity = model.fidelity
-    if o.shell_steps > 0 and model.tangent is not None:
+    if on_shell:
         t = time.perf_counter()
         try:
             sh = refine_on_shell(model, q, p, corr, o)
@@ -1012,7 +1019,33 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
                 f"; refined on the shell ({fidelity}): p95 {sh.p95_start_m * 1e3:.2f} -> {err.p95_m * 1e3:.2f} mm, "
                 f"{sh.accepted} of {o.shell_steps} steps kept, {sh.predictions} shell solves"
             )
-        times["shell"] = time.perf_counter() - t
+            times["shell"] = time.perf_counter() - t
+            if bars_on_shell:
+                t = time.perf_counter()
+                shell = replace(
+                    model,
+                    predict=lambda qq, pp: model.tangent(qq, pp, jacobian=False)[0],
+                    fidelity=fidelity,
+                    tangent=None,
+                )
+                found = search_bars(shell, q, p, corr, o, x=x, err=err)
+                predictions += found.predictions
+                bar_steps, bar_summary = found.steps, found.summary
+                q, p, x, err = found.q, found.pressure_pa, found.skin_m, found.error
+                times["bar_search"] = time.perf_counter() - t
+                t = time.perf_counter()
+                if found.steps:
+                    label += ", then per bar on the shell"
+                    try:
+                        again = refine_on_shell(model, q, p, corr, o)
+                    except RuntimeError as exc:
+                        note += f"; the jammed plan not refined again: {exc}"
+                    else:
+                        q, x, err = again.q, again.skin_m, again.error
+                        predictions += again.predictions
+                        bar_summary["p95_polished_m"] = float(err.p95_m)
+                note += "; on the shell, " + bar_search_note(bar_steps, bar_summary)
+                times["shell"] += time.perf_counter() - t
     lin_at_q = skin_error(model.linear(q), corr.surface, model.region)
     msg = (
         f"bounded least squares ({iters} ICP iterations), refined with {model.fidelity} "
