@@ -68,7 +68,7 @@ def mock_graph(tmp_path_factory):
     g, _, env = start_mock_graph(
         root,
         nodes,
-        {"planner.bar_candidates": ["vented"], "planner.align_rounds": 1, "settle_s": 0.2},
+        {"planner.bar_candidates": ["vented"], "planner.align_rounds": 1, "planner.shell_steps": 0, "settle_s": 0.2},
         ready_timeout_s=200.0,
     )
     try:

@@ -29,7 +29,13 @@ NODES = (
 )
 # loop.max_rounds 1: these tests are about one trial's path (the closed loop's rounds have their
 # own tests: test_node_closed_loop, test_cli_imitate_scan)
-COMMANDER = {"model.resolution_m": 0.02, "planner.bar_candidates": ["jammed"], "settle_s": 0.2, "loop.max_rounds": 1}
+COMMANDER = {
+    "model.resolution_m": 0.02,
+    "planner.bar_candidates": ["jammed"],
+    "planner.shell_steps": 0,  # the graph under test, not the planner's shell steps (~1-2 min on the skin)
+    "settle_s": 0.2,
+    "loop.max_rounds": 1,
+}
 
 
 def start_mock_graph(root, nodes=NODES, commander=COMMANDER, mock=None, ready_timeout_s=150.0):

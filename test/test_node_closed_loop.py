@@ -101,6 +101,7 @@ def trial_graph(graph, tmp_path, robot):
         parameter_overrides=[
             Parameter("planner.bar_candidates", value=["vented"]),
             Parameter("planner.align_rounds", value=1),
+            Parameter("planner.shell_steps", value=0),
             Parameter("server_wait_s", value=2.0),
             Parameter("settle_s", value=0.05),
             Parameter("loop.max_rounds", value=3),

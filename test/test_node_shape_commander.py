@@ -92,6 +92,7 @@ def commander(graph, tmp_path):
         parameter_overrides=[
             Parameter("model.resolution_m", value=0.02),
             Parameter("planner.bar_candidates", value=["vented"]),
+            Parameter("planner.shell_steps", value=0),
             Parameter("server_wait_s", value=1.0),
             Parameter("settle_s", value=0.1),
             Parameter("trial_root", value=str(tmp_path / "trials")),
