@@ -30,7 +30,9 @@ Q = np.r_[np.linspace(0.002, 0.012, 27), 0.01, 0.02]
 def cli_graph(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
     g, cfg, env = start_mock_graph(
-        root, NODES, {"model.resolution_m": 0.02, "planner.bar_candidates": ["vented"], "planner.shell_steps": 0, "settle_s": 0.1}
+        root,
+        NODES,
+        {"model.resolution_m": 0.02, "planner.bar_candidates": ["vented"], "planner.shell_steps": 0, "settle_s": 0.1},
     )
     try:
         yield root, env

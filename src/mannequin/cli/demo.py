@@ -194,9 +194,9 @@ def _scene_choice(log: DemoLog):
         )
     return (
         {"scene": "skin"},
-        # one bar configuration, planned on the Laplacian response (FEM refinement of a plan
-        # costs minutes on the skin with its 6 mm gap strips), checked by the predictor at
-        # DEMO_ROBOT_FIDELITY: the trial stays within the demo's budget
+        # one uniform bar configuration, refined on the Laplacian response, then brought onto the
+        # shell (planner.shell_steps, the per-bar search on the shell: ~2-3 min on the skin),
+        # checked by the predictor at DEMO_ROBOT_FIDELITY: the trial stays within the demo's budget
         {
             "planner.bar_candidates": ["vented"],
             "planner.refine_fidelity": "laplacian",
@@ -207,8 +207,8 @@ def _scene_choice(log: DemoLog):
             "loop.max_rounds": DEMO_ROUNDS,
         },
         f"predictor on the shoulder skin ({m.name}, {m.n_vertices} vertices); plans on the Laplacian "
-        f"response, checked by the predictor at {DEMO_ROBOT_FIDELITY}; the mock scanner sees a perturbed robot at "
-        f"{DEMO_ROBOT_FIDELITY}",
+        f"response, then on the shell with its bars, checked by the predictor at {DEMO_ROBOT_FIDELITY}; the mock "
+        f"scanner sees a perturbed robot at {DEMO_ROBOT_FIDELITY}",
     )
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -59,7 +60,7 @@ class ShapeModel:
     platform_of_actuator: np.ndarray | None = None  # (27,) 0 left, 1 right, -1 fixed (neck)
     platform_dir: np.ndarray | None = None  # (2, 3) unit directions of positive platform motion
     bar_patch: np.ndarray | None = None  # (B,) patch index of each bar, -1 = none (None: from the bar names)
-    tangent: Callable[..., tuple[np.ndarray, np.ndarray | None]] | None = None
+    tangent: Callable[..., tuple[np.ndarray, Any]] | None = None  # (x, dx/dq or None)
     tangent_fidelity: str = ""
     name: str = "robot"
     meta: dict = field(default_factory=dict)

@@ -520,11 +520,12 @@ def refine_on_shell(model: ShapeModel, q, pressure_pa, corr: _Correspondences, o
     Unlike polish (step 4), whose Jacobian is the Laplacian's and whose residual the shell
     corrects, the shell's own Jacobian bends the patches and feels the jammed bars: a few
     steps reach what the defect correction approaches over many."""
-    if model.tangent is None:
+    tangent = model.tangent
+    if tangent is None:
         raise ValueError("refine_on_shell needs the shell's tangent (ShapeModel.tangent)")
     o = options
     q = model.clip(q)
-    x, A = model.tangent(q, pressure_pa)
+    x, A = tangent(q, pressure_pa)
     err = skin_error(x, corr.surface, model.region)
     out = ShellRefine(q, x, err, err.p95_m, 1, 0)
     radius = float(o.shell_step_m)
@@ -547,7 +548,7 @@ def refine_on_shell(model: ShapeModel, q, pressure_pa, corr: _Correspondences, o
             if np.max(np.abs(q_p - q)) < o.step_tol_m or (best is not None and np.array_equal(q_p, best[0])):
                 continue
             try:
-                x_t, A_t = model.tangent(q_p, pressure_pa)
+                x_t, A_t = tangent(q_p, pressure_pa)
             except RuntimeError as exc:  # no equilibrium there: not a trial
                 out.failures.append(str(exc))
                 continue
@@ -1020,11 +1021,12 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
                 f"{sh.accepted} of {o.shell_steps} steps kept, {sh.predictions} shell solves"
             )
             times["shell"] = time.perf_counter() - t
-            if bars_on_shell:
+            tangent = model.tangent
+            if bars_on_shell and tangent is not None:
                 t = time.perf_counter()
                 shell = replace(
                     model,
-                    predict=lambda qq, pp: model.tangent(qq, pp, jacobian=False)[0],
+                    predict=lambda qq, pp: tangent(qq, pp, jacobian=False)[0],
                     fidelity=fidelity,
                     tangent=None,
                 )
