@@ -162,7 +162,9 @@ class ShapeCommander(Node):
         declare("planner.bar_search_resolve", 1, "joint re-solves per candidate bar (0: same joints)")
         declare("planner.bar_search_rank", "p95", "patch residual that ranks patches: p95 | mean")
         declare("planner.bar_search_mirror", True, "jam a bar together with its mirror bar (y -> -y)")
-        declare("planner.shell_steps", 6, "Gauss-Newton steps on the converged shell after the plan (0: none)")
+        declare(
+            "planner.shell_steps", 6, "Gauss-Newton steps on the shell after the plan, then its bar search (0: none)"
+        )
         declare("planner.shell_step_m", 0.005, "trust region per joint of a shell step [m]")
         declare(
             "predict.fidelity", "", "fidelity asked of /deformation/predict in the predict stage ('' = by tolerance)"

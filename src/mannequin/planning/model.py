@@ -37,8 +37,9 @@ class ShapeModel:
 
     ``A`` (n, 3, J), ``b`` (n, 3): the linear response x = b + A q. ``predict``: (q, p) -> (n, 3)
     skin vertices at higher fidelity, or None when only the linear model exists. ``tangent``:
-    (q, p) -> (x (n, 3) [m], dx/dq (n, 3, J) [m/m]) of the converged shell at level
-    ``tangent_fidelity`` (continued from the nearest state it reached before), or None;
+    (q, p) -> (x (n, 3) [m], dx/dq (n, 3, J) [m/m]) of the shell's state at level
+    ``tangent_fidelity`` (coupled and reference continue from the nearest state reached
+    before), or None;
     ``tangent(q, p, jacobian=False)`` gives (x, None) for the cost of the solve alone.
     Both raise RuntimeError where the predictor reaches no equilibrium.
     """

@@ -44,7 +44,9 @@ summarised as mean, 95th percentile, max, and the same per body region.
    Gauss-Newton steps with the shell's own tangent at its state (:func:`refine_on_shell`,
    trust region ``shell_step_m`` per joint) bring the plan onto the shell, and the plan reports
    the shell's predicted error at ``ShapeModel.tangent_fidelity``: the number the robot's
-   scan is then held to.
+   scan is then held to. Where steps 1-4 refine at the Laplacian level, which does not see the
+   bars, the per-bar search below runs on the shell after these steps instead, and a plan
+   that jams bars gets the steps again.
 
 Per-bar jamming (``bar_search`` 'greedy', the default; 'uniform' stops at step 4): from the
 polished all-vented plan, :func:`search_bars` jams bars a few at a time. Each round ranks the
@@ -231,7 +233,7 @@ class LsqOptions:
     bar_search_resolve: int = 1  # defect-corrected joint re-solves per candidate (0: re-predicted at the same joints)
     bar_search_rank: str = "p95"  # residual of a patch that ranks it: p95 | mean of its vertices' distances
     bar_search_mirror: bool = True  # a candidate jams a bar together with its mirror bar (other side, y -> -y)
-    shell_steps: int = 0  # Gauss-Newton steps on the converged shell (step 5, ShapeModel.tangent); 0: none
+    shell_steps: int = 0  # Gauss-Newton steps on the shell (step 5, ShapeModel.tangent); 0: none
     shell_step_m: float = 0.005  # trust region per joint of a shell step [m], halved after one that did not help
 
     def __post_init__(self):
@@ -493,7 +495,7 @@ def polish(
 
 @dataclass
 class ShellRefine:
-    """Result of :func:`refine_on_shell`: the plan on the converged shell."""
+    """Result of :func:`refine_on_shell`: the plan on the shell."""
 
     q: np.ndarray
     skin_m: np.ndarray
@@ -505,15 +507,16 @@ class ShellRefine:
 
 
 def refine_on_shell(model: ShapeModel, q, pressure_pa, corr: _Correspondences, options: LsqOptions) -> ShellRefine:
-    """Step 5: Gauss-Newton on the converged shell (``model.tangent``) from joints q (J,) [m]
-    at fixed bar pressures, against the target surface of ``corr`` (its pose fixed).
+    """Step 5: Gauss-Newton on the shell (``model.tangent``) from joints q (J,) [m] at fixed
+    bar pressures, against the target surface of ``corr`` (its pose fixed).
 
-    Step k: the shell's equilibrium x_k at q_k and its tangent A_k = dx/dq there; the model
+    Step k: the shell's state x_k at q_k (at ``model.tangent_fidelity``) and its tangent
+    A_k = dx/dq there; the model
     x(q) = x_k + A_k (q - q_k) replaces the Laplacian's in the bounded least squares of step 2
     (no defect term: the linearisation is the shell's own), solved for every L_p in
     ``polish_powers`` inside the joint limits and a trust region of ``shell_step_m`` per joint
-    around q_k. Each solution is solved on the shell, continuing from the nearest state
-    reached before (the path the robot follows); the lowest predicted p95 is kept if it is
+    around q_k. Each solution is solved on the shell (coupled and reference continue from the
+    nearest state reached before: the path the robot follows); the lowest predicted p95 is kept if it is
     lower than the current one by more than ``polish_min_drop_m``, else the trust region is
     halved. ``shell_steps`` steps at most; a trust region below ``step_tol_m`` ends it.
 
@@ -1012,7 +1015,8 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         try:
             sh = refine_on_shell(model, q, p, corr, o)
         except RuntimeError as exc:  # no shell equilibrium at the plan: the plan stands as it is
-            note += f"; not refined on the shell ({model.tangent_fidelity}): {exc}"
+            unsearched = ", bars not searched" if bars_on_shell else ""
+            note += f"; not refined on the shell ({model.tangent_fidelity}{unsearched}): {exc}"
         else:
             q, x, err, fidelity = sh.q, sh.skin_m, sh.error, model.tangent_fidelity
             predictions += sh.predictions
