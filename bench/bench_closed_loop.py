@@ -282,8 +282,14 @@ def main(argv=None) -> int:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(summary)), 3.5))
     x = np.arange(len(summary))
-    for k, (name, vals) in enumerate((("planned", planned), ("open loop", opened), ("closed loop", closed))):
-        ax.bar(x + (k - 1) * 0.27, vals, 0.27, label=name)
+    series = (
+        ("planned", planned),
+        ("the plan's skin scanned", scanned),
+        ("open loop", opened),
+        ("closed loop", closed),
+    )
+    for k, (name, vals) in enumerate(series):
+        ax.bar(x + (k - 1.5) * 0.2, vals, 0.2, label=name)
     ax.set_xticks(x, [s[0].replace("population ", "") for s in summary], rotation=60, fontsize=7)
     ax.set_ylabel("p95 error [mm]")
     ax.set_title(f"closed loop on the mock robot ({fidelity})")
