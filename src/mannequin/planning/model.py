@@ -5,9 +5,9 @@ The planner needs, from the physics predictor (``mannequin.physics.predictor.Pre
 * the linear response of the outer skin surface, x = b + A q, with A (n, 3, J) [m/m] and
   b (n, 3) [m] for the J = 29 joints (27 strokes, 2 platform positions);
 * a higher-fidelity prediction x = f(q, p) (FEM), p the bar pressures [Pa];
-* where the predictor is the shell: its converged skin at (q, p) and the tangent dx/dq there
-  (the shell linearised at that equilibrium), following the sequence of calls as the robot
-  follows its commands;
+* where the predictor is the shell: its skin state at (q, p) at a shell level and the tangent
+  dx/dq there (the shell linearised at that state); the converged levels follow the sequence
+  of calls as the robot follows its commands;
 * the box limits lower <= q <= upper [m] and the pressure range [Pa];
 * per skin vertex: the patch under it (-1 in a gap) and its body region; per actuator
   its push direction t_i, its platform and the platforms' directions (for the paper's
