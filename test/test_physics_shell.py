@@ -101,6 +101,12 @@ def test_half_hinge_derivatives_match_finite_differences():
         assert np.allclose((bp - bm) / (2 * eps), g.reshape(e, 12)[:, k], atol=1e-8)
         assert np.allclose((gp - gm).reshape(e, 12) / (2 * eps), h[:, :, k], atol=1e-7)
     assert np.allclose(h, np.transpose(h, (0, 2, 1)), atol=1e-12)
+    # the energy's path: the value alone, the same bits, no derivatives
+    v = x.reshape(e, 4, 3)
+    beta, g_only, no_h = bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], hessian=False)
+    alone = bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], derivatives=False)
+    assert no_h is None and np.array_equal(g_only, g) and alone[1:] == (None, None)
+    np.testing.assert_array_equal(alone[0], f(x)[0])
 
 
 def test_height_squared_derivatives_and_value():
@@ -149,6 +155,8 @@ def test_shell_gradient_and_hessian_match_finite_differences(curved_model):
     y = m.rest_state + 0.002 * rng.normal(size=m.n_dofs)
     y[3 * m.n :] = 0.2 * rng.normal(size=m.n_edges)
     g, k = m.gradient_hessian(y)
+    # the energy's betas (value alone) are the derivative path's, to the bit
+    np.testing.assert_array_equal(m.beta(y), m.beta(y, derivatives=True)[0])
     gn, kn = _fd_check(lambda yy: (m.energy(yy), m.gradient(yy)), y, eps=1e-7)
     assert np.abs(gn - g).max() <= 1e-7 * np.abs(g).max()
     kd = k.toarray()

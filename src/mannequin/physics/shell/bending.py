@@ -159,7 +159,7 @@ def _to_vertices(hz, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _half_hinge_kernel(a, b, c, d, want_hessian, beta, grad, hess):
+def _half_hinge_kernel(a, b, c, d, want_grad, want_hessian, beta, grad, hess):
     u, v, w, r = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     nf, ng = np.empty(3), np.empty(3)
     pf, pg = np.empty((3, 3)), np.empty((3, 3))
@@ -179,6 +179,8 @@ def _half_hinge_kernel(a, b, c, d, want_hessian, beta, grad, hess):
         s = np.sqrt(2.0 + 2.0 * _dot(nf, ng))
         p = _dot(ng, r)
         beta[e] = p / s
+        if not want_grad:
+            continue
         s3, s5 = s**3, s**5
         # first derivatives by (n_f, n_g, r)
         for i in range(3):
@@ -225,7 +227,7 @@ def _half_hinge_kernel(a, b, c, d, want_hessian, beta, grad, hess):
         _to_vertices(h_z, hess[e])
 
 
-def half_hinge(a, b, c, d, hessian=True):
+def half_hinge(a, b, c, d, hessian=True, derivatives=True):
     """beta = n_g . (a - c) / |n_f + n_g| and its derivatives by (a, b, c, d).
 
     a, b (E, 3): edge endpoints, c: the opposite vertex of face f = (a, b, c), d: of the
@@ -234,10 +236,12 @@ def half_hinge(a, b, c, d, hessian=True):
     """
     a, b, c, d = (np.ascontiguousarray(x, dtype=float) for x in (a, b, c, d))
     e = len(a)
-    beta, grad = np.empty(e), np.empty((e, 4, 3))
-    hess = np.empty((e, 12, 12)) if hessian else np.empty((0, 12, 12))
-    _half_hinge_kernel(a, b, c, d, hessian, beta, grad, hess)
-    return beta, grad, (hess if hessian else None)
+    want_h = derivatives and hessian
+    beta = np.empty(e)
+    grad = np.empty((e, 4, 3)) if derivatives else np.empty((0, 4, 3))
+    hess = np.empty((e, 12, 12)) if want_h else np.empty((0, 12, 12))
+    _half_hinge_kernel(a, b, c, d, derivatives, want_h, beta, grad, hess)
+    return beta, (grad if derivatives else None), (hess if want_h else None)
 
 
 @njit(cache=True, error_model="numpy")
@@ -299,7 +303,7 @@ def height_squared(a, b, c, derivatives=True, hessian=True):
 
 
 @njit(cache=True, error_model="numpy")
-def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want_hessian, beta, grad, hess):
+def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want_grad, want_hessian, beta, grad, hess):
     gb = np.empty(12)
     for e in range(a_val.shape[0]):
         av = a_val[e]
@@ -307,6 +311,8 @@ def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want
         cx, sx = np.cos(xi[e]), np.sin(xi[e])
         cs, sn = cx, sign[e] * sx
         beta[e] = av * cs + bv * sn
+        if not want_grad:
+            continue
         # B = sqrt(h^2 - A^2): dB = (dh^2 - 2 A dA) / (2 B)
         for i in range(12):
             gi = h2_grad[e, i] if i < 9 else 0.0
@@ -327,31 +333,34 @@ def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want
         hess[e, 12, 12] = -beta[e]
 
 
-def mid_edge(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, hessian=True):
+def mid_edge(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, hessian=True, derivatives=True):
     """beta = A cos xi + sigma B sin xi, B = sqrt(h^2 - A^2), per half-hinge (module docstring),
     and its gradient (E, 13) and Hessian (E, 13, 13) (or None) by (a, b, c, d, xi), from A
     (``half_hinge``: value (E,), gradient (E, 4, 3), Hessian (E, 12, 12); zeros on a free
     edge), h^2 (``height_squared``: (E,), (E, 3, 3), (E, 9, 9)), the angles xi (E,) [rad] and
-    the edge orientations sigma (E,) = +-1.  h2_hess / a_hess are not read without the Hessian."""
+    the edge orientations sigma (E,) = +-1.  Without derivatives (beta only) the gradients and
+    Hessians are not read (None will do), without the Hessian the Hessians."""
     e = len(a_val)
-    beta, grad = np.empty(e), np.empty((e, 13))
-    hess = np.empty((e, 13, 13)) if hessian else np.empty((0, 13, 13))
-    empty = np.empty((0, 12, 12))
+    want_h = derivatives and hessian
+    beta = np.empty(e)
+    grad = np.empty((e, 13)) if derivatives else np.empty((0, 13))
+    hess = np.empty((e, 13, 13)) if want_h else np.empty((0, 13, 13))
     _mid_edge_kernel(
         np.ascontiguousarray(a_val, dtype=float),
-        np.ascontiguousarray(a_grad, dtype=float).reshape(e, 12),
-        np.ascontiguousarray(a_hess, dtype=float) if hessian else empty,
+        np.ascontiguousarray(a_grad, dtype=float).reshape(e, 12) if derivatives else np.empty((0, 12)),
+        np.ascontiguousarray(a_hess, dtype=float) if want_h else np.empty((0, 12, 12)),
         np.ascontiguousarray(h2, dtype=float),
-        np.ascontiguousarray(h2_grad, dtype=float).reshape(e, 9),
-        np.ascontiguousarray(h2_hess, dtype=float) if hessian else np.empty((0, 9, 9)),
+        np.ascontiguousarray(h2_grad, dtype=float).reshape(e, 9) if derivatives else np.empty((0, 9)),
+        np.ascontiguousarray(h2_hess, dtype=float) if want_h else np.empty((0, 9, 9)),
         np.ascontiguousarray(xi, dtype=float),
         np.ascontiguousarray(sign, dtype=float),
-        hessian,
+        derivatives,
+        want_h,
         beta,
         grad,
         hess,
     )
-    return beta, grad, (hess if hessian else None)
+    return beta, (grad if derivatives else None), (hess if want_h else None)
 
 
 def face_stiffness(metric, area, rigidity, poisson, stiffener_dirs=(), stiffener_rigidity=()):

@@ -203,17 +203,23 @@ class ShellModel:
         nh = len(v)
         want_h = derivatives and hessian
         a_val = np.zeros(nh)
-        a_grad = np.zeros((nh, 4, 3))
+        a_grad = np.zeros((nh, 4, 3)) if derivatives else None
         a_hess = np.zeros((nh, 12, 12)) if want_h else None
         it = self.interior
         if np.any(it):
-            av, ag, ah = bending.half_hinge(v[it, 0], v[it, 1], v[it, 2], v[it, 3], hessian=want_h)
-            a_val[it], a_grad[it] = av, ag
+            av, ag, ah = bending.half_hinge(
+                v[it, 0], v[it, 1], v[it, 2], v[it, 3], hessian=want_h, derivatives=derivatives
+            )
+            a_val[it] = av
+            if derivatives:
+                a_grad[it] = ag
             if want_h:
                 a_hess[it] = ah
-        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], hessian=want_h)
+        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=derivatives, hessian=want_h)
         xi = np.where(self.hinge_xi >= 0, y[3 * self.n + np.maximum(self.hinge_xi, 0)], 0.0)
-        beta_h, grad, hess = bending.mid_edge(a_val, a_grad, a_hess, h2, h2g, h2h, xi, self.hinge_sign, want_h)
+        beta_h, grad, hess = bending.mid_edge(
+            a_val, a_grad, a_hess, h2, h2g, h2h, xi, self.hinge_sign, hessian=want_h, derivatives=derivatives
+        )
         # a clamped edge: beta = n_c . (a - c), linear in a and c
         cl = self.clamped
         nc = self.clamp_normal
