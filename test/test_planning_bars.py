@@ -307,3 +307,33 @@ def test_on_a_laplacian_plan_the_bars_are_searched_on_the_shell():
     assert p.bar_steps[0]["bar"] == "patch_03_b"
     plain = plan_lsq(blind, target, OPTS)
     assert plain.fidelity == "laplacian" and plain.bars_jammed == []
+
+
+def test_a_shell_that_reaches_no_equilibrium_leaves_the_plan_as_it_was_and_says_so():
+    """Step 5's failures: no shell state at the plan keeps the Laplacian plan, searches no bar
+    and says both; no state for the jammed plan keeps the bar search's plan (its bar and its
+    shell-predicted error) and says it was not refined again."""
+    robot = Robot()
+    blind = replace(
+        robot.model(), predict=lambda q, p: robot.rest + robot.A @ np.asarray(q, float), fidelity="laplacian"
+    )
+    target = robot.target(Q, ["patch_03_b"])
+    o = replace(OPTS, shell_steps=2)
+
+    def never(q, p, jacobian=True):
+        raise RuntimeError("predictor (shell) did not reach an equilibrium: test")
+
+    p = plan_lsq(replace(blind, tangent=never, tangent_fidelity="shell"), target, o)
+    assert p.fidelity == "laplacian" and p.bars_jammed == []
+    assert "not refined on the shell (shell, bars not searched): predictor (shell) did not reach" in p.message
+
+    def vented_only(q, p, jacobian=True):
+        if jacobian and np.any(np.asarray(p) < 0):
+            raise RuntimeError("predictor (shell) did not reach an equilibrium: jammed")
+        return robot.predict(q, p), (robot.A if jacobian else None)
+
+    p = plan_lsq(replace(blind, tangent=vented_only, tangent_fidelity="shell"), target, o)
+    assert p.fidelity == "shell" and p.bars_jammed == ["patch_03_b"]
+    assert "the jammed plan not refined again: predictor (shell) did not reach an equilibrium: jammed" in p.message
+    np.testing.assert_allclose(p.skin_vertices_m, robot.predict(p.joint_positions_m, p.bar_pressure_pa))
+    assert p.predicted.p95_m < 1e-5  # the search's own re-solve already reached the target

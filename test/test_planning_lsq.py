@@ -288,15 +288,17 @@ def test_shell_steps_reach_a_reachable_target_with_the_tangent_and_keep_only_wha
 
 
 def test_a_plan_with_shell_steps_reports_the_shells_level_and_error(model):
-    """plan_lsq with ``shell_steps``: the plan's prediction is the tangent's level, no worse
-    than the plan without them, and the message says what the steps bought."""
+    """plan_lsq with ``shell_steps``: the plan's prediction is the tangent's level, lower than
+    the plan without them (a plan of the linear response alone leaves descent), and the message
+    says what the steps bought."""
     m = _with_tangent(model)
     target = _target(model, _q(model, 13))
-    o = replace(FAST, polish_steps=0, bar_search="uniform", per_patch_candidate=False, refine_iterations=1)
+    # no defect correction: the plan is the linear response's, millimetres off the nonlinear skin
+    o = replace(FAST, polish_steps=0, bar_search="uniform", per_patch_candidate=False, refine_iterations=0)
     base = plan_lsq(m, target, o)
     refined = plan_lsq(m, target, replace(o, shell_steps=2))
     assert base.fidelity == "laplacian" and refined.fidelity == "asap"
-    assert refined.predicted.p95_m <= base.predicted.p95_m
+    assert refined.predicted.p95_m < 0.5 * base.predicted.p95_m
     assert "refined on the shell (asap)" in refined.message
     assert refined.stage_times_s["shell"] > 0
     np.testing.assert_allclose(
