@@ -52,6 +52,13 @@ def test_a_start_up_value_outside_its_descriptor_range_stops_the_node_naming_it(
         ShapeCommander(context=rclpy_context, parameter_overrides=[Parameter("settle_s", value=7200.0)])
     with pytest.raises(ValueError, match=r"server_wait_s must be > 0, got 0.0"):  # in range, but not > 0
         ShapeCommander(context=rclpy_context, parameter_overrides=[Parameter("server_wait_s", value=0.0)])
+    # a level the model cannot be built at is refused at start, not reported by every request
+    with pytest.raises(ValueError, match=r"planner.shell_fidelity must be one of fem_pass \| coupled \| reference"):
+        ShapeCommander(
+            context=rclpy_context, parameter_overrides=[Parameter("planner.shell_fidelity", value="laplacian")]
+        )
+    with pytest.raises(ValueError, match=r"planner.refine_fidelity must be one of laplacian \| fem_pass"):
+        ShapeCommander(context=rclpy_context, parameter_overrides=[Parameter("planner.refine_fidelity", value="fem")])
 
 
 def test_a_malformed_config_file_stops_the_node_naming_it(rclpy_context, tmp_path, monkeypatch):

@@ -144,10 +144,12 @@ def test_a_tangent_that_is_not_finite_keeps_the_linear_response_and_says_why(mod
     pl = _plan_at(model, q)
     pred = model.meta["predictor"]
 
-    def broken(joint_positions_m, bar_pressure_pa=None, fidelity="coupled"):
+    def broken(joint_positions_m, bar_pressure_pa=None, fidelity="coupled", follow=False):
+        from types import SimpleNamespace
+
         A = np.ones((model.A.size // model.A.shape[-1], model.A.shape[-1]))
         A[0, 0] = np.nan
-        return A, None
+        return A, SimpleNamespace(converged=True, skin_vertices=pl.skin_vertices_m, reason="")
 
     monkeypatch.setattr(pred, "tangent_response", broken)
     loop = ClosedLoop(model, pl, Target(pl.skin_vertices_m, model.faces, "own"), LoopOptions(jacobian="tangent"))

@@ -311,8 +311,16 @@ class ShapeCommander(Node):
     def check_parameters(p: dict) -> None:
         """ValueError naming the first of the parameter values ``p`` that is out of range: the
         planner's and the closed loop's options are built from them, the rest checked here."""
+        from mannequin.planning.model import SHELL_LEVELS
+
         if p["planner.method"] not in ("lsq", "per_patch"):
             raise ValueError(f"planner.method must be lsq | per_patch, got {p['planner.method']!r}")
+        for name, levels in (
+            ("planner.refine_fidelity", ("laplacian", *SHELL_LEVELS)),
+            ("planner.shell_fidelity", SHELL_LEVELS),
+        ):
+            if p[name] not in levels:
+                raise ValueError(f"{name} must be one of {' | '.join(levels)}, got {p[name]!r}")
         ShapeCommander._options_from(p)
         ShapeCommander._loop_options_from(p)
         # the descriptor ranges [0, upper] (RANGES) hold already: rclpy applies them at start and

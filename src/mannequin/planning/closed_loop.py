@@ -61,7 +61,7 @@ import numpy as np
 
 from mannequin.design.kinematics import rigid_fit
 
-from .model import ShapeModel
+from .model import ShapeModel, shell_tangent
 from .targets import Target
 
 # scipy / open3d (planner, registration) are imported where used: the node reads LoopOptions
@@ -447,11 +447,7 @@ class ClosedLoop:
         the plan's commands) and the plan's pressures: ``Predictor.tangent_response`` (one
         prediction, one factorisation, J solves)."""
         q = self.rounds[0].joint_positions_m if q is None else np.asarray(q, float)
-        A, _ = self._predictor().tangent_response(q, self.pressure, fidelity=fidelity)
-        A = np.asarray(A, float)
-        if not np.all(np.isfinite(A)):
-            raise RuntimeError(f"the shell tangent ({fidelity}) is not finite")
-        return A.reshape(self.model.A.shape)
+        return shell_tangent(self._predictor(), q, self.pressure, fidelity)[1]
 
     def finite_difference_jacobian(self, fidelity: str, q=None) -> np.ndarray:
         """(n, 3, J) Jacobian of the model's predictor at ``fidelity`` by one-sided differences

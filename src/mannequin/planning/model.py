@@ -165,6 +165,23 @@ def _bar_patches(scene) -> np.ndarray | None:
     return out
 
 
+def shell_tangent(predictor, q, pressure_pa, fidelity: str, follow: bool = False, jacobian: bool = True):
+    """(x (n, 3) [m], dx/dq (n, 3, J) [m/m] or None without ``jacobian``) of the shell's state
+    at joints q and pressures at ``fidelity`` (``Predictor.tangent_response``; ``follow``: from
+    the nearest converged state before). RuntimeError where the predictor reaches no
+    equilibrium or the tangent is not finite."""
+    if jacobian:
+        A_t, pred = predictor.tangent_response(q, pressure_pa, fidelity=fidelity, follow=follow)
+        A_t = np.asarray(A_t, float).reshape(-1, 3, len(predictor.joint_names))
+    else:
+        A_t, pred = None, predictor.predict(q, pressure_pa, fidelity=fidelity, follow=follow)
+    if not pred.converged:
+        raise RuntimeError(f"predictor ({fidelity}) did not reach an equilibrium: {pred.reason}")
+    if not (np.all(np.isfinite(pred.skin_vertices)) and (A_t is None or np.all(np.isfinite(A_t)))):
+        raise RuntimeError(f"the shell tangent ({fidelity}) is not finite")
+    return pred.skin_vertices, A_t
+
+
 def from_predictor(predictor, fidelity: str = "fem_pass", tangent_fidelity: str = "fem_pass") -> ShapeModel:
     """ShapeModel of a ``mannequin.physics.predictor.Predictor`` (its standard mesh).
 
@@ -194,16 +211,7 @@ def from_predictor(predictor, fidelity: str = "fem_pass", tangent_fidelity: str 
         return pred.skin_vertices
 
     def tangent(q, pressure, jacobian=True):
-        if jacobian:
-            A_t, pred = predictor.tangent_response(q, pressure, fidelity=tangent_fidelity, follow=True)
-            A_t = np.asarray(A_t, float).reshape(-1, 3, J)
-        else:
-            A_t, pred = None, predictor.predict(q, pressure, fidelity=tangent_fidelity, follow=True)
-        if not pred.converged:
-            raise RuntimeError(f"predictor ({tangent_fidelity}) did not reach an equilibrium: {pred.reason}")
-        if not (np.all(np.isfinite(pred.skin_vertices)) and (A_t is None or np.all(np.isfinite(A_t)))):
-            raise RuntimeError(f"the shell tangent ({tangent_fidelity}) is not finite: {pred.reason}")
-        return pred.skin_vertices, A_t
+        return shell_tangent(predictor, q, pressure, tangent_fidelity, follow=True, jacobian=jacobian)
 
     if tangent_fidelity not in SHELL_LEVELS:
         raise ValueError(f"tangent_fidelity must be one of {SHELL_LEVELS}, got {tangent_fidelity!r}")
