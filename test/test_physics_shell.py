@@ -554,6 +554,38 @@ def test_relax_settles_from_the_last_state_onto_the_path_followed_equilibrium(sq
     np.testing.assert_allclose(fallback.x, cold.x)
 
 
+def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(square_bars):
+    """A budgeted pass (fem_pass) whose Laplacian start collapses a triangle: from a state
+    reached before (``fallback``) it makes its budget of iterations from there, as ``relax``
+    does; without one, the continuation from rest converges every step (a budget per step
+    would stall on the first) and gives the cold equilibrium."""
+    sc, s = square_bars
+    p = np.zeros(2)
+    q0, q1 = np.array([0.010, 0.0, 0.0]), np.array([0.012, 0.0, 0.0])
+    at0 = s.solve(q0, p)
+    good = s.solve(q1, p)
+    assert at0.converged and good.converged
+    a, b, c = sc.faces[len(sc.faces) // 2]
+    lap = s.laplacian_positions
+
+    def collapsed(q):
+        x = lap(q)
+        x[b] = x[c] = x[a]
+        return x
+
+    s.laplacian_positions = collapsed
+    try:
+        cold = s.solve(q1, p, max_iter=5)
+        warm = s.solve(q1, p, max_iter=5, fallback=(q0, at0.state))
+    finally:
+        del s.laplacian_positions
+    assert cold.converged and "continuation from rest" in cold.reason, cold.reason
+    ns = sc.n_surface
+    assert np.abs(cold.x[:ns] - good.x[:ns]).max() < 1e-6
+    assert "from the nearest state reached before" in warm.reason, warm.reason
+    np.testing.assert_allclose(warm.x, s.relax(q0, at0.state, q1, p, max_iter=5).x)
+
+
 def test_simulated_robot_skin_settles_from_the_state_it_was_in():
     """The simulated robot at fem_pass (the shell): each shape is its budget of Newton
     iterations from the last one, so asking the same joints again brings it closer to the

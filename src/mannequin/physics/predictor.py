@@ -445,7 +445,9 @@ class Predictor:
         Newton iteration; should_stop() True raises ``shell.solver.SolveCancelled``.
         follow (shell coupled / reference): continue from the nearest cached converged state
         (same pressures) whatever its distance, as the robot follows a sequence of commands;
-        False: only from one within ``warm_start_max_m``.
+        False: only from one within ``warm_start_max_m``.  follow at fem_pass: the pass's
+        states are cached, and where the Laplacian start folds a hinge the pass starts from
+        the nearest of them instead (``ShellSolver.solve``'s ``fallback``).
         """
         self._hooks = (should_stop, on_iteration)
         try:
@@ -486,10 +488,13 @@ class Predictor:
                 settles = bool(p["fem_pass_from_last_state"])
                 start, warm = self._warm_start(q, pr, level) if settles else (None, "")
                 if start is None:
-                    rep = solver.solve(q, pr, max_iter=budget)
+                    # following: where the Laplacian start folds a hinge, the pass starts from
+                    # the nearest state it reached before (any pressures: the skin is there)
+                    fallback = self._warm_start(q, pr, level, np.inf, any_pressure=True)[0] if follow else None
+                    rep = solver.solve(q, pr, max_iter=budget, fallback=fallback)
                 else:
                     rep = solver.relax(*start, q, pr, max_iter=budget)
-                if settles:
+                if settles or follow:
                     self._remember(q, pr, rep.state, level)
             else:
                 start, warm = self._warm_start(q, pr, level, np.inf if follow else None)
@@ -575,7 +580,7 @@ class Predictor:
             state,
         )
 
-    def _warm_start(self, q, pressures, level="coupled", limit_m=None):
+    def _warm_start(self, q, pressures, level="coupled", limit_m=None, any_pressure=False):
         """(start or None, note): the cached converged state nearest to joints q (max |dq|,
         same bar pressures) if within ``limit_m`` (None: ``warm_start_max_m``): on the shell
         (q0, state) to continue from along the load path, on the tet model the positions to
@@ -585,10 +590,11 @@ class Predictor:
         path it came along), as the robot does; 0 turns it off (answers independent of
         the call history).  A skin that settles from its last state (fem_pass with
         ``fem_pass_from_last_state``, the simulated robot) takes it whatever the bar
-        pressures were: jamming changes the material, the skin settles from where it is.
+        pressures were: jamming changes the material, the skin settles from where it is;
+        ``any_pressure`` asks for that too.
         """
         limit = float(self.params["warm_start_max_m"] if limit_m is None else limit_m)
-        any_pressure = level == "fem_pass" and bool(self.params["fem_pass_from_last_state"])
+        any_pressure = any_pressure or (level == "fem_pass" and bool(self.params["fem_pass_from_last_state"]))
         best, dist = None, np.inf
         for q_c, p_c, x_c, lv in self._warm if limit > 0 else ():
             if lv != level:

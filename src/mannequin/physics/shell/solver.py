@@ -395,13 +395,17 @@ class ShellSolver:
         )
         return self._with_parts(rep)
 
-    def solve(self, q, pressures, start=None, tol=None, max_iter=None):
+    def solve(self, q, pressures, start=None, tol=None, max_iter=None, fallback=None):
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
         start: None (cold: Laplacian start, continuation from rest if that fails or the
         start folds a hinge) or (q0, y0): a converged state (``ShellReport.state``) to
         continue from along the load path.  max_iter: Newton iterations per solve (a
-        budgeted pass from an admissible Laplacian start returns its last iterate).
+        budgeted pass from an admissible Laplacian start returns its last iterate).  A
+        budgeted pass whose Laplacian start folds a hinge has no pass to make: it runs
+        ``max_iter`` iterations from ``fallback`` (q0, y0), a state reached before, moved to q
+        (as :meth:`relax`), else the continuation from rest, each step converged (a budget
+        per step stalls on the first).
         A continuation that stops part way returns the last equilibrium it reached with
         ``converged`` False: never a silent answer.
         """
@@ -418,7 +422,16 @@ class ShellSolver:
             if result.converged or (max_iter is not None and started):
                 # a budgeted pass returns its last iterate, converged or not (the flags say which)
                 return self._newton_report(result, "Laplacian start; ", times)
-            rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol, max_iter)
+            if max_iter is not None and fallback is not None:
+                t1 = time.perf_counter()
+                q0, y0 = fallback
+                relaxed = self.newton(self.predicted_state(y0, q0, q), pressures, tol, max_iter)
+                if relaxed.status != INADMISSIBLE:
+                    times["shell"] += time.perf_counter() - t1
+                    return self._newton_report(
+                        relaxed, f"the Laplacian start: {result.note}; from the nearest state reached before; ", times
+                    )
+            rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol)
             rep.reason = f"from the Laplacian start: {result.note}; continuation from rest: " + rep.reason
             rep.iterations += result.iterations
             rep.stage_times_s = {**times, "continuation": rep.stage_times_s["continuation"]}
