@@ -19,10 +19,11 @@ override the planner's refine level and its steps on the shell (step 5 of
 ``planning.planner``).
 
 Writes results/bench/closed_loop.csv (one row per round) and closed_loop.png; prints per body
-planned p95 (skin vertices -> target), the plan's skin scanned and evaluated (the achieved p95
-of a robot exactly like the model: the same measure as the rounds'), open-loop / closed-loop
-p95, rounds and time per round, and the medians against the issue's goal (closed loop <=
-planned + 1 mm at the median; never worse than round 1).
+planned p95 (skin vertices -> target, in the planner's pose), the planned skin as a scan (its
+surface samples registered and evaluated as the trial's ``planned_scan_p95_m``: the achieved
+p95 of a robot exactly like the model, the rounds' measure), open-loop / closed-loop p95,
+rounds and time per round, and the medians against the issue's goal (closed loop <= planned +
+1 mm at the median, in either measure; never worse than round 1).
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ def _body(item, setup: Setup) -> tuple[list, tuple]:
     from mannequin.planning.closed_loop import Observation, run
     from mannequin.registration import evaluate, prepare_target
     from mannequin.simulation.scanner import ScannerConfig, simulate_scan
+    from mannequin.trial.runner import skin_samples
 
     index, label, target = item
     model = _planner_model(setup.planner_fidelity, setup.shell_fidelity)
@@ -104,10 +106,10 @@ def _body(item, setup: Setup) -> tuple[list, tuple]:
     t_plan = time.perf_counter() - t0
     print(f"{label}: {pl.message} ({t_plan:.1f} s)", file=sys.stderr, flush=True)
     prepared = prepare_target(target.vertices, target.faces, reg_cfg)
-    # the plan's own skin scanned and evaluated: what a robot exactly like the model scores
-    # (the planned p95 is over skin vertices, the achieved one over scan points)
-    own = simulate_scan(pl.skin_vertices_m, model.faces, ScannerConfig(seed=0).for_request(spacing))
-    own_p95 = evaluate(own.points, target=prepared, config=reg_cfg).metrics.scan_to_target.p95_m
+    # the planned skin evaluated as a scan, as the trial does (the planned p95 is over skin
+    # vertices in the planner's pose, the achieved one over scan points in the evaluator's)
+    own = skin_samples(pl.skin_vertices_m, model.faces, spacing)
+    own_p95 = evaluate(own, target=prepared, config=reg_cfg).metrics.scan_to_target.p95_m
     times = []
 
     def trial(q, p):
@@ -128,7 +130,7 @@ def _body(item, setup: Setup) -> tuple[list, tuple]:
             "round": r.index,
             "planned_p95_mm": pl.predicted.p95_m * 1e3,
             "planned_fidelity": pl.fidelity,
-            "plan_scanned_p95_mm": own_p95 * 1e3,
+            "planned_scan_p95_mm": own_p95 * 1e3,
             "predicted_p95_mm": r.predicted_p95_m * 1e3,
             "achieved_p95_mm": r.achieved_p95_m * 1e3,
             "achieved_mean_mm": r.info["mean_m"] * 1e3,
@@ -244,7 +246,7 @@ def main(argv=None) -> int:
         rows.extend(body_rows)
         summary.append(s)
         print(
-            f"{label:24s} planned {s[1] * 1e3:6.2f} (scanned {s[8] * 1e3:6.2f})  open loop {s[2] * 1e3:6.2f}  "
+            f"{label:24s} planned {s[1] * 1e3:6.2f} (as a scan {s[8] * 1e3:6.2f})  open loop {s[2] * 1e3:6.2f}  "
             f"closed loop {s[3] * 1e3:6.2f} mm ({s[9]}; {s[5]:.1f} s a round, plan {s[6]:.1f} s)",
             flush=True,
         )
@@ -274,7 +276,7 @@ def main(argv=None) -> int:
     print(
         f"\nmedian over {len(summary)} bodies: planned {np.median(planned):.2f}, open loop {np.median(opened):.2f}, "
         f"closed loop {np.median(closed):.2f} mm; closed - planned: median {np.median(closed - planned):+.2f} mm "
-        f"(goal <= +1 mm), open - planned {np.median(opened - planned):+.2f} mm; closed - the plan scanned "
+        f"(goal <= +1 mm), open - planned {np.median(opened - planned):+.2f} mm; closed - planned as a scan "
         f"{np.median(closed - scanned):+.2f} mm (open {np.median(opened - scanned):+.2f}); never worse than round 1: "
         f"{bool(np.all(closed <= opened + 1e-9))}; rounds {np.median([s[4] for s in summary]):.0f} (median), "
         f"{np.median([s[5] for s in summary]):.1f} s a round (median, robot + scan + evaluation + loop)"
@@ -284,7 +286,7 @@ def main(argv=None) -> int:
     x = np.arange(len(summary))
     series = (
         ("planned", planned),
-        ("the plan's skin scanned", scanned),
+        ("planned, as a scan", scanned),
         ("open loop", opened),
         ("closed loop", closed),
     )

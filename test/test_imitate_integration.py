@@ -164,10 +164,13 @@ def test_recorded_trial_reaches_the_plan_and_the_bag_holds_it(graph_env, robot, 
         from mannequin.registration.metrics import TargetSurface
 
         assert 0 < r.achieved_mean_m <= r.achieved_p95_m <= r.achieved_max_m <= r.achieved_hausdorff_m + 1e-12
+        # the planned skin (the target itself) sampled and evaluated as a scan: ~0 after registration
+        assert 0 <= r.planned_scan_mean_m <= r.planned_scan_p95_m < 5e-4, r.planned_scan_p95_m
         assert {x.region for x in r.achieved_regions} >= {"all"}
         rest = skin_error(model.b, TargetSurface(*_mesh(target)))
         assert r.achieved_mean_m < rest.mean_m, (r.achieved_mean_m, rest.mean_m)
     else:
+        assert np.isnan(r.planned_scan_p95_m)  # a trial that does not scan evaluates no planned skin
         _scan_and_evaluate_measured(robot, model, measured, r, root, target)
 
 

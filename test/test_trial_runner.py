@@ -41,6 +41,8 @@ class _Plan:
     bar_pressure_pa = np.array([0.0, -80000.0])
     predicted = _error(0.009)
     fidelity = "laplacian"
+    skin_vertices_m = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]], float)
+    skin_faces = np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]])
 
     def to_dict(self):
         return {"joint_positions_m": self.joint_positions_m.tolist()}
@@ -131,7 +133,12 @@ class Port:
         self._maybe_fail("capture_scan")
         return Scan(f"/scans/{save_name}", np.zeros((7, 3)))
 
-    def evaluate(self, scan_path, target_path, heatmap_name):
+    def evaluate(self, scan_path, target_path, heatmap_name, points_m=None):
+        if points_m is not None:  # the planned skin as a scan
+            self.calls.append("evaluate_planned")
+            self._maybe_fail("evaluate_planned")
+            self.planned_points = np.asarray(points_m)
+            return Evaluation(0.004, 0.0095, 0.02, 0.025, np.eye(4), [{"region": "all", "p95_m": 0.0095}])
         self.calls.append("evaluate")
         self._maybe_fail("evaluate")
         p95 = self.p95_mm.pop(0) * 1e-3
@@ -171,7 +178,8 @@ def test_open_loop_runs_every_stage_in_order_platforms_before_actuators(tmp_path
     np.testing.assert_array_equal(np.concatenate([m[2] for m in port.moves]), _Plan.joint_positions_m)
     assert res.best_round == 1 and len(res.rounds) == 1
     assert res.rounds[0].predicted_p95_m == pytest.approx(0.009)  # the planned row
-    assert "planned p95 9.00 mm (the planner's laplacian model), achieved p95 10.00 mm" in res.message
+    planned = "planned p95 9.00 mm (the planner's laplacian model; 9.50 mm as a scan)"
+    assert f"{planned}, achieved p95 10.00 mm" in res.message
     assert port.published == ["metadata", "round", "result"]
     assert "stop_motion" not in port.calls
     d = res.to_dict()
@@ -184,11 +192,36 @@ def test_open_loop_runs_every_stage_in_order_platforms_before_actuators(tmp_path
 
 
 def test_the_graph_check_of_the_plan_is_the_planned_error(tmp_path):
-    port = Port(checked=(_error(0.012), "checked by the graph's predictor at fem_pass"))
+    port = Port(checked=(_error(0.012), "checked by the graph's predictor at fem_pass", _Plan.skin_vertices_m + 0.001))
     res = _run(port, tmp_path)
     assert res.rounds[0].predicted_p95_m == pytest.approx(0.012)
     assert res.to_dict()["planned_p95_m"] == pytest.approx(0.012)
-    assert "planned p95 12.00 mm (checked by the graph's predictor at fem_pass)" in res.message
+    assert "planned p95 12.00 mm (checked by the graph's predictor at fem_pass; 9.50 mm as a scan)" in res.message
+
+
+def test_the_planned_skin_is_evaluated_as_a_scan_before_anything_moves(tmp_path):
+    """The checked skin, sampled every scan_spacing_m on its triangles, goes to the evaluator
+    before the first move; the result carries it beside the vertex figure. A trial that does not
+    scan does not evaluate it; an evaluator that refuses it fails the predict stage, nothing moved."""
+    moved = _Plan.skin_vertices_m + [0.0, 0.0, 0.05]
+    port = Port(checked=(_error(0.012), "checked", moved))
+    res = _run(port, tmp_path)
+    assert res.success, res.message
+    assert port.calls.index("evaluate_planned") < port.calls.index("move_platforms")
+    pts = port.planned_points
+    # every sample on the checked skin's faces: the tetrahedron moved 50 mm up, never the plan's own
+    from mannequin.registration.metrics import TargetSurface
+
+    assert len(pts) > 1000 and TargetSurface(moved, _Plan.skin_faces).closest(pts)["distance"].max() < 1e-7
+    d = res.to_dict()
+    assert d["planned_scan_p95_m"] == pytest.approx(0.0095) and d["planned_p95_m"] == pytest.approx(0.012)
+    assert "(checked; 9.50 mm as a scan)" in res.message
+    skipped = Port()
+    assert _run(skipped, tmp_path, skip_scan=True).planned_scan is None and "evaluate_planned" not in skipped.calls
+    refused = Port(fail={"evaluate_planned": StageFailed("evaluate", "/scan/evaluate: busy")})
+    res = _run(refused, tmp_path)
+    assert not res.success and res.failed_stage == "predict" and "busy" in res.message
+    assert refused.moves == [] and "stop_motion" not in refused.calls
 
 
 def test_closed_loop_rounds_keep_the_best_and_move_back_to_it(tmp_path):

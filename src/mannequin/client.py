@@ -180,6 +180,9 @@ class ImitationResult(_Result):
     planned_p95_m: float = math.nan
     planned_max_m: float = math.nan
     planned_regions: list[RegionErrorResult] = field(default_factory=list)
+    planned_scan_mean_m: float = math.nan  # the predicted skin evaluated as a scan is (achieved_*'s measure)
+    planned_scan_p95_m: float = math.nan
+    planned_scan_max_m: float = math.nan
     achieved_mean_m: float = math.nan
     achieved_p95_m: float = math.nan
     achieved_max_m: float = math.nan
@@ -218,6 +221,9 @@ class ImitationResult(_Result):
             float(r.planned_p95_m),
             float(r.planned_max_m),
             _regions(r.planned_regions),
+            float(r.planned_scan_mean_m),
+            float(r.planned_scan_p95_m),
+            float(r.planned_scan_max_m),
             float(r.achieved_mean_m),
             float(r.achieved_p95_m),
             float(r.achieved_max_m),

@@ -440,6 +440,8 @@ def _plot_rounds(path: Path, result) -> None:
     ax.plot(k, [r.achieved_mean_m * 1e3 for r in result.rounds], "s--", label="achieved mean")
     if math.isfinite(result.planned_p95_m):
         ax.axhline(result.planned_p95_m * 1e3, color="grey", lw=1, ls=":", label="planned p95")
+    if math.isfinite(result.planned_scan_p95_m):
+        ax.axhline(result.planned_scan_p95_m * 1e3, color="black", lw=1, ls="--", label="planned p95, as a scan")
     best = [r for r in result.rounds if r.round == result.best_round]
     if best:
         ax.plot([best[0].round], [best[0].achieved_p95_m * 1e3], "r*", ms=14, label="kept")

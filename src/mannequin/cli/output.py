@@ -88,8 +88,10 @@ def print_imitation(r) -> None:
         print(table(list(zip(r.stage_names, r.stage_times_s)), ("stage", "time s")))
     if r.joint_names:
         print(commands_table(r.joint_names, r.joint_positions, r.bar_names, r.bar_pressure_pa))
+    scanned = (r.planned_scan_mean_m, r.planned_scan_p95_m, r.planned_scan_max_m)  # the achieved's measure
     rows = [
         ("planned", _mm(r.planned_mean_m), _mm(r.planned_p95_m), _mm(r.planned_max_m), math.nan),
+        ("planned, as a scan", *map(_mm, scanned), math.nan),
         ("achieved", _mm(r.achieved_mean_m), _mm(r.achieved_p95_m), _mm(r.achieved_max_m), _mm(r.achieved_hausdorff_m)),
     ]
     print(table(rows, ("error", "mean mm", "p95 mm", "max mm", "hausdorff mm")))

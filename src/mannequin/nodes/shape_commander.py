@@ -650,6 +650,7 @@ class ShapeCommander(Node):
                 trial_root=str(self.p["trial_root"]),
                 settle_s=float(self.p["settle_s"]),
                 min_tolerance_m=float(self.p["min_tolerance_m"]),
+                scan_spacing_m=float(self.p["scan.spacing_m"]) or TrialSettings.scan_spacing_m,
                 loop_params={k: v for k, v in self.p.items() if k.startswith("loop.")},
             )
             res = TrialRunner(GraphPort(self, goal_handle), settings).run(request)
@@ -679,7 +680,7 @@ class ShapeCommander(Node):
         """Ask /deformation/predict for the planned commands (marker for RViz); a missing
         service is reported, not fatal: the plan already carries the planner's prediction.
         Returns ``(detail, checked)``: ``checked`` = (PredictedError of the graph predictor's
-        skin against the target, which model that was) or None."""
+        skin against the target, which model that was, that skin's vertices [m]) or None."""
         c = self._srv["/deformation/predict"]
         if not c.wait_for_service(timeout_sec=min(1.0, float(self.p["server_wait_s"]))):
             return "no /deformation/predict on the graph: using the planner's prediction", None
@@ -713,6 +714,7 @@ class ShapeCommander(Node):
                 e,
                 f"checked by the graph's predictor at {r.fidelity_used}; the planner's "
                 f"{plan_obj.fidelity} model predicted p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm",
+                v,
             )
             e = e.stats
             detail += (
@@ -812,10 +814,15 @@ class GraphPort:
             raise StageFailed("scan", f"/scanner/capture: {r.message or 'no scan file written'}")
         return Scan(r.path, points_from_pointcloud2(r.cloud))
 
-    def evaluate(self, scan_path: str, target_path: str, heatmap_name: str) -> Evaluation:
+    def evaluate(self, scan_path: str, target_path: str, heatmap_name: str, points_m=None) -> Evaluation:
+        req = EvaluateScan.Request(scan_path=scan_path, target_path=target_path, heatmap_path=heatmap_name)
+        if points_m is not None:
+            from mannequin.registration.io import pointcloud2_from_points
+
+            req.scan = pointcloud2_from_points(points_m)
         ev = self.node._call(
             "/scan/evaluate",
-            EvaluateScan.Request(scan_path=scan_path, target_path=target_path, heatmap_path=heatmap_name),
+            req,
             float(self.node.p["evaluate_timeout_s"]),
             "evaluate",
             self.goal_handle,
@@ -855,6 +862,9 @@ def result_msg(res: TrialResult) -> ImitateBody.Result:
         for stat in ("mean", "p95", "max"):
             setattr(msg, f"planned_{stat}_m", float(getattr(res.planned.stats, f"{stat}_m")))
         msg.planned_regions = region_msgs(res.planned)
+    scanned = res.planned_scan
+    for stat in ("mean", "p95", "max"):
+        setattr(msg, f"planned_scan_{stat}_m", float(getattr(scanned, f"{stat}_m")) if scanned else math.nan)
     msg.rounds = [_round_msg(r) for r in res.rounds]
     best = res.best
     if best is not None:

@@ -68,6 +68,7 @@ class TrialSettings:
     trial_root: str = "~/mannequin_trials/commander"  # a directory per trial under it
     settle_s: float = 0.5  # wait after motion before scanning [s]
     min_tolerance_m: float = 0.001  # smallest request tolerance_m accepted (0 = default) [m]
+    scan_spacing_m: float = 0.002  # sample spacing of the planned skin evaluated as a scan [m]
     loop_params: dict = field(default_factory=dict)  # the loop.* parameters (LoopOptions.from_params)
 
     @property
@@ -155,6 +156,9 @@ class TrialResult:
     plan: Any = None  # planning.Plan
     planned: Any = None  # planning.PredictedError of the plan: the graph's check, else the planner's own
     planned_by: str = ""
+    #: the planned skin sampled every scan_spacing_m and evaluated as a scan is: the measure
+    #: of the rounds' achieved errors (None when the trial does not scan)
+    planned_scan: Evaluation | None = None
     rounds: list[Round] = field(default_factory=list)
     best_round: int = 0  # round the robot was left at; 0 = nothing scanned
     loop_message: str = ""
@@ -188,6 +192,8 @@ class TrialResult:
         }
         for stat in ("mean", "p95", "max"):
             out[f"planned_{stat}_m"] = float(getattr(planned.stats, f"{stat}_m")) if planned is not None else 0.0
+        for key in ("mean_m", "p95_m", "max_m"):
+            out[f"planned_scan_{key}"] = float(getattr(self.planned_scan, key)) if self.planned_scan else math.nan
         for key in ("mean_m", "p95_m", "max_m", "hausdorff_m"):
             out[f"achieved_{key}"] = float(getattr(best.evaluation, key)) if best is not None else 0.0
         out.update(
@@ -250,7 +256,8 @@ class TrialPort(Protocol):
         ...
 
     def check_plan(self, plan, target, tolerance_m: float) -> tuple[str, tuple | None]:
-        """(detail, (PredictedError, planned_by) or None) from an independent prediction."""
+        """(detail, (PredictedError, planned_by, skin vertices (n, 3) [m] in the plan's faces)
+        or None) from an independent prediction."""
         ...
 
     def move(self, which: str, names: list[str], positions_m: np.ndarray) -> None:
@@ -263,7 +270,10 @@ class TrialPort(Protocol):
         """A scan saved as ``save_name`` (relative to the scanner's results directory)."""
         ...
 
-    def evaluate(self, scan_path: str, target_path: str, heatmap_name: str) -> Evaluation: ...
+    def evaluate(self, scan_path: str, target_path: str, heatmap_name: str, points_m=None) -> Evaluation:
+        """The scan file ``scan_path`` (or, when it is empty, the points ``points_m`` (N, 3) [m])
+        registered onto the target file and measured."""
+        ...
 
     def stop_motion(self) -> str:
         """Stop the drivers (not the jamming); what each said."""
@@ -278,6 +288,16 @@ class TrialPort(Protocol):
         ...
 
     def log_error(self, text: str) -> None: ...
+
+
+def skin_samples(vertices_m, faces, spacing_m: float) -> np.ndarray:
+    """(N, 3) [m] points uniform on the skin's triangles, one per ``spacing_m``^2 as the scanner
+    samples (noise-free, every face seen, a fixed seed): the planned skin as a perfect scan."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices_m, float), np.asarray(faces), process=False)
+    points, _ = trimesh.sample.sample_surface(mesh, max(4, int(mesh.area / spacing_m**2)), seed=0)
+    return np.asarray(points)
 
 
 def range_warning(target) -> str:
@@ -437,8 +457,20 @@ class TrialRunner:
             # -- predict: an independent prediction checks the plan; its error is the planned one
             begin("predict", f"planned p95 {plan.predicted.p95_m * 1e3:.2f} mm")
             detail, checked = port.check_plan(plan, target, tol)
+            skin = plan.skin_vertices_m
             if checked is not None:
-                res.planned, res.planned_by = checked
+                res.planned, res.planned_by, skin = checked
+            if not request.skip_scan:
+                # the planned skin measured as the scans will be (registered, every sample counts)
+                feedback("predict", f"{detail}; evaluating the planned skin as a scan", 0.5)
+                samples = skin_samples(skin, plan.skin_faces, st.scan_spacing_m)
+                try:
+                    res.planned_scan = port.evaluate(
+                        "", res.target_path, f"{trial_dir.name}/heatmap_planned.png", samples
+                    )
+                except StageFailed as exc:  # nothing has moved: the predict stage fails
+                    raise StageFailed("predict", f"the planned skin evaluated as a scan: {exc}") from None
+                detail += f"; the planned skin as a scan: p95 {res.planned_scan.p95_m * 1e3:.2f} mm"
             feedback("predict", detail, 1.0)
             end("predict")
             # -- rounds: round 1 runs the plan (open loop), each later one a correction from the scans
@@ -504,7 +536,9 @@ class TrialRunner:
             res.success, res.status = True, "succeed"
             achieved_mm = res.best.evaluation.p95_m * 1e3 if res.best is not None else float("nan")
             res.message = (
-                f"imitated: planned p95 {res.planned.p95_m * 1e3:.2f} mm ({res.planned_by})"
+                f"imitated: planned p95 {res.planned.p95_m * 1e3:.2f} mm ({res.planned_by}"
+                + ("" if res.planned_scan is None else f"; {res.planned_scan.p95_m * 1e3:.2f} mm as a scan")
+                + ")"
                 + ("" if request.skip_scan else f", achieved p95 {achieved_mm:.2f} mm")
                 + res.range_warning
             )
