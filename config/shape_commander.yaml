@@ -28,6 +28,7 @@ shape_commander:
     planner.bar_search_mirror: true     # jam a bar together with its mirror bar (y -> -y): robot and bodies are nearly
                                         # symmetric, the worst patches come in mirror pairs, one side alone barely moves the p95
     planner.align_rounds: 3             # rigid target-to-skin alignments (the target's pose is free; 0 = fixed)
+    planner.align_pose: least_squares   # least_squares: point-to-point ICP of every skin vertex | robust: as the evaluator registers a scan
     planner.per_patch_candidate: true   # also predict the paper's per-patch plan and keep the better one
     planner.shell_fidelity: fem_pass    # shell level whose state the shell steps linearise and judge by: fem_pass | coupled | reference
     planner.shell_steps: 6              # Gauss-Newton steps on the shell (its own tangent) after the plan, ~3 shell solves each; 0: none

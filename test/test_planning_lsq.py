@@ -26,7 +26,7 @@ from mannequin.planning import (
     skin_error,
     target_from_mesh,
 )
-from mannequin.planning.planner import _Correspondences
+from mannequin.planning.planner import _Correspondences, _Poser, moved_target
 from mannequin.registration.metrics import TargetSurface
 
 FAST = LsqOptions(bar_candidates=("vented",))
@@ -75,6 +75,30 @@ def test_reachable_target_is_recovered_with_near_zero_error(model, seed):
     assert p.predicted.p95_m < 1e-4 and p.predicted.max_m < 3e-4
     assert p.predicted.mean_m <= p.predicted.p95_m <= p.predicted.max_m
     np.testing.assert_allclose(p.target_to_robot[:3, :3], np.eye(3), atol=2e-3)  # barely moved
+
+
+def test_the_robust_pose_ignores_a_part_the_skin_cannot_reach_as_the_evaluator_does(model):
+    """A skin that is the target moved rigidly, except a 15 mm bump on 10% of it (a part the
+    robot cannot reach): least squares tilts the pose towards the bump, the robust pose (the
+    scan evaluator's registration) recovers the rigid motion, so the plan is judged where its
+    scan will be."""
+    from scipy.spatial.transform import Rotation
+
+    target = _target(model, _q(model, 3))
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_rotvec([0.02, -0.03, 0.01]).as_matrix()
+    T_true[:3, 3] = [0.004, -0.003, 0.005]
+    skin = moved_target(target, T_true).vertices
+    n = vertex_normals(skin, model.faces)
+    bump = skin[:, 1] > np.quantile(skin[:, 1], 0.9)
+    skin[bump] += 0.015 * n[bump]
+    errors = {}
+    for how in ("least_squares", "robust"):
+        _, T = _Poser(target, replace(FAST, align_pose=how))(target, np.eye(4), skin)
+        moved = target.vertices @ T[:3, :3].T + T[:3, 3]
+        truth = target.vertices @ T_true[:3, :3].T + T_true[:3, 3]
+        errors[how] = float(np.abs(moved - truth).max())
+    assert errors["robust"] < 5e-4 and errors["least_squares"] > 10 * errors["robust"], errors
 
 
 def test_refinement_corrects_the_linearisation_error(model):
@@ -225,6 +249,7 @@ def test_unknown_method_and_bad_joints_are_refused(model):
         ("bar_search", "exhaustive", "unknown bar_search 'exhaustive'"),
         ("bar_search_rank", "max", "unknown bar_search_rank"),
         ("bar_search_pressure_pa", 1000.0, "vacuum"),
+        ("align_pose", "ransac", "unknown align_pose 'ransac'"),
     ],
 )
 def test_options_out_of_range_are_refused_by_name(field, value, words):

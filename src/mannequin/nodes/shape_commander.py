@@ -146,6 +146,7 @@ class ShapeCommander(Node):
         declare("planner.huber_m", 1.0, "Huber threshold of the residual weights [m]")
         declare("planner.bar_candidates", ["vented", "jammed"], "uniform bar configurations tried")
         declare("planner.align_rounds", 3, "rigid target-to-skin alignments (0 = target pose fixed)")
+        declare("planner.align_pose", "least_squares", "least_squares: ICP of all vertices | robust: as scans register")
         declare("planner.per_patch_candidate", True, "also try the paper's per-patch plan")
         declare("planner.polish_steps", 4, "Gauss-Newton polish steps on the best candidate (each ~25 predictions)")
         declare(
@@ -367,6 +368,7 @@ class ShapeCommander(Node):
             huber_m=float(p["planner.huber_m"]),
             bar_candidates=tuple(p["planner.bar_candidates"]),
             align_rounds=int(p["planner.align_rounds"]),
+            align_pose=str(p["planner.align_pose"]),
             per_patch_candidate=bool(p["planner.per_patch_candidate"]),
             polish_steps=int(p["planner.polish_steps"]),
             bar_search=str(p["planner.bar_search"]),

@@ -71,7 +71,10 @@ lists each kept bar (or pair) with the p95 before and after it (``bar_steps``).
 Target pose: after a first solve the target is moved rigidly onto the planned skin (ICP)
 and the joints are solved again, ``align_rounds`` times: a garment fits a shape, the scan is
 registered to the target anyway, so only the shape difference is the robot's job. The plan
-reports the pose (``target_to_robot``).
+reports the pose (``target_to_robot``). ``align_pose`` says how the target is moved: by
+point-to-point least squares over every skin vertex, or (``robust``) as the scan evaluator will
+register the robot's scan, whose robust kernel fits the parts that match and leaves a part the
+robot cannot reach out of the pose; the plan is then judged in the pose its scan will be.
 
 ``per_patch`` (the paper's method, eq. 11, for comparison): each patch's stroke is
 d_i = (q_bar_i - p_bar_i) . t_i, with p_bar_i the centroid of the skin over patch i at rest
@@ -87,6 +90,7 @@ import math
 import re
 import time
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -99,6 +103,7 @@ from .model import ShapeModel
 from .targets import Target, check_near_robot
 
 REGION_ORDER = ("neck", "shoulder", "chest", "back", "upper_arm")
+ALIGN_POSES = ("least_squares", "robust")
 
 
 @dataclass
@@ -219,6 +224,7 @@ class LsqOptions:
     power: float = 2.0  # L_p of the residuals by IRLS (2 = least squares)
     align_rounds: int = 3  # alignments of the target to the planned skin, each followed by a solve (0: pose fixed)
     align_iterations: int = 10  # ICP iterations of one alignment
+    align_pose: str = "least_squares"  # least_squares: Kabsch ICP of every vertex | robust: as a scan is registered
     polish_steps: int = 4  # Gauss-Newton steps on the chosen plan (step 4), each kept only if its p95 drops;
     # none when refine_iterations = 0 (that asks for no predictor refine at all)
     polish_powers: tuple = (2.0, 4.0, 8.0)  # L_p objectives of one step: 2 the mean, larger lean on the tail
@@ -275,6 +281,8 @@ class LsqOptions:
             )
         if self.bar_search not in BAR_SEARCHES:
             raise ValueError(f"unknown bar_search {self.bar_search!r}: expected one of {BAR_SEARCHES}")
+        if self.align_pose not in ALIGN_POSES:
+            raise ValueError(f"unknown align_pose {self.align_pose!r}: expected one of {ALIGN_POSES}")
         if self.bar_search_rank not in ("p95", "mean"):
             raise ValueError(f"unknown bar_search_rank {self.bar_search_rank!r}: expected 'p95' or 'mean'")
         if not (math.isfinite(self.bar_search_pressure_pa) and self.bar_search_pressure_pa < 0):
@@ -328,16 +336,38 @@ def align_target(target: Target, skin_m, iterations: int = 10) -> tuple[Target, 
         T = step @ T
         if np.linalg.norm(t) < 1e-6 and np.abs(R - np.eye(3)).max() < 1e-7:
             break
-    moved = Target(
-        v,
-        target.faces,
-        target.source,
-        target.measurements,
-        target.body_params,
-        target.fitted_measurements,
-        target.fit_error_rel,
-    )
-    return moved, T
+    return replace(target, vertices=v), T
+
+
+def moved_target(target: Target, T) -> Target:
+    """The target moved rigidly by the 4x4 ``T`` (target -> robot)."""
+    T = np.asarray(T, float)
+    return replace(target, vertices=np.asarray(target.vertices, float) @ T[:3, :3].T + T[:3, 3])
+
+
+class _Poser:
+    """The target's pose onto a skin, by ``LsqOptions.align_pose``: ``least_squares`` moves it
+    by point-to-point ICP (:func:`align_target`); ``robust`` registers the skin's vertices onto
+    the target as the scan evaluator registers a scan (``registration.register`` from the
+    current pose: robust point-to-plane ICP, no global search, the default RegistrationConfig),
+    so the plan is judged in the pose its scan will be."""
+
+    def __init__(self, target: Target, options: LsqOptions):
+        self.target, self.o = target, options
+        self._prepared: Any = None  # registration.PreparedTarget of the target, built on first use
+
+    def __call__(self, moved: Target, T, skin_m) -> tuple[Target, np.ndarray]:
+        """(target moved onto the skin, its 4x4 target -> robot) from ``moved`` (at pose T)."""
+        if self.o.align_pose == "least_squares":
+            tg, T2 = align_target(moved, skin_m, self.o.align_iterations)
+            return tg, T2 @ T
+        from mannequin.registration import prepare_target, register
+
+        if self._prepared is None:
+            self._prepared = prepare_target(self.target.vertices, self.target.faces)
+        skin_to_target = register(skin_m, target=self._prepared, init=np.linalg.inv(T), skip_global=True).transform
+        T = np.linalg.inv(skin_to_target)
+        return moved_target(self.target, T), T
 
 
 def solve_linear(
@@ -862,6 +892,7 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         check_near_robot(target, model.b)
     times = {}
     corr0 = _Correspondences(target)
+    poser = _Poser(target, o)
     times["prepare"] = time.perf_counter() - t0
     t = time.perf_counter()
     q_lin, iters = solve_linear(model, corr0, options=o)
@@ -871,8 +902,8 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
         # put (aligning to the rest skin would absorb part of the deformation into a rigid motion)
         tg, corr, T = target, corr0, np.eye(4)
         for _ in range(max(0, o.align_rounds)):
-            tg, T2 = align_target(tg, model.linear(q_lin), o.align_iterations)
-            T, corr = T2 @ T, _Correspondences(tg)
+            tg, T = poser(tg, T, model.linear(q_lin))
+            corr = _Correspondences(tg)
             q_lin, it2 = solve_linear(model, corr, q_init=q_lin, options=o)
             iters += it2
         lin_err = skin_error(model.linear(q_lin), corr.surface, model.region)
@@ -917,8 +948,8 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
             if r == rounds:
                 break
             if r < o.align_rounds:  # the target onto the predicted skin of this plan (pose is free)
-                tg, T2 = align_target(tg, x, o.align_iterations)
-                T, corr = T2 @ T, _Correspondences(tg)
+                tg, T = poser(tg, T, x)
+                corr = _Correspondences(tg)
             defect = x - model.linear(q) if r < o.refine_iterations else None
             q, _ = solve_linear(model, corr, defect_m=defect, q_init=q, options=o)
         if cand_best is None:
@@ -928,7 +959,7 @@ def plan_lsq(model: ShapeModel, target: Target, options: LsqOptions | None = Non
             candidates.append((label, float(cand_best[0].p95_m)))
             state = (*cand_best, p, label)
         if o.per_patch_candidate and model.patch_of_vertex is not None and model.push_dir is not None:
-            tg_pp, T_pp = align_target(target, model.b, o.align_iterations) if o.align_rounds else (target, np.eye(4))
+            tg_pp, T_pp = poser(target, np.eye(4), model.b) if o.align_rounds else (target, np.eye(4))
             q_pp = per_patch_commands(model, tg_pp)
             x, why = _try_predict(model, q_pp, p)
             predictions += 1
