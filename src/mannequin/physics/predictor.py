@@ -7,7 +7,9 @@ On the shell model (``model: shell``, the skin and square scenes; ``shell/``):
 * ``fem_pass``   Laplacian start + the first ``fem_pass_newton_iterations`` Newton
   iterations of the shell solve; with ``fem_pass_from_last_state`` (the simulated robot)
   that many iterations from the last state it reached within ``warm_start_max_m`` instead
-  (``ShellSolver.relax``: a skin that settles from where it was);
+  (``ShellSolver.relax``: a skin that settles from where it was); where the Laplacian start
+  folds a hinge there is no pass to make: a following call (``follow``) starts it from the
+  nearest state it reached before, else the continuation from rest converges;
 * ``coupled``    the shell solve converged on the standard mesh (skin bonded on
   patches, bars as stiffeners: the glued layers are one laminate, so the paper's
   skin/patch iteration has nothing left to iterate); from a cached converged state
