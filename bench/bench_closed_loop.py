@@ -14,9 +14,9 @@ config) -> ``planning.closed_loop`` with the commander's ``loop.*`` options (``-
 
 Each body is one task of ``mannequin.sweep.run_per_body`` (``--workers N``, ``--scheduler``);
 the simulated robot starts every body from rest, so a body's numbers do not depend on the
-bodies its worker ran before. ``--planner-fidelity``, ``--shell-steps`` and ``--shell-fidelity``
-override the planner's refine level and its steps on the shell (step 5 of
-``planning.planner``).
+bodies its worker ran before. ``--planner-fidelity``, ``--shell-steps``, ``--shell-fidelity`` and ``--align-pose``
+override the planner's refine level, its steps on the shell (step 5 of ``planning.planner``)
+and how it poses the target.
 
 Writes results/bench/closed_loop.csv (one row per round) and closed_loop.png; prints per body
 planned p95 (skin vertices -> target, in the planner's pose), the planned skin as a scan (its
@@ -173,6 +173,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--shell-steps", type=int, default=-1, help="planner.shell_steps (default: config)")
     ap.add_argument("--shell-fidelity", default="", help="planner.shell_fidelity (default: config)")
+    ap.add_argument("--align-pose", default="", help="planner.align_pose (default: config)")
     add_sweep_arguments(ap)
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -205,6 +206,8 @@ def main(argv=None) -> int:
     )
     if args.shell_steps >= 0:
         lsq = replace(lsq, shell_steps=args.shell_steps)
+    if args.align_pose:
+        lsq = replace(lsq, align_pose=args.align_pose)
     params = dict(cmd)
     if args.jacobian:
         params["loop.jacobian"] = args.jacobian
@@ -231,7 +234,7 @@ def main(argv=None) -> int:
     fidelity = setup.robot_fidelity
     print(
         f"closed loop on the mock robot ({fidelity}, {setup.perturbation}); planner {setup.planner_fidelity}, "
-        f"{lsq.shell_steps} shell steps ({setup.shell_fidelity}); {setup.loop}",
+        f"{lsq.shell_steps} shell steps ({setup.shell_fidelity}), {lsq.align_pose} pose; {setup.loop}",
         flush=True,
     )
     items = [(i, label, target) for i, (label, target) in enumerate(_bodies(args.bodies, args.seed))]
