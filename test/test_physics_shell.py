@@ -586,6 +586,37 @@ def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(squ
     np.testing.assert_allclose(warm.x, s.relax(q0, at0.state, q1, p, max_iter=5).x)
 
 
+def test_a_following_fem_pass_without_a_laplacian_start_continues_from_its_last_state():
+    """The planner's fem_pass follows (``follow=True``): where the Laplacian start collapses a
+    triangle, the first call converges the continuation from rest, the next one (other joints,
+    a jammed bar) makes its budget from the state the first reached; without follow every call
+    pays the continuation from rest."""
+    from mannequin.physics.predictor import Predictor
+
+    pred = Predictor.from_params({"scene": "square", "model": "shell", "resolution_m": 0.01})
+    s, sc = pred.solver, pred.solver.scene
+    a, b, c = sc.faces[len(sc.faces) // 2]
+    lap = s.laplacian_positions
+
+    def collapsed(q):
+        x = lap(q)
+        x[b] = x[c] = x[a]
+        return x
+
+    s.laplacian_positions = collapsed
+    jammed = {pred.bar_names[0]: -40e3}
+    first = pred.predict([0.015, 0.0, 0.0], fidelity="fem_pass", follow=True)
+    assert first.converged and "continuation from rest" in first.reason, first.reason
+    second = pred.predict([0.016, 0.0, 0.0], jammed, fidelity="fem_pass", follow=True)
+    assert "from the nearest state reached before" in second.reason, second.reason
+    assert second.iterations <= int(pred.params["fem_pass_newton_iterations"])
+    cold = pred.predict([0.016, 0.0, 0.0], jammed, fidelity="fem_pass")
+    assert "continuation from rest" in cold.reason, cold.reason
+    # the budget from the nearby state brings it towards the converged answer the cold call reached
+    gap = np.abs(second.skin_vertices - cold.skin_vertices).max()
+    assert gap < np.abs(first.skin_vertices - cold.skin_vertices).max(), gap
+
+
 def test_simulated_robot_skin_settles_from_the_state_it_was_in():
     """The simulated robot at fem_pass (the shell): each shape is its budget of Newton
     iterations from the last one, so asking the same joints again brings it closer to the
