@@ -554,6 +554,20 @@ def test_relax_settles_from_the_last_state_onto_the_path_followed_equilibrium(sq
     np.testing.assert_allclose(fallback.x, cold.x)
 
 
+def _collapse_laplacian_start(solver):
+    """Make the solver's Laplacian start collapse its middle triangle onto a point (an
+    inadmissible start at any joints); ``del solver.laplacian_positions`` undoes it."""
+    a, b, c = solver.scene.faces[len(solver.scene.faces) // 2]
+    lap = solver.laplacian_positions
+
+    def collapsed(q):
+        x = lap(q)
+        x[b] = x[c] = x[a]
+        return x
+
+    solver.laplacian_positions = collapsed
+
+
 def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(square_bars):
     """A budgeted pass (fem_pass) whose Laplacian start collapses a triangle: from a state
     reached before (``fallback``) it makes its budget of iterations from there, as ``relax``
@@ -565,15 +579,7 @@ def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(squ
     at0 = s.solve(q0, p)
     good = s.solve(q1, p)
     assert at0.converged and good.converged
-    a, b, c = sc.faces[len(sc.faces) // 2]
-    lap = s.laplacian_positions
-
-    def collapsed(q):
-        x = lap(q)
-        x[b] = x[c] = x[a]
-        return x
-
-    s.laplacian_positions = collapsed
+    _collapse_laplacian_start(s)
     try:
         cold = s.solve(q1, p, max_iter=5)
         warm = s.solve(q1, p, max_iter=5, fallback=(q0, at0.state))
@@ -594,16 +600,7 @@ def test_a_following_fem_pass_without_a_laplacian_start_continues_from_its_last_
     from mannequin.physics.predictor import Predictor
 
     pred = Predictor.from_params({"scene": "square", "model": "shell", "resolution_m": 0.01})
-    s, sc = pred.solver, pred.solver.scene
-    a, b, c = sc.faces[len(sc.faces) // 2]
-    lap = s.laplacian_positions
-
-    def collapsed(q):
-        x = lap(q)
-        x[b] = x[c] = x[a]
-        return x
-
-    s.laplacian_positions = collapsed
+    _collapse_laplacian_start(pred.solver)
     jammed = {pred.bar_names[0]: -40e3}
     first = pred.predict([0.015, 0.0, 0.0], fidelity="fem_pass", follow=True)
     assert first.converged and "continuation from rest" in first.reason, first.reason
