@@ -579,12 +579,19 @@ def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(squ
     at0 = s.solve(q0, p)
     good = s.solve(q1, p)
     assert at0.converged and good.converged
+    bad = at0.state.copy()  # a fallback state that is itself inadmissible: a collapsed triangle
+    pos = bad[: 3 * len(sc.nodes_m)].reshape(-1, 3)
+    a, b, c = sc.faces[len(sc.faces) // 3]
+    pos[b] = pos[c] = pos[a]
     _collapse_laplacian_start(s)
     try:
         cold = s.solve(q1, p, max_iter=5)
         warm = s.solve(q1, p, max_iter=5, fallback=(q0, at0.state))
+        unusable = s.solve(q1, p, max_iter=5, fallback=(q0, bad))
     finally:
         del s.laplacian_positions
+    assert "continuation from rest" in unusable.reason, unusable.reason
+    np.testing.assert_allclose(unusable.x, cold.x)
     assert cold.converged and "continuation from rest" in cold.reason, cold.reason
     ns = sc.n_surface
     assert np.abs(cold.x[:ns] - good.x[:ns]).max() < 1e-6

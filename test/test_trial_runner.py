@@ -192,7 +192,8 @@ def test_open_loop_runs_every_stage_in_order_platforms_before_actuators(tmp_path
 
 
 def test_the_graph_check_of_the_plan_is_the_planned_error(tmp_path):
-    port = Port(checked=(_error(0.012), "checked by the graph's predictor at fem_pass", _Plan.skin_vertices_m + 0.001))
+    skin = (_Plan.skin_vertices_m + 0.001, _Plan.skin_faces)
+    port = Port(checked=(_error(0.012), "checked by the graph's predictor at fem_pass", skin))
     res = _run(port, tmp_path)
     assert res.rounds[0].predicted_p95_m == pytest.approx(0.012)
     assert res.to_dict()["planned_p95_m"] == pytest.approx(0.012)
@@ -200,19 +201,25 @@ def test_the_graph_check_of_the_plan_is_the_planned_error(tmp_path):
 
 
 def test_the_planned_skin_is_evaluated_as_a_scan_before_anything_moves(tmp_path):
-    """The checked skin, sampled every scan_spacing_m on its triangles, goes to the evaluator
-    before the first move; the result carries it beside the vertex figure. A trial that does not
-    scan does not evaluate it; an evaluator that refuses it fails the predict stage, nothing moved."""
-    moved = _Plan.skin_vertices_m + [0.0, 0.0, 0.05]
-    port = Port(checked=(_error(0.012), "checked", moved))
+    """The checked skin, sampled every scan_spacing_m on its own triangles (the graph
+    predictor's mesh need not be the planner's), goes to the evaluator before the first move;
+    the result carries it beside the vertex figure. A trial that does not scan does not evaluate
+    it; an evaluator that refuses it fails the predict stage, nothing moved."""
+    # an octahedron 50 mm up: six vertices, eight faces, none of them the plan's tetrahedron's
+    octa = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float) * 0.05
+    octa += [0.0, 0.0, 0.05]
+    faces = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    port = Port(checked=(_error(0.012), "checked", (octa, faces)))
     res = _run(port, tmp_path)
     assert res.success, res.message
     assert port.calls.index("evaluate_planned") < port.calls.index("move_platforms")
     pts = port.planned_points
-    # every sample on the checked skin's faces: the tetrahedron moved 50 mm up, never the plan's own
     from mannequin.registration.metrics import TargetSurface
 
-    assert len(pts) > 1000 and TargetSurface(moved, _Plan.skin_faces).closest(pts)["distance"].max() < 1e-7
+    assert len(pts) > 1000 and TargetSurface(octa, faces).closest(pts)["distance"].max() < 1e-7
+    # every face sampled, about one point per spacing^2 of its area (2 mm: the settings' default)
+    area = 8 * np.sqrt(3) / 4 * (0.05 * np.sqrt(2)) ** 2
+    assert abs(len(pts) - area / 0.002**2) <= 1
     d = res.to_dict()
     assert d["planned_scan_p95_m"] == pytest.approx(0.0095) and d["planned_p95_m"] == pytest.approx(0.012)
     assert "(checked; 9.50 mm as a scan)" in res.message

@@ -652,6 +652,7 @@ class ShapeCommander(Node):
                 trial_root=str(self.p["trial_root"]),
                 settle_s=float(self.p["settle_s"]),
                 min_tolerance_m=float(self.p["min_tolerance_m"]),
+                # 0 (the scanner's own default) samples the planned skin at the settings' default
                 scan_spacing_m=float(self.p["scan.spacing_m"]) or TrialSettings.scan_spacing_m,
                 loop_params={k: v for k, v in self.p.items() if k.startswith("loop.")},
             )
@@ -682,7 +683,7 @@ class ShapeCommander(Node):
         """Ask /deformation/predict for the planned commands (marker for RViz); a missing
         service is reported, not fatal: the plan already carries the planner's prediction.
         Returns ``(detail, checked)``: ``checked`` = (PredictedError of the graph predictor's
-        skin against the target, which model that was, that skin's vertices [m]) or None."""
+        skin against the target, which model that was, that skin (vertices [m], faces)) or None."""
         c = self._srv["/deformation/predict"]
         if not c.wait_for_service(timeout_sec=min(1.0, float(self.p["server_wait_s"]))):
             return "no /deformation/predict on the graph: using the planner's prediction", None
@@ -705,18 +706,19 @@ class ShapeCommander(Node):
         if r.skin.vertices and r.skin.triangles:
             from mannequin.nodes.conversions import mesh_from_msg
             from mannequin.planning import skin_error
+            from mannequin.planning.planner import moved_target
             from mannequin.registration.metrics import TargetSurface
 
-            v, _ = mesh_from_msg(r.skin)
-            T = np.asarray(plan_obj.target_to_robot)  # the pose the target was planned in
+            v, f = mesh_from_msg(r.skin)
+            posed = moved_target(target, plan_obj.target_to_robot)  # the pose the target was planned in
             model = self.model()
             region = model.region if model.region is not None and len(model.region) == len(v) else None
-            e = skin_error(v, TargetSurface(target.vertices @ T[:3, :3].T + T[:3, 3], target.faces), region)
+            e = skin_error(v, TargetSurface(posed.vertices, posed.faces), region)
             checked = (
                 e,
                 f"checked by the graph's predictor at {r.fidelity_used}; the planner's "
                 f"{plan_obj.fidelity} model predicted p95 {plan_obj.predicted.p95_m * 1e3:.2f} mm",
-                v,
+                (v, f),
             )
             e = e.stats
             detail += (

@@ -341,8 +341,9 @@ def align_target(target: Target, skin_m, iterations: int = 10) -> tuple[Target, 
 
 def moved_target(target: Target, T) -> Target:
     """The target moved rigidly by the 4x4 ``T`` (target -> robot)."""
-    T = np.asarray(T, float)
-    return replace(target, vertices=np.asarray(target.vertices, float) @ T[:3, :3].T + T[:3, 3])
+    from mannequin.registration.align import transform_points
+
+    return replace(target, vertices=transform_points(T, target.vertices))
 
 
 class _Poser:

@@ -256,8 +256,8 @@ class TrialPort(Protocol):
         ...
 
     def check_plan(self, plan, target, tolerance_m: float) -> tuple[str, tuple | None]:
-        """(detail, (PredictedError, planned_by, skin vertices (n, 3) [m] in the plan's faces)
-        or None) from an independent prediction."""
+        """(detail, (PredictedError, planned_by, (skin vertices (n, 3) [m], faces (F, 3))) or
+        None) from an independent prediction (its mesh need not be the planner's)."""
         ...
 
     def move(self, which: str, names: list[str], positions_m: np.ndarray) -> None:
@@ -457,13 +457,13 @@ class TrialRunner:
             # -- predict: an independent prediction checks the plan; its error is the planned one
             begin("predict", f"planned p95 {plan.predicted.p95_m * 1e3:.2f} mm")
             detail, checked = port.check_plan(plan, target, tol)
-            skin = plan.skin_vertices_m
+            skin = (plan.skin_vertices_m, plan.skin_faces)
             if checked is not None:
                 res.planned, res.planned_by, skin = checked
             if not request.skip_scan:
                 # the planned skin measured as the scans will be (registered, every sample counts)
                 feedback("predict", f"{detail}; evaluating the planned skin as a scan", 0.5)
-                samples = skin_samples(skin, plan.skin_faces, st.scan_spacing_m)
+                samples = skin_samples(*skin, st.scan_spacing_m)
                 try:
                     res.planned_scan = port.evaluate(
                         "", res.target_path, f"{trial_dir.name}/heatmap_planned.png", samples
