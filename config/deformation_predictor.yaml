@@ -28,6 +28,7 @@ deformation_predictor:
     chord_below: 0.01               # model tet: below this residual Newton reuses the factorised stiffness
     step_max_m: 0.005               # shell: largest joint change per load step along the robot's path [m]
     jump_tol_m: 0.003               # shell: a vertex moving this far beyond the rods in a step is checked for a jump [m]
+    line_search_expansions: 4       # shell Newton: a projected-Hessian step that lowers the energy is doubled up to this many times while it keeps falling (0: off)
     warm_start_max_m: 0.002         # coupled: continue from a cached converged state within this distance (0: always cold)
     warm_start_cache: 8             # converged coupled states kept
     lambda_over_mu: 50.0            # Lame lambda / mu of the silicones (nu = 0.49: nearly incompressible, paper)

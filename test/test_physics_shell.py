@@ -53,6 +53,7 @@ def _solver_on(model, held):
     """A ShellSolver's Newton on a bare ShellModel with the vertices ``held`` fixed."""
     s = ShellSolver.__new__(ShellSolver)
     s.model, s.newton_tol, s.newton_max_iter, s._shift_level = model, 1e-10, 40, 0
+    s.line_search_expansions = 4
     free_v = np.setdiff1d(np.arange(model.n), held)
     s.free = np.r_[(3 * free_v[:, None] + np.arange(3)).ravel(), 3 * model.n + np.arange(model.n_edges)]
     from mannequin.physics.shell.solver import _FreeSystem
@@ -686,3 +687,41 @@ def test_a_hinge_folded_flat_is_infinite_energy_not_an_exception():
     assert m.energy(m.state(x)) == np.inf
     _, ok, iterations, _, _, status = _solver_on(m, np.array([0, 1])).newton(x, None)
     assert not ok and iterations == 0 and status == INADMISSIBLE
+
+
+def test_a_projected_newton_step_is_lengthened_only_while_the_energy_falls():
+    """On the projected Hessian (the exact one is indefinite on a compressed strip) a step that
+    lowers the energy at full length is doubled while the energy keeps falling, at most
+    line_search_expansions times; the equilibrium reached is the same."""
+    length, width = 0.1, 0.01
+    pts, faces = rectangle_mesh(length, width, 0.0025)
+    pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)
+    left, right = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
+    sc = _strip_scene(pts, faces, left | right, np.flatnonzero(right), [-1.0, 0, 0])
+    sc.fixed_nodes = sc.fixed_nodes[~np.isin(sc.fixed_nodes, np.flatnonzero(right))]
+    plain, longer = (ShellSolver(sc, newton_tol=1e-9, line_search_expansions=n) for n in (0, 4))
+    for s in (plain, longer):
+        s._direction = lambda x, k, g: None  # every step on the projected Hessian
+    model = plain.model
+    x = plain.predicted_state(model.rest_state, np.zeros(3), np.array([0.002, 0, 0]))
+    lengthened = 0
+    for _ in range(12):
+        first = plain.newton(x, np.zeros(0), max_iter=1)
+        if first.iterations == 0:
+            break  # converged
+        unit = first.state - x
+        step = longer.newton(x, np.zeros(0), max_iter=1).state - x
+        alpha = np.linalg.norm(step) / np.linalg.norm(unit)
+        assert np.isclose(alpha, np.round(alpha)) and round(alpha) in (1, 2, 4, 8, 16)
+        np.testing.assert_allclose(step, alpha * unit, atol=1e-15)
+        model.set_material(plain._material(np.zeros(0)))
+        e = [model.energy(x + a * unit) for a in (1.0, alpha, 2 * alpha)]
+        assert e[1] <= e[0] + 1e-12 * abs(e[0])
+        if alpha > 1:
+            lengthened += 1
+            assert alpha == 16 or e[2] >= e[1]  # it stopped where the energy stopped falling
+        x = x + unit
+    assert lengthened >= 1
+    ends = [s.solve(np.array([0.002, 0, 0]), np.zeros(0)) for s in (plain, longer)]
+    assert all(r.converged for r in ends)
+    np.testing.assert_allclose(ends[1].x, ends[0].x, atol=1e-7)

@@ -57,6 +57,8 @@ _DESCRIPTIONS = {
     "step_max_m": "shell continuation along the load path: largest joint change per load step [m]",
     "jump_tol_m": "shell continuation: a vertex moving this far beyond the rods in one step is checked for a "
     "jump (snap-through, buckle) [m]",
+    "line_search_expansions": "shell Newton: a step on the projected Hessian that lowers the energy at full length is "
+    "doubled up to this many times while the energy keeps falling (0: plain backtracking)",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",

@@ -52,6 +52,7 @@ DEFAULTS = {
     "model": "shell",  # skin and square scenes: shell (thin-shell laminate) | tet (tetrahedra)
     "step_max_m": 0.005,  # shell continuation: largest joint change per load step
     "jump_tol_m": 0.003,  # shell continuation: a vertex moving this much beyond the rods is a jump
+    "line_search_expansions": 4,  # shell Newton: doublings of a projected-Hessian step while the energy falls
     "skin_resolution": "coarse",  # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
     "skin_layers": 1,  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
@@ -247,6 +248,7 @@ class Predictor:
                 newton_max_iter,
                 step_max_m=p["step_max_m"],
                 jump_tol_m=p["jump_tol_m"],
+                line_search_expansions=p["line_search_expansions"],
             )
         return CoupledSolver(
             scene,

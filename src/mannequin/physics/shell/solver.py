@@ -12,7 +12,12 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   far from equilibrium) ``PROJECTED_RUN`` iterations on the element-projected one, with
   the smallest Levenberg-Marquardt shift K + tau mean(diag K) I that factorises, then
   the exact one again; a backtracking line search on the energy (Armijo) that never
-  accepts a degenerate triangle or a folded hinge (energy +inf).
+  accepts a degenerate triangle or a folded hinge (energy +inf).  A step on the projected
+  Hessian that lowers the energy at full length is doubled, up to
+  ``line_search_expansions`` times, while the energy keeps falling: the projected Hessian
+  drops the negative curvature of a buckle or a lobe rolling off its rod, so its full step
+  is too short along exactly the motion that has to happen (on the shoulder skin this
+  halves the Newton iterations of a continuation from rest).
 * Continuation along the robot's load path (``solve(..., start=...)``): from a
   converged state at q0 to q in steps of at most ``step_max_m`` in every joint, each
   step predicted by the Laplacian's change and corrected by Newton.  A step in which
@@ -113,7 +118,8 @@ class ShellSolver:
     """Shell equilibrium on one ShellScene; the Laplacian is factorised at construction.
 
     Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
-    asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections.
+    asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections,
+    line_search_expansions.
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
@@ -148,6 +154,7 @@ class ShellSolver:
         step_max_m=0.005,
         jump_tol_m=0.003,
         max_bisections=3,
+        line_search_expansions=4,
     ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
@@ -157,6 +164,7 @@ class ShellSolver:
         self.step_max_m = float(step_max_m)
         self.jump_tol_m = float(jump_tol_m)
         self.max_bisections = int(max_bisections)
+        self.line_search_expansions = int(line_search_expansions)
         self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(
             scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
@@ -310,6 +318,7 @@ class ShellSolver:
             if it == max_iter:
                 break
             t_part = time.perf_counter()
+            used_projected = projected > 0
             if projected > 0:
                 dx = self._shifted(k.data, gf)
                 projected -= 1
@@ -318,6 +327,7 @@ class ShellSolver:
                 if dx is None:
                     dx = self._shifted(model.projected_hessian_data(), gf)
                     projected = self.PROJECTED_RUN
+                    used_projected = True
             t_search = time.perf_counter()
             self._parts_s["linear_solve"] += t_search - t_part
             slope = linsolve.dot(gf, dx)
@@ -331,6 +341,15 @@ class ShellSolver:
                     accepted = True
                     break
                 alpha *= 0.5
+            if accepted and alpha == 1.0 and used_projected:
+                # the projected model is too stiff where the exact one is not convex: go further
+                while alpha < 2.0**self.line_search_expansions:
+                    xe = x.copy()
+                    xe[free] += 2 * alpha * dx
+                    ee = total(xe)
+                    if not (np.isfinite(ee) and ee < et):
+                        break
+                    xt, et, alpha = xe, ee, 2 * alpha
             self._parts_s["line_search"] += time.perf_counter() - t_search
             if not accepted:
                 return NewtonResult(
