@@ -725,3 +725,36 @@ def test_a_projected_newton_step_is_lengthened_only_while_the_energy_falls():
     ends = [s.solve(np.array([0.002, 0, 0]), np.zeros(0)) for s in (plain, longer)]
     assert all(r.converged for r in ends)
     np.testing.assert_allclose(ends[1].x, ends[0].x, atol=1e-7)
+
+
+def test_a_warm_step_from_the_last_equilibrium_is_its_tangent_then_a_quasi_newton(square_bars):
+    """From the last converged state, a small load step starts at the exact tangent (its
+    distance from the new equilibrium is second order: halving the step quarters it, and it is
+    far closer than the Laplacian's prediction) and converges by L-BFGS on that state's
+    factorised Hessian, without a Newton iteration, onto the equilibrium Newton reaches."""
+    sc, s = square_bars
+    q0, p = np.array([0.012, 0.0, 0.0]), np.zeros(2)
+    rep = s.solve(q0, p)
+    assert rep.converged
+    kept = s._converged
+    errors = []
+    for h in (1e-3, 5e-4):
+        q1 = q0 + np.array([h, 0.0, 0.0])
+        s._converged = kept
+        start = s._tangent_start(rep.state, q0, q1, p)
+        exact = s.solve(q1, p, start=(q0, rep.state), tol=1e-11)
+        assert exact.converged
+        errors.append(np.abs(s.model.positions(start) - exact.x).max())
+        laplacian = np.abs(s.model.positions(s.predicted_state(rep.state, q0, q1)) - exact.x).max()
+        assert errors[-1] < 0.05 * laplacian
+    assert 3.0 < errors[0] / errors[1] < 5.0
+    newton_calls = []
+    newton = s.newton
+    s.newton = lambda *a, **k: newton_calls.append(1) or newton(*a, **k)
+    s._converged = kept
+    warm = s.solve(q1, p, start=(q0, rep.state))
+    del s.newton
+    assert warm.converged and not newton_calls and warm.iterations > 0
+    plain = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, quasi_newton_iterations=0)
+    by_newton = plain.solve(q1, p, start=(q0, rep.state))
+    np.testing.assert_allclose(warm.x, by_newton.x, atol=1e-7)

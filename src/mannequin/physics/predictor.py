@@ -53,6 +53,7 @@ DEFAULTS = {
     "step_max_m": 0.005,  # shell continuation: largest joint change per load step
     "jump_tol_m": 0.003,  # shell continuation: a vertex moving this much beyond the rods is a jump
     "line_search_expansions": 4,  # shell Newton: doublings of a projected-Hessian step while the energy falls
+    "quasi_newton_iterations": 20,  # shell: L-BFGS iterations of a small step from the last equilibrium, then Newton
     "skin_resolution": "coarse",  # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
     "skin_layers": 1,  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
@@ -249,6 +250,7 @@ class Predictor:
                 step_max_m=p["step_max_m"],
                 jump_tol_m=p["jump_tol_m"],
                 line_search_expansions=p["line_search_expansions"],
+                quasi_newton_iterations=p["quasi_newton_iterations"],
             )
         return CoupledSolver(
             scene,

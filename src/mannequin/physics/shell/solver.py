@@ -20,7 +20,12 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   halves the Newton iterations of a continuation from rest).
 * Continuation along the robot's load path (``solve(..., start=...)``): from a
   converged state at q0 to q in steps of at most ``step_max_m`` in every joint, each
-  step predicted by the Laplacian's change and corrected by Newton.  A step in which
+  step predicted by the Laplacian's change and corrected by Newton.  The first step from
+  the last converged solve's state (a warm start: its exact Hessian is kept), if no joint
+  moves more than ``QUASI_NEWTON_STEP_M``, starts at that state's exact tangent instead and
+  is corrected by L-BFGS preconditioned with that Hessian's factorisation (a gradient, an
+  energy and a back-substitution an iteration, against Newton's assembly and factorisation),
+  up to ``quasi_newton_iterations``, then by Newton.  A step in which
   some vertex moves more than the rods do plus ``jump_tol_m`` is bisected (up to
   ``max_bisections`` times); if halving it does not shrink that excess by
   ``SMOOTH_RATIO`` the path has a jump (snap-through, or a wrinkle or buckle forming:
@@ -119,7 +124,7 @@ class ShellSolver:
 
     Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
     asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections,
-    line_search_expansions.
+    line_search_expansions, quasi_newton_iterations.
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
@@ -137,6 +142,12 @@ class ShellSolver:
     #: told the Newton iterations made since the solve began, after each one
     on_iteration: Callable[[int], None] | None = None
     _iterations_made = 0
+    #: quasi-Newton: (s, y) pairs kept
+    LBFGS_MEMORY = 20
+    #: a first load step whose joints change by more than this [m] is Newton's alone: on the
+    #: shoulder skin L-BFGS needs 8-12 iterations for 1 mm but 24-40 for 3 mm, where Newton
+    #: needs 6-12; later steps of a path (near the buckles that made it bisect) are Newton's too
+    QUASI_NEWTON_STEP_M = 0.002
     #: NEWTON_PARTS: wall time [s] of Newton's parts since the solve began: assembling the
     #: gradient and Hessian, the linear solves (factorisations, projections and shifts
     #: included) and the line search's energy trials; a report's stage_times_s holds them as
@@ -155,6 +166,7 @@ class ShellSolver:
         jump_tol_m=0.003,
         max_bisections=3,
         line_search_expansions=4,
+        quasi_newton_iterations=20,
     ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
@@ -165,6 +177,8 @@ class ShellSolver:
         self.jump_tol_m = float(jump_tol_m)
         self.max_bisections = int(max_bisections)
         self.line_search_expansions = int(line_search_expansions)
+        self.quasi_newton_iterations = int(quasi_newton_iterations)
+        self._converged = None  # (state, pressures key, exact Hessian) of the last converged Newton solve
         self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(
             scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
@@ -202,8 +216,12 @@ class ShellSolver:
         self._plain = self.laplacian.linear_response(self._lap_t0, self._lap_tq)
 
     # -- pieces -------------------------------------------------------------
+    @staticmethod
+    def _pressure_key(pressures):
+        return np.asarray(pressures, float).tobytes()
+
     def _material(self, pressures):
-        key = np.asarray(pressures, float).tobytes()
+        key = self._pressure_key(pressures)
         if key not in self._materials:
             if len(self._materials) > 16:
                 self._materials.clear()
@@ -314,6 +332,8 @@ class ShellSolver:
             gf = g[free]
             residual = linsolve.norm(gf) / max(scale, 1e-12)
             if residual <= tol or linsolve.norm(gf) <= self.FORCE_FLOOR_N:
+                if projected == 0 and f_ext is None:
+                    self._converged = (x.copy(), self._pressure_key(pressures), k)
                 return NewtonResult(x, True, it, residual, f"converged in {it} Newton iterations", CONVERGED)
             if it == max_iter:
                 break
@@ -366,6 +386,124 @@ class ShellSolver:
                 return NewtonResult(x, ok, it + 1, residual, "step below 1e-13 m", CONVERGED if ok else STALLED)
         note = f"iteration limit {max_iter} (relative residual {residual:.2g})"
         return NewtonResult(x, False, max_iter, residual, note, ITERATION_LIMIT)
+
+    def quasi_newton(self, x, pressures, tol=None, max_iter=None):
+        """L-BFGS on the free dofs from the state x, its initial inverse Hessian the
+        factorisation ``self._system`` holds (the exact Hessian of a nearby equilibrium):
+        ``LBFGS_MEMORY`` pairs, pairs with s . y <= 0 dropped, a direction that does not descend
+        restarts from the factorisation alone, Armijo backtracking.  Each iteration costs a
+        gradient, an energy and a back-substitution instead of Newton's assembly and
+        factorisation.  Returns a :class:`NewtonResult` (ITERATION_LIMIT: not converged
+        within max_iter; LINE_SEARCH_FAILED: no step lowered the energy)."""
+        tol = self.newton_tol if tol is None else float(tol)
+        max_iter = self.quasi_newton_iterations if max_iter is None else int(max_iter)
+        model, free, solve = self.model, self.free, self._system.factor.solve
+        model.set_material(self._material(pressures))
+        x = np.array(x, float)
+        energy = model.energy(x)
+        if not np.isfinite(energy):
+            return NewtonResult(
+                x, False, 0, float("inf"), "start has a degenerate triangle or a folded hinge", INADMISSIBLE
+            )
+        pairs = []  # (s, y, 1 / s.y), oldest first
+        t_part = time.perf_counter()
+        g = model.gradient(x)
+        self._parts_s["assembly"] += time.perf_counter() - t_part
+        residual = float("inf")
+        for it in range(max_iter + 1):
+            if self.should_stop is not None and self.should_stop():
+                raise SolveCancelled(f"cancelled after {self._iterations_made} Newton iterations")
+            gf = g[free]
+            residual = linsolve.norm(gf) / max(linsolve.norm(g), 1e-12)
+            if residual <= tol or linsolve.norm(gf) <= self.FORCE_FLOOR_N:
+                return NewtonResult(x, True, it, residual, f"converged in {it} quasi-Newton iterations", CONVERGED)
+            if it == max_iter:
+                break
+            t_part = time.perf_counter()
+            r, coef = gf.copy(), []
+            for sv, yv, rho in reversed(pairs):  # two-loop recursion
+                a = rho * linsolve.dot(sv, r)
+                r -= a * yv
+                coef.append(a)
+            r = solve(r)
+            for (sv, yv, rho), a in zip(pairs, reversed(coef)):
+                r += (a - rho * linsolve.dot(yv, r)) * sv
+            dx = -r
+            slope = linsolve.dot(gf, dx)
+            if slope >= 0:
+                pairs.clear()
+                dx = -solve(gf)
+                slope = linsolve.dot(gf, dx)
+            t_search = time.perf_counter()
+            self._parts_s["linear_solve"] += t_search - t_part
+            alpha = 1.0
+            for _ in range(40):
+                xt = x.copy()
+                xt[free] += alpha * dx
+                et = model.energy(xt)
+                if np.isfinite(et) and et <= energy + 1e-4 * alpha * slope:
+                    break
+                alpha *= 0.5
+            else:
+                self._parts_s["line_search"] += time.perf_counter() - t_search
+                note = f"line search failed after {it} quasi-Newton iterations"
+                return NewtonResult(x, False, it, residual, note, LINE_SEARCH_FAILED)
+            self._parts_s["line_search"] += time.perf_counter() - t_search
+            t_part = time.perf_counter()
+            gt = model.gradient(xt)
+            self._parts_s["assembly"] += time.perf_counter() - t_part
+            sv, yv = xt[free] - x[free], gt[free] - gf
+            sy = linsolve.dot(sv, yv)
+            if sy > 0:
+                pairs = (pairs + [(sv, yv, 1.0 / sy)])[-self.LBFGS_MEMORY :]
+            x, energy, g = xt, et, gt
+            self._iterations_made += 1
+            if self.on_iteration is not None:
+                self.on_iteration(self._iterations_made)
+        note = f"quasi-Newton iteration limit {max_iter} (relative residual {residual:.2g})"
+        return NewtonResult(x, False, max_iter, residual, note, ITERATION_LIMIT)
+
+    def _tangent_start(self, x, qa, qb, pressures):
+        """The equilibrium x at joints qa moved to qb by its exact tangent (``tangent_response``
+        for this one change of the rods), the Hessian of x factorised in ``self._system``; None
+        unless x is the last converged Newton solve's state at these pressures (its Hessian is
+        kept), or where the moved state is not admissible."""
+        kept = self._converged
+        if kept is None or kept[1] != self._pressure_key(pressures) or not np.array_equal(kept[0], x):
+            return None
+        k = kept[2]
+        rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
+        dy_r = (self.jm @ (np.asarray(qb) - np.asarray(qa)))[self._rod_owner].ravel()
+        t_part = time.perf_counter()
+        try:
+            self._system.factor.factorize(k.data[self._system.map])
+        except linsolve.NotPositiveDefinite:
+            return None
+        moved = np.array(x, float)
+        moved[self.free] += self._system.factor.solve(-(k[self.free][:, rod_dofs] @ dy_r))
+        moved[rod_dofs] += dy_r
+        self._parts_s["linear_solve"] += time.perf_counter() - t_part
+        self.model.set_material(self._material(pressures))
+        return moved if np.isfinite(self.model.energy(moved)) else None
+
+    def _step(self, x, qa, qb, pressures, tol, max_iter, quasi):
+        """One converged load step from the equilibrium x at qa to qb (a NewtonResult): with
+        ``quasi`` (the first step of a path: where the caller's state is), from the last
+        converged solve's state and no joint changing by more than ``QUASI_NEWTON_STEP_M``,
+        its tangent and up to ``quasi_newton_iterations`` of :meth:`quasi_newton`, then Newton
+        from where that got; otherwise Newton from the Laplacian's prediction.  A budgeted step
+        (max_iter) is Newton's alone."""
+        start = None
+        small = float(np.max(np.abs(np.asarray(qb) - np.asarray(qa)), initial=0.0)) <= self.QUASI_NEWTON_STEP_M
+        if quasi and max_iter is None and self.quasi_newton_iterations > 0 and small:
+            start = self._tangent_start(x, qa, qb, pressures)
+        if start is None:
+            return self.newton(self.predicted_state(x, qa, qb), pressures, tol, max_iter)
+        lbfgs = self.quasi_newton(start, pressures, tol)
+        if lbfgs.converged:
+            return lbfgs
+        rest = self.newton(lbfgs.state, pressures, tol)
+        return rest._replace(iterations=lbfgs.iterations + rest.iterations)
 
     def _direction(self, x, k_data, gf):
         """Newton direction with the exact Hessian, None where it is not positive definite
@@ -498,7 +636,7 @@ class ShellSolver:
             prev_excess, jumped = None, False
             for bis in range(self.max_bisections + 1):
                 qa, qb = q0 + s * (q1 - q0), q0 + (s + ds) * (q1 - q0)
-                xn, ok, it, res, note, _ = self.newton(self.predicted_state(x, qa, qb), pressures, tol, max_iter)
+                xn, ok, it, res, note, _ = self._step(x, qa, qb, pressures, tol, max_iter, quasi=steps == 0)
                 total_it += it
                 rod_move = float(np.linalg.norm((self.jm @ (qb - qa)), axis=1).max()) if qb.size else 0.0
                 move = np.linalg.norm(self.model.positions(xn)[:ns] - self.model.positions(x)[:ns], axis=1)
