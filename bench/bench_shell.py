@@ -22,7 +22,13 @@ Writes into results/bench/ (or --out):
   the converged shell on the coarse, standard and fine shoulder skin for the bench's skin
   commands, and the error against time of every level and mesh (physics_levels_skin.csv/.png).
 
-``--sections validation,fig5d,skin`` runs a subset; ``--meshes coarse,standard`` leaves out
+* physics_speed_skin.csv (level,start,case,solver,line_search_expansions,
+  quasi_newton_iterations,mesh,dofs,time_s,iterations,converged) and .png: the
+  configured coupled level on the push command from cold and warm (+1 mm on one actuator), and
+  the reference level from cold, against issue 12's speed goals, with the shell solver's speed
+  knobs off (plain Newton) and as configured.
+
+``--sections validation,fig5d,skin,speed`` runs a subset; ``--meshes coarse,standard`` leaves out
 the fine skin (minutes per command).  Times depend on the machine's load (2 shared cores).
 """
 
@@ -362,10 +368,103 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=2):
     return goals
 
 
+#: issue 12's speed goals on the default skin mesh [s]: (level, start) -> wall time per prediction
+SPEED_GOALS_S = {("coupled", "cold"): 1.0, ("coupled", "warm"): 0.2, ("reference", "cold"): 10.0}
+#: the shell Newton's speed knobs, off (plain Newton with backtracking) and as configured
+SPEED_VARIANTS = {"plain_newton": {"line_search_expansions": 0, "quasi_newton_iterations": 0}, "configured": {}}
+#: the warm case: +1 mm on one actuator from the converged state of the command
+WARM_STEP_M = 0.001
+WARM_ACTUATORS = (0, 5, 13, 20)
+
+
+def _timed(pred, variant, rows, q, pr, level, start, case):
+    """One prediction at ``level`` timed into ``rows``; a warm case must have been warm-started."""
+    t = time.perf_counter()
+    p = pred.predict(q, pr, fidelity=level)
+    dt = time.perf_counter() - t
+    if start == "warm" and "from a cached state" not in p.reason:
+        raise RuntimeError(f"{case}: expected a warm start, got: {p.reason}")
+    rows.append(
+        {
+            "level": level,
+            "start": start,
+            "case": case,
+            "solver": variant,
+            "line_search_expansions": pred.params["line_search_expansions"],
+            "quasi_newton_iterations": pred.params["quasi_newton_iterations"],
+            "mesh": pred.params["reference_skin_resolution" if level == "reference" else "skin_resolution"],
+            "dofs": int((pred.reference_solver if level == "reference" else pred.solver).free.size),
+            "time_s": round(dt, 3),
+            "iterations": p.iterations,  # Newton and quasi-Newton
+            "converged": p.converged,
+        }
+    )
+    print(
+        f"  {level:9s} {start:4s} {case:30s} {variant:12s}: {dt:6.2f} s, {p.iterations} iterations, "
+        f"converged={p.converged}",
+        flush=True,
+    )
+
+
+def speed(out, variants=SPEED_VARIANTS):
+    """The product's coupled and reference levels (config/deformation_predictor.yaml) on the
+    push command, timed: coupled from cold, then warm (+1 mm on one actuator, from the cached
+    converged state within warm_start_max_m), and the reference from cold; once per solver
+    variant (name -> parameter overrides).  Writes physics_speed_skin.csv / .png; returns the
+    goal lines."""
+    from mannequin.config import node_parameters
+    from mannequin.geometry.robot import load_robot
+    from mannequin.physics.predictor import DEFAULTS, Predictor
+
+    robot = load_robot()
+    name, q, pr = _skin_cases(robot, 0)[0]
+    params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
+    params = {k: v for k, v in params.items() if k in DEFAULTS}
+    rows = []
+    for variant, overrides in variants.items():
+        pred = Predictor.from_params({**params, **overrides})
+        _timed(pred, variant, rows, q, pr, "coupled", "cold", name)
+        for j in WARM_ACTUATORS:
+            qw = q.copy()
+            qw[j] += WARM_STEP_M
+            _timed(pred, variant, rows, qw, pr, "coupled", "warm", f"{name}+1mm@{pred.joint_names[j]}")
+        pred.forget_warm_starts()
+        _timed(pred, variant, rows, q, pr, "reference", "cold", name)
+    _write_csv(out / "physics_speed_skin.csv", rows)
+    fig, ax = pyplot().subplots(figsize=(7, 4.2))
+    keys = list(SPEED_GOALS_S)
+    for k, variant in enumerate(variants):
+        for i, key in enumerate(keys):
+            ts = [r["time_s"] for r in rows if (r["level"], r["start"]) == key and r["solver"] == variant]
+            ax.scatter(
+                np.full(len(ts), i + 0.15 * k),
+                ts,
+                marker="o^sv"[k % 4],
+                label=variant if i == 0 else None,
+            )
+    for i, key in enumerate(keys):
+        ax.hlines(SPEED_GOALS_S[key], i - 0.3, i + 0.45, colors="grey", linestyles="--")
+    ax.set_xticks(range(len(keys)), [f"{lv} {st}" for lv, st in keys])
+    ax.set(yscale="log", ylabel="wall time per prediction [s]", title="shoulder skin: speed (dashed: goal)")
+    ax.legend(fontsize=7)
+    save(fig, out / "physics_speed_skin.png")
+    lines = []
+    for (level, start), goal in SPEED_GOALS_S.items():
+        for variant in variants:
+            sel = [r for r in rows if (r["level"], r["start"], r["solver"]) == (level, start, variant)]
+            worst = max(r["time_s"] for r in sel)
+            its = [r["iterations"] for r in sel]
+            lines.append(
+                f"GOAL {level} {start} <= {goal} s ({variant}): max {worst:.2f} s over {len(sel)}, "
+                f"{min(its)}-{max(its)} iterations -> {'met' if worst <= goal else 'NOT met'}"
+            )
+    return lines
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m bench.bench_shell")
     ap.add_argument("--out", default="results/bench")
-    ap.add_argument("--sections", default="validation,fig5d,skin")
+    ap.add_argument("--sections", default="validation,fig5d,skin,speed")
     ap.add_argument("--meshes", default="coarse,standard,fine", help="skin resolutions, coarsest first")
     ap.add_argument("--random-commands", type=int, default=2)
     args = ap.parse_args(argv)
@@ -382,6 +481,9 @@ def main(argv=None):
     if "skin" in sections:
         print("shoulder skin under refinement", flush=True)
         lines += skin_refinement(out, tuple(args.meshes.split(",")), args.random_commands)
+    if "speed" in sections:
+        print("shoulder skin: speed of the coupled and reference levels", flush=True)
+        lines += speed(out)
     print(f"\nload average {os.getloadavg()[0]:.1f}")
     for line in lines:
         print(line)

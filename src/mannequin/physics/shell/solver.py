@@ -178,7 +178,7 @@ class ShellSolver:
         self.max_bisections = int(max_bisections)
         self.line_search_expansions = int(line_search_expansions)
         self.quasi_newton_iterations = int(quasi_newton_iterations)
-        self._converged = None  # (state, pressures key, exact Hessian) of the last converged Newton solve
+        self._converged = None  # (state, pressures key, Hessian) of the last converged solve (_tangent_start)
         self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(
             scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
@@ -464,10 +464,11 @@ class ShellSolver:
         return NewtonResult(x, False, max_iter, residual, note, ITERATION_LIMIT)
 
     def _tangent_start(self, x, qa, qb, pressures):
-        """The equilibrium x at joints qa moved to qb by its exact tangent (``tangent_response``
-        for this one change of the rods), the Hessian of x factorised in ``self._system``; None
-        unless x is the last converged Newton solve's state at these pressures (its Hessian is
-        kept), or where the moved state is not admissible."""
+        """The equilibrium x at joints qa moved to qb by its tangent (``tangent_response`` for
+        this one change of the rods), the kept Hessian factorised in ``self._system``; None
+        unless x is the last converged solve's state at these pressures, or where the moved
+        state is not admissible.  The Hessian kept is x's own after a Newton solve (the tangent
+        is exact), after a quasi-Newton one that of the equilibrium the step started from."""
         kept = self._converged
         if kept is None or kept[1] != self._pressure_key(pressures) or not np.array_equal(kept[0], x):
             return None
@@ -501,6 +502,8 @@ class ShellSolver:
             return self.newton(self.predicted_state(x, qa, qb), pressures, tol, max_iter)
         lbfgs = self.quasi_newton(start, pressures, tol)
         if lbfgs.converged:
+            # the next small step starts from here with the Hessian of the equilibrium next to it
+            self._converged = (lbfgs.state.copy(), *self._converged[1:])
             return lbfgs
         rest = self.newton(lbfgs.state, pressures, tol)
         return rest._replace(iterations=lbfgs.iterations + rest.iterations)
