@@ -728,10 +728,10 @@ def test_a_projected_newton_step_is_lengthened_only_while_the_energy_falls():
 
 
 def test_a_warm_step_from_the_last_equilibrium_is_its_tangent_then_a_quasi_newton(square_bars):
-    """From the last converged state, a small load step starts at the exact tangent (its
-    distance from the new equilibrium is second order: halving the step quarters it, and it is
-    far closer than the Laplacian's prediction) and converges by L-BFGS on that state's
-    factorised Hessian, without a Newton iteration, onto the equilibrium Newton reaches."""
+    """From the last converged state, a small load step starts at its tangent (its distance
+    from the new equilibrium is second order: halving the step quarters it, and it is far
+    closer than the Laplacian's prediction) and converges by L-BFGS on the factorised Hessian,
+    without a Newton iteration, onto the equilibrium Newton reaches."""
     sc, s = square_bars
     q0, p = np.array([0.012, 0.0, 0.0]), np.zeros(2)
     rep = s.solve(q0, p)

@@ -110,12 +110,17 @@ class _FreeSystem:
         low.data = np.ones_like(low.data)
         self.factor = linsolve.SpdFactor(low)
         self.free = free
+        self.factorizations = 0  # counts them: names the matrix the factor holds
 
-    def solve(self, k_data, rhs, shift):
+    def factorize(self, k_data, shift=0.0):
         data = k_data[self.map].copy()
         if shift:
             data[self.diag] += shift * np.mean(np.abs(data[self.diag]))
+        self.factorizations += 1
         self.factor.factorize(data)
+
+    def solve(self, k_data, rhs, shift):
+        self.factorize(k_data, shift)
         return self.factor.solve(rhs)
 
 
@@ -142,6 +147,11 @@ class ShellSolver:
     #: told the Newton iterations made since the solve began, after each one
     on_iteration: Callable[[int], None] | None = None
     _iterations_made = 0
+    #: the last converged solve (``_tangent_start``): state, pressures key, Hessian, and the
+    #: factorisation count at which the factor held that Hessian (None: it does not)
+    _converged: tuple | None = None
+    #: the factorisation count of the last exact, unshifted Newton Hessian
+    _exact_factor = -1
     #: quasi-Newton: (s, y) pairs kept
     LBFGS_MEMORY = 20
     #: a first load step whose joints change by more than this [m] is Newton's alone: on the
@@ -178,7 +188,6 @@ class ShellSolver:
         self.max_bisections = int(max_bisections)
         self.line_search_expansions = int(line_search_expansions)
         self.quasi_newton_iterations = int(quasi_newton_iterations)
-        self._converged = None  # (state, pressures key, Hessian) of the last converged solve (_tangent_start)
         self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(
             scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
@@ -333,7 +342,10 @@ class ShellSolver:
             residual = linsolve.norm(gf) / max(scale, 1e-12)
             if residual <= tol or linsolve.norm(gf) <= self.FORCE_FLOOR_N:
                 if projected == 0 and f_ext is None:
-                    self._converged = (x.copy(), self._pressure_key(pressures), k)
+                    # the factor holds the exact Hessian of the iterate before x unless a
+                    # projected or shifted one was factorised since
+                    held = self._system.factorizations if self._exact_factor == self._system.factorizations else None
+                    self._converged = (x.copy(), self._pressure_key(pressures), k, held)
                 return NewtonResult(x, True, it, residual, f"converged in {it} Newton iterations", CONVERGED)
             if it == max_iter:
                 break
@@ -344,6 +356,7 @@ class ShellSolver:
                 projected -= 1
             else:
                 dx = self._direction(x, k.data, gf)
+                self._exact_factor = self._system.factorizations if dx is not None else -1
                 if dx is None:
                     dx = self._shifted(model.projected_hessian_data(), gf)
                     projected = self.PROJECTED_RUN
@@ -467,19 +480,23 @@ class ShellSolver:
         """The equilibrium x at joints qa moved to qb by its tangent (``tangent_response`` for
         this one change of the rods), the kept Hessian factorised in ``self._system``; None
         unless x is the last converged solve's state at these pressures, or where the moved
-        state is not admissible.  The Hessian kept is x's own after a Newton solve (the tangent
-        is exact), after a quasi-Newton one that of the equilibrium the step started from."""
+        state is not admissible.  The Hessian kept is x's own after a Newton solve, after a
+        quasi-Newton one that of the equilibrium the step started from; its factorisation is
+        reused where the factor still holds it (after Newton: that of the last iterate before
+        x, which differs from x's by the last step, second order)."""
         kept = self._converged
         if kept is None or kept[1] != self._pressure_key(pressures) or not np.array_equal(kept[0], x):
             return None
-        k = kept[2]
+        k, held = kept[2], kept[3]
         rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
         dy_r = (self.jm @ (np.asarray(qb) - np.asarray(qa)))[self._rod_owner].ravel()
         t_part = time.perf_counter()
-        try:
-            self._system.factor.factorize(k.data[self._system.map])
-        except linsolve.NotPositiveDefinite:
-            return None
+        if held != self._system.factorizations:
+            try:
+                self._system.factorize(k.data)
+            except linsolve.NotPositiveDefinite:
+                return None
+            self._converged = (*kept[:3], self._system.factorizations)
         moved = np.array(x, float)
         moved[self.free] += self._system.factor.solve(-(k[self.free][:, rod_dofs] @ dy_r))
         moved[rod_dofs] += dy_r
