@@ -16,14 +16,13 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   Hessian that lowers the energy at full length is doubled, up to
   ``line_search_expansions`` times, while the energy keeps falling: the projected Hessian
   drops the negative curvature of a buckle or a lobe rolling off its rod, so its full step
-  is too short along exactly the motion that has to happen (on the shoulder skin this
-  halves the Newton iterations of a continuation from rest).
+  is too short along exactly the motion that has to happen.
 * Continuation along the robot's load path (``solve(..., start=...)``): from a
   converged state at q0 to q in steps of at most ``step_max_m`` in every joint, each
   step predicted by the Laplacian's change and corrected by Newton.  The first step from
-  the last converged solve's state (a warm start: its exact Hessian is kept), if no joint
-  moves more than ``QUASI_NEWTON_STEP_M``, starts at that state's exact tangent instead and
-  is corrected by L-BFGS preconditioned with that Hessian's factorisation (a gradient, an
+  the last converged solve's state (a warm start: its Hessian is kept), if no joint moves
+  more than ``QUASI_NEWTON_STEP_M``, starts at that state's tangent instead and is
+  corrected by L-BFGS preconditioned with that Hessian's factorisation (a gradient, an
   energy and a back-substitution an iteration, against Newton's assembly and factorisation),
   up to ``quasi_newton_iterations``, then by Newton.  A step in which
   some vertex moves more than the rods do plus ``jump_tol_m`` is bisected (up to
@@ -95,6 +94,15 @@ class SolveCancelled(Exception):
     """A solve stopped on request, between two Newton iterations (``ShellSolver.should_stop``)."""
 
 
+class _Kept(NamedTuple):
+    """The last converged solve, for a warm step from it (``ShellSolver._tangent_start``)."""
+
+    state: np.ndarray
+    pressure_key: bytes
+    hessian: sp.csr_matrix  # of the state (after quasi-Newton: of the equilibrium it started from)
+    factorization: int | None  # _FreeSystem.factorizations when its factor held that Hessian, else None
+
+
 class _FreeSystem:
     """K_ff of one free-dof set: the lower-triangle pattern, its sparse Cholesky analysis
     (``linsolve.SpdFactor``), the data map."""
@@ -147,9 +155,8 @@ class ShellSolver:
     #: told the Newton iterations made since the solve began, after each one
     on_iteration: Callable[[int], None] | None = None
     _iterations_made = 0
-    #: the last converged solve (``_tangent_start``): state, pressures key, Hessian, and the
-    #: factorisation count at which the factor held that Hessian (None: it does not)
-    _converged: tuple | None = None
+    #: the last converged solve (``_tangent_start``)
+    _converged: _Kept | None = None
     #: the factorisation count of the last exact, unshifted Newton Hessian
     _exact_factor = -1
     #: quasi-Newton: (s, y) pairs kept
@@ -345,7 +352,7 @@ class ShellSolver:
                     # the factor holds the exact Hessian of the iterate before x unless a
                     # projected or shifted one was factorised since
                     held = self._system.factorizations if self._exact_factor == self._system.factorizations else None
-                    self._converged = (x.copy(), self._pressure_key(pressures), k, held)
+                    self._converged = _Kept(x.copy(), self._pressure_key(pressures), k, held)
                 return NewtonResult(x, True, it, residual, f"converged in {it} Newton iterations", CONVERGED)
             if it == max_iter:
                 break
@@ -402,7 +409,7 @@ class ShellSolver:
 
     def quasi_newton(self, x, pressures, tol=None, max_iter=None):
         """L-BFGS on the free dofs from the state x, its initial inverse Hessian the
-        factorisation ``self._system`` holds (the exact Hessian of a nearby equilibrium):
+        factorisation ``self._system`` holds (the Hessian of a nearby equilibrium):
         ``LBFGS_MEMORY`` pairs, pairs with s . y <= 0 dropped, a direction that does not descend
         restarts from the factorisation alone, Armijo backtracking.  Each iteration costs a
         gradient, an energy and a back-substitution instead of Newton's assembly and
@@ -485,18 +492,18 @@ class ShellSolver:
         reused where the factor still holds it (after Newton: that of the last iterate before
         x, which differs from x's by the last step, second order)."""
         kept = self._converged
-        if kept is None or kept[1] != self._pressure_key(pressures) or not np.array_equal(kept[0], x):
+        if kept is None or kept.pressure_key != self._pressure_key(pressures) or not np.array_equal(kept.state, x):
             return None
-        k, held = kept[2], kept[3]
+        k = kept.hessian
         rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
         dy_r = (self.jm @ (np.asarray(qb) - np.asarray(qa)))[self._rod_owner].ravel()
         t_part = time.perf_counter()
-        if held != self._system.factorizations:
+        if kept.factorization != self._system.factorizations:
             try:
                 self._system.factorize(k.data)
             except linsolve.NotPositiveDefinite:
                 return None
-            self._converged = (*kept[:3], self._system.factorizations)
+            self._converged = kept._replace(factorization=self._system.factorizations)
         moved = np.array(x, float)
         moved[self.free] += self._system.factor.solve(-(k[self.free][:, rod_dofs] @ dy_r))
         moved[rod_dofs] += dy_r
@@ -520,7 +527,7 @@ class ShellSolver:
         lbfgs = self.quasi_newton(start, pressures, tol)
         if lbfgs.converged:
             # the next small step starts from here with the Hessian of the equilibrium next to it
-            self._converged = (lbfgs.state.copy(), *self._converged[1:])
+            self._converged = self._converged._replace(state=lbfgs.state.copy())
             return lbfgs
         rest = self.newton(lbfgs.state, pressures, tol)
         return rest._replace(iterations=lbfgs.iterations + rest.iterations)
