@@ -396,13 +396,20 @@ def test_bar_stiffness_vented_to_jammed_follows_the_n_squared_rule():
 
 
 # ----------------------------------------------------------------------------- continuation and jumps
-def test_a_compressed_strip_buckling_is_reported_as_a_jump():
+def _compressed_strip():
+    """A 100 x 10 mm strip with a slight imperfection, clamped at x = 0, its end x = 100 mm
+    pushed along -x by the one actuator: (scene, the pushed end's vertex mask)."""
     length, width = 0.1, 0.01
     pts, faces = rectangle_mesh(length, width, 0.0025)
     pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)  # a slight imperfection
     left, right = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
     sc = _strip_scene(pts, faces, left | right, np.flatnonzero(right), [-1.0, 0, 0])
     sc.fixed_nodes = sc.fixed_nodes[~np.isin(sc.fixed_nodes, np.flatnonzero(right))]
+    return sc, right
+
+
+def test_a_compressed_strip_buckling_is_reported_as_a_jump():
+    sc, right = _compressed_strip()
     s = ShellSolver(sc, newton_tol=1e-9, step_max_m=5e-4)
     rep = s.solve(np.array([0.002, 0, 0]), np.zeros(0), start=(np.zeros(3), s.model.rest_state))
     assert rep.converged and len(rep.jumps) == 1
@@ -413,12 +420,7 @@ def test_a_compressed_strip_buckling_is_reported_as_a_jump():
 def test_a_continuation_that_cannot_finish_returns_its_last_equilibrium_unconverged():
     """One Newton iteration per load step cannot follow the buckling strip: the report says
     where it stopped and that it did not converge; nothing past that point is returned."""
-    length, width = 0.1, 0.01
-    pts, faces = rectangle_mesh(length, width, 0.0025)
-    pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)
-    left, right = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
-    sc = _strip_scene(pts, faces, left | right, np.flatnonzero(right), [-1.0, 0, 0])
-    sc.fixed_nodes = sc.fixed_nodes[~np.isin(sc.fixed_nodes, np.flatnonzero(right))]
+    sc, right = _compressed_strip()
     s = ShellSolver(sc, newton_tol=1e-9, step_max_m=5e-4)
     rep = s.solve(np.array([0.002, 0, 0]), np.zeros(0), start=(np.zeros(3), s.model.rest_state), max_iter=1)
     assert not rep.converged and not rep.constraints_met
@@ -693,12 +695,7 @@ def test_a_projected_newton_step_is_lengthened_only_while_the_energy_falls():
     """On the projected Hessian (the exact one is indefinite on a compressed strip) a step that
     lowers the energy at full length is doubled while the energy keeps falling, at most
     line_search_expansions times; the equilibrium reached is the same."""
-    length, width = 0.1, 0.01
-    pts, faces = rectangle_mesh(length, width, 0.0025)
-    pts[:, 2] = 2e-6 * np.sin(np.pi * pts[:, 0] / length)
-    left, right = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
-    sc = _strip_scene(pts, faces, left | right, np.flatnonzero(right), [-1.0, 0, 0])
-    sc.fixed_nodes = sc.fixed_nodes[~np.isin(sc.fixed_nodes, np.flatnonzero(right))]
+    sc, _ = _compressed_strip()
     plain, longer = (ShellSolver(sc, newton_tol=1e-9, line_search_expansions=n) for n in (0, 4))
     for s in (plain, longer):
         s._direction = lambda x, k, g: None  # every step on the projected Hessian
