@@ -59,7 +59,7 @@ _DESCRIPTIONS = {
     "jump (snap-through, buckle) [m]",
     "line_search_expansions": "shell Newton: a step on the projected Hessian that lowers the energy at full length is "
     "doubled up to this many times while the energy keeps falling (0: plain backtracking)",
-    "quasi_newton_iterations": "shell: a load step of at most 2 mm from the last converged state starts at its exact "
+    "quasi_newton_iterations": "shell: a load step of at most 2 mm from the last converged state starts at its "
     "tangent and runs this many L-BFGS iterations on that state's factorised Hessian before Newton (0: Newton only)",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
