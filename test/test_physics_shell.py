@@ -9,7 +9,7 @@ from mannequin.physics import materials as mat
 from mannequin.physics.shell import bending, laminate, membrane
 from mannequin.physics.shell.model import Material, ShellModel
 from mannequin.physics.shell.scenes import ShellScene, clamp, material, rectangle_mesh, square_scene
-from mannequin.physics.shell.solver import INADMISSIBLE, ShellSolver
+from mannequin.physics.shell.solver import INADMISSIBLE, ShellSolver, SolveCancelled
 
 
 def _isotropic(nf, h=1.5e-3, mu=1e6, lam=0.0, layers=1):
@@ -755,3 +755,45 @@ def test_a_warm_step_from_the_last_equilibrium_is_its_tangent_then_a_quasi_newto
     plain = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, quasi_newton_iterations=0)
     by_newton = plain.solve(q1, p, start=(q0, rep.state))
     np.testing.assert_allclose(warm.x, by_newton.x, atol=1e-7)
+
+
+def test_a_warm_step_that_l_bfgs_cannot_finish_or_may_not_take_ends_on_newtons_equilibrium(square_bars):
+    """The warm step's ways out: an L-BFGS budget too small to converge hands over to Newton;
+    a kept state at other bar pressures, or a step over QUASI_NEWTON_STEP_M, is not used (Newton
+    from the Laplacian's prediction); each ends on the equilibrium Newton alone reaches.  A
+    cancel during L-BFGS stops the solve; an inadmissible start is refused, no iteration made."""
+    sc, _ = square_bars
+    q0, q1, p = np.array([0.012, 0.0, 0.0]), np.array([0.013, 0.0, 0.0]), np.zeros(2)
+    plain = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, quasi_newton_iterations=0)
+    rep = plain.solve(q0, p)
+    by_newton = plain.solve(q1, p, start=(q0, rep.state))
+    jammed = np.array([-40e3, 0.0])
+    far = q0 + np.array([1.5 * ShellSolver.QUASI_NEWTON_STEP_M, 0.0, 0.0])
+    for budget, pressures, target in ((1, p, q1), (20, jammed, q1), (20, p, far)):
+        s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, quasi_newton_iterations=budget)
+        assert s.solve(q0, p).converged  # keeps the state at q0, vented
+        lbfgs, newton = [], []
+        for name, log in (("quasi_newton", lbfgs), ("newton", newton)):
+            method = getattr(s, name)
+            setattr(s, name, lambda *a, _m=method, _log=log, **k: _log.append(_m(*a, **k)) or _log[-1])
+        warm = s.solve(target, pressures, start=(q0, rep.state))
+        assert warm.converged and newton and newton[-1].converged
+        if budget == 1:  # L-BFGS ran out, Newton finished
+            assert [r.status for r in lbfgs] == ["iteration_limit"] and lbfgs[0].iterations == 1
+            np.testing.assert_allclose(warm.x, by_newton.x, atol=1e-7)
+        else:  # not taken
+            assert not lbfgs
+            ref = plain.solve(target, pressures, start=(q0, rep.state))
+            np.testing.assert_allclose(warm.x, ref.x, atol=1e-7)
+    s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8)
+    assert s.solve(q0, p).converged
+    s._begin()
+    s.should_stop = lambda: s._iterations_made >= 2
+    with pytest.raises(SolveCancelled, match="after 2 Newton iterations"):
+        s.quasi_newton(s._tangent_start(rep.state, q0, q1, p), p)
+    s.should_stop = None
+    folded = s.predicted_state(rep.state, q0, q1)
+    a, b, c = sc.faces[0]
+    folded[3 * b : 3 * b + 3] = folded[3 * c : 3 * c + 3] = folded[3 * a : 3 * a + 3]
+    refused = s.quasi_newton(folded, p)
+    assert refused.status == INADMISSIBLE and refused.iterations == 0 and not refused.converged

@@ -217,7 +217,7 @@ def test_the_planned_skin_is_evaluated_as_a_scan_before_anything_moves(tmp_path)
     from mannequin.registration.metrics import TargetSurface
 
     assert len(pts) > 1000 and TargetSurface(octa, faces).closest(pts)["distance"].max() < 1e-7
-    # every face sampled, about one point per spacing^2 of its area (2 mm: the settings' default)
+    # about one point per spacing^2 of the surface's area (2 mm: the settings' default)
     area = 8 * np.sqrt(3) / 4 * (0.05 * np.sqrt(2)) ** 2
     assert abs(len(pts) - area / 0.002**2) <= 1
     d = res.to_dict()

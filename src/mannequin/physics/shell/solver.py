@@ -200,6 +200,7 @@ class ShellSolver:
             scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
         )
         self.rods = np.concatenate(scene.rod_nodes)
+        self._rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
         self._rod_owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(scene.rod_nodes)])
         self.jm = scene.joint_matrix()
         held = np.unique(np.concatenate([np.asarray(scene.fixed_nodes, np.int64), self.rods]))
@@ -290,17 +291,20 @@ class ShellSolver:
         state = np.asarray(state, float)
         _, k = model.gradient_hessian(state)
         J = self.scene.n_joints
-        rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
         dy_r = self.jm[self._rod_owner].reshape(-1, J)  # (3 R, J)
-        rhs = -(k[self.free][:, rod_dofs] @ dy_r)
+        rhs = self._rod_load(k, dy_r)
         try:
             dy_f = self._system.solve(k.data, rhs, 0.0)
         except linsolve.NotPositiveDefinite:
             dy_f = self._shifted(model.projected_hessian_data(), -rhs)
         dy = np.zeros((model.n_dofs, J))
         dy[self.free] = dy_f
-        dy[rod_dofs] = dy_r
+        dy[self._rod_dofs] = dy_r
         return dy[: 3 * self.scene.n_surface]
+
+    def _rod_load(self, k, dy_r):
+        """-K_fr dy_r: the force on the free dofs of the rods moved by dy_r (3 R,) or (3 R, J)."""
+        return -(k[self.free][:, self._rod_dofs] @ dy_r)
 
     def reaction_n(self, state, pressures, nodes=None):
         """Sum (3,) [N] of the elastic forces on the held ``nodes`` (default: all rods) at a state."""
@@ -370,17 +374,9 @@ class ShellSolver:
                     used_projected = True
             t_search = time.perf_counter()
             self._parts_s["linear_solve"] += t_search - t_part
-            slope = linsolve.dot(gf, dx)
-            alpha, accepted = 1.0, False
-            for _ in range(40):
-                xt = x.copy()
-                xt[free] += alpha * dx
-                et = total(xt)
-                band = 1e-12 * max(abs(energy), 1e-30) * len(free)
-                if np.isfinite(et) and (et <= energy + 1e-4 * alpha * slope or abs(et - energy) <= band):
-                    accepted = True
-                    break
-                alpha *= 0.5
+            band = 1e-12 * max(abs(energy), 1e-30) * len(free)
+            xt, et, alpha = self._backtrack(total, x, dx, energy, linsolve.dot(gf, dx), band)
+            accepted = xt is not None
             if accepted and alpha == 1.0 and used_projected:
                 # the projected model is too stiff where the exact one is not convex: go further
                 while alpha < 2.0**self.line_search_expansions:
@@ -396,9 +392,7 @@ class ShellSolver:
                     x, False, it, residual, f"line search failed after {it} Newton iterations", LINE_SEARCH_FAILED
                 )
             x, energy = xt, et
-            self._iterations_made += 1
-            if self.on_iteration is not None:
-                self.on_iteration(self._iterations_made)
+            self._tick()
             if alpha * np.abs(dx).max() < 1e-13:
                 g = model.gradient(x) - (0.0 if f_ext is None else f_ext)
                 residual = linsolve.norm(g[free]) / max(scale, 1e-12)
@@ -406,6 +400,29 @@ class ShellSolver:
                 return NewtonResult(x, ok, it + 1, residual, "step below 1e-13 m", CONVERGED if ok else STALLED)
         note = f"iteration limit {max_iter} (relative residual {residual:.2g})"
         return NewtonResult(x, False, max_iter, residual, note, ITERATION_LIMIT)
+
+    def _backtrack(self, total, x, dx, energy, slope, band=None):
+        """Armijo backtracking on the free dofs from x along dx (halvings, at most 40): (the
+        accepted state, its energy, alpha), or (None, None, alpha) where no step lowers
+        ``total`` by 1e-4 alpha slope.  A change within ``band`` [J] (round-off; None: none) is
+        accepted too."""
+        alpha = 1.0
+        for _ in range(40):
+            xt = x.copy()
+            xt[self.free] += alpha * dx
+            et = total(xt)
+            if np.isfinite(et) and (
+                et <= energy + 1e-4 * alpha * slope or (band is not None and abs(et - energy) <= band)
+            ):
+                return xt, et, alpha
+            alpha *= 0.5
+        return None, None, alpha
+
+    def _tick(self):
+        """One (quasi-)Newton iteration made: counted, and told to ``on_iteration``."""
+        self._iterations_made += 1
+        if self.on_iteration is not None:
+            self.on_iteration(self._iterations_made)
 
     def quasi_newton(self, x, pressures, tol=None, max_iter=None):
         """L-BFGS on the free dofs from the state x, its initial inverse Hessian the
@@ -456,19 +473,11 @@ class ShellSolver:
                 slope = linsolve.dot(gf, dx)
             t_search = time.perf_counter()
             self._parts_s["linear_solve"] += t_search - t_part
-            alpha = 1.0
-            for _ in range(40):
-                xt = x.copy()
-                xt[free] += alpha * dx
-                et = model.energy(xt)
-                if np.isfinite(et) and et <= energy + 1e-4 * alpha * slope:
-                    break
-                alpha *= 0.5
-            else:
-                self._parts_s["line_search"] += time.perf_counter() - t_search
+            xt, et, _ = self._backtrack(model.energy, x, dx, energy, slope)
+            self._parts_s["line_search"] += time.perf_counter() - t_search
+            if xt is None:
                 note = f"line search failed after {it} quasi-Newton iterations"
                 return NewtonResult(x, False, it, residual, note, LINE_SEARCH_FAILED)
-            self._parts_s["line_search"] += time.perf_counter() - t_search
             t_part = time.perf_counter()
             gt = model.gradient(xt)
             self._parts_s["assembly"] += time.perf_counter() - t_part
@@ -477,9 +486,7 @@ class ShellSolver:
             if sy > 0:
                 pairs = (pairs + [(sv, yv, 1.0 / sy)])[-self.LBFGS_MEMORY :]
             x, energy, g = xt, et, gt
-            self._iterations_made += 1
-            if self.on_iteration is not None:
-                self.on_iteration(self._iterations_made)
+            self._tick()
         note = f"quasi-Newton iteration limit {max_iter} (relative residual {residual:.2g})"
         return NewtonResult(x, False, max_iter, residual, note, ITERATION_LIMIT)
 
@@ -495,7 +502,6 @@ class ShellSolver:
         if kept is None or kept.pressure_key != self._pressure_key(pressures) or not np.array_equal(kept.state, x):
             return None
         k = kept.hessian
-        rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
         dy_r = (self.jm @ (np.asarray(qb) - np.asarray(qa)))[self._rod_owner].ravel()
         t_part = time.perf_counter()
         if kept.factorization != self._system.factorizations:
@@ -505,8 +511,8 @@ class ShellSolver:
                 return None
             self._converged = kept._replace(factorization=self._system.factorizations)
         moved = np.array(x, float)
-        moved[self.free] += self._system.factor.solve(-(k[self.free][:, rod_dofs] @ dy_r))
-        moved[rod_dofs] += dy_r
+        moved[self.free] += self._system.factor.solve(self._rod_load(k, dy_r))
+        moved[self._rod_dofs] += dy_r
         self._parts_s["linear_solve"] += time.perf_counter() - t_part
         self.model.set_material(self._material(pressures))
         return moved if np.isfinite(self.model.energy(moved)) else None
