@@ -143,9 +143,13 @@ def test_a_board_that_slows_down_is_waited_for_not_called_lost(robot):
     link = SerialLink(dev.device, timeout_s=0.03, retries=1, fault_after_misses=1000, timeout_max_s=0.5)
     link.open()
     for _ in range(5):
-        link.request(P.Cmd.READ_STATE)  # ~1 ms: the timeout stays at its floor
-    assert link.reply_timeout.seconds == pytest.approx(0.03)
-    dev.delay_s = 0.06
+        link.request(P.Cmd.READ_STATE)
+    # learned from the fast replies (about 1 ms idle, more on a loaded machine): below the
+    # 60 ms the board is about to take, so the first slow replies expire and are learned from
+    slow_s = 0.06
+    assert link.reply_timeout.srtt_s is not None and link.reply_timeout.srtt_s < 0.03
+    assert link.reply_timeout.seconds < slow_s
+    dev.delay_s = slow_s
     answered = 0
     for _ in range(20):
         try:
@@ -154,6 +158,6 @@ def test_a_board_that_slows_down_is_waited_for_not_called_lost(robot):
         except DeviceTimeout:
             pass
     assert answered >= 18, answered
-    assert link.reply_timeout.seconds > 0.06
-    assert link.health().values["reply_timeout_ms"] > 60.0
+    assert link.reply_timeout.seconds > slow_s
+    assert link.health().values["reply_timeout_ms"] > 1e3 * slow_s
     link.close()
