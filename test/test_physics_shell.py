@@ -6,9 +6,9 @@ from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from mannequin.physics import materials as mat
-from mannequin.physics.shell import bending, laminate, membrane
+from mannequin.physics.shell import bending, foundation, laminate, membrane
 from mannequin.physics.shell.model import Material, ShellModel
-from mannequin.physics.shell.scenes import ShellScene, clamp, material, rectangle_mesh, square_scene
+from mannequin.physics.shell.scenes import HELD, ShellScene, clamp, material, rectangle_mesh, square_scene
 from mannequin.physics.shell.solver import INADMISSIBLE, ShellSolver, SolveCancelled
 
 
@@ -442,6 +442,88 @@ def test_a_smoothly_inverting_arch_reports_no_jump():
     assert rep.x[far, 2] < 0 < pts[far, 2]  # the far half went through
 
 
+# ------------------------------------------------------ a held face under the shell (foundation)
+def _anchored_sheet(k_t, k_n):
+    """A free 20 x 20 mm skin sheet whose every vertex is tied by ``foundation`` springs to an
+    anchor at its rest position (the anchors appended after the sheet's vertices)."""
+    pts, faces = rectangle_mesh(0.02, 0.02, 0.005)
+    n = len(pts)
+    tri = pts[faces]
+    area = np.zeros(n)
+    np.add.at(
+        area,
+        faces.ravel(),
+        np.repeat(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) / 6, 3),
+    )
+    k = foundation.vertex_stiffness(area, np.tile([0.0, 0.0, 1.0], (n, 1)), k_t, k_n)
+    springs = foundation.Springs(np.c_[np.arange(n), n + np.arange(n)], k)
+    return ShellModel(np.vstack([pts, pts]), faces, _isotropic(len(faces), 1e-3, 0.23e6, 2e6), springs=springs), area
+
+
+def test_springs_derivatives_match_finite_differences():
+    m, _ = _anchored_sheet(2e8, 6e8)
+    rng = np.random.default_rng(5)
+    y = m.rest_state + 0.001 * rng.normal(size=m.n_dofs)
+    y[3 * m.n :] = 0.1 * rng.normal(size=m.n_edges)
+    g, k = m.gradient_hessian(y)
+    gn, kn = _fd_check(lambda yy: (m.energy(yy), m.gradient(yy)), y, eps=1e-7)
+    assert np.abs(gn - g).max() <= 1e-7 * np.abs(g).max()
+    assert np.abs(kn - k.toarray()).max() <= 1e-7 * np.abs(k.data).max()
+    # the springs' share: E = 1/2 r^T K r summed, and nothing at rest
+    bare = ShellModel(m.x_rest, m.faces, m.material)
+    r = m.positions(y)[: m.n // 2] - m.positions(y)[m.n // 2 :]
+    assert m.energy(y) - bare.energy(y) == pytest.approx(0.5 * np.einsum("si,sij,sj->", r, m.springs.stiffness, r))
+    assert abs(m.energy(m.rest_state)) < 1e-15
+
+
+def test_a_uniform_traction_on_an_anchored_sheet_shifts_it_by_traction_over_stiffness():
+    """A uniform traction (in-plane and normal) on a sheet tied everywhere to held anchors moves
+    it rigidly by tau_t / k_t and tau_n / k_n: no membrane strain, every spring stretched alike."""
+    k_t, k_n = 2.0e8, 7.0e8
+    m, area = _anchored_sheet(k_t, k_n)
+    n = len(area)
+    s = _solver_on(m, held=n + np.arange(n))
+    tau = np.array([3e3, -2e3, 5e3])  # [Pa]
+    force = np.zeros((2 * n, 3))
+    force[:n] = area[:, None] * tau
+    res = s.newton(m.rest_state, np.zeros(0), force_n=force)
+    assert res.converged
+    u = m.positions(res.state)[:n] - m.x_rest[:n]
+    np.testing.assert_allclose(u, np.tile(tau / [k_t, k_t, k_n], (n, 1)), rtol=1e-8)
+
+
+def test_a_bonded_layer_resists_shear_by_mu_over_t_and_stretch_by_its_uniaxial_modulus():
+    mu, lam, t = 0.41e6, 9 * 0.41e6, 1.5e-3
+    k_t, k_n = foundation.layer_stiffness(t, mu, lam)
+    # neo-Hookean simple shear of the layer: W = mu gamma^2 / 2 per volume, gamma = u / t
+    assert k_t == pytest.approx(mu / t)
+    # small-strain slope of the same energy's uniaxial stress (free to contract sideways)
+    eps = 1e-6
+    assert k_n * t == pytest.approx(_uniaxial_nominal_stress(1 + eps, mu, lam) / eps, rel=1e-5)
+    # layers in series: the shell's lower half adds its compliance
+    k2 = foundation.shell_lower_half(1e-3, 0.23e6, 9 * 0.23e6)
+    both = foundation.in_series((k_t, k_n), k2)
+    assert both[0] == pytest.approx(1 / (1 / k_t + 1 / k2[0])) and both[0] < min(k_t, k2[0])
+
+
+def test_square_lift_force_falls_as_the_held_face_moves_down_through_the_layers():
+    """Held at the skin's mid-surface, at its lower face, at the patch's lower face: every layer
+    between the held face and the shell adds compliance (the solid reference falls the same way:
+    13.2, 11.9, 11.1 N at 10 mm), and the anchors' and the clamp's reactions balance."""
+    force = {}
+    for held in HELD:
+        sc = square_scene(0.005, held=held)
+        s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-9)
+        rep = s.solve(np.array([0.01, 0, 0]), np.zeros(0))
+        assert rep.converged, rep.reason
+        force[held] = s.reaction_n(rep.state, np.zeros(0))
+        clamp_n = s.reaction_n(rep.state, np.zeros(0), nodes=sc.fixed_nodes)
+        assert np.abs(force[held] + clamp_n).max() < 1e-6 * force[held][2]
+    assert force["patch_face"][2] < force["skin_bottom"][2] < force["skin_disc"][2]
+    with pytest.raises(ValueError, match="held must be one of"):
+        square_scene(0.005, held="patch")
+
+
 # ----------------------------------------------------------------------------- the square sample
 @pytest.fixture(scope="module")
 def square_bars():
@@ -449,8 +531,12 @@ def square_bars():
     return sc, ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8)
 
 
-def test_square_lift_is_mirror_symmetric():
-    sc = square_scene(0.005)
+@pytest.mark.parametrize(("held", "tol_m"), [("skin_disc", 2e-5), ("patch_face", 5e-5)])
+def test_square_lift_is_mirror_symmetric(held, tol_m):
+    """Delaunay breaks ties between cocircular points and the disc's rings of odd point count
+    have no mirror image, so the mesh is mirror symmetric only nearly: 0.02 mm of a 10 mm lift
+    with the disc held, 0.05 mm with it free over the patch layer."""
+    sc = square_scene(0.005, held=held)
     s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-9)
     rep = s.solve(np.array([0.01, 0, 0]), np.zeros(0))
     assert rep.converged
@@ -461,10 +547,8 @@ def test_square_lift_is_mirror_symmetric():
     mirror = cKDTree(rest[:, :2]).query(rest[:, :2] * [-1, 1])[1]
     ok = np.linalg.norm(rest[mirror, :2] - rest[:, :2] * [-1, 1], axis=1) < 1e-9
     assert ok.mean() > 0.5
-    # Delaunay breaks ties between cocircular points, so the mesh is mirror symmetric only
-    # nearly: 0.02 mm of a 10 mm lift
-    assert np.abs(x[mirror[ok], 2] - x[ok, 2]).max() < 2e-5
-    assert np.abs(x[mirror[ok], 0] + x[ok, 0]).max() < 2e-5
+    assert np.abs(x[mirror[ok], 2] - x[ok, 2]).max() < tol_m
+    assert np.abs(x[mirror[ok], 0] + x[ok, 0]).max() < tol_m
 
 
 def test_fig5d_no_bar_one_bar_orthogonal_bar_give_three_mirror_shapes(square_bars):

@@ -3,15 +3,17 @@
 Unknowns: the positions x (N, 3) [m] of the mesh vertices (3 per vertex).  Energy
 
     E(x) = sum_faces W_membrane(F) + sum_faces 1/2 (beta - beta_rest)^T K (beta - beta_rest)
+           + sum_springs 1/2 r^T K_s r
 
-(``membrane.py``, ``bending.py``).  Per face the material is given as a laminate
+(``membrane.py``, ``bending.py``; the springs tie vertices to anchors through a layer
+under the shell, ``foundation.py``).  Per face the material is given as a laminate
 (``laminate.py``): membrane layers (thickness, mu, lambda), a bending rigidity D about
 the laminate's neutral surface and its Poisson ratio, and up to two fibres (jamming
 bars: axial stiffness along a rest direction, bending rigidity along it).
 
 The Hessian is assembled into one fixed sparse pattern (``ShellModel.pattern``): a face
 contributes a 9 x 9 membrane block over its vertices and an 18 x 18 bending block over
-its vertices and the three vertices across its edges.
+its vertices and the three vertices across its edges, a spring a 6 x 6 block over its pair.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from . import bending, membrane
+from . import bending, foundation, membrane
 
 
 def face_neighbours(faces, hinge_faces=None):
@@ -104,11 +106,15 @@ class ShellModel:
     hinge_faces: (G, 3) faces that carry no energy and only mark clamped edges: their
     third vertex (a ghost, mirrored across the edge and held fixed by the solver) gives
     the rest normal n_c that the mid-edge normal keeps there, so beta = n_c . (a - c).
+    springs: ``foundation.Springs`` (None: none).
     """
 
-    def __init__(self, x_rest, faces, material: Material, hinge_faces=None):
+    def __init__(self, x_rest, faces, material: Material, hinge_faces=None, springs: foundation.Springs | None = None):
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
+        if springs is None:
+            springs = foundation.Springs(np.zeros((0, 2), np.int64), np.zeros((0, 3, 3)))
+        self.springs = foundation.Springs(np.asarray(springs.pairs, np.int64), np.asarray(springs.stiffness, float))
         self.n = len(self.x_rest)
         nf = len(self.faces)
         self.dm_inv, self.area, self.frame = membrane.rest_frames(self.x_rest, self.faces)
@@ -249,7 +255,8 @@ class ShellModel:
             beta = self.beta(y)
         if not np.all(np.isfinite(beta)):
             return float("inf")
-        return float(w.sum() + bending.energy(beta, self.beta_rest, self.stiffness).sum())
+        e_springs = foundation.energy(x, self.x_rest, self.springs).sum()
+        return float(w.sum() + bending.energy(beta, self.beta_rest, self.stiffness).sum() + e_springs)
 
     def gradient(self, y):
         """dE/dy (n_dofs,): [N] on positions, [N m] on mid-edge angles."""
@@ -271,9 +278,14 @@ class ShellModel:
         nf = len(f)
         dof_m = (3 * f[:, :, None] + np.arange(3)).reshape(nf, 9)
         dof_b = self._face_dofs
+        dof_s = (3 * self.springs.pairs[:, :, None] + np.arange(3)).reshape(-1, 6)
         nd = self.n_dofs
-        rows = np.concatenate([np.repeat(dof_m, 9, axis=1).ravel(), np.repeat(dof_b, 21, axis=1).ravel()])
-        cols = np.concatenate([np.tile(dof_m, (1, 9)).ravel(), np.tile(dof_b, (1, 21)).ravel()])
+        rows = np.concatenate(
+            [np.repeat(dof_m, 9, axis=1).ravel(), np.repeat(dof_b, 21, axis=1).ravel(), np.repeat(dof_s, 6, 1).ravel()]
+        )
+        cols = np.concatenate(
+            [np.tile(dof_m, (1, 9)).ravel(), np.tile(dof_b, (1, 21)).ravel(), np.tile(dof_s, (1, 6)).ravel()]
+        )
         key = rows * nd + cols
         uniq, scatter = np.unique(key, return_inverse=True)
         self.pattern = sp.csr_matrix((np.zeros(uniq.size), (uniq // nd, uniq % nd)), shape=(nd, nd))
@@ -286,11 +298,18 @@ class ShellModel:
         hkey = np.repeat(hd, 13, axis=1).ravel() * nd + np.tile(hd, (1, 13)).ravel()
         self._scatter_hinge = np.searchsorted(uniq, hkey).reshape(len(hd), 169)
         self._scatter_m = scatter[: nf * 81].reshape(nf, 81)
-        self._scatter_b = scatter[nf * 81 :].reshape(nf, 441)
+        self._scatter_b = scatter[nf * 81 : nf * 522].reshape(nf, 441)
+        self._scatter_s = scatter[nf * 522 :].reshape(-1, 36)
+        self._dof_s = dof_s
+        # the springs' Hessian is constant: their share of the pattern's values
+        _, hs = foundation.gradient_hessian(self.x_rest, self.x_rest, self.springs)
+        self._spring_data = np.zeros(self._nnz)
+        _scatter_add(self._spring_data, self._scatter_s, hs.reshape(-1, 36), None)
 
     def _face_data(self, hm, hb):
-        """The pattern's values (nnz,) of the membrane (F, 9, 9) and bending (F, 21, 21) face blocks."""
-        data = np.zeros(self._nnz)
+        """The pattern's values (nnz,) of the membrane (F, 9, 9) and bending (F, 21, 21) face
+        blocks and of the springs."""
+        data = self._spring_data.copy()
         _scatter_add(data, self._scatter_m, hm.reshape(len(hm), 81), None)
         _scatter_add(data, self._scatter_b, hb.reshape(len(hb), 441), None)
         return data
@@ -314,6 +333,9 @@ class ShellModel:
         g = np.bincount(self._dof_m.ravel(), weights=gm.reshape(-1), minlength=nd) + np.bincount(
             self._face_dofs.ravel(), weights=gb.ravel(), minlength=nd
         )
+        if len(self.springs.pairs):
+            gs, _ = foundation.gradient_hessian(x, self.x_rest, self.springs)
+            g += np.bincount(self._dof_s.ravel(), weights=gs.ravel(), minlength=nd)
         if not hessian:
             return g, None
         hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)

@@ -8,7 +8,9 @@ actuator i's rod holds its bars at the rod end; the push enters at the mesh vert
 its patch within ``rod_radius_m`` of the rod's contact point (``rod_nodes``), which move
 rigidly with the rod, and the patch bends around them under the skin's tension.
 Clamped edges hold their vertices and close their hinges with fixed ghost vertices
-(``ShellModel`` ``hinge_faces``).
+(``ShellModel`` ``hinge_faces``).  A held face under the shell (the square sample's lifted
+patch face) holds anchor vertices, each tied to a shell vertex through the layers between
+(``foundation.py``, ``springs``).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from mannequin.geometry.robot import PATCH_NAMES, STEPPER_NAMES
 
 from .. import materials as mat
 from ..scene import joint_matrix
-from . import laminate
+from . import foundation, laminate
 from .model import Material
 
 
@@ -38,7 +40,11 @@ class ShellScene:
     rod_nodes[i] vertices that move with actuator i; push_dir (A, 3); platform (A,) 0 /
     1 / -1; platform_dir (2, 3); joint_names (A + 2); bar_names; surface_patch (n,)
     actuator index of the patch under each vertex, -1 in a gap; layer constants:
-    skin_thickness_m, patch_thickness_m, bar_thickness_m, skin_mu_pa, patch_mu_pa.
+    skin_thickness_m, patch_thickness_m, bar_thickness_m, skin_mu_pa, patch_mu_pa;
+    anchor_pairs (S, 2) (shell vertex, held anchor vertex) with the vertex's lumped area
+    anchor_area_m2 (S,) and rest normal anchor_normal (S, 3), and anchor_layers the layers
+    between them from the held face up, each (thickness [m], mu [Pa], "layer" or
+    "shell_lower_half") (``springs``).
     """
 
     nodes_m: np.ndarray
@@ -67,6 +73,10 @@ class ShellScene:
     name: str = "shell"
     resolution_m: float = float("nan")
     meta: dict = field(default_factory=dict)
+    anchor_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    anchor_area_m2: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    anchor_normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    anchor_layers: tuple = ()
 
     def __post_init__(self):
         self.surface_nodes = np.arange(self.n_surface)
@@ -121,6 +131,19 @@ def material(scene: ShellScene, bar_pressure_pa, lambda_over_mu=mat.LAMBDA_OVER_
             ks.append(np.where(has, k_bar[b] * cover, 0.0))
             rig.append(np.where(has, d_bar[b] * cover, 0.0))
     return Material(h, mu, lam, d, nu, dirs, ks, rig)
+
+
+def springs(scene: ShellScene, lambda_over_mu=mat.LAMBDA_OVER_MU) -> foundation.Springs:
+    """The springs tying ``scene``'s anchored vertices to their anchors (``foundation.py``):
+    the anchor layers in series, lambda = lambda_over_mu mu in each."""
+    lm = float(lambda_over_mu)
+    if not len(scene.anchor_pairs):
+        return foundation.Springs(np.zeros((0, 2), np.int64), np.zeros((0, 3, 3)))
+    kinds = {"layer": foundation.layer_stiffness, "shell_lower_half": foundation.shell_lower_half}
+    k_t, k_n = foundation.in_series(*[kinds[kind](t, mu, lm * mu) for t, mu, kind in scene.anchor_layers])
+    return foundation.Springs(
+        scene.anchor_pairs, foundation.vertex_stiffness(scene.anchor_area_m2, scene.anchor_normal, k_t, k_n)
+    )
 
 
 # --------------------------------------------------------------------------- meshes
@@ -228,6 +251,12 @@ def _ghosts(points, faces, clamped):
     return ghost, np.stack([b, a, gi], 1)
 
 
+#: square_scene's held faces: the patch's lower face (the validation scene), the skin's lower
+#: face over the disc, the skin's mid-surface over the disc
+HELD_PATCH_FACE, HELD_SKIN_BOTTOM, HELD_SKIN_DISC = "patch_face", "skin_bottom", "skin_disc"
+HELD = (HELD_PATCH_FACE, HELD_SKIN_BOTTOM, HELD_SKIN_DISC)
+
+
 def square_scene(
     h_m=0.005,
     bars=False,
@@ -237,17 +266,27 @@ def square_scene(
     bar_thickness_m=2.0e-3,
     half_width_m=0.05,
     radius_m=0.035,
+    held=HELD_PATCH_FACE,
 ):
     """The paper's validation sample (§II.C) as a shell on the skin's mid-surface.
 
     Square skin 2 half_width_m wide, ``skin_thickness_m`` thick, four edges clamped; a
     circular patch of radius_m bonded under it.  One actuator (joint ``patch_01``,
-    pushing +z).  rod_radius_m None: the patch's lower face is lifted rigidly (every
-    vertex of the disc moves with the joint, in-plane held: the validation load);
-    else the rod holds the vertices within rod_radius_m of the centre and, with
+    pushing +z).  rod_radius_m None: a face over the disc is lifted rigidly, in-plane
+    held (the validation load); ``held`` says which (``HELD``):
+
+    * "patch_face": the patch's lower face; the patch and the skin's lower half between it
+      and the skin's mid-surface are springs (``foundation.py``: the skin slips and tilts
+      over the disc), the shell over the disc is the skin alone;
+    * "skin_bottom": the skin's lower face over the disc (no patch), through the skin's lower half;
+    * "skin_disc": the skin's mid-surface over the disc (its vertices move with the joint).
+
+    Else the rod holds the vertices within rod_radius_m of the centre and, with
     bars=True, two orthogonal bars 60 x 20 mm (x: ``bar_x``, y: ``bar_y``) lie on the
     patch, the patch bending around them (the Fig. 5d experiment).
     """
+    if held not in HELD:
+        raise ValueError(f"held must be one of {HELD}, got {held!r}")
     pts, faces = square_mesh(h_m, half_width_m, radius_m)
     n = len(pts)
     xy = pts[:, :2]
@@ -271,8 +310,27 @@ def square_scene(
             cover = np.zeros(nf)
             cover[on] = rectangle_cover(pts[faces[on]], np.zeros(3), d, np.cross([0, 0, 1.0], d), 0.06, 0.02)
             add_bar_cover(bar1, bar2, cov1, cov2, b, cover)
-    rod = np.flatnonzero(r <= radius_m * (1 + 1e-9)) if rod_radius_m is None else np.flatnonzero(r <= rod_radius_m)
+    disc = np.flatnonzero(r <= radius_m * (1 + 1e-9))
+    rod = disc if rod_radius_m is None else np.flatnonzero(r <= rod_radius_m)
     fixed = np.r_[np.flatnonzero(clamped), n + np.arange(len(ghost))]
+    anchored = {}
+    if rod_radius_m is None and held != HELD_SKIN_DISC:
+        # anchors: copies of the disc's vertices after the ghosts, lifted with the joint
+        rod = len(nodes) + np.arange(len(disc))
+        nodes = np.vstack([nodes, pts[disc]])
+        on_disc = face_patch >= 0
+        e = pts[faces[on_disc]]
+        third = np.linalg.norm(np.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0]), axis=1) / 6
+        area = np.bincount(faces[on_disc].ravel(), weights=np.repeat(third, 3), minlength=n)
+        skin_half = (skin_thickness_m, mat.SKIN_MU_PA, "shell_lower_half")
+        patch = (patch_thickness_m, mat.PATCH_MU_PA, "layer")
+        anchored = {
+            "anchor_pairs": np.c_[disc, rod],
+            "anchor_area_m2": area[disc],
+            "anchor_normal": np.tile([0.0, 0.0, 1.0], (len(disc), 1)),
+            "anchor_layers": (patch, skin_half) if held == HELD_PATCH_FACE else (skin_half,),
+        }
+        face_patch = np.full(nf, -1)  # the patch is the layer under the springs
     return ShellScene(
         nodes,
         faces,
@@ -302,6 +360,7 @@ def square_scene(
             "lower_limits": np.array([0.0, 0.0, 0.0]),
             "upper_limits": np.array([0.025, 0.0, 0.0]),
         },
+        **anchored,
     )
 
 

@@ -49,7 +49,7 @@ from .. import laplacian as lp
 from .. import linsolve
 from .. import materials as mat
 from .model import Material, ShellModel
-from .scenes import ShellScene, material
+from .scenes import ShellScene, material, springs
 
 
 @dataclass
@@ -197,7 +197,11 @@ class ShellSolver:
         self.quasi_newton_iterations = int(quasi_newton_iterations)
         self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(
-            scene.nodes_m, scene.faces, self._material(np.zeros(len(scene.bar_names))), hinge_faces=scene.hinge_faces
+            scene.nodes_m,
+            scene.faces,
+            self._material(np.zeros(len(scene.bar_names))),
+            hinge_faces=scene.hinge_faces,
+            springs=springs(scene, self.lambda_over_mu),
         )
         self.rods = np.concatenate(scene.rod_nodes)
         self._rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
