@@ -12,9 +12,9 @@ Writes into results/bench/ (or --out):
   independent library solution (model ``independent``, from bench/data/square_independent.json,
   written by bench/physics_square_independent.py);
   physics_validation_profile.csv: the skin mid-surface height along y = 0 at 20 mm;
-* physics_validation_held.csv: the independent solid with other held regions (the skin's
+* physics_validation_held.csv: the independent solid with other held faces (the skin's
   bottom face, or the whole skin, over the disc lifted rigidly instead of the patch's lower
-  face) against the scene and the shell (``_held_region``);
+  face) against the scene and against the shell held at the same face (``_held_region``);
 * physics_fig5d.csv / .png: rod under the patch's centre, two orthogonal 60 x 20 mm bars:
   no bar / bar x / bar y jammed, the largest differences between the three shapes and the
   mirror error (bar-y shape turned by 90 degrees against the bar-x shape);
@@ -27,6 +27,9 @@ Writes into results/bench/ (or --out):
   configured coupled level on the push command from cold and warm (+1 mm on one actuator), and
   the reference level from cold, against issue 12's speed goals, with the shell solver's speed
   knobs off (plain Newton) and as configured.
+
+The shell lifts the patch's lower face through the patch and the skin's lower half
+(``square_scene`` ``held="patch_face"``, springs of ``foundation.py``).
 
 ``--sections validation,fig5d,skin,speed`` runs a subset; ``--meshes coarse,standard`` leaves out
 the fine skin (minutes per command).  Times depend on the machine's load (2 shared cores).
@@ -73,45 +76,62 @@ def _profile(scene, x, n=51):
     return xs, LinearNDInterpolator(rest, x[: scene.n_surface, 2])(np.c_[xs, np.zeros(n)])
 
 
+#: (model, mesh size [m], Newton tolerance, Newton budget or None: converged along the load path)
+LEVELS = {
+    "fem_pass": (DEFAULT_H_M, 1e-6, 5),
+    "coupled": (DEFAULT_H_M, 1e-6, None),
+    "reference": (REFERENCE_H_M, 1e-9, None),
+}
+
+
+def _lift(model, h, tol, budget=None, held="patch_face"):
+    """The square sample lifted by D_MM at one level: rows of physics_validation_square.csv and
+    the centreline at the last lift (None for a budgeted pass)."""
+    sc = square_scene(h, held=held)
+    s = ShellSolver(sc, lambda_over_mu=LAMBDA_OVER_MU, newton_tol=tol, newton_max_iter=100)
+    state, q0 = s.model.rest_state, np.zeros(3)
+    rows, profile = [], None
+    for d in D_MM:
+        q = np.array([d * 1e-3, 0.0, 0.0])
+        t = time.perf_counter()
+        if budget is not None:
+            rep = s.solve(q, np.zeros(0), max_iter=budget)
+        else:
+            rep = s.solve(q, np.zeros(0), start=(q0, state))
+            state, q0 = rep.state, q
+        dt = time.perf_counter() - t
+        force = s.reaction_n(rep.state, np.zeros(0))[2]
+        rows.append(
+            {
+                "model": model,
+                "mesh": f"h{h * 1e3:g}mm",
+                "dofs": len(s.free),
+                "d_mm": d,
+                "force_n": round(float(force), 5),
+                "time_s": round(dt, 3),
+            }
+        )
+        print(
+            f"  {model:10s} {held:11s} h={h * 1e3:5.2f} mm d={d:4.1f} mm F={force:8.3f} N "
+            f"{dt:6.2f} s {'ok' if rep.converged else 'NOT converged'}",
+            flush=True,
+        )
+        if d == D_MM[-1] and budget is None:
+            profile = _profile(sc, rep.x)
+    return rows, profile
+
+
 def validation(out):
     rows, profiles = [], {}
 
-    def run(model, h, tol, budget=None, path=True):
-        sc = square_scene(h)
-        s = ShellSolver(sc, lambda_over_mu=LAMBDA_OVER_MU, newton_tol=tol, newton_max_iter=100)
-        state, q0 = s.model.rest_state, np.zeros(3)
-        for d in D_MM:
-            q = np.array([d * 1e-3, 0.0, 0.0])
-            t = time.perf_counter()
-            if budget is not None:
-                rep = s.solve(q, np.zeros(0), max_iter=budget)
-            else:
-                rep = s.solve(q, np.zeros(0), start=(q0, state) if path else None)
-            dt = time.perf_counter() - t
-            if budget is None:
-                state, q0 = rep.state, q
-            force = s.reaction_n(rep.state, np.zeros(0))[2]
-            rows.append(
-                {
-                    "model": model,
-                    "mesh": f"h{h * 1e3:g}mm",
-                    "dofs": len(s.free),
-                    "d_mm": d,
-                    "force_n": round(float(force), 5),
-                    "time_s": round(dt, 3),
-                }
-            )
-            print(
-                f"  {model:10s} h={h * 1e3:5.2f} mm d={d:4.1f} mm F={force:8.3f} N "
-                f"{dt:6.2f} s {'ok' if rep.converged else 'NOT converged'}",
-                flush=True,
-            )
-            if d == D_MM[-1] and budget is None:
-                profiles[(model, h)] = _profile(sc, rep.x)
+    def run(model, h, tol, budget=None):
+        r, prof = _lift(model, h, tol, budget)
+        rows.extend(r)
+        if prof is not None:
+            profiles[(model, h)] = prof
 
-    run("fem_pass", DEFAULT_H_M, 1e-6, budget=5)
-    run("coupled", DEFAULT_H_M, 1e-6)
-    run("reference", REFERENCE_H_M, 1e-9)
+    for model, (h, tol, budget) in LEVELS.items():
+        run(model, h, tol, budget)
     for h in SWEEP_H_M:
         run("shell", h, 1e-9)
     rows += [{**r, "model": "shell"} for r in rows if r["model"] == "reference"]
@@ -191,14 +211,20 @@ def validation(out):
 
 def _held_region(out, rows, ind):
     """physics_validation_held.csv (held,d_mm,force_n,ratio_to_scene,coupled_over_held,
-    reference_over_held): the independent solid with the validation scene's held patch face
-    and with the variants of ``physics_square_independent.HELD`` (the skin's bottom face over
-    the disc; the whole skin over the disc, which is what the shell's held disc is), and the
-    shell's levels against each.  The shell against ``skin_disc`` is the shell's own error;
-    ``skin_disc`` against the scene is what a rigidly held disc leaves out (the patch and the
-    skin deforming through their thickness at the rim)."""
+    reference_over_held): the independent solid held at the patch's lower face (the scene) and
+    at the faces of ``physics_square_independent.HELD`` (the skin's lower face over the disc; the
+    whole skin over the disc), against the shell held at the same face (``square_scene``
+    ``held``: through the patch and the skin's lower half, through the skin's lower half, the
+    disc rigid).  ``skin_disc`` is the shell's own error, with no layer under it; the others add
+    what the springs of ``foundation.py`` make of the layers between."""
     scene = dict(zip(map(float, ind["d_mm"]), map(float, ind["force_n"])))
-    shell = {m: {r["d_mm"]: r["force_n"] for r in rows if r["model"] == m} for m in ("coupled", "reference")}
+    shell = {
+        (m, "patch_face"): {r["d_mm"]: r["force_n"] for r in rows if r["model"] == m} for m in ("coupled", "reference")
+    }
+    for held in sorted(ind["held_variants"]):
+        for model in ("coupled", "reference"):
+            h, tol, budget = LEVELS[model]
+            shell[(model, held)] = {r["d_mm"]: r["force_n"] for r in _lift(model, h, tol, budget, held)[0]}
     held_rows, notes = [], []
     for held, v in [("patch_face", ind), *sorted(ind["held_variants"].items())]:
         for d, f in zip(map(float, v["d_mm"]), map(float, v["force_n"])):
@@ -208,16 +234,16 @@ def _held_region(out, rows, ind):
                     "d_mm": d,
                     "force_n": round(f, 5),
                     "ratio_to_scene": round(f / scene[d], 4),
-                    "coupled_over_held": round(shell["coupled"][d] / f, 4) if d in shell["coupled"] else "",
-                    "reference_over_held": round(shell["reference"][d] / f, 4) if d in shell["reference"] else "",
+                    **{f"{m}_over_held": round(shell[(m, held)][d] / f, 4) for m in ("coupled", "reference")},
                 }
             )
     _write_csv(out / "physics_validation_held.csv", held_rows)
     for r in held_rows:
-        if r["held"] == "skin_disc" and r["d_mm"] >= 10:
+        if r["d_mm"] >= 10:
             notes.append(
-                f"held skin disc, d = {r['d_mm']:g} mm: solid {r['ratio_to_scene']:.3f} x the scene's; "
-                f"shell coupled {r['coupled_over_held']} x, reference {r['reference_over_held']} x that solid"
+                f"held {r['held']}, d = {r['d_mm']:g} mm: solid {r['ratio_to_scene']:.3f} x the scene's; "
+                f"shell held there: coupled {r['coupled_over_held']} x, "
+                f"reference {r['reference_over_held']} x that solid"
             )
     return notes
 
