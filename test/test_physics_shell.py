@@ -522,6 +522,8 @@ def test_square_lift_force_falls_as_the_held_face_moves_down_through_the_layers(
     assert force["patch_face"][2] < force["skin_bottom"][2] < force["skin_disc"][2]
     with pytest.raises(ValueError, match="held must be one of"):
         square_scene(0.005, held="patch")
+    with pytest.raises(ValueError, match="bars lie on the patch"):
+        square_scene(0.005, bars=True)
 
 
 # ----------------------------------------------------------------------------- the square sample

@@ -4,6 +4,7 @@
 ``bending``   discrete second fundamental form (mid-edge normals) and Koiter bending;
 ``laminate``  layer stacks -> membrane layers, bending rigidity about the neutral surface,
               jamming bars as stiffeners along their axis;
+``foundation`` springs through the layers between the shell and a held face under it;
 ``model``     the assembled energy, gradient and Hessian on a mesh;
 ``solver``    Newton with line search and continuation along the load path;
 ``scenes``    the paper's square sample and the robot's shoulder skin as shell scenes.
@@ -19,7 +20,7 @@ def compile_kernels() -> None:
     from .model import ShellModel
     from .scenes import material, square_scene
 
-    scene = square_scene(0.02, bars=True)
+    scene = square_scene(0.02, bars=True, held="skin_disc")
     model = ShellModel(
         scene.nodes_m, scene.faces, material(scene, [-40e3, 0.0][: len(scene.bar_names)]), scene.hinge_faces
     )

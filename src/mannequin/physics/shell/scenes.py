@@ -287,6 +287,8 @@ def square_scene(
     """
     if held not in HELD:
         raise ValueError(f"held must be one of {HELD}, got {held!r}")
+    if bars and rod_radius_m is None and held != HELD_SKIN_DISC:
+        raise ValueError(f"bars lie on the patch, which held={held!r} makes the layer under the shell")
     pts, faces = square_mesh(h_m, half_width_m, radius_m)
     n = len(pts)
     xy = pts[:, :2]
