@@ -156,8 +156,15 @@ def test_shell_gradient_and_hessian_match_finite_differences(curved_model):
     y = m.rest_state + 0.002 * rng.normal(size=m.n_dofs)
     y[3 * m.n :] = 0.2 * rng.normal(size=m.n_edges)
     g, k = m.gradient_hessian(y)
-    # the energy's betas (value alone) are the derivative path's, to the bit
+    # the energy's betas (value alone) are the derivative path's, to the bit, so energy_gradient's
+    # energy is energy's
     np.testing.assert_array_equal(m.beta(y), m.beta(y, derivatives=True)[0])
+    e, g1 = m.energy_gradient(y)
+    assert e == m.energy(y)
+    np.testing.assert_array_equal(g1, m.gradient(y))
+    folded = y.copy()
+    folded[:3] = folded[3:6]  # a triangle collapsed onto an edge
+    assert m.energy_gradient(folded) == (float("inf"), None)
     gn, kn = _fd_check(lambda yy: (m.energy(yy), m.gradient(yy)), y, eps=1e-7)
     assert np.abs(gn - g).max() <= 1e-7 * np.abs(g).max()
     kd = k.toarray()

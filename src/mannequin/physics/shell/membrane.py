@@ -104,23 +104,100 @@ def deformation(x, faces, dm_inv):
     return np.einsum("eik,ekj->eij", ds, dm_inv)
 
 
+def _fibre_arrays(n_faces, fibre_dir, fibre_k):
+    """The fibres as arrays: directions (n, E, 2) and stiffness (n, E)."""
+    fibres = list(zip(fibre_dir, fibre_k)) if fibre_dir is not None else []
+    d = np.zeros((len(fibres), n_faces, 2))
+    k = np.zeros((len(fibres), n_faces))
+    for n, (dn, kn) in enumerate(fibres):
+        d[n], k[n] = dn, kn
+    return d, k
+
+
+def _energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, gradient):
+    """(energy per element (E,) [J] (+inf where det C <= 0), gradient (E, 3, 3) [N] or None)."""
+    nf = len(faces)
+    fib_d, fib_k = _fibre_arrays(nf, fibre_dir, fibre_k)
+    w = np.empty(nf)
+    grad = np.zeros((nf if gradient else 0, 3, 3))
+    c_arrays = (np.ascontiguousarray(a, dtype=float) for a in (x, dm_inv, area, h, mu, lam))
+    _energy_gradient_kernel(np.ascontiguousarray(faces, np.int64), *c_arrays, fib_d, fib_k, gradient, w, grad)
+    return w, (grad if gradient else None)
+
+
+@njit(cache=True, error_model="numpy")
+def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gradient, w, grad):
+    """Per element: area W(C) (module docstring: layers plane-stress reduced by Newton on
+    the thickness stretch, fibres) into w, and with ``gradient`` area P Dm^-T G^T into grad;
+    w = +inf where det C <= 0 (its gradient left 0).  An element loop (numba)."""
+    f = np.empty((3, 2))
+    for e in range(faces.shape[0]):
+        a, b, c = faces[e, 0], faces[e, 1], faces[e, 2]
+        for i in range(3):
+            d1, d2 = x[b, i] - x[a, i], x[c, i] - x[a, i]
+            for j in range(2):
+                f[i, j] = d1 * dm_inv[e, 0, j] + d2 * dm_inv[e, 1, j]
+        c00 = f[0, 0] * f[0, 0] + f[1, 0] * f[1, 0] + f[2, 0] * f[2, 0]
+        c11 = f[0, 1] * f[0, 1] + f[1, 1] * f[1, 1] + f[2, 1] * f[2, 1]
+        c01 = f[0, 0] * f[0, 1] + f[1, 0] * f[1, 1] + f[2, 0] * f[2, 1]
+        det = c00 * c11 - c01 * c01
+        if not det > 0.0:
+            w[e] = np.inf
+            continue
+        big_l = 0.5 * np.log(det)
+        m, g, gamma = 0.0, 0.0, 0.0
+        for k in range(h.shape[1]):
+            mk, lk = mu[e, k], lam[e, k]
+            t = -lk * big_l / (2.0 * mk + lk)
+            for _ in range(30):
+                e2t = np.exp(2.0 * t)
+                step = (mk * (e2t - 1.0) + lk * (big_l + t)) / (2.0 * mk * e2t + lk)
+                t -= step
+                if abs(step) < 1e-15:
+                    break
+            e2t = np.exp(2.0 * t)
+            lnj = big_l + t
+            m += h[e, k] * mk
+            g += h[e, k] * (0.5 * mk * (e2t - 1.0) - mk * lnj + 0.5 * lk * lnj * lnj)
+            gamma += h[e, k] * (-mk + lk * lnj)
+        energy = 0.5 * m * (c00 + c11 - 2.0) + g
+        # P = m F + gamma F C^-1 (+ fibres k eps (F d) d^T)
+        i00, i11, i01 = c11 / det, c00 / det, -c01 / det
+        p = np.empty((3, 2))
+        for i in range(3):
+            p[i, 0] = m * f[i, 0] + gamma * (f[i, 0] * i00 + f[i, 1] * i01)
+            p[i, 1] = m * f[i, 1] + gamma * (f[i, 0] * i01 + f[i, 1] * i11)
+        for n in range(fib_k.shape[0]):
+            kn = fib_k[n, e]
+            if kn == 0.0:
+                continue
+            d0, d1 = fib_d[n, e, 0], fib_d[n, e, 1]
+            fd0 = f[0, 0] * d0 + f[0, 1] * d1
+            fd1 = f[1, 0] * d0 + f[1, 1] * d1
+            fd2 = f[2, 0] * d0 + f[2, 1] * d1
+            eps = 0.5 * (fd0 * fd0 + fd1 * fd1 + fd2 * fd2 - 1.0)
+            energy += 0.5 * kn * eps * eps
+            s = kn * eps
+            p[0, 0] += s * fd0 * d0
+            p[0, 1] += s * fd0 * d1
+            p[1, 0] += s * fd1 * d0
+            p[1, 1] += s * fd1 * d1
+            p[2, 0] += s * fd2 * d0
+            p[2, 1] += s * fd2 * d1
+        w[e] = area[e] * energy
+        if gradient:
+            # dW/dx_v = area P Dm^-T (row v of G): G = EDGE_MAP (x0: -(e1 + e2), x1: e1, x2: e2)
+            for i in range(3):
+                q0 = p[i, 0] * dm_inv[e, 0, 0] + p[i, 1] * dm_inv[e, 0, 1]
+                q1 = p[i, 0] * dm_inv[e, 1, 0] + p[i, 1] * dm_inv[e, 1, 1]
+                grad[e, 1, i] = area[e] * q0
+                grad[e, 2, i] = area[e] * q1
+                grad[e, 0, i] = -area[e] * (q0 + q1)
+
+
 def energy(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None):
     """Membrane energy [J] of every element (E,); +inf where a triangle degenerates."""
-    f = deformation(x, faces, dm_inv)
-    c = np.einsum("eki,ekj->eij", f, f)
-    det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-    w = np.full(len(f), np.inf)
-    ok = det > 0
-    big_l = 0.5 * np.log(np.where(ok, det, 1.0))
-    g, _, _ = _layer_terms(big_l, h, mu, lam)
-    m = (h * mu).sum(1)
-    w = np.where(ok, 0.5 * m * (c[:, 0, 0] + c[:, 1, 1] - 2.0) + g, np.inf)
-    if fibre_dir is not None:
-        for d, k in zip(fibre_dir, fibre_k):
-            fd = np.einsum("eij,ej->ei", f, d)
-            eps = 0.5 * (np.einsum("ei,ei->e", fd, fd) - 1.0)
-            w = w + 0.5 * k * eps * eps
-    return area * w
+    return _energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, False)[0]
 
 
 def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, hessian=True):
@@ -128,11 +205,14 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
 
     Raises FloatingPointError if a triangle has degenerated (det C <= 0).
     """
+    w, grad = _energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, True)
+    if not np.all(np.isfinite(w)):
+        raise FloatingPointError(f"{int(np.sum(~np.isfinite(w)))} degenerate triangles")
+    if not hessian:
+        return grad, None
     f = deformation(x, faces, dm_inv)
     c = np.einsum("eki,ekj->eij", f, f)
     det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-    if np.any(det <= 0):
-        raise FloatingPointError(f"{int(np.sum(det <= 0))} degenerate triangles")
     ci = (
         np.stack([np.stack([c[:, 1, 1], -c[:, 0, 1]], 1), np.stack([-c[:, 1, 0], c[:, 0, 0]], 1)], 1)
         / det[:, None, None]
@@ -141,20 +221,10 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
     big_l = 0.5 * np.log(det)
     _, gamma, kappa = _layer_terms(big_l, h, mu, lam)
     m = (h * mu).sum(1)
-    p = m[:, None, None] * f + gamma[:, None, None] * q
-    fibres = list(zip(fibre_dir, fibre_k)) if fibre_dir is not None else []
-    n_fib = len(fibres)
-    fib_d, fib_k = np.zeros((n_fib, len(f), 2)), np.zeros((n_fib, len(f)))
-    fib_fd, fib_eps = np.zeros((n_fib, len(f), 3)), np.zeros((n_fib, len(f)))
-    for n, (d, k) in enumerate(fibres):
-        fd = np.einsum("eij,ej->ei", f, d)
-        eps = 0.5 * (np.einsum("ei,ei->e", fd, fd) - 1.0)
-        p = p + (k * eps)[:, None, None] * np.einsum("ei,ej->eij", fd, d)
-        fib_d[n], fib_k[n], fib_fd[n], fib_eps[n] = d, k, fd, eps
+    fib_d, fib_k = _fibre_arrays(len(f), fibre_dir, fibre_k)
+    fib_fd = np.einsum("eij,nej->nei", f, fib_d)
+    fib_eps = 0.5 * (np.einsum("nei,nei->ne", fib_fd, fib_fd) - 1.0)
     dmat = np.einsum("aj,ejl->eal", EDGE_MAP, dm_inv)  # (E, 3 vertices, 2)
-    grad = area[:, None, None] * np.einsum("eaj,eij->eai", dmat, p)
-    if not hessian:
-        return grad, None
     hess = np.empty((len(f), 9, 9))
     c_arrays = (np.ascontiguousarray(a, dtype=float) for a in (f, q, ci, m, gamma, kappa, dmat, area))
     _hessian_kernel(*c_arrays, fib_d, fib_k, fib_fd, fib_eps, hess)

@@ -167,7 +167,10 @@ class ShellModel:
 
     # -- material -----------------------------------------------------------
     def set_material(self, material: Material):
-        """Use ``material`` (per-face laminate) from now on: recomputes the bending stiffness."""
+        """Use ``material`` (per-face laminate) from now on: recomputes the bending stiffness
+        (nothing to do if it is the material in use: materials are not changed in place)."""
+        if material is getattr(self, "material", None):
+            return
         self.material = material
         m = material
         dirs2, dirs_frame = [], []
@@ -246,16 +249,35 @@ class ShellModel:
 
     def energy(self, y):
         """Total energy [J]; +inf where a triangle degenerates or a hinge folds flat."""
-        m = self.material
-        x = self.positions(y)
-        w = membrane.energy(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k)
+        w = self._membrane_energy(y)
         if not np.all(np.isfinite(w)):
             return float("inf")
         with np.errstate(invalid="ignore", divide="ignore"):
             beta = self.beta(y)
+        return self._total(y, w, beta)
+
+    def energy_gradient(self, y):
+        """(energy [J], gradient) in one pass, for a line search that keeps the gradient of the
+        step it accepts: the energy equal to ``energy``'s to the bit, the gradient
+        ``gradient``'s; (inf, None) where a triangle degenerates or a hinge folds flat."""
+        w = self._membrane_energy(y)
+        if not np.all(np.isfinite(w)):
+            return float("inf"), None
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g, _, beta = self._assemble(y, hessian=False, with_beta=True)
+        e = self._total(y, w, beta)
+        return (e, g) if np.isfinite(e) else (float("inf"), None)
+
+    def _membrane_energy(self, y):
+        m = self.material
+        x = self.positions(y)
+        return membrane.energy(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k)
+
+    def _total(self, y, w, beta):
+        """The energy [J] from the membrane's per face w and the betas (+inf if one is not finite)."""
         if not np.all(np.isfinite(beta)):
             return float("inf")
-        e_springs = foundation.energy(x, self.x_rest, self.springs).sum()
+        e_springs = foundation.energy(self.positions(y), self.x_rest, self.springs).sum()
         return float(w.sum() + bending.energy(beta, self.beta_rest, self.stiffness).sum() + e_springs)
 
     def gradient(self, y):
@@ -314,7 +336,7 @@ class ShellModel:
         _scatter_add(data, self._scatter_b, hb.reshape(len(hb), 441), None)
         return data
 
-    def _assemble(self, y, hessian=True, project=False):
+    def _assemble(self, y, hessian=True, project=False, with_beta=False):
         m = self.material
         nf = len(self.faces)
         x = self.positions(y)
@@ -337,7 +359,7 @@ class ShellModel:
             gs, _ = foundation.gradient_hessian(x, self.x_rest, self.springs)
             g += np.bincount(self._dof_s.ravel(), weights=gs.ravel(), minlength=nd)
         if not hessian:
-            return g, None
+            return (g, None, beta) if with_beta else (g, None)
         hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)
         # second-derivative terms of the betas: weight dW/dbeta_i of the half-hinge
         self._blocks = (hm, hb)

@@ -432,8 +432,9 @@ class ShellSolver:
         """L-BFGS on the free dofs from the state x, its initial inverse Hessian the
         factorisation ``self._system`` holds (the Hessian of a nearby equilibrium):
         ``LBFGS_MEMORY`` pairs, pairs with s . y <= 0 dropped, a direction that does not descend
-        restarts from the factorisation alone, Armijo backtracking.  Each iteration costs a
-        gradient, an energy and a back-substitution instead of Newton's assembly and
+        restarts from the factorisation alone, Armijo backtracking on energies computed with
+        their gradients (``energy_gradient``: the accepted trial's is the next iteration's).  Each
+        iteration costs that and a back-substitution instead of Newton's assembly and
         factorisation.  Returns a :class:`NewtonResult` (ITERATION_LIMIT: not converged
         within max_iter; LINE_SEARCH_FAILED: no step lowered the energy)."""
         tol = self.newton_tol if tol is None else float(tol)
@@ -477,14 +478,18 @@ class ShellSolver:
                 slope = linsolve.dot(gf, dx)
             t_search = time.perf_counter()
             self._parts_s["linear_solve"] += t_search - t_part
-            xt, et, _ = self._backtrack(model.energy, x, dx, energy, slope)
+            trial = {}
+
+            def total(xt, trial=trial):  # a trial's energy, its gradient kept for the next iteration
+                trial["e"], trial["g"] = model.energy_gradient(xt)
+                return trial["e"]
+
+            xt, et, _ = self._backtrack(total, x, dx, energy, slope)
             self._parts_s["line_search"] += time.perf_counter() - t_search
             if xt is None:
                 note = f"line search failed after {it} quasi-Newton iterations"
                 return NewtonResult(x, False, it, residual, note, LINE_SEARCH_FAILED)
-            t_part = time.perf_counter()
-            gt = model.gradient(xt)
-            self._parts_s["assembly"] += time.perf_counter() - t_part
+            gt = trial["g"]
             sv, yv = xt[free] - x[free], gt[free] - gf
             sy = linsolve.dot(sv, yv)
             if sy > 0:
