@@ -159,7 +159,7 @@ def _to_vertices(hz, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _half_hinge_kernel(a, b, c, d, want_grad, want_hessian, beta, grad, hess):
+def _half_hinge_kernel(x, verts, rows, want_grad, want_hessian, beta, grad, hess):
     u, v, w, r = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     nf, ng = np.empty(3), np.empty(3)
     pf, pg = np.empty((3, 3)), np.empty((3, 3))
@@ -170,9 +170,10 @@ def _half_hinge_kernel(a, b, c, d, want_grad, want_hessian, beta, grad, hess):
     pl, hnn, tmp36, cont = np.empty(3), np.empty((3, 3)), np.empty((3, 6)), np.empty((6, 6))
     idx_f = np.arange(6)
     idx_g = np.array([6, 7, 8, 0, 1, 2])  # (w, u) among (u, v, w)
-    for e in range(a.shape[0]):
+    for e in rows:
+        ia, ib, ic, id_ = verts[e, 0], verts[e, 1], verts[e, 2], verts[e, 3]
         for i in range(3):
-            u[i], v[i], w[i] = b[e, i] - a[e, i], c[e, i] - a[e, i], d[e, i] - a[e, i]
+            u[i], v[i], w[i] = x[ib, i] - x[ia, i], x[ic, i] - x[ia, i], x[id_, i] - x[ia, i]
             r[i] = -v[i]
         lf = _normal_into(u, v, nf, pf, jf)
         lg = _normal_into(w, u, ng, pg, jg)
@@ -234,25 +235,38 @@ def half_hinge(a, b, c, d, hessian=True, derivatives=True):
     neighbour face g = (b, a, d) (both oriented alike).  Returns beta (E,), gradient
     (E, 4, 3) and Hessian (E, 12, 12) (or None), vertex order (a, b, c, d).
     """
-    a, b, c, d = (np.ascontiguousarray(x, dtype=float) for x in (a, b, c, d))
     e = len(a)
+    x = np.concatenate([np.asarray(p, float) for p in (a, b, c, d)])
+    verts = np.arange(4 * e).reshape(4, e).T
+    return half_hinge_at(x, verts, np.arange(e), hessian=hessian, derivatives=derivatives)
+
+
+def half_hinge_at(x, verts, rows, hessian=True, derivatives=True):
+    """``half_hinge`` of the hinges ``verts[rows]`` (vertex indices (a, b, c, d) into the
+    positions x (N, 3)), read from x in place: beta (H,), gradient (H, 4, 3), Hessian
+    (H, 12, 12) (or None) over all H = len(verts) hinges, zero on the rows not asked for."""
+    x = np.ascontiguousarray(x, dtype=float)
+    h = len(verts)
     want_h = derivatives and hessian
-    beta = np.empty(e)
-    grad = np.empty((e, 4, 3)) if derivatives else np.empty((0, 4, 3))
-    hess = np.empty((e, 12, 12)) if want_h else np.empty((0, 12, 12))
-    _half_hinge_kernel(a, b, c, d, derivatives, want_h, beta, grad, hess)
+    beta = np.zeros(h)
+    grad = np.zeros((h, 4, 3)) if derivatives else np.empty((0, 4, 3))
+    hess = np.zeros((h, 12, 12)) if want_h else np.empty((0, 12, 12))
+    _half_hinge_kernel(
+        x, np.ascontiguousarray(verts, np.int64), np.asarray(rows, np.int64), derivatives, want_h, beta, grad, hess
+    )
     return beta, (grad if derivatives else None), (hess if want_h else None)
 
 
 @njit(cache=True, error_model="numpy")
-def _height_squared_kernel(a, b, c, derivatives, want_hessian, h2, grad, hess):
+def _height_squared_kernel(x, verts, derivatives, want_hessian, h2, grad, hess):
     u, v, big_n = np.empty(3), np.empty(3), np.empty(3)
     vn, nu = np.empty(3), np.empty(3)
     gp, gq, g = np.empty(6), np.zeros(6), np.empty(6)
     jn, h = np.zeros((3, 6)), np.empty((6, 6))
-    for e in range(a.shape[0]):
+    for e in range(verts.shape[0]):
+        ia, ib, ic = verts[e, 0], verts[e, 1], verts[e, 2]
         for i in range(3):
-            u[i], v[i] = b[e, i] - a[e, i], c[e, i] - a[e, i]
+            u[i], v[i] = x[ib, i] - x[ia, i], x[ic, i] - x[ia, i]
         _cross_into(u, v, big_n)
         p = _dot(big_n, big_n)
         q = _dot(u, u)
@@ -292,13 +306,21 @@ def _height_squared_kernel(a, b, c, derivatives, want_hessian, h2, grad, hess):
 def height_squared(a, b, c, derivatives=True, hessian=True):
     """H2 = h^2 = |(b - a) x (c - a)|^2 / |b - a|^2 (height of c over the edge a-b, squared)
     and its gradient (E, 3, 3) and Hessian (E, 9, 9) (or None) by (a, b, c)."""
-    a, b, c = (np.ascontiguousarray(x, dtype=float) for x in (a, b, c))
     e = len(a)
+    x = np.concatenate([np.asarray(p, float) for p in (a, b, c)])
+    return height_squared_at(x, np.arange(3 * e).reshape(3, e).T, derivatives=derivatives, hessian=hessian)
+
+
+def height_squared_at(x, verts, derivatives=True, hessian=True):
+    """``height_squared`` of the triangles ``verts`` (E, 3) (vertex indices (a, b, c) into the
+    positions x (N, 3)), read from x in place."""
+    x = np.ascontiguousarray(x, dtype=float)
+    e = len(verts)
     want_h = derivatives and hessian
     h2 = np.empty(e)
     grad = np.empty((e, 3, 3)) if derivatives else np.empty((0, 3, 3))
     hess = np.empty((e, 9, 9)) if want_h else np.empty((0, 9, 9))
-    _height_squared_kernel(a, b, c, derivatives, want_h, h2, grad, hess)
+    _height_squared_kernel(x, np.ascontiguousarray(verts, np.int64), derivatives, want_h, h2, grad, hess)
     return h2, (grad if derivatives else None), (hess if want_h else None)
 
 

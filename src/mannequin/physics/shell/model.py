@@ -133,6 +133,7 @@ class ShellModel:
         has = across >= 0
         self.clamped = has & ~in_faces[np.maximum(across, 0)]
         self.interior = has & ~self.clamped
+        self._interior_rows = np.flatnonzero(self.interior)
         hv = self.x_rest[self.hinge_verts[self.clamped]]
         nc = np.cross(hv[:, 0] - hv[:, 1], hv[:, 3] - hv[:, 1])  # ghost face (b, a, d)
         self.clamp_normal = nc / np.linalg.norm(nc, axis=1, keepdims=True)
@@ -208,23 +209,12 @@ class ShellModel:
         gradient (3F, 13) and Hessian (3F, 13, 13) by its (a, b, c, d, xi)."""
         y = np.asarray(y, float)
         x = y[: 3 * self.n].reshape(-1, 3)
-        v = x[self.hinge_verts]
-        nh = len(v)
         want_h = derivatives and hessian
-        a_val = np.zeros(nh)
-        a_grad = np.zeros((nh, 4, 3)) if derivatives else None
-        a_hess = np.zeros((nh, 12, 12)) if want_h else None
-        it = self.interior
-        if np.any(it):
-            av, ag, ah = bending.half_hinge(
-                v[it, 0], v[it, 1], v[it, 2], v[it, 3], hessian=want_h, derivatives=derivatives
-            )
-            a_val[it] = av
-            if derivatives:
-                a_grad[it] = ag
-            if want_h:
-                a_hess[it] = ah
-        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=derivatives, hessian=want_h)
+        hv = self.hinge_verts
+        a_val, a_grad, a_hess = bending.half_hinge_at(
+            x, hv, self._interior_rows, hessian=want_h, derivatives=derivatives
+        )
+        h2, h2g, h2h = bending.height_squared_at(x, hv[:, :3], derivatives=derivatives, hessian=want_h)
         xi = np.where(self.hinge_xi >= 0, y[3 * self.n + np.maximum(self.hinge_xi, 0)], 0.0)
         beta_h, grad, hess = bending.mid_edge(
             a_val, a_grad, a_hess, h2, h2g, h2h, xi, self.hinge_sign, hessian=want_h, derivatives=derivatives
@@ -232,7 +222,7 @@ class ShellModel:
         # a clamped edge: beta = n_c . (a - c), linear in a and c
         cl = self.clamped
         nc = self.clamp_normal
-        beta_h[cl] = np.einsum("ei,ei->e", nc, v[cl, 0] - v[cl, 2])
+        beta_h[cl] = np.einsum("ei,ei->e", nc, x[hv[cl, 0]] - x[hv[cl, 2]])
         beta = beta_h.reshape(-1, 3)
         if not derivatives:
             return beta
@@ -346,20 +336,20 @@ class ShellModel:
         beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
         delta = beta - self.beta_rest
         kd = np.einsum("fij,fj->fi", self.stiffness, delta)  # dW/dbeta (F, 3)
-        # gradients of each face's betas in its 21 dofs
-        gface = np.zeros((nf * 3, 21))
-        np.put_along_axis(gface, self._hinge_local, gh, axis=1)
-        gface = gface.reshape(nf, 3, 21)
-        gb = np.einsum("fi,fia->fa", kd, gface)
         nd = self.n_dofs
+        # each half-hinge's beta gradient in its 13 dofs, weighted by its dW/dbeta
         g = np.bincount(self._dof_m.ravel(), weights=gm.reshape(-1), minlength=nd) + np.bincount(
-            self._face_dofs.ravel(), weights=gb.ravel(), minlength=nd
+            self._hinge_dofs.ravel(), weights=(gh * kd.reshape(-1, 1)).ravel(), minlength=nd
         )
         if len(self.springs.pairs):
             gs, _ = foundation.gradient_hessian(x, self.x_rest, self.springs)
             g += np.bincount(self._dof_s.ravel(), weights=gs.ravel(), minlength=nd)
         if not hessian:
             return (g, None, beta) if with_beta else (g, None)
+        # gradients of each face's betas in its 21 dofs
+        gface = np.zeros((nf * 3, 21))
+        np.put_along_axis(gface, self._hinge_local, gh, axis=1)
+        gface = gface.reshape(nf, 3, 21)
         hb = np.matmul(np.matmul(np.transpose(gface, (0, 2, 1)), self.stiffness), gface)
         # second-derivative terms of the betas: weight dW/dbeta_i of the half-hinge
         self._blocks = (hm, hb)

@@ -307,7 +307,12 @@ class ShellSolver:
         return dy[: 3 * self.scene.n_surface]
 
     def _rod_load(self, k, dy_r):
-        """-K_fr dy_r: the force on the free dofs of the rods moved by dy_r (3 R,) or (3 R, J)."""
+        """-K_fr dy_r: the force on the free dofs of the rods moved by dy_r (3 R,) or (3 R, J)
+        (one vector: K times dy_r placed at the rod dofs, cheaper than slicing K_fr out of K)."""
+        if dy_r.ndim == 1:
+            v = np.zeros(k.shape[0])
+            v[self._rod_dofs] = dy_r
+            return -(k @ v)[self.free]
         return -(k[self.free][:, self._rod_dofs] @ dy_r)
 
     def reaction_n(self, state, pressures, nodes=None):
