@@ -447,15 +447,14 @@ class ShellSolver:
         model, free, solve = self.model, self.free, self._system.factor.solve
         model.set_material(self._material(pressures))
         x = np.array(x, float)
-        energy = model.energy(x)
-        if not np.isfinite(energy):
+        t_part = time.perf_counter()
+        energy, g = model.energy_gradient(x)
+        self._parts_s["assembly"] += time.perf_counter() - t_part
+        if g is None:
             return NewtonResult(
                 x, False, 0, float("inf"), "start has a degenerate triangle or a folded hinge", INADMISSIBLE
             )
         pairs = []  # (s, y, 1 / s.y), oldest first
-        t_part = time.perf_counter()
-        g = model.gradient(x)
-        self._parts_s["assembly"] += time.perf_counter() - t_part
         residual = float("inf")
         for it in range(max_iter + 1):
             if self.should_stop is not None and self.should_stop():
