@@ -13,7 +13,7 @@ configurations:
     expected_error_laplacian_m: 0.0598
     expected_error_fem_pass_m: 0.0439
     expected_error_coupled_m: 0.01028
-    expected_time_laplacian_s: 0.02704
-    expected_time_fem_pass_s: 1.327
-    expected_time_coupled_s: 13.83
-    expected_time_reference_s: 73.4
+    expected_time_laplacian_s: 0.01886
+    expected_time_fem_pass_s: 1.306
+    expected_time_coupled_s: 9.818
+    expected_time_reference_s: 73.76
