@@ -43,6 +43,11 @@ class Springs(NamedTuple):
     stiffness: np.ndarray
 
 
+def no_springs() -> Springs:
+    """No springs (S = 0)."""
+    return Springs(np.zeros((0, 2), np.int64), np.zeros((0, 3, 3)))
+
+
 def layer_stiffness(thickness_m, mu_pa, lam_pa):
     """(k_t, k_n) [N/m^3] of a bonded layer: mu / t and E / t."""
     t = float(thickness_m)
@@ -81,11 +86,13 @@ def energy(x, x_rest, springs):
     return 0.5 * np.einsum("si,sij,sj->s", r, springs.stiffness, r)
 
 
-def gradient_hessian(x, x_rest, springs):
-    """Per spring, the gradient (S, 6) [N] by (x_vertex, x_anchor) and the constant Hessian
-    (S, 6, 6) [N/m] = [[K, -K], [-K, K]]."""
-    r = _stretch(x, x_rest, springs)
-    f = np.einsum("sij,sj->si", springs.stiffness, r)
+def gradient(x, x_rest, springs):
+    """Per spring, the gradient (S, 6) [N] by (x_vertex, x_anchor): (K r, -K r)."""
+    f = np.einsum("sij,sj->si", springs.stiffness, _stretch(x, x_rest, springs))
+    return np.concatenate([f, -f], 1)
+
+
+def hessian(springs):
+    """Per spring, the constant Hessian (S, 6, 6) [N/m] = [[K, -K], [-K, K]]."""
     k = springs.stiffness
-    hess = np.concatenate([np.concatenate([k, -k], 2), np.concatenate([-k, k], 2)], 1)
-    return np.concatenate([f, -f], 1), hess
+    return np.concatenate([np.concatenate([k, -k], 2), np.concatenate([-k, k], 2)], 1)

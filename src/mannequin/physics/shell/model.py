@@ -112,8 +112,7 @@ class ShellModel:
     def __init__(self, x_rest, faces, material: Material, hinge_faces=None, springs: foundation.Springs | None = None):
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
-        if springs is None:
-            springs = foundation.Springs(np.zeros((0, 2), np.int64), np.zeros((0, 3, 3)))
+        springs = foundation.no_springs() if springs is None else springs
         self.springs = foundation.Springs(np.asarray(springs.pairs, np.int64), np.asarray(springs.stiffness, float))
         self.n = len(self.x_rest)
         nf = len(self.faces)
@@ -314,9 +313,8 @@ class ShellModel:
         self._scatter_s = scatter[nf * 522 :].reshape(-1, 36)
         self._dof_s = dof_s
         # the springs' Hessian is constant: their share of the pattern's values
-        _, hs = foundation.gradient_hessian(self.x_rest, self.x_rest, self.springs)
         self._spring_data = np.zeros(self._nnz)
-        _scatter_add(self._spring_data, self._scatter_s, hs.reshape(-1, 36), None)
+        _scatter_add(self._spring_data, self._scatter_s, foundation.hessian(self.springs).reshape(-1, 36), None)
 
     def _face_data(self, hm, hb):
         """The pattern's values (nnz,) of the membrane (F, 9, 9) and bending (F, 21, 21) face
@@ -342,7 +340,7 @@ class ShellModel:
             self._hinge_dofs.ravel(), weights=(gh * kd.reshape(-1, 1)).ravel(), minlength=nd
         )
         if len(self.springs.pairs):
-            gs, _ = foundation.gradient_hessian(x, self.x_rest, self.springs)
+            gs = foundation.gradient(x, self.x_rest, self.springs)
             g += np.bincount(self._dof_s.ravel(), weights=gs.ravel(), minlength=nd)
         if not hessian:
             return (g, None, beta) if with_beta else (g, None)

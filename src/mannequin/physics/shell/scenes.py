@@ -138,7 +138,7 @@ def springs(scene: ShellScene, lambda_over_mu=mat.LAMBDA_OVER_MU) -> foundation.
     the anchor layers in series, lambda = lambda_over_mu mu in each."""
     lm = float(lambda_over_mu)
     if not len(scene.anchor_pairs):
-        return foundation.Springs(np.zeros((0, 2), np.int64), np.zeros((0, 3, 3)))
+        return foundation.no_springs()
     kinds = {"layer": foundation.layer_stiffness, "shell_lower_half": foundation.shell_lower_half}
     k_t, k_n = foundation.in_series(*[kinds[kind](t, mu, lm * mu) for t, mu, kind in scene.anchor_layers])
     return foundation.Springs(
