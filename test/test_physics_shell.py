@@ -219,6 +219,24 @@ def test_membrane_hessian_matches_finite_differences_with_fibres():
         assert np.allclose(jn, hm[e], rtol=1e-5, atol=1e-6)
 
 
+def test_psd_part_is_the_eigenvalue_clamp():
+    """Blocks that factorise with the round-off shift are kept as they are; the others get
+    their negative eigenvalues set to 0: both equal the eigenvalue clamp to round-off."""
+    from mannequin.physics.shell.model import psd_part
+
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(200, 9, 9))
+    sym = a + np.transpose(a, (0, 2, 1))  # indefinite
+    gram = np.matmul(a[:, :, :6], np.transpose(a[:, :, :6], (0, 2, 1)))  # semidefinite, rank 6 (rigid modes)
+    blocks = np.concatenate([sym, gram])
+    w, v = np.linalg.eigh(blocks)
+    clamp = np.matmul(v * np.maximum(w, 0.0)[:, None, :], np.transpose(v, (0, 2, 1)))
+    out = psd_part(blocks)
+    assert np.abs(out - clamp).max() <= 1e-12 * np.abs(blocks).max()
+    np.testing.assert_array_equal(out[200:], gram)  # kept as they are
+    assert np.linalg.eigvalsh(out).min() >= -1e-12 * np.abs(blocks).max()
+
+
 def test_rigid_motions_store_no_energy_and_give_no_force(curved_model):
     """(Without the clamp: a clamped edge is held by the ground and resists a rotation.)"""
     c = curved_model

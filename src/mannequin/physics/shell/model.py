@@ -69,10 +69,47 @@ def _scatter_add(data, index, blocks, scale):
             data[index[e, k]] += w * blocks[e, k]
 
 
+#: a block whose Cholesky factorisation with this shift (relative to its largest diagonal
+#: entry) succeeds has no eigenvalue below -shift: it is its positive semidefinite part to
+#: round-off, and psd_part keeps it as it is
+PSD_SHIFT = 1e-12
+
+
+@njit(cache=True)
+def _factorizes(blocks, shift):
+    """(E,) bool: does Cholesky of each block + shift max(diag) I succeed."""
+    n = blocks.shape[1]
+    ok = np.ones(blocks.shape[0], np.bool_)
+    low = np.empty((n, n))
+    for e in range(blocks.shape[0]):
+        top = 0.0
+        for i in range(n):
+            top = max(top, abs(blocks[e, i, i]))
+        for j in range(n):
+            d = blocks[e, j, j] + shift * top
+            for k in range(j):
+                d -= low[j, k] * low[j, k]
+            if not d > 0.0:
+                ok[e] = False
+                break
+            low[j, j] = np.sqrt(d)
+            for i in range(j + 1, n):
+                acc = blocks[e, i, j]
+                for k in range(j):
+                    acc -= low[i, k] * low[j, k]
+                low[i, j] = acc / low[j, j]
+    return ok
+
+
 def psd_part(blocks):
-    """Symmetric blocks (E, n, n) with their negative eigenvalues set to 0."""
-    w, v = np.linalg.eigh(blocks)
-    return np.matmul(v * np.maximum(w, 0.0)[:, None, :], np.transpose(v, (0, 2, 1)))
+    """Symmetric blocks (E, n, n) with their negative eigenvalues set to 0 (those with none
+    below -PSD_SHIFT max(diag) are returned as they are)."""
+    out = np.array(blocks, float)
+    bad = np.flatnonzero(~_factorizes(out, PSD_SHIFT))
+    if bad.size:
+        w, v = np.linalg.eigh(out[bad])
+        out[bad] = np.matmul(v * np.maximum(w, 0.0)[:, None, :], np.transpose(v, (0, 2, 1)))
+    return out
 
 
 @dataclass
