@@ -166,6 +166,7 @@ def _half_hinge_kernel(x, verts, rows, want_grad, want_hessian, beta, grad, hess
     jf, jg = np.empty((3, 6)), np.empty((3, 6))  # dN_f/d(u, v), dN_g/d(w, u)
     jnf, jng = np.empty((3, 6)), np.empty((3, 6))  # dn_f/d(u, v), dn_g/d(w, u)
     d_nf, d_ng, d_r = np.empty(3), np.empty(3), np.empty(3)
+    tf, tg, gfu, gfv, ggw, ggu = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     h_y, jy, tmp9, h_z = np.zeros((9, 9)), np.zeros((9, 9)), np.empty((9, 9)), np.empty((9, 9))
     pl, hnn, tmp36, cont = np.empty(3), np.empty((3, 3)), np.empty((3, 6)), np.empty((6, 6))
     idx_f = np.arange(6)
@@ -188,21 +189,24 @@ def _half_hinge_kernel(x, verts, rows, want_grad, want_hessian, beta, grad, hess
             d_r[i] = ng[i] / s
             d_ng[i] = r[i] / s - (p / s3) * nf[i]
             d_nf[i] = -(p / s3) * ng[i]
-        _mm_into(pf, jf, jnf, 1.0 / lf)
-        _mm_into(pg, jg, jng, 1.0 / lg)
+        # through n = P N / |N|: d . dn = t . dN, t = P d / |N|; N_f = u x v gives
+        # t . (du x v + u x dv) = du . (v x t) + dv . (t x u), N_g = w x u likewise
+        for i in range(3):
+            tf[i] = _dot(pf[i], d_nf) / lf
+            tg[i] = _dot(pg[i], d_ng) / lg
+        _cross_into(v, tf, gfu)
+        _cross_into(tf, u, gfv)
+        _cross_into(u, tg, ggw)
+        _cross_into(tg, w, ggu)
         for k in range(3):
-            g_nf_u = g_nf_v = g_ng_w = g_ng_u = 0.0
-            for i in range(3):
-                g_nf_u += d_nf[i] * jnf[i, k]
-                g_nf_v += d_nf[i] * jnf[i, 3 + k]
-                g_ng_w += d_ng[i] * jng[i, k]
-                g_ng_u += d_ng[i] * jng[i, 3 + k]
-            gu, gv, gw = g_nf_u + g_ng_u, g_nf_v - d_r[k], g_ng_w
+            gu, gv, gw = gfu[k] + ggu[k], gfv[k] - d_r[k], ggw[k]
             # (u, v, w) -> (a, b, c, d): u = b - a, v = c - a, w = d - a
             grad[e, 0, k] = -(gu + gv + gw)
             grad[e, 1, k], grad[e, 2, k], grad[e, 3, k] = gu, gv, gw
         if not want_hessian:
             continue
+        _mm_into(pf, jf, jnf, 1.0 / lf)
+        _mm_into(pg, jg, jng, 1.0 / lg)
         # second derivatives by y = (n_f, n_g, r); the (r, r) block is 0
         big = 3.0 * p / s5
         for i in range(3):
