@@ -114,8 +114,9 @@ def _fibre_arrays(n_faces, fibre_dir, fibre_k):
     return d, k
 
 
-def _energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, gradient):
-    """(energy per element (E,) [J] (+inf where det C <= 0), gradient (E, 3, 3) [N] or None)."""
+def energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, gradient=True):
+    """(energy per element (E,) [J] (+inf where det C <= 0), gradient (E, 3, 3) [N] or None),
+    one element loop."""
     nf = len(faces)
     fib_d, fib_k = _fibre_arrays(nf, fibre_dir, fibre_k)
     w = np.empty(nf)
@@ -197,7 +198,7 @@ def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gr
 
 def energy(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None):
     """Membrane energy [J] of every element (E,); +inf where a triangle degenerates."""
-    return _energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, False)[0]
+    return energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, False)[0]
 
 
 def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, hessian=True):
@@ -205,7 +206,7 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
 
     Raises FloatingPointError if a triangle has degenerated (det C <= 0).
     """
-    w, grad = _energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, True)
+    w, grad = energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, True)
     if not np.all(np.isfinite(w)):
         raise FloatingPointError(f"{int(np.sum(~np.isfinite(w)))} degenerate triangles")
     if not hessian:

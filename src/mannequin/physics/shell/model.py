@@ -275,7 +275,7 @@ class ShellModel:
 
     def energy(self, y):
         """Total energy [J]; +inf where a triangle degenerates or a hinge folds flat."""
-        w = self._membrane_energy(y)
+        w, _ = self._membrane(y, gradient=False)
         if not np.all(np.isfinite(w)):
             return float("inf")
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -286,18 +286,21 @@ class ShellModel:
         """(energy [J], gradient) in one pass, for a line search that keeps the gradient of the
         step it accepts: the energy equal to ``energy``'s to the bit, the gradient
         ``gradient``'s; (inf, None) where a triangle degenerates or a hinge folds flat."""
-        w = self._membrane_energy(y)
+        w, gm = self._membrane(y, gradient=True)
         if not np.all(np.isfinite(w)):
             return float("inf"), None
         with np.errstate(invalid="ignore", divide="ignore"):
-            g, _, beta = self._assemble(y, hessian=False, with_beta=True)
+            g, _, beta = self._assemble(y, hessian=False, with_beta=True, membrane_gradient=gm)
         e = self._total(y, w, beta)
         return (e, g) if np.isfinite(e) else (float("inf"), None)
 
-    def _membrane_energy(self, y):
+    def _membrane(self, y, gradient):
+        """The membrane's (energy (F,), gradient (F, 3, 3) or None) at y (``membrane.energy_gradient``)."""
         m = self.material
         x = self.positions(y)
-        return membrane.energy(x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k)
+        return membrane.energy_gradient(
+            x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k, gradient
+        )
 
     def _total(self, y, w, beta):
         """The energy [J] from the membrane's per face w and the betas (+inf if one is not finite)."""
@@ -361,13 +364,16 @@ class ShellModel:
         _scatter_add(data, self._scatter_b, hb.reshape(len(hb), 441), None)
         return data
 
-    def _assemble(self, y, hessian=True, project=False, with_beta=False):
+    def _assemble(self, y, hessian=True, project=False, with_beta=False, membrane_gradient=None):
         m = self.material
         nf = len(self.faces)
         x = self.positions(y)
-        gm, hm = membrane.gradient_hessian(
-            x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k, hessian=hessian
-        )
+        if membrane_gradient is not None and not hessian:
+            gm, hm = membrane_gradient, None
+        else:
+            gm, hm = membrane.gradient_hessian(
+                x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k, hessian=hessian
+            )
         beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
         delta = beta - self.beta_rest
         kd = np.einsum("fij,fj->fi", self.stiffness, delta)  # dW/dbeta (F, 3)
