@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mannequin.physics.shell.scenes import skin_scene, square_scene
+from mannequin.physics.shell.scenes import HELD_PATCH_FACE, skin_scene, square_scene
 from mannequin.physics.shell.solver import ShellSolver
 from mannequin.plotting import pyplot, save
 
@@ -76,7 +76,7 @@ def _profile(scene, x, n=51):
     return xs, LinearNDInterpolator(rest, x[: scene.n_surface, 2])(np.c_[xs, np.zeros(n)])
 
 
-#: (model, mesh size [m], Newton tolerance, Newton budget or None: converged along the load path)
+#: level -> (mesh size [m], Newton tolerance, Newton budget; None: converged along the load path)
 LEVELS = {
     "fem_pass": (DEFAULT_H_M, 1e-6, 5),
     "coupled": (DEFAULT_H_M, 1e-6, None),
@@ -84,7 +84,7 @@ LEVELS = {
 }
 
 
-def _lift(model, h, tol, budget=None, held="patch_face"):
+def _lift(model, h, tol, budget=None, held=HELD_PATCH_FACE):
     """The square sample lifted by D_MM at one level: rows of physics_validation_square.csv and
     the centreline at the last lift (None for a budgeted pass)."""
     sc = square_scene(h, held=held)
@@ -219,14 +219,15 @@ def _held_region(out, rows, ind):
     what the springs of ``foundation.py`` make of the layers between."""
     scene = dict(zip(map(float, ind["d_mm"]), map(float, ind["force_n"])))
     shell = {
-        (m, "patch_face"): {r["d_mm"]: r["force_n"] for r in rows if r["model"] == m} for m in ("coupled", "reference")
+        (m, HELD_PATCH_FACE): {r["d_mm"]: r["force_n"] for r in rows if r["model"] == m}
+        for m in ("coupled", "reference")
     }
     for held in sorted(ind["held_variants"]):
         for model in ("coupled", "reference"):
             h, tol, budget = LEVELS[model]
             shell[(model, held)] = {r["d_mm"]: r["force_n"] for r in _lift(model, h, tol, budget, held)[0]}
     held_rows, notes = [], []
-    for held, v in [("patch_face", ind), *sorted(ind["held_variants"].items())]:
+    for held, v in [(HELD_PATCH_FACE, ind), *sorted(ind["held_variants"].items())]:
         for d, f in zip(map(float, v["d_mm"]), map(float, v["force_n"])):
             held_rows.append(
                 {
