@@ -71,32 +71,6 @@ def rest_frames(x_rest, faces):
     return np.linalg.inv(dm), area, frame
 
 
-def thickness_log_stretch(log_area_stretch, mu, lam, iterations=30):
-    """t = ln l3 with mu (e^(2t) - 1) + lam (L + t) = 0, elementwise (plane stress)."""
-    big_l = np.asarray(log_area_stretch, float)
-    t = -lam * big_l / (2.0 * mu + lam)
-    for _ in range(iterations):
-        e2t = np.exp(2.0 * t)
-        f = mu * (e2t - 1.0) + lam * (big_l + t)
-        step = f / (2.0 * mu * e2t + lam)
-        t = t - step
-        if np.all(np.abs(step) < 1e-15):
-            break
-    return t
-
-
-def _layer_terms(big_l, h, mu, lam):
-    """(energy g, gamma = sum h g', kappa = sum h g'') per element; layers on the last axis."""
-    bl = big_l[:, None]
-    t = thickness_log_stretch(np.broadcast_to(bl, mu.shape), mu, lam)
-    e2t = np.exp(2.0 * t)
-    lnj = bl + t
-    g = 0.5 * mu * (e2t - 1.0) - mu * lnj + 0.5 * lam * lnj * lnj
-    g1 = -mu + lam * lnj
-    g2 = 2.0 * mu * lam * e2t / (2.0 * mu * e2t + lam)
-    return (h * g).sum(1), (h * g1).sum(1), (h * g2).sum(1)
-
-
 def deformation(x, faces, dm_inv):
     """F (E, 3, 2) = Ds Dm^-1 of each triangle."""
     p = np.asarray(x, float)[faces]
@@ -117,19 +91,27 @@ def _fibre_arrays(n_faces, fibre_dir, fibre_k):
 def energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, gradient=True):
     """(energy per element (E,) [J] (+inf where det C <= 0), gradient (E, 3, 3) [N] or None),
     one element loop."""
+    w, grad, _ = _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, gradient, False)
+    return w, grad
+
+
+def _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, gradient, layer_terms):
+    """(w (E,), gradient (E, 3, 3) or None, (gamma, kappa) (E,) each or None) by the kernel."""
     nf = len(faces)
     fib_d, fib_k = _fibre_arrays(nf, fibre_dir, fibre_k)
     w = np.empty(nf)
     grad = np.zeros((nf if gradient else 0, 3, 3))
+    terms = np.zeros((nf if layer_terms else 0, 2))
     c_arrays = (np.ascontiguousarray(a, dtype=float) for a in (x, dm_inv, area, h, mu, lam))
-    _energy_gradient_kernel(np.ascontiguousarray(faces, np.int64), *c_arrays, fib_d, fib_k, gradient, w, grad)
-    return w, (grad if gradient else None)
+    _energy_gradient_kernel(np.ascontiguousarray(faces, np.int64), *c_arrays, fib_d, fib_k, gradient, w, grad, terms)
+    return w, (grad if gradient else None), ((terms[:, 0], terms[:, 1]) if layer_terms else None)
 
 
 @njit(cache=True, error_model="numpy")
-def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gradient, w, grad):
+def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gradient, w, grad, terms):
     """Per element: area W(C) (module docstring: layers plane-stress reduced by Newton on
-    the thickness stretch, fibres) into w, and with ``gradient`` area P Dm^-T G^T into grad;
+    the thickness stretch, fibres) into w, with ``gradient`` area P Dm^-T G^T into grad, and
+    where ``terms`` has rows (gamma, kappa) = sum h (g', g'') into them (the Hessian's);
     w = +inf where det C <= 0 (its gradient left 0).  An element loop (numba)."""
     f = np.empty((3, 2))
     for e in range(faces.shape[0]):
@@ -146,7 +128,7 @@ def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gr
             w[e] = np.inf
             continue
         big_l = 0.5 * np.log(det)
-        m, g, gamma = 0.0, 0.0, 0.0
+        m, g, gamma, kappa = 0.0, 0.0, 0.0, 0.0
         for k in range(h.shape[1]):
             mk, lk = mu[e, k], lam[e, k]
             t = -lk * big_l / (2.0 * mk + lk)
@@ -161,6 +143,9 @@ def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gr
             m += h[e, k] * mk
             g += h[e, k] * (0.5 * mk * (e2t - 1.0) - mk * lnj + 0.5 * lk * lnj * lnj)
             gamma += h[e, k] * (-mk + lk * lnj)
+            kappa += h[e, k] * 2.0 * mk * lk * e2t / (2.0 * mk * e2t + lk)
+        if terms.shape[0]:
+            terms[e, 0], terms[e, 1] = gamma, kappa
         energy = 0.5 * m * (c00 + c11 - 2.0) + g
         # P = m F + gamma F C^-1 (+ fibres k eps (F d) d^T)
         i00, i11, i01 = c11 / det, c00 / det, -c01 / det
@@ -206,7 +191,7 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
 
     Raises FloatingPointError if a triangle has degenerated (det C <= 0).
     """
-    w, grad = energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, True)
+    w, grad, terms = _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, True, hessian)
     if not np.all(np.isfinite(w)):
         raise FloatingPointError(f"{int(np.sum(~np.isfinite(w)))} degenerate triangles")
     if not hessian:
@@ -219,8 +204,7 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
         / det[:, None, None]
     )
     q = np.einsum("eij,ejk->eik", f, ci)
-    big_l = 0.5 * np.log(det)
-    _, gamma, kappa = _layer_terms(big_l, h, mu, lam)
+    gamma, kappa = terms
     m = (h * mu).sum(1)
     fib_d, fib_k = _fibre_arrays(len(f), fibre_dir, fibre_k)
     fib_fd = np.einsum("eij,nej->nei", f, fib_d)
