@@ -872,7 +872,8 @@ def test_a_warm_step_that_l_bfgs_cannot_finish_or_may_not_take_ends_on_newtons_e
     """The warm step's ways out: an L-BFGS budget too small to converge hands over to Newton;
     a kept state at other bar pressures, or a step over QUASI_NEWTON_STEP_M, is not used (Newton
     from the Laplacian's prediction); each ends on the equilibrium Newton alone reaches.  A
-    cancel during L-BFGS stops the solve; an inadmissible start is refused, no iteration made."""
+    cancel during L-BFGS stops the solve; an inadmissible start is refused, no iteration made, and
+    a warm step whose tangent is inadmissible is Newton's from the Laplacian's prediction."""
     sc, _ = square_bars
     q0, q1, p = np.array([0.012, 0.0, 0.0]), np.array([0.013, 0.0, 0.0]), np.zeros(2)
     plain = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, quasi_newton_iterations=0)
@@ -908,3 +909,12 @@ def test_a_warm_step_that_l_bfgs_cannot_finish_or_may_not_take_ends_on_newtons_e
     folded[3 * b : 3 * b + 3] = folded[3 * c : 3 * c + 3] = folded[3 * a : 3 * a + 3]
     refused = s.quasi_newton(folded, p)
     assert refused.status == INADMISSIBLE and refused.iterations == 0 and not refused.converged
+    # a tangent that folds a triangle: the step is Newton's from the Laplacian's prediction
+    assert s.solve(q0, p).converged
+    s._tangent_start = lambda *a: folded
+    lbfgs = []
+    quasi = s.quasi_newton
+    s.quasi_newton = lambda *a, **k: lbfgs.append(quasi(*a, **k)) or lbfgs[-1]
+    warm = s.solve(q1, p, start=(q0, rep.state))
+    assert [r.status for r in lbfgs] == [INADMISSIBLE] and warm.converged
+    np.testing.assert_allclose(warm.x, by_newton.x, atol=1e-7)

@@ -506,11 +506,11 @@ class ShellSolver:
     def _tangent_start(self, x, qa, qb, pressures):
         """The equilibrium x at joints qa moved to qb by its tangent (``tangent_response`` for
         this one change of the rods), the kept Hessian factorised in ``self._system``; None
-        unless x is the last converged solve's state at these pressures, or where the moved
-        state is not admissible.  The Hessian kept is x's own after a Newton solve, after a
-        quasi-Newton one that of the equilibrium the step started from; its factorisation is
-        reused where the factor still holds it (after Newton: that of the last iterate before
-        x, which differs from x's by the last step, second order)."""
+        unless x is the last converged solve's state at these pressures (whether the moved
+        state is admissible is :meth:`quasi_newton`'s first check).  The Hessian kept is x's own
+        after a Newton solve, after a quasi-Newton one that of the equilibrium the step started
+        from; its factorisation is reused where the factor still holds it (after Newton: that
+        of the last iterate before x, which differs from x's by the last step, second order)."""
         kept = self._converged
         if kept is None or kept.pressure_key != self._pressure_key(pressures) or not np.array_equal(kept.state, x):
             return None
@@ -527,23 +527,22 @@ class ShellSolver:
         moved[self.free] += self._system.factor.solve(self._rod_load(k, dy_r))
         moved[self._rod_dofs] += dy_r
         self._parts_s["linear_solve"] += time.perf_counter() - t_part
-        self.model.set_material(self._material(pressures))
-        return moved if np.isfinite(self.model.energy(moved)) else None
+        return moved
 
     def _step(self, x, qa, qb, pressures, tol, max_iter, quasi):
         """One converged load step from the equilibrium x at qa to qb (a NewtonResult): with
         ``quasi`` (the first step of a path: where the caller's state is), from the last
         converged solve's state and no joint changing by more than ``QUASI_NEWTON_STEP_M``,
         its tangent and up to ``quasi_newton_iterations`` of :meth:`quasi_newton`, then Newton
-        from where that got; otherwise Newton from the Laplacian's prediction.  A budgeted step
-        (max_iter) is Newton's alone."""
+        from where that got; otherwise, or where the tangent folds a triangle or a hinge, Newton
+        from the Laplacian's prediction.  A budgeted step (max_iter) is Newton's alone."""
         start = None
         small = float(np.max(np.abs(np.asarray(qb) - np.asarray(qa)), initial=0.0)) <= self.QUASI_NEWTON_STEP_M
         if quasi and max_iter is None and self.quasi_newton_iterations > 0 and small:
             start = self._tangent_start(x, qa, qb, pressures)
-        if start is None:
+        lbfgs = None if start is None else self.quasi_newton(start, pressures, tol)
+        if lbfgs is None or lbfgs.status == INADMISSIBLE:
             return self.newton(self.predicted_state(x, qa, qb), pressures, tol, max_iter)
-        lbfgs = self.quasi_newton(start, pressures, tol)
         if lbfgs.converged:
             # the next small step starts from here with the Hessian of the equilibrium next to it
             self._converged = self._converged._replace(state=lbfgs.state.copy())
