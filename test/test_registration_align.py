@@ -188,9 +188,15 @@ def test_bad_initial_transform_is_refused(target, skin_scan):
 
 
 def test_too_small_scan_is_refused(target):
+    """Refused before the target is resampled for it (the automatic voxel), and at a given
+    voxel, after downsampling."""
     tiny = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0], [0.0, 1e-3, 0.0]])
     with pytest.raises(ValueError, match="too small or too sparse"):
         register(tiny, target=target)
+    # 4 points, two of them in one voxel of the target's: 3 voxels
+    sparse = np.array([[0.0, 0.0, 0.0], [1e-5, 0.0, 0.0], [0.2, 0.0, 0.0], [0.0, 0.2, 0.0]])
+    with pytest.raises(ValueError, match=r"only 3 voxel\(s\)"):
+        register(sparse, target=target, config=RegistrationConfig(voxel_m=target.voxel_m))
 
 
 def test_transform_points_is_the_rigid_motion():

@@ -239,9 +239,8 @@ def _icp(source, target, distance, init, config, iterations):
     )
 
 
-def _check_scan_voxels(scan, voxel_m):
-    """Refuse a scan (points (N, 3) or a downsampled cloud) with fewer than 4 voxels of voxel_m."""
-    cloud = scan if isinstance(scan, o3d.geometry.PointCloud) else _cloud(scan).voxel_down_sample(voxel_m)
+def _check_scan_voxels(cloud: o3d.geometry.PointCloud, voxel_m: float) -> None:
+    """Refuse a scan whose cloud, downsampled at voxel_m, has fewer than 4 points."""
     if len(cloud.points) < 4:
         raise ValueError(
             f"scan: only {len(cloud.points)} voxel(s) of {voxel_m * 1e3:.3g} mm; too small or too sparse to register"
@@ -280,7 +279,7 @@ def register(
         want = float(np.linalg.norm(scan.max(axis=0) - scan.min(axis=0))) / config.voxel_divisions
         want = max(want, target.voxel_m / 8.0)  # a speck of a scan must not blow up the target sampling
         if want < 0.5 * target.voxel_m:
-            _check_scan_voxels(scan, want)  # before resampling the target for it
+            _check_scan_voxels(_cloud(scan).voxel_down_sample(want), want)  # before resampling the target
             target = target.at_voxel(want, config)
     timings["prepare_target"] = time.perf_counter() - t0
     init = np.eye(4) if init is None else _check_transform(init)
