@@ -43,8 +43,8 @@ class ShellScene:
     skin_thickness_m, patch_thickness_m, bar_thickness_m, skin_mu_pa, patch_mu_pa;
     anchor_pairs (S, 2) (shell vertex, held anchor vertex) with the vertex's lumped area
     anchor_area_m2 (S,) and rest normal anchor_normal (S, 3), and anchor_layers the layers
-    between them from the held face up, each (thickness [m], mu [Pa], "layer" or
-    "shell_lower_half") (``springs``).
+    between them from the held face up, each (the scene's layer "patch" or "skin", taken
+    whole, "layer", or its lower half, "shell_lower_half") (``springs``).
     """
 
     nodes_m: np.ndarray
@@ -140,7 +140,13 @@ def springs(scene: ShellScene, lambda_over_mu=mat.LAMBDA_OVER_MU) -> foundation.
     if not len(scene.anchor_pairs):
         return foundation.no_springs()
     kinds = {"layer": foundation.layer_stiffness, "shell_lower_half": foundation.shell_lower_half}
-    k_t, k_n = foundation.in_series(*[kinds[kind](t, mu, lm * mu) for t, mu, kind in scene.anchor_layers])
+    layers = {
+        "patch": (scene.patch_thickness_m, scene.patch_mu_pa),
+        "skin": (scene.skin_thickness_m, scene.skin_mu_pa),
+    }
+    k_t, k_n = foundation.in_series(
+        *[kinds[kind](layers[name][0], layers[name][1], lm * layers[name][1]) for name, kind in scene.anchor_layers]
+    )
     return foundation.Springs(
         scene.anchor_pairs, foundation.vertex_stiffness(scene.anchor_area_m2, scene.anchor_normal, k_t, k_n)
     )
@@ -324,8 +330,7 @@ def square_scene(
         e = pts[faces[on_disc]]
         third = np.linalg.norm(np.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0]), axis=1) / 6
         area = np.bincount(faces[on_disc].ravel(), weights=np.repeat(third, 3), minlength=n)
-        skin_half = (skin_thickness_m, mat.SKIN_MU_PA, "shell_lower_half")
-        patch = (patch_thickness_m, mat.PATCH_MU_PA, "layer")
+        skin_half, patch = ("skin", "shell_lower_half"), ("patch", "layer")
         anchored = {
             "anchor_pairs": np.c_[disc, rod],
             "anchor_area_m2": area[disc],
