@@ -22,6 +22,7 @@ deformation_predictor:
     newton_tol: 1.0e-6              # relative force residual of a converged solve
     reference_newton_tol: 1.0e-9    # relative force residual of the reference solve
     newton_max_iter: 80             # Newton iteration limit per solve (per load step on a path)
+    laplacian_start_max_iter: 200   # shell: Newton iteration limit from the Laplacian start of a cold solve
     sub_iterations: 3               # model tet, partitioned: Newton iterations per sub-solve
     monolithic_load_steps: 1        # model tet: load increments of the monolithic solve
     fem_pass_newton_iterations: 5   # fem_pass: Newton iterations from the Laplacian start

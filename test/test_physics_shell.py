@@ -918,3 +918,28 @@ def test_a_warm_step_that_l_bfgs_cannot_finish_or_may_not_take_ends_on_newtons_e
     warm = s.solve(q1, p, start=(q0, rep.state))
     assert [r.status for r in lbfgs] == [INADMISSIBLE] and warm.converged
     np.testing.assert_allclose(warm.x, by_newton.x, atol=1e-7)
+
+
+def test_a_cold_solve_gives_newton_from_the_laplacian_start_its_own_limit(square_bars):
+    """Newton from the Laplacian start stops at ``laplacian_start_max_iter``, not at a load
+    step's ``newton_max_iter``: one iteration short of what the start needs sends the solve to
+    the continuation from rest, its own need converges from the start, whatever the step limit."""
+    sc, s = square_bars
+    q, p = np.array([0.012, 0.0, 0.0]), np.zeros(2)
+    kept = s.laplacian_start_max_iter, s.newton_max_iter
+    try:
+        s.newton_max_iter = 2
+        s.laplacian_start_max_iter = 100
+        cold = s.solve(q, p)
+        assert cold.converged and cold.reason.startswith("Laplacian start"), cold.reason
+        need = cold.iterations
+        assert need > s.newton_max_iter
+        s.laplacian_start_max_iter = need - 1
+        s.newton_max_iter = kept[1]
+        short = s.solve(q, p)
+    finally:
+        s.laplacian_start_max_iter, s.newton_max_iter = kept
+    assert f"iteration limit {need - 1}" in short.reason and "continuation from rest" in short.reason, short.reason
+    assert short.converged
+    ns = sc.n_surface
+    assert np.abs(short.x[:ns] - cold.x[:ns]).max() < 1e-6

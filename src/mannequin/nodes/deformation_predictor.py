@@ -76,7 +76,9 @@ _DESCRIPTIONS = {
     "coupled_method": "coupled level: partitioned (paper's skin/patch iteration) | monolithic (one Newton solve)",
     "newton_tol": "relative force residual of the FEM sub-solves",
     "reference_newton_tol": "relative force residual of the reference solve",
-    "newton_max_iter": "Newton iteration limit per solve",
+    "newton_max_iter": "Newton iteration limit per solve (shell: per load step on a path)",
+    "laplacian_start_max_iter": "shell: Newton iteration limit from the Laplacian start of a cold solve, before "
+    "the continuation from rest",
     "sub_iterations": "Newton iterations per patch/skin sub-solve inside the coupling loop",
     "monolithic_load_steps": "load increments of the monolithic solve (halved where a step would invert)",
     "fem_pass_newton_iterations": "fem_pass: Newton iterations of the pass (shell; tet with coupled_method monolithic)",
@@ -118,6 +120,7 @@ _RUNTIME = {
     "newton_tol",
     "fem_pass_newton_iterations",
     "newton_max_iter",
+    "laplacian_start_max_iter",
     "sub_iterations",
     "warm_start_max_m",
     "warm_start_cache",

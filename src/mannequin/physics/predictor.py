@@ -67,6 +67,7 @@ DEFAULTS = {
     "reference_newton_tol": 1.0e-9,
     "newton_tol": 1.0e-6,
     "newton_max_iter": 60,
+    "laplacian_start_max_iter": 200,  # shell: Newton iteration limit from the Laplacian start of a cold solve
     "sub_iterations": 3,
     "monolithic_load_steps": 1,
     "fem_pass_newton_iterations": 5,  # fem_pass with coupled_method monolithic: Newton iterations of the pass
@@ -251,6 +252,7 @@ class Predictor:
                 jump_tol_m=p["jump_tol_m"],
                 line_search_expansions=p["line_search_expansions"],
                 quasi_newton_iterations=p["quasi_newton_iterations"],
+                laplacian_start_max_iter=p["laplacian_start_max_iter"],
             )
         return CoupledSolver(
             scene,
@@ -474,6 +476,7 @@ class Predictor:
         # the solver knobs that may change between calls (node parameters set at runtime)
         self.solver.newton_tol = float(p["newton_tol"])
         self.solver.newton_max_iter = int(p["newton_max_iter"])
+        self.solver.laplacian_start_max_iter = int(p["laplacian_start_max_iter"])
         self.solver.sub_iterations = int(p["sub_iterations"])
         t0 = time.perf_counter()
         jumps, state = [], None

@@ -30,7 +30,10 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   ``SMOOTH_RATIO`` the path has a jump (snap-through, or a wrinkle or buckle forming:
   motion ~ sqrt(load)) and the report names it: ``jumps`` holds (path fraction, excess
   motion [m], vertex).  A cold solve (no start) that fails from the Laplacian start falls back
-  to continuation from rest.
+  to continuation from rest.  Newton from the Laplacian start has its own iteration limit
+  (``laplacian_start_max_iter``), above a load step's (``newton_max_iter``): the start is far
+  from equilibrium (every patch translated rigidly, its gap strips sheared), and the
+  continuation it saves costs several times more.
 
 Residual: ||g_free|| / max(||g|| incl. reactions, floor), dimensionless.
 """
@@ -137,7 +140,7 @@ class ShellSolver:
 
     Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
     asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections,
-    line_search_expansions, quasi_newton_iterations.
+    line_search_expansions, quasi_newton_iterations, laplacian_start_max_iter.
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
@@ -184,6 +187,7 @@ class ShellSolver:
         max_bisections=3,
         line_search_expansions=4,
         quasi_newton_iterations=20,
+        laplacian_start_max_iter=200,
     ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
@@ -195,6 +199,7 @@ class ShellSolver:
         self.max_bisections = int(max_bisections)
         self.line_search_expansions = int(line_search_expansions)
         self.quasi_newton_iterations = int(quasi_newton_iterations)
+        self.laplacian_start_max_iter = int(laplacian_start_max_iter)
         self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(
             scene.nodes_m,
@@ -600,7 +605,8 @@ class ShellSolver:
     def solve(self, q, pressures, start=None, tol=None, max_iter=None, fallback=None):
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
-        start: None (cold: Laplacian start, continuation from rest if that fails or the
+        start: None (cold: Newton from the Laplacian start for up to
+        ``laplacian_start_max_iter`` iterations, continuation from rest if that fails or the
         start folds a hinge) or (q0, y0): a converged state (``ShellReport.state``) to
         continue from along the load path.  max_iter: Newton iterations per solve (a
         budgeted pass from an admissible Laplacian start returns its last iterate).  A
@@ -618,7 +624,8 @@ class ShellSolver:
             x0 = self.laplacian_positions(q)
             times["laplacian"] = time.perf_counter() - t0
             t1 = time.perf_counter()
-            result = self.newton(x0, pressures, tol, max_iter)
+            budget = self.laplacian_start_max_iter if max_iter is None else max_iter
+            result = self.newton(x0, pressures, tol, budget)
             times["shell"] = time.perf_counter() - t1
             started = result.status != INADMISSIBLE  # the Laplacian start was admissible
             if result.converged or (max_iter is not None and started):
