@@ -19,10 +19,8 @@ import argparse
 import csv
 from pathlib import Path
 
-from bench.bench_shell import _skin_cases
-from mannequin.config import node_parameters
+from bench.bench_shell import _product_params, _skin_cases
 from mannequin.physics.predictor import (
-    DEFAULTS,
     FIDELITIES,
     Predictor,
     calibration_key,
@@ -40,8 +38,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    params = {k: v for k, v in node_parameters("deformation_predictor.yaml", "deformation_predictor").items()}
-    params = {k: v for k, v in params.items() if k in DEFAULTS}
+    params = _product_params()
     predictor = Predictor.from_params(params)
     from mannequin.geometry.robot import load_robot
 

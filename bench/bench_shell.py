@@ -18,9 +18,11 @@ Writes into results/bench/ (or --out):
 * physics_fig5d.csv / .png: rod under the patch's centre, two orthogonal 60 x 20 mm bars:
   no bar / bar x / bar y jammed, the largest differences between the three shapes and the
   mirror error (bar-y shape turned by 90 degrees against the bar-x shape);
-* physics_refinement_skin.csv (command,mesh,hausdorff_to_finest_mm,...) and .png:
-  the converged shell on the coarse, standard and fine shoulder skin for the bench's skin
-  commands, and the error against time of every level and mesh (physics_levels_skin.csv/.png).
+* physics_refinement_skin.csv (command,mesh,hausdorff_to_finest_mm,...) and .png: the
+  configured predictor (config/deformation_predictor.yaml) with its skin mesh coarse,
+  standard or fine, its coupled level against the coupled level on the finest mesh, for the
+  bench's skin commands; physics_levels_skin.csv and the .png: every level's error against
+  its time on every mesh, each prediction from cold.
 
 * physics_speed_skin.csv (level,start,case,solver,line_search_expansions,
   quasi_newton_iterations,mesh,dofs,time_s,iterations,converged) and .png: the
@@ -46,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mannequin.physics.shell.scenes import HELD_PATCH_FACE, skin_scene, square_scene
+from mannequin.physics.shell.scenes import HELD_PATCH_FACE, square_scene
 from mannequin.physics.shell.solver import ShellSolver
 from mannequin.plotting import pyplot, save
 
@@ -304,73 +306,78 @@ def _skin_cases(robot, n_random=2):
     return cases
 
 
-def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=2):
-    from mannequin.geometry.robot import load_robot
-    from mannequin.geometry.skin import build_skin
-    from mannequin.physics.predictor import surface_hausdorff_m
+def _product_params(**overrides):
+    """The deformation predictor's parameters as configured (config/deformation_predictor.yaml),
+    with ``overrides``."""
+    from mannequin.config import node_parameters
+    from mannequin.physics.predictor import DEFAULTS
 
-    robot = load_robot()
-    cases = _skin_cases(robot, n_random)
-    results = {}
-    level_rows = []
+    params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
+    return {**{k: v for k, v in params.items() if k in DEFAULTS}, **overrides}
+
+
+#: the predictor's levels timed under refinement, each from cold
+REFINEMENT_LEVELS = ("laplacian", "fem_pass", "coupled")
+
+
+def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budget_s=1200.0):
+    """The configured predictor (``_product_params``) with its skin mesh set to each of
+    ``meshes`` (coarsest first), every level from cold on the bench's skin commands; each
+    level's and mesh's surface against the converged coupled surface on the finest mesh
+    that converged (column ``finest_mesh``).  A prediction still running after ``budget_s``
+    is stopped (``should_stop``) and recorded as not converged, without a distance.
+    Writes physics_refinement_skin.csv / .png and physics_levels_skin.csv; returns the goal
+    lines."""
+    from mannequin.geometry.robot import load_robot
+    from mannequin.physics.predictor import Predictor, surface_hausdorff_m
+    from mannequin.physics.shell.solver import SolveCancelled
+
+    cases = _skin_cases(load_robot(), n_random)
+    runs = []  # (command, mesh, level, prediction or None (stopped), time_s)
     for mesh in meshes:
-        sc = skin_scene(build_skin(mesh), robot)
-        s = ShellSolver(sc, newton_max_iter=150)
+        pred = Predictor.from_params(_product_params(skin_resolution=mesh))
         for name, q, pr in cases:
-            dq = q - np.asarray(robot.rest_positions, float)
-            t = time.perf_counter()
-            lap = s.laplacian_surface(dq)
-            t_lap = time.perf_counter() - t
-            t = time.perf_counter()
-            rep5 = s.solve(dq, pr, max_iter=5)
-            t5 = time.perf_counter() - t
-            t = time.perf_counter()
-            rep = s.solve(dq, pr)
-            dt = time.perf_counter() - t
-            results[(mesh, name)] = (sc, rep.x[: sc.n_surface], dt, rep)
-            for level, x, tt in (
-                ("laplacian", lap, t_lap),
-                ("fem_pass", rep5.x[: sc.n_surface], t5),
-                ("coupled", rep.x[: sc.n_surface], dt),
-            ):
-                level_rows.append({"command": name, "mesh": mesh, "level": level, "x": x, "time_s": tt, "scene": sc})
-            print(f"  {mesh:8s} {name:14s} {sc.dofs:6d} dofs: {rep.reason} ({dt:.1f} s)", flush=True)
-    finest = meshes[-1]
-    rows = []
-    for (mesh, name), (sc, x, dt, rep) in results.items():
-        scf, xf, _, _ = results[(finest, name)]
-        hd = surface_hausdorff_m(x, sc.faces, xf, scf.faces)
-        rows.append(
+            for level in REFINEMENT_LEVELS:
+                pred.forget_warm_starts()
+                t = time.perf_counter()
+                try:
+                    p = pred.predict(q, pr, fidelity=level, should_stop=lambda t=t: time.perf_counter() - t > budget_s)
+                    note = f"{p.iterations} iterations, converged={p.converged}"
+                except SolveCancelled as exc:
+                    p, note = None, f"stopped: {exc}"
+                dt = time.perf_counter() - t
+                runs.append((name, mesh, level, p, dt))
+                print(f"  {mesh:8s} {name:14s} {level:9s}: {dt:7.2f} s, {note}", flush=True)
+    finest = {}  # command -> (mesh, prediction): the finest converged coupled surface
+    for name, mesh, level, p, _ in runs:
+        if level == "coupled" and p is not None and p.converged:
+            finest[name] = (mesh, p)
+    lv = []
+    for name, mesh, level, p, dt in runs:
+        ref_mesh, f = finest.get(name, (None, None))
+        hd = None if p is None or f is None else surface_hausdorff_m(p.skin_vertices, p.faces, f.skin_vertices, f.faces)
+        lv.append(
             {
                 "command": name,
                 "mesh": mesh,
-                "hausdorff_to_finest_mm": round(1e3 * hd, 3),
-                "vertices": sc.n_surface,
-                "dofs": sc.dofs,
-                "time_s": round(dt, 2),
-                "newton_iterations": rep.iterations,
-                "converged": rep.converged,
+                "level": level,
+                "hausdorff_to_finest_mm": None if hd is None else round(1e3 * hd, 3),
+                "finest_mesh": ref_mesh,
+                "vertices": None if p is None else len(p.skin_vertices),
+                "time_s": round(dt, 3),
+                "iterations": None if p is None else p.iterations,
+                "converged": p is not None and p.converged,
             }
         )
+    rows = [{k: v for k, v in r.items() if k != "level"} for r in lv if r["level"] == "coupled"]
     _write_csv(out / "physics_refinement_skin.csv", rows)
-    lv = []
-    for r in level_rows:
-        scf, xf, _, _ = results[(finest, r["command"])]
-        hd = surface_hausdorff_m(r["x"], r["scene"].faces, xf, scf.faces)
-        lv.append(
-            {
-                "command": r["command"],
-                "mesh": r["mesh"],
-                "level": r["level"],
-                "hausdorff_to_finest_mm": round(1e3 * hd, 3),
-                "time_s": round(r["time_s"], 3),
-            }
-        )
     _write_csv(out / "physics_levels_skin.csv", lv)
     fig, ax = pyplot().subplots(figsize=(6.5, 4.5))
-    for level, marker in (("laplacian", "s"), ("fem_pass", "^"), ("coupled", "o")):
+    for level, marker in zip(REFINEMENT_LEVELS, "s^o"):
         for mesh in meshes:
-            sel = [r for r in lv if r["level"] == level and r["mesh"] == mesh]
+            sel = [
+                r for r in lv if (r["level"], r["mesh"]) == (level, mesh) and r["hausdorff_to_finest_mm"] is not None
+            ]
             ax.scatter(
                 [r["time_s"] for r in sel],
                 [r["hausdorff_to_finest_mm"] for r in sel],
@@ -380,7 +387,7 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=2):
     ax.set(
         xscale="log",
         xlabel="time per prediction [s]",
-        ylabel=f"Hausdorff to converged {finest} [mm]",
+        ylabel="Hausdorff to the finest converged mesh [mm]",
         title="shoulder skin: error against time",
     )
     ax.legend(fontsize=7)
@@ -388,9 +395,16 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=2):
     goals = []
     if len(meshes) >= 3:
         for mesh, lim in ((meshes[0], 2.0), (meshes[1], 1.0)):
-            worst = max(r["hausdorff_to_finest_mm"] for r in rows if r["mesh"] == mesh)
+            sel = [r for r in rows if r["mesh"] == mesh]
+            if any(r["finest_mesh"] != meshes[-1] for r in sel):
+                goals.append(
+                    f"GOAL {mesh} within {lim} mm of {meshes[-1]}: not measured ({meshes[-1]} did not converge)"
+                )
+                continue
+            worst = max(r["hausdorff_to_finest_mm"] for r in sel)
             goals.append(
-                f"GOAL {mesh} within {lim} mm of {finest}: max {worst:.2f} mm -> {'met' if worst <= lim else 'NOT met'}"
+                f"GOAL {mesh} within {lim} mm of {meshes[-1]}: max {worst:.2f} mm -> "
+                f"{'met' if worst <= lim else 'NOT met'}"
             )
     return goals
 
@@ -439,17 +453,13 @@ def speed(out, variants=SPEED_VARIANTS):
     converged state within warm_start_max_m), and the reference from cold; once per solver
     variant (name -> parameter overrides).  Writes physics_speed_skin.csv / .png; returns the
     goal lines."""
-    from mannequin.config import node_parameters
     from mannequin.geometry.robot import load_robot
-    from mannequin.physics.predictor import DEFAULTS, Predictor
+    from mannequin.physics.predictor import Predictor
 
-    robot = load_robot()
-    name, q, pr = _skin_cases(robot, 0)[0]
-    params = node_parameters("deformation_predictor.yaml", "deformation_predictor")
-    params = {k: v for k, v in params.items() if k in DEFAULTS}
+    name, q, pr = _skin_cases(load_robot(), 0)[0]
     rows = []
     for variant, overrides in variants.items():
-        pred = Predictor.from_params({**params, **overrides})
+        pred = Predictor.from_params(_product_params(**overrides))
         _timed(pred, variant, rows, q, pr, "coupled", "cold", name)
         for j in WARM_ACTUATORS:
             qw = q.copy()
@@ -493,7 +503,10 @@ def main(argv=None):
     ap.add_argument("--out", default="results/bench")
     ap.add_argument("--sections", default="validation,fig5d,skin,speed")
     ap.add_argument("--meshes", default="coarse,standard,fine", help="skin resolutions, coarsest first")
-    ap.add_argument("--random-commands", type=int, default=2)
+    ap.add_argument("--budget-s", type=float, default=1200.0, help="skin section: longest prediction [s]")
+    ap.add_argument(
+        "--random-commands", type=int, default=0, help="seeded random commands beside the push (skin section)"
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -507,7 +520,7 @@ def main(argv=None):
         lines += fig5d(out)
     if "skin" in sections:
         print("shoulder skin under refinement", flush=True)
-        lines += skin_refinement(out, tuple(args.meshes.split(",")), args.random_commands)
+        lines += skin_refinement(out, tuple(args.meshes.split(",")), args.random_commands, args.budget_s)
     if "speed" in sections:
         print("shoulder skin: speed of the coupled and reference levels", flush=True)
         lines += speed(out)
