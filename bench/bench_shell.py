@@ -324,13 +324,15 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     """The configured predictor (``_product_params``) with its skin mesh set to each of
     ``meshes`` (coarsest first), every level from cold on the bench's skin commands; each
     level's and mesh's surface against the converged coupled surface on the finest mesh
-    that converged (column ``finest_mesh``).  A prediction still running after ``budget_s``
+    that converged (column ``finest_mesh``): the Hausdorff distance, and the 95th percentile
+    of its vertices' distances to that surface.  A prediction still running after ``budget_s``
     is stopped (``should_stop``) and recorded as not converged, without a distance.
     Writes physics_refinement_skin.csv / .png and physics_levels_skin.csv; returns the goal
     lines."""
     from mannequin.geometry.robot import load_robot
     from mannequin.physics.predictor import Predictor, surface_hausdorff_m
     from mannequin.physics.shell.solver import SolveCancelled
+    from mannequin.registration.metrics import TargetSurface
 
     cases = _skin_cases(load_robot(), n_random)
     runs = []  # (command, mesh, level, prediction or None (stopped), time_s)
@@ -355,13 +357,17 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     lv = []
     for name, mesh, level, p, dt in runs:
         ref_mesh, f = finest.get(name, (None, None))
-        hd = None if p is None or f is None else surface_hausdorff_m(p.skin_vertices, p.faces, f.skin_vertices, f.faces)
+        hd = p95 = None
+        if p is not None and f is not None:
+            hd = surface_hausdorff_m(p.skin_vertices, p.faces, f.skin_vertices, f.faces)
+            p95 = np.percentile(TargetSurface(f.skin_vertices, f.faces).closest(p.skin_vertices)["distance"], 95)
         lv.append(
             {
                 "command": name,
                 "mesh": mesh,
                 "level": level,
                 "hausdorff_to_finest_mm": None if hd is None else round(1e3 * hd, 3),
+                "p95_vertex_to_finest_mm": None if p95 is None else round(1e3 * p95, 3),
                 "finest_mesh": ref_mesh,
                 "vertices": None if p is None else len(p.skin_vertices),
                 "time_s": round(dt, 3),
