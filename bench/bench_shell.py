@@ -330,9 +330,8 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     Writes physics_refinement_skin.csv / .png and physics_levels_skin.csv; returns the goal
     lines."""
     from mannequin.geometry.robot import load_robot
-    from mannequin.physics.predictor import Predictor, surface_hausdorff_m
+    from mannequin.physics.predictor import Predictor, surface_distances_m
     from mannequin.physics.shell.solver import SolveCancelled
-    from mannequin.registration.metrics import TargetSurface
 
     cases = _skin_cases(load_robot(), n_random)
     runs = []  # (command, mesh, level, prediction or None (stopped), time_s)
@@ -359,8 +358,8 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
         ref_mesh, f = finest.get(name, (None, None))
         hd = p95 = None
         if p is not None and f is not None:
-            hd = surface_hausdorff_m(p.skin_vertices, p.faces, f.skin_vertices, f.faces)
-            p95 = np.percentile(TargetSurface(f.skin_vertices, f.faces).closest(p.skin_vertices)["distance"], 95)
+            to_finest, from_finest = surface_distances_m(p.skin_vertices, p.faces, f.skin_vertices, f.faces)
+            hd, p95 = max(to_finest.max(), from_finest.max()), np.percentile(to_finest, 95)
         lv.append(
             {
                 "command": name,

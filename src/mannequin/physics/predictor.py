@@ -704,14 +704,18 @@ class Predictor:
         return worst
 
 
-def surface_hausdorff_m(verts_a, faces_a, verts_b, faces_b):
-    """Symmetric Hausdorff distance [m] between two triangle surfaces.
-
-    Vertices of each surface against the triangles of the other (closest
-    points by registration.metrics.TargetSurface), max of both directions.
-    """
+def surface_distances_m(verts_a, faces_a, verts_b, faces_b):
+    """(a's vertices to b's triangles (N_a,), b's vertices to a's triangles (N_b,)) [m]:
+    closest points by registration.metrics.TargetSurface."""
     from ..registration.metrics import TargetSurface
 
-    d_ab = TargetSurface(verts_b, faces_b).closest(verts_a)["distance"].max()
-    d_ba = TargetSurface(verts_a, faces_a).closest(verts_b)["distance"].max()
-    return float(max(d_ab, d_ba))
+    d_ab = TargetSurface(verts_b, faces_b).closest(verts_a)["distance"]
+    d_ba = TargetSurface(verts_a, faces_a).closest(verts_b)["distance"]
+    return d_ab, d_ba
+
+
+def surface_hausdorff_m(verts_a, faces_a, verts_b, faces_b):
+    """Symmetric Hausdorff distance [m] between two triangle surfaces: the larger maximum of
+    ``surface_distances_m``."""
+    d_ab, d_ba = surface_distances_m(verts_a, faces_a, verts_b, faces_b)
+    return float(max(d_ab.max(), d_ba.max()))
