@@ -103,6 +103,19 @@ def test_parameters_declared_with_descriptions(predictor_node):
     assert not node.set_parameters([Parameter("coupling_tolerance_m", value=-1.0)])[0].successful
 
 
+@pytest.mark.parametrize("name", ["newton_max_iter", "laplacian_start_max_iter", "fem_pass_newton_iterations"])
+def test_an_iteration_limit_below_one_is_refused_and_the_node_keeps_serving(predictor_node, name):
+    """A limit of 0 would stop every solve before its first iteration: refused with the reason,
+    the predictor keeps its value, and the next request is answered."""
+    graph, node, client, _ = predictor_node
+    before = node.predictor.params[name]
+    (res,) = node.set_parameters([Parameter(name, value=0)])
+    assert not res.successful and name in res.reason and ">= 1" in res.reason
+    assert node.predictor.params[name] == before
+    ok = graph.call(client, joint_positions=[0.005, 0.0, 0.0], fidelity="laplacian")
+    assert ok.success, ok.message
+
+
 @pytest.fixture()
 def predict_action(graph):
     """The node on the square, continuing along the load path in 0.5 mm steps (many Newton

@@ -108,8 +108,19 @@ def test_monolithic_fem_pass_is_the_solve_cut_at_its_budget(square, shapes):
     whole = p.predict(PUSH, {"bar_x": JAM}, fidelity="fem_pass")
     assert whole.iterations == full.iterations and np.array_equal(whole.skin_vertices, full.skin_vertices)
     p.params["fem_pass_newton_iterations"] = 0
-    with pytest.raises(ValueError, match="fem_pass_newton_iterations must be >= 1"):
+    with pytest.raises(ValueError, match="fem_pass_newton_iterations must be a whole number >= 1"):
         p.predict(PUSH, None, fidelity="fem_pass")
+
+
+@pytest.mark.parametrize("value", [0, -3, 2.5, True, "10"])
+@pytest.mark.parametrize("name", ["newton_max_iter", "laplacian_start_max_iter", "max_couplings"])
+def test_a_count_that_is_not_a_whole_number_of_at_least_one_is_refused(square, name, value):
+    with pytest.raises(ValueError, match=f"{name} must be a whole number >= 1"):
+        Predictor(square.scene, params={name: value})
+    ok = Predictor(square.scene, params={name: 7})
+    ok.params[name] = value  # set behind the constructor's back: the next prediction refuses it
+    with pytest.raises(ValueError, match=f"{name} must be a whole number >= 1"):
+        ok.predict(PUSH, None, fidelity="laplacian")
 
 
 def test_fem_pass_that_leaves_the_rods_short_is_not_complete(square):
@@ -333,3 +344,21 @@ def test_follow_continues_from_the_last_equilibrium_whatever_its_distance():
     np.testing.assert_allclose(followed.skin_vertices, cold.skin_vertices, atol=1e-6)
     other = pred.predict(np.array([0.012, 0.0, 0.0]), jammed, fidelity="coupled", follow=True)
     assert other.converged and "Laplacian start" in other.reason
+
+
+def test_limits_set_at_run_time_reach_the_reference_solver_too():
+    """The iteration limits are node parameters that may change between calls: each prediction
+    sets them on the solver its level uses, the reference level's included (its Newton limit
+    twice the standard's, at least 100)."""
+    pred = Predictor.from_params(
+        {"scene": "square", "model": "shell", "resolution_m": 0.01, "reference_resolution_m": 0.01}
+    )
+    q = np.array([0.010, 0.0, 0.0])
+    first = pred.predict(q, fidelity="reference")
+    assert first.converged and "Laplacian start" in first.reason, first.reason
+    pred.forget_warm_starts()
+    pred.params.update(laplacian_start_max_iter=1, newton_max_iter=70)
+    cut = pred.predict(q, fidelity="reference")
+    assert cut.converged and "iteration limit 1" in cut.reason and "continuation from rest" in cut.reason, cut.reason
+    assert (pred.reference_solver.laplacian_start_max_iter, pred.reference_solver.newton_max_iter) == (1, 140)
+    np.testing.assert_allclose(cut.skin_vertices, first.skin_vertices, atol=1e-6)

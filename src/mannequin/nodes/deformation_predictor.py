@@ -43,7 +43,7 @@ from mannequin.config import node_parameters
 from mannequin.guards import AdmissionGate, Busy, answer_errors, require_unique
 from mannequin.nodes import latched_qos, run_node, service_qos, throttled
 from mannequin.nodes.conversions import mesh_to_msg
-from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor, with_calibration
+from mannequin.physics.predictor import DEFAULTS, FIDELITIES, Predictor, check_params, with_calibration
 from mannequin.physics.shell.solver import SolveCancelled
 from mannequin_interfaces.action import PredictSkin
 
@@ -243,6 +243,10 @@ class DeformationPredictorNode(Node):
                 v = p.value
                 if isinstance(v, (int, float)) and not isinstance(v, bool) and (not np.isfinite(v) or v < 0):
                     return SetParametersResult(successful=False, reason=f"{p.name} must be >= 0 and finite")
+        try:
+            check_params({p.name: p.value for p in params})
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
         for p in params:
             if p.name in DEFAULTS:
                 self.predictor.params[p.name] = p.value

@@ -98,6 +98,26 @@ DEFAULTS = {
 }
 
 
+#: counts that must be whole numbers >= 1: the iteration limits, load steps and couplings
+AT_LEAST_ONE = (
+    "newton_max_iter",
+    "laplacian_start_max_iter",
+    "fem_pass_newton_iterations",
+    "monolithic_load_steps",
+    "max_couplings",
+)
+
+
+def check_params(params: dict) -> None:
+    """ValueError naming the first of ``params``' counts (``AT_LEAST_ONE``) that is not a
+    whole number >= 1: a limit of 0 would make every solve stop before it starts."""
+    for name in AT_LEAST_ONE:
+        if name in params:
+            v = params[name]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer() or v < 1:
+                raise ValueError(f"{name} must be a whole number >= 1, got {v!r}")
+
+
 #: the generated calibration (``make bench``): per measured configuration, each level's error and time
 CALIBRATION_FILE = Path(__file__).resolve().parents[1] / "data" / "predictor_calibration.yaml"
 #: the parameters a calibration sets
@@ -220,6 +240,7 @@ class Predictor:
         unknown = set(params or {}) - set(DEFAULTS)
         if unknown:
             raise ValueError(f"unknown predictor parameters: {sorted(unknown)}")
+        check_params(params or {})
         self.params = with_calibration(params)
         p = self.params
         self.scene = scene
@@ -227,7 +248,7 @@ class Predictor:
         self._reference = None
         self._hooks = (None, None)  # (should_stop, on_iteration) of the predict call under way
         self.shell = isinstance(scene, shell_scenes.ShellScene)
-        self.solver = self._make_solver(scene, p["newton_tol"], p["newton_max_iter"])
+        self.solver = self._make_solver(scene, *self._newton_limits(reference=False))
         # joint positions at which the scene's mesh is the rest shape (robot.rest_positions)
         self.joint_rest = np.asarray(scene.meta.get("joint_rest", np.zeros(scene.n_joints)), float)
         self._warm = []  # (q (J,) [m], pressures (B,) [Pa], state, level) of converged solves
@@ -332,11 +353,24 @@ class Predictor:
             ref_scene = self.scene if src is None else (src() if callable(src) else src)
             if ref_scene.joint_names != self.scene.joint_names or ref_scene.bar_names != self.scene.bar_names:
                 raise ValueError("reference scene must have the same joints and bars")
-            p = self.params
-            self._reference = self._make_solver(
-                ref_scene, p["reference_newton_tol"], max(2 * p["newton_max_iter"], 100)
-            )
+            self._reference = self._make_solver(ref_scene, *self._newton_limits(reference=True))
         return self._reference
+
+    def _newton_limits(self, reference):
+        """(Newton tolerance, iteration limit) of the standard or the reference solver."""
+        p = self.params
+        if reference:
+            return float(p["reference_newton_tol"]), max(2 * int(p["newton_max_iter"]), 100)
+        return float(p["newton_tol"]), int(p["newton_max_iter"])
+
+    def _tune(self, solver, reference):
+        """Set on the solver a prediction uses the knobs that may change between calls (node
+        parameters set at run time)."""
+        solver.newton_tol, solver.newton_max_iter = self._newton_limits(reference)
+        if self.shell:
+            solver.laplacian_start_max_iter = int(self.params["laplacian_start_max_iter"])
+        else:
+            solver.sub_iterations = int(self.params["sub_iterations"])
 
     def joint_limits(self):
         """(lower (J,), upper (J,)) joint limits [m]: config ranges, narrowed by the robot's own."""
@@ -473,27 +507,20 @@ class Predictor:
         pr = self.validate_pressures(bar_pressure_pa, bar_names)
         level = self.choose_fidelity(tolerance_m, fidelity)
         p = self.params
-        # the solver knobs that may change between calls (node parameters set at runtime)
-        self.solver.newton_tol = float(p["newton_tol"])
-        self.solver.newton_max_iter = int(p["newton_max_iter"])
-        self.solver.laplacian_start_max_iter = int(p["laplacian_start_max_iter"])
-        self.solver.sub_iterations = int(p["sub_iterations"])
+        check_params(p)
+        solver = self.reference_solver if level == "reference" else self.solver
+        self._tune(solver, reference=level == "reference")
         t0 = time.perf_counter()
         jumps, state = [], None
         if level == "laplacian":
-            solver = self.solver
             xs = solver.laplacian_surface(q)
             times = {"laplacian": time.perf_counter() - t0}
             iters, residual, converged = solver.asap_iterations, float("nan"), True
             reason = "Laplacian deformation (direct solve; elasticity and jamming not modelled)"
         elif self.shell:
-            solver = self.solver if level != "reference" else self.reference_solver
-            solver.newton_tol = float(p["newton_tol" if level != "reference" else "reference_newton_tol"])
             solver.should_stop, solver.on_iteration = self._hooks
             if level == "fem_pass":
                 budget = int(p["fem_pass_newton_iterations"])
-                if budget < 1:
-                    raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
                 settles = bool(p["fem_pass_from_last_state"])
                 start, warm = self._warm_start(q, pr, level) if settles else (None, "")
                 if start is None:
@@ -519,13 +546,10 @@ class Predictor:
                 reason = "shell: " + warm + rep.reason
             jumps, state = list(rep.jumps), rep.state
         elif level in ("fem_pass", "coupled") and p["coupled_method"] == "monolithic":
-            solver = self.solver
             x0, warm = self._warm_start(q, pr)
             budget = None
             if level == "fem_pass":
                 budget = int(p["fem_pass_newton_iterations"])
-                if budget < 1:
-                    raise ValueError(f"fem_pass_newton_iterations must be >= 1, got {budget}")
             rep = solver.solve_monolithic(q, pr, x0=x0, max_iter=budget)
             xs = rep.x[solver.scene.surface_nodes]
             times, iters, residual, converged = rep.stage_times_s, rep.iterations, rep.residual, rep.converged
@@ -542,7 +566,6 @@ class Predictor:
                     f"{residual:.2g}: " + warm + rep.reason
                 )
         elif level in ("fem_pass", "coupled"):
-            solver = self.solver
             rep = solver.solve_coupled(
                 q,
                 pr,
@@ -560,7 +583,6 @@ class Predictor:
             )
             reason += f"; {rep.newton_iterations} Newton iterations"
         else:
-            solver = self.reference_solver
             rep = solver.solve_monolithic(q, pr)
             xs = rep.x[solver.scene.surface_nodes]
             times, iters, residual, converged, reason = (
