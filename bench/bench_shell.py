@@ -335,8 +335,9 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
 
     cases = _skin_cases(load_robot(), n_random)
     runs = []  # (command, mesh, level, prediction or None (stopped), time_s)
+    preds = {}
     for mesh in meshes:
-        pred = Predictor.from_params(_product_params(skin_resolution=mesh))
+        pred = preds[mesh] = Predictor.from_params(_product_params(skin_resolution=mesh))
         for name, q, pr in cases:
             for level in REFINEMENT_LEVELS:
                 pred.forget_warm_starts()
@@ -397,7 +398,7 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     )
     ax.legend(fontsize=7)
     save(fig, out / "physics_refinement_skin.png")
-    goals = []
+    goals = _same_branch(out, cases, runs, finest, preds)
     if len(meshes) >= 3:
         for mesh, lim in ((meshes[0], 2.0), (meshes[1], 1.0)):
             sel = [r for r in rows if r["mesh"] == mesh]
@@ -412,6 +413,105 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
                 f"{'met' if worst <= lim else 'NOT met'}"
             )
     return goals
+
+
+def restrict_state(fine, coarse, y_fine, y_coarse):
+    """The state of the coarser of two nested shell meshes (``ShellModel``; the coarse mesh's
+    vertices are the first of the finer's, as midpoint subdivision numbers them) taken from a
+    state ``y_fine`` of the finer one: the coarse vertices' positions, and each coarse edge's
+    mid-edge angle xi [rad] from the finer edge that ends at the edge's midpoint, on the side of
+    its first vertex (the same direction along the edge: sigma xi agrees, ``bending.py``).
+    Nodes beyond the finer mesh's (none on nested skins) and held ones keep ``y_coarse``'s."""
+    from scipy.spatial import cKDTree
+
+    y = np.array(y_coarse, float)
+    xf, n_shared = fine.positions(y_fine), min(coarse.n, fine.n)
+    y[: 3 * n_shared] = xf[:n_shared].ravel()
+    tree = cKDTree(fine.x_rest)
+    fine_edge = {}
+    for (u, v), e in zip(fine.hinge_verts[:, :2], fine.hinge_xi):
+        if e >= 0:
+            fine_edge[(min(u, v), max(u, v))] = e
+    xi_fine = np.asarray(y_fine, float)[3 * fine.n :]
+    xi = np.zeros(coarse.n_edges)
+    first = np.unique(coarse.hinge_xi, return_index=True)
+    for e, row in zip(*first):
+        if e < 0:
+            continue
+        a, b = coarse.hinge_verts[row, :2]
+        ra, mid = coarse.x_rest[a], 0.5 * (coarse.x_rest[a] + coarse.x_rest[b])
+        m = int(tree.query(mid)[1])
+        s = ra  # halve towards the midpoint until the fine vertex there shares an edge with m
+        for _ in range(8):
+            w = int(tree.query(s)[1])
+            if (min(w, m), max(w, m)) in fine_edge:
+                break
+            s = 0.5 * (s + mid)
+        else:
+            raise ValueError(f"coarse edge ({a}, {b}) has no finer edge at its midpoint: meshes not nested")
+        sigma_coarse, sigma_fine = np.sign(b - a), np.sign(m - w)  # both along a -> b
+        xi[e] = sigma_coarse * sigma_fine * xi_fine[fine_edge[(min(w, m), max(w, m))]]
+    y[3 * coarse.n :] = xi
+    return y
+
+
+def _same_branch(out, cases, runs, finest, preds):
+    """Discretisation error apart from the choice of equilibrium: on each coarser mesh, Newton
+    from the finest converged equilibrium restricted to it (``restrict_state``), against the
+    same mesh's cold answer (the Laplacian start), with each equilibrium's elastic energy [J].
+    The skin has several equilibria (local minima) within millimetres of each other: where
+    two meshes differ, this tells how much is the mesh and how much is which one Newton found.
+    Writes physics_branches_skin.csv; returns its lines."""
+    from mannequin.physics.predictor import surface_distances_m
+
+    coupled = {(name, mesh): p for name, mesh, level, p, _ in runs if level == "coupled" and p is not None}
+    rows, lines = [], []
+    for name, _q, pr in cases:
+        if name not in finest:
+            continue
+        ref_mesh, f = finest[name]
+        fine = preds[ref_mesh].solver
+        for mesh, pred in preds.items():
+            cold = coupled.get((name, mesh))
+            if mesh == ref_mesh or cold is None or not cold.converged:
+                continue
+            s = pred.solver
+            ns = s.scene.n_surface
+            t = time.perf_counter()
+            start = restrict_state(fine.model, s.model, f.state, cold.state)
+            r = s.newton(start, pr, None, s.laplacian_start_max_iter)  # sets the bars' material
+            dt = time.perf_counter() - t
+            for label, state, its, ok, secs in (
+                ("laplacian", cold.state, cold.iterations, True, None),
+                ("finest_restricted", r.state, r.iterations, r.converged, dt),
+            ):
+                x = s.model.positions(state)[:ns]
+                to_f, from_f = surface_distances_m(x, cold.faces, f.skin_vertices, f.faces)
+                rows.append(
+                    {
+                        "command": name,
+                        "mesh": mesh,
+                        "start": label,
+                        "energy_j": round(float(s.model.energy(state)), 6),
+                        "hausdorff_to_finest_mm": round(1e3 * max(to_f.max(), from_f.max()), 3),
+                        "p95_vertex_to_finest_mm": round(1e3 * np.percentile(to_f, 95), 3),
+                        "finest_mesh": ref_mesh,
+                        "iterations": its,
+                        "converged": ok,
+                        "time_s": None if secs is None else round(secs, 3),
+                    }
+                )
+            a, b = rows[-2], rows[-1]
+            apart = np.linalg.norm(s.model.positions(r.state)[:ns] - s.model.positions(cold.state)[:ns], axis=1)
+            lines.append(
+                f"{name} on {mesh}: from its Laplacian start {a['energy_j']} J, Hausdorff "
+                f"{a['hausdorff_to_finest_mm']} mm to {ref_mesh}; from {ref_mesh}'s equilibrium {b['energy_j']} J "
+                f"(converged={b['converged']}, {b['iterations']} iterations), {b['hausdorff_to_finest_mm']} mm; "
+                f"the two equilibria {1e3 * apart.max():.2f} mm apart"
+            )
+    if rows:
+        _write_csv(out / "physics_branches_skin.csv", rows)
+    return lines
 
 
 #: issue 12's speed goals on the default skin mesh [s]: (level, start) -> wall time per prediction

@@ -1,0 +1,54 @@
+"""The physics bench's restriction of a shell state from a mesh to the coarser mesh it
+subdivides (``bench_shell.restrict_state``): what the same-branch refinement measurement starts
+its coarser Newton from."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from bench.bench_shell import restrict_state
+from mannequin.physics.shell import laminate
+from mannequin.physics.shell.model import Material, ShellModel
+from mannequin.physics.shell.scenes import rectangle_mesh
+
+
+def _model(pts, faces):
+    nf = len(faces)
+    h, mu, lam = np.full((nf, 1), 1.5e-3), np.full((nf, 1), 1e6), np.zeros((nf, 1))
+    d, nu, _ = laminate.laminate(h, mu, lam)
+    return ShellModel(pts, faces, Material(h, mu, lam, d, nu, [], [], []))
+
+
+def _edge_axes(model):
+    """Unit rest direction (from the lower vertex index to the higher: the sense in which a
+    positive mid-edge angle turns, ``bending.py``) of every mid-edge unknown."""
+    e, row = np.unique(model.hinge_xi, return_index=True)
+    row = row[e >= 0]
+    lo = np.minimum(*model.hinge_verts[row, :2].T)
+    hi = np.maximum(*model.hinge_verts[row, :2].T)
+    t = model.x_rest[hi] - model.x_rest[lo]
+    return t / np.linalg.norm(t, axis=1, keepdims=True)
+
+
+def test_restriction_keeps_positions_and_each_edge_angle_in_its_geometric_sense():
+    """A warped sheet and mid-edge angles xi = t . w (t the edge's axis in its own index sense):
+    restricted to the coarse mesh, every coarse vertex keeps its position and every coarse edge
+    gets the angle of its own axis, t_coarse . w, whatever the vertex numbering of the two meshes
+    (twice subdivided: the finer edge at the midpoint is found by halving)."""
+    pts, faces = rectangle_mesh(0.08, 0.06, 0.02)
+    coarse = _model(pts, faces)
+    w = np.array([0.7, -1.3, 0.4])
+    for times in (1, 2):
+        fp, ff = pts, faces
+        for _ in range(times):
+            fp, ff = trimesh.remesh.subdivide(fp, ff)
+        fine = _model(fp, ff)
+        x = (
+            fine.x_rest
+            + 0.01 * np.c_[np.sin(40 * fine.x_rest[:, 1]), fine.x_rest[:, 0] ** 2, np.cos(30 * fine.x_rest[:, 0])]
+        )
+        y_fine = fine.state(x, _edge_axes(fine) @ w)
+        y = restrict_state(fine, coarse, y_fine, coarse.rest_state)
+        np.testing.assert_array_equal(coarse.positions(y), x[: coarse.n])
+        np.testing.assert_allclose(y[3 * coarse.n :], _edge_axes(coarse) @ w, atol=1e-12)
