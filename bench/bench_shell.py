@@ -22,7 +22,9 @@ Writes into results/bench/ (or --out):
   configured predictor (config/deformation_predictor.yaml) with its skin mesh coarse,
   standard or fine, its coupled level against the coupled level on the finest mesh, for the
   bench's skin commands; physics_levels_skin.csv and the .png: every level's error against
-  its time on every mesh, each prediction from cold.
+  its time on every mesh, each prediction from cold; physics_branches_skin.csv
+  (command,mesh,start,energy_j,hausdorff_to_finest_mm,...): each coarser mesh's cold
+  equilibrium and the one Newton reaches from the finest equilibrium restricted to it.
 
 * physics_speed_skin.csv (level,start,case,solver,line_search_expansions,
   quasi_newton_iterations,mesh,dofs,time_s,iterations,converged) and .png: the
@@ -479,8 +481,23 @@ def _same_branch(out, cases, runs, finest, preds):
             ns = s.scene.n_surface
             t = time.perf_counter()
             start = restrict_state(fine.model, s.model, f.state, cold.state)
-            r = s.newton(start, pr, None, s.laplacian_start_max_iter)  # sets the bars' material
+            r = s.newton(start, pr, None, s.laplacian_start_max_iter)
             dt = time.perf_counter() - t
+            if not any(row["command"] == name and row["mesh"] == ref_mesh for row in rows):
+                rows.append(
+                    {
+                        "command": name,
+                        "mesh": ref_mesh,
+                        "start": "laplacian",
+                        "energy_j": round(fine.energy(f.state, pr), 6),
+                        "hausdorff_to_finest_mm": 0.0,
+                        "p95_vertex_to_finest_mm": 0.0,
+                        "finest_mesh": ref_mesh,
+                        "iterations": f.iterations,
+                        "converged": True,
+                        "time_s": None,
+                    }
+                )
             for label, state, its, ok, secs in (
                 ("laplacian", cold.state, cold.iterations, True, None),
                 ("finest_restricted", r.state, r.iterations, r.converged, dt),
@@ -492,7 +509,7 @@ def _same_branch(out, cases, runs, finest, preds):
                         "command": name,
                         "mesh": mesh,
                         "start": label,
-                        "energy_j": round(float(s.model.energy(state)), 6),
+                        "energy_j": round(s.energy(state, pr), 6),
                         "hausdorff_to_finest_mm": round(1e3 * max(to_f.max(), from_f.max()), 3),
                         "p95_vertex_to_finest_mm": round(1e3 * np.percentile(to_f, 95), 3),
                         "finest_mesh": ref_mesh,
@@ -504,7 +521,8 @@ def _same_branch(out, cases, runs, finest, preds):
             a, b = rows[-2], rows[-1]
             apart = np.linalg.norm(s.model.positions(r.state)[:ns] - s.model.positions(cold.state)[:ns], axis=1)
             lines.append(
-                f"{name} on {mesh}: from its Laplacian start {a['energy_j']} J, Hausdorff "
+                f"{name} on {mesh}: from its Laplacian start {a['energy_j']} J "
+                f"({ref_mesh}: {fine.energy(f.state, pr):.6f} J), Hausdorff "
                 f"{a['hausdorff_to_finest_mm']} mm to {ref_mesh}; from {ref_mesh}'s equilibrium {b['energy_j']} J "
                 f"(converged={b['converged']}, {b['iterations']} iterations), {b['hausdorff_to_finest_mm']} mm; "
                 f"the two equilibria {1e3 * apart.max():.2f} mm apart"

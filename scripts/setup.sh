@@ -6,7 +6,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 VENV=$ROOT/.venv
-say() { echo "[setup] $*"; }
+T0=$(date +%s)
+say() { echo "[setup +$(( $(date +%s) - T0 )) s] $*"; }  # seconds since setup began: where CI's time goes
 
 # --- a robot PC with ROS 2 Jazzy installed: a venv over it (PEP 668: no pip into the system) ---
 # apt (rosdep) installs package.xml's keys except the pip ones; .venv sees ROS's and apt's Python
@@ -123,3 +124,4 @@ if [ ! -f "$kstamp" ] || [ -n "$(find src/mannequin/physics/shell -name '*.py' -
   "$VENV/bin/python" -c 'from mannequin.physics.shell import compile_kernels; compile_kernels()'
   touch "$kstamp"
 fi
+[ "$(( $(date +%s) - T0 ))" -lt 2 ] || say "done"

@@ -920,6 +920,16 @@ def test_a_warm_step_that_l_bfgs_cannot_finish_or_may_not_take_ends_on_newtons_e
     np.testing.assert_allclose(warm.x, by_newton.x, atol=1e-7)
 
 
+def test_the_energy_of_a_state_is_taken_at_the_bars_pressures(square_bars):
+    """Zero at rest; a bent state stores more energy with a bar jammed (its stiffener) than vented."""
+    sc, s = square_bars
+    assert abs(s.energy(s.model.rest_state, np.zeros(2))) < 1e-12
+    rep = s.solve(np.array([0.012, 0.0, 0.0]), np.zeros(2))
+    vented, jammed = s.energy(rep.state, np.zeros(2)), s.energy(rep.state, np.array([-40e3, 0.0]))
+    assert 0 < vented < jammed
+    assert s.energy(rep.state, np.zeros(2)) == vented
+
+
 def test_a_cold_solve_gives_newton_from_the_laplacian_start_its_own_limit(square_bars):
     """Newton from the Laplacian start stops at ``laplacian_start_max_iter``, not at a load
     step's ``newton_max_iter``: one iteration short of what the start needs sends the solve to

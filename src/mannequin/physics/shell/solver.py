@@ -254,6 +254,11 @@ class ShellSolver:
             self._materials[key] = material(self.scene, pressures, self.lambda_over_mu)
         return self._materials[key]
 
+    def energy(self, state, pressures):
+        """Elastic energy [J] of a state (``ShellModel.state``) with the bars at ``pressures`` [Pa]."""
+        self.model.set_material(self._material(pressures))
+        return float(self.model.energy(state))
+
     def rod_targets(self, q):
         """Rod vertex positions (R, 3) [m] for joint positions q (J,)."""
         return self.scene.nodes_m[self.rods] + (self.jm @ np.asarray(q, float))[self._rod_owner]
