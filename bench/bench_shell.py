@@ -381,11 +381,13 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     _write_csv(out / "physics_refinement_skin.csv", rows)
     _write_csv(out / "physics_levels_skin.csv", lv)
     fig, ax = pyplot().subplots(figsize=(6.5, 4.5))
+    plotted = False
     for level, marker in zip(REFINEMENT_LEVELS, "s^o"):
         for mesh in meshes:
             sel = [
                 r for r in lv if (r["level"], r["mesh"]) == (level, mesh) and r["hausdorff_to_finest_mm"] is not None
             ]
+            plotted = plotted or bool(sel)
             ax.scatter(
                 [r["time_s"] for r in sel],
                 [r["hausdorff_to_finest_mm"] for r in sel],
@@ -393,12 +395,13 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
                 label=f"{level} {mesh}",
             )
     ax.set(
-        xscale="log",
+        xscale="log" if plotted else "linear",  # nothing to plot where no mesh converged
         xlabel="time per prediction [s]",
         ylabel="Hausdorff to the finest converged mesh [mm]",
-        title="shoulder skin: error against time",
+        title="shoulder skin: error against time" if plotted else "shoulder skin: no mesh converged",
     )
-    ax.legend(fontsize=7)
+    if plotted:
+        ax.legend(fontsize=7)
     save(fig, out / "physics_refinement_skin.png")
     goals = _same_branch(out, cases, runs, finest, preds)
     if len(meshes) >= 3:

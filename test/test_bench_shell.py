@@ -52,3 +52,23 @@ def test_restriction_keeps_positions_and_each_edge_angle_in_its_geometric_sense(
         y = restrict_state(fine, coarse, y_fine, coarse.rest_state)
         np.testing.assert_array_equal(coarse.positions(y), x[: coarse.n])
         np.testing.assert_allclose(y[3 * coarse.n :], _edge_axes(coarse) @ w, atol=1e-12)
+
+
+def test_a_prediction_past_the_budget_is_stopped_and_recorded_without_a_distance(tmp_path):
+    """The refinement bench on the draft skin with a budget of 0 s: every Newton level is
+    stopped at its first iteration (``should_stop``), recorded as not converged with no finest
+    mesh and no distance, and the CSVs are still written (the Laplacian level, which does not
+    iterate, runs)."""
+    import csv
+
+    from bench.bench_shell import skin_refinement
+
+    goals = skin_refinement(tmp_path, meshes=("draft",), budget_s=0.0)
+    assert goals == []
+    with open(tmp_path / "physics_levels_skin.csv") as fh:
+        rows = {r["level"]: r for r in csv.DictReader(fh)}
+    assert rows["laplacian"]["converged"] == "True"
+    for level in ("fem_pass", "coupled"):
+        assert rows[level]["converged"] == "False" and rows[level]["iterations"] == ""
+        assert rows[level]["hausdorff_to_finest_mm"] == "" and rows[level]["finest_mesh"] == ""
+    assert not (tmp_path / "physics_branches_skin.csv").exists()
