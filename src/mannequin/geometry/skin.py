@@ -21,7 +21,8 @@ face), borders straightened (``smooth_labels``), and are cut open along the
 borders into explicit gap strips ``GAP_WIDTH_M`` wide (``open_gaps``).
 ``standard`` (~8 mm) and ``fine`` (~4 mm) are one and two midpoint
 subdivisions of that ``coarse`` mesh: the same rest surface and the same
-patches, so predictions at two resolutions differ by discretisation error only.
+patches, so two resolutions differ in their discretisation only (their answers also
+in which of the skin's equilibria each solve reaches: it has several).
 
 Labels: ``face_patch`` (0..26, -1 for gap faces); a vertex's ``patch`` is the
 patch among its faces (border vertices lie on their patch's edge), -1 only
@@ -144,8 +145,8 @@ def labelled_surface(resolution: str):
     ``draft``/``coarse`` are relaxed, labelled from the design (nearest design face),
     and cut along the patch borders into 6 mm gap strips (``open_gaps``); ``standard``
     and ``fine`` subdivide the coarse result, so every resolution above draft has the
-    same rest surface and the same patches (nested meshes: the difference between two
-    predictions is discretisation error only).  Without a design file all faces are
+    same rest surface and the same patches (nested meshes: the coarse vertices come
+    first, and two resolutions differ in their discretisation only).  Without a design file all faces are
     gap faces (-1).  Cached; do not modify the arrays.
     """
     if resolution not in RESOLUTIONS:
