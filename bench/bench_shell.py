@@ -426,12 +426,15 @@ def restrict_state(fine, coarse, y_fine, y_coarse):
     state ``y_fine`` of the finer one: the coarse vertices' positions, and each coarse edge's
     mid-edge angle xi [rad] from the finer edge that ends at the edge's midpoint, on the side of
     its first vertex (the same direction along the edge: sigma xi agrees, ``bending.py``).
-    Nodes beyond the finer mesh's (none on nested skins) and held ones keep ``y_coarse``'s."""
+    Nodes on none of the coarse faces (ghosts, anchors) keep ``y_coarse``'s; ValueError where
+    the meshes are not nested."""
     from scipy.spatial import cKDTree
 
     y = np.array(y_coarse, float)
-    xf, n_shared = fine.positions(y_fine), min(coarse.n, fine.n)
-    y[: 3 * n_shared] = xf[:n_shared].ravel()
+    n_shared = int(coarse.faces.max()) + 1
+    if fine.n < n_shared or not np.allclose(fine.x_rest[:n_shared], coarse.x_rest[:n_shared], rtol=0, atol=1e-12):
+        raise ValueError("meshes not nested: the coarse vertices are not the first of the finer mesh's")
+    y[: 3 * n_shared] = fine.positions(y_fine)[:n_shared].ravel()
     tree = cKDTree(fine.x_rest)
     fine_edge = {}
     for (u, v), e in zip(fine.hinge_verts[:, :2], fine.hinge_xi):

@@ -5,6 +5,7 @@ its coarser Newton from."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from bench.bench_shell import restrict_state
@@ -52,6 +53,9 @@ def test_restriction_keeps_positions_and_each_edge_angle_in_its_geometric_sense(
         y = restrict_state(fine, coarse, y_fine, coarse.rest_state)
         np.testing.assert_array_equal(coarse.positions(y), x[: coarse.n])
         np.testing.assert_allclose(y[3 * coarse.n :], _edge_axes(coarse) @ w, atol=1e-12)
+    other = _model(*rectangle_mesh(0.08, 0.06, 0.01))  # finer, but numbered as its own grid
+    with pytest.raises(ValueError, match="not nested"):
+        restrict_state(other, coarse, other.rest_state, coarse.rest_state)
 
 
 def test_a_prediction_past_the_budget_is_stopped_and_recorded_without_a_distance(tmp_path):
