@@ -23,8 +23,9 @@ Writes into results/bench/ (or --out):
   standard or fine, its coupled level against the coupled level on the finest mesh, for the
   bench's skin commands; physics_levels_skin.csv and the .png: every level's error against
   its time on every mesh, each prediction from cold; physics_branches_skin.csv
-  (command,mesh,start,energy_j,hausdorff_to_finest_mm,...): each coarser mesh's cold
-  equilibrium and the one Newton reaches from the finest equilibrium restricted to it.
+  (command,mesh,start,energy_j,compressed_area_pct,hausdorff_to_finest_mm,...): each coarser
+  mesh's cold equilibrium and the one Newton reaches from the finest equilibrium restricted to
+  it, with the share of the skin compressed across (where it wrinkles).
 
 * physics_speed_skin.csv (level,start,case,solver,line_search_expansions,
   quasi_newton_iterations,mesh,dofs,time_s,iterations,converged) and .png: the
@@ -471,6 +472,14 @@ def _same_branch(out, cases, runs, finest, preds):
     two meshes differ, this tells how much is the mesh and how much is which one Newton found.
     Writes physics_branches_skin.csv; returns its lines."""
     from mannequin.physics.predictor import surface_distances_m
+    from mannequin.physics.shell.membrane import principal_stresses
+
+    def compressed_pct(solver, state):
+        """Area share [%] of faces whose skin is compressed across (second principal stress
+        below -0.1% of mu): where a thin sheet wrinkles."""
+        m, mu = solver.model, solver.scene.skin_mu_pa
+        sig = principal_stresses(m.positions(state), m.faces, m.dm_inv, mu, mu * solver.lambda_over_mu)
+        return round(100.0 * float(m.area[sig[:, 0] < -1e-3 * mu].sum() / m.area.sum()), 2)
 
     coupled = {(name, mesh): p for name, mesh, level, p, _ in runs if level == "coupled" and p is not None}
     rows, lines = [], []
@@ -496,6 +505,7 @@ def _same_branch(out, cases, runs, finest, preds):
                         "mesh": ref_mesh,
                         "start": "laplacian",
                         "energy_j": round(fine.energy(f.state, pr), 6),
+                        "compressed_area_pct": compressed_pct(fine, f.state),
                         "hausdorff_to_finest_mm": 0.0,
                         "p95_vertex_to_finest_mm": 0.0,
                         "finest_mesh": ref_mesh,
@@ -516,6 +526,7 @@ def _same_branch(out, cases, runs, finest, preds):
                         "mesh": mesh,
                         "start": label,
                         "energy_j": round(s.energy(state, pr), 6),
+                        "compressed_area_pct": compressed_pct(s, state),
                         "hausdorff_to_finest_mm": round(1e3 * max(to_f.max(), from_f.max()), 3),
                         "p95_vertex_to_finest_mm": round(1e3 * np.percentile(to_f, 95), 3),
                         "finest_mesh": ref_mesh,

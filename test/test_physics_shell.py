@@ -299,6 +299,32 @@ def test_membrane_uniaxial_matches_plane_stress_neo_hookean(stretch):
     assert force == pytest.approx(_uniaxial_nominal_stress(stretch, mu, lam) * h * width, rel=1e-6)
 
 
+@pytest.mark.parametrize(("l1", "l2"), [(1.6, 0.9), (1.3, 1.2), (0.9, 0.8), (1.5, 1.0)])
+def test_principal_stresses_are_the_3d_cauchy_stresses_with_the_thickness_stress_free(l1, l2):
+    """F = R diag(l1, l2) on every triangle of a strip turned in space: sigma_1, sigma_2 are
+    the 3-D compressible neo-Hookean Cauchy stresses (mu (B - I) + lam ln J I) / J with l3 found
+    by brentq on sigma_33 = 0; at the uniaxial lateral stretch the lateral stress vanishes."""
+    mu, lam = 0.23e6, 0.23e6 * 9.0
+    pts, faces = rectangle_mesh(0.04, 0.01, 0.005)
+    dm_inv, _, _ = membrane.rest_frames(pts, faces)
+    turn = Rotation.from_euler("xyz", [0.3, -0.7, 1.1]).as_matrix()
+
+    def cauchy(a, b):
+        def s33(l3):
+            return mu * (l3 * l3 - 1) + lam * np.log(a * b * l3)
+
+        l3 = brentq(s33, 1e-3, 10.0, xtol=1e-15)
+        j = a * b * l3
+        return [(mu * (s * s - 1) + lam * np.log(j)) / j for s in (a, b)]  # along a, along b
+
+    x = (pts * [l1, l2, 1.0]) @ turn.T
+    got = membrane.principal_stresses(x, faces, dm_inv, mu, lam)
+    np.testing.assert_allclose(got, np.tile(sorted(cauchy(l1, l2)), (len(faces), 1)), rtol=1e-10)
+    lateral = brentq(lambda b: cauchy(l1, b)[1], 0.3, 3.0, xtol=1e-15)
+    free = membrane.principal_stresses((pts * [l1, lateral, 1.0]) @ turn.T, faces, dm_inv, mu, lam)
+    assert np.abs(free).min(axis=1).max() < 1e-6 * mu
+
+
 def test_membrane_patch_test_affine_stretch_is_reproduced():
     pts, faces = rectangle_mesh(0.05, 0.04, 0.01)
     rng = np.random.default_rng(5)

@@ -78,6 +78,30 @@ def deformation(x, faces, dm_inv):
     return np.einsum("eik,ekj->eij", ds, dm_inv)
 
 
+def principal_stresses(x, faces, dm_inv, mu, lam):
+    """In-plane principal Cauchy stresses (E, 2) [Pa], ascending, of a plane-stress neo-Hookean
+    layer (mu, lam [Pa]: scalars or per face) on each triangle.
+
+    With in-plane principal stretches l1, l2 (C's eigenvalues l_i^2), the thickness stretch
+    l3 = e^t of zero through-thickness stress (module docstring, by Newton from the linearised
+    root) and J = l1 l2 l3, the 3D Cauchy stress mu (l_i^2 - 1) / J + lam ln J / J becomes
+    sigma_i = mu (l_i^2 - l3^2) / J: negative where the layer is compressed across (l_i < l3),
+    where a thin sheet wrinkles."""
+    f = deformation(x, faces, dm_inv)
+    ev = np.linalg.eigvalsh(np.einsum("eki,ekj->eij", f, f))
+    mu = np.broadcast_to(np.asarray(mu, float), (len(faces),))
+    lam = np.broadcast_to(np.asarray(lam, float), (len(faces),))
+    big_l = 0.5 * np.log(ev[:, 0] * ev[:, 1])
+    t = -lam * big_l / (2.0 * mu + lam)
+    for _ in range(50):  # mu (e^2t - 1) + lam (L + t) is convex and increasing in t
+        step = (mu * np.expm1(2.0 * t) + lam * (big_l + t)) / (2.0 * mu * np.exp(2.0 * t) + lam)
+        t -= step
+        if np.all(np.abs(step) < 1e-15):
+            break
+    j = np.exp(big_l + t)
+    return mu[:, None] * (ev - np.exp(2.0 * t)[:, None]) / j[:, None]
+
+
 def _fibre_arrays(n_faces, fibre_dir, fibre_k):
     """The fibres as arrays: directions (n, E, 2) and stiffness (n, E)."""
     fibres = list(zip(fibre_dir, fibre_k)) if fibre_dir is not None else []
