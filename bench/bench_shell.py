@@ -23,9 +23,10 @@ Writes into results/bench/ (or --out):
   standard or fine, its coupled level against the coupled level on the finest mesh, for the
   bench's skin commands; physics_levels_skin.csv and the .png: every level's error against
   its time on every mesh, each prediction from cold; physics_branches_skin.csv
-  (command,mesh,start,energy_j,compressed_area_pct,hausdorff_to_finest_mm,...): each coarser
-  mesh's cold equilibrium and the one Newton reaches from the finest equilibrium restricted to
-  it, with the share of the skin compressed across (where it wrinkles).
+  (command,mesh,start,energy_j,compressed_area_pct,hausdorff_to_finest_mm,...): on every
+  mesh its cold equilibrium, the one the load path from rest reaches and (coarser meshes) the
+  one Newton reaches from the finest equilibrium restricted to it, with the share of the skin
+  compressed across (where it wrinkles).
 
 * physics_speed_skin.csv (level,start,case,solver,line_search_expansions,
   quasi_newton_iterations,mesh,dofs,time_s,iterations,converged) and .png: the
@@ -404,7 +405,7 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     if plotted:
         ax.legend(fontsize=7)
     save(fig, out / "physics_refinement_skin.png")
-    goals = _same_branch(out, cases, runs, finest, preds)
+    goals = _same_branch(out, cases, runs, finest, preds, budget_s)
     if len(meshes) >= 3:
         for mesh, lim in ((meshes[0], 2.0), (meshes[1], 1.0)):
             sel = [r for r in rows if r["mesh"] == mesh]
@@ -464,15 +465,18 @@ def restrict_state(fine, coarse, y_fine, y_coarse):
     return y
 
 
-def _same_branch(out, cases, runs, finest, preds):
-    """Discretisation error apart from the choice of equilibrium: on each coarser mesh, Newton
-    from the finest converged equilibrium restricted to it (``restrict_state``), against the
-    same mesh's cold answer (the Laplacian start), with each equilibrium's elastic energy [J].
-    The skin has several equilibria (local minima) within millimetres of each other: where
-    two meshes differ, this tells how much is the mesh and how much is which one Newton found.
-    Writes physics_branches_skin.csv; returns its lines."""
+def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
+    """Discretisation error apart from the choice of equilibrium.  On every mesh, beside its
+    cold answer (Newton from the Laplacian start): the equilibrium the load path from rest
+    reaches (``ShellSolver.continuation``, stopped after ``budget_s``) and, on each coarser
+    mesh, the one Newton reaches from the finest converged equilibrium restricted to it
+    (``restrict_state``); each with its elastic energy [J], the share of the skin compressed
+    across and its distances to the finest cold answer.  The skin has several equilibria
+    (local minima) mm apart: where two meshes differ, this tells how much is the mesh and how
+    much is which minimum a solve reached.  Writes physics_branches_skin.csv; returns its lines."""
     from mannequin.physics.predictor import surface_distances_m
     from mannequin.physics.shell.membrane import principal_stresses
+    from mannequin.physics.shell.solver import SolveCancelled
 
     def compressed_pct(solver, state):
         """Area share [%] of faces whose skin is compressed across (second principal stress
@@ -481,69 +485,64 @@ def _same_branch(out, cases, runs, finest, preds):
         sig = principal_stresses(m.positions(state), m.faces, m.dm_inv, mu, mu * solver.lambda_over_mu)
         return round(100.0 * float(m.area[sig[:, 0] < -1e-3 * mu].sum() / m.area.sum()), 2)
 
+    def rest_path(pred, q, pr):
+        """(state or None, iterations, converged, time [s]) of the load path from rest to q."""
+        s, t = pred.solver, time.perf_counter()
+        s.should_stop = lambda: time.perf_counter() - t > budget_s
+        try:
+            rep = s.continuation(np.zeros(len(q)), s.model.rest_state, np.asarray(q) - pred.joint_rest, pr)
+            return rep.state, rep.iterations, rep.converged, time.perf_counter() - t
+        except SolveCancelled:
+            return None, None, False, time.perf_counter() - t
+        finally:
+            s.should_stop = None
+
     coupled = {(name, mesh): p for name, mesh, level, p, _ in runs if level == "coupled" and p is not None}
     rows, lines = [], []
-    for name, _q, pr in cases:
+    for name, q, pr in cases:
         if name not in finest:
             continue
         ref_mesh, f = finest[name]
         fine = preds[ref_mesh].solver
         for mesh, pred in preds.items():
             cold = coupled.get((name, mesh))
-            if mesh == ref_mesh or cold is None or not cold.converged:
+            if cold is None or not cold.converged:
                 continue
             s = pred.solver
-            ns = s.scene.n_surface
-            t = time.perf_counter()
-            start = restrict_state(fine.model, s.model, f.state, cold.state)
-            r = s.newton(start, pr, None, s.laplacian_start_max_iter)
-            dt = time.perf_counter() - t
-            if not any(row["command"] == name and row["mesh"] == ref_mesh for row in rows):
+            found = [("laplacian", cold.state, cold.iterations, True, None)]
+            if mesh != ref_mesh:
+                t = time.perf_counter()
+                start = restrict_state(fine.model, s.model, f.state, cold.state)
+                r = s.newton(start, pr, None, s.laplacian_start_max_iter)
+                found.append(("finest_restricted", r.state, r.iterations, r.converged, time.perf_counter() - t))
+            found.append(("rest_path", *rest_path(pred, q, pr)))
+            for label, state, its, ok, secs in found:
+                row = {"command": name, "mesh": mesh, "start": label, "energy_j": None, "compressed_area_pct": None}
+                row.update(hausdorff_to_finest_mm=None, p95_vertex_to_finest_mm=None, max_from_cold_mm=None)
+                if state is not None:
+                    x = s.model.positions(state)[: s.scene.n_surface]
+                    to_f, from_f = surface_distances_m(x, cold.faces, f.skin_vertices, f.faces)
+                    row.update(
+                        energy_j=round(s.energy(state, pr), 6),
+                        compressed_area_pct=compressed_pct(s, state),
+                        hausdorff_to_finest_mm=round(1e3 * max(to_f.max(), from_f.max()), 3),
+                        p95_vertex_to_finest_mm=round(1e3 * np.percentile(to_f, 95), 3),
+                        max_from_cold_mm=round(1e3 * np.linalg.norm(x - cold.skin_vertices, axis=1).max(), 3),
+                    )
                 rows.append(
                     {
-                        "command": name,
-                        "mesh": ref_mesh,
-                        "start": "laplacian",
-                        "energy_j": round(fine.energy(f.state, pr), 6),
-                        "compressed_area_pct": compressed_pct(fine, f.state),
-                        "hausdorff_to_finest_mm": 0.0,
-                        "p95_vertex_to_finest_mm": 0.0,
-                        "finest_mesh": ref_mesh,
-                        "iterations": f.iterations,
-                        "converged": True,
-                        "time_s": None,
-                    }
-                )
-            for label, state, its, ok, secs in (
-                ("laplacian", cold.state, cold.iterations, True, None),
-                ("finest_restricted", r.state, r.iterations, r.converged, dt),
-            ):
-                x = s.model.positions(state)[:ns]
-                to_f, from_f = surface_distances_m(x, cold.faces, f.skin_vertices, f.faces)
-                rows.append(
-                    {
-                        "command": name,
-                        "mesh": mesh,
-                        "start": label,
-                        "energy_j": round(s.energy(state, pr), 6),
-                        "compressed_area_pct": compressed_pct(s, state),
-                        "hausdorff_to_finest_mm": round(1e3 * max(to_f.max(), from_f.max()), 3),
-                        "p95_vertex_to_finest_mm": round(1e3 * np.percentile(to_f, 95), 3),
+                        **row,
                         "finest_mesh": ref_mesh,
                         "iterations": its,
                         "converged": ok,
                         "time_s": None if secs is None else round(secs, 3),
                     }
                 )
-            a, b = rows[-2], rows[-1]
-            apart = np.linalg.norm(s.model.positions(r.state)[:ns] - s.model.positions(cold.state)[:ns], axis=1)
-            lines.append(
-                f"{name} on {mesh}: from its Laplacian start {a['energy_j']} J "
-                f"({ref_mesh}: {fine.energy(f.state, pr):.6f} J), Hausdorff "
-                f"{a['hausdorff_to_finest_mm']} mm to {ref_mesh}; from {ref_mesh}'s equilibrium {b['energy_j']} J "
-                f"(converged={b['converged']}, {b['iterations']} iterations), {b['hausdorff_to_finest_mm']} mm; "
-                f"the two equilibria {1e3 * apart.max():.2f} mm apart"
-            )
+                lines.append(
+                    f"{name} on {mesh}, {label}: {row['energy_j']} J, {row['compressed_area_pct']}% compressed, "
+                    f"Hausdorff {row['hausdorff_to_finest_mm']} mm to {ref_mesh}'s cold answer, "
+                    f"{row['max_from_cold_mm']} mm from its own (converged={ok}, {its} iterations)"
+                )
     if rows:
         _write_csv(out / "physics_branches_skin.csv", rows)
     return lines

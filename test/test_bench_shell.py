@@ -76,3 +76,34 @@ def test_a_prediction_past_the_budget_is_stopped_and_recorded_without_a_distance
         assert rows[level]["converged"] == "False" and rows[level]["iterations"] == ""
         assert rows[level]["hausdorff_to_finest_mm"] == "" and rows[level]["finest_mesh"] == ""
     assert not (tmp_path / "physics_branches_skin.csv").exists()
+
+
+def test_the_branch_rows_give_the_load_path_answer_and_a_stopped_one_without_numbers(tmp_path):
+    """On the draft skin and a 1 mm push of every actuator (one equilibrium near rest): the
+    load path from rest reaches the cold answer (same energy, within 0.1 mm), and with a budget
+    of 0 s it is stopped and recorded as not converged, with no distance or energy."""
+    from bench.bench_shell import _product_params, _same_branch
+    from mannequin.physics.predictor import Predictor
+
+    pred = Predictor.from_params(_product_params(skin_resolution="draft"))
+    q = np.clip(np.asarray(pred.joint_rest, float) + np.r_[np.full(27, 0.001), 0.0, 0.0], *pred.joint_limits())
+    pr = np.zeros(len(pred.bar_names))
+    cold = pred.predict(q, pr, fidelity="coupled")
+    assert cold.converged, cold.reason
+    runs = [("small", "draft", "coupled", cold, 0.0)]
+    lines = _same_branch(tmp_path, [("small", q, pr)], runs, {"small": ("draft", cold)}, {"draft": pred})
+    assert len(lines) == 2
+    import csv
+
+    with open(tmp_path / "physics_branches_skin.csv") as fh:
+        rows = {r["start"]: r for r in csv.DictReader(fh)}
+    assert rows.keys() == {"laplacian", "rest_path"}
+    path = rows["rest_path"]
+    assert path["converged"] == "True"
+    assert float(path["max_from_cold_mm"]) < 0.1
+    assert float(path["energy_j"]) == pytest.approx(float(rows["laplacian"]["energy_j"]), rel=1e-6, abs=1e-9)
+    assert 0.0 <= float(path["compressed_area_pct"]) <= 100.0
+    _same_branch(tmp_path, [("small", q, pr)], runs, {"small": ("draft", cold)}, {"draft": pred}, budget_s=0.0)
+    with open(tmp_path / "physics_branches_skin.csv") as fh:
+        stopped = {r["start"]: r for r in csv.DictReader(fh)}["rest_path"]
+    assert stopped["converged"] == "False" and stopped["energy_j"] == "" and stopped["hausdorff_to_finest_mm"] == ""
