@@ -486,12 +486,13 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
         return round(100.0 * float(m.area[sig[:, 0] < -1e-3 * mu].sum() / m.area.sum()), 2)
 
     def rest_path(pred, q, pr):
-        """(state or None, iterations, converged, time [s]) of the load path from rest to q."""
+        """(state or None, iterations, converged, time [s]) of the load path from rest to q; a
+        path that stopped part way has no state at q (None)."""
         s, t = pred.solver, time.perf_counter()
         s.should_stop = lambda: time.perf_counter() - t > budget_s
         try:
             rep = s.continuation(np.zeros(len(q)), s.model.rest_state, np.asarray(q) - pred.joint_rest, pr)
-            return rep.state, rep.iterations, rep.converged, time.perf_counter() - t
+            return (rep.state if rep.converged else None), rep.iterations, rep.converged, time.perf_counter() - t
         except SolveCancelled:
             return None, None, False, time.perf_counter() - t
         finally:
