@@ -1,6 +1,6 @@
-"""The physics bench's restriction of a shell state from a mesh to the coarser mesh it
-subdivides (``bench_shell.restrict_state``): what the same-branch refinement measurement starts
-its coarser Newton from."""
+"""The physics bench's shoulder-skin refinement (``bench_shell``): the restriction of a shell
+state to the coarser mesh a finer one subdivides (``restrict_state``, where the same-branch rows
+start their coarser Newton), a run stopped by its budget, and the branch rows."""
 
 from __future__ import annotations
 
