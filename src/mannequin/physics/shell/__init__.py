@@ -16,7 +16,9 @@ cached beside their sources; ``compile_kernels`` (run by ``make setup``) does th
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) every element loop of the shell, by one energy,
-    gradient and Hessian (exact and projected) on the small square scene with a bar jammed."""
+    gradient and Hessian (exact and projected) and the principal stresses on the small square
+    scene with a bar jammed."""
+    from . import membrane
     from .model import ShellModel
     from .scenes import material, square_scene
 
@@ -28,3 +30,4 @@ def compile_kernels() -> None:
     model.energy(y)
     model.gradient_hessian(y)
     model.gradient_hessian(y, project=True)
+    membrane.principal_stresses(scene.nodes_m, scene.faces, model.dm_inv, 1.0, 9.0)

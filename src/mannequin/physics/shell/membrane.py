@@ -92,14 +92,32 @@ def principal_stresses(x, faces, dm_inv, mu, lam):
     mu = np.broadcast_to(np.asarray(mu, float), (len(faces),))
     lam = np.broadcast_to(np.asarray(lam, float), (len(faces),))
     big_l = 0.5 * np.log(ev[:, 0] * ev[:, 1])
-    t = -lam * big_l / (2.0 * mu + lam)
-    for _ in range(50):  # mu (e^2t - 1) + lam (L + t) is convex and increasing in t
-        step = (mu * np.expm1(2.0 * t) + lam * (big_l + t)) / (2.0 * mu * np.exp(2.0 * t) + lam)
-        t -= step
-        if np.all(np.abs(step) < 1e-15):
-            break
+    t = _log_thickness_stretches(np.ascontiguousarray(mu), np.ascontiguousarray(lam), big_l)
     j = np.exp(big_l + t)
     return mu[:, None] * (ev - np.exp(2.0 * t)[:, None]) / j[:, None]
+
+
+@njit(cache=True, error_model="numpy")
+def _log_thickness_stretch(mk, lk, big_l):
+    """t = ln l3 of a layer (mu mk, lambda lk [Pa]) at L = ln sqrt(det C): the root of
+    mk (e^2t - 1) + lk (L + t) = 0 (convex and increasing in t), by Newton from the linearised root."""
+    t = -lk * big_l / (2.0 * mk + lk)
+    for _ in range(30):
+        e2t = np.exp(2.0 * t)
+        step = (mk * (e2t - 1.0) + lk * (big_l + t)) / (2.0 * mk * e2t + lk)
+        t -= step
+        if abs(step) < 1e-15:
+            break
+    return t
+
+
+@njit(cache=True, error_model="numpy")
+def _log_thickness_stretches(mu, lam, big_l):
+    """``_log_thickness_stretch`` of every element (E,)."""
+    t = np.empty(big_l.size)
+    for e in range(big_l.size):
+        t[e] = _log_thickness_stretch(mu[e], lam[e], big_l[e])
+    return t
 
 
 def _fibre_arrays(n_faces, fibre_dir, fibre_k):
@@ -155,13 +173,7 @@ def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gr
         m, g, gamma, kappa = 0.0, 0.0, 0.0, 0.0
         for k in range(h.shape[1]):
             mk, lk = mu[e, k], lam[e, k]
-            t = -lk * big_l / (2.0 * mk + lk)
-            for _ in range(30):
-                e2t = np.exp(2.0 * t)
-                step = (mk * (e2t - 1.0) + lk * (big_l + t)) / (2.0 * mk * e2t + lk)
-                t -= step
-                if abs(step) < 1e-15:
-                    break
+            t = _log_thickness_stretch(mk, lk, big_l)
             e2t = np.exp(2.0 * t)
             lnj = big_l + t
             m += h[e, k] * mk
