@@ -320,6 +320,15 @@ def _product_params(**overrides):
     return {**{k: v for k, v in params.items() if k in DEFAULTS}, **overrides}
 
 
+def _to_finest_mm(x, faces, finest):
+    """(Hausdorff distance, 95th percentile of the vertices' distances) [mm] of the surface
+    (x, faces) to the prediction ``finest``'s surface."""
+    from mannequin.physics.predictor import surface_distances_m
+
+    to_f, from_f = surface_distances_m(x, faces, finest.skin_vertices, finest.faces)
+    return round(1e3 * max(to_f.max(), from_f.max()), 3), round(1e3 * np.percentile(to_f, 95), 3)
+
+
 #: the predictor's levels timed under refinement, each from cold
 REFINEMENT_LEVELS = ("laplacian", "fem_pass", "coupled")
 
@@ -334,7 +343,7 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     Writes physics_refinement_skin.csv / .png and physics_levels_skin.csv; returns the goal
     lines."""
     from mannequin.geometry.robot import load_robot
-    from mannequin.physics.predictor import Predictor, surface_distances_m
+    from mannequin.physics.predictor import Predictor
     from mannequin.physics.shell.solver import SolveCancelled
 
     cases = _skin_cases(load_robot(), n_random)
@@ -361,17 +370,14 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     lv = []
     for name, mesh, level, p, dt in runs:
         ref_mesh, f = finest.get(name, (None, None))
-        hd = p95 = None
-        if p is not None and f is not None:
-            to_finest, from_finest = surface_distances_m(p.skin_vertices, p.faces, f.skin_vertices, f.faces)
-            hd, p95 = max(to_finest.max(), from_finest.max()), np.percentile(to_finest, 95)
+        hd, p95 = (None, None) if p is None or f is None else _to_finest_mm(p.skin_vertices, p.faces, f)
         lv.append(
             {
                 "command": name,
                 "mesh": mesh,
                 "level": level,
-                "hausdorff_to_finest_mm": None if hd is None else round(1e3 * hd, 3),
-                "p95_vertex_to_finest_mm": None if p95 is None else round(1e3 * p95, 3),
+                "hausdorff_to_finest_mm": hd,
+                "p95_vertex_to_finest_mm": p95,
                 "finest_mesh": ref_mesh,
                 "vertices": None if p is None else len(p.skin_vertices),
                 "time_s": round(dt, 3),
@@ -474,7 +480,6 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
     across and its distances to the finest cold answer.  The skin has several equilibria
     (local minima) mm apart: where two meshes differ, this tells how much is the mesh and how
     much is which minimum a solve reached.  Writes physics_branches_skin.csv; returns its lines."""
-    from mannequin.physics.predictor import surface_distances_m
     from mannequin.physics.shell.membrane import principal_stresses
     from mannequin.physics.shell.solver import SolveCancelled
 
@@ -522,12 +527,12 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
                 row.update(hausdorff_to_finest_mm=None, p95_vertex_to_finest_mm=None, max_from_cold_mm=None)
                 if state is not None:
                     x = s.model.positions(state)[: s.scene.n_surface]
-                    to_f, from_f = surface_distances_m(x, cold.faces, f.skin_vertices, f.faces)
+                    hd, p95 = _to_finest_mm(x, cold.faces, f)
                     row.update(
                         energy_j=round(s.energy(state, pr), 6),
                         compressed_area_pct=compressed_pct(s, state),
-                        hausdorff_to_finest_mm=round(1e3 * max(to_f.max(), from_f.max()), 3),
-                        p95_vertex_to_finest_mm=round(1e3 * np.percentile(to_f, 95), 3),
+                        hausdorff_to_finest_mm=hd,
+                        p95_vertex_to_finest_mm=p95,
                         max_from_cold_mm=round(1e3 * np.linalg.norm(x - cold.skin_vertices, axis=1).max(), 3),
                     )
                 rows.append(
