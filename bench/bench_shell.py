@@ -520,7 +520,9 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
                 t = time.perf_counter()
                 start = restrict_state(fine.model, s.model, f.state, cold.state)
                 r = s.newton(start, pr, None, s.laplacian_start_max_iter)
-                found.append(("finest_restricted", r.state, r.iterations, r.converged, time.perf_counter() - t))
+                # a Newton that stopped short has no equilibrium to measure
+                state = r.state if r.converged else None
+                found.append(("finest_restricted", state, r.iterations, r.converged, time.perf_counter() - t))
             found.append(("rest_path", *rest_path(pred, q, pr)))
             for label, state, its, ok, secs in found:
                 row = {"command": name, "mesh": mesh, "start": label, "energy_j": None, "compressed_area_pct": None}
