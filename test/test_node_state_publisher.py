@@ -26,7 +26,7 @@ ROD = "patch_05"
 class Listener:
     """The last transform of every (parent, child) seen on /tf and /tf_static, and the description."""
 
-    def __init__(self, node) -> None:
+    def __init__(self, node, graph_log=lambda: "") -> None:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
         from tf2_msgs.msg import TFMessage
@@ -38,6 +38,8 @@ class Listener:
         self.static: dict[str, Transform] = {}
         self.description = ""
         self.strokes: dict[float, float] = {}  # joint-state stamp [s] -> ROD's measured stroke [m]
+        self.received = {"/tf": 0, "/tf_static": 0, "/actuators/joint_states": 0}
+        self.graph_log = graph_log
         node.create_subscription(TFMessage, "/tf", lambda m: self._on_tf(m, self.tf), 100)
         node.create_subscription(JointState, "/actuators/joint_states", self._on_joint_state, 100)
         node.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, self.static), latched_qos())
@@ -45,6 +47,7 @@ class Listener:
 
     def _on_tf(self, msg, into) -> None:
         with self.lock:
+            self.received["/tf" if into is self.tf else "/tf_static"] += 1
             for t in msg.transforms:
                 tr, r = t.transform.translation, t.transform.rotation
                 tf = Transform(t.header.frame_id, t.child_frame_id, (tr.x, tr.y, tr.z), (r.x, r.y, r.z, r.w))
@@ -52,6 +55,8 @@ class Listener:
                 into[t.child_frame_id] = (tf, stamp) if into is self.tf else tf
 
     def _on_joint_state(self, msg) -> None:
+        with self.lock:
+            self.received["/actuators/joint_states"] += 1
         if ROD in msg.name:
             with self.lock:
                 self.strokes[msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec] = msg.position[msg.name.index(ROD)]
@@ -66,7 +71,9 @@ class Listener:
                 if predicate():
                     return
             time.sleep(0.05)
-        pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+        with self.lock:
+            seen = f"messages received: {self.received}; /tf frames: {sorted(self.tf)}"
+        pytest.fail(f"timed out after {timeout_s} s waiting for {what}; {seen}\n{self.graph_log()[-4000:]}")
 
 
 @pytest.fixture(scope="module")
@@ -112,16 +119,17 @@ def test_tf_from_mannequin_base_the_scanner_frame_and_a_moved_rod(client):
 
     graph, g = client
     node = graph.node("tf_test")
-    tf = Listener(node)
+    tf = Listener(node, g.log)
     # latched: published at the node's start, received by this later subscriber
     tf.wait(lambda: tf.description and "scanner" in tf.static, 15.0, "/robot_description and /tf_static")
     joints = urdf_joints(tf.description)
     assert sum(j.type == "prismatic" for j in joints) == 29
     assert tf.static["scanner"].parent == BASE_LINK
     assert tf.static[f"{ROD}_housing"].parent == "platform_left_link"
+    # a loaded machine can delay the drivers' first joint states, and so the first /tf, by seconds
     tf.wait(
         lambda: {"platform_left_link", "platform_right_link", f"{ROD}_rod"} <= tf.tf.keys(),
-        15.0,
+        30.0,
         "/tf of the platforms and the rods",
     )
     assert tf.tf["platform_left_link"][0].parent == BASE_LINK
