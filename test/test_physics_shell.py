@@ -219,6 +219,82 @@ def test_membrane_hessian_matches_finite_differences_with_fibres():
         assert np.allclose(jn, hm[e], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("residual", [0.0, 0.1])
+@pytest.mark.parametrize(
+    ("stretch", "modes"),
+    [  # the rest mesh stretched in plane (then jittered): which of taut, wrinkled, slack it reaches
+        ([[1.3, 0.0, 0.0], [0.0, 0.8, 0.0], [0.0, 0.0, 1.0]], {0, 1}),
+        ([[0.9, 0.0, 0.0], [0.0, 0.85, 0.0], [0.0, 0.0, 1.0]], {1, 2}),
+        ([[1.2, 0.0, 0.0], [0.0, 1.1, 0.0], [0.0, 0.0, 1.0]], {0}),
+        ([[1.2, 0.3, 0.0], [0.0, 0.9, 0.0], [0.0, 0.2, 1.0]], {0, 1}),
+    ],
+)
+def test_tension_field_membrane_derivatives_match_finite_differences(stretch, modes, residual):
+    """The relaxed energy's gradient and Hessian in every regime (taut, wrinkled, slack), with
+    and without a residual share of the plain energy, against central differences; the
+    wrinkled element's Hessian is positive semidefinite when nothing of the plain energy is kept."""
+    rng = np.random.default_rng(4)
+    pts, faces = rectangle_mesh(0.02, 0.02, 0.01)
+    x0 = pts + 0.001 * rng.normal(size=pts.shape)
+    dm, area, _ = membrane.rest_frames(x0, faces)
+    nf = len(faces)
+    h, mu, lam = np.full((nf, 2), 1e-3), np.full((nf, 2), [2e5, 4e5]), np.full((nf, 2), 3e6)
+    x = x0 @ np.asarray(stretch).T + 0.0005 * rng.normal(size=x0.shape)
+    tf = {"relax": True, "residual": residual}
+    gm, hm = membrane.gradient_hessian(x, faces, dm, area, h, mu, lam, **tf)
+    mode = membrane._element_loop(x, faces, dm, area, h, mu, lam, None, None, True, True, True)[2][2]
+    assert set(mode.astype(int)) == modes
+    for e in range(nf):
+        idx, one = faces[e], slice(e, e + 1)
+
+        def f(v, idx=idx, one=one):
+            xx = x.copy()
+            xx[idx] = v.reshape(3, 3)
+            args = (xx, faces[one], dm[one], area[one], h[one], mu[one], lam[one])
+            return membrane.energy(*args, **tf).sum(), membrane.gradient_hessian(*args, hessian=False, **tf)[0].ravel()
+
+        gn, jn = _fd_check(f, x[idx].ravel(), eps=1e-8)
+        np.testing.assert_allclose(gn, gm[e].ravel(), rtol=1e-6, atol=1e-7 * np.abs(gm[e]).max())
+        np.testing.assert_allclose(jn, hm[e], rtol=1e-5, atol=1e-6 * np.abs(hm[e]).max())
+        if mode[e] == 1 and residual == 0.0:
+            assert np.linalg.eigvalsh(hm[e]).min() > -1e-9 * np.abs(hm[e]).max()
+
+
+@pytest.mark.parametrize("stretch", [1.1, 1.6])
+def test_a_strip_held_narrower_than_it_would_shrink_pulls_as_if_its_sides_were_free(stretch):
+    """Tension field: a strip stretched by ``stretch`` with its width held below the width it
+    takes with free sides (so compressed across) carries the uniaxial-stress force P11 h w of
+    the free-sided strip and stores its energy; held wider it stores the plain energy; a strip
+    compressed both ways stores nothing (slack)."""
+    mu, lam, h = 0.23e6, 0.23e6 * 9.0, 1e-3
+    length, width = 0.04, 0.01
+    pts, faces = rectangle_mesh(length, width, 0.005)
+    plain = ShellModel(pts, faces, _isotropic(len(faces), h, mu, lam))
+    relaxed = ShellModel(pts, faces, _isotropic(len(faces), h, mu, lam), tension_field=True)
+
+    def homogeneous(l1, l2):
+        return plain.state(np.c_[pts[:, 0] * l1, pts[:, 1] * l2, pts[:, 2]])
+
+    def end_force(model, l2):
+        g = model.positions(model.gradient(homogeneous(stretch, l2)))
+        return g[np.isclose(pts[:, 0], length), 0].sum()
+
+    # uniaxial stress: the lateral stretches (in plane and through the thickness) are equal
+    free = brentq(lambda b: mu * (b * b - 1.0) + lam * np.log(stretch * b * b), 0.2, 1.0, xtol=1e-15)
+    want = _uniaxial_nominal_stress(stretch, mu, lam) * h * width
+    narrow = 0.9 * free
+    assert end_force(relaxed, narrow) == pytest.approx(want, rel=1e-9)
+    assert abs(end_force(plain, narrow) / want - 1.0) > 0.01  # the plain membrane resists the width held
+    e_free = plain.energy(homogeneous(stretch, free))
+    assert relaxed.energy(homogeneous(stretch, free)) == pytest.approx(e_free, rel=1e-9)
+    assert relaxed.energy(homogeneous(stretch, narrow)) == pytest.approx(e_free, rel=1e-9)
+    assert relaxed.energy(homogeneous(stretch, narrow)) < plain.energy(homogeneous(stretch, narrow))
+    wide = homogeneous(stretch, 1.05 * free)
+    assert relaxed.energy(wide) == pytest.approx(plain.energy(wide), rel=1e-12)
+    assert relaxed.energy(homogeneous(0.9, 0.8)) == 0.0
+    assert np.abs(relaxed.gradient(homogeneous(0.9, 0.8))).max() == 0.0
+
+
 def test_psd_part_is_the_eigenvalue_clamp():
     """Blocks that factorise with the round-off shift are kept as they are; the others get
     their negative eigenvalues set to 0: both equal the eigenvalue clamp to round-off."""

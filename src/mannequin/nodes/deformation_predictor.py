@@ -61,6 +61,8 @@ _DESCRIPTIONS = {
     "doubled up to this many times while the energy keeps falling (0: plain backtracking)",
     "quasi_newton_iterations": "shell: a load step of at most 2 mm from the last converged state starts at its "
     "tangent and runs this many L-BFGS iterations on that state's factorised Hessian before Newton (0: Newton only)",
+    "tension_field": "shell: the layers' relaxed (tension-field) membrane energy, no stiffness against compression "
+    "across, as a wrinkling sheet; false: the plain plane-stress energy",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",

@@ -54,6 +54,8 @@ DEFAULTS = {
     "jump_tol_m": 0.003,  # shell continuation: a vertex moving this much beyond the rods is a jump
     "line_search_expansions": 4,  # shell Newton: doublings of a projected-Hessian step while the energy falls
     "quasi_newton_iterations": 20,  # shell: L-BFGS iterations of a small step from the last equilibrium, then Newton
+    "tension_field": False,  # shell: the layers' relaxed membrane energy (no stiffness against compression across)
+    "tension_field_residual": 0.0,  # shell, tension_field: share of the plain energy kept where compressed across
     "skin_resolution": "coarse",  # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
     "skin_layers": 1,  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
@@ -128,13 +130,15 @@ CALIBRATED = tuple(f"expected_error_{lv}_m" for lv in ("laplacian", "fem_pass", 
 
 def calibration_key(params: dict) -> dict:
     """The values of ``params`` (over DEFAULTS) that name its configuration in the calibration;
-    the skin scene is named by its meshes, the others by their element sizes."""
+    the skin scene is named by its meshes, the others by their element sizes, and a tension-field
+    membrane by ``tension_field``."""
     p = {**DEFAULTS, **params}
     names = ("scene", "model", "fem_pass_newton_iterations") + (
         ("skin_resolution", "reference_skin_resolution")
         if p["scene"] == "skin"
         else ("resolution_m", "reference_resolution_m")
     )
+    names += ("tension_field",) if p["tension_field"] else ()
     return {k: p[k] for k in names}
 
 
@@ -274,6 +278,8 @@ class Predictor:
                 line_search_expansions=p["line_search_expansions"],
                 quasi_newton_iterations=p["quasi_newton_iterations"],
                 laplacian_start_max_iter=p["laplacian_start_max_iter"],
+                tension_field=p["tension_field"],
+                tension_field_residual=p["tension_field_residual"],
             )
         return CoupledSolver(
             scene,

@@ -28,6 +28,22 @@ derivative dP_ij / dF_kl =
     m d_ik d_jl + kappa Q_ij Q_kl + gamma (d_ik Ci_lj - Q_il Q_kj - Pi_ik Ci_lj),
 m = sum h mu, gamma = sum h g', kappa = sum h g'', Ci = C^-1, Pi = F C^-1 F^T.
 
+Tension field (``relax=True``): a sheet this thin wrinkles rather than carry compression, so
+the relaxed energy replaces W where the layers are compressed across.  With C's eigenvalues
+l1^2 >= l2^2 (eigenvectors v1, v2; u_i = F v_i / l_i) and s(l1) the width of the sheet in
+uniaxial tension l1 (the root of m s^2 + gamma(ln l1 s) = 0, where the stress across vanishes):
+
+    taut      (l2 >= s(l1)):        W                                  (unchanged)
+    wrinkled  (l2 <  s(l1), l1 > 1): W_w(l1) = W(diag(l1^2, s^2))       (uniaxial tension along u1)
+    slack     (l1 <= 1):             0
+
+It is C^1 (the stress across is 0 where taut meets wrinkled, W_w' = 0 at l1 = 1).  Wrinkled:
+P = W_w' u1 v1^T with W_w' = m (l1^2 - s^2) / l1 and W_w'' = W11 - W12^2 / W22 (W11 = m + m s^2/l1^2
++ kappa / l1^2, W12 = kappa / (l1 s), W22 = 2 m + kappa / s^2, kappa at ln l1 s), and
+dP/dF = W_w'' N N + W_w' [(M21 M21 + M31 M31) / l1 + A A / (l1 (l1^2 - l2^2))], N = u1 v1^T,
+M_ab = u_a v_b^T, A = l1 M12 + l2 M21, u3 the deformed normal (the second derivative of the
+largest singular value): positive semidefinite.  The fibres are not relaxed.
+
 A fibre along the rest direction d (unit, 2-vector in the rest frame) with axial
 stiffness k [N/m] adds W = k/2 eps^2 per area, eps = (|F d|^2 - 1) / 2 (Green strain
 along d): the bars' in-plane stiffness.
@@ -112,6 +128,67 @@ def _log_thickness_stretch(mk, lk, big_l):
 
 
 @njit(cache=True, error_model="numpy")
+def _layer_sums(h, mu, lam, e, big_l):
+    """(m, g, gamma, kappa) = sum over element e's layers of h (mu, g(L), g'(L), g''(L)) at
+    L = ln sqrt(det C) (module docstring)."""
+    m, g, gamma, kappa = 0.0, 0.0, 0.0, 0.0
+    for k in range(h.shape[1]):
+        mk, lk = mu[e, k], lam[e, k]
+        t = _log_thickness_stretch(mk, lk, big_l)
+        e2t = np.exp(2.0 * t)
+        lnj = big_l + t
+        m += h[e, k] * mk
+        g += h[e, k] * (0.5 * mk * (e2t - 1.0) - mk * lnj + 0.5 * lk * lnj * lnj)
+        gamma += h[e, k] * (-mk + lk * lnj)
+        kappa += h[e, k] * 2.0 * mk * lk * e2t / (2.0 * mk * e2t + lk)
+    return m, g, gamma, kappa
+
+
+@njit(cache=True, error_model="numpy")
+def _log_uniaxial_width(h, mu, lam, e, m, ln_l1):
+    """ln s of element e's layers in uniaxial tension l1 = e^ln_l1 > 1: the root of
+    m s^2 + gamma(ln l1 + ln s) = 0 (increasing in ln s; bracketed by [-ln l1, 0]), by Newton
+    kept inside the bracket (bisection when a step leaves it)."""
+    lo, hi = -ln_l1, 0.0
+    r = -0.5 * ln_l1
+    for _ in range(60):
+        _, _, gamma, kappa = _layer_sums(h, mu, lam, e, ln_l1 + r)
+        e2r = np.exp(2.0 * r)
+        phi = m * e2r + gamma
+        if phi > 0.0:
+            hi = r
+        else:
+            lo = r
+        step = phi / (2.0 * m * e2r + kappa)
+        nxt = r - step
+        if not (lo < nxt < hi):
+            nxt = 0.5 * (lo + hi)
+        if abs(nxt - r) < 1e-15:
+            return nxt
+        r = nxt
+    return r
+
+
+@njit(cache=True, error_model="numpy")
+def _principal_2x2(c00, c11, c01):
+    """(c1, c2, v1x, v1y): eigenvalues c1 >= c2 of the symmetric [[c00, c01], [c01, c11]] and a
+    unit eigenvector of c1 (v2 = (-v1y, v1x))."""
+    mean = 0.5 * (c00 + c11)
+    r = np.sqrt(0.25 * (c00 - c11) ** 2 + c01 * c01)
+    c1, c2 = mean + r, mean - r
+    ax, ay = c1 - c11, c01  # both rows of (C - c2 I) span v1; take the longer
+    bx, by = c01, c1 - c00
+    if ax * ax + ay * ay >= bx * bx + by * by:
+        vx, vy = ax, ay
+    else:
+        vx, vy = bx, by
+    nv = np.sqrt(vx * vx + vy * vy)
+    if nv == 0.0:
+        return c1, c2, 1.0, 0.0
+    return c1, c2, vx / nv, vy / nv
+
+
+@njit(cache=True, error_model="numpy")
 def _log_thickness_stretches(mu, lam, big_l):
     """``_log_thickness_stretch`` of every element (E,)."""
     t = np.empty(big_l.size)
@@ -130,30 +207,37 @@ def _fibre_arrays(n_faces, fibre_dir, fibre_k):
     return d, k
 
 
-def energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, gradient=True):
+def energy_gradient(
+    x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, gradient=True, relax=False, residual=0.0
+):
     """(energy per element (E,) [J] (+inf where det C <= 0), gradient (E, 3, 3) [N] or None),
-    one element loop."""
-    w, grad, _ = _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, gradient, False)
+    one element loop; relax: the tension-field energy (module docstring)."""
+    w, grad, _ = _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, relax, gradient, False, residual)
     return w, grad
 
 
-def _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, gradient, layer_terms):
-    """(w (E,), gradient (E, 3, 3) or None, (gamma, kappa) (E,) each or None) by the kernel."""
+def _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, relax, gradient, layer_terms, residual=0.0):
+    """(w (E,), gradient (E, 3, 3) or None, (gamma, kappa, mode, W_w', W_w'') (E,) each or None)
+    by the kernel."""
     nf = len(faces)
     fib_d, fib_k = _fibre_arrays(nf, fibre_dir, fibre_k)
     w = np.empty(nf)
     grad = np.zeros((nf if gradient else 0, 3, 3))
-    terms = np.zeros((nf if layer_terms else 0, 2))
+    terms = np.zeros((nf if layer_terms else 0, 5))
     c_arrays = (np.ascontiguousarray(a, dtype=float) for a in (x, dm_inv, area, h, mu, lam))
-    _energy_gradient_kernel(np.ascontiguousarray(faces, np.int64), *c_arrays, fib_d, fib_k, gradient, w, grad, terms)
-    return w, (grad if gradient else None), ((terms[:, 0], terms[:, 1]) if layer_terms else None)
+    faces = np.ascontiguousarray(faces, np.int64)
+    _energy_gradient_kernel(faces, *c_arrays, fib_d, fib_k, bool(relax), float(residual), gradient, w, grad, terms)
+    return w, (grad if gradient else None), (tuple(terms.T) if layer_terms else None)
 
 
 @njit(cache=True, error_model="numpy")
-def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gradient, w, grad, terms):
+def _energy_gradient_kernel(
+    faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, relax, residual, gradient, w, grad, terms
+):
     """Per element: area W(C) (module docstring: layers plane-stress reduced by Newton on
-    the thickness stretch, fibres) into w, with ``gradient`` area P Dm^-T G^T into grad, and
-    where ``terms`` has rows (gamma, kappa) = sum h (g', g'') into them (the Hessian's);
+    the thickness stretch, relaxed where compressed across if ``relax``, fibres) into w, with
+    ``gradient`` area P Dm^-T G^T into grad, and where ``terms`` has rows
+    (gamma, kappa, mode, W_w', W_w'') into them (the Hessian's; mode 0 taut, 1 wrinkled, 2 slack);
     w = +inf where det C <= 0 (its gradient left 0).  An element loop (numba)."""
     f = np.empty((3, 2))
     for e in range(faces.shape[0]):
@@ -170,25 +254,36 @@ def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gr
             w[e] = np.inf
             continue
         big_l = 0.5 * np.log(det)
-        m, g, gamma, kappa = 0.0, 0.0, 0.0, 0.0
-        for k in range(h.shape[1]):
-            mk, lk = mu[e, k], lam[e, k]
-            t = _log_thickness_stretch(mk, lk, big_l)
-            e2t = np.exp(2.0 * t)
-            lnj = big_l + t
-            m += h[e, k] * mk
-            g += h[e, k] * (0.5 * mk * (e2t - 1.0) - mk * lnj + 0.5 * lk * lnj * lnj)
-            gamma += h[e, k] * (-mk + lk * lnj)
-            kappa += h[e, k] * 2.0 * mk * lk * e2t / (2.0 * mk * e2t + lk)
-        if terms.shape[0]:
-            terms[e, 0], terms[e, 1] = gamma, kappa
-        energy = 0.5 * m * (c00 + c11 - 2.0) + g
-        # P = m F + gamma F C^-1 (+ fibres k eps (F d) d^T)
-        i00, i11, i01 = c11 / det, c00 / det, -c01 / det
+        m, g, gamma, kappa = _layer_sums(h, mu, lam, e, big_l)
+        mode, dw1, dw2 = 0, 0.0, 0.0
+        c1, v0, v1 = 0.0, 1.0, 0.0
         p = np.empty((3, 2))
+        if relax:
+            c1, c2, v0, v1 = _principal_2x2(c00, c11, c01)
+            if m * c2 + gamma < 0.0:  # compressed across: wrinkled or slack
+                mode = 1 if c1 > 1.0 else 2
+        # the plain energy and P = m F + gamma F C^-1, kept in the share ``keep`` where relaxed
+        keep = 1.0 if mode == 0 else residual
+        energy = keep * (0.5 * m * (c00 + c11 - 2.0) + g)
+        i00, i11, i01 = c11 / det, c00 / det, -c01 / det
         for i in range(3):
-            p[i, 0] = m * f[i, 0] + gamma * (f[i, 0] * i00 + f[i, 1] * i01)
-            p[i, 1] = m * f[i, 1] + gamma * (f[i, 0] * i01 + f[i, 1] * i11)
+            p[i, 0] = keep * (m * f[i, 0] + gamma * (f[i, 0] * i00 + f[i, 1] * i01))
+            p[i, 1] = keep * (m * f[i, 1] + gamma * (f[i, 0] * i01 + f[i, 1] * i11))
+        if mode == 1:
+            l1 = np.sqrt(c1)
+            ln_s = _log_uniaxial_width(h, mu, lam, e, m, np.log(l1))
+            s, s2 = np.exp(ln_s), np.exp(2.0 * ln_s)
+            _, gw, _, kw = _layer_sums(h, mu, lam, e, np.log(l1) + ln_s)
+            energy += (1.0 - residual) * (0.5 * m * (c1 + s2 - 2.0) + gw)
+            dw1 = (1.0 - residual) * m * (c1 - s2) / l1
+            w12 = kw / (l1 * s)
+            dw2 = (1.0 - residual) * (m + m * s2 / c1 + kw / c1 - w12 * w12 / (2.0 * m + kw / s2))
+            for i in range(3):  # P = W_w' u1 v1^T, u1 = F v1 / l1
+                u = (f[i, 0] * v0 + f[i, 1] * v1) / l1
+                p[i, 0] += dw1 * u * v0
+                p[i, 1] += dw1 * u * v1
+        if terms.shape[0]:
+            terms[e, 0], terms[e, 1], terms[e, 2], terms[e, 3], terms[e, 4] = gamma, kappa, mode, dw1, dw2
         for n in range(fib_k.shape[0]):
             kn = fib_k[n, e]
             if kn == 0.0:
@@ -217,17 +312,21 @@ def _energy_gradient_kernel(faces, x, dm_inv, area, h, mu, lam, fib_d, fib_k, gr
                 grad[e, 0, i] = -area[e] * (q0 + q1)
 
 
-def energy(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None):
+def energy(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, relax=False, residual=0.0):
     """Membrane energy [J] of every element (E,); +inf where a triangle degenerates."""
-    return energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, False)[0]
+    return energy_gradient(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, False, relax, residual)[0]
 
 
-def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, hessian=True):
+def gradient_hessian(
+    x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k=None, hessian=True, relax=False, residual=0.0
+):
     """(gradient (E, 3, 3) [N] per vertex and coordinate, Hessian (E, 9, 9) [N/m] or None).
 
     Raises FloatingPointError if a triangle has degenerated (det C <= 0).
     """
-    w, grad, terms = _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, True, hessian)
+    w, grad, terms = _element_loop(
+        x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, relax, True, hessian, residual
+    )
     if not np.all(np.isfinite(w)):
         raise FloatingPointError(f"{int(np.sum(~np.isfinite(w)))} degenerate triangles")
     if not hessian:
@@ -240,25 +339,49 @@ def gradient_hessian(x, faces, dm_inv, area, h, mu, lam, fibre_dir=None, fibre_k
         / det[:, None, None]
     )
     q = np.einsum("eij,ejk->eik", f, ci)
-    gamma, kappa = terms
+    gamma, kappa, mode, dw1, dw2 = terms
     m = (h * mu).sum(1)
     fib_d, fib_k = _fibre_arrays(len(f), fibre_dir, fibre_k)
     fib_fd = np.einsum("eij,nej->nei", f, fib_d)
     fib_eps = 0.5 * (np.einsum("nei,nei->ne", fib_fd, fib_fd) - 1.0)
     dmat = np.einsum("aj,ejl->eal", EDGE_MAP, dm_inv)  # (E, 3 vertices, 2)
     hess = np.empty((len(f), 9, 9))
-    c_arrays = (np.ascontiguousarray(a, dtype=float) for a in (f, q, ci, m, gamma, kappa, dmat, area))
+    keep = np.where(mode == 0, 1.0, residual)
+    c_arrays = (
+        np.ascontiguousarray(a, dtype=float) for a in (f, q, ci, m, gamma, kappa, mode, keep, dw1, dw2, dmat, area)
+    )
     _hessian_kernel(*c_arrays, fib_d, fib_k, fib_fd, fib_eps, hess)
     return grad, hess
 
 
 @njit(cache=True, error_model="numpy")
-def _hessian_kernel(f, q, ci, m, gamma, kappa, dmat, area, fib_d, fib_k, fib_fd, fib_eps, hess):
-    """H[(a, i), (b, k)] = area sum_jl D_aj T_ijkl D_bl per element, T = dP/dF (module docstring)
-    plus the fibres' k (fd_i d_j fd_k d_l + eps d_ik d_j d_l); an element loop (numba)."""
+def _hessian_kernel(f, q, ci, m, gamma, kappa, mode, keep, dw1, dw2, dmat, area, fib_d, fib_k, fib_fd, fib_eps, hess):
+    """H[(a, i), (b, k)] = area sum_jl D_aj T_ijkl D_bl per element, T = dP/dF (module docstring:
+    taut, or by ``mode`` wrinkled or slack) plus the fibres' k (fd_i d_j fd_k d_l + eps d_ik d_j d_l);
+    an element loop (numba)."""
     tan = np.empty((3, 2, 3, 2))
     pi = np.empty((3, 3))
+    u = np.empty((3, 3))  # columns u1, u2, u3
+    v = np.empty((2, 2))  # columns v1, v2
     for e in range(f.shape[0]):
+        l1, l2, split = 1.0, 1.0, 0.0
+        if mode[e] == 1:
+            c00 = f[e, 0, 0] ** 2 + f[e, 1, 0] ** 2 + f[e, 2, 0] ** 2
+            c11 = f[e, 0, 1] ** 2 + f[e, 1, 1] ** 2 + f[e, 2, 1] ** 2
+            c01 = f[e, 0, 0] * f[e, 0, 1] + f[e, 1, 0] * f[e, 1, 1] + f[e, 2, 0] * f[e, 2, 1]
+            c1, c2, v0, v1 = _principal_2x2(c00, c11, c01)
+            l1, l2 = np.sqrt(c1), np.sqrt(c2)
+            v[0, 0], v[1, 0], v[0, 1], v[1, 1] = v0, v1, -v1, v0
+            for i in range(3):
+                u[i, 0] = (f[e, i, 0] * v[0, 0] + f[e, i, 1] * v[1, 0]) / l1
+                u[i, 1] = (f[e, i, 0] * v[0, 1] + f[e, i, 1] * v[1, 1]) / l2
+            u[0, 2] = u[1, 0] * u[2, 1] - u[2, 0] * u[1, 1]
+            u[1, 2] = u[2, 0] * u[0, 1] - u[0, 0] * u[2, 1]
+            u[2, 2] = u[0, 0] * u[1, 1] - u[1, 0] * u[0, 1]
+            nu3 = np.sqrt(u[0, 2] ** 2 + u[1, 2] ** 2 + u[2, 2] ** 2)
+            for i in range(3):
+                u[i, 2] /= nu3
+            split = 1.0 / (l1 * (c1 - c2))
         for i in range(3):
             for k in range(3):
                 pi[i, k] = q[e, i, 0] * f[e, k, 0] + q[e, i, 1] * f[e, k, 1]
@@ -269,6 +392,14 @@ def _hessian_kernel(f, q, ci, m, gamma, kappa, dmat, area, fib_d, fib_k, fib_fd,
                         dik = 1.0 if i == k else 0.0
                         t = m[e] * dik * (1.0 if j == l else 0.0) + kappa[e] * q[e, i, j] * q[e, k, l]
                         t += gamma[e] * (dik * ci[e, l, j] - q[e, i, l] * q[e, k, j] - pi[i, k] * ci[e, l, j])
+                        t *= keep[e]
+                        if mode[e] == 1:
+                            n_ij, n_kl = u[i, 0] * v[j, 0], u[k, 0] * v[l, 0]
+                            m21 = u[i, 1] * v[j, 0] * u[k, 1] * v[l, 0]
+                            m31 = u[i, 2] * v[j, 0] * u[k, 2] * v[l, 0]
+                            a_ij = l1 * u[i, 0] * v[j, 1] + l2 * u[i, 1] * v[j, 0]
+                            a_kl = l1 * u[k, 0] * v[l, 1] + l2 * u[k, 1] * v[l, 0]
+                            t += dw2[e] * n_ij * n_kl + dw1[e] * ((m21 + m31) / l1 + split * a_ij * a_kl)
                         for n in range(fib_k.shape[0]):
                             dd = fib_d[n, e, j] * fib_d[n, e, l]
                             t += fib_k[n, e] * (fib_fd[n, e, i] * fib_fd[n, e, k] * dd + fib_eps[n, e] * dik * dd)

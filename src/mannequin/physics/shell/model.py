@@ -144,9 +144,22 @@ class ShellModel:
     third vertex (a ghost, mirrored across the edge and held fixed by the solver) gives
     the rest normal n_c that the mid-edge normal keeps there, so beta = n_c . (a - c).
     springs: ``foundation.Springs`` (None: none).
+    tension_field: the membrane's relaxed energy, no stiffness against compression across
+    (``membrane.py``: a wrinkling sheet); False: the plain plane-stress energy.
     """
 
-    def __init__(self, x_rest, faces, material: Material, hinge_faces=None, springs: foundation.Springs | None = None):
+    def __init__(
+        self,
+        x_rest,
+        faces,
+        material: Material,
+        hinge_faces=None,
+        springs: foundation.Springs | None = None,
+        tension_field=False,
+        tension_field_residual=0.0,
+    ):
+        self.tension_field = bool(tension_field)
+        self.tension_field_residual = float(tension_field_residual)
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
         springs = foundation.no_springs() if springs is None else springs
@@ -299,7 +312,18 @@ class ShellModel:
         m = self.material
         x = self.positions(y)
         return membrane.energy_gradient(
-            x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k, gradient
+            x,
+            self.faces,
+            self.dm_inv,
+            self.area,
+            m.h,
+            m.mu,
+            m.lam,
+            self._fibre_frame,
+            m.fibre_k,
+            gradient,
+            relax=self.tension_field,
+            residual=self.tension_field_residual,
         )
 
     def _total(self, y, w, beta):
@@ -372,7 +396,18 @@ class ShellModel:
             gm, hm = membrane_gradient, None
         else:
             gm, hm = membrane.gradient_hessian(
-                x, self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k, hessian=hessian
+                x,
+                self.faces,
+                self.dm_inv,
+                self.area,
+                m.h,
+                m.mu,
+                m.lam,
+                self._fibre_frame,
+                m.fibre_k,
+                hessian=hessian,
+                relax=self.tension_field,
+                residual=self.tension_field_residual,
             )
         beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
         delta = beta - self.beta_rest

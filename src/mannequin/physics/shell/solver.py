@@ -188,6 +188,8 @@ class ShellSolver:
         line_search_expansions=4,
         quasi_newton_iterations=20,
         laplacian_start_max_iter=200,
+        tension_field=False,
+        tension_field_residual=0.0,
     ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
@@ -207,6 +209,8 @@ class ShellSolver:
             self._material(np.zeros(len(scene.bar_names))),
             hinge_faces=scene.hinge_faces,
             springs=springs(scene, self.lambda_over_mu),
+            tension_field=tension_field,
+            tension_field_residual=tension_field_residual,
         )
         self.rods = np.concatenate(scene.rod_nodes)
         self._rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
