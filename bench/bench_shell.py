@@ -26,7 +26,10 @@ Writes into results/bench/ (or --out):
   (command,mesh,start,energy_j,compressed_area_pct,hausdorff_to_finest_mm,...): on every
   mesh its cold equilibrium, the one the load path from rest reaches and (coarser meshes) the
   one Newton reaches from the finest equilibrium restricted to it, with the share of the skin
-  compressed across (where it wrinkles).
+  compressed across (where it wrinkles); physics_tension_field_skin.csv
+  (command,mesh,residual,converged,...,hausdorff_to_finest_mm): on every mesh Newton from its
+  cold equilibrium with the tension-field membrane (no stiffness, or a residual share of it,
+  against compression across), how far that moves the skin and how far apart the meshes then are.
 
 * physics_speed_skin.csv (level,start,case,solver,line_search_expansions,
   quasi_newton_iterations,mesh,dofs,time_s,iterations,converged) and .png: the
@@ -412,6 +415,7 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
         ax.legend(fontsize=7)
     save(fig, out / "physics_refinement_skin.png")
     goals = _same_branch(out, cases, runs, finest, preds, budget_s)
+    goals += _tension_field(out, cases, runs, preds)
     if len(meshes) >= 3:
         for mesh, lim in ((meshes[0], 2.0), (meshes[1], 1.0)):
             sel = [r for r in rows if r["mesh"] == mesh]
@@ -553,6 +557,67 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
                 )
     if rows:
         _write_csv(out / "physics_branches_skin.csv", rows)
+    return lines
+
+
+#: residual shares of the plain membrane energy kept where the skin is compressed across, for
+#: the tension-field rows (0: the relaxed energy alone)
+TENSION_FIELD_RESIDUALS = (0.1, 0.02, 0.0)
+
+
+def _tension_field(out, cases, runs, preds, residuals=TENSION_FIELD_RESIDUALS, max_iter=300):
+    """The skin with a tension-field membrane (``membrane.py``: no stiffness, or ``residual`` of
+    the plain one, against compression across): on every mesh, Newton (at most ``max_iter``
+    iterations) from the mesh's plain cold equilibrium with the relaxed energy, its energy, how
+    far it moved from the plain answer, and its distances to the finest mesh's tension-field
+    answer at the same residual that converged.  Whether relaxing the compressed skin (where it
+    wrinkles) brings the meshes together.  Writes physics_tension_field_skin.csv; returns its lines."""
+    from types import SimpleNamespace
+
+    coupled = {(name, mesh): p for name, mesh, level, p, _ in runs if level == "coupled" and p is not None}
+    rows, lines = [], []
+    for name, _q, pr in cases:
+        for residual in residuals:
+            answers, group = {}, []
+            for mesh, pred in preds.items():
+                cold = coupled.get((name, mesh))
+                if cold is None or not cold.converged:
+                    continue
+                s, m = pred.solver, pred.solver.model
+                m.tension_field, m.tension_field_residual = True, residual
+                t = time.perf_counter()
+                try:
+                    r = s.newton(cold.state, pr, None, max_iter)
+                    energy = s.energy(r.state, pr)
+                finally:
+                    m.tension_field, m.tension_field_residual = False, 0.0
+                row = {"command": name, "mesh": mesh, "residual": residual, "converged": r.converged}
+                row.update(iterations=r.iterations, time_s=round(time.perf_counter() - t, 3))
+                row.update(energy_j=None, plain_energy_j=round(s.energy(cold.state, pr), 6))
+                row.update(max_from_plain_mm=None, p95_from_plain_mm=None)
+                if r.converged:
+                    x = m.positions(r.state)[: s.scene.n_surface]
+                    d = 1e3 * np.linalg.norm(x - cold.skin_vertices, axis=1)
+                    row.update(energy_j=round(energy, 6), max_from_plain_mm=round(d.max(), 3))
+                    row.update(p95_from_plain_mm=round(float(np.percentile(d, 95)), 3))
+                    answers[mesh] = SimpleNamespace(skin_vertices=x, faces=cold.faces)
+                group.append(row)
+            finest = list(answers)[-1] if answers else None  # preds are coarsest first
+            for row in group:
+                row.update(finest_mesh=finest, hausdorff_to_finest_mm=None, p95_vertex_to_finest_mm=None)
+                if row["mesh"] in answers:
+                    a = answers[row["mesh"]]
+                    hd, p95 = _to_finest_mm(a.skin_vertices, a.faces, answers[finest])
+                    row.update(hausdorff_to_finest_mm=hd, p95_vertex_to_finest_mm=p95)
+                lines.append(
+                    f"{name} on {row['mesh']}, tension field (residual {residual}): converged={row['converged']} "
+                    f"in {row['iterations']} iterations, {row['energy_j']} J (plain {row['plain_energy_j']} J), "
+                    f"moved {row['max_from_plain_mm']} mm from the plain answer, Hausdorff "
+                    f"{row['hausdorff_to_finest_mm']} mm to {finest}'s"
+                )
+            rows += group
+    if rows:
+        _write_csv(out / "physics_tension_field_skin.csv", rows)
     return lines
 
 

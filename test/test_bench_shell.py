@@ -107,3 +107,34 @@ def test_the_branch_rows_give_the_load_path_answer_and_a_stopped_one_without_num
     with open(tmp_path / "physics_branches_skin.csv") as fh:
         stopped = {r["start"]: r for r in csv.DictReader(fh)}["rest_path"]
     assert stopped["converged"] == "False" and stopped["energy_j"] == "" and stopped["hausdorff_to_finest_mm"] == ""
+
+
+def test_the_tension_field_rows_start_at_the_plain_answer_and_never_raise_its_energy(tmp_path):
+    """On the draft skin and a 1 mm push: with residual 1 the relaxed energy is the plain one, so
+    Newton from the plain equilibrium stays there (0 iterations, 0 mm); with residual 0.1 it
+    converges to an energy at most the plain equilibrium's (the relaxed energy is nowhere above
+    the plain one, and Newton descends); the only mesh is its own finest (0 mm)."""
+    import csv
+
+    from bench.bench_shell import _product_params, _tension_field
+    from mannequin.physics.predictor import Predictor
+
+    pred = Predictor.from_params(_product_params(skin_resolution="draft"))
+    q = np.clip(np.asarray(pred.joint_rest, float) + np.r_[np.full(27, 0.001), 0.0, 0.0], *pred.joint_limits())
+    pr = np.zeros(len(pred.bar_names))
+    cold = pred.predict(q, pr, fidelity="coupled")
+    assert cold.converged, cold.reason
+    runs = [("small", "draft", "coupled", cold, 0.0)]
+    lines = _tension_field(tmp_path, [("small", q, pr)], runs, {"draft": pred}, residuals=(1.0, 0.1))
+    assert len(lines) == 2
+    with open(tmp_path / "physics_tension_field_skin.csv") as fh:
+        rows = {float(r["residual"]): r for r in csv.DictReader(fh)}
+    same = rows[1.0]
+    assert same["converged"] == "True" and same["iterations"] == "0"
+    assert float(same["max_from_plain_mm"]) == 0.0
+    assert float(same["energy_j"]) == pytest.approx(float(same["plain_energy_j"]), rel=1e-9)
+    relaxed = rows[0.1]
+    assert relaxed["converged"] == "True"
+    assert float(relaxed["energy_j"]) <= float(relaxed["plain_energy_j"]) + 1e-9
+    assert relaxed["finest_mesh"] == "draft" and float(relaxed["hausdorff_to_finest_mm"]) == 0.0
+    assert not pred.solver.model.tension_field  # the predictor's own model is left plain
