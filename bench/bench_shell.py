@@ -26,10 +26,11 @@ Writes into results/bench/ (or --out):
   (command,mesh,start,energy_j,compressed_area_pct,hausdorff_to_finest_mm,...): on every
   mesh its cold equilibrium, the one the load path from rest reaches and (coarser meshes) the
   one Newton reaches from the finest equilibrium restricted to it, with the share of the skin
-  compressed across (where it wrinkles); physics_tension_field_skin.csv
-  (command,mesh,residual,converged,...,hausdorff_to_finest_mm): on every mesh Newton from its
-  cold equilibrium with the tension-field membrane (no stiffness, or a residual share of it,
-  against compression across), how far that moves the skin and how far apart the meshes then are.
+  compressed across (where it wrinkles); physics_variants_skin.csv
+  (command,mesh,variant,converged,...,hausdorff_to_finest_mm): on every mesh Newton from its
+  cold equilibrium with what the model leaves out (the tension-field membrane: no stiffness, or
+  a residual share of it, against compression across; the layers' weight), how far that moves
+  the skin and how far apart the meshes then are.
 
 * physics_speed_skin.csv (level,start,case,solver,line_search_expansions,
   quasi_newton_iterations,mesh,dofs,time_s,iterations,converged) and .png: the
@@ -415,7 +416,7 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
         ax.legend(fontsize=7)
     save(fig, out / "physics_refinement_skin.png")
     goals = _same_branch(out, cases, runs, finest, preds, budget_s)
-    goals += _tension_field(out, cases, runs, preds)
+    goals += _model_variants(out, cases, runs, preds)
     if len(meshes) >= 3:
         for mesh, lim in ((meshes[0], 2.0), (meshes[1], 1.0)):
             sel = [r for r in rows if r["mesh"] == mesh]
@@ -560,46 +561,69 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
     return lines
 
 
-#: residual shares of the plain membrane energy kept where the skin is compressed across, for
-#: the tension-field rows (0: the relaxed energy alone)
-TENSION_FIELD_RESIDUALS = (0.1, 0.02, 0.0)
+#: silicone skin and patches [kg/m^3] and gravity [m/s^2], along -z of mannequin_base (REP 103)
+SILICONE_DENSITY_KG_M3 = 1070.0
+GRAVITY_M_S2 = 9.81
+#: what the skin model leaves out, each tried from the cold answer: the tension-field membrane
+#: (``membrane.py``) keeping a residual share of the plain energy where compressed across (0: the
+#: relaxed energy alone), and the layers' own weight
+MODEL_VARIANTS = {
+    "tension_field_0.1": {"residual": 0.1},
+    "tension_field_0.02": {"residual": 0.02},
+    "tension_field_0": {"residual": 0.0},
+    "weight": {"weight": True},
+}
 
 
-def _tension_field(out, cases, runs, preds, residuals=TENSION_FIELD_RESIDUALS, max_iter=300):
-    """The skin with a tension-field membrane (``membrane.py``: no stiffness, or ``residual`` of
-    the plain one, against compression across): on every mesh, Newton (at most ``max_iter``
-    iterations) from the mesh's plain cold equilibrium with the relaxed energy, its energy, how
-    far it moved from the plain answer, and its distances to the finest mesh's tension-field
-    answer at the same residual that converged.  Whether relaxing the compressed skin (where it
-    wrinkles) brings the meshes together.  Writes physics_tension_field_skin.csv; returns its lines."""
+def layer_weight_n(model, density_kg_m3=SILICONE_DENSITY_KG_M3, gravity_m_s2=GRAVITY_M_S2):
+    """(N, 3) [N]: the weight of a ShellModel's layers, each face's rho sum(h) area shared
+    equally by its three vertices, along -z."""
+    mass = density_kg_m3 * model.material.h.sum(axis=1) * model.area / 3.0
+    f = np.zeros((model.n, 3))
+    f[:, 2] = -gravity_m_s2 * np.bincount(model.faces.ravel(), weights=np.repeat(mass, 3), minlength=model.n)
+    return f
+
+
+def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
+    """The skin with what its model leaves out (``MODEL_VARIANTS``): on every mesh, Newton (at
+    most ``max_iter`` iterations) from the mesh's cold equilibrium with the variant, its energy
+    (elastic, plus the weight's potential from the cold answer's height where it is on), how far
+    it moved from the cold answer and its distances to the finest mesh's answer of the same
+    variant that converged: whether the variant brings the meshes together, and how much the
+    skin's shape depends on it.
+    Writes physics_variants_skin.csv; returns its lines."""
     from types import SimpleNamespace
 
+    variants = MODEL_VARIANTS if variants is None else variants
     coupled = {(name, mesh): p for name, mesh, level, p, _ in runs if level == "coupled" and p is not None}
     rows, lines = [], []
     for name, _q, pr in cases:
-        for residual in residuals:
+        for variant, how in variants.items():
             answers, group = {}, []
             for mesh, pred in preds.items():
                 cold = coupled.get((name, mesh))
                 if cold is None or not cold.converged:
                     continue
                 s, m = pred.solver, pred.solver.model
-                m.tension_field, m.tension_field_residual = True, residual
+                weight = layer_weight_n(m) if how.get("weight") else None
+                m.tension_field, m.tension_field_residual = "residual" in how, how.get("residual", 0.0)
                 t = time.perf_counter()
                 try:
-                    r = s.newton(cold.state, pr, None, max_iter)
-                    energy = s.energy(r.state, pr)
+                    r = s.newton(cold.state, pr, None, max_iter, force_n=weight)
+                    x_all = m.positions(r.state)
+                    lift = 0.0 if weight is None else float((weight * (x_all - m.positions(cold.state))).sum())
+                    energy = s.energy(r.state, pr) - lift
                 finally:
                     m.tension_field, m.tension_field_residual = False, 0.0
-                row = {"command": name, "mesh": mesh, "residual": residual, "converged": r.converged}
+                row = {"command": name, "mesh": mesh, "variant": variant, "converged": r.converged}
                 row.update(iterations=r.iterations, time_s=round(time.perf_counter() - t, 3))
-                row.update(energy_j=None, plain_energy_j=round(s.energy(cold.state, pr), 6))
-                row.update(max_from_plain_mm=None, p95_from_plain_mm=None)
+                row.update(energy_j=None, cold_energy_j=round(s.energy(cold.state, pr), 6))
+                row.update(max_from_cold_mm=None, p95_from_cold_mm=None)
                 if r.converged:
-                    x = m.positions(r.state)[: s.scene.n_surface]
+                    x = x_all[: s.scene.n_surface]
                     d = 1e3 * np.linalg.norm(x - cold.skin_vertices, axis=1)
-                    row.update(energy_j=round(energy, 6), max_from_plain_mm=round(d.max(), 3))
-                    row.update(p95_from_plain_mm=round(float(np.percentile(d, 95)), 3))
+                    row.update(energy_j=round(energy, 6), max_from_cold_mm=round(d.max(), 3))
+                    row.update(p95_from_cold_mm=round(float(np.percentile(d, 95)), 3))
                     answers[mesh] = SimpleNamespace(skin_vertices=x, faces=cold.faces)
                 group.append(row)
             finest = list(answers)[-1] if answers else None  # preds are coarsest first
@@ -610,14 +634,14 @@ def _tension_field(out, cases, runs, preds, residuals=TENSION_FIELD_RESIDUALS, m
                     hd, p95 = _to_finest_mm(a.skin_vertices, a.faces, answers[finest])
                     row.update(hausdorff_to_finest_mm=hd, p95_vertex_to_finest_mm=p95)
                 lines.append(
-                    f"{name} on {row['mesh']}, tension field (residual {residual}): converged={row['converged']} "
-                    f"in {row['iterations']} iterations, {row['energy_j']} J (plain {row['plain_energy_j']} J), "
-                    f"moved {row['max_from_plain_mm']} mm from the plain answer, Hausdorff "
-                    f"{row['hausdorff_to_finest_mm']} mm to {finest}'s"
+                    f"{name} on {row['mesh']}, {variant}: converged={row['converged']} in {row['iterations']} "
+                    f"iterations, {row['energy_j']} J (cold {row['cold_energy_j']} J), moved "
+                    f"{row['max_from_cold_mm']} mm from the cold answer, Hausdorff {row['hausdorff_to_finest_mm']} mm "
+                    f"to {finest}'s"
                 )
             rows += group
     if rows:
-        _write_csv(out / "physics_tension_field_skin.csv", rows)
+        _write_csv(out / "physics_variants_skin.csv", rows)
     return lines
 
 

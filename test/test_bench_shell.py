@@ -109,14 +109,16 @@ def test_the_branch_rows_give_the_load_path_answer_and_a_stopped_one_without_num
     assert stopped["converged"] == "False" and stopped["energy_j"] == "" and stopped["hausdorff_to_finest_mm"] == ""
 
 
-def test_the_tension_field_rows_start_at_the_plain_answer_and_never_raise_its_energy(tmp_path):
+def test_the_variant_rows_start_at_the_cold_answer_and_never_raise_its_energy(tmp_path):
     """On the draft skin and a 1 mm push: with residual 1 the relaxed energy is the plain one, so
-    Newton from the plain equilibrium stays there (0 iterations, 0 mm); with residual 0.1 it
-    converges to an energy at most the plain equilibrium's (the relaxed energy is nowhere above
-    the plain one, and Newton descends); the only mesh is its own finest (0 mm)."""
+    Newton from the cold equilibrium stays there (0 iterations, 0 mm); with residual 0.1 it
+    converges to an energy at most the cold equilibrium's (the relaxed energy is nowhere above
+    the plain one, and Newton descends); with the layers' weight (``layer_weight_n``: rho h A g
+    in all, along -z) the potential energy falls below the cold answer's; the only mesh is its
+    own finest (0 mm); the predictor's model is left as it was."""
     import csv
 
-    from bench.bench_shell import _product_params, _tension_field
+    from bench.bench_shell import SILICONE_DENSITY_KG_M3, _model_variants, _product_params, layer_weight_n
     from mannequin.physics.predictor import Predictor
 
     pred = Predictor.from_params(_product_params(skin_resolution="draft"))
@@ -124,17 +126,23 @@ def test_the_tension_field_rows_start_at_the_plain_answer_and_never_raise_its_en
     pr = np.zeros(len(pred.bar_names))
     cold = pred.predict(q, pr, fidelity="coupled")
     assert cold.converged, cold.reason
+    m = pred.solver.model
+    w = layer_weight_n(m)
+    assert w[:, :2].max() == 0.0
+    assert -w[:, 2].sum() == pytest.approx(SILICONE_DENSITY_KG_M3 * 9.81 * float((m.material.h.sum(1) * m.area).sum()))
     runs = [("small", "draft", "coupled", cold, 0.0)]
-    lines = _tension_field(tmp_path, [("small", q, pr)], runs, {"draft": pred}, residuals=(1.0, 0.1))
-    assert len(lines) == 2
-    with open(tmp_path / "physics_tension_field_skin.csv") as fh:
-        rows = {float(r["residual"]): r for r in csv.DictReader(fh)}
-    same = rows[1.0]
+    variants = {"same": {"residual": 1.0}, "relaxed": {"residual": 0.1}, "weight": {"weight": True}}
+    lines = _model_variants(tmp_path, [("small", q, pr)], runs, {"draft": pred}, variants)
+    assert len(lines) == 3
+    with open(tmp_path / "physics_variants_skin.csv") as fh:
+        rows = {r["variant"]: r for r in csv.DictReader(fh)}
+    same = rows["same"]
     assert same["converged"] == "True" and same["iterations"] == "0"
-    assert float(same["max_from_plain_mm"]) == 0.0
-    assert float(same["energy_j"]) == pytest.approx(float(same["plain_energy_j"]), rel=1e-9)
-    relaxed = rows[0.1]
-    assert relaxed["converged"] == "True"
-    assert float(relaxed["energy_j"]) <= float(relaxed["plain_energy_j"]) + 1e-9
-    assert relaxed["finest_mesh"] == "draft" and float(relaxed["hausdorff_to_finest_mm"]) == 0.0
-    assert not pred.solver.model.tension_field  # the predictor's own model is left plain
+    assert float(same["max_from_cold_mm"]) == 0.0
+    assert float(same["energy_j"]) == pytest.approx(float(same["cold_energy_j"]), rel=1e-9)
+    for v in ("relaxed", "weight"):
+        assert rows[v]["converged"] == "True"
+        assert float(rows[v]["energy_j"]) < float(rows[v]["cold_energy_j"])
+        assert float(rows[v]["max_from_cold_mm"]) > 0.0
+        assert rows[v]["finest_mesh"] == "draft" and float(rows[v]["hausdorff_to_finest_mm"]) == 0.0
+    assert not m.tension_field and m.tension_field_residual == 0.0
