@@ -42,7 +42,9 @@ P = W_w' u1 v1^T with W_w' = m (l1^2 - s^2) / l1 and W_w'' = W11 - W12^2 / W22 (
 + kappa / l1^2, W12 = kappa / (l1 s), W22 = 2 m + kappa / s^2, kappa at ln l1 s), and
 dP/dF = W_w'' N N + W_w' [(M21 M21 + M31 M31) / l1 + A A / (l1 (l1^2 - l2^2))], N = u1 v1^T,
 M_ab = u_a v_b^T, A = l1 M12 + l2 M21, u3 the deformed normal (the second derivative of the
-largest singular value): positive semidefinite.  The fibres are not relaxed.
+largest singular value): positive semidefinite.  With ``residual`` r a wrinkled or slack
+element keeps the share r of the plain energy, (1 - r) W_relaxed + r W (still C^1, and
+at most W).  The fibres are not relaxed.
 
 A fibre along the rest direction d (unit, 2-vector in the rest frame) with axial
 stiffness k [N/m] adds W = k/2 eps^2 per area, eps = (|F d|^2 - 1) / 2 (Green strain
