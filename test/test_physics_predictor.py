@@ -123,6 +123,23 @@ def test_a_count_that_is_not_a_whole_number_of_at_least_one_is_refused(square, n
         ok.predict(PUSH, None, fidelity="laplacian")
 
 
+def test_the_tension_field_knobs_reach_both_solvers_and_a_residual_outside_0_1_is_refused():
+    """tension_field and its residual are set on the shell model of the standard and the reference
+    solver; a residual that is not a share (1.5, -0.1, True) is refused at construction."""
+    from mannequin.physics.predictor import build_scene
+
+    s = build_scene("square", 10e-3, "shell")
+    p = Predictor(
+        s, reference_scene=s, params={"scene": "square", "tension_field": True, "tension_field_residual": 0.1}
+    )
+    for solver in (p.solver, p.reference_solver):
+        assert solver.model.tension_field and solver.model.tension_field_residual == 0.1
+    assert not Predictor(s, params={"scene": "square"}).solver.model.tension_field
+    for bad in (1.5, -0.1, True):
+        with pytest.raises(ValueError, match="tension_field_residual must be a share in"):
+            Predictor(s, params={"scene": "square", "tension_field_residual": bad})
+
+
 def test_fem_pass_that_leaves_the_rods_short_is_not_complete(square):
     """From rest (what the skin's inverted Laplacian start falls back to), four load steps and a
     budget of 2 Newton iterations: the pass ends inside the first quarter of the push, with the

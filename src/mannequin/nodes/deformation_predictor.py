@@ -63,6 +63,8 @@ _DESCRIPTIONS = {
     "tangent and runs this many L-BFGS iterations on that state's factorised Hessian before Newton (0: Newton only)",
     "tension_field": "shell: the layers' relaxed (tension-field) membrane energy, no stiffness against compression "
     "across, as a wrinkling sheet; false: the plain plane-stress energy",
+    "tension_field_residual": "shell, tension_field: share in [0, 1] of the plain membrane energy kept where the "
+    "skin is compressed across (0: none; the slack skin is then held by its bending alone)",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",
