@@ -135,14 +135,14 @@ CALIBRATED = tuple(f"expected_error_{lv}_m" for lv in ("laplacian", "fem_pass", 
 def calibration_key(params: dict) -> dict:
     """The values of ``params`` (over DEFAULTS) that name its configuration in the calibration;
     the skin scene is named by its meshes, the others by their element sizes, and a tension-field
-    membrane by ``tension_field``."""
+    membrane by ``tension_field`` and its residual."""
     p = {**DEFAULTS, **params}
-    names = ("scene", "model", "fem_pass_newton_iterations") + (
+    names: tuple[str, ...] = ("scene", "model", "fem_pass_newton_iterations") + (
         ("skin_resolution", "reference_skin_resolution")
         if p["scene"] == "skin"
         else ("resolution_m", "reference_resolution_m")
     )
-    names += ("tension_field",) if p["tension_field"] else ()
+    names += ("tension_field", "tension_field_residual") if p["tension_field"] else ()
     return {k: p[k] for k in names}
 
 
