@@ -629,7 +629,8 @@ def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
             finest = list(answers)[-1] if answers else None  # preds are coarsest first
             for row in group:
                 row.update(finest_mesh=finest, hausdorff_to_finest_mm=None, p95_vertex_to_finest_mm=None)
-                if row["mesh"] in answers:
+                # a coarser mesh is not its own reference where the finer ones did not converge
+                if row["mesh"] in answers and (row["mesh"] != finest or finest == list(preds)[-1]):
                     a = answers[row["mesh"]]
                     hd, p95 = _to_finest_mm(a.skin_vertices, a.faces, answers[finest])
                     row.update(hausdorff_to_finest_mm=hd, p95_vertex_to_finest_mm=p95)
