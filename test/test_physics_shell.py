@@ -172,13 +172,20 @@ def test_shell_gradient_and_hessian_match_finite_differences(curved_model):
     assert np.abs(kd - kd.T).max() <= 1e-12 * np.abs(kd).max()
 
 
-def test_membrane_hessian_matches_finite_differences_with_fibres():
+def _two_layer_sheet():
+    """(rng, x0, faces, dm_inv, area, h, mu, lam): a jittered 2 x 2 cm sheet of two membrane
+    layers (1 mm each, mu 0.2 / 0.4 MPa, lambda 3 MPa), for the membrane's derivative checks."""
     rng = np.random.default_rng(4)
     pts, faces = rectangle_mesh(0.02, 0.02, 0.01)
     x0 = pts + 0.001 * rng.normal(size=pts.shape)
     dm, area, _ = membrane.rest_frames(x0, faces)
     nf = len(faces)
-    h, mu, lam = np.full((nf, 2), 1e-3), np.full((nf, 2), [2e5, 4e5]), np.full((nf, 2), 3e6)
+    return rng, x0, faces, dm, area, np.full((nf, 2), 1e-3), np.full((nf, 2), [2e5, 4e5]), np.full((nf, 2), 3e6)
+
+
+def test_membrane_hessian_matches_finite_differences_with_fibres():
+    rng, x0, faces, dm, area, h, mu, lam = _two_layer_sheet()
+    nf = len(faces)
     d = [np.tile([0.6, 0.8], (nf, 1))]
     k = [np.full(nf, 50.0)]
     x = x0 + 0.003 * rng.normal(size=x0.shape)
@@ -233,12 +240,8 @@ def test_tension_field_membrane_derivatives_match_finite_differences(stretch, mo
     """The relaxed energy's gradient and Hessian in every regime (taut, wrinkled, slack), with
     and without a residual share of the plain energy, against central differences; the
     wrinkled element's Hessian is positive semidefinite when nothing of the plain energy is kept."""
-    rng = np.random.default_rng(4)
-    pts, faces = rectangle_mesh(0.02, 0.02, 0.01)
-    x0 = pts + 0.001 * rng.normal(size=pts.shape)
-    dm, area, _ = membrane.rest_frames(x0, faces)
+    rng, x0, faces, dm, area, h, mu, lam = _two_layer_sheet()
     nf = len(faces)
-    h, mu, lam = np.full((nf, 2), 1e-3), np.full((nf, 2), [2e5, 4e5]), np.full((nf, 2), 3e6)
     x = x0 @ np.asarray(stretch).T + 0.0005 * rng.normal(size=x0.shape)
     tf = {"relax": True, "residual": residual}
     gm, hm = membrane.gradient_hessian(x, faces, dm, area, h, mu, lam, **tf)

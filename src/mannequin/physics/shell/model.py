@@ -307,24 +307,17 @@ class ShellModel:
         e = self._total(y, w, beta)
         return (e, g) if np.isfinite(e) else (float("inf"), None)
 
+    def _membrane_inputs(self, y):
+        """(arguments, options) of the ``membrane`` functions at y: positions, rest frames,
+        layers and fibres; the tension field."""
+        m = self.material
+        args = (self.positions(y), self.faces, self.dm_inv, self.area, m.h, m.mu, m.lam, self._fibre_frame, m.fibre_k)
+        return args, {"relax": self.tension_field, "residual": self.tension_field_residual}
+
     def _membrane(self, y, gradient):
         """The membrane's (energy (F,), gradient (F, 3, 3) or None) at y (``membrane.energy_gradient``)."""
-        m = self.material
-        x = self.positions(y)
-        return membrane.energy_gradient(
-            x,
-            self.faces,
-            self.dm_inv,
-            self.area,
-            m.h,
-            m.mu,
-            m.lam,
-            self._fibre_frame,
-            m.fibre_k,
-            gradient,
-            relax=self.tension_field,
-            residual=self.tension_field_residual,
-        )
+        args, options = self._membrane_inputs(y)
+        return membrane.energy_gradient(*args, gradient, **options)
 
     def _total(self, y, w, beta):
         """The energy [J] from the membrane's per face w and the betas (+inf if one is not finite)."""
@@ -389,26 +382,13 @@ class ShellModel:
         return data
 
     def _assemble(self, y, hessian=True, project=False, with_beta=False, membrane_gradient=None):
-        m = self.material
         nf = len(self.faces)
         x = self.positions(y)
         if membrane_gradient is not None and not hessian:
             gm, hm = membrane_gradient, None
         else:
-            gm, hm = membrane.gradient_hessian(
-                x,
-                self.faces,
-                self.dm_inv,
-                self.area,
-                m.h,
-                m.mu,
-                m.lam,
-                self._fibre_frame,
-                m.fibre_k,
-                hessian=hessian,
-                relax=self.tension_field,
-                residual=self.tension_field_residual,
-            )
+            args, options = self._membrane_inputs(y)
+            gm, hm = membrane.gradient_hessian(*args, hessian=hessian, **options)
         beta, gh, hh = self.beta(y, derivatives=True, hessian=hessian and not project)
         delta = beta - self.beta_rest
         kd = np.einsum("fij,fj->fi", self.stiffness, delta)  # dW/dbeta (F, 3)
