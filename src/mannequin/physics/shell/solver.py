@@ -140,7 +140,8 @@ class ShellSolver:
 
     Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
     asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections,
-    line_search_expansions, quasi_newton_iterations, laplacian_start_max_iter.
+    line_search_expansions, quasi_newton_iterations, laplacian_start_max_iter, tension_field,
+    tension_field_residual (``ShellModel``).
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
