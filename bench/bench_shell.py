@@ -501,7 +501,7 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
         s, t = pred.solver, time.perf_counter()
         s.should_stop = lambda: time.perf_counter() - t > budget_s
         try:
-            rep = s.continuation(np.zeros(len(q)), s.model.rest_state, np.asarray(q) - pred.joint_rest, pr)
+            rep = s.continuation(np.zeros(len(q)), s.rest_equilibrium(pr), np.asarray(q) - pred.joint_rest, pr)
             return (rep.state if rep.converged else None), rep.iterations, rep.converged, time.perf_counter() - t
         except SolveCancelled:
             return None, None, False, time.perf_counter() - t
@@ -561,12 +561,9 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
     return lines
 
 
-#: silicone skin and patches [kg/m^3] and gravity [m/s^2], along -z of mannequin_base (REP 103)
-SILICONE_DENSITY_KG_M3 = 1070.0
-GRAVITY_M_S2 = 9.81
 #: what the skin model leaves out, each tried from the cold answer: the tension-field membrane
 #: (``membrane.py``) keeping a residual share of the plain energy where compressed across (0: the
-#: relaxed energy alone), and the layers' own weight
+#: relaxed energy alone), and the layers' weight (``weight.py``)
 MODEL_VARIANTS = {
     "tension_field_0.1": {"residual": 0.1},
     "tension_field_0.02": {"residual": 0.02},
@@ -575,24 +572,19 @@ MODEL_VARIANTS = {
 }
 
 
-def layer_weight_n(model, density_kg_m3=SILICONE_DENSITY_KG_M3, gravity_m_s2=GRAVITY_M_S2):
-    """(N, 3) [N]: the weight of a ShellModel's layers, each face's rho sum(h) area shared
-    equally by its three vertices, along -z."""
-    mass = density_kg_m3 * model.material.h.sum(axis=1) * model.area / 3.0
-    f = np.zeros((model.n, 3))
-    f[:, 2] = -gravity_m_s2 * np.bincount(model.faces.ravel(), weights=np.repeat(mass, 3), minlength=model.n)
-    return f
-
-
 def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
     """The skin with what its model leaves out (``MODEL_VARIANTS``): on every mesh, Newton (at
-    most ``max_iter`` iterations) from the mesh's cold equilibrium with the variant, its energy
-    (elastic, plus the weight's potential from the cold answer's height where it is on), how far
+    most ``max_iter`` iterations) from the mesh's cold equilibrium with the variant (on the
+    predictor's own model, put back after), its energy (elastic, plus the weight's potential
+    from the cold answer's height where it is on), how far
     it moved from the cold answer and its distances to the finest mesh's answer of the same
     variant that converged: whether the variant brings the meshes together, and how much the
     skin's shape depends on it.
     Writes physics_variants_skin.csv; returns its lines."""
     from types import SimpleNamespace
+
+    from mannequin.physics.shell.weight import energy as weight_energy
+    from mannequin.physics.shell.weight import layer_weight_n
 
     variants = MODEL_VARIANTS if variants is None else variants
     coupled = {(name, mesh): p for name, mesh, level, p, _ in runs if level == "coupled" and p is not None}
@@ -605,16 +597,18 @@ def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
                 if cold is None or not cold.converged:
                     continue
                 s, m = pred.solver, pred.solver.model
-                weight = layer_weight_n(m) if how.get("weight") else None
                 m.tension_field, m.tension_field_residual = "residual" in how, how.get("residual", 0.0)
+                if how.get("weight"):
+                    m.load_n = layer_weight_n(m.n, m.faces, m.area, m.material.h)
                 t = time.perf_counter()
                 try:
-                    r = s.newton(cold.state, pr, None, max_iter, force_n=weight)
+                    r = s.newton(cold.state, pr, None, max_iter)
                     x_all = m.positions(r.state)
-                    lift = 0.0 if weight is None else float((weight * (x_all - m.positions(cold.state))).sum())
+                    lift = weight_energy(m.positions(cold.state), m.x_rest, m.load_n)  # zero at the cold answer
                     energy = s.energy(r.state, pr) - lift
                 finally:
                     m.tension_field, m.tension_field_residual = False, 0.0
+                    m.load_n = np.zeros_like(m.load_n)
                 row = {"command": name, "mesh": mesh, "variant": variant, "converged": r.converged}
                 row.update(iterations=r.iterations, time_s=round(time.perf_counter() - t, 3))
                 row.update(energy_j=None, cold_energy_j=round(s.energy(cold.state, pr), 6))

@@ -33,6 +33,7 @@ deformation_predictor:
     quasi_newton_iterations: 20     # shell: a step of <= 2 mm from the last converged state starts at its tangent with this many L-BFGS iterations before Newton (0: Newton only)
     tension_field: false            # shell: relaxed membrane energy, no stiffness against compression across (a wrinkling sheet)
     tension_field_residual: 0.0     # shell, tension_field: share of the plain membrane energy kept where compressed across
+    layer_weight: false             # shell: the skin's and patches' own weight along -z as a load
     warm_start_max_m: 0.002         # coupled: continue from a cached converged state within this distance (0: always cold)
     warm_start_cache: 8             # converged coupled states kept
     lambda_over_mu: 50.0            # Lame lambda / mu of the silicones (nu = 0.49: nearly incompressible, paper)

@@ -113,13 +113,14 @@ def test_the_variant_rows_start_at_the_cold_answer_and_never_raise_its_energy(tm
     """On the draft skin and a 1 mm push: with residual 1 the relaxed energy is the plain one, so
     Newton from the cold equilibrium stays there (0 iterations, 0 mm); with residual 0.1 it
     converges to an energy at most the cold equilibrium's (the relaxed energy is nowhere above
-    the plain one, and Newton descends); with the layers' weight (``layer_weight_n``: rho h A g
-    in all, along -z) the potential energy falls below the cold answer's; the only mesh is its
+    the plain one, and Newton descends); with the layers' weight (``weight.layer_weight_n``:
+    rho h A g in all, along -z) the potential energy falls below the cold answer's; the only mesh is its
     own finest (0 mm); the predictor's model is left as it was."""
     import csv
 
-    from bench.bench_shell import SILICONE_DENSITY_KG_M3, _model_variants, _product_params, layer_weight_n
+    from bench.bench_shell import _model_variants, _product_params
     from mannequin.physics.predictor import Predictor
+    from mannequin.physics.shell.weight import SILICONE_DENSITY_KG_M3, layer_weight_n
 
     pred = Predictor.from_params(_product_params(skin_resolution="draft"))
     q = np.clip(np.asarray(pred.joint_rest, float) + np.r_[np.full(27, 0.001), 0.0, 0.0], *pred.joint_limits())
@@ -127,7 +128,7 @@ def test_the_variant_rows_start_at_the_cold_answer_and_never_raise_its_energy(tm
     cold = pred.predict(q, pr, fidelity="coupled")
     assert cold.converged, cold.reason
     m = pred.solver.model
-    w = layer_weight_n(m)
+    w = layer_weight_n(m.n, m.faces, m.area, m.material.h)
     assert w[:, :2].max() == 0.0
     assert -w[:, 2].sum() == pytest.approx(SILICONE_DENSITY_KG_M3 * 9.81 * float((m.material.h.sum(1) * m.area).sum()))
     runs = [("small", "draft", "coupled", cold, 0.0)]
@@ -145,4 +146,4 @@ def test_the_variant_rows_start_at_the_cold_answer_and_never_raise_its_energy(tm
         assert float(rows[v]["energy_j"]) < float(rows[v]["cold_energy_j"])
         assert float(rows[v]["max_from_cold_mm"]) > 0.0
         assert rows[v]["finest_mesh"] == "draft" and float(rows[v]["hausdorff_to_finest_mm"]) == 0.0
-    assert not m.tension_field and m.tension_field_residual == 0.0
+    assert not m.tension_field and m.tension_field_residual == 0.0 and not m.load_n.any()

@@ -123,10 +123,10 @@ def test_a_count_that_is_not_a_whole_number_of_at_least_one_is_refused(square, n
         ok.predict(PUSH, None, fidelity="laplacian")
 
 
-def test_the_tension_field_knobs_reach_both_solvers_and_a_residual_outside_0_1_is_refused():
+def test_the_model_knobs_reach_the_solvers_and_a_residual_outside_0_1_is_refused():
     """tension_field and its residual are set on the shell model of the standard and the reference
-    solver and name the calibration's configuration; a residual that is not a share (1.5, -0.1,
-    True) is refused at construction."""
+    solver and name the calibration's configuration, as layer_weight does (a downward load); a
+    residual that is not a share (1.5, -0.1, True) is refused at construction."""
     from mannequin.physics.predictor import build_scene
 
     s = build_scene("square", 10e-3, "shell")
@@ -136,11 +136,14 @@ def test_the_tension_field_knobs_reach_both_solvers_and_a_residual_outside_0_1_i
     for solver in (p.solver, p.reference_solver):
         assert solver.model.tension_field and solver.model.tension_field_residual == 0.1
     assert not Predictor(s, params={"scene": "square"}).solver.model.tension_field
+    heavy = Predictor(s, params={"scene": "square", "layer_weight": True})
+    assert heavy.solver.model.load_n[:, 2].sum() < 0.0 and not Predictor(s).solver.model.load_n.any()
     from mannequin.physics.predictor import calibration_key
 
     # a relaxed membrane is a configuration of its own: the plain one's calibration is not its
     assert calibration_key(p.params)["tension_field_residual"] == 0.1
     assert "tension_field" not in calibration_key({"scene": "square"})
+    assert calibration_key(heavy.params)["layer_weight"] and "layer_weight" not in calibration_key({})
     for bad in (1.5, -0.1, True):
         with pytest.raises(ValueError, match="tension_field_residual must be a share in"):
             Predictor(s, params={"scene": "square", "tension_field_residual": bad})

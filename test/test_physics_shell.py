@@ -6,7 +6,7 @@ from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from mannequin.physics import materials as mat
-from mannequin.physics.shell import bending, foundation, laminate, membrane
+from mannequin.physics.shell import bending, foundation, laminate, membrane, weight
 from mannequin.physics.shell.model import Material, ShellModel
 from mannequin.physics.shell.scenes import HELD, ShellScene, clamp, material, rectangle_mesh, square_scene
 from mannequin.physics.shell.solver import INADMISSIBLE, ShellSolver, SolveCancelled
@@ -440,6 +440,51 @@ def test_cantilever_plate_within_3_percent_of_beam_theory_at_10_mm_cells():
     force = m.positions(m.gradient(y))[tip, 2].sum()
     beam = 3 * (2 * mu) * width * h**3 / 12 * w0 / length**3
     assert force == pytest.approx(beam, rel=0.03)
+
+
+def test_a_cantilever_plate_under_its_own_weight_sags_as_beam_theory_says():
+    """A 100 x 20 mm plate, 1.5 mm, clamped at one end, under its layer's weight (gravity scaled
+    down to stay in small deflection): the tip sags q L^4 / (8 E I) (q = rho h g w per length,
+    E I = 2 mu w h^3 / 12 at nu = 0) within 3% at 5 mm cells; the load's gradient is -f and the
+    weight in all is rho h A g."""
+    mu, h, rho, g = 1e6, 1.5e-3, weight.SILICONE_DENSITY_KG_M3, 0.02
+    length, width = 0.1, 0.02
+    pts, faces = rectangle_mesh(length, width, 0.005)
+    root, tip = np.isclose(pts[:, 0], 0), np.isclose(pts[:, 0], length)
+    nodes, hinge, ghosts = clamp(pts, faces, root)
+    mat_ = _isotropic(len(faces), h, mu, 0.0)
+    m = ShellModel(nodes, faces, mat_, hinge_faces=hinge)
+    m.load_n = weight.layer_weight_n(m.n, faces, m.area, mat_.h, rho, g)
+    assert -m.load_n[:, 2].sum() == pytest.approx(rho * h * length * width * g, rel=1e-12)
+    np.testing.assert_allclose(m.positions(m.gradient(m.rest_state)), -m.load_n, atol=1e-12)  # at rest: the load
+    s = _solver_on(m, np.r_[np.flatnonzero(root), ghosts])
+    y, ok, _, res, _, _ = s.newton(nodes, None)
+    assert ok, res
+    sag = -m.positions(y)[np.flatnonzero(tip), 2].mean()
+    beam = rho * h * g * width * length**4 / (8 * (2 * mu) * width * h**3 / 12)
+    assert 1e-5 < beam < 1e-3  # small deflection: a tenth of a millimetre
+    assert sag == pytest.approx(beam, rel=0.03)
+
+
+def test_under_the_weight_the_load_path_from_rest_starts_where_the_skin_settles(square_bars):
+    """With the layers' weight on the square sample, the rest state is not an equilibrium: the
+    load path from rest starts at the settled state (Newton at q = 0, the sample sags), reaches
+    the cold answer (Newton from the Laplacian start) and reports no jump; without the weight
+    the path starts at the rest state itself."""
+    sc, plain = square_bars
+    assert plain.rest_equilibrium(np.zeros(2)) is plain.model.rest_state
+    s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, layer_weight=True)
+    p, q = np.zeros(2), np.array([0.008, 0.0, 0.0])
+    settled = s.rest_equilibrium(p)
+    sag = s.model.positions(settled)[:, 2] - s.model.x_rest[:, 2]
+    assert sag.min() < -1e-6 and sag.max() < 1e-9  # it settles downwards, under its own weight
+    assert s.rest_equilibrium(p) is settled  # kept
+    cold = s.solve(q, p)
+    path = s.continuation(np.zeros(3), settled, q, p)
+    assert cold.converged and path.converged and not path.jumps
+    np.testing.assert_allclose(path.x[: sc.n_surface], cold.x[: sc.n_surface], atol=1e-6)
+    off = plain.solve(q, p)
+    assert np.abs(cold.x[: sc.n_surface] - off.x[: sc.n_surface]).max() > 1e-6  # the weight moved it
 
 
 def test_clamped_plate_converges_to_plate_theory():

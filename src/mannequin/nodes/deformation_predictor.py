@@ -65,6 +65,8 @@ _DESCRIPTIONS = {
     "across, as a wrinkling sheet; false: the plain plane-stress energy",
     "tension_field_residual": "shell, tension_field: share in [0, 1] of the plain membrane energy kept where the "
     "skin is compressed across (0: none; the slack skin is then held by its bending alone)",
+    "layer_weight": "shell: the skin's and patches' own weight (silicone 1070 kg/m^3, along -z of the scene) as a "
+    "load; the load path from rest starts where the skin settles under it",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",

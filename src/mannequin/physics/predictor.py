@@ -56,6 +56,7 @@ DEFAULTS = {
     "quasi_newton_iterations": 20,  # shell: L-BFGS iterations of a small step from the last equilibrium, then Newton
     "tension_field": False,  # shell: the layers' relaxed membrane energy (no stiffness against compression across)
     "tension_field_residual": 0.0,  # shell, tension_field: share of the plain energy kept where compressed across
+    "layer_weight": False,  # shell: the skin's and patches' own weight (silicone, along -z) as a load
     "skin_resolution": "coarse",  # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
     "skin_layers": 1,  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
@@ -135,7 +136,7 @@ CALIBRATED = tuple(f"expected_error_{lv}_m" for lv in ("laplacian", "fem_pass", 
 def calibration_key(params: dict) -> dict:
     """The values of ``params`` (over DEFAULTS) that name its configuration in the calibration;
     the skin scene is named by its meshes, the others by their element sizes, and a tension-field
-    membrane by ``tension_field`` and its residual."""
+    membrane by ``tension_field`` and its residual, the layers' weight by ``layer_weight``."""
     p = {**DEFAULTS, **params}
     names: tuple[str, ...] = ("scene", "model", "fem_pass_newton_iterations") + (
         ("skin_resolution", "reference_skin_resolution")
@@ -143,6 +144,7 @@ def calibration_key(params: dict) -> dict:
         else ("resolution_m", "reference_resolution_m")
     )
     names += ("tension_field", "tension_field_residual") if p["tension_field"] else ()
+    names += ("layer_weight",) if p["layer_weight"] else ()
     return {k: p[k] for k in names}
 
 
@@ -284,6 +286,7 @@ class Predictor:
                 laplacian_start_max_iter=p["laplacian_start_max_iter"],
                 tension_field=p["tension_field"],
                 tension_field_residual=p["tension_field_residual"],
+                layer_weight=p["layer_weight"],
             )
         return CoupledSolver(
             scene,

@@ -3,13 +3,14 @@
 Unknowns: the positions x (N, 3) [m] of the mesh vertices (3 per vertex).  Energy
 
     E(x) = sum_faces W_membrane(F) + sum_faces 1/2 (beta - beta_rest)^T K (beta - beta_rest)
-           + sum_springs 1/2 r^T K_s r
+           + sum_springs 1/2 r^T K_s r - sum_v f_v . (x_v - X_v)
 
 (``membrane.py``, ``bending.py``; the springs tie vertices to anchors through a layer
-under the shell, ``foundation.py``).  Per face the material is given as a laminate
-(``laminate.py``): membrane layers (thickness, mu, lambda), a bending rigidity D about
-the laminate's neutral surface and its Poisson ratio, and up to two fibres (jamming
-bars: axial stiffness along a rest direction, bending rigidity along it).
+under the shell, ``foundation.py``; f a constant load such as the layers' weight,
+``weight.py``).  Per face the material is given as a laminate (``laminate.py``):
+membrane layers (thickness, mu, lambda), a bending rigidity D about the laminate's
+neutral surface and its Poisson ratio, and up to two fibres (jamming bars: axial
+stiffness along a rest direction, bending rigidity along it).
 
 The Hessian is assembled into one fixed sparse pattern (``ShellModel.pattern``): a face
 contributes a 9 x 9 membrane block over its vertices and an 18 x 18 bending block over
@@ -24,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from . import bending, foundation, membrane
+from . import bending, foundation, membrane, weight
 
 
 def face_neighbours(faces, hinge_faces=None):
@@ -146,6 +147,8 @@ class ShellModel:
     springs: ``foundation.Springs`` (None: none).
     tension_field: the membrane's relaxed energy, no stiffness against compression across
     (``membrane.py``: a wrinkling sheet); False: the plain plane-stress energy.
+    load_n: (N, 3) [N] a constant load on the vertices, e.g. the layers' weight (``weight.py``);
+    None: none.
     """
 
     def __init__(
@@ -157,6 +160,7 @@ class ShellModel:
         springs: foundation.Springs | None = None,
         tension_field=False,
         tension_field_residual=0.0,
+        load_n=None,
     ):
         self.tension_field = bool(tension_field)
         self.tension_field_residual = float(tension_field_residual)
@@ -165,6 +169,7 @@ class ShellModel:
         springs = foundation.no_springs() if springs is None else springs
         self.springs = foundation.Springs(np.asarray(springs.pairs, np.int64), np.asarray(springs.stiffness, float))
         self.n = len(self.x_rest)
+        self.load_n = np.zeros((self.n, 3)) if load_n is None else np.asarray(load_n, float).reshape(self.n, 3)
         nf = len(self.faces)
         self.dm_inv, self.area, self.frame = membrane.rest_frames(self.x_rest, self.faces)
         self.opposite = face_neighbours(self.faces, hinge_faces)
@@ -323,8 +328,10 @@ class ShellModel:
         """The energy [J] from the membrane's per face w and the betas (+inf if one is not finite)."""
         if not np.all(np.isfinite(beta)):
             return float("inf")
-        e_springs = foundation.energy(self.positions(y), self.x_rest, self.springs).sum()
-        return float(w.sum() + bending.energy(beta, self.beta_rest, self.stiffness).sum() + e_springs)
+        x = self.positions(y)
+        e_springs = foundation.energy(x, self.x_rest, self.springs).sum()
+        e_load = weight.energy(x, self.x_rest, self.load_n)
+        return float(w.sum() + bending.energy(beta, self.beta_rest, self.stiffness).sum() + e_springs + e_load)
 
     def gradient(self, y):
         """dE/dy (n_dofs,): [N] on positions, [N m] on mid-edge angles."""
@@ -400,6 +407,7 @@ class ShellModel:
         if len(self.springs.pairs):
             gs = foundation.gradient(x, self.x_rest, self.springs)
             g += np.bincount(self._dof_s.ravel(), weights=gs.ravel(), minlength=nd)
+        g[: 3 * self.n] += weight.gradient(self.load_n).ravel()
         if not hessian:
             return (g, None, beta) if with_beta else (g, None)
         # gradients of each face's betas in its 21 dofs

@@ -51,6 +51,7 @@ import scipy.sparse as sp
 from .. import laplacian as lp
 from .. import linsolve
 from .. import materials as mat
+from . import weight
 from .model import Material, ShellModel
 from .scenes import ShellScene, material, springs
 
@@ -141,7 +142,8 @@ class ShellSolver:
     Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
     asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections,
     line_search_expansions, quasi_newton_iterations, laplacian_start_max_iter, tension_field,
-    tension_field_residual (``ShellModel``).
+    tension_field_residual (``ShellModel``), layer_weight (the layers' weight along -z as a load,
+    ``weight.py``; the load path from rest then starts where the skin settles under it).
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
@@ -191,6 +193,7 @@ class ShellSolver:
         laplacian_start_max_iter=200,
         tension_field=False,
         tension_field_residual=0.0,
+        layer_weight=False,
     ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
@@ -213,6 +216,10 @@ class ShellSolver:
             tension_field=tension_field,
             tension_field_residual=tension_field_residual,
         )
+        if layer_weight:
+            m = self.model
+            m.load_n = weight.layer_weight_n(m.n, m.faces, m.area, m.material.h)
+        self._rest_equilibria: dict[bytes, np.ndarray] = {}
         self.rods = np.concatenate(scene.rod_nodes)
         self._rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
         self._rod_owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(scene.rod_nodes)])
@@ -650,7 +657,7 @@ class ShellSolver:
                     return self._newton_report(
                         relaxed, f"the Laplacian start: {result.note}; from the nearest state reached before; ", times
                     )
-            rep = self.continuation(np.zeros_like(q), self.model.rest_state, q, pressures, tol)
+            rep = self.continuation(np.zeros_like(q), self.rest_equilibrium(pressures, tol), q, pressures, tol)
             rep.reason = f"from the Laplacian start: {result.note}; continuation from rest: " + rep.reason
             rep.iterations += result.iterations
             rep.stage_times_s = {**times, "continuation": rep.stage_times_s["continuation"]}
@@ -658,6 +665,19 @@ class ShellSolver:
         q0, x0 = start
         rep = self.continuation(np.asarray(q0, float), np.asarray(x0, float), q, pressures, tol, max_iter)
         return self._with_parts(rep)
+
+    def rest_equilibrium(self, pressures, tol=None):
+        """The state at rest joints (q = 0) where the load path from rest starts: the rest state,
+        or under a load (``ShellModel.load_n``, the layers' weight) the equilibrium Newton reaches
+        from it (kept per pressures; the rest state itself if Newton does not converge, and the
+        path's first step then carries the settling)."""
+        if not np.any(self.model.load_n):
+            return self.model.rest_state
+        key = self._pressure_key(pressures)
+        if key not in self._rest_equilibria:
+            r = self.newton(self.model.rest_state, pressures, tol, self.laplacian_start_max_iter)
+            self._rest_equilibria[key] = r.state if r.converged else self.model.rest_state
+        return self._rest_equilibria[key]
 
     def predicted_state(self, x, qa, qb):
         """The state x (at joints qa) moved to joints qb by the Laplacian's linear response
