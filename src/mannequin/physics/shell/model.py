@@ -147,6 +147,7 @@ class ShellModel:
     springs: ``foundation.Springs`` (None: none).
     tension_field: the membrane's relaxed energy, no stiffness against compression across
     (``membrane.py``: a wrinkling sheet); False: the plain plane-stress energy.
+    tension_field_residual: the share in [0, 1] of the plain energy a relaxed element keeps.
     load_n: (N, 3) [N] a constant load on the vertices, e.g. the layers' weight (``weight.py``);
     None: none.
     """
