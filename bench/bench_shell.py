@@ -565,26 +565,25 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
 #: (``membrane.py``) keeping a residual share of the plain energy where compressed across (0: the
 #: relaxed energy alone), and the layers' weight (``weight.py``)
 MODEL_VARIANTS = {
-    "tension_field_0.1": {"residual": 0.1},
-    "tension_field_0.02": {"residual": 0.02},
-    "tension_field_0": {"residual": 0.0},
-    "weight": {"weight": True},
+    "tension_field_0.1": {"tension_field": True, "tension_field_residual": 0.1},
+    "tension_field_0.02": {"tension_field": True, "tension_field_residual": 0.02},
+    "tension_field_0": {"tension_field": True, "tension_field_residual": 0.0},
+    "weight": {"layer_weight": True},
 }
 
 
 def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
-    """The skin with what its model leaves out (``MODEL_VARIANTS``): on every mesh, Newton (at
-    most ``max_iter`` iterations) from the mesh's cold equilibrium with the variant (on the
-    predictor's own model, put back after), its energy (elastic, plus the weight's potential
-    from the cold answer's height where it is on), how far
-    it moved from the cold answer and its distances to the finest mesh's answer of the same
+    """The skin with what its model leaves out (``MODEL_VARIANTS``: ShellSolver knobs): on every
+    mesh, Newton (at most ``max_iter`` iterations) from the mesh's cold equilibrium on a solver
+    with the variant's knobs (``ShellSolver.variant``: the predictor's own is left as it was), its
+    energy (elastic, plus the weight's potential from the cold answer's height where it is on), how
+    far it moved from the cold answer and its distances to the finest mesh's answer of the same
     variant that converged: whether the variant brings the meshes together, and how much the
     skin's shape depends on it.
     Writes physics_variants_skin.csv; returns its lines."""
     from types import SimpleNamespace
 
     from mannequin.physics.shell.weight import energy as weight_energy
-    from mannequin.physics.shell.weight import layer_weight_n
 
     variants = MODEL_VARIANTS if variants is None else variants
     coupled = {(name, mesh): p for name, mesh, level, p, _ in runs if level == "coupled" and p is not None}
@@ -596,19 +595,13 @@ def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
                 cold = coupled.get((name, mesh))
                 if cold is None or not cold.converged:
                     continue
-                s, m = pred.solver, pred.solver.model
-                m.tension_field, m.tension_field_residual = "residual" in how, how.get("residual", 0.0)
-                if how.get("weight"):
-                    m.load_n = layer_weight_n(m.n, m.faces, m.area, m.material.h)
+                s = pred.solver.variant(**how)
+                m = s.model
                 t = time.perf_counter()
-                try:
-                    r = s.newton(cold.state, pr, None, max_iter)
-                    x_all = m.positions(r.state)
-                    lift = weight_energy(m.positions(cold.state), m.x_rest, m.load_n)  # zero at the cold answer
-                    energy = s.energy(r.state, pr) - lift
-                finally:
-                    m.tension_field, m.tension_field_residual = False, 0.0
-                    m.load_n = np.zeros_like(m.load_n)
+                r = s.newton(cold.state, pr, None, max_iter)
+                x_all = m.positions(r.state)
+                lift = weight_energy(m.positions(cold.state), m.x_rest, m.load_n)  # zero at the cold answer
+                energy = s.energy(r.state, pr) - lift
                 row = {"command": name, "mesh": mesh, "variant": variant, "converged": r.converged}
                 row.update(iterations=r.iterations, time_s=round(time.perf_counter() - t, 3))
                 row.update(energy_j=None, cold_energy_j=round(s.energy(cold.state, pr), 6))

@@ -132,7 +132,11 @@ def test_the_variant_rows_start_at_the_cold_answer_and_never_raise_its_energy(tm
     assert w[:, :2].max() == 0.0
     assert -w[:, 2].sum() == pytest.approx(SILICONE_DENSITY_KG_M3 * 9.81 * float((m.material.h.sum(1) * m.area).sum()))
     runs = [("small", "draft", "coupled", cold, 0.0)]
-    variants = {"same": {"residual": 1.0}, "relaxed": {"residual": 0.1}, "weight": {"weight": True}}
+    variants = {
+        "same": {"tension_field": True, "tension_field_residual": 1.0},
+        "relaxed": {"tension_field": True, "tension_field_residual": 0.1},
+        "weight": {"layer_weight": True},
+    }
     lines = _model_variants(tmp_path, [("small", q, pr)], runs, {"draft": pred}, variants)
     assert len(lines) == 3
     with open(tmp_path / "physics_variants_skin.csv") as fh:
@@ -146,4 +150,4 @@ def test_the_variant_rows_start_at_the_cold_answer_and_never_raise_its_energy(tm
         assert float(rows[v]["energy_j"]) < float(rows[v]["cold_energy_j"])
         assert float(rows[v]["max_from_cold_mm"]) > 0.0
         assert rows[v]["finest_mesh"] == "draft" and float(rows[v]["hausdorff_to_finest_mm"]) == 0.0
-    assert not m.tension_field and m.tension_field_residual == 0.0 and not m.load_n.any()
+    assert pred.solver.model is m and not m.tension_field and not m.load_n.any()

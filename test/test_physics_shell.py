@@ -470,11 +470,15 @@ def test_under_the_weight_the_load_path_from_rest_starts_where_the_skin_settles(
     """With the layers' weight on the square sample, the rest state is not an equilibrium: the
     load path from rest starts at the settled state (Newton at q = 0, the sample sags), reaches
     the cold answer (Newton from the Laplacian start) and reports no jump; without the weight
-    the path starts at the rest state itself."""
+    the path starts at the rest state itself, as it does where the settling does not converge
+    within the iteration limit (then nothing is kept: a higher limit settles it)."""
     sc, plain = square_bars
     assert plain.rest_equilibrium(np.zeros(2)) is plain.model.rest_state
     s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, layer_weight=True)
     p, q = np.zeros(2), np.array([0.008, 0.0, 0.0])
+    s.laplacian_start_max_iter = 1  # too few to settle: the rest state, and nothing kept
+    assert s.rest_equilibrium(p) is s.model.rest_state
+    s.laplacian_start_max_iter = 200
     settled = s.rest_equilibrium(p)
     sag = s.model.positions(settled)[:, 2] - s.model.x_rest[:, 2]
     assert sag.min() < -1e-6 and sag.max() < 1e-9  # it settles downwards, under its own weight
@@ -1068,6 +1072,24 @@ def test_a_warm_step_that_l_bfgs_cannot_finish_or_may_not_take_ends_on_newtons_e
     warm = s.solve(q1, p, start=(q0, rep.state))
     assert [r.status for r in lbfgs] == [INADMISSIBLE] and warm.converged
     np.testing.assert_allclose(warm.x, by_newton.x, atol=1e-7)
+
+
+def test_a_variant_has_the_knobs_as_they_are_now_but_its_changes_and_leaves_the_solver_alone(square_bars):
+    """``variant``: a new solver on the same scene, the knobs as set at run time except the ones
+    given, with its own model (the weight on it only); an unknown knob is a TypeError."""
+    sc, s = square_bars
+    before = s.newton_max_iter
+    s.newton_max_iter = 17
+    try:
+        v = s.variant(layer_weight=True, tension_field=True, tension_field_residual=0.1)
+    finally:
+        s.newton_max_iter = before
+    assert v.scene is sc and v.model is not s.model
+    assert v.newton_max_iter == 17 and v.newton_tol == s.newton_tol and v.lambda_over_mu == s.lambda_over_mu
+    assert v.layer_weight and v.model.load_n[:, 2].sum() < 0 and v.model.tension_field_residual == 0.1
+    assert not s.layer_weight and not s.model.load_n.any() and not s.model.tension_field
+    with pytest.raises(TypeError, match="not a ShellSolver knob: gravity"):
+        s.variant(gravity=9.81)
 
 
 def test_the_energy_of_a_state_is_taken_at_the_bars_pressures(square_bars):

@@ -197,6 +197,7 @@ class ShellSolver:
     ):
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
+        self.laplacian_weight = float(laplacian_weight)
         self.asap_iterations = int(asap_iterations)
         self.newton_tol = float(newton_tol)
         self.newton_max_iter = int(newton_max_iter)
@@ -216,7 +217,8 @@ class ShellSolver:
             tension_field=tension_field,
             tension_field_residual=tension_field_residual,
         )
-        if layer_weight:
+        self.layer_weight = bool(layer_weight)
+        if self.layer_weight:
             m = self.model
             m.load_n = weight.layer_weight_n(m.n, m.faces, m.area, m.material.h)
         self._rest_equilibria: dict[bytes, np.ndarray] = {}
@@ -252,6 +254,33 @@ class ShellSolver:
             faces=scene.faces,
         )
         self._plain = self.laplacian.linear_response(self._lap_t0, self._lap_tq)
+
+    #: the constructor's knobs that are the solver's attributes (the model holds the tension field)
+    KNOBS = (
+        "lambda_over_mu",
+        "laplacian_weight",
+        "asap_iterations",
+        "newton_tol",
+        "newton_max_iter",
+        "step_max_m",
+        "jump_tol_m",
+        "max_bisections",
+        "line_search_expansions",
+        "quasi_newton_iterations",
+        "laplacian_start_max_iter",
+        "layer_weight",
+    )
+
+    def variant(self, **changes) -> ShellSolver:
+        """A new solver on the same scene with this one's knobs as they are now (run-time changes
+        included) but ``changes`` (constructor keywords): its own model, factorisations and
+        caches, so what it solves leaves this one as it was.  TypeError for an unknown knob."""
+        knobs = {k: getattr(self, k) for k in self.KNOBS}
+        knobs.update(tension_field=self.model.tension_field, tension_field_residual=self.model.tension_field_residual)
+        unknown = sorted(set(changes) - set(knobs))
+        if unknown:
+            raise TypeError(f"not a ShellSolver knob: {', '.join(unknown)}")
+        return ShellSolver(self.scene, **{**knobs, **changes})
 
     # -- pieces -------------------------------------------------------------
     @staticmethod
@@ -669,14 +698,16 @@ class ShellSolver:
     def rest_equilibrium(self, pressures, tol=None):
         """The state at rest joints (q = 0) where the load path from rest starts: the rest state,
         or under a load (``ShellModel.load_n``, the layers' weight) the equilibrium Newton reaches
-        from it (kept per pressures; the rest state itself if Newton does not converge, and the
-        path's first step then carries the settling)."""
+        from it (kept per pressures; the rest state itself, not kept, if Newton does not converge
+        within ``laplacian_start_max_iter``: the path's first step then carries the settling)."""
         if not np.any(self.model.load_n):
             return self.model.rest_state
         key = self._pressure_key(pressures)
         if key not in self._rest_equilibria:
             r = self.newton(self.model.rest_state, pressures, tol, self.laplacian_start_max_iter)
-            self._rest_equilibria[key] = r.state if r.converged else self.model.rest_state
+            if not r.converged:  # not kept: a later call (a higher limit) may settle it
+                return self.model.rest_state
+            self._rest_equilibria[key] = r.state
         return self._rest_equilibria[key]
 
     def predicted_state(self, x, qa, qb):
