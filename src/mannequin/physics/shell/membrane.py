@@ -219,13 +219,13 @@ def energy_gradient(
 
 
 def _element_loop(x, faces, dm_inv, area, h, mu, lam, fibre_dir, fibre_k, relax, gradient, layer_terms, residual=0.0):
-    """(w (E,), gradient (E, 3, 3) or None, (gamma, kappa, mode, W_w', W_w'') (E,) each or None)
-    by the kernel."""
+    """(w (E,), gradient (E, 3, 3) or None, (gamma, kappa, mode, W_w', W_w'', l1^2, l2^2, v1x, v1y)
+    (E,) each or None) by the kernel."""
     nf = len(faces)
     fib_d, fib_k = _fibre_arrays(nf, fibre_dir, fibre_k)
     w = np.empty(nf)
     grad = np.zeros((nf if gradient else 0, 3, 3))
-    terms = np.zeros((nf if layer_terms else 0, 5))
+    terms = np.zeros((nf if layer_terms else 0, 9))
     c_arrays = (np.ascontiguousarray(a, dtype=float) for a in (x, dm_inv, area, h, mu, lam))
     faces = np.ascontiguousarray(faces, np.int64)
     _energy_gradient_kernel(faces, *c_arrays, fib_d, fib_k, bool(relax), float(residual), gradient, w, grad, terms)
@@ -239,7 +239,8 @@ def _energy_gradient_kernel(
     """Per element: area W(C) (module docstring: layers plane-stress reduced by Newton on
     the thickness stretch, relaxed where compressed across if ``relax``, fibres) into w, with
     ``gradient`` area P Dm^-T G^T into grad, and where ``terms`` has rows
-    (gamma, kappa, mode, W_w', W_w'') into them (the Hessian's; mode 0 taut, 1 wrinkled, 2 slack);
+    (gamma, kappa, mode, W_w', W_w'', c1, c2, v1) into them (the Hessian's; mode 0 taut, 1 wrinkled,
+    2 slack; C's eigenvalues and major eigenvector where relaxed);
     w = +inf where det C <= 0 (its gradient left 0).  An element loop (numba)."""
     f = np.empty((3, 2))
     for e in range(faces.shape[0]):
@@ -258,7 +259,7 @@ def _energy_gradient_kernel(
         big_l = 0.5 * np.log(det)
         m, g, gamma, kappa = _layer_sums(h, mu, lam, e, big_l)
         mode, dw1, dw2 = 0, 0.0, 0.0
-        c1, v0, v1 = 0.0, 1.0, 0.0
+        c1, c2, v0, v1 = 1.0, 1.0, 1.0, 0.0
         p = np.empty((3, 2))
         if relax:
             c1, c2, v0, v1 = _principal_2x2(c00, c11, c01)
@@ -286,6 +287,7 @@ def _energy_gradient_kernel(
                 p[i, 1] += dw1 * u * v1
         if terms.shape[0]:
             terms[e, 0], terms[e, 1], terms[e, 2], terms[e, 3], terms[e, 4] = gamma, kappa, mode, dw1, dw2
+            terms[e, 5], terms[e, 6], terms[e, 7], terms[e, 8] = c1, c2, v0, v1
         for n in range(fib_k.shape[0]):
             kn = fib_k[n, e]
             if kn == 0.0:
@@ -341,7 +343,7 @@ def gradient_hessian(
         / det[:, None, None]
     )
     q = np.einsum("eij,ejk->eik", f, ci)
-    gamma, kappa, mode, dw1, dw2 = terms
+    gamma, kappa, mode, dw1, dw2, *principal = terms
     m = (h * mu).sum(1)
     fib_d, fib_k = _fibre_arrays(len(f), fibre_dir, fibre_k)
     fib_fd = np.einsum("eij,nej->nei", f, fib_d)
@@ -350,17 +352,20 @@ def gradient_hessian(
     hess = np.empty((len(f), 9, 9))
     keep = np.where(mode == 0, 1.0, residual)
     c_arrays = (
-        np.ascontiguousarray(a, dtype=float) for a in (f, q, ci, m, gamma, kappa, mode, keep, dw1, dw2, dmat, area)
+        np.ascontiguousarray(a, dtype=float)
+        for a in (f, q, ci, m, gamma, kappa, mode, keep, dw1, dw2, np.stack(principal, 1), dmat, area)
     )
     _hessian_kernel(*c_arrays, fib_d, fib_k, fib_fd, fib_eps, hess)
     return grad, hess
 
 
 @njit(cache=True, error_model="numpy")
-def _hessian_kernel(f, q, ci, m, gamma, kappa, mode, keep, dw1, dw2, dmat, area, fib_d, fib_k, fib_fd, fib_eps, hess):
+def _hessian_kernel(
+    f, q, ci, m, gamma, kappa, mode, keep, dw1, dw2, principal, dmat, area, fib_d, fib_k, fib_fd, fib_eps, hess
+):
     """H[(a, i), (b, k)] = area sum_jl D_aj T_ijkl D_bl per element, T = dP/dF (module docstring:
-    taut, or by ``mode`` wrinkled or slack) plus the fibres' k (fd_i d_j fd_k d_l + eps d_ik d_j d_l);
-    an element loop (numba)."""
+    taut, or by ``mode`` wrinkled or slack; ``principal`` rows (l1^2, l2^2, v1x, v1y) of C from the
+    energy kernel) plus the fibres' k (fd_i d_j fd_k d_l + eps d_ik d_j d_l); an element loop (numba)."""
     tan = np.empty((3, 2, 3, 2))
     pi = np.empty((3, 3))
     u = np.empty((3, 3))  # columns u1, u2, u3
@@ -368,10 +373,7 @@ def _hessian_kernel(f, q, ci, m, gamma, kappa, mode, keep, dw1, dw2, dmat, area,
     for e in range(f.shape[0]):
         l1, l2, split = 1.0, 1.0, 0.0
         if mode[e] == 1:
-            c00 = f[e, 0, 0] ** 2 + f[e, 1, 0] ** 2 + f[e, 2, 0] ** 2
-            c11 = f[e, 0, 1] ** 2 + f[e, 1, 1] ** 2 + f[e, 2, 1] ** 2
-            c01 = f[e, 0, 0] * f[e, 0, 1] + f[e, 1, 0] * f[e, 1, 1] + f[e, 2, 0] * f[e, 2, 1]
-            c1, c2, v0, v1 = _principal_2x2(c00, c11, c01)
+            c1, c2, v0, v1 = principal[e, 0], principal[e, 1], principal[e, 2], principal[e, 3]
             l1, l2 = np.sqrt(c1), np.sqrt(c2)
             v[0, 0], v[1, 0], v[0, 1], v[1, 1] = v0, v1, -v1, v0
             for i in range(3):
