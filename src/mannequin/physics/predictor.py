@@ -113,16 +113,12 @@ AT_LEAST_ONE = (
 
 def check_params(params: dict) -> None:
     """ValueError naming the first of ``params``' counts (``AT_LEAST_ONE``) that is not a
-    whole number >= 1 (a limit of 0 would make every solve stop before it starts), or a
-    ``tension_field_residual`` that is not a share in [0, 1]."""
+    whole number >= 1: a limit of 0 would make every solve stop before it starts."""
     for name in AT_LEAST_ONE:
         if name in params:
             v = params[name]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer() or v < 1:
                 raise ValueError(f"{name} must be a whole number >= 1, got {v!r}")
-    v = params.get("tension_field_residual", 0.0)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-        raise ValueError(f"tension_field_residual must be a share in [0, 1], got {v!r}")
 
 
 #: the generated calibration (``make bench``): per measured configuration, each level's error and time

@@ -163,8 +163,11 @@ class ShellModel:
         tension_field_residual=0.0,
         load_n=None,
     ):
+        r = tension_field_residual
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0.0 <= r <= 1.0:
+            raise ValueError(f"tension_field_residual must be a share in [0, 1], got {r!r}")
         self.tension_field = bool(tension_field)
-        self.tension_field_residual = float(tension_field_residual)
+        self.tension_field_residual = float(r)
         self.x_rest = np.asarray(x_rest, float)
         self.faces = np.asarray(faces, np.int64)
         springs = foundation.no_springs() if springs is None else springs
