@@ -6,7 +6,7 @@ Writes into results/bench/ (or --out):
 * physics_validation_square.csv (model,mesh,dofs,d_mm,force_n,time_s) and .png (F-d):
   the validation scene of issue 12 (nu = 0.45, skin 1 mm, patch 1.5 mm, no bars, the
   patch's lower face lifted rigidly by d = 5..20 mm, in-plane held) at the shell's
-  fidelity levels (fem_pass: 5 Newton iterations from the Laplacian start; coupled:
+  fidelity levels (fem_pass: 5 Newton iterations from the cold start; coupled:
   converged on the default 5 mm mesh along the load path; reference: 1.25 mm, tight
   tolerance), a refinement sweep of the converged shell (model ``shell``), and the
   independent library solution (model ``independent``, from bench/data/square_independent.json,
@@ -478,7 +478,7 @@ def restrict_state(fine, coarse, y_fine, y_coarse):
 
 def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
     """Discretisation error apart from the choice of equilibrium.  On every mesh, beside its
-    cold answer (Newton from the Laplacian start): the equilibrium the load path from rest
+    cold answer (Newton from the cold start, ``cold_start``): the equilibrium the load path from rest
     reaches (``ShellSolver.continuation``, stopped after ``budget_s``) and, on each coarser
     mesh, the one Newton reaches from the finest converged equilibrium restricted to it
     (``restrict_state``); each with its elastic energy [J], the share of the skin compressed
@@ -520,11 +520,11 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
             if cold is None or not cold.converged:
                 continue
             s = pred.solver
-            found = [("laplacian", cold.state, cold.iterations, True, None)]
+            found = [("cold", cold.state, cold.iterations, True, None)]
             if mesh != ref_mesh:
                 t = time.perf_counter()
                 start = restrict_state(fine.model, s.model, f.state, cold.state)
-                r = s.newton(start, pr, None, s.laplacian_start_max_iter)
+                r = s.newton(start, pr, None, s.cold_start_max_iter)
                 # a Newton that stopped short has no equilibrium to measure
                 state = r.state if r.converged else None
                 found.append(("finest_restricted", state, r.iterations, r.converged, time.perf_counter() - t))

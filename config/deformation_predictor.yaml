@@ -22,10 +22,10 @@ deformation_predictor:
     newton_tol: 1.0e-6              # relative force residual of a converged solve
     reference_newton_tol: 1.0e-9    # relative force residual of the reference solve
     newton_max_iter: 80             # Newton iteration limit per solve (per load step on a path)
-    laplacian_start_max_iter: 200   # shell: Newton iteration limit from the Laplacian start of a cold solve
+    cold_start_max_iter: 200        # shell: Newton iteration limit from the start of a cold solve
     sub_iterations: 3               # model tet, partitioned: Newton iterations per sub-solve
     monolithic_load_steps: 1        # model tet: load increments of the monolithic solve
-    fem_pass_newton_iterations: 5   # fem_pass: Newton iterations from the Laplacian start
+    fem_pass_newton_iterations: 5   # fem_pass: Newton iterations from the cold start (cold_start)
     chord_below: 0.01               # model tet: below this residual Newton reuses the factorised stiffness
     step_max_m: 0.005               # shell: largest joint change per load step along the robot's path [m]
     jump_tol_m: 0.003               # shell: a vertex moving this far beyond the rods in a step is checked for a jump [m]
@@ -34,6 +34,8 @@ deformation_predictor:
     tension_field: false            # shell: relaxed membrane energy, no stiffness against compression across (a wrinkling sheet)
     tension_field_residual: 0.0     # shell, tension_field: share of the plain membrane energy kept where compressed across
     layer_weight: false             # shell: the skin's and patches' own weight along -z as a load
+    mid_edge_form: angle            # shell bending: angle (beta = h psi) | sin (beta = h sin psi: a mid-edge normal can settle flipped)
+    cold_start: linear              # shell: a cold solve starts at the shell's linear response at rest | laplacian (paper eq. 12-13)
     warm_start_max_m: 0.002         # coupled: continue from a cached converged state within this distance (0: always cold)
     warm_start_cache: 8             # converged coupled states kept
     lambda_over_mu: 50.0            # Lame lambda / mu of the silicones (nu = 0.49: nearly incompressible, paper)

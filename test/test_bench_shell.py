@@ -79,13 +79,15 @@ def test_a_prediction_past_the_budget_is_stopped_and_recorded_without_a_distance
 
 
 def test_the_branch_rows_give_the_load_path_answer_and_a_stopped_one_without_numbers(tmp_path):
-    """On the draft skin and a 1 mm push of every actuator (one equilibrium near rest): the
-    load path from rest reaches the cold answer (same energy, within 0.1 mm), and with a budget
-    of 0 s it is stopped and recorded as not converged, with no distance or energy."""
+    """On the draft skin and a 1 mm push of every actuator, cold from the Laplacian start: the
+    load path from rest (one step, predicted by the same Laplacian) reaches the cold answer (same
+    energy, within 0.1 mm), and with a budget of 0 s it is stopped and recorded as not converged,
+    with no distance or energy.  (The skin has shallow minima mm apart even here: from the linear
+    start, or along 0.1 mm steps, Newton ends 0.7-1.8 mm away.)"""
     from bench.bench_shell import _product_params, _same_branch
     from mannequin.physics.predictor import Predictor
 
-    pred = Predictor.from_params(_product_params(skin_resolution="draft"))
+    pred = Predictor.from_params(_product_params(skin_resolution="draft", cold_start="laplacian"))
     q = np.clip(np.asarray(pred.joint_rest, float) + np.r_[np.full(27, 0.001), 0.0, 0.0], *pred.joint_limits())
     pr = np.zeros(len(pred.bar_names))
     cold = pred.predict(q, pr, fidelity="coupled")
@@ -97,11 +99,11 @@ def test_the_branch_rows_give_the_load_path_answer_and_a_stopped_one_without_num
 
     with open(tmp_path / "physics_branches_skin.csv") as fh:
         rows = {r["start"]: r for r in csv.DictReader(fh)}
-    assert rows.keys() == {"laplacian", "rest_path"}
+    assert rows.keys() == {"cold", "rest_path"}
     path = rows["rest_path"]
     assert path["converged"] == "True"
     assert float(path["max_from_cold_mm"]) < 0.1
-    assert float(path["energy_j"]) == pytest.approx(float(rows["laplacian"]["energy_j"]), rel=1e-6, abs=1e-9)
+    assert float(path["energy_j"]) == pytest.approx(float(rows["cold"]["energy_j"]), rel=1e-6, abs=1e-9)
     assert 0.0 <= float(path["compressed_area_pct"]) <= 100.0
     _same_branch(tmp_path, [("small", q, pr)], runs, {"small": ("draft", cold)}, {"draft": pred}, budget_s=0.0)
     with open(tmp_path / "physics_branches_skin.csv") as fh:

@@ -103,7 +103,7 @@ def test_parameters_declared_with_descriptions(predictor_node):
     assert not node.set_parameters([Parameter("coupling_tolerance_m", value=-1.0)])[0].successful
 
 
-@pytest.mark.parametrize("name", ["newton_max_iter", "laplacian_start_max_iter", "fem_pass_newton_iterations"])
+@pytest.mark.parametrize("name", ["newton_max_iter", "cold_start_max_iter", "fem_pass_newton_iterations"])
 def test_an_iteration_limit_below_one_is_refused_and_the_node_keeps_serving(predictor_node, name):
     """A limit of 0 would stop every solve before its first iteration: refused with the reason,
     the predictor keeps its value, and the next request is answered."""

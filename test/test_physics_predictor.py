@@ -113,7 +113,7 @@ def test_monolithic_fem_pass_is_the_solve_cut_at_its_budget(square, shapes):
 
 
 @pytest.mark.parametrize("value", [0, -3, 2.5, True, "10"])
-@pytest.mark.parametrize("name", ["newton_max_iter", "laplacian_start_max_iter", "max_couplings"])
+@pytest.mark.parametrize("name", ["newton_max_iter", "cold_start_max_iter", "max_couplings"])
 def test_a_count_that_is_not_a_whole_number_of_at_least_one_is_refused(square, name, value):
     with pytest.raises(ValueError, match=f"{name} must be a whole number >= 1"):
         Predictor(square.scene, params={name: value})
@@ -366,10 +366,10 @@ def test_follow_continues_from_the_last_equilibrium_whatever_its_distance():
     followed = pred.predict(np.array([0.016, 0.0, 0.0]), vented, fidelity="coupled", follow=True)
     assert followed.converged and "continued from a cached state 6 mm away" in followed.reason
     cold = pred.predict(np.array([0.016, 0.0, 0.0]), vented, fidelity="coupled")
-    assert cold.converged and "Laplacian start" in cold.reason
+    assert cold.converged and "linear start" in cold.reason
     np.testing.assert_allclose(followed.skin_vertices, cold.skin_vertices, atol=1e-6)
     other = pred.predict(np.array([0.012, 0.0, 0.0]), jammed, fidelity="coupled", follow=True)
-    assert other.converged and "Laplacian start" in other.reason
+    assert other.converged and "linear start" in other.reason
 
 
 def test_limits_set_at_run_time_reach_the_reference_solver_too():
@@ -381,10 +381,10 @@ def test_limits_set_at_run_time_reach_the_reference_solver_too():
     )
     q = np.array([0.010, 0.0, 0.0])
     first = pred.predict(q, fidelity="reference")
-    assert first.converged and "Laplacian start" in first.reason, first.reason
+    assert first.converged and "linear start" in first.reason, first.reason
     pred.forget_warm_starts()
-    pred.params.update(laplacian_start_max_iter=1, newton_max_iter=70)
+    pred.params.update(cold_start_max_iter=1, newton_max_iter=70)
     cut = pred.predict(q, fidelity="reference")
     assert cut.converged and "iteration limit 1" in cut.reason and "continuation from rest" in cut.reason, cut.reason
-    assert (pred.reference_solver.laplacian_start_max_iter, pred.reference_solver.newton_max_iter) == (1, 140)
+    assert (pred.reference_solver.cold_start_max_iter, pred.reference_solver.newton_max_iter) == (1, 140)
     np.testing.assert_allclose(cut.skin_vertices, first.skin_vertices, atol=1e-6)

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from mannequin.physics import materials as mat
 from mannequin.physics.shell import bending, foundation, laminate, membrane, weight
-from mannequin.physics.shell.model import Material, ShellModel
+from mannequin.physics.shell.model import MID_EDGE_FORMS, Material, ShellModel
 from mannequin.physics.shell.scenes import HELD, ShellScene, clamp, material, rectangle_mesh, square_scene
 from mannequin.physics.shell.solver import INADMISSIBLE, ShellSolver, SolveCancelled
 
@@ -129,8 +129,75 @@ def test_height_squared_derivatives_and_value():
         assert np.allclose((gp - gm).reshape(4, 9) / (2 * eps), h[:, :, k], atol=1e-6)
 
 
-@pytest.fixture(scope="module")
-def curved_model():
+@pytest.mark.parametrize("angle", [True, False])
+def test_mid_edge_beta_derivatives_match_finite_differences(angle):
+    """beta by (a, b, c, d, xi) on interior hinges and a free edge (A = 0), both forms."""
+    rng = np.random.default_rng(4)
+    e = 6
+    base = np.array([[0, 0, 0], [1, 0, 0], [0.4, 1, 0], [0.6, -1, 0.3]], float)
+    y = np.concatenate([(base[None] + 0.1 * rng.normal(size=(e, 4, 3))).reshape(e, 12), rng.normal(size=(e, 1))], 1)
+    sign = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+    free = np.arange(e) >= 4
+
+    def f(yy):
+        v = yy[:, :12].reshape(e, 4, 3)
+        a_val, a_grad, a_hess = bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3])
+        a_val[free], a_grad[free], a_hess[free] = 0.0, 0.0, 0.0
+        h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2])
+        return bending.mid_edge(a_val, a_grad, a_hess, h2, h2g, h2h, yy[:, 12], sign, angle=angle)
+
+    beta, g, h = f(y)
+    v = y[:, :12].reshape(e, 4, 3)
+    height = np.sqrt(bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=False)[0])
+    psi = np.arcsin(bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], derivatives=False)[0] / height)
+    psi = np.where(free, 0.0, psi) + sign * y[:, 12]
+    np.testing.assert_allclose(beta, height * (psi if angle else np.sin(psi)), rtol=1e-12)
+    eps = 1e-6
+    for k in range(13):
+        yp, ym = y.copy(), y.copy()
+        yp[:, k] += eps
+        ym[:, k] -= eps
+        bp, gp, _ = f(yp)
+        bm, gm, _ = f(ym)
+        assert np.allclose((bp - bm) / (2 * eps), g[:, k], atol=1e-8)
+        assert np.allclose((gp - gm) / (2 * eps), h[:, :, k], atol=1e-6)
+    assert np.allclose(h, np.transpose(h, (0, 2, 1)), atol=1e-12)
+
+
+def test_a_flipped_mid_edge_normal_is_a_second_rest_state_of_the_sin_form_only():
+    """A flat sheet at rest with one interior mid-edge angle at pi (its normal turned over):
+    beta = h sin psi is back at its rest value, so the sin form stores no energy there, a
+    spurious equilibrium; beta = h psi makes the energy a parabola in xi with one minimum."""
+    pts, faces = rectangle_mesh(0.03, 0.02, 0.01)
+    nf = len(faces)
+    layer = Material(
+        h=np.full((nf, 1), 1.5e-3),
+        mu=np.full((nf, 1), 0.23e6),
+        lam=np.full((nf, 1), 2e6),
+        rigidity=np.full(nf, 1e-4),
+        poisson=np.full(nf, 0.45),
+        fibre_dir=[],
+        fibre_k=[],
+        fibre_rigidity=[],
+    )
+    energies = {}
+    for form in ("sin", "angle"):
+        m = ShellModel(pts, faces, layer, mid_edge_form=form)
+        shared = np.bincount(m.hinge_xi[m.hinge_xi >= 0], minlength=m.n_edges) == 2
+        edge = int(np.flatnonzero(shared)[0])
+        y = m.rest_state.copy()
+        y[3 * m.n + edge] = np.pi
+        energies[form] = m.energy(y)
+        k_xi = m.gradient_hessian(m.rest_state)[1][3 * m.n + edge, 3 * m.n + edge]
+        energies[form + "_parabola"] = 0.5 * k_xi * np.pi**2
+    assert energies["angle"] > 1e-6  # J: pi^2 / 2 times the edge's bending stiffness
+    assert energies["sin"] <= 1e-9 * energies["angle"]  # round-off of sin(pi)
+    np.testing.assert_allclose(energies["angle"], energies["angle_parabola"], rtol=1e-9)
+    with pytest.raises(ValueError, match="mid_edge_form"):
+        ShellModel(pts, faces, layer, mid_edge_form="tan")
+
+
+def _curved(form="angle"):
     """A small curved laminate with fibres, a clamped edge and mid-edge unknowns."""
     pts, faces = rectangle_mesh(0.03, 0.02, 0.01)
     pts[:, 2] = 3 * (pts[:, 0] ** 2 + 0.5 * pts[:, 1] ** 2)
@@ -147,11 +214,17 @@ def curved_model():
         fibre_k=[np.where(np.arange(nf) % 2 == 0, 5.0, 0.0)],
         fibre_rigidity=[np.where(np.arange(nf) % 3 == 0, 2.0, 0.0)],
     )
-    return ShellModel(nodes, faces, m, hinge_faces=hinge)
+    return ShellModel(nodes, faces, m, hinge_faces=hinge, mid_edge_form=form)
 
 
-def test_shell_gradient_and_hessian_match_finite_differences(curved_model):
-    m = curved_model
+@pytest.fixture(scope="module")
+def curved_model():
+    return _curved()
+
+
+@pytest.mark.parametrize("form", MID_EDGE_FORMS)
+def test_shell_gradient_and_hessian_match_finite_differences(form):
+    m = _curved(form)
     rng = np.random.default_rng(3)
     y = m.rest_state + 0.002 * rng.normal(size=m.n_dofs)
     y[3 * m.n :] = 0.2 * rng.normal(size=m.n_edges)
@@ -469,16 +542,16 @@ def test_a_cantilever_plate_under_its_own_weight_sags_as_beam_theory_says():
 def test_under_the_weight_the_load_path_from_rest_starts_where_the_skin_settles(square_bars):
     """With the layers' weight on the square sample, the rest state is not an equilibrium: the
     load path from rest starts at the settled state (Newton at q = 0, the sample sags), reaches
-    the cold answer (Newton from the Laplacian start) and reports no jump; without the weight
+    the cold answer (Newton from the cold start) and reports no jump; without the weight
     the path starts at the rest state itself, as it does where the settling does not converge
     within the iteration limit (then nothing is kept: a higher limit settles it)."""
     sc, plain = square_bars
     assert plain.rest_equilibrium(np.zeros(2)) is plain.model.rest_state
     s = ShellSolver(sc, lambda_over_mu=9.0, newton_tol=1e-8, layer_weight=True)
     p, q = np.zeros(2), np.array([0.008, 0.0, 0.0])
-    s.laplacian_start_max_iter = 1  # too few to settle: the rest state, and nothing kept
+    s.cold_start_max_iter = 1  # too few to settle: the rest state, and nothing kept
     assert s.rest_equilibrium(p) is s.model.rest_state
-    s.laplacian_start_max_iter = 200
+    s.cold_start_max_iter = 200
     settled = s.rest_equilibrium(p)
     sag = s.model.positions(settled)[:, 2] - s.model.x_rest[:, 2]
     assert sag.min() < -1e-6 and sag.max() < 1e-9  # it settles downwards, under its own weight
@@ -811,7 +884,7 @@ def test_relax_settles_from_the_last_state_onto_the_path_followed_equilibrium(sq
     short = s.relax(q0, at0.state, q1, p, max_iter=1)
     assert not short.converged and short.iteration_limit
     assert np.abs(short.x[:ns] - at1.x[:ns]).max() > 1e-6
-    # a last state with a collapsed triangle: the budgeted pass from the Laplacian start instead
+    # a last state with a collapsed triangle: the budgeted pass from the cold start instead
     bad = at0.state.copy()
     pos = bad[: 3 * len(sc.nodes_m)].reshape(-1, 3)
     a, b, c = sc.faces[len(sc.faces) // 2]
@@ -822,22 +895,23 @@ def test_relax_settles_from_the_last_state_onto_the_path_followed_equilibrium(sq
     np.testing.assert_allclose(fallback.x, cold.x)
 
 
-def _collapse_laplacian_start(solver):
-    """Make the solver's Laplacian start collapse its middle triangle onto a point (an
-    inadmissible start at any joints); ``del solver.laplacian_positions`` undoes it."""
+def _collapse_cold_start(solver):
+    """Make the solver's cold start collapse its middle triangle onto a point (an inadmissible
+    start at any joints); ``del solver.cold_state`` undoes it."""
     a, b, c = solver.scene.faces[len(solver.scene.faces) // 2]
-    lap = solver.laplacian_positions
+    start = solver.cold_state
 
-    def collapsed(q):
-        x = lap(q)
+    def collapsed(q, pressures):
+        y = start(q, pressures)
+        x = y[: 3 * len(solver.scene.nodes_m)].reshape(-1, 3)  # a view into y
         x[b] = x[c] = x[a]
-        return x
+        return y
 
-    solver.laplacian_positions = collapsed
+    solver.cold_state = collapsed
 
 
-def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(square_bars):
-    """A budgeted pass (fem_pass) whose Laplacian start collapses a triangle: from a state
+def test_a_budgeted_pass_without_an_admissible_cold_start_still_answers(square_bars):
+    """A budgeted pass (fem_pass) whose cold start collapses a triangle: from a state
     reached before (``fallback``) it makes its budget of iterations from there, as ``relax``
     does; without one, the continuation from rest converges every step (a budget per step
     would stall on the first) and gives the cold equilibrium."""
@@ -851,13 +925,13 @@ def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(squ
     pos = bad[: 3 * len(sc.nodes_m)].reshape(-1, 3)
     a, b, c = sc.faces[len(sc.faces) // 3]
     pos[b] = pos[c] = pos[a]
-    _collapse_laplacian_start(s)
+    _collapse_cold_start(s)
     try:
         cold = s.solve(q1, p, max_iter=5)
         warm = s.solve(q1, p, max_iter=5, fallback=(q0, at0.state))
         unusable = s.solve(q1, p, max_iter=5, fallback=(q0, bad))
     finally:
-        del s.laplacian_positions
+        del s.cold_state
     assert "continuation from rest" in unusable.reason, unusable.reason
     np.testing.assert_allclose(unusable.x, cold.x)
     assert cold.converged and "continuation from rest" in cold.reason, cold.reason
@@ -867,15 +941,15 @@ def test_a_budgeted_pass_without_an_admissible_laplacian_start_still_answers(squ
     np.testing.assert_allclose(warm.x, s.relax(q0, at0.state, q1, p, max_iter=5).x)
 
 
-def test_a_following_fem_pass_without_a_laplacian_start_continues_from_its_last_state():
-    """The planner's fem_pass follows (``follow=True``): where the Laplacian start collapses a
+def test_a_following_fem_pass_without_an_admissible_cold_start_continues_from_its_last_state():
+    """The planner's fem_pass follows (``follow=True``): where the cold start collapses a
     triangle, the first call converges the continuation from rest, the next one (other joints,
     a jammed bar) makes its budget from the state the first reached; without follow every call
     pays the continuation from rest."""
     from mannequin.physics.predictor import Predictor
 
     pred = Predictor.from_params({"scene": "square", "model": "shell", "resolution_m": 0.01})
-    _collapse_laplacian_start(pred.solver)
+    _collapse_cold_start(pred.solver)
     jammed = {pred.bar_names[0]: -40e3}
     first = pred.predict([0.015, 0.0, 0.0], fidelity="fem_pass", follow=True)
     assert first.converged and "continuation from rest" in first.reason, first.reason
@@ -892,7 +966,7 @@ def test_a_following_fem_pass_without_a_laplacian_start_continues_from_its_last_
 def test_simulated_robot_skin_settles_from_the_state_it_was_in():
     """The simulated robot at fem_pass (the shell): each shape is its budget of Newton
     iterations from the last one, so asking the same joints again brings it closer to the
-    converged equilibrium, where the predictor's own fem_pass (from the Laplacian start
+    converged equilibrium, where the predictor's own fem_pass (from the cold start
     every time) answers the same each time."""
     from mannequin.physics.predictor import Predictor
     from mannequin.simulation.robot import Perturbation, SimulatedSkin
@@ -904,12 +978,14 @@ def test_simulated_robot_skin_settles_from_the_state_it_was_in():
     jammed = {robot.predictor.bar_names[0]: -40e3}
     target = robot.predictor.predict([0.015, 0.0, 0.0], jammed, fidelity="coupled").skin_vertices
     assert np.abs(target - converged).max() > 1e-4  # the bar changes the shape
-    gaps = []
+    gaps, iterations = [], []
     for _ in range(3):
         x, _, pred = robot.skin(joints, {})
         gaps.append(np.abs(x - converged).max())
-        assert pred.iterations == 2
-    assert gaps[2] < gaps[1] < gaps[0]
+        iterations.append(pred.iterations)
+    # the budget each time, until the skin is at the equilibrium (the third call: within round-off)
+    assert iterations[:2] == [2, 2] and iterations[2] <= 2
+    assert gaps[2] <= gaps[1] < gaps[0] and gaps[1] < 1e-6
     # jamming a bar changes the material, not where the skin is: it settles from its last state
     jam_gaps = []
     for _ in range(3):
@@ -1102,26 +1178,52 @@ def test_the_energy_of_a_state_is_taken_at_the_bars_pressures(square_bars):
     assert s.energy(rep.state, np.zeros(2)) == vented
 
 
-def test_a_cold_solve_gives_newton_from_the_laplacian_start_its_own_limit(square_bars):
-    """Newton from the Laplacian start stops at ``laplacian_start_max_iter``, not at a load
+def test_a_cold_solve_gives_newton_from_its_start_its_own_limit(square_bars):
+    """Newton from the cold start stops at ``cold_start_max_iter``, not at a load
     step's ``newton_max_iter``: one iteration short of what the start needs sends the solve to
     the continuation from rest, its own need converges from the start, whatever the step limit."""
     sc, s = square_bars
     q, p = np.array([0.012, 0.0, 0.0]), np.zeros(2)
-    kept = s.laplacian_start_max_iter, s.newton_max_iter
+    kept = s.cold_start_max_iter, s.newton_max_iter
     try:
         s.newton_max_iter = 2
-        s.laplacian_start_max_iter = 100
+        s.cold_start_max_iter = 100
         cold = s.solve(q, p)
-        assert cold.converged and cold.reason.startswith("Laplacian start"), cold.reason
+        assert cold.converged and cold.reason.startswith("linear start"), cold.reason
         need = cold.iterations
         assert need > s.newton_max_iter
-        s.laplacian_start_max_iter = need - 1
+        s.cold_start_max_iter = need - 1
         s.newton_max_iter = kept[1]
         short = s.solve(q, p)
     finally:
-        s.laplacian_start_max_iter, s.newton_max_iter = kept
+        s.cold_start_max_iter, s.newton_max_iter = kept
     assert f"iteration limit {need - 1}" in short.reason and "continuation from rest" in short.reason, short.reason
     assert short.converged
     ns = sc.n_surface
     assert np.abs(short.x[:ns] - cold.x[:ns]).max() < 1e-6
+
+
+def test_the_linear_start_is_the_equilibrium_to_first_order_and_the_laplacian_one_is_kept(square_bars):
+    """``linear_state`` is the equilibrium's first-order expansion at rest: its distance to the
+    converged state falls at least as the lift squared (to a quarter or less at half the lift;
+    the sample's mirror symmetry in the lift leaves about an eighth), and a cold solve starts
+    there; ``cold_start="laplacian"`` starts at the Laplacian surface instead and reaches
+    the same equilibrium.  An unknown start is refused."""
+    sc, s = square_bars
+    p = np.zeros(2)
+    ns = sc.n_surface
+    gaps = []
+    for d in (4e-4, 2e-4, 1e-4):
+        q = np.array([d, 0.0, 0.0])
+        eq = s.solve(q, p, tol=1e-11)
+        assert eq.converged and eq.reason.startswith("linear start"), eq.reason
+        gaps.append(np.abs(s.model.positions(s.linear_state(q, p))[:ns] - eq.x[:ns]).max())
+    assert gaps[0] < 0.01 * 4e-4
+    assert gaps[1] / gaps[0] <= 0.26 and gaps[2] / gaps[1] <= 0.26, gaps
+    lap = s.variant(cold_start="laplacian")
+    q = np.array([0.012, 0.0, 0.0])
+    a, b = s.solve(q, p), lap.solve(q, p)
+    assert a.converged and b.converged and b.reason.startswith("Laplacian start"), b.reason
+    assert np.abs(a.x[:ns] - b.x[:ns]).max() < 1e-6
+    with pytest.raises(ValueError, match="cold_start"):
+        s.variant(cold_start="rest")

@@ -67,6 +67,10 @@ _DESCRIPTIONS = {
     "skin is compressed across (0: none; the slack skin is then held by its bending alone)",
     "layer_weight": "shell: the skin's and patches' own weight (silicone 1070 kg/m^3, along -z of the scene) as a "
     "load; the load path from rest starts where the skin settles under it",
+    "mid_edge_form": "shell bending: angle (beta = h psi, one minimum per mid-edge angle) | sin (beta = h sin psi: "
+    "periodic, so a mid-edge normal can settle turned over)",
+    "cold_start": "shell: where Newton starts a cold solve: linear (the shell's linear response at rest) | laplacian "
+    "(the Laplacian surface, paper eq. 12-13; it folds the gap strips between patches moved apart)",
     "skin_resolution": "geometry.skin resolution of the standard mesh (scene skin): draft|coarse|standard|fine",
     "reference_skin_resolution": "geometry.skin resolution of the reference mesh (scene skin)",
     "skin_layers": "skin elements through the skin's thickness on the standard mesh (scene skin, >= 1)",
@@ -83,7 +87,7 @@ _DESCRIPTIONS = {
     "newton_tol": "relative force residual of the FEM sub-solves",
     "reference_newton_tol": "relative force residual of the reference solve",
     "newton_max_iter": "Newton iteration limit per solve (shell: per load step on a path)",
-    "laplacian_start_max_iter": "shell: Newton iteration limit from the Laplacian start of a cold solve, before "
+    "cold_start_max_iter": "shell: Newton iteration limit from the start of a cold solve (cold_start), before "
     "the continuation from rest",
     "sub_iterations": "Newton iterations per patch/skin sub-solve inside the coupling loop",
     "monolithic_load_steps": "load increments of the monolithic solve (halved where a step would invert)",
@@ -126,7 +130,7 @@ _RUNTIME = {
     "newton_tol",
     "fem_pass_newton_iterations",
     "newton_max_iter",
-    "laplacian_start_max_iter",
+    "cold_start_max_iter",
     "sub_iterations",
     "warm_start_max_m",
     "warm_start_cache",

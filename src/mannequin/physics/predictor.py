@@ -57,6 +57,8 @@ DEFAULTS = {
     "tension_field": False,  # shell: the layers' relaxed membrane energy (no stiffness against compression across)
     "tension_field_residual": 0.0,  # shell, tension_field: share of the plain energy kept where compressed across
     "layer_weight": False,  # shell: the skin's and patches' own weight (silicone, along -z) as a load
+    "mid_edge_form": "angle",  # shell bending: beta = h psi (angle) | h sin psi (sin: a normal may settle flipped)
+    "cold_start": "linear",  # shell: a cold solve starts at the linear response at rest | the Laplacian
     "skin_resolution": "coarse",  # geometry.skin resolution of the standard mesh (scene: skin)
     "reference_skin_resolution": "standard",
     "skin_layers": 1,  # skin elements through its 1.5 mm thickness, standard mesh (scene: skin)
@@ -70,7 +72,7 @@ DEFAULTS = {
     "reference_newton_tol": 1.0e-9,
     "newton_tol": 1.0e-6,
     "newton_max_iter": 60,
-    "laplacian_start_max_iter": 200,  # shell: Newton iteration limit from the Laplacian start of a cold solve
+    "cold_start_max_iter": 200,  # shell: Newton iteration limit from the start of a cold solve
     "sub_iterations": 3,
     "monolithic_load_steps": 1,
     "fem_pass_newton_iterations": 5,  # fem_pass with coupled_method monolithic: Newton iterations of the pass
@@ -104,7 +106,7 @@ DEFAULTS = {
 #: counts that must be whole numbers >= 1: the iteration limits, load steps and couplings
 AT_LEAST_ONE = (
     "newton_max_iter",
-    "laplacian_start_max_iter",
+    "cold_start_max_iter",
     "fem_pass_newton_iterations",
     "monolithic_load_steps",
     "max_couplings",
@@ -132,7 +134,8 @@ CALIBRATED = tuple(f"expected_error_{lv}_m" for lv in ("laplacian", "fem_pass", 
 def calibration_key(params: dict) -> dict:
     """The values of ``params`` (over DEFAULTS) that name its configuration in the calibration;
     the skin scene is named by its meshes, the others by their element sizes, and a tension-field
-    membrane by ``tension_field`` and its residual, the layers' weight by ``layer_weight``."""
+    membrane by ``tension_field`` and its residual, the layers' weight by ``layer_weight``, a
+    bending form or a cold start other than the default by ``mid_edge_form`` / ``cold_start``."""
     p = {**DEFAULTS, **params}
     names: tuple[str, ...] = ("scene", "model", "fem_pass_newton_iterations") + (
         ("skin_resolution", "reference_skin_resolution")
@@ -141,6 +144,7 @@ def calibration_key(params: dict) -> dict:
     )
     names += ("tension_field", "tension_field_residual") if p["tension_field"] else ()
     names += ("layer_weight",) if p["layer_weight"] else ()
+    names += tuple(k for k in ("mid_edge_form", "cold_start") if p[k] != DEFAULTS[k])
     return {k: p[k] for k in names}
 
 
@@ -279,10 +283,12 @@ class Predictor:
                 jump_tol_m=p["jump_tol_m"],
                 line_search_expansions=p["line_search_expansions"],
                 quasi_newton_iterations=p["quasi_newton_iterations"],
-                laplacian_start_max_iter=p["laplacian_start_max_iter"],
+                cold_start_max_iter=p["cold_start_max_iter"],
                 tension_field=p["tension_field"],
                 tension_field_residual=p["tension_field_residual"],
                 layer_weight=p["layer_weight"],
+                mid_edge_form=p["mid_edge_form"],
+                cold_start=p["cold_start"],
             )
         return CoupledSolver(
             scene,
@@ -377,7 +383,7 @@ class Predictor:
         parameters set at run time)."""
         solver.newton_tol, solver.newton_max_iter = self._newton_limits(reference)
         if self.shell:
-            solver.laplacian_start_max_iter = int(self.params["laplacian_start_max_iter"])
+            solver.cold_start_max_iter = int(self.params["cold_start_max_iter"])
         else:
             solver.sub_iterations = int(self.params["sub_iterations"])
 

@@ -359,19 +359,62 @@ def _mid_edge_kernel(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want
         hess[e, 12, 12] = -beta[e]
 
 
-def mid_edge(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, hessian=True, derivatives=True):
-    """beta = A cos xi + sigma B sin xi, B = sqrt(h^2 - A^2), per half-hinge (module docstring),
-    and its gradient (E, 13) and Hessian (E, 13, 13) (or None) by (a, b, c, d, xi), from A
-    (``half_hinge``: value (E,), gradient (E, 4, 3), Hessian (E, 12, 12); zeros on a free
-    edge), h^2 (``height_squared``: (E,), (E, 3, 3), (E, 9, 9)), the angles xi (E,) [rad] and
-    the edge orientations sigma (E,) = +-1.  Without derivatives (beta only) the gradients and
-    Hessians are not read (None will do), without the Hessian the Hessians."""
+@njit(cache=True, error_model="numpy")
+def _mid_edge_angle_kernel(
+    a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, want_grad, want_hessian, beta, grad, hess
+):
+    # beta(u, v, xi) = h t, u = A, v = h^2, h = sqrt(v), B = sqrt(v - u^2), t = atan2(u, B) + sigma xi:
+    # beta_u = h / B, beta_v = t / (2h) - u / (2 h B), beta_xi = sigma h, beta_uu = h u / B^3,
+    # beta_uv = -u^2 / (2 h B^3), beta_vv = u / (4 h B^3) - t / (4 h^3), beta_vxi = sigma / (2h)
+    gv = np.empty(12)
+    for e in range(a_val.shape[0]):
+        u, v = a_val[e], h2[e]
+        h = np.sqrt(v)
+        bv = np.sqrt(v - u * u)
+        t = np.arctan2(u, bv) + sign[e] * xi[e]
+        beta[e] = h * t
+        if not want_grad:
+            continue
+        b3 = bv**3
+        d_u, d_v = h / bv, t / (2.0 * h) - u / (2.0 * h * bv)
+        for i in range(12):
+            gv[i] = h2_grad[e, i] if i < 9 else 0.0
+            grad[e, i] = d_u * a_grad[e, i] + d_v * gv[i]
+        grad[e, 12] = sign[e] * h
+        if not want_hessian:
+            continue
+        d_uu, d_uv = h * u / b3, -u * u / (2.0 * h * b3)
+        d_vv = u / (4.0 * h * b3) - t / (4.0 * h**3)
+        d_vxi = sign[e] / (2.0 * h)
+        for i in range(12):
+            ga = a_grad[e, i]
+            for j in range(12):
+                hh = h2_hess[e, i, j] if i < 9 and j < 9 else 0.0
+                hess[e, i, j] = (
+                    d_u * a_hess[e, i, j]
+                    + d_v * hh
+                    + d_uu * ga * a_grad[e, j]
+                    + d_uv * (ga * gv[j] + gv[i] * a_grad[e, j])
+                    + d_vv * gv[i] * gv[j]
+                )
+            hess[e, i, 12] = hess[e, 12, i] = d_vxi * gv[i]
+        hess[e, 12, 12] = 0.0
+
+
+def mid_edge(a_val, a_grad, a_hess, h2, h2_grad, h2_hess, xi, sign, hessian=True, derivatives=True, angle=True):
+    """beta per half-hinge (module docstring) and its gradient (E, 13) and Hessian (E, 13, 13)
+    (or None) by (a, b, c, d, xi): with ``angle``, beta = h (atan2(A, B) + sigma xi), the mid-edge
+    normal's angle psi itself; otherwise beta = h sin psi = A cos xi + sigma B sin xi; B = sqrt(h^2
+    - A^2).  From A (``half_hinge``: value (E,), gradient (E, 4, 3), Hessian (E, 12, 12); zeros
+    on a free edge), h^2 (``height_squared``: (E,), (E, 3, 3), (E, 9, 9)), the angles xi (E,)
+    [rad] and the edge orientations sigma (E,) = +-1.  Without derivatives (beta only) the
+    gradients and Hessians are not read (None will do), without the Hessian the Hessians."""
     e = len(a_val)
     want_h = derivatives and hessian
     beta = np.empty(e)
     grad = np.empty((e, 13)) if derivatives else np.empty((0, 13))
     hess = np.empty((e, 13, 13)) if want_h else np.empty((0, 13, 13))
-    _mid_edge_kernel(
+    (_mid_edge_angle_kernel if angle else _mid_edge_kernel)(
         np.ascontiguousarray(a_val, dtype=float),
         np.ascontiguousarray(a_grad, dtype=float).reshape(e, 12) if derivatives else np.empty((0, 12)),
         np.ascontiguousarray(a_hess, dtype=float) if want_h else np.empty((0, 12, 12)),

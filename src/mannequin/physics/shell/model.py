@@ -74,6 +74,8 @@ def _scatter_add(data, index, blocks, scale):
 #: entry) succeeds has no eigenvalue below -shift: it is its positive semidefinite part to
 #: round-off, and psd_part keeps it as it is
 PSD_SHIFT = 1e-12
+#: ``bending.mid_edge``'s second fundamental forms: beta = h psi (angle) or h sin psi (sin)
+MID_EDGE_FORMS = ("angle", "sin")
 
 
 @njit(cache=True)
@@ -150,6 +152,8 @@ class ShellModel:
     tension_field_residual: the share in [0, 1] of the plain energy a relaxed element keeps.
     load_n: (N, 3) [N] a constant load on the vertices, e.g. the layers' weight (``weight.py``);
     None: none.
+    mid_edge_form: "angle" (beta = h psi: quadratic in each mid-edge angle, one minimum) or
+    "sin" (beta = h sin psi: periodic in it, so a mid-edge normal can settle flipped, psi + pi).
     """
 
     def __init__(
@@ -162,7 +166,11 @@ class ShellModel:
         tension_field=False,
         tension_field_residual=0.0,
         load_n=None,
+        mid_edge_form="angle",
     ):
+        if mid_edge_form not in MID_EDGE_FORMS:
+            raise ValueError(f"mid_edge_form must be one of {MID_EDGE_FORMS}, got {mid_edge_form!r}")
+        self.mid_edge_form = mid_edge_form
         r = tension_field_residual
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0.0 <= r <= 1.0:
             raise ValueError(f"tension_field_residual must be a share in [0, 1], got {r!r}")
@@ -273,24 +281,34 @@ class ShellModel:
             x, hv, self._interior_rows, hessian=want_h, derivatives=derivatives
         )
         h2, h2g, h2h = bending.height_squared_at(x, hv[:, :3], derivatives=derivatives, hessian=want_h)
-        xi = np.where(self.hinge_xi >= 0, y[3 * self.n + np.maximum(self.hinge_xi, 0)], 0.0)
-        beta_h, grad, hess = bending.mid_edge(
-            a_val, a_grad, a_hess, h2, h2g, h2h, xi, self.hinge_sign, hessian=want_h, derivatives=derivatives
-        )
-        # a clamped edge: beta = n_c . (a - c), linear in a and c
+        # a clamped edge: A = n_c . (a - c) = h sin psi, linear in a and c, with xi = 0
         cl = self.clamped
         nc = self.clamp_normal
-        beta_h[cl] = np.einsum("ei,ei->e", nc, x[hv[cl, 0]] - x[hv[cl, 2]])
+        a_val[cl] = np.einsum("ei,ei->e", nc, x[hv[cl, 0]] - x[hv[cl, 2]])
+        if derivatives:
+            a_grad[cl] = 0.0
+            a_grad[cl, 0], a_grad[cl, 2] = nc, -nc
+        xi = np.where(self.hinge_xi >= 0, y[3 * self.n + np.maximum(self.hinge_xi, 0)], 0.0)
+        beta_h, grad, hess = bending.mid_edge(
+            a_val,
+            a_grad,
+            a_hess,
+            h2,
+            h2g,
+            h2h,
+            xi,
+            self.hinge_sign,
+            hessian=want_h,
+            derivatives=derivatives,
+            angle=self.mid_edge_form == "angle",
+        )
         beta = beta_h.reshape(-1, 3)
         if not derivatives:
             return beta
         no_xi = self.hinge_xi < 0
-        grad[cl] = 0.0
-        grad[cl, 0:3], grad[cl, 6:9] = nc, -nc
         grad[no_xi, 12] = 0.0
         if not want_h:
             return beta, grad, None
-        hess[cl] = 0.0
         hess[no_xi, 12, :] = 0.0
         hess[no_xi, :, 12] = 0.0
         return beta, grad, hess

@@ -31,7 +31,7 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   motion ~ sqrt(load)) and the report names it: ``jumps`` holds (path fraction, excess
   motion [m], vertex).  A cold solve (no start) that fails from the Laplacian start falls back
   to continuation from rest.  Newton from the Laplacian start has its own iteration limit
-  (``laplacian_start_max_iter``), above a load step's (``newton_max_iter``): the start is far
+  (``cold_start_max_iter``), above a load step's (``newton_max_iter``): the start is far
   from equilibrium (every patch translated rigidly, its gap strips sheared), and the
   continuation it saves costs several times more.
 
@@ -80,6 +80,9 @@ ITERATION_LIMIT = "iteration_limit"  # the budget ran out; the last iterate is r
 LINE_SEARCH_FAILED = "line_search_failed"  # no step lowered the energy
 STALLED = "stalled"  # steps below 1e-13 m with the residual above the tolerance
 INADMISSIBLE = "inadmissible_start"  # the start has a degenerate triangle or a folded hinge: no iteration made
+
+#: where a cold solve's Newton starts: the shell's linear response at rest, or the Laplacian (§III.A)
+COLD_STARTS = ("linear", "laplacian")
 
 
 class NewtonResult(NamedTuple):
@@ -141,7 +144,7 @@ class ShellSolver:
 
     Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
     asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections,
-    line_search_expansions, quasi_newton_iterations, laplacian_start_max_iter, tension_field,
+    line_search_expansions, quasi_newton_iterations, cold_start_max_iter, tension_field,
     tension_field_residual (``ShellModel``), layer_weight (the layers' weight along -z as a load,
     ``weight.py``; the load path from rest then starts where the skin settles under it).
     """
@@ -190,11 +193,16 @@ class ShellSolver:
         max_bisections=3,
         line_search_expansions=4,
         quasi_newton_iterations=20,
-        laplacian_start_max_iter=200,
+        cold_start_max_iter=200,
         tension_field=False,
         tension_field_residual=0.0,
         layer_weight=False,
+        mid_edge_form="angle",
+        cold_start="linear",
     ):
+        if cold_start not in COLD_STARTS:
+            raise ValueError(f"cold_start must be one of {COLD_STARTS}, got {cold_start!r}")
+        self.cold_start = cold_start
         self.scene = scene
         self.lambda_over_mu = float(lambda_over_mu)
         self.laplacian_weight = float(laplacian_weight)
@@ -206,7 +214,7 @@ class ShellSolver:
         self.max_bisections = int(max_bisections)
         self.line_search_expansions = int(line_search_expansions)
         self.quasi_newton_iterations = int(quasi_newton_iterations)
-        self.laplacian_start_max_iter = int(laplacian_start_max_iter)
+        self.cold_start_max_iter = int(cold_start_max_iter)
         self._materials: dict[bytes, Material] = {}
         self.model = ShellModel(
             scene.nodes_m,
@@ -216,6 +224,7 @@ class ShellSolver:
             springs=springs(scene, self.lambda_over_mu),
             tension_field=tension_field,
             tension_field_residual=tension_field_residual,
+            mid_edge_form=mid_edge_form,
         )
         self.layer_weight = bool(layer_weight)
         if self.layer_weight:
@@ -267,8 +276,9 @@ class ShellSolver:
         "max_bisections",
         "line_search_expansions",
         "quasi_newton_iterations",
-        "laplacian_start_max_iter",
+        "cold_start_max_iter",
         "layer_weight",
+        "cold_start",
     )
 
     def variant(self, **changes) -> ShellSolver:
@@ -276,7 +286,10 @@ class ShellSolver:
         included) but ``changes`` (constructor keywords): its own model, factorisations and
         caches, so what it solves leaves this one as it was.  TypeError for an unknown knob."""
         knobs = {k: getattr(self, k) for k in self.KNOBS}
-        knobs.update(tension_field=self.model.tension_field, tension_field_residual=self.model.tension_field_residual)
+        m = self.model
+        knobs.update(
+            tension_field=m.tension_field, tension_field_residual=m.tension_field_residual, mid_edge_form=m.mid_edge_form
+        )
         unknown = sorted(set(changes) - set(knobs))
         if unknown:
             raise TypeError(f"not a ShellSolver knob: {', '.join(unknown)}")
@@ -329,6 +342,34 @@ class ShellSolver:
         x[: self.scene.n_surface] = self.laplacian_surface(q)
         x[self.rods] = self.rod_targets(q)
         return x
+
+    def linear_state(self, q, pressures):
+        """The shell's linear response to joints q (J,) [m] at its rest equilibrium y0
+        (``rest_equilibrium``): y0 + dy with the rods moved by dy_r and K_ff dy_f = -K_fr dy_r
+        (K the Hessian at y0; the projected one with the smallest shift that factorises where
+        K_ff is not positive definite).  Small-displacement elasticity: no fold, where the
+        Laplacian shears each gap strip between two rigidly moved patches."""
+        model = self.model
+        y0 = self.rest_equilibrium(pressures)
+        model.set_material(self._material(pressures))
+        _, k = model.gradient_hessian(y0)
+        dy_r = (self.jm @ np.asarray(q, float))[self._rod_owner].ravel()
+        rhs = self._rod_load(k, dy_r)
+        try:
+            dy_f = self._system.solve(k.data, rhs, 0.0)
+        except linsolve.NotPositiveDefinite:
+            dy_f = self._shifted(model.projected_hessian_data(), -rhs)
+        y = np.array(y0, float)
+        y[self.free] += dy_f
+        y[self._rod_dofs] += dy_r
+        return y
+
+    def cold_state(self, q, pressures):
+        """A cold solve's start at joints q (``cold_start``): ``linear_state``, or the
+        Laplacian positions with mid-edge angles 0."""
+        if self.cold_start == "linear":
+            return self.linear_state(q, pressures)
+        return self.model.state(self.laplacian_positions(q))
 
     def tangent_response(self, state, pressures):
         """A (3 n_surface, J) [m/m]: the surface's change per joint at the equilibrium ``state``,
@@ -652,7 +693,7 @@ class ShellSolver:
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
         start: None (cold: Newton from the Laplacian start for up to
-        ``laplacian_start_max_iter`` iterations, continuation from rest if that fails or the
+        ``cold_start_max_iter`` iterations, continuation from rest if that fails or the
         start folds a hinge) or (q0, y0): a converged state (``ShellReport.state``) to
         continue from along the load path.  max_iter: Newton iterations per solve (a
         budgeted pass from an admissible Laplacian start returns its last iterate).  A
@@ -667,16 +708,17 @@ class ShellSolver:
         self._begin()
         times, t0 = {}, time.perf_counter()
         if start is None:
-            x0 = self.laplacian_positions(q)
-            times["laplacian"] = time.perf_counter() - t0
+            x0 = self.cold_state(q, pressures)
+            times[f"{self.cold_start}_start"] = time.perf_counter() - t0
             t1 = time.perf_counter()
-            budget = self.laplacian_start_max_iter if max_iter is None else max_iter
+            budget = self.cold_start_max_iter if max_iter is None else max_iter
             result = self.newton(x0, pressures, tol, budget)
             times["shell"] = time.perf_counter() - t1
-            started = result.status != INADMISSIBLE  # the Laplacian start was admissible
+            started = result.status != INADMISSIBLE  # the cold start was admissible
+            name = "linear" if self.cold_start == "linear" else "Laplacian"
             if result.converged or (max_iter is not None and started):
                 # a budgeted pass returns its last iterate, converged or not (the flags say which)
-                return self._newton_report(result, "Laplacian start; ", times)
+                return self._newton_report(result, f"{name} start; ", times)
             if max_iter is not None and fallback is not None:
                 t1 = time.perf_counter()
                 q0, y0 = fallback
@@ -684,10 +726,10 @@ class ShellSolver:
                 if relaxed.status != INADMISSIBLE:
                     times["shell"] += time.perf_counter() - t1
                     return self._newton_report(
-                        relaxed, f"the Laplacian start: {result.note}; from the nearest state reached before; ", times
+                        relaxed, f"the {name} start: {result.note}; from the nearest state reached before; ", times
                     )
             rep = self.continuation(np.zeros_like(q), self.rest_equilibrium(pressures, tol), q, pressures, tol)
-            rep.reason = f"from the Laplacian start: {result.note}; continuation from rest: " + rep.reason
+            rep.reason = f"from the {name} start: {result.note}; continuation from rest: " + rep.reason
             rep.iterations += result.iterations
             rep.stage_times_s = {**times, "continuation": rep.stage_times_s["continuation"]}
             return self._with_parts(rep)
@@ -699,12 +741,12 @@ class ShellSolver:
         """The state at rest joints (q = 0) where the load path from rest starts: the rest state,
         or under a load (``ShellModel.load_n``, the layers' weight) the equilibrium Newton reaches
         from it (kept per pressures; the rest state itself, not kept, if Newton does not converge
-        within ``laplacian_start_max_iter``: the path's first step then carries the settling)."""
+        within ``cold_start_max_iter``: the path's first step then carries the settling)."""
         if not np.any(self.model.load_n):
             return self.model.rest_state
         key = self._pressure_key(pressures)
         if key not in self._rest_equilibria:
-            r = self.newton(self.model.rest_state, pressures, tol, self.laplacian_start_max_iter)
+            r = self.newton(self.model.rest_state, pressures, tol, self.cold_start_max_iter)
             if not r.converged:  # not kept: a later call (a higher limit) may settle it
                 return self.model.rest_state
             self._rest_equilibria[key] = r.state
