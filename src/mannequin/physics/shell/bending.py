@@ -8,7 +8,7 @@ second fundamental form in the basis e1 = p1 - p0, e2 = p2 - p0 is
 
     b = -2 [[beta0 + beta1, beta0], [beta0, beta0 + beta2]],
 
-    beta_i = h_i sin(psi_i),
+    beta_i = h_i psi_i   (``mid_edge(angle=True)``; libshell's theta formulation)
 
 for edge i = (a, b) with f's opposite vertex c = p_i: h_i the height of c over the edge
 and psi_i the angle from n_f to the mid-edge normal (towards the outside of f).  With
@@ -16,13 +16,17 @@ the edge's own unknown xi (``model.py``: one per edge, the Morley-like mid-edge 
 formulation that Chen et al. 2018 find convergent), psi = theta/2 + sigma xi, theta
 the dihedral angle and sigma = +-1 the edge's orientation in f, so
 
-    beta_i = A cos xi + sigma B sin xi,  A = h sin(theta/2) = n_g . (a - c) / |n_f + n_g|,
+    beta_i = h (atan2(A, B) + sigma xi),  A = h sin(theta/2) = n_g . (a - c) / |n_f + n_g|,
     B = h cos(theta/2) = sqrt(h^2 - A^2)
 
-(``half_hinge`` gives A, ``height_squared`` h^2).  A free boundary edge has A = 0,
-B = h; a clamped edge keeps the rest normal n_c beyond it: beta = n_c . (a - c).
-With xi = 0 on every edge this is the mid-edge average formulation, which misses half
-of the twist and does not converge on a clamped plate.
+(``half_hinge`` gives A, ``height_squared`` h^2).  The energy is then quadratic in each
+xi.  The sin form, beta_i = h sin psi_i = A cos xi + sigma B sin xi (``angle=False``),
+agrees to second order in psi but is periodic in xi: xi + pi turns the mid-edge normal
+over and, on a flat stretch, costs nothing (a spurious crease a solve can settle in).
+A free boundary edge has A = 0, B = h; a clamped edge keeps the rest normal n_c beyond
+it: A = n_c . (a - c) with xi = 0.  With xi = 0 on every edge this is the mid-edge
+average formulation, which misses half of the twist and does not converge on a clamped
+plate.
 
 Per face, with the rest metric A (2 x 2, same basis) and M = A^-1 (b - b_rest), the
 Koiter bending energy of an isotropic plate of rigidity D [N m] and Poisson ratio nu,
