@@ -388,3 +388,30 @@ def test_limits_set_at_run_time_reach_the_reference_solver_too():
     assert cut.converged and "iteration limit 1" in cut.reason and "continuation from rest" in cut.reason, cut.reason
     assert (pred.reference_solver.cold_start_max_iter, pred.reference_solver.newton_max_iter) == (1, 140)
     np.testing.assert_allclose(cut.skin_vertices, first.skin_vertices, atol=1e-6)
+
+
+def test_a_cold_reference_resolves_the_standard_equilibrium_carried_onto_its_mesh():
+    """``carry_surface`` moves the finer mesh's skin with the coarser one's deformed triangles:
+    exact for an affine deformation (barycentric interpolation on the same rest surface; to the
+    float32 of open3d's closest-point queries, 1e-8 m here); a
+    cold reference prediction starts from the standard mesh's equilibrium carried there,
+    converges, says so and reaches the same equilibrium as the reference mesh's own cold solve
+    (the square has one)."""
+    from mannequin.physics.predictor import carry_surface
+    from mannequin.physics.shell.scenes import square_scene
+
+    coarse, fine = square_scene(0.01), square_scene(0.0075)
+    a = np.array([[1.1, 0.2, 0.0], [-0.1, 0.9, 0.05], [0.3, 0.0, 1.0]])
+    moved = carry_surface(coarse, coarse.nodes_m @ a.T + [0.01, -0.02, 0.005], fine)
+    ns = fine.n_surface
+    np.testing.assert_allclose(moved, fine.nodes_m[:ns] @ a.T + [0.01, -0.02, 0.005], rtol=0, atol=1e-8)
+    pred = Predictor.from_params(
+        {"scene": "square", "model": "shell", "resolution_m": 0.01, "reference_resolution_m": 0.0075}
+    )
+    q = np.array([0.012, 0.0, 0.0])
+    ref = pred.predict(q, fidelity="reference")
+    assert ref.converged and "carried onto this mesh" in ref.reason, ref.reason
+    assert "standard" in ref.stage_times_s
+    own = pred.reference_solver.solve(q, np.zeros(len(pred.bar_names)))
+    assert own.converged and own.reason.startswith("linear start")
+    np.testing.assert_allclose(ref.skin_vertices, own.x[:ns], atol=2e-6)

@@ -4,17 +4,20 @@ On the shell model (``model: shell``, the skin and square scenes; ``shell/``):
 
 * ``laplacian``  Laplacian deformation only (§III.A), milliseconds, blind to
   jamming and to the skin's elasticity;
-* ``fem_pass``   Laplacian start + the first ``fem_pass_newton_iterations`` Newton
-  iterations of the shell solve; with ``fem_pass_from_last_state`` (the simulated robot)
+* ``fem_pass``   the cold start (``cold_start``) + the first ``fem_pass_newton_iterations``
+  Newton iterations of the shell solve; with ``fem_pass_from_last_state`` (the simulated robot)
   that many iterations from the last state it reached within ``warm_start_max_m`` instead
-  (``ShellSolver.relax``: a skin that settles from where it was); where the Laplacian start
+  (``ShellSolver.relax``: a skin that settles from where it was); where the cold start
   folds a hinge there is no pass to make: a following call (``follow``) starts it from the
   nearest state it reached before, else the continuation from rest converges;
 * ``coupled``    the shell solve converged on the standard mesh (skin bonded on
   patches, bars as stiffeners: the glued layers are one laminate, so the paper's
   skin/patch iteration has nothing left to iterate); from a cached converged state
   within ``warm_start_max_m`` it continues along the load path from there;
-* ``reference``  the same on the finer reference mesh with a tight Newton tolerance.
+* ``reference``  the same on the finer reference mesh with a tight Newton tolerance; cold,
+  it starts from the standard mesh's cold equilibrium carried onto the finer mesh, so it
+  resolves that equilibrium finer (the skin has several: each mesh's own start may reach
+  another).
 
 On the tetrahedral model (``model: tet``, and the ``shoulder_like`` stand-in) the
 levels mean what ``coupled.py`` says: one patch/skin pass or a few monolithic Newton
@@ -549,7 +552,10 @@ class Predictor:
                     self._remember(q, pr, rep.state, level)
             else:
                 start, warm = self._warm_start(q, pr, level, np.inf if follow else None)
-                rep = solver.solve(q, pr, start=start)
+                if level == "reference" and start is None:
+                    rep = self._reference_from_standard(q, pr)
+                else:
+                    rep = solver.solve(q, pr, start=start)
                 if rep.converged:
                     self._remember(q, pr, rep.state, level)
             xs = rep.x[: solver.scene.n_surface]
@@ -625,6 +631,35 @@ class Predictor:
             jumps,
             state,
         )
+
+    def _reference_from_standard(self, q, pressures):
+        """A cold reference solve on the shell: the standard mesh's cold equilibrium carried onto
+        the reference mesh (``carry_surface``) and Newton there to the reference tolerance, for
+        up to ``cold_start_max_iter`` iterations: the same equilibrium resolved finer, where the
+        skin has several and each mesh's own cold start may reach another.  Where either solve
+        does not converge, the reference mesh's own cold solve.  The report counts both solves'
+        iterations and times."""
+        std, ref = self.solver, self.reference_solver
+        self._tune(std, reference=False)
+        std.should_stop, std.on_iteration = self._hooks
+        base = std.solve(q, pressures)
+        note = f"the standard mesh's cold solve did not converge ({base.reason}); "
+        if base.converged:
+            x = ref.laplacian_positions(q)
+            ns = ref.scene.n_surface
+            x[:ns] = carry_surface(std.scene, base.x, ref.scene)
+            x[ref.rods] = ref.rod_targets(q)
+            rep = ref.relax(q, ref.model.state(x), q, pressures, ref.cold_start_max_iter)
+            if rep.converged:
+                rep.reason = f"the standard mesh's equilibrium ({base.reason}) carried onto this mesh, " + rep.reason
+                rep.iterations += base.iterations
+                stages = (v for k, v in base.stage_times_s.items() if not k.startswith("newton."))
+                rep.stage_times_s = {**rep.stage_times_s, "standard": sum(stages)}
+                return rep
+            note = f"from the standard mesh's equilibrium: {rep.reason}; "
+        rep = ref.solve(q, pressures)
+        rep.reason = note + "own cold solve: " + rep.reason
+        return rep
 
     def _warm_start(self, q, pressures, level="coupled", limit_m=None, any_pressure=False):
         """(start or None, note): the cached converged state nearest to joints q (max |dq|,
@@ -739,6 +774,20 @@ class Predictor:
             if ts:
                 self.params[f"expected_time_{lv}_s"] = float(np.median(ts))
         return worst
+
+
+def carry_surface(src_scene, src_x, dst_scene):
+    """Surface positions (n_dst, 3) [m] of ``dst_scene``'s skin where ``src_scene``'s deformed
+    skin src_x (its vertices, (N_src, 3) [m]) puts them: each dst rest vertex at the barycentric
+    coordinates of its closest point on the src rest surface (``registration.metrics.TargetSurface``),
+    applied to the deformed src triangle.  Both scenes mesh the same rest surface."""
+    from ..registration.metrics import TargetSurface
+
+    ns = src_scene.n_surface
+    faces = src_scene.faces[np.all(src_scene.faces < ns, axis=1)]
+    hit = TargetSurface(src_scene.nodes_m[:ns], faces).closest(dst_scene.nodes_m[: dst_scene.n_surface])
+    corners = np.asarray(src_x, float)[faces[hit["triangle"]]]  # (n_dst, 3, 3)
+    return np.einsum("nk,nkd->nd", hit["barycentric"], corners)
 
 
 def surface_distances_m(verts_a, faces_a, verts_b, faces_b):

@@ -288,7 +288,9 @@ class ShellSolver:
         knobs = {k: getattr(self, k) for k in self.KNOBS}
         m = self.model
         knobs.update(
-            tension_field=m.tension_field, tension_field_residual=m.tension_field_residual, mid_edge_form=m.mid_edge_form
+            tension_field=m.tension_field,
+            tension_field_residual=m.tension_field_residual,
+            mid_edge_form=m.mid_edge_form,
         )
         unknown = sorted(set(changes) - set(knobs))
         if unknown:
