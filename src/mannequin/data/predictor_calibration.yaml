@@ -10,10 +10,10 @@ configurations:
     reference_skin_resolution: standard
   source: bench/bench_calibration.py on skin_push
   values:
-    expected_error_laplacian_m: 0.0598
-    expected_error_fem_pass_m: 0.0439
-    expected_error_coupled_m: 0.01028
-    expected_time_laplacian_s: 0.01886
-    expected_time_fem_pass_s: 1.306
-    expected_time_coupled_s: 9.818
-    expected_time_reference_s: 73.76
+    expected_error_laplacian_m: 0.05874
+    expected_error_fem_pass_m: 0.04786
+    expected_error_coupled_m: 0.01109
+    expected_time_laplacian_s: 0.009274
+    expected_time_fem_pass_s: 0.46
+    expected_time_coupled_s: 4.122
+    expected_time_reference_s: 29.65
