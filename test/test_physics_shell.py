@@ -80,6 +80,22 @@ def _fd_check(f, x, eps=1e-6):
     return gn, jn
 
 
+def _fd_batched(f, x, atol_g, atol_h, eps=1e-6):
+    """Central differences of f: (E, n) -> (value (E,), gradient (E, ...), Hessian (E, n, n)), one
+    element a row, against its gradient and Hessian; the Hessian symmetric."""
+    e, n = x.shape
+    _, g, h = f(x)
+    for k in range(n):
+        xp, xm = x.copy(), x.copy()
+        xp[:, k] += eps
+        xm[:, k] -= eps
+        bp, gp, _ = f(xp)
+        bm, gm, _ = f(xm)
+        assert np.allclose((bp - bm) / (2 * eps), g.reshape(e, n)[:, k], atol=atol_g)
+        assert np.allclose((gp - gm).reshape(e, n) / (2 * eps), h[:, :, k], atol=atol_h)
+    assert np.allclose(h, np.transpose(h, (0, 2, 1)), atol=1e-12)
+
+
 # ----------------------------------------------------------------------------- derivatives
 def test_half_hinge_derivatives_match_finite_differences():
     rng = np.random.default_rng(1)
@@ -91,17 +107,8 @@ def test_half_hinge_derivatives_match_finite_differences():
         v = xx.reshape(e, 4, 3)
         return bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3])
 
+    _fd_batched(f, x, atol_g=1e-8, atol_h=1e-7)
     _, g, h = f(x)
-    eps = 1e-6
-    for k in range(12):
-        xp, xm = x.copy(), x.copy()
-        xp[:, k] += eps
-        xm[:, k] -= eps
-        bp, gp, _ = f(xp)
-        bm, gm, _ = f(xm)
-        assert np.allclose((bp - bm) / (2 * eps), g.reshape(e, 12)[:, k], atol=1e-8)
-        assert np.allclose((gp - gm).reshape(e, 12) / (2 * eps), h[:, :, k], atol=1e-7)
-    assert np.allclose(h, np.transpose(h, (0, 2, 1)), atol=1e-12)
     # the energy's path: the value alone, the same bits, no derivatives
     v = x.reshape(e, 4, 3)
     beta, g_only, no_h = bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], hessian=False)
@@ -146,22 +153,13 @@ def test_mid_edge_beta_derivatives_match_finite_differences(angle):
         h2, h2g, h2h = bending.height_squared(v[:, 0], v[:, 1], v[:, 2])
         return bending.mid_edge(a_val, a_grad, a_hess, h2, h2g, h2h, yy[:, 12], sign, angle=angle)
 
-    beta, g, h = f(y)
+    beta = f(y)[0]
     v = y[:, :12].reshape(e, 4, 3)
     height = np.sqrt(bending.height_squared(v[:, 0], v[:, 1], v[:, 2], derivatives=False)[0])
     psi = np.arcsin(bending.half_hinge(v[:, 0], v[:, 1], v[:, 2], v[:, 3], derivatives=False)[0] / height)
     psi = np.where(free, 0.0, psi) + sign * y[:, 12]
     np.testing.assert_allclose(beta, height * (psi if angle else np.sin(psi)), rtol=1e-12)
-    eps = 1e-6
-    for k in range(13):
-        yp, ym = y.copy(), y.copy()
-        yp[:, k] += eps
-        ym[:, k] -= eps
-        bp, gp, _ = f(yp)
-        bm, gm, _ = f(ym)
-        assert np.allclose((bp - bm) / (2 * eps), g[:, k], atol=1e-8)
-        assert np.allclose((gp - gm) / (2 * eps), h[:, :, k], atol=1e-6)
-    assert np.allclose(h, np.transpose(h, (0, 2, 1)), atol=1e-12)
+    _fd_batched(f, y, atol_g=1e-8, atol_h=1e-6)
 
 
 def test_a_flipped_mid_edge_normal_is_a_second_rest_state_of_the_sin_form_only():
