@@ -1,11 +1,13 @@
-"""Static equilibrium of a shell scene: Laplacian start, Newton with line search, continuation.
+"""Static equilibrium of a shell scene: cold start, Newton with line search, continuation.
 
 For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
 
-* Laplacian initialisation (paper §III.A, eq. 12-13): the skin over each patch
-  translates with its actuator, the rest follows by rotation-corrected Laplacian
-  deformation (``laplacian.LaplacianDeformer``); rod vertices are then exactly at
-  their targets.
+* Cold start (``cold_start``): the shell's linear response at its rest equilibrium
+  (``linear_state``), or the Laplacian initialisation (paper §III.A, eq. 12-13: the skin
+  over each patch translates with its actuator, the rest follows by rotation-corrected
+  Laplacian deformation, ``laplacian.LaplacianDeformer``), which folds the gap strips
+  between patches moved apart; rod vertices are then exactly at their targets.  The
+  Laplacian's linear response also predicts each load step of a continuation.
 * Newton on the free dofs (vertices and mid-edge angles) with the rod and clamped
   vertices held: exact Hessian (``ShellModel``), sparse Cholesky (``linsolve.SpdFactor``,
   pattern analysed once); where the exact Hessian is indefinite (compressed gap strips
@@ -29,11 +31,11 @@ For joint positions q [m] (from the scene's rest) and bar pressures [Pa]:
   ``max_bisections`` times); if halving it does not shrink that excess by
   ``SMOOTH_RATIO`` the path has a jump (snap-through, or a wrinkle or buckle forming:
   motion ~ sqrt(load)) and the report names it: ``jumps`` holds (path fraction, excess
-  motion [m], vertex).  A cold solve (no start) that fails from the Laplacian start falls back
-  to continuation from rest.  Newton from the Laplacian start has its own iteration limit
+  motion [m], vertex).  A cold solve (no start) that fails from its start falls back
+  to continuation from rest.  Newton from the cold start has its own iteration limit
   (``cold_start_max_iter``), above a load step's (``newton_max_iter``): the start is far
-  from equilibrium (every patch translated rigidly, its gap strips sheared), and the
-  continuation it saves costs several times more.
+  from equilibrium (the linear response stretches what the skin rotates or buckles, the
+  Laplacian shears the gap strips), and the continuation it saves costs several times more.
 
 Residual: ||g_free|| / max(||g|| incl. reactions, floor), dimensionless.
 """
@@ -144,9 +146,9 @@ class ShellSolver:
 
     Knobs (config/deformation_predictor.yaml): lambda_over_mu, laplacian_weight,
     asap_iterations, newton_tol, newton_max_iter, step_max_m, jump_tol_m, max_bisections,
-    line_search_expansions, quasi_newton_iterations, cold_start_max_iter, tension_field,
-    tension_field_residual (``ShellModel``), layer_weight (the layers' weight along -z as a load,
-    ``weight.py``; the load path from rest then starts where the skin settles under it).
+    line_search_expansions, quasi_newton_iterations, cold_start_max_iter, cold_start, tension_field,
+    tension_field_residual, mid_edge_form (``ShellModel``), layer_weight (the layers' weight along
+    -z as a load, ``weight.py``; the load path from rest then starts where the skin settles under it).
     """
 
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
@@ -351,16 +353,11 @@ class ShellSolver:
         (K the Hessian at y0; the projected one with the smallest shift that factorises where
         K_ff is not positive definite).  Small-displacement elasticity: no fold, where the
         Laplacian shears each gap strip between two rigidly moved patches."""
-        model = self.model
         y0 = self.rest_equilibrium(pressures)
-        model.set_material(self._material(pressures))
-        _, k = model.gradient_hessian(y0)
+        self.model.set_material(self._material(pressures))
+        _, k = self.model.gradient_hessian(y0)
         dy_r = (self.jm @ np.asarray(q, float))[self._rod_owner].ravel()
-        rhs = self._rod_load(k, dy_r)
-        try:
-            dy_f = self._system.solve(k.data, rhs, 0.0)
-        except linsolve.NotPositiveDefinite:
-            dy_f = self._shifted(model.projected_hessian_data(), -rhs)
+        dy_f = self._rod_response(k, dy_r)
         y = np.array(y0, float)
         y[self.free] += dy_f
         y[self._rod_dofs] += dy_r
@@ -390,15 +387,21 @@ class ShellSolver:
         _, k = model.gradient_hessian(state)
         J = self.scene.n_joints
         dy_r = self.jm[self._rod_owner].reshape(-1, J)  # (3 R, J)
-        rhs = self._rod_load(k, dy_r)
-        try:
-            dy_f = self._system.solve(k.data, rhs, 0.0)
-        except linsolve.NotPositiveDefinite:
-            dy_f = self._shifted(model.projected_hessian_data(), -rhs)
+        dy_f = self._rod_response(k, dy_r)
         dy = np.zeros((model.n_dofs, J))
         dy[self.free] = dy_f
         dy[self._rod_dofs] = dy_r
         return dy[: 3 * self.scene.n_surface]
+
+    def _rod_response(self, k, dy_r):
+        """dy_f with K_ff dy_f = -K_fr dy_r for the rods moved by dy_r (3 R,) or (3 R, J), K the
+        Hessian just assembled; where K_ff is not positive definite the projected Hessian with
+        the smallest shift that factorises, as Newton does."""
+        rhs = self._rod_load(k, dy_r)
+        try:
+            return self._system.solve(k.data, rhs, 0.0)
+        except linsolve.NotPositiveDefinite:
+            return self._shifted(self.model.projected_hessian_data(), -rhs)
 
     def _rod_load(self, k, dy_r):
         """-K_fr dy_r: the force on the free dofs of the rods moved by dy_r (3 R,) or (3 R, J)
@@ -694,12 +697,12 @@ class ShellSolver:
     def solve(self, q, pressures, start=None, tol=None, max_iter=None, fallback=None):
         """Equilibrium at joints q (J,) [m] (from rest) and bar pressures (B,) [Pa].
 
-        start: None (cold: Newton from the Laplacian start for up to
+        start: None (cold: Newton from the cold start, ``cold_state``, for up to
         ``cold_start_max_iter`` iterations, continuation from rest if that fails or the
         start folds a hinge) or (q0, y0): a converged state (``ShellReport.state``) to
         continue from along the load path.  max_iter: Newton iterations per solve (a
-        budgeted pass from an admissible Laplacian start returns its last iterate).  A
-        budgeted pass whose Laplacian start folds a hinge has no pass to make: it runs
+        budgeted pass from an admissible cold start returns its last iterate).  A
+        budgeted pass whose cold start folds a hinge has no pass to make: it runs
         ``max_iter`` iterations from ``fallback`` (q0, y0), a state reached before, moved to q
         (as :meth:`relax`), else the continuation from rest, each step converged (a budget
         per step stalls on the first).
@@ -768,7 +771,7 @@ class ShellSolver:
         """``max_iter`` Newton iterations at joints q1 from the state x0 the skin had at q0
         (moved there by ``predicted_state``): a skin that settles from where it was, for a
         budget, converged or not (the report says which).  A start that folds a hinge or
-        degenerates a triangle falls back to the budgeted pass from the Laplacian start."""
+        degenerates a triangle falls back to the budgeted pass from the cold start."""
         t0 = time.perf_counter()
         q1 = np.asarray(q1, float)
         self._begin()
