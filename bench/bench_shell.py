@@ -371,6 +371,14 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
     for name, mesh, level, p, _ in runs:
         if level == "coupled" and p is not None and p.converged:
             finest[name] = (mesh, p)
+    carried = {}  # (command, mesh) -> (Hausdorff, p95) [mm] to the finest equilibrium carried from it
+    for name, q, pr in cases:
+        ref_mesh, f = finest.get(name, (None, None))
+        for cname, mesh, level, p, _ in runs:
+            if (cname, level) != (name, "coupled") or p is None or not p.converged or f is None:
+                continue
+            x = f.skin_vertices if mesh == ref_mesh else _carried_to(preds[mesh], p, preds[ref_mesh], q, pr, budget_s)
+            carried[name, mesh] = (None, None) if x is None else _to_finest_mm(p.skin_vertices, p.faces, _surface(x, f))
     lv = []
     for name, mesh, level, p, dt in runs:
         ref_mesh, f = finest.get(name, (None, None))
@@ -389,7 +397,15 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
                 "converged": p is not None and p.converged,
             }
         )
-    rows = [{k: v for k, v in r.items() if k != "level"} for r in lv if r["level"] == "coupled"]
+    rows = [
+        {
+            **{k: v for k, v in r.items() if k != "level"},
+            "hausdorff_to_finest_carried_mm": carried.get((r["command"], r["mesh"]), (None, None))[0],
+            "p95_vertex_to_finest_carried_mm": carried.get((r["command"], r["mesh"]), (None, None))[1],
+        }
+        for r in lv
+        if r["level"] == "coupled"
+    ]
     _write_csv(out / "physics_refinement_skin.csv", rows)
     _write_csv(out / "physics_levels_skin.csv", lv)
     fig, ax = pyplot().subplots(figsize=(6.5, 4.5))
@@ -431,6 +447,34 @@ def skin_refinement(out, meshes=("coarse", "standard", "fine"), n_random=0, budg
                 f"{'met' if worst <= lim else 'NOT met'}"
             )
     return goals
+
+
+def _surface(x, like):
+    """A prediction-shaped surface: vertices x (n, 3) [m] on the faces of the prediction ``like``."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(skin_vertices=x, faces=like.faces)
+
+
+def _carried_to(src, p, dst, q, pr, budget_s):
+    """The skin (n, 3) [m] of the equilibrium Newton reaches on the predictor ``dst``'s mesh from
+    the converged prediction p of the predictor ``src`` carried onto it (``carried_state``, as a
+    cold reference level starts): the same equilibrium resolved on the other mesh; None where it
+    does not converge within ``cold_start_max_iter`` iterations or ``budget_s``."""
+    from mannequin.physics.predictor import carried_state
+    from mannequin.physics.shell.solver import SolveCancelled
+
+    s, t = dst.solver, time.perf_counter()
+    qr = np.asarray(q, float) - dst.joint_rest
+    s.should_stop = lambda: time.perf_counter() - t > budget_s
+    try:
+        start = carried_state(src.solver, src.solver.model.positions(p.state), s, qr)
+        rep = s.relax(qr, start, qr, pr, s.cold_start_max_iter)
+    except SolveCancelled:
+        return None
+    finally:
+        s.should_stop = None
+    return rep.x[: s.scene.n_surface] if rep.converged else None
 
 
 def restrict_state(fine, coarse, y_fine, y_coarse):

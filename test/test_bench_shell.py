@@ -153,3 +153,20 @@ def test_the_variant_rows_start_at_the_cold_answer_and_never_raise_its_energy(tm
         assert float(rows[v]["max_from_cold_mm"]) > 0.0
         assert rows[v]["finest_mesh"] == "draft" and float(rows[v]["hausdorff_to_finest_mm"]) == 0.0
     assert pred.solver.model is m and not m.tension_field and not m.load_n.any()
+
+
+def test_an_answer_carried_onto_its_own_mesh_is_the_equilibrium_it_was():
+    """``_carried_to`` from a mesh onto itself: the carried state is the converged answer (the
+    barycentric point of each vertex is the vertex, to open3d's float32), so Newton settles back
+    there: the skin comes back within 1 um."""
+    from bench.bench_shell import _carried_to, _product_params
+    from mannequin.physics.predictor import Predictor
+
+    pred = Predictor.from_params(_product_params(skin_resolution="draft"))
+    q = np.clip(np.asarray(pred.joint_rest, float) + np.r_[np.full(27, 0.001), 0.0, 0.0], *pred.joint_limits())
+    pr = np.zeros(len(pred.bar_names))
+    cold = pred.predict(q, pr, fidelity="coupled")
+    assert cold.converged, cold.reason
+    back = _carried_to(pred, cold, pred, q, pr, budget_s=600.0)
+    assert back is not None
+    np.testing.assert_allclose(back, cold.skin_vertices, rtol=0, atol=1e-6)

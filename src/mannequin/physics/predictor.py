@@ -645,11 +645,7 @@ class Predictor:
         base = std.solve(q, pressures)
         note = f"the standard mesh's cold solve did not converge ({base.reason}); "
         if base.converged:
-            x = ref.laplacian_positions(q)
-            ns = ref.scene.n_surface
-            x[:ns] = carry_surface(std.scene, base.x, ref.scene)
-            x[ref.rods] = ref.rod_targets(q)
-            rep = ref.relax(q, ref.model.state(x), q, pressures, ref.cold_start_max_iter)
+            rep = ref.relax(q, carried_state(std, base.x, ref, q), q, pressures, ref.cold_start_max_iter)
             if rep.converged:
                 rep.reason = f"the standard mesh's equilibrium ({base.reason}) carried onto this mesh, " + rep.reason
                 rep.iterations += base.iterations
@@ -788,6 +784,16 @@ def carry_surface(src_scene, src_x, dst_scene):
     hit = TargetSurface(src_scene.nodes_m[:ns], faces).closest(dst_scene.nodes_m[: dst_scene.n_surface])
     corners = np.asarray(src_x, float)[faces[hit["triangle"]]]  # (n_dst, 3, 3)
     return np.einsum("nk,nkd->nd", hit["barycentric"], corners)
+
+
+def carried_state(src, src_x, dst, q):
+    """The state of the shell solver ``dst`` at joints q (J,) [m] (from rest) with its skin where
+    the solver ``src``'s deformed skin src_x (N_src, 3) [m] puts it (``carry_surface``), its rods
+    at their targets, its other held vertices at rest and its mid-edge angles 0."""
+    x = dst.laplacian_positions(q)
+    x[: dst.scene.n_surface] = carry_surface(src.scene, src_x, dst.scene)
+    x[dst.rods] = dst.rod_targets(q)
+    return dst.model.state(x)
 
 
 def surface_distances_m(verts_a, faces_a, verts_b, faces_b):
