@@ -21,7 +21,9 @@ Writes into results/bench/ (or --out):
 * physics_refinement_skin.csv (command,mesh,hausdorff_to_finest_mm,...) and .png: the
   configured predictor (config/deformation_predictor.yaml) with its skin mesh coarse,
   standard or fine, its coupled level against the coupled level on the finest mesh, for the
-  bench's skin commands; physics_levels_skin.csv and the .png: every level's error against
+  bench's skin commands, and against the finest mesh's equilibrium Newton reaches from its
+  answer carried there (hausdorff_to_finest_carried_mm: the same equilibrium resolved finer);
+  physics_levels_skin.csv and the .png: every level's error against
   its time on every mesh, each prediction from cold; physics_branches_skin.csv
   (command,mesh,start,energy_j,compressed_area_pct,hausdorff_to_finest_mm,...): on every
   mesh its cold equilibrium, the one the load path from rest reaches and (coarser meshes) the
