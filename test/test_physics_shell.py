@@ -1218,6 +1218,14 @@ def test_the_linear_start_is_the_equilibrium_to_first_order_and_the_laplacian_on
         gaps.append(np.abs(s.model.positions(s.linear_state(q, p))[:ns] - eq.x[:ns]).max())
     assert gaps[0] < 0.01 * 4e-4
     assert gaps[1] / gaps[0] <= 0.26 and gaps[2] / gaps[1] <= 0.26, gaps
+    # kept per pressures: linear in q, the tangent at rest, and nothing factorised again
+    q = np.array([0.003, 0.0, 0.0])
+    y0 = s.rest_equilibrium(p)
+    before = s._system.factorizations
+    one, two = s.linear_state(q, p) - y0, s.linear_state(2 * q, p) - y0
+    assert s._system.factorizations == before
+    np.testing.assert_allclose(two, 2 * one, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(one[: 3 * ns], s.tangent_response(y0, p) @ q, rtol=0, atol=1e-12)
     lap = s.variant(cold_start="laplacian")
     q = np.array([0.012, 0.0, 0.0])
     a, b = s.solve(q, p), lap.solve(q, p)

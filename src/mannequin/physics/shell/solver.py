@@ -154,6 +154,8 @@ class ShellSolver:
     SHIFTS = (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
     #: after an indefinite exact Hessian, iterations on the projected one before trying it again
     PROJECTED_RUN = 4
+    #: rest tangents (``linear_state``) kept, one per bar pressures (each n_dofs x joints floats)
+    REST_TANGENTS = 4
     #: a force imbalance below this is round-off whatever the load [N] (the relative residual
     #: is meaningless where every force vanishes, e.g. a rigid motion)
     FORCE_FLOOR_N = 1e-10
@@ -233,6 +235,7 @@ class ShellSolver:
             m = self.model
             m.load_n = weight.layer_weight_n(m.n, m.faces, m.area, m.material.h)
         self._rest_equilibria: dict[bytes, np.ndarray] = {}
+        self._rest_tangents: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self.rods = np.concatenate(scene.rod_nodes)
         self._rod_dofs = (3 * self.rods[:, None] + np.arange(3)).ravel()
         self._rod_owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(scene.rod_nodes)])
@@ -352,16 +355,26 @@ class ShellSolver:
         (``rest_equilibrium``): y0 + dy with the rods moved by dy_r and K_ff dy_f = -K_fr dy_r
         (K the Hessian at y0; the projected one with the smallest shift that factorises where
         K_ff is not positive definite).  Small-displacement elasticity: no fold, where the
-        Laplacian shears each gap strip between two rigidly moved patches."""
+        Laplacian shears each gap strip between two rigidly moved patches.  y0 and the change
+        per joint are kept per pressures, so a later cold solve at them assembles and
+        factorises nothing for its start."""
+        y0, dy = self._rest_tangent(pressures)
+        return y0 + dy @ np.asarray(q, float)
+
+    def _rest_tangent(self, pressures):
+        """(y0, dy (n_dofs, J)): the rest equilibrium (``rest_equilibrium``) and the state's
+        change per joint there (``_tangent``), kept per pressures (the last ``REST_TANGENTS``),
+        except where the rest equilibrium under a load was not kept (it did not converge)."""
+        key = self._pressure_key(pressures)
+        if key in self._rest_tangents:
+            return self._rest_tangents[key]
         y0 = self.rest_equilibrium(pressures)
-        self.model.set_material(self._material(pressures))
-        _, k = self.model.gradient_hessian(y0)
-        dy_r = (self.jm @ np.asarray(q, float))[self._rod_owner].ravel()
-        dy_f = self._rod_response(k, dy_r)
-        y = np.array(y0, float)
-        y[self.free] += dy_f
-        y[self._rod_dofs] += dy_r
-        return y
+        dy = self._tangent(y0, pressures)
+        if not np.any(self.model.load_n) or key in self._rest_equilibria:
+            if len(self._rest_tangents) >= self.REST_TANGENTS:
+                self._rest_tangents.pop(next(iter(self._rest_tangents)))
+            self._rest_tangents[key] = (y0, dy)
+        return y0, dy
 
     def cold_state(self, q, pressures):
         """A cold solve's start at joints q (``cold_start``): ``linear_state``, or the
@@ -381,27 +394,23 @@ class ShellSolver:
         off equilibrium or on a buckle) the projected Hessian with the smallest shift that
         factorises is used instead, as Newton does.  Rows (surface vertex, xyz), as
         ``laplacian_surface``."""
+        return self._tangent(state, pressures)[: 3 * self.scene.n_surface]
+
+    def _tangent(self, state, pressures):
+        """dy (n_dofs, J): the whole state's change per joint at ``state`` (``tangent_response``)."""
         model = self.model
         model.set_material(self._material(pressures))
-        state = np.asarray(state, float)
-        _, k = model.gradient_hessian(state)
+        _, k = model.gradient_hessian(np.asarray(state, float))
         J = self.scene.n_joints
         dy_r = self.jm[self._rod_owner].reshape(-1, J)  # (3 R, J)
-        dy_f = self._rod_response(k, dy_r)
-        dy = np.zeros((model.n_dofs, J))
-        dy[self.free] = dy_f
-        dy[self._rod_dofs] = dy_r
-        return dy[: 3 * self.scene.n_surface]
-
-    def _rod_response(self, k, dy_r):
-        """dy_f with K_ff dy_f = -K_fr dy_r for the rods moved by dy_r (3 R,) or (3 R, J), K the
-        Hessian just assembled; where K_ff is not positive definite the projected Hessian with
-        the smallest shift that factorises, as Newton does."""
         rhs = self._rod_load(k, dy_r)
+        dy = np.zeros((model.n_dofs, J))
         try:
-            return self._system.solve(k.data, rhs, 0.0)
+            dy[self.free] = self._system.solve(k.data, rhs, 0.0)
         except linsolve.NotPositiveDefinite:
-            return self._shifted(self.model.projected_hessian_data(), -rhs)
+            dy[self.free] = self._shifted(model.projected_hessian_data(), -rhs)
+        dy[self._rod_dofs] = dy_r
+        return dy
 
     def _rod_load(self, k, dy_r):
         """-K_fr dy_r: the force on the free dofs of the rods moved by dy_r (3 R,) or (3 R, J)
