@@ -627,8 +627,6 @@ def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
     variant that converged: whether the variant brings the meshes together, and how much the
     skin's shape depends on it.
     Writes physics_variants_skin.csv; returns its lines."""
-    from types import SimpleNamespace
-
     from mannequin.physics.shell.weight import energy as weight_energy
 
     variants = MODEL_VARIANTS if variants is None else variants
@@ -657,7 +655,7 @@ def _model_variants(out, cases, runs, preds, variants=None, max_iter=300):
                     d = 1e3 * np.linalg.norm(x - cold.skin_vertices, axis=1)
                     row.update(energy_j=round(energy, 6), max_from_cold_mm=round(d.max(), 3))
                     row.update(p95_from_cold_mm=round(float(np.percentile(d, 95)), 3))
-                    answers[mesh] = SimpleNamespace(skin_vertices=x, faces=cold.faces)
+                    answers[mesh] = _surface(x, cold)
                 group.append(row)
             finest = list(answers)[-1] if answers else None  # preds are coarsest first
             for row in group:

@@ -147,6 +147,19 @@ def test_the_model_knobs_reach_the_solvers_and_a_residual_outside_0_1_is_refused
     for bad in (1.5, -0.1, True):
         with pytest.raises(ValueError, match="tension_field_residual must be a share in"):
             Predictor(s, params={"scene": "square", "tension_field_residual": bad})
+    # the bending form and the cold start: on both solvers, a configuration of their own only
+    # where not the default, an unknown one refused
+    other = Predictor(
+        s, reference_scene=s, params={"scene": "square", "mid_edge_form": "sin", "cold_start": "laplacian"}
+    )
+    for solver in (other.solver, other.reference_solver):
+        assert (solver.model.mid_edge_form, solver.cold_start) == ("sin", "laplacian")
+    assert calibration_key(other.params)["mid_edge_form"] == "sin"
+    assert calibration_key(other.params)["cold_start"] == "laplacian"
+    assert not {"mid_edge_form", "cold_start"} & set(calibration_key({"scene": "square"}))
+    for knob in ("mid_edge_form", "cold_start"):
+        with pytest.raises(ValueError, match=knob):
+            Predictor(s, params={"scene": "square", knob: "tan"})
 
 
 def test_fem_pass_that_leaves_the_rods_short_is_not_complete(square):
@@ -415,3 +428,21 @@ def test_a_cold_reference_resolves_the_standard_equilibrium_carried_onto_its_mes
     own = pred.reference_solver.solve(q, np.zeros(len(pred.bar_names)))
     assert own.converged and own.reason.startswith("linear start")
     np.testing.assert_allclose(ref.skin_vertices, own.x[:ns], atol=2e-6)
+    # where the standard solve does not converge (here: a one-iteration pass), or Newton from the
+    # carried state does not within cold_start_max_iter, the reference mesh's own cold solve answers
+    pred.forget_warm_starts()
+    full = pred.solver.solve
+    pred.solver.solve = lambda q, p: full(q, p, max_iter=1)
+    try:
+        unconverged = pred.predict(q, fidelity="reference")
+    finally:
+        del pred.solver.solve
+    assert unconverged.converged, unconverged.reason
+    assert unconverged.reason.startswith("shell: the standard mesh's cold solve did not converge")
+    assert "own cold solve: linear start" in unconverged.reason
+    pred.forget_warm_starts()
+    pred.params.update(cold_start_max_iter=1)
+    short = pred.predict(q, fidelity="reference")
+    assert "from the standard mesh's equilibrium: " in short.reason and "own cold solve" in short.reason, short.reason
+    for other in (unconverged, short):
+        np.testing.assert_allclose(other.skin_vertices, own.x[:ns], atol=2e-6)
