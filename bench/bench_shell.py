@@ -569,11 +569,15 @@ def _same_branch(out, cases, runs, finest, preds, budget_s=1200.0):
             found = [("cold", cold.state, cold.iterations, True, None)]
             if mesh != ref_mesh:
                 t = time.perf_counter()
-                start = restrict_state(fine.model, s.model, f.state, cold.state)
-                r = s.newton(start, pr, None, s.cold_start_max_iter)
-                # a Newton that stopped short has no equilibrium to measure
-                state = r.state if r.converged else None
-                found.append(("finest_restricted", state, r.iterations, r.converged, time.perf_counter() - t))
+                try:
+                    start = restrict_state(fine.model, s.model, f.state, cold.state)
+                except ValueError as exc:  # meshes that are not midpoint subdivisions of each other
+                    print(f"  {name} on {mesh}: no finest_restricted row: {exc}", flush=True)
+                else:
+                    r = s.newton(start, pr, None, s.cold_start_max_iter)
+                    # a Newton that stopped short has no equilibrium to measure
+                    state = r.state if r.converged else None
+                    found.append(("finest_restricted", state, r.iterations, r.converged, time.perf_counter() - t))
             found.append(("rest_path", *rest_path(pred, q, pr)))
             for label, state, its, ok, secs in found:
                 row = {"command": name, "mesh": mesh, "start": label, "energy_j": None, "compressed_area_pct": None}

@@ -170,3 +170,26 @@ def test_an_answer_carried_onto_its_own_mesh_is_the_equilibrium_it_was():
     back = _carried_to(pred, cold, pred, q, pr, budget_s=600.0)
     assert back is not None
     np.testing.assert_allclose(back, cold.skin_vertices, rtol=0, atol=1e-6)
+
+
+def test_branch_rows_of_meshes_that_are_not_nested_skip_the_restricted_start(tmp_path):
+    """The draft and the coarse skin are separate meshes (coarse is not a subdivision of draft):
+    ``restrict_state`` refuses them, so the coarser mesh gets no finest_restricted row, and the
+    other rows are still written (with a budget of 0 s the load paths are stopped)."""
+    import csv
+
+    from bench.bench_shell import _product_params, _same_branch
+    from mannequin.physics.predictor import Predictor
+
+    preds = {m: Predictor.from_params(_product_params(skin_resolution=m)) for m in ("draft", "coarse")}
+    q = np.clip(
+        np.asarray(preds["draft"].joint_rest, float) + np.r_[np.full(27, 0.001), 0.0, 0.0],
+        *preds["draft"].joint_limits(),
+    )
+    pr = np.zeros(len(preds["draft"].bar_names))
+    runs = [("small", m, "coupled", p.predict(q, pr, fidelity="coupled"), 0.0) for m, p in preds.items()]
+    assert all(r[3].converged for r in runs)
+    _same_branch(tmp_path, [("small", q, pr)], runs, {"small": ("coarse", runs[1][3])}, preds, budget_s=0.0)
+    with open(tmp_path / "physics_branches_skin.csv") as fh:
+        rows = [(r["mesh"], r["start"]) for r in csv.DictReader(fh)]
+    assert rows == [("draft", "cold"), ("draft", "rest_path"), ("coarse", "cold"), ("coarse", "rest_path")]
